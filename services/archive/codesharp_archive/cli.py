@@ -1,0 +1,147 @@
+"""``codesharp archive``: serve, migrate, export and import the skill archive."""
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from codesharp.clients.archive import TOKEN_ENV, ArchiveClient, ArchiveError
+from codesharp.schemas.archive import ArchiveDocument
+
+DB_HELP = "database URL: sqlite:///PATH/archive.db or postgresql+psycopg://USER@HOST:PORT/DB"
+
+
+def register(subparsers) -> None:
+    archive = subparsers.add_parser("archive", help="the SQL-backed skill archive service")
+    commands = archive.add_subparsers(dest="archive_command", metavar="ACTION")
+    commands.required = True
+
+    serve = commands.add_parser("serve", help="migrate the database, then serve the REST API")
+    serve.add_argument("--db", default=os.environ.get("CODESHARP_ARCHIVE_DB"), help=DB_HELP)
+    serve.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    serve.add_argument("--port", type=int, default=8600, help="port (default 8600; 0 picks a free one)")
+    serve.add_argument("--workers", type=int, default=1, help="server processes (default 1)")
+    serve.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+    serve.set_defaults(func=serve_command)
+
+    migrate = commands.add_parser("migrate", help="apply the schema migrations and exit")
+    migrate.add_argument("--db", required=True, help=DB_HELP)
+    migrate.set_defaults(func=migrate_command)
+
+    export = commands.add_parser("export", help="write the whole archive as one JSON document")
+    _add_source(export)
+    export.add_argument("--output", "-o", type=Path, help="file to write (default: stdout)")
+    export.set_defaults(func=export_command)
+
+    load = commands.add_parser("import", help="merge an exported JSON document into an archive")
+    load.add_argument("file", type=Path, help="a document written by 'codesharp archive export'")
+    _add_source(load)
+    load.set_defaults(func=import_command)
+
+
+def _add_source(parser: argparse.ArgumentParser) -> None:
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument("--url", help=f"a running archive service (writes use ${TOKEN_ENV})")
+    where.add_argument("--db", help=DB_HELP)
+
+
+def _fail(message: str) -> int:
+    print(f"codesharp archive: {message}", file=sys.stderr)
+    return 2
+
+
+def serve_command(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from codesharp_archive.app import create_app
+    from codesharp_archive.db import DatabaseURLError
+    from codesharp_archive.migrate import upgrade
+    from codesharp_archive.settings import ArchiveSettings
+
+    if not args.db:
+        return _fail(f"--db is required ({DB_HELP})")
+    try:
+        settings = ArchiveSettings(db=args.db, host=args.host, port=args.port)
+        settings.check_bind()
+        upgrade(settings.db)
+    except (ValueError, ValidationError, DatabaseURLError) as error:
+        return _fail(str(error))
+    except Exception as error:  # noqa: BLE001 - unreachable database, bad credentials...
+        return _fail(f"cannot open {args.db}: {type(error).__name__}: {error}")
+    print(f"codesharp archive: serving {args.db} on http://{args.host}:{args.port}", file=sys.stderr, flush=True)
+    if args.workers > 1:
+        os.environ["CODESHARP_ARCHIVE_DB"] = settings.db
+        uvicorn.run(
+            "codesharp_archive.app:app_from_env",
+            factory=True,
+            host=args.host,
+            port=args.port,
+            workers=args.workers,
+            log_level=args.log_level,
+        )
+    else:
+        uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
+    return 0
+
+
+def migrate_command(args: argparse.Namespace) -> int:
+    from codesharp_archive.migrate import upgrade
+
+    try:
+        upgrade(args.db)
+    except Exception as error:  # noqa: BLE001
+        return _fail(f"cannot migrate {args.db}: {type(error).__name__}: {error}")
+    print(f"codesharp archive: {args.db} is at the newest schema", file=sys.stderr)
+    return 0
+
+
+def _direct_store(db: str):
+    from codesharp_archive.app import Store
+    from codesharp_archive.db import make_engine, make_sessionmaker
+    from codesharp_archive.migrate import upgrade
+
+    upgrade(db)
+    return Store(make_sessionmaker(make_engine(db)))
+
+
+def export_command(args: argparse.Namespace) -> int:
+    from codesharp_archive import transfer
+
+    try:
+        if args.url:
+            with ArchiveClient(args.url) as client:
+                document = client.export()
+        else:
+            document = _direct_store(args.db).read(transfer.export_archive)
+    except ArchiveError as error:
+        return _fail(str(error))
+    text = json.dumps(document, default=str, indent=1)
+    if args.output:
+        args.output.write_text(text)
+    else:
+        print(text)
+    return 0
+
+
+def import_command(args: argparse.Namespace) -> int:
+    from codesharp_archive import crud, transfer
+
+    try:
+        document = ArchiveDocument.model_validate_json(args.file.read_bytes())
+    except OSError as error:
+        return _fail(f"cannot read {args.file}: {error}")
+    except ValidationError as error:
+        return _fail(f"{args.file} is not an archive document: {error}")
+    try:
+        if args.url:
+            with ArchiveClient(args.url, os.environ.get(TOKEN_ENV)) as client:
+                result = client.import_archive(document).model_dump()
+        else:
+            result = _direct_store(args.db).write(transfer.import_archive, document)
+    except (ArchiveError, crud.ArchiveError) as error:
+        return _fail(str(getattr(error, "message", error)))
+    print(json.dumps(result))
+    return 0

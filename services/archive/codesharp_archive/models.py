@@ -1,0 +1,260 @@
+"""The archive's data model (SQLAlchemy 2.x ORM).
+
+One database holds one archive: the skill DAG with every version of every skill, the
+success-rate history, every proposal and mutation with its outcome, the iterations, the
+FM calls, the learner checkpoints and the runs that wrote them. The schema is created and
+evolved by the Alembic migrations in ``migrations/``, never by ``create_all``.
+"""
+
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    Boolean,
+    DateTime,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    LargeBinary,
+    MetaData,
+    String,
+    Text,
+    UniqueConstraint,
+    text,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+NAMING = {
+    "ix": "ix_%(column_0_label)s",
+    "uq": "uq_%(table_name)s_%(column_0_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+
+
+def utcnow() -> datetime:
+    return datetime.now(UTC)
+
+
+class Base(DeclarativeBase):
+    metadata = MetaData(naming_convention=NAMING)
+    type_annotation_map = {dict[str, Any]: JSON, list[Any]: JSON}
+
+
+# SQLite keeps no zone: values are written in UTC and read back naive (see crud.as_utc).
+TZ = DateTime(timezone=True)
+
+
+class ArchiveMeta(Base):
+    """A single row whose revision increases with every committed write."""
+
+    __tablename__ = "archive_meta"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    revision: Mapped[int] = mapped_column(BigInteger, default=0)
+
+
+class Run(Base):
+    __tablename__ = "runs"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    client_key: Mapped[str] = mapped_column(String(200), unique=True)
+    name: Mapped[str] = mapped_column(String(200), default="")
+    config: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    status: Mapped[str] = mapped_column(String(20), default="running")
+    started_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(TZ, default=utcnow, onupdate=utcnow)
+
+
+class Skill(Base):
+    __tablename__ = "skills"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    index: Mapped[int] = mapped_column(Integer, unique=True)
+    name: Mapped[str] = mapped_column(String(80), unique=True)
+    category: Mapped[str] = mapped_column(String(80), index=True)
+    description: Mapped[str] = mapped_column(Text, default="")
+    iteration: Mapped[int] = mapped_column(Integer, default=0, index=True)
+    created_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)
+
+    versions: Mapped[list["SkillVersion"]] = relationship(
+        back_populates="skill", order_by="SkillVersion.number", cascade="all, delete-orphan"
+    )
+
+
+class SkillVersion(Base):
+    __tablename__ = "skill_versions"
+    __table_args__ = (
+        UniqueConstraint("skill_id", "number", name="uq_skill_versions_skill_number"),
+        UniqueConstraint("skill_id", "content_hash", name="uq_skill_versions_skill_hash"),
+        # At most one elite version per skill.
+        Index(
+            "uq_skill_versions_one_elite",
+            "skill_id",
+            unique=True,
+            sqlite_where=text("is_elite"),
+            postgresql_where=text("is_elite"),
+        ),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    skill_id: Mapped[int] = mapped_column(ForeignKey("skills.id", ondelete="CASCADE"))
+    number: Mapped[int] = mapped_column(Integer)
+    code: Mapped[str] = mapped_column(Text)
+    content_hash: Mapped[str] = mapped_column(String(64), index=True)
+    success_condition: Mapped[str] = mapped_column(Text)
+    assigned_reward: Mapped[float] = mapped_column(Float, default=1.0)
+    pseudo_code: Mapped[str] = mapped_column(Text, default="")
+    parent_version_id: Mapped[int | None] = mapped_column(ForeignKey("skill_versions.id"))
+    origin: Mapped[str] = mapped_column(String(20))
+    mutation_heuristic: Mapped[str | None] = mapped_column(String(40))
+    proposal_id: Mapped[int | None] = mapped_column(ForeignKey("proposals.id"))
+    mutation_id: Mapped[int | None] = mapped_column(
+        ForeignKey("mutations.id", use_alter=True)
+    )
+    is_elite: Mapped[bool] = mapped_column(Boolean, default=False)
+    success_rate: Mapped[float | None] = mapped_column(Float)
+    created_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)
+
+    skill: Mapped[Skill] = relationship(back_populates="versions")
+    conditions: Mapped[list["VersionCondition"]] = relationship(
+        order_by="VersionCondition.position", cascade="all, delete-orphan", lazy="selectin"
+    )
+    parent: Mapped["SkillVersion | None"] = relationship(remote_side=[id])
+
+
+class VersionCondition(Base):
+    """Condition c_i of a version, with its prerequisite skill u_i, in traversal order."""
+
+    __tablename__ = "version_conditions"
+    __table_args__ = (
+        UniqueConstraint("version_id", "position", name="uq_version_conditions_position"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    version_id: Mapped[int] = mapped_column(ForeignKey("skill_versions.id", ondelete="CASCADE"))
+    position: Mapped[int] = mapped_column(Integer)
+    condition: Mapped[str] = mapped_column(Text)
+    prerequisite_id: Mapped[int] = mapped_column(ForeignKey("skills.id"), index=True)
+
+    prerequisite: Mapped[Skill] = relationship(lazy="joined")
+
+
+class SuccessRate(Base):
+    __tablename__ = "success_rates"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    skill_id: Mapped[int] = mapped_column(ForeignKey("skills.id", ondelete="CASCADE"), index=True)
+    version_id: Mapped[int] = mapped_column(ForeignKey("skill_versions.id", ondelete="CASCADE"))
+    value: Mapped[float] = mapped_column(Float)
+    episodes: Mapped[int] = mapped_column(BigInteger, default=0)
+    env_step: Mapped[int] = mapped_column(BigInteger, default=0)
+    recorded_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)
+
+
+class SkillEmbedding(Base):
+    """The text embedding of a skill's name, stored once so every learner uses the same."""
+
+    __tablename__ = "skill_embeddings"
+
+    skill_id: Mapped[int] = mapped_column(
+        ForeignKey("skills.id", ondelete="CASCADE"), primary_key=True
+    )
+    model: Mapped[str] = mapped_column(String(200))
+    dim: Mapped[int] = mapped_column(Integer)
+    vector: Mapped[bytes] = mapped_column(LargeBinary, doc="float32, little-endian")
+
+
+class Proposal(Base):
+    __tablename__ = "proposals"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    client_key: Mapped[str | None] = mapped_column(String(200), unique=True)
+    iteration: Mapped[int] = mapped_column(Integer, index=True)
+    name: Mapped[str] = mapped_column(String(200))
+    category: Mapped[str] = mapped_column(String(80), default="")
+    description: Mapped[str] = mapped_column(Text, default="")
+    status: Mapped[str] = mapped_column(String(30), index=True)
+    payload: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    code: Mapped[str | None] = mapped_column(Text)
+    error: Mapped[str | None] = mapped_column(Text)
+    reason: Mapped[str | None] = mapped_column(Text)
+    learnability_rate: Mapped[float | None] = mapped_column(Float)
+    skill_id: Mapped[int | None] = mapped_column(ForeignKey("skills.id"))
+    history: Mapped[list[Any]] = mapped_column(default=list)
+    created_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(TZ, default=utcnow, onupdate=utcnow)
+
+    skill: Mapped[Skill | None] = relationship(lazy="joined")
+
+
+class Mutation(Base):
+    __tablename__ = "mutations"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    client_key: Mapped[str | None] = mapped_column(String(200), unique=True)
+    iteration: Mapped[int] = mapped_column(Integer, index=True)
+    skill_id: Mapped[int] = mapped_column(ForeignKey("skills.id"), index=True)
+    parent_version_id: Mapped[int] = mapped_column(ForeignKey("skill_versions.id"))
+    heuristic: Mapped[str] = mapped_column(String(40))
+    payload: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    version_id: Mapped[int | None] = mapped_column(ForeignKey("skill_versions.id"))
+    rate_before: Mapped[float | None] = mapped_column(Float)
+    rate_after: Mapped[float | None] = mapped_column(Float)
+    accepted: Mapped[bool | None] = mapped_column(Boolean)
+    error: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(TZ, default=utcnow, onupdate=utcnow)
+
+    skill: Mapped[Skill] = relationship(lazy="joined")
+    parent_version: Mapped[SkillVersion] = relationship(
+        foreign_keys=[parent_version_id], lazy="joined"
+    )
+    version: Mapped[SkillVersion | None] = relationship(foreign_keys=[version_id], lazy="joined")
+
+
+class Iteration(Base):
+    __tablename__ = "iterations"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    number: Mapped[int] = mapped_column(Integer, unique=True)
+    phase: Mapped[str] = mapped_column(String(20))
+    status: Mapped[str] = mapped_column(String(20))
+    started_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(TZ, default=utcnow, onupdate=utcnow)
+    finished_at: Mapped[datetime | None] = mapped_column(TZ)
+
+
+class FMCall(Base):
+    __tablename__ = "fm_calls"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    client_key: Mapped[str | None] = mapped_column(String(200), unique=True)
+    role: Mapped[str] = mapped_column(String(40), index=True)
+    model: Mapped[str] = mapped_column(String(200), default="")
+    prompt_hash: Mapped[str] = mapped_column(String(128), default="", index=True)
+    request: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    response: Mapped[str | None] = mapped_column(Text)
+    reasoning: Mapped[str | None] = mapped_column(Text)
+    tokens_in: Mapped[int] = mapped_column(BigInteger, default=0)
+    tokens_out: Mapped[int] = mapped_column(BigInteger, default=0)
+    latency_s: Mapped[float] = mapped_column(Float, default=0.0)
+    cache_hit: Mapped[bool] = mapped_column(Boolean, default=False)
+    error: Mapped[str | None] = mapped_column(Text)
+    iteration: Mapped[int | None] = mapped_column(Integer)
+    created_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)
+
+
+class Checkpoint(Base):
+    __tablename__ = "checkpoints"
+    __table_args__ = (UniqueConstraint("step", "location", name="uq_checkpoints_step_location"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    step: Mapped[int] = mapped_column(BigInteger, index=True)
+    location: Mapped[str] = mapped_column(Text)
+    meta: Mapped[dict[str, Any]] = mapped_column("metadata", JSON, default=dict)
+    created_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)

@@ -1,0 +1,1 @@
+"""REST routes of the archive service, grouped by resource."""

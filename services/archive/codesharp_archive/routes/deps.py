@@ -1,0 +1,68 @@
+"""Dependencies shared by the routes."""
+
+import functools
+import zlib
+from collections.abc import Callable
+from typing import Annotated, Any, TypeVar
+
+from fastapi import Depends, HTTPException, Query, Request, Response
+from pydantic import TypeAdapter
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from codesharp.schemas.archive import MAX_PAGE_SIZE
+from codesharp_archive.app import Store
+from codesharp_archive.crud import DEFAULT_PAGE_SIZE
+from codesharp_archive.security import token_matches
+
+T = TypeVar("T")
+_bearer = HTTPBearer(auto_error=False, description="CODESHARP_ARCHIVE_TOKEN")
+
+
+def get_store(request: Request) -> Store:
+    return request.app.state.store
+
+
+def require_writer(
+    request: Request,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> None:
+    """Declares bearer auth in the OpenAPI spec; the guard middleware already enforced it."""
+    token = request.app.state.token
+    if token is None:
+        return
+    header = f"Bearer {credentials.credentials}" if credentials else None
+    if not token_matches(header, token):
+        raise HTTPException(401, "this write needs 'Authorization: Bearer <token>'")
+
+
+StoreDep = Annotated[Store, Depends(get_store)]
+Writer = [Depends(require_writer)]
+Cursor = Annotated[str | None, Query(max_length=200, description="next_cursor of the previous page")]
+Limit = Annotated[int, Query(ge=1, le=MAX_PAGE_SIZE)]
+DEFAULT_LIMIT = DEFAULT_PAGE_SIZE
+
+
+def created(response: Response, content: T, was_created: bool) -> T:
+    """201 for a new record, 200 when an idempotent retry found the existing one."""
+    response.status_code = 201 if was_created else 200
+    return content
+
+
+def cached_json(
+    request: Request, store: Store, model: Any, fn: Callable[..., Any], *args: Any, **kwargs: Any
+) -> Response:
+    """Answer a read from the revision-keyed cache, with an ETag (304 when unchanged)."""
+    adapter = _adapter(model)
+    key = (request.url.path, request.url.query)
+    revision, body = store.read_cached(
+        key, lambda data: adapter.dump_json(adapter.validate_python(data)), fn, *args, **kwargs
+    )
+    etag = f'W/"{revision}-{zlib.crc32(repr(key).encode()):08x}"'
+    if etag in request.headers.get("if-none-match", ""):
+        return Response(status_code=304, headers={"ETag": etag})
+    return Response(body, media_type="application/json", headers={"ETag": etag})
+
+
+@functools.cache
+def _adapter(model: Any) -> TypeAdapter:
+    return TypeAdapter(model)

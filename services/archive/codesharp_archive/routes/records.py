@@ -1,0 +1,112 @@
+"""Proposals, mutations, iterations, FM calls, runs and checkpoints."""
+
+from typing import Annotated
+
+from fastapi import APIRouter, Path, Query, Response
+
+from codesharp.schemas import archive as s
+from codesharp_archive import crud
+from codesharp_archive.routes.deps import DEFAULT_LIMIT, Cursor, Limit, StoreDep, Writer, created
+
+router = APIRouter(prefix="/v1")
+RecordId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+
+
+@router.get("/proposals", response_model=s.Page[s.ProposalPublic], tags=["proposals"])
+def list_proposals(
+    store: StoreDep,
+    status: s.ProposalStatus | None = None,
+    iteration: Annotated[int | None, Query(ge=0, le=2**31 - 1)] = None,
+    cursor: Cursor = None,
+    limit: Limit = DEFAULT_LIMIT,
+):
+    """Every skill proposal with its stage history; filter by status or iteration."""
+    return store.read(crud.list_proposals, status=status, iteration=iteration, cursor=cursor, limit=limit)
+
+
+@router.post("/proposals", response_model=s.ProposalPublic, status_code=201, dependencies=Writer, tags=["proposals"])
+def create_proposal(store: StoreDep, response: Response, body: s.ProposalCreate):
+    return created(response, *store.write(crud.create_proposal, body))
+
+
+@router.patch("/proposals/{proposal_id}", response_model=s.ProposalPublic, dependencies=Writer, tags=["proposals"])
+def update_proposal(store: StoreDep, response: Response, proposal_id: RecordId, body: s.ProposalUpdate):
+    """Move a proposal to its next stage (the change is appended to its history)."""
+    return store.write(crud.update_proposal, proposal_id, body)
+
+
+@router.get("/mutations", response_model=s.Page[s.MutationPublic], tags=["mutations"])
+def list_mutations(
+    store: StoreDep,
+    skill: Annotated[str | None, Query(max_length=80)] = None,
+    cursor: Cursor = None,
+    limit: Limit = DEFAULT_LIMIT,
+):
+    return store.read(crud.list_mutations, skill=skill, cursor=cursor, limit=limit)
+
+
+@router.post("/mutations", response_model=s.MutationPublic, status_code=201, dependencies=Writer, tags=["mutations"])
+def create_mutation(store: StoreDep, response: Response, body: s.MutationCreate):
+    return created(response, *store.write(crud.create_mutation, body))
+
+
+@router.patch("/mutations/{mutation_id}", response_model=s.MutationPublic, dependencies=Writer, tags=["mutations"])
+def update_mutation(store: StoreDep, mutation_id: RecordId, body: s.MutationUpdate):
+    return store.write(crud.update_mutation, mutation_id, body)
+
+
+@router.get("/iterations", response_model=s.Page[s.IterationPublic], tags=["iterations"])
+def list_iterations(store: StoreDep, cursor: Cursor = None, limit: Limit = DEFAULT_LIMIT):
+    return store.read(crud.list_iterations, cursor=cursor, limit=limit)
+
+
+@router.post("/iterations", response_model=s.IterationPublic, status_code=201, dependencies=Writer, tags=["iterations"])
+def upsert_iteration(store: StoreDep, response: Response, body: s.IterationUpsert):
+    """Start iteration ``number`` or move it to a new phase or status."""
+    return created(response, *store.write(crud.upsert_iteration, body))
+
+
+@router.get("/fm-calls", response_model=s.Page[s.FMCallPublic], tags=["fm-calls"])
+def list_fm_calls(
+    store: StoreDep,
+    role: Annotated[str | None, Query(max_length=40)] = None,
+    cursor: Cursor = None,
+    limit: Limit = DEFAULT_LIMIT,
+):
+    return store.read(crud.list_fm_calls, role=role, cursor=cursor, limit=limit)
+
+
+@router.post("/fm-calls", response_model=s.FMCallPublic, status_code=201, dependencies=Writer, tags=["fm-calls"])
+def create_fm_call(store: StoreDep, response: Response, body: s.FMCallCreate):
+    return created(response, *store.write(crud.create_fm_call, body))
+
+
+@router.get("/runs", response_model=list[s.RunPublic], tags=["runs"])
+def list_runs(store: StoreDep):
+    return store.read(crud.list_runs)
+
+
+@router.post("/runs", response_model=s.RunPublic, status_code=201, dependencies=Writer, tags=["runs"])
+def create_run(store: StoreDep, response: Response, body: s.RunCreate):
+    return created(response, *store.write(crud.create_run, body))
+
+
+@router.patch("/runs/{run_id}", response_model=s.RunPublic, dependencies=Writer, tags=["runs"])
+def update_run(store: StoreDep, response: Response, run_id: RecordId, body: s.RunUpdate):
+    return store.write(crud.update_run, run_id, body)
+
+
+@router.get("/checkpoints", response_model=s.Page[s.CheckpointPublic], tags=["checkpoints"])
+def list_checkpoints(store: StoreDep, cursor: Cursor = None, limit: Limit = DEFAULT_LIMIT):
+    return store.read(crud.list_checkpoints, cursor=cursor, limit=limit)
+
+
+@router.get("/checkpoints/latest", response_model=s.CheckpointPublic, tags=["checkpoints"],
+            responses={404: {"description": "No checkpoint yet"}})
+def latest_checkpoint(store: StoreDep):
+    return store.read(crud.latest_checkpoint)
+
+
+@router.post("/checkpoints", response_model=s.CheckpointPublic, status_code=201, dependencies=Writer, tags=["checkpoints"])
+def create_checkpoint(store: StoreDep, response: Response, body: s.CheckpointCreate):
+    return created(response, *store.write(crud.create_checkpoint, body))

@@ -1,0 +1,103 @@
+"""Skills, their versions, success rates, embeddings and the skill graph."""
+
+from typing import Annotated
+
+from fastapi import APIRouter, Path, Query, Request, Response
+
+from codesharp.schemas import archive as s
+from codesharp_archive import crud
+from codesharp_archive.routes.deps import DEFAULT_LIMIT, Cursor, Limit, StoreDep, Writer, cached_json, created
+
+router = APIRouter(prefix="/v1", tags=["skills"])
+Name = Annotated[str, Path(max_length=80, description="Skill name")]
+NOT_FOUND = {404: {"description": "No such skill"}}
+
+
+@router.get("/skills", response_model=s.SkillPage)
+def list_skills(
+    request: Request,
+    store: StoreDep,
+    category: Annotated[str | None, Query(max_length=80)] = None,
+    iteration: Annotated[int | None, Query(ge=0, le=2**31 - 1, description="Created in this iteration")] = None,
+    max_iteration: Annotated[int | None, Query(ge=0, le=2**31 - 1, description="Created up to this iteration")] = None,
+    cursor: Cursor = None,
+    limit: Limit = DEFAULT_LIMIT,
+):
+    """Skills ordered by index, each with its elite version; page with ``next_cursor``."""
+    return cached_json(
+        request,
+        store,
+        s.SkillPage,
+        crud.list_skills,
+        category=category,
+        iteration=iteration,
+        max_iteration=max_iteration,
+        cursor=cursor,
+        limit=limit,
+    )
+
+
+@router.post("/skills", response_model=s.SkillPublic, status_code=201, dependencies=Writer)
+def create_skill(store: StoreDep, response: Response, body: s.SkillCreate):
+    """Add a skill with its first version; resending the same code returns it (200)."""
+    return created(response, *store.write(crud.create_skill, body))
+
+
+@router.get("/skills/{name}", response_model=s.SkillPublic, responses=NOT_FOUND)
+def get_skill(store: StoreDep, response: Response, name: Name):
+    return store.read(crud.get_skill, name)
+
+
+@router.get("/skills/{name}/versions", response_model=list[s.VersionPublic], responses=NOT_FOUND)
+def list_versions(request: Request, store: StoreDep, name: Name):
+    """Every version of the skill, oldest first."""
+    return cached_json(request, store, list[s.VersionPublic], crud.list_versions, name)
+
+
+@router.post(
+    "/skills/{name}/versions", response_model=s.VersionPublic, status_code=201, dependencies=Writer
+)
+def add_version(store: StoreDep, response: Response, name: Name, body: s.VersionCreate):
+    """Add a version; resending the same code returns the existing version (200)."""
+    return created(response, *store.write(crud.add_version, name, body))
+
+
+@router.put("/skills/{name}/elite", response_model=s.SkillPublic, dependencies=Writer)
+def set_elite(store: StoreDep, name: Name, body: s.ElitePut):
+    """Make a version the elite (what the learner trains on)."""
+    return store.write(crud.set_elite, name, body.version)
+
+
+@router.get("/skills/{name}/success-rates", response_model=s.Page[s.SuccessRatePublic], responses=NOT_FOUND)
+def list_success_rates(store: StoreDep, name: Name, cursor: Cursor = None, limit: Limit = DEFAULT_LIMIT):
+    """The success-rate history of the skill, oldest first."""
+    return store.read(crud.list_success_rates, name, cursor=cursor, limit=limit)
+
+
+@router.post("/success-rates", status_code=201, dependencies=Writer)
+def record_success_rates(store: StoreDep, body: s.SuccessRateBatch) -> dict[str, int]:
+    """Append success-rate observations for many skills at once (the learner's report)."""
+    return {"recorded": store.write(crud.record_success_rates, body.rates)}
+
+
+@router.put("/skills/{name}/embedding", response_model=s.EmbeddingPublic, dependencies=Writer)
+def put_embedding(store: StoreDep, name: Name, body: s.EmbeddingIn):
+    """Store the text embedding of the skill's name (one per skill)."""
+    return store.write(crud.put_embedding, name, body)
+
+
+@router.get("/skills/{name}/embedding", response_model=s.EmbeddingPublic, responses=NOT_FOUND)
+def get_embedding(store: StoreDep, name: Name):
+    return store.read(crud.get_embedding, name)
+
+
+@router.get("/embeddings", response_model=list[s.EmbeddingPublic])
+def list_embeddings(store: StoreDep):
+    """Every stored skill embedding, in index order."""
+    return store.read(crud.list_embeddings)
+
+
+@router.get("/graph", response_model=s.Graph)
+def graph(request: Request, store: StoreDep):
+    """The skill DAG over elite versions, each node with its complexity C(σ) (§3.3)."""
+    return cached_json(request, store, s.Graph, crud.graph)

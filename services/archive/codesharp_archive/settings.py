@@ -1,0 +1,49 @@
+"""Configuration of the archive service (environment variables ``CODESHARP_ARCHIVE_*``)."""
+
+import ipaddress
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+LOOPBACK_NAMES = {"localhost", "ip6-localhost"}
+
+
+class ArchiveSettings(BaseSettings):
+    """Settings of one archive service process."""
+
+    model_config = SettingsConfigDict(env_prefix="CODESHARP_ARCHIVE_", extra="ignore")
+
+    db: str = Field(description="Database URL: sqlite:///PATH or postgresql+psycopg://...")
+    token: SecretStr | None = Field(
+        default=None,
+        description="Bearer token every write must carry (CODESHARP_ARCHIVE_TOKEN). Without "
+        "one the service serves on loopback only.",
+    )
+    host: str = "127.0.0.1"
+    port: int = Field(default=8600, ge=0, le=65535)
+    max_body_bytes: int = Field(default=1 << 20, ge=1024, description="Largest request body.")
+    max_import_bytes: int = Field(default=256 << 20, ge=1024, description="Largest import body.")
+
+    @field_validator("token")
+    @classmethod
+    def _token_not_blank(cls, token: SecretStr | None) -> SecretStr | None:
+        if token is not None and not token.get_secret_value().strip():
+            return None
+        return token
+
+    def check_bind(self) -> None:
+        """Refuse to serve writes without a token on anything but loopback."""
+        if self.token is None and not is_loopback(self.host):
+            raise ValueError(
+                f"refusing to serve on {self.host!r} without a write token: set "
+                "CODESHARP_ARCHIVE_TOKEN, or bind to 127.0.0.1"
+            )
+
+
+def is_loopback(host: str) -> bool:
+    if host in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False

@@ -1,0 +1,283 @@
+"""Export and import of a whole archive as one JSON document.
+
+Import is one transaction and idempotent: skills are matched by name and versions by
+content hash, so importing the same document twice adds nothing the second time, and
+records with a client key (proposals, mutations, FM calls, runs) are not duplicated.
+"""
+
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from codesharp.hashing import content_hash, json_hash
+from codesharp.schemas import archive as s
+from codesharp_archive import crud
+from codesharp_archive import graph as dag
+from codesharp_archive.models import (
+    Checkpoint,
+    FMCall,
+    Iteration,
+    Mutation,
+    Proposal,
+    Run,
+    Skill,
+    SkillEmbedding,
+    SkillVersion,
+    SuccessRate,
+    utcnow,
+)
+
+
+def export_archive(session: Session) -> dict[str, Any]:
+    """Everything in the archive, as an :class:`ArchiveDocument`-shaped dict."""
+    skills = []
+    for skill in session.scalars(select(Skill).order_by(Skill.index)):
+        embedding = session.get(SkillEmbedding, skill.id)
+        skills.append(
+            {
+                "index": skill.index,
+                "name": skill.name,
+                "category": skill.category,
+                "description": skill.description,
+                "iteration": skill.iteration,
+                "versions": [_export_version(v) for v in skill.versions],
+                "embedding": crud.embedding_public(skill.name, embedding) if embedding else None,
+            }
+        )
+    rates = session.execute(
+        select(SuccessRate, Skill.name, SkillVersion.number)
+        .join(Skill, Skill.id == SuccessRate.skill_id)
+        .join(SkillVersion, SkillVersion.id == SuccessRate.version_id)
+        .order_by(SuccessRate.id)
+    )
+    for entry in skills:
+        if entry["embedding"] is not None:
+            entry["embedding"] = {"model": entry["embedding"]["model"], "vector": entry["embedding"]["vector"]}
+    return {
+        "format": s.EXPORT_FORMAT,
+        "format_version": s.EXPORT_FORMAT_VERSION,
+        "exported_at": utcnow(),
+        "skills": skills,
+        "success_rates": [
+            {"skill": name, "version": number, "value": r.value, "episodes": r.episodes, "env_step": r.env_step}
+            for r, name, number in rates
+        ],
+        "proposals": [crud.proposal_public(p) for p in session.scalars(select(Proposal).order_by(Proposal.id)).unique()],
+        "mutations": [crud.mutation_public(m) for m in session.scalars(select(Mutation).order_by(Mutation.id)).unique()],
+        "iterations": [crud.iteration_public(i) for i in session.scalars(select(Iteration).order_by(Iteration.number))],
+        "fm_calls": [crud.fm_call_public(c) for c in session.scalars(select(FMCall).order_by(FMCall.id))],
+        "checkpoints": [crud.checkpoint_public(c) for c in session.scalars(select(Checkpoint).order_by(Checkpoint.id))],
+        "runs": [crud.run_public(r) for r in session.scalars(select(Run).order_by(Run.id))],
+    }
+
+
+def _export_version(v: SkillVersion) -> dict[str, Any]:
+    return {
+        "number": v.number,
+        "code": v.code,
+        "content_hash": v.content_hash,
+        "success_condition": v.success_condition,
+        "assigned_reward": v.assigned_reward,
+        "conditions": [{"condition": c.condition, "prerequisite": c.prerequisite.name} for c in v.conditions],
+        "pseudo_code": v.pseudo_code,
+        "origin": v.origin,
+        "parent_version": v.parent.number if v.parent else None,
+        "mutation_heuristic": v.mutation_heuristic,
+        "is_elite": v.is_elite,
+        "success_rate": v.success_rate,
+    }
+
+
+def import_archive(session: Session, doc: s.ArchiveDocument) -> dict[str, int]:
+    """Merge ``doc`` into the archive (one transaction, see module docstring)."""
+    if doc.format != s.EXPORT_FORMAT or doc.format_version > s.EXPORT_FORMAT_VERSION:
+        raise crud.Invalid(
+            f"not a {s.EXPORT_FORMAT} document of version <= {s.EXPORT_FORMAT_VERSION} "
+            f"(got format {doc.format!r} version {doc.format_version})"
+        )
+    crud.bump_revision(session)
+    counts = {"skills_created": 0, "skills_existing": 0, "versions_created": 0, "versions_existing": 0}
+    _check_document(session, doc)
+    skills = _import_skill_rows(session, doc, counts)
+    versions = _import_versions(session, doc, skills, counts)
+    _import_elites(session, doc, skills, versions)
+    final_cycle = dag.find_cycle(crud.elite_graph(session))
+    if final_cycle is not None:
+        raise crud.Conflict(f"the imported archive has a prerequisite cycle: {' -> '.join(final_cycle)}")
+    created_versions = {key for key, (_, created) in versions.items() if created}
+    for rate in doc.success_rates:
+        key = (rate.skill, rate.version)
+        if key in created_versions:
+            version = versions[key][0]
+            session.add(
+                SuccessRate(
+                    skill_id=skills[rate.skill].id,
+                    version_id=version.id,
+                    value=rate.value,
+                    episodes=rate.episodes,
+                    env_step=rate.env_step,
+                )
+            )
+    _import_records(session, doc, skills, versions)
+    session.flush()
+    return counts
+
+
+def _check_document(session: Session, doc: s.ArchiveDocument) -> None:
+    names = [sk.name for sk in doc.skills]
+    if len(set(names)) != len(names):
+        raise crud.Invalid("the document names a skill twice; each skill must appear once")
+    indices = [sk.index for sk in doc.skills]
+    if len(set(indices)) != len(indices):
+        raise crud.Invalid("the document gives two skills the same index")
+    known = set(names) | set(session.scalars(select(Skill.name)))
+    for sk in doc.skills:
+        elites = [v.number for v in sk.versions if v.is_elite]
+        if len(elites) > 1:
+            raise crud.Invalid(f"skill {sk.name!r} marks {len(elites)} versions as elite; mark one")
+        numbers = [v.number for v in sk.versions]
+        if len(set(numbers)) != len(numbers):
+            raise crud.Invalid(f"skill {sk.name!r} has two versions with the same number")
+        for v in sk.versions:
+            for position, cond in enumerate(v.conditions, start=1):
+                if cond.prerequisite not in known:
+                    raise crud.Invalid(
+                        f"version {v.number} of {sk.name!r}: condition {position} names the "
+                        f"unknown prerequisite {cond.prerequisite!r}"
+                    )
+
+
+def _import_skill_rows(session: Session, doc: s.ArchiveDocument, counts: dict[str, int]) -> dict[str, Skill]:
+    skills = {sk.name: sk for sk in session.scalars(select(Skill))}
+    taken = {sk.index: sk.name for sk in skills.values()}
+    for entry in doc.skills:
+        if entry.name in skills:
+            counts["skills_existing"] += 1
+            continue
+        if entry.index in taken:
+            raise crud.Conflict(
+                f"skill {entry.name!r} has index {entry.index}, which this archive already "
+                f"gives to {taken[entry.index]!r}; import into an empty archive instead"
+            )
+        skill = Skill(
+            index=entry.index,
+            name=entry.name,
+            category=entry.category,
+            description=entry.description,
+            iteration=entry.iteration,
+        )
+        session.add(skill)
+        skills[entry.name] = skill
+        taken[entry.index] = entry.name
+        counts["skills_created"] += 1
+        if entry.embedding is not None:
+            session.flush()
+            crud.store_embedding(session, skill, entry.embedding)
+    session.flush()
+    return skills
+
+
+VersionMap = dict[tuple[str, int], tuple[SkillVersion, bool]]
+
+
+def _import_versions(
+    session: Session, doc: s.ArchiveDocument, skills: dict[str, Skill], counts: dict[str, int]
+) -> VersionMap:
+    versions: VersionMap = {}
+    for entry in doc.skills:
+        skill = skills[entry.name]
+        by_hash = {v.content_hash: v for v in skill.versions}
+        for data in sorted(entry.versions, key=lambda v: v.number):
+            existing = by_hash.get(content_hash(data.code))
+            if existing is not None:
+                versions[(entry.name, data.number)] = (existing, False)
+                counts["versions_existing"] += 1
+                continue
+            taken = {v.number for v in skill.versions}
+            number = data.number if data.number not in taken else max(taken) + 1
+            parent = versions.get((entry.name, data.parent_version or 0), (None, False))[0]
+            prerequisites = [skills[c.prerequisite] for c in data.conditions]
+            version = crud.new_version(session, skill, data, prerequisites, number=number, parent=parent)
+            version.success_rate = data.success_rate
+            session.flush()
+            by_hash[version.content_hash] = version
+            versions[(entry.name, data.number)] = (version, True)
+            counts["versions_created"] += 1
+    return versions
+
+
+def _import_elites(
+    session: Session, doc: s.ArchiveDocument, skills: dict[str, Skill], versions: VersionMap
+) -> None:
+    for entry in doc.skills:
+        skill = skills[entry.name]
+        if any(v.is_elite for v in skill.versions):
+            continue  # an existing skill keeps its elite
+        marked = [v.number for v in entry.versions if v.is_elite] or [max(v.number for v in entry.versions)]
+        crud.make_elite(session, skill, versions[(entry.name, marked[0])][0])
+
+
+def _import_key(record: dict[str, Any]) -> str:
+    return record.get("client_key") or f"import:{json_hash(record)}"
+
+
+def _import_records(
+    session: Session, doc: s.ArchiveDocument, skills: dict[str, Skill], versions: VersionMap
+) -> None:
+    for record in doc.proposals:
+        data = s.ProposalCreate.model_validate(
+            {k: record[k] for k in s.ProposalCreate.model_fields if k in record and k != "client_key"}
+            | {"client_key": _import_key(record)}
+        )
+        if crud.by_client_key(session, Proposal, data.client_key) is None:
+            proposal = Proposal(**data.model_dump(), history=record.get("history", []))
+            proposal.skill = skills.get(record.get("skill") or "")
+            session.add(proposal)
+    for record in doc.mutations:
+        key = _import_key(record)
+        parent = versions.get((record.get("skill", ""), record.get("parent_version", 0)))
+        if parent is None or crud.by_client_key(session, Mutation, key) is not None:
+            continue
+        produced = versions.get((record["skill"], record.get("version") or 0))
+        session.add(
+            Mutation(
+                client_key=key,
+                iteration=record.get("iteration", 0),
+                skill=skills[record["skill"]],
+                parent_version=parent[0],
+                heuristic=s.MutationHeuristic(record["heuristic"]).value,
+                payload=record.get("payload", {}),
+                version=produced[0] if produced else None,
+                rate_before=record.get("rate_before"),
+                rate_after=record.get("rate_after"),
+                accepted=record.get("accepted"),
+                error=record.get("error"),
+            )
+        )
+    for record in doc.iterations:
+        data = s.IterationUpsert.model_validate({k: record[k] for k in ("number", "phase", "status") if k in record})
+        if session.scalar(select(Iteration).where(Iteration.number == data.number)) is None:
+            session.add(Iteration(number=data.number, phase=data.phase.value, status=data.status.value))
+    for record in doc.fm_calls:
+        data = s.FMCallCreate.model_validate(
+            {k: record[k] for k in s.FMCallCreate.model_fields if k in record and k != "client_key"}
+            | {"client_key": _import_key(record)}
+        )
+        if crud.by_client_key(session, FMCall, data.client_key) is None:
+            session.add(FMCall(**data.model_dump()))
+    for record in doc.checkpoints:
+        data = s.CheckpointCreate.model_validate(
+            {k: record[k] for k in ("step", "location", "metadata") if k in record}
+        )
+        exists = session.scalar(
+            select(Checkpoint).where(Checkpoint.step == data.step, Checkpoint.location == data.location)
+        )
+        if exists is None:
+            session.add(Checkpoint(step=data.step, location=data.location, meta=data.metadata))
+    for record in doc.runs:
+        data = s.RunCreate.model_validate(
+            {k: record[k] for k in ("client_key", "name", "config") if k in record} | {"client_key": _import_key(record)}
+        )
+        if crud.by_client_key(session, Run, data.client_key) is None:
+            session.add(Run(client_key=data.client_key, name=data.name, config=data.config, status=record.get("status", "completed")))

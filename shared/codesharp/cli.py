@@ -1,0 +1,65 @@
+"""The ``codesharp`` console script: one front for every service and tool.
+
+Each service package registers its own sub-commands; a service whose extra is not
+installed is reported with the pip command that installs it.
+"""
+
+import argparse
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+
+# (command group, module that provides ``register(subparsers)``, extra that installs it)
+COMMAND_GROUPS = [
+    ("archive", "codesharp_archive.cli", "archive"),
+]
+BENCHMARKS = [
+    ("archive", "codesharp_archive.bench", "archive"),
+]
+
+
+def _missing(group: str, extra: str, error: ImportError) -> Callable[[argparse.Namespace], int]:
+    def explain(_args: argparse.Namespace) -> int:
+        print(
+            f"codesharp {group}: needs the '{extra}' extra ({error}); install it with "
+            f"pip install 'codesharp[{extra}]'",
+            file=sys.stderr,
+        )
+        return 2
+
+    return explain
+
+
+def _add_groups(subparsers, groups, help_prefix: str) -> None:
+    for group, module_name, extra in groups:
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as error:
+            parser = subparsers.add_parser(group, help=f"{help_prefix}{group} (not installed)")
+            parser.set_defaults(func=_missing(group, extra, error))
+            continue
+        module.register(subparsers)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="codesharp",
+        description="CODE-SHARP: open-ended discovery and evolution of skills as hierarchical reward programs.",
+    )
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND")
+    commands.required = True
+    _add_groups(commands, COMMAND_GROUPS, "")
+    bench = commands.add_parser("bench", help="benchmarks that print figures as JSON (last line)")
+    benches = bench.add_subparsers(dest="bench", metavar="BENCHMARK")
+    benches.required = True
+    _add_groups(benches, BENCHMARKS, "benchmark ")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":  # python -m codesharp.cli
+    sys.exit(main())

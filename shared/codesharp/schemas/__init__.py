@@ -1,0 +1,1 @@
+"""Schemas shared between services and their clients."""

@@ -1,0 +1,514 @@
+"""Request and response schemas of the archive service's REST API.
+
+Named by role, as in the FastAPI template: ``...Create`` is what a client sends to make a
+record, ``...Update`` changes one, ``...Public`` is what the service returns. The archive
+service validates requests with them and the typed client parses responses with them, so
+both sides share one definition.
+"""
+
+import math
+from datetime import datetime
+from enum import StrEnum
+from typing import Annotated, Any, Generic, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+MAX_CODE_CHARS = 65_536
+MAX_TEXT_CHARS = 8_192
+MAX_CONDITIONS = 64
+MAX_EMBEDDING_DIM = 4_096
+MAX_PAGE_SIZE = 500
+MAX_INDEX = 1_000_000
+
+SkillName = Annotated[
+    str,
+    Field(
+        min_length=1,
+        max_length=80,
+        pattern=r"^[A-Za-z][A-Za-z0-9_]*$",
+        description="Unique skill name: a letter, then letters, digits or underscores.",
+    ),
+]
+Text = Annotated[str, Field(max_length=MAX_TEXT_CHARS)]
+ClientKey = Annotated[
+    str,
+    Field(
+        min_length=1,
+        max_length=200,
+        description="Idempotency key chosen by the client: resending the same key returns "
+        "the record made the first time instead of a duplicate.",
+    ),
+]
+INT32_MAX = 2**31 - 1
+Count = Annotated[int, Field(ge=0, le=INT32_MAX)]  # iterations, numbers (32-bit columns)
+BigCount = Annotated[int, Field(ge=0, le=2**63 - 1)]  # steps, episodes, tokens
+RecordRef = Annotated[int, Field(ge=1, le=INT32_MAX)]
+Rate = Annotated[float, Field(ge=0.0, le=1.0)]
+
+
+class _Strict(BaseModel):
+    """Requests reject unknown fields so a typo is an error, not silently ignored, and
+    strings with NUL characters, which PostgreSQL cannot store in text columns."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _no_nul(cls, value: Any) -> Any:
+        if isinstance(value, str) and "\x00" in value:
+            raise ValueError("must not contain NUL (\\x00) characters")
+        return value
+
+
+class _Public(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+
+class SkillOrigin(StrEnum):
+    seed = "seed"
+    proposal = "proposal"
+    mutation = "mutation"
+    imported = "import"
+
+
+class MutationHeuristic(StrEnum):
+    """The four mutation heuristics of paper Section I."""
+
+    crossover = "Crossover"
+    efficiency = "Efficiency"
+    simplicity = "Simplicity"
+    hyperparameters = "Hyperparameters"
+
+
+class ProposalStatus(StrEnum):
+    """Stages a skill proposal passes through (paper §2.3)."""
+
+    parsed = "parsed"
+    implemented = "implemented"
+    implement_failed = "implement_failed"
+    compile_failed = "compile_failed"
+    judged_out = "judged_out"
+    learnability_failed = "learnability_failed"
+    accepted = "accepted"
+
+
+class IterationPhase(StrEnum):
+    discovery = "discovery"
+    refinement = "refinement"
+    training = "training"
+    done = "done"
+
+
+class IterationStatus(StrEnum):
+    running = "running"
+    completed = "completed"
+    failed = "failed"
+
+
+class RunStatus(StrEnum):
+    running = "running"
+    completed = "completed"
+    failed = "failed"
+    stopped = "stopped"
+
+
+def _finite(value: float) -> float:
+    if not math.isfinite(value):
+        raise ValueError("must be a finite number")
+    return value
+
+
+# --------------------------------------------------------------------------- skills
+
+
+class ConditionCreate(_Strict):
+    """One environment condition c_i with its prerequisite skill u_i (paper §2.1)."""
+
+    condition: Annotated[str, Field(min_length=1, max_length=MAX_TEXT_CHARS)]
+    prerequisite: SkillName
+
+
+class ConditionPublic(_Public):
+    position: int
+    condition: str
+    prerequisite: str
+    prerequisite_index: int
+
+
+class VersionCreate(_Strict):
+    """A new version of a skill's program."""
+
+    code: Annotated[str, Field(min_length=1, max_length=MAX_CODE_CHARS)]
+    success_condition: Annotated[str, Field(min_length=1, max_length=MAX_TEXT_CHARS)]
+    assigned_reward: float = 1.0
+    conditions: Annotated[list[ConditionCreate], Field(max_length=MAX_CONDITIONS)] = []
+    pseudo_code: Annotated[str | None, Field(max_length=MAX_TEXT_CHARS)] = None
+    origin: SkillOrigin = SkillOrigin.proposal
+    parent_version: RecordRef | None = None
+    mutation_heuristic: MutationHeuristic | None = None
+    proposal_id: RecordRef | None = None
+    mutation_id: RecordRef | None = None
+    make_elite: bool = Field(
+        default=False,
+        description="Make this version the elite. A skill's first version always is.",
+    )
+
+    _reward_is_finite = field_validator("assigned_reward")(_finite)
+
+
+class EmbeddingIn(_Strict):
+    model: Annotated[str, Field(min_length=1, max_length=200)]
+    vector: Annotated[list[float], Field(min_length=1, max_length=MAX_EMBEDDING_DIM)]
+
+    @field_validator("vector")
+    @classmethod
+    def _all_finite(cls, vector: list[float]) -> list[float]:
+        if not all(math.isfinite(v) for v in vector):
+            raise ValueError("every component must be a finite number")
+        return vector
+
+
+class EmbeddingPublic(_Public):
+    skill: str
+    model: str
+    dim: int
+    vector: list[float]
+
+
+class SkillCreate(_Strict):
+    """A new skill with its first version (which becomes the elite)."""
+
+    name: SkillName
+    category: Annotated[str, Field(min_length=1, max_length=80)]
+    description: Text = ""
+    iteration: Count = 0
+    index: Annotated[
+        int | None,
+        Field(ge=0, le=MAX_INDEX, description="Stable index; the next free one if omitted."),
+    ] = None
+    version: VersionCreate
+    embedding: EmbeddingIn | None = None
+
+
+class VersionPublic(_Public):
+    number: int
+    code: str
+    content_hash: str
+    success_condition: str
+    assigned_reward: float
+    pseudo_code: str
+    conditions: list[ConditionPublic]
+    parent_version: int | None
+    origin: SkillOrigin
+    mutation_heuristic: MutationHeuristic | None
+    proposal_id: int | None
+    mutation_id: int | None
+    is_elite: bool
+    success_rate: float | None
+    created_at: datetime
+
+
+class SkillPublic(_Public):
+    """A skill as listed: its identity plus its elite version."""
+
+    index: int
+    name: str
+    category: str
+    description: str
+    iteration: int
+    version: int
+    success_rate: float | None
+    prerequisites: list[str]
+    conditions: list[ConditionPublic]
+    code: str
+    content_hash: str
+    success_condition: str
+    assigned_reward: float
+    pseudo_code: str
+    created_at: datetime
+
+
+class SkillPage(BaseModel):
+    items: list[SkillPublic]
+    next_cursor: str | None
+
+
+class ElitePut(_Strict):
+    version: RecordRef
+
+
+class SuccessRateIn(_Strict):
+    skill: SkillName
+    version: Annotated[int | None, Field(ge=1, le=INT32_MAX, description="Elite version if omitted.")] = None
+    value: Rate
+    episodes: BigCount = 0
+    env_step: BigCount = 0
+
+
+class SuccessRateBatch(_Strict):
+    rates: Annotated[list[SuccessRateIn], Field(min_length=1, max_length=10_000)]
+
+
+class SuccessRatePublic(_Public):
+    skill: str
+    version: int
+    value: float
+    episodes: int
+    env_step: int
+    recorded_at: datetime
+
+
+class GraphNode(BaseModel):
+    index: int
+    name: str
+    category: str
+    version: int
+    success_rate: float | None
+    complexity: int = Field(description="C(σ) = 1 + Σ C(prerequisites), paper §3.3.")
+
+
+class GraphEdge(BaseModel):
+    source: str = Field(description="The prerequisite skill.")
+    target: str = Field(description="The skill whose condition names it.")
+    position: int
+
+
+class Graph(BaseModel):
+    nodes: list[GraphNode]
+    edges: list[GraphEdge]
+
+
+# ------------------------------------------------------------------------ proposals
+
+
+class ProposalCreate(_Strict):
+    client_key: ClientKey | None = None
+    iteration: Count
+    name: Annotated[str, Field(min_length=1, max_length=200)]
+    category: Annotated[str, Field(max_length=80)] = ""
+    description: Text = ""
+    status: ProposalStatus = ProposalStatus.parsed
+    payload: dict[str, Any] = {}
+    code: Annotated[str | None, Field(max_length=MAX_CODE_CHARS)] = None
+    error: Text | None = None
+    reason: Text | None = None
+    learnability_rate: Rate | None = None
+
+
+class ProposalUpdate(_Strict):
+    status: ProposalStatus | None = None
+    code: Annotated[str | None, Field(max_length=MAX_CODE_CHARS)] = None
+    error: Text | None = None
+    reason: Text | None = None
+    learnability_rate: Rate | None = None
+    skill: SkillName | None = Field(default=None, description="The skill it became, if accepted.")
+
+
+class ProposalPublic(_Public):
+    id: int
+    client_key: str | None
+    iteration: int
+    name: str
+    category: str
+    description: str
+    status: ProposalStatus
+    payload: dict[str, Any]
+    code: str | None
+    error: str | None
+    reason: str | None
+    learnability_rate: float | None
+    skill: str | None
+    history: list[dict[str, Any]]
+    created_at: datetime
+    updated_at: datetime
+
+
+T = TypeVar("T")
+
+
+class Page(BaseModel, Generic[T]):
+    items: list[T]
+    next_cursor: str | None
+
+
+# ------------------------------------------------------------------------ mutations
+
+
+class MutationCreate(_Strict):
+    client_key: ClientKey | None = None
+    iteration: Count
+    skill: SkillName
+    parent_version: RecordRef
+    heuristic: MutationHeuristic
+    payload: dict[str, Any] = {}
+    rate_before: Rate | None = None
+
+
+class MutationUpdate(_Strict):
+    version: Annotated[int | None, Field(ge=1, le=INT32_MAX, description="The version it produced.")] = None
+    rate_before: Rate | None = None
+    rate_after: Rate | None = None
+    accepted: bool | None = None
+    error: Text | None = None
+
+
+class MutationPublic(_Public):
+    id: int
+    client_key: str | None
+    iteration: int
+    skill: str
+    parent_version: int
+    heuristic: MutationHeuristic
+    payload: dict[str, Any]
+    version: int | None
+    rate_before: float | None
+    rate_after: float | None
+    accepted: bool | None
+    error: str | None
+    created_at: datetime
+    updated_at: datetime
+
+
+# ----------------------------------------------------------------------- iterations
+
+
+class IterationUpsert(_Strict):
+    number: Count
+    phase: IterationPhase
+    status: IterationStatus = IterationStatus.running
+
+
+class IterationPublic(_Public):
+    number: int
+    phase: IterationPhase
+    status: IterationStatus
+    started_at: datetime
+    updated_at: datetime
+    finished_at: datetime | None
+
+
+# ------------------------------------------------------------------------- FM calls
+
+
+class FMCallCreate(_Strict):
+    client_key: ClientKey | None = None
+    role: Annotated[str, Field(min_length=1, max_length=40)]
+    model: Annotated[str, Field(max_length=200)] = ""
+    prompt_hash: Annotated[str, Field(max_length=128)] = ""
+    request: dict[str, Any] = {}
+    response: Annotated[str | None, Field(max_length=1_000_000)] = None
+    reasoning: Annotated[str | None, Field(max_length=1_000_000)] = None
+    tokens_in: BigCount = 0
+    tokens_out: BigCount = 0
+    latency_s: Annotated[float, Field(ge=0.0, le=1e6)] = 0.0
+    cache_hit: bool = False
+    error: Text | None = None
+    iteration: Count | None = None
+
+
+class FMCallPublic(_Public):
+    id: int
+    client_key: str | None
+    role: str
+    model: str
+    prompt_hash: str
+    request: dict[str, Any]
+    response: str | None
+    reasoning: str | None
+    tokens_in: int
+    tokens_out: int
+    latency_s: float
+    cache_hit: bool
+    error: str | None
+    iteration: int | None
+    created_at: datetime
+
+
+# ---------------------------------------------------------------- runs, checkpoints
+
+
+class RunCreate(_Strict):
+    client_key: ClientKey
+    name: Annotated[str, Field(max_length=200)] = ""
+    config: dict[str, Any] = {}
+
+
+class RunUpdate(_Strict):
+    status: RunStatus
+
+
+class RunPublic(_Public):
+    id: int
+    client_key: str
+    name: str
+    config: dict[str, Any]
+    status: RunStatus
+    started_at: datetime
+    updated_at: datetime
+
+
+class CheckpointCreate(_Strict):
+    step: BigCount
+    location: Annotated[str, Field(min_length=1, max_length=4096)]
+    metadata: dict[str, Any] = {}
+
+
+class CheckpointPublic(_Public):
+    id: int
+    step: int
+    location: str
+    metadata: dict[str, Any]
+    created_at: datetime
+
+
+# ------------------------------------------------------------------- export/import
+
+EXPORT_FORMAT = "codesharp-archive"
+EXPORT_FORMAT_VERSION = 1
+
+
+class ExportedVersion(VersionCreate):
+    number: RecordRef
+    content_hash: str | None = None
+    is_elite: bool = False
+    success_rate: Rate | None = None
+
+
+class ExportedSkill(_Strict):
+    index: Annotated[int, Field(ge=0, le=MAX_INDEX)]
+    name: SkillName
+    category: Annotated[str, Field(min_length=1, max_length=80)]
+    description: Text = ""
+    iteration: Count = 0
+    versions: Annotated[list[ExportedVersion], Field(min_length=1)]
+    embedding: EmbeddingIn | None = None
+
+
+class ArchiveDocument(BaseModel):
+    """A whole archive as one JSON document, for sharing discovered skill libraries."""
+
+    model_config = ConfigDict(extra="ignore")
+
+    format: str = EXPORT_FORMAT
+    format_version: int = EXPORT_FORMAT_VERSION
+    exported_at: datetime | None = None
+    skills: list[ExportedSkill]
+    success_rates: list[SuccessRateIn] = []
+    proposals: list[dict[str, Any]] = []
+    mutations: list[dict[str, Any]] = []
+    iterations: list[dict[str, Any]] = []
+    fm_calls: list[dict[str, Any]] = []
+    checkpoints: list[dict[str, Any]] = []
+    runs: list[dict[str, Any]] = []
+
+
+class ImportResult(BaseModel):
+    skills_created: int
+    skills_existing: int
+    versions_created: int
+    versions_existing: int
+
+
+class Health(BaseModel):
+    status: str
+    revision: int | None = None

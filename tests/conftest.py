@@ -1,0 +1,169 @@
+"""Shared fixtures: real databases (SQLite files and the local PostgreSQL server) and live
+archive servers over loopback HTTP.
+
+PostgreSQL is never skipped: if the server at ``CODESHARP_TEST_PG`` cannot be reached the
+PostgreSQL tests fail, so a CI run cannot pass without them.
+"""
+
+import contextlib
+import itertools
+import os
+import shutil
+import socket
+import threading
+import time
+import uuid
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+warnings.filterwarnings("ignore", category=DeprecationWarning)
+
+PG_ADMIN_URL = os.environ.get("CODESHARP_TEST_PG", "postgresql://postgres@127.0.0.1:5432/test")
+TOKEN = "test-token"
+BACKENDS = ["sqlite", "postgresql"]
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _pg_admin():
+    import psycopg
+
+    try:
+        return psycopg.connect(PG_ADMIN_URL, autocommit=True, connect_timeout=5)
+    except psycopg.OperationalError as error:
+        pytest.fail(
+            f"PostgreSQL at {PG_ADMIN_URL} is unreachable ({error}); start it with "
+            "pg_ctlcluster --skip-systemctl-redirect $(ls /etc/postgresql) main start",
+            pytrace=False,
+        )
+
+
+def _pg_url(database: str) -> str:
+    base = PG_ADMIN_URL.rsplit("/", 1)[0].replace("postgresql://", "postgresql+psycopg://", 1)
+    return f"{base}/{database}"
+
+
+@pytest.fixture(scope="session")
+def sqlite_template(tmp_path_factory) -> Path:
+    """A migrated SQLite file that each test copies (migrating once per session)."""
+    from codesharp_archive.migrate import upgrade
+
+    path = tmp_path_factory.mktemp("template") / "archive.db"
+    upgrade(f"sqlite:///{path}")
+    return path
+
+
+@pytest.fixture(scope="session")
+def pg_template() -> Iterator[str]:
+    """A migrated PostgreSQL database that each test clones with CREATE DATABASE TEMPLATE."""
+    from codesharp_archive.migrate import upgrade
+
+    name = f"cs_tpl_{uuid.uuid4().hex[:10]}"
+    with _pg_admin() as admin:
+        admin.execute(f'CREATE DATABASE "{name}"')
+    upgrade(_pg_url(name))
+    yield name
+    with _pg_admin() as admin:
+        admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+_counter = itertools.count()
+
+
+def new_database(backend: str, tmp_path: Path, request) -> Iterator[str]:
+    if backend == "sqlite":
+        target = tmp_path / f"archive{next(_counter)}.db"
+        shutil.copy(request.getfixturevalue("sqlite_template"), target)
+        yield f"sqlite:///{target}"
+        return
+    template = request.getfixturevalue("pg_template")
+    name = f"cs_t_{uuid.uuid4().hex[:12]}"
+    with _pg_admin() as admin:
+        admin.execute(f'CREATE DATABASE "{name}" TEMPLATE "{template}"')
+    try:
+        yield _pg_url(name)
+    finally:
+        with _pg_admin() as admin:
+            admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+@pytest.fixture(params=BACKENDS)
+def db_url(request, tmp_path) -> Iterator[str]:
+    """A fresh, migrated archive database on each backend."""
+    yield from new_database(request.param, tmp_path, request)
+
+
+@pytest.fixture
+def other_db_url(request, tmp_path, db_url) -> Iterator[str]:
+    """A second fresh database, on the other backend than ``db_url``."""
+    backend = "postgresql" if db_url.startswith("sqlite") else "sqlite"
+    yield from new_database(backend, tmp_path, request)
+
+
+class LiveServer:
+    """An archive app served by uvicorn on loopback from a background thread."""
+
+    def __init__(self, app):
+        import uvicorn
+
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        config = uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning")
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+
+    def __enter__(self) -> "LiveServer":
+        self.thread.start()
+        deadline = time.monotonic() + 30
+        while not self.server.started:
+            if time.monotonic() > deadline or not self.thread.is_alive():
+                raise RuntimeError("archive test server did not start")
+            time.sleep(0.01)
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.server.should_exit = True
+        self.thread.join(timeout=15)
+
+
+@contextlib.contextmanager
+def live_archive(db: str, token: str | None = TOKEN, **settings) -> Iterator[LiveServer]:
+    from codesharp_archive.app import create_app
+    from codesharp_archive.settings import ArchiveSettings
+
+    app = create_app(ArchiveSettings(db=db, token=token, **settings))
+    with LiveServer(app) as server:
+        yield server
+
+
+@pytest.fixture
+def archive(db_url) -> Iterator[LiveServer]:
+    """A live archive server (real HTTP) on a fresh database of each backend."""
+    with live_archive(db_url) as server:
+        yield server
+
+
+@pytest.fixture
+def client(archive):
+    from codesharp.clients.archive import ArchiveClient
+
+    with ArchiveClient(archive.url, TOKEN, attempts=2) as c:
+        yield c
+
+
+@pytest.fixture
+def http(archive) -> Iterator[httpx.Client]:
+    """Raw HTTP against the live archive, without the token."""
+    with httpx.Client(base_url=archive.url, timeout=30) as c:
+        yield c
+
+
+AUTH = {"Authorization": f"Bearer {TOKEN}"}

@@ -167,3 +167,13 @@ def http(archive) -> Iterator[httpx.Client]:
 
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+def enable_jax_cache() -> None:
+    """Persistent XLA compilation cache outside the clone, shared by test runs."""
+    import jax
+
+    path = os.path.join(os.path.expanduser("~"), ".cache", "codesharp", "jax")
+    os.makedirs(path, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)

@@ -15,6 +15,7 @@ COMMAND_GROUPS = [
 ]
 BENCHMARKS = [
     ("archive", "codesharp_archive.bench", "archive"),
+    ("sharp", "codesharp.sharp.bench", "sharp"),
 ]
 
 

@@ -7,6 +7,7 @@ records with a client key (proposals, mutations, FM calls, runs) are not duplica
 
 from typing import Any
 
+from pydantic import ValidationError
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -222,62 +223,82 @@ def _import_key(record: dict[str, Any]) -> str:
     return record.get("client_key") or f"import:{json_hash(record)}"
 
 
+def _parse(model, record: Any, kind: str, position: int, fields=None):
+    """Validate one exported record; a malformed one is a 422 naming it, never a 500."""
+    if not isinstance(record, dict):
+        raise crud.Invalid(f"{kind} record {position} is not an object")
+    chosen = {k: v for k, v in record.items() if fields is None or k in fields}
+    try:
+        return model.model_validate(chosen)
+    except ValidationError as error:
+        problems = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in error.errors())
+        raise crud.Invalid(f"{kind} record {position} is invalid: {problems}") from None
+
+
+class _ImportedMutation(s.MutationCreate):
+    version: s.RecordRef | None = None
+    rate_after: s.Rate | None = None
+    accepted: bool | None = None
+    error: s.Text | None = None
+
+
 def _import_records(
     session: Session, doc: s.ArchiveDocument, skills: dict[str, Skill], versions: VersionMap
 ) -> None:
-    for record in doc.proposals:
-        data = s.ProposalCreate.model_validate(
-            {k: record[k] for k in s.ProposalCreate.model_fields if k in record and k != "client_key"}
-            | {"client_key": _import_key(record)}
-        )
+    proposal_fields = set(s.ProposalCreate.model_fields) - {"client_key"}
+    for position, record in enumerate(doc.proposals, start=1):
+        data = _parse(s.ProposalCreate, record, "proposal", position, proposal_fields)
+        data = data.model_copy(update={"client_key": _import_key(record)})
         if crud.by_client_key(session, Proposal, data.client_key) is None:
-            proposal = Proposal(**data.model_dump(), history=record.get("history", []))
+            history = record.get("history") if isinstance(record.get("history"), list) else []
+            proposal = Proposal(**data.model_dump(), history=history)
             proposal.skill = skills.get(record.get("skill") or "")
             session.add(proposal)
-    for record in doc.mutations:
+    mutation_fields = set(_ImportedMutation.model_fields) - {"client_key"}
+    for position, record in enumerate(doc.mutations, start=1):
+        data = _parse(_ImportedMutation, record, "mutation", position, mutation_fields)
         key = _import_key(record)
-        parent = versions.get((record.get("skill", ""), record.get("parent_version", 0)))
-        if parent is None or crud.by_client_key(session, Mutation, key) is not None:
+        parent = versions.get((data.skill, data.parent_version))
+        if parent is None:
+            raise crud.Invalid(f"mutation record {position} names version {data.parent_version} of {data.skill!r}, which the document lacks")
+        if crud.by_client_key(session, Mutation, key) is not None:
             continue
-        produced = versions.get((record["skill"], record.get("version") or 0))
+        produced = versions.get((data.skill, data.version or 0))
         session.add(
             Mutation(
                 client_key=key,
-                iteration=record.get("iteration", 0),
-                skill=skills[record["skill"]],
+                iteration=data.iteration,
+                skill=skills[data.skill],
                 parent_version=parent[0],
-                heuristic=s.MutationHeuristic(record["heuristic"]).value,
-                payload=record.get("payload", {}),
+                heuristic=data.heuristic.value,
+                payload=data.payload,
                 version=produced[0] if produced else None,
-                rate_before=record.get("rate_before"),
-                rate_after=record.get("rate_after"),
-                accepted=record.get("accepted"),
-                error=record.get("error"),
+                rate_before=data.rate_before,
+                rate_after=data.rate_after,
+                accepted=data.accepted,
+                error=data.error,
             )
         )
-    for record in doc.iterations:
-        data = s.IterationUpsert.model_validate({k: record[k] for k in ("number", "phase", "status") if k in record})
+    for position, record in enumerate(doc.iterations, start=1):
+        data = _parse(s.IterationUpsert, record, "iteration", position, {"number", "phase", "status"})
         if session.scalar(select(Iteration).where(Iteration.number == data.number)) is None:
             session.add(Iteration(number=data.number, phase=data.phase.value, status=data.status.value))
-    for record in doc.fm_calls:
-        data = s.FMCallCreate.model_validate(
-            {k: record[k] for k in s.FMCallCreate.model_fields if k in record and k != "client_key"}
-            | {"client_key": _import_key(record)}
-        )
+    call_fields = set(s.FMCallCreate.model_fields) - {"client_key"}
+    for position, record in enumerate(doc.fm_calls, start=1):
+        data = _parse(s.FMCallCreate, record, "fm_call", position, call_fields)
+        data = data.model_copy(update={"client_key": _import_key(record)})
         if crud.by_client_key(session, FMCall, data.client_key) is None:
             session.add(FMCall(**data.model_dump()))
-    for record in doc.checkpoints:
-        data = s.CheckpointCreate.model_validate(
-            {k: record[k] for k in ("step", "location", "metadata") if k in record}
-        )
+    for position, record in enumerate(doc.checkpoints, start=1):
+        data = _parse(s.CheckpointCreate, record, "checkpoint", position, {"step", "location", "metadata"})
         exists = session.scalar(
             select(Checkpoint).where(Checkpoint.step == data.step, Checkpoint.location == data.location)
         )
         if exists is None:
             session.add(Checkpoint(step=data.step, location=data.location, meta=data.metadata))
-    for record in doc.runs:
-        data = s.RunCreate.model_validate(
-            {k: record[k] for k in ("client_key", "name", "config") if k in record} | {"client_key": _import_key(record)}
-        )
+    for position, record in enumerate(doc.runs, start=1):
+        data = _parse(s.RunCreate, {**record, "client_key": _import_key(record)} if isinstance(record, dict) else record,
+                      "run", position, {"client_key", "name", "config"})
         if crud.by_client_key(session, Run, data.client_key) is None:
-            session.add(Run(client_key=data.client_key, name=data.name, config=data.config, status=record.get("status", "completed")))
+            status = record.get("status") if record.get("status") in {m.value for m in s.RunStatus} else "completed"
+            session.add(Run(client_key=data.client_key, name=data.name, config=data.config, status=status))

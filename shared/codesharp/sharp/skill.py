@@ -1,0 +1,149 @@
+"""SHARP skill programs: the paper's class template (Section H), its declarative form, and
+the one function that turns skill source code into a program object.
+
+A skill program is an object with ``parent_skill_index`` (its stable index),
+``assigned_reward``, ``cond_fns`` and ``prereq_fns`` (equal-length tuples of functions of
+``states = (prev, cur)``) and ``_finalize(prev, cur) -> (skill_index, reward, done)``.
+Condition i holds when ``cond_fns[i](states)`` is True; when it does not, the skill hands
+over to the prerequisite whose index ``prereq_fns[i](states)`` returns (Eq. 2).
+"""
+
+import ast
+import textwrap
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from codesharp.pseudocode import render_pseudocode
+
+
+class SkillProgram(Protocol):
+    parent_skill_index: int
+    assigned_reward: float
+    cond_fns: tuple
+    prereq_fns: tuple
+
+    def _finalize(self, prev: Any, cur: Any) -> tuple[Any, Any, Any]: ...
+
+
+class SkillLoadError(ValueError):
+    """Skill source that does not define exactly one usable skill class."""
+
+
+@dataclass(frozen=True)
+class ConditionSpec:
+    """Condition c_i as a boolean expression over ``prev``/``cur``, and the name of the
+    prerequisite skill u_i that is active while it does not hold."""
+
+    condition: str
+    prerequisite: str
+
+
+@dataclass(frozen=True)
+class SkillSpec:
+    """The declarative form of a skill: what a proposal states and the archive stores."""
+
+    name: str
+    category: str
+    description: str
+    success_condition: str
+    conditions: tuple[ConditionSpec, ...] = ()
+    assigned_reward: float = 1.0
+
+    @property
+    def prerequisites(self) -> tuple[str, ...]:
+        return tuple(c.prerequisite for c in self.conditions)
+
+    def pseudocode(self) -> str:
+        """Figure-2 style pseudo-code, as FMs read the archive."""
+        return render_pseudocode(self.name, self.success_condition, self.conditions, self.assigned_reward)
+
+    def to_code(self, index: int, prerequisite_indices: dict[str, int]) -> str:
+        """Source of this skill in the paper's class template."""
+        return render_template(self, index, [prerequisite_indices[p] for p in self.prerequisites])
+
+
+def render_template(spec: SkillSpec, index: int, prerequisite_indices: Sequence[int]) -> str:
+    """Write ``spec`` as a skill class in the paper's template (Section H)."""
+    count = len(spec.conditions)
+    conds = "".join(f"\n            lambda states: self._condition_{i}(*states)," for i in range(1, count + 1))
+    prereqs = "".join(f"\n            lambda states: self._do_condition_{i}(*states)," for i in range(1, count + 1))
+    methods = []
+    for i, (cond, target) in enumerate(zip(spec.conditions, prerequisite_indices, strict=True), start=1):
+        methods.append(
+            f"    def _condition_{i}(self, prev, cur):\n"
+            f"        return {cond.condition}\n\n"
+            f"    def _do_condition_{i}(self, prev, cur):\n"
+            f"        return {int(target)}, 0.0, False  # {cond.prerequisite}\n"
+        )
+    body = "\n".join(methods)
+    return (
+        "class Skill:\n"
+        f'    """{_docstring(spec.description)}"""\n\n'
+        "    def __init__(self):\n"
+        f"        self.parent_skill_index = {int(index)}\n"
+        f"        self.assigned_reward = {float(spec.assigned_reward)!r}\n"
+        f"        self.cond_fns = ({conds}\n        )\n"
+        f"        self.prereq_fns = ({prereqs}\n        )\n\n"
+        f"{body}{chr(10) if body else ''}"
+        "    def _finalize(self, prev, cur):\n"
+        f"        success = {spec.success_condition}\n"
+        "        reward = jnp.where(success, self.assigned_reward, 0.0)\n"
+        "        return self.parent_skill_index, reward, success\n"
+    )
+
+
+def _docstring(text: str) -> str:
+    return " ".join(text.replace('"""', "'''").replace("\\", "/").split()) or "A SHARP skill."
+
+
+def skill_namespace() -> dict[str, Any]:
+    """The names skill code may use without importing: jax, jnp, the helper library and
+    the typing names the paper's template annotates with."""
+    import typing
+
+    import jax
+    import jax.numpy as jnp
+
+    from codesharp.sharp import helpers
+
+    names: dict[str, Any] = {name: getattr(helpers, name) for name in helpers.__all__}
+    names.update(jax=jax, jnp=jnp, Any=typing.Any, Tuple=typing.Tuple)
+    return names
+
+
+def skill_class_name(code: str) -> str:
+    """The name of the single class that ``code`` defines."""
+    try:
+        tree = ast.parse(textwrap.dedent(code))
+    except SyntaxError as error:
+        raise SkillLoadError(f"syntax error on line {error.lineno}: {error.msg}") from None
+    classes = [node.name for node in tree.body if isinstance(node, ast.ClassDef)]
+    if len(classes) != 1:
+        raise SkillLoadError(f"skill code must define exactly one class at top level, found {len(classes)}: {classes}")
+    return classes[0]
+
+
+def load_trusted_skill(code: str) -> SkillProgram:
+    """Execute skill ``code`` and return an instance of the class it defines.
+
+    This runs the code: call it only on code the sandbox has accepted (the sandbox and
+    the learner's loader guard every path that reaches it).
+    """
+    name = skill_class_name(code)
+    namespace = skill_namespace()
+    exec(compile(textwrap.dedent(code), f"<skill {name}>", "exec"), namespace)  # noqa: S102 - vetted code only
+    program = namespace[name]()
+    for attribute in ("parent_skill_index", "assigned_reward", "cond_fns", "prereq_fns", "_finalize"):
+        if not hasattr(program, attribute):
+            raise SkillLoadError(f"class {name} has no {attribute!r}; follow the skill template")
+    return program
+
+
+@dataclass(frozen=True)
+class LoadedSkill:
+    """A skill program with the identity the archive gives it."""
+
+    index: int
+    name: str
+    program: Any = field(compare=False)

@@ -1,0 +1,121 @@
+"""Skill programs, the declarative form, pseudo-code and the archive compiler."""
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from codesharp.sharp.compiler import ArchiveCompileError, compile_archive
+from codesharp.sharp.library import LIBRARY, SEEDS, library_sources, ordered_for_archive, synthetic_archive
+from codesharp.sharp.skill import LoadedSkill, SkillLoadError, load_trusted_skill, render_template
+from sharp_states import reset_state
+
+TEMPLATE_SKILL = '''class Skill:
+    def __init__(self):
+        self.parent_skill_index = {index}
+        self.assigned_reward = 1.0
+        self.cond_fns = ({conds})
+        self.prereq_fns = ({prereqs})
+
+    def _finalize(self, prev, cur):
+        success = {success}
+        reward = jnp.where(success, self.assigned_reward, 0.0)
+        return self.parent_skill_index, reward, success
+'''
+
+
+def skill(index, name, prereqs=(), success="cur.inventory.wood >= 1", cond="cur.inventory.stone >= 1"):
+    conds = "".join(f"lambda states: (lambda prev, cur: {cond})(*states)," for _ in prereqs)
+    pre = "".join(f"lambda states: ({p}, 0.0, False)," for p in prereqs)
+    code = TEMPLATE_SKILL.format(index=index, conds=conds, prereqs=pre, success=success)
+    return LoadedSkill(index, name, load_trusted_skill(code))
+
+
+def seeds():
+    return [LoadedSkill(i, spec.name, load_trusted_skill(code)) for i, spec, code in library_sources(SEEDS)]
+
+
+def test_every_library_skill_loads_compiles_and_evaluates():
+    sources = library_sources()
+    assert len(sources) == len(LIBRARY) >= 55
+    program = compile_archive([LoadedSkill(i, spec.name, load_trusted_skill(code)) for i, spec, code in sources], reset_state(0))
+    state = reset_state(0)
+    ev = jax.jit(program.evaluate)(state, state)
+    assert ev.conds.shape == (program.num_skills, program.max_conditions) and ev.success.dtype == jnp.bool_
+    find_tree = program.names.index("FindTree")
+    assert bool(ev.success[program.names.index("DrinkWater")])  # thirst starts full
+    assert float(ev.reward[find_tree]) == (1.0 if bool(ev.success[find_tree]) else 0.0)
+    assert program.depth >= 8
+
+
+def test_paper_skill_template_and_pseudocode_render():
+    by_name = {s.name: s for s in LIBRARY}
+    pickaxe = by_name["CraftStonePickaxe"]
+    code = render_template(pickaxe, 11, [4, 10, 6])
+    assert "self.parent_skill_index = 11" in code and "return 10, 0.0, False  # MineStone" in code
+    assert "success = cur.inventory.pickaxe >= 2" in code
+    pseudo = pickaxe.pseudocode()
+    assert pseudo.splitlines()[0] == "CraftStonePickaxe"
+    assert "C2: not (cur.inventory.stone >= 1)? -> MineStone" in pseudo
+    program = load_trusted_skill(code)
+    assert len(program.cond_fns) == len(program.prereq_fns) == 3 and program.parent_skill_index == 11
+
+
+def test_loader_rejects_code_without_one_usable_class():
+    with pytest.raises(SkillLoadError, match="exactly one class"):
+        load_trusted_skill("x = 1\n")
+    with pytest.raises(SkillLoadError, match="syntax error"):
+        load_trusted_skill("class Skill(:\n")
+    with pytest.raises(SkillLoadError, match="_finalize"):
+        load_trusted_skill("class Skill:\n    def __init__(self):\n        self.parent_skill_index = 1\n        "
+                           "self.assigned_reward = 1.0\n        self.cond_fns = ()\n        self.prereq_fns = ()\n")
+
+
+def test_stable_indices_map_to_dense_positions():
+    skills = [skill(40, "A"), skill(7, "B", (40,)), skill(1000, "C", (7, 40))]
+    program = compile_archive(skills, reset_state(0))
+    assert program.indices == (40, 7, 1000) and program.position(1000) == 2
+    assert program.prereq.tolist() == [[0, 0], [0, 1], [1, 0]]
+    assert program.has_cond.tolist() == [[False, False], [True, False], [True, True]]
+    assert program.depth == 2
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (lambda: [skill(0, "A"), skill(1, "B", (5,))], "'B'.*prerequisite index 5"),
+        (lambda: [skill(0, "A", (1,)), skill(1, "B", (0,))], "cycle: A -> B -> A|cycle: B -> A -> B"),
+        (lambda: [skill(0, "Selfish", (0,))], "cycle: Selfish -> Selfish"),
+        (lambda: [skill(0, "Shape", success="cur.inventory.potions >= 1")], "'Shape'.*_finalize's reward must return a numeric scalar, got shape \\(6,\\)"),
+        (lambda: [skill(0, "A"), skill(1, "Cond", (0,), cond="cur.inventory.wood + 1")], "'Cond'.*condition function 1 must return a boolean"),
+        (lambda: [skill(0, "A"), skill(1, "Trace", (0,), cond="undefined_helper(cur)")], "'Trace'.*does not trace"),
+        (lambda: [skill(0, "A"), skill(0, "B")], "share an index"),
+    ],
+)
+def test_bad_skills_fail_before_jit_with_the_skill_named(bad, message):
+    with pytest.raises(ArchiveCompileError, match=message):
+        compile_archive(bad(), reset_state(0))
+
+
+def test_mismatched_tuples_and_dynamic_prerequisites_are_rejected():
+    code = TEMPLATE_SKILL.format(index=1, conds="lambda s: cur.inventory.wood >= 1,", prereqs="", success="True")
+    with pytest.raises(ArchiveCompileError, match="1 condition functions but 0 prerequisite"):
+        compile_archive([skill(0, "A"), LoadedSkill(1, "Uneven", load_trusted_skill(code))], reset_state(0))
+    dynamic = TEMPLATE_SKILL.format(index=1, conds="lambda s: s[1].inventory.wood >= 1,",
+                                    prereqs="lambda s: (jnp.where(s[1].inventory.wood > 0, 0, 0), 0.0, False),", success="cur.inventory.wood >= 1")
+    program = compile_archive([skill(0, "A"), LoadedSkill(1, "Dyn", load_trusted_skill(dynamic))], reset_state(0))
+    assert program.prereq.tolist()[1] == [0]  # evaluated once on a real state: a constant
+
+
+def test_empty_archive_is_an_error():
+    with pytest.raises(ArchiveCompileError, match="empty"):
+        compile_archive([], reset_state(0))
+
+
+def test_synthetic_archives_are_realistic_and_acyclic():
+    sources = synthetic_archive(120)
+    assert len(sources) == 120
+    specs = [spec for _, spec, _ in sources]
+    assert ordered_for_archive(specs) == specs
+    assert sum(len(spec.conditions) for spec in specs) / len(specs) >= 1.5
+    program = compile_archive([LoadedSkill(i, spec.name, load_trusted_skill(code)) for i, spec, code in sources], reset_state(0))
+    assert program.depth <= 12

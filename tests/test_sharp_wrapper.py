@@ -1,0 +1,139 @@
+"""The SHARP training environment on real Craftax, at tiny scale."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from codesharp.sharp.compiler import compile_archive
+from codesharp.sharp.helpers import BlockType
+from codesharp.sharp.library import library_by_name, library_sources
+from codesharp.sharp.skill import LoadedSkill, load_trusted_skill
+from codesharp.sharp.wrapper import SharpEnv, SharpEnvConfig, attempt_counts
+from sharp_states import clear_around, put_block, reset_state
+
+pytestmark = pytest.mark.slow
+N = 4
+NAMES = ("FindTree", "FindLake", "FindCow", "MineWood", "PlaceCraftingTable")
+
+
+@pytest.fixture(scope="module")
+def program():
+    by_name = library_by_name()
+    sources = library_sources([by_name[n] for n in NAMES])
+    return compile_archive([LoadedSkill(i, spec.name, load_trusted_skill(code)) for i, spec, code in sources], reset_state(0))
+
+
+def make(program, **overrides):
+    env = SharpEnv(program, SharpEnvConfig(num_envs=N, reset_pool=2, **overrides))
+    return env, jax.jit(env.reset), jax.jit(env.step)
+
+
+@pytest.fixture(scope="module")
+def open_ended(program):
+    return make(program, target_timeout=3)
+
+
+@pytest.fixture(scope="module")
+def episodic(program):
+    return make(program, open_ended=False, reward_scaling=False, opportunistic_sampling=False, target_timeout=2)
+
+
+def test_reset_gives_observations_targets_and_active_skills(open_ended, program):
+    env, reset, _ = open_ended
+    state, ts = reset(jax.random.PRNGKey(0))
+    assert ts.obs.shape == (N, env.obs_size) and ts.active.shape == (N,)
+    assert ((0 <= np.asarray(state.target)) & (np.asarray(state.target) < program.num_skills)).all()
+    assert not np.asarray(ts.info.on_cycle).any()
+
+
+def test_targets_are_replaced_after_success_or_timeout(open_ended, program):
+    env, reset, step = open_ended
+    state, _ = reset(jax.random.PRNGKey(1))
+    rho = jnp.full(program.num_skills, 0.5)
+    finished_at = []
+    for t in range(7):
+        state, ts = step(jax.random.PRNGKey(100 + t), state, jnp.zeros(N, jnp.int32), rho)
+        info = jax.device_get(ts.info)
+        finished_at.append(info.target_finished)
+        timed_out = info.target_finished & ~info.target_success
+        assert (np.asarray(state.target_steps)[info.target_finished] == 0).all()
+        assert not np.asarray(ts.done).any()  # open-ended episodes last 4096 steps
+        if t < 2:
+            assert not timed_out.any()
+    finished = np.array(finished_at)
+    assert finished[2].all() or finished[:3].any(axis=0).all()  # every target ends within 3 steps
+
+
+def test_rewards_follow_eq_4_with_and_without_scaling(open_ended, episodic, program):
+    tree = program.names.index("FindTree")
+    world = put_block(clear_around(reset_state(2)), 1, 1, BlockType.TREE.value)
+    rho = jnp.full(program.num_skills, 0.25)
+    for (env, reset, step), alpha in ((open_ended, 4.0), (episodic, 1.0)):
+        state, _ = reset(jax.random.PRNGKey(3))
+        stacked = jax.tree_util.tree_map(lambda x: jnp.stack([x] * N), world)
+        state = state.replace(env_state=stacked, target=jnp.full(N, tree), active=jnp.full(N, tree))
+        _, ts = step(jax.random.PRNGKey(4), state, jnp.zeros(N, jnp.int32), rho)  # NOOP: the tree stays near
+        assert np.allclose(ts.reward, alpha) and np.asarray(ts.info.target_success).all()
+
+
+def test_episodic_ablation_ends_episodes_with_their_target(episodic, program):
+    env, reset, step = episodic
+    state, _ = reset(jax.random.PRNGKey(5))
+    rho = jnp.full(program.num_skills, 0.5)
+    done_count = 0
+    for t in range(6):
+        state, ts = step(jax.random.PRNGKey(200 + t), state, jnp.zeros(N, jnp.int32), rho)
+        done = np.asarray(ts.done)
+        assert (done | np.asarray(state.pending_reset) == np.asarray(ts.info.target_finished) | np.asarray(state.pending_reset)).all()
+        assert (np.asarray(state.episode_steps)[done] == 0).all()
+        done_count += done.sum()
+    assert done_count >= N  # every environment reset at least once in 6 steps of 2-step episodes
+
+
+def test_min_health_keeps_the_player_alive(open_ended, program):
+    env, reset, step = open_ended
+    state, _ = reset(jax.random.PRNGKey(6))
+    dying = state.env_state.replace(player_health=jnp.full(N, 0.1), player_food=jnp.zeros(N, jnp.int32),
+                                    player_drink=jnp.zeros(N, jnp.int32), player_energy=jnp.zeros(N, jnp.int32))
+    state, _ = step(jax.random.PRNGKey(7), state.replace(env_state=dying), jnp.zeros(N, jnp.int32), jnp.full(program.num_skills, 0.5))
+    assert (np.asarray(state.env_state.player_health) >= 1.0).all()
+
+
+def test_prerequisite_aware_sampling_prefers_hard_to_reach_skills(open_ended, program):
+    env, _, _ = open_ended
+    k = program.num_skills
+    table = program.names.index("PlaceCraftingTable")
+    wood = program.names.index("MineWood")
+    # Every condition holds, nothing succeeded yet: PlaceCraftingTable's satisfied
+    # condition names MineWood, whose low success rate makes the table target likely.
+    conds = jnp.ones((k, program.max_conditions), bool)
+    success = jnp.zeros(k, bool)
+    rho = jnp.full(k, 0.9).at[wood].set(0.01)
+    draws = jax.random.uniform(jax.random.PRNGKey(8), (2000,))
+    picks = np.asarray(jax.jit(jax.vmap(env._sample_next, in_axes=(0, None, None, None)))(draws, conds, success, rho))
+    assert (picks == table).mean() > 0.8
+    uniform_env = SharpEnv(program, dataclasses.replace(env.config, opportunistic_sampling=False))
+    picks = np.asarray(jax.vmap(uniform_env._sample_next, in_axes=(0, None, None, None))(draws, conds, success, rho))
+    assert np.allclose(np.bincount(picks, minlength=k) / len(picks), 1 / k, atol=0.05)
+
+
+def test_attempt_counts_feed_success_rates(program):
+    from codesharp.sharp.wrapper import StepInfo
+
+    info = StepInfo(
+        target=jnp.array([0, 0, 1, 2]),
+        target_finished=jnp.array([True, True, False, True]),
+        target_success=jnp.array([True, False, True, False]),
+        active_success=jnp.zeros(4, bool),
+        on_cycle=jnp.zeros(4, bool),
+    )
+    attempts, successes = attempt_counts(info, program.num_skills)
+    assert attempts.tolist()[:3] == [2, 0, 1] and successes.tolist()[:3] == [1, 0, 0]
+
+
+def test_config_is_validated():
+    with pytest.raises(ValueError, match="top_k"):
+        SharpEnvConfig(top_k=0)

@@ -161,17 +161,20 @@ class SharpEnv:
         return states, obs, ev.conds, ev.success
 
     def _refresh_pool(self, rng, pool: ResetPool) -> ResetPool:
-        states, obs, conds, success = self._fresh_worlds(rng, 1)
+        """Replace the oldest pool world with a fresh one. Unbatched on purpose: world
+        generation compiles about 2 s faster without a vmap of one."""
+        obs, world = self.env.reset_env(rng, self.params)
+        ev = self.program.evaluate(world, world)
         slot = pool.cursor
 
         def put(stack, fresh):
-            return jax.lax.dynamic_update_index_in_dim(stack, fresh[0], slot, 0)
+            return jax.lax.dynamic_update_index_in_dim(stack, fresh, slot, 0)
 
         return ResetPool(
-            states=jax.tree_util.tree_map(put, pool.states, states),
+            states=jax.tree_util.tree_map(put, pool.states, world),
             obs=put(pool.obs, obs),
-            conds=put(pool.conds, conds),
-            success=put(pool.success, success),
+            conds=put(pool.conds, ev.conds),
+            success=put(pool.success, ev.success),
             cursor=(slot + 1) % self.config.reset_pool,
         )
 

@@ -118,24 +118,29 @@ def _check_signature(skill: LoadedSkill, sample_state) -> None:
         )
     states = (sample_state, sample_state)
     for position, fn in enumerate(program.cond_fns, start=1):
-        _check_output(skill, f"condition function {position}", lambda fn=fn: fn(states), bool)
-    _check_output(skill, "_finalize", lambda: program._finalize(*states), "finalize")
+        _check_condition(skill, f"condition function {position}", lambda fn=fn: fn(states))
+    _check_finalize(skill, lambda: program._finalize(*states))
 
 
-def _check_output(skill: LoadedSkill, what: str, thunk, expected) -> None:
+def _traced_shape(skill: LoadedSkill, what: str, thunk):
     try:
-        shape = jax.eval_shape(thunk)
+        return jax.eval_shape(thunk)
     except Exception as error:  # noqa: BLE001
         raise ArchiveCompileError(
             f"skill {skill.name!r} (index {skill.index}): {what} does not trace under jit: {type(error).__name__}: {error}"
         ) from error
-    if expected == "finalize":
-        if not (isinstance(shape, tuple) and len(shape) == 3):
-            raise ArchiveCompileError(f"skill {skill.name!r}: _finalize must return (skill_index, reward, done)")
-        for label, leaf, kinds in (("reward", shape[1], "fiub"), ("done", shape[2], "b")):
-            _scalar_of_kind(skill, f"_finalize's {label}", leaf, kinds)
-        return
-    _scalar_of_kind(skill, what, shape, "b")
+
+
+def _check_condition(skill: LoadedSkill, what: str, thunk) -> None:
+    _scalar_of_kind(skill, what, _traced_shape(skill, what, thunk), "b")
+
+
+def _check_finalize(skill: LoadedSkill, thunk) -> None:
+    shape = _traced_shape(skill, "_finalize", thunk)
+    if not (isinstance(shape, tuple) and len(shape) == 3):
+        raise ArchiveCompileError(f"skill {skill.name!r}: _finalize must return (skill_index, reward, done)")
+    for label, leaf, kinds in (("reward", shape[1], "fiub"), ("done", shape[2], "b")):
+        _scalar_of_kind(skill, f"_finalize's {label}", leaf, kinds)
 
 
 def _scalar_of_kind(skill: LoadedSkill, what: str, leaf, kinds: str) -> None:

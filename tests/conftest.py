@@ -171,9 +171,29 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 def enable_jax_cache() -> None:
     """Persistent XLA compilation cache outside the clone, shared by test runs."""
-    import jax
+    from codesharp.jax_cache import enable_persistent_cache
 
-    path = os.path.join(os.path.expanduser("~"), ".cache", "codesharp", "jax")
-    os.makedirs(path, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    enable_persistent_cache()
+
+
+@pytest.fixture(scope="session")
+def sandbox():
+    """One warm sandbox runner for the session, with tight limits."""
+    from codesharp_sandbox.runner import SandboxLimits, SandboxRunner
+
+    runner = SandboxRunner(SandboxLimits(timeout_s=12, cpu_s=8, memory_mb=2048), key=SANDBOX_KEY)
+    yield runner
+    runner.close()
+
+
+SANDBOX_KEY = "test-sandbox-key-0123456789"
+
+
+@pytest.fixture(scope="session")
+def ray_cluster():
+    """A real local Ray cluster for the session (two CPUs, no dashboard)."""
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()

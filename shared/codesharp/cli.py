@@ -12,10 +12,12 @@ from collections.abc import Callable, Sequence
 # (command group, module that provides ``register(subparsers)``, extra that installs it)
 COMMAND_GROUPS = [
     ("archive", "codesharp_archive.cli", "archive"),
+    ("sandbox", "codesharp_sandbox.cli", "sandbox"),
 ]
 BENCHMARKS = [
     ("archive", "codesharp_archive.bench", "archive"),
     ("sharp", "codesharp.sharp.bench", "sharp"),
+    ("sandbox", "codesharp_sandbox.bench", "sandbox"),
 ]
 
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from codesharp.pseudocode import render_pseudocode
+from codesharp.sharp.policy import restricted_namespace
 
 
 class SkillProgram(Protocol):
@@ -97,21 +98,6 @@ def _docstring(text: str) -> str:
     return " ".join(text.replace('"""', "'''").replace("\\", "/").split()) or "A SHARP skill."
 
 
-def skill_namespace() -> dict[str, Any]:
-    """The names skill code may use without importing: jax, jnp, the helper library and
-    the typing names the paper's template annotates with."""
-    import typing
-
-    import jax
-    import jax.numpy as jnp
-
-    from codesharp.sharp import helpers
-
-    names: dict[str, Any] = {name: getattr(helpers, name) for name in helpers.__all__}
-    names.update(jax=jax, jnp=jnp, Any=typing.Any, Tuple=typing.Tuple)
-    return names
-
-
 def skill_class_name(code: str) -> str:
     """The name of the single class that ``code`` defines."""
     try:
@@ -124,17 +110,22 @@ def skill_class_name(code: str) -> str:
     return classes[0]
 
 
-def load_trusted_skill(code: str) -> SkillProgram:
-    """Execute skill ``code`` and return an instance of the class it defines.
+REQUIRED_ATTRIBUTES = ("parent_skill_index", "assigned_reward", "cond_fns", "prereq_fns", "_finalize")
 
-    This runs the code: call it only on code the sandbox has accepted (the sandbox and
-    the learner's loader guard every path that reaches it).
+
+def load_trusted_skill(code: str) -> SkillProgram:
+    """Execute skill ``code`` in the policy's restricted namespace and return an instance
+    of the class it defines.
+
+    This runs the code: call it only on code the project wrote or the sandbox accepted.
+    The learner reaches it only through :func:`codesharp.sharp.acceptance.load_accepted_skill`,
+    which re-validates the code and its acceptance certificate first.
     """
     name = skill_class_name(code)
-    namespace = skill_namespace()
-    exec(compile(textwrap.dedent(code), f"<skill {name}>", "exec"), namespace)  # noqa: S102 - vetted code only
+    namespace = restricted_namespace()
+    exec(compile(textwrap.dedent(code), "<skill>", "exec"), namespace)  # noqa: S102 - vetted code only
     program = namespace[name]()
-    for attribute in ("parent_skill_index", "assigned_reward", "cond_fns", "prereq_fns", "_finalize"):
+    for attribute in REQUIRED_ATTRIBUTES:
         if not hasattr(program, attribute):
             raise SkillLoadError(f"class {name} has no {attribute!r}; follow the skill template")
     return program

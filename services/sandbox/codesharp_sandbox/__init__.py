@@ -1,0 +1,1 @@
+"""Sandboxed skill-compilation workers: FM-written skill code checked in isolation."""

@@ -1,0 +1,241 @@
+"""The dynamic checks, run inside the isolated child on one skill's validated source.
+
+In order, each failure naming its stage:
+
+- ``static``: the static checks again (the child trusts nothing it is sent);
+- ``import``: the module executes in the policy's restricted namespace;
+- ``instantiate``: the class instantiates with no arguments; ``parent_skill_index`` is a
+  non-negative int32, ``assigned_reward`` a finite number; ``cond_fns`` and ``prereq_fns``
+  are tuples of callables of equal length (at most ``MAX_CONDITIONS``); ``_finalize`` is callable;
+- ``trace``: every condition function and ``_finalize`` traces under ``jax.eval_shape`` on a
+  real state, then the whole skill is jitted, vmapped over the batch of real transitions
+  and run;
+- ``types``: each condition returns a boolean scalar; each prerequisite function returns
+  a constant ``(index, reward, done)`` with a non-negative int index; ``_finalize`` returns
+  ``(index, reward, done)`` with a numeric scalar reward (finite on every transition) and a
+  boolean scalar ``done``, and its index, when constant, is ``parent_skill_index``;
+- ``archive`` (only when an archive is given): every prerequisite index is in the archive,
+  none is the skill's own, and the new edges close no cycle with the archive's;
+- ``resources``: memory ran out (the parent also reports CPU-time and file-size kills).
+
+A success condition that already holds at reset is accepted with a warning.
+"""
+
+import time
+import traceback
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from codesharp.sharp.skill import REQUIRED_ATTRIBUTES
+from codesharp.sharp.static_check import StaticRejection, validate_source
+
+MAX_CONDITIONS = 32
+INT32_MAX = 2**31 - 1
+
+
+class CheckFailure(Exception):
+    def __init__(self, stage: str, message: str, error: BaseException | None = None):
+        super().__init__(message)
+        self.stage = stage
+        self.error = error
+
+
+def sanitised_traceback(error: BaseException, limit: int = 2000) -> str:
+    """The frames of the skill's own code, and the error; no paths of this machine."""
+    frames = [f for f in traceback.extract_tb(error.__traceback__) if f.filename == "<skill>"]
+    lines = [f"line {f.lineno}, in {f.name}" for f in frames]
+    lines.append(f"{type(error).__name__}: {_short(str(error), 600)}")
+    return "\n".join(lines)[-limit:]
+
+
+def _short(text: str, limit: int) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _describe(error: BaseException) -> str:
+    message = f"{type(error).__name__}: {_short(str(error), 300)}"
+    frames = [f for f in traceback.extract_tb(error.__traceback__) if f.filename == "<skill>"]
+    where = f" (line {frames[-1].lineno}, in {frames[-1].name})" if frames else ""
+    hint = ""
+    if isinstance(error, jax.errors.TracerBoolConversionError) or "truth value of an array" in str(error).lower():
+        hint = "; inside jit use &, |, ~ or jnp.logical_and/or/not, and jnp.where instead of if/and/or/not"
+    elif isinstance(error, jax.errors.ConcretizationTypeError):
+        hint = "; a value that depends on the state cannot be used as a Python int, bool or shape"
+    return message + where + hint
+
+
+def _is_resource_error(error: BaseException) -> bool:
+    return isinstance(error, MemoryError) or "RESOURCE_EXHAUSTED" in str(error) or "Out of memory" in str(error)
+
+
+def _guard(stage: str, what: str, thunk):
+    try:
+        return thunk()
+    except CheckFailure:
+        raise
+    except RecursionError as error:
+        raise CheckFailure("resources", f"{what}: recursion too deep; skills must not recurse", error) from None
+    except Exception as error:  # noqa: BLE001 - untrusted code may raise anything
+        stage = "resources" if _is_resource_error(error) else stage
+        raise CheckFailure(stage, f"{what} failed: {_describe(error)}", error) from None
+
+
+def _scalar(value: Any, kinds: str) -> bool:
+    dtype = np.dtype(getattr(value, "dtype", type(value)))
+    return tuple(getattr(value, "shape", ())) == () and dtype.kind in kinds
+
+
+def _instantiate(source: str, class_name: str):
+    from codesharp.sharp.policy import is_finite_number, restricted_namespace
+
+    namespace = restricted_namespace()
+    _guard("import", "executing the module", lambda: exec(compile(source, "<skill>", "exec"), namespace))  # noqa: S102
+    program = _guard("instantiate", f"{class_name}()", lambda: namespace[class_name]())
+    for attribute in REQUIRED_ATTRIBUTES:
+        if not hasattr(program, attribute):
+            raise CheckFailure("instantiate", f"{class_name} has no {attribute!r}; follow the skill template")
+    index = program.parent_skill_index
+    if not isinstance(index, int) or isinstance(index, bool) or not 0 <= index <= INT32_MAX:
+        raise CheckFailure("instantiate", f"parent_skill_index must be a non-negative int, got {index!r}")
+    if not is_finite_number(program.assigned_reward):
+        raise CheckFailure("instantiate", f"assigned_reward must be a finite number, got {program.assigned_reward!r}")
+    conds, prereqs = program.cond_fns, program.prereq_fns
+    if not isinstance(conds, tuple) or not isinstance(prereqs, tuple):
+        raise CheckFailure("instantiate", "cond_fns and prereq_fns must be tuples (of lambdas taking states)")
+    if len(conds) != len(prereqs):
+        raise CheckFailure(
+            "instantiate", f"{len(conds)} condition functions but {len(prereqs)} prerequisite functions; pair them up"
+        )
+    if len(conds) > MAX_CONDITIONS:
+        raise CheckFailure("instantiate", f"{len(conds)} conditions; at most {MAX_CONDITIONS} are allowed")
+    if not all(callable(fn) for fn in conds + prereqs) or not callable(program._finalize):
+        raise CheckFailure("instantiate", "every entry of cond_fns and prereq_fns, and _finalize, must be callable")
+    return program
+
+
+def _check_functions(program, state) -> list[int]:
+    states = (state, state)
+    for i, fn in enumerate(program.cond_fns, start=1):
+        shape = _guard("trace", f"condition function {i}", lambda fn=fn: jax.eval_shape(fn, states))
+        if not _scalar(shape, "b"):
+            raise CheckFailure("types", f"condition function {i} must return a boolean scalar, got {_spec(shape)}")
+    prerequisites = []
+    for i, fn in enumerate(program.prereq_fns, start=1):
+        prerequisites.append(_traced_prerequisite(fn, states, f"prerequisite function {i}"))
+    shape = _guard("trace", "_finalize", lambda: jax.eval_shape(program._finalize, state, state))
+    if not (isinstance(shape, tuple) and len(shape) == 3):
+        raise CheckFailure("types", f"_finalize must return (skill_index, reward, done), got {_spec(shape)}")
+    if not _scalar(shape[1], "fiub") or not _scalar(shape[2], "b"):
+        raise CheckFailure(
+            "types", f"_finalize must return a numeric scalar reward and a boolean scalar done, got {_spec(shape)}"
+        )
+    returned = _guard("trace", "_finalize", lambda: program._finalize(state, state)[0])
+    if isinstance(returned, int) and returned != program.parent_skill_index:
+        raise CheckFailure("types", f"_finalize returns skill index {returned}, not parent_skill_index")
+    return prerequisites
+
+
+def _spec(tree) -> str:
+    return str(jax.tree.map(lambda leaf: f"{getattr(leaf, 'dtype', type(leaf).__name__)}{list(getattr(leaf, 'shape', []))}", tree))
+
+
+def _traced_prerequisite(fn, states, what: str) -> int:
+    """The index ``fn`` returns while tracing: it must not depend on the state."""
+    found: list[int] = []
+
+    def probe(states):
+        found.append(_constant_index(fn(states), what))
+        return 0
+
+    _guard("trace", what, lambda: jax.eval_shape(probe, states))
+    return found[0]
+
+
+def _constant_index(value, what: str) -> int:
+    first = value[0] if isinstance(value, tuple) and len(value) == 3 else None
+    try:
+        array = np.asarray(first)
+        index = int(array.reshape(()))
+    except Exception:  # noqa: BLE001 - tracers refuse conversion in several ways
+        raise CheckFailure(
+            "types", f"{what} must return a constant (index, 0.0, False) like `return 5, 0.0, False`; "
+            "the index may not depend on the state"
+        ) from None
+    if not 0 <= index <= INT32_MAX or array.dtype.kind not in "iu":
+        raise CheckFailure("types", f"{what} returns index {first!r}; it must be a non-negative int")
+    return index
+
+
+def _evaluate(program, prev, cur):
+    states = (prev, cur)
+    conds = jnp.stack([jnp.asarray(fn(states), bool) for fn in program.cond_fns] or [jnp.asarray(True)])
+    _, reward, done = program._finalize(prev, cur)
+    return conds, jnp.asarray(reward, jnp.float32), jnp.asarray(done, bool)
+
+
+def _run_batch(program, prev, cur, resets: int) -> float:
+    run = jax.jit(jax.vmap(lambda p, c: _evaluate(program, p, c)))
+    conds, reward, done = _guard("trace", "jit over a batch of real transitions", lambda: jax.block_until_ready(run(prev, cur)))
+    if not np.all(np.isfinite(np.asarray(reward))):
+        raise CheckFailure("types", "_finalize returns a reward that is not finite (NaN or inf) on a real transition")
+    return float(np.mean(np.asarray(done)[:resets]))
+
+
+def check_archive(index: int, prerequisites: list[int], archive: dict[int, list[int]]) -> None:
+    """``archive`` maps each archive skill's index to its prerequisite indices."""
+    missing = sorted({p for p in prerequisites if p not in archive and p != index})
+    if missing:
+        known = ", ".join(str(i) for i in sorted(archive)[:200])
+        raise CheckFailure("archive", f"prerequisite indices {missing} are not in the archive (its indices: {known})")
+    if index in prerequisites:
+        raise CheckFailure("archive", f"the skill names itself (index {index}) as a prerequisite")
+    graph = {**archive, index: list(prerequisites)}
+    seen, stack = set(), list(prerequisites)
+    while stack:
+        node = stack.pop()
+        if node == index:
+            raise CheckFailure("archive", f"the prerequisites lead back to the skill itself (index {index}): a cycle")
+        if node not in seen:
+            seen.add(node)
+            stack.extend(graph.get(node, ()))
+
+
+def run_checks(code: str, archive: dict[int, list[int]] | None, batch) -> dict[str, Any]:
+    """Check ``code`` on ``batch = (prev, cur, resets)``; a JSON-ready result."""
+    prev, cur, resets = batch
+    timings: dict[str, float] = {}
+    result: dict[str, Any] = {"ok": False, "warnings": [], "traceback": ""}
+    started = time.perf_counter()
+    try:
+        try:
+            validated = validate_source(code)
+        except StaticRejection as error:
+            raise CheckFailure(error.stage, str(error)) from None
+        result["class_name"] = validated.class_name
+        program = _instantiate(validated.source, validated.class_name)
+        result.update(skill_index=program.parent_skill_index, num_conditions=len(program.cond_fns))
+        timings["instantiate_s"] = time.perf_counter() - started
+        first = jax.tree.map(lambda leaf: leaf[0], cur)
+        result["prerequisites"] = _check_functions(program, first)
+        timings["trace_s"] = time.perf_counter() - started - timings["instantiate_s"]
+        at_reset = _run_batch(program, prev, cur, resets)
+        result["success_at_reset"] = at_reset
+        timings["run_s"] = time.perf_counter() - started - sum(timings.values())
+        if archive is not None:
+            check_archive(program.parent_skill_index, result["prerequisites"], archive)
+        if at_reset > 0:
+            result["warnings"].append(
+                f"the success condition already holds at reset in {at_reset:.0%} of sampled worlds; "
+                "the skill would be rewarded for doing nothing"
+            )
+        result.update(ok=True, stage="accepted", error="")
+    except CheckFailure as failure:
+        result.update(stage=failure.stage, error=str(failure))
+        if failure.error is not None:
+            result["traceback"] = sanitised_traceback(failure.error)
+    result["timings"] = {k: round(v, 4) for k, v in timings.items()}
+    return result

@@ -1,0 +1,254 @@
+"""The parent side of a sandbox check: static checks here, dynamic checks in a fresh child.
+
+A :class:`SandboxRunner` keeps one child warm (spawned, isolated, JAX loaded, waiting for
+code), so a check pays only for tracing and running the skill; every child checks exactly
+one skill and exits, so no check can leave anything behind for the next. The parent kills
+the child's whole process group on the wall-clock timeout.
+"""
+
+import collections
+import json
+import os
+import queue
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from codesharp.sharp.acceptance import certify
+from codesharp.sharp.static_check import StaticRejection, normalise_source, source_hash, validate_source
+from codesharp_sandbox import states
+
+CHECKER = "codesharp-sandbox/1"
+STAGES = ("parse", "static", "import", "instantiate", "trace", "types", "archive", "timeout", "resources")
+
+
+@dataclass(frozen=True)
+class SandboxLimits:
+    """Bounds on one check. ``timeout_s`` runs from the moment the code is sent."""
+
+    timeout_s: float = 60.0
+    startup_timeout_s: float = 180.0
+    cpu_s: int = 60
+    memory_mb: int = 4096
+    file_size_mb: int = 16
+    open_files: int = 512
+    processes: int = 512
+
+    def __post_init__(self):
+        for name, value in asdict(self).items():
+            if value <= 0:
+                raise ValueError(f"sandbox limit {name} must be positive, got {value}")
+
+
+def _clean_environment(workdir: str) -> dict[str, str]:
+    """No secrets, tokens or proxies: only what Python and JAX need on the CPU."""
+    return {
+        "PATH": "/usr/bin:/bin",
+        "HOME": workdir,
+        "TMPDIR": workdir,
+        "LANG": "C.UTF-8",
+        "JAX_PLATFORMS": "cpu",
+        "JAX_ENABLE_COMPILATION_CACHE": "false",
+        "PYTHONDONTWRITEBYTECODE": "1",
+        "OMP_NUM_THREADS": "1",
+    }
+
+
+class _Child:
+    """One spawned check process and the threads that drain its pipes."""
+
+    def __init__(self, states_path: str, limits: SandboxLimits):
+        self.workdir = tempfile.mkdtemp(prefix="codesharp-sandbox-")
+        if os.geteuid() == 0:
+            os.chown(self.workdir, 65534, 65534)
+        self.started = time.perf_counter()
+        self.process = subprocess.Popen(
+            [sys.executable, "-I", "-m", "codesharp_sandbox.child", states_path, json.dumps(asdict(limits))],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            cwd=self.workdir, env=_clean_environment(self.workdir), start_new_session=True, close_fds=True,
+        )
+        self.lines: queue.Queue[bytes | None] = queue.Queue()
+        self.stderr: collections.deque[str] = collections.deque(maxlen=40)
+        threading.Thread(target=self._drain_stdout, daemon=True).start()
+        threading.Thread(target=self._drain_stderr, daemon=True).start()
+        self.isolation: dict[str, Any] | None = None
+
+    def _drain_stdout(self) -> None:
+        for line in iter(lambda: self.process.stdout.readline(1 << 22), b""):
+            self.lines.put(line)
+        self.lines.put(None)
+
+    def _drain_stderr(self) -> None:
+        for line in iter(lambda: self.process.stderr.readline(4096), b""):
+            self.stderr.append(line.decode("utf-8", "replace").rstrip())
+
+    def next_message(self, deadline: float) -> dict | None:
+        """The next JSON line before ``deadline`` (perf_counter), or None when the child
+        exited or the deadline passed."""
+        while (left := deadline - time.perf_counter()) > 0:
+            try:
+                line = self.lines.get(timeout=left)
+            except queue.Empty:
+                return None
+            if line is None:
+                return None
+            try:
+                message = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(message, dict):
+                return message
+        return None
+
+    def wait_ready(self, timeout_s: float) -> bool:
+        if self.isolation is None:
+            message = self.next_message(time.perf_counter() + timeout_s)
+            if not message or not message.get("ready"):
+                return False
+            self.isolation = message["isolation"]
+        return True
+
+    def send(self, request: dict) -> None:
+        self.process.stdin.write(json.dumps(request).encode() + b"\n")
+        self.process.stdin.flush()
+
+    def kill(self) -> None:
+        if self.process.poll() is None:
+            try:
+                os.killpg(self.process.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        self.process.wait()
+        for pipe in (self.process.stdin, self.process.stdout, self.process.stderr):
+            pipe.close()
+        shutil.rmtree(self.workdir, ignore_errors=True)
+
+
+class SandboxUnavailable(RuntimeError):
+    """The sandbox itself could not run (not a verdict on the code)."""
+
+
+def _death_reason(returncode: int | None) -> str:
+    if returncode is None:
+        return "it did not answer"
+    names = {
+        -signal.SIGXCPU: "it ran out of CPU time",
+        -signal.SIGKILL: "it was killed (CPU time or memory exhausted)",
+        -signal.SIGXFSZ: "it tried to write a file larger than the limit",
+        -signal.SIGSEGV: "it crashed (segmentation fault), typically from exhausted memory or stack",
+        -signal.SIGABRT: "it aborted, typically from exhausted memory",
+    }
+    return names.get(returncode, f"it exited with status {returncode}")
+
+
+def rejection(stage: str, error: str, source: str, **extra: Any) -> dict[str, Any]:
+    result: dict[str, Any] = {
+        "ok": False, "stage": stage, "error": error, "warnings": [], "traceback": "",
+        "source": source, "content_hash": source_hash(source), "checker": CHECKER,
+    }
+    result.update(extra)
+    return result
+
+
+class SandboxRunner:
+    """Checks skill code in isolated child processes, one warm child at a time.
+
+    ``key``: when given, accepted results carry ``certificate`` (see
+    :mod:`codesharp.sharp.acceptance`); the child never sees it.
+    """
+
+    def __init__(self, limits: SandboxLimits | None = None, states_path: str | None = None,
+                 key: str | None = None, warm: bool = True):
+        self.limits = limits or SandboxLimits()
+        self.states_path = states.ensure(states_path)
+        self.key = key
+        self.warm = warm
+        self._lock = threading.Lock()
+        self._standby: _Child | None = _Child(self.states_path, self.limits) if warm else None
+
+    def check(self, code: str, archive: dict[int, list[int]] | None = None) -> dict[str, Any]:
+        """Check ``code`` (against ``archive``, index -> prerequisite indices, if given).
+
+        Raises :class:`SandboxUnavailable` when no check process can start at all."""
+        started = time.perf_counter()
+        try:
+            validated = validate_source(code)
+        except StaticRejection as error:
+            source = normalise_source(code) if isinstance(code, str) else ""
+            return rejection(error.stage, str(error), source, timings={"total_s": time.perf_counter() - started})
+        static_s = time.perf_counter() - started
+        with self._lock:
+            child = self._ready_child(self._standby)
+            self._standby = None
+            waited = time.perf_counter() - started - static_s
+            result = self._run(child, validated.source, archive)
+            if self.warm:
+                self._standby = _Child(self.states_path, self.limits)
+        result.update(source=validated.source, content_hash=validated.content_hash, checker=CHECKER)
+        result.setdefault("class_name", validated.class_name)
+        result["timings"].update(static_s=round(static_s, 4), wait_ready_s=round(waited, 4),
+                                 total_s=round(time.perf_counter() - started, 4))
+        if result["ok"] and self.key:
+            result["certificate"] = certify(validated.content_hash, self.key)
+        return result
+
+    def _ready_child(self, standby: _Child | None) -> _Child:
+        """A ready child: the warm one, or a fresh one if it is missing or died waiting."""
+        for child in ([standby] if standby else []) + [None]:
+            child = child or _Child(self.states_path, self.limits)
+            if child.wait_ready(self.limits.startup_timeout_s):
+                return child
+            child.kill()
+            detail = " | ".join(list(child.stderr)[-3:])
+            reason = _death_reason(child.process.returncode)
+        raise SandboxUnavailable(f"the sandbox process did not start ({reason}): {detail}")
+
+    def _run(self, child: _Child, source: str, archive) -> dict[str, Any]:
+        try:
+            child.send({"code": source, "archive": archive})
+            sent = time.perf_counter()
+            result = child.next_message(sent + self.limits.timeout_s)
+            elapsed = time.perf_counter() - sent
+            timed_out = result is None and child.process.poll() is None
+        finally:
+            child.kill()
+        if result is None and timed_out:
+            result = rejection("timeout", (
+                f"the check did not finish within {self.limits.timeout_s:.0f} s and was killed; look for endless "
+                "or very long loops, huge constants, or programs that take too long to compile"), source)
+        elif result is None:
+            result = rejection("resources", (
+                f"the check process stopped before answering: {_death_reason(child.process.returncode)}; "
+                f"stay within {self.limits.memory_mb} MiB of memory and {self.limits.cpu_s} s of CPU"), source)
+        result.setdefault("isolation", child.isolation)
+        result["timings"] = {**result.get("timings", {}), "check_s": round(elapsed, 4)}
+        return result
+
+    def wait_standby(self) -> bool:
+        """Block until the warm child is ready (True when there is none to wait for)."""
+        with self._lock:
+            child = self._standby
+            return child is None or child.wait_ready(self.limits.startup_timeout_s)
+
+    @property
+    def standby_pid(self) -> int | None:
+        child = self._standby
+        return child.process.pid if child else None
+
+    def close(self) -> None:
+        with self._lock:
+            if self._standby is not None:
+                self._standby.kill()
+                self._standby = None
+
+    def __enter__(self) -> "SandboxRunner":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

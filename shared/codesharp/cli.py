@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 COMMAND_GROUPS = [
     ("archive", "codesharp_archive.cli", "archive"),
     ("sandbox", "codesharp_sandbox.cli", "sandbox"),
+    ("fm", "codesharp.fm.cli", "archive"),
 ]
 BENCHMARKS = [
     ("archive", "codesharp_archive.bench", "archive"),

@@ -1,0 +1,1 @@
+"""The foundation-model layer: client, roles, prompts, parsers and the offline backend."""

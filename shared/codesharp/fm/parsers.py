@@ -1,0 +1,446 @@
+"""Parsers for every FM role's answer: tolerant of form, strict about meaning.
+
+Form: reasoning before the answer (``<think>`` blocks, or a dangling ``</think>``), markdown
+fences, text around the markers, a missing end marker, either marker spelling
+(``</proposal_start>`` or ``</start_proposal>``), Python-style dicts with single quotes,
+``True``/``true``, comments and trailing commas, and the judge's plain refusal.
+
+Meaning: a proposal needs a name, a known category and a success condition, and every
+prerequisite must be a skill of the archive when the archive is given; an implementation
+needs non-empty code that defines a class; a mutation must keep the parent's success
+condition exactly (compared as Python syntax trees, so spacing and redundant parentheses
+do not matter). Anything else raises :class:`ParseError` with the reason, for the caller
+to record as a failure.
+"""
+
+import ast
+import io
+import json
+import math
+import re
+import textwrap
+import tokenize
+from collections.abc import Iterable
+from typing import Any
+
+from codesharp.schemas.fm import (
+    CATEGORIES,
+    ConditionParsed,
+    ImplementationParsed,
+    JudgeAnswer,
+    MutationParsed,
+    PlanParsed,
+    ProposalParsed,
+    ProposerAnswer,
+    Selection,
+)
+
+NO_CONDITION = re.compile(r"no implementation (for a condition )?(is )?needed|^\s*(none|n/?a|-)?\s*$", re.I)
+REFUSAL = re.compile(r"did not pass (the )?judge?ment|reject(ed)? (all|every)|no (skill|proposal)s? (is |are )?selected", re.I)
+_CATEGORY_ALIASES = {
+    "navigation": "Navigation", "survival": "Survival", "resourcegathering": "Resource Gathering",
+    "gatheringresources": "Resource Gathering", "gathering": "Resource Gathering", "resources": "Resource Gathering",
+    "crafting": "Crafting", "fighting": "Fighting", "fightingmobs": "Fighting", "combat": "Fighting",
+}
+
+
+class ParseError(ValueError):
+    """An FM answer that cannot be used; the message says why."""
+
+
+# ---------------------------------------------------------------------------- form
+
+
+def split_reasoning(text: str) -> tuple[str, str]:
+    """(answer, reasoning): ``<think>`` blocks and anything before a dangling ``</think>``
+    are reasoning."""
+    reasoning = []
+
+    def keep(match: re.Match) -> str:
+        reasoning.append(match.group(1).strip())
+        return ""
+
+    answer = re.sub(r"<think>(.*?)</think>", keep, text, flags=re.S | re.I)
+    if re.search(r"</think>", answer, re.I):
+        before, answer = re.split(r"</think>", answer, maxsplit=1, flags=re.I)
+        reasoning.insert(0, before.strip())
+    answer = re.sub(r"<think>.*\Z", "", answer, flags=re.S | re.I)  # reasoning that never ended
+    return answer.strip(), "\n\n".join(r for r in reasoning if r)
+
+
+def blocks(text: str, family: str) -> list[str]:
+    """The texts between ``</family_start>`` (or ``</start_family>``) markers and their end
+    markers; a missing end marker runs to the next start or the end of the text."""
+    start = re.compile(rf"<\s*/?\s*(?:{family}_start|start_{family})\s*/?\s*>", re.I)
+    end = re.compile(rf"<\s*/?\s*(?:{family}_end|end_{family})\s*/?\s*>", re.I)
+    starts = list(start.finditer(text))
+    found = []
+    for i, match in enumerate(starts):
+        stop = starts[i + 1].start() if i + 1 < len(starts) else len(text)
+        body = text[match.end():stop]
+        closing = end.search(body)
+        found.append(body[: closing.start()] if closing else body)
+    return found
+
+
+def tolerant_literal(text: str) -> Any:
+    """JSON, or a Python literal with comments, ``true``/``false``/``null`` and trailing commas."""
+    text = _strip_fences(text)
+    try:
+        return json.loads(text)
+    except (ValueError, RecursionError):
+        pass
+    try:
+        tokens = []
+        for token in tokenize.generate_tokens(io.StringIO(text).readline):
+            if token.type == tokenize.COMMENT:
+                continue
+            if token.type == tokenize.NAME and token.string in ("true", "false", "null"):
+                token = token._replace(string={"true": "True", "false": "False", "null": "None"}[token.string])
+            tokens.append((token.type, token.string))
+        return ast.literal_eval(tokenize.untokenize(tokens).strip())
+    except (tokenize.TokenError, SyntaxError, ValueError, IndentationError, MemoryError, RecursionError) as error:
+        raise ParseError(f"not a readable literal ({type(error).__name__}): {_clip(text, 120)}") from None
+
+
+def _strip_fences(text: str) -> str:
+    text = text.strip()
+    fenced = re.fullmatch(r"```[\w+-]*\s*\n?(.*?)\n?```", text, re.S)
+    return fenced.group(1).strip() if fenced else text
+
+
+def _clip(text: str, limit: int) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _key_pattern(keys: Iterable[str]) -> re.Pattern:
+    names = "|".join(re.escape(k).replace(r"\ ", r"[\s_]*") for k in keys)
+    return re.compile(rf"[\"']?\b(?:{names})\b[\"']?\s*:\s*", re.I)
+
+
+def _find(block: str, keys: Iterable[str]) -> int | None:
+    match = _key_pattern(keys).search(block)
+    return match.end() if match else None
+
+
+def _string_end(text: str, start: int) -> int:
+    quote, i = text[start], start + 1
+    while i < len(text):
+        if text[i] == "\\":
+            i += 2
+            continue
+        if text[i] == quote:
+            return i + 1
+        i += 1
+    return len(text)
+
+
+def _bracket_end(text: str, start: int) -> int:
+    pairs, stack, i = {"{": "}", "[": "]", "(": ")"}, [], start
+    while i < len(text):
+        char = text[i]
+        if char in "\"'":
+            i = _string_end(text, i)
+            continue
+        if char == "#":
+            newline = text.find("\n", i)
+            i = len(text) if newline < 0 else newline
+            continue
+        if char in pairs:
+            stack.append(pairs[char])
+        elif stack and char == stack[-1]:
+            stack.pop()
+            if not stack:
+                return i + 1
+        i += 1
+    return len(text)
+
+
+def _decode_string(literal: str) -> str:
+    try:
+        value = ast.literal_eval(literal)
+        if isinstance(value, str):
+            return value
+    except (SyntaxError, ValueError):
+        pass
+    body = literal[1:-1] if len(literal) >= 2 and literal[-1] == literal[0] else literal[1:]
+    return body.replace('\\"', '"').replace("\\'", "'").replace("\\n", "\n").replace("\\t", "\t")
+
+
+def read_value(block: str, position: int) -> Any:
+    """The value that starts at ``position``: a fenced block, a (triple-)quoted string, a
+    dict or list, or a bare token up to the end of the line."""
+    rest = block[position:].lstrip()
+    if not rest:
+        return ""
+    if rest.startswith("```"):
+        close = rest.find("```", 3)
+        return _strip_fences(rest[: close + 3] if close > 0 else rest + "\n```")
+    for triple in ('"""', "'''"):
+        if rest.startswith(triple):
+            close = rest.find(triple, 3)
+            return rest[3: close if close > 0 else len(rest)]
+    if rest[0] in "\"'":
+        return _decode_string(rest[: _string_end(rest, 0)])
+    if rest[0] in "{[":
+        return tolerant_literal(rest[: _bracket_end(rest, 0)])
+    token = re.match(r"[^,\n}]*", rest).group(0).strip()
+    try:
+        return ast.literal_eval(token)
+    except (SyntaxError, ValueError):
+        return token
+
+
+def field(block: str, *keys: str, default: Any = None) -> Any:
+    position = _find(block, keys)
+    return default if position is None else read_value(block, position)
+
+
+def code_field(block: str, *keys: str) -> str:
+    """Code after ``keys``: fenced, triple-quoted, a JSON string with ``\\n`` escapes, or
+    raw lines up to the end of the block."""
+    position = _find(block, keys)
+    if position is None:
+        fenced = re.search(r"```(?:python|py)?\s*\n(.*?class\s+\w+.*?)```", block, re.S)
+        return textwrap.dedent(fenced.group(1)) if fenced else ""
+    rest = block[position:].strip()
+    if rest.startswith(("```", '"""', "'''")):
+        return textwrap.dedent(str(read_value(rest, 0))).strip("\n") + "\n"
+    if rest[:1] in "\"'":
+        literal = rest[: _string_end(rest, 0)]
+        decoded = _decode_string(literal)
+        if "class " in decoded and literal.endswith(rest[0]) and len(literal) > 2:
+            return textwrap.dedent(_strip_fences(decoded)).strip("\n") + "\n"
+        rest = rest[1:]
+    rest = re.sub(r"[\"']?\s*[,}]?\s*\Z", "", rest.rstrip())
+    if "\n" not in rest and "\\n" in rest:
+        rest = _decode_string('"' + rest + '"')
+    return textwrap.dedent(_strip_fences(rest)).strip("\n") + "\n"
+
+
+# ---------------------------------------------------------------------------- meaning
+
+
+def skill_name(value: Any, what: str = "skill name") -> str:
+    """A CamelCase identifier: spaces, underscores and punctuation are dropped."""
+    name = re.sub(r"[^0-9A-Za-z]", "", str(value or ""))
+    if not name or not name[0].isalpha() or len(name) > 80:
+        raise ParseError(f"the {what} {value!r} is not a usable name (letters and digits, starting with a letter)")
+    return name
+
+
+def category(value: Any) -> str:
+    key = re.sub(r"[^a-z]", "", str(value or "").lower())
+    if key in _CATEGORY_ALIASES:
+        return _CATEGORY_ALIASES[key]
+    raise ParseError(f"unknown skill category {value!r}; use one of {', '.join(CATEGORIES)}")
+
+
+def _number(value: Any, what: str, default: float | None = None) -> float:
+    if value in (None, "") and default is not None:
+        return default
+    match = re.search(r"-?\d+(\.\d+)?", str(value))
+    number = float(match.group(0)) if match else math.nan
+    if not math.isfinite(number):
+        raise ParseError(f"{what} must be a number, got {value!r}")
+    return number
+
+
+def _index(value: Any) -> int | None:
+    match = re.search(r"\d+", str(value if value is not None else ""))
+    return int(match.group(0)) if match else None
+
+
+def conditions(value: Any, known: Iterable[str] | None) -> list[ConditionParsed]:
+    """Starting conditions as ``{"Condition 1": [condition, skill], ...}``, a list of such
+    pairs, or dicts with condition/prerequisite keys; placeholders mean none."""
+    if value in (None, "") or (isinstance(value, str) and NO_CONDITION.search(value)):
+        return []
+    items = list(value.values()) if isinstance(value, dict) else value
+    if not isinstance(items, list):
+        raise ParseError(f"starting conditions must be a dict or list of [condition, skill] pairs, got {_clip(str(value), 80)}")
+    known_names = set(known) if known is not None else None
+    parsed = []
+    for item in items:
+        if isinstance(item, dict):
+            text = item.get("condition") or item.get("Condition") or ""
+            skill = item.get("prerequisite") or item.get("skill") or item.get("Prerequisite") or ""
+        elif isinstance(item, list | tuple) and len(item) == 2:
+            text, skill = item
+        else:
+            raise ParseError(f"a starting condition must pair a condition with a skill, got {_clip(str(item), 80)}")
+        if NO_CONDITION.search(str(text)) or NO_CONDITION.search(str(skill)):
+            continue
+        name = skill_name(skill, "prerequisite skill")
+        if known_names is not None and name not in known_names:
+            raise ParseError(f"unknown prerequisite {name!r}: it is not in the archive")
+        parsed.append(ConditionParsed(condition=str(text).strip(), prerequisite=name))
+    return parsed
+
+
+def _required(value: Any, what: str) -> str:
+    text = str(value or "").strip()
+    if not text:
+        raise ParseError(f"the answer has no {what}")
+    return text
+
+
+def _answer_blocks(text: str, family: str, what: str) -> list[str]:
+    answer, _ = split_reasoning(text)
+    found = blocks(answer, family)
+    if not found:
+        raise ParseError(f"no {what} between </{family}_start> and </{family}_end> markers in the answer")
+    return found
+
+
+# ---------------------------------------------------------------------------- roles
+
+
+def parse_proposal_block(block: str, known: Iterable[str] | None = None) -> ProposalParsed:
+    return ProposalParsed(
+        name=skill_name(field(block, "Skill Name", "Name")),
+        category=category(field(block, "Skill Type", "Skill Category", "Category")),
+        description=str(field(block, "Skill Description", "Description", default="")).strip(),
+        reward=_number(field(block, "Assigned Reward", "Reward"), "the assigned reward", default=1.0),
+        success_condition=_required(field(block, "Success Condition"), "success condition"),
+        conditions=conditions(field(block, "Starting Conditions", "Start Conditions", "Conditions"), known),
+    )
+
+
+def parse_proposals(text: str, known: Iterable[str] | None = None) -> ProposerAnswer:
+    """Every proposal block of a proposer answer; raises when none is usable."""
+    known = list(known) if known is not None else None
+    proposals, errors = [], []
+    for block in _answer_blocks(text, "proposal", "skill proposal"):
+        try:
+            proposals.append(parse_proposal_block(block, known))
+        except ParseError as error:
+            errors.append(str(error))
+    if not proposals:
+        raise ParseError("; ".join(errors))
+    return ProposerAnswer(proposals=proposals)
+
+
+def _implementation_block(text: str) -> str:
+    answer, _ = split_reasoning(text)
+    found = blocks(answer, "proposal")
+    return found[-1] if found else answer
+
+
+def parse_implementation(text: str) -> ImplementationParsed:
+    block = _implementation_block(text)
+    code = code_field(block, "Skill Function", "Skill Code", "Code")
+    if not code.strip():
+        raise ParseError("the answer has no skill code (expected \"Skill Function\" with the class)")
+    classes = re.findall(r"^\s*class\s+([A-Za-z_]\w*)", code, re.M)
+    if not classes:
+        raise ParseError("the skill code defines no class; write the skill class of the template")
+    name = field(block, "Skill Name", "Name") or classes[0]
+    return ImplementationParsed(
+        name=skill_name(name),
+        index=_index(field(block, "Skill Index", "Index")),
+        description=str(field(block, "Skill Description", "Description", default="")).strip(),
+        code=code,
+    )
+
+
+def parse_judge(text: str, candidates: list[str] | None = None) -> JudgeAnswer:
+    """The judge's picks (at most two). ``candidates``: proposal names by index, to check
+    the indices and mend an index that disagrees with the name."""
+    answer, _ = split_reasoning(text)
+    found = blocks(answer, "decision")
+    if not found:
+        if REFUSAL.search(answer):
+            return JudgeAnswer(selected=[])
+        raise ParseError("no decision between </decision_start> and </decision_end>, and no refusal")
+    value = tolerant_literal(found[-1])
+    items = value if isinstance(value, list) else [value]
+    selected = []
+    for item in items:
+        if not isinstance(item, dict):
+            raise ParseError(f"each decision must be a dict with the skill name and proposal index, got {_clip(str(item), 80)}")
+        name = skill_name(item.get("Skill Names") or item.get("Skill Name") or item.get("name"))
+        index = _index(item.get("Proposal Index", item.get("proposal_index", item.get("index"))))
+        if candidates is not None:
+            if name in candidates and (index is None or index >= len(candidates) or candidates[index] != name):
+                index = candidates.index(name)
+            if index is None or not 0 <= index < len(candidates):
+                raise ParseError(f"the judge picked proposal {index} ({name}), which does not exist")
+        elif index is None:
+            raise ParseError(f"the judge's pick {name!r} has no proposal index")
+        reason = str(item.get("Decision Reason") or item.get("reason") or "").strip()
+        selected.append(Selection(name=name, proposal_index=index, reason=reason))
+    if len(selected) > 2:
+        raise ParseError(f"the judge picked {len(selected)} proposals; at most 2 are allowed")
+    return JudgeAnswer(selected=selected)
+
+
+def same_expression(a: str, b: str) -> bool:
+    """True when two Python expressions have the same syntax tree."""
+    try:
+        return ast.dump(ast.parse(a.strip(), mode="eval")) == ast.dump(ast.parse(b.strip(), mode="eval"))
+    except SyntaxError:
+        return " ".join(a.split()) == " ".join(b.split())
+
+
+def parse_mutation(text: str, known: Iterable[str] | None = None, parent_success: str | None = None) -> MutationParsed:
+    block = _answer_blocks(text, "mutation", "mutation")[-1]
+    success = _required(field(block, "Success Condition"), "success condition")
+    if parent_success is not None and not same_expression(success, parent_success):
+        raise ParseError(f"the mutation changes the success condition to {success!r}; it must stay {parent_success!r}")
+    return MutationParsed(
+        name=skill_name(field(block, "Skill Name")),
+        mutation_name=skill_name(field(block, "Mutation Name"), "mutation name"),
+        index=_index(field(block, "Skill Index")),
+        mutation_index=_index(field(block, "Mutation Index")),
+        description=str(field(block, "Skill Description", default="")).strip(),
+        mutation_description=str(field(block, "Mutation Description", default="")).strip(),
+        success_condition=success,
+        reward=_number(field(block, "Assigned Reward", "Reward"), "the assigned reward", default=1.0),
+        conditions=conditions(field(block, "Mutation Starting Conditions", "Starting Conditions"), known),
+    )
+
+
+def parse_plan(text: str) -> PlanParsed:
+    implementation = parse_implementation(text)
+    return PlanParsed(name=implementation.name, description=implementation.description, code=implementation.code)
+
+
+def finalize_success(code: str) -> str | None:
+    """The expression assigned to ``success`` in ``_finalize`` (one level of ``self._x(prev,
+    cur)`` helper methods inlined), or None when the code does not say."""
+    try:
+        tree = ast.parse(textwrap.dedent(code))
+    except SyntaxError:
+        return None
+    methods = {
+        node.name: node for cls in tree.body if isinstance(cls, ast.ClassDef)
+        for node in cls.body if isinstance(node, ast.FunctionDef)
+    }
+    finalize = methods.get("_finalize")
+    if finalize is None:
+        return None
+    assigned = [
+        node.value for node in ast.walk(finalize)
+        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "success" for t in node.targets)
+    ]
+    if len(assigned) != 1:
+        return None
+    value = assigned[0]
+    if (isinstance(value, ast.Call) and isinstance(value.func, ast.Attribute)
+            and isinstance(value.func.value, ast.Name) and value.func.value.id == "self"
+            and value.func.attr in methods):
+        returns = [n.value for n in ast.walk(methods[value.func.attr]) if isinstance(n, ast.Return) and n.value]
+        if len(returns) == 1:
+            value = returns[0]
+    return ast.unparse(value)
+
+
+def check_success_kept(code: str, parent_success: str) -> None:
+    """Raise unless ``code``'s ``_finalize`` keeps ``parent_success`` (mutations must)."""
+    found = finalize_success(code)
+    if found is None or not same_expression(found, parent_success):
+        raise ParseError(
+            f"the mutated code's success condition is {found!r}; it must be exactly the parent's {parent_success!r}"
+        )

@@ -9,9 +9,6 @@ import contextlib
 import itertools
 import os
 import shutil
-import socket
-import threading
-import time
 import uuid
 import warnings
 from collections.abc import Iterator
@@ -20,17 +17,13 @@ from pathlib import Path
 import httpx
 import pytest
 
+from codesharp.localserver import ThreadedServer, free_port  # noqa: F401 - tests import free_port from here
+
 warnings.filterwarnings("ignore", category=DeprecationWarning)
 
 PG_ADMIN_URL = os.environ.get("CODESHARP_TEST_PG", "postgresql://postgres@127.0.0.1:5432/test")
 TOKEN = "test-token"
 BACKENDS = ["sqlite", "postgresql"]
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def _pg_admin():
@@ -108,44 +101,18 @@ def other_db_url(request, tmp_path, db_url) -> Iterator[str]:
     yield from new_database(backend, tmp_path, request)
 
 
-class LiveServer:
-    """An archive app served by uvicorn on loopback from a background thread."""
-
-    def __init__(self, app):
-        import uvicorn
-
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        config = uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning")
-        self.server = uvicorn.Server(config)
-        self.thread = threading.Thread(target=self.server.run, daemon=True)
-
-    def __enter__(self) -> "LiveServer":
-        self.thread.start()
-        deadline = time.monotonic() + 30
-        while not self.server.started:
-            if time.monotonic() > deadline or not self.thread.is_alive():
-                raise RuntimeError("archive test server did not start")
-            time.sleep(0.01)
-        return self
-
-    def __exit__(self, *_exc) -> None:
-        self.server.should_exit = True
-        self.thread.join(timeout=15)
-
-
 @contextlib.contextmanager
-def live_archive(db: str, token: str | None = TOKEN, **settings) -> Iterator[LiveServer]:
+def live_archive(db: str, token: str | None = TOKEN, **settings) -> Iterator[ThreadedServer]:
     from codesharp_archive.app import create_app
     from codesharp_archive.settings import ArchiveSettings
 
     app = create_app(ArchiveSettings(db=db, token=token, **settings))
-    with LiveServer(app) as server:
+    with ThreadedServer(app) as server:
         yield server
 
 
 @pytest.fixture
-def archive(db_url) -> Iterator[LiveServer]:
+def archive(db_url) -> Iterator[ThreadedServer]:
     """A live archive server (real HTTP) on a fresh database of each backend."""
     with live_archive(db_url) as server:
         yield server
@@ -197,3 +164,14 @@ def ray_cluster():
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield ray
     ray.shutdown()
+
+
+@pytest.fixture
+def fake():
+    """A fake OpenAI-compatible FM server over real HTTP; ``fake.url`` ends in /v1."""
+    from codesharp.fm.fake_server import FakeFM
+
+    fm = FakeFM()
+    with ThreadedServer(fm.app()) as server:
+        fm.url = server.url + "/v1"
+        yield fm

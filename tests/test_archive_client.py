@@ -9,7 +9,8 @@ from starlette.routing import Route
 
 from archive_data import SEED_NAMES, add_seed, skill
 from codesharp.clients.archive import ArchiveClient, ArchiveError, ArchiveUnavailable, AsyncArchiveClient
-from conftest import TOKEN, LiveServer, free_port
+from codesharp.localserver import ThreadedServer as LiveServer
+from conftest import TOKEN, free_port
 
 
 def flaky_app(failures: int, status: int = 503):

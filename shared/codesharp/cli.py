@@ -19,6 +19,7 @@ BENCHMARKS = [
     ("archive", "codesharp_archive.bench", "archive"),
     ("sharp", "codesharp.sharp.bench", "sharp"),
     ("sandbox", "codesharp_sandbox.bench", "sandbox"),
+    ("fm", "codesharp.fm.bench", "archive"),
 ]
 
 

@@ -1,0 +1,116 @@
+"""What the FM roles read about the archive: skills (as pseudo-code), success rates and
+failed proposals, as plain data that both prompt rendering and the offline backend use."""
+
+import json
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+
+from codesharp.pseudocode import render_pseudocode
+from codesharp.schemas.fm import ConditionParsed
+
+
+@dataclass(frozen=True)
+class ArchiveSkill:
+    index: int
+    name: str
+    category: str
+    description: str
+    success_condition: str
+    conditions: tuple[ConditionParsed, ...] = ()
+    code: str = ""
+    success_rate: float | None = None
+    reward: float = 1.0
+    iteration: int = 0
+
+    @property
+    def prerequisites(self) -> tuple[str, ...]:
+        return tuple(c.prerequisite for c in self.conditions)
+
+    def pseudocode(self) -> str:
+        return render_pseudocode(self.name, self.success_condition, self.conditions, self.reward)
+
+    def summary(self) -> dict:
+        """The JSON-ready form the offline backend and the prompts read."""
+        data = asdict(self)
+        data["conditions"] = [{"condition": c.condition, "prerequisite": c.prerequisite} for c in self.conditions]
+        data.pop("code")
+        return data
+
+    @classmethod
+    def from_public(cls, skill) -> "ArchiveSkill":
+        """From an archive ``SkillPublic``."""
+        return cls(
+            index=skill.index, name=skill.name, category=skill.category, description=skill.description,
+            success_condition=skill.success_condition,
+            conditions=tuple(ConditionParsed(condition=c.condition, prerequisite=c.prerequisite) for c in skill.conditions),
+            code=skill.code, success_rate=skill.success_rate, iteration=skill.iteration,
+        )
+
+    @classmethod
+    def from_spec(cls, index: int, spec, code: str = "", success_rate: float | None = None) -> "ArchiveSkill":
+        """From a library ``SkillSpec``."""
+        return cls(
+            index=index, name=spec.name, category=spec.category, description=spec.description,
+            success_condition=spec.success_condition,
+            conditions=tuple(ConditionParsed(condition=c.condition, prerequisite=c.prerequisite) for c in spec.conditions),
+            code=code, success_rate=success_rate, reward=spec.assigned_reward,
+        )
+
+
+@dataclass(frozen=True)
+class FailedProposal:
+    name: str
+    category: str
+    description: str
+    success_condition: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class ArchiveContext:
+    skills: tuple[ArchiveSkill, ...]
+    failed: tuple[FailedProposal, ...] = ()
+    iteration: int = 0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def names(self) -> list[str]:
+        return [s.name for s in self.skills]
+
+    def by_name(self) -> dict[str, ArchiveSkill]:
+        return {s.name: s for s in self.skills}
+
+    def indices(self) -> dict[str, int]:
+        return {s.name: s.index for s in self.skills}
+
+    def next_index(self) -> int:
+        return max((s.index for s in self.skills), default=-1) + 1
+
+    def repertoire(self, skills: Iterable[ArchiveSkill] | None = None) -> str:
+        """Each skill as index, name, category, description and pseudo-code."""
+        return "\n\n".join(
+            f"[{s.index}] {s.name} ({s.category}): {s.description}\n{s.pseudocode()}" for s in (skills or self.skills)
+        )
+
+    def success_rates(self) -> str:
+        return json.dumps({s.name: None if s.success_rate is None else round(s.success_rate, 3) for s in self.skills})
+
+    def failed_text(self, limit: int = 30) -> str:
+        if not self.failed:
+            return "(none yet)"
+        return "\n".join(
+            f"- {f.name} ({f.category}): {f.description} | success: {f.success_condition} | failed: {f.reason}"
+            for f in self.failed[-limit:]
+        )
+
+    def summary(self) -> list[dict]:
+        return [s.summary() for s in self.skills]
+
+
+def context_from_specs(specs: Sequence, rates: dict[str, float] | None = None, failed: Sequence[FailedProposal] = ()) -> ArchiveContext:
+    """An archive context from library specs in archive order (indices 0..K-1)."""
+    from codesharp.sharp.library import library_sources
+
+    rates = rates or {}
+    skills = tuple(ArchiveSkill.from_spec(i, spec, code, rates.get(spec.name)) for i, spec, code in library_sources(specs))
+    return ArchiveContext(skills=skills, failed=tuple(failed))

@@ -1,0 +1,295 @@
+"""The offline backend: answers every FM role with no network and no model.
+
+THIS IS NOT A FOUNDATION MODEL. It is a deterministic, rule-based stand-in (seeded per
+call slot) so that the whole loop runs on a laptop and in CI. It knows a fixed Craftax
+knowledge base, the skill library of :mod:`codesharp.sharp.library` (what each skill
+needs and achieves, from the Overworld down to the Sewers), and writes its answers in
+exactly the output formats real models are asked for, so the parsers, the sandbox and the
+repair loop all run on them:
+
+- proposer: a frontier skill (not in the archive, every prerequisite in it, not failed
+  twice) of the sampled category, preferring shallow levels; another category when the
+  sampled one has no frontier left;
+- implementor: the template code of the proposal; on a first attempt it sometimes (a
+  seeded ``defect_rate``) writes Python ``and`` on traced values, which the sandbox
+  rejects, and fixes it when the error comes back, so the repair loop is exercised;
+- judge: rejects duplicates (by success condition) and candidates whose prerequisites the
+  agent rarely masters, then ranks by prerequisite success rate, category balance over
+  recent additions, and a bonus for reaching a new level; keeps at most two;
+- mutator: applies the four heuristics mechanically (Crossover adds a synergy condition,
+  Efficiency orders conditions by prerequisite depth, Simplicity drops a redundant
+  condition, Hyperparameters raises a count threshold), never touching the success condition;
+- planner: matches each milestone to the archive skill whose words overlap it most.
+"""
+
+import ast
+import json
+import random
+import re
+import time
+from collections import Counter
+from functools import cache
+from typing import Any
+
+from codesharp.fm.client import Completion, Recorder, request_key
+from codesharp.fm.roles import RoleRequest
+from codesharp.schemas.archive import FMCallCreate
+from codesharp.sharp.library import LIBRARY
+from codesharp.sharp.skill import ConditionSpec, SkillSpec
+
+MODEL = "offline-rules-v1"
+_LEVEL = re.compile(r"player_level\s*==\s*(\d)")
+
+
+def _norm(expression: str) -> str:
+    try:
+        return ast.dump(ast.parse(expression.strip(), mode="eval"))
+    except SyntaxError:
+        return " ".join(expression.split())
+
+
+def _is_expression(text: str) -> bool:
+    try:
+        ast.parse(text.strip(), mode="eval")
+        return True
+    except SyntaxError:
+        return False
+
+
+@cache
+def knowledge_base() -> dict[str, SkillSpec]:
+    return {spec.name: spec for spec in LIBRARY}
+
+
+@cache
+def level_of(name: str) -> int:
+    """The deepest level a known skill's success condition or prerequisites name."""
+    spec = knowledge_base().get(name)
+    if spec is None:
+        return 0
+    own = [int(m) for m in _LEVEL.findall(spec.success_condition)]
+    return max(own + [level_of(p) for p in spec.prerequisites] + [0])
+
+
+def _depth(name: str, prerequisites: dict[str, list[str]], seen: frozenset = frozenset()) -> int:
+    if name in seen:
+        return 0
+    return 1 + max((_depth(p, prerequisites, seen | {name}) for p in prerequisites.get(name, [])), default=-1)
+
+
+def _closure(name: str, prerequisites: dict[str, list[str]]) -> set[str]:
+    found, stack = set(), list(prerequisites.get(name, []))
+    while stack:
+        node = stack.pop()
+        if node not in found:
+            found.add(node)
+            stack.extend(prerequisites.get(node, []))
+    return found
+
+
+def _graph(archive: list[dict]) -> dict[str, list[str]]:
+    return {s["name"]: [c["prerequisite"] for c in s["conditions"]] for s in archive}
+
+
+def _conditions_block(conditions: list[tuple[str, str]]) -> str:
+    if not conditions:
+        return '"No implementation for a condition needed"'
+    items = ",\n".join(f'    "Condition {i}": {json.dumps(list(pair))}' for i, pair in enumerate(conditions, start=1))
+    return "{\n" + items + "\n}"
+
+
+class OfflineBackend:
+    """Deterministic answers from ``seed`` and each call's slot; calls are recorded like
+    real ones (``model`` is ``offline-rules-v1``, tokens 0)."""
+
+    def __init__(self, seed: int = 0, recorder: Recorder | None = None, defect_rate: float = 0.2):
+        self.seed = seed
+        self.recorder = recorder
+        self.defect_rate = defect_rate
+
+    async def answer(self, request: RoleRequest) -> Completion:
+        started = time.perf_counter()
+        rng = random.Random(f"{self.seed}:{request.slot}")
+        content, reasoning = getattr(self, f"_{request.role}")(request.payload, rng)
+        completion = Completion(content=content, reasoning=reasoning, model=MODEL,
+                                latency_s=time.perf_counter() - started)
+        if self.recorder is not None:
+            await self.recorder(FMCallCreate(
+                role=request.role, model=MODEL, prompt_hash=request_key({"messages": request.messages}, request.slot),
+                request={"backend": "offline", "slot": request.slot}, response=content, reasoning=reasoning,
+                latency_s=completion.latency_s, iteration=request.iteration,
+            ))
+        return completion
+
+    # -- proposer ------------------------------------------------------------------------
+    def _proposer(self, payload: dict[str, Any], rng: random.Random) -> tuple[str, str]:
+        archive = payload["archive"]
+        names = {s["name"] for s in archive}
+        successes = {_norm(s["success_condition"]) for s in archive}
+        failed = Counter(payload.get("failed", []))
+        frontier = [
+            spec for spec in knowledge_base().values()
+            if spec.name not in names and _norm(spec.success_condition) not in successes
+            and all(p in names for p in spec.prerequisites) and failed[spec.name] < 2
+        ]
+        if not frontier:
+            return "Every skill I know is already in the archive or failed twice; I have no proposal.", "frontier empty"
+        category = payload["category"]
+        pool = [s for s in frontier if s.category == category] or frontier
+        pool.sort(key=lambda s: (level_of(s.name), len(s.prerequisites), s.name))
+        spec = rng.choices(pool[:3], weights=[3, 2, 1][: len(pool[:3])])[0]
+        reasoning = (f"Frontier of {len(frontier)} skills; {len(pool)} candidates for {category}; "
+                     f"chose {spec.name} (level {level_of(spec.name)}).")
+        text = (
+            f"{reasoning}\n\n</proposal_start>\n"
+            f'"Skill Name": {json.dumps(spec.name)},\n"Skill Type": {json.dumps(spec.category)},\n'
+            f'"Skill Description": {json.dumps(spec.description)},\n"Assigned Reward": "1",\n'
+            f'"Success Condition": {json.dumps(spec.success_condition)},\n'
+            f'"Starting Conditions": {_conditions_block([(c.condition, c.prerequisite) for c in spec.conditions])}\n'
+            "</proposal_end>\n"
+        )
+        return text, reasoning
+
+    # -- implementors --------------------------------------------------------------------
+    def _write_class(self, name: str, category: str, description: str, success: str, conditions: list[dict],
+                     index: int, indices: dict[str, int], payload: dict, rng: random.Random) -> tuple[str, str]:
+        unknown = [c["prerequisite"] for c in conditions if c["prerequisite"] not in indices]
+        unusable = [c["condition"] for c in conditions if not _is_expression(c["condition"])]
+        if unknown or not _is_expression(success) or unusable:
+            why = (f"prerequisites {unknown} are not in the archive" if unknown
+                   else f"the conditions {unusable or [success]} are not code I can translate")
+            return f"I reject this proposal: {why}.", why
+        spec = SkillSpec(name, category, description, success,
+                         tuple(ConditionSpec(c["condition"], c["prerequisite"]) for c in conditions))
+        code = spec.to_code(index, indices)
+        reasoning = "template code"
+        success_line = f"        success = {success}\n"
+        if payload.get("attempt", 0) == 0 and " & " in success and rng.random() < self.defect_rate:
+            code = code.replace(success_line, success_line.replace(" & ", " and ", 1))
+            reasoning = "template code (first draft)"
+        text = (
+            f"</start_proposal>\n\"Skill Name\": {json.dumps(name)},\n\"Skill Index\": \"{index}\",\n"
+            f"\"Skill Description\": {json.dumps(description)},\n\"Skill Function\": {json.dumps(code)}\n</end_proposal>\n"
+        )
+        return text, reasoning
+
+    def _implementor(self, payload: dict[str, Any], rng: random.Random) -> tuple[str, str]:
+        p = payload["proposal"]
+        return self._write_class(p["name"], p["category"], p["description"], p["success_condition"], p["conditions"],
+                                 payload["index"], payload["archive_indices"], payload, rng)
+
+    def _mutation_implementor(self, payload: dict[str, Any], rng: random.Random) -> tuple[str, str]:
+        m = payload["mutation"]
+        return self._write_class(m["name"], "", m["description"], payload["parent_success"], m["conditions"],
+                                 payload["index"], payload["archive_indices"], payload, rng)
+
+    # -- judge ---------------------------------------------------------------------------
+    def _judge(self, payload: dict[str, Any], rng: random.Random) -> tuple[str, str]:
+        archive = payload["archive"]
+        rates = {s["name"]: s["success_rate"] for s in archive}
+        taken = {_norm(s["success_condition"]) for s in archive}
+        recent = [s["category"] for s in sorted(archive, key=lambda s: s["index"])[-10:]]
+        deepest = max((level_of(s["name"]) for s in archive), default=0)
+        scored, notes = [], []
+        for i, c in enumerate(payload["candidates"]):
+            key = _norm(c["success_condition"])
+            if c["name"] in rates or key in taken:
+                notes.append(f"{i}: not novel")
+                continue
+            if not c.get("code"):
+                notes.append(f"{i}: no code")
+                continue
+            feasibility = min((0.25 if rates.get(p) is None else rates[p] for p in (x["prerequisite"] for x in c["conditions"])),
+                              default=1.0)
+            if feasibility < 0.02:
+                notes.append(f"{i}: prerequisites barely learned ({feasibility:.2f})")
+                continue
+            taken.add(key)
+            bonus = 1.5 if level_of(c["name"]) > deepest else 1.0
+            scored.append((feasibility * bonus / (1 + recent.count(c["category"])), i, c))
+        scored.sort(key=lambda item: (-item[0], item[1]))
+        chosen = scored[: payload.get("keep", 2)]
+        reasoning = "; ".join(notes + [f"{i}: score {score:.3f}" for score, i, _ in scored])
+        if not chosen:
+            return f"{reasoning}\nSkill did not pass judgement", reasoning
+        picks = [{"Skill Names": c["name"], "Proposal Index": i,
+                  "Decision Reason": f"feasible (score {score:.3f}) and new for category {c['category']}"}
+                 for score, i, c in chosen]
+        return f"{reasoning}\n</decision_start>\n{json.dumps(picks, indent=2)}\n</decision_end>\n", reasoning
+
+    # -- mutator -------------------------------------------------------------------------
+    _SYNERGIES = (
+        ("cur.inventory.sword >= 1", "CraftWoodSword", ("Fighting",)),
+        ("cur.inventory.pickaxe >= 1", "CraftWoodPickaxe", ("Resource Gathering",)),
+        ("cur.player_food >= 4", "EatFood", ("Fighting", "Navigation", "Resource Gathering", "Crafting", "Survival")),
+        ("cur.player_drink >= 4", "DrinkWater", ("Fighting", "Navigation", "Resource Gathering", "Crafting", "Survival")),
+        ("cur.inventory.torches >= 1", "CraftTorch", ("Navigation", "Fighting")),
+    )
+
+    def _mutated_conditions(self, heuristic: str, parent: dict, archive: list[dict], rng: random.Random):
+        graph = _graph(archive)
+        conditions = [(c["condition"], c["prerequisite"]) for c in parent["conditions"]]
+        names = set(graph)
+        if heuristic == "Crossover":
+            present = {cond for cond, _ in conditions}
+            options = [(cond, skill) for cond, skill, cats in self._SYNERGIES
+                       if parent["category"] in cats and skill in names and skill != parent["name"]
+                       and cond not in present and parent["name"] not in _closure(skill, graph) | {skill}]
+            return [rng.choice(options)] + conditions if options else None
+        if heuristic == "Efficiency":
+            if len(conditions) < 2:
+                return None
+            ordered = sorted(conditions, key=lambda pair: _depth(pair[1], graph))
+            return ordered if ordered != conditions else [conditions[1], conditions[0]] + conditions[2:]
+        if heuristic == "Simplicity":
+            for i, (_, skill) in enumerate(conditions):
+                if any(skill in _closure(other, graph) for j, (_, other) in enumerate(conditions) if j != i):
+                    return conditions[:i] + conditions[i + 1:]
+            return conditions[:-1] if conditions else None
+        for i, (cond, skill) in enumerate(conditions):  # Hyperparameters
+            match = re.search(r"(inventory\.\w+\s*>=\s*)(\d+)", cond)
+            if match and int(match.group(2)) < 9:
+                raised = cond[: match.start(2)] + str(int(match.group(2)) + 1) + cond[match.end(2):]
+                return conditions[:i] + [(raised, skill)] + conditions[i + 1:]
+        return None
+
+    def _mutator(self, payload: dict[str, Any], rng: random.Random) -> tuple[str, str]:
+        parent, heuristic, number = payload["parent"], payload["heuristic"], payload["mutation_index"]
+        conditions = self._mutated_conditions(heuristic, parent, payload["archive"], rng)
+        if conditions is None:
+            reason = f"{heuristic} has nothing to change in {parent['name']}"
+            return f"{reason}; no mutation.", reason
+        reasoning = f"{heuristic}: conditions {[c for _, c in conditions]}"
+        text = (
+            f"{reasoning}\n</mutation_start>\n"
+            f'"Skill Name": {json.dumps(parent["name"])},\n"Mutation Name": "{parent["name"]}{heuristic}{number}",\n'
+            f'"Skill Index": "{parent["index"]}",\n"Mutation Index": "{number}",\n'
+            f'"Skill Description": {json.dumps(parent["description"])},\n"Assigned Reward": "1",\n'
+            f'"Mutation Description": {json.dumps(f"{heuristic} applied to the conditions")},\n'
+            f'"Success Condition": {json.dumps(parent["success_condition"])},\n'
+            f'"Mutation Starting Conditions": {_conditions_block(conditions)}\n</mutation_end>\n'
+        )
+        return text, reasoning
+
+    # -- planner -------------------------------------------------------------------------
+    @staticmethod
+    def _words(text: str) -> set[str]:
+        spaced = re.sub(r"([a-z])([A-Z])", r"\1 \2", text)
+        return {w for w in re.findall(r"[a-z]+", spaced.lower()) if len(w) > 2}
+
+    def _planner(self, payload: dict[str, Any], rng: random.Random) -> tuple[str, str]:
+        archive = payload["archive"]
+        conditions, chosen = [], []
+        for milestone in payload["milestones"]:
+            wanted = self._words(milestone)
+            best = max(archive, key=lambda s: (len(wanted & self._words(f"{s['name']} {s['description']}")),
+                                               s["success_rate"] or 0.0))
+            state = re.sub(r"(cur\.[\w.]+)\s*>\s*prev\.[\w.]+", r"\1 >= 1", best["success_condition"])
+            conditions.append({"condition": state, "prerequisite": best["name"]})
+            chosen.append(best["name"])
+        if not conditions:
+            return "There are no milestones to plan for.", "no milestones"
+        success = conditions[-1]["condition"]
+        text, _ = self._write_class("BenchmarkSolver", "Benchmark", "Reach the milestones in order.", success,
+                                    conditions, payload["index"], payload["archive_indices"], {"attempt": 1}, rng)
+        return text.replace("class Skill:", "class BenchmarkSolver:"), f"milestones -> {chosen}"

@@ -1,0 +1,1 @@
+"""The goal-conditioned Transformer-XL PPO learner and its evaluations."""

@@ -1,0 +1,128 @@
+"""A gated Transformer-XL actor-critic in Flax (paper Table 8; Parisotto et al., 2020).
+
+Each layer attends from the current step(s) over a memory of that layer's inputs at the
+previous ``memory`` steps, with a learned relative-position bias per head (so acting one
+step at a time and recomputing a whole rollout give identical outputs), pre-layer
+normalisation, and GRU-style gates initialised near the identity (``gate_bias``). Memory
+never crosses an episode start. The same code runs a single acting step (``T = 1``) and
+the training pass over a rollout of ``T`` steps (the gradient window), which starts from
+the memory saved at the rollout's beginning.
+"""
+
+from dataclasses import dataclass
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    num_layers: int = 2
+    num_heads: int = 8
+    d_model: int = 256
+    qkv_dim: int = 256
+    mlp_dim: int = 256
+    memory: int = 128
+    gate_bias: float = 2.0
+
+    def __post_init__(self):
+        if self.qkv_dim % self.num_heads:
+            raise ValueError(f"qkv_dim {self.qkv_dim} must be divisible by num_heads {self.num_heads}")
+        if min(self.num_layers, self.num_heads, self.d_model, self.mlp_dim, self.memory) < 1:
+            raise ValueError("network sizes and the memory window must be positive")
+
+
+def attention_mask(memory_valid: jax.Array, starts: jax.Array, window: int) -> jax.Array:
+    """[B, T, M+T] bool: query t may see key j when j is within ``window`` steps back and
+    in the same episode. ``memory_valid`` [B, M]: memory slots of the current episode;
+    ``starts`` [B, T]: an episode starts at step t (earlier keys are cut off)."""
+    m, t = memory_valid.shape[1], starts.shape[1]
+    episode = jnp.cumsum(starts.astype(jnp.int32), axis=1)  # [B, T]
+    key_episode = jnp.concatenate([jnp.where(memory_valid, 0, -1), episode], axis=1)  # [B, M+T]
+    query_pos = m + jnp.arange(t)
+    distance = query_pos[:, None] - jnp.arange(m + t)[None, :]  # [T, M+T]
+    in_window = (distance >= 0) & (distance <= window)
+    return in_window[None] & (episode[:, :, None] == key_episode[:, None, :])
+
+
+def distances(memory: int, steps: int) -> jax.Array:
+    query_pos = memory + jnp.arange(steps)
+    return jnp.clip(query_pos[:, None] - jnp.arange(memory + steps)[None, :], 0, memory)
+
+
+class Gate(nn.Module):
+    """GRU-type gate: ``x`` the residual stream, ``y`` the sublayer output."""
+
+    bias: float
+
+    @nn.compact
+    def __call__(self, x, y):
+        dim = x.shape[-1]
+        dense = lambda name, bias=False: nn.Dense(dim, use_bias=bias, name=name)  # noqa: E731
+        r = nn.sigmoid(dense("wr")(y) + dense("ur")(x))
+        z = nn.sigmoid(dense("wz")(y) + dense("uz", True)(x) - self.bias)
+        h = jnp.tanh(dense("wg")(y) + dense("ug")(r * x))
+        return (1.0 - z) * x + z * h
+
+
+class Block(nn.Module):
+    config: NetworkConfig
+
+    @nn.compact
+    def __call__(self, x, memory, mask, distance):
+        cfg = self.config
+        heads, head_dim = cfg.num_heads, cfg.qkv_dim // cfg.num_heads
+        keys_in = nn.LayerNorm(name="ln_attention")(jnp.concatenate([memory, x], axis=1))  # [B, M+T, D]
+        queries_in = keys_in[:, memory.shape[1]:]
+        split = lambda a: a.reshape(*a.shape[:2], heads, head_dim)  # noqa: E731
+        q = split(nn.Dense(cfg.qkv_dim, use_bias=False, name="query")(queries_in))
+        k = split(nn.Dense(cfg.qkv_dim, use_bias=False, name="key")(keys_in))
+        v = split(nn.Dense(cfg.qkv_dim, use_bias=False, name="value")(keys_in))
+        bias = self.param("relative_bias", nn.initializers.zeros, (heads, cfg.memory + 1))
+        logits = jnp.einsum("bthd,bshd->bhts", q, k) / jnp.sqrt(head_dim) + bias[:, distance]
+        logits = jnp.where(mask[:, None], logits, -1e9)
+        attended = jnp.einsum("bhts,bshd->bthd", nn.softmax(logits, axis=-1), v).reshape(*x.shape[:2], cfg.qkv_dim)
+        x = Gate(cfg.gate_bias, name="gate_attention")(x, nn.relu(nn.Dense(cfg.d_model, name="out")(attended)))
+        y = nn.LayerNorm(name="ln_mlp")(x)
+        y = nn.Dense(cfg.d_model, name="mlp_out")(nn.relu(nn.Dense(cfg.mlp_dim, name="mlp_in")(y)))
+        return Gate(cfg.gate_bias, name="gate_mlp")(x, nn.relu(y))
+
+
+class ActorCritic(nn.Module):
+    """Inputs [B, T, F] (observation ⊕ goal embedding) -> logits [B, T, A], values [B, T]
+    and the layer inputs [L, B, T, D] that extend the memory."""
+
+    config: NetworkConfig
+    num_actions: int
+
+    @nn.compact
+    def __call__(self, inputs, memory, memory_valid, starts):
+        cfg = self.config
+        mask = attention_mask(memory_valid, starts, cfg.memory)
+        distance = distances(memory.shape[2], inputs.shape[1])
+        x = nn.relu(nn.Dense(cfg.d_model, name="encoder")(inputs))
+        layer_inputs = []
+        for layer in range(cfg.num_layers):
+            layer_inputs.append(x)
+            x = Block(cfg, name=f"block{layer}")(x, memory[layer], mask, distance)
+        hidden = nn.LayerNorm(name="ln_out")(x)
+        actor = nn.Dense(self.num_actions, kernel_init=nn.initializers.orthogonal(0.01), name="policy")(
+            nn.relu(nn.Dense(cfg.d_model, name="policy_hidden")(hidden)))
+        critic = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="value")(
+            nn.relu(nn.Dense(cfg.d_model, name="value_hidden")(hidden)))
+        return actor, critic[..., 0], jnp.stack(layer_inputs)
+
+
+def empty_memory(config: NetworkConfig, batch: int) -> tuple[jax.Array, jax.Array]:
+    """(memory [L, B, M, D] zeros, memory_valid [B, M] False)."""
+    return (jnp.zeros((config.num_layers, batch, config.memory, config.d_model), jnp.float32),
+            jnp.zeros((batch, config.memory), bool))
+
+
+def push_memory(memory, memory_valid, layer_inputs, starts):
+    """Append one step's layer inputs [L, B, 1, D]; an episode start forgets the old memory."""
+    memory_valid = memory_valid & ~starts[:, :1]
+    memory = jnp.concatenate([memory[:, :, 1:], layer_inputs], axis=2)
+    memory_valid = jnp.concatenate([memory_valid[:, 1:], jnp.ones_like(memory_valid[:, :1])], axis=1)
+    return memory, memory_valid

@@ -1,0 +1,73 @@
+"""PPO pieces: GAE against a plain-Python reference, and real updates on the SHARP env."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from codesharp_learner.ppo import PPOConfig, Rollout, gae
+
+
+def reference_gae(rewards, values, dones, last_value, gamma, lam):
+    steps, envs = rewards.shape
+    advantages = np.zeros_like(rewards)
+    for e in range(envs):
+        running, next_value = 0.0, last_value[e]
+        for t in reversed(range(steps)):
+            live = 1.0 - dones[t, e]
+            delta = rewards[t, e] + gamma * next_value * live - values[t, e]
+            running = delta + gamma * lam * live * running
+            advantages[t, e] = running
+            next_value = values[t, e]
+    return advantages
+
+
+def test_gae_matches_the_reference():
+    rng = np.random.default_rng(0)
+    rewards, values = rng.normal(size=(9, 4)).astype(np.float32), rng.normal(size=(9, 4)).astype(np.float32)
+    dones = rng.random((9, 4)) < 0.2
+    last = rng.normal(size=4).astype(np.float32)
+    rollout = Rollout(None, None, None, None, jnp.asarray(values), jnp.asarray(rewards), jnp.asarray(dones))
+    advantages, returns = gae(rollout, jnp.asarray(last), 0.99, 0.95)
+    expected = reference_gae(rewards, values, dones.astype(np.float32), last, 0.99, 0.95)
+    np.testing.assert_allclose(advantages, expected, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(returns, expected + values, rtol=1e-5, atol=1e-5)
+
+
+def test_config_is_validated():
+    with pytest.raises(ValueError, match="at least 1"):
+        PPOConfig(rollout=0)
+    with pytest.raises(ValueError, match="learning rates"):
+        PPOConfig(learning_rate=1e-5, final_learning_rate=1e-4)
+
+
+@pytest.mark.slow
+def test_updates_on_the_sharp_environment():
+    from codesharp.sharp.compiler import compile_archive
+    from codesharp.sharp.library import library_by_name, library_sources
+    from codesharp.sharp.skill import LoadedSkill, load_trusted_skill
+    from codesharp.sharp.wrapper import SharpEnv, SharpEnvConfig
+    from codesharp_learner.network import NetworkConfig
+    from codesharp_learner.ppo import make_train
+    from sharp_states import reset_state
+
+    specs = [library_by_name()[n] for n in ("FindTree", "MineWood")]
+    program = compile_archive([LoadedSkill(i, s.name, load_trusted_skill(c)) for i, s, c in library_sources(specs)],
+                              reset_state(0))
+    env = SharpEnv(program, SharpEnvConfig(num_envs=8, reset_pool=2))
+    network = NetworkConfig(num_layers=1, num_heads=2, d_model=32, qkv_dim=32, mlp_dim=32, memory=8)
+    ppo = PPOConfig(rollout=8, epochs=2, minibatches=2, learning_rate=3e-4, final_learning_rate=3e-5, total_updates=4)
+    with pytest.raises(ValueError, match="divisible"):
+        make_train(network, PPOConfig(minibatches=3), env, np.zeros((2, 384), np.float32))
+    init, update = make_train(network, ppo, env, np.eye(2, 384, dtype=np.float32))
+    state = jax.jit(init)(jax.random.PRNGKey(0))
+    before = state.params
+    update = jax.jit(update)
+    for _ in range(2):
+        state, metrics = update(state)
+    assert int(state.step) == 2
+    assert all(np.isfinite(float(x)) for x in (metrics.loss, metrics.value_loss, metrics.entropy))
+    assert 0 < float(metrics.entropy) <= np.log(env.num_actions) + 1e-4
+    assert metrics.rho.shape == (2,) and bool(((metrics.rho >= 0) & (metrics.rho <= 1)).all())
+    changed = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), before, state.params)
+    assert any(jax.tree.leaves(changed))

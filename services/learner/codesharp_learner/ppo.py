@@ -88,6 +88,15 @@ class Rollout(flax.struct.PyTreeNode):
     dones: jax.Array
 
 
+def policy_step(net: ActorCritic, params, inputs, memory, memory_valid, starts, key):
+    """One acting step for every environment: (action, log_prob, value, memory, valid)."""
+    logits, value, layer_inputs = net.apply(params, inputs[:, None], memory, memory_valid, starts[:, None])
+    action = jax.random.categorical(key, logits[:, 0])
+    log_prob = jnp.take_along_axis(jax.nn.log_softmax(logits[:, 0]), action[:, None], axis=-1)[:, 0]
+    memory, memory_valid = push_memory(memory, memory_valid, layer_inputs, starts[:, None])
+    return action, log_prob, value[:, 0], memory, memory_valid
+
+
 def success_rates(state: TrainState, ppo: PPOConfig) -> jax.Array:
     return (state.rho_successes + ppo.rho_prior_weight * ppo.rho_prior) / (state.rho_attempts + ppo.rho_prior_weight)
 
@@ -136,12 +145,9 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax
 
     def act(state: TrainState, key):
         inputs = policy_inputs(state.obs, state.active)
-        logits, value, layer_inputs = net.apply(state.params, inputs[:, None], state.memory, state.memory_valid,
-                                                state.starts[:, None])
-        action = jax.random.categorical(key, logits[:, 0])
-        log_prob = jax.nn.log_softmax(logits[:, 0])[jnp.arange(n), action]
-        memory, valid = push_memory(state.memory, state.memory_valid, layer_inputs, state.starts[:, None])
-        return inputs, action, log_prob, value[:, 0], memory, valid
+        action, log_prob, value, memory, valid = policy_step(
+            net, state.params, inputs, state.memory, state.memory_valid, state.starts, key)
+        return inputs, action, log_prob, value, memory, valid
 
     def collect(state: TrainState):
         rho = success_rates(state, ppo)

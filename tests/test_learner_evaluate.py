@@ -1,0 +1,43 @@
+"""Zero-shot evaluation with a fixed target, and its confidence interval."""
+
+import jax
+import numpy as np
+import pytest
+
+from codesharp_learner.evaluate import wilson_interval
+
+
+def test_wilson_interval():
+    low, high = wilson_interval(8, 10)
+    assert 0.49 < low < 0.5 and 0.94 < high < 0.95
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    assert wilson_interval(0, 20)[0] == 0.0 and wilson_interval(20, 20)[1] == 1.0
+
+
+@pytest.mark.slow
+def test_zero_shot_is_reproducible_per_key_and_fixed_on_its_target():
+    from codesharp.sharp.compiler import compile_archive
+    from codesharp.sharp.library import library_by_name, library_sources
+    from codesharp.sharp.skill import LoadedSkill, load_trusted_skill
+    from codesharp.sharp.wrapper import SharpEnv, SharpEnvConfig
+    from codesharp_learner.evaluate import make_zero_shot
+    from codesharp_learner.network import ActorCritic, NetworkConfig, empty_memory
+    from sharp_states import reset_state
+
+    specs = [library_by_name()[n] for n in ("FindTree", "MineWood")]
+    program = compile_archive([LoadedSkill(i, s.name, load_trusted_skill(c)) for i, s, c in library_sources(specs)],
+                              reset_state(0))
+    env = SharpEnv(program, SharpEnvConfig(num_envs=4, reset_pool=1))
+    network = NetworkConfig(num_layers=1, num_heads=2, d_model=16, qkv_dim=16, mlp_dim=16, memory=4)
+    goals = np.eye(2, 384, dtype=np.float32)
+    net = ActorCritic(network, env.num_actions)
+    memory, valid = empty_memory(network, 1)
+    params = net.init(jax.random.PRNGKey(0), np.zeros((1, 1, env.obs_size + 384), np.float32), memory, valid,
+                      np.ones((1, 1), bool))
+    evaluate = jax.jit(make_zero_shot(network, env, goals, episodes=16, max_steps=60))
+    first = np.asarray(evaluate(params, jax.random.PRNGKey(7), 0))
+    again = np.asarray(evaluate(params, jax.random.PRNGKey(7), 0))
+    assert first.shape == (16,) and first.dtype == bool and (first == again).all()
+    other_worlds = np.asarray(evaluate(params, jax.random.PRNGKey(8), 0))
+    wood = np.asarray(evaluate(params, jax.random.PRNGKey(7), 1))
+    assert wood.shape == (16,) and other_worlds.shape == (16,)

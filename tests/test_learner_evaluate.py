@@ -16,19 +16,13 @@ def test_wilson_interval():
 
 @pytest.mark.slow
 def test_zero_shot_is_reproducible_per_key_and_fixed_on_its_target():
-    from codesharp.sharp.compiler import compile_archive
-    from codesharp.sharp.library import library_by_name, library_sources
-    from codesharp.sharp.skill import LoadedSkill, load_trusted_skill
     from codesharp.sharp.wrapper import SharpEnv, SharpEnvConfig
     from codesharp_learner.evaluate import make_zero_shot
-    from codesharp_learner.network import ActorCritic, NetworkConfig, empty_memory
-    from sharp_states import reset_state
+    from codesharp_learner.network import ActorCritic, empty_memory
+    from learner_setup import TINY as network
+    from learner_setup import wood_program
 
-    specs = [library_by_name()[n] for n in ("FindTree", "MineWood")]
-    program = compile_archive([LoadedSkill(i, s.name, load_trusted_skill(c)) for i, s, c in library_sources(specs)],
-                              reset_state(0))
-    env = SharpEnv(program, SharpEnvConfig(num_envs=4, reset_pool=1))
-    network = NetworkConfig(num_layers=1, num_heads=2, d_model=16, qkv_dim=16, mlp_dim=16, memory=4)
+    env = SharpEnv(wood_program(), SharpEnvConfig(num_envs=4, reset_pool=1))
     goals = np.eye(2, 384, dtype=np.float32)
     net = ActorCritic(network, env.num_actions)
     memory, valid = empty_memory(network, 1)

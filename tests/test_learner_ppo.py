@@ -43,19 +43,12 @@ def test_config_is_validated():
 
 @pytest.mark.slow
 def test_updates_on_the_sharp_environment():
-    from codesharp.sharp.compiler import compile_archive
-    from codesharp.sharp.library import library_by_name, library_sources
-    from codesharp.sharp.skill import LoadedSkill, load_trusted_skill
     from codesharp.sharp.wrapper import SharpEnv, SharpEnvConfig
-    from codesharp_learner.network import NetworkConfig
     from codesharp_learner.ppo import make_train
-    from sharp_states import reset_state
+    from learner_setup import TINY as network
+    from learner_setup import wood_program
 
-    specs = [library_by_name()[n] for n in ("FindTree", "MineWood")]
-    program = compile_archive([LoadedSkill(i, s.name, load_trusted_skill(c)) for i, s, c in library_sources(specs)],
-                              reset_state(0))
-    env = SharpEnv(program, SharpEnvConfig(num_envs=8, reset_pool=2))
-    network = NetworkConfig(num_layers=1, num_heads=2, d_model=32, qkv_dim=32, mlp_dim=32, memory=8)
+    env = SharpEnv(wood_program(), SharpEnvConfig(num_envs=8, reset_pool=2))
     ppo = PPOConfig(rollout=8, epochs=2, minibatches=2, learning_rate=3e-4, final_learning_rate=3e-5, total_updates=4)
     with pytest.raises(ValueError, match="divisible"):
         make_train(network, PPOConfig(minibatches=3), env, np.zeros((2, 384), np.float32))

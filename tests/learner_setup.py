@@ -2,7 +2,7 @@
 
 import functools
 
-from codesharp_learner.network import NetworkConfig
+from codesharp.config import NetworkConfig
 
 TINY = NetworkConfig(num_layers=1, num_heads=2, d_model=32, qkv_dim=32, mlp_dim=32, memory=8)
 

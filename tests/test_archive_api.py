@@ -97,8 +97,9 @@ def test_versions_elites_and_mutation_guard(client):
         client.add_version("MineWood", version("class Skill: v = 3", "FindTree", success="cur.inventory.wood >= 2",
                                                origin=s.SkillOrigin.mutation, parent_version=2))
     assert changed.value.status_code == 422 and "success condition" in changed.value.detail
-    v3 = client.add_version("MineWood", version("class Skill: v = 3", "FindCow", make_elite=True))
+    v3 = client.add_version("MineWood", version("class Skill: v = 3", "FindCow", make_elite=True, certificate="c" * 64))
     assert v3.is_elite and client.get_skill("MineWood").version == 3
+    assert v3.certificate == client.get_skill("MineWood").certificate == "c" * 64 and versions[0].certificate == ""
     with pytest.raises(ArchiveError) as missing:
         client.set_elite("MineWood", 9)
     assert missing.value.status_code == 404

@@ -16,7 +16,8 @@ def test_wilson_interval():
 
 @pytest.mark.slow
 def test_zero_shot_is_reproducible_per_key_and_fixed_on_its_target():
-    from codesharp.sharp.wrapper import SharpEnv, SharpEnvConfig
+    from codesharp.config import SharpEnvConfig
+    from codesharp.sharp.wrapper import SharpEnv
     from codesharp_learner.evaluate import make_zero_shot
     from codesharp_learner.network import ActorCritic, empty_memory
     from learner_setup import TINY as network

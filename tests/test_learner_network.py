@@ -4,7 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from codesharp_learner.network import ActorCritic, NetworkConfig, attention_mask, empty_memory, push_memory
+from codesharp.config import NetworkConfig
+from codesharp_learner.network import ActorCritic, attention_mask, empty_memory, push_memory
 
 CONFIG = NetworkConfig(num_layers=2, num_heads=2, d_model=16, qkv_dim=16, mlp_dim=32, memory=4)
 

@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from codesharp_learner.ppo import PPOConfig, Rollout, gae
+from codesharp.config import PPOConfig
+from codesharp_learner.ppo import Rollout, gae
 
 
 def reference_gae(rewards, values, dones, last_value, gamma, lam):
@@ -43,7 +44,8 @@ def test_config_is_validated():
 
 @pytest.mark.slow
 def test_updates_on_the_sharp_environment():
-    from codesharp.sharp.wrapper import SharpEnv, SharpEnvConfig
+    from codesharp.config import SharpEnvConfig
+    from codesharp.sharp.wrapper import SharpEnv
     from codesharp_learner.ppo import make_train
     from learner_setup import TINY as network
     from learner_setup import wood_program

@@ -11,7 +11,8 @@ from codesharp.sharp.compiler import compile_archive
 from codesharp.sharp.helpers import BlockType
 from codesharp.sharp.library import library_by_name, library_sources
 from codesharp.sharp.skill import LoadedSkill, load_trusted_skill
-from codesharp.sharp.wrapper import SharpEnv, SharpEnvConfig, attempt_counts
+from codesharp.config import SharpEnvConfig
+from codesharp.sharp.wrapper import SharpEnv, attempt_counts
 from sharp_states import clear_around, put_block, reset_state
 
 pytestmark = pytest.mark.slow

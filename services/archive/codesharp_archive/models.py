@@ -106,6 +106,7 @@ class SkillVersion(Base):
     number: Mapped[int] = mapped_column(Integer)
     code: Mapped[str] = mapped_column(Text)
     content_hash: Mapped[str] = mapped_column(String(64), index=True)
+    certificate: Mapped[str] = mapped_column(String(128), default="", server_default="")
     success_condition: Mapped[str] = mapped_column(Text)
     assigned_reward: Mapped[float] = mapped_column(Float, default=1.0)
     pseudo_code: Mapped[str] = mapped_column(Text, default="")

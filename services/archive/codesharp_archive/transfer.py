@@ -78,6 +78,7 @@ def _export_version(v: SkillVersion) -> dict[str, Any]:
         "number": v.number,
         "code": v.code,
         "content_hash": v.content_hash,
+        "certificate": v.certificate,
         "success_condition": v.success_condition,
         "assigned_reward": v.assigned_reward,
         "conditions": [{"condition": c.condition, "prerequisite": c.prerequisite.name} for c in v.conditions],

@@ -13,7 +13,8 @@ import jax
 import jax.numpy as jnp
 
 from codesharp.sharp.wrapper import SharpEnv
-from codesharp_learner.network import ActorCritic, NetworkConfig, empty_memory
+from codesharp.config import NetworkConfig
+from codesharp_learner.network import ActorCritic, empty_memory
 from codesharp_learner.ppo import policy_step
 
 

@@ -9,28 +9,11 @@ the training pass over a rollout of ``T`` steps (the gradient window), which sta
 the memory saved at the rollout's beginning.
 """
 
-from dataclasses import dataclass
-
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-
-@dataclass(frozen=True)
-class NetworkConfig:
-    num_layers: int = 2
-    num_heads: int = 8
-    d_model: int = 256
-    qkv_dim: int = 256
-    mlp_dim: int = 256
-    memory: int = 128
-    gate_bias: float = 2.0
-
-    def __post_init__(self):
-        if self.qkv_dim % self.num_heads:
-            raise ValueError(f"qkv_dim {self.qkv_dim} must be divisible by num_heads {self.num_heads}")
-        if min(self.num_layers, self.num_heads, self.d_model, self.mlp_dim, self.memory) < 1:
-            raise ValueError("network sizes and the memory window must be positive")
+from codesharp.config import NetworkConfig
 
 
 def attention_mask(memory_valid: jax.Array, starts: jax.Array, window: int) -> jax.Array:

@@ -15,41 +15,14 @@ weight ``w`` (so an untried skill starts at ρ₀ and a skill's estimate follows
 last ``1 / (1 - d)`` updates).
 """
 
-from dataclasses import dataclass
-
 import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
 
+from codesharp.config import NetworkConfig, PPOConfig
 from codesharp.sharp.wrapper import SharpEnv, attempt_counts
-from codesharp_learner.network import ActorCritic, NetworkConfig, empty_memory, push_memory
-
-
-@dataclass(frozen=True)
-class PPOConfig:
-    rollout: int = 128
-    epochs: int = 4
-    minibatches: int = 8
-    learning_rate: float = 2e-5
-    final_learning_rate: float = 2e-6
-    total_updates: int = 15_000
-    weight_decay: float = 1e-4
-    gamma: float = 0.99
-    gae_lambda: float = 0.99
-    clip: float = 0.2
-    entropy: float = 0.02
-    value_coef: float = 0.5
-    max_grad_norm: float = 1.0
-    rho_decay: float = 0.95
-    rho_prior: float = 0.1
-    rho_prior_weight: float = 1.0
-
-    def __post_init__(self):
-        if min(self.rollout, self.epochs, self.minibatches, self.total_updates) < 1:
-            raise ValueError("rollout, epochs, minibatches and total_updates must be at least 1")
-        if not 0 < self.final_learning_rate <= self.learning_rate:
-            raise ValueError("learning rates must be positive, the final one at most the start one")
+from codesharp_learner.network import ActorCritic, empty_memory, push_memory
 
 
 class Metrics(flax.struct.PyTreeNode):
@@ -177,8 +150,11 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax
         ratio = jnp.exp(log_probs - old_log_probs)
         normalised = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
         policy_loss = -jnp.minimum(ratio * normalised, jnp.clip(ratio, 1 - ppo.clip, 1 + ppo.clip) * normalised).mean()
-        clipped = old_values + jnp.clip(values - old_values, -ppo.clip, ppo.clip)
-        value_loss = 0.5 * jnp.maximum((values - returns) ** 2, (clipped - returns) ** 2).mean()
+        value_loss = (values - returns) ** 2
+        if ppo.value_clip > 0:
+            clipped = old_values + jnp.clip(values - old_values, -ppo.value_clip, ppo.value_clip)
+            value_loss = jnp.maximum(value_loss, (clipped - returns) ** 2)
+        value_loss = 0.5 * value_loss.mean()
         entropy = -(jnp.exp(log_probs_all) * log_probs_all).sum(-1).mean()
         loss = policy_loss + ppo.value_coef * value_loss - ppo.entropy * entropy
         return loss, (policy_loss, value_loss, entropy)
@@ -188,7 +164,8 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax
         state, rollout, attempts, successes = collect(state)
         last_inputs = policy_inputs(state.obs, state.active)[:, None]
         _, last_value, _ = net.apply(state.params, last_inputs, state.memory, state.memory_valid, state.starts[:, None])
-        advantages, returns = gae(rollout, last_value[:, 0], ppo.gamma, ppo.gae_lambda)
+        terminals = rollout.dones & (not ppo.bootstrap_resets)
+        advantages, returns = gae(rollout.replace(dones=terminals), last_value[:, 0], ppo.gamma, ppo.gae_lambda)
         by_env = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), (
             rollout.inputs, rollout.starts, rollout.actions, rollout.log_probs, rollout.values, advantages, returns))
         size = n // ppo.minibatches

@@ -139,6 +139,9 @@ class VersionCreate(_Strict):
     """A new version of a skill's program."""
 
     code: Annotated[str, Field(min_length=1, max_length=MAX_CODE_CHARS)]
+    certificate: Annotated[str, Field(max_length=128)] = ""
+    """The sandbox's HMAC of the code's content hash (empty: never accepted by a sandbox);
+    the learner loads only certified code."""
     success_condition: Annotated[str, Field(min_length=1, max_length=MAX_TEXT_CHARS)]
     assigned_reward: float = 1.0
     conditions: Annotated[list[ConditionCreate], Field(max_length=MAX_CONDITIONS)] = []
@@ -194,6 +197,7 @@ class VersionPublic(_Public):
     number: int
     code: str
     content_hash: str
+    certificate: str
     success_condition: str
     assigned_reward: float
     pseudo_code: str
@@ -222,6 +226,7 @@ class SkillPublic(_Public):
     conditions: list[ConditionPublic]
     code: str
     content_hash: str
+    certificate: str
     success_condition: str
     assigned_reward: float
     pseudo_code: str

@@ -49,7 +49,8 @@ def measure(skills: int, envs: int, steps: int, repeats: int) -> dict:
 
     from codesharp.sharp.compiler import compile_archive
     from codesharp.sharp.skill import LoadedSkill, load_trusted_skill
-    from codesharp.sharp.wrapper import SharpEnv, SharpEnvConfig
+    from codesharp.config import SharpEnvConfig
+    from codesharp.sharp.wrapper import SharpEnv
 
     jax.config.update("jax_enable_compilation_cache", False)
     sources = synthetic_archive(skills)

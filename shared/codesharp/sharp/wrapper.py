@@ -15,7 +15,6 @@ least ``min_health`` (so hunger, thirst, fatigue and damage never end an episode
 "minimum health threshold" of paper §3.
 """
 
-from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import jax
@@ -24,58 +23,11 @@ from craftax.craftax.game_logic import craftax_step
 from craftax.craftax_env import make_craftax_env_from_name
 from flax import struct
 
+from codesharp.config import SharpEnvConfig
 from codesharp.sharp import kernels
 from codesharp.sharp.compiler import ArchiveProgram
 
 ENV_NAME = "Craftax-Symbolic-v1"
-
-
-@dataclass(frozen=True)
-class SharpEnvConfig:
-    """Settings of the SHARP environment. The three switches are the paper's ablations."""
-
-    num_envs: int = 256
-    episode_length: int = 4096
-    """Steps before an open-ended episode ends (§2.5)."""
-    target_timeout: int = 300
-    """Steps a target may take before a new one is sampled (§2.5)."""
-    open_ended: bool = True
-    """False: an episode ends with its first target's success or timeout (No OE)."""
-    reward_scaling: bool = True
-    """Adaptive reward scaling α = min(1/ρ, alpha_max) (Eq. 4); False gives α = 1 (No SR)."""
-    opportunistic_sampling: bool = True
-    """Prerequisite-aware top-K sampling (Eq. 3); False samples uniformly (No OS)."""
-    top_k: int = 5
-    eps: float = 0.01
-    """ε of Eq. 3."""
-    alpha_max: float = 10.0
-    min_health: float = 1.0
-    """Health floor applied after every step; 0 lets the player die (and end nothing)."""
-    reset_pool: int = 16
-    """Fresh worlds kept for optimistic resets."""
-    max_resets_per_step: int = 0
-    """Environments reset in one step (0: num_envs // 16, at least 1). Further finished
-    environments wait a step, so a reset costs O(this) instead of O(num_envs) copies."""
-
-    @property
-    def reset_slots(self) -> int:
-        return self.max_resets_per_step or max(1, self.num_envs // 16)
-
-    def __post_init__(self) -> None:
-        checks = {
-            "num_envs": self.num_envs >= 1,
-            "episode_length": self.episode_length >= 1,
-            "target_timeout": self.target_timeout >= 1,
-            "top_k": self.top_k >= 1,
-            "eps": self.eps > 0,
-            "alpha_max": self.alpha_max >= 1,
-            "min_health": self.min_health >= 0,
-            "reset_pool": self.reset_pool >= 1,
-            "max_resets_per_step": self.max_resets_per_step >= 0,
-        }
-        bad = [name for name, ok in checks.items() if not ok]
-        if bad:
-            raise ValueError(f"invalid SharpEnvConfig fields {bad}: counts must be >= 1, eps > 0, alpha_max >= 1, min_health >= 0")
 
 
 @struct.dataclass
@@ -133,6 +85,8 @@ class SharpEnv:
     """Batched SHARP environment for one compiled archive; ``reset``/``step`` are pure."""
 
     def __init__(self, program: ArchiveProgram, config: SharpEnvConfig = SharpEnvConfig()):
+        if config.fixed_target >= program.num_skills:
+            raise ValueError(f"fixed_target {config.fixed_target} is not a skill of this {program.num_skills}-skill archive")
         self.program = program
         self.config = config
         self.env = make_craftax_env_from_name(ENV_NAME, auto_reset=False)
@@ -180,13 +134,15 @@ class SharpEnv:
 
     def _sample_next(self, uniform, conds, success, rho):
         """Next target of one environment from one uniform number (Eq. 3 or uniform)."""
-        if not self.config.opportunistic_sampling:
+        if not self.config.opportunistic_sampling or self.config.fixed_target >= 0:
             return self._uniform_skill(uniform)
         log_b = self.program.log_base_weights(conds, rho, self.config.eps)
         probs = kernels.target_probabilities(log_b, ~success, self.config.top_k)
         return kernels.sample_index(uniform, probs)
 
     def _uniform_skill(self, uniform):
+        if self.config.fixed_target >= 0:
+            return jnp.full(jnp.shape(uniform), self.config.fixed_target, jnp.int32)
         return jnp.minimum((uniform * self.num_skills).astype(jnp.int32), self.num_skills - 1)
 
     def _optimistic_reset(self, rng, uniforms, finished, pool, env_state, obs, conds, success):

@@ -1,0 +1,23 @@
+"""sandbox certificate on skill versions
+
+Revision ID: 0002
+Revises: 0001
+"""
+
+from alembic import op
+import sqlalchemy as sa
+
+
+revision = '0002'
+down_revision = '0001'
+branch_labels = None
+depends_on = None
+
+
+def upgrade() -> None:
+    op.add_column('skill_versions', sa.Column('certificate', sa.String(length=128), nullable=False, server_default=''))
+
+
+def downgrade() -> None:
+    with op.batch_alter_table('skill_versions') as batch:
+        batch.drop_column('certificate')

@@ -1,0 +1,63 @@
+"""The typed configuration: presets, TOML overrides and the errors that say how to fix them."""
+
+import pytest
+
+from codesharp.config import PRESETS, ConfigError, RunConfig, load_config
+
+
+def test_paper_preset_is_tables_6_to_8():
+    paper = PRESETS["paper"]
+    assert (paper.network.num_layers, paper.network.num_heads, paper.network.d_model, paper.network.qkv_dim,
+            paper.network.mlp_dim, paper.network.memory, paper.network.gate_bias) == (2, 8, 256, 256, 256, 128, 2.0)
+    assert paper.ppo.rollout == 128  # gradient window
+    assert (paper.ppo.learning_rate, paper.ppo.final_learning_rate, paper.ppo.gamma, paper.ppo.entropy,
+            paper.ppo.clip, paper.ppo.gae_lambda) == (2e-5, 2e-6, 0.99, 0.02, 0.2, 0.99)
+    assert paper.env.num_envs == 1024
+    steps = paper.ppo.total_updates * paper.ppo.rollout * paper.env.num_envs
+    assert abs(steps - 2e9) / 2e9 < 1e-3
+    assert (paper.env.episode_length, paper.env.target_timeout) == (4096, 300)
+    loop = paper.loop
+    assert (loop.iterations, loop.training_episodes, loop.mutation_start, loop.evaluation_episodes, loop.proposals,
+            loop.mutations, loop.mutation_samples, loop.judge_keep, loop.repairs) == (100, 10, 15, 5, 10, 5, 1, 2, 3)
+
+
+def test_demo_preset_is_small():
+    demo = load_config("demo")
+    assert demo.preset == "demo" and demo.env.num_envs <= 64 and demo.network.d_model <= 64
+
+
+def test_toml_overrides(tmp_path):
+    path = tmp_path / "run.toml"
+    path.write_text("[ppo]\nlearning_rate = 1e-3\nfinal_learning_rate = 1\n[env]\nreward_scaling = false\n")
+    with pytest.raises(ConfigError, match="final one at most"):
+        load_config("demo", path)
+    path.write_text("[ppo]\nlearning_rate = 1e-3\n[env]\nreward_scaling = false\n[loop]\niterations = 2\n")
+    config = load_config("demo", path, {"learner": {"tau_learn": 0.2}})
+    assert config.ppo.learning_rate == 1e-3 and not config.env.reward_scaling
+    assert config.loop.iterations == 2 and config.learner.tau_learn == 0.2
+    assert config.network == PRESETS["demo"].network
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[ppo]\nlr = 1\n", "unknown key ppo.lr; valid keys"),
+    ("[nope]\nx = 1\n", "unknown key nope"),
+    ("ppo = 3\n", "must be a table"),
+    ("[env]\nnum_envs = 'many'\n", "env.num_envs must be a int"),
+    ("[env]\nreward_scaling = 1\n", "env.reward_scaling must be a bool"),
+    ("[env]\nnum_envs = 30\n", "divisible by ppo.minibatches"),
+    ("[learner]\ntau_learn = 1.5\n", "tau_learn must be in"),
+    ("[ppo\n", "cannot read config file"),
+])
+def test_bad_config_files_say_what_to_fix(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        load_config("demo", path)
+
+
+def test_unknown_preset_and_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="choose one of"):
+        load_config("huge")
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config("demo", tmp_path / "absent.toml")
+    assert isinstance(load_config("paper"), RunConfig)

@@ -143,6 +143,10 @@ def enable_jax_cache() -> None:
     enable_persistent_cache()
 
 
+def pytest_configure(config):
+    enable_jax_cache()  # every test process compiles through the persistent cache
+
+
 @pytest.fixture(scope="session")
 def sandbox():
     """One warm sandbox runner for the session, with tight limits."""

@@ -18,3 +18,33 @@ def wood_program():
     specs = [library_by_name()[n] for n in ("FindTree", "MineWood")]
     skills = [LoadedSkill(i, s.name, load_trusted_skill(c)) for i, s, c in library_sources(specs)]
     return compile_archive(skills, reset_state(0))
+
+
+KEY = "learner-tests-sandbox-key-0123456789"
+
+
+def certified(*names: str):
+    """Library skills (indexed in prerequisite order) as certified archive versions."""
+    from codesharp.sharp.acceptance import certify
+    from codesharp.sharp.library import library_by_name, library_sources
+    from codesharp.sharp.static_check import validate_source
+    from codesharp_learner.skills import CertifiedSkill
+
+    specs = [library_by_name()[n] for n in names]
+    return tuple(CertifiedSkill(i, s.name, code, certify(validate_source(code).content_hash, KEY))
+                 for i, s, code in library_sources(specs))
+
+
+def tiny_run_config(**learner):
+    """A RunConfig small enough for tests: TINY network, 8 environments, short rollouts."""
+    from codesharp.config import LearnerConfig, PPOConfig, RunConfig, SharpEnvConfig
+
+    return RunConfig(
+        preset="demo",
+        network=TINY,
+        ppo=PPOConfig(rollout=8, epochs=1, minibatches=2, learning_rate=3e-4, final_learning_rate=3e-5,
+                      total_updates=100, entropy=0.01),
+        env=SharpEnvConfig(num_envs=8, reset_pool=2, episode_length=64, target_timeout=32),
+        learner=LearnerConfig(**{"checkpoint_every": 2, "zero_shot_episodes": 8, "zero_shot_max_steps": 20,
+                                 "learnability_episodes": 1, **learner}),
+    )

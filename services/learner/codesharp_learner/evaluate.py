@@ -1,4 +1,6 @@
-"""Zero-shot evaluation (paper §2.4): the current policy with one fixed target skill.
+"""The learner's evaluations: zero-shot (paper §2.4) and learnability (§2.3).
+
+Zero-shot: the current policy with one fixed target skill.
 
 ``make_zero_shot(network, env, goals, episodes, max_steps)`` returns a pure
 ``evaluate(params, rng, target) -> per-episode success [episodes]``: fresh worlds from
@@ -12,10 +14,10 @@ import math
 import jax
 import jax.numpy as jnp
 
+from codesharp.config import NetworkConfig, PPOConfig
 from codesharp.sharp.wrapper import SharpEnv
-from codesharp.config import NetworkConfig
 from codesharp_learner.network import ActorCritic, empty_memory
-from codesharp_learner.ppo import policy_step
+from codesharp_learner.ppo import make_train, policy_step, repeated
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
@@ -57,3 +59,21 @@ def make_zero_shot(network: NetworkConfig, env: SharpEnv, goals: jax.Array, epis
         return succeeded
 
     return evaluate
+
+
+def make_learnability(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax.Array, updates: int):
+    """Learnability (paper §2.3): ``run(params, opt_state, rng) -> (successes, attempts)``
+    of the candidate while a copy of the agent (``params``, ``opt_state``) trains
+    ``updates`` PPO updates on it. ``env`` must have the candidate as ``fixed_target``
+    (every environment pursues it; with ``open_ended=False`` an episode is one attempt)."""
+    target = env.config.fixed_target
+    if target < 0:
+        raise ValueError("the learnability environment needs the candidate as fixed_target")
+    init, update = make_train(network, ppo, env, goals)
+    train = repeated(update, updates)
+
+    def run(params, opt_state, rng):
+        _, metrics = train(init(rng, params, opt_state))
+        return metrics.successes[:, target].sum(), metrics.attempts[:, target].sum()
+
+    return run

@@ -90,6 +90,16 @@ def gae(rollout: Rollout, last_value: jax.Array, gamma: float, lam: float) -> tu
     return advantages, advantages + rollout.values
 
 
+def repeated(update, times: int):
+    """``times`` updates in one compiled ``lax.scan`` (no host round trip between them);
+    returns (state, metrics stacked over the updates)."""
+
+    def run(state):
+        return jax.lax.scan(lambda carry, _: update(carry), state, None, length=times)
+
+    return run
+
+
 def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax.Array):
     """``goals`` [K, E]: the embedding of each archive skill, in dense order."""
     n = env.config.num_envs
@@ -106,14 +116,18 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax
     def policy_inputs(obs, active):
         return jnp.concatenate([obs, goals[active]], axis=-1)
 
-    def init(rng) -> TrainState:
+    def init(rng, params=None, opt_state=None) -> TrainState:
+        """Fresh environments and memory; fresh parameters unless ``params`` (and then
+        ``opt_state``, or a fresh optimiser state) are given, as for a copy of an agent."""
         rng_env, rng_net, rng = jax.random.split(rng, 3)
         env_state, timestep = env.reset(rng_env)
         memory, valid = empty_memory(network, n)
         starts = jnp.ones((n,), bool)
-        params = net.init(rng_net, policy_inputs(timestep.obs, timestep.active)[:, None], memory, valid, starts[:, None])
+        if params is None:
+            params = net.init(rng_net, policy_inputs(timestep.obs, timestep.active)[:, None], memory, valid, starts[:, None])
+        opt_state = optimizer.init(params) if opt_state is None else opt_state
         zeros = jnp.zeros((env.num_skills,), jnp.float32)
-        return TrainState(params, optimizer.init(params), env_state, timestep.obs, timestep.active, starts, memory,
+        return TrainState(params, opt_state, env_state, timestep.obs, timestep.active, starts, memory,
                           valid, zeros, zeros, rng, jnp.zeros((), jnp.int32))
 
     def act(state: TrainState, key):

@@ -47,15 +47,15 @@ def measure(skills: int, envs: int, steps: int, repeats: int) -> dict:
     import jax
     import jax.numpy as jnp
 
+    from codesharp.config import SharpEnvConfig
     from codesharp.sharp.compiler import compile_archive
     from codesharp.sharp.skill import LoadedSkill, load_trusted_skill
-    from codesharp.config import SharpEnvConfig
-    from codesharp.sharp.wrapper import SharpEnv
+    from codesharp.sharp.wrapper import SharpEnv, sample_state
 
     jax.config.update("jax_enable_compilation_cache", False)
     sources = synthetic_archive(skills)
     loaded = [LoadedSkill(index, spec.name, load_trusted_skill(code)) for index, spec, code in sources]
-    program = compile_archive(loaded, _sample_state())
+    program = compile_archive(loaded, sample_state())
     sharp = SharpEnv(program, SharpEnvConfig(num_envs=envs))
     num_actions = sharp.num_actions
 
@@ -98,16 +98,6 @@ def measure(skills: int, envs: int, steps: int, repeats: int) -> dict:
         "steps": steps,
         "backend": jax.default_backend(),
     }
-
-
-def _sample_state():
-    import jax
-    from craftax.craftax_env import make_craftax_env_from_name
-
-    from codesharp.sharp.wrapper import ENV_NAME
-
-    env = make_craftax_env_from_name(ENV_NAME, auto_reset=False)
-    return env.reset_env(jax.random.PRNGKey(0), env.default_params)[1]
 
 
 def bench_command(args: argparse.Namespace) -> int:

@@ -67,6 +67,12 @@ class TimeStep(NamedTuple):
     info: StepInfo
 
 
+def sample_state(seed: int = 0):
+    """One real (unbatched) Craftax state from a world reset, to check skills against."""
+    env = make_craftax_env_from_name(ENV_NAME, auto_reset=False)
+    return env.reset_env(jax.random.PRNGKey(seed), env.default_params)[1]
+
+
 def _isolated(live, fn, *args):
     """``fn(*args)``, compiled as its own XLA computation (a conditional whose predicate
     ``live`` is always True at run time but unknown to the compiler).
@@ -135,12 +141,13 @@ class SharpEnv:
     def _sample_next(self, uniform, conds, success, rho):
         """Next target of one environment from one uniform number (Eq. 3 or uniform)."""
         if not self.config.opportunistic_sampling or self.config.fixed_target >= 0:
-            return self._uniform_skill(uniform)
+            return self.uniform_skill(uniform)
         log_b = self.program.log_base_weights(conds, rho, self.config.eps)
         probs = kernels.target_probabilities(log_b, ~success, self.config.top_k)
         return kernels.sample_index(uniform, probs)
 
-    def _uniform_skill(self, uniform):
+    def uniform_skill(self, uniform):
+        """A skill drawn uniformly from one uniform number (or the fixed target)."""
         if self.config.fixed_target >= 0:
             return jnp.full(jnp.shape(uniform), self.config.fixed_target, jnp.int32)
         return jnp.minimum((uniform * self.num_skills).astype(jnp.int32), self.num_skills - 1)
@@ -165,7 +172,7 @@ class SharpEnv:
         """New targets (uniform after a reset, sampled after a finished attempt) and the
         active skill each one leads to (Eq. 2)."""
         resampled = jax.vmap(self._sample_next, in_axes=(0, 0, 0, None))(draws[1], conds, success, rho)
-        target = jnp.where(done, self._uniform_skill(draws[2]), jnp.where(target_finished, resampled, target))
+        target = jnp.where(done, self.uniform_skill(draws[2]), jnp.where(target_finished, resampled, target))
         active, on_cycle = jax.vmap(self.program.active)(conds, target)
         return target, active, on_cycle
 
@@ -177,7 +184,7 @@ class SharpEnv:
         rng_envs, rng_pool, rng_targets = jax.random.split(rng, 3)
         states, obs, conds, _ = self._fresh_worlds(rng_envs, n)
         pool_states, pool_obs, pool_conds, pool_success = self._fresh_worlds(rng_pool, pool_size)
-        target = self._uniform_skill(jax.random.uniform(rng_targets, (n,)))
+        target = self.uniform_skill(jax.random.uniform(rng_targets, (n,)))
         active, on_cycle = jax.vmap(self.program.active)(conds, target)
         state = SharpEnvState(
             env_state=states,

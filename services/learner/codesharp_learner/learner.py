@@ -1,0 +1,232 @@
+"""The long-running learner: one goal-conditioned agent trained for the whole run.
+
+I/O lives here, around the pure functions of :mod:`ppo`, :mod:`evaluate` and
+:mod:`hotswap`: compiling the archive from certified code, ahead-of-time compiling the
+training step (a fixed chunk of updates in one ``lax.scan``, so the loop never
+recompiles and the host only sees the state between chunks), checkpoints, logs, and the
+evaluations that other parts of the system ask for (learnability of a candidate,
+zero-shot success of a skill version).
+"""
+
+import dataclasses
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from codesharp.config import RunConfig, config_dict
+from codesharp.sharp.wrapper import SharpEnv
+from codesharp_learner.checkpoint import Checkpoints
+from codesharp_learner.evaluate import make_learnability, make_zero_shot, wilson_interval
+from codesharp_learner.hotswap import swap_archive
+from codesharp_learner.logs import TrainingLog
+from codesharp_learner.ppo import make_train, repeated, success_rates
+from codesharp_learner.skills import CertifiedSkill, compile_certified, replace_version
+
+
+@dataclass(frozen=True)
+class RateResult:
+    """A success rate with its 95 % Wilson interval."""
+
+    successes: int
+    trials: int
+    low: float
+    high: float
+
+    @classmethod
+    def of(cls, successes: int, trials: int) -> "RateResult":
+        return cls(int(successes), int(trials), *wilson_interval(int(successes), int(trials)))
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.trials if self.trials else 0.0
+
+    def as_dict(self) -> dict[str, float]:
+        return {"rate": self.rate, **dataclasses.asdict(self)}
+
+
+class Learner:
+    """Holds the ``TrainState`` and the compiled training step for the current archive."""
+
+    def __init__(self, config: RunConfig, run_dir: str | Path, key: str, seed: int = 0):
+        self.config = config
+        self.run_dir = Path(run_dir)
+        self.key = key
+        self.seed = seed
+        self.checkpoints = Checkpoints(self.run_dir / "checkpoints", config.learner.keep_checkpoints)
+        self.log = TrainingLog(self.run_dir / "tensorboard", config.learner.tensorboard, config.learner.wandb_project,
+                               self.run_dir.name)
+        self.skills: tuple[CertifiedSkill, ...] = ()
+        self.goals = np.zeros((0, 0), np.float32)
+        self.program = None
+        self.env: SharpEnv | None = None
+        self.state = None
+        self._train_chunk = None
+        self.compile_s = 0.0
+
+    # -- archive
+
+    @property
+    def chunk(self) -> int:
+        """Updates per compiled call: the checkpoint interval's divisor nearest 10."""
+        every = self.config.learner.checkpoint_every
+        return max(d for d in range(1, min(every, 10) + 1) if every % d == 0)
+
+    def _build(self, skills: tuple[CertifiedSkill, ...], goals: np.ndarray):
+        program = compile_certified(skills, self.key)
+        env = SharpEnv(program, self.config.env)
+        init, update = make_train(self.config.network, self.config.ppo, env, goals)
+        return program, env, init, update
+
+    def set_archive(self, skills: Sequence[CertifiedSkill], goals: np.ndarray) -> bool:
+        """Train on this archive from now on (hot swap: parameters, optimiser state, memory
+        and episodes carry over). Returns False when it is the archive already in use."""
+        skills, goals = tuple(skills), np.asarray(goals, np.float32)
+        if skills == self.skills and np.array_equal(goals, self.goals):
+            return False
+        if len(goals) != len(skills):
+            raise ValueError(f"{len(skills)} skills but {len(goals)} goal embeddings")
+        program, env, init, update = self._build(skills, goals)
+        if self.state is None:
+            state = jax.jit(init)(jax.random.PRNGKey(self.seed))
+        else:
+            rng, swap_key = jax.random.split(self.state.rng)
+            state = swap_archive(self.state.replace(rng=rng), self.program, env, swap_key)
+        self._install(skills, goals, program, env, update, state)
+        return True
+
+    def _install(self, skills, goals, program, env, update, state) -> None:
+        state = jax.tree.map(jnp.copy, state)  # one buffer per leaf: the training step donates them
+        start = time.perf_counter()
+        self._train_chunk = jax.jit(repeated(update, self.chunk), donate_argnums=0).lower(state).compile()
+        self.compile_s = time.perf_counter() - start
+        self.skills, self.goals, self.program, self.env, self.state = skills, goals, program, env, state
+
+    # -- training
+
+    @property
+    def updates(self) -> int:
+        return int(self.state.step) if self.state is not None else 0
+
+    @property
+    def env_steps(self) -> int:
+        return self.updates * self.config.ppo.rollout * self.config.env.num_envs
+
+    def updates_for_episodes(self, episodes: int) -> int:
+        """PPO updates covering ``episodes`` full episodes in every environment."""
+        return math.ceil(episodes * self.config.env.episode_length / self.config.ppo.rollout)
+
+    def train(self, updates: int, progress=None) -> dict[str, Any]:
+        """At least ``updates`` updates (whole chunks), logging each chunk and
+        checkpointing every ``learner.checkpoint_every`` updates."""
+        if self.state is None:
+            raise RuntimeError("set_archive before training")
+        chunks = math.ceil(updates / self.chunk)
+        steps_per_chunk = self.chunk * self.config.ppo.rollout * self.config.env.num_envs
+        summary: dict[str, Any] = {}
+        for _ in range(chunks):
+            start = time.perf_counter()
+            self.state, metrics = self._train_chunk(self.state)
+            jax.block_until_ready(self.state.step)
+            sps = steps_per_chunk / (time.perf_counter() - start)
+            summary = self._log(metrics, sps)
+            if self.updates % self.config.learner.checkpoint_every == 0:
+                self.save()
+            if progress is not None:
+                progress(summary)
+        return summary
+
+    def _log(self, metrics, sps: float) -> dict[str, Any]:
+        last = jax.tree.map(lambda x: np.asarray(x[-1]), metrics)
+        values = {"loss/total": last.loss, "loss/policy": last.policy_loss, "loss/value": last.value_loss,
+                  "entropy": last.entropy, "reward/mean": last.reward, "sps": sps}
+        rates = self.success_rates()
+        values.update({f"rho/{name}": rho for name, rho in rates.items()})
+        self.log.scalars(self.env_steps, values)
+        return {"updates": self.updates, "env_steps": self.env_steps, "sps": sps, "loss": float(last.loss),
+                "entropy": float(last.entropy), "mean_rho": float(np.mean(list(rates.values()))), "rho": rates}
+
+    def success_rates(self) -> dict[str, float]:
+        """ρ per skill name (the estimator of :mod:`ppo`)."""
+        rho = np.asarray(success_rates(self.state, self.config.ppo))
+        return {skill.name: float(r) for skill, r in zip(self.skills, rho, strict=True)}
+
+    def report_success_rates(self, client) -> None:
+        """Write ρ of every skill's trained version to the archive."""
+        from codesharp.schemas.archive import SuccessRateIn
+
+        rates = self.success_rates()
+        attempts = np.asarray(self.state.rho_attempts)
+        client.record_success_rates([
+            SuccessRateIn(skill=s.name, version=s.version, value=min(1.0, max(0.0, rates[s.name])),
+                          episodes=int(a), env_step=self.env_steps)
+            for s, a in zip(self.skills, attempts, strict=True)
+        ])
+
+    # -- checkpoints
+
+    def save(self) -> Path:
+        meta = {"skills": [s.as_dict() for s in self.skills], "goals": self.goals.tolist(), "seed": self.seed,
+                "updates": self.updates, "env_steps": self.env_steps, "config": config_dict(self.config)}
+        return self.checkpoints.save(self.updates, self.state, meta)
+
+    def restore(self, step: int | None = None) -> bool:
+        """Load checkpoint ``step`` (default: the latest); False when there is none."""
+        step = self.checkpoints.latest() if step is None else step
+        if step is None:
+            return False
+        meta = self.checkpoints.meta(step)
+        skills = tuple(CertifiedSkill(**s) for s in meta["skills"])
+        goals = np.asarray(meta["goals"], np.float32)
+        program, env, init, update = self._build(skills, goals)
+        like = jax.eval_shape(init, jax.random.PRNGKey(0))
+        state = self.checkpoints.restore(step, like)
+        self._install(skills, goals, program, env, update, state)
+        return True
+
+    # -- evaluations
+
+    def zero_shot(self, variant: CertifiedSkill, seed: int, episodes: int | None = None,
+                  max_steps: int | None = None) -> RateResult:
+        """Success of the current policy with ``variant`` (a version of an archive skill)
+        as fixed target, on the worlds of ``seed`` (the same for an elite and its mutation)."""
+        cfg = self.config.learner
+        skills = replace_version(self.skills, variant)
+        if len(skills) != len(self.skills):
+            raise ValueError(f"{variant.name} (index {variant.index}) is not in the archive")
+        program = compile_certified(skills, self.key)
+        env = SharpEnv(program, self.config.env)
+        episodes = episodes or cfg.zero_shot_episodes
+        evaluate = jax.jit(make_zero_shot(self.config.network, env, self.goals, episodes,
+                                          max_steps or cfg.zero_shot_max_steps), static_argnums=2)
+        succeeded = evaluate(self.state.params, jax.random.PRNGKey(seed), program.position(variant.index))
+        return RateResult.of(int(np.sum(succeeded)), episodes)
+
+    def learnability(self, candidate: CertifiedSkill, goal: np.ndarray, seed: int) -> RateResult:
+        """Train a copy of the agent on ``candidate`` (a new skill) for
+        ``learner.learnability_episodes`` attempts per environment and return its success
+        rate over those attempts; accepted when above ``learner.tau_learn``."""
+        skills = self.skills + (candidate,)
+        goals = np.concatenate([self.goals, np.asarray(goal, np.float32).reshape(1, -1)])
+        program = compile_certified(skills, self.key)
+        env_config = dataclasses.replace(self.config.env, fixed_target=len(skills) - 1, open_ended=False)
+        env = SharpEnv(program, env_config)
+        cfg = self.config.learner
+        updates = math.ceil(cfg.learnability_episodes * env_config.target_timeout / self.config.ppo.rollout)
+        run = jax.jit(make_learnability(self.config.network, self.config.ppo, env, goals, updates))
+        successes, attempts = run(self.state.params, self.state.opt_state, jax.random.PRNGKey(seed))
+        return RateResult.of(int(successes), int(attempts))
+
+    def accepts(self, result: RateResult) -> bool:
+        return result.rate > self.config.learner.tau_learn
+
+    def close(self) -> None:
+        self.log.close()
+        self.checkpoints.close()
+

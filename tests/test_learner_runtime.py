@@ -1,0 +1,116 @@
+"""The long-running learner on real Craftax: exact checkpoint restore, archive hot swap,
+TensorBoard logs, certified code only, and its evaluations."""
+
+import struct
+
+import jax
+import numpy as np
+import pytest
+
+from learner_setup import KEY, certified, tiny_run_config
+
+pytestmark = pytest.mark.slow
+
+
+def leaves_equal(a, b) -> bool:
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in
+               zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+
+
+def goals(count: int) -> np.ndarray:
+    return np.eye(count, 384, dtype=np.float32)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A learner on FindTree+MineWood after one chunk of updates (checkpointed)."""
+    from codesharp_learner.learner import Learner
+
+    run_dir = tmp_path_factory.mktemp("run")
+    learner = Learner(tiny_run_config(), run_dir, KEY, seed=3)
+    assert learner.set_archive(certified("FindTree", "MineWood"), goals(2))
+    assert not learner.set_archive(certified("FindTree", "MineWood"), goals(2))  # same archive: no swap
+    summary = learner.train(2)
+    assert summary["updates"] == 2 and summary["env_steps"] == 2 * 8 * 8 and summary["sps"] > 0
+    assert learner.checkpoints.latest() == 2
+    yield learner
+    learner.close()
+
+
+def test_restore_is_exact_and_training_continues_identically(trained):
+    from codesharp_learner.learner import Learner
+
+    again = Learner(tiny_run_config(), trained.run_dir, KEY, seed=99)
+    assert again.restore()
+    assert again.skills == trained.skills and again.updates == 2
+    assert leaves_equal(again.state, trained.state)  # params, optimiser, env, memory, rho, RNG, step
+    trained.train(2)
+    again.train(2)
+    assert leaves_equal(again.state.params, trained.state.params) and leaves_equal(again.state.rng, trained.state.rng)
+    again.close()
+
+
+def test_restore_refuses_code_whose_certificate_does_not_match(trained):
+    from codesharp.sharp.acceptance import NotAccepted
+    from codesharp_learner.learner import Learner
+
+    with pytest.raises(NotAccepted):
+        Learner(tiny_run_config(), trained.run_dir, "another-key-of-sufficient-length").restore()
+
+
+def test_hot_swap_keeps_parameters_optimiser_memory_and_worlds(trained):
+    before = jax.tree.map(np.asarray, trained.state)
+    rho_before = trained.success_rates()
+    bigger = certified("FindTree", "MineWood", "PlaceCraftingTable")
+    assert [s.index for s in bigger[:2]] == [s.index for s in trained.skills]
+    assert trained.set_archive(bigger, goals(3))
+    after = trained.state
+    for part in ("params", "opt_state", "memory", "memory_valid", "obs", "starts", "step"):
+        assert leaves_equal(getattr(after, part), getattr(before, part)), part
+    assert leaves_equal(after.env_state.env_state, before.env_state.env_state)
+    assert np.array_equal(after.env_state.episode_steps, before.env_state.episode_steps)
+    assert np.array_equal(after.env_state.target, before.env_state.target)  # old targets keep their skill
+    assert np.array_equal(after.rho_attempts[:2], before.rho_attempts) and float(after.rho_attempts[2]) == 0
+    rates = trained.success_rates()
+    assert rates["FindTree"] == rho_before["FindTree"] and rates["PlaceCraftingTable"] == pytest.approx(0.1)
+    trained.train(2)
+    assert int(trained.state.step) == int(before.step) + 2 and int(trained.state.env_state.target.max()) <= 2
+    # Back to the smaller archive: targets on the dropped skill are redrawn among the remaining ones.
+    assert trained.set_archive(certified("FindTree", "MineWood"), goals(2))
+    assert int(trained.state.env_state.target.max()) <= 1
+    trained.train(2)
+
+
+def test_evaluations(trained):
+    from codesharp_learner.learner import RateResult
+
+    wood = trained.skills[1]
+    first, again = trained.zero_shot(wood, seed=5), trained.zero_shot(wood, seed=5)
+    assert first == again and first.trials == 8 and 0 <= first.low <= first.rate <= first.high <= 1
+    table = certified("FindTree", "MineWood", "PlaceCraftingTable")[2]
+    result = trained.learnability(table, np.eye(1, 384, 2, dtype=np.float32), seed=1)
+    assert isinstance(result, RateResult) and result.trials >= 8
+    assert trained.accepts(RateResult.of(1, 10)) and not trained.accepts(RateResult.of(0, 10))
+    with pytest.raises(ValueError, match="not in the archive"):
+        trained.zero_shot(table, seed=5)
+
+
+def tensorboard_tags(directory) -> set[str]:
+    """Scalar tags in the TensorBoard event files under ``directory`` (TFRecord framing)."""
+    from tensorboardX.proto import event_pb2
+
+    tags = set()
+    for path in directory.glob("events.out.tfevents.*"):
+        data = path.read_bytes()
+        offset = 0
+        while offset < len(data):
+            (length,) = struct.unpack("<Q", data[offset:offset + 8])
+            event = event_pb2.Event.FromString(data[offset + 12:offset + 12 + length])
+            tags.update(v.tag for v in event.summary.value)
+            offset += 12 + length + 4
+    return tags
+
+
+def test_tensorboard_has_losses_entropy_sps_and_rho(trained):
+    tags = tensorboard_tags(trained.run_dir / "tensorboard")
+    assert {"loss/total", "loss/policy", "loss/value", "entropy", "sps", "rho/FindTree", "rho/MineWood"} <= tags

@@ -1,4 +1,5 @@
-# The two commands of the README: `make serve` (the main job) and `make test`.
+# The two commands of the README: `make run` (the main job: the embedded demo) and `make test`.
+# `make serve` serves only the archive; `make run ARGS='--iterations 2'` passes options on.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -6,7 +7,7 @@ DB ?= sqlite:///runs/archive.db
 HOST ?= 127.0.0.1
 PORT ?= 8600
 
-.PHONY: install install-dev serve test test-fast clean
+.PHONY: install install-run install-dev run serve test test-fast clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -18,10 +19,18 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 
 $(VENV)/.installed-dev: pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $@ $(VENV)/.installed $(VENV)/.installed-run
+
+$(VENV)/.installed-run: pyproject.toml | $(BIN)/python
+	$(BIN)/pip install --quiet -e '.[run]'
 	touch $@ $(VENV)/.installed
 
 install: $(VENV)/.installed
+install-run: $(VENV)/.installed-run
 install-dev: $(VENV)/.installed-dev
+
+run: install-run
+	$(BIN)/codesharp run $(ARGS)
 
 serve: install
 	mkdir -p runs

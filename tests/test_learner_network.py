@@ -52,4 +52,4 @@ def test_gates_start_near_the_identity():
     x = jnp.ones((1, 1, 5))
     params = net.init(jax.random.PRNGKey(0), x, memory, valid, jnp.zeros((1, 1), bool))
     assert set(params["params"]) >= {"encoder", "block0", "block1", "policy", "value"}
-    assert params["params"]["block0"]["gate_attention"]["uz"]["bias"].shape == (CONFIG.d_model,)
+    assert params["params"]["block0"]["gate_attention"]["bias_z"].shape == (CONFIG.d_model,)

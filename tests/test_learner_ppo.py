@@ -54,7 +54,7 @@ def test_updates_on_the_sharp_environment():
     ppo = PPOConfig(rollout=8, epochs=2, minibatches=2, learning_rate=3e-4, final_learning_rate=3e-5, total_updates=4)
     with pytest.raises(ValueError, match="divisible"):
         make_train(network, PPOConfig(minibatches=3), env, np.zeros((2, 384), np.float32))
-    init, update = make_train(network, ppo, env, np.eye(2, 384, dtype=np.float32))
+    init, update, *_ = make_train(network, ppo, env, np.eye(2, 384, dtype=np.float32))
     state = jax.jit(init)(jax.random.PRNGKey(0))
     before = state.params
     update = jax.jit(update)

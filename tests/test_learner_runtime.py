@@ -82,7 +82,7 @@ def test_hot_swap_keeps_parameters_optimiser_memory_and_worlds(trained):
 
 
 def test_evaluations(trained):
-    from codesharp_learner.learner import RateResult
+    from codesharp_learner.evaluator import RateResult, accepts
 
     wood = trained.skills[1]
     first, again = trained.zero_shot(wood, seed=5), trained.zero_shot(wood, seed=5)
@@ -90,7 +90,7 @@ def test_evaluations(trained):
     table = certified("FindTree", "MineWood", "PlaceCraftingTable")[2]
     result = trained.learnability(table, np.eye(1, 384, 2, dtype=np.float32), seed=1)
     assert isinstance(result, RateResult) and result.trials >= 8
-    assert trained.accepts(RateResult.of(1, 10)) and not trained.accepts(RateResult.of(0, 10))
+    assert accepts(trained.config, RateResult.of(1, 10)) and not accepts(trained.config, RateResult.of(0, 10))
     with pytest.raises(ValueError, match="not in the archive"):
         trained.zero_shot(table, seed=5)
 

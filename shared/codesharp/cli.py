@@ -11,6 +11,7 @@ from collections.abc import Callable, Sequence
 
 # (command group, module that provides ``register(subparsers)``, extra that installs it)
 COMMAND_GROUPS = [
+    ("run", "codesharp_orchestrator.run", "run"),
     ("archive", "codesharp_archive.cli", "archive"),
     ("sandbox", "codesharp_sandbox.cli", "sandbox"),
     ("fm", "codesharp.fm.cli", "archive"),
@@ -20,6 +21,7 @@ BENCHMARKS = [
     ("sharp", "codesharp.sharp.bench", "sharp"),
     ("sandbox", "codesharp_sandbox.bench", "sandbox"),
     ("fm", "codesharp.fm.bench", "archive"),
+    ("train", "codesharp_learner.bench", "learner"),
 ]
 
 

@@ -169,10 +169,15 @@ class LoopConfig:
     mutation_samples: int = 1
     judge_keep: int = 2
     repairs: int = 3
+    sandbox_workers: int = 2
+    evaluators: int = 1
+    """Learnability / zero-shot evaluator actors beside the learner."""
 
     def __post_init__(self):
-        if min(self.iterations, self.training_episodes, self.proposals, self.judge_keep) < 1:
-            raise ValueError("loop.iterations, training_episodes, proposals and judge_keep must be at least 1")
+        if min(self.iterations, self.training_episodes, self.proposals, self.judge_keep, self.sandbox_workers,
+               self.evaluators) < 1:
+            raise ValueError("loop.iterations, training_episodes, proposals, judge_keep, sandbox_workers and "
+                             "evaluators must be at least 1")
         if min(self.mutation_start, self.evaluation_episodes, self.mutations, self.mutation_samples, self.repairs) < 0:
             raise ValueError("loop counts must not be negative")
 

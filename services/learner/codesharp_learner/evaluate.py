@@ -69,7 +69,7 @@ def make_learnability(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goa
     target = env.config.fixed_target
     if target < 0:
         raise ValueError("the learnability environment needs the candidate as fixed_target")
-    init, update = make_train(network, ppo, env, goals)
+    init, update, *_ = make_train(network, ppo, env, goals)
     train = repeated(update, updates)
 
     def run(params, opt_state, rng):

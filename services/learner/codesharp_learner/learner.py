@@ -5,14 +5,12 @@ I/O lives here, around the pure functions of :mod:`ppo`, :mod:`evaluate` and
 training step (a fixed chunk of updates in one ``lax.scan``, so the loop never
 recompiles and the host only sees the state between chunks), checkpoints, logs, and the
 evaluations that other parts of the system ask for (learnability of a candidate,
-zero-shot success of a skill version).
+zero-shot success of a skill version, both in :mod:`evaluator`).
 """
 
-import dataclasses
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,32 +21,11 @@ import numpy as np
 from codesharp.config import RunConfig, config_dict
 from codesharp.sharp.wrapper import SharpEnv
 from codesharp_learner.checkpoint import Checkpoints
-from codesharp_learner.evaluate import make_learnability, make_zero_shot, wilson_interval
+from codesharp_learner.evaluator import AgentSnapshot, RateResult, learnability, zero_shot
 from codesharp_learner.hotswap import swap_archive
 from codesharp_learner.logs import TrainingLog
 from codesharp_learner.ppo import make_train, repeated, success_rates
-from codesharp_learner.skills import CertifiedSkill, compile_certified, replace_version
-
-
-@dataclass(frozen=True)
-class RateResult:
-    """A success rate with its 95 % Wilson interval."""
-
-    successes: int
-    trials: int
-    low: float
-    high: float
-
-    @classmethod
-    def of(cls, successes: int, trials: int) -> "RateResult":
-        return cls(int(successes), int(trials), *wilson_interval(int(successes), int(trials)))
-
-    @property
-    def rate(self) -> float:
-        return self.successes / self.trials if self.trials else 0.0
-
-    def as_dict(self) -> dict[str, float]:
-        return {"rate": self.rate, **dataclasses.asdict(self)}
+from codesharp_learner.skills import CertifiedSkill, compile_certified
 
 
 class Learner:
@@ -81,7 +58,7 @@ class Learner:
     def _build(self, skills: tuple[CertifiedSkill, ...], goals: np.ndarray):
         program = compile_certified(skills, self.key)
         env = SharpEnv(program, self.config.env)
-        init, update = make_train(self.config.network, self.config.ppo, env, goals)
+        init, update, *_ = make_train(self.config.network, self.config.ppo, env, goals)
         return program, env, init, update
 
     def set_archive(self, skills: Sequence[CertifiedSkill], goals: np.ndarray) -> bool:
@@ -192,39 +169,17 @@ class Learner:
 
     # -- evaluations
 
+    def snapshot(self) -> "AgentSnapshot":
+        """The agent as evaluators need it, on the host (picklable, e.g. for Ray)."""
+        return AgentSnapshot(jax.device_get(self.state.params), jax.device_get(self.state.opt_state), self.skills,
+                             self.goals)
+
     def zero_shot(self, variant: CertifiedSkill, seed: int, episodes: int | None = None,
                   max_steps: int | None = None) -> RateResult:
-        """Success of the current policy with ``variant`` (a version of an archive skill)
-        as fixed target, on the worlds of ``seed`` (the same for an elite and its mutation)."""
-        cfg = self.config.learner
-        skills = replace_version(self.skills, variant)
-        if len(skills) != len(self.skills):
-            raise ValueError(f"{variant.name} (index {variant.index}) is not in the archive")
-        program = compile_certified(skills, self.key)
-        env = SharpEnv(program, self.config.env)
-        episodes = episodes or cfg.zero_shot_episodes
-        evaluate = jax.jit(make_zero_shot(self.config.network, env, self.goals, episodes,
-                                          max_steps or cfg.zero_shot_max_steps), static_argnums=2)
-        succeeded = evaluate(self.state.params, jax.random.PRNGKey(seed), program.position(variant.index))
-        return RateResult.of(int(np.sum(succeeded)), episodes)
+        return zero_shot(self.config, self.key, self.snapshot(), variant, seed, episodes, max_steps)
 
     def learnability(self, candidate: CertifiedSkill, goal: np.ndarray, seed: int) -> RateResult:
-        """Train a copy of the agent on ``candidate`` (a new skill) for
-        ``learner.learnability_episodes`` attempts per environment and return its success
-        rate over those attempts; accepted when above ``learner.tau_learn``."""
-        skills = self.skills + (candidate,)
-        goals = np.concatenate([self.goals, np.asarray(goal, np.float32).reshape(1, -1)])
-        program = compile_certified(skills, self.key)
-        env_config = dataclasses.replace(self.config.env, fixed_target=len(skills) - 1, open_ended=False)
-        env = SharpEnv(program, env_config)
-        cfg = self.config.learner
-        updates = math.ceil(cfg.learnability_episodes * env_config.target_timeout / self.config.ppo.rollout)
-        run = jax.jit(make_learnability(self.config.network, self.config.ppo, env, goals, updates))
-        successes, attempts = run(self.state.params, self.state.opt_state, jax.random.PRNGKey(seed))
-        return RateResult.of(int(successes), int(attempts))
-
-    def accepts(self, result: RateResult) -> bool:
-        return result.rate > self.config.learner.tau_learn
+        return learnability(self.config, self.key, self.snapshot(), candidate, goal, seed)
 
     def close(self) -> None:
         self.log.close()

@@ -35,17 +35,21 @@ def distances(memory: int, steps: int) -> jax.Array:
 
 
 class Gate(nn.Module):
-    """GRU-type gate: ``x`` the residual stream, ``y`` the sublayer output."""
+    """GRU-type gate: ``x`` the residual stream, ``y`` the sublayer output. The three
+    projections of ``y`` (and the two of ``x`` that do not depend on ``r``) are fused into
+    one wide matmul each, which runs faster than five narrow ones."""
 
     bias: float
 
     @nn.compact
     def __call__(self, x, y):
         dim = x.shape[-1]
-        dense = lambda name, bias=False: nn.Dense(dim, use_bias=bias, name=name)  # noqa: E731
-        r = nn.sigmoid(dense("wr")(y) + dense("ur")(x))
-        z = nn.sigmoid(dense("wz")(y) + dense("uz", True)(x) - self.bias)
-        h = jnp.tanh(dense("wg")(y) + dense("ug")(r * x))
+        wr_y, wz_y, wg_y = jnp.split(nn.Dense(3 * dim, use_bias=False, name="w")(y), 3, axis=-1)
+        ur_x, uz_x = jnp.split(nn.Dense(2 * dim, use_bias=False, name="u")(x), 2, axis=-1)
+        bias_z = self.param("bias_z", nn.initializers.zeros, (dim,))
+        r = nn.sigmoid(wr_y + ur_x)
+        z = nn.sigmoid(wz_y + uz_x + bias_z - self.bias)
+        h = jnp.tanh(wg_y + nn.Dense(dim, use_bias=False, name="ug")(r * x))
         return (1.0 - z) * x + z * h
 
 
@@ -60,8 +64,7 @@ class Block(nn.Module):
         queries_in = keys_in[:, memory.shape[1]:]
         split = lambda a: a.reshape(*a.shape[:2], heads, head_dim)  # noqa: E731
         q = split(nn.Dense(cfg.qkv_dim, use_bias=False, name="query")(queries_in))
-        k = split(nn.Dense(cfg.qkv_dim, use_bias=False, name="key")(keys_in))
-        v = split(nn.Dense(cfg.qkv_dim, use_bias=False, name="value")(keys_in))
+        k, v = map(split, jnp.split(nn.Dense(2 * cfg.qkv_dim, use_bias=False, name="key_value")(keys_in), 2, axis=-1))
         bias = self.param("relative_bias", nn.initializers.zeros, (heads, cfg.memory + 1))
         logits = jnp.einsum("bthd,bshd->bhts", q, k) / jnp.sqrt(head_dim) + bias[:, distance]
         logits = jnp.where(mask[:, None], logits, -1e9)

@@ -1,8 +1,8 @@
 """Goal-conditioned PPO on the SHARP environment (paper §2.5, Algorithm 2, Table 7).
 
-``make_train(config, env, goals)`` returns pure ``init(rng) -> state`` and
-``update(state) -> (state, metrics)``: one rollout of ``rollout`` steps in every
-environment, generalised advantage estimation, then ``epochs`` passes of clipped PPO over
+``make_train(network, ppo, env, goals)`` returns pure ``init(rng) -> state`` and
+``update(state) -> (state, metrics)`` (with its parts): one rollout of ``rollout`` steps in
+every environment, generalised advantage estimation, then ``epochs`` passes of clipped PPO over
 minibatches of environments, each recomputing the Transformer-XL over its whole rollout
 (the gradient window) from the memory saved at the rollout's start. The policy sees the
 Craftax symbolic observation concatenated with the text embedding of the active skill.
@@ -14,6 +14,9 @@ attempts that ended and of those that succeeded, ``S ← d·S + successes``,
 weight ``w`` (so an untried skill starts at ρ₀ and a skill's estimate follows roughly its
 last ``1 / (1 - d)`` updates).
 """
+
+from collections.abc import Callable
+from typing import NamedTuple
 
 import flax.struct
 import jax
@@ -88,6 +91,17 @@ def gae(rollout: Rollout, last_value: jax.Array, gamma: float, lam: float) -> tu
     _, advantages = jax.lax.scan(back, (jnp.zeros_like(last_value), last_value),
                                  (rollout.rewards, rollout.values, rollout.dones), reverse=True)
     return advantages, advantages + rollout.values
+
+
+class TrainFunctions(NamedTuple):
+    """The pure pieces of training: ``init(rng[, params, opt_state]) -> state``,
+    ``update(state) -> (state, metrics)`` (one rollout then PPO), and its parts
+    ``collect(state) -> (state, rollout, attempts, successes)`` and ``sgd_step``."""
+
+    init: Callable
+    update: Callable
+    collect: Callable
+    sgd_step: Callable
 
 
 def repeated(update, times: int):
@@ -173,6 +187,13 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax
         loss = policy_loss + ppo.value_coef * value_loss - ppo.entropy * entropy
         return loss, (policy_loss, value_loss, entropy)
 
+    def sgd_step(params, opt_state, batch, memory, valid):
+        """One gradient step on a minibatch of environments' whole rollouts:
+        ((params, opt_state), (loss, policy_loss, value_loss, entropy))."""
+        (loss, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch, memory, valid)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return (optax.apply_updates(params, updates), opt_state), (loss, *parts)
+
     def update(state: TrainState):
         memory, valid = state.memory, state.memory_valid
         state, rollout, attempts, successes = collect(state)
@@ -189,11 +210,8 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax
             order = jax.random.permutation(key, n).reshape(ppo.minibatches, size)
 
             def minibatch(carry, envs):
-                params, opt_state = carry
                 batch = jax.tree.map(lambda x: x[envs], by_env)
-                (loss, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch, memory[:, envs], valid[envs])
-                updates, opt_state = optimizer.update(grads, opt_state, params)
-                return (optax.apply_updates(params, updates), opt_state), (loss, *parts)
+                return sgd_step(*carry, batch, memory[:, envs], valid[envs])
 
             return jax.lax.scan(minibatch, (params, opt_state), order)
 
@@ -208,4 +226,4 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax
                           success_rates(state, ppo), attempts, successes)
         return state, metrics
 
-    return init, update
+    return TrainFunctions(init, update, collect, sgd_step)

@@ -62,6 +62,13 @@ class SandboxPool:
         self.workers = [SandboxWorker.options(**options).remote(limits_dict, key, path) for _ in range(size)]
         self._idle: asyncio.Queue | None = None
 
+    @classmethod
+    def attach(cls, workers: Sequence[Any]) -> "SandboxPool":
+        """A pool over sandbox worker actors that already exist (e.g. in another actor)."""
+        pool = cls.__new__(cls)
+        pool.workers, pool._idle = list(workers), None
+        return pool
+
     def wait_ready(self, timeout_s: float = 300) -> None:
         ray.get([w.ready.remote() for w in self.workers], timeout=timeout_s)
 

@@ -1,0 +1,176 @@
+"""``codesharp bench train``: how fast the learner runs and how well its update uses the
+hardware, all measured in one process.
+
+- ``env_sps``: the SHARP environment alone (random actions) over a demo-size archive of
+  library skills; ``rollout_sps``: environment + policy inference (PPO's collection
+  phase); ``train_sps``: full updates (rollout + GAE + every PPO epoch and minibatch).
+- ``update_flops_per_s``: FLOPs of one compiled PPO gradient step (a minibatch of whole
+  rollouts: forward, backward, AdamW), from XLA's cost analysis, per second of its
+  measured run time. (The step has no loops; XLA counts a loop body once, so a whole
+  update's cost analysis would undercount.) ``matmul_flops_per_s``: a plain dense matmul
+  of the same size as the network's largest (tokens x observation -> d_model), measured in
+  the same run; ``efficiency`` is the ratio.
+- ``compile_s``: compiling the full update with the persistent cache off (the other
+  programs use the cache). The timed
+  loops call ahead-of-time compiled executables under ``jax.transfer_guard("disallow")``
+  while counting XLA compilations: ``compiles_in_loop`` and the guard prove there is no
+  recompilation and no host round trip inside the training loop.
+- ``peak_mem_mb``: the process's peak resident memory (and the accelerator's, where JAX
+  reports it).
+"""
+
+import argparse
+import json
+import resource
+import time
+
+BENCH_SKILLS = ("FindTree", "FindLake", "FindCow", "MineWood", "DrinkWater", "PlaceCraftingTable", "CraftWoodPickaxe",
+                "FindStone", "MineStone", "CraftStonePickaxe")
+
+
+def register(subparsers) -> None:
+    bench = subparsers.add_parser("train", help="learner speed: env, rollout and training SPS, update FLOP/s")
+    bench.add_argument("--preset", choices=("paper", "demo"), default="demo")
+    bench.add_argument("--envs", type=int, default=256, help="parallel environments (a multiple of minibatches)")
+    bench.add_argument("--repeats", type=int, default=2, help="timed calls of each phase (the best is kept)")
+    bench.add_argument("--json", action="store_true", help="print only the JSON summary")
+    bench.set_defaults(func=bench_command)
+
+
+class CompileCounter:
+    """Counts XLA backend compilations while active."""
+
+    EVENT = "/jax/core/compile/backend_compile_duration"
+
+    def __init__(self):
+        import jax
+
+        self.count = 0
+        self.active = False
+        jax.monitoring.register_event_duration_secs_listener(self._on_event)
+
+    def _on_event(self, event: str, _duration: float, **_kwargs) -> None:
+        if self.active and event == self.EVENT:
+            self.count += 1
+
+
+def _best_time(fn, make_args, repeats: int, counter: CompileCounter) -> float:
+    import jax
+
+    jax.block_until_ready(fn(*make_args()))  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        args = make_args()
+        jax.block_until_ready(args)
+        counter.active = True
+        with jax.transfer_guard("disallow"):
+            start = time.perf_counter()
+            jax.block_until_ready(fn(*args))
+            best = min(best, time.perf_counter() - start)
+        counter.active = False
+    return best
+
+
+def _compiled(fn, *args, cached: bool = True):
+    """AOT-compile ``fn``; ``cached=False`` bypasses the persistent cache (to time it)."""
+    import jax
+
+    jax.config.update("jax_enable_compilation_cache", cached)
+    start = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    elapsed = time.perf_counter() - start
+    jax.config.update("jax_enable_compilation_cache", True)
+    return compiled, elapsed
+
+
+def measure(preset: str, envs: int, repeats: int) -> dict:
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from codesharp.config import load_config
+    from codesharp.jax_cache import enable_persistent_cache
+    from codesharp.sharp.acceptance import certify, new_key
+    from codesharp.sharp.library import library_by_name, library_sources
+    from codesharp.sharp.static_check import validate_source
+    from codesharp.sharp.wrapper import SharpEnv
+    from codesharp_learner.ppo import make_train
+    from codesharp_learner.skills import CertifiedSkill, compile_certified
+
+    enable_persistent_cache()
+    counter = CompileCounter()
+    config = load_config(preset)
+    config = dataclasses.replace(config, env=dataclasses.replace(config.env, num_envs=envs))
+    key = new_key()
+    specs = [library_by_name()[n] for n in BENCH_SKILLS]
+    skills = [CertifiedSkill(i, s.name, c, certify(validate_source(c).content_hash, key)) for i, s, c in library_sources(specs)]
+    program = compile_certified(skills, key)
+    env = SharpEnv(program, config.env)
+    goals = np.random.default_rng(0).normal(size=(len(skills), 384)).astype(np.float32)
+    fns = make_train(config.network, config.ppo, env, goals)
+    ppo, steps = config.ppo, config.ppo.rollout
+    state = jax.jit(fns.init)(jax.random.PRNGKey(0))
+    fresh = lambda: (jax.tree.map(jnp.copy, state),)  # noqa: E731
+
+    def env_only(state):
+        def body(carry, key):
+            key_action, key_step = jax.random.split(key)
+            actions = jax.random.randint(key_action, (envs,), 0, env.num_actions)
+            env_state, timestep = env.step(key_step, carry, actions, jnp.full((env.num_skills,), 0.5))
+            return env_state, timestep.reward.sum()
+
+        return jax.lax.scan(body, state.env_state, jax.random.split(state.rng, steps))
+
+    env_fn, _ = _compiled(env_only, state)
+    collect_fn, _ = _compiled(fns.collect, state)
+    update_fn, compile_s = _compiled(fns.update, state, cached=False)
+    env_sps = steps * envs / _best_time(env_fn, fresh, repeats, counter)
+    rollout_sps = steps * envs / _best_time(collect_fn, fresh, repeats, counter)
+    train_sps = steps * envs / _best_time(update_fn, fresh, repeats, counter)
+
+    size = envs // ppo.minibatches
+    rng = np.random.default_rng(1)
+    features = env.obs_size + goals.shape[1]
+    batch = (jnp.asarray(rng.random((size, steps, features), np.float32)), jnp.zeros((size, steps), bool),
+             jnp.asarray(rng.integers(0, env.num_actions, (size, steps)), jnp.int32),
+             jnp.full((size, steps), -np.log(env.num_actions), jnp.float32), jnp.zeros((size, steps)),
+             jnp.asarray(rng.normal(size=(size, steps)), jnp.float32), jnp.asarray(rng.normal(size=(size, steps)), jnp.float32))
+    memory, valid = state.memory[:, :size], state.memory_valid[:size]
+    sgd_args = (state.params, state.opt_state, batch, memory, valid)
+    sgd_fn, _ = _compiled(fns.sgd_step, *sgd_args)
+    sgd_flops = float(sgd_fn.cost_analysis().get("flops", 0.0))
+    sgd_s = _best_time(sgd_fn, lambda: sgd_args, max(repeats, 3), counter)
+
+    tokens, width = size * steps, config.network.d_model
+    a = jnp.asarray(rng.random((tokens, features), np.float32))
+    b = jnp.asarray(rng.random((features, width), np.float32))
+    matmul_fn, _ = _compiled(jnp.matmul, a, b)
+    matmul_s = _best_time(matmul_fn, lambda: (a, b), max(repeats, 3), counter)
+    matmul_flops = 2.0 * tokens * features * width
+
+    update_flops_per_s = sgd_flops / sgd_s
+    matmul_flops_per_s = matmul_flops / matmul_s
+    result = {
+        "preset": preset, "envs": envs, "skills": len(skills), "rollout": steps, "device": jax.devices()[0].device_kind,
+        "env_sps": round(env_sps, 1), "rollout_sps": round(rollout_sps, 1), "train_sps": round(train_sps, 1),
+        "update_flops": sgd_flops, "update_s": round(sgd_s, 5),
+        "update_flops_per_s": round(update_flops_per_s), "matmul_flops_per_s": round(matmul_flops_per_s),
+        "efficiency": round(update_flops_per_s / matmul_flops_per_s, 3),
+        "compile_s": round(compile_s, 2), "compiles_in_loop": counter.count, "transfer_guard": "disallow",
+        "peak_mem_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+    }
+    stats = jax.devices()[0].memory_stats() or {}
+    if "peak_bytes_in_use" in stats:
+        result["device_peak_mem_mb"] = round(stats["peak_bytes_in_use"] / 2**20, 1)
+    return result
+
+
+def bench_command(args: argparse.Namespace) -> int:
+    result = measure(args.preset, args.envs, args.repeats)
+    if not args.json:
+        print(f"train bench ({args.preset}, {args.envs} envs): env {result['env_sps']} SPS, rollout "
+              f"{result['rollout_sps']} SPS, train {result['train_sps']} SPS; update efficiency {result['efficiency']}")
+    print(json.dumps(result))
+    return 0

@@ -1,0 +1,156 @@
+"""The Ray actors of a run.
+
+- :class:`FMActor`: one per FM role family (proposer, implementor, judge, mutator); async,
+  so one actor keeps many FM calls in flight. The implementor holds the sandbox workers'
+  handles (given at creation, so a restarted actor has them too) for its repair loop. Every call is recorded in the archive and cached in the
+  run directory, keyed by its slot, so a restarted actor or a resumed run gets the same
+  answers without asking again.
+- :class:`EvaluatorActor`: learnability and zero-shot evaluations on a snapshot of the
+  agent (a pool of them runs beside the learner).
+- :class:`LearnerActor`: the long-running learner; on (re)start it restores its latest
+  checkpoint, so Ray's restart of a killed learner resumes where it was.
+
+All restart on failure (``max_restarts=-1``). Methods are idempotent or pure given their
+arguments, so Ray may retry them (``max_task_retries``).
+"""
+
+from pathlib import Path
+from typing import Any
+
+import ray
+
+from codesharp.config import RunConfig
+from codesharp.fm.context import ArchiveContext
+
+
+def _backend(fm: dict[str, Any], run_dir: str, recorder):
+    from codesharp.fm.offline import OfflineBackend
+
+    if fm["backend"] == "offline":
+        return OfflineBackend(seed=fm.get("seed", 0), recorder=recorder)
+    from codesharp.fm.client import ChatClient, ResponseCache, RoleSettings
+    from codesharp.fm.roles import OpenAIBackend
+
+    settings = RoleSettings(base_url=fm["base_url"], model=fm["model"])
+    client = ChatClient({"default": settings}, cache=ResponseCache(str(Path(run_dir) / "fm-cache.sqlite")),
+                        recorder=recorder)
+    return OpenAIBackend(client)
+
+
+def prerequisite_graph(context: ArchiveContext) -> dict[int, list[int]]:
+    """index -> prerequisite indices, as the sandbox's archive check reads it."""
+    indices = context.indices()
+    return {s.index: [indices[p] for p in s.prerequisites if p in indices] for s in context.skills}
+
+
+@ray.remote(max_restarts=-1, max_task_retries=2, num_cpus=0)
+class FMActor:
+    def __init__(self, role: str, fm: dict[str, Any], archive_url: str, token: str, run_dir: str,
+                 repairs: int, judge_keep: int, sandbox_workers: list | None = None):
+        from codesharp.clients.archive import AsyncArchiveClient
+        from codesharp.fm.client import archive_recorder
+        from codesharp.fm.envdesc import environment_description
+        from codesharp.fm.roles import Roles
+
+        self.role = role
+        self.archive = AsyncArchiveClient(archive_url, token)
+        backend = _backend(fm, run_dir, archive_recorder(self.archive))
+        self.roles = Roles(backend, environment_description(), repairs=repairs, judge_keep=judge_keep)
+        self.sandbox = None
+        if sandbox_workers:
+            from codesharp_sandbox.pool import SandboxPool
+
+            self.sandbox = SandboxPool.attach(sandbox_workers)
+
+    def _check(self, context: ArchiveContext):
+        graph = prerequisite_graph(context)
+
+        async def check(code: str) -> dict[str, Any]:
+            return await self.sandbox.check(code, graph)
+
+        return check
+
+    async def propose(self, context, categories, iteration):
+        return await self.roles.propose(context, categories, iteration)
+
+    async def implement(self, proposal, index, context, iteration, slot):
+        return await self.roles.implement(proposal, index, context, iteration, slot)
+
+    async def repair(self, implementation, context):
+        return await self.roles.repair(implementation, self._check(context))
+
+    async def judge(self, candidates, context, iteration):
+        return await self.roles.judge(candidates, context, iteration)
+
+    async def mutate(self, parent, heuristics, context, failed, iteration):
+        return await self.roles.mutate(parent, heuristics, context, failed, iteration)
+
+    async def implement_mutation(self, mutation, parent, context, iteration, slot):
+        return await self.roles.implement_mutation(mutation, parent, context, iteration, slot,
+                                                   check=self._check(context))
+
+
+def _enable_cache() -> None:
+    from codesharp.jax_cache import enable_persistent_cache
+
+    enable_persistent_cache()
+
+
+@ray.remote(max_restarts=-1, max_task_retries=2, num_cpus=1)
+class EvaluatorActor:
+    """Learnability and zero-shot evaluations on agent snapshots (pure given the inputs)."""
+
+    def __init__(self, config: RunConfig, key: str):
+        _enable_cache()
+        self.config, self.key = config, key
+
+    def learnability(self, agent, candidate, goal, seed: int) -> dict[str, Any]:
+        from codesharp_learner.evaluator import accepts, learnability
+
+        result = learnability(self.config, self.key, agent, candidate, goal, seed)
+        return {**result.as_dict(), "accepted": accepts(self.config, result)}
+
+    def zero_shot(self, agent, variant, seed: int) -> dict[str, Any]:
+        from codesharp_learner.evaluator import zero_shot
+
+        return zero_shot(self.config, self.key, agent, variant, seed).as_dict()
+
+
+@ray.remote(max_restarts=-1, max_task_retries=0, num_cpus=1)
+class LearnerActor:
+    """The learner in its own process; restores its latest checkpoint when (re)started."""
+
+    def __init__(self, config: RunConfig, run_dir: str, key: str, archive_url: str, token: str, seed: int = 0):
+        _enable_cache()
+        from codesharp.clients.archive import ArchiveClient
+        from codesharp_learner.learner import Learner
+
+        self.learner = Learner(config, run_dir, key, seed)
+        self.archive = ArchiveClient(archive_url, token)
+        self.restored = self.learner.restore()
+        self.progress: dict[str, Any] = {}
+
+    def status(self) -> dict[str, Any]:
+        return {"restored": self.restored, "updates": self.learner.updates, "env_steps": self.learner.env_steps,
+                "skills": [s.name for s in self.learner.skills], **self.progress}
+
+    def set_archive(self, skills, goals) -> bool:
+        return self.learner.set_archive(skills, goals)
+
+    def snapshot(self):
+        return self.learner.snapshot()
+
+    def train_epoch(self, episodes: int, iteration: int) -> dict[str, Any]:
+        """Algorithm 2 for ``episodes`` episodes per environment, then ρ to the archive and a
+        checkpoint (recorded in the archive with the iteration it closes)."""
+        from codesharp.schemas.archive import CheckpointCreate
+
+        def note(summary):
+            self.progress = {k: v for k, v in summary.items() if k != "rho"}
+
+        summary = self.learner.train(self.learner.updates_for_episodes(episodes), progress=note)
+        self.learner.report_success_rates(self.archive)
+        path = self.learner.save()
+        self.archive.create_checkpoint(CheckpointCreate(step=self.learner.env_steps, location=str(path), metadata={
+            "iteration": iteration, "updates": self.learner.updates, "skills": [s.name for s in self.learner.skills]}))
+        return summary

@@ -1,0 +1,239 @@
+"""``codesharp run``: the whole CODE-SHARP loop.
+
+With no arguments it is the embedded default: the demo preset, the offline FM, a local
+Ray started for the run (dashboard on 127.0.0.1 when Ray's dashboard is installed), and
+the archive service as its own process on 127.0.0.1 over a SQLite file in
+``runs/<id>/``. The run directory keeps ``run.json`` (the run's settings, its sandbox key
+and archive token; mode 600), the archive, the FM cache, checkpoints and TensorBoard logs,
+so ``--resume --run-dir DIR`` continues a run that was stopped or killed.
+"""
+
+import argparse
+import asyncio
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from codesharp.config import ConfigError, load_config
+
+RUN_FILE = "run.json"
+
+
+def register(subparsers) -> None:
+    run = subparsers.add_parser("run", help="run the CODE-SHARP loop (no arguments: the embedded demo)")
+    run.add_argument("--preset", choices=("demo", "paper"), default="demo")
+    run.add_argument("--config", help="TOML file overriding preset fields by section")
+    run.add_argument("--run-dir", help="directory of this run (default: runs/<id>)")
+    run.add_argument("--iterations", type=int, help="proposal iterations (default: the preset's)")
+    run.add_argument("--resume", action="store_true", help="continue the run in --run-dir where it stopped")
+    run.add_argument("--fm", choices=("offline", "openai"), default="offline", help="FM backend")
+    run.add_argument("--fm-base-url", help="OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1")
+    run.add_argument("--fm-model", help="model name on that server")
+    run.add_argument("--db", help="archive database URL (default: SQLite in the run directory)")
+    run.add_argument("--ray-address", help="join this Ray cluster instead of starting a local one")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--json", action="store_true", help="no progress bars; JSON events, summary last")
+    run.set_defaults(func=run_command)
+
+
+def _fail(message: str) -> int:
+    print(f"codesharp run: {message}", file=sys.stderr)
+    return 2
+
+
+def _settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The run's settings: from the command line, or from run.json on --resume."""
+    if args.resume:
+        if not args.run_dir or not (Path(args.run_dir) / RUN_FILE).exists():
+            raise ConfigError(f"--resume needs --run-dir of an earlier run (a directory with {RUN_FILE})")
+        settings = json.loads((Path(args.run_dir) / RUN_FILE).read_text())
+        if args.iterations:
+            settings["iterations"] = args.iterations
+        settings["ray_address"] = args.ray_address or settings.get("ray_address")
+        return settings
+    run_dir = Path(args.run_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")).absolute()
+    if (run_dir / RUN_FILE).exists():
+        raise ConfigError(f"{run_dir} holds a run already: add --resume to continue it, or pick another --run-dir")
+    if args.fm == "openai" and not (args.fm_base_url and args.fm_model):
+        raise ConfigError("--fm openai needs --fm-base-url URL and --fm-model NAME")
+    return {
+        "run_dir": str(run_dir), "preset": args.preset, "config_file": str(Path(args.config).absolute()) if args.config else None,
+        "iterations": args.iterations, "seed": args.seed, "ray_address": args.ray_address,
+        "db": args.db or f"sqlite:///{run_dir / 'archive.db'}",
+        "fm": {"backend": args.fm, "base_url": args.fm_base_url, "model": args.fm_model, "seed": args.seed},
+        "key": secrets.token_hex(32), "token": secrets.token_hex(24),
+    }
+
+
+def _config(settings: dict[str, Any]):
+    overrides = {"loop": {"iterations": settings["iterations"]}} if settings.get("iterations") else None
+    return load_config(settings["preset"], settings.get("config_file"), overrides)
+
+
+def _write_settings(settings: dict[str, Any]) -> None:
+    path = Path(settings["run_dir"]) / RUN_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.touch(mode=0o600)
+    path.write_text(json.dumps(settings, indent=2))
+
+
+def start_archive(settings: dict[str, Any], log_path: Path) -> tuple[subprocess.Popen, str]:
+    """The archive service in its own process on 127.0.0.1; returns (process, URL) once ready."""
+    import httpx
+
+    from codesharp.clients.archive import TOKEN_ENV
+    from codesharp.localserver import free_port
+
+    port = free_port()
+    env = {**os.environ, TOKEN_ENV: settings["token"]}
+    log = open(log_path, "ab")  # noqa: SIM115 - the process owns it
+    process = subprocess.Popen(
+        [sys.executable, "-m", "codesharp.cli", "archive", "serve", "--db", settings["db"], "--host", "127.0.0.1",
+         "--port", str(port)], env=env, stdout=log, stderr=log, start_new_session=True)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise RuntimeError(f"the archive service exited with {process.returncode}; see {log_path}")
+        try:
+            if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
+                return process, url
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.3)
+    process.kill()
+    raise RuntimeError(f"the archive service did not become ready in 120 s; see {log_path}")
+
+
+def start_ray(address: str | None) -> str | None:
+    """Join ``address`` or start a local Ray; returns the dashboard URL if there is one."""
+    import ray
+
+    os.environ.setdefault("RAY_ACCEPT_DASHBOARD_WARNINGS", "1")
+    if address:
+        context = ray.init(address=address, log_to_driver=False)
+    else:
+        context = ray.init(num_cpus=os.cpu_count() or 2, include_dashboard=None, dashboard_host="127.0.0.1",
+                           log_to_driver=False, configure_logging=False)
+    url = getattr(context, "dashboard_url", None)
+    return f"http://{url}" if url and not url.startswith("http") else url
+
+
+class Progress:
+    """Progress bars (iteration, phase, archive size, mean ρ, SPS) or JSON event lines."""
+
+    def __init__(self, total: int, first: int, as_json: bool):
+        self.as_json = as_json
+        self.state: dict[str, Any] = {}
+        self.bar = None
+        if not as_json:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=first - 1, desc="iterations", unit="it", dynamic_ncols=True)
+
+    def __call__(self, event: dict[str, Any]) -> None:
+        if self.as_json:
+            print(json.dumps(event), flush=True)
+            return
+        kind = event.get("event")
+        if kind == "phase":
+            self.state["phase"] = event["phase"]
+        elif kind == "iteration":
+            self.state["archive"] = event["archive"]
+            self.bar.update(1)
+        elif kind == "trained":
+            self.state["mean_rho"] = f"{event.get('mean_rho', 0):.2f}"
+            self.state["sps"] = f"{event.get('sps', 0):.0f}"
+        elif kind == "mutation":
+            self.bar.write(f"iteration {event['iteration']}: {event['skill']} improved {event['before']:.2f} -> {event['after']:.2f}")
+        self.bar.set_postfix(self.state, refresh=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_command(args: argparse.Namespace) -> int:
+    try:
+        settings = _settings(args)
+        config = _config(settings)
+    except ConfigError as error:
+        return _fail(str(error))
+    _write_settings(settings)
+    run_dir = Path(settings["run_dir"])
+    archive_process, url = start_archive(settings, run_dir / "archive.log")
+    # A clean stop on SIGTERM too (the archive process and Ray go down with the run).
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        dashboard = start_ray(settings.get("ray_address"))
+        where = {"event": "started", "run_dir": str(run_dir), "archive_url": url, "dashboard_url": dashboard,
+                 "tensorboard_dir": str(run_dir / "tensorboard"), "preset": config.preset,
+                 "iterations": config.loop.iterations, "fm": settings["fm"]["backend"]}
+        if args.json:
+            print(json.dumps(where), flush=True)
+        else:
+            print(f"codesharp run ({config.preset} preset, {settings['fm']['backend']} FM) in {run_dir}\n"
+                  f"  archive      {url}   (try: curl {url}/v1/skills)\n"
+                  f"  dashboard    {dashboard or 'not available (pip install ray[default])'}\n"
+                  f"  tensorboard  tensorboard --logdir {run_dir / 'tensorboard'}", flush=True)
+        summary = asyncio.run(_run(config, settings, url, args.json))
+        print(json.dumps({"event": "finished", **summary}), flush=True)
+        return 0
+    except KeyboardInterrupt:
+        print("codesharp run: stopped; continue with --resume --run-dir " + str(run_dir), file=sys.stderr)
+        return 130
+    finally:
+        import ray
+
+        if ray.is_initialized():
+            ray.shutdown()
+        archive_process.terminate()
+        try:
+            archive_process.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            archive_process.kill()
+
+
+async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dict[str, Any]:
+    from codesharp.clients.archive import AsyncArchiveClient
+    from codesharp_learner.embed import SkillEmbedder
+    from codesharp_orchestrator.loop import Orchestrator
+    from codesharp_orchestrator.topology import create_actors, first_iteration
+
+    started = time.monotonic()
+    run_dir = settings["run_dir"]
+    actors = create_actors(config, settings, url)
+    async with AsyncArchiveClient(url, settings["token"]) as archive:
+        orchestrator = Orchestrator(config, actors, archive, SkillEmbedder(), settings["seed"])
+        await orchestrator.seed_archive()
+        size_before = len((await archive.list_skills(limit=500)).items)
+        first = await first_iteration(archive)
+        progress = Progress(config.loop.iterations, first, as_json)
+        orchestrator.report = progress
+        run = await archive.create_run(_run_record(settings, config))
+        try:
+            await orchestrator.run(first, config.loop.iterations)
+        finally:
+            progress.close()
+        from codesharp.schemas.archive import RunStatus
+
+        await archive.update_run(run.id, RunStatus.completed)
+        skills = (await archive.list_skills(limit=500)).items
+        status = await actors.learner.status.remote()
+    return {"run_dir": run_dir, "archive_url": url, "iterations": config.loop.iterations, "first_iteration": first,
+            "skills_before": size_before, "skills_after": len(skills), "learner_updates": status["updates"],
+            "env_steps": status["env_steps"], "elapsed_s": round(time.monotonic() - started, 1)}
+
+
+def _run_record(settings: dict[str, Any], config):
+    from codesharp.config import config_dict
+    from codesharp.schemas.archive import RunCreate
+
+    return RunCreate(client_key=f"run/{Path(settings['run_dir']).name}/{time.time_ns()}",
+                     config={"preset": config.preset, "fm": settings["fm"], "config": config_dict(config)})

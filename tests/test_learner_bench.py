@@ -1,0 +1,36 @@
+"""``codesharp bench train`` at tiny scale: the contract keys, and its loop checks."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def test_compile_counter_sees_compilations():
+    import jax
+    import jax.numpy as jnp
+
+    from codesharp_learner.bench import CompileCounter
+
+    counter = CompileCounter()
+    counter.active = True
+    jax.jit(lambda x: x * 3 + 1)(jnp.arange(7.0)).block_until_ready()
+    counter.active = False
+    assert counter.count >= 1
+
+
+@pytest.mark.slow
+def test_bench_train_prints_the_contract_keys():
+    result = subprocess.run(
+        [sys.executable, "-m", "codesharp.cli", "bench", "train", "--preset", "demo", "--envs", "8", "--repeats", "1",
+         "--json"],
+        capture_output=True, text=True, timeout=1200,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    figures = json.loads(result.stdout.strip().splitlines()[-1])
+    assert {"env_sps", "rollout_sps", "train_sps", "update_flops_per_s", "matmul_flops_per_s", "efficiency",
+            "compile_s", "peak_mem_mb"} <= set(figures)
+    assert figures["envs"] == 8 and figures["compiles_in_loop"] == 0
+    assert figures["env_sps"] > figures["rollout_sps"] > figures["train_sps"] > 0
+    assert 0 < figures["efficiency"] and figures["update_flops_per_s"] > 0 and figures["compile_s"] > 0

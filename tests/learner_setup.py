@@ -35,6 +35,17 @@ def certified(*names: str):
                  for i, s, code in library_sources(specs))
 
 
+def certified_seed(name: str, index: int):
+    """A library skill without prerequisites, at ``index``, certified."""
+    from codesharp.sharp.acceptance import certify
+    from codesharp.sharp.library import library_by_name
+    from codesharp.sharp.static_check import validate_source
+    from codesharp_learner.skills import CertifiedSkill
+
+    code = library_by_name()[name].to_code(index, {})
+    return CertifiedSkill(index, name, code, certify(validate_source(code).content_hash, KEY))
+
+
 def tiny_run_config(**learner):
     """A RunConfig small enough for tests: TINY network, 8 environments, short rollouts."""
     from codesharp.config import LearnerConfig, PPOConfig, RunConfig, SharpEnvConfig

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from learner_setup import KEY, certified, tiny_run_config
+from learner_setup import KEY, certified, certified_seed, tiny_run_config
 
 pytestmark = pytest.mark.slow
 
@@ -88,8 +88,9 @@ def test_evaluations(trained):
     first, again = trained.zero_shot(wood, seed=5), trained.zero_shot(wood, seed=5)
     assert first == again and first.trials == 8 and 0 <= first.low <= first.rate <= first.high <= 1
     table = certified("FindTree", "MineWood", "PlaceCraftingTable")[2]
-    result = trained.learnability(table, np.eye(1, 384, 2, dtype=np.float32), seed=1)
-    assert isinstance(result, RateResult) and result.trials >= 8
+    lake = certified_seed("FindLake", index=3)
+    results = trained.learnability([table, lake], np.eye(2, 384, 2, dtype=np.float32), seed=1)
+    assert len(results) == 2 and all(isinstance(r, RateResult) and r.trials >= 4 for r in results)
     assert accepts(trained.config, RateResult.of(1, 10)) and not accepts(trained.config, RateResult.of(0, 10))
     with pytest.raises(ValueError, match="not in the archive"):
         trained.zero_shot(table, seed=5)
@@ -114,3 +115,22 @@ def tensorboard_tags(directory) -> set[str]:
 def test_tensorboard_has_losses_entropy_sps_and_rho(trained):
     tags = tensorboard_tags(trained.run_dir / "tensorboard")
     assert {"loss/total", "loss/policy", "loss/value", "entropy", "sps", "rho/FindTree", "rho/MineWood"} <= tags
+
+
+def test_the_three_ablations_train_end_to_end(tmp_path):
+    """No OE + No SR + No OS (paper Appendix E) through the learner: episodes end with each
+    attempt, targets are uniform, rewards unscaled, and ρ is still estimated."""
+    import dataclasses
+
+    from codesharp_learner.learner import Learner
+
+    config = tiny_run_config(tensorboard=False)
+    config = dataclasses.replace(config, env=dataclasses.replace(
+        config.env, open_ended=False, reward_scaling=False, opportunistic_sampling=False, target_timeout=4,
+        max_resets_per_step=8))
+    learner = Learner(config, tmp_path, KEY)
+    learner.set_archive(certified("FindTree", "MineWood"), goals(2))
+    learner.train(2)
+    assert float(np.sum(learner.state.rho_attempts)) >= 8  # every environment ended attempts
+    assert int(np.max(learner.state.env_state.episode_steps)) <= 4  # an episode is one attempt
+    learner.close()

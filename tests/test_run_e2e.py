@@ -43,10 +43,10 @@ training_episodes = 1
 """
 
 
-def run_codesharp(*args: str, timeout: float = 1500) -> tuple[subprocess.Popen, list[dict]]:
-    process = subprocess.Popen([sys.executable, "-m", "codesharp.cli", "run", "--json", *args],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    return process
+def run_codesharp(*args: str, log) -> subprocess.Popen:
+    """``codesharp run --json``; stderr (Ray's and the libraries' chatter) goes to ``log``."""
+    return subprocess.Popen([sys.executable, "-m", "codesharp.cli", "run", "--json", *args],
+                            stdout=subprocess.PIPE, stderr=log, text=True)
 
 
 def read_events(process, events: list, started: threading.Event) -> None:
@@ -62,19 +62,25 @@ def test_demo_run_grows_the_archive_and_answers_rest_while_running(tmp_path):
     config = tmp_path / "tiny.toml"
     config.write_text(TINY_RUN)
     run_dir = tmp_path / "run"
-    process = run_codesharp("--config", str(config), "--run-dir", str(run_dir), "--iterations", "2")
+    log_path = tmp_path / "stderr.log"
+    log = open(log_path, "w")  # noqa: SIM115 - closed with the process
+    process = run_codesharp("--config", str(config), "--run-dir", str(run_dir), "--iterations", "2", log=log)
     events, started = [], threading.Event()
     reader = threading.Thread(target=read_events, args=(process, events, started), daemon=True)
     reader.start()
-    assert started.wait(300), process.stderr.read()[-3000:] if process.poll() is not None else "no start event"
+    assert started.wait(300), log_path.read_text()[-3000:]
     url = events[0]["archive_url"]
     answered = 0
     while process.poll() is None:
-        if httpx.get(f"{url}/v1/skills", timeout=10).status_code == 200:
-            answered += 1
+        try:
+            answered += httpx.get(f"{url}/v1/skills", timeout=10).status_code == 200
+        except httpx.TransportError:  # the run is shutting its archive down, or died (checked below)
+            process.wait(120)
+            break
         time.sleep(2)
     reader.join(30)
-    assert process.returncode == 0, process.stderr.read()[-5000:]
+    log.close()
+    assert process.returncode == 0, log_path.read_text()[-5000:]
     finished = events[-1]
     assert finished["event"] == "finished" and answered > 0
     assert finished["skills_after"] > finished["skills_before"] == 3

@@ -138,3 +138,13 @@ def test_attempt_counts_feed_success_rates(program):
 def test_config_is_validated():
     with pytest.raises(ValueError, match="top_k"):
         SharpEnvConfig(top_k=0)
+
+
+def test_fixed_targets_split_the_environments(program):
+    env = SharpEnv(program, SharpEnvConfig(num_envs=5, reset_pool=1, fixed_targets=(3, 4)))
+    assert env.fixed_lanes().tolist() == [3, 4, 3, 4, 3]
+    assert env.first_targets(jnp.zeros(5)).tolist() == [3, 4, 3, 4, 3]
+    with pytest.raises(ValueError, match="outside this 5-skill archive"):
+        SharpEnv(program, SharpEnvConfig(num_envs=2, fixed_targets=(5,)))
+    with pytest.raises(ValueError, match="fixed_targets"):
+        SharpEnvConfig(fixed_targets=(-1,))

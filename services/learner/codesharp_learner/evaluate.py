@@ -63,17 +63,18 @@ def make_zero_shot(network: NetworkConfig, env: SharpEnv, goals: jax.Array, epis
 
 def make_learnability(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax.Array, updates: int):
     """Learnability (paper §2.3): ``run(params, opt_state, rng) -> (successes, attempts)``
-    of the candidate while a copy of the agent (``params``, ``opt_state``) trains
-    ``updates`` PPO updates on it. ``env`` must have the candidate as ``fixed_target``
-    (every environment pursues it; with ``open_ended=False`` an episode is one attempt)."""
-    target = env.config.fixed_target
-    if target < 0:
-        raise ValueError("the learnability environment needs the candidate as fixed_target")
+    per candidate while one copy of the agent (``params``, ``opt_state``) trains
+    ``updates`` PPO updates on the candidates. ``env`` must have the candidates as
+    ``fixed_targets`` (split across environments; with ``open_ended=False`` an episode is
+    one attempt)."""
+    targets = jnp.asarray(env.config.fixed_targets, jnp.int32)
+    if not env.config.fixed_targets:
+        raise ValueError("the learnability environment needs the candidates as fixed_targets")
     init, update, *_ = make_train(network, ppo, env, goals)
     train = repeated(update, updates)
 
     def run(params, opt_state, rng):
         _, metrics = train(init(rng, params, opt_state))
-        return metrics.successes[:, target].sum(), metrics.attempts[:, target].sum()
+        return metrics.successes[:, targets].sum(0), metrics.attempts[:, targets].sum(0)
 
     return run

@@ -4,15 +4,17 @@ Both take an :class:`AgentSnapshot` (parameters, optimiser state, the archive an
 embeddings it was trained on), so a pool of evaluator processes can run them while the
 learner keeps training.
 
-- :func:`learnability` (paper §2.3): train a copy of the agent with the candidate as the
-  fixed target of every environment for ``learner.learnability_episodes`` attempts and
-  return its success rate over those attempts (accepted above ``learner.tau_learn``).
+- :func:`learnability` (paper §2.3): train one copy of the agent on the candidates (each
+  the fixed target of its share of the environments) for ``learner.learnability_episodes``
+  attempts per environment and return each candidate's success rate over its attempts
+  (accepted above ``learner.tau_learn``). One program per iteration, not one per candidate.
 - :func:`zero_shot` (§2.4): the agent as it is, with one version of an archive skill as
   fixed target, on the worlds of a seed (the same seed for an elite and its mutation).
 """
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -74,15 +76,20 @@ def zero_shot(config: RunConfig, key: str, agent: AgentSnapshot, variant: Certif
     return RateResult.of(int(np.sum(succeeded)), episodes)
 
 
-def learnability(config: RunConfig, key: str, agent: AgentSnapshot, candidate: CertifiedSkill, goal: np.ndarray,
-                 seed: int) -> RateResult:
-    """Success rate of a copy of ``agent`` while it trains on the new skill ``candidate``."""
-    skills = agent.skills + (candidate,)
-    goals = np.concatenate([agent.goals, np.asarray(goal, np.float32).reshape(1, -1)])
+def learnability(config: RunConfig, key: str, agent: AgentSnapshot, candidates: Sequence[CertifiedSkill],
+                 goals: np.ndarray, seed: int) -> list[RateResult]:
+    """Success rate on each new skill of ``candidates`` (goal embeddings ``goals``) of one
+    copy of ``agent`` trained on all of them at once (environments split between them),
+    as the paper trains one copy "on the candidate SHARP skills"."""
+    if not candidates:
+        return []
+    skills = agent.skills + tuple(candidates)
+    all_goals = np.concatenate([agent.goals, np.asarray(goals, np.float32).reshape(len(candidates), -1)])
     program = compile_certified(skills, key)
-    env_config = dataclasses.replace(config.env, fixed_target=len(skills) - 1, open_ended=False)
+    positions = tuple(range(len(agent.skills), len(skills)))
+    env_config = dataclasses.replace(config.env, fixed_targets=positions, open_ended=False)
     env = SharpEnv(program, env_config)
     updates = math.ceil(config.learner.learnability_episodes * env_config.target_timeout / config.ppo.rollout)
-    run = jax.jit(make_learnability(config.network, config.ppo, env, goals, updates))
+    run = jax.jit(make_learnability(config.network, config.ppo, env, all_goals, updates))
     successes, attempts = run(agent.params, agent.opt_state, jax.random.PRNGKey(seed))
-    return RateResult.of(int(successes), int(attempts))
+    return [RateResult.of(int(s_), int(a)) for s_, a in zip(successes, attempts, strict=True)]

@@ -39,7 +39,7 @@ def swap_archive(state: TrainState, old: ArchiveProgram, env: SharpEnv, rng) -> 
     n = env.config.num_envs
     mapped = jnp.asarray(position_map(old, new))[sharp.target]
     kept = mapped >= 0
-    target = jnp.where(kept, mapped, env.uniform_skill(jax.random.uniform(rng, (n,))))
+    target = jnp.where(kept, mapped, env.first_targets(jax.random.uniform(rng, (n,))))
 
     @jax.jit
     def evaluate(worlds):

@@ -178,8 +178,8 @@ class Learner:
                   max_steps: int | None = None) -> RateResult:
         return zero_shot(self.config, self.key, self.snapshot(), variant, seed, episodes, max_steps)
 
-    def learnability(self, candidate: CertifiedSkill, goal: np.ndarray, seed: int) -> RateResult:
-        return learnability(self.config, self.key, self.snapshot(), candidate, goal, seed)
+    def learnability(self, candidates: Sequence[CertifiedSkill], goals: np.ndarray, seed: int) -> list[RateResult]:
+        return learnability(self.config, self.key, self.snapshot(), candidates, goals, seed)
 
     def close(self) -> None:
         self.log.close()

@@ -104,11 +104,11 @@ class EvaluatorActor:
         _enable_cache()
         self.config, self.key = config, key
 
-    def learnability(self, agent, candidate, goal, seed: int) -> dict[str, Any]:
+    def learnability(self, agent, candidates, goals, seed: int) -> list[dict[str, Any]]:
         from codesharp_learner.evaluator import accepts, learnability
 
-        result = learnability(self.config, self.key, agent, candidate, goal, seed)
-        return {**result.as_dict(), "accepted": accepts(self.config, result)}
+        results = learnability(self.config, self.key, agent, candidates, goals, seed)
+        return [{**r.as_dict(), "accepted": accepts(self.config, r)} for r in results]
 
     def zero_shot(self, agent, variant, seed: int) -> dict[str, Any]:
         from codesharp_learner.evaluator import zero_shot

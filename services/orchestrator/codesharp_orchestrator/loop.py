@@ -235,16 +235,17 @@ class Orchestrator:
         return evaluator
 
     async def evaluate_candidates(self, t: int, candidates, agent) -> int:
-        """Learnability of each sandboxed candidate; accepted ones join the archive."""
+        """Learnability of the sandboxed candidates (one copy of the agent trained on all of
+        them); accepted ones join the archive."""
         from codesharp_learner.embed import MODEL_NAME
         from codesharp_learner.skills import CertifiedSkill
 
         certified = [CertifiedSkill(impl.index, proposal.name, impl.check["source"], impl.check["certificate"])
                      for _, proposal, impl in candidates]
-        goals = self.embedder.embed([c.name for c in certified]) if certified else []
-        results = await asyncio.gather(*(
-            self._next_evaluator().learnability.remote(agent, c, g, self.seed * 1000 + t)
-            for c, g in zip(certified, goals, strict=True)))
+        if not certified:
+            return 0
+        goals = self.embedder.embed([c.name for c in certified])
+        results = await self._next_evaluator().learnability.remote(agent, certified, goals, self.seed * 1000 + t)
         accepted = 0
         for (record, proposal, impl), skill, goal, result in zip(candidates, certified, goals, results, strict=True):
             rate = min(1.0, result["rate"])

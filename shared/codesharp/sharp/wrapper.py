@@ -91,8 +91,8 @@ class SharpEnv:
     """Batched SHARP environment for one compiled archive; ``reset``/``step`` are pure."""
 
     def __init__(self, program: ArchiveProgram, config: SharpEnvConfig = SharpEnvConfig()):
-        if config.fixed_target >= program.num_skills:
-            raise ValueError(f"fixed_target {config.fixed_target} is not a skill of this {program.num_skills}-skill archive")
+        if any(t >= program.num_skills for t in config.fixed_targets):
+            raise ValueError(f"fixed_targets {config.fixed_targets} name positions outside this {program.num_skills}-skill archive")
         self.program = program
         self.config = config
         self.env = make_craftax_env_from_name(ENV_NAME, auto_reset=False)
@@ -140,17 +140,24 @@ class SharpEnv:
 
     def _sample_next(self, uniform, conds, success, rho):
         """Next target of one environment from one uniform number (Eq. 3 or uniform)."""
-        if not self.config.opportunistic_sampling or self.config.fixed_target >= 0:
+        if not self.config.opportunistic_sampling:
             return self.uniform_skill(uniform)
         log_b = self.program.log_base_weights(conds, rho, self.config.eps)
         probs = kernels.target_probabilities(log_b, ~success, self.config.top_k)
         return kernels.sample_index(uniform, probs)
 
     def uniform_skill(self, uniform):
-        """A skill drawn uniformly from one uniform number (or the fixed target)."""
-        if self.config.fixed_target >= 0:
-            return jnp.full(jnp.shape(uniform), self.config.fixed_target, jnp.int32)
+        """A skill drawn uniformly from one uniform number."""
         return jnp.minimum((uniform * self.num_skills).astype(jnp.int32), self.num_skills - 1)
+
+    def fixed_lanes(self) -> jax.Array:
+        """[N] environment i's fixed target ``fixed_targets[i % len]``."""
+        fixed = jnp.asarray(self.config.fixed_targets, jnp.int32)
+        return fixed[jnp.arange(self.config.num_envs) % len(self.config.fixed_targets)]
+
+    def first_targets(self, uniform) -> jax.Array:
+        """[N] targets of fresh episodes: uniform, or the fixed ones."""
+        return self.fixed_lanes() if self.config.fixed_targets else self.uniform_skill(uniform)
 
     def _optimistic_reset(self, rng, uniforms, finished, pool, env_state, obs, conds, success):
         """Reset at most ``reset_slots`` finished environments to pool worlds, refreshing
@@ -171,8 +178,11 @@ class SharpEnv:
     def _next_targets(self, draws, conds, success, rho, done, target_finished, target):
         """New targets (uniform after a reset, sampled after a finished attempt) and the
         active skill each one leads to (Eq. 2)."""
-        resampled = jax.vmap(self._sample_next, in_axes=(0, 0, 0, None))(draws[1], conds, success, rho)
-        target = jnp.where(done, self.uniform_skill(draws[2]), jnp.where(target_finished, resampled, target))
+        if self.config.fixed_targets:
+            target = self.fixed_lanes()
+        else:
+            resampled = jax.vmap(self._sample_next, in_axes=(0, 0, 0, None))(draws[1], conds, success, rho)
+            target = jnp.where(done, self.uniform_skill(draws[2]), jnp.where(target_finished, resampled, target))
         active, on_cycle = jax.vmap(self.program.active)(conds, target)
         return target, active, on_cycle
 
@@ -184,7 +194,7 @@ class SharpEnv:
         rng_envs, rng_pool, rng_targets = jax.random.split(rng, 3)
         states, obs, conds, _ = self._fresh_worlds(rng_envs, n)
         pool_states, pool_obs, pool_conds, pool_success = self._fresh_worlds(rng_pool, pool_size)
-        target = self.uniform_skill(jax.random.uniform(rng_targets, (n,)))
+        target = self.first_targets(jax.random.uniform(rng_targets, (n,)))
         active, on_cycle = jax.vmap(self.program.active)(conds, target)
         state = SharpEnvState(
             env_state=states,

@@ -64,13 +64,7 @@ class Orchestrator:
     # -- archive reads
 
     async def context(self, iteration: int) -> ArchiveContext:
-        skills = []
-        cursor = None
-        while True:
-            page = await self.archive.list_skills(cursor=cursor, limit=500)
-            skills += [ArchiveSkill.from_public(p) for p in page.items]
-            if not (cursor := page.next_cursor):
-                break
+        skills = [ArchiveSkill.from_public(p) async for p in self.archive.iter_skills(limit=500)]
         failed = []
         for status in FAILED:
             page = await self.archive.list_proposals(status=status.value, limit=100)
@@ -82,13 +76,8 @@ class Orchestrator:
     async def certified_archive(self):
         from codesharp_learner.skills import CertifiedSkill
 
-        skills, cursor = [], None
-        while True:
-            page = await self.archive.list_skills(cursor=cursor, limit=500)
-            skills += [CertifiedSkill.from_public(p) for p in page.items]
-            if not (cursor := page.next_cursor):
-                break
-        skills.sort(key=lambda k: k.index)
+        skills = sorted([CertifiedSkill.from_public(p) async for p in self.archive.iter_skills(limit=500)],
+                        key=lambda k: k.index)
         return tuple(skills), await self.goals([k.name for k in skills])
 
     async def goals(self, names: list[str]) -> np.ndarray:
@@ -283,7 +272,7 @@ class Orchestrator:
                   for m in history.items if m.accepted is False]
         outcomes = await self.actors.mutator.mutate.remote(parent, sample_heuristics(self.config.loop.mutations, rng),
                                                            context, failed, t)
-        records, impls = [], []
+        records = []
         for k, outcome in enumerate(outcomes):
             record = await self.archive.create_mutation(s.MutationCreate(
                 client_key=f"it{t}/{parent.name}/v{public.version}/m{k}", iteration=t, skill=parent.name,

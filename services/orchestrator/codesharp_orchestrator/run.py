@@ -212,7 +212,7 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
     async with AsyncArchiveClient(url, settings["token"]) as archive:
         orchestrator = Orchestrator(config, actors, archive, SkillEmbedder(), settings["seed"])
         await orchestrator.seed_archive()
-        size_before = len((await archive.list_skills(limit=500)).items)
+        size_before = len([k async for k in archive.iter_skills(limit=500)])
         first = await first_iteration(archive)
         progress = Progress(config.loop.iterations, first, as_json)
         orchestrator.report = progress
@@ -224,7 +224,7 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
         from codesharp.schemas.archive import RunStatus
 
         await archive.update_run(run.id, RunStatus.completed)
-        skills = (await archive.list_skills(limit=500)).items
+        skills = [k async for k in archive.iter_skills(limit=500)]
         status = await actors.learner.status.remote()
     return {"run_dir": run_dir, "archive_url": url, "iterations": config.loop.iterations, "first_iteration": first,
             "skills_before": size_before, "skills_after": len(skills), "learner_updates": status["updates"],

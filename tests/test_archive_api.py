@@ -165,6 +165,37 @@ def test_proposal_lifecycle_is_recorded(client):
     assert missing.value.status_code == 404
 
 
+def test_a_skill_from_a_proposal_accepts_it_in_the_same_write(client):
+    """A crash between archiving a skill and marking its proposal cannot leave the proposal
+    undecided: creating the skill accepts it (and a retry changes nothing)."""
+    add_seed(client)
+    made = client.create_proposal(s.ProposalCreate(client_key="it1/p0", iteration=1, name="MineWood"))
+    client.update_proposal(made.id, s.ProposalUpdate(learnability_rate=0.3))
+    from_proposal = s.SkillCreate(name="MineWood", category="Crafting", description="d", iteration=1,
+                                  version=version("class Skill: w = 1", "FindTree", proposal_id=made.id))
+    client.create_skill(from_proposal)
+    accepted = client.list_proposals(status=s.ProposalStatus.accepted).items
+    assert [(p.id, p.skill, p.learnability_rate) for p in accepted] == [(made.id, "MineWood", 0.3)]
+    assert accepted[0].history[-1]["learnability_rate"] == 0.3
+    client.create_skill(from_proposal)  # a retry
+    assert [h["status"] for h in client.list_proposals().items[0].history] == ["parsed", "accepted"]
+
+
+def test_a_mutation_made_elite_is_accepted_in_the_same_write(client):
+    add_seed(client)
+    client.create_skill(skill("MineWood", "FindTree"))
+    kept, other = (client.create_mutation(s.MutationCreate(
+        client_key=f"it3/m{k}", iteration=3, skill="MineWood", parent_version=1,
+        heuristic=s.MutationHeuristic.simplicity)) for k in range(2))
+    client.create_mutation(s.MutationCreate(client_key="it4/m0", iteration=4, skill="MineWood", parent_version=1,
+                                            heuristic=s.MutationHeuristic.crossover))
+    client.add_version("MineWood", version("class Skill: m = 2", "FindTree", origin=s.SkillOrigin.mutation,
+                                           parent_version=1, mutation_id=kept.id, make_elite=True))
+    third = client.list_mutations(iteration=3).items
+    assert [(m.id, m.accepted, m.version) for m in third] == [(kept.id, True, 2), (other.id, None, None)]
+    assert [m.client_key for m in client.list_mutations(iteration=4).items] == ["it4/m0"]
+
+
 def test_mutations_iterations_fm_calls_runs_checkpoints(client):
     add_seed(client)
     client.create_skill(skill("MineWood", "FindTree"))

@@ -1,109 +1,116 @@
 """End to end: ``codesharp run`` on real Ray, the real archive process and real Craftax,
-at tiny scale; the archive is queried over REST while the run goes."""
+at tiny scale, killed with SIGKILL at several points and resumed.
 
-import json
-import subprocess
-import sys
-import threading
+One run (2 iterations) serves both tests, to keep CI short:
+
+1. while iteration 2's discovery starts, every FM actor process is killed (Ray restarts
+   them and retries their calls; the run goes on);
+2. once iteration 2 has archived its candidates and its training epoch has begun, the
+   driver itself is killed (its archive process and local Ray go with it);
+3. ``--resume --run-dir`` continues; right after it starts, the archive process is killed
+   (the run's watchdog restarts it on the same port; the clients ride it out);
+4. while the resumed run trains, the learner process is killed (Ray restarts it from its
+   latest checkpoint and the epoch goes on to the same end).
+
+The archive is queried over REST throughout.
+"""
+
+import os
+import signal
 import time
+from pathlib import Path
 
-import httpx
 import pytest
+
+from run_setup import TINY_RUN, Poller, Run, archive_state, checkpoint_steps, kill_all, pids, ray_processes
 
 pytestmark = pytest.mark.slow
 
-TINY_RUN = """
-[network]
-num_layers = 1
-num_heads = 2
-d_model = 32
-qkv_dim = 32
-mlp_dim = 32
-memory = 8
-[ppo]
-rollout = 16
-minibatches = 2
-epochs = 1
-[env]
-num_envs = 16
-episode_length = 64
-target_timeout = 48
-reset_pool = 2
-[learner]
-checkpoint_every = 4
-learnability_episodes = 3
-zero_shot_episodes = 16
-zero_shot_max_steps = 32
-tau_learn = 0.0
-[loop]
-proposals = 4
-mutation_start = 2
-mutations = 2
-training_episodes = 1
-"""
 
-
-def run_codesharp(*args: str, log) -> subprocess.Popen:
-    """``codesharp run --json``; stderr (Ray's and the libraries' chatter) goes to ``log``."""
-    return subprocess.Popen([sys.executable, "-m", "codesharp.cli", "run", "--json", *args],
-                            stdout=subprocess.PIPE, stderr=log, text=True)
-
-
-def read_events(process, events: list, started: threading.Event) -> None:
-    for line in process.stdout:
-        if line.startswith("{"):
-            event = json.loads(line)
-            events.append(event)
-            if event.get("event") == "started":
-                started.set()
-
-
-def test_demo_run_grows_the_archive_and_answers_rest_while_running(tmp_path):
-    config = tmp_path / "tiny.toml"
+@pytest.fixture(scope="module")
+def killed_and_resumed(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("run")
+    config, run_dir, log_path = tmp / "tiny.toml", tmp / "run", tmp / "stderr.log"
     config.write_text(TINY_RUN)
-    run_dir = tmp_path / "run"
-    log_path = tmp_path / "stderr.log"
-    log = open(log_path, "w")  # noqa: SIM115 - closed with the process
-    process = run_codesharp("--config", str(config), "--run-dir", str(run_dir), "--iterations", "2", log=log)
-    events, started = [], threading.Event()
-    reader = threading.Thread(target=read_events, args=(process, events, started), daemon=True)
-    reader.start()
-    assert started.wait(300), log_path.read_text()[-3000:]
-    url = events[0]["archive_url"]
-    answered = 0
-    while process.poll() is None:
-        try:
-            answered += httpx.get(f"{url}/v1/skills", timeout=10).status_code == 200
-        except httpx.TransportError:  # the run is shutting its archive down, or died (checked below)
-            process.wait(120)
-            break
-        time.sleep(2)
-    reader.join(30)
-    log.close()
-    assert process.returncode == 0, log_path.read_text()[-5000:]
-    finished = events[-1]
-    assert finished["event"] == "finished" and answered > 0
-    assert finished["skills_after"] > finished["skills_before"] == 3
-    assert {"phase", "iteration", "trained"} <= {e["event"] for e in events}
-    assert (run_dir / "archive.db").exists() and any((run_dir / "checkpoints").iterdir())
+    elsewhere = set(ray_processes())  # other tests' Ray, if any, is not this run's
+    first = Run("--config", str(config), "--run-dir", str(run_dir), "--iterations", "2", log_path=log_path)
+    url = first.wait_for(event="started")["archive_url"]
+    poller = Poller(url)
+    poller.start()
+
+    first.wait_for(event="phase", iteration=2, phase="discovery")
+    fm_killed = kill_all("ray::FMActor")
+    first.wait_for(event="iteration", iteration=2, timeout_s=600)
+    runs = set(ray_processes()) - elsewhere
+    os.kill(first.process.pid, signal.SIGKILL)
+    first.finish()
+    orphans_gone = _gone(lambda: pids(f"archive serve --db sqlite:///{run_dir}") + [p for p in ray_processes() if p in runs])
+    before, steps_before = archive_state(sqlite(run_dir)), checkpoint_steps(run_dir)
+
+    second = Run("--resume", "--run-dir", str(run_dir), log_path=log_path)
+    url = second.wait_for(event="started")["archive_url"]
+    poller.url = url
+    resumed = second.wait_for(event="resumed", timeout_s=300)
+    archive_killed = kill_all(f"archive serve --db sqlite:///{run_dir}")
+    kill_all("ray::LearnerActor.train_epoch", timeout_s=300)
+    steps_at_learner_kill = checkpoint_steps(run_dir)
+    code = second.finish()
+    poller.stop.set()
+    for name, events in (("first", first.events), ("resumed", second.events)):  # shown with -s or on failure
+        print(name, [(e["_at"], e["event"], e.get("iteration"), e.get("phase")) for e in events])
+    return {"run_dir": run_dir, "log": log_path, "code": code, "first": first.events, "second": second.events,
+            "answered": poller.answered, "fm_killed": fm_killed, "archive_killed": archive_killed,
+            "orphans_gone": orphans_gone, "before": before, "steps_before": steps_before, "resumed": resumed,
+            "steps_at_learner_kill": steps_at_learner_kill, "after": archive_state(sqlite(run_dir))}
+
+
+def sqlite(run_dir: Path) -> str:
+    return f"sqlite:///{run_dir / 'archive.db'}"
+
+
+def _gone(find, timeout_s: float = 60) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while find():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.5)
+    return True
+
+
+def test_the_demo_run_grows_the_archive_and_answers_rest_while_running(killed_and_resumed):
+    run = killed_and_resumed
+    assert run["code"] == 0, run["log"].read_text()[-5000:]
+    finished = run["second"][-1]
+    assert finished["event"] == "finished" and run["answered"] > 0
+    assert finished["skills_after"] > 3  # the three seeds, and what the loop added
+    events = {e["event"] for e in run["first"] + run["second"]}
+    assert {"started", "phase", "iteration", "trained", "resumed"} <= events
+    run_dir, after = run["run_dir"], run["after"]
+    assert checkpoint_steps(run_dir) and after["checkpoint"] is not None
     assert any((run_dir / "tensorboard").glob("events.out.tfevents.*"))
-    check_records(run_dir)
+    statuses = {p.status.value for p in after["proposals"]}
+    assert "accepted" in statuses and len(statuses) >= 3, statuses
+    assert after["fm_calls"] and after["mutations"]  # refinement ran in iteration 2
+    assert all(certified for *_, certified in after["skills"].values())
 
 
-def check_records(run_dir) -> None:
-    """Every outcome is in the archive file (read back through a fresh archive process)."""
-    from codesharp.clients.archive import ArchiveClient
-    from codesharp.localserver import ThreadedServer
-    from codesharp_archive.app import create_app
-    from codesharp_archive.settings import ArchiveSettings
-
-    app = create_app(ArchiveSettings(db=f"sqlite:///{run_dir / 'archive.db'}", token="t"))
-    with ThreadedServer(app) as server, ArchiveClient(server.url) as client:
-        statuses = {p.status.value for p in client.list_proposals(limit=500).items}
-        assert "accepted" in statuses and len(statuses) >= 3, statuses
-        assert client.list_fm_calls(limit=10).items
-        assert [i.status.value for i in client.list_iterations().items] == ["completed", "completed"]
-        assert client.latest_checkpoint() is not None
-        assert client.list_mutations().items  # refinement ran from iteration 2
-        skills = client.list_skills(limit=500).items
-        assert all(s.certificate for s in skills)
+def test_killed_processes_lose_and_duplicate_nothing(killed_and_resumed):
+    run = killed_and_resumed
+    assert run["code"] == 0, run["log"].read_text()[-5000:]
+    assert run["fm_killed"] and run["archive_killed"]
+    assert run["orphans_gone"], "the killed driver left its archive process or Ray behind"
+    before, after = run["before"], run["after"]
+    # Every skill archived before the kill is still there, unchanged or improved, once.
+    for name, (index, version, _, _) in before["skills"].items():
+        assert after["skills"][name][0] == index and after["skills"][name][1] >= version
+    accepted = [p for p in after["proposals"] if p.status.value == "accepted"]
+    assert sorted(p.skill for p in accepted) == sorted(set(after["skills"]) - {"FindTree", "FindLake", "FindCow"})
+    assert len({p.client_key for p in after["proposals"]}) == len(after["proposals"])
+    assert after["iterations"] == [(1, "completed"), (2, "completed")]
+    # The resumed run starts at the interrupted iteration, the learner at its last checkpoint.
+    assert run["resumed"]["iteration"] == 2
+    assert run["resumed"]["learner_restored_from"] == run["steps_before"][-1]
+    restarted = [e for e in run["second"] if e["event"] == "learner_restarted"]
+    assert restarted and run["second"][-1]["learner_restored_from"] == run["steps_at_learner_kill"][-1]
+    decided = {p.client_key: p.status.value for p in before["proposals"] if p.status.value in ("accepted", "judged_out")}
+    assert all({p.client_key: p.status.value for p in after["proposals"]}[k] == v for k, v in decided.items())

@@ -4,6 +4,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 from pydantic import ValidationError
@@ -25,6 +26,8 @@ def register(subparsers) -> None:
     serve.add_argument("--port", type=int, default=8600, help="port (default 8600; 0 picks a free one)")
     serve.add_argument("--workers", type=int, default=1, help="server processes (default 1)")
     serve.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+    serve.add_argument("--exit-with-parent", action="store_true",
+                       help="stop when the process that started this one exits (codesharp run uses it)")
     serve.set_defaults(func=serve_command)
 
     migrate = commands.add_parser("migrate", help="apply the schema migrations and exit")
@@ -72,6 +75,8 @@ def serve_command(args: argparse.Namespace) -> int:
     except Exception as error:  # noqa: BLE001 - unreachable database, bad credentials...
         return _fail(f"cannot open {args.db}: {type(error).__name__}: {error}")
     print(f"codesharp archive: serving {args.db} on http://{args.host}:{args.port}", file=sys.stderr, flush=True)
+    if args.exit_with_parent:
+        _exit_with_parent()
     if args.workers > 1:
         os.environ["CODESHARP_ARCHIVE_DB"] = settings.db
         uvicorn.run(
@@ -85,6 +90,21 @@ def serve_command(args: argparse.Namespace) -> int:
     else:
         uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
     return 0
+
+
+def _exit_with_parent(poll_s: float = 1.0) -> None:
+    """SIGTERM this process (a graceful stop) once its parent is gone, even killed -9."""
+    import signal
+    import threading
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def migrate_command(args: argparse.Namespace) -> int:

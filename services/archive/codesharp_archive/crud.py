@@ -368,7 +368,19 @@ def create_skill(session: Session, data: s.SkillCreate) -> tuple[dict[str, Any],
     make_elite(session, skill, version)
     if data.embedding is not None:
         store_embedding(session, skill, data.embedding)
+    if data.version.proposal_id is not None:
+        _accept_proposal(session.get(Proposal, data.version.proposal_id), skill)
     return skill_public(skill, version), True
+
+
+def _accept_proposal(proposal: Proposal, skill: Skill) -> None:
+    """A skill created from a proposal accepts it in the same transaction, so a crash
+    never leaves an archived skill whose proposal looks undecided."""
+    proposal.skill = skill
+    if proposal.status != s.ProposalStatus.accepted.value:
+        proposal.status = s.ProposalStatus.accepted.value
+        proposal.history = [*proposal.history, _history_entry(
+            proposal.status, skill=skill.name, learnability_rate=proposal.learnability_rate)]
 
 
 def add_version(session: Session, name: str, data: s.VersionCreate) -> tuple[dict[str, Any], bool]:
@@ -396,6 +408,9 @@ def add_version(session: Session, name: str, data: s.VersionCreate) -> tuple[dic
     session.flush()
     if data.make_elite:
         make_elite(session, skill, version)
+        if data.mutation_id is not None:  # the mutation that became the elite is accepted with it
+            mutation = session.get(Mutation, data.mutation_id)
+            mutation.version, mutation.accepted = version, True
     return version_public(version), True
 
 
@@ -700,11 +715,13 @@ def update_mutation(session: Session, mutation_id: int, data: s.MutationUpdate) 
 
 
 def list_mutations(
-    session: Session, *, skill: str | None, cursor: str | None, limit: int
+    session: Session, *, skill: str | None, iteration: int | None, cursor: str | None, limit: int
 ) -> dict[str, Any]:
     query = select(Mutation).order_by(Mutation.id).limit(limit + 1)
     if skill is not None:
         query = query.where(Mutation.skill_id == _skill_by_name(session, skill).id)
+    if iteration is not None:
+        query = query.where(Mutation.iteration == iteration)
     if (after := decode_cursor(cursor)) is not None:
         query = query.where(Mutation.id > after)
     rows, next_cursor = _page(list(session.scalars(query).unique()), limit, lambda m: m.id)

@@ -19,8 +19,13 @@ from typing import Any
 
 import ray
 
-from codesharp.config import RunConfig
+from codesharp.config import LoopConfig, RunConfig
 from codesharp.fm.context import ArchiveContext
+
+
+# The run's archive clients retry for about half a minute, longer than the run's
+# watchdog takes to bring a killed archive process back.
+ARCHIVE_RETRIES = {"attempts": 12, "max_wait": 5.0}
 
 
 def _backend(fm: dict[str, Any], run_dir: str, recorder):
@@ -46,16 +51,16 @@ def prerequisite_graph(context: ArchiveContext) -> dict[int, list[int]]:
 @ray.remote(max_restarts=-1, max_task_retries=2, num_cpus=0)
 class FMActor:
     def __init__(self, role: str, fm: dict[str, Any], archive_url: str, token: str, run_dir: str,
-                 repairs: int, judge_keep: int, sandbox_workers: list | None = None):
+                 loop: LoopConfig, sandbox_workers: list | None = None):
         from codesharp.clients.archive import AsyncArchiveClient
         from codesharp.fm.client import archive_recorder
         from codesharp.fm.envdesc import environment_description
         from codesharp.fm.roles import Roles
 
         self.role = role
-        self.archive = AsyncArchiveClient(archive_url, token)
+        self.archive = AsyncArchiveClient(archive_url, token, **ARCHIVE_RETRIES)
         backend = _backend(fm, run_dir, archive_recorder(self.archive))
-        self.roles = Roles(backend, environment_description(), repairs=repairs, judge_keep=judge_keep)
+        self.roles = Roles(backend, environment_description(), repairs=loop.repairs, judge_keep=loop.judge_keep)
         self.sandbox = None
         if sandbox_workers:
             from codesharp_sandbox.pool import SandboxPool
@@ -126,12 +131,12 @@ class LearnerActor:
         from codesharp_learner.learner import Learner
 
         self.learner = Learner(config, run_dir, key, seed)
-        self.archive = ArchiveClient(archive_url, token)
-        self.restored = self.learner.restore()
+        self.archive = ArchiveClient(archive_url, token, **ARCHIVE_RETRIES)
+        self.restored = self.learner.checkpoints.latest() if self.learner.restore() else None
         self.progress: dict[str, Any] = {}
 
     def status(self) -> dict[str, Any]:
-        return {"restored": self.restored, "updates": self.learner.updates, "env_steps": self.learner.env_steps,
+        return {"restored_from": self.restored, "updates": self.learner.updates, "env_steps": self.learner.env_steps,
                 "skills": [s.name for s in self.learner.skills], **self.progress}
 
     def set_archive(self, skills, goals) -> bool:
@@ -140,15 +145,21 @@ class LearnerActor:
     def snapshot(self):
         return self.learner.snapshot()
 
-    def train_epoch(self, episodes: int, iteration: int) -> dict[str, Any]:
-        """Algorithm 2 for ``episodes`` episodes per environment, then ρ to the archive and a
+    def epoch_end(self, episodes: int) -> int:
+        """The update count at which an epoch of ``episodes`` episodes per environment,
+        starting now, ends."""
+        return self.learner.updates + self.learner.updates_for_episodes(episodes)
+
+    def train_epoch(self, until: int, iteration: int) -> dict[str, Any]:
+        """Algorithm 2 up to update ``until`` (see :meth:`epoch_end`; after a restart from a
+        checkpoint inside the epoch, only what is left of it), then ρ to the archive and a
         checkpoint (recorded in the archive with the iteration it closes)."""
         from codesharp.schemas.archive import CheckpointCreate
 
         def note(summary):
             self.progress = {k: v for k, v in summary.items() if k != "rho"}
 
-        summary = self.learner.train(self.learner.updates_for_episodes(episodes), progress=note)
+        summary = self.learner.train(max(0, until - self.learner.updates), progress=note)
         self.learner.report_success_rates(self.archive)
         path = self.learner.save()
         self.archive.create_checkpoint(CheckpointCreate(step=self.learner.env_steps, location=str(path), metadata={

@@ -39,6 +39,8 @@ from codesharp.schemas import archive as s
 FAILED = (s.ProposalStatus.implement_failed, s.ProposalStatus.compile_failed, s.ProposalStatus.judged_out,
           s.ProposalStatus.learnability_failed)
 DECIDED = (*FAILED, s.ProposalStatus.accepted)
+LEARNER_RESTARTS = 3  # learner deaths within one training epoch before the run gives up
+LEARNER_RESTART_WAIT_S = 600.0  # how long a restarting learner may stay unavailable
 
 
 @dataclass
@@ -129,8 +131,8 @@ class Orchestrator:
         """Wait for the running training epoch; its iteration is complete only then."""
         if self.training is None:
             return None
-        (t, ref), self.training = self.training, None
-        summary = await ref
+        (t, task), self.training = self.training, None
+        summary = await task
         await self._phase(t, s.IterationPhase.done, s.IterationStatus.completed)
         self.report({"event": "trained", "iteration": t, **{k: v for k, v in summary.items() if k != "rho"}})
         return summary
@@ -147,9 +149,31 @@ class Orchestrator:
             await self.refine(t, context, agent)  # the skills the agent has trained on
         await self._phase(t, s.IterationPhase.training)
         skills, goals = await self.certified_archive()
-        await self.actors.learner.set_archive.remote(skills, goals)
-        self.training = (t, self.actors.learner.train_epoch.remote(self.config.loop.training_episodes, t))
+        self.training = (t, asyncio.create_task(self.train_epoch(t, skills, goals)))
         self.report({"event": "iteration", "iteration": t, "accepted": accepted, "archive": len(skills)})
+
+    async def train_epoch(self, t: int, skills, goals) -> dict[str, Any]:
+        """Epoch t on the learner. A learner process that dies is restarted by Ray from its
+        latest checkpoint; the epoch then goes on from there to the same end."""
+        learner, until, restarts, restarting, waited = self.actors.learner, None, 0, False, 0.0
+        while True:
+            try:
+                await learner.set_archive.remote(skills, goals)  # after a restart: the checkpoint's -> this epoch's
+                restarting = False
+                if until is None:
+                    until = await learner.epoch_end.remote(self.config.loop.training_episodes)
+                return await learner.train_epoch.remote(until, t)
+            except ray.exceptions.RayActorError as error:
+                if not (restarting and isinstance(error, ray.exceptions.ActorUnavailableError)):  # a new death
+                    restarts += 1
+                    if restarts > LEARNER_RESTARTS:
+                        raise
+                    self.report({"event": "learner_restarted", "iteration": t, "restarts": restarts})
+                    restarting = True
+                elif waited > LEARNER_RESTART_WAIT_S:  # still restoring its checkpoint, for too long
+                    raise
+                await asyncio.sleep(2.0)
+                waited += 2.0
 
     async def _phase(self, t: int, phase, status=s.IterationStatus.running) -> None:
         await self.archive.upsert_iteration(s.IterationUpsert(number=t, phase=phase, status=status))
@@ -242,7 +266,8 @@ class Orchestrator:
                 await self._update(record, status=s.ProposalStatus.learnability_failed, learnability_rate=rate,
                                    reason=f"learnability {rate:.3f} <= tau_learn {self.config.learner.tau_learn}")
                 continue
-            await self.archive.create_skill(s.SkillCreate(
+            await self._update(record, learnability_rate=rate)
+            await self.archive.create_skill(s.SkillCreate(  # accepts the proposal in the same transaction
                 name=proposal.name, category=proposal.category, description=proposal.description, iteration=t,
                 index=skill.index, version=s.VersionCreate(
                     code=skill.code, certificate=skill.certificate, success_condition=proposal.success_condition,
@@ -251,71 +276,101 @@ class Orchestrator:
                                 for c in proposal.conditions],
                     proposal_id=record.id),
                 embedding=s.EmbeddingIn(model=MODEL_NAME, vector=np.asarray(goal).tolist())))
-            await self._update(record, status=s.ProposalStatus.accepted, learnability_rate=rate, skill=proposal.name)
             accepted += 1
         return accepted
 
     # -- refinement
 
     async def refine(self, t: int, context: ArchiveContext, agent) -> bool:
-        """One skill drawn ∝ 1 - ρ, its mutations, and the zero-shot comparison."""
+        """One skill drawn ∝ 1 - ρ, its mutations, and the zero-shot comparison; True when
+        the elite was replaced."""
         from codesharp.fm.roles import sample_heuristics
         from codesharp_learner.skills import CertifiedSkill
 
         rng = random.Random(f"{self.seed}:mutation:{t}")
+        parent, done = await self._refinement_parent(t, context, rng)
+        if done:
+            return True
+        public = await self.archive.get_skill(parent.name)
+        outcomes = await self.actors.mutator.mutate.remote(parent, sample_heuristics(self.config.loop.mutations, rng),
+                                                           context, await self._failed_mutations(parent.name), t)
+        records = await self._mutation_records(t, parent.name, public.version, outcomes)
+        impls = await asyncio.gather(*(self.actors.implementor.implement_mutation.remote(m, parent, context, t, f"it{t}/mimpl{k}")
+                                       for k, (_, m) in enumerate(records)))
+        variants = [CertifiedSkill(parent.index, parent.name, i.check["source"], i.check["certificate"])
+                    if i.accepted else None for i in impls]
+        rates = [None] * len(variants)
+        before = None
+        if any(variants):  # the elite and every sandboxed mutation on the same worlds
+            seed = self.seed * 1000 + t
+            measured = iter(await asyncio.gather(*(self._next_evaluator().zero_shot.remote(agent, v, seed) for v in
+                                                   [CertifiedSkill.from_public(public), *filter(None, variants)])))
+            before = next(measured)["rate"]
+            rates = [next(measured)["rate"] if v is not None else None for v in variants]
+        best = await self._record_comparison(records, impls, rates, before)
+        if best is None:
+            return False
+        await self._promote(t, parent, public.version, records[best], variants[best], before, rates[best])
+        return True
+
+    async def _refinement_parent(self, t: int, context: ArchiveContext, rng: random.Random):
+        """(skill, done): the skill to refine in iteration t, drawn with P ∝ 1 - ρ, or the one
+        an interrupted run was refining (done when it had already replaced its elite)."""
         skills = list(context.skills)
         weights = [max(1e-6, 1.0 - (k.success_rate if k.success_rate is not None else 0.0)) for k in skills]
         parent = rng.choices(skills, weights)[0]
-        public = await self.archive.get_skill(parent.name)
-        history = await self.archive.list_mutations(skill=parent.name)
-        failed = [f"{m.heuristic}: {m.error or 'not better'} ({m.payload.get('description', '')})"
-                  for m in history.items if m.accepted is False]
-        outcomes = await self.actors.mutator.mutate.remote(parent, sample_heuristics(self.config.loop.mutations, rng),
-                                                           context, failed, t)
-        records = []
+        earlier = (await self.archive.list_mutations(iteration=t, limit=500)).items
+        if not earlier:
+            return parent, False
+        return next(k for k in skills if k.name == earlier[0].skill), any(m.accepted for m in earlier)
+
+    async def _failed_mutations(self, skill: str) -> list[str]:
+        history = await self.archive.list_mutations(skill=skill, limit=500)
+        return [f"{m.heuristic}: {m.error or 'not better'} ({m.payload.get('description', '')})"
+                for m in history.items if m.accepted is False]
+
+    async def _mutation_records(self, t: int, skill: str, version: int, outcomes) -> list[tuple[Any, Any]]:
+        """Each mutation's record (keyed by iteration, skill version and slot); returns the
+        (record, mutation) pairs still to evaluate."""
+        pending = []
         for k, outcome in enumerate(outcomes):
             record = await self.archive.create_mutation(s.MutationCreate(
-                client_key=f"it{t}/{parent.name}/v{public.version}/m{k}", iteration=t, skill=parent.name,
-                parent_version=public.version, heuristic=outcome.heuristic,
-                payload=outcome.mutation.model_dump() if outcome.mutation else {}))
+                client_key=f"it{t}/{skill}/v{version}/m{k}", iteration=t, skill=skill, parent_version=version,
+                heuristic=outcome.heuristic, payload=outcome.mutation.model_dump() if outcome.mutation else {}))
             if record.accepted is not None:  # decided before an interruption
                 continue
             if outcome.mutation is None:
                 await self.archive.update_mutation(record.id, s.MutationUpdate(accepted=False, error=outcome.error[:4000]))
                 continue
-            records.append((record, outcome.mutation))
-        impls = await asyncio.gather(*(self.actors.implementor.implement_mutation.remote(m, parent, context, t, f"it{t}/mimpl{k}")
-                                       for k, (_, m) in enumerate(records)))
-        elite = CertifiedSkill.from_public(public)
-        seed = self.seed * 1000 + t
-        variants = [CertifiedSkill(parent.index, parent.name, i.check["source"], i.check["certificate"])
-                    if i.accepted else None for i in impls]
-        rates = await asyncio.gather(*(self._next_evaluator().zero_shot.remote(agent, v, seed)
-                                       for v in [elite] + [v for v in variants if v is not None]))
-        before, after = rates[0]["rate"], iter(rates[1:])
-        best = None
-        for (record, mutation), impl, variant in zip(records, impls, variants, strict=True):
-            if variant is None:
+            pending.append((record, outcome.mutation))
+        return pending
+
+    async def _record_comparison(self, records, impls, rates, before) -> int | None:
+        """Write each mutation's outcome; the position of the best one strictly better than
+        the elite (it stays undecided until :meth:`_promote`), else None."""
+        better = [k for k, rate in enumerate(rates) if rate is not None and rate > before]
+        best = max(better, key=lambda k: rates[k], default=None)
+        for k, ((record, _), impl, rate) in enumerate(zip(records, impls, rates, strict=True)):
+            if rate is None:
                 error = (impl.check or {}).get("error") or impl.error or "rejected by the sandbox"
-                await self.archive.update_mutation(record.id, s.MutationUpdate(rate_before=before, accepted=False,
-                                                                               error=error[:4000]))
-                continue
-            rate = next(after)["rate"]
-            await self.archive.update_mutation(record.id, s.MutationUpdate(rate_before=before, rate_after=rate))
-            if rate > before and (best is None or rate > best[0]):
-                best = (rate, record, mutation, variant)
-        for record, _ in records:
-            if best is None or record.id != best[1].id:
-                await self.archive.update_mutation(record.id, s.MutationUpdate(accepted=False))
-        if best is None:
-            return False
-        rate, record, mutation, variant = best
+                update = s.MutationUpdate(rate_before=before, accepted=False, error=error[:4000])
+            elif k == best:
+                update = s.MutationUpdate(rate_before=before, rate_after=rate)
+            else:
+                update = s.MutationUpdate(rate_before=before, rate_after=rate, accepted=False)
+            await self.archive.update_mutation(record.id, update)
+        return best
+
+    async def _promote(self, t: int, parent, parent_version: int, chosen, variant, before: float, rate: float) -> None:
+        """The better mutation becomes the skill's elite version (accepting the mutation in
+        the same write), with its zero-shot rate as the version's first ρ."""
+        record, mutation = chosen
         version = await self.archive.add_version(parent.name, s.VersionCreate(
             code=variant.code, certificate=variant.certificate, success_condition=parent.success_condition,
             conditions=[s.ConditionCreate(condition=c.condition, prerequisite=c.prerequisite) for c in mutation.conditions],
-            origin=s.SkillOrigin.mutation, parent_version=public.version,
+            origin=s.SkillOrigin.mutation, parent_version=parent_version,
             mutation_heuristic=s.MutationHeuristic(record.heuristic), mutation_id=record.id, make_elite=True))
+        # add_version accepted it already, unless the code was a version before (then it returns that one)
         await self.archive.update_mutation(record.id, s.MutationUpdate(version=version.number, accepted=True))
         await self.archive.record_success_rates([s.SuccessRateIn(skill=parent.name, version=version.number, value=rate)])
         self.report({"event": "mutation", "iteration": t, "skill": parent.name, "before": before, "after": rate})
-        return True

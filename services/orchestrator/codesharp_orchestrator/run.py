@@ -16,6 +16,7 @@ import secrets
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -83,46 +84,99 @@ def _write_settings(settings: dict[str, Any]) -> None:
     path.write_text(json.dumps(settings, indent=2))
 
 
-def start_archive(settings: dict[str, Any], log_path: Path) -> tuple[subprocess.Popen, str]:
-    """The archive service in its own process on 127.0.0.1; returns (process, URL) once ready."""
-    import httpx
+class ArchiveProcess:
+    """The archive service in its own process on 127.0.0.1, kept alive for the run.
 
-    from codesharp.clients.archive import TOKEN_ENV
-    from codesharp.localserver import free_port
+    A watchdog restarts it on the same port if it exits (killed, crashed); the run's
+    clients retry for long enough (:data:`~codesharp_orchestrator.actors.ARCHIVE_RETRIES`)
+    that they carry on. It stops by itself if the run's process is killed."""
 
-    port = free_port()
-    env = {**os.environ, TOKEN_ENV: settings["token"]}
-    log = open(log_path, "ab")  # noqa: SIM115 - the process owns it
-    process = subprocess.Popen(
-        [sys.executable, "-m", "codesharp.cli", "archive", "serve", "--db", settings["db"], "--host", "127.0.0.1",
-         "--port", str(port)], env=env, stdout=log, stderr=log, start_new_session=True)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            raise RuntimeError(f"the archive service exited with {process.returncode}; see {log_path}")
+    RESTARTS = 5
+
+    def __init__(self, settings: dict[str, Any], log_path: Path):
+        from codesharp.localserver import free_port
+
+        self.settings, self.log_path = settings, log_path
+        self.url = f"http://127.0.0.1:{free_port()}"
+        self.restarts = 0
+        self.process: subprocess.Popen | None = None
+        self._stopping = threading.Event()
+        self._watchdog = threading.Thread(target=self._watch, name="archive-watchdog", daemon=True)
+
+    def _spawn(self) -> None:
+        from codesharp.clients.archive import TOKEN_ENV
+
+        port = self.url.rsplit(":", 1)[1]
+        with open(self.log_path, "ab") as log:
+            self.process = subprocess.Popen(
+                [sys.executable, "-m", "codesharp.cli", "archive", "serve", "--db", self.settings["db"],
+                 "--host", "127.0.0.1", "--port", port, "--exit-with-parent"],
+                env={**os.environ, TOKEN_ENV: self.settings["token"]}, stdout=log, stderr=log,
+                start_new_session=True)  # Ctrl-C reaches the run, which then stops the archive last
+
+    def _wait_ready(self, timeout_s: float = 120) -> None:
+        import httpx
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise RuntimeError(f"the archive service exited with {self.process.returncode}; see {self.log_path}")
+            try:
+                if httpx.get(f"{self.url}/readyz", timeout=2).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.3)
+        self.process.kill()
+        raise RuntimeError(f"the archive service did not become ready in {timeout_s:.0f} s; see {self.log_path}")
+
+    def start(self) -> str:
+        self._spawn()
+        self._wait_ready()
+        self._watchdog.start()
+        return self.url
+
+    def _watch(self) -> None:
+        while not self._stopping.wait(0.5):
+            if self.process.poll() is None or self.restarts >= self.RESTARTS:
+                continue
+            self.restarts += 1
+            print(f"codesharp run: the archive service exited ({self.process.returncode}); restarting it "
+                  f"({self.restarts}/{self.RESTARTS})", file=sys.stderr, flush=True)
+            self._spawn()
+
+    def stop(self) -> None:
+        self._stopping.set()
+        if self._watchdog.is_alive():
+            self._watchdog.join()  # no restart can race the stop
+        if self.process is None:
+            return
+        self.process.terminate()
         try:
-            if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
-                return process, url
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.3)
-    process.kill()
-    raise RuntimeError(f"the archive service did not become ready in 120 s; see {log_path}")
+            self.process.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
 
 
-def start_ray(address: str | None) -> str | None:
-    """Join ``address`` or start a local Ray; returns the dashboard URL if there is one."""
+def start_ray(address: str | None, keep: set[int]) -> tuple[str | None, subprocess.Popen | None]:
+    """Join ``address`` or start a local Ray. Returns the dashboard URL (if there is one)
+    and, for a local Ray, the reaper that stops its processes (all this process's
+    children but ``keep``) should this process be killed."""
+    import psutil
     import ray
 
     os.environ.setdefault("RAY_ACCEPT_DASHBOARD_WARNINGS", "1")
+    reaper = None
     if address:
         context = ray.init(address=address, log_to_driver=False)
     else:
         context = ray.init(num_cpus=os.cpu_count() or 2, include_dashboard=None, dashboard_host="127.0.0.1",
                            log_to_driver=False, configure_logging=False)
+        local = [str(p.pid) for p in psutil.Process().children(recursive=True) if p.pid not in keep]
+        reaper = subprocess.Popen([sys.executable, "-m", "codesharp_orchestrator.reaper", *local],
+                                  start_new_session=True)
     url = getattr(context, "dashboard_url", None)
-    return f"http://{url}" if url and not url.startswith("http") else url
+    return (f"http://{url}" if url and not url.startswith("http") else url), reaper
 
 
 class Progress:
@@ -150,6 +204,10 @@ class Progress:
         elif kind == "trained":
             self.state["mean_rho"] = f"{event.get('mean_rho', 0):.2f}"
             self.state["sps"] = f"{event.get('sps', 0):.0f}"
+        elif kind == "resumed":
+            step = event["learner_restored_from"]
+            self.bar.write(f"resuming at iteration {event['iteration']}; the learner "
+                           + (f"restored its checkpoint at update {step}" if step is not None else "has no checkpoint yet"))
         elif kind == "mutation":
             self.bar.write(f"iteration {event['iteration']}: {event['skill']} improved {event['before']:.2f} -> {event['after']:.2f}")
         self.bar.set_postfix(self.state, refresh=True)
@@ -167,11 +225,13 @@ def run_command(args: argparse.Namespace) -> int:
         return _fail(str(error))
     _write_settings(settings)
     run_dir = Path(settings["run_dir"])
-    archive_process, url = start_archive(settings, run_dir / "archive.log")
+    archive = ArchiveProcess(settings, run_dir / "archive.log")
+    url = archive.start()
     # A clean stop on SIGTERM too (the archive process and Ray go down with the run).
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    reaper = None
     try:
-        dashboard = start_ray(settings.get("ray_address"))
+        dashboard, reaper = start_ray(settings.get("ray_address"), keep={archive.process.pid})
         where = {"event": "started", "run_dir": str(run_dir), "archive_url": url, "dashboard_url": dashboard,
                  "tensorboard_dir": str(run_dir / "tensorboard"), "preset": config.preset,
                  "iterations": config.loop.iterations, "fm": settings["fm"]["backend"]}
@@ -193,29 +253,31 @@ def run_command(args: argparse.Namespace) -> int:
 
         if ray.is_initialized():
             ray.shutdown()
-        archive_process.terminate()
-        try:
-            archive_process.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            archive_process.kill()
+        if reaper is not None:
+            reaper.terminate()
+        archive.stop()
 
 
 async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dict[str, Any]:
     from codesharp.clients.archive import AsyncArchiveClient
     from codesharp_learner.embed import SkillEmbedder
+    from codesharp_orchestrator.actors import ARCHIVE_RETRIES
     from codesharp_orchestrator.loop import Orchestrator
     from codesharp_orchestrator.topology import create_actors, first_iteration
 
     started = time.monotonic()
     run_dir = settings["run_dir"]
     actors = create_actors(config, settings, url)
-    async with AsyncArchiveClient(url, settings["token"]) as archive:
+    async with AsyncArchiveClient(url, settings["token"], **ARCHIVE_RETRIES) as archive:
         orchestrator = Orchestrator(config, actors, archive, SkillEmbedder(), settings["seed"])
         await orchestrator.seed_archive()
         size_before = len([k async for k in archive.iter_skills(limit=500)])
         first = await first_iteration(archive)
         progress = Progress(config.loop.iterations, first, as_json)
         orchestrator.report = progress
+        restored = (await actors.learner.status.remote())["restored_from"]
+        if first > 1 or restored is not None:
+            progress({"event": "resumed", "iteration": first, "learner_restored_from": restored})
         run = await archive.create_run(_run_record(settings, config))
         try:
             await orchestrator.run(first, config.loop.iterations)
@@ -228,7 +290,7 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
         status = await actors.learner.status.remote()
     return {"run_dir": run_dir, "archive_url": url, "iterations": config.loop.iterations, "first_iteration": first,
             "skills_before": size_before, "skills_after": len(skills), "learner_updates": status["updates"],
-            "env_steps": status["env_steps"], "elapsed_s": round(time.monotonic() - started, 1)}
+            "env_steps": status["env_steps"], "learner_restored_from": status["restored_from"], "elapsed_s": round(time.monotonic() - started, 1)}
 
 
 def _run_record(settings: dict[str, Any], config):

@@ -19,7 +19,7 @@ def create_actors(config: RunConfig, settings: dict[str, Any], url: str) -> Acto
     sandbox = SandboxPool(loop.sandbox_workers, key=key, cpus_per_worker=SANDBOX_CPUS)
 
     def fm(role: str, workers=None):
-        return FMActor.remote(role, settings["fm"], url, token, run_dir, loop.repairs, loop.judge_keep, workers)
+        return FMActor.remote(role, settings["fm"], url, token, run_dir, loop, workers)
 
     actors = Actors(
         proposer=fm("proposer"), implementor=fm("implementor", sandbox.workers), judge=fm("judge"),

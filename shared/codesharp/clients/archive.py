@@ -187,8 +187,8 @@ class _Endpoints:
         body = update.model_dump(mode="json", exclude_unset=True)
         return self._run(Call("PATCH", f"/v1/mutations/{mutation_id}", s.MutationPublic, body=body))
 
-    def list_mutations(self, *, skill=None, cursor=None, limit=None):
-        params = _params(skill=skill, cursor=cursor, limit=limit)
+    def list_mutations(self, *, skill=None, iteration=None, cursor=None, limit=None):
+        params = _params(skill=skill, iteration=iteration, cursor=cursor, limit=limit)
         return self._run(Call("GET", "/v1/mutations", s.Page[s.MutationPublic], params=params))
 
     # iterations, FM calls, runs, checkpoints

@@ -39,10 +39,12 @@ def update_proposal(store: StoreDep, response: Response, proposal_id: RecordId, 
 def list_mutations(
     store: StoreDep,
     skill: Annotated[str | None, Query(max_length=80)] = None,
+    iteration: Annotated[int | None, Query(ge=0, le=2**31 - 1)] = None,
     cursor: Cursor = None,
     limit: Limit = DEFAULT_LIMIT,
 ):
-    return store.read(crud.list_mutations, skill=skill, cursor=cursor, limit=limit)
+    """Every mutation with its zero-shot comparison; filter by skill or iteration."""
+    return store.read(crud.list_mutations, skill=skill, iteration=iteration, cursor=cursor, limit=limit)
 
 
 @router.post("/mutations", response_model=s.MutationPublic, status_code=201, dependencies=Writer, tags=["mutations"])

@@ -1,0 +1,140 @@
+"""Running ``codesharp run`` from the tests: a tiny configuration, the run as a subprocess
+whose JSON events are collected, process kills, and the archive read back afterwards."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+
+TINY_RUN = """
+[network]
+num_layers = 1
+num_heads = 2
+d_model = 32
+qkv_dim = 32
+mlp_dim = 32
+memory = 8
+[ppo]
+rollout = 16
+minibatches = 2
+epochs = 1
+[env]
+num_envs = 16
+episode_length = 64
+target_timeout = 48
+reset_pool = 2
+[learner]
+checkpoint_every = 4
+learnability_episodes = 3
+zero_shot_episodes = 16
+zero_shot_max_steps = 32
+tau_learn = 0.0
+[loop]
+proposals = 4
+mutation_start = 2
+mutations = 2
+training_episodes = 2
+"""
+
+
+class Run:
+    """``codesharp run --json ARGS`` in a subprocess; its events are collected as they come."""
+
+    def __init__(self, *args: str, log_path: Path):
+        self.log = open(log_path, "a")  # noqa: SIM115 - closed in finish()
+        self.log_path = log_path
+        self.started = time.monotonic()
+        self.process = subprocess.Popen([sys.executable, "-m", "codesharp.cli", "run", "--json", *args],
+                                        stdout=subprocess.PIPE, stderr=self.log, text=True)
+        self.events: list[dict] = []  # each with "_at": seconds since the start
+        self.arrived = threading.Condition()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.process.stdout:
+            if line.startswith("{"):
+                with self.arrived:
+                    self.events.append({**json.loads(line), "_at": round(time.monotonic() - self.started, 1)})
+                    self.arrived.notify_all()
+
+    def wait_for(self, timeout_s: float = 300, **fields) -> dict:
+        """The first event with these fields (waiting for it)."""
+        def match():
+            return next((e for e in self.events if all(e.get(k) == v for k, v in fields.items())), None)
+
+        with self.arrived:
+            found = self.arrived.wait_for(lambda: match() or self.process.poll() is not None, timeout_s)
+        if not match():
+            raise AssertionError(f"no event {fields} (exit {self.process.poll()}); "
+                                 f"log: {self.log_path.read_text()[-4000:]}")
+        return match()
+
+    def finish(self, timeout_s: float = 600) -> int:
+        code = self.process.wait(timeout_s)
+        self.log.close()
+        return code
+
+
+def pids(pattern: str) -> list[int]:
+    found = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout.split()
+    return [int(p) for p in found]
+
+
+def ray_processes() -> list[int]:
+    return pids("ray::") + pids("raylet") + pids("gcs_server")
+
+
+def kill_all(pattern: str, timeout_s: float = 120) -> list[int]:
+    """SIGKILL every process matching ``pattern`` (waiting for one to exist)."""
+    deadline = time.monotonic() + timeout_s
+    while not (found := pids(pattern)):
+        assert time.monotonic() < deadline, f"no process matches {pattern!r}"
+        time.sleep(0.2)
+    for pid in found:
+        os.kill(pid, signal.SIGKILL)
+    return found
+
+
+class Poller(threading.Thread):
+    """GET /v1/skills every 2 s while the run goes; counts the answers."""
+
+    def __init__(self, url: str):
+        super().__init__(daemon=True)
+        self.url, self.answered, self.stop = url, 0, threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.wait(2):
+            try:
+                self.answered += httpx.get(f"{self.url}/v1/skills", timeout=10).status_code == 200
+            except httpx.TransportError:
+                pass  # the archive is being restarted, or the run is stopping
+
+
+def archive_state(db: str) -> dict:
+    """What a run's archive database holds, read through a fresh archive server on it."""
+    from codesharp.clients.archive import ArchiveClient
+    from codesharp.localserver import ThreadedServer
+    from codesharp_archive.app import create_app
+    from codesharp_archive.settings import ArchiveSettings
+
+    app = create_app(ArchiveSettings(db=db, token="t"))
+    with ThreadedServer(app) as server, ArchiveClient(server.url) as client:
+        return {
+            "skills": {k.name: (k.index, k.version, k.content_hash, bool(k.certificate))
+                       for k in client.list_skills(limit=500).items},
+            "proposals": client.list_proposals(limit=500).items,
+            "iterations": [(i.number, i.status.value) for i in client.list_iterations().items],
+            "fm_calls": len(client.list_fm_calls(limit=500).items),
+            "mutations": client.list_mutations(limit=500).items,
+            "checkpoint": client.latest_checkpoint(),
+        }
+
+
+def checkpoint_steps(run_dir: Path) -> list[int]:
+    return sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())

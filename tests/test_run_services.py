@@ -1,0 +1,94 @@
+"""``codesharp run`` on the deployment's parts instead of the embedded ones: an FM server
+speaking the OpenAI protocol over HTTP (``--fm openai``; the fake server, scripted like
+a model that also writes gibberish), the archive on PostgreSQL (``--db``), and a Ray
+cluster started beforehand with ``ray start`` (``--ray-address``)."""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from codesharp.fm.fake_server import Step
+from codesharp.sharp.library import library_by_name
+from conftest import new_database
+from run_setup import TINY_RUN, archive_state
+
+pytestmark = pytest.mark.slow
+
+SEED_INDICES = {"FindTree": 0, "FindLake": 1, "FindCow": 2}
+PROPOSAL = """</proposal_start>
+"Skill Name": "MineWood",
+"Skill Type": "Resource Gathering",
+"Skill Description": "Collect wood from a tree.",
+"Assigned Reward": "1",
+"Success Condition": "cur.inventory.wood > prev.inventory.wood",
+"Starting Conditions": {"Condition 1": ["is_near_block(cur, BlockType.TREE.value)", "FindTree"]}
+</proposal_end>"""
+JUDGE = """</decision_start>
+[{"Skill Names": "MineWood", "Proposal Index": 0, "Decision Reason": "Wood unlocks crafting."}]
+</decision_end>"""
+
+
+def implementation(index: int) -> str:
+    code = library_by_name()["MineWood"].to_code(index, SEED_INDICES)
+    return (f'</start_proposal>\n"Skill Name": "MineWood",\n"Skill Index": "{index}",\n'
+            f'"Skill Description": "Collect wood.",\n"Skill Function": ```python\n{code}```\n</end_proposal>')
+
+
+class ScriptedModel:
+    """Answers by role, as a model would: the first proposal is MineWood, later ones gibberish."""
+
+    def __init__(self):
+        self.proposals = 0
+
+    def __call__(self, body: dict) -> Step:
+        prompt = body["messages"][1]["content"]  # after the system message
+        if prompt.startswith("You teach an agent"):
+            self.proposals += 1
+            return Step(content=PROPOSAL if self.proposals == 1 else "I like trains. </proposal_start> {{{")
+        if prompt.startswith("You are a JAX programmer"):
+            return Step(content=implementation(int(re.search(r"Use index (\d+)", prompt).group(1))))
+        if prompt.startswith("You decide which new skills"):
+            return Step(content=JUDGE)
+        return Step(content="no idea")
+
+
+@pytest.fixture
+def postgres_url(request, tmp_path):
+    yield from new_database("postgresql", tmp_path, request)
+
+
+@pytest.fixture
+def ray_cluster(tmp_path):
+    from codesharp.localserver import free_port
+
+    port = free_port()
+    ray = Path(sys.executable).parent / "ray"
+    subprocess.run([ray, "start", "--head", f"--port={port}", "--num-cpus=2", "--include-dashboard=false",
+                    "--disable-usage-stats"], check=True, capture_output=True, timeout=120)
+    yield f"127.0.0.1:{port}"
+    subprocess.run([ray, "stop", "--force"], capture_output=True, timeout=120)
+
+
+def test_a_run_on_an_openai_server_postgresql_and_an_existing_ray_cluster(fake, postgres_url, ray_cluster, tmp_path):
+    fake.responder = ScriptedModel()
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY_RUN.replace("proposals = 4", "proposals = 2").replace("mutation_start = 2", "mutation_start = 5"))
+    run_dir = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "-m", "codesharp.cli", "run", "--json", "--config", str(config), "--run-dir", str(run_dir),
+         "--iterations", "1", "--fm", "openai", "--fm-base-url", fake.url, "--fm-model", "fake-model",
+         "--db", postgres_url, "--ray-address", ray_cluster], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-5000:]
+    finished = json.loads(done.stdout.strip().splitlines()[-1])
+    state = archive_state(postgres_url)
+    assert (finished["skills_before"], finished["skills_after"]) == (3, 4)
+    assert not (run_dir / "archive.db").exists()  # the archive lives in PostgreSQL
+    assert state["skills"]["MineWood"][0] == 3 and state["iterations"] == [(1, "completed")]
+    outcomes = sorted(p.status.value for p in state["proposals"])
+    assert outcomes == ["accepted", "implement_failed"]  # MineWood, and the gibberish kept with its error
+    assert state["fm_calls"] >= 4 and fake.requests  # proposer x2, implementor, judge: over HTTP
+    assert (run_dir / "fm-cache.sqlite").exists()

@@ -82,7 +82,8 @@ def test_hot_swap_keeps_parameters_optimiser_memory_and_worlds(trained):
 
 
 def test_evaluations(trained):
-    from codesharp_learner.evaluator import RateResult, accepts
+    from codesharp_learner.evaluator import (AgentSnapshot, PreparedPrograms, RateResult, accepts, learnability,
+                                             prepare_learnability, prepare_zero_shot, zero_shot)
 
     wood = trained.skills[1]
     first, again = trained.zero_shot(wood, seed=5), trained.zero_shot(wood, seed=5)
@@ -94,6 +95,19 @@ def test_evaluations(trained):
     assert accepts(trained.config, RateResult.of(1, 10)) and not accepts(trained.config, RateResult.of(0, 10))
     with pytest.raises(ValueError, match="not in the archive"):
         trained.zero_shot(table, seed=5)
+
+    # Compiled ahead for an agent of the same shapes (here: all-zero parameters), then run
+    # on this one: the prepared programs are the ones used, and they give the same rates.
+    agent = trained.snapshot()
+    like = AgentSnapshot(jax.tree.map(np.zeros_like, agent.params), jax.tree.map(np.zeros_like, agent.opt_state),
+                         agent.skills, agent.goals)
+    prepared, goals = PreparedPrograms(), np.eye(2, 384, 2, dtype=np.float32)
+    prepare_learnability(trained.config, trained.key, prepared, like, agent.skills, agent.goals, [table, lake], goals)
+    prepare_zero_shot(trained.config, trained.key, prepared, like, agent.skills, agent.goals, wood)
+    assert len(prepared) == 2
+    assert learnability(trained.config, trained.key, agent, [table, lake], goals, 1, prepared) == results
+    assert zero_shot(trained.config, trained.key, agent, wood, 5, prepared=prepared) == first
+    assert len(prepared) == 0
 
 
 def tensorboard_tags(directory) -> set[str]:

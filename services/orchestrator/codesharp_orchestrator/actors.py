@@ -103,22 +103,37 @@ def _enable_cache() -> None:
 
 @ray.remote(max_restarts=-1, max_task_retries=2, num_cpus=1)
 class EvaluatorActor:
-    """Learnability and zero-shot evaluations on agent snapshots (pure given the inputs)."""
+    """Learnability and zero-shot evaluations on agent snapshots (pure given the inputs).
+    ``prepare_*`` compile an evaluation ahead, while the agent it is for still trains
+    (``like``: an earlier snapshot, for the shapes); the evaluation then runs at once."""
 
     def __init__(self, config: RunConfig, key: str):
         _enable_cache()
+        from codesharp_learner.evaluator import PreparedPrograms
+
         self.config, self.key = config, key
+        self.prepared = PreparedPrograms()
+
+    def prepare_learnability(self, like, skills, goals, candidates, candidate_goals) -> None:
+        from codesharp_learner.evaluator import prepare_learnability
+
+        prepare_learnability(self.config, self.key, self.prepared, like, skills, goals, candidates, candidate_goals)
+
+    def prepare_zero_shot(self, like, skills, goals, variant) -> None:
+        from codesharp_learner.evaluator import prepare_zero_shot
+
+        prepare_zero_shot(self.config, self.key, self.prepared, like, skills, goals, variant)
 
     def learnability(self, agent, candidates, goals, seed: int) -> list[dict[str, Any]]:
         from codesharp_learner.evaluator import accepts, learnability
 
-        results = learnability(self.config, self.key, agent, candidates, goals, seed)
+        results = learnability(self.config, self.key, agent, candidates, goals, seed, self.prepared)
         return [{**r.as_dict(), "accepted": accepts(self.config, r)} for r in results]
 
     def zero_shot(self, agent, variant, seed: int) -> dict[str, Any]:
         from codesharp_learner.evaluator import zero_shot
 
-        return zero_shot(self.config, self.key, agent, variant, seed).as_dict()
+        return zero_shot(self.config, self.key, agent, variant, seed, prepared=self.prepared).as_dict()
 
 
 @ray.remote(max_restarts=-1, max_task_retries=0, num_cpus=1)

@@ -11,11 +11,13 @@ only by a strictly better mutation), then the **training epoch** (``loop.trainin
 episodes per environment on the updated archive, ρ written to the archive, a checkpoint).
 
 Overlap without changing what the paper computes: the training epoch of iteration t runs
-on the learner while the FM phase of iteration t+1 (proposal, implementation, judge,
-sandbox) goes on. Everything that uses the agent (learnability, zero-shot) and every
-archive insertion waits until epoch t has ended, so candidates are evaluated on the agent
-after epoch t exactly as in Algorithm 1; the only difference is that the prompts of
-iteration t+1 show the success rates from before epoch t's last updates.
+on the learner while the FM work of iteration t+1 goes on (proposal, implementation,
+judge, sandbox, and the mutations of the skill refinement drew from the same archive
+view), and while the evaluators compile the learnability and zero-shot programs that work
+needs (compilation needs only the agent's shapes). Running those evaluations and every
+archive insertion waits until epoch t has ended, so candidates and mutations are evaluated
+on the agent after epoch t exactly as in Algorithm 1; the only difference is that the
+prompts of iteration t+1 show the success rates from before epoch t's last updates.
 
 Every outcome is written to the archive with a key derived from (iteration, slot), and FM
 answers are deterministic per slot (offline) or cached per slot (real servers), so
@@ -54,6 +56,18 @@ class Actors:
     sandbox: Any  # codesharp_sandbox.pool.SandboxPool
 
 
+@dataclass
+class Refinement:
+    """An iteration's mutations of one skill, implemented and sandboxed, to be compared."""
+
+    parent: ArchiveSkill
+    parent_version: int
+    elite: Any  # CertifiedSkill of the elite version
+    records: list  # (mutation record, parsed mutation) still to decide
+    impls: list  # their implementations
+    variants: list  # CertifiedSkill per record, None where the sandbox rejected it
+
+
 class Orchestrator:
     def __init__(self, config: RunConfig, actors: Actors, archive, embedder, seed: int = 0,
                  report: Callable[[dict[str, Any]], None] | None = None):
@@ -61,7 +75,8 @@ class Orchestrator:
         self.seed = seed
         self.report = report or (lambda _event: None)
         self._evaluator = 0
-        self.training = None  # (iteration, ObjectRef) of the running training epoch
+        self.training = None  # (iteration, task) of the running training epoch
+        self.last_agent = None  # the latest agent snapshot (a reference)
 
     # -- archive reads
 
@@ -123,6 +138,7 @@ class Orchestrator:
         The learner first trains on the archive as it is (the seeds, or after a restart its
         restored checkpoint hot-swapped onto what the archive holds now)."""
         await self.actors.learner.set_archive.remote(*await self.certified_archive())
+        self.last_agent = self.actors.learner.snapshot.remote()  # shapes for the first prepared evaluations
         for t in range(first, last + 1):
             await self.iteration(t)
         await self.finish_training()
@@ -138,15 +154,23 @@ class Orchestrator:
         return summary
 
     async def iteration(self, t: int) -> None:
+        """While epoch t-1 trains: discovery's FM and sandbox work, refinement's (the
+        mutations of the skill drawn from the same archive view), and the compilation of
+        the evaluations they need. Then, on the agent after epoch t-1: learnability,
+        insertions, the zero-shot comparison; then epoch t starts."""
         await self._phase(t, s.IterationPhase.discovery)
         context = await self.context(t)
         candidates = await self.discover(t, context)
+        certified, goals = self._certified_candidates(candidates)
+        refining = t >= self.config.loop.mutation_start and self.config.loop.mutations
+        plan = await self.plan_refinement(t, context) if refining else None
+        evaluators = await self.prepare_evaluations(certified, goals, plan)
         await self.finish_training()  # the agent after epoch t-1 evaluates this iteration's candidates
-        agent = self.actors.learner.snapshot.remote()  # a reference: each evaluator fetches it once
-        accepted = await self.evaluate_candidates(t, candidates, agent)
-        if t >= self.config.loop.mutation_start and self.config.loop.mutations:
+        agent = self.last_agent = self.actors.learner.snapshot.remote()  # each evaluator fetches it once
+        accepted = await self.evaluate_candidates(t, candidates, certified, goals, agent, evaluators[0])
+        if plan is not None:
             await self._phase(t, s.IterationPhase.refinement)
-            await self.refine(t, context, agent)  # the skills the agent has trained on
+            await self.compare_mutations(t, plan, agent, evaluators[1:])
         await self._phase(t, s.IterationPhase.training)
         skills, goals = await self.certified_archive()
         self.training = (t, asyncio.create_task(self.train_epoch(t, skills, goals)))
@@ -247,18 +271,36 @@ class Orchestrator:
         self._evaluator += 1
         return evaluator
 
-    async def evaluate_candidates(self, t: int, candidates, agent) -> int:
-        """Learnability of the sandboxed candidates (one copy of the agent trained on all of
-        them); accepted ones join the archive."""
-        from codesharp_learner.embed import MODEL_NAME
+    def _certified_candidates(self, candidates) -> tuple[list, np.ndarray]:
         from codesharp_learner.skills import CertifiedSkill
 
         certified = [CertifiedSkill(impl.index, proposal.name, impl.check["source"], impl.check["certificate"])
                      for _, proposal, impl in candidates]
+        return certified, self.embedder.embed([c.name for c in certified]) if certified else np.zeros((0, 0))
+
+    async def prepare_evaluations(self, certified, goals, plan: Refinement | None) -> list:
+        """Evaluators for this iteration's learnability and each zero-shot (the elite, then
+        every sandboxed mutation), each asked to compile its program now, while the agent it
+        will run on is still training; only the agent's shapes matter (an earlier snapshot)."""
+        variants = [plan.elite, *filter(None, plan.variants)] if plan is not None and any(plan.variants) else []
+        evaluators = [self._next_evaluator() for _ in range(1 + len(variants))]
+        if self.last_agent is None:
+            return evaluators
+        skills, archive_goals = await self.certified_archive()  # what the next snapshot is trained on
+        if certified:
+            evaluators[0].prepare_learnability.remote(self.last_agent, skills, archive_goals, certified, goals)
+        for evaluator, variant in zip(evaluators[1:], variants, strict=True):
+            evaluator.prepare_zero_shot.remote(self.last_agent, skills, archive_goals, variant)
+        return evaluators  # an actor runs calls in order: each evaluation finds its program compiled
+
+    async def evaluate_candidates(self, t: int, candidates, certified, goals, agent, evaluator) -> int:
+        """Learnability of the sandboxed candidates (one copy of the agent trained on all of
+        them); accepted ones join the archive."""
+        from codesharp_learner.embed import MODEL_NAME
+
         if not certified:
             return 0
-        goals = self.embedder.embed([c.name for c in certified])
-        results = await self._next_evaluator().learnability.remote(agent, certified, goals, self.seed * 1000 + t)
+        results = await evaluator.learnability.remote(agent, certified, goals, self.seed * 1000 + t)
         accepted = 0
         for (record, proposal, impl), skill, goal, result in zip(candidates, certified, goals, results, strict=True):
             rate = min(1.0, result["rate"])
@@ -281,16 +323,16 @@ class Orchestrator:
 
     # -- refinement
 
-    async def refine(self, t: int, context: ArchiveContext, agent) -> bool:
-        """One skill drawn ∝ 1 - ρ, its mutations, and the zero-shot comparison; True when
-        the elite was replaced."""
+    async def plan_refinement(self, t: int, context: ArchiveContext) -> Refinement | None:
+        """One skill drawn ∝ 1 - ρ, its mutations, implemented and sandboxed (the FM half of
+        refinement); None when an interrupted run already replaced its elite this iteration."""
         from codesharp.fm.roles import sample_heuristics
         from codesharp_learner.skills import CertifiedSkill
 
         rng = random.Random(f"{self.seed}:mutation:{t}")
         parent, done = await self._refinement_parent(t, context, rng)
         if done:
-            return True
+            return None
         public = await self.archive.get_skill(parent.name)
         outcomes = await self.actors.mutator.mutate.remote(parent, sample_heuristics(self.config.loop.mutations, rng),
                                                            context, await self._failed_mutations(parent.name), t)
@@ -299,18 +341,24 @@ class Orchestrator:
                                        for k, (_, m) in enumerate(records)))
         variants = [CertifiedSkill(parent.index, parent.name, i.check["source"], i.check["certificate"])
                     if i.accepted else None for i in impls]
-        rates = [None] * len(variants)
-        before = None
-        if any(variants):  # the elite and every sandboxed mutation on the same worlds
+        return Refinement(parent, public.version, CertifiedSkill.from_public(public), records, impls, variants)
+
+    async def compare_mutations(self, t: int, plan: Refinement, agent, evaluators: list) -> bool:
+        """Zero-shot of the elite and of every sandboxed mutation on the same worlds; the
+        best mutation strictly better than the elite replaces it. True when one did."""
+        rates, before = [None] * len(plan.variants), None
+        if any(plan.variants):
             seed = self.seed * 1000 + t
-            measured = iter(await asyncio.gather(*(self._next_evaluator().zero_shot.remote(agent, v, seed) for v in
-                                                   [CertifiedSkill.from_public(public), *filter(None, variants)])))
+            measured = iter(await asyncio.gather(*(
+                evaluator.zero_shot.remote(agent, variant, seed)
+                for evaluator, variant in zip(evaluators, [plan.elite, *filter(None, plan.variants)], strict=True))))
             before = next(measured)["rate"]
-            rates = [next(measured)["rate"] if v is not None else None for v in variants]
-        best = await self._record_comparison(records, impls, rates, before)
+            rates = [next(measured)["rate"] if v is not None else None for v in plan.variants]
+        best = await self._record_comparison(plan.records, plan.impls, rates, before)
         if best is None:
             return False
-        await self._promote(t, parent, public.version, records[best], variants[best], before, rates[best])
+        await self._promote(t, plan.parent, plan.parent_version, plan.records[best], plan.variants[best], before,
+                            rates[best])
         return True
 
     async def _refinement_parent(self, t: int, context: ArchiveContext, rng: random.Random):

@@ -86,12 +86,38 @@ def test_episodic_ablation_ends_episodes_with_their_target(episodic, program):
     rho = jnp.full(program.num_skills, 0.5)
     done_count = 0
     for t in range(6):
+        waiting = np.asarray(state.pending_reset)
         state, ts = step(jax.random.PRNGKey(200 + t), state, jnp.zeros(N, jnp.int32), rho)
         done = np.asarray(ts.done)
-        assert (done | np.asarray(state.pending_reset) == np.asarray(ts.info.target_finished) | np.asarray(state.pending_reset)).all()
+        # An episode ends with its target's attempt; those beyond the step's reset slots wait.
+        assert ((done | np.asarray(state.pending_reset)) == (np.asarray(ts.info.target_finished) | waiting)).all()
+        assert not (done & np.asarray(state.pending_reset)).any()
         assert (np.asarray(state.episode_steps)[done] == 0).all()
         done_count += done.sum()
     assert done_count >= N  # every environment reset at least once in 6 steps of 2-step episodes
+
+
+def test_a_reset_environment_starts_in_a_pool_world_observed_and_traversed(episodic, program):
+    env, reset, step = episodic
+    state, _ = reset(jax.random.PRNGKey(9))
+    rho = jnp.full(program.num_skills, 0.5)
+    evaluate = jax.jit(jax.vmap(program.evaluate))
+    for t in range(6):
+        pool_before = state.pool
+        state, ts = step(jax.random.PRNGKey(300 + t), state, jnp.zeros(N, jnp.int32), rho)
+        done = np.asarray(ts.done)
+        if done.any():
+            break
+    assert done.any()
+    pool_maps = np.asarray(pool_before.states.map)
+    for lane in np.flatnonzero(done):
+        assert any((np.asarray(state.env_state.map[lane]) == world).all() for world in pool_maps)
+    np.testing.assert_array_equal(ts.obs, jax.vmap(env.env.get_obs)(state.env_state))
+    fresh = evaluate(state.env_state, state.env_state).conds
+    active, _ = jax.vmap(program.active)(fresh, state.target)
+    assert (np.asarray(active)[done] == np.asarray(ts.active)[done]).all()
+    np.testing.assert_array_equal(state.pool.conds, evaluate(state.pool.states, state.pool.states).conds)
+    assert not (np.asarray(state.pool.states.map) == pool_maps).all()  # a taken world was replaced
 
 
 def test_min_health_keeps_the_player_alive(open_ended, program):

@@ -5,8 +5,9 @@ Kept as they are: parameters, optimiser state, Transformer-XL memory, the Crafta
 and observations, episode step counts, RNG and update count. Remapped by stable skill
 index: each environment's target (a target that left the archive is replaced by a uniform
 draw and its attempt restarts), the skills completed this episode, and the success-rate
-counts (new skills start from the prior). Recomputed with the new program: conditions,
-success and the active skill of every environment and reset-pool world.
+counts (new skills start from the prior). Recomputed with the new program: the
+conditions and active skill of every environment, and the conditions of every reset-pool
+world.
 """
 
 import jax
@@ -47,13 +48,13 @@ def swap_archive(state: TrainState, old: ArchiveProgram, env: SharpEnv, rng) -> 
 
     conds = evaluate(sharp.env_state).conds
     active, _ = jax.vmap(new.active)(conds, target)
-    pool = evaluate(sharp.pool.states)
+    pool_conds = evaluate(sharp.pool.states).conds
     sharp = sharp.replace(
         target=target,
         active=active,
         target_steps=jnp.where(kept, sharp.target_steps, 0),
         completed=_remap_columns(sharp.completed, old, new, False),
-        pool=sharp.pool.replace(conds=pool.conds, success=pool.success),
+        pool=sharp.pool.replace(conds=pool_conds),
     )
     return state.replace(
         env_state=sharp,

@@ -3,8 +3,9 @@
 In one process: the raw Craftax step (symbolic observation, no resets) and the full SHARP
 environment step (every skill evaluated, rewards, traversal, target sampling, optimistic
 resets) over a K-skill archive of realistic skills, each rolled out for T steps over N
-environments with random actions inside one jitted ``lax.scan``. Compile times are
-measured with the persistent compilation cache off. The last line printed is JSON.
+environments with random actions inside one jitted ``lax.scan``. Compile times (trace,
+lowering and XLA compile) are measured with the persistent compilation cache off, the
+fastest of ``--repeats`` fresh builds. The last line printed is JSON.
 """
 
 import argparse
@@ -19,7 +20,7 @@ def register(subparsers) -> None:
     bench.add_argument("--skills", type=int, default=100, help="archive size K")
     bench.add_argument("--envs", type=int, default=256, help="environments N")
     bench.add_argument("--steps", type=int, default=128, help="steps T per timed rollout")
-    bench.add_argument("--repeats", type=int, default=3, help="timed rollouts (the best is kept)")
+    bench.add_argument("--repeats", type=int, default=3, help="compiles and timed rollouts of each program (the fastest is kept)")
     bench.add_argument("--json", action="store_true", help="print only the JSON summary")
     bench.set_defaults(func=bench_command)
 
@@ -43,7 +44,10 @@ def _best_sps(compiled, make_args, steps: int, envs: int, repeats: int) -> float
     return steps * envs / best
 
 
-def measure(skills: int, envs: int, steps: int, repeats: int) -> dict:
+def _rollouts(skills: int, envs: int, steps: int):
+    """A freshly compiled K-skill archive and fresh (unjitted) rollouts over it: (raw
+    rollout, wrapped rollout, SHARP environment). Fresh objects every call, so no trace
+    cached by an earlier call is reused and each compile is measured whole."""
     import jax
     import jax.numpy as jnp
 
@@ -52,37 +56,47 @@ def measure(skills: int, envs: int, steps: int, repeats: int) -> dict:
     from codesharp.sharp.skill import LoadedSkill, load_trusted_skill
     from codesharp.sharp.wrapper import SharpEnv, sample_state
 
-    jax.config.update("jax_enable_compilation_cache", False)
-    sources = synthetic_archive(skills)
-    loaded = [LoadedSkill(index, spec.name, load_trusted_skill(code)) for index, spec, code in sources]
-    program = compile_archive(loaded, sample_state())
-    sharp = SharpEnv(program, SharpEnvConfig(num_envs=envs))
+    loaded = [LoadedSkill(index, spec.name, load_trusted_skill(code)) for index, spec, code in synthetic_archive(skills)]
+    sharp = SharpEnv(compile_archive(loaded, sample_state()), SharpEnvConfig(num_envs=envs))
     num_actions = sharp.num_actions
+    rho = jnp.full(sharp.num_skills, 0.3)
+
+    def random_actions(key):
+        return jax.random.randint(key, (envs,), 0, num_actions)
 
     def raw_rollout(states, rng):
         def body(states, key):
             k_act, k_env = jax.random.split(key)
-            actions = jax.random.randint(k_act, (envs,), 0, num_actions)
-            states = jax.vmap(sharp._craftax_step)(jax.random.split(k_env, envs), states, actions)
-            obs = jax.vmap(sharp.env.get_obs)(states)
-            return states, obs.sum()
+            states = jax.vmap(sharp._craftax_step)(jax.random.split(k_env, envs), states, random_actions(k_act))
+            return states, jax.vmap(sharp.env.get_obs)(states).sum()
         return jax.lax.scan(body, states, jax.random.split(rng, steps))
-
-    rho = jnp.full(program.num_skills, 0.3)
 
     def wrapped_rollout(state, rng):
         def body(state, key):
             k_act, k_env = jax.random.split(key)
-            actions = jax.random.randint(k_act, (envs,), 0, num_actions)
-            state, ts = sharp.step(k_env, state, actions, rho)
+            state, ts = sharp.step(k_env, state, random_actions(k_act), rho)
             return state, ts.reward.sum() + ts.obs.sum()
         return jax.lax.scan(body, state, jax.random.split(rng, steps))
 
-    wrapped_state, _ = jax.jit(sharp.reset)(jax.random.PRNGKey(0))
-    raw_states = wrapped_state.env_state
-    raw_jit, wrapped_jit = jax.jit(raw_rollout), jax.jit(wrapped_rollout)
-    raw_compiled, raw_compile_s = _timed_compile(raw_jit, raw_states, jax.random.PRNGKey(1))
-    wrapped_compiled, wrapped_compile_s = _timed_compile(wrapped_jit, wrapped_state, jax.random.PRNGKey(1))
+    return raw_rollout, wrapped_rollout, sharp
+
+
+def measure(skills: int, envs: int, steps: int, repeats: int) -> dict:
+    """Both rollouts built and compiled ``repeats`` times (fastest compile of each kept,
+    as for throughput: this machine's timings are noisy), then timed."""
+    import jax
+
+    jax.config.update("jax_enable_compilation_cache", False)
+    raw_compile_s = wrapped_compile_s = float("inf")
+    for repeat in range(max(1, repeats)):
+        raw_rollout, wrapped_rollout, sharp = _rollouts(skills, envs, steps)
+        if repeat == 0:  # every build is of the same archive: one set of start states serves all
+            wrapped_state, _ = jax.jit(sharp.reset)(jax.random.PRNGKey(0))
+            raw_states = wrapped_state.env_state
+        raw_compiled, seconds = _timed_compile(jax.jit(raw_rollout), raw_states, jax.random.PRNGKey(1))
+        raw_compile_s = min(raw_compile_s, seconds)
+        wrapped_compiled, seconds = _timed_compile(jax.jit(wrapped_rollout), wrapped_state, jax.random.PRNGKey(1))
+        wrapped_compile_s = min(wrapped_compile_s, seconds)
     raw_sps = _best_sps(raw_compiled, lambda i: (raw_states, jax.random.PRNGKey(10 + i)), steps, envs, repeats)
     wrapped_sps = _best_sps(wrapped_compiled, lambda i: (wrapped_state, jax.random.PRNGKey(10 + i)), steps, envs, repeats)
     return {
@@ -92,10 +106,11 @@ def measure(skills: int, envs: int, steps: int, repeats: int) -> dict:
         "raw_compile_s": round(raw_compile_s, 2),
         "wrapped_compile_s": round(wrapped_compile_s, 2),
         "compile_ratio": round(wrapped_compile_s / raw_compile_s, 3),
-        "skills": program.num_skills,
-        "max_conditions": program.max_conditions,
+        "skills": sharp.num_skills,
+        "max_conditions": sharp.program.max_conditions,
         "envs": envs,
         "steps": steps,
+        "repeats": repeats,
         "backend": jax.default_backend(),
     }
 

@@ -10,7 +10,8 @@ target or after ``episode_length`` steps, and starts with a uniformly sampled ta
 Resets are optimistic: finished environments take a world from a small pool of fresh
 worlds (each evaluated once by the archive), and the pool regenerates one world in a step
 only when some environment finished, so world generation costs almost nothing in
-open-ended training. Survival: after every step the player's health is raised to at
+open-ended training. Observations are taken once per step, after the resets (so the
+reset worlds are updated in place, never copied whole). Survival: after every step the player's health is raised to at
 least ``min_health`` (so hunger, thirst, fatigue and damage never end an episode), the
 "minimum health threshold" of paper §3.
 """
@@ -33,9 +34,7 @@ ENV_NAME = "Craftax-Symbolic-v1"
 @struct.dataclass
 class ResetPool:
     states: Any  # EnvState batched over the pool
-    obs: jax.Array
-    conds: jax.Array
-    success: jax.Array
+    conds: jax.Array  # [P, K, M] every skill's conditions on each pool world
     cursor: jax.Array
 
 
@@ -79,12 +78,15 @@ def _isolated(live, fn, *args):
 
     Measured on this code: fused into the loop body beside the Craftax step, the archive
     program and the kernels took 7-8 s more to compile at K=100 than the same ops behind
-    this boundary, which costs nothing at run time.
+    this boundary, which costs nothing at run time. ``fn`` is traced once, under jit, for
+    both its output shapes and the live branch.
     """
-    def dead(*_args):
-        return jax.tree_util.tree_map(lambda leaf: jnp.zeros(leaf.shape, leaf.dtype), jax.eval_shape(fn, *args))
+    traced = jax.jit(fn)
 
-    return jax.lax.cond(live, fn, dead, *args)
+    def dead(*_args):
+        return jax.tree_util.tree_map(lambda leaf: jnp.zeros(leaf.shape, leaf.dtype), jax.eval_shape(traced, *args))
+
+    return jax.lax.cond(live, traced, dead, *args)
 
 
 class SharpEnv:
@@ -98,6 +100,8 @@ class SharpEnv:
         self.env = make_craftax_env_from_name(ENV_NAME, auto_reset=False)
         self.params = self.env.default_params
         self.num_skills = program.num_skills
+        # Every use below (batched or not) shares this one Python trace of the archive.
+        self._evaluate = jax.jit(program.evaluate)
 
     @property
     def num_actions(self) -> int:
@@ -116,15 +120,19 @@ class SharpEnv:
         return state
 
     def _fresh_worlds(self, rng, count: int):
-        obs, states = jax.vmap(self.env.reset_env, in_axes=(0, None))(jax.random.split(rng, count), self.params)
-        ev = jax.vmap(self.program.evaluate)(states, states)
-        return states, obs, ev.conds, ev.success
+        """``count`` new worlds and every skill's conditions on them: (states, conds)."""
+        _, states = jax.vmap(self.env.reset_env, in_axes=(0, None))(jax.random.split(rng, count), self.params)
+        return states, jax.vmap(self._evaluate)(states, states).conds
 
     def _refresh_pool(self, rng, pool: ResetPool) -> ResetPool:
         """Replace the oldest pool world with a fresh one. Unbatched on purpose: world
-        generation compiles about 2 s faster without a vmap of one."""
-        obs, world = self.env.reset_env(rng, self.params)
-        ev = self.program.evaluate(world, world)
+        generation compiles about 2 s faster without a vmap of one. Its observation is
+        not kept (the step observes every environment after its resets), and only the
+        conditions are (a new episode's first target is uniform, its first active skill
+        needs them), so the program holds neither a second observation function nor a
+        second copy of the success conditions."""
+        _, world = self.env.reset_env(rng, self.params)
+        conds = self._evaluate(world, world).conds
         slot = pool.cursor
 
         def put(stack, fresh):
@@ -132,9 +140,7 @@ class SharpEnv:
 
         return ResetPool(
             states=jax.tree_util.tree_map(put, pool.states, world),
-            obs=put(pool.obs, obs),
-            conds=put(pool.conds, ev.conds),
-            success=put(pool.success, ev.success),
+            conds=put(pool.conds, conds),
             cursor=(slot + 1) % self.config.reset_pool,
         )
 
@@ -159,10 +165,10 @@ class SharpEnv:
         """[N] targets of fresh episodes: uniform, or the fixed ones."""
         return self.fixed_lanes() if self.config.fixed_targets else self.uniform_skill(uniform)
 
-    def _optimistic_reset(self, rng, uniforms, finished, pool, env_state, obs, conds, success):
+    def _optimistic_reset(self, rng, uniforms, finished, pool, env_state, conds):
         """Reset at most ``reset_slots`` finished environments to pool worlds, refreshing
-        one pool world when any is taken. Returns (done, pool, env_state, obs, conds,
-        success) with the reset environments' values replaced."""
+        one pool world when any is taken. Returns (done, pool, env_state, conds) with the
+        reset environments' worlds and conditions replaced."""
         cfg = self.config
         slots = jnp.nonzero(finished, size=cfg.reset_slots, fill_value=cfg.num_envs)[0]
         done = jnp.zeros(cfg.num_envs, bool).at[slots].set(True, mode="drop")
@@ -172,8 +178,7 @@ class SharpEnv:
         def reset_into(current, fresh_stack):
             return current.at[slots].set(fresh_stack[picks], mode="drop")
 
-        replaced = [reset_into(x, p) for x, p in ((obs, pool.obs), (conds, pool.conds), (success, pool.success))]
-        return done, pool, jax.tree_util.tree_map(reset_into, env_state, pool.states), *replaced
+        return done, pool, jax.tree_util.tree_map(reset_into, env_state, pool.states), reset_into(conds, pool.conds)
 
     def _next_targets(self, draws, conds, success, rho, done, target_finished, target):
         """New targets (uniform after a reset, sampled after a finished attempt) and the
@@ -190,10 +195,13 @@ class SharpEnv:
 
     def reset(self, rng) -> tuple[SharpEnvState, TimeStep]:
         """Fresh worlds and uniformly sampled first targets for every environment."""
-        n, pool_size = self.config.num_envs, self.config.reset_pool
-        rng_envs, rng_pool, rng_targets = jax.random.split(rng, 3)
-        states, obs, conds, _ = self._fresh_worlds(rng_envs, n)
-        pool_states, pool_obs, pool_conds, pool_success = self._fresh_worlds(rng_pool, pool_size)
+        n = self.config.num_envs
+        rng_worlds, rng_targets = jax.random.split(rng)
+        # One generation of n + pool worlds: the program holds world generation once.
+        worlds, all_conds = self._fresh_worlds(rng_worlds, n + self.config.reset_pool)
+        states, pool_states = (jax.tree_util.tree_map(lambda x, part=part: x[part], worlds) for part in (slice(None, n), slice(n, None)))
+        conds, pool_conds = all_conds[:n], all_conds[n:]
+        obs = jax.vmap(self.env.get_obs)(states)
         target = self.first_targets(jax.random.uniform(rng_targets, (n,)))
         active, on_cycle = jax.vmap(self.program.active)(conds, target)
         state = SharpEnvState(
@@ -204,7 +212,7 @@ class SharpEnv:
             episode_steps=jnp.zeros(n, jnp.int32),
             completed=jnp.zeros((n, self.num_skills), bool),
             pending_reset=jnp.zeros(n, bool),
-            pool=ResetPool(pool_states, pool_obs, pool_conds, pool_success, jnp.int32(0)),
+            pool=ResetPool(pool_states, pool_conds, jnp.int32(0)),
         )
         zeros = jnp.zeros(n, bool)
         info = StepInfo(target, zeros, zeros, zeros, on_cycle)
@@ -220,9 +228,8 @@ class SharpEnv:
         lanes = jnp.arange(n)
 
         next_env = jax.vmap(self._craftax_step)(jax.random.split(rng_step, n), state.env_state, action)
-        obs = jax.vmap(self.env.get_obs)(next_env)
         live = state.episode_steps[0] >= 0  # always True; see _isolated
-        ev = _isolated(live, jax.vmap(self.program.evaluate), state.env_state, next_env)
+        ev = _isolated(live, jax.vmap(self._evaluate), state.env_state, next_env)
 
         alpha = kernels.adaptive_scale(rho, cfg.alpha_max) if cfg.reward_scaling else jnp.ones(self.num_skills)
         reward = alpha[state.active] * ev.reward[lanes, state.active]  # Eq. 4
@@ -238,11 +245,12 @@ class SharpEnv:
             finished = target_finished
         finished = finished | state.pending_reset
 
-        done, pool, env_state, obs, conds, success = self._optimistic_reset(
-            rng_pool, draws[0], finished, state.pool, next_env, obs, ev.conds, ev.success
-        )
+        done, pool, env_state, conds = self._optimistic_reset(rng_pool, draws[0], finished, state.pool, next_env, ev.conds)
+        obs = jax.vmap(self.env.get_obs)(env_state)
+        # ev.success of a reset environment is its old world's, but a reset draws a
+        # uniform target, so _next_targets never uses it.
         target, active, on_cycle = _isolated(
-            live, self._next_targets, draws, conds, success, rho, done, target_finished, state.target
+            live, self._next_targets, draws, conds, ev.success, rho, done, target_finished, state.target
         )
         restart = done | target_finished
         new_state = SharpEnvState(

@@ -159,19 +159,23 @@ class ArchiveProcess:
 
 
 def start_ray(address: str | None, keep: set[int]) -> tuple[str | None, subprocess.Popen | None]:
-    """Join ``address`` or start a local Ray. Returns the dashboard URL (if there is one)
-    and, for a local Ray, the reaper that stops its processes (all this process's
-    children but ``keep``) should this process be killed."""
+    """Join ``address`` (or ``RAY_ADDRESS``) or start a local Ray. Returns the dashboard
+    URL (if there is one) and, for a local Ray, the reaper that stops its processes (all
+    this process's children but ``keep``) should this process be killed.
+
+    Without an address the run starts its own Ray even when a cluster from ``ray start``
+    is up on this machine (Ray would otherwise join the latest one it finds)."""
     import psutil
     import ray
 
     os.environ.setdefault("RAY_ACCEPT_DASHBOARD_WARNINGS", "1")
     reaper = None
+    address = address or os.environ.get("RAY_ADDRESS")
     if address:
         context = ray.init(address=address, log_to_driver=False)
     else:
-        context = ray.init(num_cpus=os.cpu_count() or 2, include_dashboard=None, dashboard_host="127.0.0.1",
-                           log_to_driver=False, configure_logging=False)
+        context = ray.init(address="local", num_cpus=os.cpu_count() or 2, include_dashboard=None,
+                           dashboard_host="127.0.0.1", log_to_driver=False, configure_logging=False)
         local = [str(p.pid) for p in psutil.Process().children(recursive=True) if p.pid not in keep]
         reaper = subprocess.Popen([sys.executable, "-m", "codesharp_orchestrator.reaper", *local],
                                   start_new_session=True)

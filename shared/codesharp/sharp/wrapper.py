@@ -199,7 +199,8 @@ class SharpEnv:
         rng_worlds, rng_targets = jax.random.split(rng)
         # One generation of n + pool worlds: the program holds world generation once.
         worlds, all_conds = self._fresh_worlds(rng_worlds, n + self.config.reset_pool)
-        states, pool_states = (jax.tree_util.tree_map(lambda x, part=part: x[part], worlds) for part in (slice(None, n), slice(n, None)))
+        states = jax.tree_util.tree_map(lambda x: x[:n], worlds)
+        pool_states = jax.tree_util.tree_map(lambda x: x[n:], worlds)
         conds, pool_conds = all_conds[:n], all_conds[n:]
         obs = jax.vmap(self.env.get_obs)(states)
         target = self.first_targets(jax.random.uniform(rng_targets, (n,)))

@@ -40,6 +40,11 @@ proposals = 4
 mutation_start = 2
 mutations = 2
 training_episodes = 2
+[evaluation]
+eval_every = 2
+benchmarks = ["crafting"]
+episodes = 4
+max_steps = 32
 """
 
 

@@ -118,14 +118,23 @@ def test_offline_mutations_keep_the_success_condition(heuristic):
     check_success_kept(impl.code, parent.success_condition)
 
 
-def test_offline_planner_writes_a_benchmark_solver():
-    names = ["FindTree", "FindLake", "FindCow", "MineWood", "PlaceCraftingTable", "CraftWoodPickaxe"]
+def test_offline_planner_maps_milestones_to_archive_skills_in_order():
+    from codesharp.evaluation.benchmarks import BENCHMARKS
+
+    names = ["FindTree", "FindLake", "FindCow", "MineWood", "PlaceCraftingTable", "CraftWoodPickaxe", "FindStone",
+             "MineStone", "CraftStonePickaxe"]
     context = context_from_specs([library_by_name()[n] for n in names])
-    plan = asyncio.run(Roles(OfflineBackend(), "").plan(
-        ["collect wood", "place a crafting table", "craft a wood pickaxe"], context, 500, "plan", check=static_check))
+    plan = asyncio.run(Roles(OfflineBackend(), "").plan(BENCHMARKS["crafting"], context, 500, "plan",
+                                                        check=static_check))
     assert plan.accepted and "class BenchmarkSolver" in plan.code
     program = load_trusted_skill(plan.code)
-    assert program.parent_skill_index == 500 and len(program.cond_fns) == 3
+    assert program.parent_skill_index == 500 and len(program.cond_fns) == 2  # iron milestones uncovered
+    indices = context.indices()
+    assert [fn((None, None))[0] for fn in program.prereq_fns] == [indices["CraftWoodPickaxe"], indices["CraftStonePickaxe"]]
+    assert "cur.inventory.pickaxe >= 1" in plan.code and "jnp.any(cur.inventory.armour >= 1)" in plan.code
+    assert "uncovered: ['craft_iron_pickaxe', 'craft_iron_sword', 'craft_iron_armour']" in plan.transcript[-1]["content"]
+    prompt = plan.request.messages[-1]["content"]
+    assert "Craft the iron tools" in prompt and "5. craft_iron_armour" in prompt and "[8] CraftStonePickaxe" in prompt
 
 
 def roles_over(fake, **options):
@@ -229,7 +238,7 @@ def test_every_prompt_renders_with_its_markers():
         "mutator.txt": ({"environment": "E", "repertoire": "", "parent": "", "parent_code": "", "failed": "",
                          "heuristic_name": "Simplicity", "heuristic": "h", "mutation_index": 2, "parent_name": "P",
                          "parent_index": 3}, "</mutation_start>"),
-        "planner.txt": ({"environment": "E", "template": template, "milestones": "1. x", "index": 500,
+        "planner.txt": ({"environment": "E", "template": template, "benchmark": "1. x", "index": 500,
                          "repertoire": "", "success_rates": ""}, "BenchmarkSolver"),
     }
     for name, (values, marker) in cases.items():

@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from codesharp_learner.evaluate import wilson_interval
+from codesharp.evaluation.scoring import wilson_interval
 
 
 def test_wilson_interval():

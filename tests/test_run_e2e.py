@@ -114,3 +114,58 @@ def test_killed_processes_lose_and_duplicate_nothing(killed_and_resumed):
     assert restarted and run["second"][-1]["learner_restored_from"] == run["steps_at_learner_kill"][-1]
     decided = {p.client_key: p.status.value for p in before["proposals"] if p.status.value in ("accepted", "judged_out")}
     assert all({p.client_key: p.status.value for p in after["proposals"]}[k] == v for k, v in decided.items())
+
+
+def _codesharp(*args: str, timeout_s: float = 900):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "codesharp.cli", *args], capture_output=True, text=True,
+                          timeout=timeout_s)
+
+
+def test_the_run_is_evaluated_on_benchmarks_during_and_after_it(killed_and_resumed, tmp_path):
+    import json
+
+    from codesharp.clients.archive import ArchiveClient
+    from codesharp.localserver import ThreadedServer
+    from codesharp_archive.app import create_app
+    from codesharp_archive.settings import ArchiveSettings
+
+    run = killed_and_resumed
+    assert run["code"] == 0, run["log"].read_text()[-5000:]
+    run_dir = run["run_dir"]
+    # During the run: evaluation.eval_every = 2 evaluated the agent after epoch 2.
+    evaluated = [e for e in run["second"] if e["event"] == "evaluated"]
+    assert [(e["iteration"], e["benchmark"]) for e in evaluated] == [(2, "crafting")]
+    # After it: codesharp eval on the latest checkpoint (the same agent), then a report.
+    out = _codesharp("eval", "--run-dir", str(run_dir), "--benchmarks", "crafting", "--episodes", "4",
+                     "--max-steps", "32", "--json")
+    assert out.returncode == 0, out.stderr[-4000:]
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    crafting = summary["benchmarks"]["crafting"]
+    assert summary["checkpoint"] == max(checkpoint_steps(run_dir)) and crafting["episodes"] == 4
+    assert [m["name"] for m in crafting["milestones"]] == ["craft_wood_pickaxe", "craft_stone_pickaxe",
+                                                           "craft_iron_pickaxe", "craft_iron_sword", "craft_iron_armour"]
+    assert all(0 <= m["low"] <= m["rate"] <= m["high"] <= 1 for m in crafting["milestones"])
+    assert crafting["score"] >= crafting["score_unfloored"] >= 0
+    app = create_app(ArchiveSettings(db=sqlite(run_dir), token="t"))
+    with ThreadedServer(app) as server, ArchiveClient(server.url) as client:
+        records = client.list_evaluations(benchmark="crafting").items
+        runs = client.list_runs()
+    assert [r.iteration for r in records] == [2, None] and all(r.run_id == runs[-1].id for r in records)
+    during, after = records
+    assert after.checkpoint_step == summary["checkpoint"] and "class BenchmarkSolver" in after.solver_code
+    assert after.solver_certificate and after.planner["backend"] == "offline"
+    assert during.solver_code == after.solver_code  # the same archive and agent: the same plan
+    assert [c.milestone for c in after.coverage][0] == "craft_wood_pickaxe"
+    assert any((run_dir / "tensorboard" / "evaluation").glob("events.out.tfevents.*"))
+    report = _codesharp("report", "--run-dir", str(run_dir), "-o", str(tmp_path / "report"), "--json")
+    assert report.returncode == 0, report.stderr[-4000:]
+    markdown = (tmp_path / "report" / "report.md").read_text()
+    assert "| crafting |" in markdown and (tmp_path / "report" / "dag.png").exists()
+    # Bad input: a clear error, exit 2, nothing written.
+    missing = _codesharp("eval", "--run-dir", str(run_dir), "--checkpoint", "999999", "--json")
+    assert missing.returncode == 2 and "no checkpoint 999999" in missing.stderr
+    unknown = _codesharp("eval", "--run-dir", str(run_dir), "--benchmarks", "cooking")
+    assert unknown.returncode == 2 and "unknown benchmark" in unknown.stderr

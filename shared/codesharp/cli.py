@@ -12,6 +12,8 @@ from collections.abc import Callable, Sequence
 # (command group, module that provides ``register(subparsers)``, extra that installs it)
 COMMAND_GROUPS = [
     ("run", "codesharp_orchestrator.run", "run"),
+    ("eval", "codesharp_orchestrator.eval_cli", "run"),
+    ("report", "codesharp_orchestrator.report", "run"),
     ("archive", "codesharp_archive.cli", "archive"),
     ("sandbox", "codesharp_sandbox.cli", "sandbox"),
     ("fm", "codesharp.fm.cli", "archive"),
@@ -22,6 +24,7 @@ BENCHMARKS = [
     ("sandbox", "codesharp_sandbox.bench", "sandbox"),
     ("fm", "codesharp.fm.bench", "archive"),
     ("train", "codesharp_learner.bench", "learner"),
+    ("eval", "codesharp_learner.bench_eval", "learner"),
 ]
 
 

@@ -183,6 +183,38 @@ class LoopConfig:
             raise ValueError("loop counts must not be negative")
 
 
+BENCHMARK_NAMES = ("navigation", "crafting", "dungeon", "mines")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Benchmark evaluation (paper §3.2, Appendix B): the planner's ``BenchmarkSolver`` as
+    the agent's fixed top-level target on seeded worlds."""
+
+    benchmarks: tuple[str, ...] = BENCHMARK_NAMES
+    episodes: int = 128
+    """Episodes per benchmark, run as one vectorised program."""
+    max_steps: int = 10_000
+    """Steps per episode: long enough for the Navigation benchmark's six levels of work."""
+    health_floor: bool = True
+    """Keep the training's health floor (``env.min_health``) during evaluation. On by
+    default: the agent was trained under it, and the paper's benchmarks measure whether the
+    skills' rewards encode their goals, isolated from survival (§3); off, the player can
+    die and a dead player's episode stops making progress."""
+    eval_every: int = 0
+    """During ``codesharp run``: evaluate every this many iterations (0: never)."""
+    solver_index: int = 500
+    """Index of the ``BenchmarkSolver`` (the paper's 500); raised to the next multiple of
+    it above the archive's largest index, so it is always outside the archive's range."""
+
+    def __post_init__(self):
+        unknown = [b for b in self.benchmarks if b not in BENCHMARK_NAMES]
+        if unknown or not self.benchmarks:
+            raise ValueError(f"evaluation.benchmarks {list(self.benchmarks)}: choose one or more of {list(BENCHMARK_NAMES)}")
+        if min(self.episodes, self.max_steps, self.solver_index) < 1 or self.eval_every < 0:
+            raise ValueError("evaluation.episodes, max_steps and solver_index must be at least 1, eval_every >= 0")
+
+
 @dataclass(frozen=True)
 class RunConfig:
     preset: str = "paper"
@@ -191,6 +223,7 @@ class RunConfig:
     env: SharpEnvConfig = SharpEnvConfig(num_envs=1024)
     learner: LearnerConfig = LearnerConfig()
     loop: LoopConfig = LoopConfig()
+    evaluation: EvalConfig = EvalConfig(eval_every=10)
 
     def __post_init__(self):
         if self.env.num_envs % self.ppo.minibatches:
@@ -206,6 +239,7 @@ DEMO = RunConfig(
     learner=LearnerConfig(checkpoint_every=25, learnability_episodes=3, zero_shot_episodes=64, zero_shot_max_steps=100),
     loop=LoopConfig(iterations=6, training_episodes=1, mutation_start=3, evaluation_episodes=3, proposals=4,
                     mutations=2),
+    evaluation=EvalConfig(episodes=32, max_steps=1_000),
 )
 PRESETS = {"paper": RunConfig(preset="paper"), "demo": DEMO}
 
@@ -219,6 +253,8 @@ def _same_kind(current, value) -> bool:
         return isinstance(current, bool) and isinstance(value, bool)
     if isinstance(current, float):
         return isinstance(value, (int, float))
+    if isinstance(current, tuple):  # TOML arrays
+        return isinstance(value, (list, tuple))
     return isinstance(value, type(current))
 
 

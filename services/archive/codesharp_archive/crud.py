@@ -26,6 +26,7 @@ from codesharp_archive import graph as dag
 from codesharp_archive.models import (
     ArchiveMeta,
     Checkpoint,
+    Evaluation,
     FMCall,
     Iteration,
     Mutation,
@@ -888,3 +889,46 @@ def latest_checkpoint(session: Session) -> dict[str, Any]:
     if checkpoint is None:
         raise NotFound("no checkpoint recorded yet")
     return checkpoint_public(checkpoint)
+
+
+# ---------------------------------------------------------------------- evaluations
+
+_EVALUATION_FIELDS = (
+    "id", "client_key", "run_id", "benchmark", "checkpoint_step", "env_step", "iteration", "archive_revision",
+    "skills", "episodes", "max_steps", "seed", "health_floor", "score", "score_unfloored", "milestones", "coverage",
+    "solver_code", "solver_certificate", "planner",
+)
+
+
+def evaluation_public(e: Evaluation) -> dict[str, Any]:
+    return {**{name: getattr(e, name) for name in _EVALUATION_FIELDS}, "created_at": as_utc(e.created_at)}
+
+
+def create_evaluation(session: Session, data: s.EvaluationCreate) -> tuple[dict[str, Any], bool]:
+    """Record a benchmark evaluation; the archive revision it was made against is the one
+    the client read (``archive_revision``), or this write's when it sends none."""
+    bump_revision(session)
+    if (existing := by_client_key(session, Evaluation, data.client_key)) is not None:
+        return evaluation_public(existing), False
+    if data.run_id is not None and session.get(Run, data.run_id) is None:
+        raise Invalid(f"no run {data.run_id}; GET /v1/runs lists them")
+    values = data.model_dump()
+    values["archive_revision"] = data.archive_revision or revision(session)
+    evaluation = Evaluation(**values)
+    session.add(evaluation)
+    session.flush()
+    return evaluation_public(evaluation), True
+
+
+def list_evaluations(
+    session: Session, *, benchmark: str | None, run_id: int | None, cursor: str | None, limit: int
+) -> dict[str, Any]:
+    query = select(Evaluation).order_by(Evaluation.id).limit(limit + 1)
+    if benchmark is not None:
+        query = query.where(Evaluation.benchmark == benchmark)
+    if run_id is not None:
+        query = query.where(Evaluation.run_id == run_id)
+    if (after := decode_cursor(cursor)) is not None:
+        query = query.where(Evaluation.id > after)
+    rows, next_cursor = _page(list(session.scalars(query)), limit, lambda e: e.id)
+    return {"items": [evaluation_public(e) for e in rows], "next_cursor": next_cursor}

@@ -259,3 +259,32 @@ class Checkpoint(Base):
     location: Mapped[str] = mapped_column(Text)
     meta: Mapped[dict[str, Any]] = mapped_column("metadata", JSON, default=dict)
     created_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)
+
+
+class Evaluation(Base):
+    """A benchmark evaluation of one checkpoint (paper §3.2): milestone rates and scores,
+    the solver code the planner wrote and its sandbox certificate."""
+
+    __tablename__ = "evaluations"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    client_key: Mapped[str | None] = mapped_column(String(200), unique=True)
+    run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id"), index=True)
+    benchmark: Mapped[str] = mapped_column(String(40), index=True)
+    checkpoint_step: Mapped[int] = mapped_column(BigInteger)
+    env_step: Mapped[int] = mapped_column(BigInteger, default=0)
+    iteration: Mapped[int | None] = mapped_column(Integer)
+    archive_revision: Mapped[int] = mapped_column(BigInteger, default=0)
+    skills: Mapped[int] = mapped_column(Integer, default=0)
+    episodes: Mapped[int] = mapped_column(Integer)
+    max_steps: Mapped[int] = mapped_column(Integer)
+    seed: Mapped[int] = mapped_column(BigInteger, default=0)
+    health_floor: Mapped[float] = mapped_column(Float, default=0.0)
+    score: Mapped[float] = mapped_column(Float)
+    score_unfloored: Mapped[float] = mapped_column(Float)
+    milestones: Mapped[list[Any]] = mapped_column(default=list)
+    coverage: Mapped[list[Any]] = mapped_column(default=list)
+    solver_code: Mapped[str] = mapped_column(Text, default="")
+    solver_certificate: Mapped[str] = mapped_column(String(128), default="")
+    planner: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    created_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)

@@ -17,6 +17,7 @@ from codesharp_archive import crud
 from codesharp_archive import graph as dag
 from codesharp_archive.models import (
     Checkpoint,
+    Evaluation,
     FMCall,
     Iteration,
     Mutation,
@@ -70,6 +71,7 @@ def export_archive(session: Session) -> dict[str, Any]:
         "fm_calls": [crud.fm_call_public(c) for c in session.scalars(select(FMCall).order_by(FMCall.id))],
         "checkpoints": [crud.checkpoint_public(c) for c in session.scalars(select(Checkpoint).order_by(Checkpoint.id))],
         "runs": [crud.run_public(r) for r in session.scalars(select(Run).order_by(Run.id))],
+        "evaluations": [crud.evaluation_public(e) for e in session.scalars(select(Evaluation).order_by(Evaluation.id))],
     }
 
 
@@ -303,3 +305,20 @@ def _import_records(
         if crud.by_client_key(session, Run, data.client_key) is None:
             status = record.get("status") if record.get("status") in {m.value for m in s.RunStatus} else "completed"
             session.add(Run(client_key=data.client_key, name=data.name, config=data.config, status=status))
+    session.flush()
+    _import_evaluations(session, doc)
+
+
+def _import_evaluations(session: Session, doc: s.ArchiveDocument) -> None:
+    """Evaluations keep their client key; their run is matched by the run's client key
+    (the exporting archive's run ids mean nothing here)."""
+    runs = {r.get("id"): r.get("client_key") for r in doc.runs if isinstance(r, dict)}
+    fields = set(s.EvaluationCreate.model_fields) - {"client_key", "run_id"}
+    for position, record in enumerate(doc.evaluations, start=1):
+        data = _parse(s.EvaluationCreate, record, "evaluation", position, fields)
+        key = _import_key(record)
+        if crud.by_client_key(session, Evaluation, key) is not None:
+            continue
+        run = crud.by_client_key(session, Run, runs.get(record.get("run_id")))
+        session.add(Evaluation(**data.model_dump(exclude={"client_key", "run_id"}), client_key=key,
+                               run_id=run.id if run else None))

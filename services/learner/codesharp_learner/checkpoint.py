@@ -28,6 +28,9 @@ class Checkpoints:
     def latest(self) -> int | None:
         return self.manager.latest_step()
 
+    def steps(self) -> list[int]:
+        return sorted(self.manager.all_steps())
+
     def save(self, step: int, state: Any, meta: dict[str, Any]) -> Path:
         """Write checkpoint ``step`` (replacing one of the same step) and return its path."""
         if step in self.manager.all_steps():

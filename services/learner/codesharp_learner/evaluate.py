@@ -1,64 +1,101 @@
-"""The learner's evaluations: zero-shot (paper §2.4) and learnability (§2.3).
+"""The learner's evaluations as pure functions: fixed-target rollouts (zero-shot, §2.4,
+and the benchmarks, §3.2) and learnability (§2.3).
 
-Zero-shot: the current policy with one fixed target skill.
-
-``make_zero_shot(network, env, goals, episodes, max_steps)`` returns a pure
-``evaluate(params, rng, target) -> per-episode success [episodes]``: fresh worlds from
-``rng`` (pass the same key to compare an elite with its mutation on the same worlds), the
-target fixed, the active skill found by traversal (Eq. 2) every step, and an episode
-counted as a success when the target's success condition held within ``max_steps``.
+:func:`make_fixed_target_rollout` runs the current policy with one fixed top-level target
+on seeded fresh worlds and folds every transition into a tracked value; zero-shot tracks
+the target's success, a benchmark tracks its milestones in order.
 """
-
-import math
 
 import jax
 import jax.numpy as jnp
 
+from craftax.craftax.game_logic import craftax_step
+
 from codesharp.config import NetworkConfig, PPOConfig
+from codesharp.evaluation.benchmarks import Benchmark, milestone_flags
+from codesharp.evaluation.scoring import advance
 from codesharp.sharp.wrapper import SharpEnv
 from codesharp_learner.network import ActorCritic, empty_memory
 from codesharp_learner.ppo import make_train, policy_step, repeated
 
 
-def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
-    """The Wilson score interval of a success rate (95 % by default)."""
-    if trials <= 0:
-        return 0.0, 1.0
-    p = successes / trials
-    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
-    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / (1 + z * z / trials)
-    return max(0.0, centre - half), min(1.0, centre + half)
+def make_fixed_target_rollout(network: NetworkConfig, env: SharpEnv, goals: jax.Array, episodes: int,
+                              max_steps: int, track, initial, min_health: float | None = None):
+    """``run(params, rng, target) -> tracked``: the policy with ``target`` (a dense
+    position) as the fixed top-level target of ``episodes`` fresh worlds from ``rng``, the
+    active skill found by traversal (Eq. 2) every step, for ``max_steps`` steps.
 
-
-def make_zero_shot(network: NetworkConfig, env: SharpEnv, goals: jax.Array, episodes: int, max_steps: int):
+    ``track(value, prev, cur, outcome, step, target) -> value`` folds each transition (``outcome``:
+    the archive's :class:`SkillEval` on it, ``step`` 1-based) into the tracked value, which
+    starts as ``initial`` (a pytree batched over episodes). ``min_health`` overrides the
+    environment's health floor (0: the player can die; a dead player's world is frozen).
+    """
     net = ActorCritic(network, env.num_actions)
     program, goals = env.program, jnp.asarray(goals, jnp.float32)
     active_of = jax.vmap(program.active, in_axes=(0, None))
+    floor = env.config.min_health if min_health is None else min_health
 
-    def evaluate(params, rng, target):
+    def game_step(rng, state, action):
+        following = craftax_step(rng, state, action, env.params, env.env.static_env_params)[0]
+        if floor > 0:
+            return following.replace(player_health=jnp.maximum(following.player_health, floor))
+        alive = state.player_health > 0  # without the floor, a dead player stays as it died
+        return jax.tree.map(lambda new, old: jnp.where(alive, new, old), following, state)
+
+    def run(params, rng, target):
         rng_reset, rng_run = jax.random.split(rng)
         obs, states = jax.vmap(env.env.reset_env, in_axes=(0, None))(jax.random.split(rng_reset, episodes), env.params)
         active, _ = active_of(jax.vmap(program.evaluate)(states, states).conds, target)
         memory, valid = empty_memory(network, episodes)
         starts = jnp.ones((episodes,), bool)
 
-        def body(carry, key):
-            states, obs, active, memory, valid, starts, succeeded = carry
+        def body(carry, step_key):
+            step, key = step_key
+            states, obs, active, memory, valid, starts, tracked = carry
             key_act, key_env = jax.random.split(key)
             inputs = jnp.concatenate([obs, goals[active]], axis=-1)
             action, _, _, memory, valid = policy_step(net, params, inputs, memory, valid, starts, key_act)
-            following = jax.vmap(env._craftax_step)(jax.random.split(key_env, episodes), states, action)
+            following = jax.vmap(game_step)(jax.random.split(key_env, episodes), states, action)
             outcome = jax.vmap(program.evaluate)(states, following)
-            succeeded = succeeded | outcome.success[:, target]
+            tracked = track(tracked, states, following, outcome, step, target)
             active, _ = active_of(outcome.conds, target)
             obs = jax.vmap(env.env.get_obs)(following)
-            return (following, obs, active, memory, valid, jnp.zeros_like(starts), succeeded), None
+            return (following, obs, active, memory, valid, jnp.zeros_like(starts), tracked), None
 
-        carry = (states, obs, active, memory, valid, starts, jnp.zeros((episodes,), bool))
-        (*_, succeeded), _ = jax.lax.scan(body, carry, jax.random.split(rng_run, max_steps))
-        return succeeded
+        carry = (states, obs, active, memory, valid, starts, initial)
+        steps = jnp.arange(1, max_steps + 1, dtype=jnp.int32)
+        (*_, tracked), _ = jax.lax.scan(body, carry, (steps, jax.random.split(rng_run, max_steps)))
+        return tracked
 
-    return evaluate
+    return run
+
+
+def make_zero_shot(network: NetworkConfig, env: SharpEnv, goals: jax.Array, episodes: int, max_steps: int):
+    """``evaluate(params, rng, target) -> per-episode success [episodes]``: fresh worlds
+    from ``rng`` (pass the same key to compare an elite with its mutation on the same
+    worlds), an episode counted as a success when the target's success condition held
+    within ``max_steps``."""
+    def track(succeeded, prev, cur, outcome, step, target):
+        return succeeded | outcome.success[:, target]
+
+    return make_fixed_target_rollout(network, env, goals, episodes, max_steps, track, jnp.zeros((episodes,), bool))
+
+
+def make_benchmark(network: NetworkConfig, env: SharpEnv, goals: jax.Array, benchmark: Benchmark, episodes: int,
+                   max_steps: int, min_health: float | None = None):
+    """``run(params, rng, solver) -> reached_at int[episodes, M]``: the step (1-based) at
+    which each milestone of ``benchmark`` was reached in order, -1 where it was not, with
+    the ``solver`` skill (a dense position) as every episode's fixed top-level target."""
+    flags_of = jax.vmap(milestone_flags(benchmark))
+    count = len(benchmark.milestones)
+
+    def track(value, prev, cur, outcome, step, target):
+        progress, reached_at = value
+        return advance(progress, reached_at, flags_of(prev, cur), step)
+
+    initial = (jnp.zeros((episodes,), jnp.int32), jnp.full((episodes, count), -1, jnp.int32))
+    run = make_fixed_target_rollout(network, env, goals, episodes, max_steps, track, initial, min_health)
+    return lambda params, rng, solver: run(params, rng, solver)[1]
 
 
 def make_learnability(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax.Array, updates: int):

@@ -24,7 +24,8 @@ import numpy as np
 
 from codesharp.config import RunConfig
 from codesharp.sharp.wrapper import SharpEnv
-from codesharp_learner.evaluate import make_learnability, make_zero_shot, wilson_interval
+from codesharp.evaluation.scoring import wilson_interval
+from codesharp_learner.evaluate import make_learnability, make_zero_shot
 from codesharp_learner.skills import CertifiedSkill, compile_certified, replace_version
 
 

@@ -56,10 +56,7 @@ class Learner:
         return max(d for d in range(1, min(every, 10) + 1) if every % d == 0)
 
     def _build(self, skills: tuple[CertifiedSkill, ...], goals: np.ndarray):
-        program = compile_certified(skills, self.key)
-        env = SharpEnv(program, self.config.env)
-        init, update, *_ = make_train(self.config.network, self.config.ppo, env, goals)
-        return program, env, init, update
+        return build_training(self.config, self.key, skills, goals)
 
     def set_archive(self, skills: Sequence[CertifiedSkill], goals: np.ndarray) -> bool:
         """Train on this archive from now on (hot swap: parameters, optimiser state, memory
@@ -158,12 +155,8 @@ class Learner:
         step = self.checkpoints.latest() if step is None else step
         if step is None:
             return False
-        meta = self.checkpoints.meta(step)
-        skills = tuple(CertifiedSkill(**s) for s in meta["skills"])
-        goals = np.asarray(meta["goals"], np.float32)
-        program, env, init, update = self._build(skills, goals)
-        like = jax.eval_shape(init, jax.random.PRNGKey(0))
-        state = self.checkpoints.restore(step, like)
+        skills, goals, state, _meta = restore_checkpoint(self.config, self.checkpoints, self.key, step)
+        program, env, _init, update = self._build(skills, goals)
         self._install(skills, goals, program, env, update, state)
         return True
 
@@ -185,3 +178,41 @@ class Learner:
         self.log.close()
         self.checkpoints.close()
 
+
+
+def build_training(config: RunConfig, key: str, skills: tuple[CertifiedSkill, ...], goals: np.ndarray):
+    """(program, env, init, update) of the training on ``skills`` (certified code only)."""
+    program = compile_certified(skills, key)
+    env = SharpEnv(program, config.env)
+    init, update, *_ = make_train(config.network, config.ppo, env, goals)
+    return program, env, init, update
+
+
+def restore_checkpoint(config: RunConfig, checkpoints: Checkpoints, key: str, step: int):
+    """(skills, goals, state, meta) of checkpoint ``step``: the archive it was trained on
+    comes from its own record, the state's shapes from tracing (not compiling) ``init``."""
+    meta = checkpoints.meta(step)
+    skills = tuple(CertifiedSkill(**s) for s in meta["skills"])
+    goals = np.asarray(meta["goals"], np.float32)
+    _program, _env, init, _update = build_training(config, key, skills, goals)
+    state = checkpoints.restore(step, jax.eval_shape(init, jax.random.PRNGKey(0)))
+    return skills, goals, state, meta
+
+
+def load_agent(config: RunConfig, directory: str | Path, key: str, step: int | None = None):
+    """The agent of checkpoint ``step`` (default: the latest) in ``directory`` (a run's
+    ``checkpoints/``) for evaluations: ``(snapshot, rho by skill name, meta)``, or None
+    when there is no checkpoint."""
+    if not Path(directory).is_dir():
+        return None
+    checkpoints = Checkpoints(directory, config.learner.keep_checkpoints)
+    try:
+        step = checkpoints.latest() if step is None else step
+        if step is None or step not in checkpoints.steps():
+            return None
+        skills, goals, state, meta = restore_checkpoint(config, checkpoints, key, step)
+    finally:
+        checkpoints.close()
+    rho = np.asarray(success_rates(state, config.ppo))
+    snapshot = AgentSnapshot(jax.device_get(state.params), jax.device_get(state.opt_state), skills, goals)
+    return snapshot, {s.name: float(r) for s, r in zip(skills, rho, strict=True)}, {**meta, "step": step}

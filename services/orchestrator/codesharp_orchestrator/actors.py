@@ -5,8 +5,8 @@
   handles (given at creation, so a restarted actor has them too) for its repair loop. Every call is recorded in the archive and cached in the
   run directory, keyed by its slot, so a restarted actor or a resumed run gets the same
   answers without asking again.
-- :class:`EvaluatorActor`: learnability and zero-shot evaluations on a snapshot of the
-  agent (a pool of them runs beside the learner).
+- :class:`EvaluatorActor`: learnability, zero-shot and benchmark evaluations on a snapshot
+  of the agent (a pool of them runs beside the learner).
 - :class:`LearnerActor`: the long-running learner; on (re)start it restores its latest
   checkpoint, so Ray's restart of a killed learner resumes where it was.
 
@@ -58,6 +58,7 @@ class FMActor:
         from codesharp.fm.roles import Roles
 
         self.role = role
+        self.backend_name = fm["backend"]
         self.archive = AsyncArchiveClient(archive_url, token, **ARCHIVE_RETRIES)
         backend = _backend(fm, run_dir, archive_recorder(self.archive))
         self.roles = Roles(backend, environment_description(), repairs=loop.repairs, judge_keep=loop.judge_keep)
@@ -93,6 +94,14 @@ class FMActor:
     async def implement_mutation(self, mutation, parent, context, iteration, slot):
         return await self.roles.implement_mutation(mutation, parent, context, iteration, slot,
                                                    check=self._check(context))
+
+    async def plan(self, benchmark: str, context, index, slot, iteration):
+        """A sandboxed, certified ``BenchmarkSolver`` for ``benchmark`` (a PlannedSolver)."""
+        from codesharp.evaluation.benchmarks import BENCHMARKS
+        from codesharp_orchestrator.evaluation import plan_solver
+
+        return await plan_solver(self.roles, BENCHMARKS[benchmark], context, index, self._check(context), slot,
+                                 iteration, self.backend_name)
 
 
 def _enable_cache() -> None:
@@ -135,6 +144,13 @@ class EvaluatorActor:
 
         return zero_shot(self.config, self.key, agent, variant, seed, prepared=self.prepared).as_dict()
 
+    def benchmark(self, agent, solver, solver_goal, benchmark: str, seed: int):
+        """``agent`` on ``benchmark`` with ``solver`` as its fixed target (a BenchmarkResult)."""
+        from codesharp.evaluation.benchmarks import BENCHMARKS
+        from codesharp_learner.benchmark import run_benchmark
+
+        return run_benchmark(self.config, self.key, agent, solver, solver_goal, BENCHMARKS[benchmark], seed)
+
 
 @ray.remote(max_restarts=-1, max_task_retries=0, num_cpus=1)
 class LearnerActor:
@@ -159,6 +175,11 @@ class LearnerActor:
 
     def snapshot(self):
         return self.learner.snapshot()
+
+    def evaluation_view(self) -> dict[str, Any]:
+        """What a benchmark evaluation of the current agent needs besides its snapshot."""
+        return {"skills": self.learner.skills, "rho": self.learner.success_rates(), "updates": self.learner.updates,
+                "env_steps": self.learner.env_steps}
 
     def epoch_end(self, episodes: int) -> int:
         """The update count at which an epoch of ``episodes`` episodes per environment,

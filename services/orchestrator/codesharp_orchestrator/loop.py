@@ -77,6 +77,9 @@ class Orchestrator:
         self._evaluator = 0
         self.training = None  # (iteration, task) of the running training epoch
         self.last_agent = None  # the latest agent snapshot (a reference)
+        self.run_id: int | None = None  # the archive's record of this run (for its evaluations)
+        self.log: Callable[[int, dict[str, float]], None] = lambda _step, _values: None  # TensorBoard
+        self.evaluations: list[asyncio.Task] = []  # benchmark evaluations still running
 
     # -- archive reads
 
@@ -142,6 +145,7 @@ class Orchestrator:
         for t in range(first, last + 1):
             await self.iteration(t)
         await self.finish_training()
+        await asyncio.gather(*self.evaluations)
 
     async def finish_training(self) -> dict[str, Any] | None:
         """Wait for the running training epoch; its iteration is complete only then."""
@@ -151,7 +155,42 @@ class Orchestrator:
         summary = await task
         await self._phase(t, s.IterationPhase.done, s.IterationStatus.completed)
         self.report({"event": "trained", "iteration": t, **{k: v for k, v in summary.items() if k != "rho"}})
+        every = self.config.evaluation.eval_every
+        if every and t % every == 0:  # the agent after epoch t, asked for before epoch t+1 starts
+            agent, view = self.actors.learner.snapshot.remote(), self.actors.learner.evaluation_view.remote()
+            self.evaluations.append(asyncio.create_task(self.evaluate_benchmarks(t, agent, view)))
         return summary
+
+    # -- benchmark evaluation (paper §3.2)
+
+    async def evaluate_benchmarks(self, t: int, agent, view) -> None:
+        """The agent after epoch t on every configured benchmark, beside the loop: the
+        implementor's actor plans and sandboxes each ``BenchmarkSolver``, an evaluator runs
+        it, and the result goes to the archive and TensorBoard (``eval/<benchmark>/...``)."""
+        from codesharp.evaluation.benchmarks import SOLVER_NAME
+        from codesharp_learner.benchmark import min_health, solver_index
+        from codesharp_learner.skills import CertifiedSkill
+        from codesharp_orchestrator.evaluation import evaluation_record, planner_context
+
+        view = await view
+        context = await planner_context(self.archive, view["skills"], view["rho"])
+        index = solver_index((k.index for k in view["skills"]), self.config.evaluation.solver_index)
+        goal = self.embedder.embed([SOLVER_NAME])[0]
+        evaluator = self.actors.evaluators[-1]
+        for name in self.config.evaluation.benchmarks:
+            planned = await self.actors.implementor.plan.remote(name, context, index, f"it{t}/eval/{name}", t)
+            if not planned.ok:
+                self.report({"event": "evaluation_failed", "iteration": t, "benchmark": name, "error": planned.error})
+                continue
+            solver = CertifiedSkill(index, SOLVER_NAME, planned.code, planned.certificate)
+            result = await evaluator.benchmark.remote(agent, solver, goal, name, self.seed * 1000 + t)
+            await self.archive.create_evaluation(evaluation_record(
+                planned, result, checkpoint_step=view["updates"], env_step=view["env_steps"], seed=self.seed * 1000 + t,
+                health_floor=min_health(self.config), skills=len(view["skills"]), run_id=self.run_id, iteration=t,
+                client_key=f"it{t}/eval/{name}"))
+            self.log(view["env_steps"], {f"eval/{name}/score": result.score,
+                                         **{f"eval/{name}/{m.name}": m.rate for m in result.milestones}})
+            self.report({"event": "evaluated", "iteration": t, "benchmark": name, "score": round(result.score, 3)})
 
     async def iteration(self, t: int) -> None:
         """While epoch t-1 trains: discovery's FM and sandbox work, refinement's (the

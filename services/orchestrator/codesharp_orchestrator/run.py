@@ -33,14 +33,20 @@ def register(subparsers) -> None:
     run.add_argument("--run-dir", help="directory of this run (default: runs/<id>)")
     run.add_argument("--iterations", type=int, help="proposal iterations (default: the preset's)")
     run.add_argument("--resume", action="store_true", help="continue the run in --run-dir where it stopped")
-    run.add_argument("--fm", choices=("offline", "openai"), default="offline", help="FM backend")
-    run.add_argument("--fm-base-url", help="OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1")
-    run.add_argument("--fm-model", help="model name on that server")
+    add_fm_options(run, "offline")
     run.add_argument("--db", help="archive database URL (default: SQLite in the run directory)")
     run.add_argument("--ray-address", help="join this Ray cluster instead of starting a local one")
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--json", action="store_true", help="no progress bars; JSON events, summary last")
     run.set_defaults(func=run_command)
+
+
+def add_fm_options(parser, default: str | None) -> None:
+    """``--fm``, ``--fm-base-url`` and ``--fm-model`` (``default`` None: the run's own)."""
+    shown = default or "the run's"
+    parser.add_argument("--fm", choices=("offline", "openai"), default=default, help=f"FM backend (default: {shown})")
+    parser.add_argument("--fm-base-url", help="OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1")
+    parser.add_argument("--fm-model", help="model name on that server")
 
 
 def _fail(message: str) -> int:
@@ -214,6 +220,10 @@ class Progress:
                            + (f"restored its checkpoint at update {step}" if step is not None else "has no checkpoint yet"))
         elif kind == "mutation":
             self.bar.write(f"iteration {event['iteration']}: {event['skill']} improved {event['before']:.2f} -> {event['after']:.2f}")
+        elif kind == "evaluated":
+            self.bar.write(f"iteration {event['iteration']}: {event['benchmark']} benchmark score {event['score']:.2f}")
+        elif kind == "evaluation_failed":
+            self.bar.write(f"iteration {event['iteration']}: no {event['benchmark']} solver: {event['error']}")
         self.bar.set_postfix(self.state, refresh=True)
 
     def close(self) -> None:
@@ -283,10 +293,19 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
         if first > 1 or restored is not None:
             progress({"event": "resumed", "iteration": first, "learner_restored_from": restored})
         run = await archive.create_run(_run_record(settings, config))
+        orchestrator.run_id = run.id
+        log = None
+        if config.evaluation.eval_every and config.learner.tensorboard:
+            from codesharp_learner.logs import TrainingLog
+
+            log = TrainingLog(Path(run_dir) / "tensorboard" / "evaluation")
+            orchestrator.log = log.scalars
         try:
             await orchestrator.run(first, config.loop.iterations)
         finally:
             progress.close()
+            if log is not None:
+                log.close()
         from codesharp.schemas.archive import RunStatus
 
         await archive.update_run(run.id, RunStatus.completed)

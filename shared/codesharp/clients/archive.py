@@ -224,6 +224,13 @@ class _Endpoints:
     def list_checkpoints(self, *, cursor=None, limit=None):
         return self._run(Call("GET", "/v1/checkpoints", s.Page[s.CheckpointPublic], params=_params(cursor=cursor, limit=limit)))
 
+    def create_evaluation(self, evaluation: s.EvaluationCreate):
+        return self._run(Call("POST", "/v1/evaluations", s.EvaluationPublic, body=_with_key(evaluation)))
+
+    def list_evaluations(self, *, benchmark=None, run=None, cursor=None, limit=None):
+        return self._run(Call("GET", "/v1/evaluations", s.Page[s.EvaluationPublic],
+                              params=_params(benchmark=benchmark, run=run, cursor=cursor, limit=limit)))
+
 
 def _headers(token: str | None) -> dict[str, str]:
     return {"Authorization": f"Bearer {token}"} if token else {}

@@ -19,7 +19,8 @@ repair loop all run on them:
 - mutator: applies the four heuristics mechanically (Crossover adds a synergy condition,
   Efficiency orders conditions by prerequisite depth, Simplicity drops a redundant
   condition, Hyperparameters raises a count threshold), never touching the success condition;
-- planner: matches each milestone to the archive skill whose words overlap it most.
+- planner: maps each milestone, in order, to the archive skill whose success condition best
+  matches it (uncovered milestones are left out and named).
 """
 
 import ast
@@ -31,6 +32,8 @@ from collections import Counter
 from functools import cache
 from typing import Any
 
+from codesharp.evaluation.benchmarks import Milestone
+from codesharp.evaluation.matching import cover
 from codesharp.fm.client import Completion, Recorder, request_key
 from codesharp.fm.roles import RoleRequest
 from codesharp.schemas.archive import FMCallCreate
@@ -272,24 +275,21 @@ class OfflineBackend:
         return text, reasoning
 
     # -- planner -------------------------------------------------------------------------
-    @staticmethod
-    def _words(text: str) -> set[str]:
-        spaced = re.sub(r"([a-z])([A-Z])", r"\1 \2", text)
-        return {w for w in re.findall(r"[a-z]+", spaced.lower()) if len(w) > 2}
-
     def _planner(self, payload: dict[str, Any], rng: random.Random) -> tuple[str, str]:
-        archive = payload["archive"]
-        conditions, chosen = [], []
-        for milestone in payload["milestones"]:
-            wanted = self._words(milestone)
-            best = max(archive, key=lambda s: (len(wanted & self._words(f"{s['name']} {s['description']}")),
-                                               s["success_rate"] or 0.0))
-            state = re.sub(r"(cur\.[\w.]+)\s*>\s*prev\.[\w.]+", r"\1 >= 1", best["success_condition"])
-            conditions.append({"condition": state, "prerequisite": best["name"]})
-            chosen.append(best["name"])
-        if not conditions:
+        """Each milestone mapped, in order, to the archive skill whose success condition
+        best matches it (:func:`codesharp.evaluation.matching.cover`); its condition is the
+        milestone's state condition. Uncovered milestones get no condition (and are named
+        in the reasoning); the success condition is the last milestone's predicate."""
+        milestones = [Milestone(m["name"], "", m["predicate"], m["state"]) for m in payload["milestones"]]
+        if not milestones:
             return "There are no milestones to plan for.", "no milestones"
-        success = conditions[-1]["condition"]
-        text, _ = self._write_class("BenchmarkSolver", "Benchmark", "Reach the milestones in order.", success,
-                                    conditions, payload["index"], payload["archive_indices"], {"attempt": 1}, rng)
-        return text.replace("class Skill:", "class BenchmarkSolver:"), f"milestones -> {chosen}"
+        coverage = cover(milestones, payload["archive"])
+        conditions = [{"condition": m.state, "prerequisite": c.skill}
+                      for m, c in zip(milestones, coverage, strict=True) if c.skill is not None]
+        uncovered = [c.milestone for c in coverage if c.skill is None]
+        reasoning = (f"milestones -> {[(c.milestone, c.skill) for c in coverage]}; "
+                     f"uncovered: {uncovered or 'none'}")
+        text, _ = self._write_class("BenchmarkSolver", "Benchmark", f"Reach the {payload['benchmark']} milestones in order.",
+                                    milestones[-1].predicate, conditions, payload["index"], payload["archive_indices"],
+                                    {"attempt": 1}, rng)
+        return f"{reasoning}\n{text.replace('class Skill:', 'class BenchmarkSolver:')}", reasoning

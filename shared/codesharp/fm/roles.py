@@ -6,7 +6,7 @@
 - judge: keeps at most two implemented candidates, or none;
 - mutator: one call per mutation, each with its heuristic; the mutation implementor must
   keep the parent's success condition (checked mechanically on the proposal and the code);
-- planner: a ``BenchmarkSolver`` over the archive for a list of milestones.
+- planner: a ``BenchmarkSolver`` policy-in-code over the archive for one benchmark.
 
 Every role builds chat messages from the prompt templates (for real models) and a
 structured payload of the same information (for the offline backend). A bad answer
@@ -315,14 +315,18 @@ class Roles:
         return await self._attempts(impl, check, self._validator(impl), 1 + (self.repairs if check else 0))
 
     # -- planner -------------------------------------------------------------------------
-    async def plan(self, milestones: Sequence[str], context: ArchiveContext, index: int, slot: str,
-                   check: Check | None = None) -> Implementation:
-        """A ``BenchmarkSolver`` policy-in-code reaching ``milestones`` in order."""
+    async def plan(self, benchmark, context: ArchiveContext, index: int, slot: str,
+                   check: Check | None = None, iteration: int | None = None) -> Implementation:
+        """A ``BenchmarkSolver`` policy-in-code for ``benchmark`` (a
+        :class:`~codesharp.evaluation.benchmarks.Benchmark`: description and ordered
+        milestones) over the archive, at ``index`` (reserved outside the archive's range);
+        with ``check``, repaired until the sandbox accepts it, like any implementation."""
         prompt = render("planner.txt", environment=self.environment, template=render("skill_template.txt", index=index),
-                        milestones="\n".join(f"{i + 1}. {m}" for i, m in enumerate(milestones)), index=index,
+                        benchmark=benchmark.planner_text(), index=index,
                         repertoire=context.repertoire(), success_rates=context.success_rates())
-        payload = {"milestones": list(milestones), "archive": context.summary(), "index": index,
+        milestones = [{"name": m.name, "predicate": m.predicate, "state": m.state} for m in benchmark.milestones]
+        payload = {"benchmark": benchmark.name, "milestones": milestones, "archive": context.summary(), "index": index,
                    "archive_indices": context.indices()}
-        request = RoleRequest("planner", _messages(prompt), payload, slot, None)
+        request = RoleRequest("planner", _messages(prompt), payload, slot, iteration)
         impl = Implementation(name="BenchmarkSolver", index=index, request=request, transcript=list(request.messages))
         return await self._attempts(impl, check, lambda parsed: None, 1 + (self.repairs if check else 0))

@@ -466,6 +466,81 @@ class CheckpointPublic(_Public):
     created_at: datetime
 
 
+# --------------------------------------------------------------------- evaluations
+
+BenchmarkName = Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[a-z][a-z0-9_]*$")]
+MilestoneName = Annotated[str, Field(min_length=1, max_length=80, pattern=r"^[a-z][a-z0-9_]*$")]
+Percent = Annotated[float, Field(ge=0.0, le=100.0)]
+
+
+class MilestoneRate(_Strict):
+    """One milestone's success rate over the episodes, with its 95 % Wilson interval."""
+
+    name: MilestoneName
+    rate: Rate
+    low: Rate
+    high: Rate
+    successes: Count
+    mean_step: Annotated[float | None, Field(ge=0.0)] = None
+
+
+class MilestoneCoverage(_Strict):
+    """The archive skill whose success condition best matches a milestone (None: none)."""
+
+    milestone: MilestoneName
+    skill: SkillName | None = None
+    score: Rate = 0.0
+
+
+class EvaluationCreate(_Strict):
+    """A benchmark evaluation (paper §3.2): the planner's solver run by the agent of one
+    checkpoint on seeded worlds."""
+
+    client_key: ClientKey | None = None
+    run_id: RecordRef | None = None
+    benchmark: BenchmarkName
+    checkpoint_step: BigCount = Field(description="The learner's update count at the checkpoint evaluated.")
+    env_step: BigCount = 0
+    iteration: Count | None = None
+    archive_revision: BigCount = 0
+    skills: Annotated[int, Field(ge=0, le=MAX_INDEX)] = Field(0, description="Skills in the evaluated archive.")
+    episodes: Annotated[int, Field(ge=1, le=INT32_MAX)]
+    max_steps: Annotated[int, Field(ge=1, le=INT32_MAX)]
+    seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
+    health_floor: Annotated[float, Field(ge=0.0, le=1e3)] = 0.0
+    score: Percent
+    score_unfloored: Percent
+    milestones: Annotated[list[MilestoneRate], Field(min_length=1, max_length=64)]
+    coverage: Annotated[list[MilestoneCoverage], Field(max_length=64)] = []
+    solver_code: Annotated[str, Field(max_length=MAX_CODE_CHARS)] = ""
+    solver_certificate: Annotated[str, Field(max_length=128)] = ""
+    planner: dict[str, Any] = Field({}, description="Who planned the solver: backend, model, attempts, FM call slot.")
+
+
+class EvaluationPublic(_Public):
+    id: int
+    client_key: str | None
+    run_id: int | None
+    benchmark: str
+    checkpoint_step: int
+    env_step: int
+    iteration: int | None
+    archive_revision: int
+    skills: int
+    episodes: int
+    max_steps: int
+    seed: int
+    health_floor: float
+    score: float
+    score_unfloored: float
+    milestones: list[MilestoneRate]
+    coverage: list[MilestoneCoverage]
+    solver_code: str
+    solver_certificate: str
+    planner: dict[str, Any]
+    created_at: datetime
+
+
 # ------------------------------------------------------------------- export/import
 
 EXPORT_FORMAT = "codesharp-archive"
@@ -505,6 +580,7 @@ class ArchiveDocument(BaseModel):
     fm_calls: list[dict[str, Any]] = []
     checkpoints: list[dict[str, Any]] = []
     runs: list[dict[str, Any]] = []
+    evaluations: list[dict[str, Any]] = []
 
 
 class ImportResult(BaseModel):

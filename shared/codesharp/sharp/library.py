@@ -26,8 +26,10 @@ FULL_DRINK = "(cur.player_drink >= 7 + 2 * cur.player_dexterity)"
 FULL_FOOD = "(cur.player_food >= 7 + 2 * cur.player_dexterity)"
 FULL_ENERGY = "(cur.player_energy >= 7 + 2 * cur.player_dexterity)"
 ON_DOWN_LADDER = "(cur.item_map[cur.player_level, cur.player_position[0], cur.player_position[1]] == ItemType.LADDER_DOWN.value)"
-NEAR_TABLE = "is_near_block(cur, BlockType.CRAFTING_TABLE.value)"
-NEAR_FURNACE = "is_near_block(cur, BlockType.FURNACE.value)"
+# Craftax crafts only with the table (and furnace) on one of the 8 tiles around the player:
+# radius 1, or a crafting skill would be active where crafting cannot succeed.
+NEAR_TABLE = "is_near_block(cur, BlockType.CRAFTING_TABLE.value, 1)"
+NEAR_FURNACE = "is_near_block(cur, BlockType.FURNACE.value, 1)"
 LIT = "(cur.light_map[cur.player_level, cur.player_position[0], cur.player_position[1]] >= 0.5)"
 DARK = "(cur.light_map[cur.player_level, cur.player_position[0], cur.player_position[1]] < 0.5)"
 DOWN_LADDER_CLOSE = "exists_local_object(cur, ItemType.LADDER_DOWN.value, radius=1, check_items=True)"

@@ -1,4 +1,4 @@
-"""Proposals, mutations, iterations, FM calls, runs and checkpoints."""
+"""Proposals, mutations, iterations, FM calls, runs, checkpoints and evaluations."""
 
 from typing import Annotated
 
@@ -112,3 +112,22 @@ def latest_checkpoint(store: StoreDep):
 @router.post("/checkpoints", response_model=s.CheckpointPublic, status_code=201, dependencies=Writer, tags=["checkpoints"])
 def create_checkpoint(store: StoreDep, response: Response, body: s.CheckpointCreate):
     return created(response, *store.write(crud.create_checkpoint, body))
+
+
+@router.get("/evaluations", response_model=s.Page[s.EvaluationPublic], tags=["evaluations"])
+def list_evaluations(
+    store: StoreDep,
+    benchmark: Annotated[str | None, Query(max_length=40)] = None,
+    run: Annotated[int | None, Query(ge=1, le=2**31 - 1, description="Only this run's evaluations.")] = None,
+    cursor: Cursor = None,
+    limit: Limit = DEFAULT_LIMIT,
+):
+    """Benchmark evaluations (milestone rates with intervals, scores, the solver and its
+    certificate), oldest first; filter by benchmark or run."""
+    return store.read(crud.list_evaluations, benchmark=benchmark, run_id=run, cursor=cursor, limit=limit)
+
+
+@router.post("/evaluations", response_model=s.EvaluationPublic, status_code=201, dependencies=Writer,
+             tags=["evaluations"])
+def create_evaluation(store: StoreDep, response: Response, body: s.EvaluationCreate):
+    return created(response, *store.write(crud.create_evaluation, body))

@@ -1,0 +1,234 @@
+"""``codesharp eval``: score a run's agent on the paper's benchmarks (§3.2, Appendix B).
+
+``codesharp eval --run-dir DIR`` restores the learner from the run's checkpoint (the
+archive it was trained on comes with it), serves the run's archive (or uses
+``--archive-url``), plans a ``BenchmarkSolver`` per benchmark with the run's FM (or
+``--fm``), checks and certifies it in the sandbox under the run's key, runs the episodes as
+one compiled program per benchmark, prints Table 2-5 style rates, writes each evaluation
+to the archive and TensorBoard, and ends with one JSON line. ``--archive-file`` and
+``--checkpoints`` evaluate an archive export and a checkpoint directory instead (the
+sandbox key then comes from ``CODESHARP_SANDBOX_KEY``).
+"""
+
+import argparse
+import asyncio
+import json
+import secrets
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from codesharp.config import ConfigError, load_config
+from codesharp.evaluation.benchmarks import BENCHMARKS, UnknownBenchmark, select
+
+RUN_FILE = "run.json"
+
+
+def register(subparsers) -> None:
+    from codesharp_orchestrator.run import add_fm_options
+
+    ev = subparsers.add_parser("eval", help="score a run's agent on the paper's four benchmarks")
+    ev.add_argument("--run-dir", help="the run to evaluate (its run.json, checkpoints and archive)")
+    ev.add_argument("--checkpoint", default="latest", help="learner update count of the checkpoint, or 'latest'")
+    ev.add_argument("--benchmarks", help=f"comma-separated subset of {','.join(BENCHMARKS)} (default: all)")
+    ev.add_argument("--episodes", type=int, help="episodes per benchmark (default: the preset's evaluation.episodes)")
+    ev.add_argument("--max-steps", type=int, help="steps per episode (default: evaluation.max_steps)")
+    ev.add_argument("--seed", type=int, default=0, help="seed of the evaluation worlds")
+    add_fm_options(ev, None)
+    ev.add_argument("--archive-url", help="a running archive service (token: CODESHARP_ARCHIVE_TOKEN)")
+    ev.add_argument("--archive-file", help="an archive export (codesharp archive export) instead of a run")
+    ev.add_argument("--checkpoints", help="a checkpoint directory (with --archive-file; default: RUN_DIR/checkpoints)")
+    ev.add_argument("--preset", choices=("demo", "paper"), help="with --archive-file: the preset it was trained with")
+    ev.add_argument("--config", help="with --archive-file: its TOML overrides")
+    ev.add_argument("--list", action="store_true", help="print the benchmarks and their milestones, in order")
+    ev.add_argument("--json", action="store_true", help="no tables or progress bar; the JSON line only")
+    ev.set_defaults(func=eval_command)
+
+
+def _fail(message: str) -> int:
+    print(f"codesharp eval: {message}", file=sys.stderr)
+    return 2
+
+
+def _settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The evaluated run's settings (run.json), or ones for an archive export."""
+    if args.archive_file:
+        from codesharp.sharp.acceptance import KEY_ENV, NotAccepted, key_from_env
+
+        if not args.checkpoints:
+            raise ConfigError("--archive-file needs --checkpoints DIR (the learner's checkpoint directory)")
+        try:
+            key = key_from_env()
+        except NotAccepted as error:
+            raise ConfigError(f"{error} (the key the skills in {args.archive_file} were certified under; {KEY_ENV})") from None
+        workdir = Path(tempfile.mkdtemp(prefix="codesharp-eval-"))
+        return {"run_dir": str(workdir), "preset": args.preset or "demo", "config_file": args.config,
+                "db": f"sqlite:///{workdir / 'archive.db'}", "token": secrets.token_hex(24), "key": key,
+                "fm": {"backend": "offline", "seed": 0}, "import": args.archive_file}
+    if not args.run_dir:
+        raise ConfigError("give --run-dir DIR (a directory made by codesharp run), or --archive-file with --checkpoints")
+    path = Path(args.run_dir) / RUN_FILE
+    if not path.exists():
+        raise ConfigError(f"{args.run_dir} is not a run directory (no {RUN_FILE}); codesharp run makes one")
+    return json.loads(path.read_text())
+
+
+def _config(settings: dict[str, Any], args: argparse.Namespace):
+    evaluation = {k: v for k, v in {"episodes": args.episodes, "max_steps": args.max_steps}.items() if v is not None}
+    if evaluation and min(evaluation.values()) < 1:
+        raise ConfigError("--episodes and --max-steps must be at least 1")
+    return load_config(settings["preset"], settings.get("config_file"), {"evaluation": evaluation} if evaluation else None)
+
+
+def _fm(settings: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
+    fm = dict(settings.get("fm") or {"backend": "offline"})
+    if args.fm:
+        fm.update(backend=args.fm, base_url=args.fm_base_url or fm.get("base_url"), model=args.fm_model or fm.get("model"))
+    if fm["backend"] == "openai" and not (fm.get("base_url") and fm.get("model")):
+        raise ConfigError("--fm openai needs --fm-base-url URL and --fm-model NAME")
+    return fm
+
+
+def _step(value: str) -> int | None:
+    if value == "latest":
+        return None
+    try:
+        return int(value)
+    except ValueError:
+        raise ConfigError(f"--checkpoint must be an update count or 'latest', got {value!r}") from None
+
+
+def eval_command(args: argparse.Namespace) -> int:
+    if args.list:
+        print(json.dumps({name: list(b.milestone_names) for name, b in BENCHMARKS.items()}))
+        return 0
+    try:
+        benchmarks = select(args.benchmarks)
+        settings = _settings(args)
+        config = _config(settings, args)
+        fm = _fm(settings, args)
+        step = _step(args.checkpoint)
+    except (ConfigError, UnknownBenchmark) as error:
+        return _fail(str(error))
+    from codesharp_orchestrator.run import ArchiveProcess
+
+    archive = None
+    url, token = args.archive_url, None
+    if url is None:
+        archive = ArchiveProcess(settings, Path(settings["run_dir"]) / "archive.log")
+        url, token = archive.start(), settings["token"]
+    try:
+        summary = asyncio.run(_evaluate(args, settings, config, fm, benchmarks, step, url, token))
+    except (LookupError, ConfigError, PermissionError) as error:  # PermissionError: code not certified under the key
+        return _fail(str(error))
+    finally:
+        if archive is not None:
+            archive.stop()
+    print(json.dumps(summary), flush=True)
+    return 0 if all("error" not in b for b in summary["benchmarks"].values()) else 1
+
+
+class _Progress:
+    """One bar over the benchmarks' stages (plan, compile and run), on stderr."""
+
+    STAGES = 2
+
+    def __init__(self, total: int, quiet: bool):
+        self.bar = None
+        if not quiet:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total * self.STAGES, desc="eval", unit="stage", file=sys.stderr, dynamic_ncols=True)
+
+    def stage(self, text: str) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(text, refresh=True)
+
+    def done(self) -> None:
+        if self.bar is not None:
+            self.bar.update(1)
+
+    def write(self, text: str) -> None:
+        if self.bar is not None:
+            self.bar.write(text)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+async def _evaluate(args, settings, config, fm, benchmarks, step, url, token) -> dict[str, Any]:
+    import os
+
+    from codesharp.clients.archive import TOKEN_ENV, AsyncArchiveClient
+    from codesharp.fm.client import archive_recorder
+    from codesharp.fm.envdesc import environment_description
+    from codesharp.fm.roles import Roles
+    from codesharp_learner.benchmark import min_health, run_benchmark, solver_index
+    from codesharp_learner.embed import SkillEmbedder
+    from codesharp_learner.learner import load_agent
+    from codesharp_learner.logs import TrainingLog
+    from codesharp_learner.skills import CertifiedSkill
+    from codesharp_orchestrator.actors import _backend, prerequisite_graph
+    from codesharp.evaluation.benchmarks import SOLVER_NAME
+    from codesharp_orchestrator.evaluation import evaluation_record, plan_solver, planner_context, summary, table
+    from codesharp_sandbox.runner import SandboxRunner
+
+    run_dir = Path(settings["run_dir"])
+    token = token or os.environ.get(TOKEN_ENV)
+    async with AsyncArchiveClient(url, token, attempts=4, max_wait=2.0) as archive:
+        if settings.get("import"):
+            await archive.import_archive(json.loads(Path(settings["import"]).read_text()))
+        loaded = load_agent(config, Path(args.checkpoints) if args.checkpoints else run_dir / "checkpoints",
+                            settings["key"], step)
+        if loaded is None:
+            raise LookupError(f"no checkpoint {'latest' if step is None else step} in {args.checkpoints or run_dir}; "
+                              "a run writes one at the end of every training epoch")
+        agent, rho, meta = loaded
+        context = await planner_context(archive, agent.skills, rho)
+        runs = [r for r in await archive.list_runs() if r.client_key.startswith(f"run/{run_dir.name}/")]
+        roles = Roles(_backend(fm, str(run_dir), archive_recorder(archive)), environment_description(),
+                      repairs=config.loop.repairs)
+        index = solver_index((k.index for k in agent.skills), config.evaluation.solver_index)
+        graph = prerequisite_graph(context)
+        goal = SkillEmbedder().embed([SOLVER_NAME])[0]
+        log = TrainingLog(run_dir / "tensorboard", config.learner.tensorboard and not settings.get("import"))
+        progress = _Progress(len(benchmarks), args.json)
+        results, errors = {}, {}
+        with SandboxRunner(key=settings["key"]) as sandbox:
+            async def check(code: str) -> dict[str, Any]:
+                return await asyncio.to_thread(sandbox.check, code, graph)
+
+            for benchmark in benchmarks:
+                progress.stage(f"{benchmark.name}: planning")
+                planned = await plan_solver(roles, benchmark, context, index, check,
+                                            f"eval/{meta['step']}/{benchmark.name}", backend=fm["backend"])
+                progress.done()
+                if not planned.ok:
+                    errors[benchmark.name] = planned.error
+                    progress.write(f"{benchmark.name}: no solver: {planned.error}")
+                    progress.done()
+                    continue
+                progress.stage(f"{benchmark.name}: {config.evaluation.episodes} episodes")
+                solver = CertifiedSkill(index, SOLVER_NAME, planned.code, planned.certificate)
+                result = await asyncio.to_thread(run_benchmark, config, settings["key"], agent, solver, goal,
+                                                 benchmark, args.seed)
+                progress.done()
+                results[benchmark.name] = result
+                record = evaluation_record(
+                    planned, result, checkpoint_step=meta["step"], env_step=meta.get("env_steps", 0), seed=args.seed,
+                    health_floor=min_health(config), skills=len(agent.skills), run_id=runs[-1].id if runs else None,
+                    client_key=f"eval/{run_dir.name}/{meta['step']}/{benchmark.name}/{args.seed}/{result.episodes}/"
+                               f"{result.max_steps}/{fm['backend']}/{fm.get('model') or ''}")
+                await archive.create_evaluation(record)
+                log.scalars(meta.get("env_steps", 0), {f"eval/{benchmark.name}/score": result.score,
+                                                       **{f"eval/{benchmark.name}/{m.name}": m.rate
+                                                          for m in result.milestones}})
+                if not args.json:
+                    progress.write(table(result, planned.coverage))
+        progress.close()
+        log.close()
+    out = summary(results, meta["step"])
+    out["benchmarks"].update({name: {"error": error} for name, error in errors.items()})
+    return out

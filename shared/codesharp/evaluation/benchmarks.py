@@ -1,0 +1,179 @@
+"""The four benchmarks of the paper's Appendix B, as ordered milestones.
+
+A milestone is a predicate on one transition ``(prev, cur)`` of unbatched Craftax
+``EnvState``s, written as a JAX expression over the SHARP helpers (the same language skill
+conditions use, so planners can read it and tests can run it). Milestones count only in
+order: milestone i is reached at the first step t, no earlier than the step milestone i-1
+was reached, at which its predicate holds (see :mod:`codesharp.evaluation.scoring`).
+
+Two kinds of predicate appear, and each milestone says which it is:
+
+- a *state* that can only hold once the milestone was achieved (a stone pickaxe in the
+  inventory, being on level 2 or deeper, eight kills recorded on a level), so having
+  achieved it before the previous milestone still counts as soon as that one is reached;
+- an *event* of this very step (a bat killed, thirst replenished, torches crafted), which
+  must happen at or after the previous milestone.
+
+``state`` is, for each milestone, a state condition that holds once it was achieved, as a
+policy-in-code may test it ("do X unless this holds"); for pure events it is the event.
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cache
+
+
+#: The name of the planner's policy-in-code, the same for every benchmark (it is embedded
+#: as the goal of the agent while the solver itself is the active skill).
+SOLVER_NAME = "BenchmarkSolver"
+
+
+@dataclass(frozen=True)
+class Milestone:
+    name: str
+    description: str
+    predicate: str
+    """JAX expression over ``prev``/``cur`` that marks the milestone as reached."""
+    state: str
+    """A state condition that stays true once the milestone was achieved (or the event)."""
+
+
+@dataclass(frozen=True)
+class Benchmark:
+    name: str
+    description: str
+    """What the planner reads: the scenario in our words, from the paper's Appendix B."""
+    milestones: tuple[Milestone, ...]
+
+    @property
+    def milestone_names(self) -> tuple[str, ...]:
+        return tuple(m.name for m in self.milestones)
+
+    def planner_text(self) -> str:
+        """The description and the numbered milestones with their exact predicates."""
+        lines = [f"{i}. {m.name}: {m.description} (reached when: {m.predicate})"
+                 for i, m in enumerate(self.milestones, start=1)]
+        return f"{self.description}\n\nMilestones, to be reached in this order:\n" + "\n".join(lines)
+
+
+def _m(name: str, description: str, predicate: str, state: str | None = None) -> Milestone:
+    return Milestone(name, description, predicate, state or predicate)
+
+
+_TABLE = "is_near_block(cur, BlockType.CRAFTING_TABLE.value, 1)"
+
+WOOD_PICKAXE = _m("craft_wood_pickaxe", "a wooden pickaxe is in the inventory", "cur.inventory.pickaxe >= 1")
+STONE_PICKAXE = _m("craft_stone_pickaxe", "a stone (or better) pickaxe is in the inventory", "cur.inventory.pickaxe >= 2")
+IRON_PICKAXE = _m("craft_iron_pickaxe", "an iron (or better) pickaxe is in the inventory", "cur.inventory.pickaxe >= 3")
+IRON_SWORD = _m("craft_iron_sword", "an iron (or better) sword is in the inventory", "cur.inventory.sword >= 3")
+IRON_ARMOUR = _m("craft_iron_armour", "a piece of iron (or better) armour is worn", "jnp.any(cur.inventory.armour >= 1)")
+STONE_SWORD = _m("craft_stone_sword", "a stone (or better) sword is in the inventory", "cur.inventory.sword >= 2")
+# Crafting consumes coal (torches) or stone (arrows); chest loot adds them without that.
+TORCHES = _m("craft_torches", "torches were crafted at a crafting table in this step",
+             f"(cur.inventory.torches > prev.inventory.torches) & (cur.inventory.coal < prev.inventory.coal) & {_TABLE}",
+             "cur.inventory.torches >= 1")
+ARROWS = _m("craft_arrows", "arrows were crafted at a crafting table in this step",
+            f"(cur.inventory.arrows > prev.inventory.arrows) & (cur.inventory.stone < prev.inventory.stone) & {_TABLE}",
+            "cur.inventory.arrows >= 1")
+SAPLING = _m("collect_sapling", "a sapling was collected from grass in this step",
+             "cur.inventory.sapling > prev.inventory.sapling", "cur.inventory.sapling >= 1")
+DUNGEON = _m("descend_to_dungeon", "the player is in the Dungeon (level 1) or deeper", "cur.player_level >= 1")
+KILL_8_DUNGEON = _m("kill_8_dungeon_monsters", "eight monsters were killed in the Dungeon (its ladder down opens)",
+                    "cur.monsters_killed[1] >= 8")
+MINES = _m("descend_to_gnomish_mines", "the player is in the Gnomish Mines (level 2) or deeper", "cur.player_level >= 2")
+KILL_8_MINES = _m("kill_8_gnomish_mines_monsters", "eight monsters were killed in the Gnomish Mines",
+                  "cur.monsters_killed[2] >= 8")
+SEWERS = _m("descend_to_sewers", "the player is in the Sewers (level 3) or deeper", "cur.player_level >= 3")
+ENCHANTMENT_TABLE = _m(
+    "find_enchantment_table", "an enchantment table is within 4 blocks of the player in the Sewers",
+    "(cur.player_level == 3) & (is_near_block(cur, BlockType.ENCHANTMENT_TABLE_ICE.value, 4)"
+    " | is_near_block(cur, BlockType.ENCHANTMENT_TABLE_FIRE.value, 4))")
+POTION = _m("find_potion", "a potion was obtained (looted from a chest) in this step",
+            "jnp.any(cur.inventory.potions > prev.inventory.potions)", "jnp.any(cur.inventory.potions >= 1)")
+KILL_DUNGEON_MOB = _m("kill_dungeon_mob", "a monster was killed in the Dungeon in this step",
+                      "(cur.player_level == 1) & (cur.monsters_killed[1] > prev.monsters_killed[1])",
+                      "cur.monsters_killed[1] >= 1")
+OVERWORLD = _m("ascend_to_overworld", "the player climbed from the Dungeon back to the Overworld in this step",
+               "(prev.player_level == 1) & (cur.player_level == 0)", "cur.player_level == 0")
+HUNGER = _m("replenish_hunger", "food rose in this step (eating a cow, a plant or a snail)",
+            "has_eaten_food(prev, cur)")
+PLACE_TORCH = _m("place_torch", "a torch was placed in this step (placing is the only use of a torch)",
+                 "cur.inventory.torches < prev.inventory.torches")
+KILL_BAT = _m("kill_bat", "a bat was killed in this step",
+              "was_mob_killed(prev, cur, MobType.PASSIVE.value, PassiveMobType.BAT.value)")
+DRINK = _m("drink_water", "thirst was replenished in this step", "has_recovered_intrinsic(prev, cur, IntrinsicType.WATER)")
+DIAMOND = _m("find_diamond", "a diamond is within 4 blocks of the player", "is_near_block(cur, BlockType.DIAMOND.value, 4)")
+
+BENCHMARKS: dict[str, Benchmark] = {
+    "navigation": Benchmark(
+        "navigation",
+        "Navigate down through the first levels of Craftax to the Sewers. Find the Overworld's ladder down and "
+        "descend to the Dungeon; there, kill eight hostile monsters, which unlocks its ladder down, find that "
+        "ladder and descend to the Gnomish Mines. The Mines are dark except where torches are placed (their "
+        "ingredients, wood and coal, are found on the levels above, so plan ahead); kill eight monsters there to "
+        "unlock the ladder to the Sewers and descend. In the Sewers water often blocks the way (placing a block "
+        "displaces it). The task ends when an enchantment table is found in the Sewers.",
+        (DUNGEON, KILL_8_DUNGEON, MINES, KILL_8_MINES, SEWERS, ENCHANTMENT_TABLE)),
+    "crafting": Benchmark(
+        "crafting",
+        "Craft the iron tools and armour, all possible on the Overworld. First a wooden pickaxe (three wood in "
+        "all: a crafting table and the pickaxe), then a stone pickaxe (stone mined with the wooden pickaxe, plus "
+        "wood), then an iron pickaxe (a furnace next to a crafting table, coal, and iron mined with the stone "
+        "pickaxe), then an iron sword (the same ingredients again), and finally iron armour (a furnace next to a "
+        "table, three coal and three iron). Resources must be found by exploring, and each tool takes several "
+        "crafting steps.",
+        (WOOD_PICKAXE, STONE_PICKAXE, IRON_PICKAXE, IRON_SWORD, IRON_ARMOUR)),
+    "dungeon": Benchmark(
+        "dungeon",
+        "Prepare on the Overworld, then complete tasks in the Dungeon. Craft a wooden pickaxe, a stone pickaxe "
+        "and a stone sword; craft torches and arrows; collect a sapling from grass. Then descend to the Dungeon, "
+        "open its chests until one gives a potion, and kill a monster there. Then find the ladder up and ascend "
+        "back to the Overworld, and finally replenish food (eat a cow or a ripe plant).",
+        (WOOD_PICKAXE, STONE_PICKAXE, STONE_SWORD, TORCHES, ARROWS, SAPLING, DUNGEON, POTION, KILL_DUNGEON_MOB,
+         OVERWORLD, HUNGER)),
+    "mines": Benchmark(
+        "mines",
+        "Reach the Gnomish Mines, survive there and find a diamond. On the Overworld craft a wooden pickaxe, a "
+        "stone pickaxe and torches, then find the ladder down and descend to the Dungeon. Kill eight monsters "
+        "there to unlock the passage and descend to the Gnomish Mines. There, place a torch (the level is dark), "
+        "kill a bat for food, find water and drink, and finally find a diamond (rare: about 0.5 % of the Mines' "
+        "blocks), lighting the way with torches.",
+        (WOOD_PICKAXE, STONE_PICKAXE, TORCHES, DUNGEON, KILL_8_DUNGEON, MINES, PLACE_TORCH, KILL_BAT, DRINK,
+         DIAMOND)),
+}
+
+
+class UnknownBenchmark(ValueError):
+    """A benchmark name that is not one of :data:`BENCHMARKS`."""
+
+
+def select(names: str | None) -> list[Benchmark]:
+    """Benchmarks from a comma-separated list (None or empty: all four, in order)."""
+    if not names:
+        return list(BENCHMARKS.values())
+    chosen = [n.strip().lower() for n in names.split(",") if n.strip()]
+    unknown = [n for n in chosen if n not in BENCHMARKS]
+    if unknown:
+        raise UnknownBenchmark(f"unknown benchmark(s) {unknown}; choose from {list(BENCHMARKS)}")
+    return [BENCHMARKS[n] for n in dict.fromkeys(chosen)]
+
+
+@cache
+def predicate(expression: str) -> Callable:
+    """``expression`` as a function of ``(prev, cur)`` (our own, trusted code), in the
+    namespace skill code runs in."""
+    from codesharp.sharp.policy import restricted_namespace
+
+    return eval(compile(f"lambda prev, cur: {expression}", "<milestone>", "eval"), restricted_namespace())  # noqa: S307
+
+
+def milestone_flags(benchmark: Benchmark) -> Callable:
+    """``flags(prev, cur) -> bool[M]``: every milestone's predicate on one transition."""
+    import jax.numpy as jnp
+
+    fns = [predicate(m.predicate) for m in benchmark.milestones]
+
+    def flags(prev, cur):
+        return jnp.stack([jnp.asarray(fn(prev, cur), bool).reshape(()) for fn in fns])
+
+    return flags

@@ -13,6 +13,7 @@ def evaluation(benchmark="crafting", score=12.5, **fields) -> s.EvaluationCreate
                   s.MilestoneRate(name="craft_stone_pickaxe", rate=0.0, low=0.0, high=0.2, successes=0)]
     values = {"benchmark": benchmark, "checkpoint_step": 100, "env_step": 204800, "episodes": 16, "max_steps": 500,
               "seed": 3, "score": score, "score_unfloored": 0.0, "milestones": milestones,
+              "reached_at": [[41, -1]] * 8 + [[42, -1]] * 8,
               "coverage": [s.MilestoneCoverage(milestone="craft_wood_pickaxe", skill="CraftWoodPickaxe", score=1.0),
                            s.MilestoneCoverage(milestone="craft_stone_pickaxe")],
               "solver_code": "class BenchmarkSolver: pass", "solver_certificate": "ab" * 32,
@@ -27,6 +28,7 @@ def test_evaluations_are_recorded_listed_and_filtered(client):
     assert again.id == first.id and again.score == 12.5  # same client key: the first record
     client.create_evaluation(evaluation("dungeon", score=3.0))
     assert first.archive_revision > 0 and first.milestones[0].mean_step == 41.5 and first.coverage[1].skill is None
+    assert first.reached_at[0] == [41, -1] and len(first.reached_at) == 16
     everything = client.list_evaluations()
     assert [e.benchmark for e in everything.items] == ["crafting", "dungeon"]
     assert [e.id for e in client.list_evaluations(benchmark="dungeon").items] == [everything.items[1].id]

@@ -61,3 +61,21 @@ def test_unknown_preset_and_missing_file(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         load_config("demo", tmp_path / "absent.toml")
     assert isinstance(load_config("paper"), RunConfig)
+
+
+def test_evaluation_settings_and_their_errors(tmp_path):
+    from codesharp.config import BENCHMARK_NAMES
+    from codesharp.evaluation.benchmarks import BENCHMARKS
+
+    assert BENCHMARK_NAMES == tuple(BENCHMARKS)
+    paper, demo = PRESETS["paper"].evaluation, load_config("demo").evaluation
+    assert (paper.max_steps, paper.eval_every, paper.health_floor, paper.solver_index) == (10_000, 10, True, 500)
+    assert demo.eval_every == 0 and demo.episodes < paper.episodes
+    path = tmp_path / "eval.toml"
+    path.write_text('[evaluation]\nbenchmarks = ["mines", "crafting"]\nepisodes = 8\n')
+    assert load_config("demo", path).evaluation.benchmarks == ("mines", "crafting")
+    path.write_text('[evaluation]\nbenchmarks = ["cooking"]\n')
+    with pytest.raises(ConfigError, match="choose one or more of"):
+        load_config("demo", path)
+    with pytest.raises(ConfigError, match="eval_every >= 0"):
+        load_config("demo", overrides={"evaluation": {"eval_every": -1}})

@@ -183,6 +183,26 @@ def test_repair_loop_feeds_the_sandbox_error_back(fake):
     assert "\"parse\" stage" in third[-1]["content"]
 
 
+def test_a_failed_plan_gets_the_repair_loop(fake):
+    from codesharp.evaluation.benchmarks import BENCHMARKS
+
+    context = context_from_specs([library_by_name()[n] for n in ("FindTree", "MineWood", "PlaceCraftingTable",
+                                                                 "CraftWoodPickaxe")])
+    good = asyncio.run(Roles(OfflineBackend(), "").plan(BENCHMARKS["crafting"], context, 500, "p")).transcript[-1]["content"]
+    hostile = good.replace("class BenchmarkSolver:", "import os\\nclass BenchmarkSolver:")
+    fake.push(Step(content=hostile), Step(content="I cannot plan this."), Step(content=good))
+
+    async def go():
+        client, roles = roles_over(fake)
+        async with client:
+            return await roles.plan(BENCHMARKS["crafting"], context, 500, "eval/plan", check=static_check)
+
+    plan = asyncio.run(go())
+    assert plan.accepted and plan.attempts == 3 and "class BenchmarkSolver" in plan.code
+    assert "import" in fake.requests[1]["body"]["messages"][-1]["content"]  # the sandbox's error went back
+    assert "BenchmarkSolver" in fake.requests[0]["body"]["messages"][-1]["content"]
+
+
 def test_repairs_are_bounded(fake):
     fake.default = Step(content="no class here")
     impl = implement_over(fake)

@@ -34,3 +34,17 @@ def test_bench_train_prints_the_contract_keys():
     assert figures["envs"] == 8 and figures["compiles_in_loop"] == 0
     assert figures["env_sps"] > figures["rollout_sps"] > figures["train_sps"] > 0
     assert 0 < figures["efficiency"] and figures["update_flops_per_s"] > 0 and figures["compile_s"] > 0
+
+
+@pytest.mark.slow
+def test_bench_eval_prints_episodes_per_second_and_compile_time():
+    result = subprocess.run(
+        [sys.executable, "-m", "codesharp.cli", "bench", "eval", "--episodes", "4", "--max-steps", "16", "--repeats",
+         "1", "--json"],
+        capture_output=True, text=True, timeout=1200,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    figures = json.loads(result.stdout.strip().splitlines()[-1])
+    assert figures["benchmark"] == "crafting" and figures["episodes"] == 4 and figures["max_steps"] == 16
+    assert figures["episodes_per_s"] > 0 and figures["steps_per_s"] == pytest.approx(16 * figures["episodes_per_s"], rel=0.01)
+    assert figures["compile_s"] > 0

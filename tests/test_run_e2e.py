@@ -116,12 +116,12 @@ def test_killed_processes_lose_and_duplicate_nothing(killed_and_resumed):
     assert all({p.client_key: p.status.value for p in after["proposals"]}[k] == v for k, v in decided.items())
 
 
-def _codesharp(*args: str, timeout_s: float = 900):
+def _codesharp(*args: str, timeout_s: float = 900, env: dict | None = None):
     import subprocess
     import sys
 
     return subprocess.run([sys.executable, "-m", "codesharp.cli", *args], capture_output=True, text=True,
-                          timeout=timeout_s)
+                          timeout=timeout_s, env={**os.environ, **(env or {})})
 
 
 def test_the_run_is_evaluated_on_benchmarks_during_and_after_it(killed_and_resumed, tmp_path):
@@ -153,6 +153,7 @@ def test_the_run_is_evaluated_on_benchmarks_during_and_after_it(killed_and_resum
     with ThreadedServer(app) as server, ArchiveClient(server.url) as client:
         records = client.list_evaluations(benchmark="crafting").items
         runs = client.list_runs()
+        (tmp_path / "archive.json").write_text(json.dumps(client.export(), default=str))
     assert [r.iteration for r in records] == [2, None] and all(r.run_id == runs[-1].id for r in records)
     during, after = records
     assert after.checkpoint_step == summary["checkpoint"] and "class BenchmarkSolver" in after.solver_code
@@ -164,6 +165,13 @@ def test_the_run_is_evaluated_on_benchmarks_during_and_after_it(killed_and_resum
     assert report.returncode == 0, report.stderr[-4000:]
     markdown = (tmp_path / "report" / "report.md").read_text()
     assert "| crafting |" in markdown and (tmp_path / "report" / "dag.png").exists()
+    # The same evaluation from an archive export and the checkpoint directory gives the same numbers.
+    settings = json.loads((run_dir / "run.json").read_text())
+    exported = _codesharp("eval", "--archive-file", str(tmp_path / "archive.json"), "--checkpoints",
+                          str(run_dir / "checkpoints"), "--config", settings["config_file"], "--benchmarks", "crafting",
+                          "--episodes", "4", "--max-steps", "32", "--json", env={"CODESHARP_SANDBOX_KEY": settings["key"]})
+    assert exported.returncode == 0, exported.stderr[-4000:]
+    assert json.loads(exported.stdout.strip().splitlines()[-1]) == summary
     # Bad input: a clear error, exit 2, nothing written.
     missing = _codesharp("eval", "--run-dir", str(run_dir), "--checkpoint", "999999", "--json")
     assert missing.returncode == 2 and "no checkpoint 999999" in missing.stderr

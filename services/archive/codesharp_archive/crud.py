@@ -895,7 +895,8 @@ def latest_checkpoint(session: Session) -> dict[str, Any]:
 
 _EVALUATION_FIELDS = (
     "id", "client_key", "run_id", "benchmark", "checkpoint_step", "env_step", "iteration", "archive_revision",
-    "skills", "episodes", "max_steps", "seed", "health_floor", "score", "score_unfloored", "milestones", "coverage",
+    "skills", "episodes", "max_steps", "seed", "health_floor", "score", "score_unfloored", "milestones", "reached_at",
+    "coverage",
     "solver_code", "solver_certificate", "planner",
 )
 

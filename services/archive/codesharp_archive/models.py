@@ -283,6 +283,7 @@ class Evaluation(Base):
     score: Mapped[float] = mapped_column(Float)
     score_unfloored: Mapped[float] = mapped_column(Float)
     milestones: Mapped[list[Any]] = mapped_column(default=list)
+    reached_at: Mapped[list[Any]] = mapped_column(default=list)
     coverage: Mapped[list[Any]] = mapped_column(default=list)
     solver_code: Mapped[str] = mapped_column(Text, default="")
     solver_certificate: Mapped[str] = mapped_column(String(128), default="")

@@ -193,7 +193,8 @@ async def _evaluate(args, settings, config, fm, benchmarks, step, url, token) ->
         index = solver_index((k.index for k in agent.skills), config.evaluation.solver_index)
         graph = prerequisite_graph(context)
         goal = SkillEmbedder().embed([SOLVER_NAME])[0]
-        log = TrainingLog(run_dir / "tensorboard", config.learner.tensorboard and not settings.get("import"))
+        tensorboard = config.learner.tensorboard and not settings.get("import")
+        log = TrainingLog(run_dir / "tensorboard" / "evaluation", tensorboard)
         progress = _Progress(len(benchmarks), args.json)
         results, errors = {}, {}
         with SandboxRunner(key=settings["key"]) as sandbox:

@@ -90,6 +90,7 @@ def evaluation_record(planned: PlannedSolver, result: BenchmarkResult, *, checkp
         seed=seed, health_floor=health_floor, score=result.score, score_unfloored=result.score_unfloored,
         milestones=[s.MilestoneRate(name=m.name, rate=m.rate, low=m.low, high=m.high, successes=m.successes,
                                     mean_step=m.mean_step) for m in result.milestones],
+        reached_at=[list(episode) for episode in result.reached_at],
         coverage=[s.MilestoneCoverage(milestone=c.milestone, skill=c.skill, score=c.score) for c in planned.coverage],
         solver_code=planned.code or "", solver_certificate=planned.certificate or "", planner=planned.planner)
 

@@ -166,31 +166,46 @@ class Orchestrator:
     async def evaluate_benchmarks(self, t: int, agent, view) -> None:
         """The agent after epoch t on every configured benchmark, beside the loop: the
         implementor's actor plans and sandboxes each ``BenchmarkSolver``, an evaluator runs
-        it, and the result goes to the archive and TensorBoard (``eval/<benchmark>/...``)."""
+        it, and the result goes to the archive and TensorBoard (``eval/<benchmark>/...``).
+        A failed evaluation is reported as an event; it never stops the run."""
         from codesharp.evaluation.benchmarks import SOLVER_NAME
-        from codesharp_learner.benchmark import min_health, solver_index
-        from codesharp_learner.skills import CertifiedSkill
-        from codesharp_orchestrator.evaluation import evaluation_record, planner_context
+        from codesharp_learner.benchmark import solver_index
+        from codesharp_orchestrator.evaluation import planner_context
 
-        view = await view
-        context = await planner_context(self.archive, view["skills"], view["rho"])
+        try:
+            view = await view
+            context = await planner_context(self.archive, view["skills"], view["rho"])
+        except Exception as error:  # noqa: BLE001 - reported, the loop goes on
+            self.report({"event": "evaluation_failed", "iteration": t, "benchmark": "*", "error": repr(error)[:2000]})
+            return
         index = solver_index((k.index for k in view["skills"]), self.config.evaluation.solver_index)
         goal = self.embedder.embed([SOLVER_NAME])[0]
-        evaluator = self.actors.evaluators[-1]
         for name in self.config.evaluation.benchmarks:
-            planned = await self.actors.implementor.plan.remote(name, context, index, f"it{t}/eval/{name}", t)
-            if not planned.ok:
-                self.report({"event": "evaluation_failed", "iteration": t, "benchmark": name, "error": planned.error})
-                continue
-            solver = CertifiedSkill(index, SOLVER_NAME, planned.code, planned.certificate)
-            result = await evaluator.benchmark.remote(agent, solver, goal, name, self.seed * 1000 + t)
-            await self.archive.create_evaluation(evaluation_record(
-                planned, result, checkpoint_step=view["updates"], env_step=view["env_steps"], seed=self.seed * 1000 + t,
-                health_floor=min_health(self.config), skills=len(view["skills"]), run_id=self.run_id, iteration=t,
-                client_key=f"it{t}/eval/{name}"))
-            self.log(view["env_steps"], {f"eval/{name}/score": result.score,
-                                         **{f"eval/{name}/{m.name}": m.rate for m in result.milestones}})
-            self.report({"event": "evaluated", "iteration": t, "benchmark": name, "score": round(result.score, 3)})
+            try:
+                await self._evaluate_benchmark(t, name, agent, view, context, index, goal)
+            except Exception as error:  # noqa: BLE001 - reported, the next benchmark and the loop go on
+                self.report({"event": "evaluation_failed", "iteration": t, "benchmark": name, "error": repr(error)[:2000]})
+
+    async def _evaluate_benchmark(self, t: int, name: str, agent, view, context, index: int, goal) -> None:
+        from codesharp.evaluation.benchmarks import SOLVER_NAME
+        from codesharp_learner.benchmark import min_health
+        from codesharp_learner.skills import CertifiedSkill
+        from codesharp_orchestrator.evaluation import evaluation_record
+
+        planned = await self.actors.implementor.plan.remote(name, context, index, f"it{t}/eval/{name}", t)
+        if not planned.ok:
+            self.report({"event": "evaluation_failed", "iteration": t, "benchmark": name, "error": planned.error})
+            return
+        solver = CertifiedSkill(index, SOLVER_NAME, planned.code, planned.certificate)
+        seed = self.seed * 1000 + t
+        result = await self.actors.evaluators[-1].benchmark.remote(agent, solver, goal, name, seed)
+        await self.archive.create_evaluation(evaluation_record(
+            planned, result, checkpoint_step=view["updates"], env_step=view["env_steps"], seed=seed,
+            health_floor=min_health(self.config), skills=len(view["skills"]), run_id=self.run_id, iteration=t,
+            client_key=f"it{t}/eval/{name}"))
+        self.log(view["env_steps"], {f"eval/{name}/score": result.score,
+                                     **{f"eval/{name}/{m.name}": m.rate for m in result.milestones}})
+        self.report({"event": "evaluated", "iteration": t, "benchmark": name, "score": round(result.score, 3)})
 
     async def iteration(self, t: int) -> None:
         """While epoch t-1 trains: discovery's FM and sandbox work, refinement's (the

@@ -72,8 +72,13 @@ class BenchmarkResult:
     score: float
     score_unfloored: float
     milestones: tuple[MilestoneResult, ...]
-    furthest: tuple[int, ...]
-    """Per episode: how many milestones it reached, in order."""
+    reached_at: tuple[tuple[int, ...], ...]
+    """Per episode, the step each milestone was reached at (-1: not reached)."""
+
+    @property
+    def furthest(self) -> tuple[int, ...]:
+        """Per episode: how many milestones it reached, in order."""
+        return tuple(sum(step >= 0 for step in episode) for episode in self.reached_at)
 
     def as_dict(self) -> dict:
         return {"score": self.score, "score_unfloored": self.score_unfloored, "episodes": self.episodes,
@@ -107,5 +112,5 @@ def score_episodes(benchmark: str, names: Sequence[str], reached_at: np.ndarray,
         benchmark=benchmark, episodes=episodes, max_steps=max_steps,
         score=geometric_mean_percent(rates, floor=1.0 / (2 * max(episodes, 1))),
         score_unfloored=geometric_mean_percent(rates),
-        milestones=tuple(milestones), furthest=tuple(int(x) for x in (reached_at >= 0).sum(axis=1)),
+        milestones=tuple(milestones), reached_at=tuple(tuple(int(x) for x in row) for row in reached_at),
     )

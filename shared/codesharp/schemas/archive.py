@@ -511,6 +511,8 @@ class EvaluationCreate(_Strict):
     score: Percent
     score_unfloored: Percent
     milestones: Annotated[list[MilestoneRate], Field(min_length=1, max_length=64)]
+    reached_at: Annotated[list[list[int]], Field(max_length=100_000)] = Field(
+        [], description="Per episode, the step each milestone was reached at in order (-1: not reached).")
     coverage: Annotated[list[MilestoneCoverage], Field(max_length=64)] = []
     solver_code: Annotated[str, Field(max_length=MAX_CODE_CHARS)] = ""
     solver_certificate: Annotated[str, Field(max_length=128)] = ""
@@ -534,6 +536,7 @@ class EvaluationPublic(_Public):
     score: float
     score_unfloored: float
     milestones: list[MilestoneRate]
+    reached_at: list[list[int]]
     coverage: list[MilestoneCoverage]
     solver_code: str
     solver_certificate: str

@@ -32,6 +32,7 @@ def upgrade() -> None:
     sa.Column('score', sa.Float(), nullable=False),
     sa.Column('score_unfloored', sa.Float(), nullable=False),
     sa.Column('milestones', sa.JSON(), nullable=False),
+    sa.Column('reached_at', sa.JSON(), nullable=False),
     sa.Column('coverage', sa.JSON(), nullable=False),
     sa.Column('solver_code', sa.Text(), nullable=False),
     sa.Column('solver_certificate', sa.String(length=128), nullable=False),

@@ -20,7 +20,8 @@ CHAIN = ("FindTree", "MineWood", "PlaceCraftingTable", "CraftWoodPickaxe")
 TRAINING = """
 [learner]
 tensorboard = false
-"""  # otherwise the demo preset as it is: open-ended training on the chain
+keep_checkpoints = 10
+"""  # otherwise the demo preset as it is: open-ended training on the chain (checkpoint 0 kept)
 UPDATES = 100  # 100 updates x 64 envs x 32 steps = 204,800 steps
 
 

@@ -217,9 +217,10 @@ def _rates_figure(rates: dict[str, list[dict]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
+    ax.set_prop_cycle(color=plt.cm.tab20.colors, marker=["."] * 20)  # one colour a skill, up to 20
     for name, points in sorted(rates.items()):
         points = sorted(points, key=lambda p: p["env_step"])
-        ax.plot([p["env_step"] for p in points], [p["value"] for p in points], marker=".", label=name)
+        ax.plot([p["env_step"] for p in points], [p["value"] for p in points], label=name)
     ax.set_xlabel("environment steps")
     ax.set_ylabel("success rate ρ")
     ax.set_ylim(0, 1)

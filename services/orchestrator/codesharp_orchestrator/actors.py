@@ -28,7 +28,9 @@ from codesharp.fm.context import ArchiveContext
 ARCHIVE_RETRIES = {"attempts": 12, "max_wait": 5.0}
 
 
-def _backend(fm: dict[str, Any], run_dir: str, recorder):
+def fm_backend(fm: dict[str, Any], run_dir: str, recorder):
+    """The FM backend a run's settings name: the offline one, or an OpenAI-compatible
+    server behind the run's response cache; every call goes to ``recorder``."""
     from codesharp.fm.offline import OfflineBackend
 
     if fm["backend"] == "offline":
@@ -60,7 +62,7 @@ class FMActor:
         self.role = role
         self.backend_name = fm["backend"]
         self.archive = AsyncArchiveClient(archive_url, token, **ARCHIVE_RETRIES)
-        backend = _backend(fm, run_dir, archive_recorder(self.archive))
+        backend = fm_backend(fm, run_dir, archive_recorder(self.archive))
         self.roles = Roles(backend, environment_description(), repairs=loop.repairs, judge_keep=loop.judge_keep)
         self.sandbox = None
         if sandbox_workers:

@@ -162,6 +162,7 @@ async def _evaluate(args, settings, config, fm, benchmarks, step, url, token) ->
     import os
 
     from codesharp.clients.archive import TOKEN_ENV, AsyncArchiveClient
+    from codesharp.evaluation.benchmarks import SOLVER_NAME
     from codesharp.fm.client import archive_recorder
     from codesharp.fm.envdesc import environment_description
     from codesharp.fm.roles import Roles
@@ -170,8 +171,7 @@ async def _evaluate(args, settings, config, fm, benchmarks, step, url, token) ->
     from codesharp_learner.learner import load_agent
     from codesharp_learner.logs import TrainingLog
     from codesharp_learner.skills import CertifiedSkill
-    from codesharp_orchestrator.actors import _backend, prerequisite_graph
-    from codesharp.evaluation.benchmarks import SOLVER_NAME
+    from codesharp_orchestrator.actors import fm_backend, prerequisite_graph
     from codesharp_orchestrator.evaluation import evaluation_record, plan_solver, planner_context, summary, table
     from codesharp_sandbox.runner import SandboxRunner
 
@@ -188,7 +188,7 @@ async def _evaluate(args, settings, config, fm, benchmarks, step, url, token) ->
         agent, rho, meta = loaded
         context = await planner_context(archive, agent.skills, rho)
         runs = [r for r in await archive.list_runs() if r.client_key.startswith(f"run/{run_dir.name}/")]
-        roles = Roles(_backend(fm, str(run_dir), archive_recorder(archive)), environment_description(),
+        roles = Roles(fm_backend(fm, str(run_dir), archive_recorder(archive)), environment_description(),
                       repairs=config.loop.repairs)
         index = solver_index((k.index for k in agent.skills), config.evaluation.solver_index)
         graph = prerequisite_graph(context)

@@ -27,14 +27,13 @@ Check = Callable[[str], Awaitable[dict[str, Any]]]
 
 @dataclass
 class PlannedSolver:
-    """A benchmark's solver: certified code (or why there is none) and how it was made."""
+    """A benchmark's solver: certified code (or why there is none), the milestone coverage
+    of the archive, and how it was planned (backend, slot, attempts, error)."""
 
     benchmark: Benchmark
-    index: int
     code: str | None = None
     certificate: str | None = None
     error: str | None = None
-    attempts: int = 0
     coverage: list[Coverage] = field(default_factory=list)
     planner: dict[str, Any] = field(default_factory=dict)
 
@@ -74,10 +73,10 @@ async def plan_solver(roles: Roles, benchmark: Benchmark, context: ArchiveContex
     impl = await roles.plan(benchmark, context, index, slot, check=check, iteration=iteration)
     planner = {"backend": backend, "slot": slot, "attempts": impl.attempts, "error": impl.error}
     if not impl.accepted:
-        return PlannedSolver(benchmark, index, error=impl.error or "the planner gave no usable solver",
-                             attempts=impl.attempts, coverage=coverage, planner=planner)
-    return PlannedSolver(benchmark, index, code=impl.code, certificate=impl.check.get("certificate"),
-                         attempts=impl.attempts, coverage=coverage, planner=planner)
+        return PlannedSolver(benchmark, error=impl.error or "the planner gave no usable solver", coverage=coverage,
+                             planner=planner)
+    return PlannedSolver(benchmark, code=impl.code, certificate=impl.check.get("certificate"), coverage=coverage,
+                         planner=planner)
 
 
 def evaluation_record(planned: PlannedSolver, result: BenchmarkResult, *, checkpoint_step: int, env_step: int,

@@ -10,40 +10,32 @@ TINY = NetworkConfig(num_layers=1, num_heads=2, d_model=32, qkv_dim=32, mlp_dim=
 @functools.cache
 def wood_program():
     """FindTree and MineWood (MineWood's one condition hands over to FindTree)."""
-    from codesharp.sharp.compiler import compile_archive
+    from codesharp.sharp.compiler import compile_trusted
     from codesharp.sharp.library import library_by_name, library_sources
-    from codesharp.sharp.skill import LoadedSkill, load_trusted_skill
-    from sharp_states import reset_state
 
     specs = [library_by_name()[n] for n in ("FindTree", "MineWood")]
-    skills = [LoadedSkill(i, s.name, load_trusted_skill(c)) for i, s, c in library_sources(specs)]
-    return compile_archive(skills, reset_state(0))
+    return compile_trusted([(i, s.name, c) for i, s, c in library_sources(specs)])
 
 
 KEY = "learner-tests-sandbox-key-0123456789"
 
 
+@functools.cache
 def certified(*names: str):
     """Library skills (indexed in prerequisite order) as certified archive versions."""
-    from codesharp.sharp.acceptance import certify
-    from codesharp.sharp.library import library_by_name, library_sources
-    from codesharp.sharp.static_check import validate_source
-    from codesharp_learner.skills import CertifiedSkill
+    from codesharp.sharp.library import library_by_name
+    from codesharp_learner.skills import certified_library
 
-    specs = [library_by_name()[n] for n in names]
-    return tuple(CertifiedSkill(i, s.name, code, certify(validate_source(code).content_hash, KEY))
-                 for i, s, code in library_sources(specs))
+    return certified_library([library_by_name()[n] for n in names], KEY)
 
 
+@functools.cache
 def certified_seed(name: str, index: int):
     """A library skill without prerequisites, at ``index``, certified."""
-    from codesharp.sharp.acceptance import certify
     from codesharp.sharp.library import library_by_name
-    from codesharp.sharp.static_check import validate_source
-    from codesharp_learner.skills import CertifiedSkill
+    from codesharp_learner.skills import certify_trusted
 
-    code = library_by_name()[name].to_code(index, {})
-    return CertifiedSkill(index, name, code, certify(validate_source(code).content_hash, KEY))
+    return certify_trusted(index, name, library_by_name()[name].to_code(index, {}), KEY)
 
 
 def tiny_run_config(**learner):

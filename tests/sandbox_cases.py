@@ -218,6 +218,47 @@ STATIC_HOSTILE = [
     ("deep-expression", skill(" + ".join(["1"] * 3000) + " > 0"), {"parse", "static"}),
     ("too-many-nodes", skill("len([" + "0," * 25000 + "]) > 0"), {"parse", "static"}),
     ("huge-source", skill(methods=f"def _pad(self):\n    return '{'x' * 1900}'\n" * 40), {"parse"}),
+    # Channels that tell the sandbox's traces from other runs (issue 15, point 2).
+    ("percent-format-tracer", skill("jnp.logical_not(jnp.asarray(len('%r' % (cur.inventory.wood,)) > 40)) | True"),
+     {"static"}),
+    ("string-concatenation", skill("len('a' + 'b') > 0"), {"static"}),
+    ("string-comparison", skill("(cur.inventory.wood >= 1) | ('x' == 'y')"), {"static"}),
+    ("string-class-attribute", skill(class_body="TAG = 'traced'"), {"static"}),
+    ("string-default", skill(methods="""
+        def _tag(self, mode='%r'):
+            return mode
+        """), {"static"}),
+    ("state-on-self-in-method", skill(reward="self._count(success)", methods="""
+        def _count(self, success):
+            self.calls = 1
+            return jnp.where(success, 1.0, 0.0)
+        """), {"static"}),
+    ("augmented-state-on-self", skill(init="self.calls = 0", reward="self._count(success)", methods="""
+        def _count(self, success):
+            self.calls += 1
+            return jnp.where(success, 1.0, 0.0)
+        """), {"static"}),
+    ("list-on-self", skill(init="self.seen = [0]"), {"static"}),
+    ("iterator-on-self", skill(init="self.ticks = zip(range(5), range(5))"), {"static"}),
+    ("generator-on-self", skill(init="self.ticks = (i for i in range(5))"), {"static"}),
+    ("nested-import", skill(methods="""
+        def _helper(self):
+            import os
+            return os
+        """), {"static"}),
+    ("nested-dunder-import", skill(methods="""
+        def _rewrite(self):
+            from jax import __init__
+            return __init__
+        """), {"static"}),
+    ("annotation-computes", skill(methods="""
+        def _helper(self, x: jnp.zeros((100000, 100000))):
+            return x
+        """), {"static"}),
+    ("return-annotation-computes", skill(methods="""
+        def _helper(self) -> print('defined'):
+            return 1
+        """), {"static"}),
     ("empty", "   \n", {"parse"}),
 ]
 
@@ -232,7 +273,7 @@ DYNAMIC_HOSTILE = [
         """, init="self._spin()"), {"timeout", "resources"}),
     ("cpu-bomb-power", skill(init="self.big = 10 ** 10 ** 9"), {"timeout", "resources"}),
     ("python-huge-list", skill(init="self.junk = [0] * (10**10)"), {"resources"}),
-    ("python-huge-string", skill(init="self.junk = 'a' * (10**10)"), {"resources"}),
+    ("python-huge-tuple", skill(init="self.junk = (0,) * (10**10)"), {"resources"}),
     ("jnp-huge-allocation", skill(init="self.table = jnp.zeros((100000, 100000))"), {"resources"}),
     ("jnp-huge-materialised", skill("jnp.max(jnp.cumsum(jnp.ones((100000, 100000)) * cur.player_health, axis=1)) > 0"),
      {"resources", "timeout"}),
@@ -246,8 +287,17 @@ DYNAMIC_HOSTILE = [
     ("nan-reward", skill(reward="jnp.where(success, 1.0, 0.0) * cur.player_health / (cur.player_health - cur.player_health)"),
      {"types"}),
     ("dynamic-prerequisite", skill(prereq="return cur.inventory.wood, 0.0, False"), {"types"}),
-    ("list-not-tuple", skill(init="self.cond_fns = list(self.cond_fns)"), {"instantiate"}),
+    ("tuple-of-one-callable", skill(init="self.cond_fns = (1,)"), {"instantiate"}),
     ("uneven-tuples", skill(init="self.prereq_fns = ()"), {"instantiate"}),
     ("negative-index", skill(index=-3), {"instantiate"}),
     ("state-indexing-error", skill("cur.map[99, 99, 99, 99] > 0"), {"trace"}),
+    # Dead code is still checked: a huge array nobody uses (issue 15, point 1).
+    ("dead-huge-allocation", skill(reward="self._waste(success)", methods="""
+        def _waste(self, success):
+            junk = jnp.ones((4096, 4096)) * 2.0
+            return jnp.where(success, 1.0, 0.0)
+        """), {"resources"}),
+    ("reward-out-of-range", skill(reward="jnp.where(success, 1.0, 0.0) + 1e38"), {"types"}),
+    ("assigned-reward-out-of-range", skill(init="self.assigned_reward = 1e38"), {"instantiate"}),
+    ("assigned-reward-negative", skill(init="self.assigned_reward = -1.0"), {"instantiate"}),
 ]

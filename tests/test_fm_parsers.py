@@ -115,6 +115,18 @@ def test_gibberish_never_crashes(garbage):
             parse(garbage)
 
 
+def test_hostile_answers_become_parse_errors_never_other_exceptions():
+    deep = PROPOSAL_CLEAN.replace('"Assigned Reward": "1"', '"Assigned Reward": ' + "[" * 100000 + "]" * 100000)
+    huge_index = JUDGE_PYTHONIC.replace("'Proposal Index': '0'", "'Proposal Index': '" + "7" * 5000 + "'")
+    absurd_reward = PROPOSAL_CLEAN.replace('"Assigned Reward": "1"', '"Assigned Reward": "' + "9" * 5000 + '"')
+    for parse, text in ((parsers.parse_proposals, deep), (parsers.parse_judge, huge_index),
+                        (parsers.parse_proposals, absurd_reward),
+                        (parsers.parse_proposals, PROPOSAL_CLEAN.replace('"Assigned Reward": "1"', '"Assigned Reward": "1e38"')),
+                        (parsers.parse_implementation, "```python\n" + "(" * 200000 + "\n```")):
+        with pytest.raises(ParseError):
+            parse(text, ["A", "B", "C"]) if parse is parsers.parse_judge else parse(text)
+
+
 def test_cli_parse_prints_json_and_fails_clearly(tmp_path):
     good, bad = tmp_path / "judge.txt", tmp_path / "bad.txt"
     good.write_text(JUDGE_PYTHONIC)

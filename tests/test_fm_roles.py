@@ -72,16 +72,13 @@ def grow(seed: int, iterations: int = 100, target: int = 72):
 
 @pytest.mark.slow
 def test_offline_backend_grows_an_archive_past_60_skills_into_the_sewers():
-    from codesharp.sharp.compiler import compile_archive
-    from codesharp.sharp.skill import LoadedSkill
-    from sharp_states import reset_state
+    from codesharp.sharp.compiler import compile_trusted
 
     context, repaired, outcomes = grow(seed=1)
     assert len(context.skills) > 60
     assert max(level_of(s.name) for s in context.skills) == 3
     assert repaired > 0 and outcomes["judged_out"] > 0
-    program = compile_archive([LoadedSkill(s.index, s.name, load_trusted_skill(s.code)) for s in context.skills],
-                              reset_state(0))
+    program = compile_trusted([(s.index, s.name, s.code) for s in context.skills])
     assert program.num_skills == len(context.skills)
 
 

@@ -1,11 +1,13 @@
 """Dynamic sandbox checks in real isolated child processes on real Craftax states."""
 
+import json
 import os
 import time
 
 import pytest
 
 from codesharp.sharp.acceptance import NotAccepted, certify, load_accepted_skill
+from codesharp.sharp.artifact import artifact_hash, state_template
 from codesharp.sharp.static_check import normalise_source, source_hash
 from codesharp_sandbox.runner import STAGES, SandboxLimits, _Child
 from conftest import SANDBOX_KEY
@@ -20,7 +22,7 @@ def test_paper_skills_are_accepted_against_the_archive(sandbox, name):
     assert result["ok"], result["error"]
     assert result["stage"] == "accepted" and result["error"] == ""
     assert result["prerequisites"] == PAPER_ARCHIVE.get(result["skill_index"], result["prerequisites"])
-    assert result["certificate"] == certify(result["content_hash"], SANDBOX_KEY)
+    assert result["certificate"] == certify(result["content_hash"], artifact_hash(result["artifact"]), SANDBOX_KEY)
 
 
 @pytest.mark.parametrize("case", DYNAMIC_HOSTILE, ids=[c[0] for c in DYNAMIC_HOSTILE])
@@ -101,21 +103,31 @@ def test_timeout_kills_the_whole_process_group():
     assert result["timings"]["check_s"] < 6 and time.perf_counter() - started < 60
 
 
-def test_learner_loader_runs_only_certified_code(sandbox):
+def test_learner_loader_runs_only_certified_artifacts(sandbox):
     code = PAPER_SKILLS["MineWood"]
     result = sandbox.check(code)
-    program = load_accepted_skill(code, result["certificate"], SANDBOX_KEY)
-    assert program.parent_skill_index == 4
+    template = state_template()
+    artifact, certificate = result["artifact"], result["certificate"]
+    loaded = load_accepted_skill(code, artifact, certificate, SANDBOX_KEY, template)
+    assert loaded.skill_index == 4 and loaded.prerequisites == (0,)
     with pytest.raises(NotAccepted):
-        load_accepted_skill(code.replace("wood >= 1", "wood >= 2"), result["certificate"], SANDBOX_KEY)
+        load_accepted_skill(code.replace("wood >= 1", "wood >= 2"), artifact, certificate, SANDBOX_KEY, template)
     with pytest.raises(NotAccepted):
-        load_accepted_skill(code, result["certificate"], "another-key-0123456789")
+        load_accepted_skill(code, artifact, certificate, "another-key-0123456789", template)
     with pytest.raises(NotAccepted):
-        load_accepted_skill(code, "", SANDBOX_KEY)
-    forged = "import os\n" + skill()  # signed by a leaked key or an older checker
-    signature = certify(source_hash(normalise_source(forged)), SANDBOX_KEY)
-    with pytest.raises(NotAccepted, match="static checks"):
-        load_accepted_skill(forged, signature, SANDBOX_KEY)
+        load_accepted_skill(code, artifact, "", SANDBOX_KEY, template)
+    envelope = json.loads(artifact)
+    tampered = json.dumps({**envelope, "prerequisites": [4]})  # a cycle, if it loaded
+    with pytest.raises(NotAccepted):
+        load_accepted_skill(code, tampered, certificate, SANDBOX_KEY, template)
+    other = sandbox.check(skill())
+    with pytest.raises(NotAccepted):  # another skill's (valid) artifact under this code's certificate
+        load_accepted_skill(code, other["artifact"], certificate, SANDBOX_KEY, template)
+    # A corrupt module under a certificate (a leaked key) still fails to load, cleanly.
+    broken = json.dumps({**envelope, "module": envelope["module"][:200]})
+    signature = certify(source_hash(normalise_source(code)), artifact_hash(broken), SANDBOX_KEY)
+    with pytest.raises(NotAccepted, match="does not load"):
+        load_accepted_skill(code, broken, signature, SANDBOX_KEY, template)
 
 
 def test_state_batch_is_real_craftax_states():

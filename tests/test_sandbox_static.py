@@ -70,9 +70,13 @@ def test_facade_holds_no_modules_and_is_read_only():
     assert set(namespace["__builtins__"]) == policy.BUILTIN_NAMES | {"__build_class__", "__import__"}
     facades = [namespace["jax"], namespace["jnp"], namespace["jax"].lax]
     for facade in facades:
-        assert not any(isinstance(v, types.ModuleType) for v in vars(facade).values())
+        assert not any(isinstance(v, types.ModuleType) for v in policy.facade_members(facade).values())
         with pytest.raises(AttributeError):
             facade.where = None
+        with pytest.raises(AttributeError):  # what `from jax import __init__` would reach
+            facade.__init__(where=None)
+        with pytest.raises(TypeError):
+            policy.facade_members(facade)["where"] = None
     assert not hasattr(namespace["jnp"], "save") and not hasattr(namespace["jax"], "debug")
     do_import = namespace["__builtins__"]["__import__"]
     assert do_import("jax.numpy", fromlist=("where",)) is namespace["jnp"]

@@ -4,9 +4,10 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from codesharp.sharp.compiler import ArchiveCompileError, compile_archive
-from codesharp.sharp.library import LIBRARY, SEEDS, library_sources, ordered_for_archive, synthetic_archive
-from codesharp.sharp.skill import LoadedSkill, SkillLoadError, load_trusted_skill, render_template
+from codesharp.sharp.artifact import ArtifactError, export_trusted, load_artifact, state_template
+from codesharp.sharp.compiler import ArchiveCompileError, LoadedSkill, compile_archive, compile_trusted
+from codesharp.sharp.library import LIBRARY, library_sources, ordered_for_archive, synthetic_archive
+from codesharp.sharp.skill import SkillLoadError, load_trusted_skill, render_template
 from sharp_states import reset_state
 
 TEMPLATE_SKILL = '''class Skill:
@@ -27,23 +28,20 @@ def skill(index, name, prereqs=(), success="cur.inventory.wood >= 1", cond="cur.
     conds = "".join(f"lambda states: (lambda prev, cur: {cond})(*states)," for _ in prereqs)
     pre = "".join(f"lambda states: ({p}, 0.0, False)," for p in prereqs)
     code = TEMPLATE_SKILL.format(index=index, conds=conds, prereqs=pre, success=success)
-    return LoadedSkill(index, name, load_trusted_skill(code))
+    return LoadedSkill(index, name, load_artifact(export_trusted(code, state_template()), state_template()))
 
 
-def seeds():
-    return [LoadedSkill(i, spec.name, load_trusted_skill(code)) for i, spec, code in library_sources(SEEDS)]
-
-
-def test_every_library_skill_loads_compiles_and_evaluates():
+def test_every_library_skill_exports_compiles_and_evaluates():
     sources = library_sources()
     assert len(sources) == len(LIBRARY) >= 55
-    program = compile_archive([LoadedSkill(i, spec.name, load_trusted_skill(code)) for i, spec, code in sources], reset_state(0))
-    state = reset_state(0)
-    ev = jax.jit(program.evaluate)(state, state)
+    program = compile_trusted([(i, spec.name, code) for i, spec, code in sources])
+    state = jax.tree.map(lambda leaf: jnp.asarray(leaf)[None], reset_state(0))
+    ev = jax.tree.map(lambda leaf: leaf[0], jax.jit(program.evaluate)(state, state))
     assert ev.conds.shape == (program.num_skills, program.max_conditions) and ev.success.dtype == jnp.bool_
     find_tree = program.names.index("FindTree")
     assert bool(ev.success[program.names.index("DrinkWater")])  # thirst starts full
     assert float(ev.reward[find_tree]) == (1.0 if bool(ev.success[find_tree]) else 0.0)
+    assert not bool(ev.invalid.any())
     assert program.depth >= 8
 
 
@@ -72,7 +70,7 @@ def test_loader_rejects_code_without_one_usable_class():
 
 def test_stable_indices_map_to_dense_positions():
     skills = [skill(40, "A"), skill(7, "B", (40,)), skill(1000, "C", (7, 40))]
-    program = compile_archive(skills, reset_state(0))
+    program = compile_archive(skills)
     assert program.indices == (40, 7, 1000) and program.position(1000) == 2
     assert program.prereq.tolist() == [[0, 0], [0, 1], [1, 0]]
     assert program.has_cond.tolist() == [[False, False], [True, False], [True, True]]
@@ -85,30 +83,30 @@ def test_stable_indices_map_to_dense_positions():
         (lambda: [skill(0, "A"), skill(1, "B", (5,))], "'B'.*prerequisite index 5"),
         (lambda: [skill(0, "A", (1,)), skill(1, "B", (0,))], "cycle: A -> B -> A|cycle: B -> A -> B"),
         (lambda: [skill(0, "Selfish", (0,))], "cycle: Selfish -> Selfish"),
-        (lambda: [skill(0, "Shape", success="cur.inventory.potions >= 1")], "'Shape'.*_finalize's reward must return a numeric scalar, got shape \\(6,\\)"),
-        (lambda: [skill(0, "A"), skill(1, "Cond", (0,), cond="cur.inventory.wood + 1")], "'Cond'.*condition function 1 must return a boolean"),
-        (lambda: [skill(0, "A"), skill(1, "Trace", (0,), cond="undefined_helper(cur)")], "'Trace'.*does not trace"),
         (lambda: [skill(0, "A"), skill(0, "B")], "share an index"),
+        (lambda: [skill(0, "A"), LoadedSkill(1, "Borrowed", skill(0, "A").artifact)], "'Borrowed'.*exported for index 0"),
     ],
 )
-def test_bad_skills_fail_before_jit_with_the_skill_named(bad, message):
+def test_bad_archives_fail_before_jit_with_the_skill_named(bad, message):
     with pytest.raises(ArchiveCompileError, match=message):
-        compile_archive(bad(), reset_state(0))
+        compile_archive(bad())
 
 
-def test_mismatched_tuples_and_dynamic_prerequisites_are_rejected():
-    code = TEMPLATE_SKILL.format(index=1, conds="lambda s: cur.inventory.wood >= 1,", prereqs="", success="True")
-    with pytest.raises(ArchiveCompileError, match="1 condition functions but 0 prerequisite"):
-        compile_archive([skill(0, "A"), LoadedSkill(1, "Uneven", load_trusted_skill(code))], reset_state(0))
+def test_export_rejects_uneven_tuples_and_state_dependent_prerequisites():
+    code = TEMPLATE_SKILL.format(index=1, conds="lambda s: s[1].inventory.wood >= 1,", prereqs="", success="True")
+    with pytest.raises(ArtifactError, match="1 conditions but 0 prerequisite"):
+        export_trusted(code, state_template())
+    # Evaluated eagerly on a real state this index would look constant (0); traced, it is not.
     dynamic = TEMPLATE_SKILL.format(index=1, conds="lambda s: s[1].inventory.wood >= 1,",
-                                    prereqs="lambda s: (jnp.where(s[1].inventory.wood > 0, 0, 0), 0.0, False),", success="cur.inventory.wood >= 1")
-    program = compile_archive([skill(0, "A"), LoadedSkill(1, "Dyn", load_trusted_skill(dynamic))], reset_state(0))
-    assert program.prereq.tolist()[1] == [0]  # evaluated once on a real state: a constant
+                                    prereqs="lambda s: (jnp.where(s[1].inventory.wood > 0, 0, 0), 0.0, False),",
+                                    success="cur.inventory.wood >= 1")
+    with pytest.raises(ArtifactError, match="must return a constant"):
+        export_trusted(dynamic, state_template())
 
 
 def test_empty_archive_is_an_error():
     with pytest.raises(ArchiveCompileError, match="empty"):
-        compile_archive([], reset_state(0))
+        compile_archive([])
 
 
 def test_synthetic_archives_are_realistic_and_acyclic():
@@ -117,5 +115,5 @@ def test_synthetic_archives_are_realistic_and_acyclic():
     specs = [spec for _, spec, _ in sources]
     assert ordered_for_archive(specs) == specs
     assert sum(len(spec.conditions) for spec in specs) / len(specs) >= 1.5
-    program = compile_archive([LoadedSkill(i, spec.name, load_trusted_skill(code)) for i, spec, code in sources], reset_state(0))
+    program = compile_trusted([(i, spec.name, code) for i, spec, code in sources])
     assert program.depth <= 12

@@ -7,10 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from codesharp.sharp.compiler import compile_archive
+from codesharp.sharp.compiler import compile_trusted
 from codesharp.sharp.helpers import BlockType
 from codesharp.sharp.library import library_by_name, library_sources
-from codesharp.sharp.skill import LoadedSkill, load_trusted_skill
 from codesharp.config import SharpEnvConfig
 from codesharp.sharp.wrapper import SharpEnv, attempt_counts
 from sharp_states import clear_around, put_block, reset_state
@@ -24,7 +23,7 @@ NAMES = ("FindTree", "FindLake", "FindCow", "MineWood", "PlaceCraftingTable")
 def program():
     by_name = library_by_name()
     sources = library_sources([by_name[n] for n in NAMES])
-    return compile_archive([LoadedSkill(i, spec.name, load_trusted_skill(code)) for i, spec, code in sources], reset_state(0))
+    return compile_trusted([(i, spec.name, code) for i, spec, code in sources])
 
 
 def make(program, **overrides):
@@ -101,7 +100,7 @@ def test_a_reset_environment_starts_in_a_pool_world_observed_and_traversed(episo
     env, reset, step = episodic
     state, _ = reset(jax.random.PRNGKey(9))
     rho = jnp.full(program.num_skills, 0.5)
-    evaluate = jax.jit(jax.vmap(program.evaluate))
+    evaluate = jax.jit(program.evaluate)
     for t in range(6):
         pool_before = state.pool
         state, ts = step(jax.random.PRNGKey(300 + t), state, jnp.zeros(N, jnp.int32), rho)

@@ -17,7 +17,7 @@ from typing import Any
 
 import orjson
 from sqlalchemy import func, select, update
-from sqlalchemy.orm import Session, aliased
+from sqlalchemy.orm import Session, aliased, undefer
 
 from codesharp.hashing import content_hash
 from codesharp.pseudocode import render_pseudocode
@@ -148,7 +148,7 @@ def _conditions_public(version: SkillVersion) -> list[dict[str, Any]]:
     ]
 
 
-def skill_public(skill: Skill, elite: SkillVersion) -> dict[str, Any]:
+def skill_public(skill: Skill, elite: SkillVersion, artifacts: bool = False) -> dict[str, Any]:
     conditions = _conditions_public(elite)
     return {
         "index": skill.index,
@@ -163,6 +163,7 @@ def skill_public(skill: Skill, elite: SkillVersion) -> dict[str, Any]:
         "code": elite.code,
         "content_hash": elite.content_hash,
         "certificate": elite.certificate,
+        "artifact": elite.artifact if artifacts else None,
         "success_condition": elite.success_condition,
         "assigned_reward": elite.assigned_reward,
         "pseudo_code": elite.pseudo_code,
@@ -170,12 +171,13 @@ def skill_public(skill: Skill, elite: SkillVersion) -> dict[str, Any]:
     }
 
 
-def version_public(version: SkillVersion) -> dict[str, Any]:
+def version_public(version: SkillVersion, artifacts: bool = False) -> dict[str, Any]:
     return {
         "number": version.number,
         "code": version.code,
         "content_hash": version.content_hash,
         "certificate": version.certificate,
+        "artifact": version.artifact if artifacts else None,
         "success_condition": version.success_condition,
         "assigned_reward": version.assigned_reward,
         "pseudo_code": version.pseudo_code,
@@ -199,6 +201,7 @@ def list_skills(
     max_iteration: int | None = None,
     cursor: str | None = None,
     limit: int = DEFAULT_PAGE_SIZE,
+    artifacts: bool = False,
 ) -> dict[str, Any]:
     """One page of skills ordered by index, each with its elite version (keyset paging)."""
     query = (
@@ -207,6 +210,8 @@ def list_skills(
         .order_by(Skill.index)
         .limit(limit + 1)
     )
+    if artifacts:
+        query = query.options(undefer(SkillVersion.artifact))
     if (after := decode_cursor(cursor)) is not None:
         query = query.where(Skill.index > after)
     if category is not None:
@@ -216,17 +221,17 @@ def list_skills(
     if max_iteration is not None:
         query = query.where(Skill.iteration <= max_iteration)
     rows, next_cursor = _page(list(session.execute(query).all()), limit, lambda row: row[0].index)
-    return {"items": [skill_public(skill, elite) for skill, elite in rows], "next_cursor": next_cursor}
+    return {"items": [skill_public(skill, elite, artifacts) for skill, elite in rows], "next_cursor": next_cursor}
 
 
-def get_skill(session: Session, name: str) -> dict[str, Any]:
+def get_skill(session: Session, name: str, artifacts: bool = False) -> dict[str, Any]:
     skill = _skill_by_name(session, name)
-    return skill_public(skill, _elite(session, skill))
+    return skill_public(skill, _elite(session, skill), artifacts)
 
 
-def list_versions(session: Session, name: str) -> list[dict[str, Any]]:
+def list_versions(session: Session, name: str, artifacts: bool = False) -> list[dict[str, Any]]:
     skill = _skill_by_name(session, name)
-    return [version_public(v) for v in skill.versions]
+    return [version_public(v, artifacts) for v in skill.versions]
 
 
 def elite_graph(session: Session) -> dict[str, list[str]]:
@@ -293,6 +298,7 @@ def new_version(
         code=data.code,
         content_hash=content_hash(data.code),
         certificate=data.certificate,
+        artifact=data.artifact,
         success_condition=data.success_condition,
         assigned_reward=data.assigned_reward,
         pseudo_code=pseudo,

@@ -81,6 +81,7 @@ def _export_version(v: SkillVersion) -> dict[str, Any]:
         "code": v.code,
         "content_hash": v.content_hash,
         "certificate": v.certificate,
+        "artifact": v.artifact,
         "success_condition": v.success_condition,
         "assigned_reward": v.assigned_reward,
         "conditions": [{"condition": c.condition, "prerequisite": c.prerequisite.name} for c in v.conditions],

@@ -92,12 +92,11 @@ def measure(preset: str, envs: int, repeats: int) -> dict:
 
     from codesharp.config import load_config
     from codesharp.jax_cache import enable_persistent_cache
-    from codesharp.sharp.acceptance import certify, new_key
-    from codesharp.sharp.library import library_by_name, library_sources
-    from codesharp.sharp.static_check import validate_source
+    from codesharp.sharp.acceptance import new_key
+    from codesharp.sharp.library import library_by_name
     from codesharp.sharp.wrapper import SharpEnv
     from codesharp_learner.ppo import make_train
-    from codesharp_learner.skills import CertifiedSkill, compile_certified
+    from codesharp_learner.skills import certified_library, compile_certified
 
     enable_persistent_cache()
     counter = CompileCounter()
@@ -105,7 +104,7 @@ def measure(preset: str, envs: int, repeats: int) -> dict:
     config = dataclasses.replace(config, env=dataclasses.replace(config.env, num_envs=envs))
     key = new_key()
     specs = [library_by_name()[n] for n in BENCH_SKILLS]
-    skills = [CertifiedSkill(i, s.name, c, certify(validate_source(c).content_hash, key)) for i, s, c in library_sources(specs)]
+    skills = certified_library(specs, key)
     program = compile_certified(skills, key)
     env = SharpEnv(program, config.env)
     goals = np.random.default_rng(0).normal(size=(len(skills), 384)).astype(np.float32)

@@ -30,16 +30,13 @@ def _solver(benchmark, specs, key: str):
     from codesharp.fm.context import context_from_specs
     from codesharp.fm.offline import OfflineBackend
     from codesharp.fm.roles import Roles
-    from codesharp.sharp.acceptance import certify
-    from codesharp.sharp.static_check import validate_source
     from codesharp_learner.benchmark import solver_index
-    from codesharp_learner.skills import CertifiedSkill
+    from codesharp_learner.skills import certify_trusted
 
     context = context_from_specs(specs)
     index = solver_index(context.indices().values())
     plan = asyncio.run(Roles(OfflineBackend(), "").plan(benchmark, context, index, "bench"))
-    validated = validate_source(plan.code)
-    return CertifiedSkill(index, SOLVER_NAME, validated.source, certify(validated.content_hash, key))
+    return certify_trusted(index, SOLVER_NAME, plan.code, key)
 
 
 def measure(preset: str, name: str, episodes: int, max_steps: int, repeats: int) -> dict:
@@ -50,22 +47,20 @@ def measure(preset: str, name: str, episodes: int, max_steps: int, repeats: int)
     from codesharp.config import load_config
     from codesharp.evaluation.benchmarks import select
     from codesharp.jax_cache import enable_persistent_cache
-    from codesharp.sharp.acceptance import certify, new_key
-    from codesharp.sharp.library import library_by_name, library_sources
-    from codesharp.sharp.static_check import validate_source
+    from codesharp.sharp.acceptance import new_key
+    from codesharp.sharp.library import library_by_name
     from codesharp.sharp.wrapper import ENV_NAME
     from codesharp_learner.bench import _compiled
     from codesharp_learner.benchmark import benchmark_program
     from codesharp_learner.network import ActorCritic, empty_memory
-    from codesharp_learner.skills import CertifiedSkill
+    from codesharp_learner.skills import certified_library
 
     enable_persistent_cache()
     (benchmark,) = select(name)
     config = load_config(preset)
     key = new_key()
     specs = [library_by_name()[n] for n in BENCH_SKILLS]
-    skills = tuple(CertifiedSkill(i, s.name, c, certify(validate_source(c).content_hash, key))
-                   for i, s, c in library_sources(specs))
+    skills = certified_library(specs, key)
     solver = _solver(benchmark, specs, key)
     rng = np.random.default_rng(0)
     goals, solver_goal = rng.normal(size=(len(skills), 384)).astype(np.float32), rng.normal(size=384).astype(np.float32)

@@ -45,7 +45,7 @@ def make_fixed_target_rollout(network: NetworkConfig, env: SharpEnv, goals: jax.
     def run(params, rng, target):
         rng_reset, rng_run = jax.random.split(rng)
         obs, states = jax.vmap(env.env.reset_env, in_axes=(0, None))(jax.random.split(rng_reset, episodes), env.params)
-        active, _ = active_of(jax.vmap(program.evaluate)(states, states).conds, target)
+        active, _ = active_of(program.evaluate(states, states).conds, target)
         memory, valid = empty_memory(network, episodes)
         starts = jnp.ones((episodes,), bool)
 
@@ -56,7 +56,7 @@ def make_fixed_target_rollout(network: NetworkConfig, env: SharpEnv, goals: jax.
             inputs = jnp.concatenate([obs, goals[active]], axis=-1)
             action, _, _, memory, valid = policy_step(net, params, inputs, memory, valid, starts, key_act)
             following = jax.vmap(game_step)(jax.random.split(key_env, episodes), states, action)
-            outcome = jax.vmap(program.evaluate)(states, following)
+            outcome = program.evaluate(states, following)
             tracked = track(tracked, states, following, outcome, step, target)
             active, _ = active_of(outcome.conds, target)
             obs = jax.vmap(env.env.get_obs)(following)

@@ -44,7 +44,7 @@ def swap_archive(state: TrainState, old: ArchiveProgram, env: SharpEnv, rng) -> 
 
     @jax.jit
     def evaluate(worlds):
-        return jax.vmap(new.evaluate)(worlds, worlds)
+        return new.evaluate(worlds, worlds)
 
     conds = evaluate(sharp.env_state).conds
     active, _ = jax.vmap(new.active)(conds, target)

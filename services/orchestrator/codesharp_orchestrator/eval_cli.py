@@ -170,7 +170,6 @@ async def _evaluate(args, settings, config, fm, benchmarks, step, url, token) ->
     from codesharp_learner.embed import SkillEmbedder
     from codesharp_learner.learner import load_agent
     from codesharp_learner.logs import TrainingLog
-    from codesharp_learner.skills import CertifiedSkill
     from codesharp_orchestrator.actors import fm_backend, prerequisite_graph
     from codesharp_orchestrator.evaluation import evaluation_record, plan_solver, planner_context, summary, table
     from codesharp_sandbox.runner import SandboxRunner
@@ -212,7 +211,7 @@ async def _evaluate(args, settings, config, fm, benchmarks, step, url, token) ->
                     progress.done()
                     continue
                 progress.stage(f"{benchmark.name}: {config.evaluation.episodes} episodes")
-                solver = CertifiedSkill(index, SOLVER_NAME, planned.code, planned.certificate)
+                solver = planned.solver(index)
                 result = await asyncio.to_thread(run_benchmark, config, settings["key"], agent, solver, goal,
                                                  benchmark, args.seed)
                 progress.done()

@@ -14,7 +14,7 @@ from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from codesharp.evaluation.benchmarks import Benchmark
+from codesharp.evaluation.benchmarks import SOLVER_NAME, Benchmark
 from codesharp.evaluation.matching import Coverage, cover
 from codesharp.evaluation.scoring import BenchmarkResult
 from codesharp.fm.context import ArchiveContext, ArchiveSkill
@@ -33,13 +33,20 @@ class PlannedSolver:
     benchmark: Benchmark
     code: str | None = None
     certificate: str | None = None
+    artifact: str | None = None
     error: str | None = None
     coverage: list[Coverage] = field(default_factory=list)
     planner: dict[str, Any] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
-        return self.code is not None and self.certificate is not None
+        return self.code is not None and self.certificate is not None and self.artifact is not None
+
+    def solver(self, index: int):
+        """The solver as a certified skill at archive ``index``."""
+        from codesharp_learner.skills import CertifiedSkill
+
+        return CertifiedSkill(index, SOLVER_NAME, self.code, self.certificate, self.artifact)
 
 
 async def planner_context(archive, skills: Sequence, rho: dict[str, float]) -> ArchiveContext:
@@ -75,8 +82,8 @@ async def plan_solver(roles: Roles, benchmark: Benchmark, context: ArchiveContex
     if not impl.accepted:
         return PlannedSolver(benchmark, error=impl.error or "the planner gave no usable solver", coverage=coverage,
                              planner=planner)
-    return PlannedSolver(benchmark, code=impl.code, certificate=impl.check.get("certificate"), coverage=coverage,
-                         planner=planner)
+    return PlannedSolver(benchmark, code=impl.code, certificate=impl.check.get("certificate"),
+                         artifact=impl.check.get("artifact"), coverage=coverage, planner=planner)
 
 
 def evaluation_record(planned: PlannedSolver, result: BenchmarkResult, *, checkpoint_step: int, env_step: int,

@@ -96,7 +96,7 @@ class Orchestrator:
     async def certified_archive(self):
         from codesharp_learner.skills import CertifiedSkill
 
-        skills = sorted([CertifiedSkill.from_public(p) async for p in self.archive.iter_skills(limit=500)],
+        skills = sorted([CertifiedSkill.from_public(p) async for p in self.archive.iter_skills(limit=500, artifacts=True)],
                         key=lambda k: k.index)
         return tuple(skills), await self.goals([k.name for k in skills])
 
@@ -128,7 +128,7 @@ class Orchestrator:
             vector = self.embedder.embed([spec.name])[0]
             await self.archive.create_skill(s.SkillCreate(
                 name=spec.name, category=spec.category, description=spec.description, iteration=0, index=index,
-                version=s.VersionCreate(code=check["source"], certificate=check["certificate"],
+                version=s.VersionCreate(code=check["source"], certificate=check["certificate"], artifact=check["artifact"],
                                         success_condition=spec.success_condition, origin=s.SkillOrigin.seed),
                 embedding=s.EmbeddingIn(model=MODEL_NAME, vector=vector.tolist())))
             added += 1
@@ -187,16 +187,14 @@ class Orchestrator:
                 self.report({"event": "evaluation_failed", "iteration": t, "benchmark": name, "error": repr(error)[:2000]})
 
     async def _evaluate_benchmark(self, t: int, name: str, agent, view, context, index: int, goal) -> None:
-        from codesharp.evaluation.benchmarks import SOLVER_NAME
         from codesharp_learner.benchmark import min_health
-        from codesharp_learner.skills import CertifiedSkill
         from codesharp_orchestrator.evaluation import evaluation_record
 
         planned = await self.actors.implementor.plan.remote(name, context, index, f"it{t}/eval/{name}", t)
         if not planned.ok:
             self.report({"event": "evaluation_failed", "iteration": t, "benchmark": name, "error": planned.error})
             return
-        solver = CertifiedSkill(index, SOLVER_NAME, planned.code, planned.certificate)
+        solver = planned.solver(index)
         seed = self.seed * 1000 + t
         result = await self.actors.evaluators[-1].benchmark.remote(agent, solver, goal, name, seed)
         await self.archive.create_evaluation(evaluation_record(
@@ -328,8 +326,7 @@ class Orchestrator:
     def _certified_candidates(self, candidates) -> tuple[list, np.ndarray]:
         from codesharp_learner.skills import CertifiedSkill
 
-        certified = [CertifiedSkill(impl.index, proposal.name, impl.check["source"], impl.check["certificate"])
-                     for _, proposal, impl in candidates]
+        certified = [CertifiedSkill.from_check(impl.index, proposal.name, impl.check) for _, proposal, impl in candidates]
         return certified, self.embedder.embed([c.name for c in certified]) if certified else np.zeros((0, 0))
 
     async def prepare_evaluations(self, certified, goals, plan: Refinement | None) -> list:
@@ -366,7 +363,8 @@ class Orchestrator:
             await self.archive.create_skill(s.SkillCreate(  # accepts the proposal in the same transaction
                 name=proposal.name, category=proposal.category, description=proposal.description, iteration=t,
                 index=skill.index, version=s.VersionCreate(
-                    code=skill.code, certificate=skill.certificate, success_condition=proposal.success_condition,
+                    code=skill.code, certificate=skill.certificate, artifact=skill.artifact,
+                    success_condition=proposal.success_condition,
                     assigned_reward=float(proposal.reward),
                     conditions=[s.ConditionCreate(condition=c.condition, prerequisite=c.prerequisite)
                                 for c in proposal.conditions],
@@ -387,14 +385,13 @@ class Orchestrator:
         parent, done = await self._refinement_parent(t, context, rng)
         if done:
             return None
-        public = await self.archive.get_skill(parent.name)
+        public = await self.archive.get_skill(parent.name, artifacts=True)
         outcomes = await self.actors.mutator.mutate.remote(parent, sample_heuristics(self.config.loop.mutations, rng),
                                                            context, await self._failed_mutations(parent.name), t)
         records = await self._mutation_records(t, parent.name, public.version, outcomes)
         impls = await asyncio.gather(*(self.actors.implementor.implement_mutation.remote(m, parent, context, t, f"it{t}/mimpl{k}")
                                        for k, (_, m) in enumerate(records)))
-        variants = [CertifiedSkill(parent.index, parent.name, i.check["source"], i.check["certificate"])
-                    if i.accepted else None for i in impls]
+        variants = [CertifiedSkill.from_check(parent.index, parent.name, i.check) if i.accepted else None for i in impls]
         return Refinement(parent, public.version, CertifiedSkill.from_public(public), records, impls, variants)
 
     async def compare_mutations(self, t: int, plan: Refinement, agent, evaluators: list) -> bool:
@@ -468,7 +465,8 @@ class Orchestrator:
         the same write), with its zero-shot rate as the version's first ρ."""
         record, mutation = chosen
         version = await self.archive.add_version(parent.name, s.VersionCreate(
-            code=variant.code, certificate=variant.certificate, success_condition=parent.success_condition,
+            code=variant.code, certificate=variant.certificate, artifact=variant.artifact,
+            success_condition=parent.success_condition,
             conditions=[s.ConditionCreate(condition=c.condition, prerequisite=c.prerequisite) for c in mutation.conditions],
             origin=s.SkillOrigin.mutation, parent_version=parent_version,
             mutation_heuristic=s.MutationHeuristic(record.heuristic), mutation_id=record.id, make_elite=True))

@@ -8,12 +8,16 @@ In order, each failure naming its stage:
   non-negative int32, ``assigned_reward`` a finite number; ``cond_fns`` and ``prereq_fns``
   are tuples of callables of equal length (at most ``MAX_CONDITIONS``); ``_finalize`` is callable;
 - ``trace``: every condition function and ``_finalize`` traces under ``jax.eval_shape`` on a
-  real state, then the whole skill is jitted, vmapped over the batch of real transitions
-  and run;
+  real state;
 - ``types``: each condition returns a boolean scalar; each prerequisite function returns
   a constant ``(index, reward, done)`` with a non-negative int index; ``_finalize`` returns
-  ``(index, reward, done)`` with a numeric scalar reward (finite on every transition) and a
-  boolean scalar ``done``, and its index, when constant, is ``parent_skill_index``;
+  ``(index, reward, done)`` with a numeric scalar reward and a boolean scalar ``done``, and
+  its index, when constant, is ``parent_skill_index``;
+- ``export``: the whole skill is traced once more and exported as the artifact programs
+  will run (:mod:`codesharp.sharp.artifact`; an array beyond the size bound, used or not,
+  is a ``resources`` failure), the artifact is loaded back, and *it* is run on the batch of
+  real transitions: its reward must be finite on every one. Every later verdict is about
+  the artifact, so code that behaves differently in another trace gains nothing;
 - ``archive`` (only when an archive is given): every prerequisite index is in the archive,
   none is the skill's own, and the new edges close no cycle with the archive's;
 - ``resources``: memory ran out (the parent also reports CPU-time and file-size kills).
@@ -29,11 +33,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from codesharp.sharp.artifact import (
+    INT32_MAX, MAX_CONDITIONS, ArtifactError, ArtifactTooLarge, constant_index, export_skill, input_paths, load_artifact,
+    state_template,
+)
+from codesharp.sharp.policy import MAX_REWARD, restricted_namespace, valid_assigned_reward
 from codesharp.sharp.skill import REQUIRED_ATTRIBUTES
 from codesharp.sharp.static_check import StaticRejection, validate_source
-
-MAX_CONDITIONS = 32
-INT32_MAX = 2**31 - 1
 
 
 class CheckFailure(Exception):
@@ -90,8 +96,6 @@ def _scalar(value: Any, kinds: str) -> bool:
 
 
 def _instantiate(source: str, class_name: str):
-    from codesharp.sharp.policy import is_finite_number, restricted_namespace
-
     namespace = restricted_namespace()
     _guard("import", "executing the module", lambda: exec(compile(source, "<skill>", "exec"), namespace))  # noqa: S102
     program = _guard("instantiate", f"{class_name}()", lambda: namespace[class_name]())
@@ -101,8 +105,9 @@ def _instantiate(source: str, class_name: str):
     index = program.parent_skill_index
     if not isinstance(index, int) or isinstance(index, bool) or not 0 <= index <= INT32_MAX:
         raise CheckFailure("instantiate", f"parent_skill_index must be a non-negative int, got {index!r}")
-    if not is_finite_number(program.assigned_reward):
-        raise CheckFailure("instantiate", f"assigned_reward must be a finite number, got {program.assigned_reward!r}")
+    if not valid_assigned_reward(program.assigned_reward):
+        raise CheckFailure("instantiate", f"assigned_reward must be a number in (0, {MAX_REWARD:g}], "
+                           f"got {program.assigned_reward!r}")
     conds, prereqs = program.cond_fns, program.prereq_fns
     if not isinstance(conds, tuple) or not isinstance(prereqs, tuple):
         raise CheckFailure("instantiate", "cond_fns and prereq_fns must be tuples (of lambdas taking states)")
@@ -125,7 +130,7 @@ def _check_functions(program, state) -> list[int]:
             raise CheckFailure("types", f"condition function {i} must return a boolean scalar, got {_spec(shape)}")
     prerequisites = []
     for i, fn in enumerate(program.prereq_fns, start=1):
-        prerequisites.append(_traced_prerequisite(fn, states, f"prerequisite function {i}"))
+        prerequisites.append(_traced_prerequisite(fn, states, f"prerequisite function {i}", i))
     shape = _guard("trace", "_finalize", lambda: jax.eval_shape(program._finalize, state, state))
     if not (isinstance(shape, tuple) and len(shape) == 3):
         raise CheckFailure("types", f"_finalize must return (skill_index, reward, done), got {_spec(shape)}")
@@ -143,45 +148,48 @@ def _spec(tree) -> str:
     return str(jax.tree.map(lambda leaf: f"{getattr(leaf, 'dtype', type(leaf).__name__)}{list(getattr(leaf, 'shape', []))}", tree))
 
 
-def _traced_prerequisite(fn, states, what: str) -> int:
+def _traced_prerequisite(fn, states, what: str, position: int) -> int:
     """The index ``fn`` returns while tracing: it must not depend on the state."""
     found: list[int] = []
 
     def probe(states):
-        found.append(_constant_index(fn(states), what))
+        try:
+            found.append(constant_index(fn(states), position))
+        except ArtifactError as error:
+            raise CheckFailure("types", str(error)) from None
         return 0
 
     _guard("trace", what, lambda: jax.eval_shape(probe, states))
     return found[0]
 
 
-def _constant_index(value, what: str) -> int:
-    first = value[0] if isinstance(value, tuple) and len(value) == 3 else None
-    try:
-        array = np.asarray(first)
-        index = int(array.reshape(()))
-    except Exception:  # noqa: BLE001 - tracers refuse conversion in several ways
-        raise CheckFailure(
-            "types", f"{what} must return a constant (index, 0.0, False) like `return 5, 0.0, False`; "
-            "the index may not depend on the state"
-        ) from None
-    if not 0 <= index <= INT32_MAX or array.dtype.kind not in "iu":
-        raise CheckFailure("types", f"{what} returns index {first!r}; it must be a non-negative int")
-    return index
+def _export(program):
+    """The skill's artifact, loaded back as programs will load it."""
+    template = state_template()
+
+    def export():
+        try:
+            artifact = export_skill(program, template)
+            return artifact, load_artifact(artifact, template)
+        except ArtifactTooLarge as error:
+            raise CheckFailure("resources", str(error)) from None
+        except ArtifactError as error:
+            raise CheckFailure("export", str(error)) from None
+
+    return _guard("export", "exporting the skill", export)
 
 
-def _evaluate(program, prev, cur):
-    states = (prev, cur)
-    conds = jnp.stack([jnp.asarray(fn(states), bool) for fn in program.cond_fns] or [jnp.asarray(True)])
-    _, reward, done = program._finalize(prev, cur)
-    return conds, jnp.asarray(reward, jnp.float32), jnp.asarray(done, bool)
-
-
-def _run_batch(program, prev, cur, resets: int) -> float:
-    run = jax.jit(jax.vmap(lambda p, c: _evaluate(program, p, c)))
-    conds, reward, done = _guard("trace", "jit over a batch of real transitions", lambda: jax.block_until_ready(run(prev, cur)))
-    if not np.all(np.isfinite(np.asarray(reward))):
+def _run_artifact(loaded, prev, cur, resets: int) -> float:
+    leaves = dict(zip(input_paths(state_template()), jax.tree_util.tree_leaves((prev, cur)), strict=True))
+    run = jax.jit(loaded.evaluate)
+    _conds, reward, done = _guard("export", "running the exported skill on real transitions",
+                                  lambda: jax.block_until_ready(run(leaves)))
+    reward = np.asarray(reward)
+    if not np.all(np.isfinite(reward)):
         raise CheckFailure("types", "_finalize returns a reward that is not finite (NaN or inf) on a real transition")
+    if np.any(np.abs(reward) > MAX_REWARD):
+        raise CheckFailure("types", f"_finalize returns a reward of {float(np.max(np.abs(reward))):g} on a real "
+                           f"transition; rewards must stay within ±{MAX_REWARD:g}")
     return float(np.mean(np.asarray(done)[:resets]))
 
 
@@ -222,8 +230,13 @@ def run_checks(code: str, archive: dict[int, list[int]] | None, batch) -> dict[s
         first = jax.tree.map(lambda leaf: leaf[0], cur)
         result["prerequisites"] = _check_functions(program, first)
         timings["trace_s"] = time.perf_counter() - started - timings["instantiate_s"]
-        at_reset = _run_batch(program, prev, cur, resets)
-        result["success_at_reset"] = at_reset
+        artifact, loaded = _export(program)
+        if list(loaded.prerequisites) != result["prerequisites"]:
+            raise CheckFailure("export", "the exported skill's prerequisites differ from its traced ones; "
+                               "a skill must behave the same every time it is traced")
+        timings["export_s"] = time.perf_counter() - started - sum(timings.values())
+        at_reset = _run_artifact(loaded, prev, cur, resets)
+        result.update(success_at_reset=at_reset, artifact=artifact)
         timings["run_s"] = time.perf_counter() - started - sum(timings.values())
         if archive is not None:
             check_archive(program.parent_skill_index, result["prerequisites"], archive)

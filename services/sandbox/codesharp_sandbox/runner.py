@@ -21,11 +21,12 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from codesharp.sharp.acceptance import certify
+from codesharp.sharp.artifact import artifact_hash
 from codesharp.sharp.static_check import StaticRejection, normalise_source, source_hash, validate_source
 from codesharp_sandbox import states
 
 CHECKER = "codesharp-sandbox/1"
-STAGES = ("parse", "static", "import", "instantiate", "trace", "types", "archive", "timeout", "resources")
+STAGES = ("parse", "static", "import", "instantiate", "trace", "types", "export", "archive", "timeout", "resources")
 
 
 @dataclass(frozen=True)
@@ -195,7 +196,7 @@ class SandboxRunner:
         result["timings"].update(static_s=round(static_s, 4), wait_ready_s=round(waited, 4),
                                  total_s=round(time.perf_counter() - started, 4))
         if result["ok"] and self.key:
-            result["certificate"] = certify(validated.content_hash, self.key)
+            result["certificate"] = certify(validated.content_hash, artifact_hash(result["artifact"]), self.key)
         return result
 
     def _ready_child(self, standby: _Child | None) -> _Child:

@@ -125,12 +125,14 @@ class _Endpoints:
         return self._run(Call("POST", "/v1/import", s.ImportResult, body=body.model_dump(mode="json")))
 
     # skills
-    def list_skills(self, *, category=None, iteration=None, max_iteration=None, cursor=None, limit=None):
-        params = _params(category=category, iteration=iteration, max_iteration=max_iteration, cursor=cursor, limit=limit)
+    def list_skills(self, *, category=None, iteration=None, max_iteration=None, cursor=None, limit=None,
+                    artifacts=False):
+        params = _params(category=category, iteration=iteration, max_iteration=max_iteration, cursor=cursor, limit=limit,
+                         artifacts=artifacts or None)
         return self._run(Call("GET", "/v1/skills", s.SkillPage, params=params))
 
-    def get_skill(self, name: str):
-        return self._run(Call("GET", f"/v1/skills/{name}", s.SkillPublic))
+    def get_skill(self, name: str, *, artifacts: bool = False):
+        return self._run(Call("GET", f"/v1/skills/{name}", s.SkillPublic, params=_params(artifacts=artifacts or None)))
 
     def find_skill(self, name: str):
         """The skill, or None if the archive has none of that name."""
@@ -139,8 +141,8 @@ class _Endpoints:
     def create_skill(self, skill: s.SkillCreate):
         return self._run(Call("POST", "/v1/skills", s.SkillPublic, body=skill))
 
-    def list_versions(self, name: str):
-        return self._run(Call("GET", f"/v1/skills/{name}/versions", _versions))
+    def list_versions(self, name: str, *, artifacts: bool = False):
+        return self._run(Call("GET", f"/v1/skills/{name}/versions", _versions, params=_params(artifacts=artifacts or None)))
 
     def add_version(self, name: str, version: s.VersionCreate):
         return self._run(Call("POST", f"/v1/skills/{name}/versions", s.VersionPublic, body=version))

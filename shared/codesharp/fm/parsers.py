@@ -14,15 +14,17 @@ to record as a failure.
 """
 
 import ast
+import functools
 import io
 import json
 import math
 import re
 import textwrap
 import tokenize
-from collections.abc import Iterable
-from typing import Any
+from collections.abc import Callable, Iterable
+from typing import Any, TypeVar
 
+from codesharp.sharp.policy import MAX_REWARD
 from codesharp.schemas.fm import (
     CATEGORIES,
     ConditionParsed,
@@ -44,8 +46,28 @@ _CATEGORY_ALIASES = {
 }
 
 
+T = TypeVar("T")
+
+
 class ParseError(ValueError):
     """An FM answer that cannot be used; the message says why."""
+
+
+def _answer_parser(parse: Callable[..., T]) -> Callable[..., T]:
+    """``parse``, with any failure on an answer raised as :class:`ParseError`: a deeply
+    nested literal (RecursionError), an absurd number (ValueError), memory, anything else
+    becomes an unusable answer, never a crash of the caller."""
+
+    @functools.wraps(parse)
+    def guarded(*args: Any, **kwargs: Any) -> T:
+        try:
+            return parse(*args, **kwargs)
+        except ParseError:
+            raise
+        except (Exception, RecursionError, MemoryError) as error:  # noqa: BLE001 - the answer is untrusted text
+            raise ParseError(f"the answer could not be read: {type(error).__name__}: {_clip(str(error), 200)}") from None
+
+    return guarded
 
 
 # ---------------------------------------------------------------------------- form
@@ -240,16 +262,28 @@ def category(value: Any) -> str:
 def _number(value: Any, what: str, default: float | None = None) -> float:
     if value in (None, "") and default is not None:
         return default
-    match = re.search(r"-?\d+(\.\d+)?", str(value))
+    match = re.search(r"-?\d+(\.\d+)?([eE][-+]?\d+)?", _clip(str(value), 200))
     number = float(match.group(0)) if match else math.nan
     if not math.isfinite(number):
         raise ParseError(f"{what} must be a number, got {value!r}")
     return number
 
 
+def _assigned_reward(value: Any) -> float:
+    reward = _number(value, "the assigned reward", default=1.0)
+    if not 0 < reward <= MAX_REWARD:
+        raise ParseError(f"the assigned reward must be in (0, {MAX_REWARD:g}], got {reward:g}")
+    return reward
+
+
 def _index(value: Any) -> int | None:
-    match = re.search(r"\d+", str(value if value is not None else ""))
-    return int(match.group(0)) if match else None
+    """The first integer in ``value``, if it has at most 9 digits (a longer one is no index)."""
+    match = re.search(r"\d+", _clip(str(value if value is not None else ""), 200))
+    if not match:
+        return None
+    if len(match.group(0)) > 9:
+        raise ParseError(f"{match.group(0)[:20]}... is not a skill index")
+    return int(match.group(0))
 
 
 def conditions(value: Any, known: Iterable[str] | None) -> list[ConditionParsed]:
@@ -302,12 +336,13 @@ def parse_proposal_block(block: str, known: Iterable[str] | None = None) -> Prop
         name=skill_name(field(block, "Skill Name", "Name")),
         category=category(field(block, "Skill Type", "Skill Category", "Category")),
         description=str(field(block, "Skill Description", "Description", default="")).strip(),
-        reward=_number(field(block, "Assigned Reward", "Reward"), "the assigned reward", default=1.0),
+        reward=_assigned_reward(field(block, "Assigned Reward", "Reward")),
         success_condition=_required(field(block, "Success Condition"), "success condition"),
         conditions=conditions(field(block, "Starting Conditions", "Start Conditions", "Conditions"), known),
     )
 
 
+@_answer_parser
 def parse_proposals(text: str, known: Iterable[str] | None = None) -> ProposerAnswer:
     """Every proposal block of a proposer answer; raises when none is usable."""
     known = list(known) if known is not None else None
@@ -328,6 +363,7 @@ def _implementation_block(text: str) -> str:
     return found[-1] if found else answer
 
 
+@_answer_parser
 def parse_implementation(text: str) -> ImplementationParsed:
     block = _implementation_block(text)
     code = code_field(block, "Skill Function", "Skill Code", "Code")
@@ -345,6 +381,7 @@ def parse_implementation(text: str) -> ImplementationParsed:
     )
 
 
+@_answer_parser
 def parse_judge(text: str, candidates: list[str] | None = None) -> JudgeAnswer:
     """The judge's picks (at most two). ``candidates``: proposal names by index, to check
     the indices and mend an index that disagrees with the name."""
@@ -384,6 +421,7 @@ def same_expression(a: str, b: str) -> bool:
         return " ".join(a.split()) == " ".join(b.split())
 
 
+@_answer_parser
 def parse_mutation(text: str, known: Iterable[str] | None = None, parent_success: str | None = None) -> MutationParsed:
     block = _answer_blocks(text, "mutation", "mutation")[-1]
     success = _required(field(block, "Success Condition"), "success condition")
@@ -397,11 +435,12 @@ def parse_mutation(text: str, known: Iterable[str] | None = None, parent_success
         description=str(field(block, "Skill Description", default="")).strip(),
         mutation_description=str(field(block, "Mutation Description", default="")).strip(),
         success_condition=success,
-        reward=_number(field(block, "Assigned Reward", "Reward"), "the assigned reward", default=1.0),
+        reward=_assigned_reward(field(block, "Assigned Reward", "Reward")),
         conditions=conditions(field(block, "Mutation Starting Conditions", "Starting Conditions"), known),
     )
 
 
+@_answer_parser
 def parse_plan(text: str) -> PlanParsed:
     implementation = parse_implementation(text)
     return PlanParsed(name=implementation.name, description=implementation.description, code=implementation.code)
@@ -412,7 +451,7 @@ def finalize_success(code: str) -> str | None:
     cur)`` helper methods inlined), or None when the code does not say."""
     try:
         tree = ast.parse(textwrap.dedent(code))
-    except SyntaxError:
+    except (SyntaxError, ValueError, RecursionError, MemoryError):
         return None
     methods = {
         node.name: node for cls in tree.body if isinstance(cls, ast.ClassDef)
@@ -437,6 +476,7 @@ def finalize_success(code: str) -> str | None:
     return ast.unparse(value)
 
 
+@_answer_parser
 def check_success_kept(code: str, parent_success: str) -> None:
     """Raise unless ``code``'s ``_finalize`` keeps ``parent_success`` (mutations must)."""
     found = finalize_success(code)

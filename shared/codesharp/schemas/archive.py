@@ -14,6 +14,8 @@ from typing import Annotated, Any, Generic, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 MAX_CODE_CHARS = 65_536
+MAX_ASSIGNED_REWARD = 10.0  # codesharp.sharp.policy.MAX_REWARD (the archive does not import the SHARP core)
+MAX_ARTIFACT_CHARS = 2 * 1024 * 1024
 MAX_TEXT_CHARS = 8_192
 MAX_CONDITIONS = 64
 MAX_EMBEDDING_DIM = 4_096
@@ -140,10 +142,12 @@ class VersionCreate(_Strict):
 
     code: Annotated[str, Field(min_length=1, max_length=MAX_CODE_CHARS)]
     certificate: Annotated[str, Field(max_length=128)] = ""
-    """The sandbox's HMAC of the code's content hash (empty: never accepted by a sandbox);
-    the learner loads only certified code."""
+    """The sandbox's HMAC of the code's content hash and the artifact's hash (empty: never
+    accepted by a sandbox); programs load only certified artifacts."""
+    artifact: Annotated[str, Field(max_length=MAX_ARTIFACT_CHARS)] = ""
+    """The skill exported by the sandbox (``codesharp.sharp.artifact``): what programs run."""
     success_condition: Annotated[str, Field(min_length=1, max_length=MAX_TEXT_CHARS)]
-    assigned_reward: float = 1.0
+    assigned_reward: Annotated[float, Field(gt=0, le=MAX_ASSIGNED_REWARD)] = 1.0
     conditions: Annotated[list[ConditionCreate], Field(max_length=MAX_CONDITIONS)] = []
     pseudo_code: Annotated[str | None, Field(max_length=MAX_TEXT_CHARS)] = None
     origin: SkillOrigin = SkillOrigin.proposal
@@ -198,6 +202,8 @@ class VersionPublic(_Public):
     code: str
     content_hash: str
     certificate: str
+    artifact: str | None = None
+    """Only when asked for (``?artifacts=true``): it is large."""
     success_condition: str
     assigned_reward: float
     pseudo_code: str
@@ -227,6 +233,8 @@ class SkillPublic(_Public):
     code: str
     content_hash: str
     certificate: str
+    artifact: str | None = None
+    """Only when asked for (``?artifacts=true``): it is large."""
     success_condition: str
     assigned_reward: float
     pseudo_code: str

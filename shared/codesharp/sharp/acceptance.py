@@ -1,12 +1,13 @@
-"""Acceptance certificates: the learner runs only skill code the sandbox accepted.
+"""Acceptance certificates: programs run only the artifacts the sandbox checked.
 
 When a sandbox check accepts code, the sandbox worker (never the checked process, which
-holds no key) signs the content hash of its normalised source with HMAC-SHA256 under a
+holds no key) signs the content hash of the normalised source together with the hash of
+the skill's exported artifact (:mod:`codesharp.sharp.artifact`) with HMAC-SHA256, under a
 key shared by the run's sandbox workers and learner. :func:`load_accepted_skill` is the
-learner's only way to turn code into a program: it normalises the code, recomputes the
-hash, verifies the certificate, re-runs the static checks and only then executes it. Code
-edited after the check, code written straight into the archive, or code checked under
-another key fails with :class:`NotAccepted` and never runs.
+only way from an archive row to something a program calls: it verifies the certificate
+and deserializes the artifact; it never executes the skill's Python. Code or artifact
+edited after the check, rows written straight into the archive, or rows certified under
+another key fail with :class:`NotAccepted`.
 """
 
 import hashlib
@@ -14,11 +15,11 @@ import hmac
 import os
 import secrets
 
-from codesharp.sharp.skill import SkillProgram, load_trusted_skill
-from codesharp.sharp.static_check import StaticRejection, normalise_source, source_hash, validate_source
+from codesharp.sharp.artifact import ArtifactError, SkillArtifact, artifact_hash, load_artifact
+from codesharp.sharp.static_check import normalise_source, source_hash
 
 KEY_ENV = "CODESHARP_SANDBOX_KEY"
-_PURPOSE = b"codesharp accepted skill v1:"
+_PURPOSE = b"codesharp accepted skill v2:"
 
 
 class NotAccepted(PermissionError):
@@ -37,22 +38,26 @@ def key_from_env() -> str:
     return key
 
 
-def certify(content_hash: str, key: str) -> str:
-    """The certificate for source whose normalised text hashes to ``content_hash``."""
-    return hmac.new(key.encode(), _PURPOSE + content_hash.encode(), hashlib.sha256).hexdigest()
+def certify(content_hash: str, artifact_sha256: str, key: str) -> str:
+    """The certificate for source hashing to ``content_hash`` exported as the artifact
+    hashing to ``artifact_sha256``."""
+    message = _PURPOSE + content_hash.encode() + b":" + artifact_sha256.encode()
+    return hmac.new(key.encode(), message, hashlib.sha256).hexdigest()
 
 
-def is_certified(code: str, certificate: str, key: str) -> bool:
-    expected = certify(source_hash(normalise_source(code)), key)
-    return isinstance(certificate, str) and hmac.compare_digest(expected, certificate)
+def is_certified(code: str, artifact: str, certificate: str, key: str) -> bool:
+    if not all(isinstance(value, str) for value in (code, artifact, certificate)):
+        return False
+    expected = certify(source_hash(normalise_source(code)), artifact_hash(artifact), key)
+    return hmac.compare_digest(expected, certificate)
 
 
-def load_accepted_skill(code: str, certificate: str, key: str) -> SkillProgram:
-    """Load skill ``code`` only if ``certificate`` proves the sandbox accepted exactly it."""
-    if not is_certified(code, certificate, key):
-        raise NotAccepted("this skill code has no valid acceptance certificate; run it through the sandbox first")
+def load_accepted_skill(code: str, artifact: str, certificate: str, key: str, template) -> SkillArtifact:
+    """The artifact of skill ``code``, only if ``certificate`` proves the sandbox checked
+    exactly this code and artifact; ``template`` is a state template the artifact must fit."""
+    if not is_certified(code, artifact, certificate, key):
+        raise NotAccepted("this skill version has no valid acceptance certificate; run it through the sandbox first")
     try:
-        validated = validate_source(code)
-    except StaticRejection as error:
-        raise NotAccepted(f"certified code fails today's static checks: {error}") from None
-    return load_trusted_skill(validated.source)
+        return load_artifact(artifact, template)
+    except ArtifactError as error:
+        raise NotAccepted(f"the certified artifact does not load: {error}") from None

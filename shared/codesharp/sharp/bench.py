@@ -3,9 +3,10 @@
 In one process: the raw Craftax step (symbolic observation, no resets) and the full SHARP
 environment step (every skill evaluated, rewards, traversal, target sampling, optimistic
 resets) over a K-skill archive of realistic skills, each rolled out for T steps over N
-environments with random actions inside one jitted ``lax.scan``. Compile times (trace,
+environments with random actions inside one jitted ``lax.scan``. The skills enter as the
+sandbox's artifacts do (exported once, then loaded for every build). Compile times (trace,
 lowering and XLA compile) are measured with the persistent compilation cache off, the
-fastest of ``--repeats`` fresh builds. The last line printed is JSON.
+fastest of ``--repeats`` fresh builds; ``export_s_per_skill`` is the export's cost. The last line printed is JSON.
 """
 
 import argparse
@@ -44,20 +45,32 @@ def _best_sps(compiled, make_args, steps: int, envs: int, repeats: int) -> float
     return steps * envs / best
 
 
-def _rollouts(skills: int, envs: int, steps: int):
-    """A freshly compiled K-skill archive and fresh (unjitted) rollouts over it: (raw
-    rollout, wrapped rollout, SHARP environment). Fresh objects every call, so no trace
-    cached by an earlier call is reused and each compile is measured whole."""
+def _exported(skills: int) -> tuple[list, float]:
+    """The K-skill archive's artifacts ``[(index, name, artifact)]`` and the seconds
+    exporting them took (what the sandbox adds per accepted skill)."""
+    from codesharp.sharp.artifact import export_trusted, state_template
+
+    template = state_template()
+    start = time.perf_counter()
+    artifacts = [(index, spec.name, export_trusted(code, template)) for index, spec, code in synthetic_archive(skills)]
+    return artifacts, time.perf_counter() - start
+
+
+def _rollouts(artifacts: list, envs: int, steps: int):
+    """A freshly compiled archive of ``artifacts`` and fresh (unjitted) rollouts over it:
+    (raw rollout, wrapped rollout, SHARP environment). Fresh objects every call, so no
+    trace cached by an earlier call is reused and each compile is measured whole."""
     import jax
     import jax.numpy as jnp
 
     from codesharp.config import SharpEnvConfig
-    from codesharp.sharp.compiler import compile_archive
-    from codesharp.sharp.skill import LoadedSkill, load_trusted_skill
-    from codesharp.sharp.wrapper import SharpEnv, sample_state
+    from codesharp.sharp.artifact import load_artifact, state_template
+    from codesharp.sharp.compiler import LoadedSkill, compile_archive
+    from codesharp.sharp.wrapper import SharpEnv
 
-    loaded = [LoadedSkill(index, spec.name, load_trusted_skill(code)) for index, spec, code in synthetic_archive(skills)]
-    sharp = SharpEnv(compile_archive(loaded, sample_state()), SharpEnvConfig(num_envs=envs))
+    template = state_template()
+    loaded = [LoadedSkill(index, name, load_artifact(artifact, template)) for index, name, artifact in artifacts]
+    sharp = SharpEnv(compile_archive(loaded), SharpEnvConfig(num_envs=envs))
     num_actions = sharp.num_actions
     rho = jnp.full(sharp.num_skills, 0.3)
 
@@ -88,8 +101,9 @@ def measure(skills: int, envs: int, steps: int, repeats: int) -> dict:
 
     jax.config.update("jax_enable_compilation_cache", False)
     raw_compile_s = wrapped_compile_s = float("inf")
+    artifacts, export_s = _exported(skills)
     for repeat in range(max(1, repeats)):
-        raw_rollout, wrapped_rollout, sharp = _rollouts(skills, envs, steps)
+        raw_rollout, wrapped_rollout, sharp = _rollouts(artifacts, envs, steps)
         if repeat == 0:  # every build is of the same archive: one set of start states serves all
             wrapped_state, _ = jax.jit(sharp.reset)(jax.random.PRNGKey(0))
             raw_states = wrapped_state.env_state
@@ -106,6 +120,7 @@ def measure(skills: int, envs: int, steps: int, repeats: int) -> dict:
         "raw_compile_s": round(raw_compile_s, 2),
         "wrapped_compile_s": round(wrapped_compile_s, 2),
         "compile_ratio": round(wrapped_compile_s / raw_compile_s, 3),
+        "export_s_per_skill": round(export_s / skills, 3),
         "skills": sharp.num_skills,
         "max_conditions": sharp.program.max_conditions,
         "envs": envs,

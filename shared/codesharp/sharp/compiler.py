@@ -1,38 +1,52 @@
-"""The archive compiler: K skill programs -> one vectorised program (paper §2.2, §2.5).
+"""The archive compiler: K skill artifacts -> one vectorised program (paper §2.2, §2.5).
 
-Every skill is evaluated densely at each step (all condition functions and success
-conditions, stacked into arrays) and the kernels gather from those arrays: no per-skill
+Skills enter as :class:`~codesharp.sharp.artifact.SkillArtifact` (exported StableHLO the
+sandbox checked and signed); no skill Python runs here. Every skill is evaluated densely
+at each step on a batch of transitions (all condition functions and success conditions,
+stacked into arrays) and the kernels gather from those arrays: no per-skill
 ``lax.switch``, whose trace time grows super-linearly with K. Skills are addressed by their
 stable archive index; the program maps them to dense positions 0..K-1 in the order given.
 
-Everything that can be checked before jitting is: prerequisite indices exist, the static
-prerequisite graph is acyclic, and every function returns the right shapes and dtypes on
-a real Craftax state. Violations raise :class:`ArchiveCompileError` naming the skill.
+What can be checked before jitting is, from the artifacts alone: each artifact belongs to
+its skill, prerequisite indices exist, and the static prerequisite graph is acyclic.
+Violations raise :class:`ArchiveCompileError` naming the skill. Rewards are bounded: a
+reward that is not finite becomes 0 (and is flagged in ``SkillEval.invalid``), any other
+is clipped to ``±policy.MAX_REWARD``.
 """
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from codesharp.sharp import kernels
-from codesharp.sharp.helpers import shared_helper_calls
-from codesharp.sharp.skill import LoadedSkill
+from codesharp.sharp.policy import MAX_REWARD
+from codesharp.sharp.artifact import SkillArtifact, export_trusted, input_paths, load_artifact, state_template
 
 
 class ArchiveCompileError(ValueError):
     """A skill that cannot be compiled into the archive program; names the skill."""
 
 
-class SkillEval(NamedTuple):
-    """All skills evaluated on one transition (prev, cur)."""
+@dataclass(frozen=True)
+class LoadedSkill:
+    """A skill's artifact with the identity the archive gives it."""
 
-    conds: jax.Array  # [K, M] bool, padding True
-    success: jax.Array  # [K] bool: φ_k(prev, cur)
-    reward: jax.Array  # [K] float: the reward each skill's _finalize returns
+    index: int
+    name: str
+    artifact: SkillArtifact
+
+
+class SkillEval(NamedTuple):
+    """All skills evaluated on a batch of transitions (prev, cur)."""
+
+    conds: jax.Array  # [B, K, M] bool, padding True
+    success: jax.Array  # [B, K] bool: φ_k(prev, cur)
+    reward: jax.Array  # [B, K] float: each skill's reward, finite and bounded
+    invalid: jax.Array  # [B, K] bool: the skill's reward was not finite (it counts as 0, success as False)
 
 
 @dataclass(frozen=True)
@@ -41,7 +55,7 @@ class ArchiveProgram:
 
     indices: tuple[int, ...]  # dense position -> stable skill index
     names: tuple[str, ...]
-    programs: tuple[Any, ...]
+    artifacts: tuple[SkillArtifact, ...]
     prereq: np.ndarray  # [K, M] int32 dense positions (padding: the skill itself)
     has_cond: np.ndarray  # [K, M] bool
     first_mention: np.ndarray  # [K, M] bool
@@ -61,19 +75,26 @@ class ArchiveProgram:
         return self.indices.index(index)
 
     def evaluate(self, prev, cur) -> SkillEval:
-        """Every condition, success condition and reward on one transition (unbatched)."""
-        states = (prev, cur)
+        """Every condition, success condition and reward on a batch of transitions
+        (``prev`` and ``cur`` batched Craftax states with one leading axis)."""
+        paths = input_paths(prev)
+        leaves = dict(zip(paths, jax.tree_util.tree_leaves((prev, cur)), strict=True))
+        batch = jax.tree_util.tree_leaves(cur)[0].shape[0]
         width = self.max_conditions
         rows, successes, rewards = [], [], []
-        with shared_helper_calls():
-            for program in self.programs:
-                values = [jnp.asarray(fn(states), bool).reshape(()) for fn in program.cond_fns]
-                values += [jnp.asarray(True)] * (width - len(values))
-                rows.append(jnp.stack(values))
-                _, reward, done = program._finalize(prev, cur)
-                successes.append(jnp.asarray(done, bool).reshape(()))
-                rewards.append(jnp.asarray(reward, jnp.float32).reshape(()))
-        return SkillEval(jnp.stack(rows), jnp.stack(successes), jnp.stack(rewards))
+        for artifact in self.artifacts:
+            conds, reward, done = artifact.evaluate(leaves)
+            rows.append(jnp.concatenate([conds, jnp.ones((batch, width - conds.shape[1]), bool)], axis=1))
+            successes.append(done)
+            rewards.append(reward)
+        reward = jnp.stack(rewards, axis=1)
+        finite = jnp.isfinite(reward)
+        return SkillEval(
+            conds=jnp.stack(rows, axis=1),
+            success=jnp.stack(successes, axis=1) & finite,
+            reward=jnp.where(finite, jnp.clip(reward, -MAX_REWARD, MAX_REWARD), 0.0),
+            invalid=~finite,
+        )
 
     def step_table(self, conds: jax.Array) -> jax.Array:
         """T(σ, s) for every skill (Eq. 2)."""
@@ -87,69 +108,6 @@ class ArchiveProgram:
         return kernels.log_base_weights(
             conds, jnp.asarray(self.has_cond), jnp.asarray(self.prereq), jnp.asarray(self.first_mention),
             jnp.asarray(self.same_prereq), rho, eps,
-        )
-
-
-def _static_prerequisite(skill: LoadedSkill, position: int, fn, states) -> int:
-    try:
-        value = fn(states)
-    except Exception as error:  # noqa: BLE001 - report any failure with the skill's name
-        raise ArchiveCompileError(
-            f"skill {skill.name!r} (index {skill.index}): prerequisite function {position} failed: {type(error).__name__}: {error}"
-        ) from error
-    first = value[0] if isinstance(value, tuple) else value
-    try:
-        return int(np.asarray(first).reshape(()))
-    except (TypeError, ValueError, jax.errors.ConcretizationTypeError):
-        raise ArchiveCompileError(
-            f"skill {skill.name!r} (index {skill.index}): prerequisite function {position} must return a constant "
-            f"skill index like `return 5, 0.0, False`, got {value!r}"
-        ) from None
-
-
-def _check_signature(skill: LoadedSkill, sample_state) -> None:
-    program = skill.program
-    if not isinstance(program.cond_fns, tuple) or not isinstance(program.prereq_fns, tuple):
-        raise ArchiveCompileError(f"skill {skill.name!r} (index {skill.index}): cond_fns and prereq_fns must be tuples")
-    if len(program.cond_fns) != len(program.prereq_fns):
-        raise ArchiveCompileError(
-            f"skill {skill.name!r} (index {skill.index}): {len(program.cond_fns)} condition functions but "
-            f"{len(program.prereq_fns)} prerequisite functions; they must pair up"
-        )
-    states = (sample_state, sample_state)
-    for position, fn in enumerate(program.cond_fns, start=1):
-        _check_condition(skill, f"condition function {position}", lambda fn=fn: fn(states))
-    _check_finalize(skill, lambda: program._finalize(*states))
-
-
-def _traced_shape(skill: LoadedSkill, what: str, thunk):
-    try:
-        return jax.eval_shape(thunk)
-    except Exception as error:  # noqa: BLE001
-        raise ArchiveCompileError(
-            f"skill {skill.name!r} (index {skill.index}): {what} does not trace under jit: {type(error).__name__}: {error}"
-        ) from error
-
-
-def _check_condition(skill: LoadedSkill, what: str, thunk) -> None:
-    _scalar_of_kind(skill, what, _traced_shape(skill, what, thunk), "b")
-
-
-def _check_finalize(skill: LoadedSkill, thunk) -> None:
-    shape = _traced_shape(skill, "_finalize", thunk)
-    if not (isinstance(shape, tuple) and len(shape) == 3):
-        raise ArchiveCompileError(f"skill {skill.name!r}: _finalize must return (skill_index, reward, done)")
-    for label, leaf, kinds in (("reward", shape[1], "fiub"), ("done", shape[2], "b")):
-        _scalar_of_kind(skill, f"_finalize's {label}", leaf, kinds)
-
-
-def _scalar_of_kind(skill: LoadedSkill, what: str, leaf, kinds: str) -> None:
-    dtype = np.dtype(getattr(leaf, "dtype", type(leaf)))
-    shape = getattr(leaf, "shape", ())
-    if tuple(shape) != () or dtype.kind not in kinds:
-        wanted = "a boolean scalar" if kinds == "b" else "a numeric scalar"
-        raise ArchiveCompileError(
-            f"skill {skill.name!r} (index {skill.index}): {what} must return {wanted}, got shape {tuple(shape)} dtype {dtype}"
         )
 
 
@@ -193,21 +151,22 @@ def _longest_chain(table: list[list[int]]) -> int:
     return max(longest.values(), default=0)
 
 
-def compile_archive(skills: Sequence[LoadedSkill], sample_state) -> ArchiveProgram:
-    """Check ``skills`` against a real (unbatched) Craftax state and build the program."""
+def compile_archive(skills: Sequence[LoadedSkill]) -> ArchiveProgram:
+    """Check ``skills`` (from their artifacts alone) and build the program."""
     if not skills:
         raise ArchiveCompileError("the archive is empty; it needs at least one skill (the seeds)")
     indices = [s.index for s in skills]
     if len(set(indices)) != len(indices):
         raise ArchiveCompileError(f"two skills share an index: {sorted(i for i in indices if indices.count(i) > 1)}")
     position = {index: p for p, index in enumerate(indices)}
-    states = (sample_state, sample_state)
     table: list[list[int]] = []
     for skill in skills:
-        _check_signature(skill, sample_state)
+        if skill.artifact.skill_index != skill.index:
+            raise ArchiveCompileError(
+                f"skill {skill.name!r} (index {skill.index}): its artifact was exported for index {skill.artifact.skill_index}"
+            )
         row = []
-        for i, fn in enumerate(skill.program.prereq_fns, start=1):
-            target = _static_prerequisite(skill, i, fn, states)
+        for i, target in enumerate(skill.artifact.prerequisites, start=1):
             if target not in position:
                 raise ArchiveCompileError(
                     f"skill {skill.name!r} (index {skill.index}): condition {i} names prerequisite index {target}, "
@@ -232,9 +191,17 @@ def compile_archive(skills: Sequence[LoadedSkill], sample_state) -> ArchiveProgr
         depth=_longest_chain(table),
         indices=tuple(indices),
         names=tuple(s.name for s in skills),
-        programs=tuple(s.program for s in skills),
+        artifacts=tuple(s.artifact for s in skills),
         prereq=prereq,
         has_cond=has_cond,
         first_mention=first,
         same_prereq=same,
     )
+
+
+def compile_trusted(sources: Sequence[tuple[int, str, str]]) -> ArchiveProgram:
+    """The program of ``(index, name, code)`` skills the project itself wrote (library,
+    benches, tests), exported here. FM-written code goes through the sandbox instead."""
+    template = state_template()
+    return compile_archive([LoadedSkill(index, name, load_artifact(export_trusted(code, template), template))
+                            for index, name, code in sources])

@@ -38,6 +38,16 @@ BUILTIN_NAMES = frozenset({
     "range", "round", "sum", "tuple", "zip",
 })
 
+#: The largest reward a skill may assign (``0 < assigned_reward <= MAX_REWARD``); every
+#: step's skill reward is also clipped to ``[-MAX_REWARD, MAX_REWARD]`` in the programs
+#: (after adaptive scaling, at most 10x this), and a non-finite one counts as 0.
+MAX_REWARD = 10.0
+
+
+def valid_assigned_reward(value: Any) -> bool:
+    return is_finite_number(value) and 0 < value <= MAX_REWARD
+
+
 #: Modules skill code may import, and what the import binds.
 HELPERS_MODULE = "codesharp.sharp.helpers"
 IMPORTABLE = ("jax", "jax.numpy", "jax.lax", "typing", HELPERS_MODULE)
@@ -106,14 +116,42 @@ def global_names() -> frozenset[str]:
     return helper_names() | TYPING_NAMES | BUILTIN_NAMES | {"jax", "jnp"}
 
 
-class Facade(types.SimpleNamespace):
-    """A read-only bag of the few members of a module that skill code may use."""
+class Facade:
+    """A read-only bag of the few members of a module that skill code may use. Its
+    members live in a mapping proxy: no attribute can be set or deleted, and
+    ``__init__`` refuses to run twice, so no call can rewrite a facade."""
+
+    __slots__ = ("_members",)
+
+    def __init__(self, **members: Any):
+        if _initialised(self):
+            raise AttributeError("skill code can not re-initialise a Facade")
+        object.__setattr__(self, "_members", types.MappingProxyType(dict(members)))
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return object.__getattribute__(self, "_members")[name]
+        except KeyError:
+            raise AttributeError(f"{name!r} is not available to skill code") from None
 
     def __setattr__(self, name: str, value: Any) -> None:
         raise AttributeError(f"{name!r}: skill code can not modify {type(self).__name__}")
 
     def __delattr__(self, name: str) -> None:
         raise AttributeError(f"{name!r}: skill code can not modify {type(self).__name__}")
+
+
+def _initialised(facade: Facade) -> bool:
+    try:
+        object.__getattribute__(facade, "_members")
+    except AttributeError:
+        return False
+    return True
+
+
+def facade_members(facade: Facade) -> Mapping[str, Any]:
+    """The (read-only) members of ``facade``."""
+    return object.__getattribute__(facade, "_members")
 
 
 def _facade(module: Any, names: frozenset[str]) -> Facade:
@@ -159,8 +197,8 @@ def restricted_namespace() -> dict[str, Any]:
     table["__build_class__"] = builtins.__build_class__
     table["__import__"] = _restricted_import(facades)
     namespace: dict[str, Any] = {"__builtins__": table, "__name__": "skill"}
-    namespace.update(vars(facades[HELPERS_MODULE]))
-    namespace.update(vars(facades["typing"]))
+    namespace.update(facade_members(facades[HELPERS_MODULE]))
+    namespace.update(facade_members(facades["typing"]))
     namespace.update(jax=facades["jax"], jnp=facades["jax.numpy"])
     return namespace
 

@@ -11,7 +11,7 @@ over to the prerequisite whose index ``prereq_fns[i](states)`` returns (Eq. 2).
 import ast
 import textwrap
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 from codesharp.pseudocode import render_pseudocode
@@ -117,9 +117,9 @@ def load_trusted_skill(code: str) -> SkillProgram:
     """Execute skill ``code`` in the policy's restricted namespace and return an instance
     of the class it defines.
 
-    This runs the code: call it only on code the project wrote or the sandbox accepted.
-    The learner reaches it only through :func:`codesharp.sharp.acceptance.load_accepted_skill`,
-    which re-validates the code and its acceptance certificate first.
+    This runs the code: call it only on code the project wrote, or inside the sandbox's
+    isolated check process. Programs never run it: they load the skill's exported artifact
+    (:mod:`codesharp.sharp.artifact`).
     """
     name = skill_class_name(code)
     namespace = restricted_namespace()
@@ -129,12 +129,3 @@ def load_trusted_skill(code: str) -> SkillProgram:
         if not hasattr(program, attribute):
             raise SkillLoadError(f"class {name} has no {attribute!r}; follow the skill template")
     return program
-
-
-@dataclass(frozen=True)
-class LoadedSkill:
-    """A skill program with the identity the archive gives it."""
-
-    index: int
-    name: str
-    program: Any = field(compare=False)

@@ -15,7 +15,15 @@ line. The rules, in short:
   ``self`` is bound only as the first parameter of a method;
 - attributes: on ``self`` any non-dunder name; elsewhere only the state fields, array
   methods, facade members and enum members of the policy (no ``format``, ``tofile``,
-  ``gi_frame``, ``f_globals``, ...); only ``self.x`` may be assigned;
+  ``gi_frame``, ``f_globals``, ...);
+- no state between calls: only ``self.x`` may be assigned, and only in ``__init__``; what
+  it is assigned may not be a list, a comprehension, a generator or an iterator (``list``,
+  ``zip``, ``enumerate``);
+- imports only at the top of the module (an import anywhere else is rejected);
+- strings only as docstrings or literal arguments of calls: no string operations,
+  formatting, comparisons, string defaults or string constants;
+- annotations only of names, attributes and subscripts of them (``Tuple[int, Any]``):
+  nothing that computes (they are evaluated when the class is defined);
 - no ``while``, ``try``, ``with``, ``global``, ``del``, ``yield``, ``async``, f-strings,
   decorators, star-imports, ``**`` unpacking, bytes literals or subscript assignment.
 """
@@ -135,6 +143,8 @@ class _Checker:
         self.attributes = policy.allowed_attributes()
         self.bound: set[str] = set()
         self.methods: set[ast.FunctionDef] = set()
+        self.method: str | None = None  # the method being walked
+        self.string_ok: set[int] = set()  # ids of string constants in an allowed place
 
     # -- structure ----------------------------------------------------------------------
     def check_module(self, tree: ast.Module) -> None:
@@ -181,8 +191,8 @@ class _Checker:
             if isinstance(item, ast.FunctionDef):
                 self.check_method(item)
             elif isinstance(item, ast.Assign) and all(isinstance(t, ast.Name) for t in item.targets):
-                if not _is_literal(item.value):
-                    raise _reject("class attributes may only be literal constants", item)
+                if not _is_literal(item.value) or _holds_string(item.value):
+                    raise _reject("class attributes may only be literal numbers (or tuples of them)", item)
                 for target in item.targets:
                     _check_identifier(target.id, target, "class attribute")
             elif not (_is_docstring(item) or isinstance(item, ast.Pass)):
@@ -198,7 +208,9 @@ class _Checker:
         if not params or params[0].arg != "self":
             raise _reject(f"method {node.name!r} must take self as its first parameter", node)
         self.methods.add(node)
+        self.method = node.name
         self.walk(node)
+        self.method = None
 
     # -- nodes --------------------------------------------------------------------------
     def walk(self, root: ast.AST) -> None:
@@ -213,6 +225,39 @@ class _Checker:
     def visit_FunctionDef(self, node: ast.FunctionDef) -> None:
         if node not in self.methods:
             raise _reject(f"nested function {node.name!r} is not allowed; make it a method", node)
+        if node.returns is not None:
+            _check_annotation(node.returns)
+        if node.body and _is_docstring(node.body[0]):
+            self.string_ok.add(id(node.body[0].value))
+
+    def visit_Import(self, node: ast.Import | ast.ImportFrom) -> None:
+        raise _reject("imports are allowed only at the top of the module", node)
+
+    visit_ImportFrom = visit_Import
+
+    def visit_Call(self, node: ast.Call) -> None:
+        for argument in node.args + [k.value for k in node.keywords]:
+            if isinstance(argument, ast.Constant) and isinstance(argument.value, str):
+                self.string_ok.add(id(argument))
+
+    def visit_Assign(self, node: ast.Assign) -> None:
+        for target in node.targets:
+            self.check_store(target, node.value)
+
+    def visit_AugAssign(self, node: ast.AugAssign) -> None:
+        self.check_store(node.target, node.value)
+
+    def visit_AnnAssign(self, node: ast.AnnAssign) -> None:
+        _check_annotation(node.annotation)
+        self.check_store(node.target, node.value)
+
+    def check_store(self, target: ast.AST, value: ast.AST | None) -> None:
+        """``self.x = value`` never of a mutable or stateful value."""
+        targets = target.elts if isinstance(target, ast.Tuple | ast.List) else [target]
+        if not any(isinstance(t, ast.Attribute) for t in targets):
+            return
+        if value is not None and (stateful := _stateful(value)) is not None:
+            raise _reject(f"self may not hold {stateful}: it could change between calls; use a tuple", value)
 
     def visit_ClassDef(self, node: ast.ClassDef) -> None:
         raise _reject("nested classes are not allowed", node)
@@ -226,6 +271,8 @@ class _Checker:
 
     def visit_arg(self, node: ast.arg) -> None:
         _check_identifier(node.arg, node, "parameter")
+        if node.annotation is not None:
+            _check_annotation(node.annotation)
         if node.arg == "self" and not self._is_method_self(node):
             raise _reject("'self' may only be the first parameter of a method", node)
         self.bind(node.arg, node)
@@ -247,6 +294,9 @@ class _Checker:
         on_self = isinstance(node.value, ast.Name) and node.value.id == "self"
         if isinstance(node.ctx, ast.Store | ast.Del) and not on_self:
             raise _reject(f"only attributes of self may be assigned, not .{node.attr}", node)
+        if isinstance(node.ctx, ast.Store | ast.Del) and self.method != "__init__":
+            raise _reject("attributes of self may be assigned only in __init__; skills keep no state between calls",
+                          node)
         if not on_self and node.attr not in self.attributes:
             raise _reject(
                 f"attribute .{node.attr} is not available to skill code; use state fields, jnp functions "
@@ -263,6 +313,9 @@ class _Checker:
             raise _reject("bytes literals are not allowed", node)
         if isinstance(node.value, str) and len(node.value) > MAX_STRING:
             raise _reject(f"string literals are limited to {MAX_STRING} characters", node)
+        if isinstance(node.value, str) and id(node) not in self.string_ok:
+            raise _reject("strings may only be docstrings or literal arguments of calls; skills compute with "
+                          "numbers and arrays, not text", node)
 
     def visit_keyword(self, node: ast.keyword) -> None:
         if node.arg is None:
@@ -286,8 +339,47 @@ class _Checker:
                 )
 
 
+_ITERATOR_BUILTINS = frozenset({"list", "zip", "enumerate"})
+
+
+def _stateful(value: ast.AST) -> str | None:
+    """What in an assigned ``value`` could change between calls, or None."""
+    if isinstance(value, ast.List | ast.ListComp):
+        return "a list"
+    if isinstance(value, ast.GeneratorExp):
+        return "a generator"
+    if isinstance(value, ast.Call) and isinstance(value.func, ast.Name) and value.func.id in _ITERATOR_BUILTINS:
+        return f"the result of {value.func.id}()"
+    if isinstance(value, ast.Tuple):
+        return next((found for element in value.elts if (found := _stateful(element)) is not None), None)
+    if isinstance(value, ast.IfExp):
+        return _stateful(value.body) or _stateful(value.orelse)
+    return None
+
+
+def _check_annotation(node: ast.AST) -> None:
+    """Annotations are evaluated when the class is defined: only names, attributes and
+    subscripts of them (``Tuple[int, Any]``, ``jax.Array``), or None."""
+    if isinstance(node, ast.Name) or (isinstance(node, ast.Constant) and node.value is None):
+        return
+    if isinstance(node, ast.Attribute):
+        return _check_annotation(node.value)
+    if isinstance(node, ast.Subscript):
+        _check_annotation(node.value)
+        return _check_annotation(node.slice)
+    if isinstance(node, ast.Tuple):
+        for element in node.elts:
+            _check_annotation(element)
+        return
+    raise _reject("annotations may only name types, like Tuple[int, Any]; nothing in them may compute", node)
+
+
 def _is_docstring(node: ast.AST) -> bool:
     return isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str)
+
+
+def _holds_string(node: ast.AST) -> bool:
+    return any(isinstance(n, ast.Constant) and isinstance(n.value, str) for n in ast.walk(node))
 
 
 def _is_literal(node: ast.AST) -> bool:

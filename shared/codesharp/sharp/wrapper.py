@@ -28,7 +28,7 @@ from codesharp.config import SharpEnvConfig
 from codesharp.sharp import kernels
 from codesharp.sharp.compiler import ArchiveProgram
 
-ENV_NAME = "Craftax-Symbolic-v1"
+from codesharp.sharp.artifact import ENV_NAME
 
 
 @struct.dataclass
@@ -100,7 +100,7 @@ class SharpEnv:
         self.env = make_craftax_env_from_name(ENV_NAME, auto_reset=False)
         self.params = self.env.default_params
         self.num_skills = program.num_skills
-        # Every use below (batched or not) shares this one Python trace of the archive.
+        # Every use below shares this one trace of the archive (batched transitions).
         self._evaluate = jax.jit(program.evaluate)
 
     @property
@@ -122,7 +122,7 @@ class SharpEnv:
     def _fresh_worlds(self, rng, count: int):
         """``count`` new worlds and every skill's conditions on them: (states, conds)."""
         _, states = jax.vmap(self.env.reset_env, in_axes=(0, None))(jax.random.split(rng, count), self.params)
-        return states, jax.vmap(self._evaluate)(states, states).conds
+        return states, self._evaluate(states, states).conds
 
     def _refresh_pool(self, rng, pool: ResetPool) -> ResetPool:
         """Replace the oldest pool world with a fresh one. Unbatched on purpose: world
@@ -132,7 +132,8 @@ class SharpEnv:
         needs them), so the program holds neither a second observation function nor a
         second copy of the success conditions."""
         _, world = self.env.reset_env(rng, self.params)
-        conds = self._evaluate(world, world).conds
+        single = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf)[None], world)
+        conds = self._evaluate(single, single).conds[0]
         slot = pool.cursor
 
         def put(stack, fresh):
@@ -230,7 +231,7 @@ class SharpEnv:
 
         next_env = jax.vmap(self._craftax_step)(jax.random.split(rng_step, n), state.env_state, action)
         live = state.episode_steps[0] >= 0  # always True; see _isolated
-        ev = _isolated(live, jax.vmap(self._evaluate), state.env_state, next_env)
+        ev = _isolated(live, self._evaluate, state.env_state, next_env)
 
         alpha = kernels.adaptive_scale(rho, cfg.alpha_max) if cfg.reward_scaling else jnp.ones(self.num_skills)
         reward = alpha[state.active] * ev.reward[lanes, state.active]  # Eq. 4

@@ -11,6 +11,7 @@ from codesharp_archive.routes.deps import DEFAULT_LIMIT, Cursor, Limit, StoreDep
 router = APIRouter(prefix="/v1", tags=["skills"])
 Name = Annotated[str, Path(max_length=80, description="Skill name")]
 NOT_FOUND = {404: {"description": "No such skill"}}
+Artifacts = Annotated[bool, Query(description="Include each version's exported artifact (large; what the learner loads)")]
 
 
 @router.get("/skills", response_model=s.SkillPage)
@@ -22,6 +23,7 @@ def list_skills(
     max_iteration: Annotated[int | None, Query(ge=0, le=2**31 - 1, description="Created up to this iteration")] = None,
     cursor: Cursor = None,
     limit: Limit = DEFAULT_LIMIT,
+    artifacts: Artifacts = False,
 ):
     """Skills ordered by index, each with its elite version; page with ``next_cursor``."""
     return cached_json(
@@ -34,6 +36,7 @@ def list_skills(
         max_iteration=max_iteration,
         cursor=cursor,
         limit=limit,
+        artifacts=artifacts,
     )
 
 
@@ -44,14 +47,14 @@ def create_skill(store: StoreDep, response: Response, body: s.SkillCreate):
 
 
 @router.get("/skills/{name}", response_model=s.SkillPublic, responses=NOT_FOUND)
-def get_skill(store: StoreDep, response: Response, name: Name):
-    return store.read(crud.get_skill, name)
+def get_skill(store: StoreDep, response: Response, name: Name, artifacts: Artifacts = False):
+    return store.read(crud.get_skill, name, artifacts)
 
 
 @router.get("/skills/{name}/versions", response_model=list[s.VersionPublic], responses=NOT_FOUND)
-def list_versions(request: Request, store: StoreDep, name: Name):
+def list_versions(request: Request, store: StoreDep, name: Name, artifacts: Artifacts = False):
     """Every version of the skill, oldest first."""
-    return cached_json(request, store, list[s.VersionPublic], crud.list_versions, name)
+    return cached_json(request, store, list[s.VersionPublic], crud.list_versions, name, artifacts)
 
 
 @router.post(

@@ -8,7 +8,7 @@ from archive_data import SEED_NAMES, add_seed, skill, version
 from codesharp.clients.archive import ArchiveError
 from codesharp.hashing import content_hash
 from codesharp.schemas import archive as s
-from conftest import AUTH
+from conftest import AUTH, TOKEN, live_archive
 
 
 def test_skill_lifecycle_and_listing(client):
@@ -105,6 +105,42 @@ def test_versions_elites_and_mutation_guard(client):
     assert missing.value.status_code == 404
 
 
+def test_artifacts_are_served_only_when_asked_and_quarantine_keeps_the_first_reason(client):
+    add_seed(client)
+    client.create_skill(skill("MineWood", "FindTree"))
+    client.add_version("MineWood", version("class Skill: v = 2", "FindTree", artifact='{"format": "x"}',
+                                           certificate="k" * 16 + ":" + "c" * 64, make_elite=True))
+    assert client.get_skill("MineWood").artifact is None
+    assert client.get_skill("MineWood", artifacts=True).artifact == '{"format": "x"}'
+    listed = {k.name: k for k in client.list_skills(artifacts=True).items}
+    assert listed["MineWood"].artifact == '{"format": "x"}' and listed["FindTree"].artifact == ""
+    assert [v.artifact for v in client.list_versions("MineWood", artifacts=True)] == ["", '{"format": "x"}']
+    marked = client.quarantine_version("MineWood", 2, "the certified artifact does not load")
+    again = client.quarantine_version("MineWood", 2, "a later reason")  # a retry or a second report
+    assert marked.quarantine_reason == again.quarantine_reason == "the certified artifact does not load"
+    assert client.get_skill("MineWood").quarantine_reason == "the certified artifact does not load"
+    assert client.list_versions("MineWood")[0].quarantine_reason is None
+    with pytest.raises(ArchiveError) as missing:
+        client.quarantine_version("MineWood", 7, "no such version")
+    assert missing.value.status_code == 404
+
+
+def test_an_archive_can_refuse_versions_not_certified_under_its_key(db_url):
+    from codesharp.clients.archive import ArchiveClient
+    from codesharp.sharp.acceptance import certify, key_id
+
+    key = "the-run-sandbox-key-0123456789abcdef"
+    with live_archive(db_url, require_key_id=key_id(key)) as server, ArchiveClient(server.url, TOKEN, attempts=2) as c:
+        for bad in ({}, {"certificate": certify("a" * 64, "b" * 64, "another-key-0123456789abcdef"), "artifact": "{}"},
+                    {"certificate": certify("a" * 64, "b" * 64, key)}):  # no artifact
+            with pytest.raises(ArchiveError) as refused:
+                c.create_skill(s.SkillCreate(name="FindTree", category="Navigation", version=version("class Skill: pass", **bad)))
+            assert refused.value.status_code == 422 and key_id(key) in refused.value.detail
+        good = version("class Skill: pass", certificate=certify("a" * 64, "b" * 64, key), artifact="{}")
+        assert c.create_skill(s.SkillCreate(name="FindTree", category="Navigation", version=good)).name == "FindTree"
+        assert c.list_skills().items[0].name == "FindTree"
+
+
 def test_success_rates_are_atomic_per_batch(client):
     add_seed(client)
     recorded = client.record_success_rates([s.SuccessRateIn(skill="FindTree", value=0.25, episodes=8, env_step=100)])
@@ -116,6 +152,29 @@ def test_success_rates_are_atomic_per_batch(client):
     assert client.get_skill("FindLake").success_rate is None
     history = client.list_success_rates("FindTree")
     assert [(r.value, r.episodes, r.env_step) for r in history.items] == [(0.25, 8, 100)]
+
+
+def test_every_write_retried_after_its_commit_changes_nothing(client):
+    """A client that retries a write whose answer it lost (the write committed) must not
+    duplicate anything: each write below is sent twice."""
+    add_seed(client)
+    twice = lambda call, *args: [call(*args), call(*args)]  # noqa: E731
+    batch = [s.SuccessRateIn(skill=n, value=0.5, episodes=4, env_step=64) for n in SEED_NAMES]
+    twice(client.record_success_rates, batch)
+    assert all(len(client.list_success_rates(n).items) == 1 for n in SEED_NAMES)
+    made = client.create_proposal(s.ProposalCreate(client_key="it1/p0", iteration=1, name="MineWood"))
+    twice(client.update_proposal, made.id, s.ProposalUpdate(status=s.ProposalStatus.compile_failed, error="NameError"))
+    assert [h["status"] for h in client.list_proposals(iteration=1).items[0].history] == ["parsed", "compile_failed"]
+    twice(client.create_skill, skill("MineWood", "FindTree"))
+    twice(client.add_version, "MineWood", version("class Skill: v = 2", "FindTree"))
+    twice(client.quarantine_version, "MineWood", 2, "a reason")
+    assert [v.number for v in client.list_versions("MineWood")] == [1, 2]
+    twice(client.create_mutation, s.MutationCreate(client_key="it1/MineWood/v1/m0", iteration=1, skill="MineWood",
+                                                   parent_version=1, heuristic=s.MutationHeuristic.crossover))
+    twice(client.upsert_iteration, s.IterationUpsert(number=1, phase=s.IterationPhase.training))
+    twice(client.create_checkpoint, s.CheckpointCreate(step=64, location="/ckpt/64"))
+    assert len(client.list_mutations(skill="MineWood").items) == 1 and len(client.list_iterations().items) == 1
+    assert len(client.list_checkpoints().items) == 1
 
 
 def test_graph_complexity_follows_section_3_3(client):

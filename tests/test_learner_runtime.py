@@ -148,3 +148,22 @@ def test_the_three_ablations_train_end_to_end(tmp_path):
     assert float(np.sum(learner.state.rho_attempts)) >= 8  # every environment ended attempts
     assert int(np.max(learner.state.env_state.episode_steps)) <= 4  # an episode is one attempt
     learner.close()
+
+
+def test_non_finite_rewards_are_zeroed_counted_and_reported(tmp_path):
+    """A reward that turns NaN in training (past what the sandbox saw) counts as 0, is
+    counted per skill and reported; PPO stays finite."""
+    from codesharp.sharp.library import library_by_name
+    from codesharp_learner.learner import Learner
+    from codesharp_learner.skills import certify_trusted
+
+    code = library_by_name()["FindCow"].to_code(1, {}).replace(
+        "reward = jnp.where(success, self.assigned_reward, 0.0)",
+        "reward = jnp.where(success, 1.0, 0.0) + 0.0 / (cur.player_health - cur.player_health)")
+    poisoned = certify_trusted(1, "Poisoned", code, KEY)
+    learner = Learner(tiny_run_config(tensorboard=False), tmp_path, KEY)
+    learner.set_archive((certified("FindTree")[0], poisoned), goals(2))
+    summary = learner.train(2)
+    assert summary["invalid_rewards"] == {"Poisoned": {"version": 1, "count": 2 * 8 * 8}}
+    assert np.isfinite(summary["loss"]) and all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(learner.state.params))
+    learner.close()

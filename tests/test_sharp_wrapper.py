@@ -155,6 +155,7 @@ def test_attempt_counts_feed_success_rates(program):
         target_success=jnp.array([True, False, True, False]),
         active_success=jnp.zeros(4, bool),
         on_cycle=jnp.zeros(4, bool),
+        invalid_rewards=jnp.zeros(program.num_skills, jnp.int32),
     )
     attempts, successes = attempt_counts(info, program.num_skills)
     assert attempts.tolist()[:3] == [2, 0, 1] and successes.tolist()[:3] == [1, 0, 0]

@@ -134,3 +134,26 @@ class DeadAllocation:
 def test_arrays_beyond_the_bound_are_refused_even_when_dead():
     with pytest.raises(ArtifactTooLarge, match="elements"):
         export_skill(DeadAllocation(), state_template())
+
+
+def test_vetting_leaves_out_bad_versions_and_what_depends_on_them():
+    from dataclasses import replace
+
+    from codesharp_learner.skills import compile_certified, vet_archive
+    from learner_setup import KEY, certified
+
+    skills = {k.name: k for k in certified("FindTree", "MineWood", "PlaceCraftingTable", "FindLake", "FindCow", "FindStone")}
+    tree, wood = skills["FindTree"], skills["MineWood"]
+    forged = replace(tree, certificate=tree.certificate[:-4] + "0000")
+    moved = replace(skills["FindStone"], index=40)  # a valid artifact under another index
+    stale = replace(skills["FindCow"], quarantine_reason="rewards were not finite")
+    vetted = [forged, wood, skills["PlaceCraftingTable"], skills["FindLake"], stale, moved]
+    kept, quarantined = vet_archive(vetted, KEY)
+    assert [k.name for k in kept] == ["FindLake"]
+    reasons = {q.skill.name: q.reason for q in quarantined}
+    assert set(reasons) == {"FindTree", "MineWood", "PlaceCraftingTable", "FindStone"}  # FindCow was marked before
+    assert "certificate" in reasons["FindTree"] and f"prerequisite index {tree.index}" in reasons["MineWood"]
+    assert "exported for index" in reasons["FindStone"]
+    assert compile_certified(kept, KEY).names == ("FindLake",)
+    whole = tuple(skills.values())
+    assert vet_archive(whole, KEY) == (whole, [])

@@ -144,6 +144,7 @@ def create_app(settings: ArchiveSettings) -> FastAPI:
     app.state.engine = engine
     app.state.store = Store(make_sessionmaker(engine))
     app.state.token = settings.token.get_secret_value() if settings.token else None
+    app.state.required_key_id = settings.require_key_id
     _install_error_handlers(app)
     for module in (system, skills, records):
         app.include_router(module.router)

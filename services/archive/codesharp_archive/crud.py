@@ -164,6 +164,7 @@ def skill_public(skill: Skill, elite: SkillVersion, artifacts: bool = False) -> 
         "content_hash": elite.content_hash,
         "certificate": elite.certificate,
         "artifact": elite.artifact if artifacts else None,
+        "quarantine_reason": elite.quarantine_reason,
         "success_condition": elite.success_condition,
         "assigned_reward": elite.assigned_reward,
         "pseudo_code": elite.pseudo_code,
@@ -178,6 +179,7 @@ def version_public(version: SkillVersion, artifacts: bool = False) -> dict[str, 
         "content_hash": version.content_hash,
         "certificate": version.certificate,
         "artifact": version.artifact if artifacts else None,
+        "quarantine_reason": version.quarantine_reason,
         "success_condition": version.success_condition,
         "assigned_reward": version.assigned_reward,
         "pseudo_code": version.pseudo_code,
@@ -390,6 +392,15 @@ def _accept_proposal(proposal: Proposal, skill: Skill) -> None:
             proposal.status, skill=skill.name, learnability_rate=proposal.learnability_rate)]
 
 
+def quarantine_version(session: Session, name: str, number: int, reason: str) -> dict[str, Any]:
+    """Mark version ``number`` of skill ``name`` as kept out of training (first reason kept)."""
+    bump_revision(session)
+    version = _version(session, _skill_by_name(session, name), number)
+    if version.quarantine_reason is None:
+        version.quarantine_reason = reason
+    return version_public(version)
+
+
 def add_version(session: Session, name: str, data: s.VersionCreate) -> tuple[dict[str, Any], bool]:
     """Add a version to a skill. Returns (version, created)."""
     bump_revision(session)
@@ -463,7 +474,9 @@ def graph(session: Session) -> dict[str, Any]:
 
 
 def record_success_rates(session: Session, rates: Iterable[s.SuccessRateIn]) -> int:
-    """Append success-rate observations and update each version's current rate."""
+    """Append success-rate observations and update each version's current rate. An
+    observation equal to one already recorded (same version, env step, value and
+    episodes: a retried batch) is not written again; the count is of new rows."""
     bump_revision(session)
     count = 0
     for position, rate in enumerate(rates, start=1):
@@ -472,6 +485,10 @@ def record_success_rates(session: Session, rates: Iterable[s.SuccessRateIn]) -> 
             version = _version(session, skill, rate.version) if rate.version else _elite(session, skill)
         except NotFound as missing:
             raise Invalid(f"rate {position}: {missing.message}") from None
+        if session.scalar(select(SuccessRate.id).where(
+                SuccessRate.version_id == version.id, SuccessRate.env_step == rate.env_step,
+                SuccessRate.value == rate.value, SuccessRate.episodes == rate.episodes).limit(1)) is not None:
+            continue
         session.add(
             SuccessRate(
                 skill_id=skill.id,
@@ -578,6 +595,10 @@ def _history_entry(status: str, **details: Any) -> dict[str, Any]:
     return entry
 
 
+def _without_time(entry: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in entry.items() if k != "at"}
+
+
 def proposal_public(p: Proposal) -> dict[str, Any]:
     return {
         "id": p.id,
@@ -639,10 +660,10 @@ def update_proposal(session: Session, proposal_id: int, data: s.ProposalUpdate) 
     for field, value in changes.items():
         setattr(proposal, field, value.value if isinstance(value, s.ProposalStatus) else value)
     if data.status is not None:
-        proposal.history = [
-            *proposal.history,
-            _history_entry(data.status.value, error=data.error, reason=data.reason, learnability_rate=data.learnability_rate),
-        ]
+        entry = _history_entry(data.status.value, error=data.error, reason=data.reason,
+                               learnability_rate=data.learnability_rate)
+        if not proposal.history or _without_time(proposal.history[-1]) != _without_time(entry):  # a retry adds nothing
+            proposal.history = [*proposal.history, entry]
     session.flush()
     return proposal_public(proposal)
 

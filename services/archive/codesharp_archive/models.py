@@ -108,6 +108,7 @@ class SkillVersion(Base):
     content_hash: Mapped[str] = mapped_column(String(64), index=True)
     certificate: Mapped[str] = mapped_column(String(128), default="", server_default="")
     artifact: Mapped[str] = mapped_column(Text, default="", server_default="", deferred=True)
+    quarantine_reason: Mapped[str | None] = mapped_column(Text)
     success_condition: Mapped[str] = mapped_column(Text)
     assigned_reward: Mapped[float] = mapped_column(Float, default=1.0)
     pseudo_code: Mapped[str] = mapped_column(Text, default="")

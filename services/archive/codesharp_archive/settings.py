@@ -23,6 +23,11 @@ class ArchiveSettings(BaseSettings):
     port: int = Field(default=8600, ge=0, le=65535)
     max_body_bytes: int = Field(default=1 << 20, ge=1024, description="Largest request body.")
     max_import_bytes: int = Field(default=256 << 20, ge=1024, description="Largest import body.")
+    require_key_id: str | None = Field(
+        default=None, pattern=r"^[0-9a-f]{16}$",
+        description="Refuse skill versions whose certificate is not under this sandbox key id "
+        "(codesharp.sharp.acceptance.key_id; CODESHARP_ARCHIVE_REQUIRE_KEY_ID).",
+    )
 
     @field_validator("token")
     @classmethod

@@ -82,6 +82,7 @@ def _export_version(v: SkillVersion) -> dict[str, Any]:
         "content_hash": v.content_hash,
         "certificate": v.certificate,
         "artifact": v.artifact,
+        "quarantine_reason": v.quarantine_reason,
         "success_condition": v.success_condition,
         "assigned_reward": v.assigned_reward,
         "conditions": [{"condition": c.condition, "prerequisite": c.prerequisite.name} for c in v.conditions],
@@ -205,6 +206,7 @@ def _import_versions(
             prerequisites = [skills[c.prerequisite] for c in data.conditions]
             version = crud.new_version(session, skill, data, prerequisites, number=number, parent=parent)
             version.success_rate = data.success_rate
+            version.quarantine_reason = data.quarantine_reason
             session.flush()
             by_hash[version.content_hash] = version
             versions[(entry.name, data.number)] = (version, True)

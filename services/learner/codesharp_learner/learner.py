@@ -104,12 +104,14 @@ class Learner:
         chunks = math.ceil(updates / self.chunk)
         steps_per_chunk = self.chunk * self.config.ppo.rollout * self.config.env.num_envs
         summary: dict[str, Any] = {}
+        invalid = np.zeros(len(self.skills), np.int64)
         for _ in range(chunks):
             start = time.perf_counter()
             self.state, metrics = self._train_chunk(self.state)
             jax.block_until_ready(self.state.step)
             sps = steps_per_chunk / (time.perf_counter() - start)
-            summary = self._log(metrics, sps)
+            invalid += np.asarray(metrics.invalid_rewards).sum(axis=0)
+            summary = {**self._log(metrics, sps), "invalid_rewards": self._invalid(invalid)}
             if self.updates % self.config.learner.checkpoint_every == 0:
                 self.save()
             if progress is not None:
@@ -119,12 +121,17 @@ class Learner:
     def _log(self, metrics, sps: float) -> dict[str, Any]:
         last = jax.tree.map(lambda x: np.asarray(x[-1]), metrics)
         values = {"loss/total": last.loss, "loss/policy": last.policy_loss, "loss/value": last.value_loss,
-                  "entropy": last.entropy, "reward/mean": last.reward, "sps": sps}
+                  "entropy": last.entropy, "reward/mean": last.reward, "sps": sps,
+                  "reward/invalid": int(np.asarray(metrics.invalid_rewards).sum())}
         rates = self.success_rates()
         values.update({f"rho/{name}": rho for name, rho in rates.items()})
         self.log.scalars(self.env_steps, values)
         return {"updates": self.updates, "env_steps": self.env_steps, "sps": sps, "loss": float(last.loss),
                 "entropy": float(last.entropy), "mean_rho": float(np.mean(list(rates.values()))), "rho": rates}
+
+    def _invalid(self, counts: np.ndarray) -> dict[str, dict[str, int]]:
+        """Skills (by name) whose reward was not finite in some transitions, with counts."""
+        return {s.name: {"version": s.version, "count": int(c)} for s, c in zip(self.skills, counts, strict=True) if c}
 
     def success_rates(self) -> dict[str, float]:
         """ρ per skill name (the estimator of :mod:`ppo`)."""

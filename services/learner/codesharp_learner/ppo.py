@@ -37,6 +37,7 @@ class Metrics(flax.struct.PyTreeNode):
     rho: jax.Array
     attempts: jax.Array
     successes: jax.Array
+    invalid_rewards: jax.Array  # [K] transitions whose reward of the skill was not finite
 
 
 class TrainState(flax.struct.PyTreeNode):
@@ -96,7 +97,7 @@ def gae(rollout: Rollout, last_value: jax.Array, gamma: float, lam: float) -> tu
 class TrainFunctions(NamedTuple):
     """The pure pieces of training: ``init(rng[, params, opt_state]) -> state``,
     ``update(state) -> (state, metrics)`` (one rollout then PPO), and its parts
-    ``collect(state) -> (state, rollout, attempts, successes)`` and ``sgd_step``."""
+    ``collect(state) -> (state, rollout, attempts, successes, invalid_rewards)`` and ``sgd_step``."""
 
     init: Callable
     update: Callable
@@ -154,7 +155,7 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax
         rho = success_rates(state, ppo)
 
         def body(carry, key):
-            state, attempts, successes = carry
+            state, attempts, successes, invalid = carry
             key_act, key_env = jax.random.split(key)
             inputs, action, log_prob, value, memory, valid = act(state, key_act)
             env_state, timestep = env.step(key_env, state.env_state, action, rho)
@@ -162,13 +163,13 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax
             transition = Rollout(inputs, state.starts, action, log_prob, value, timestep.reward, timestep.done)
             state = state.replace(env_state=env_state, obs=timestep.obs, active=timestep.active, starts=timestep.done,
                                   memory=memory, memory_valid=valid)
-            return (state, attempts + tried, successes + won), transition
+            return (state, attempts + tried, successes + won, invalid + timestep.info.invalid_rewards), transition
 
         rng, key = jax.random.split(state.rng)
         zeros = jnp.zeros((env.num_skills,), jnp.float32)
-        (state, attempts, successes), rollout = jax.lax.scan(
-            body, (state.replace(rng=rng), zeros, zeros), jax.random.split(key, ppo.rollout))
-        return state, rollout, attempts, successes
+        carry = (state.replace(rng=rng), zeros, zeros, jnp.zeros((env.num_skills,), jnp.int32))
+        (state, attempts, successes, invalid), rollout = jax.lax.scan(body, carry, jax.random.split(key, ppo.rollout))
+        return state, rollout, attempts, successes, invalid
 
     def loss_fn(params, batch, memory, valid):
         inputs, starts, actions, old_log_probs, old_values, advantages, returns = batch
@@ -196,7 +197,7 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax
 
     def update(state: TrainState):
         memory, valid = state.memory, state.memory_valid
-        state, rollout, attempts, successes = collect(state)
+        state, rollout, attempts, successes, invalid = collect(state)
         last_inputs = policy_inputs(state.obs, state.active)[:, None]
         _, last_value, _ = net.apply(state.params, last_inputs, state.memory, state.memory_valid, state.starts[:, None])
         terminals = rollout.dones & (not ppo.bootstrap_resets)
@@ -223,7 +224,7 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax
                               rho_successes=decay * state.rho_successes + successes,
                               rho_attempts=decay * state.rho_attempts + attempts)
         metrics = Metrics(loss.mean(), policy_loss.mean(), value_loss.mean(), entropy.mean(), rollout.rewards.mean(),
-                          success_rates(state, ppo), attempts, successes)
+                          success_rates(state, ppo), attempts, successes, invalid)
         return state, metrics
 
     return TrainFunctions(init, update, collect, sgd_step)

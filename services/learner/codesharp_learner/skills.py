@@ -9,7 +9,7 @@ exported.
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-from codesharp.sharp.acceptance import certify, load_accepted_skill
+from codesharp.sharp.acceptance import NotAccepted, certify, load_accepted_skill
 from codesharp.sharp.artifact import artifact_hash, export_trusted, state_template
 from codesharp.sharp.compiler import ArchiveProgram, LoadedSkill, compile_archive
 from codesharp.sharp.static_check import validate_source
@@ -26,11 +26,13 @@ class CertifiedSkill:
     certificate: str
     artifact: str
     version: int = 1
+    quarantine_reason: str | None = None  # set in the archive: kept out of training
 
     @classmethod
     def from_public(cls, skill) -> "CertifiedSkill":
         """From an archive ``SkillPublic`` (its elite version, read with its artifact)."""
-        return cls(skill.index, skill.name, skill.code, skill.certificate, skill.artifact or "", skill.version)
+        return cls(skill.index, skill.name, skill.code, skill.certificate, skill.artifact or "", skill.version,
+                   skill.quarantine_reason)
 
     @classmethod
     def from_check(cls, index: int, name: str, check: dict, version: int = 1) -> "CertifiedSkill":
@@ -39,7 +41,7 @@ class CertifiedSkill:
 
     def as_dict(self) -> dict:
         return {"index": self.index, "name": self.name, "code": self.code, "certificate": self.certificate,
-                "artifact": self.artifact, "version": self.version}
+                "artifact": self.artifact, "version": self.version, "quarantine_reason": self.quarantine_reason}
 
 
 def certify_trusted(index: int, name: str, code: str, key: str) -> CertifiedSkill:
@@ -65,6 +67,47 @@ def replace_version(skills: Iterable[CertifiedSkill], variant: CertifiedSkill) -
     if any(s.index == variant.index for s in skills):
         return tuple(variant if s.index == variant.index else s for s in skills)
     return skills + (variant,)
+
+
+@dataclass(frozen=True)
+class Quarantined:
+    """A skill version kept out of the programs, and why."""
+
+    skill: CertifiedSkill
+    reason: str
+
+
+def vet_archive(skills: Sequence[CertifiedSkill], key: str) -> tuple[tuple[CertifiedSkill, ...], list[Quarantined]]:
+    """(the skills a program can be compiled from, the ones that must be left out).
+
+    Left out: versions already quarantined in the archive, versions whose certificate or
+    artifact does not check out, and then, until none is left, every skill naming a
+    prerequisite that is not kept. Only the newly found ones are returned as quarantined."""
+    template = state_template()
+    kept: dict[int, tuple[CertifiedSkill, tuple[int, ...]]] = {}
+    found: list[Quarantined] = []
+    for skill in skills:
+        if skill.quarantine_reason:
+            continue
+        try:
+            artifact = load_accepted_skill(skill.code, skill.artifact, skill.certificate, key, template)
+        except NotAccepted as error:
+            found.append(Quarantined(skill, str(error)))
+            continue
+        if artifact.skill_index != skill.index:
+            found.append(Quarantined(skill, f"its artifact was exported for index {artifact.skill_index}, not {skill.index}"))
+            continue
+        kept[skill.index] = (skill, artifact.prerequisites)
+    changed = True
+    while changed:
+        changed = False
+        for index, (skill, prerequisites) in list(kept.items()):
+            missing = [p for p in prerequisites if p not in kept]
+            if missing:
+                del kept[index]
+                found.append(Quarantined(skill, f"its prerequisite index {missing[0]} is not in the usable archive"))
+                changed = True
+    return tuple(skill for skill in skills if skill.index in kept), found
 
 
 def compile_certified(skills: Sequence[CertifiedSkill], key: str) -> ArchiveProgram:

@@ -70,9 +70,10 @@ class Refinement:
 
 class Orchestrator:
     def __init__(self, config: RunConfig, actors: Actors, archive, embedder, seed: int = 0,
-                 report: Callable[[dict[str, Any]], None] | None = None):
+                 report: Callable[[dict[str, Any]], None] | None = None, *, key: str):
         self.config, self.actors, self.archive, self.embedder = config, actors, archive, embedder
         self.seed = seed
+        self.key = key  # the sandbox key: to vet the archive's versions before any program uses them
         self.report = report or (lambda _event: None)
         self._evaluator = 0
         self.training = None  # (iteration, task) of the running training epoch
@@ -94,11 +95,18 @@ class Orchestrator:
                               iteration=iteration)
 
     async def certified_archive(self):
-        from codesharp_learner.skills import CertifiedSkill
+        """The archive's elite versions that programs can run (and their goal embeddings).
+        A version that fails to load, or depends on one, is quarantined in the archive with
+        the reason and left out; the run goes on with the rest."""
+        from codesharp_learner.skills import CertifiedSkill, vet_archive
 
-        skills = sorted([CertifiedSkill.from_public(p) async for p in self.archive.iter_skills(limit=500, artifacts=True)],
+        listed = sorted([CertifiedSkill.from_public(p) async for p in self.archive.iter_skills(limit=500, artifacts=True)],
                         key=lambda k: k.index)
-        return tuple(skills), await self.goals([k.name for k in skills])
+        skills, quarantined = vet_archive(listed, self.key)
+        for q in quarantined:
+            await self.archive.quarantine_version(q.skill.name, q.skill.version, q.reason)
+            self.report({"event": "quarantined", "skill": q.skill.name, "version": q.skill.version, "reason": q.reason})
+        return skills, await self.goals([k.name for k in skills])
 
     async def goals(self, names: list[str]) -> np.ndarray:
         from codesharp_learner.embed import MODEL_NAME
@@ -153,6 +161,7 @@ class Orchestrator:
             return None
         (t, task), self.training = self.training, None
         summary = await task
+        await self.quarantine_invalid_rewards(summary.get("invalid_rewards", {}))
         await self._phase(t, s.IterationPhase.done, s.IterationStatus.completed)
         self.report({"event": "trained", "iteration": t, **{k: v for k, v in summary.items() if k != "rho"}})
         every = self.config.evaluation.eval_every
@@ -160,6 +169,14 @@ class Orchestrator:
             agent, view = self.actors.learner.snapshot.remote(), self.actors.learner.evaluation_view.remote()
             self.evaluations.append(asyncio.create_task(self.evaluate_benchmarks(t, agent, view)))
         return summary
+
+    async def quarantine_invalid_rewards(self, invalid: dict[str, dict[str, int]]) -> None:
+        """Skills whose rewards were not finite in training (counted as 0 there) leave the
+        training archive: quarantined in the archive, so the next hot swap drops them."""
+        for name, seen in invalid.items():
+            reason = f"its reward was not finite in {seen['count']} training transitions (counted as 0)"
+            await self.archive.quarantine_version(name, seen["version"], reason)
+            self.report({"event": "quarantined", "skill": name, "version": seen["version"], "reason": reason})
 
     # -- benchmark evaluation (paper §3.2)
 

@@ -283,7 +283,7 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
     run_dir = settings["run_dir"]
     actors = create_actors(config, settings, url)
     async with AsyncArchiveClient(url, settings["token"], **ARCHIVE_RETRIES) as archive:
-        orchestrator = Orchestrator(config, actors, archive, SkillEmbedder(), settings["seed"])
+        orchestrator = Orchestrator(config, actors, archive, SkillEmbedder(), settings["seed"], key=settings["key"])
         await orchestrator.seed_archive()
         size_before = len([k async for k in archive.iter_skills(limit=500)])
         first = await first_iteration(archive)

@@ -147,6 +147,10 @@ class _Endpoints:
     def add_version(self, name: str, version: s.VersionCreate):
         return self._run(Call("POST", f"/v1/skills/{name}/versions", s.VersionPublic, body=version))
 
+    def quarantine_version(self, name: str, version: int, reason: str):
+        return self._run(Call("PUT", f"/v1/skills/{name}/versions/{version}/quarantine", s.VersionPublic,
+                              body=s.QuarantinePut(reason=reason[:2000])))
+
     def set_elite(self, name: str, version: int):
         return self._run(Call("PUT", f"/v1/skills/{name}/elite", s.SkillPublic, body=s.ElitePut(version=version)))
 

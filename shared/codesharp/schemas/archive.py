@@ -163,6 +163,10 @@ class VersionCreate(_Strict):
     _reward_is_finite = field_validator("assigned_reward")(_finite)
 
 
+class QuarantinePut(_Strict):
+    reason: Annotated[str, Field(min_length=1, max_length=MAX_TEXT_CHARS)]
+
+
 class EmbeddingIn(_Strict):
     model: Annotated[str, Field(min_length=1, max_length=200)]
     vector: Annotated[list[float], Field(min_length=1, max_length=MAX_EMBEDDING_DIM)]
@@ -204,6 +208,8 @@ class VersionPublic(_Public):
     certificate: str
     artifact: str | None = None
     """Only when asked for (``?artifacts=true``): it is large."""
+    quarantine_reason: str | None = None
+    """Why this version is kept out of training (None: it is not)."""
     success_condition: str
     assigned_reward: float
     pseudo_code: str
@@ -235,6 +241,8 @@ class SkillPublic(_Public):
     certificate: str
     artifact: str | None = None
     """Only when asked for (``?artifacts=true``): it is large."""
+    quarantine_reason: str | None = None
+    """Why this version is kept out of training (None: it is not)."""
     success_condition: str
     assigned_reward: float
     pseudo_code: str
@@ -560,6 +568,7 @@ EXPORT_FORMAT_VERSION = 1
 
 class ExportedVersion(VersionCreate):
     number: RecordRef
+    quarantine_reason: Text | None = None
     content_hash: str | None = None
     is_elite: bool = False
     success_rate: Rate | None = None

@@ -38,11 +38,17 @@ def key_from_env() -> str:
     return key
 
 
+def key_id(key: str) -> str:
+    """A public name of ``key`` (16 hex digits of a hash): certificates start with it, so
+    an archive can refuse versions not certified under its run's key without holding it."""
+    return hashlib.sha256(b"codesharp key id:" + key.encode()).hexdigest()[:16]
+
+
 def certify(content_hash: str, artifact_sha256: str, key: str) -> str:
-    """The certificate for source hashing to ``content_hash`` exported as the artifact
-    hashing to ``artifact_sha256``."""
+    """The certificate (``KEYID:HMAC``) for source hashing to ``content_hash`` exported as
+    the artifact hashing to ``artifact_sha256``."""
     message = _PURPOSE + content_hash.encode() + b":" + artifact_sha256.encode()
-    return hmac.new(key.encode(), message, hashlib.sha256).hexdigest()
+    return f"{key_id(key)}:{hmac.new(key.encode(), message, hashlib.sha256).hexdigest()}"
 
 
 def is_certified(code: str, artifact: str, certificate: str, key: str) -> bool:

@@ -56,6 +56,7 @@ class StepInfo(NamedTuple):
     target_success: jax.Array
     active_success: jax.Array
     on_cycle: jax.Array  # the traversal for the next step met a prerequisite cycle
+    invalid_rewards: jax.Array  # [K] environments in which each skill's reward was not finite (counted as 0)
 
 
 class TimeStep(NamedTuple):
@@ -217,7 +218,7 @@ class SharpEnv:
             pool=ResetPool(pool_states, pool_conds, jnp.int32(0)),
         )
         zeros = jnp.zeros(n, bool)
-        info = StepInfo(target, zeros, zeros, zeros, on_cycle)
+        info = StepInfo(target, zeros, zeros, zeros, on_cycle, jnp.zeros(self.num_skills, jnp.int32))
         return state, TimeStep(obs, active, jnp.zeros(n), zeros, info)
 
     def step(self, rng, state: SharpEnvState, action, rho) -> tuple[SharpEnvState, TimeStep]:
@@ -265,7 +266,8 @@ class SharpEnv:
             pending_reset=finished & ~done,
             pool=pool,
         )
-        info = StepInfo(state.target, target_finished, target_success, active_success, on_cycle)
+        info = StepInfo(state.target, target_finished, target_success, active_success, on_cycle,
+                        jnp.sum(ev.invalid, axis=0, dtype=jnp.int32))
         return new_state, TimeStep(obs, active, reward, done, info)
 
 

@@ -40,9 +40,18 @@ def list_skills(
     )
 
 
+def _require_certificate(request: Request, version: s.VersionCreate) -> None:
+    """With ``require_key_id`` configured, a version must be certified under that key."""
+    key_id = request.app.state.required_key_id
+    if key_id and not (version.certificate.startswith(f"{key_id}:") and version.artifact):
+        raise crud.Invalid(f"this archive accepts only versions with an artifact and a sandbox certificate under key id "
+                           f"{key_id}; check the code with the run's sandbox first")
+
+
 @router.post("/skills", response_model=s.SkillPublic, status_code=201, dependencies=Writer)
-def create_skill(store: StoreDep, response: Response, body: s.SkillCreate):
+def create_skill(request: Request, store: StoreDep, response: Response, body: s.SkillCreate):
     """Add a skill with its first version; resending the same code returns it (200)."""
+    _require_certificate(request, body.version)
     return created(response, *store.write(crud.create_skill, body))
 
 
@@ -60,9 +69,19 @@ def list_versions(request: Request, store: StoreDep, name: Name, artifacts: Arti
 @router.post(
     "/skills/{name}/versions", response_model=s.VersionPublic, status_code=201, dependencies=Writer
 )
-def add_version(store: StoreDep, response: Response, name: Name, body: s.VersionCreate):
+def add_version(request: Request, store: StoreDep, response: Response, name: Name, body: s.VersionCreate):
     """Add a version; resending the same code returns the existing version (200)."""
+    _require_certificate(request, body)
     return created(response, *store.write(crud.add_version, name, body))
+
+
+@router.put("/skills/{name}/versions/{number}/quarantine", response_model=s.VersionPublic, dependencies=Writer,
+            responses=NOT_FOUND)
+def quarantine_version(store: StoreDep, name: Name, number: Annotated[int, Path(ge=1, le=2**31 - 1)],
+                       body: s.QuarantinePut):
+    """Take a version out of training (it failed to load, or produced invalid rewards); the
+    first reason given is kept, so a retried or repeated report changes nothing."""
+    return store.write(crud.quarantine_version, name, number, body.reason)
 
 
 @router.put("/skills/{name}/elite", response_model=s.SkillPublic, dependencies=Writer)

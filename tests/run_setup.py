@@ -141,5 +141,31 @@ def archive_state(db: str) -> dict:
         }
 
 
+def write_forged_skill(db: str, name: str) -> None:
+    """A skill version written straight into a run's archive, as no sandbox checked it:
+    no certificate, no artifact."""
+    from codesharp.clients.archive import ArchiveClient
+    from codesharp.localserver import ThreadedServer
+    from codesharp.schemas import archive as s
+    from codesharp_archive.app import create_app
+    from codesharp_archive.settings import ArchiveSettings
+
+    app = create_app(ArchiveSettings(db=db, token="t"))
+    with ThreadedServer(app) as server, ArchiveClient(server.url, "t") as client:
+        client.create_skill(s.SkillCreate(name=name, category="Navigation", version=s.VersionCreate(
+            code="class Skill:\n    pass\n", success_condition="cur.inventory.wood >= 1")))
+
+
+def quarantined(db: str) -> dict[str, str | None]:
+    """Each skill's elite quarantine reason."""
+    from codesharp.clients.archive import ArchiveClient
+    from codesharp.localserver import ThreadedServer
+    from codesharp_archive.app import create_app
+    from codesharp_archive.settings import ArchiveSettings
+
+    with ThreadedServer(create_app(ArchiveSettings(db=db, token="t"))) as server, ArchiveClient(server.url) as client:
+        return {k.name: k.quarantine_reason for k in client.list_skills(limit=500).items}
+
+
 def checkpoint_steps(run_dir: Path) -> list[int]:
     return sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())

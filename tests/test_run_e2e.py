@@ -22,7 +22,12 @@ from pathlib import Path
 
 import pytest
 
-from run_setup import TINY_RUN, Poller, Run, archive_state, checkpoint_steps, kill_all, pids, ray_processes
+from run_setup import (
+    TINY_RUN, Poller, Run, archive_state, checkpoint_steps, kill_all, pids, quarantined, ray_processes,
+    write_forged_skill,
+)
+
+FORGED = "ForgedWithoutSandbox"
 
 pytestmark = pytest.mark.slow
 
@@ -46,6 +51,7 @@ def killed_and_resumed(tmp_path_factory):
     first.finish()
     orphans_gone = _gone(lambda: pids(f"archive serve --db sqlite:///{run_dir}") + [p for p in ray_processes() if p in runs])
     before, steps_before = archive_state(sqlite(run_dir)), checkpoint_steps(run_dir)
+    write_forged_skill(sqlite(run_dir), FORGED)  # a bad row the resumed run must survive
 
     second = Run("--resume", "--run-dir", str(run_dir), log_path=log_path)
     url = second.wait_for(event="started")["archive_url"]
@@ -61,7 +67,8 @@ def killed_and_resumed(tmp_path_factory):
     return {"run_dir": run_dir, "log": log_path, "code": code, "first": first.events, "second": second.events,
             "answered": poller.answered, "fm_killed": fm_killed, "archive_killed": archive_killed,
             "orphans_gone": orphans_gone, "before": before, "steps_before": steps_before, "resumed": resumed,
-            "steps_at_learner_kill": steps_at_learner_kill, "after": archive_state(sqlite(run_dir))}
+            "steps_at_learner_kill": steps_at_learner_kill, "after": archive_state(sqlite(run_dir)),
+            "quarantined": quarantined(sqlite(run_dir))}
 
 
 def sqlite(run_dir: Path) -> str:
@@ -91,7 +98,16 @@ def test_the_demo_run_grows_the_archive_and_answers_rest_while_running(killed_an
     statuses = {p.status.value for p in after["proposals"]}
     assert "accepted" in statuses and len(statuses) >= 3, statuses
     assert after["fm_calls"] and after["mutations"]  # refinement ran in iteration 2
-    assert all(certified for *_, certified in after["skills"].values())
+    assert all(certified for name, (*_, certified) in after["skills"].items() if name != FORGED)
+
+
+def test_a_version_no_sandbox_checked_is_quarantined_and_the_run_goes_on(killed_and_resumed):
+    run = killed_and_resumed
+    assert run["code"] == 0, run["log"].read_text()[-5000:]
+    events = [e for e in run["second"] if e["event"] == "quarantined"]
+    assert [e["skill"] for e in events] == [FORGED] and "certificate" in events[0]["reason"]  # reported once
+    assert "certificate" in run["quarantined"][FORGED]
+    assert all(reason is None for name, reason in run["quarantined"].items() if name != FORGED)
 
 
 def test_killed_processes_lose_and_duplicate_nothing(killed_and_resumed):
@@ -104,7 +120,7 @@ def test_killed_processes_lose_and_duplicate_nothing(killed_and_resumed):
     for name, (index, version, _, _) in before["skills"].items():
         assert after["skills"][name][0] == index and after["skills"][name][1] >= version
     accepted = [p for p in after["proposals"] if p.status.value == "accepted"]
-    assert sorted(p.skill for p in accepted) == sorted(set(after["skills"]) - {"FindTree", "FindLake", "FindCow"})
+    assert sorted(p.skill for p in accepted) == sorted(set(after["skills"]) - {"FindTree", "FindLake", "FindCow", FORGED})
     assert len({p.client_key for p in after["proposals"]}) == len(after["proposals"])
     assert after["iterations"] == [(1, "completed"), (2, "completed")]
     # The resumed run starts at the interrupted iteration, the learner at its last checkpoint.

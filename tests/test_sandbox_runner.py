@@ -9,7 +9,7 @@ import pytest
 from codesharp.sharp.acceptance import NotAccepted, certify, load_accepted_skill
 from codesharp.sharp.artifact import artifact_hash, state_template
 from codesharp.sharp.static_check import normalise_source, source_hash
-from codesharp_sandbox.runner import STAGES, SandboxLimits, _Child
+from codesharp_sandbox.runner import STAGES, SandboxLimits, _Child, isolation_shortfall
 from conftest import SANDBOX_KEY
 from sandbox_cases import DYNAMIC_HOSTILE, PAPER_ARCHIVE, PAPER_SKILLS, STATIC_HOSTILE, skill
 
@@ -88,9 +88,16 @@ def test_child_is_isolated(monkeypatch):
         if os.geteuid() == 0:
             assert child.isolation["uid"] == 65534
         assert os.readlink(f"/proc/{child.process.pid}/cwd") == child.workdir
+        assert isolation_shortfall(child.isolation, os.geteuid()) is None
     finally:
         child.kill()
     assert not os.path.exists(child.workdir)
+
+
+def test_weak_isolation_is_refused_unless_allowed():
+    assert "network namespace" in isolation_shortfall({"network": "none", "uid": 65534}, 0)
+    assert "uid 0" in isolation_shortfall({"network": "netns", "uid": 0}, 0)
+    assert isolation_shortfall({"network": "userns+netns", "uid": 1000}, 1000) is None
 
 
 def test_timeout_kills_the_whole_process_group():

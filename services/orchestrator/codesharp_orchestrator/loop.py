@@ -85,7 +85,8 @@ class Orchestrator:
     # -- archive reads
 
     async def context(self, iteration: int) -> ArchiveContext:
-        skills = [ArchiveSkill.from_public(p) async for p in self.archive.iter_skills(limit=500)]
+        skills = [ArchiveSkill.from_public(p) async for p in self.archive.iter_skills(limit=500)
+                  if p.quarantine_reason is None]  # the FMs build only on what programs can run
         failed = []
         for status in FAILED:
             page = await self.archive.list_proposals(status=status.value, limit=100)

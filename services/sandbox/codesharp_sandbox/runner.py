@@ -135,6 +135,19 @@ class SandboxUnavailable(RuntimeError):
     """The sandbox itself could not run (not a verdict on the code)."""
 
 
+WEAK_ISOLATION_ENV = "CODESHARP_SANDBOX_ALLOW_WEAK_ISOLATION"
+
+
+def isolation_shortfall(isolation: dict[str, Any], parent_euid: int) -> str | None:
+    """What a ready child's isolation lacks (None: nothing): its own network namespace,
+    and, when the parent runs as root, the drop to ``nobody``."""
+    if isolation.get("network") not in ("netns", "userns+netns"):
+        return "it could not enter a network namespace of its own"
+    if parent_euid == 0 and isolation.get("uid") != 65534:
+        return f"it still runs as uid {isolation.get('uid')}, not nobody"
+    return None
+
+
 def _death_reason(returncode: int | None) -> str:
     if returncode is None:
         return "it did not answer"
@@ -161,15 +174,21 @@ class SandboxRunner:
     """Checks skill code in isolated child processes, one warm child at a time.
 
     ``key``: when given, accepted results carry ``certificate`` (see
-    :mod:`codesharp.sharp.acceptance`); the child never sees it.
+    :mod:`codesharp.sharp.acceptance`); the child never sees it. Isolation fails closed: a
+    child that could not isolate itself checks nothing (:class:`SandboxUnavailable`)
+    unless ``allow_weak_isolation`` (default: ``$CODESHARP_SANDBOX_ALLOW_WEAK_ISOLATION=1``)
+    says otherwise; then each result's ``isolation`` records the shortfall as ``weak``.
     """
 
     def __init__(self, limits: SandboxLimits | None = None, states_path: str | None = None,
-                 key: str | None = None, warm: bool = True):
+                 key: str | None = None, warm: bool = True, allow_weak_isolation: bool | None = None):
         self.limits = limits or SandboxLimits()
         self.states_path = states.ensure(states_path)
         self.key = key
         self.warm = warm
+        if allow_weak_isolation is None:
+            allow_weak_isolation = os.environ.get(WEAK_ISOLATION_ENV, "") == "1"
+        self.allow_weak_isolation = allow_weak_isolation
         self._lock = threading.Lock()
         self._standby: _Child | None = _Child(self.states_path, self.limits) if warm else None
 
@@ -204,11 +223,23 @@ class SandboxRunner:
         for child in ([standby] if standby else []) + [None]:
             child = child or _Child(self.states_path, self.limits)
             if child.wait_ready(self.limits.startup_timeout_s):
-                return child
+                return self._isolated_enough(child)
             child.kill()
             detail = " | ".join(list(child.stderr)[-3:])
             reason = _death_reason(child.process.returncode)
         raise SandboxUnavailable(f"the sandbox process did not start ({reason}): {detail}")
+
+    def _isolated_enough(self, child: _Child) -> _Child:
+        shortfall = isolation_shortfall(child.isolation, os.geteuid())
+        if shortfall is None:
+            return child
+        if not self.allow_weak_isolation:
+            child.kill()
+            raise SandboxUnavailable(
+                f"refusing to check code: the sandbox process is not isolated ({shortfall}); fix the host (user "
+                f"namespaces, root) or set {WEAK_ISOLATION_ENV}=1 to accept weaker isolation, recorded on every result")
+        child.isolation = {**child.isolation, "weak": shortfall}
+        return child
 
     def _run(self, child: _Child, source: str, archive) -> dict[str, Any]:
         try:

@@ -1,6 +1,7 @@
 """Running ``codesharp run`` from the tests: a tiny configuration, the run as a subprocess
 whose JSON events are collected, process kills, and the archive read back afterwards."""
 
+import contextlib
 import json
 import os
 import signal
@@ -121,15 +122,21 @@ class Poller(threading.Thread):
                 pass  # the archive is being restarted, or the run is stopping
 
 
-def archive_state(db: str) -> dict:
-    """What a run's archive database holds, read through a fresh archive server on it."""
+@contextlib.contextmanager
+def offline_archive(db: str):
+    """A client of a fresh archive server on a run's database (the run itself stopped)."""
     from codesharp.clients.archive import ArchiveClient
     from codesharp.localserver import ThreadedServer
     from codesharp_archive.app import create_app
     from codesharp_archive.settings import ArchiveSettings
 
-    app = create_app(ArchiveSettings(db=db, token="t"))
-    with ThreadedServer(app) as server, ArchiveClient(server.url) as client:
+    with ThreadedServer(create_app(ArchiveSettings(db=db, token="t"))) as server, ArchiveClient(server.url, "t") as client:
+        yield client
+
+
+def archive_state(db: str) -> dict:
+    """What a run's archive database holds, read through a fresh archive server on it."""
+    with offline_archive(db) as client:
         return {
             "skills": {k.name: (k.index, k.version, k.content_hash, bool(k.certificate))
                        for k in client.list_skills(limit=500).items},
@@ -144,26 +151,16 @@ def archive_state(db: str) -> dict:
 def write_forged_skill(db: str, name: str) -> None:
     """A skill version written straight into a run's archive, as no sandbox checked it:
     no certificate, no artifact."""
-    from codesharp.clients.archive import ArchiveClient
-    from codesharp.localserver import ThreadedServer
     from codesharp.schemas import archive as s
-    from codesharp_archive.app import create_app
-    from codesharp_archive.settings import ArchiveSettings
 
-    app = create_app(ArchiveSettings(db=db, token="t"))
-    with ThreadedServer(app) as server, ArchiveClient(server.url, "t") as client:
+    with offline_archive(db) as client:
         client.create_skill(s.SkillCreate(name=name, category="Navigation", version=s.VersionCreate(
             code="class Skill:\n    pass\n", success_condition="cur.inventory.wood >= 1")))
 
 
 def quarantined(db: str) -> dict[str, str | None]:
     """Each skill's elite quarantine reason."""
-    from codesharp.clients.archive import ArchiveClient
-    from codesharp.localserver import ThreadedServer
-    from codesharp_archive.app import create_app
-    from codesharp_archive.settings import ArchiveSettings
-
-    with ThreadedServer(create_app(ArchiveSettings(db=db, token="t"))) as server, ArchiveClient(server.url) as client:
+    with offline_archive(db) as client:
         return {k.name: k.quarantine_reason for k in client.list_skills(limit=500).items}
 
 

@@ -152,3 +152,7 @@ def test_state_batch_is_real_craftax_states():
     same = jax.tree.map(lambda a, b: bool((a[:resets] == b[:resets]).all()), prev, cur)
     assert all(jax.tree.leaves(same))  # reset rows pair a state with itself
     assert int((prev.timestep[resets:] + 1 == cur.timestep[resets:]).sum()) == len(cur.timestep) - resets
+    # Varied states: late in an episode, on the deeper levels, exhausted, and with everything in the inventory.
+    assert int(cur.timestep.max()) >= 500 and {1, 2} <= set(cur.player_level.tolist())
+    assert float(cur.player_health[resets:].min()) <= 1 and int(cur.player_food.min()) == 0
+    assert int(cur.inventory.wood.max()) == 9 and int(cur.inventory.pickaxe.max()) == 4

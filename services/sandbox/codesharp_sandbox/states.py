@@ -4,7 +4,10 @@ Generated once per machine by trusted code (``python -m codesharp_sandbox.states
 with the persistent compile cache) and stored as plain arrays in ``.npz`` (no pickle).
 Rows ``0..RESETS-1`` are reset states paired with themselves (``prev == cur``), used to
 warn when a success condition already holds at reset; the other rows are consecutive
-states ``(s_t, s_{t+1})`` after random play from different seeds.
+states ``(s_t, s_{t+1})``: after short random play from different seeds, after long play
+(late timesteps), and played states moved to the deeper levels, at the lowest health,
+food, drink and energy, and with a full inventory, so a skill is run where an agent will
+take it, not only next to its spawn point.
 """
 
 import dataclasses
@@ -18,7 +21,9 @@ import numpy as np
 RESETS = 4
 STEPPED = 4
 RANDOM_STEPS = 24
-FORMAT = 2
+LATE = 2
+LATE_STEPS = 512
+FORMAT = 3
 DEFAULT_DIR = os.path.join(os.path.expanduser("~"), ".cache", "codesharp", "sandbox")
 
 
@@ -43,7 +48,7 @@ def generate(path: str) -> None:
     keys = jax.random.split(jax.random.PRNGKey(20261214), count)
     resets = jax.jit(jax.vmap(lambda k: env.reset_env(k, params)[1]))(keys)
 
-    def play(key, state):
+    def play_for(key, state, steps: int):
         def one(carry, key):
             prev, _ = carry
             action_key, step_key = jax.random.split(key)
@@ -51,13 +56,22 @@ def generate(path: str) -> None:
             cur = craftax_step(step_key, prev, action, params, static)[0]
             return (cur, prev), None
 
-        (cur, prev), _ = jax.lax.scan(one, (state, state), jax.random.split(key, RANDOM_STEPS))
+        (cur, prev), _ = jax.lax.scan(one, (state, state), jax.random.split(key, steps))
         return prev, cur
+
+    def play(key, state):
+        return play_for(key, state, RANDOM_STEPS)
 
     prev, cur = jax.jit(jax.vmap(play))(keys, resets)
     pick = lambda a, b: jnp.concatenate([a[:RESETS], b[RESETS:]])  # noqa: E731
     prev = jax.tree.map(pick, resets, prev)
     cur = jax.tree.map(pick, resets, cur)
+    late_keys = jax.random.split(jax.random.PRNGKey(7), LATE)
+    late = jax.jit(jax.vmap(lambda k, s: play_for(k, s, LATE_STEPS)))(late_keys, jax.tree.map(lambda x: x[:LATE], resets))
+    played = (jax.tree.map(lambda x: x[RESETS:], prev), jax.tree.map(lambda x: x[RESETS:], cur))
+    varied = [late] + [tuple(edit(s) for s in played) for edit in (_on_level(1), _on_level(2), _exhausted, _full_inventory)]
+    prev = jax.tree.map(lambda *xs: jnp.concatenate(xs), prev, *(p for p, _ in varied))
+    cur = jax.tree.map(lambda *xs: jnp.concatenate(xs), cur, *(c for _, c in varied))
     arrays = {f"prev:{jax.tree_util.keystr(path)}": np.asarray(leaf) for path, leaf in jax.tree_util.tree_leaves_with_path(prev)}
     arrays.update({f"cur:{jax.tree_util.keystr(path)}": np.asarray(leaf) for path, leaf in jax.tree_util.tree_leaves_with_path(cur)})
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
@@ -65,6 +79,29 @@ def generate(path: str) -> None:
     np.savez(partial, **arrays)
     os.chmod(partial, 0o644)
     os.replace(partial, path)
+
+
+def _on_level(level: int):
+    """States moved to dungeon ``level`` (the worlds of every level are in the state)."""
+    def move(states):
+        return states.replace(player_level=states.player_level * 0 + level)
+
+    return move
+
+
+def _exhausted(states):
+    """The lowest health the floor allows, and nothing to eat, drink or rest on."""
+    zero = states.player_food * 0
+    return states.replace(player_health=states.player_health * 0 + 1, player_food=zero, player_drink=zero,
+                          player_energy=zero)
+
+
+def _full_inventory(states):
+    """Every material at 9 and the best tools and armour."""
+    levels = {"pickaxe": 4, "sword": 4, "bow": 1, "armour": 2}
+    inventory = states.inventory
+    full = {f.name: getattr(inventory, f.name) * 0 + levels.get(f.name, 9) for f in dataclasses.fields(inventory)}
+    return states.replace(inventory=inventory.replace(**full))
 
 
 def ensure(path: str | None = None, timeout_s: float = 600) -> str:

@@ -24,6 +24,7 @@ services:
     environment:
       CODESHARP_ARCHIVE_DB: postgresql+psycopg://codesharp:${CODESHARP_DB_PASSWORD:-codesharp}@postgres:5432/codesharp
       CODESHARP_ARCHIVE_TOKEN: ${CODESHARP_ARCHIVE_TOKEN:?set CODESHARP_ARCHIVE_TOKEN to a secret; writes need it}
+      CODESHARP_ARCHIVE_TRUSTED_HOSTS: archive,127.0.0.1,localhost  # the Host names clients use
     ports:
       - "127.0.0.1:8600:8600"
     depends_on:

@@ -110,6 +110,21 @@ def test_no_token_means_loopback_only():
     ArchiveSettings(db="sqlite://", host="0.0.0.0", token="secret").check_bind()
 
 
+def test_only_trusted_host_names_are_answered(db_url):
+    """DNS rebinding: a page on another site that resolves its name to 127.0.0.1 sends
+    its own name in the Host header, and is refused."""
+    import httpx
+
+    with live_archive(db_url) as server, httpx.Client(base_url=server.url, timeout=30) as http:
+        assert http.get("/v1/skills").status_code == 200
+        assert http.get("/v1/skills", headers={"Host": "localhost"}).status_code == 200
+        for host in ("evil.example", "evil.example:8600", "127.0.0.1.evil.example"):
+            assert http.get("/v1/skills", headers={"Host": host}).status_code == 400
+    with live_archive(db_url, trusted_hosts="archive, 127.0.0.1") as server, httpx.Client(base_url=server.url, timeout=30) as http:
+        assert http.get("/healthz", headers={"Host": "archive:8600"}).status_code == 200
+        assert http.get("/healthz", headers={"Host": "localhost"}).status_code == 400
+
+
 def test_without_a_token_loopback_writes_are_open(db_url):
     import httpx
 

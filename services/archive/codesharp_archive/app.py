@@ -9,6 +9,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from starlette.middleware.trustedhost import TrustedHostMiddleware
 from sqlalchemy.exc import DataError, IntegrityError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -154,6 +155,7 @@ def create_app(settings: ArchiveSettings) -> FastAPI:
         max_body=settings.max_body_bytes,
         max_import_body=settings.max_import_bytes,
     )
+    app.add_middleware(TrustedHostMiddleware, allowed_hosts=settings.host_names())  # outermost: checked first
     return app
 
 

@@ -23,6 +23,12 @@ class ArchiveSettings(BaseSettings):
     port: int = Field(default=8600, ge=0, le=65535)
     max_body_bytes: int = Field(default=1 << 20, ge=1024, description="Largest request body.")
     max_import_bytes: int = Field(default=256 << 20, ge=1024, description="Largest import body.")
+    trusted_hosts: str = Field(
+        default="127.0.0.1,localhost,[::1]",
+        description="Comma-separated names the Host header may carry (CODESHARP_ARCHIVE_TRUSTED_HOSTS); "
+        "any other is refused with 400, so a page on another site cannot read the archive through "
+        "DNS rebinding. Add the names clients use when serving beyond loopback.",
+    )
     require_key_id: str | None = Field(
         default=None, pattern=r"^[0-9a-f]{16}$",
         description="Refuse skill versions whose certificate is not under this sandbox key id "
@@ -35,6 +41,9 @@ class ArchiveSettings(BaseSettings):
         if token is not None and not token.get_secret_value().strip():
             return None
         return token
+
+    def host_names(self) -> list[str]:
+        return [name.strip() for name in self.trusted_hosts.split(",") if name.strip()]
 
     def check_bind(self) -> None:
         """Refuse to serve writes without a token on anything but loopback."""

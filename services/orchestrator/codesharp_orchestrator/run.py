@@ -86,7 +86,9 @@ def _config(settings: dict[str, Any]):
 def _write_settings(settings: dict[str, Any]) -> None:
     path = Path(settings["run_dir"]) / RUN_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
+    path.parent.chmod(0o700)  # also on --resume: the directory holds the key, the token and the database
     path.touch(mode=0o600)
+    path.chmod(0o600)
     path.write_text(json.dumps(settings, indent=2))
 
 

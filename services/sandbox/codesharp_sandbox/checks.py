@@ -5,7 +5,7 @@ In order, each failure naming its stage:
 - ``static``: the static checks again (the child trusts nothing it is sent);
 - ``import``: the module executes in the policy's restricted namespace;
 - ``instantiate``: the class instantiates with no arguments; ``parent_skill_index`` is a
-  non-negative int32, ``assigned_reward`` a finite number; ``cond_fns`` and ``prereq_fns``
+  non-negative int32, ``assigned_reward`` a number in ``(0, policy.MAX_REWARD]``; ``cond_fns`` and ``prereq_fns``
   are tuples of callables of equal length (at most ``MAX_CONDITIONS``); ``_finalize`` is callable;
 - ``trace``: every condition function and ``_finalize`` traces under ``jax.eval_shape`` on a
   real state;

@@ -15,7 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 MAX_CODE_CHARS = 65_536
 MAX_ASSIGNED_REWARD = 10.0  # codesharp.sharp.policy.MAX_REWARD (the archive does not import the SHARP core)
-MAX_ARTIFACT_CHARS = 2 * 1024 * 1024
+MAX_ARTIFACT_CHARS = 2 * 1024 * 1024  # codesharp.sharp.artifact.MAX_ARTIFACT_CHARS (the archive does not import JAX)
 MAX_TEXT_CHARS = 8_192
 MAX_CONDITIONS = 64
 MAX_EMBEDDING_DIM = 4_096

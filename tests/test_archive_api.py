@@ -125,6 +125,32 @@ def test_artifacts_are_served_only_when_asked_and_quarantine_keeps_the_first_rea
     assert missing.value.status_code == 404
 
 
+def test_quarantine_marks_the_proposal_or_mutation_the_version_came_from(client, tmp_path):
+    add_seed(client)
+    proposal = client.create_proposal(s.ProposalCreate(iteration=1, name="MineWood", status=s.ProposalStatus.accepted))
+    from_proposal = version("class Skill: v = 1", "FindTree", proposal_id=proposal.id)
+    client.create_skill(skill("MineWood", "FindTree").model_copy(update={"version": from_proposal}))
+    mutation = client.create_mutation(s.MutationCreate(iteration=2, skill="MineWood", parent_version=1,
+                                                       heuristic=s.MutationHeuristic.simplicity))
+    client.add_version("MineWood", version("class Skill: v = 2", "FindTree", origin=s.SkillOrigin.mutation,
+                                           parent_version=1, mutation_id=mutation.id))
+    client.quarantine_version("MineWood", 2, "its reward was not finite")
+    assert client.list_mutations().items[0].quarantine_reason == "its reward was not finite"
+    assert client.list_proposals().items[0].quarantine_reason is None  # version 1 still runs
+    client.quarantine_version("MineWood", 1, "its certificate does not check out")
+    assert client.list_proposals().items[0].quarantine_reason == "its certificate does not check out"
+    from codesharp.clients.archive import ArchiveClient
+    from codesharp_archive.migrate import upgrade
+
+    document, copy_url = client.export(), f"sqlite:///{tmp_path / 'copy.db'}"
+    upgrade(copy_url)
+    with live_archive(copy_url) as server:
+        with ArchiveClient(server.url, TOKEN) as copy:
+            copy.import_archive(document)
+            assert copy.list_proposals().items[0].quarantine_reason == "its certificate does not check out"
+            assert copy.list_mutations().items[0].quarantine_reason == "its reward was not finite"
+
+
 def test_an_archive_can_refuse_versions_not_certified_under_its_key(db_url):
     from codesharp.clients.archive import ArchiveClient
     from codesharp.sharp.acceptance import certify, key_id
@@ -139,6 +165,16 @@ def test_an_archive_can_refuse_versions_not_certified_under_its_key(db_url):
         good = version("class Skill: pass", certificate=certify("a" * 64, "b" * 64, key), artifact="{}")
         assert c.create_skill(s.SkillCreate(name="FindTree", category="Navigation", version=good)).name == "FindTree"
         assert c.list_skills().items[0].name == "FindTree"
+        document = c.export()
+        foreign = certify("c" * 64, "d" * 64, "another-key-0123456789abcdef")
+        document["skills"].append({**document["skills"][0], "name": "FindLake", "index": 1, "versions": [
+            {**document["skills"][0]["versions"][0], "code": "class Skill: lake = 1", "certificate": foreign}]})
+        with pytest.raises(ArchiveError) as refused:
+            c.import_archive(document)  # an import is held to the same rule
+        assert refused.value.status_code == 422 and "version 1 of FindLake" in refused.value.detail
+        assert [k.name for k in c.list_skills().items] == ["FindTree"]
+        document["skills"][-1]["versions"][0]["certificate"] = certify("c" * 64, "d" * 64, key)
+        assert c.import_archive(document).skills_created == 1
 
 
 def test_success_rates_are_atomic_per_batch(client):

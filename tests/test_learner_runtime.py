@@ -41,7 +41,7 @@ def test_restore_is_exact_and_training_continues_identically(trained):
     from codesharp_learner.learner import Learner
 
     again = Learner(tiny_run_config(), trained.run_dir, KEY, seed=99)
-    assert again.restore()
+    assert again.restore() == 2
     assert again.skills == trained.skills and again.updates == 2
     assert leaves_equal(again.state, trained.state)  # params, optimiser, env, memory, rho, RNG, step
     trained.train(2)
@@ -50,12 +50,27 @@ def test_restore_is_exact_and_training_continues_identically(trained):
     again.close()
 
 
-def test_restore_refuses_code_whose_certificate_does_not_match(trained):
-    from codesharp.sharp.acceptance import NotAccepted
+def test_restore_never_runs_skills_that_do_not_load_and_passes_over_unreadable_checkpoints(trained, tmp_path):
+    import shutil
+
     from codesharp_learner.learner import Learner
 
-    with pytest.raises(NotAccepted):
-        Learner(tiny_run_config(), trained.run_dir, "another-key-of-sufficient-length").restore()
+    other = Learner(tiny_run_config(), trained.run_dir, "another-key-of-sufficient-length")
+    assert other.restore() == trained.checkpoints.latest()  # certified under another key: nothing of it loads
+    assert [(s.index, s.name) for s in other.skills] == [(s.index, s.name) for s in trained.skills]
+    assert all("Stands in" in s.code for s in other.skills) and len(other.restore_problems) == len(trained.skills)
+    assert "no valid acceptance certificate" in other.restore_problems[0]
+    assert leaves_equal(other.state.params, trained.state.params)  # the agent itself is kept
+    other.close()
+    shutil.copytree(trained.run_dir / "checkpoints", tmp_path / "checkpoints")
+    steps = sorted(int(p.name) for p in (tmp_path / "checkpoints").iterdir() if p.name.isdigit())
+    for part in (tmp_path / "checkpoints" / str(steps[-1]) / "state").rglob("*"):
+        if part.is_file():
+            part.write_bytes(b"\0garbage")
+    damaged = Learner(tiny_run_config(), tmp_path, KEY)
+    assert damaged.restore() == steps[-2] and damaged.updates == steps[-2]
+    assert damaged.restore_problems[0].startswith(f"checkpoint {steps[-1]} could not be restored")
+    damaged.close()
 
 
 def test_hot_swap_keeps_parameters_optimiser_memory_and_worlds(trained):

@@ -393,11 +393,15 @@ def _accept_proposal(proposal: Proposal, skill: Skill) -> None:
 
 
 def quarantine_version(session: Session, name: str, number: int, reason: str) -> dict[str, Any]:
-    """Mark version ``number`` of skill ``name`` as kept out of training (first reason kept)."""
+    """Mark version ``number`` of skill ``name`` as kept out of training, and the proposal
+    or mutation it came from with it, in one transaction (each keeps its first reason)."""
     bump_revision(session)
     version = _version(session, _skill_by_name(session, name), number)
-    if version.quarantine_reason is None:
-        version.quarantine_reason = reason
+    origins = [session.get(Proposal, version.proposal_id) if version.proposal_id else None,
+               session.get(Mutation, version.mutation_id) if version.mutation_id else None]
+    for record in [version, *origins]:
+        if record is not None and record.quarantine_reason is None:
+            record.quarantine_reason = reason
     return version_public(version)
 
 
@@ -613,6 +617,7 @@ def proposal_public(p: Proposal) -> dict[str, Any]:
         "error": p.error,
         "reason": p.reason,
         "learnability_rate": p.learnability_rate,
+        "quarantine_reason": p.quarantine_reason,
         "skill": p.skill.name if p.skill else None,
         "history": p.history,
         "created_at": as_utc(p.created_at),
@@ -704,6 +709,7 @@ def mutation_public(m: Mutation) -> dict[str, Any]:
         "rate_after": m.rate_after,
         "accepted": m.accepted,
         "error": m.error,
+        "quarantine_reason": m.quarantine_reason,
         "created_at": as_utc(m.created_at),
         "updated_at": as_utc(m.updated_at),
     }

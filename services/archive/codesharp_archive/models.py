@@ -187,6 +187,7 @@ class Proposal(Base):
     error: Mapped[str | None] = mapped_column(Text)
     reason: Mapped[str | None] = mapped_column(Text)
     learnability_rate: Mapped[float | None] = mapped_column(Float)
+    quarantine_reason: Mapped[str | None] = mapped_column(Text)  # the skill it became was quarantined
     skill_id: Mapped[int | None] = mapped_column(ForeignKey("skills.id"))
     history: Mapped[list[Any]] = mapped_column(default=list)
     created_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)
@@ -210,6 +211,7 @@ class Mutation(Base):
     rate_after: Mapped[float | None] = mapped_column(Float)
     accepted: Mapped[bool | None] = mapped_column(Boolean)
     error: Mapped[str | None] = mapped_column(Text)
+    quarantine_reason: Mapped[str | None] = mapped_column(Text)  # the version it produced was quarantined
     created_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(TZ, default=utcnow, onupdate=utcnow)
 

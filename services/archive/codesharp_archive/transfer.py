@@ -241,19 +241,24 @@ def _parse(model, record: Any, kind: str, position: int, fields=None):
         raise crud.Invalid(f"{kind} record {position} is invalid: {problems}") from None
 
 
+class _ImportedProposal(s.ProposalCreate):
+    quarantine_reason: s.Text | None = None
+
+
 class _ImportedMutation(s.MutationCreate):
     version: s.RecordRef | None = None
     rate_after: s.Rate | None = None
     accepted: bool | None = None
     error: s.Text | None = None
+    quarantine_reason: s.Text | None = None
 
 
 def _import_records(
     session: Session, doc: s.ArchiveDocument, skills: dict[str, Skill], versions: VersionMap
 ) -> None:
-    proposal_fields = set(s.ProposalCreate.model_fields) - {"client_key"}
+    proposal_fields = set(_ImportedProposal.model_fields) - {"client_key"}
     for position, record in enumerate(doc.proposals, start=1):
-        data = _parse(s.ProposalCreate, record, "proposal", position, proposal_fields)
+        data = _parse(_ImportedProposal, record, "proposal", position, proposal_fields)
         data = data.model_copy(update={"client_key": _import_key(record)})
         if crud.by_client_key(session, Proposal, data.client_key) is None:
             history = record.get("history") if isinstance(record.get("history"), list) else []
@@ -283,6 +288,7 @@ def _import_records(
                 rate_after=data.rate_after,
                 accepted=data.accepted,
                 error=data.error,
+                quarantine_reason=data.quarantine_reason,
             )
         )
     for position, record in enumerate(doc.iterations, start=1):

@@ -25,7 +25,7 @@ from codesharp_learner.evaluator import AgentSnapshot, RateResult, learnability,
 from codesharp_learner.hotswap import swap_archive
 from codesharp_learner.logs import TrainingLog
 from codesharp_learner.ppo import make_train, repeated, success_rates
-from codesharp_learner.skills import CertifiedSkill, compile_certified
+from codesharp_learner.skills import CertifiedSkill, compile_certified, with_stand_ins
 
 
 class Learner:
@@ -46,6 +46,7 @@ class Learner:
         self.state = None
         self._train_chunk = None
         self.compile_s = 0.0
+        self.restore_problems: list[str] = []
 
     # -- archive
 
@@ -157,15 +158,25 @@ class Learner:
                 "updates": self.updates, "env_steps": self.env_steps, "config": config_dict(self.config)}
         return self.checkpoints.save(self.updates, self.state, meta)
 
-    def restore(self, step: int | None = None) -> bool:
-        """Load checkpoint ``step`` (default: the latest); False when there is none."""
-        step = self.checkpoints.latest() if step is None else step
-        if step is None:
-            return False
-        skills, goals, state, _meta = restore_checkpoint(self.config, self.checkpoints, self.key, step)
-        program, env, _init, update = self._build(skills, goals)
-        self._install(skills, goals, program, env, update, state)
-        return True
+    def restore(self, step: int | None = None) -> int | None:
+        """Load checkpoint ``step`` (default: the latest that can be restored); the step
+        restored, or None when there is none. A checkpoint that cannot be read is passed
+        over for the one before it, and a skill of its archive that no longer loads is
+        replaced by an inert stand-in (:func:`~codesharp_learner.skills.with_stand_ins`);
+        both are listed in :attr:`restore_problems`."""
+        steps = [step] if step is not None else sorted(self.checkpoints.steps(), reverse=True)
+        for candidate in steps:
+            try:
+                skills, goals, state, meta = restore_checkpoint(self.config, self.checkpoints, self.key, candidate)
+            except Exception as error:  # noqa: BLE001 - any unreadable checkpoint: try the one before
+                self.restore_problems.append(f"checkpoint {candidate} could not be restored: {error!r}"[:2000])
+                continue
+            self.restore_problems += [f"checkpoint {candidate}: {q['skill']} v{q['version']} replaced by a stand-in: "
+                                      f"{q['reason']}" for q in meta["stand_ins"]]
+            program, env, _init, update = self._build(skills, goals)
+            self._install(skills, goals, program, env, update, state)
+            return candidate
+        return None
 
     # -- evaluations
 
@@ -199,11 +210,12 @@ def restore_checkpoint(config: RunConfig, checkpoints: Checkpoints, key: str, st
     """(skills, goals, state, meta) of checkpoint ``step``: the archive it was trained on
     comes from its own record, the state's shapes from tracing (not compiling) ``init``."""
     meta = checkpoints.meta(step)
-    skills = tuple(CertifiedSkill(**s) for s in meta["skills"])
+    skills, stand_ins = with_stand_ins(tuple(CertifiedSkill(**s) for s in meta["skills"]), key)
     goals = np.asarray(meta["goals"], np.float32)
     _program, _env, init, _update = build_training(config, key, skills, goals)
     state = checkpoints.restore(step, jax.eval_shape(init, jax.random.PRNGKey(0)))
-    return skills, goals, state, meta
+    replaced = [{"skill": q.skill.name, "version": q.skill.version, "reason": q.reason} for q in stand_ins]
+    return skills, goals, state, {**meta, "stand_ins": replaced}
 
 
 def load_agent(config: RunConfig, directory: str | Path, key: str, step: int | None = None):

@@ -110,6 +110,35 @@ def vet_archive(skills: Sequence[CertifiedSkill], key: str) -> tuple[tuple[Certi
     return tuple(skill for skill in skills if skill.index in kept), found
 
 
+_STAND_IN = '''class Skill:
+    """Stands in for a skill of a checkpoint that no longer loads: never succeeds."""
+
+    def __init__(self):
+        self.parent_skill_index = {index}
+        self.assigned_reward = 1.0
+        self.cond_fns = ()
+        self.prereq_fns = ()
+
+    def _finalize(self, prev, cur):
+        success = cur.inventory.wood < 0
+        reward = jnp.where(success, self.assigned_reward, 0.0)
+        return self.parent_skill_index, reward, success
+'''
+
+
+def with_stand_ins(skills: Sequence[CertifiedSkill], key: str) -> tuple[tuple[CertifiedSkill, ...], list[Quarantined]]:
+    """``skills`` (a checkpoint's archive) with each one that :func:`vet_archive` leaves out
+    replaced by an inert project-written skill of the same index and name, so the
+    checkpoint's shapes still fit; and the ones replaced. The next hot swap installs the
+    archive's own versions."""
+    kept, left_out = vet_archive(skills, key)
+    usable = {s.index for s in kept}
+    left_out += [Quarantined(s, s.quarantine_reason) for s in skills if s.quarantine_reason]
+    replaced = tuple(s if s.index in usable else certify_trusted(s.index, s.name, _STAND_IN.format(index=s.index), key)
+                     for s in skills)
+    return replaced, left_out
+
+
 def compile_certified(skills: Sequence[CertifiedSkill], key: str) -> ArchiveProgram:
     """Verify every certificate, load the artifacts and compile the archive."""
     template = state_template()

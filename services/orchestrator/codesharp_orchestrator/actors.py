@@ -165,11 +165,11 @@ class LearnerActor:
 
         self.learner = Learner(config, run_dir, key, seed)
         self.archive = ArchiveClient(archive_url, token, **ARCHIVE_RETRIES)
-        self.restored = self.learner.checkpoints.latest() if self.learner.restore() else None
+        self.restored = self.learner.restore()
         self.progress: dict[str, Any] = {}
 
     def status(self) -> dict[str, Any]:
-        return {"restored_from": self.restored, "updates": self.learner.updates, "env_steps": self.learner.env_steps,
+        return {"restored_from": self.restored, "restore_problems": self.learner.restore_problems, "updates": self.learner.updates, "env_steps": self.learner.env_steps,
                 "skills": [s.name for s in self.learner.skills], **self.progress}
 
     def set_archive(self, skills, goals) -> bool:

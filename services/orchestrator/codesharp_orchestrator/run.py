@@ -220,6 +220,8 @@ class Progress:
             step = event["learner_restored_from"]
             self.bar.write(f"resuming at iteration {event['iteration']}; the learner "
                            + (f"restored its checkpoint at update {step}" if step is not None else "has no checkpoint yet"))
+            for problem in event["restore_problems"]:
+                self.bar.write(f"  {problem}")
         elif kind == "mutation":
             self.bar.write(f"iteration {event['iteration']}: {event['skill']} improved {event['before']:.2f} -> {event['after']:.2f}")
         elif kind == "evaluated":
@@ -291,9 +293,11 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
         first = await first_iteration(archive)
         progress = Progress(config.loop.iterations, first, as_json)
         orchestrator.report = progress
-        restored = (await actors.learner.status.remote())["restored_from"]
+        learner = await actors.learner.status.remote()
+        restored = learner["restored_from"]
         if first > 1 or restored is not None:
-            progress({"event": "resumed", "iteration": first, "learner_restored_from": restored})
+            progress({"event": "resumed", "iteration": first, "learner_restored_from": restored,
+                      "restore_problems": learner["restore_problems"]})
         run = await archive.create_run(_run_record(settings, config))
         orchestrator.run_id = run.id
         log = None

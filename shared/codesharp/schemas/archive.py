@@ -338,6 +338,7 @@ class ProposalPublic(_Public):
     error: str | None
     reason: str | None
     learnability_rate: float | None
+    quarantine_reason: str | None = Field(default=None, description="Set when the skill it became was quarantined.")
     skill: str | None
     history: list[dict[str, Any]]
     created_at: datetime
@@ -386,6 +387,7 @@ class MutationPublic(_Public):
     rate_after: float | None
     accepted: bool | None
     error: str | None
+    quarantine_reason: str | None = Field(default=None, description="Set when the version it produced was quarantined.")
     created_at: datetime
     updated_at: datetime
 

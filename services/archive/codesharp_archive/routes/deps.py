@@ -2,14 +2,15 @@
 
 import functools
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, HTTPException, Query, Request, Response
 from pydantic import TypeAdapter
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from codesharp.schemas.archive import MAX_PAGE_SIZE
+from codesharp.schemas.archive import MAX_PAGE_SIZE, VersionCreate
+from codesharp_archive import crud
 from codesharp_archive.app import Store
 from codesharp_archive.crud import DEFAULT_PAGE_SIZE
 from codesharp_archive.security import token_matches
@@ -40,6 +41,19 @@ Writer = [Depends(require_writer)]
 Cursor = Annotated[str | None, Query(max_length=200, description="next_cursor of the previous page")]
 Limit = Annotated[int, Query(ge=1, le=MAX_PAGE_SIZE)]
 DEFAULT_LIMIT = DEFAULT_PAGE_SIZE
+
+
+def require_certificates(request: Request, versions: Iterable[VersionCreate], where: str = "") -> None:
+    """With ``require_key_id`` configured, every version must carry an artifact and a
+    sandbox certificate under that key id (else 422, nothing written)."""
+    key_id = request.app.state.required_key_id
+    if not key_id:
+        return
+    for version in versions:
+        if not (version.certificate.startswith(f"{key_id}:") and version.artifact):
+            raise crud.Invalid(f"this archive accepts only versions with an artifact and a sandbox certificate under "
+                               f"key id {key_id}{where(version) if callable(where) else where}; check the code with "
+                               "the run's sandbox first")
 
 
 def created(response: Response, content: T, was_created: bool) -> T:

@@ -6,7 +6,8 @@ from fastapi import APIRouter, Path, Query, Request, Response
 
 from codesharp.schemas import archive as s
 from codesharp_archive import crud
-from codesharp_archive.routes.deps import DEFAULT_LIMIT, Cursor, Limit, StoreDep, Writer, cached_json, created
+from codesharp_archive.routes.deps import (DEFAULT_LIMIT, Cursor, Limit, StoreDep, Writer, cached_json, created,
+                                          require_certificates)
 
 router = APIRouter(prefix="/v1", tags=["skills"])
 Name = Annotated[str, Path(max_length=80, description="Skill name")]
@@ -40,18 +41,10 @@ def list_skills(
     )
 
 
-def _require_certificate(request: Request, version: s.VersionCreate) -> None:
-    """With ``require_key_id`` configured, a version must be certified under that key."""
-    key_id = request.app.state.required_key_id
-    if key_id and not (version.certificate.startswith(f"{key_id}:") and version.artifact):
-        raise crud.Invalid(f"this archive accepts only versions with an artifact and a sandbox certificate under key id "
-                           f"{key_id}; check the code with the run's sandbox first")
-
-
 @router.post("/skills", response_model=s.SkillPublic, status_code=201, dependencies=Writer)
 def create_skill(request: Request, store: StoreDep, response: Response, body: s.SkillCreate):
     """Add a skill with its first version; resending the same code returns it (200)."""
-    _require_certificate(request, body.version)
+    require_certificates(request, [body.version])
     return created(response, *store.write(crud.create_skill, body))
 
 
@@ -71,7 +64,7 @@ def list_versions(request: Request, store: StoreDep, name: Name, artifacts: Arti
 )
 def add_version(request: Request, store: StoreDep, response: Response, name: Name, body: s.VersionCreate):
     """Add a version; resending the same code returns the existing version (200)."""
-    _require_certificate(request, body)
+    require_certificates(request, [body])
     return created(response, *store.write(crud.add_version, name, body))
 
 

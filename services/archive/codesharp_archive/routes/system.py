@@ -9,7 +9,7 @@ from sqlalchemy import text
 from codesharp.schemas import archive as s
 from codesharp_archive import crud, transfer
 from codesharp_archive.migrate import is_current
-from codesharp_archive.routes.deps import StoreDep, Writer
+from codesharp_archive.routes.deps import StoreDep, Writer, require_certificates
 
 router = APIRouter(tags=["system"])
 
@@ -40,6 +40,8 @@ def export(store: StoreDep):
 
 
 @router.post("/v1/import", response_model=s.ImportResult, dependencies=Writer)
-def import_(store: StoreDep, doc: Annotated[s.ArchiveDocument, Body()]):
+def import_(request: Request, store: StoreDep, doc: Annotated[s.ArchiveDocument, Body()]):
     """Merge an exported archive into this one (idempotent, one transaction)."""
+    for skill in doc.skills:
+        require_certificates(request, skill.versions, lambda v, name=skill.name: f" (version {v.number} of {name} has none)")
     return store.write(transfer.import_archive, doc)

@@ -87,24 +87,48 @@ class Run:
         return code
 
 
-def pids(pattern: str) -> list[int]:
-    found = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout.split()
-    return [int(p) for p in found]
+def descendants(root: int) -> list:
+    """The processes under ``root`` (a run: its archive process, its local Ray and actors)."""
+    import psutil
+
+    with contextlib.suppress(psutil.Error):
+        return psutil.Process(root).children(recursive=True)
+    return []
 
 
-def ray_processes() -> list[int]:
-    return pids("ray::") + pids("raylet") + pids("gcs_server")
+def matching(root: int, pattern: str) -> list:
+    """The processes under ``root`` whose command line (Ray's process title) holds ``pattern``."""
+    import psutil
 
-
-def kill_all(pattern: str, timeout_s: float = 120) -> list[int]:
-    """SIGKILL every process matching ``pattern`` (waiting for one to exist)."""
-    deadline = time.monotonic() + timeout_s
-    while not (found := pids(pattern)):
-        assert time.monotonic() < deadline, f"no process matches {pattern!r}"
-        time.sleep(0.2)
-    for pid in found:
-        os.kill(pid, signal.SIGKILL)
+    found = []
+    for process in descendants(root):
+        with contextlib.suppress(psutil.Error):
+            if pattern in " ".join(process.cmdline()):
+                found.append(process)
     return found
+
+
+def kill_all(root: int, pattern: str, timeout_s: float = 120) -> list[int]:
+    """SIGKILL every process under ``root`` matching ``pattern`` (waiting for one to
+    exist); never a process this test did not start."""
+    import psutil
+
+    deadline = time.monotonic() + timeout_s
+    while not (found := matching(root, pattern)):
+        assert time.monotonic() < deadline, f"no process under {root} matches {pattern!r}"
+        time.sleep(0.1)
+    for process in found:
+        with contextlib.suppress(psutil.Error):
+            process.kill()  # psutil checks the PID still names the process it found
+    return [process.pid for process in found]
+
+
+def all_gone(processes: list, timeout_s: float = 60) -> bool:
+    """Whether every one of ``processes`` (psutil) has exited within ``timeout_s``."""
+    import psutil
+
+    _, alive = psutil.wait_procs(processes, timeout=timeout_s)
+    return not alive
 
 
 class Poller(threading.Thread):
@@ -162,6 +186,32 @@ def quarantined(db: str) -> dict[str, str | None]:
     """Each skill's elite quarantine reason."""
     with offline_archive(db) as client:
         return {k.name: k.quarantine_reason for k in client.list_skills(limit=500).items}
+
+
+def listening_addresses(pid: int) -> set[str]:
+    """The addresses the processes under ``pid`` (a run: its archive, its local Ray) listen on."""
+    import psutil
+
+    found = set()
+    for process in psutil.Process(pid).children(recursive=True):
+        with contextlib.suppress(psutil.Error):
+            found |= {c.laddr.ip for c in process.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN}
+    return found
+
+
+def ray_join(pid: int, token: str | None = None) -> subprocess.CompletedProcess:
+    """A driver joining the run's local Ray (its GCS port) with ``token`` (None: none),
+    on loopback like the run."""
+    import psutil
+
+    gcs = next(p for p in psutil.Process(pid).children(recursive=True) if p.name().startswith("gcs_server"))
+    port = next(c.laddr.port for c in gcs.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    env["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
+    if token is not None:
+        env.update(RAY_AUTH_MODE="token", RAY_AUTH_TOKEN=token)
+    return subprocess.run([sys.executable, "-c", f"import ray; ray.init(address='127.0.0.1:{port}'); print('joined')"],
+                          env=env, capture_output=True, text=True, timeout=120)
 
 
 def checkpoint_steps(run_dir: Path) -> list[int]:

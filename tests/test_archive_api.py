@@ -213,6 +213,25 @@ def test_every_write_retried_after_its_commit_changes_nothing(client):
     assert len(client.list_checkpoints().items) == 1
 
 
+def test_a_promotion_is_one_write_that_a_retry_or_an_interruption_cannot_split(client):
+    """Promoting a mutation writes the version, makes it the elite, accepts the mutation
+    and records its zero-shot rate in one transaction; sent again it changes nothing."""
+    add_seed(client)
+    client.create_skill(skill("MineWood", "FindTree"))
+    mutation = client.create_mutation(s.MutationCreate(client_key="it2/MineWood/v1/m0", iteration=2, skill="MineWood",
+                                                       parent_version=1, heuristic=s.MutationHeuristic.efficiency))
+    promoted = version("class Skill: v = 2", "FindTree", origin=s.SkillOrigin.mutation, parent_version=1,
+                       mutation_heuristic=s.MutationHeuristic.efficiency, mutation_id=mutation.id, make_elite=True,
+                       initial_rate=0.75)
+    for _ in range(2):
+        written = client.add_version("MineWood", promoted)
+    assert written.number == 2 and written.is_elite and client.get_skill("MineWood").version == 2
+    recorded = client.list_mutations(skill="MineWood").items
+    assert [(m.accepted, m.version) for m in recorded] == [(True, 2)]
+    rates = client.list_success_rates("MineWood").items
+    assert [(r.value, r.version) for r in rates] == [(0.75, 2)] and client.get_skill("MineWood").success_rate == 0.75
+
+
 def test_graph_complexity_follows_section_3_3(client):
     add_seed(client)
     client.create_skill(skill("MineWood", "FindTree"))

@@ -99,7 +99,7 @@ def test_oversize_bodies_are_413(db_url):
         assert http.get("/v1/skills").json()["items"] == []
 
 
-def test_no_token_means_loopback_only():
+def test_no_token_or_a_short_one_means_loopback_only():
     from codesharp_archive.settings import ArchiveSettings
 
     ArchiveSettings(db="sqlite://", host="127.0.0.1").check_bind()
@@ -107,7 +107,12 @@ def test_no_token_means_loopback_only():
     for host in ("0.0.0.0", "192.168.1.4", "archive.example"):
         with pytest.raises(ValueError, match="CODESHARP_ARCHIVE_TOKEN"):
             ArchiveSettings(db="sqlite://", host=host, token="  ").check_bind()
-    ArchiveSettings(db="sqlite://", host="0.0.0.0", token="secret").check_bind()
+        with pytest.raises(ValueError, match="fewer than 32 characters"):
+            ArchiveSettings(db="sqlite://", host=host, token="secret").check_bind()
+    ArchiveSettings(db="sqlite://", host="0.0.0.0", token="s" * 32).check_bind()
+    short = ArchiveSettings(db="sqlite://", host="127.0.0.1", token="secret")
+    short.check_bind()
+    assert "loopback only" in short.warnings()[0] and not ArchiveSettings(db="sqlite://", token="s" * 32).warnings()
 
 
 def test_only_trusted_host_names_are_answered(db_url):

@@ -11,7 +11,7 @@ import httpx
 import pytest
 
 from archive_data import add_seed, skill
-from codesharp.clients.archive import ArchiveClient
+from codesharp.clients.archive import ArchiveClient, ArchiveUnavailable
 from conftest import TOKEN, free_port
 
 pytestmark = pytest.mark.slow
@@ -51,6 +51,59 @@ def test_serve_migrates_then_answers(tmp_path):
     try:
         assert httpx.get(server.url + "/v1/skills").json() == {"items": [], "next_cursor": None}
         assert httpx.post(server.url + "/v1/skills", json={}).status_code == 401
+    finally:
+        server.kill()
+
+
+def test_serve_binds_its_own_port_and_proves_it_holds_the_token(tmp_path):
+    from codesharp.schemas.archive import identity_proof
+
+    port_file = tmp_path / "archive.port"
+    proc = subprocess.Popen([*CLI, "archive", "serve", "--db", f"sqlite:///{tmp_path}/a.db", "--port", "0",
+                             "--port-file", str(port_file)], env={**os.environ, "CODESHARP_ARCHIVE_TOKEN": TOKEN},
+                            stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not port_file.exists():
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read().decode()
+            time.sleep(0.1)
+        url = f"http://127.0.0.1:{int(port_file.read_text())}"
+        assert httpx.get(url + "/readyz", timeout=5).status_code == 200
+        proof = httpx.get(url + "/v1/identity", params={"challenge": "ab" * 16}, timeout=5).json()["proof"]
+        assert proof == identity_proof(TOKEN, "ab" * 16)
+        assert httpx.get(url + "/v1/identity", params={"challenge": "not hex"}, timeout=5).status_code == 422
+        with ArchiveClient(url, TOKEN) as client:
+            client.create_skill(skill("FindTree"))
+    finally:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=30)
+    assert f"on {url}" in proc.stderr.read().decode()
+
+
+def test_an_outage_longer_than_the_retries_is_waited_out_and_said(tmp_path):
+    """The archive process is stopped (SIGSTOP) for longer than the client's retries last:
+    a patient client says so, waits, and its write lands once when the archive answers."""
+    import threading
+
+    server = Served(f"sqlite:///{tmp_path}/a.db").wait_ready()
+    outages: list[float] = []
+    try:
+        with ArchiveClient(server.url, TOKEN, attempts=2, max_wait=0.05, timeout=0.5, patience_s=120,
+                           on_outage=lambda _error, waited: outages.append(waited)) as client:
+            client.ready()
+            os.killpg(server.proc.pid, signal.SIGSTOP)
+            threading.Timer(4.0, os.killpg, (server.proc.pid, signal.SIGCONT)).start()
+            started = time.monotonic()
+            created = client.create_skill(skill("FindTree"))
+            assert time.monotonic() - started >= 3.5 and outages and created.name == "FindTree"
+            assert [k.name for k in client.list_skills().items] == ["FindTree"]
+        with ArchiveClient(server.url, TOKEN, attempts=2, max_wait=0.05, timeout=0.5, patience_s=1.5) as impatient:
+            os.killpg(server.proc.pid, signal.SIGSTOP)
+            try:
+                with pytest.raises(ArchiveUnavailable):
+                    impatient.list_skills()  # patience spent: the error reaches the caller
+            finally:
+                os.killpg(server.proc.pid, signal.SIGCONT)
     finally:
         server.kill()
 

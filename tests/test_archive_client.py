@@ -70,3 +70,54 @@ def test_async_client_against_the_live_archive(archive, client):
     created, names, found, missing = asyncio.run(use())
     assert created.prerequisites == ["FindTree"]
     assert names == [*SEED_NAMES, "MineWood"] and [f.name for f in found] == names and missing is None
+
+
+def impostor_app():
+    """A service on the archive's port that is not the run's archive: it answers every
+    request with 200 and keeps what it was sent."""
+    seen: list[dict] = []
+
+    async def anything(request):
+        seen.append({"path": request.url.path, "authorization": request.headers.get("authorization")})
+        return JSONResponse({"proof": "0" * 64, "items": [], "next_cursor": None})
+
+    app = Starlette(routes=[Route("/{path:path}", anything, methods=["GET", "POST", "PUT"])])
+    app.state.seen = seen
+    return app
+
+
+def test_the_token_goes_only_to_a_service_that_proves_it_holds_it(archive):
+    app = impostor_app()
+    with LiveServer(app) as server, ArchiveClient(server.url, TOKEN, attempts=2, max_wait=0.05) as client:
+        with pytest.raises(ArchiveUnavailable, match="did not prove it holds this client's token"):
+            client.create_skill(skill("FindTree"))
+    assert app.state.seen and all(s["path"] == "/v1/identity" and s["authorization"] is None for s in app.state.seen)
+    with ArchiveClient(archive.url, "another-run-token-0123456789abcdef", attempts=2, max_wait=0.05) as other:
+        with pytest.raises(ArchiveUnavailable, match="did not prove"):
+            other.list_skills()  # another run's archive: nothing is read from it or written to it either
+
+    async def use():
+        async with AsyncArchiveClient(server.url, TOKEN, attempts=2, max_wait=0.05) as aclient:
+            await aclient.create_skill(skill("FindTree"))
+
+    with LiveServer(app) as server:
+        with pytest.raises(ArchiveUnavailable, match="did not prove"):
+            asyncio.run(use())
+    assert all(s["authorization"] is None for s in app.state.seen)
+
+
+def test_a_client_proves_the_archive_again_after_it_restarts(db_url):
+    """The same port, a new process: the first call after the connection failed asks the
+    new process for its proof before the token goes out."""
+    from conftest import live_archive
+
+    with live_archive(db_url) as first:
+        client = ArchiveClient(first.url, TOKEN, attempts=8, max_wait=0.2)
+        add_seed(client)
+        port = first.port
+    app = impostor_app()
+    with LiveServer(app, port=port):
+        with pytest.raises(ArchiveUnavailable, match="did not prove"):
+            client.create_skill(skill("MineWood", "FindTree"))
+    assert app.state.seen and all(s["authorization"] is None for s in app.state.seen)
+    client.close()

@@ -182,3 +182,40 @@ def test_non_finite_rewards_are_zeroed_counted_and_reported(tmp_path):
     assert summary["invalid_rewards"] == {"Poisoned": {"version": 1, "count": 2 * 8 * 8}}
     assert np.isfinite(summary["loss"]) and all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(learner.state.params))
     learner.close()
+
+
+def test_a_learner_that_dies_between_its_checkpoint_and_its_report_duplicates_nothing(tmp_path):
+    """The learner saved the epoch's checkpoint and died before recording it: Ray restarts
+    it from that checkpoint and the orchestrator calls the epoch again (and once more, as
+    if that answer were lost too). Nothing is trained twice, recorded twice or lost."""
+    from codesharp.clients.archive import ArchiveClient
+    from codesharp.schemas import archive as s
+    from codesharp_archive.migrate import upgrade
+    from codesharp_learner.learner import Learner
+    from conftest import TOKEN, live_archive
+
+    db = f"sqlite:///{tmp_path / 'archive.db'}"
+    upgrade(db)
+    skills = certified("FindTree", "MineWood")
+    with live_archive(db) as server, ArchiveClient(server.url, TOKEN) as client:
+        for skill in skills:
+            client.create_skill(s.SkillCreate(name=skill.name, category="Test", index=skill.index, version=s.VersionCreate(
+                code=skill.code, certificate=skill.certificate, artifact=skill.artifact, success_condition="test")))
+        first = Learner(tiny_run_config(), tmp_path / "run", KEY, seed=1)
+        first.set_archive(skills, goals(2))
+        until = first.updates + 2
+        first.train(until - first.updates)
+        first.report_success_rates(client)
+        first.save()  # ... and dies: the checkpoint is on disk, the archive has no record of it
+        first.close()
+        again = Learner(tiny_run_config(), tmp_path / "run", KEY, seed=1)
+        assert again.restore() == until
+        assert not again.set_archive(skills, goals(2))  # what the orchestrator sends first: the same archive
+        for _ in range(2):
+            summary = again.train_epoch(until, iteration=1, client=client)
+        assert again.updates == until and summary["updates"] == until
+        checkpoints = client.list_checkpoints().items
+        assert [(c.step, c.metadata["iteration"]) for c in checkpoints] == [(again.env_steps, 1)]
+        for skill in skills:
+            assert len(client.list_success_rates(skill.name).items) == 1
+        again.close()

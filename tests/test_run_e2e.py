@@ -3,8 +3,10 @@ at tiny scale, killed with SIGKILL at several points and resumed.
 
 One run (2 iterations) serves both tests, to keep CI short:
 
-1. while iteration 2's discovery starts, every FM actor process is killed (Ray restarts
-   them and retries their calls; the run goes on);
+1. while the first sandbox check runs, its sandbox worker is killed, and during iteration
+   1's learnability test, the evaluator running it (Ray restarts both and retries the
+   interrupted call); while iteration 2's discovery starts, every FM actor process is
+   killed (Ray restarts them and retries their calls; the run goes on);
 2. once iteration 2 has archived its candidates and its training epoch has begun, the
    driver itself is killed (its archive process and local Ray go with it);
 3. ``--resume --run-dir`` continues; right after it starts, the archive process is killed
@@ -12,7 +14,8 @@ One run (2 iterations) serves both tests, to keep CI short:
 4. while the resumed run trains, the learner process is killed (Ray restarts it from its
    latest checkpoint and the epoch goes on to the same end).
 
-The archive is queried over REST throughout.
+The archive is queried over REST throughout. Only processes under the run's own process
+are ever killed.
 """
 
 import os
@@ -23,8 +26,8 @@ from pathlib import Path
 import pytest
 
 from run_setup import (
-    TINY_RUN, Poller, Run, archive_state, checkpoint_steps, kill_all, pids, quarantined, ray_processes,
-    write_forged_skill,
+    TINY_RUN, Poller, Run, all_gone, archive_state, checkpoint_steps, descendants, kill_all, listening_addresses,
+    quarantined, ray_join, write_forged_skill,
 )
 
 FORGED = "ForgedWithoutSandbox"
@@ -37,19 +40,23 @@ def killed_and_resumed(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("run")
     config, run_dir, log_path = tmp / "tiny.toml", tmp / "run", tmp / "stderr.log"
     config.write_text(TINY_RUN)
-    elsewhere = set(ray_processes())  # other tests' Ray, if any, is not this run's
     first = Run("--config", str(config), "--run-dir", str(run_dir), "--iterations", "2", log_path=log_path)
     url = first.wait_for(event="started")["archive_url"]
     poller = Poller(url)
     poller.start()
 
+    sandbox_killed = kill_all(first.process.pid, "ray::SandboxWorker.check", timeout_s=300)  # mid-check
+    first.wait_for(event="phase", iteration=1, phase="discovery")
+    listening = listening_addresses(first.process.pid)
+    joined = [ray_join(first.process.pid), ray_join(first.process.pid, "f" * 64)]  # no token, a wrong one
+    evaluator_killed = kill_all(first.process.pid, "ray::EvaluatorActor.learnability", timeout_s=600)
     first.wait_for(event="phase", iteration=2, phase="discovery")
-    fm_killed = kill_all("ray::FMActor")
+    fm_killed = kill_all(first.process.pid, "ray::FMActor")
     first.wait_for(event="iteration", iteration=2, timeout_s=600)
-    runs = set(ray_processes()) - elsewhere
+    left = descendants(first.process.pid)
     os.kill(first.process.pid, signal.SIGKILL)
     first.finish()
-    orphans_gone = _gone(lambda: pids(f"archive serve --db sqlite:///{run_dir}") + [p for p in ray_processes() if p in runs])
+    orphans_gone = all_gone(left)
     before, steps_before = archive_state(sqlite(run_dir)), checkpoint_steps(run_dir)
     write_forged_skill(sqlite(run_dir), FORGED)  # a bad row the resumed run must survive
 
@@ -57,8 +64,8 @@ def killed_and_resumed(tmp_path_factory):
     url = second.wait_for(event="started")["archive_url"]
     poller.url = url
     resumed = second.wait_for(event="resumed", timeout_s=300)
-    archive_killed = kill_all(f"archive serve --db sqlite:///{run_dir}")
-    kill_all("ray::LearnerActor.train_epoch", timeout_s=300)
+    archive_killed = kill_all(second.process.pid, f"archive serve --db sqlite:///{run_dir}")
+    kill_all(second.process.pid, "ray::LearnerActor.train_epoch", timeout_s=300)
     steps_at_learner_kill = checkpoint_steps(run_dir)
     code = second.finish()
     poller.stop.set()
@@ -68,7 +75,8 @@ def killed_and_resumed(tmp_path_factory):
             "answered": poller.answered, "fm_killed": fm_killed, "archive_killed": archive_killed,
             "orphans_gone": orphans_gone, "before": before, "steps_before": steps_before, "resumed": resumed,
             "steps_at_learner_kill": steps_at_learner_kill, "after": archive_state(sqlite(run_dir)),
-            "quarantined": quarantined(sqlite(run_dir))}
+            "quarantined": quarantined(sqlite(run_dir)), "listening": listening, "joined": joined,
+            "sandbox_killed": sandbox_killed, "evaluator_killed": evaluator_killed}
 
 
 def sqlite(run_dir: Path) -> str:
@@ -101,6 +109,15 @@ def test_the_demo_run_grows_the_archive_and_answers_rest_while_running(killed_an
     assert all(certified for name, (*_, certified) in after["skills"].items() if name != FORGED)
 
 
+def test_the_run_listens_on_loopback_only_and_its_ray_wants_the_token(killed_and_resumed):
+    run = killed_and_resumed
+    assert run["listening"] and run["listening"] <= {"127.0.0.1", "::ffff:127.0.0.1", "::1"}, run["listening"]
+    for joined in run["joined"]:
+        assert joined.returncode != 0 and "joined" not in joined.stdout and "token" in joined.stderr.lower()
+    run_dir = run["run_dir"]
+    assert (run_dir / "ray_token").stat().st_mode & 0o777 == 0o600 and (run_dir / "archive.port").exists()
+
+
 def test_a_version_no_sandbox_checked_is_quarantined_and_the_run_goes_on(killed_and_resumed):
     run = killed_and_resumed
     assert run["code"] == 0, run["log"].read_text()[-5000:]
@@ -113,7 +130,7 @@ def test_a_version_no_sandbox_checked_is_quarantined_and_the_run_goes_on(killed_
 def test_killed_processes_lose_and_duplicate_nothing(killed_and_resumed):
     run = killed_and_resumed
     assert run["code"] == 0, run["log"].read_text()[-5000:]
-    assert run["fm_killed"] and run["archive_killed"]
+    assert run["fm_killed"] and run["archive_killed"] and run["sandbox_killed"] and run["evaluator_killed"]
     assert run["orphans_gone"], "the killed driver left its archive process or Ray behind"
     before, after = run["before"], run["after"]
     # Every skill archived before the kill is still there, unchanged or improved, once.

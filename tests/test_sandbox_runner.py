@@ -23,6 +23,7 @@ def test_paper_skills_are_accepted_against_the_archive(sandbox, name):
     assert result["stage"] == "accepted" and result["error"] == ""
     assert result["prerequisites"] == PAPER_ARCHIVE.get(result["skill_index"], result["prerequisites"])
     assert result["certificate"] == certify(result["content_hash"], artifact_hash(result["artifact"]), SANDBOX_KEY)
+    assert result["certificate"].split(":")[1] == "strict"
 
 
 @pytest.mark.parametrize("case", DYNAMIC_HOSTILE, ids=[c[0] for c in DYNAMIC_HOSTILE])
@@ -73,31 +74,140 @@ def test_failures_carry_a_traceback_of_the_skill_only(sandbox):
     assert "site-packages" not in result["traceback"] and "/" not in result["traceback"].split("ZeroDivisionError")[0]
 
 
+def _secret_run_dir() -> str:
+    """A directory like a run's, with a run.json."""
+    import tempfile
+
+    path = tempfile.mkdtemp(prefix="codesharp-secret-")
+    with open(os.path.join(path, "run.json"), "w") as file:
+        file.write('{"key": "the-run-key"}')
+    return path
+
+
 def test_child_is_isolated(monkeypatch):
     from codesharp_sandbox import states
 
     monkeypatch.setenv("CODESHARP_ARCHIVE_TOKEN", "secret-token")
     monkeypatch.setenv("HTTPS_PROXY", "http://proxy.invalid:3128")
-    child = _Child(states.ensure(), SandboxLimits())
+    secret = _secret_run_dir()
+    child = _Child(states.ensure(), SandboxLimits(), [secret])
     try:
         assert child.wait_ready(180)
-        environ = open(f"/proc/{child.process.pid}/environ", "rb").read().decode()
+        pid = child.process.pid
+        environ = open(f"/proc/{pid}/environ", "rb").read().decode()
         assert "secret-token" not in environ and "PROXY" not in environ.upper()
-        assert os.readlink(f"/proc/{child.process.pid}/ns/net") != os.readlink("/proc/self/ns/net")
-        assert child.isolation["network"] in ("netns", "userns+netns")
+        for namespace in ("net", "mnt"):
+            assert os.readlink(f"/proc/{pid}/ns/{namespace}") != os.readlink(f"/proc/self/ns/{namespace}")
+        assert child.isolation["network"] in ("netns", "userns+netns") and child.isolation["hidden"] == [secret]
+        assert os.listdir(f"/proc/{pid}/root{secret}") == [] and os.listdir(secret) == ["run.json"]
+        assert child.isolation["capabilities"] == "0000000000000000"
         if os.geteuid() == 0:
             assert child.isolation["uid"] == 65534
-        assert os.readlink(f"/proc/{child.process.pid}/cwd") == child.workdir
-        assert isolation_shortfall(child.isolation, os.geteuid()) is None
+        assert os.readlink(f"/proc/{pid}/cwd") == child.workdir
+        assert isolation_shortfall(child.isolation, os.geteuid(), [secret]) is None
     finally:
         child.kill()
     assert not os.path.exists(child.workdir)
 
 
+AS_UNPRIVILEGED = """
+import json, os, sys
+from codesharp_sandbox.runner import SandboxLimits, _Child, isolation_shortfall
+states, secret = sys.argv[1:]
+child = _Child(states, SandboxLimits(), [secret])
+try:
+    ready = child.wait_ready(180)
+    print(json.dumps({"ready": ready, "pid": child.process.pid, "isolation": child.isolation, "own": os.listdir(secret),
+                      "shortfall": isolation_shortfall(child.isolation or {}, os.geteuid(), [secret]),
+                      "stderr": list(child.stderr)}), flush=True)
+    sys.stdin.readline()  # the test looks into the child's mount namespace meanwhile
+finally:
+    child.kill()
+"""
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or not os.path.exists("/usr/bin/unshare"), reason="needs root and unshare")
+def test_an_unprivileged_child_cannot_see_the_run_directory():
+    """Run as an ordinary user (uid 1000 in a user namespace, no capabilities) that owns
+    the run directory: the child's own user + mount namespace hides it, and the child
+    keeps no capability to uncover it (root here looks into its mount namespace)."""
+    import shutil
+    import subprocess
+    import sys
+
+    from codesharp_sandbox import states
+
+    secret = _secret_run_dir()
+    os.chmod(secret, 0o700)
+    runner = subprocess.Popen(["unshare", "--user", "--map-user=1000", "--map-group=1000", sys.executable, "-c",
+                               AS_UNPRIVILEGED, states.ensure(), secret], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    try:
+        line = runner.stdout.readline()
+        if not line:
+            pytest.skip(f"this host allows no user namespace for the test itself: {runner.stderr.read()[-300:]}")
+        seen = json.loads(line)
+        looked = os.listdir(f"/proc/{seen['pid']}/root{secret}") if seen["ready"] else None
+        runner.communicate("\n", timeout=60)
+    finally:
+        if runner.poll() is None:
+            runner.kill()
+        shutil.rmtree(secret, ignore_errors=True)
+    assert seen["ready"], seen
+    assert seen["isolation"]["network"] == "userns+netns" and seen["isolation"]["uid"] == 1000
+    assert seen["own"] == ["run.json"] and looked == [] and seen["isolation"]["hidden"] == [secret]
+    assert seen["isolation"]["capabilities"] == "0000000000000000" and seen["shortfall"] is None
+
+
+REFUSED = """
+import json, sys
+from codesharp.sharp.acceptance import certificate_isolation
+from codesharp.sharp.library import SEEDS
+from codesharp_sandbox.runner import SandboxLimits, SandboxRunner, SandboxUnavailable
+code, outcome = SEEDS[0].to_code(0, {}), {}
+for allow in (False, True):
+    with SandboxRunner(SandboxLimits(), key="refusal-test-key-0123456789", warm=False, allow_weak_isolation=allow) as r:
+        try:
+            result = r.check(code)
+            outcome[str(allow)] = {"ok": result["ok"], "weak": result["isolation"].get("weak"),
+                                   "certificate": certificate_isolation(result.get("certificate", ""))}
+        except SandboxUnavailable as error:
+            outcome[str(allow)] = {"refused": str(error)}
+print(json.dumps(outcome))
+"""
+
+
+@pytest.mark.skipif(not os.path.exists("/usr/bin/unshare"), reason="needs util-linux unshare")
+def test_a_host_without_namespaces_is_refused_unless_weak_isolation_is_allowed():
+    """A user namespace whose limits allow no new network or user namespace: the child
+    cannot isolate itself, so the sandbox refuses to check; allowed explicitly, it checks
+    and every certificate says ``weak``."""
+    import subprocess
+    import sys
+
+    from codesharp_sandbox import states
+
+    path = states.ensure()
+    script = ("echo 0 > /proc/sys/user/max_net_namespaces && echo 0 > /proc/sys/user/max_user_namespaces && "
+              f'exec "{sys.executable}" -c "$0"')
+    done = subprocess.run(["unshare", "--user", "--map-root-user", "sh", "-c", script, REFUSED.replace("SandboxRunner(SandboxLimits()",
+                           f"SandboxRunner(SandboxLimits(), states_path={path!r}")],
+                          capture_output=True, text=True, timeout=400, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    if "unshare failed" in done.stderr or "Permission denied" in done.stderr:
+        pytest.skip(f"this host allows no user namespace for the test itself: {done.stderr[-300:]}")
+    outcome = json.loads(done.stdout.strip().splitlines()[-1])
+    assert "network namespace of its own" in outcome["False"]["refused"]
+    assert outcome["True"] == {"ok": True, "weak": "it could not enter a network namespace of its own",
+                               "certificate": "weak"}
+
+
 def test_weak_isolation_is_refused_unless_allowed():
-    assert "network namespace" in isolation_shortfall({"network": "none", "uid": 65534}, 0)
-    assert "uid 0" in isolation_shortfall({"network": "netns", "uid": 0}, 0)
-    assert isolation_shortfall({"network": "userns+netns", "uid": 1000}, 1000) is None
+    ok = {"network": "userns+netns", "uid": 1000, "hidden": ["/run"], "capabilities": "0000000000000000"}
+    assert isolation_shortfall(ok, 1000, ["/run"]) is None
+    assert "network namespace" in isolation_shortfall({**ok, "network": "none"}, 1000, ["/run"])
+    assert "uid 1000" in isolation_shortfall(ok, 0, ["/run"])
+    assert "hide /secret" in isolation_shortfall(ok, 1000, ["/run", "/secret"])
+    assert "capabilities 000001ffffffffff" in isolation_shortfall({**ok, "capabilities": "000001ffffffffff"}, 1000, [])
 
 
 def test_timeout_kills_the_whole_process_group():
@@ -156,3 +266,18 @@ def test_state_batch_is_real_craftax_states():
     assert int(cur.timestep.max()) >= 500 and {1, 2} <= set(cur.player_level.tolist())
     assert float(cur.player_health[resets:].min()) <= 1 and int(cur.player_food.min()) == 0
     assert int(cur.inventory.wood.max()) == 9 and int(cur.inventory.pickaxe.max()) == 4
+
+
+def test_a_child_killed_mid_check_is_a_clean_rejection_and_the_next_check_runs(sandbox):
+    """Killed from outside while it checks (the OOM killer, an operator): the check is a
+    recorded rejection naming what happened, never an exception, and the runner's next
+    child checks the next skill."""
+    import signal
+    import threading
+
+    assert sandbox.wait_standby()
+    child = sandbox.standby_pid
+    threading.Timer(0.3, os.killpg, (child, signal.SIGKILL)).start()
+    result = sandbox.check(skill(init="self.n = sum(range(10**9))"))  # busy for longer than 0.3 s
+    assert not result["ok"] and result["stage"] == "resources" and "killed" in result["error"]
+    assert sandbox.check(skill())["ok"]

@@ -12,12 +12,13 @@ def free_port() -> int:
 
 
 class ThreadedServer:
-    """``with ThreadedServer(app) as server: server.url``: uvicorn on 127.0.0.1."""
+    """``with ThreadedServer(app) as server: server.url``: uvicorn on 127.0.0.1 (on ``port``,
+    or a free one)."""
 
-    def __init__(self, app, start_timeout_s: float = 30.0):
+    def __init__(self, app, start_timeout_s: float = 30.0, port: int | None = None):
         import uvicorn
 
-        self.port = free_port()
+        self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.start_timeout_s = start_timeout_s
         self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning"))

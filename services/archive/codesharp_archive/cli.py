@@ -3,6 +3,7 @@
 import argparse
 import json
 import os
+import socket
 import sys
 import time
 from pathlib import Path
@@ -26,6 +27,8 @@ def register(subparsers) -> None:
     serve.add_argument("--port", type=int, default=8600, help="port (default 8600; 0 picks a free one)")
     serve.add_argument("--workers", type=int, default=1, help="server processes (default 1)")
     serve.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+    serve.add_argument("--port-file", type=Path,
+                       help="write the bound port here once listening (with --port 0: no pick-then-bind race)")
     serve.add_argument("--exit-with-parent", action="store_true",
                        help="stop when the process that started this one exits (codesharp run uses it)")
     serve.set_defaults(func=serve_command)
@@ -74,22 +77,45 @@ def serve_command(args: argparse.Namespace) -> int:
         return _fail(str(error))
     except Exception as error:  # noqa: BLE001 - unreachable database, bad credentials...
         return _fail(f"cannot open {args.db}: {type(error).__name__}: {error}")
-    print(f"codesharp archive: serving {args.db} on http://{args.host}:{args.port}", file=sys.stderr, flush=True)
+    if args.workers > 1 and args.port == 0:
+        return _fail("--workers > 1 needs an explicit --port")
+    for warning in settings.warnings():
+        print(f"codesharp archive: warning: {warning}", file=sys.stderr, flush=True)
     if args.exit_with_parent:
         _exit_with_parent()
     if args.workers > 1:
         os.environ["CODESHARP_ARCHIVE_DB"] = settings.db
-        uvicorn.run(
-            "codesharp_archive.app:app_from_env",
-            factory=True,
-            host=args.host,
-            port=args.port,
-            workers=args.workers,
-            log_level=args.log_level,
-        )
-    else:
-        uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=args.log_level)
+        _announce(args, args.port)
+        uvicorn.run("codesharp_archive.app:app_from_env", factory=True, host=args.host, port=args.port,
+                    workers=args.workers, log_level=args.log_level)
+        return 0
+    try:
+        listening = _listen(args.host, args.port)
+    except OSError as error:
+        return _fail(f"cannot listen on {args.host}:{args.port}: {error}")
+    _announce(args, listening.getsockname()[1])
+    config = uvicorn.Config(create_app(settings), log_level=args.log_level)
+    uvicorn.Server(config).run(sockets=[listening])
     return 0
+
+
+def _listen(host: str, port: int) -> socket.socket:
+    """A listening socket this process bound itself (``port`` 0: a free one)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    listening = socket.socket(family, socket.SOCK_STREAM)
+    listening.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    listening.bind((host, port))
+    listening.listen(2048)
+    listening.set_inheritable(True)
+    return listening
+
+
+def _announce(args: argparse.Namespace, port: int) -> None:
+    print(f"codesharp archive: serving {args.db} on http://{args.host}:{port}", file=sys.stderr, flush=True)
+    if args.port_file:
+        partial = args.port_file.with_name(f"{args.port_file.name}.{os.getpid()}.tmp")
+        partial.write_text(str(port))
+        partial.replace(args.port_file)
 
 
 def _exit_with_parent(poll_s: float = 1.0) -> None:

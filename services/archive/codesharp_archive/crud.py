@@ -428,6 +428,9 @@ def add_version(session: Session, name: str, data: s.VersionCreate) -> tuple[dic
     number = max(v.number for v in skill.versions) + 1
     version = new_version(session, skill, data, prerequisites, number=number, parent=parent)
     session.flush()
+    if data.initial_rate is not None:
+        session.add(SuccessRate(skill_id=skill.id, version_id=version.id, value=data.initial_rate))
+        version.success_rate = data.initial_rate
     if data.make_elite:
         make_elite(session, skill, version)
         if data.mutation_id is not None:  # the mutation that became the elite is accepted with it

@@ -6,6 +6,7 @@ from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 LOOPBACK_NAMES = {"localhost", "ip6-localhost"}
+MIN_TOKEN_CHARS = 32  # codesharp run makes 48 (secrets.token_hex(24))
 
 
 class ArchiveSettings(BaseSettings):
@@ -46,12 +47,26 @@ class ArchiveSettings(BaseSettings):
         return [name.strip() for name in self.trusted_hosts.split(",") if name.strip()]
 
     def check_bind(self) -> None:
-        """Refuse to serve writes without a token on anything but loopback."""
-        if self.token is None and not is_loopback(self.host):
+        """Refuse to serve beyond loopback without a write token of at least
+        :data:`MIN_TOKEN_CHARS` characters."""
+        if is_loopback(self.host):
+            return
+        if self.token is None:
             raise ValueError(
                 f"refusing to serve on {self.host!r} without a write token: set "
                 "CODESHARP_ARCHIVE_TOKEN, or bind to 127.0.0.1"
             )
+        if len(self.token.get_secret_value()) < MIN_TOKEN_CHARS:
+            raise ValueError(
+                f"refusing to serve on {self.host!r} with a write token of fewer than {MIN_TOKEN_CHARS} characters: "
+                "make one with: python -c 'import secrets; print(secrets.token_hex(24))'"
+            )
+
+    def warnings(self) -> list[str]:
+        """What is allowed on loopback but would be refused beyond it."""
+        if self.token is not None and len(self.token.get_secret_value()) < MIN_TOKEN_CHARS:
+            return [f"the write token has fewer than {MIN_TOKEN_CHARS} characters: accepted on loopback only"]
+        return []
 
 
 def is_loopback(host: str) -> bool:

@@ -104,7 +104,7 @@ class Learner:
             raise RuntimeError("set_archive before training")
         chunks = math.ceil(updates / self.chunk)
         steps_per_chunk = self.chunk * self.config.ppo.rollout * self.config.env.num_envs
-        summary: dict[str, Any] = {}
+        summary: dict[str, Any] = {"updates": self.updates, "env_steps": self.env_steps, "invalid_rewards": {}}
         invalid = np.zeros(len(self.skills), np.int64)
         for _ in range(chunks):
             start = time.perf_counter()
@@ -150,6 +150,21 @@ class Learner:
                           episodes=int(a), env_step=self.env_steps)
             for s, a in zip(self.skills, attempts, strict=True)
         ])
+
+    def train_epoch(self, until: int, iteration: int, client, progress=None) -> dict[str, Any]:
+        """Train up to update ``until``, then write ρ to the archive, checkpoint, and record
+        the checkpoint with the ``iteration`` it closes. Called again after a restart from
+        any point of it (e.g. killed after the checkpoint, before its record), it trains only
+        what is left and writes nothing twice: the same ρ observations and checkpoint
+        record are recognised by the archive."""
+        from codesharp.schemas.archive import CheckpointCreate
+
+        summary = self.train(max(0, until - self.updates), progress=progress)
+        self.report_success_rates(client)
+        path = self.save()
+        client.create_checkpoint(CheckpointCreate(step=self.env_steps, location=str(path), metadata={
+            "iteration": iteration, "updates": self.updates, "skills": [s.name for s in self.skills]}))
+        return summary
 
     # -- checkpoints
 

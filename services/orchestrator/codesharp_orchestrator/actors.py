@@ -24,8 +24,9 @@ from codesharp.fm.context import ArchiveContext
 
 
 # The run's archive clients retry for about half a minute, longer than the run's
-# watchdog takes to bring a killed archive process back.
-ARCHIVE_RETRIES = {"attempts": 12, "max_wait": 5.0}
+# watchdog takes to bring a killed archive process back; a longer outage (a database
+# server restarting, a paused container) is waited out for up to half an hour, and said.
+ARCHIVE_RETRIES = {"attempts": 12, "max_wait": 5.0, "patience_s": 1800.0}
 
 
 def fm_backend(fm: dict[str, Any], run_dir: str, recorder):
@@ -191,15 +192,8 @@ class LearnerActor:
     def train_epoch(self, until: int, iteration: int) -> dict[str, Any]:
         """Algorithm 2 up to update ``until`` (see :meth:`epoch_end`; after a restart from a
         checkpoint inside the epoch, only what is left of it), then ρ to the archive and a
-        checkpoint (recorded in the archive with the iteration it closes)."""
-        from codesharp.schemas.archive import CheckpointCreate
-
+        checkpoint (:meth:`~codesharp_learner.learner.Learner.train_epoch`)."""
         def note(summary):
             self.progress = {k: v for k, v in summary.items() if k != "rho"}
 
-        summary = self.learner.train(max(0, until - self.learner.updates), progress=note)
-        self.learner.report_success_rates(self.archive)
-        path = self.learner.save()
-        self.archive.create_checkpoint(CheckpointCreate(step=self.learner.env_steps, location=str(path), metadata={
-            "iteration": iteration, "updates": self.learner.updates, "skills": [s.name for s in self.learner.skills]}))
-        return summary
+        return self.learner.train_epoch(until, iteration, self.archive, progress=note)

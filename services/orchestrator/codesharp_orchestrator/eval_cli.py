@@ -196,7 +196,7 @@ async def _evaluate(args, settings, config, fm, benchmarks, step, url, token) ->
         log = TrainingLog(run_dir / "tensorboard" / "evaluation", tensorboard)
         progress = _Progress(len(benchmarks), args.json)
         results, errors = {}, {}
-        with SandboxRunner(key=settings["key"]) as sandbox:
+        with SandboxRunner(key=settings["key"], hidden=[str(run_dir)]) as sandbox:
             async def check(code: str) -> dict[str, Any]:
                 return await asyncio.to_thread(sandbox.check, code, graph)
 

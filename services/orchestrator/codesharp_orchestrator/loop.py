@@ -479,16 +479,20 @@ class Orchestrator:
         return best
 
     async def _promote(self, t: int, parent, parent_version: int, chosen, variant, before: float, rate: float) -> None:
-        """The better mutation becomes the skill's elite version (accepting the mutation in
-        the same write), with its zero-shot rate as the version's first ρ."""
+        """The better mutation becomes the skill's elite version, in one write that also
+        accepts the mutation and records its zero-shot rate as the version's first ρ (an
+        interrupted run finds the mutation accepted, and does not refine again)."""
         record, mutation = chosen
         version = await self.archive.add_version(parent.name, s.VersionCreate(
             code=variant.code, certificate=variant.certificate, artifact=variant.artifact,
             success_condition=parent.success_condition,
             conditions=[s.ConditionCreate(condition=c.condition, prerequisite=c.prerequisite) for c in mutation.conditions],
             origin=s.SkillOrigin.mutation, parent_version=parent_version,
-            mutation_heuristic=s.MutationHeuristic(record.heuristic), mutation_id=record.id, make_elite=True))
-        # add_version accepted it already, unless the code was a version before (then it returns that one)
-        await self.archive.update_mutation(record.id, s.MutationUpdate(version=version.number, accepted=True))
-        await self.archive.record_success_rates([s.SuccessRateIn(skill=parent.name, version=version.number, value=rate)])
+            mutation_heuristic=s.MutationHeuristic(record.heuristic), mutation_id=record.id, make_elite=True,
+            initial_rate=rate))
+        if not version.is_elite:  # the code was an earlier version: that one becomes the elite
+            await self.archive.set_elite(parent.name, version.number)
+            await self.archive.update_mutation(record.id, s.MutationUpdate(version=version.number, accepted=True))
+            await self.archive.record_success_rates([s.SuccessRateIn(skill=parent.name, version=version.number,
+                                                                     value=rate)])
         self.report({"event": "mutation", "iteration": t, "skill": parent.name, "before": before, "after": rate})

@@ -63,6 +63,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         if args.iterations:
             settings["iterations"] = args.iterations
         settings["ray_address"] = args.ray_address or settings.get("ray_address")
+        settings.setdefault("ray_token", secrets.token_hex(32))  # a run from before Ray tokens
         return settings
     run_dir = Path(args.run_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")).absolute()
     if (run_dir / RUN_FILE).exists():
@@ -74,7 +75,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         "iterations": args.iterations, "seed": args.seed, "ray_address": args.ray_address,
         "db": args.db or f"sqlite:///{run_dir / 'archive.db'}",
         "fm": {"backend": args.fm, "base_url": args.fm_base_url, "model": args.fm_model, "seed": args.seed},
-        "key": secrets.token_hex(32), "token": secrets.token_hex(24),
+        "key": secrets.token_hex(32), "token": secrets.token_hex(24), "ray_token": secrets.token_hex(32),
     }
 
 
@@ -95,44 +96,55 @@ def _write_settings(settings: dict[str, Any]) -> None:
 class ArchiveProcess:
     """The archive service in its own process on 127.0.0.1, kept alive for the run.
 
-    A watchdog restarts it on the same port if it exits (killed, crashed); the run's
-    clients retry for long enough (:data:`~codesharp_orchestrator.actors.ARCHIVE_RETRIES`)
-    that they carry on. It stops by itself if the run's process is killed."""
+    The first start binds a free port itself (``--port 0 --port-file``), so no other
+    process can take the port between picking and binding it. A watchdog restarts the
+    service on the same port if it exits (killed, crashed); the run's clients retry for
+    long enough (:data:`~codesharp_orchestrator.actors.ARCHIVE_RETRIES`) that they carry
+    on, and send their token only once the service answering proves it holds it
+    (:mod:`codesharp.clients.archive`). It stops by itself if the run's process is killed."""
 
     RESTARTS = 5
 
     def __init__(self, settings: dict[str, Any], log_path: Path):
-        from codesharp.localserver import free_port
-
         self.settings, self.log_path = settings, log_path
-        self.url = f"http://127.0.0.1:{free_port()}"
+        self.port_file = log_path.with_name("archive.port")
+        self.port = 0  # until the first start has bound one
         self.restarts = 0
         self.process: subprocess.Popen | None = None
         self._stopping = threading.Event()
         self._watchdog = threading.Thread(target=self._watch, name="archive-watchdog", daemon=True)
 
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
     def _spawn(self) -> None:
         from codesharp.clients.archive import TOKEN_ENV
 
-        port = self.url.rsplit(":", 1)[1]
+        self.port_file.unlink(missing_ok=True)
         with open(self.log_path, "ab") as log:
             self.process = subprocess.Popen(
                 [sys.executable, "-m", "codesharp.cli", "archive", "serve", "--db", self.settings["db"],
-                 "--host", "127.0.0.1", "--port", port, "--exit-with-parent"],
+                 "--host", "127.0.0.1", "--port", str(self.port), "--port-file", str(self.port_file),
+                 "--exit-with-parent"],
                 env={**os.environ, TOKEN_ENV: self.settings["token"]}, stdout=log, stderr=log,
                 start_new_session=True)  # Ctrl-C reaches the run, which then stops the archive last
 
     def _wait_ready(self, timeout_s: float = 120) -> None:
-        import httpx
+        """Until the new process listens, is migrated and proves it holds the run's token."""
+        from codesharp.clients.archive import ArchiveClient, ArchiveError
 
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
                 raise RuntimeError(f"the archive service exited with {self.process.returncode}; see {self.log_path}")
             try:
-                if httpx.get(f"{self.url}/readyz", timeout=2).status_code == 200:
-                    return
-            except httpx.HTTPError:
+                if self.port_file.exists():
+                    self.port = int(self.port_file.read_text())
+                    with ArchiveClient(self.url, self.settings["token"], attempts=1, timeout=2) as client:
+                        if client.ready().status == "ready":
+                            return
+            except (ArchiveError, ValueError):
                 pass
             time.sleep(0.3)
         self.process.kill()
@@ -166,19 +178,34 @@ class ArchiveProcess:
             self.process.kill()
 
 
-def start_ray(address: str | None, keep: set[int]) -> tuple[str | None, subprocess.Popen | None]:
+# With it at 0, Ray on Linux takes 127.0.0.1 as the node's address (as on a laptop running
+# macOS), and every Ray server binds to the node's address.
+LOOPBACK_NODE_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+def start_ray(address: str | None, keep: set[int], token_path: Path) -> tuple[str | None, subprocess.Popen | None]:
     """Join ``address`` (or ``RAY_ADDRESS``) or start a local Ray. Returns the dashboard
     URL (if there is one) and, for a local Ray, the reaper that stops its processes (all
     this process's children but ``keep``) should this process be killed.
 
+    Ray's token authentication is on (``RAY_AUTH_MODE=token``): a local Ray takes its
+    token from ``token_path`` (in the run directory, hidden from sandbox children) and
+    binds its GCS, raylet, workers and dashboard to 127.0.0.1 only; a joined cluster needs
+    its own token here (``ray get-auth-token``), unless ``RAY_AUTH_MODE`` says otherwise.
     Without an address the run starts its own Ray even when a cluster from ``ray start``
     is up on this machine (Ray would otherwise join the latest one it finds)."""
     import psutil
-    import ray
 
     os.environ.setdefault("RAY_ACCEPT_DASHBOARD_WARNINGS", "1")
     reaper = None
     address = address or os.environ.get("RAY_ADDRESS")
+    if address:
+        os.environ.setdefault("RAY_AUTH_MODE", "token")
+    else:  # before Ray is imported: it reads these once
+        os.environ.update({"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token_path), LOOPBACK_NODE_ENV: "0"})
+        os.environ.pop("RAY_AUTH_TOKEN", None)  # the file is the one source
+    import ray
+
     if address:
         context = ray.init(address=address, log_to_driver=False)
     else:
@@ -189,6 +216,15 @@ def start_ray(address: str | None, keep: set[int]) -> tuple[str | None, subproce
                                   start_new_session=True)
     url = getattr(context, "dashboard_url", None)
     return (f"http://{url}" if url and not url.startswith("http") else url), reaper
+
+
+def write_ray_token(settings: dict[str, Any]) -> Path:
+    """The run's Ray token file (0600, in the run directory)."""
+    path = Path(settings["run_dir"]) / "ray_token"
+    path.touch(mode=0o600)
+    path.chmod(0o600)
+    path.write_text(settings["ray_token"])
+    return path
 
 
 class Progress:
@@ -226,6 +262,8 @@ class Progress:
             self.bar.write(f"iteration {event['iteration']}: {event['skill']} improved {event['before']:.2f} -> {event['after']:.2f}")
         elif kind == "evaluated":
             self.bar.write(f"iteration {event['iteration']}: {event['benchmark']} benchmark score {event['score']:.2f}")
+        elif kind == "archive_unavailable":
+            self.bar.write(f"the archive has not answered for {event['waited_s']:.0f} s; waiting for it ({event['error']})")
         elif kind == "evaluation_failed":
             self.bar.write(f"iteration {event['iteration']}: no {event['benchmark']} solver: {event['error']}")
         self.bar.set_postfix(self.state, refresh=True)
@@ -249,7 +287,8 @@ def run_command(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     reaper = None
     try:
-        dashboard, reaper = start_ray(settings.get("ray_address"), keep={archive.process.pid})
+        dashboard, reaper = start_ray(settings.get("ray_address"), keep={archive.process.pid},
+                                      token_path=write_ray_token(settings))
         where = {"event": "started", "run_dir": str(run_dir), "archive_url": url, "dashboard_url": dashboard,
                  "tensorboard_dir": str(run_dir / "tensorboard"), "preset": config.preset,
                  "iterations": config.loop.iterations, "fm": settings["fm"]["backend"]}
@@ -286,13 +325,18 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
     started = time.monotonic()
     run_dir = settings["run_dir"]
     actors = create_actors(config, settings, url)
-    async with AsyncArchiveClient(url, settings["token"], **ARCHIVE_RETRIES) as archive:
+    report = [lambda event: print(json.dumps(event), file=sys.stderr, flush=True)]  # until the progress display
+
+    def outage(error, waited_s: float) -> None:
+        report[0]({"event": "archive_unavailable", "waited_s": round(waited_s, 1), "error": str(error)[:500]})
+
+    async with AsyncArchiveClient(url, settings["token"], **ARCHIVE_RETRIES, on_outage=outage) as archive:
         orchestrator = Orchestrator(config, actors, archive, SkillEmbedder(), settings["seed"], key=settings["key"])
         await orchestrator.seed_archive()
         size_before = len([k async for k in archive.iter_skills(limit=500)])
         first = await first_iteration(archive)
         progress = Progress(config.loop.iterations, first, as_json)
-        orchestrator.report = progress
+        orchestrator.report = report[0] = progress
         learner = await actors.learner.status.remote()
         restored = learner["restored_from"]
         if first > 1 or restored is not None:

@@ -16,7 +16,7 @@ def create_actors(config: RunConfig, settings: dict[str, Any], url: str) -> Acto
     from codesharp_sandbox.pool import SandboxPool
 
     key, token, run_dir, loop = settings["key"], settings["token"], settings["run_dir"], config.loop
-    sandbox = SandboxPool(loop.sandbox_workers, key=key, cpus_per_worker=SANDBOX_CPUS)
+    sandbox = SandboxPool(loop.sandbox_workers, key=key, cpus_per_worker=SANDBOX_CPUS, hidden=[run_dir])
 
     def fm(role: str, workers=None):
         return FMActor.remote(role, settings["fm"], url, token, run_dir, loop, workers)

@@ -1,11 +1,16 @@
-"""One sandbox check process: ``python -I -m codesharp_sandbox.child STATES LIMITS_JSON``.
+"""One sandbox check process: ``python -I -m codesharp_sandbox.child STATES_FD LIMITS HIDDEN``.
 
 The parent spawns it (a fresh interpreter, never a fork of a process holding JAX) with a
-clean environment in an empty temporary directory. Before it reads any untrusted code it
-isolates itself:
+clean environment in an empty temporary directory, the batch of states as an open file
+descriptor, and a JSON list of directories it must not see. Before it reads any untrusted
+code it isolates itself:
 
-1. a new network namespace (only a downed loopback) via ``unshare(CLONE_NEWNET)``, or a
-   new user + network namespace when unprivileged; recorded as ``isolation.network``;
+1. still single-threaded, new network and mount namespaces (``unshare``; when
+   unprivileged, inside a new user namespace that maps only its own uid), recorded as
+   ``isolation.network``; every directory in HIDDEN (the run directory, the compile cache,
+   Ray's session and token directories) is covered by an empty read-only tmpfs and checked
+   to look empty, recorded as ``isolation.hidden``; an unprivileged child then drops every
+   capability the user namespace gave it, so it cannot uncover them;
 2. imports JAX and Craftax, loads the batch of real states and runs one trusted skill
    through every check (so nothing needs loading after privileges are dropped);
 3. when it runs as root, drops to ``nobody`` (uid/gid 65534, no supplementary groups);
@@ -13,8 +18,9 @@ isolates itself:
    mappings; an address-space limit would break XLA's reservations), file size, open
    files, processes (not enforced for root; unneeded as nothing can spawn), no core dumps.
 
-Then it prints ``{"ready": ...}``, reads one request line ``{"code", "archive"}`` from
-stdin, prints one result line of JSON and exits. Nothing else crosses the boundary.
+Then it prints ``{"ready": ...}`` (with ``isolation.capabilities``, its effective
+capability mask), reads one request line ``{"code", "archive"}`` from stdin, prints one
+result line of JSON and exits. Nothing else crosses the boundary.
 """
 
 import ctypes
@@ -23,30 +29,91 @@ import os
 import resource
 import sys
 
+CLONE_NEWNS = 0x00020000
 CLONE_NEWUSER = 0x10000000
 CLONE_NEWNET = 0x40000000
+MS_RDONLY, MS_NOSUID, MS_NODEV, MS_NOEXEC, MS_REC, MS_PRIVATE = 1, 2, 4, 8, 1 << 14, 1 << 18
+PR_SET_NO_NEW_PRIVS = 38
+LINUX_CAPABILITY_VERSION_3 = 0x20080522
 NOBODY = 65534
 MAX_REQUEST = 4 * 1024 * 1024
 
+_libc = ctypes.CDLL(None, use_errno=True)
+
 
 def _unshare(flags: int) -> bool:
-    libc = ctypes.CDLL(None, use_errno=True)
-    return libc.unshare(flags) == 0
+    return _libc.unshare(flags) == 0
 
 
-def isolate_network() -> str:
-    if _unshare(CLONE_NEWNET):
-        return "netns"
-    if _unshare(CLONE_NEWUSER | CLONE_NEWNET):
-        return "userns+netns"
-    return "none"
+def _map_own_ids(uid: int, gid: int) -> None:
+    """In a fresh user namespace: the process keeps its own uid and gid, and nothing else."""
+    for name, line in (("setgroups", "deny"), ("uid_map", f"{uid} {uid} 1"), ("gid_map", f"{gid} {gid} 1")):
+        with open(f"/proc/self/{name}", "w") as file:
+            file.write(line)
+
+
+def _hide(paths: list[str]) -> list[str]:
+    """Cover each directory with an empty read-only tmpfs; the ones that now look empty."""
+    if _libc.mount(None, b"/", None, MS_REC | MS_PRIVATE, None) != 0:
+        return []  # mounts would propagate back to the host: cover nothing
+    hidden = []
+    for path in paths:
+        flags = MS_RDONLY | MS_NOSUID | MS_NODEV | MS_NOEXEC
+        if _libc.mount(b"codesharp-hidden", path.encode(), b"tmpfs", flags, b"size=4k,mode=0") != 0:
+            continue
+        try:
+            if not os.listdir(path):
+                hidden.append(path)
+        except OSError:
+            hidden.append(path)  # not even listable: hidden as well
+    return hidden
+
+
+class _CapHeader(ctypes.Structure):
+    _fields_ = [("version", ctypes.c_uint32), ("pid", ctypes.c_int)]
+
+
+class _CapData(ctypes.Structure):
+    _fields_ = [("effective", ctypes.c_uint32), ("permitted", ctypes.c_uint32), ("inheritable", ctypes.c_uint32)]
+
+
+def _drop_capabilities() -> None:
+    """No capabilities, and none regained by exec (single-threaded: threads inherit this)."""
+    _libc.prctl(PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0)
+    _libc.capset(ctypes.byref(_CapHeader(LINUX_CAPABILITY_VERSION_3, 0)), (_CapData * 2)())
+
+
+def effective_capabilities() -> str:
+    """This process's effective capability mask (hex, from /proc/self/status)."""
+    with open("/proc/self/status") as status:
+        return next((line.split()[1] for line in status if line.startswith("CapEff:")), "unknown")
+
+
+def isolate(hidden: list[str]) -> dict:
+    """Steps 1 of the module docstring: ``{"network", "hidden"}`` as achieved."""
+    uid, gid = os.geteuid(), os.getegid()
+    if _unshare(CLONE_NEWNET | CLONE_NEWNS):
+        network = "netns"
+    elif _unshare(CLONE_NEWUSER | CLONE_NEWNET | CLONE_NEWNS):
+        _map_own_ids(uid, gid)
+        network = "userns+netns"
+    else:
+        return {"network": "none", "hidden": []}
+    covered = _hide(hidden)
+    if network == "userns+netns":
+        _drop_capabilities()
+    return {"network": network, "hidden": covered}
 
 
 def drop_privileges() -> int:
+    """Root becomes ``nobody``; the uid it runs as afterwards (unchanged where it cannot)."""
     if os.geteuid() == 0:
-        os.setgroups([])
-        os.setgid(NOBODY)
-        os.setuid(NOBODY)
+        try:
+            os.setgroups([])
+            os.setgid(NOBODY)
+            os.setuid(NOBODY)
+        except OSError:
+            pass  # e.g. a user namespace without nobody mapped: the parent sees the uid and refuses
     return os.geteuid()
 
 
@@ -82,16 +149,17 @@ def _write(message: dict) -> None:
 
 
 def main() -> None:
-    states_path, limits = sys.argv[1], json.loads(sys.argv[2])
-    network = isolate_network()
+    states_fd, limits, hidden = int(sys.argv[1]), json.loads(sys.argv[2]), json.loads(sys.argv[3])
+    isolation = isolate(hidden)
     from codesharp_sandbox import states
     from codesharp_sandbox.checks import run_checks
 
-    batch = states.load(states_path)
+    with os.fdopen(states_fd, "rb") as states_file:
+        batch = states.load(states_file)
     _warm_up(run_checks, batch)
-    uid = drop_privileges()
-    applied = apply_limits(limits)
-    isolation = {"network": network, "uid": uid, "rlimits": applied}
+    isolation["uid"] = drop_privileges()
+    isolation["rlimits"] = apply_limits(limits)
+    isolation["capabilities"] = effective_capabilities()
     _write({"ready": True, "isolation": isolation})
     request = json.loads(sys.stdin.buffer.readline(MAX_REQUEST) or b"{}")
     archive = request.get("archive")

@@ -31,8 +31,8 @@ def _rss_mb(pid: int) -> float:
 class SandboxWorker:
     """One sandbox runner in its own Ray worker process."""
 
-    def __init__(self, limits: dict[str, Any], key: str | None, states_path: str | None):
-        self.runner = SandboxRunner(SandboxLimits(**limits), states_path=states_path, key=key)
+    def __init__(self, limits: dict[str, Any], key: str | None, states_path: str | None, hidden: Sequence[str] = ()):
+        self.runner = SandboxRunner(SandboxLimits(**limits), states_path=states_path, key=key, hidden=hidden)
 
     def ready(self) -> bool:
         """Block until the warm child is ready to take code."""
@@ -48,10 +48,11 @@ class SandboxWorker:
 
 
 class SandboxPool:
-    """``size`` sandbox workers on the connected Ray cluster."""
+    """``size`` sandbox workers on the connected Ray cluster (``hidden``: directories their
+    check processes must not see, e.g. the run directory)."""
 
     def __init__(self, size: int, limits: SandboxLimits | None = None, key: str | None = None,
-                 states_path: str | None = None, cpus_per_worker: float = 1.0):
+                 states_path: str | None = None, cpus_per_worker: float = 1.0, hidden: Sequence[str] = ()):
         if size < 1:
             raise ValueError(f"a sandbox pool needs at least one worker, got {size}")
         from codesharp_sandbox import states
@@ -59,7 +60,7 @@ class SandboxPool:
         path = states.ensure(states_path)  # once, here, not in every worker
         options = {"num_cpus": cpus_per_worker}
         limits_dict = asdict(limits or SandboxLimits())
-        self.workers = [SandboxWorker.options(**options).remote(limits_dict, key, path) for _ in range(size)]
+        self.workers = [SandboxWorker.options(**options).remote(limits_dict, key, path, list(hidden)) for _ in range(size)]
         self._idle: asyncio.Queue | None = None
 
     @classmethod

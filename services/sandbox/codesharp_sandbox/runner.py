@@ -17,6 +17,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -61,19 +62,43 @@ def _clean_environment(workdir: str) -> dict[str, str]:
     }
 
 
+def secret_directories(extra: Sequence[str] = ()) -> list[str]:
+    """The existing directories a check process must not see: ``extra`` (a run directory),
+    this project's caches (compile cache, sandbox states), Ray's token directory and its
+    temporary directory (sessions, sockets, logs)."""
+    home = os.path.expanduser("~")
+    candidates = [*extra, os.path.join(home, ".cache", "codesharp"), os.path.join(home, ".ray"),
+                  os.environ.get("RAY_TMPDIR") or os.path.join(tempfile.gettempdir(), "ray")]
+    found = []
+    for path in candidates:
+        path = os.path.realpath(path)
+        if os.path.isdir(path) and path not in found:
+            found.append(path)
+    return found
+
+
 class _Child:
     """One spawned check process and the threads that drain its pipes."""
 
-    def __init__(self, states_path: str, limits: SandboxLimits):
+    def __init__(self, states_path: str, limits: SandboxLimits, hidden: Sequence[str]):
         self.workdir = tempfile.mkdtemp(prefix="codesharp-sandbox-")
         if os.geteuid() == 0:
-            os.chown(self.workdir, 65534, 65534)
+            try:
+                os.chown(self.workdir, 65534, 65534)
+            except OSError:
+                pass  # nobody is not mapped here (a user namespace): the child cannot drop to it either
+        self.hidden = list(hidden)
         self.started = time.perf_counter()
-        self.process = subprocess.Popen(
-            [sys.executable, "-I", "-m", "codesharp_sandbox.child", states_path, json.dumps(asdict(limits))],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-            cwd=self.workdir, env=_clean_environment(self.workdir), start_new_session=True, close_fds=True,
-        )
+        states_fd = os.open(states_path, os.O_RDONLY)  # its own offset; the child cannot see the path
+        try:
+            self.process = subprocess.Popen(
+                [sys.executable, "-I", "-m", "codesharp_sandbox.child", str(states_fd), json.dumps(asdict(limits)),
+                 json.dumps(self.hidden)],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, pass_fds=(states_fd,),
+                cwd=self.workdir, env=_clean_environment(self.workdir), start_new_session=True, close_fds=True,
+            )
+        finally:
+            os.close(states_fd)
         self.lines: queue.Queue[bytes | None] = queue.Queue()
         self.stderr: collections.deque[str] = collections.deque(maxlen=40)
         threading.Thread(target=self._drain_stdout, daemon=True).start()
@@ -138,13 +163,19 @@ class SandboxUnavailable(RuntimeError):
 WEAK_ISOLATION_ENV = "CODESHARP_SANDBOX_ALLOW_WEAK_ISOLATION"
 
 
-def isolation_shortfall(isolation: dict[str, Any], parent_euid: int) -> str | None:
+def isolation_shortfall(isolation: dict[str, Any], parent_euid: int, hidden: Sequence[str]) -> str | None:
     """What a ready child's isolation lacks (None: nothing): its own network namespace,
-    and, when the parent runs as root, the drop to ``nobody``."""
+    every directory of ``hidden`` covered, no capabilities, and, when the parent runs as
+    root, the drop to ``nobody``."""
     if isolation.get("network") not in ("netns", "userns+netns"):
         return "it could not enter a network namespace of its own"
+    uncovered = [path for path in hidden if path not in isolation.get("hidden", [])]
+    if uncovered:
+        return f"it could not hide {uncovered[0]} from the checked code"
     if parent_euid == 0 and isolation.get("uid") != 65534:
         return f"it still runs as uid {isolation.get('uid')}, not nobody"
+    if isolation.get("capabilities") != "0000000000000000":
+        return f"it kept capabilities {isolation.get('capabilities')}"
     return None
 
 
@@ -174,23 +205,27 @@ class SandboxRunner:
     """Checks skill code in isolated child processes, one warm child at a time.
 
     ``key``: when given, accepted results carry ``certificate`` (see
-    :mod:`codesharp.sharp.acceptance`); the child never sees it. Isolation fails closed: a
+    :mod:`codesharp.sharp.acceptance`); the child never sees it. ``hidden``: directories
+    the child must not see besides :func:`secret_directories`. Isolation fails closed: a
     child that could not isolate itself checks nothing (:class:`SandboxUnavailable`)
     unless ``allow_weak_isolation`` (default: ``$CODESHARP_SANDBOX_ALLOW_WEAK_ISOLATION=1``)
-    says otherwise; then each result's ``isolation`` records the shortfall as ``weak``.
+    says otherwise; then each result's ``isolation`` records the shortfall as ``weak`` and
+    its certificate says ``weak`` too.
     """
 
     def __init__(self, limits: SandboxLimits | None = None, states_path: str | None = None,
-                 key: str | None = None, warm: bool = True, allow_weak_isolation: bool | None = None):
+                 key: str | None = None, warm: bool = True, allow_weak_isolation: bool | None = None,
+                 hidden: Sequence[str] = ()):
         self.limits = limits or SandboxLimits()
         self.states_path = states.ensure(states_path)
         self.key = key
+        self.hidden = secret_directories(hidden)
         self.warm = warm
         if allow_weak_isolation is None:
             allow_weak_isolation = os.environ.get(WEAK_ISOLATION_ENV, "") == "1"
         self.allow_weak_isolation = allow_weak_isolation
         self._lock = threading.Lock()
-        self._standby: _Child | None = _Child(self.states_path, self.limits) if warm else None
+        self._standby: _Child | None = _Child(self.states_path, self.limits, self.hidden) if warm else None
 
     def check(self, code: str, archive: dict[int, list[int]] | None = None) -> dict[str, Any]:
         """Check ``code`` (against ``archive``, index -> prerequisite indices, if given).
@@ -209,19 +244,20 @@ class SandboxRunner:
             waited = time.perf_counter() - started - static_s
             result = self._run(child, validated.source, archive)
             if self.warm:
-                self._standby = _Child(self.states_path, self.limits)
+                self._standby = _Child(self.states_path, self.limits, self.hidden)
         result.update(source=validated.source, content_hash=validated.content_hash, checker=CHECKER)
         result.setdefault("class_name", validated.class_name)
         result["timings"].update(static_s=round(static_s, 4), wait_ready_s=round(waited, 4),
                                  total_s=round(time.perf_counter() - started, 4))
         if result["ok"] and self.key:
-            result["certificate"] = certify(validated.content_hash, artifact_hash(result["artifact"]), self.key)
+            level = "weak" if result["isolation"].get("weak") else "strict"
+            result["certificate"] = certify(validated.content_hash, artifact_hash(result["artifact"]), self.key, level)
         return result
 
     def _ready_child(self, standby: _Child | None) -> _Child:
         """A ready child: the warm one, or a fresh one if it is missing or died waiting."""
         for child in ([standby] if standby else []) + [None]:
-            child = child or _Child(self.states_path, self.limits)
+            child = child or _Child(self.states_path, self.limits, self.hidden)
             if child.wait_ready(self.limits.startup_timeout_s):
                 return self._isolated_enough(child)
             child.kill()
@@ -230,7 +266,7 @@ class SandboxRunner:
         raise SandboxUnavailable(f"the sandbox process did not start ({reason}): {detail}")
 
     def _isolated_enough(self, child: _Child) -> _Child:
-        shortfall = isolation_shortfall(child.isolation, os.geteuid())
+        shortfall = isolation_shortfall(child.isolation, os.geteuid(), child.hidden)
         if shortfall is None:
             return child
         if not self.allow_weak_isolation:
@@ -258,7 +294,7 @@ class SandboxRunner:
             result = rejection("resources", (
                 f"the check process stopped before answering: {_death_reason(child.process.returncode)}; "
                 f"stay within {self.limits.memory_mb} MiB of memory and {self.limits.cpu_s} s of CPU"), source)
-        result.setdefault("isolation", child.isolation)
+        result["isolation"] = child.isolation  # as the parent saw it (with "weak" where allowed)
         result["timings"] = {**result.get("timings", {}), "check_s": round(elapsed, 4)}
         return result
 

@@ -125,8 +125,9 @@ def _rebuild(cls, data, prefix: str):
     return cls(**values)
 
 
-def load(path: str):
-    """(prev, cur, resets): batched ``EnvState``s rebuilt from the arrays at ``path``."""
+def load(path):
+    """(prev, cur, resets): batched ``EnvState``s rebuilt from the arrays at ``path`` (a
+    path or an open binary file)."""
     from craftax.craftax.craftax_state import EnvState
 
     with np.load(path, allow_pickle=False) as data:

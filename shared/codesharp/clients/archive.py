@@ -4,10 +4,21 @@ Every call has a timeout and transient failures (connection errors, timeouts, 42
 503, 504) are retried a bounded number of times with exponential backoff and jitter
 through tenacity. Retrying writes is safe because the archive's writes are idempotent;
 records that are keyed by a client key get one generated here when the caller gives none.
+An outage longer than the retries can be waited out: with ``patience_s``, a call that ran
+out of retries says so (``on_outage``) and starts over until the archive answers again or
+the patience is spent.
+
+A client with a token sends it only over connections on which the service first proved it
+holds the same token (:mod:`codesharp.clients.identity`): a process that took the port of
+a restarted archive never sees the token, and a client of the wrong archive fails
+(retried like an outage) instead of reading from or writing to it.
 """
 
+import asyncio
+import logging
+import time
 import uuid
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
@@ -21,6 +32,7 @@ from tenacity import (
     wait_exponential_jitter,
 )
 
+from codesharp.clients.identity import AsyncProvingTransport, ProvingTransport
 from codesharp.schemas import archive as s
 
 M = TypeVar("M")
@@ -86,6 +98,29 @@ def _transient(exc: BaseException) -> bool:
 class _RetryableStatus(Exception):
     def __init__(self, response: httpx.Response):
         self.response = response
+
+
+OUTAGE_PAUSE_S = 10.0
+OutageHandler = Callable[["ArchiveUnavailable", float], None]
+
+
+def _log_outage(error: "ArchiveUnavailable", waited_s: float) -> None:
+    logging.getLogger("codesharp.archive").warning("the archive has not answered for %.0f s; waiting: %s", waited_s, error)
+
+
+class _Patience:
+    """How long a call waits out an outage, and who hears of it."""
+
+    def __init__(self, patience_s: float, on_outage: OutageHandler | None):
+        self.patience_s, self.on_outage = patience_s, on_outage or _log_outage
+
+    def pause(self, error: "ArchiveUnavailable", started: float) -> float:
+        """Seconds to wait before the call starts over; raises ``error`` once patience is spent."""
+        waited = time.monotonic() - started
+        if waited >= self.patience_s:
+            raise error
+        self.on_outage(error, waited)
+        return min(OUTAGE_PAUSE_S, self.patience_s - waited)
 
 
 def _with_key(model: BaseModel) -> BaseModel:
@@ -273,9 +308,14 @@ class ArchiveClient(_Endpoints):
         attempts: int = 5,
         max_wait: float = 5.0,
         transport: httpx.BaseTransport | None = None,
+        patience_s: float = 0.0,
+        on_outage: OutageHandler | None = None,
     ):
+        if token and transport is None:
+            transport = ProvingTransport(token)
         self._http = httpx.Client(base_url=base_url, headers=_headers(token), timeout=_timeout(timeout), transport=transport)
         self._retry = _retry_kwargs(attempts, max_wait)
+        self._patience = _Patience(patience_s, on_outage)
 
     def _send(self, call: Call[Any]) -> httpx.Response:
         response = self._http.request(call.method, call.path, params=call.params, json=call.json_body())
@@ -284,11 +324,12 @@ class ArchiveClient(_Endpoints):
         return response
 
     def _run(self, call: Call[Any]) -> Any:
-        try:
-            response = Retrying(**self._retry)(self._send, call)
-        except (httpx.TransportError, _RetryableStatus) as exc:
-            raise _unavailable(call, exc) from exc
-        return call.parse(response)
+        started = time.monotonic()
+        while True:
+            try:
+                return call.parse(Retrying(**self._retry)(self._send, call))
+            except (httpx.TransportError, _RetryableStatus) as exc:
+                time.sleep(self._patience.pause(_unavailable(call, exc), started))
 
     def iter_skills(self, **filters: Any) -> Iterator[s.SkillPublic]:
         """Every skill matching ``filters``, following the pages."""
@@ -322,9 +363,14 @@ class AsyncArchiveClient(_Endpoints):
         attempts: int = 5,
         max_wait: float = 5.0,
         transport: httpx.AsyncBaseTransport | None = None,
+        patience_s: float = 0.0,
+        on_outage: OutageHandler | None = None,
     ):
+        if token and transport is None:
+            transport = AsyncProvingTransport(token)
         self._http = httpx.AsyncClient(base_url=base_url, headers=_headers(token), timeout=_timeout(timeout), transport=transport)
         self._retry = _retry_kwargs(attempts, max_wait)
+        self._patience = _Patience(patience_s, on_outage)
 
     async def _send(self, call: Call[Any]) -> httpx.Response:
         response = await self._http.request(call.method, call.path, params=call.params, json=call.json_body())
@@ -333,11 +379,12 @@ class AsyncArchiveClient(_Endpoints):
         return response
 
     async def _run(self, call: Call[Any]) -> Any:
-        try:
-            response = await AsyncRetrying(**self._retry)(self._send, call)
-        except (httpx.TransportError, _RetryableStatus) as exc:
-            raise _unavailable(call, exc) from exc
-        return call.parse(response)
+        started = time.monotonic()
+        while True:
+            try:
+                return call.parse(await AsyncRetrying(**self._retry)(self._send, call))
+            except (httpx.TransportError, _RetryableStatus) as exc:
+                await asyncio.sleep(self._patience.pause(_unavailable(call, exc), started))
 
     async def iter_skills(self, **filters: Any) -> AsyncIterator[s.SkillPublic]:
         cursor = None

@@ -6,6 +6,8 @@ service validates requests with them and the typed client parses responses with 
 both sides share one definition.
 """
 
+import hashlib
+import hmac
 import math
 from datetime import datetime
 from enum import StrEnum
@@ -158,6 +160,11 @@ class VersionCreate(_Strict):
     make_elite: bool = Field(
         default=False,
         description="Make this version the elite. A skill's first version always is.",
+    )
+    initial_rate: Rate | None = Field(
+        default=None,
+        description="The version's first success rate (a promoted mutation's zero-shot rate), recorded in the same "
+        "write, so a promotion is one write that an interruption cannot split.",
     )
 
     _reward_is_finite = field_validator("assigned_reward")(_finite)
@@ -615,3 +622,16 @@ class ImportResult(BaseModel):
 class Health(BaseModel):
     status: str
     revision: int | None = None
+
+
+IDENTITY_PURPOSE = b"codesharp archive identity:"
+
+
+def identity_proof(token: str, challenge: str) -> str:
+    """What an archive holding ``token`` answers to ``challenge`` on ``/v1/identity``: a
+    client proves it reached its own run's archive before it sends the token."""
+    return hmac.new(token.encode(), IDENTITY_PURPOSE + challenge.encode(), hashlib.sha256).hexdigest()
+
+
+class IdentityProof(BaseModel):
+    proof: str | None = Field(description="HMAC-SHA256 of the challenge under the write token; null without one.")

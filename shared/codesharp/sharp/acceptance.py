@@ -2,8 +2,8 @@
 
 When a sandbox check accepts code, the sandbox worker (never the checked process, which
 holds no key) signs the content hash of the normalised source together with the hash of
-the skill's exported artifact (:mod:`codesharp.sharp.artifact`) with HMAC-SHA256, under a
-key shared by the run's sandbox workers and learner. :func:`load_accepted_skill` is the
+the skill's exported artifact (:mod:`codesharp.sharp.artifact`) and the isolation the check
+ran under, with HMAC-SHA256, under a key shared by the run's sandbox workers and learner. :func:`load_accepted_skill` is the
 only way from an archive row to something a program calls: it verifies the certificate
 and deserializes the artifact; it never executes the skill's Python. Code or artifact
 edited after the check, rows written straight into the archive, or rows certified under
@@ -19,7 +19,7 @@ from codesharp.sharp.artifact import ArtifactError, SkillArtifact, artifact_hash
 from codesharp.sharp.static_check import normalise_source, source_hash
 
 KEY_ENV = "CODESHARP_SANDBOX_KEY"
-_PURPOSE = b"codesharp accepted skill v2:"
+_PURPOSE = b"codesharp accepted skill v3:"
 
 
 class NotAccepted(PermissionError):
@@ -44,17 +44,32 @@ def key_id(key: str) -> str:
     return hashlib.sha256(b"codesharp key id:" + key.encode()).hexdigest()[:16]
 
 
-def certify(content_hash: str, artifact_sha256: str, key: str) -> str:
-    """The certificate (``KEYID:HMAC``) for source hashing to ``content_hash`` exported as
-    the artifact hashing to ``artifact_sha256``."""
-    message = _PURPOSE + content_hash.encode() + b":" + artifact_sha256.encode()
-    return f"{key_id(key)}:{hmac.new(key.encode(), message, hashlib.sha256).hexdigest()}"
+ISOLATION_LEVELS = ("strict", "weak")
+
+
+def certify(content_hash: str, artifact_sha256: str, key: str, isolation: str = "strict") -> str:
+    """The certificate (``KEYID:ISOLATION:HMAC``) for source hashing to ``content_hash``
+    exported as the artifact hashing to ``artifact_sha256``, checked under ``isolation``
+    (``strict``, or ``weak`` where the sandbox was allowed to run less isolated)."""
+    if isolation not in ISOLATION_LEVELS:
+        raise ValueError(f"isolation must be one of {ISOLATION_LEVELS}, got {isolation!r}")
+    message = _PURPOSE + isolation.encode() + b":" + content_hash.encode() + b":" + artifact_sha256.encode()
+    return f"{key_id(key)}:{isolation}:{hmac.new(key.encode(), message, hashlib.sha256).hexdigest()}"
+
+
+def certificate_isolation(certificate: str) -> str | None:
+    """The isolation level a certificate claims (verified only by :func:`is_certified`)."""
+    parts = certificate.split(":") if isinstance(certificate, str) else []
+    return parts[1] if len(parts) == 3 and parts[1] in ISOLATION_LEVELS else None
 
 
 def is_certified(code: str, artifact: str, certificate: str, key: str) -> bool:
     if not all(isinstance(value, str) for value in (code, artifact, certificate)):
         return False
-    expected = certify(source_hash(normalise_source(code)), artifact_hash(artifact), key)
+    isolation = certificate_isolation(certificate)
+    if isolation is None:
+        return False
+    expected = certify(source_hash(normalise_source(code)), artifact_hash(artifact), key, isolation)
     return hmac.compare_digest(expected, certificate)
 
 

@@ -2,7 +2,7 @@
 
 from typing import Annotated
 
-from fastapi import APIRouter, Body, Request
+from fastapi import APIRouter, Body, Query, Request
 from fastapi.responses import JSONResponse
 from sqlalchemy import text
 
@@ -18,6 +18,14 @@ router = APIRouter(tags=["system"])
 def healthz():
     """The process is up (does not touch the database)."""
     return {"status": "ok"}
+
+
+@router.get("/v1/identity", response_model=s.IdentityProof)
+def identity(request: Request, challenge: Annotated[str, Query(min_length=16, max_length=128, pattern=r"^[0-9a-f]+$")]):
+    """Proof that this service holds the run's write token, without sending it: clients
+    ask with a fresh random challenge before their first write and after every reconnect."""
+    token = request.app.state.token
+    return {"proof": s.identity_proof(token, challenge) if token else None}
 
 
 @router.get("/readyz", response_model=s.Health, responses={503: {"description": "Not ready"}})

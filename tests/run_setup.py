@@ -41,6 +41,8 @@ proposals = 4
 mutation_start = 2
 mutations = 2
 training_episodes = 2
+archive_attempts = 3
+archive_timeout_s = 2.0
 [evaluation]
 eval_every = 2
 benchmarks = ["crafting"]
@@ -121,6 +123,20 @@ def kill_all(root: int, pattern: str, timeout_s: float = 120) -> list[int]:
         with contextlib.suppress(psutil.Error):
             process.kill()  # psutil checks the PID still names the process it found
     return [process.pid for process in found]
+
+
+def pause(root: int, pattern: str, seconds: float, timeout_s: float = 120) -> int:
+    """SIGSTOP the process under ``root`` matching ``pattern`` for ``seconds``, then SIGCONT."""
+    deadline = time.monotonic() + timeout_s
+    while not (found := matching(root, pattern)):
+        assert time.monotonic() < deadline, f"no process under {root} matches {pattern!r}"
+        time.sleep(0.1)
+    found[0].suspend()
+    try:
+        time.sleep(seconds)
+    finally:
+        found[0].resume()
+    return found[0].pid
 
 
 def all_gone(processes: list, timeout_s: float = 60) -> bool:

@@ -10,7 +10,9 @@ One run (2 iterations) serves both tests, to keep CI short:
 2. once iteration 2 has archived its candidates and its training epoch has begun, the
    driver itself is killed (its archive process and local Ray go with it);
 3. ``--resume --run-dir`` continues; right after it starts, the archive process is killed
-   (the run's watchdog restarts it on the same port; the clients ride it out);
+   (the run's watchdog restarts it on the same port; the clients ride it out), and then
+   stopped (SIGSTOP) for longer than the clients' retries last (the run says so, waits,
+   and goes on);
 4. while the resumed run trains, the learner process is killed (Ray restarts it from its
    latest checkpoint and the epoch goes on to the same end).
 
@@ -27,7 +29,7 @@ import pytest
 
 from run_setup import (
     TINY_RUN, Poller, Run, all_gone, archive_state, checkpoint_steps, descendants, kill_all, listening_addresses,
-    quarantined, ray_join, write_forged_skill,
+    pause, quarantined, ray_join, write_forged_skill,
 )
 
 FORGED = "ForgedWithoutSandbox"
@@ -65,6 +67,8 @@ def killed_and_resumed(tmp_path_factory):
     poller.url = url
     resumed = second.wait_for(event="resumed", timeout_s=300)
     archive_killed = kill_all(second.process.pid, f"archive serve --db sqlite:///{run_dir}")
+    second.wait_for(event="phase", iteration=2, phase="discovery")
+    archive_paused = pause(second.process.pid, f"archive serve --db sqlite:///{run_dir}", seconds=20)
     kill_all(second.process.pid, "ray::LearnerActor.train_epoch", timeout_s=300)
     steps_at_learner_kill = checkpoint_steps(run_dir)
     code = second.finish()
@@ -76,7 +80,7 @@ def killed_and_resumed(tmp_path_factory):
             "orphans_gone": orphans_gone, "before": before, "steps_before": steps_before, "resumed": resumed,
             "steps_at_learner_kill": steps_at_learner_kill, "after": archive_state(sqlite(run_dir)),
             "quarantined": quarantined(sqlite(run_dir)), "listening": listening, "joined": joined,
-            "sandbox_killed": sandbox_killed, "evaluator_killed": evaluator_killed}
+            "sandbox_killed": sandbox_killed, "evaluator_killed": evaluator_killed, "archive_paused": archive_paused}
 
 
 def sqlite(run_dir: Path) -> str:
@@ -131,6 +135,8 @@ def test_killed_processes_lose_and_duplicate_nothing(killed_and_resumed):
     run = killed_and_resumed
     assert run["code"] == 0, run["log"].read_text()[-5000:]
     assert run["fm_killed"] and run["archive_killed"] and run["sandbox_killed"] and run["evaluator_killed"]
+    outages = [e for e in run["second"] if e["event"] == "archive_unavailable"]
+    assert run["archive_paused"] and outages and all(e["waited_s"] < 60 for e in outages)
     assert run["orphans_gone"], "the killed driver left its archive process or Ray behind"
     before, after = run["before"], run["after"]
     # Every skill archived before the kill is still there, unchanged or improved, once.

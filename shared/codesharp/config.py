@@ -173,14 +173,29 @@ class LoopConfig:
     sandbox_workers: int = 2
     evaluators: int = 1
     """Learnability / zero-shot evaluator actors beside the learner."""
+    archive_attempts: int = 12
+    """Tries of each archive call by the run's clients (backing off up to 5 s between them)
+    before it counts as an outage: about 30 s, longer than a killed archive takes to restart."""
+    archive_timeout_s: float = 30.0
+    """How long one archive call may take."""
+    archive_patience_s: float = 1800.0
+    """How long the run waits out an archive outage (reporting ``archive_unavailable``
+    events) before a call fails."""
 
     def __post_init__(self):
         if min(self.iterations, self.training_episodes, self.proposals, self.judge_keep, self.sandbox_workers,
-               self.evaluators) < 1:
-            raise ValueError("loop.iterations, training_episodes, proposals, judge_keep, sandbox_workers and "
-                             "evaluators must be at least 1")
+               self.evaluators, self.archive_attempts) < 1:
+            raise ValueError("loop.iterations, training_episodes, proposals, judge_keep, sandbox_workers, evaluators "
+                             "and archive_attempts must be at least 1")
         if min(self.mutation_start, self.evaluation_episodes, self.mutations, self.mutation_samples, self.repairs) < 0:
             raise ValueError("loop counts must not be negative")
+        if self.archive_timeout_s <= 0 or self.archive_patience_s < 0:
+            raise ValueError("loop.archive_timeout_s must be positive and loop.archive_patience_s not negative")
+
+    def archive_client(self) -> dict:
+        """Keyword arguments of the run's archive clients (:mod:`codesharp.clients.archive`)."""
+        return {"attempts": self.archive_attempts, "max_wait": 5.0, "timeout": self.archive_timeout_s,
+                "patience_s": self.archive_patience_s}
 
 
 BENCHMARK_NAMES = ("navigation", "crafting", "dungeon", "mines")

@@ -23,10 +23,6 @@ from codesharp.config import LoopConfig, RunConfig
 from codesharp.fm.context import ArchiveContext
 
 
-# The run's archive clients retry for about half a minute, longer than the run's
-# watchdog takes to bring a killed archive process back; a longer outage (a database
-# server restarting, a paused container) is waited out for up to half an hour, and said.
-ARCHIVE_RETRIES = {"attempts": 12, "max_wait": 5.0, "patience_s": 1800.0}
 
 
 def fm_backend(fm: dict[str, Any], run_dir: str, recorder):
@@ -62,7 +58,7 @@ class FMActor:
 
         self.role = role
         self.backend_name = fm["backend"]
-        self.archive = AsyncArchiveClient(archive_url, token, **ARCHIVE_RETRIES)
+        self.archive = AsyncArchiveClient(archive_url, token, **loop.archive_client())
         backend = fm_backend(fm, run_dir, archive_recorder(self.archive))
         self.roles = Roles(backend, environment_description(), repairs=loop.repairs, judge_keep=loop.judge_keep)
         self.sandbox = None
@@ -165,7 +161,7 @@ class LearnerActor:
         from codesharp_learner.learner import Learner
 
         self.learner = Learner(config, run_dir, key, seed)
-        self.archive = ArchiveClient(archive_url, token, **ARCHIVE_RETRIES)
+        self.archive = ArchiveClient(archive_url, token, **config.loop.archive_client())
         self.restored = self.learner.restore()
         self.progress: dict[str, Any] = {}
 

@@ -99,7 +99,7 @@ class ArchiveProcess:
     The first start binds a free port itself (``--port 0 --port-file``), so no other
     process can take the port between picking and binding it. A watchdog restarts the
     service on the same port if it exits (killed, crashed); the run's clients retry for
-    long enough (:data:`~codesharp_orchestrator.actors.ARCHIVE_RETRIES`) that they carry
+    long enough (``loop.archive_attempts``) that they carry
     on, and send their token only once the service answering proves it holds it
     (:mod:`codesharp.clients.archive`). It stops by itself if the run's process is killed."""
 
@@ -318,7 +318,6 @@ def run_command(args: argparse.Namespace) -> int:
 async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dict[str, Any]:
     from codesharp.clients.archive import AsyncArchiveClient
     from codesharp_learner.embed import SkillEmbedder
-    from codesharp_orchestrator.actors import ARCHIVE_RETRIES
     from codesharp_orchestrator.loop import Orchestrator
     from codesharp_orchestrator.topology import create_actors, first_iteration
 
@@ -330,7 +329,7 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
     def outage(error, waited_s: float) -> None:
         report[0]({"event": "archive_unavailable", "waited_s": round(waited_s, 1), "error": str(error)[:500]})
 
-    async with AsyncArchiveClient(url, settings["token"], **ARCHIVE_RETRIES, on_outage=outage) as archive:
+    async with AsyncArchiveClient(url, settings["token"], **config.loop.archive_client(), on_outage=outage) as archive:
         orchestrator = Orchestrator(config, actors, archive, SkillEmbedder(), settings["seed"], key=settings["key"])
         await orchestrator.seed_archive()
         size_before = len([k async for k in archive.iter_skills(limit=500)])

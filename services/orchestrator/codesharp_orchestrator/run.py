@@ -99,9 +99,9 @@ class ArchiveProcess:
     The first start binds a free port itself (``--port 0 --port-file``), so no other
     process can take the port between picking and binding it. A watchdog restarts the
     service on the same port if it exits (killed, crashed); the run's clients retry for
-    long enough (``loop.archive_attempts``) that they carry
-    on, and send their token only once the service answering proves it holds it
-    (:mod:`codesharp.clients.archive`). It stops by itself if the run's process is killed."""
+    long enough (``loop.archive_attempts``) that they carry on, and send their token only
+    over connections on which the service proved it holds it (:mod:`codesharp.clients.identity`).
+    It stops by itself if the run's process is killed."""
 
     RESTARTS = 5
 

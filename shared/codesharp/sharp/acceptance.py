@@ -3,10 +3,10 @@
 When a sandbox check accepts code, the sandbox worker (never the checked process, which
 holds no key) signs the content hash of the normalised source together with the hash of
 the skill's exported artifact (:mod:`codesharp.sharp.artifact`) and the isolation the check
-ran under, with HMAC-SHA256, under a key shared by the run's sandbox workers and learner. :func:`load_accepted_skill` is the
-only way from an archive row to something a program calls: it verifies the certificate
-and deserializes the artifact; it never executes the skill's Python. Code or artifact
-edited after the check, rows written straight into the archive, or rows certified under
+ran under, with HMAC-SHA256, under a key shared by the run's sandbox workers and learner.
+:func:`load_accepted_skill` is the only way from an archive row to something a program
+calls: it verifies the certificate and deserializes the artifact; it never executes the
+skill's Python. Code or artifact edited after the check, rows written straight into the archive, or rows certified under
 another key fail with :class:`NotAccepted`.
 """
 

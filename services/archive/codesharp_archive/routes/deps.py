@@ -43,17 +43,17 @@ Limit = Annotated[int, Query(ge=1, le=MAX_PAGE_SIZE)]
 DEFAULT_LIMIT = DEFAULT_PAGE_SIZE
 
 
-def require_certificates(request: Request, versions: Iterable[VersionCreate], where: str = "") -> None:
+def require_certificates(request: Request, versions: Iterable[VersionCreate],
+                         which: Callable[[VersionCreate], str] = lambda _version: "") -> None:
     """With ``require_key_id`` configured, every version must carry an artifact and a
-    sandbox certificate under that key id (else 422, nothing written)."""
+    sandbox certificate under that key id (else 422, naming the version by ``which``)."""
     key_id = request.app.state.required_key_id
     if not key_id:
         return
     for version in versions:
         if not (version.certificate.startswith(f"{key_id}:") and version.artifact):
             raise crud.Invalid(f"this archive accepts only versions with an artifact and a sandbox certificate under "
-                               f"key id {key_id}{where(version) if callable(where) else where}; check the code with "
-                               "the run's sandbox first")
+                               f"key id {key_id}{which(version)}; check the code with the run's sandbox first")
 
 
 def created(response: Response, content: T, was_created: bool) -> T:

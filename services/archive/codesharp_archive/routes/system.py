@@ -22,8 +22,9 @@ def healthz():
 
 @router.get("/v1/identity", response_model=s.IdentityProof)
 def identity(request: Request, challenge: Annotated[str, Query(min_length=16, max_length=128, pattern=r"^[0-9a-f]+$")]):
-    """Proof that this service holds the run's write token, without sending it: clients
-    ask with a fresh random challenge before their first write and after every reconnect."""
+    """Proof that this service holds the run's write token, without anyone sending it: the
+    typed client asks with a fresh random challenge on every new connection, before it
+    sends the token on it (:mod:`codesharp.clients.identity`)."""
     token = request.app.state.token
     return {"proof": s.identity_proof(token, challenge) if token else None}
 

@@ -275,9 +275,19 @@ def test_a_child_killed_mid_check_is_a_clean_rejection_and_the_next_check_runs(s
     import signal
     import threading
 
+    import psutil
+
     assert sandbox.wait_standby()
-    child = sandbox.standby_pid
-    threading.Timer(0.3, os.killpg, (child, signal.SIGKILL)).start()
-    result = sandbox.check(skill(init="self.n = sum(range(10**9))"))  # busy for longer than 0.3 s
+    child = psutil.Process(sandbox.standby_pid)
+    idle = sum(child.cpu_times()[:2])
+    found = {}
+    checking = threading.Thread(target=lambda: found.update(result=sandbox.check(skill(init="self.n = sum(range(10**9))"))))
+    checking.start()
+    deadline = time.monotonic() + 60
+    while sum(child.cpu_times()[:2]) < idle + 0.2 and time.monotonic() < deadline:  # it is running the code
+        time.sleep(0.02)
+    os.killpg(child.pid, signal.SIGKILL)
+    checking.join(120)
+    result = found["result"]
     assert not result["ok"] and result["stage"] == "resources" and "killed" in result["error"]
     assert sandbox.check(skill())["ok"]

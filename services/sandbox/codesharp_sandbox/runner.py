@@ -7,6 +7,7 @@ the child's whole process group on the wall-clock timeout.
 """
 
 import collections
+import contextlib
 import json
 import os
 import queue
@@ -133,16 +134,23 @@ class _Child:
         return None
 
     def wait_ready(self, timeout_s: float) -> bool:
+        """Whether the child said it is ready and is still alive (a warm child killed while
+        it waited is replaced, not blamed on the next code)."""
         if self.isolation is None:
             message = self.next_message(time.perf_counter() + timeout_s)
             if not message or not message.get("ready"):
                 return False
             self.isolation = message["isolation"]
-        return True
+        return self.process.poll() is None
 
     def send(self, request: dict) -> None:
-        self.process.stdin.write(json.dumps(request).encode() + b"\n")
-        self.process.stdin.flush()
+        """Write the request; to a child that died meanwhile nothing is written, and its
+        death is then the verdict (:meth:`next_message` finds its output closed)."""
+        try:
+            self.process.stdin.write(json.dumps(request).encode() + b"\n")
+            self.process.stdin.flush()
+        except BrokenPipeError:
+            pass
 
     def kill(self) -> None:
         if self.process.poll() is None:
@@ -152,7 +160,8 @@ class _Child:
                 pass
         self.process.wait()
         for pipe in (self.process.stdin, self.process.stdout, self.process.stderr):
-            pipe.close()
+            with contextlib.suppress(BrokenPipeError):  # a request the dead child never read
+                pipe.close()
         shutil.rmtree(self.workdir, ignore_errors=True)
 
 

@@ -14,28 +14,16 @@ def test_wilson_interval():
     assert wilson_interval(0, 20)[0] == 0.0 and wilson_interval(20, 20)[1] == 1.0
 
 
-@pytest.mark.slow
-def test_zero_shot_is_reproducible_per_key_and_fixed_on_its_target():
-    from codesharp.config import SharpEnvConfig
-    from codesharp.sharp.wrapper import SharpEnv
-    from codesharp_learner.evaluate import make_zero_shot
-    from codesharp_learner.network import ActorCritic, empty_memory
-    from learner_setup import TINY as network
-    from learner_setup import wood_program
+def test_zero_shot_rounds_put_every_version_on_the_same_episodes():
+    from codesharp_learner.evaluator import first_attempt_won, zero_shot_lanes
 
-    env = SharpEnv(wood_program(), SharpEnvConfig(num_envs=4, reset_pool=1))
-    goals = np.eye(2, 384, dtype=np.float32)
-    net = ActorCritic(network, env.num_actions)
-    memory, valid = empty_memory(network, 1)
-    params = net.init(jax.random.PRNGKey(0), np.zeros((1, 1, env.obs_size + 384), np.float32), memory, valid,
-                      np.ones((1, 1), bool))
-    evaluate = jax.jit(make_zero_shot(network, env, goals, episodes=16, max_steps=60))
-    first = np.asarray(evaluate(params, jax.random.PRNGKey(7), 0))
-    again = np.asarray(evaluate(params, jax.random.PRNGKey(7), 0))
-    assert first.shape == (16,) and first.dtype == bool and (first == again).all()
-    other_worlds = np.asarray(evaluate(params, jax.random.PRNGKey(8), 0))
-    wood = np.asarray(evaluate(params, jax.random.PRNGKey(7), 1))
-    assert wood.shape == (16,) and other_worlds.shape == (16,)
+    rounds = zero_shot_lanes(versions=3, episodes=4, num_envs=8)
+    assert [r.tolist() for r in rounds] == [[0, 1, 2, 3, 4, 5, 6, 7], [8, 9, 10, 11, -1, -1, -1, -1]]
+    assert [r.tolist() for r in zero_shot_lanes(2, 8, 4)] == [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 10, 11], [12, 13, 14, 15]]
+    ended = np.array([[0, 1, 0], [1, 1, 0], [0, 0, 0]], bool)
+    won = np.array([[0, 0, 0], [1, 1, 0], [0, 0, 0]], bool)
+    # lane 0: first attempt ends at step 1, won; lane 1: ends at step 0, lost (a later win does not count); lane 2 never ends
+    assert first_attempt_won(ended, won).tolist() == [True, False, False]
 
 
 def test_the_solver_index_is_outside_the_archive():

@@ -28,7 +28,7 @@ def test_gae_matches_the_reference():
     rewards, values = rng.normal(size=(9, 4)).astype(np.float32), rng.normal(size=(9, 4)).astype(np.float32)
     dones = rng.random((9, 4)) < 0.2
     last = rng.normal(size=4).astype(np.float32)
-    rollout = Rollout(None, None, None, None, jnp.asarray(values), jnp.asarray(rewards), jnp.asarray(dones))
+    rollout = Rollout(None, None, None, None, jnp.asarray(values), jnp.asarray(rewards), jnp.asarray(dones), None, None)
     advantages, returns = gae(rollout, jnp.asarray(last), 0.99, 0.95)
     expected = reference_gae(rewards, values, dones.astype(np.float32), last, 0.99, 0.95)
     np.testing.assert_allclose(advantages, expected, rtol=1e-5, atol=1e-5)
@@ -53,9 +53,9 @@ def test_updates_on_the_sharp_environment():
     env = SharpEnv(wood_program(), SharpEnvConfig(num_envs=8, reset_pool=2))
     ppo = PPOConfig(rollout=8, epochs=2, minibatches=2, learning_rate=3e-4, final_learning_rate=3e-5, total_updates=4)
     with pytest.raises(ValueError, match="divisible"):
-        make_train(network, PPOConfig(minibatches=3), env, np.zeros((2, 384), np.float32))
-    init, update, *_ = make_train(network, ppo, env, np.eye(2, 384, dtype=np.float32))
-    state = jax.jit(init)(jax.random.PRNGKey(0))
+        make_train(network, PPOConfig(minibatches=3), env, 384)
+    init, update, *_ = make_train(network, ppo, env, 384)
+    state = init(jax.random.PRNGKey(0), env.program.tables(), env.mode(), np.eye(2, 384, dtype=np.float32))
     before = state.params
     update = jax.jit(update)
     for _ in range(2):

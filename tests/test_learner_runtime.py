@@ -85,7 +85,7 @@ def test_hot_swap_keeps_parameters_optimiser_memory_and_worlds(trained):
     assert leaves_equal(after.env_state.env_state, before.env_state.env_state)
     assert np.array_equal(after.env_state.episode_steps, before.env_state.episode_steps)
     assert np.array_equal(after.env_state.target, before.env_state.target)  # old targets keep their skill
-    assert np.array_equal(after.rho_attempts[:2], before.rho_attempts) and float(after.rho_attempts[2]) == 0
+    assert np.array_equal(after.rho_attempts[:2], before.rho_attempts[:2]) and float(after.rho_attempts[2]) == 0
     rates = trained.success_rates()
     assert rates["FindTree"] == rho_before["FindTree"] and rates["PlaceCraftingTable"] == pytest.approx(0.1)
     trained.train(2)
@@ -97,32 +97,49 @@ def test_hot_swap_keeps_parameters_optimiser_memory_and_worlds(trained):
 
 
 def test_evaluations(trained):
-    from codesharp_learner.evaluator import (AgentSnapshot, PreparedPrograms, RateResult, accepts, learnability,
-                                             prepare_learnability, prepare_zero_shot, zero_shot)
+    from codesharp_learner.evaluator import AgentSnapshot, RateResult, accepts, learnability, prepare
+    from codesharp_learner.programs import Layout, ProgramCache
 
     wood = trained.skills[1]
-    first, again = trained.zero_shot(wood, seed=5), trained.zero_shot(wood, seed=5)
-    assert first == again and first.trials == 8 and 0 <= first.low <= first.rate <= first.high <= 1
+    first, again = trained.zero_shot([wood], seed=5), trained.zero_shot([wood], seed=5)
+    assert first == again and first[0].trials == 8 and 0 <= first[0].low <= first[0].rate <= first[0].high <= 1
     table = certified("FindTree", "MineWood", "PlaceCraftingTable")[2]
     lake = certified_seed("FindLake", index=3)
-    results = trained.learnability([table, lake], np.eye(2, 384, 2, dtype=np.float32), seed=1)
+    goals = np.eye(2, 384, 2, dtype=np.float32)
+    results = trained.learnability([table, lake], goals, seed=1)
     assert len(results) == 2 and all(isinstance(r, RateResult) and r.trials >= 4 for r in results)
     assert accepts(trained.config, RateResult.of(1, 10)) and not accepts(trained.config, RateResult.of(0, 10))
-    with pytest.raises(ValueError, match="not in the archive"):
-        trained.zero_shot(table, seed=5)
+    with pytest.raises(ValueError, match="not in this layout"):
+        trained.zero_shot([table], seed=5)
 
     # Compiled ahead for an agent of the same shapes (here: all-zero parameters), then run
-    # on this one: the prepared programs are the ones used, and they give the same rates.
+    # on this one: the prepared program is the one used, and it gives the same rates.
     agent = trained.snapshot()
     like = AgentSnapshot(jax.tree.map(np.zeros_like, agent.params), jax.tree.map(np.zeros_like, agent.opt_state),
                          agent.skills, agent.goals)
-    prepared, goals = PreparedPrograms(), np.eye(2, 384, 2, dtype=np.float32)
-    prepare_learnability(trained.config, trained.key, prepared, like, agent.skills, agent.goals, [table, lake], goals)
-    prepare_zero_shot(trained.config, trained.key, prepared, like, agent.skills, agent.goals, wood)
-    assert len(prepared) == 2
-    assert learnability(trained.config, trained.key, agent, [table, lake], goals, 1, prepared) == results
-    assert zero_shot(trained.config, trained.key, agent, wood, 5, prepared=prepared) == first
-    assert len(prepared) == 0
+    programs = ProgramCache(trained.config, KEY).get(Layout.of(agent.skills, agent.goals,
+                                                               [(table, goals[0]), (lake, goals[1])]))
+    prepare(trained.config, programs, like)
+    compiled = dict(programs.collect._by_shape)
+    assert len(compiled) == 1
+    assert learnability(trained.config, programs, agent, [table, lake], 1) == results
+    assert programs.collect._by_shape == compiled  # nothing compiled at evaluation time
+
+
+def test_accepting_candidates_in_the_layout_swaps_without_compiling(trained):
+    from codesharp_learner.programs import Layout
+
+    table = certified("FindTree", "MineWood", "PlaceCraftingTable")[2]
+    archive, extra = trained.skills, [(table, np.eye(1, 384, 2, dtype=np.float32)[0])]
+    layout = Layout.of(archive, trained.goals, extra)
+    trained.set_archive(archive, trained.goals, layout)
+    trained.train(1)
+    programs, compiled = trained.programs, dict(trained.programs.collect._by_shape)
+    assert trained.set_archive(archive + (table,), np.concatenate([trained.goals, extra[0][1][None]]), layout)
+    assert trained.programs is programs and trained.selected == (0, 1, 2)
+    trained.train(1)
+    assert programs.collect._by_shape == compiled and "PlaceCraftingTable" in trained.success_rates()
+    assert int(np.asarray(trained.state.env_state.target).max()) <= 2
 
 
 def tensorboard_tags(directory) -> set[str]:

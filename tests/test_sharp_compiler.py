@@ -42,7 +42,7 @@ def test_every_library_skill_exports_compiles_and_evaluates():
     assert bool(ev.success[program.names.index("DrinkWater")])  # thirst starts full
     assert float(ev.reward[find_tree]) == (1.0 if bool(ev.success[find_tree]) else 0.0)
     assert not bool(ev.invalid.any())
-    assert program.depth >= 8
+    assert program.tables().depth >= 8
 
 
 def test_paper_skill_template_and_pseudocode_render():
@@ -72,9 +72,30 @@ def test_stable_indices_map_to_dense_positions():
     skills = [skill(40, "A"), skill(7, "B", (40,)), skill(1000, "C", (7, 40))]
     program = compile_archive(skills)
     assert program.indices == (40, 7, 1000) and program.position(1000) == 2
-    assert program.prereq.tolist() == [[0, 0], [0, 1], [1, 0]]
-    assert program.has_cond.tolist() == [[False, False], [True, False], [True, True]]
-    assert program.depth == 2
+    tables = program.tables()
+    assert tables.prereq.tolist() == [[0, 0], [0, 1], [1, 0]]
+    assert tables.has_cond.tolist() == [[False, False], [True, False], [True, True]]
+    assert tables.depth == 2 and tables.enabled.tolist() == [True] * 3
+
+
+def test_a_selection_of_slots_decides_which_version_prerequisites_reach():
+    from codesharp.sharp.compiler import slot_capacity
+
+    # B has two versions (slots 1 and 3); C names B; slot 2 is a candidate; 8 slots wide.
+    skills = [skill(40, "A"), skill(7, "B", (40,)), skill(1000, "C", (7, 40)), skill(7, "B")]
+    program = compile_archive(skills, capacity=slot_capacity(len(skills)))
+    assert program.num_skills == 8 and program.default_selection() == (0, 1, 2)
+    elite, variant = program.tables((0, 1, 2)), program.tables((0, 3, 2))
+    assert elite.prereq[2].tolist() == [1, 0] and variant.prereq[2].tolist() == [3, 0]
+    assert variant.enabled.tolist() == [True, False, True, True] + [False] * 4
+    assert elite.depth == 2 and variant.depth == 1
+    state = jax.tree.map(lambda leaf: jnp.asarray(leaf)[None], reset_state(0))
+    ev = jax.jit(program.evaluate)(state, state)
+    assert ev.success.shape == (1, 8) and not bool(ev.success[0, 4:].any()) and bool(ev.conds[0, 4:].all())
+    with pytest.raises(ArchiveCompileError, match="'C'.*needs prerequisite index 7"):
+        program.tables((0, 2))
+    with pytest.raises(ArchiveCompileError, match="distinct skills"):
+        program.tables((1, 3))
 
 
 @pytest.mark.parametrize(
@@ -116,4 +137,4 @@ def test_synthetic_archives_are_realistic_and_acyclic():
     assert ordered_for_archive(specs) == specs
     assert sum(len(spec.conditions) for spec in specs) / len(specs) >= 1.5
     program = compile_trusted([(i, spec.name, code) for i, spec, code in sources])
-    assert program.depth <= 12
+    assert program.tables().depth <= 12

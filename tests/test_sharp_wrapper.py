@@ -113,7 +113,7 @@ def test_a_reset_environment_starts_in_a_pool_world_observed_and_traversed(episo
         assert any((np.asarray(state.env_state.map[lane]) == world).all() for world in pool_maps)
     np.testing.assert_array_equal(ts.obs, jax.vmap(env.env.get_obs)(state.env_state))
     fresh = evaluate(state.env_state, state.env_state).conds
-    active, _ = jax.vmap(program.active)(fresh, state.target)
+    active, _ = jax.vmap(program.active, in_axes=(0, 0, None))(fresh, state.target, program.tables())
     assert (np.asarray(active)[done] == np.asarray(ts.active)[done]).all()
     np.testing.assert_array_equal(state.pool.conds, evaluate(state.pool.states, state.pool.states).conds)
     assert not (np.asarray(state.pool.states.map) == pool_maps).all()  # a taken world was replaced
@@ -139,11 +139,18 @@ def test_prerequisite_aware_sampling_prefers_hard_to_reach_skills(open_ended, pr
     success = jnp.zeros(k, bool)
     rho = jnp.full(k, 0.9).at[wood].set(0.01)
     draws = jax.random.uniform(jax.random.PRNGKey(8), (2000,))
-    picks = np.asarray(jax.jit(jax.vmap(env._sample_next, in_axes=(0, None, None, None)))(draws, conds, success, rho))
+    tables = program.tables()
+    sample = jax.jit(jax.vmap(env._sample_next, in_axes=(0, None, None, None, None)))
+    picks = np.asarray(sample(draws, conds, success, rho, tables))
     assert (picks == table).mean() > 0.8
     uniform_env = SharpEnv(program, dataclasses.replace(env.config, opportunistic_sampling=False))
-    picks = np.asarray(jax.vmap(uniform_env._sample_next, in_axes=(0, None, None, None))(draws, conds, success, rho))
+    picks = np.asarray(jax.vmap(uniform_env._sample_next, in_axes=(0, None, None, None, None))(
+        draws, conds, success, rho, tables))
     assert np.allclose(np.bincount(picks, minlength=k) / len(picks), 1 / k, atol=0.05)
+    # A slot left out of the selection is never drawn, whatever its weight.
+    without_table = program.tables([p for p in range(k) if p != table])
+    picks = np.asarray(sample(draws, conds, success, rho, without_table))
+    assert table not in picks and len(set(picks.tolist())) > 1
 
 
 def test_attempt_counts_feed_success_rates(program):
@@ -166,11 +173,17 @@ def test_config_is_validated():
         SharpEnvConfig(top_k=0)
 
 
-def test_fixed_targets_split_the_environments(program):
-    env = SharpEnv(program, SharpEnvConfig(num_envs=5, reset_pool=1, fixed_targets=(3, 4)))
-    assert env.fixed_lanes().tolist() == [3, 4, 3, 4, 3]
-    assert env.first_targets(jnp.zeros(5)).tolist() == [3, 4, 3, 4, 3]
-    with pytest.raises(ValueError, match="outside this 5-skill archive"):
-        SharpEnv(program, SharpEnvConfig(num_envs=2, fixed_targets=(5,)))
-    with pytest.raises(ValueError, match="fixed_targets"):
-        SharpEnvConfig(fixed_targets=(-1,))
+def test_a_mode_fixes_targets_per_environment_as_data(program, episodic):
+    env = SharpEnv(program, SharpEnvConfig(num_envs=5, reset_pool=1))
+    mode = env.mode((3, 4), episodic=True, timeout=7)
+    assert mode.lane_targets.tolist() == [3, 4, 3, 4, 3] and bool(mode.episodic) and int(mode.timeout) == 7
+    assert env.mode().lane_targets.tolist() == [-1] * 5
+    with pytest.raises(ValueError, match="outside this 5-slot program"):
+        env.mode((5,))
+    # The same compiled step serves a fixed-target mode: targets stay where the mode puts them.
+    env, reset, step = episodic
+    state, _ = reset(jax.random.PRNGKey(2), None, env.mode((1,), episodic=True, timeout=2))
+    assert state.target.tolist() == [1] * N
+    for t in range(4):
+        state, _ = step(jax.random.PRNGKey(50 + t), state, jnp.zeros(N, jnp.int32), jnp.full(program.num_skills, 0.5))
+        assert state.target.tolist() == [1] * N

@@ -38,10 +38,6 @@ class SharpEnvConfig:
     max_resets_per_step: int = 0
     """Environments reset in one step (0: num_envs // 16, at least 1). Further finished
     environments wait a step, so a reset costs O(this) instead of O(num_envs) copies."""
-    fixed_targets: tuple[int, ...] = ()
-    """Dense positions of skills that environments always pursue, environment i the
-    skill ``fixed_targets[i % len]`` (the learnability evaluation trains one copy of the
-    agent on the candidates this way); empty: targets are sampled as above."""
 
     @property
     def reset_slots(self) -> int:
@@ -58,11 +54,10 @@ class SharpEnvConfig:
             "min_health": self.min_health >= 0,
             "reset_pool": self.reset_pool >= 1,
             "max_resets_per_step": self.max_resets_per_step >= 0,
-            "fixed_targets": all(t >= 0 for t in self.fixed_targets),
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
-            raise ValueError(f"invalid SharpEnvConfig fields {bad}: counts must be >= 1, eps > 0, alpha_max >= 1, min_health >= 0, fixed_targets >= 0")
+            raise ValueError(f"invalid SharpEnvConfig fields {bad}: counts must be >= 1, eps > 0, alpha_max >= 1, min_health >= 0")
 
 
 @dataclass(frozen=True)

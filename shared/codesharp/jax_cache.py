@@ -12,3 +12,55 @@ def enable_persistent_cache(path: str = DEFAULT_DIR) -> None:
     os.makedirs(path, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+class CompileLog:
+    """Every XLA compilation of this process (program name, wall seconds, whether the
+    persistent cache served it), from JAX's monitoring events; :meth:`drain` hands over
+    the ones recorded since the last call."""
+
+    _instance: "CompileLog | None" = None
+
+    def __init__(self):
+        import threading
+
+        from jax import monitoring
+
+        self._lock = threading.Lock()
+        self._events: list[dict] = []
+        self._hit = threading.local()
+        monitoring.register_event_listener(self._on_event)
+        monitoring.register_event_duration_secs_listener(self._on_duration)
+
+    @classmethod
+    def watch(cls) -> "CompileLog":
+        """The process's log (listening from the first call on)."""
+        if cls._instance is None:
+            cls._instance = cls()
+        return cls._instance
+
+    def _on_event(self, event: str, **_kwargs) -> None:
+        if event == "/jax/compilation_cache/cache_hits":
+            self._hit.value = True
+
+    def _on_duration(self, event: str, duration: float, **kwargs) -> None:
+        if event != "/jax/core/compile/backend_compile_duration":
+            return
+        hit, self._hit.value = getattr(self._hit, "value", False), False
+        with self._lock:
+            self._events.append({"program": str(kwargs.get("fun_name", "?")), "seconds": round(duration, 3),
+                                 "cache_hit": hit})
+
+    SMALL_S = 0.5
+
+    def drain(self) -> list[dict]:
+        """Compilations since the last call: each of at least ``SMALL_S`` seconds, then one
+        ``(small)`` entry summing the rest (the eager operations' tiny programs)."""
+        with self._lock:
+            events, self._events = self._events, []
+        large = [e for e in events if e["seconds"] >= self.SMALL_S or e["cache_hit"]]
+        small = [e for e in events if e not in large]
+        if small:
+            large.append({"program": "(small)", "count": len(small), "cache_hit": False,
+                          "seconds": round(sum(e["seconds"] for e in small), 3)})
+        return large

@@ -108,9 +108,10 @@ def measure(preset: str, envs: int, repeats: int) -> dict:
     program = compile_certified(skills, key)
     env = SharpEnv(program, config.env)
     goals = np.random.default_rng(0).normal(size=(len(skills), 384)).astype(np.float32)
-    fns = make_train(config.network, config.ppo, env, goals)
+    fns = make_train(config.network, config.ppo, env, goals.shape[1])
     ppo, steps = config.ppo, config.ppo.rollout
-    state = jax.jit(fns.init)(jax.random.PRNGKey(0))
+    state = fns.init(jax.random.PRNGKey(0), program.tables(), env.mode(), goals)
+    state, _ = jax.jit(fns.collect)(state)  # rebound: conditions and targets of the fresh worlds
     fresh = lambda: (jax.tree.map(jnp.copy, state),)  # noqa: E731
 
     def env_only(state):

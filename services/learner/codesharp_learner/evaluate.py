@@ -1,9 +1,10 @@
-"""The learner's evaluations as pure functions: fixed-target rollouts (zero-shot, §2.4,
-and the benchmarks, §3.2) and learnability (§2.3).
+"""Benchmark evaluation as a pure function (§3.2): fixed-target rollouts of long episodes.
 
 :func:`make_fixed_target_rollout` runs the current policy with one fixed top-level target
-on seeded fresh worlds and folds every transition into a tracked value; zero-shot tracks
-the target's success, a benchmark tracks its milestones in order.
+on seeded fresh worlds and folds every transition into a tracked value; a benchmark tracks
+its milestones in order. (Learnability and zero-shot run on the training program itself,
+:mod:`codesharp_learner.evaluator`; a benchmark's solver is new code at each evaluation,
+so it has a program of its own.)
 """
 
 import jax
@@ -11,12 +12,12 @@ import jax.numpy as jnp
 
 from craftax.craftax.game_logic import craftax_step
 
-from codesharp.config import NetworkConfig, PPOConfig
+from codesharp.config import NetworkConfig
 from codesharp.evaluation.benchmarks import Benchmark, milestone_flags
 from codesharp.evaluation.scoring import advance
 from codesharp.sharp.wrapper import SharpEnv
 from codesharp_learner.network import ActorCritic, empty_memory
-from codesharp_learner.ppo import make_train, policy_step, repeated
+from codesharp_learner.ppo import policy_step
 
 
 def make_fixed_target_rollout(network: NetworkConfig, env: SharpEnv, goals: jax.Array, episodes: int,
@@ -31,8 +32,8 @@ def make_fixed_target_rollout(network: NetworkConfig, env: SharpEnv, goals: jax.
     environment's health floor (0: the player can die; a dead player's world is frozen).
     """
     net = ActorCritic(network, env.num_actions)
-    program, goals = env.program, jnp.asarray(goals, jnp.float32)
-    active_of = jax.vmap(program.active, in_axes=(0, None))
+    program, goals, tables = env.program, jnp.asarray(goals, jnp.float32), env.program.tables()
+    active_of = jax.vmap(lambda conds, target: program.active(conds, target, tables), in_axes=(0, None))
     floor = env.config.min_health if min_health is None else min_health
 
     def game_step(rng, state, action):
@@ -70,17 +71,6 @@ def make_fixed_target_rollout(network: NetworkConfig, env: SharpEnv, goals: jax.
     return run
 
 
-def make_zero_shot(network: NetworkConfig, env: SharpEnv, goals: jax.Array, episodes: int, max_steps: int):
-    """``evaluate(params, rng, target) -> per-episode success [episodes]``: fresh worlds
-    from ``rng`` (pass the same key to compare an elite with its mutation on the same
-    worlds), an episode counted as a success when the target's success condition held
-    within ``max_steps``."""
-    def track(succeeded, prev, cur, outcome, step, target):
-        return succeeded | outcome.success[:, target]
-
-    return make_fixed_target_rollout(network, env, goals, episodes, max_steps, track, jnp.zeros((episodes,), bool))
-
-
 def make_benchmark(network: NetworkConfig, env: SharpEnv, goals: jax.Array, benchmark: Benchmark, episodes: int,
                    max_steps: int, min_health: float | None = None):
     """``run(params, rng, solver) -> reached_at int[episodes, M]``: the step (1-based) at
@@ -96,22 +86,3 @@ def make_benchmark(network: NetworkConfig, env: SharpEnv, goals: jax.Array, benc
     initial = (jnp.zeros((episodes,), jnp.int32), jnp.full((episodes, count), -1, jnp.int32))
     run = make_fixed_target_rollout(network, env, goals, episodes, max_steps, track, initial, min_health)
     return lambda params, rng, solver: run(params, rng, solver)[1]
-
-
-def make_learnability(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax.Array, updates: int):
-    """Learnability (paper §2.3): ``run(params, opt_state, rng) -> (successes, attempts)``
-    per candidate while one copy of the agent (``params``, ``opt_state``) trains
-    ``updates`` PPO updates on the candidates. ``env`` must have the candidates as
-    ``fixed_targets`` (split across environments; with ``open_ended=False`` an episode is
-    one attempt)."""
-    targets = jnp.asarray(env.config.fixed_targets, jnp.int32)
-    if not env.config.fixed_targets:
-        raise ValueError("the learnability environment needs the candidates as fixed_targets")
-    init, update, *_ = make_train(network, ppo, env, goals)
-    train = repeated(update, updates)
-
-    def run(params, opt_state, rng):
-        _, metrics = train(init(rng, params, opt_state))
-        return metrics.successes[:, targets].sum(0), metrics.attempts[:, targets].sum(0)
-
-    return run

@@ -1,32 +1,35 @@
 """The evaluations other parts of the system ask of the agent, on a snapshot of it.
 
 Both take an :class:`AgentSnapshot` (parameters, optimiser state, the archive and goal
-embeddings it was trained on), so a pool of evaluator processes can run them while the
-learner keeps training.
+embeddings it was trained on) and the :class:`~codesharp_learner.programs.ArchivePrograms`
+of a layout holding the skills they need, and run its one ``collect`` program with the
+mode as data, so a pool of evaluator processes can run them while the learner keeps
+training, on the program the learner will train on next.
 
 - :func:`learnability` (paper §2.3): train one copy of the agent on the candidates (each
-  the fixed target of its share of the environments) for ``learner.learnability_episodes``
-  attempts per environment and return each candidate's success rate over its attempts
-  (accepted above ``learner.tau_learn``). One program per iteration, not one per candidate.
-- :func:`zero_shot` (§2.4): the agent as it is, with one version of an archive skill as
-  fixed target, on the worlds of a seed (the same seed for an elite and its mutation).
+  the fixed target of its share of the environments, an episode one attempt) for
+  ``learner.learnability_episodes`` attempts per environment and return each candidate's
+  success rate over its attempts (accepted above ``learner.tau_learn``).
+- :func:`zero_shot` (§2.4): the agent as it is, with each of several versions of an archive
+  skill as fixed target, every version on the same worlds of a seed (the elite and its
+  mutations are compared on them); several versions share a rollout when the environments
+  outnumber the episodes.
 """
 
 import dataclasses
-import hashlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from codesharp.config import RunConfig
-from codesharp.sharp.wrapper import SharpEnv
 from codesharp.evaluation.scoring import wilson_interval
-from codesharp_learner.evaluate import make_learnability, make_zero_shot
-from codesharp_learner.skills import CertifiedSkill, compile_certified, replace_version
+from codesharp_learner.programs import ArchivePrograms, Layout
+from codesharp_learner.skills import CertifiedSkill
 
 
 @dataclass(frozen=True)
@@ -63,115 +66,95 @@ def accepts(config: RunConfig, result: RateResult) -> bool:
     return result.rate > config.learner.tau_learn
 
 
-def _digest(kind: str, skills: Sequence[CertifiedSkill], goals: np.ndarray, *extra) -> str:
-    digest = hashlib.sha256(kind.encode())
-    for skill in skills:
-        digest.update(f"{skill.index}:{skill.name}:{len(skill.code)}:".encode() + skill.code.encode())
-    digest.update(np.ascontiguousarray(goals, np.float32).tobytes())
-    digest.update(repr(extra).encode())
-    return digest.hexdigest()
+def _copy_of(programs: ArchivePrograms, agent: AgentSnapshot, rng, selected: Sequence[int], mode,
+             world_keys=None):
+    """A fresh-world training state for a copy of ``agent`` on the ``selected`` slots."""
+    state = programs.fns.init(rng, programs.tables(selected), mode, programs.layout.goal_array(), agent.params,
+                              agent.opt_state, world_keys)
+    return jax.tree.map(jnp.copy, state)  # one buffer per leaf: the programs donate them
 
 
-class PreparedPrograms:
-    """Evaluation programs compiled before the agent they will run on exists: only its
-    parameters' shapes matter, so an evaluator compiles the next learnability and zero-shot
-    programs while the learner is still training the agent they will evaluate."""
-
-    LIMIT = 16
-
-    def __init__(self):
-        self._compiled: dict[str, Any] = {}
-
-    def __len__(self) -> int:
-        return len(self._compiled)
-
-    def prepare(self, name: str, program, *like) -> None:
-        self._compiled[name] = program.lower(*like).compile()
-        while len(self._compiled) > self.LIMIT:
-            self._compiled.pop(next(iter(self._compiled)))
-
-    def run(self, name: str, build, *args):
-        """The program prepared as ``name`` on ``args``, or ``build()``'s when there is none
-        (or it was prepared for other shapes)."""
-        compiled = self._compiled.pop(name, None)
-        if compiled is not None:
-            try:
-                return compiled(*args)
-            except TypeError:  # the agent's arguments differ from those it was compiled for
-                pass
-        return build()(*args)
+def covering(layout: Layout, agent: AgentSnapshot, versions: Sequence[CertifiedSkill]) -> Layout:
+    """``layout`` when it holds the agent's archive and ``versions`` (taken from it), else
+    a layout of exactly those (the archive changed since ``layout`` was built)."""
+    if layout.holds(tuple(agent.skills) + tuple(versions)):
+        return layout
+    return Layout.of(agent.skills, agent.goals, [(v, layout.goals[layout.slot(v)]) for v in versions])
 
 
-def zero_shot_program(config: RunConfig, key: str, skills: tuple[CertifiedSkill, ...], goals: np.ndarray,
-                      variant: CertifiedSkill, episodes: int, max_steps: int):
-    """The jitted zero-shot program of ``variant`` for an agent trained on ``skills``:
-    (params, rng) -> success per episode."""
-    versions = replace_version(skills, variant)
-    if len(versions) != len(skills):
-        raise ValueError(f"{variant.name} (index {variant.index}) is not in the archive")
-    program = compile_certified(versions, key)
-    evaluate = make_zero_shot(config.network, SharpEnv(program, config.env), goals, episodes, max_steps)
-    target = program.position(variant.index)
-    return jax.jit(lambda params, rng: evaluate(params, rng, target))
+def prepare(config: RunConfig, programs: ArchivePrograms, like: AgentSnapshot) -> None:
+    """Compile ``programs`` (both) for agents shaped like ``like`` before they exist."""
+    state = _copy_of(programs, like, jax.random.PRNGKey(0), programs.program.default_selection(), programs.env.mode())
+    programs.collect.compile(state)
+    shapes = jax.eval_shape(programs.fns.collect, state)[1]
+    programs.learn.compile(state.params, state.opt_state, state.rng, shapes)
 
 
-def _zero_shot_args(config: RunConfig, episodes: int | None, max_steps: int | None) -> tuple[int, int]:
-    return episodes or config.learner.zero_shot_episodes, max_steps or config.learner.zero_shot_max_steps
-
-
-def prepare_zero_shot(config: RunConfig, key: str, prepared: PreparedPrograms, like: AgentSnapshot,
-                      skills: tuple[CertifiedSkill, ...], goals: np.ndarray, variant: CertifiedSkill) -> None:
-    """Compile :func:`zero_shot` of ``variant`` for a future agent trained on ``skills``
-    (``like``: any agent of the same network, for the shapes)."""
-    episodes, max_steps = _zero_shot_args(config, None, None)
-    prepared.prepare(_digest("zero-shot", skills, goals, variant, episodes, max_steps),
-                     zero_shot_program(config, key, skills, goals, variant, episodes, max_steps),
-                     like.params, jax.random.PRNGKey(0))
-
-
-def zero_shot(config: RunConfig, key: str, agent: AgentSnapshot, variant: CertifiedSkill, seed: int,
-              episodes: int | None = None, max_steps: int | None = None,
-              prepared: PreparedPrograms | None = None) -> RateResult:
-    """Success of ``agent`` with ``variant`` (a version of one of its skills) as target."""
-    episodes, max_steps = _zero_shot_args(config, episodes, max_steps)
-    succeeded = (prepared or PreparedPrograms()).run(
-        _digest("zero-shot", agent.skills, agent.goals, variant, episodes, max_steps),
-        lambda: zero_shot_program(config, key, agent.skills, agent.goals, variant, episodes, max_steps),
-        agent.params, jax.random.PRNGKey(seed))
-    return RateResult.of(int(np.sum(succeeded)), episodes)
-
-
-def learnability_program(config: RunConfig, key: str, skills: tuple[CertifiedSkill, ...], goals: np.ndarray,
-                         candidates: Sequence[CertifiedSkill], candidate_goals: np.ndarray):
-    """The jitted learnability program of ``candidates`` for an agent trained on ``skills``:
-    (params, opt_state, rng) -> (successes, attempts) per candidate."""
-    skills = skills + tuple(candidates)
-    all_goals = np.concatenate([goals, np.asarray(candidate_goals, np.float32).reshape(len(candidates), -1)])
-    program = compile_certified(skills, key)
-    positions = tuple(range(len(skills) - len(candidates), len(skills)))
-    env_config = dataclasses.replace(config.env, fixed_targets=positions, open_ended=False)
-    updates = math.ceil(config.learner.learnability_episodes * env_config.target_timeout / config.ppo.rollout)
-    return jax.jit(make_learnability(config.network, config.ppo, SharpEnv(program, env_config), all_goals, updates))
-
-
-def prepare_learnability(config: RunConfig, key: str, prepared: PreparedPrograms, like: AgentSnapshot,
-                         skills: tuple[CertifiedSkill, ...], goals: np.ndarray,
-                         candidates: Sequence[CertifiedSkill], candidate_goals: np.ndarray) -> None:
-    """Compile :func:`learnability` of ``candidates`` for a future agent trained on ``skills``."""
-    prepared.prepare(_digest("learnability", tuple(skills) + tuple(candidates), goals, np.asarray(candidate_goals)),
-                     learnability_program(config, key, skills, goals, candidates, candidate_goals),
-                     like.params, like.opt_state, jax.random.PRNGKey(0))
-
-
-def learnability(config: RunConfig, key: str, agent: AgentSnapshot, candidates: Sequence[CertifiedSkill],
-                 goals: np.ndarray, seed: int, prepared: PreparedPrograms | None = None) -> list[RateResult]:
-    """Success rate on each new skill of ``candidates`` (goal embeddings ``goals``) of one
-    copy of ``agent`` trained on all of them at once (environments split between them),
-    as the paper trains one copy "on the candidate SHARP skills"."""
+def learnability(config: RunConfig, programs: ArchivePrograms, agent: AgentSnapshot,
+                 candidates: Sequence[CertifiedSkill], seed: int) -> list[RateResult]:
+    """Success rate on each of ``candidates`` of one copy of ``agent`` trained on all of
+    them at once (environments split between them), as the paper trains one copy "on the
+    candidate SHARP skills"; ``programs``' layout holds the agent's archive and them."""
     if not candidates:
         return []
-    successes, attempts = (prepared or PreparedPrograms()).run(
-        _digest("learnability", agent.skills + tuple(candidates), agent.goals, np.asarray(goals)),
-        lambda: learnability_program(config, key, agent.skills, agent.goals, candidates, goals),
-        agent.params, agent.opt_state, jax.random.PRNGKey(seed))
+    layout = programs.layout
+    targets = layout.selection(candidates)
+    selected = layout.selection(agent.skills) + targets
+    mode = programs.env.mode(targets, episodic=True)
+    state = _copy_of(programs, agent, jax.random.PRNGKey(seed), selected, mode)
+    updates = math.ceil(config.learner.learnability_episodes * config.env.target_timeout / config.ppo.rollout)
+    successes = attempts = 0
+    for _ in range(updates):
+        state, metrics = programs.update(state)
+        successes, attempts = successes + metrics.successes, attempts + metrics.attempts
+    successes, attempts = np.asarray(successes)[list(targets)], np.asarray(attempts)[list(targets)]
     return [RateResult.of(int(s_), int(a)) for s_, a in zip(successes, attempts, strict=True)]
+
+
+def zero_shot_lanes(versions: int, episodes: int, num_envs: int) -> list[np.ndarray]:
+    """Per rollout round, each environment's (version, episode) pair as one flat index
+    ``version * episodes + episode`` (-1: the environment idles in that round)."""
+    pairs = np.arange(versions * episodes)
+    rounds = math.ceil(len(pairs) / num_envs)
+    padded = np.full(rounds * num_envs, -1)
+    padded[: len(pairs)] = pairs
+    return list(padded.reshape(rounds, num_envs))
+
+
+def first_attempt_won(ended: np.ndarray, won: np.ndarray) -> np.ndarray:
+    """[N] whether each environment's first attempt (ended [T, N], won [T, N]) succeeded."""
+    first = np.argmax(ended, axis=0)
+    return ended.any(axis=0) & won[first, np.arange(ended.shape[1])]
+
+
+def zero_shot(config: RunConfig, programs: ArchivePrograms, agent: AgentSnapshot,
+              versions: Sequence[CertifiedSkill], seed: int, episodes: int | None = None,
+              max_steps: int | None = None) -> list[RateResult]:
+    """Success of ``agent`` (unchanged) with each of ``versions`` (of its archive's skills,
+    held by ``programs``' layout) as fixed target: ``episodes`` fresh worlds of ``seed``, the
+    same for every version, each counted a success when the target's success condition
+    held within ``max_steps``."""
+    episodes = episodes or config.learner.zero_shot_episodes
+    max_steps = max_steps or config.learner.zero_shot_max_steps
+    layout, env, n = programs.layout, programs.env, config.env.num_envs
+    slots = np.asarray(layout.selection(versions))
+    rng_reset, rng_run = jax.random.split(jax.random.PRNGKey(seed))
+    world_keys = jax.random.split(rng_reset, episodes)
+    pool_keys = jax.random.split(jax.random.fold_in(rng_reset, 1), config.env.reset_pool)
+    calls = math.ceil(max_steps / config.ppo.rollout)
+    wins = np.zeros(len(versions), np.int64)
+    selected = layout.selection(agent.skills)
+    for number, lanes in enumerate(zero_shot_lanes(len(versions), episodes, n)):
+        used = lanes >= 0
+        version, episode = np.where(used, lanes // episodes, 0), np.where(used, lanes % episodes, 0)
+        mode = env.mode(tuple(int(t) for t in slots[version]), episodic=True, timeout=max_steps)
+        keys = jnp.concatenate([world_keys[episode], pool_keys])
+        state = _copy_of(programs, agent, jax.random.fold_in(rng_run, number), selected, mode, keys)
+        ended, won = [], []
+        for _ in range(calls):
+            state, batch = programs.collect(state)
+            ended.append(np.asarray(batch.rollout.ended))
+            won.append(np.asarray(batch.rollout.won))
+        succeeded = first_attempt_won(np.concatenate(ended), np.concatenate(won))
+        np.add.at(wins, version[used], succeeded[used])
+    return [RateResult.of(int(w), episodes) for w in wins]

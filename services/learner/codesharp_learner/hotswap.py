@@ -1,64 +1,67 @@
 """Hot-swapping the archive under a running learner (ARCHITECTURE: the learner keeps
-parameters, optimiser state and episode state across a recompiled archive).
+parameters, optimiser state and episode state across a new archive).
 
-Kept as they are: parameters, optimiser state, Transformer-XL memory, the Craftax worlds
-and observations, episode step counts, RNG and update count. Remapped by stable skill
-index: each environment's target (a target that left the archive is replaced by a uniform
-draw and its attempt restarts), the skills completed this episode, and the success-rate
-counts (new skills start from the prior). Recomputed with the new program: the
-conditions and active skill of every environment, and the conditions of every reset-pool
-world.
+The archive is a *selection* of a program's slots, so a swap is either a new selection of
+the same compiled program (candidates accepted, a mutation promoted: nothing recompiles)
+or a move to another program. Kept as they are: parameters, optimiser state,
+Transformer-XL memory, the Craftax worlds and observations, episode step counts, RNG and
+update count. Remapped by stable skill index: each environment's target (a target that left
+the archive is redrawn uniformly and its attempt restarts), the skills completed this
+episode and the success-rate counts (new skills start from the prior). Recomputed before
+the next action (the state is marked for :meth:`~codesharp.sharp.wrapper.SharpEnv.rebind`):
+the conditions and active skill of every environment and the conditions of every
+reset-pool world.
 """
 
-import jax
+from collections.abc import Sequence
+
 import jax.numpy as jnp
 import numpy as np
 
-from codesharp.sharp.compiler import ArchiveProgram
+from codesharp.sharp.compiler import ArchiveProgram, Tables
 from codesharp.sharp.wrapper import SharpEnv
 from codesharp_learner.ppo import TrainState
 
 
-def position_map(old: ArchiveProgram, new: ArchiveProgram) -> np.ndarray:
-    """For each old dense position, the new dense position of the same skill, or -1."""
-    where = {index: p for p, index in enumerate(new.indices)}
-    return np.array([where.get(index, -1) for index in old.indices], np.int32)
+def slot_map(old: ArchiveProgram, old_selected: Sequence[int], new: ArchiveProgram,
+             new_selected: Sequence[int]) -> np.ndarray:
+    """For each old slot, the new slot of the same skill (both selected), or -1."""
+    where = {new.indices[p]: p for p in new_selected}
+    mapping = np.full(old.num_skills, -1, np.int32)
+    for p in old_selected:
+        mapping[p] = where.get(old.indices[p], -1)
+    return mapping
 
 
-def _remap_columns(values: jax.Array, old: ArchiveProgram, new: ArchiveProgram, fill) -> jax.Array:
-    """[..., K_old] -> [..., K_new] by skill index; new skills get ``fill``."""
-    where = {index: p for p, index in enumerate(old.indices)}
-    source = np.array([where.get(index, -1) for index in new.indices], np.int32)
+def _remap_columns(values: jnp.ndarray, mapping: np.ndarray, width: int, fill) -> jnp.ndarray:
+    """[..., C_old] -> [..., C_new] along ``mapping`` (old slot -> new slot); others ``fill``."""
+    source = np.full(width, -1, np.int32)
+    for old_slot, new_slot in enumerate(mapping):
+        if new_slot >= 0:
+            source[new_slot] = old_slot
     taken = jnp.take(values, jnp.asarray(np.maximum(source, 0)), axis=-1)
     return jnp.where(jnp.asarray(source >= 0), taken, jnp.asarray(fill, values.dtype))
 
 
-def swap_archive(state: TrainState, old: ArchiveProgram, env: SharpEnv, rng) -> TrainState:
-    """``state`` (trained on ``old``) carried over to ``env``'s archive."""
+def swap_archive(state: TrainState, old: ArchiveProgram, old_selected: Sequence[int], env: SharpEnv,
+                 new_selected: Sequence[int], tables: Tables, goals: np.ndarray) -> TrainState:
+    """``state`` (trained on ``old_selected`` slots of ``old``) carried over to the
+    ``new_selected`` slots (``tables``) of ``env``'s program, with per-slot ``goals``."""
     new = env.program
+    mapping = slot_map(old, old_selected, new, new_selected)
     sharp = state.env_state
-    n = env.config.num_envs
-    mapped = jnp.asarray(position_map(old, new))[sharp.target]
-    kept = mapped >= 0
-    target = jnp.where(kept, mapped, env.first_targets(jax.random.uniform(rng, (n,))))
-
-    @jax.jit
-    def evaluate(worlds):
-        return new.evaluate(worlds, worlds)
-
-    conds = evaluate(sharp.env_state).conds
-    active, _ = jax.vmap(new.active)(conds, target)
-    pool_conds = evaluate(sharp.pool.states).conds
+    target = jnp.asarray(np.append(mapping, -1))[jnp.where(sharp.target >= 0, sharp.target, mapping.shape[0])]
+    pool_conds = jnp.zeros((env.config.reset_pool, new.num_skills, new.max_conditions), bool)
     sharp = sharp.replace(
         target=target,
-        active=active,
-        target_steps=jnp.where(kept, sharp.target_steps, 0),
-        completed=_remap_columns(sharp.completed, old, new, False),
+        completed=_remap_columns(sharp.completed, mapping, new.num_skills, False),
         pool=sharp.pool.replace(conds=pool_conds),
+        tables=Tables(*(jnp.asarray(x) for x in tables)),
+        rebind=jnp.asarray(True),
     )
     return state.replace(
         env_state=sharp,
-        active=active,
-        rho_successes=_remap_columns(state.rho_successes, old, new, 0.0),
-        rho_attempts=_remap_columns(state.rho_attempts, old, new, 0.0),
+        goals=jnp.asarray(goals, jnp.float32),
+        rho_successes=_remap_columns(state.rho_successes, mapping, new.num_skills, 0.0),
+        rho_attempts=_remap_columns(state.rho_attempts, mapping, new.num_skills, 0.0),
     )

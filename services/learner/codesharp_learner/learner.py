@@ -1,11 +1,12 @@
 """The long-running learner: one goal-conditioned agent trained for the whole run.
 
 I/O lives here, around the pure functions of :mod:`ppo`, :mod:`evaluate` and
-:mod:`hotswap`: compiling the archive from certified code, ahead-of-time compiling the
-training step (a fixed chunk of updates in one ``lax.scan``, so the loop never
-recompiles and the host only sees the state between chunks), checkpoints, logs, and the
-evaluations that other parts of the system ask for (learnability of a candidate,
-zero-shot success of a skill version, both in :mod:`evaluator`).
+:mod:`hotswap`: the archive's layout and its compiled programs (:mod:`programs`: the
+archive is a selection of a layout's slots, so accepting candidates or promoting a
+mutation that the layout already holds changes data, not programs), training in chunks of
+updates between which the host reads the metrics, checkpoints, logs, and the evaluations
+that other parts of the system ask for (learnability of candidates, zero-shot success of
+skill versions, both in :mod:`evaluator`).
 """
 
 import math
@@ -19,13 +20,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from codesharp.config import RunConfig, config_dict
-from codesharp.sharp.wrapper import SharpEnv
 from codesharp_learner.checkpoint import Checkpoints
 from codesharp_learner.evaluator import AgentSnapshot, RateResult, learnability, zero_shot
 from codesharp_learner.hotswap import swap_archive
 from codesharp_learner.logs import TrainingLog
-from codesharp_learner.ppo import make_train, repeated, success_rates
-from codesharp_learner.skills import CertifiedSkill, compile_certified, with_stand_ins
+from codesharp_learner.ppo import success_rates
+from codesharp_learner.programs import ArchivePrograms, Layout, ProgramCache
+from codesharp_learner.skills import CertifiedSkill, with_stand_ins
 
 
 class Learner:
@@ -41,47 +42,50 @@ class Learner:
                                self.run_dir.name)
         self.skills: tuple[CertifiedSkill, ...] = ()
         self.goals = np.zeros((0, 0), np.float32)
-        self.program = None
-        self.env: SharpEnv | None = None
+        self.cache = ProgramCache(config, key)
+        self.programs: ArchivePrograms | None = None
+        self.selected: tuple[int, ...] = ()  # the slots of self.skills in the layout
         self.state = None
-        self._train_chunk = None
-        self.compile_s = 0.0
         self.restore_problems: list[str] = []
 
     # -- archive
 
     @property
     def chunk(self) -> int:
-        """Updates per compiled call: the checkpoint interval's divisor nearest 10."""
+        """Updates between two reads of the metrics: the checkpoint interval's divisor nearest 10."""
         every = self.config.learner.checkpoint_every
         return max(d for d in range(1, min(every, 10) + 1) if every % d == 0)
 
-    def _build(self, skills: tuple[CertifiedSkill, ...], goals: np.ndarray):
-        return build_training(self.config, self.key, skills, goals)
+    @property
+    def layout(self) -> Layout | None:
+        return self.programs.layout if self.programs is not None else None
 
-    def set_archive(self, skills: Sequence[CertifiedSkill], goals: np.ndarray) -> bool:
+    def set_archive(self, skills: Sequence[CertifiedSkill], goals: np.ndarray, layout: Layout | None = None) -> bool:
         """Train on this archive from now on (hot swap: parameters, optimiser state, memory
-        and episodes carry over). Returns False when it is the archive already in use."""
+        and episodes carry over), in ``layout`` (default: the current one when it holds
+        every skill, else a layout of exactly these). Returns False when it is the archive
+        already in use."""
         skills, goals = tuple(skills), np.asarray(goals, np.float32)
-        if skills == self.skills and np.array_equal(goals, self.goals):
-            return False
         if len(goals) != len(skills):
             raise ValueError(f"{len(skills)} skills but {len(goals)} goal embeddings")
-        program, env, init, update = self._build(skills, goals)
+        if layout is None or not layout.holds(skills):
+            layout = self.layout if self.layout is not None and self.layout.holds(skills) else Layout.of(skills, goals)
+        if skills == self.skills and np.array_equal(goals, self.goals) and layout.digest == self.layout.digest:
+            return False
+        programs = self.cache.get(layout)
+        selected = layout.selection(skills)
+        tables, goal_table = programs.tables(selected), layout.goal_array(selected, goals)
         if self.state is None:
-            state = jax.jit(init)(jax.random.PRNGKey(self.seed))
+            state = programs.fns.init(jax.random.PRNGKey(self.seed), tables, programs.env.mode(), goal_table)
         else:
-            rng, swap_key = jax.random.split(self.state.rng)
-            state = swap_archive(self.state.replace(rng=rng), self.program, env, swap_key)
-        self._install(skills, goals, program, env, update, state)
+            state = swap_archive(self.state, self.programs.program, self.selected, programs.env, selected, tables,
+                                 goal_table)
+        self._install(skills, goals, programs, selected, state)
         return True
 
-    def _install(self, skills, goals, program, env, update, state) -> None:
-        state = jax.tree.map(jnp.copy, state)  # one buffer per leaf: the training step donates them
-        start = time.perf_counter()
-        self._train_chunk = jax.jit(repeated(update, self.chunk), donate_argnums=0).lower(state).compile()
-        self.compile_s = time.perf_counter() - start
-        self.skills, self.goals, self.program, self.env, self.state = skills, goals, program, env, state
+    def _install(self, skills, goals, programs: ArchivePrograms, selected, state) -> None:
+        state = jax.tree.map(jnp.copy, state)  # one buffer per leaf: the programs donate them (compiled at first use)
+        self.skills, self.goals, self.programs, self.selected, self.state = skills, goals, programs, selected, state
 
     # -- training
 
@@ -105,10 +109,10 @@ class Learner:
         chunks = math.ceil(updates / self.chunk)
         steps_per_chunk = self.chunk * self.config.ppo.rollout * self.config.env.num_envs
         summary: dict[str, Any] = {"updates": self.updates, "env_steps": self.env_steps, "invalid_rewards": {}}
-        invalid = np.zeros(len(self.skills), np.int64)
+        invalid = np.zeros(self.programs.program.num_skills, np.int64)
         for _ in range(chunks):
             start = time.perf_counter()
-            self.state, metrics = self._train_chunk(self.state)
+            self.state, metrics = self._train_chunk()
             jax.block_until_ready(self.state.step)
             sps = steps_per_chunk / (time.perf_counter() - start)
             invalid += np.asarray(metrics.invalid_rewards).sum(axis=0)
@@ -118,6 +122,14 @@ class Learner:
             if progress is not None:
                 progress(summary)
         return summary
+
+    def _train_chunk(self):
+        """``chunk`` updates (each dispatched without waiting); metrics stacked over them."""
+        state, steps = self.state, []
+        for _ in range(self.chunk):
+            state, metrics = self.programs.update(state)
+            steps.append(metrics)
+        return state, jax.tree.map(lambda *xs: jnp.stack(xs), *steps)
 
     def _log(self, metrics, sps: float) -> dict[str, Any]:
         last = jax.tree.map(lambda x: np.asarray(x[-1]), metrics)
@@ -132,11 +144,12 @@ class Learner:
 
     def _invalid(self, counts: np.ndarray) -> dict[str, dict[str, int]]:
         """Skills (by name) whose reward was not finite in some transitions, with counts."""
+        counts = counts[list(self.selected)]
         return {s.name: {"version": s.version, "count": int(c)} for s, c in zip(self.skills, counts, strict=True) if c}
 
     def success_rates(self) -> dict[str, float]:
         """ρ per skill name (the estimator of :mod:`ppo`)."""
-        rho = np.asarray(success_rates(self.state, self.config.ppo))
+        rho = np.asarray(success_rates(self.state, self.config.ppo))[list(self.selected)]
         return {skill.name: float(r) for skill, r in zip(self.skills, rho, strict=True)}
 
     def report_success_rates(self, client) -> None:
@@ -144,7 +157,7 @@ class Learner:
         from codesharp.schemas.archive import SuccessRateIn
 
         rates = self.success_rates()
-        attempts = np.asarray(self.state.rho_attempts)
+        attempts = np.asarray(self.state.rho_attempts)[list(self.selected)]
         client.record_success_rates([
             SuccessRateIn(skill=s.name, version=s.version, value=min(1.0, max(0.0, rates[s.name])),
                           episodes=int(a), env_step=self.env_steps)
@@ -169,7 +182,10 @@ class Learner:
     # -- checkpoints
 
     def save(self) -> Path:
+        layout = self.layout
         meta = {"skills": [s.as_dict() for s in self.skills], "goals": self.goals.tolist(), "seed": self.seed,
+                "layout": {"slots": [s.as_dict() for s in layout.slots], "goals": layout.goals.tolist(),
+                           "selected": list(self.selected)},
                 "updates": self.updates, "env_steps": self.env_steps, "config": config_dict(self.config)}
         return self.checkpoints.save(self.updates, self.state, meta)
 
@@ -182,14 +198,15 @@ class Learner:
         steps = [step] if step is not None else sorted(self.checkpoints.steps(), reverse=True)
         for candidate in steps:
             try:
-                skills, goals, state, meta = restore_checkpoint(self.config, self.checkpoints, self.key, candidate)
+                programs, selected, state, meta = restore_checkpoint(self.config, self.checkpoints, self.key,
+                                                                     candidate, self.cache)
             except Exception as error:  # noqa: BLE001 - any unreadable checkpoint: try the one before
                 self.restore_problems.append(f"checkpoint {candidate} could not be restored: {error!r}"[:2000])
                 continue
             self.restore_problems += [f"checkpoint {candidate}: {q['skill']} v{q['version']} replaced by a stand-in: "
                                       f"{q['reason']}" for q in meta["stand_ins"]]
-            program, env, _init, update = self._build(skills, goals)
-            self._install(skills, goals, program, env, update, state)
+            skills = tuple(programs.layout.slots[p] for p in selected)
+            self._install(skills, programs.layout.goals[list(selected)], programs, selected, state)
             return candidate
         return None
 
@@ -200,12 +217,14 @@ class Learner:
         return AgentSnapshot(jax.device_get(self.state.params), jax.device_get(self.state.opt_state), self.skills,
                              self.goals)
 
-    def zero_shot(self, variant: CertifiedSkill, seed: int, episodes: int | None = None,
-                  max_steps: int | None = None) -> RateResult:
-        return zero_shot(self.config, self.key, self.snapshot(), variant, seed, episodes, max_steps)
+    def zero_shot(self, variants: Sequence[CertifiedSkill], seed: int, layout: Layout | None = None,
+                  episodes: int | None = None, max_steps: int | None = None) -> list[RateResult]:
+        layout = layout or self.layout
+        return zero_shot(self.config, self.cache.get(layout), self.snapshot(), variants, seed, episodes, max_steps)
 
     def learnability(self, candidates: Sequence[CertifiedSkill], goals: np.ndarray, seed: int) -> list[RateResult]:
-        return learnability(self.config, self.key, self.snapshot(), candidates, goals, seed)
+        layout = Layout.of(self.skills, self.goals, list(zip(candidates, goals, strict=True)))
+        return learnability(self.config, self.cache.get(layout), self.snapshot(), candidates, seed)
 
     def close(self) -> None:
         self.log.close()
@@ -213,24 +232,20 @@ class Learner:
 
 
 
-def build_training(config: RunConfig, key: str, skills: tuple[CertifiedSkill, ...], goals: np.ndarray):
-    """(program, env, init, update) of the training on ``skills`` (certified code only)."""
-    program = compile_certified(skills, key)
-    env = SharpEnv(program, config.env)
-    init, update, *_ = make_train(config.network, config.ppo, env, goals)
-    return program, env, init, update
-
-
-def restore_checkpoint(config: RunConfig, checkpoints: Checkpoints, key: str, step: int):
-    """(skills, goals, state, meta) of checkpoint ``step``: the archive it was trained on
-    comes from its own record, the state's shapes from tracing (not compiling) ``init``."""
+def restore_checkpoint(config: RunConfig, checkpoints: Checkpoints, key: str, step: int, cache: ProgramCache):
+    """(programs, selected slots, state, meta) of checkpoint ``step``: the layout it was
+    trained on comes from its own record, the state's shapes from tracing (not running)
+    ``init``."""
     meta = checkpoints.meta(step)
-    skills, stand_ins = with_stand_ins(tuple(CertifiedSkill(**s) for s in meta["skills"]), key)
-    goals = np.asarray(meta["goals"], np.float32)
-    _program, _env, init, _update = build_training(config, key, skills, goals)
-    state = checkpoints.restore(step, jax.eval_shape(init, jax.random.PRNGKey(0)))
+    record = meta["layout"]
+    slots, stand_ins = with_stand_ins(tuple(CertifiedSkill(**s) for s in record["slots"]), key)
+    layout = Layout.of(slots, np.asarray(record["goals"], np.float32))
+    programs, selected = cache.get(layout), tuple(record["selected"])
+    tables, goals = programs.tables(selected), layout.goal_array()
+    like = jax.eval_shape(lambda: programs.fns.init(jax.random.PRNGKey(0), tables, programs.env.mode(), goals))
+    state = checkpoints.restore(step, like)
     replaced = [{"skill": q.skill.name, "version": q.skill.version, "reason": q.reason} for q in stand_ins]
-    return skills, goals, state, {**meta, "stand_ins": replaced}
+    return programs, selected, state, {**meta, "stand_ins": replaced}
 
 
 def load_agent(config: RunConfig, directory: str | Path, key: str, step: int | None = None):
@@ -244,9 +259,11 @@ def load_agent(config: RunConfig, directory: str | Path, key: str, step: int | N
         step = checkpoints.latest() if step is None else step
         if step is None or step not in checkpoints.steps():
             return None
-        skills, goals, state, meta = restore_checkpoint(config, checkpoints, key, step)
+        programs, selected, state, meta = restore_checkpoint(config, checkpoints, key, step, ProgramCache(config, key))
     finally:
         checkpoints.close()
-    rho = np.asarray(success_rates(state, config.ppo))
+    rho = np.asarray(success_rates(state, config.ppo))[list(selected)]
+    skills = tuple(programs.layout.slots[p] for p in selected)
+    goals = programs.layout.goals[list(selected)]
     snapshot = AgentSnapshot(jax.device_get(state.params), jax.device_get(state.opt_state), skills, goals)
     return snapshot, {s.name: float(r) for s, r in zip(skills, rho, strict=True)}, {**meta, "step": step}

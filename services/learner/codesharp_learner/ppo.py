@@ -1,11 +1,16 @@
 """Goal-conditioned PPO on the SHARP environment (paper §2.5, Algorithm 2, Table 7).
 
-``make_train(network, ppo, env, goals)`` returns pure ``init(rng) -> state`` and
-``update(state) -> (state, metrics)`` (with its parts): one rollout of ``rollout`` steps in
-every environment, generalised advantage estimation, then ``epochs`` passes of clipped PPO over
-minibatches of environments, each recomputing the Transformer-XL over its whole rollout
-(the gradient window) from the memory saved at the rollout's start. The policy sees the
-Craftax symbolic observation concatenated with the text embedding of the active skill.
+``make_train(network, ppo, env, goal_dim)`` returns ``init(rng, tables, mode, goals) ->
+state`` and ``update(state) -> (state, metrics)``, which is two programs: ``collect(state)
+-> (state, batch)``, one rollout of ``rollout`` steps in every environment (the only part
+that holds the archive), and ``learn(params, opt_state, rng, batch)``, generalised advantage
+estimation and ``epochs`` passes of clipped PPO over minibatches of environments, each
+recomputing the Transformer-XL over its whole rollout (the gradient window) from the memory
+saved at the rollout's start. ``learn`` holds no archive, so one compiled copy serves a
+whole run; goal embeddings, slot tables and the mode are data of the state, so one compiled
+``collect`` serves every use of an archive program (training, learnability, zero-shot).
+The policy sees the Craftax symbolic observation concatenated with the text embedding of
+the active skill.
 
 Success rates ρ (state of the learner, fed to the environment for adaptive reward scaling
 and prerequisite-aware sampling): per skill, exponentially decayed counts of target
@@ -51,6 +56,7 @@ class TrainState(flax.struct.PyTreeNode):
     memory_valid: jax.Array
     rho_successes: jax.Array
     rho_attempts: jax.Array
+    goals: jax.Array  # [C, E] text embedding of each slot's skill
     rng: jax.Array
     step: jax.Array
 
@@ -63,6 +69,24 @@ class Rollout(flax.struct.PyTreeNode):
     values: jax.Array
     rewards: jax.Array
     dones: jax.Array
+    ended: jax.Array  # [T, N] the lane's target attempt ended in this step
+    won: jax.Array  # [T, N] ... with the target's success
+
+
+class Batch(flax.struct.PyTreeNode):
+    """What ``collect`` hands to ``learn``: the rollout, the memory it started from, the
+    inputs and memory after it (for the bootstrap value) and the step's counts."""
+
+    rollout: Rollout
+    memory: jax.Array
+    memory_valid: jax.Array
+    last_inputs: jax.Array
+    last_memory: jax.Array
+    last_valid: jax.Array
+    last_starts: jax.Array
+    attempts: jax.Array  # [C]
+    successes: jax.Array  # [C]
+    invalid_rewards: jax.Array  # [C]
 
 
 def policy_step(net: ActorCritic, params, inputs, memory, memory_valid, starts, key):
@@ -95,14 +119,17 @@ def gae(rollout: Rollout, last_value: jax.Array, gamma: float, lam: float) -> tu
 
 
 class TrainFunctions(NamedTuple):
-    """The pure pieces of training: ``init(rng[, params, opt_state]) -> state``,
-    ``update(state) -> (state, metrics)`` (one rollout then PPO), and its parts
-    ``collect(state) -> (state, rollout, attempts, successes, invalid_rewards)`` and ``sgd_step``."""
+    """The pure pieces of training: ``init``, ``update(state) -> (state, metrics)`` and its
+    two programs ``collect(state) -> (state, batch)`` and ``learn(params, opt_state, rng,
+    batch) -> (params, opt_state, rng, losses)``, ``sgd_step``, and ``metrics(state, batch,
+    losses)``."""
 
     init: Callable
     update: Callable
     collect: Callable
+    learn: Callable
     sgd_step: Callable
+    metrics: Callable
 
 
 def repeated(update, times: int):
@@ -115,8 +142,8 @@ def repeated(update, times: int):
     return run
 
 
-def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax.Array):
-    """``goals`` [K, E]: the embedding of each archive skill, in dense order."""
+def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: int):
+    """Training on ``env``'s program for goal embeddings of ``goal_dim`` values."""
     n = env.config.num_envs
     if n % ppo.minibatches:
         raise ValueError(f"num_envs {n} must be divisible by minibatches {ppo.minibatches}")
@@ -126,50 +153,62 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax
         optax.clip_by_global_norm(ppo.max_grad_norm),
         optax.adamw(optax.linear_schedule(ppo.learning_rate, ppo.final_learning_rate, steps), weight_decay=ppo.weight_decay),
     )
-    goals = jnp.asarray(goals, jnp.float32)
 
-    def policy_inputs(obs, active):
+    def policy_inputs(obs, active, goals):
         return jnp.concatenate([obs, goals[active]], axis=-1)
 
-    def init(rng, params=None, opt_state=None) -> TrainState:
-        """Fresh environments and memory; fresh parameters unless ``params`` (and then
-        ``opt_state``, or a fresh optimiser state) are given, as for a copy of an agent."""
+    def init(rng, tables, mode, goals, params=None, opt_state=None, world_keys=None) -> TrainState:
+        """Fresh environments (from ``world_keys``, default derived from ``rng``) and memory,
+        marked for a rebind; fresh parameters unless ``params`` (and then ``opt_state``, or a
+        fresh optimiser state) are given, as for a copy of an agent."""
         rng_env, rng_net, rng = jax.random.split(rng, 3)
-        env_state, timestep = env.reset(rng_env)
+        keys = env.world_keys(jax.random.split(rng_env)[0]) if world_keys is None else world_keys
+        env_state, obs = env.fresh(keys, tables, mode)
         memory, valid = empty_memory(network, n)
         starts = jnp.ones((n,), bool)
+        goals = jnp.asarray(goals, jnp.float32)
         if params is None:
-            params = net.init(rng_net, policy_inputs(timestep.obs, timestep.active)[:, None], memory, valid, starts[:, None])
+            dummy = jnp.zeros((n, 1, obs.shape[-1] + goal_dim), jnp.float32)
+            params = net.init(rng_net, dummy, memory, valid, starts[:, None])
         opt_state = optimizer.init(params) if opt_state is None else opt_state
         zeros = jnp.zeros((env.num_skills,), jnp.float32)
-        return TrainState(params, opt_state, env_state, timestep.obs, timestep.active, starts, memory,
-                          valid, zeros, zeros, rng, jnp.zeros((), jnp.int32))
+        return TrainState(params, opt_state, env_state, obs, env_state.active, starts, memory, valid, zeros, zeros,
+                          goals, rng, jnp.zeros((), jnp.int32))
 
-    def act(state: TrainState, key):
-        inputs = policy_inputs(state.obs, state.active)
-        action, log_prob, value, memory, valid = policy_step(
-            net, state.params, inputs, state.memory, state.memory_valid, state.starts, key)
-        return inputs, action, log_prob, value, memory, valid
+    def rebound(state: TrainState) -> TrainState:
+        env_state = env.rebind(jax.random.fold_in(state.rng, 1), state.env_state)  # leaves the rng stream as it is
+        return state.replace(env_state=env_state, active=env_state.active)
 
     def collect(state: TrainState):
+        state = jax.lax.cond(state.env_state.rebind, rebound, lambda s: s, state)
+        memory0, valid0 = state.memory, state.memory_valid
         rho = success_rates(state, ppo)
 
         def body(carry, key):
             state, attempts, successes, invalid = carry
             key_act, key_env = jax.random.split(key)
-            inputs, action, log_prob, value, memory, valid = act(state, key_act)
+            inputs = policy_inputs(state.obs, state.active, state.goals)
+            action, log_prob, value, memory, valid = policy_step(
+                net, state.params, inputs, state.memory, state.memory_valid, state.starts, key_act)
             env_state, timestep = env.step(key_env, state.env_state, action, rho)
-            tried, won = attempt_counts(timestep.info, env.num_skills)
-            transition = Rollout(inputs, state.starts, action, log_prob, value, timestep.reward, timestep.done)
+            info = timestep.info
+            tried, won = attempt_counts(info, env.num_skills)
+            transition = Rollout(inputs, state.starts, action, log_prob, value, timestep.reward, timestep.done,
+                                 info.target_finished, info.target_finished & info.target_success)
             state = state.replace(env_state=env_state, obs=timestep.obs, active=timestep.active, starts=timestep.done,
                                   memory=memory, memory_valid=valid)
-            return (state, attempts + tried, successes + won, invalid + timestep.info.invalid_rewards), transition
+            return (state, attempts + tried, successes + won, invalid + info.invalid_rewards), transition
 
         rng, key = jax.random.split(state.rng)
         zeros = jnp.zeros((env.num_skills,), jnp.float32)
         carry = (state.replace(rng=rng), zeros, zeros, jnp.zeros((env.num_skills,), jnp.int32))
         (state, attempts, successes, invalid), rollout = jax.lax.scan(body, carry, jax.random.split(key, ppo.rollout))
-        return state, rollout, attempts, successes, invalid
+        decay = ppo.rho_decay
+        state = state.replace(rho_successes=decay * state.rho_successes + successes,
+                              rho_attempts=decay * state.rho_attempts + attempts)
+        batch = Batch(rollout, memory0, valid0, policy_inputs(state.obs, state.active, state.goals), state.memory,
+                      state.memory_valid, state.starts, attempts, successes, invalid)
+        return state, batch
 
     def loss_fn(params, batch, memory, valid):
         inputs, starts, actions, old_log_probs, old_values, advantages, returns = batch
@@ -195,36 +234,40 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goals: jax
         updates, opt_state = optimizer.update(grads, opt_state, params)
         return (optax.apply_updates(params, updates), opt_state), (loss, *parts)
 
-    def update(state: TrainState):
-        memory, valid = state.memory, state.memory_valid
-        state, rollout, attempts, successes, invalid = collect(state)
-        last_inputs = policy_inputs(state.obs, state.active)[:, None]
-        _, last_value, _ = net.apply(state.params, last_inputs, state.memory, state.memory_valid, state.starts[:, None])
+    def learn(params, opt_state, rng, batch: Batch):
+        """PPO on one collected rollout: (params, opt_state, rng, (loss, policy, value, entropy))."""
+        rollout = batch.rollout
+        _, last_value, _ = net.apply(params, batch.last_inputs[:, None], batch.last_memory, batch.last_valid,
+                                     batch.last_starts[:, None])
         terminals = rollout.dones & (not ppo.bootstrap_resets)
         advantages, returns = gae(rollout.replace(dones=terminals), last_value[:, 0], ppo.gamma, ppo.gae_lambda)
         by_env = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), (
             rollout.inputs, rollout.starts, rollout.actions, rollout.log_probs, rollout.values, advantages, returns))
         size = n // ppo.minibatches
+        memory, valid = batch.memory, batch.memory_valid
 
         def epoch(carry, key):
             params, opt_state = carry
             order = jax.random.permutation(key, n).reshape(ppo.minibatches, size)
 
             def minibatch(carry, envs):
-                batch = jax.tree.map(lambda x: x[envs], by_env)
-                return sgd_step(*carry, batch, memory[:, envs], valid[envs])
+                mini = jax.tree.map(lambda x: x[envs], by_env)
+                return sgd_step(*carry, mini, memory[:, envs], valid[envs])
 
             return jax.lax.scan(minibatch, (params, opt_state), order)
 
-        rng, key = jax.random.split(state.rng)
-        (params, opt_state), (loss, policy_loss, value_loss, entropy) = jax.lax.scan(
-            epoch, (state.params, state.opt_state), jax.random.split(key, ppo.epochs))
-        decay = ppo.rho_decay
-        state = state.replace(params=params, opt_state=opt_state, rng=rng, step=state.step + 1,
-                              rho_successes=decay * state.rho_successes + successes,
-                              rho_attempts=decay * state.rho_attempts + attempts)
-        metrics = Metrics(loss.mean(), policy_loss.mean(), value_loss.mean(), entropy.mean(), rollout.rewards.mean(),
-                          success_rates(state, ppo), attempts, successes, invalid)
-        return state, metrics
+        rng, key = jax.random.split(rng)
+        (params, opt_state), losses = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, ppo.epochs))
+        return params, opt_state, rng, tuple(x.mean() for x in losses)
 
-    return TrainFunctions(init, update, collect, sgd_step)
+    def metrics(state: TrainState, batch: Batch, losses) -> Metrics:
+        return Metrics(*losses, batch.rollout.rewards.mean(), success_rates(state, ppo), batch.attempts,
+                       batch.successes, batch.invalid_rewards)
+
+    def update(state: TrainState):
+        state, batch = collect(state)
+        params, opt_state, rng, losses = learn(state.params, state.opt_state, state.rng, batch)
+        state = state.replace(params=params, opt_state=opt_state, rng=rng, step=state.step + 1)
+        return state, metrics(state, batch, losses)
+
+    return TrainFunctions(init, update, collect, learn, sgd_step, metrics)

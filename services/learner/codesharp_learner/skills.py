@@ -139,9 +139,10 @@ def with_stand_ins(skills: Sequence[CertifiedSkill], key: str) -> tuple[tuple[Ce
     return replaced, left_out
 
 
-def compile_certified(skills: Sequence[CertifiedSkill], key: str) -> ArchiveProgram:
-    """Verify every certificate, load the artifacts and compile the archive."""
+def compile_certified(skills: Sequence[CertifiedSkill], key: str, capacity: int | None = None) -> ArchiveProgram:
+    """Verify every certificate, load the artifacts and compile the archive (one slot per
+    entry, ``capacity`` slots wide)."""
     template = state_template()
     loaded = [LoadedSkill(s.index, s.name, load_accepted_skill(s.code, s.artifact, s.certificate, key, template))
               for s in skills]
-    return compile_archive(loaded)
+    return compile_archive(loaded, capacity)

@@ -111,37 +111,37 @@ def _enable_cache() -> None:
 
 @ray.remote(max_restarts=-1, max_task_retries=2, num_cpus=1)
 class EvaluatorActor:
-    """Learnability and zero-shot evaluations on agent snapshots (pure given the inputs).
-    ``prepare_*`` compile an evaluation ahead, while the agent it is for still trains
-    (``like``: an earlier snapshot, for the shapes); the evaluation then runs at once."""
+    """Learnability, zero-shot and benchmark evaluations on agent snapshots (pure given the
+    inputs), on the compiled programs of an iteration's layout. :meth:`prepare` compiles
+    them ahead, while the agent they are for still trains (``like``: an earlier snapshot,
+    for the shapes); the evaluations then run at once."""
 
     def __init__(self, config: RunConfig, key: str):
         _enable_cache()
-        from codesharp_learner.evaluator import PreparedPrograms
+        from codesharp.jax_cache import CompileLog
+        from codesharp_learner.programs import ProgramCache
 
         self.config, self.key = config, key
-        self.prepared = PreparedPrograms()
+        self.compiles = CompileLog.watch()
+        self.programs = ProgramCache(config, key)
 
-    def prepare_learnability(self, like, skills, goals, candidates, candidate_goals) -> None:
-        from codesharp_learner.evaluator import prepare_learnability
+    def prepare(self, like, layout) -> None:
+        from codesharp_learner.evaluator import prepare
 
-        prepare_learnability(self.config, self.key, self.prepared, like, skills, goals, candidates, candidate_goals)
+        prepare(self.config, self.programs.get(layout), like)
 
-    def prepare_zero_shot(self, like, skills, goals, variant) -> None:
-        from codesharp_learner.evaluator import prepare_zero_shot
+    def learnability(self, agent, layout, candidates, seed: int) -> list[dict[str, Any]]:
+        from codesharp_learner.evaluator import accepts, covering, learnability
 
-        prepare_zero_shot(self.config, self.key, self.prepared, like, skills, goals, variant)
-
-    def learnability(self, agent, candidates, goals, seed: int) -> list[dict[str, Any]]:
-        from codesharp_learner.evaluator import accepts, learnability
-
-        results = learnability(self.config, self.key, agent, candidates, goals, seed, self.prepared)
+        programs = self.programs.get(covering(layout, agent, candidates))
+        results = learnability(self.config, programs, agent, candidates, seed)
         return [{**r.as_dict(), "accepted": accepts(self.config, r)} for r in results]
 
-    def zero_shot(self, agent, variant, seed: int) -> dict[str, Any]:
-        from codesharp_learner.evaluator import zero_shot
+    def zero_shot(self, agent, layout, versions, seed: int) -> list[dict[str, Any]]:
+        from codesharp_learner.evaluator import covering, zero_shot
 
-        return zero_shot(self.config, self.key, agent, variant, seed, prepared=self.prepared).as_dict()
+        programs = self.programs.get(covering(layout, agent, versions))
+        return [r.as_dict() for r in zero_shot(self.config, programs, agent, versions, seed)]
 
     def benchmark(self, agent, solver, solver_goal, benchmark: str, seed: int):
         """``agent`` on ``benchmark`` with ``solver`` as its fixed target (a BenchmarkResult)."""
@@ -149,6 +149,10 @@ class EvaluatorActor:
         from codesharp_learner.benchmark import run_benchmark
 
         return run_benchmark(self.config, self.key, agent, solver, solver_goal, BENCHMARKS[benchmark], seed)
+
+    def compile_events(self) -> list[dict[str, Any]]:
+        """The compilations of this process since the last call."""
+        return self.compiles.drain()
 
 
 @ray.remote(max_restarts=-1, max_task_retries=0, num_cpus=1)
@@ -160,6 +164,9 @@ class LearnerActor:
         from codesharp.clients.archive import ArchiveClient
         from codesharp_learner.learner import Learner
 
+        from codesharp.jax_cache import CompileLog
+
+        self.compiles = CompileLog.watch()
         self.learner = Learner(config, run_dir, key, seed)
         self.archive = ArchiveClient(archive_url, token, **config.loop.archive_client())
         self.restored = self.learner.restore()
@@ -169,8 +176,12 @@ class LearnerActor:
         return {"restored_from": self.restored, "restore_problems": self.learner.restore_problems, "updates": self.learner.updates, "env_steps": self.learner.env_steps,
                 "skills": [s.name for s in self.learner.skills], **self.progress}
 
-    def set_archive(self, skills, goals) -> bool:
-        return self.learner.set_archive(skills, goals)
+    def set_archive(self, skills, goals, layout=None) -> bool:
+        return self.learner.set_archive(skills, goals, layout)
+
+    def compile_events(self) -> list[dict[str, Any]]:
+        """The compilations of this process since the last call."""
+        return self.compiles.drain()
 
     def snapshot(self):
         return self.learner.snapshot()

@@ -13,8 +13,11 @@ episodes per environment on the updated archive, ρ written to the archive, a ch
 Overlap without changing what the paper computes: the training epoch of iteration t runs
 on the learner while the FM work of iteration t+1 goes on (proposal, implementation,
 judge, sandbox, and the mutations of the skill refinement drew from the same archive
-view), and while the evaluators compile the learnability and zero-shot programs that work
-needs (compilation needs only the agent's shapes). Running those evaluations and every
+view), and while an evaluator compiles iteration t+1's one archive program: its *layout*
+holds the archive, the sandboxed candidates and the mutation variants in slots, and serves
+learnability, every zero-shot comparison and then epoch t+1 itself (accepting candidates
+and promoting a mutation select slots; the learner finds the program in the persistent
+compilation cache). Compilation needs only the agent's shapes. Running those evaluations and every
 archive insertion waits until epoch t has ended, so candidates and mutations are evaluated
 on the agent after epoch t exactly as in Algorithm 1; the only difference is that the
 prompts of iteration t+1 show the success rates from before epoch t's last updates.
@@ -81,6 +84,7 @@ class Orchestrator:
         self.run_id: int | None = None  # the archive's record of this run (for its evaluations)
         self.log: Callable[[int, dict[str, float]], None] = lambda _step, _values: None  # TensorBoard
         self.evaluations: list[asyncio.Task] = []  # benchmark evaluations still running
+        self.compiles: dict[int, dict[str, float]] = {}  # per iteration: compile seconds and archive programs
 
     # -- archive reads
 
@@ -162,6 +166,7 @@ class Orchestrator:
             return None
         (t, task), self.training = self.training, None
         summary = await task
+        await self.report_compiles(t, [("learner", self.actors.learner)], summary.get("env_steps", 0))
         await self.quarantine_invalid_rewards(summary.get("invalid_rewards", {}))
         await self._phase(t, s.IterationPhase.done, s.IterationStatus.completed)
         self.report({"event": "trained", "iteration": t, **{k: v for k, v in summary.items() if k != "rho"}})
@@ -170,6 +175,22 @@ class Orchestrator:
             agent, view = self.actors.learner.snapshot.remote(), self.actors.learner.evaluation_view.remote()
             self.evaluations.append(asyncio.create_task(self.evaluate_benchmarks(t, agent, view)))
         return summary
+
+    async def report_compiles(self, t: int, processes, env_steps: int | None = None) -> None:
+        """Each XLA compilation the ``(name, actor)`` processes did since they were last
+        asked, as ``compile`` events of iteration t (program, seconds, persistent-cache
+        hit), added to the iteration's totals; with ``env_steps``, the totals so far go to
+        TensorBoard (``compile/seconds``, ``compile/archive_programs``)."""
+        totals = self.compiles.setdefault(t, {"seconds": 0.0, "archive_programs": 0})
+        for name, actor in processes:
+            for event in await actor.compile_events.remote():
+                self.report({"event": "compile", "iteration": t, "process": name, **event})
+                totals["seconds"] = round(totals["seconds"] + event["seconds"], 3)
+                totals["archive_programs"] += event["program"] == "jit(collect)" and not event["cache_hit"]
+        if env_steps is not None:
+            self.report({"event": "compiles", "iteration": t, **totals})
+            self.log(env_steps, {"compile/seconds": totals["seconds"],
+                                 "compile/archive_programs": totals["archive_programs"]})
 
     async def quarantine_invalid_rewards(self, invalid: dict[str, dict[str, int]]) -> None:
         """Skills whose rewards were not finite in training (counted as 0 there) leave the
@@ -234,25 +255,26 @@ class Orchestrator:
         certified, goals = self._certified_candidates(candidates)
         refining = t >= self.config.loop.mutation_start and self.config.loop.mutations
         plan = await self.plan_refinement(t, context) if refining else None
-        evaluators = await self.prepare_evaluations(certified, goals, plan)
+        evaluator, layout = await self.prepare_evaluations(certified, goals, plan)
         await self.finish_training()  # the agent after epoch t-1 evaluates this iteration's candidates
-        agent = self.last_agent = self.actors.learner.snapshot.remote()  # each evaluator fetches it once
-        accepted = await self.evaluate_candidates(t, candidates, certified, goals, agent, evaluators[0])
+        agent = self.last_agent = self.actors.learner.snapshot.remote()  # the evaluator fetches it once
+        accepted = await self.evaluate_candidates(t, candidates, certified, agent, evaluator, layout)
         if plan is not None:
             await self._phase(t, s.IterationPhase.refinement)
-            await self.compare_mutations(t, plan, agent, evaluators[1:])
+            await self.compare_mutations(t, plan, agent, evaluator, layout)
         await self._phase(t, s.IterationPhase.training)
+        await self.report_compiles(t, [(f"evaluator{k}", e) for k, e in enumerate(self.actors.evaluators)])
         skills, goals = await self.certified_archive()
-        self.training = (t, asyncio.create_task(self.train_epoch(t, skills, goals)))
+        self.training = (t, asyncio.create_task(self.train_epoch(t, skills, goals, layout)))
         self.report({"event": "iteration", "iteration": t, "accepted": accepted, "archive": len(skills)})
 
-    async def train_epoch(self, t: int, skills, goals) -> dict[str, Any]:
+    async def train_epoch(self, t: int, skills, goals, layout=None) -> dict[str, Any]:
         """Epoch t on the learner. A learner process that dies is restarted by Ray from its
         latest checkpoint; the epoch then goes on from there to the same end."""
         learner, until, restarts, restarting, waited = self.actors.learner, None, 0, False, 0.0
         while True:
             try:
-                await learner.set_archive.remote(skills, goals)  # after a restart: the checkpoint's -> this epoch's
+                await learner.set_archive.remote(skills, goals, layout)  # after a restart: the checkpoint's -> this epoch's
                 restarting = False
                 if until is None:
                     until = await learner.epoch_end.remote(self.config.loop.training_episodes)
@@ -347,30 +369,33 @@ class Orchestrator:
         certified = [CertifiedSkill.from_check(impl.index, proposal.name, impl.check) for _, proposal, impl in candidates]
         return certified, self.embedder.embed([c.name for c in certified]) if certified else np.zeros((0, 0))
 
-    async def prepare_evaluations(self, certified, goals, plan: Refinement | None) -> list:
-        """Evaluators for this iteration's learnability and each zero-shot (the elite, then
-        every sandboxed mutation), each asked to compile its program now, while the agent it
-        will run on is still training; only the agent's shapes matter (an earlier snapshot)."""
-        variants = [plan.elite, *filter(None, plan.variants)] if plan is not None and any(plan.variants) else []
-        evaluators = [self._next_evaluator() for _ in range(1 + len(variants))]
-        if self.last_agent is None:
-            return evaluators
-        skills, archive_goals = await self.certified_archive()  # what the next snapshot is trained on
-        if certified:
-            evaluators[0].prepare_learnability.remote(self.last_agent, skills, archive_goals, certified, goals)
-        for evaluator, variant in zip(evaluators[1:], variants, strict=True):
-            evaluator.prepare_zero_shot.remote(self.last_agent, skills, archive_goals, variant)
-        return evaluators  # an actor runs calls in order: each evaluation finds its program compiled
+    async def prepare_evaluations(self, certified, goals, plan: Refinement | None):
+        """(evaluator, layout) of this iteration: the archive as the next agent snapshot is
+        trained on, then the sandboxed candidates and mutation variants, in the slots of one
+        program; the evaluator is asked to compile it now, while that agent is still
+        training (only its shapes matter: an earlier snapshot)."""
+        from codesharp_learner.programs import Layout
 
-    async def evaluate_candidates(self, t: int, candidates, certified, goals, agent, evaluator) -> int:
+        skills, archive_goals = await self.certified_archive()
+        extra = list(zip(certified, goals))
+        if plan is not None:
+            goal_of = {k.index: g for k, g in zip(skills, archive_goals)}
+            extra += [(v, goal_of.get(v.index, archive_goals[0])) for v in plan.variants if v is not None]
+        layout = Layout.of(skills, archive_goals, extra)
+        evaluator = self._next_evaluator()
+        evaluator.prepare.remote(self.last_agent, layout)  # an actor runs calls in order
+        return evaluator, layout
+
+    async def evaluate_candidates(self, t: int, candidates, certified, agent, evaluator, layout) -> int:
         """Learnability of the sandboxed candidates (one copy of the agent trained on all of
         them); accepted ones join the archive."""
         from codesharp_learner.embed import MODEL_NAME
 
         if not certified:
             return 0
-        results = await evaluator.learnability.remote(agent, certified, goals, self.seed * 1000 + t)
+        results = await evaluator.learnability.remote(agent, layout, certified, self.seed * 1000 + t)
         accepted = 0
+        goals = [layout.goals[layout.slot(c)] for c in certified]
         for (record, proposal, impl), skill, goal, result in zip(candidates, certified, goals, results, strict=True):
             rate = min(1.0, result["rate"])
             if not result["accepted"]:
@@ -412,15 +437,13 @@ class Orchestrator:
         variants = [CertifiedSkill.from_check(parent.index, parent.name, i.check) if i.accepted else None for i in impls]
         return Refinement(parent, public.version, CertifiedSkill.from_public(public), records, impls, variants)
 
-    async def compare_mutations(self, t: int, plan: Refinement, agent, evaluators: list) -> bool:
+    async def compare_mutations(self, t: int, plan: Refinement, agent, evaluator, layout) -> bool:
         """Zero-shot of the elite and of every sandboxed mutation on the same worlds; the
         best mutation strictly better than the elite replaces it. True when one did."""
         rates, before = [None] * len(plan.variants), None
         if any(plan.variants):
-            seed = self.seed * 1000 + t
-            measured = iter(await asyncio.gather(*(
-                evaluator.zero_shot.remote(agent, variant, seed)
-                for evaluator, variant in zip(evaluators, [plan.elite, *filter(None, plan.variants)], strict=True))))
+            versions = [plan.elite, *filter(None, plan.variants)]
+            measured = iter(await evaluator.zero_shot.remote(agent, layout, versions, self.seed * 1000 + t))
             before = next(measured)["rate"]
             rates = [next(measured)["rate"] if v is not None else None for v in plan.variants]
         best = await self._record_comparison(plan.records, plan.impls, rates, before)

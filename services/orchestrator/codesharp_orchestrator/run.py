@@ -344,10 +344,10 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
         run = await archive.create_run(_run_record(settings, config))
         orchestrator.run_id = run.id
         log = None
-        if config.evaluation.eval_every and config.learner.tensorboard:
+        if config.learner.tensorboard:  # the loop's own scalars: benchmark scores, compile time
             from codesharp_learner.logs import TrainingLog
 
-            log = TrainingLog(Path(run_dir) / "tensorboard" / "evaluation")
+            log = TrainingLog(Path(run_dir) / "tensorboard" / "loop")
             orchestrator.log = log.scalars
         try:
             await orchestrator.run(first, config.loop.iterations)
@@ -362,7 +362,11 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
         status = await actors.learner.status.remote()
     return {"run_dir": run_dir, "archive_url": url, "iterations": config.loop.iterations, "first_iteration": first,
             "skills_before": size_before, "skills_after": len(skills), "learner_updates": status["updates"],
-            "env_steps": status["env_steps"], "learner_restored_from": status["restored_from"], "elapsed_s": round(time.monotonic() - started, 1)}
+            "env_steps": status["env_steps"], "learner_restored_from": status["restored_from"],
+            "compile_s": {t: c["seconds"] for t, c in orchestrator.compiles.items()},
+            "archive_programs": {t: c["archive_programs"] for t, c in orchestrator.compiles.items()},
+            "compile_s_total": round(sum(c["seconds"] for c in orchestrator.compiles.values()), 1),
+            "elapsed_s": round(time.monotonic() - started, 1)}
 
 
 def _run_record(settings: dict[str, Any], config):

@@ -49,30 +49,47 @@ class SkillEval(NamedTuple):
     invalid: jax.Array  # [B, K] bool: the skill's reward was not finite (it counts as 0, success as False)
 
 
+class Tables(NamedTuple):
+    """The traversal and sampling tables of one *selection* of a program's slots, as data
+    (so changing the selection never recompiles): which slot stands for each skill."""
+
+    prereq: jax.Array  # [C, M] int32 slot of each condition's prerequisite (padding: the slot itself)
+    has_cond: jax.Array  # [C, M] bool
+    first_mention: jax.Array  # [C, M] bool
+    same_prereq: jax.Array  # [C, M, M] bool
+    enabled: jax.Array  # [C] bool: the selected slots, the only ones drawn as targets
+    depth: jax.Array  # int32: longest prerequisite chain (edges), bounds the traversal
+
+
 @dataclass(frozen=True)
 class ArchiveProgram:
-    """A compiled archive. Array fields are static tables; :meth:`evaluate` is pure."""
+    """A compiled archive of skill *slots*: one per skill, or several versions of a skill
+    (an elite and its mutations) at the same stable index. Arrays are ``capacity`` slots
+    wide; slots past the artifacts hold no skill. :meth:`evaluate` is pure, and which
+    slots make up the archive is data (:meth:`tables`)."""
 
-    indices: tuple[int, ...]  # dense position -> stable skill index
+    indices: tuple[int, ...]  # slot -> stable skill index
     names: tuple[str, ...]
     artifacts: tuple[SkillArtifact, ...]
-    prereq: np.ndarray  # [K, M] int32 dense positions (padding: the skill itself)
-    has_cond: np.ndarray  # [K, M] bool
-    first_mention: np.ndarray  # [K, M] bool
-    same_prereq: np.ndarray  # [K, M, M] bool
-    depth: int  # longest prerequisite chain (edges), bounds the traversal
+    capacity: int
+    width: int  # conditions per skill, M
 
     @property
     def num_skills(self) -> int:
-        return len(self.indices)
+        """Slots in every per-skill array (the capacity)."""
+        return self.capacity
 
     @property
     def max_conditions(self) -> int:
-        return self.prereq.shape[1]
+        return self.width
 
     def position(self, index: int) -> int:
-        """Dense position of the skill with stable ``index``."""
+        """First slot of the skill with stable ``index``."""
         return self.indices.index(index)
+
+    def default_selection(self) -> tuple[int, ...]:
+        """The first slot of each distinct skill."""
+        return tuple(self.indices.index(i) for i in dict.fromkeys(self.indices))
 
     def evaluate(self, prev, cur) -> SkillEval:
         """Every condition, success condition and reward on a batch of transitions
@@ -87,28 +104,68 @@ class ArchiveProgram:
             rows.append(jnp.concatenate([conds, jnp.ones((batch, width - conds.shape[1]), bool)], axis=1))
             successes.append(done)
             rewards.append(reward)
-        reward = jnp.stack(rewards, axis=1)
+        empty = self.capacity - len(self.artifacts)
+        reward = jnp.concatenate([jnp.stack(rewards, axis=1), jnp.zeros((batch, empty))], axis=1)
         finite = jnp.isfinite(reward)
         return SkillEval(
-            conds=jnp.stack(rows, axis=1),
-            success=jnp.stack(successes, axis=1) & finite,
+            conds=jnp.concatenate([jnp.stack(rows, axis=1), jnp.ones((batch, empty, width), bool)], axis=1),
+            success=jnp.concatenate([jnp.stack(successes, axis=1), jnp.zeros((batch, empty), bool)], axis=1) & finite,
             reward=jnp.where(finite, jnp.clip(reward, -MAX_REWARD, MAX_REWARD), 0.0),
             invalid=~finite,
         )
 
-    def step_table(self, conds: jax.Array) -> jax.Array:
-        """T(σ, s) for every skill (Eq. 2)."""
-        return kernels.next_skill(conds, jnp.asarray(self.prereq))
+    def tables(self, selection: Sequence[int] | None = None) -> Tables:
+        """The tables of ``selection`` (slots, one per skill; default
+        :meth:`default_selection`): a prerequisite names the selected slot of its skill
+        (an unselected skill's first slot). Raises :class:`ArchiveCompileError` when a
+        selected skill names one that is not selected, or the selection has a cycle."""
+        selection = self.default_selection() if selection is None else tuple(selection)
+        chosen = {self.indices[p]: p for p in selection}
+        if len(chosen) != len(selection) or any(not 0 <= p < len(self.artifacts) for p in selection):
+            raise ArchiveCompileError(f"selection {list(selection)} must name distinct skills' slots of this program")
+        slot_of = {index: chosen.get(index, self.indices.index(index)) for index in self.indices}
+        table = [[slot_of[t] for t in artifact.prerequisites] for artifact in self.artifacts]
+        for p in selection:
+            missing = [t for t in self.artifacts[p].prerequisites if t not in chosen]
+            if missing:
+                raise ArchiveCompileError(f"skill {self.names[p]!r} (index {self.indices[p]}) needs prerequisite "
+                                          f"index {missing[0]}, which the selection leaves out")
+        if (cycle := _find_cycle(table)) is not None and all(p in selection for p in cycle):
+            raise ArchiveCompileError(f"prerequisite cycle: {' -> '.join(self.names[p] for p in cycle)}; "
+                                      "a skill may not depend on itself")
+        depth = len(table) if cycle is not None else _longest_chain(table)
+        c, m = self.capacity, self.width
+        prereq = np.tile(np.arange(c, dtype=np.int32)[:, None], (1, m))
+        has_cond = np.zeros((c, m), bool)
+        for p, row in enumerate(table):
+            prereq[p, : len(row)] = row
+            has_cond[p, : len(row)] = True
+        same = (prereq[:, :, None] == prereq[:, None, :]) & has_cond[:, :, None] & has_cond[:, None, :]
+        earlier = np.tril(np.ones((m, m), bool), k=-1)
+        enabled = np.zeros(c, bool)
+        enabled[list(selection)] = True
+        return Tables(prereq, has_cond, has_cond & ~np.any(same & earlier[None, :, :], axis=-1), same, enabled,
+                      np.int32(depth))
 
-    def active(self, conds: jax.Array, target: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """(active skill, on_cycle) reached from ``target`` (dense positions)."""
-        return kernels.traverse(self.step_table(conds), target, self.depth + 1)
+    @staticmethod
+    def step_table(conds: jax.Array, tables: Tables) -> jax.Array:
+        """T(σ, s) for every slot (Eq. 2)."""
+        return kernels.next_skill(conds, tables.prereq)
 
-    def log_base_weights(self, conds: jax.Array, rho: jax.Array, eps: float) -> jax.Array:
-        return kernels.log_base_weights(
-            conds, jnp.asarray(self.has_cond), jnp.asarray(self.prereq), jnp.asarray(self.first_mention),
-            jnp.asarray(self.same_prereq), rho, eps,
-        )
+    def active(self, conds: jax.Array, target: jax.Array, tables: Tables) -> tuple[jax.Array, jax.Array]:
+        """(active slot, on_cycle) reached from ``target`` (a slot)."""
+        return kernels.traverse(self.step_table(conds, tables), target, tables.depth + 1)
+
+    @staticmethod
+    def log_base_weights(conds: jax.Array, rho: jax.Array, eps: float, tables: Tables) -> jax.Array:
+        return kernels.log_base_weights(conds, tables.has_cond, tables.prereq, tables.first_mention,
+                                        tables.same_prereq, rho, eps)
+
+
+def slot_capacity(slots: int) -> int:
+    """Array width for ``slots`` skill slots: the next power of two (at least 8), so an
+    archive that grows keeps its state's shapes for a while."""
+    return max(8, 1 << max(0, slots - 1).bit_length())
 
 
 def _find_cycle(table: list[list[int]]) -> list[int] | None:
@@ -151,52 +208,38 @@ def _longest_chain(table: list[list[int]]) -> int:
     return max(longest.values(), default=0)
 
 
-def compile_archive(skills: Sequence[LoadedSkill]) -> ArchiveProgram:
-    """Check ``skills`` (from their artifacts alone) and build the program."""
+def compile_archive(skills: Sequence[LoadedSkill], capacity: int | None = None) -> ArchiveProgram:
+    """Check ``skills`` (from their artifacts alone) and build the program: one slot per
+    entry, in order; entries sharing an index are versions of one skill (the first is the
+    default). ``capacity`` (default: exactly the slots) pads the arrays."""
     if not skills:
         raise ArchiveCompileError("the archive is empty; it needs at least one skill (the seeds)")
-    indices = [s.index for s in skills]
-    if len(set(indices)) != len(indices):
-        raise ArchiveCompileError(f"two skills share an index: {sorted(i for i in indices if indices.count(i) > 1)}")
-    position = {index: p for p, index in enumerate(indices)}
-    table: list[list[int]] = []
+    names: dict[int, str] = {}
     for skill in skills:
+        if names.setdefault(skill.index, skill.name) != skill.name:
+            raise ArchiveCompileError(f"two skills share an index ({skill.index}): {names[skill.index]!r} and {skill.name!r}")
         if skill.artifact.skill_index != skill.index:
             raise ArchiveCompileError(
                 f"skill {skill.name!r} (index {skill.index}): its artifact was exported for index {skill.artifact.skill_index}"
             )
-        row = []
         for i, target in enumerate(skill.artifact.prerequisites, start=1):
-            if target not in position:
+            if target not in names and all(s.index != target for s in skills):
                 raise ArchiveCompileError(
                     f"skill {skill.name!r} (index {skill.index}): condition {i} names prerequisite index {target}, "
                     "which is not in the archive"
                 )
-            row.append(position[target])
-        table.append(row)
-    if (cycle := _find_cycle(table)) is not None:
-        names = " -> ".join(skills[p].name for p in cycle)
-        raise ArchiveCompileError(f"prerequisite cycle: {names}; a skill may not depend on itself")
-    width = max(1, max(len(row) for row in table))
-    k = len(skills)
-    prereq = np.tile(np.arange(k, dtype=np.int32)[:, None], (1, width))
-    has_cond = np.zeros((k, width), bool)
-    for p, row in enumerate(table):
-        prereq[p, : len(row)] = row
-        has_cond[p, : len(row)] = True
-    same = (prereq[:, :, None] == prereq[:, None, :]) & has_cond[:, :, None] & has_cond[:, None, :]
-    earlier = np.tril(np.ones((width, width), bool), k=-1)
-    first = has_cond & ~np.any(same & earlier[None, :, :], axis=-1)
-    return ArchiveProgram(
-        depth=_longest_chain(table),
-        indices=tuple(indices),
+    capacity = len(skills) if capacity is None else capacity
+    if capacity < len(skills):
+        raise ArchiveCompileError(f"capacity {capacity} is below the {len(skills)} slots")
+    program = ArchiveProgram(
+        indices=tuple(s.index for s in skills),
         names=tuple(s.name for s in skills),
         artifacts=tuple(s.artifact for s in skills),
-        prereq=prereq,
-        has_cond=has_cond,
-        first_mention=first,
-        same_prereq=same,
+        capacity=capacity,
+        width=max(1, max(len(s.artifact.prerequisites) for s in skills)),
     )
+    program.tables()  # the default selection must be a usable archive
+    return program
 
 
 def compile_trusted(sources: Sequence[tuple[int, str, str]]) -> ArchiveProgram:

@@ -20,7 +20,7 @@ def next_skill(conds: jax.Array, prereq: jax.Array) -> jax.Array:
     return jnp.where(any_unmet, chosen, jnp.arange(conds.shape[0]))
 
 
-def traverse(step: jax.Array, target: jax.Array, depth: int) -> tuple[jax.Array, jax.Array]:
+def traverse(step: jax.Array, target: jax.Array, depth) -> tuple[jax.Array, jax.Array]:
     """Apply T from ``target`` ``depth`` times (Eq. 2) and report whether the walk ended
     off a fixed point, i.e. on a prerequisite cycle. Returns (active, on_cycle).
 
@@ -29,7 +29,7 @@ def traverse(step: jax.Array, target: jax.Array, depth: int) -> tuple[jax.Array,
     """
     # A loop, not an unrolled chain of gathers: XLA would fuse the producer of ``step``
     # into every gather of the chain and duplicate it at each level.
-    active = jax.lax.fori_loop(0, max(1, depth), lambda _, node: step[node], target)
+    active = jax.lax.fori_loop(0, jnp.maximum(1, depth), lambda _, node: step[node], target)
     return active, step[active] != active
 
 
@@ -63,10 +63,13 @@ def log_base_weights(
     return -jnp.sum(terms, axis=1)
 
 
-def target_probabilities(log_weights: jax.Array, eligible: jax.Array, top_k: int) -> jax.Array:
+def target_probabilities(log_weights: jax.Array, eligible: jax.Array, top_k: int,
+                         allowed: jax.Array | None = None) -> jax.Array:
     """P_j ∝ F_K(B_j · I_j): keep the ``top_k`` largest base weights among eligible skills
-    (I = success condition not yet met), normalised. Uniform over all skills when no skill
-    is eligible."""
+    (I = success condition not yet met; only ``allowed`` skills, default all, can be),
+    normalised. Uniform over the allowed skills when none is eligible."""
+    allowed = jnp.ones_like(eligible) if allowed is None else allowed
+    eligible = eligible & allowed
     masked = jnp.where(eligible, log_weights, -jnp.inf)
     k = min(top_k, log_weights.shape[0])
     threshold = jax.lax.top_k(masked, k)[0][-1]
@@ -74,7 +77,7 @@ def target_probabilities(log_weights: jax.Array, eligible: jax.Array, top_k: int
     logits = jnp.where(keep, masked - jnp.max(jnp.where(keep, masked, -jnp.inf)), -jnp.inf)
     probs = jnp.where(keep, jnp.exp(logits), 0.0)
     total = probs.sum()
-    uniform = jnp.full_like(probs, 1.0 / probs.shape[0])
+    uniform = allowed / jnp.maximum(1, allowed.sum())
     return jnp.where(total > 0, probs / jnp.where(total > 0, total, 1.0), uniform)
 
 

@@ -14,7 +14,17 @@ open-ended training. Observations are taken once per step, after the resets (so 
 reset worlds are updated in place, never copied whole). Survival: after every step the player's health is raised to at
 least ``min_health`` (so hunger, thirst, fatigue and damage never end an episode), the
 "minimum health threshold" of paper §3.
+
+What changes between uses of one compiled program is data in the state, never static
+configuration: the slot tables of the archive selection (:class:`~codesharp.sharp.compiler.Tables`)
+and the :class:`Mode` (each lane's fixed target or "draw from the archive", whether an
+episode ends with its attempt, the attempt's step limit). Open-ended training,
+learnability and zero-shot evaluation run the same program. A state marked ``rebind``
+(fresh worlds, or another selection or program) gets its conditions, targets and active
+skills recomputed by :meth:`SharpEnv.rebind` before its next action.
 """
+
+import functools
 
 from typing import Any, NamedTuple
 
@@ -26,7 +36,7 @@ from flax import struct
 
 from codesharp.config import SharpEnvConfig
 from codesharp.sharp import kernels
-from codesharp.sharp.compiler import ArchiveProgram
+from codesharp.sharp.compiler import ArchiveProgram, Tables
 
 from codesharp.sharp.artifact import ENV_NAME
 
@@ -39,15 +49,27 @@ class ResetPool:
 
 
 @struct.dataclass
+class Mode:
+    """How the environments pursue targets, as data."""
+
+    lane_targets: jax.Array  # [N] int32: the slot each environment always pursues; -1: drawn from the archive
+    episodic: jax.Array  # bool: an episode ends with its target's attempt (else open-ended)
+    timeout: jax.Array  # int32: steps an attempt may take
+
+
+@struct.dataclass
 class SharpEnvState:
     env_state: Any  # EnvState batched over environments
-    target: jax.Array  # [N] dense skill positions
+    target: jax.Array  # [N] slots; -1 before a rebind draws one
     active: jax.Array  # [N]
     target_steps: jax.Array  # [N] steps spent on the current target
     episode_steps: jax.Array  # [N]
-    completed: jax.Array  # [N, K] skills completed as targets this episode
+    completed: jax.Array  # [N, C] skills completed as targets this episode
     pending_reset: jax.Array  # [N] finished but not reset yet (more than the reset slots)
     pool: ResetPool
+    tables: Tables
+    mode: Mode
+    rebind: jax.Array  # bool: conditions, targets and active skills are stale
 
 
 class StepInfo(NamedTuple):
@@ -67,10 +89,30 @@ class TimeStep(NamedTuple):
     info: StepInfo
 
 
+@functools.cache
+def craftax_env():
+    return make_craftax_env_from_name(ENV_NAME, auto_reset=False)
+
+
 def sample_state(seed: int = 0):
     """One real (unbatched) Craftax state from a world reset, to check skills against."""
-    env = make_craftax_env_from_name(ENV_NAME, auto_reset=False)
+    env = craftax_env()
     return env.reset_env(jax.random.PRNGKey(seed), env.default_params)[1]
+
+
+@jax.jit
+def fresh_worlds(keys: jax.Array):
+    """(states, observations) of one new world per key: no archive in it, so one compiled
+    program serves every archive of a run."""
+    env = craftax_env()
+    _, states = jax.vmap(env.reset_env, in_axes=(0, None))(keys, env.default_params)
+    return states, jax.vmap(env.get_obs)(states)
+
+
+def fixed_lanes(targets, num_envs: int) -> jax.Array:
+    """[N] environment i's target ``targets[i % len]``."""
+    targets = jnp.asarray(targets, jnp.int32)
+    return targets[jnp.arange(num_envs) % targets.shape[0]]
 
 
 def _isolated(live, fn, *args):
@@ -94,11 +136,9 @@ class SharpEnv:
     """Batched SHARP environment for one compiled archive; ``reset``/``step`` are pure."""
 
     def __init__(self, program: ArchiveProgram, config: SharpEnvConfig = SharpEnvConfig()):
-        if any(t >= program.num_skills for t in config.fixed_targets):
-            raise ValueError(f"fixed_targets {config.fixed_targets} name positions outside this {program.num_skills}-skill archive")
         self.program = program
         self.config = config
-        self.env = make_craftax_env_from_name(ENV_NAME, auto_reset=False)
+        self.env = craftax_env()
         self.params = self.env.default_params
         self.num_skills = program.num_skills
         # Every use below shares this one trace of the archive (batched transitions).
@@ -119,11 +159,6 @@ class SharpEnv:
         if self.config.min_health > 0:
             state = state.replace(player_health=jnp.maximum(state.player_health, self.config.min_health))
         return state
-
-    def _fresh_worlds(self, rng, count: int):
-        """``count`` new worlds and every skill's conditions on them: (states, conds)."""
-        _, states = jax.vmap(self.env.reset_env, in_axes=(0, None))(jax.random.split(rng, count), self.params)
-        return states, self._evaluate(states, states).conds
 
     def _refresh_pool(self, rng, pool: ResetPool) -> ResetPool:
         """Replace the oldest pool world with a fresh one. Unbatched on purpose: world
@@ -146,26 +181,25 @@ class SharpEnv:
             cursor=(slot + 1) % self.config.reset_pool,
         )
 
-    def _sample_next(self, uniform, conds, success, rho):
+    def _sample_next(self, uniform, conds, success, rho, tables: Tables):
         """Next target of one environment from one uniform number (Eq. 3 or uniform)."""
         if not self.config.opportunistic_sampling:
-            return self.uniform_skill(uniform)
-        log_b = self.program.log_base_weights(conds, rho, self.config.eps)
-        probs = kernels.target_probabilities(log_b, ~success, self.config.top_k)
+            return uniform_skill(uniform, tables.enabled)
+        log_b = self.program.log_base_weights(conds, rho, self.config.eps, tables)
+        probs = kernels.target_probabilities(log_b, ~success, self.config.top_k, tables.enabled)
         return kernels.sample_index(uniform, probs)
 
-    def uniform_skill(self, uniform):
-        """A skill drawn uniformly from one uniform number."""
-        return jnp.minimum((uniform * self.num_skills).astype(jnp.int32), self.num_skills - 1)
-
-    def fixed_lanes(self) -> jax.Array:
-        """[N] environment i's fixed target ``fixed_targets[i % len]``."""
-        fixed = jnp.asarray(self.config.fixed_targets, jnp.int32)
-        return fixed[jnp.arange(self.config.num_envs) % len(self.config.fixed_targets)]
-
-    def first_targets(self, uniform) -> jax.Array:
-        """[N] targets of fresh episodes: uniform, or the fixed ones."""
-        return self.fixed_lanes() if self.config.fixed_targets else self.uniform_skill(uniform)
+    def mode(self, targets=(), episodic: bool | None = None, timeout: int | None = None) -> Mode:
+        """A mode: environment i always pursues ``targets[i % len]`` (slots; empty: targets
+        drawn from the archive), episodes end with the attempt when ``episodic`` (default:
+        ``not env.open_ended``), an attempt lasts at most ``timeout`` steps (default
+        ``env.target_timeout``)."""
+        n = self.config.num_envs
+        if any(not 0 <= t < self.num_skills for t in targets):
+            raise ValueError(f"targets {list(targets)} name slots outside this {self.num_skills}-slot program")
+        lanes = fixed_lanes(targets, n) if len(targets) else jnp.full((n,), -1, jnp.int32)
+        return Mode(lanes, jnp.asarray(not self.config.open_ended if episodic is None else episodic),
+                    jnp.int32(self.config.target_timeout if timeout is None else timeout))
 
     def _optimistic_reset(self, rng, uniforms, finished, pool, env_state, conds):
         """Reset at most ``reset_slots`` finished environments to pool worlds, refreshing
@@ -182,44 +216,73 @@ class SharpEnv:
 
         return done, pool, jax.tree_util.tree_map(reset_into, env_state, pool.states), reset_into(conds, pool.conds)
 
-    def _next_targets(self, draws, conds, success, rho, done, target_finished, target):
-        """New targets (uniform after a reset, sampled after a finished attempt) and the
-        active skill each one leads to (Eq. 2)."""
-        if self.config.fixed_targets:
-            target = self.fixed_lanes()
-        else:
-            resampled = jax.vmap(self._sample_next, in_axes=(0, 0, 0, None))(draws[1], conds, success, rho)
-            target = jnp.where(done, self.uniform_skill(draws[2]), jnp.where(target_finished, resampled, target))
-        active, on_cycle = jax.vmap(self.program.active)(conds, target)
+    def _next_targets(self, draws, conds, success, rho, done, target_finished, target, tables: Tables, mode: Mode):
+        """New targets (the fixed ones; or uniform after a reset, sampled after a finished
+        attempt) and the active skill each one leads to (Eq. 2)."""
+        resampled = jax.vmap(self._sample_next, in_axes=(0, 0, 0, None, None))(draws[1], conds, success, rho, tables)
+        drawn = jnp.where(done, uniform_skill(draws[2], tables.enabled), jnp.where(target_finished, resampled, target))
+        target = jnp.where(mode.lane_targets >= 0, mode.lane_targets, drawn)
+        active, on_cycle = jax.vmap(self.program.active, in_axes=(0, 0, None))(conds, target, tables)
         return target, active, on_cycle
 
     # -- API
 
-    def reset(self, rng) -> tuple[SharpEnvState, TimeStep]:
-        """Fresh worlds and uniformly sampled first targets for every environment."""
-        n = self.config.num_envs
-        rng_worlds, rng_targets = jax.random.split(rng)
-        # One generation of n + pool worlds: the program holds world generation once.
-        worlds, all_conds = self._fresh_worlds(rng_worlds, n + self.config.reset_pool)
+    def fresh(self, keys: jax.Array, tables: Tables, mode: Mode) -> tuple[SharpEnvState, jax.Array]:
+        """(state, observations) of new worlds, one per key (``num_envs`` and then
+        ``reset_pool`` keys), marked for a rebind (targets not drawn yet). Not jitted whole:
+        world generation is its own archive-free program (:func:`fresh_worlds`)."""
+        n, p = self.config.num_envs, self.config.reset_pool
+        worlds, obs = fresh_worlds(keys)
         states = jax.tree_util.tree_map(lambda x: x[:n], worlds)
         pool_states = jax.tree_util.tree_map(lambda x: x[n:], worlds)
-        conds, pool_conds = all_conds[:n], all_conds[n:]
-        obs = jax.vmap(self.env.get_obs)(states)
-        target = self.first_targets(jax.random.uniform(rng_targets, (n,)))
-        active, on_cycle = jax.vmap(self.program.active)(conds, target)
+        c, m = self.num_skills, self.program.max_conditions
         state = SharpEnvState(
             env_state=states,
-            target=target,
-            active=active,
+            target=jnp.full(n, -1, jnp.int32),
+            active=jnp.zeros(n, jnp.int32),
             target_steps=jnp.zeros(n, jnp.int32),
             episode_steps=jnp.zeros(n, jnp.int32),
-            completed=jnp.zeros((n, self.num_skills), bool),
+            completed=jnp.zeros((n, c), bool),
             pending_reset=jnp.zeros(n, bool),
-            pool=ResetPool(pool_states, pool_conds, jnp.int32(0)),
+            pool=ResetPool(pool_states, jnp.zeros((p, c, m), bool), jnp.int32(0)),
+            tables=jax.tree_util.tree_map(jnp.asarray, tables),
+            mode=mode,
+            rebind=jnp.asarray(True),
         )
+        return state, obs[:n]
+
+    def world_keys(self, rng) -> jax.Array:
+        """The keys of :meth:`fresh` for a reset from ``rng``."""
+        return jax.random.split(rng, self.config.num_envs + self.config.reset_pool)
+
+    def rebind(self, rng, state: SharpEnvState) -> SharpEnvState:
+        """Conditions of every world (and pool world) under the state's program and tables,
+        targets (a lane's fixed one; else the current one if its slot is still selected,
+        else a uniform draw, its attempt restarted) and the active skill of each."""
+        n = self.config.num_envs
+        tables, mode = state.tables, state.mode
+        conds = self._evaluate(state.env_state, state.env_state).conds
+        pool_conds = self._evaluate(state.pool.states, state.pool.states).conds
+        current = state.target
+        kept = (current >= 0) & tables.enabled[jnp.maximum(current, 0)]
+        drawn = uniform_skill(jax.random.uniform(rng, (n,)), tables.enabled)
+        target = jnp.where(mode.lane_targets >= 0, mode.lane_targets, jnp.where(kept, current, drawn))
+        active, _ = jax.vmap(self.program.active, in_axes=(0, 0, None))(conds, target, tables)
+        return state.replace(target=target, active=active,
+                             target_steps=jnp.where(target == current, state.target_steps, 0),
+                             pool=state.pool.replace(conds=pool_conds), rebind=jnp.asarray(False))
+
+    def reset(self, rng, tables: Tables | None = None, mode: Mode | None = None) -> tuple[SharpEnvState, TimeStep]:
+        """Fresh worlds, first targets and active skills for every environment (default:
+        the program's default selection in the configured mode)."""
+        n = self.config.num_envs
+        rng_worlds, rng_targets = jax.random.split(rng)
+        tables = self.program.tables() if tables is None else tables
+        state, obs = self.fresh(self.world_keys(rng_worlds), tables, self.mode() if mode is None else mode)
+        state = self.rebind(rng_targets, state)
         zeros = jnp.zeros(n, bool)
-        info = StepInfo(target, zeros, zeros, zeros, on_cycle, jnp.zeros(self.num_skills, jnp.int32))
-        return state, TimeStep(obs, active, jnp.zeros(n), zeros, info)
+        info = StepInfo(state.target, zeros, zeros, zeros, zeros, jnp.zeros(self.num_skills, jnp.int32))
+        return state, TimeStep(obs, state.active, jnp.zeros(n), zeros, info)
 
     def step(self, rng, state: SharpEnvState, action, rho) -> tuple[SharpEnvState, TimeStep]:
         """One step of every environment; ``rho[K]`` are the current success rates."""
@@ -239,24 +302,23 @@ class SharpEnv:
         active_success = ev.success[lanes, state.active]
         target_success = ev.success[lanes, state.target]
         target_steps = state.target_steps + 1
-        target_finished = target_success | (target_steps >= cfg.target_timeout)
+        target_finished = target_success | (target_steps >= state.mode.timeout)
         completed = state.completed | (jax.nn.one_hot(state.target, self.num_skills, dtype=bool) & target_success[:, None])
         episode_steps = state.episode_steps + 1
-        if cfg.open_ended:
-            finished = jnp.all(completed, axis=1) | (episode_steps >= cfg.episode_length)
-        else:
-            finished = target_finished
-        finished = finished | state.pending_reset
+        all_done = jnp.all(completed | ~state.tables.enabled, axis=1)
+        open_ended = all_done | (episode_steps >= cfg.episode_length)
+        finished = jnp.where(state.mode.episodic, target_finished, open_ended) | state.pending_reset
 
         done, pool, env_state, conds = self._optimistic_reset(rng_pool, draws[0], finished, state.pool, next_env, ev.conds)
         obs = jax.vmap(self.env.get_obs)(env_state)
         # ev.success of a reset environment is its old world's, but a reset draws a
         # uniform target, so _next_targets never uses it.
         target, active, on_cycle = _isolated(
-            live, self._next_targets, draws, conds, ev.success, rho, done, target_finished, state.target
+            live, self._next_targets, draws, conds, ev.success, rho, done, target_finished, state.target,
+            state.tables, state.mode,
         )
         restart = done | target_finished
-        new_state = SharpEnvState(
+        new_state = state.replace(
             env_state=env_state,
             target=target,
             active=active,
@@ -269,6 +331,12 @@ class SharpEnv:
         info = StepInfo(state.target, target_finished, target_success, active_success, on_cycle,
                         jnp.sum(ev.invalid, axis=0, dtype=jnp.int32))
         return new_state, TimeStep(obs, active, reward, done, info)
+
+
+def uniform_skill(uniform, enabled: jax.Array):
+    """A slot drawn uniformly among the ``enabled`` ones from one uniform number."""
+    cdf = jnp.cumsum(enabled.astype(jnp.int32))
+    return jnp.minimum(jnp.searchsorted(cdf, uniform * cdf[-1], side="right"), enabled.shape[0] - 1).astype(jnp.int32)
 
 
 def attempt_counts(info: StepInfo, num_skills: int) -> tuple[jax.Array, jax.Array]:

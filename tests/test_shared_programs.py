@@ -1,0 +1,105 @@
+"""The shared-program path gives the rates the separate programs gave (issue: one compiled
+program per iteration). On the same agent, seeds and worlds:
+
+- learnability on the iteration layout (archive + candidates + a mutation variant in
+  padded slots, ``collect`` and ``learn`` as two programs) against the separate program:
+  an archive of exactly the agent's skills and the candidates, all updates fused in one
+  jitted ``lax.scan``;
+- zero-shot of an elite and its variant in one shared rollout against the fixed-target
+  rollout program of each version's own archive (``make_fixed_target_rollout``, which the
+  benchmarks still use). The two draw actions from differently split keys, so the rates are
+  compared as binomial estimates on the same worlds.
+"""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+
+from learner_setup import KEY, certified, tiny_run_config
+
+pytestmark = pytest.mark.slow
+EPISODES, MAX_STEPS = 64, 24
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    from codesharp.sharp.library import library_by_name
+    from codesharp_learner.learner import Learner
+    from codesharp_learner.skills import certify_trusted
+
+    config = tiny_run_config(zero_shot_episodes=EPISODES, zero_shot_max_steps=MAX_STEPS)
+    learner = Learner(config, tmp_path_factory.mktemp("run"), KEY, seed=11)
+    archive = certified("FindTree", "MineWood")
+    learner.set_archive(archive, np.eye(2, 384, dtype=np.float32))
+    learner.train(2)
+    candidates = certified("FindTree", "MineWood", "PlaceCraftingTable")[2:]
+    # A mutation of FindTree (same index and name) whose success condition is FindLake's.
+    variant = certify_trusted(archive[0].index, "FindTree", library_by_name()["FindLake"].to_code(archive[0].index, {}),
+                              KEY)
+    yield config, learner, archive, candidates, variant
+    learner.close()
+
+
+def test_learnability_on_the_shared_program_equals_the_separate_program(setup):
+    import dataclasses
+
+    from codesharp.sharp.wrapper import SharpEnv
+    from codesharp_learner.evaluator import learnability
+    from codesharp_learner.ppo import make_train, repeated
+    from codesharp_learner.programs import Layout, ProgramCache
+    from codesharp_learner.skills import compile_certified
+
+    config, learner, archive, candidates, variant = setup
+    agent = learner.snapshot()
+    goals = np.eye(4, 384, dtype=np.float32)
+    layout = Layout.of(archive, goals[:2], [(candidates[0], goals[2]), (variant, goals[0])])
+    shared = learnability(config, ProgramCache(config, KEY).get(layout), agent, candidates, seed=4)
+
+    program = compile_certified(archive + candidates, KEY)  # the separate program: exactly these skills
+    env = SharpEnv(program, dataclasses.replace(config.env, open_ended=False))
+    fns = make_train(config.network, config.ppo, env, 384)
+    updates = math.ceil(config.learner.learnability_episodes * config.env.target_timeout / config.ppo.rollout)
+    state = fns.init(jax.random.PRNGKey(4), program.tables(), env.mode((2,)), goals[:3], agent.params, agent.opt_state)
+    _, metrics = jax.jit(repeated(fns.update, updates))(state)
+    separate = (int(np.asarray(metrics.successes)[:, 2].sum()), int(np.asarray(metrics.attempts)[:, 2].sum()))
+    assert (shared[0].successes, shared[0].trials) == separate
+    assert separate[1] >= config.env.num_envs * config.learner.learnability_episodes // 2
+
+
+def _separate_zero_shot(config, archive, version, agent, seed: int) -> float:
+    from codesharp.sharp.wrapper import SharpEnv
+    from codesharp_learner.evaluate import make_fixed_target_rollout
+    from codesharp_learner.skills import compile_certified, replace_version
+
+    program = compile_certified(replace_version(archive, version), KEY)
+    env = SharpEnv(program, config.env)
+
+    def track(succeeded, prev, cur, outcome, step, target):
+        return succeeded | outcome.success[:, target]
+
+    run = make_fixed_target_rollout(config.network, env, np.eye(2, 384, dtype=np.float32), EPISODES, MAX_STEPS, track,
+                                    np.zeros(EPISODES, bool))
+    target = program.position(version.index)
+    return float(np.mean(jax.jit(run, static_argnums=2)(agent.params, jax.random.PRNGKey(seed), target)))
+
+
+def test_zero_shot_on_the_shared_program_matches_the_separate_programs(setup):
+    from codesharp_learner.evaluator import zero_shot
+    from codesharp_learner.programs import Layout, ProgramCache
+
+    config, learner, archive, candidates, variant = setup
+    agent = learner.snapshot()
+    goals = np.eye(4, 384, dtype=np.float32)
+    layout = Layout.of(archive, goals[:2], [(candidates[0], goals[2]), (variant, goals[0])])
+    programs = ProgramCache(config, KEY).get(layout)
+    elite = archive[0]
+    shared = [r.rate for r in zero_shot(config, programs, agent, [elite, variant], seed=9)]
+    assert shared == [r.rate for r in zero_shot(config, programs, agent, [elite, variant], seed=9)]  # reproducible
+    separate = [_separate_zero_shot(config, archive, v, agent, seed=9) for v in (elite, variant)]
+    for ours, theirs in zip(shared, separate, strict=True):
+        spread = math.sqrt(max(0.05, (ours + theirs) / 2 * (1 - (ours + theirs) / 2)) * 2 / EPISODES)
+        assert abs(ours - theirs) <= 3 * spread + 0.02, (shared, separate)
+    if abs(separate[0] - separate[1]) > 0.3:  # the comparison a mutation is decided on keeps its sign
+        assert (shared[0] > shared[1]) == (separate[0] > separate[1]), (shared, separate)

@@ -77,10 +77,10 @@ def test_trained_agent_mines_wood_and_crafts_a_wood_pickaxe_more_often_than_untr
     learner.set_archive(skills, SkillEmbedder().embed(list(CHAIN)))
     learner.save()  # checkpoint 0: the untrained agent
     wood = learner.skills[1]
-    wood_before = learner.zero_shot(wood, seed=123, episodes=128, max_steps=60)
+    (wood_before,) = learner.zero_shot([wood], seed=123, episodes=128, max_steps=60)
     learner.train(UPDATES)
     learner.save()
-    wood_after = learner.zero_shot(wood, seed=123, episodes=128, max_steps=60)
+    (wood_after,) = learner.zero_shot([wood], seed=123, episodes=128, max_steps=60)
     learner.close()
     print(f"MineWood zero-shot: untrained {wood_before.as_dict()}, trained {wood_after.as_dict()}")
     assert wood_after.low > wood_before.high, (wood_before, wood_after)  # 95 % intervals apart

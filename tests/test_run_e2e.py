@@ -111,6 +111,15 @@ def test_the_demo_run_grows_the_archive_and_answers_rest_while_running(killed_an
     assert "accepted" in statuses and len(statuses) >= 3, statuses
     assert after["fm_calls"] and after["mutations"]  # refinement ran in iteration 2
     assert all(certified for name, (*_, certified) in after["skills"].items() if name != FORGED)
+    # Every compilation is an event; an iteration compiles at most one archive program (the
+    # learner finds it in the persistent cache), and the summary has the totals.
+    everything = run["first"] + run["second"]
+    compiles = [e for e in everything if e["event"] == "compile"]
+    assert compiles and all({"program", "seconds", "cache_hit", "process"} <= set(e) for e in compiles)
+    assert any(e["program"] == "jit(collect)" and e["process"] == "learner" and e["cache_hit"] for e in compiles)
+    totals = [e for e in everything if e["event"] == "compiles"]
+    assert totals and all(e["archive_programs"] <= 1 for e in totals), totals
+    assert finished["compile_s_total"] > 0 and set(finished["compile_s"]) == set(finished["archive_programs"])
 
 
 def test_the_run_listens_on_loopback_only_and_its_ray_wants_the_token(killed_and_resumed):

@@ -155,6 +155,8 @@ def zero_shot(config: RunConfig, programs: ArchivePrograms, agent: AgentSnapshot
             state, batch = programs.collect(state)
             ended.append(np.asarray(batch.rollout.ended))
             won.append(np.asarray(batch.rollout.won))
+            if np.concatenate(ended).any(axis=0)[used].all():  # every first attempt is over
+                break
         succeeded = first_attempt_won(np.concatenate(ended), np.concatenate(won))
         np.add.at(wins, version[used], succeeded[used])
     return [RateResult.of(int(w), episodes) for w in wins]

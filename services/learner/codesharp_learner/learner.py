@@ -21,7 +21,7 @@ import numpy as np
 
 from codesharp.config import RunConfig, config_dict
 from codesharp_learner.checkpoint import Checkpoints
-from codesharp_learner.evaluator import AgentSnapshot, RateResult, learnability, zero_shot
+from codesharp_learner.evaluator import AgentSnapshot, RateResult, covering, learnability, zero_shot
 from codesharp_learner.hotswap import swap_archive
 from codesharp_learner.logs import TrainingLog
 from codesharp_learner.ppo import success_rates
@@ -219,8 +219,9 @@ class Learner:
 
     def zero_shot(self, variants: Sequence[CertifiedSkill], seed: int, layout: Layout | None = None,
                   episodes: int | None = None, max_steps: int | None = None) -> list[RateResult]:
-        layout = layout or self.layout
-        return zero_shot(self.config, self.cache.get(layout), self.snapshot(), variants, seed, episodes, max_steps)
+        agent = self.snapshot()
+        programs = self.cache.get(covering(layout or self.layout, agent, variants))
+        return zero_shot(self.config, programs, agent, variants, seed, episodes, max_steps)
 
     def learnability(self, candidates: Sequence[CertifiedSkill], goals: np.ndarray, seed: int) -> list[RateResult]:
         layout = Layout.of(self.skills, self.goals, list(zip(candidates, goals, strict=True)))

@@ -20,6 +20,7 @@ weight ``w`` (so an untried skill starts at ρ₀ and a skill's estimate follows
 last ``1 / (1 - d)`` updates).
 """
 
+import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -154,6 +155,14 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         optax.adamw(optax.linear_schedule(ppo.learning_rate, ppo.final_learning_rate, steps), weight_decay=ppo.weight_decay),
     )
 
+    @functools.partial(jax.jit, static_argnums=1)
+    def init_params(rng, obs_size: int):
+        memory, valid = empty_memory(network, n)
+        dummy = jnp.zeros((n, 1, obs_size + goal_dim), jnp.float32)
+        return net.init(rng, dummy, memory, valid, jnp.ones((n, 1), bool))
+
+    init_optimizer = jax.jit(optimizer.init)
+
     def policy_inputs(obs, active, goals):
         return jnp.concatenate([obs, goals[active]], axis=-1)
 
@@ -162,15 +171,15 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         marked for a rebind; fresh parameters unless ``params`` (and then ``opt_state``, or a
         fresh optimiser state) are given, as for a copy of an agent."""
         rng_env, rng_net, rng = jax.random.split(rng, 3)
-        keys = env.world_keys(jax.random.split(rng_env)[0]) if world_keys is None else world_keys
-        env_state, obs = env.fresh(keys, tables, mode)
+        rng_worlds, rng_targets = jax.random.split(rng_env)
+        keys = env.world_keys(rng_worlds) if world_keys is None else world_keys
+        env_state, obs = env.fresh(keys, tables, mode, jax.random.uniform(rng_targets, (n,)))
         memory, valid = empty_memory(network, n)
         starts = jnp.ones((n,), bool)
         goals = jnp.asarray(goals, jnp.float32)
         if params is None:
-            dummy = jnp.zeros((n, 1, obs.shape[-1] + goal_dim), jnp.float32)
-            params = net.init(rng_net, dummy, memory, valid, starts[:, None])
-        opt_state = optimizer.init(params) if opt_state is None else opt_state
+            params = init_params(rng_net, obs.shape[-1])
+        opt_state = init_optimizer(params) if opt_state is None else opt_state
         zeros = jnp.zeros((env.num_skills,), jnp.float32)
         return TrainState(params, opt_state, env_state, obs, env_state.active, starts, memory, valid, zeros, zeros,
                           goals, rng, jnp.zeros((), jnp.int32))

@@ -96,9 +96,15 @@ class _Compiled:
                             bool(getattr(x, "weak_type", False))) for x in leaves)
 
     def compile(self, *args) -> None:
+        """Compile for ``args``' shapes, lowered from abstract values placed on the default
+        device: the same computation whether the arguments are fresh or outputs of earlier
+        programs, so every process finds what another compiled in the persistent cache."""
         signature = self._signature(args)
         if signature not in self._by_shape:
-            self._by_shape[signature] = self._jitted.lower(*args).compile()
+            device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+            abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(
+                np.shape(x), x.dtype, sharding=device, weak_type=bool(getattr(x, "weak_type", False))), args)
+            self._by_shape[signature] = self._jitted.lower(*abstract).compile()
 
     def __call__(self, *args):
         self.compile(*args)

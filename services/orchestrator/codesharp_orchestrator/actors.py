@@ -5,10 +5,11 @@
   handles (given at creation, so a restarted actor has them too) for its repair loop. Every call is recorded in the archive and cached in the
   run directory, keyed by its slot, so a restarted actor or a resumed run gets the same
   answers without asking again.
-- :class:`EvaluatorActor`: learnability, zero-shot and benchmark evaluations on a snapshot
-  of the agent (a pool of them runs beside the learner).
+- :class:`EvaluatorActor`: learnability and benchmark evaluations on a snapshot of the
+  agent (a pool of them runs beside the learner).
 - :class:`LearnerActor`: the long-running learner; on (re)start it restores its latest
-  checkpoint, so Ray's restart of a killed learner resumes where it was.
+  checkpoint, so Ray's restart of a killed learner resumes where it was. Between epochs it
+  also runs an iteration's zero-shot comparison, on the program it trains on next.
 
 All restart on failure (``max_restarts=-1``). Methods are idempotent or pure given their
 arguments, so Ray may retry them (``max_task_retries``).
@@ -111,8 +112,8 @@ def _enable_cache() -> None:
 
 @ray.remote(max_restarts=-1, max_task_retries=2, num_cpus=1)
 class EvaluatorActor:
-    """Learnability, zero-shot and benchmark evaluations on agent snapshots (pure given the
-    inputs), on the compiled programs of an iteration's layout. :meth:`prepare` compiles
+    """Learnability and benchmark evaluations on agent snapshots (pure given the inputs),
+    learnability on the compiled programs of an iteration's layout. :meth:`prepare` compiles
     them ahead, while the agent they are for still trains (``like``: an earlier snapshot,
     for the shapes); the evaluations then run at once."""
 
@@ -136,12 +137,6 @@ class EvaluatorActor:
         programs = self.programs.get(covering(layout, agent, candidates))
         results = learnability(self.config, programs, agent, candidates, seed)
         return [{**r.as_dict(), "accepted": accepts(self.config, r)} for r in results]
-
-    def zero_shot(self, agent, layout, versions, seed: int) -> list[dict[str, Any]]:
-        from codesharp_learner.evaluator import covering, zero_shot
-
-        programs = self.programs.get(covering(layout, agent, versions))
-        return [r.as_dict() for r in zero_shot(self.config, programs, agent, versions, seed)]
 
     def benchmark(self, agent, solver, solver_goal, benchmark: str, seed: int):
         """``agent`` on ``benchmark`` with ``solver`` as its fixed target (a BenchmarkResult)."""
@@ -182,6 +177,12 @@ class LearnerActor:
     def compile_events(self) -> list[dict[str, Any]]:
         """The compilations of this process since the last call."""
         return self.compiles.drain()
+
+    @ray.method(max_task_retries=2)  # pure given the agent, which a restarted learner restores
+    def zero_shot(self, layout, versions, seed: int) -> list[dict[str, Any]]:
+        """Zero-shot rates of the current agent with each of ``versions`` as target, on the
+        program of ``layout`` (the one its next epoch trains on)."""
+        return [r.as_dict() for r in self.learner.zero_shot(versions, seed, layout)]
 
     def snapshot(self):
         return self.learner.snapshot()

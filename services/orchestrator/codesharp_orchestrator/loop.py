@@ -15,9 +15,10 @@ on the learner while the FM work of iteration t+1 goes on (proposal, implementat
 judge, sandbox, and the mutations of the skill refinement drew from the same archive
 view), and while an evaluator compiles iteration t+1's one archive program: its *layout*
 holds the archive, the sandboxed candidates and the mutation variants in slots, and serves
-learnability, every zero-shot comparison and then epoch t+1 itself (accepting candidates
-and promoting a mutation select slots; the learner finds the program in the persistent
-compilation cache). Compilation needs only the agent's shapes. Running those evaluations and every
+learnability (on the evaluator), the zero-shot comparison (on the learner, idle until its
+next epoch, at the same time) and then epoch t+1 itself (accepting candidates and promoting
+a mutation select slots; the learner finds the program in the persistent compilation
+cache). Compilation needs only the agent's shapes. Running those evaluations and every
 archive insertion waits until epoch t has ended, so candidates and mutations are evaluated
 on the agent after epoch t exactly as in Algorithm 1; the only difference is that the
 prompts of iteration t+1 show the success rates from before epoch t's last updates.
@@ -85,6 +86,7 @@ class Orchestrator:
         self.log: Callable[[int, dict[str, float]], None] = lambda _step, _values: None  # TensorBoard
         self.evaluations: list[asyncio.Task] = []  # benchmark evaluations still running
         self.compiles: dict[int, dict[str, float]] = {}  # per iteration: compile seconds and archive programs
+        self.layout = None  # the last iteration's layout (programs.Layout)
 
     # -- archive reads
 
@@ -258,10 +260,11 @@ class Orchestrator:
         evaluator, layout = await self.prepare_evaluations(certified, goals, plan)
         await self.finish_training()  # the agent after epoch t-1 evaluates this iteration's candidates
         agent = self.last_agent = self.actors.learner.snapshot.remote()  # the evaluator fetches it once
+        measuring = self.measure_mutations(t, plan, layout)  # on the idle learner, beside the learnability test
         accepted = await self.evaluate_candidates(t, candidates, certified, agent, evaluator, layout)
         if plan is not None:
             await self._phase(t, s.IterationPhase.refinement)
-            await self.compare_mutations(t, plan, agent, evaluator, layout)
+            await self.compare_mutations(t, plan, measuring)
         await self._phase(t, s.IterationPhase.training)
         await self.report_compiles(t, [(f"evaluator{k}", e) for k, e in enumerate(self.actors.evaluators)])
         skills, goals = await self.certified_archive()
@@ -372,8 +375,9 @@ class Orchestrator:
     async def prepare_evaluations(self, certified, goals, plan: Refinement | None):
         """(evaluator, layout) of this iteration: the archive as the next agent snapshot is
         trained on, then the sandboxed candidates and mutation variants, in the slots of one
-        program; the evaluator is asked to compile it now, while that agent is still
-        training (only its shapes matter: an earlier snapshot)."""
+        program (the last iteration's, when it holds them all); the evaluator is asked to
+        compile it now, while that agent is still training (only its shapes matter: an
+        earlier snapshot)."""
         from codesharp_learner.programs import Layout
 
         skills, archive_goals = await self.certified_archive()
@@ -382,6 +386,9 @@ class Orchestrator:
             goal_of = {k.index: g for k, g in zip(skills, archive_goals)}
             extra += [(v, goal_of.get(v.index, archive_goals[0])) for v in plan.variants if v is not None]
         layout = Layout.of(skills, archive_goals, extra)
+        if self.layout is not None and self.layout.holds(layout.slots):
+            layout = self.layout  # nothing new to compile: the last program serves
+        self.layout = layout
         evaluator = self._next_evaluator()
         evaluator.prepare.remote(self.last_agent, layout)  # an actor runs calls in order
         return evaluator, layout
@@ -437,13 +444,22 @@ class Orchestrator:
         variants = [CertifiedSkill.from_check(parent.index, parent.name, i.check) if i.accepted else None for i in impls]
         return Refinement(parent, public.version, CertifiedSkill.from_public(public), records, impls, variants)
 
-    async def compare_mutations(self, t: int, plan: Refinement, agent, evaluator, layout) -> bool:
-        """Zero-shot of the elite and of every sandboxed mutation on the same worlds; the
-        best mutation strictly better than the elite replaces it. True when one did."""
+    def measure_mutations(self, t: int, plan: Refinement | None, layout):
+        """Start the zero-shot of the elite and every sandboxed mutation (one call on the
+        learner, which waits for its next epoch meanwhile and will train on the same
+        program); None when there is nothing to compare."""
+        if plan is None or not any(plan.variants):
+            return None
+        versions = [plan.elite, *filter(None, plan.variants)]
+        return self.actors.learner.zero_shot.remote(layout, versions, self.seed * 1000 + t)
+
+    async def compare_mutations(self, t: int, plan: Refinement, measuring) -> bool:
+        """The zero-shot rates of the elite and of every sandboxed mutation on the same
+        worlds (``measuring``, from :meth:`measure_mutations`); the best mutation strictly
+        better than the elite replaces it. True when one did."""
         rates, before = [None] * len(plan.variants), None
-        if any(plan.variants):
-            versions = [plan.elite, *filter(None, plan.variants)]
-            measured = iter(await evaluator.zero_shot.remote(agent, layout, versions, self.seed * 1000 + t))
+        if measuring is not None:
+            measured = iter(await measuring)
             before = next(measured)["rate"]
             rates = [next(measured)["rate"] if v is not None else None for v in plan.variants]
         best = await self._record_comparison(plan.records, plan.impls, rates, before)

@@ -100,13 +100,15 @@ def sample_state(seed: int = 0):
     return env.reset_env(jax.random.PRNGKey(seed), env.default_params)[1]
 
 
-@jax.jit
-def fresh_worlds(keys: jax.Array):
-    """(states, observations) of one new world per key: no archive in it, so one compiled
-    program serves every archive of a run."""
+@functools.partial(jax.jit, static_argnums=1)
+def fresh_worlds(keys: jax.Array, count: int):
+    """(the first ``count`` states, the rest, the first ones' observations) of one new
+    world per key: no archive in it, so one compiled program serves every archive of a run."""
     env = craftax_env()
     _, states = jax.vmap(env.reset_env, in_axes=(0, None))(keys, env.default_params)
-    return states, jax.vmap(env.get_obs)(states)
+    first = jax.tree_util.tree_map(lambda x: x[:count], states)
+    rest = jax.tree_util.tree_map(lambda x: x[count:], states)
+    return first, rest, jax.vmap(env.get_obs)(first)
 
 
 def fixed_lanes(targets, num_envs: int) -> jax.Array:
@@ -227,29 +229,29 @@ class SharpEnv:
 
     # -- API
 
-    def fresh(self, keys: jax.Array, tables: Tables, mode: Mode) -> tuple[SharpEnvState, jax.Array]:
+    def fresh(self, keys: jax.Array, tables: Tables, mode: Mode, uniform: jax.Array) -> tuple[SharpEnvState, jax.Array]:
         """(state, observations) of new worlds, one per key (``num_envs`` and then
-        ``reset_pool`` keys), marked for a rebind (targets not drawn yet). Not jitted whole:
-        world generation is its own archive-free program (:func:`fresh_worlds`)."""
+        ``reset_pool`` keys), with first targets (the mode's, else drawn uniformly from
+        ``uniform[N]``), marked for a rebind. Not jitted whole: world generation is its own
+        archive-free program (:func:`fresh_worlds`)."""
         n, p = self.config.num_envs, self.config.reset_pool
-        worlds, obs = fresh_worlds(keys)
-        states = jax.tree_util.tree_map(lambda x: x[:n], worlds)
-        pool_states = jax.tree_util.tree_map(lambda x: x[n:], worlds)
+        states, pool_states, obs = fresh_worlds(keys, n)
         c, m = self.num_skills, self.program.max_conditions
+        tables = jax.tree_util.tree_map(jnp.asarray, tables)
         state = SharpEnvState(
             env_state=states,
-            target=jnp.full(n, -1, jnp.int32),
+            target=jnp.where(mode.lane_targets >= 0, mode.lane_targets, uniform_skill(uniform, tables.enabled)),
             active=jnp.zeros(n, jnp.int32),
             target_steps=jnp.zeros(n, jnp.int32),
             episode_steps=jnp.zeros(n, jnp.int32),
             completed=jnp.zeros((n, c), bool),
             pending_reset=jnp.zeros(n, bool),
             pool=ResetPool(pool_states, jnp.zeros((p, c, m), bool), jnp.int32(0)),
-            tables=jax.tree_util.tree_map(jnp.asarray, tables),
+            tables=tables,
             mode=mode,
             rebind=jnp.asarray(True),
         )
-        return state, obs[:n]
+        return state, obs
 
     def world_keys(self, rng) -> jax.Array:
         """The keys of :meth:`fresh` for a reset from ``rng``."""
@@ -261,8 +263,9 @@ class SharpEnv:
         else a uniform draw, its attempt restarted) and the active skill of each."""
         n = self.config.num_envs
         tables, mode = state.tables, state.mode
-        conds = self._evaluate(state.env_state, state.env_state).conds
-        pool_conds = self._evaluate(state.pool.states, state.pool.states).conds
+        worlds = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), state.env_state, state.pool.states)
+        every = self._evaluate(worlds, worlds).conds  # one copy of the archive for both
+        conds, pool_conds = every[:n], every[n:]
         current = state.target
         kept = (current >= 0) & tables.enabled[jnp.maximum(current, 0)]
         drawn = uniform_skill(jax.random.uniform(rng, (n,)), tables.enabled)
@@ -278,8 +281,9 @@ class SharpEnv:
         n = self.config.num_envs
         rng_worlds, rng_targets = jax.random.split(rng)
         tables = self.program.tables() if tables is None else tables
-        state, obs = self.fresh(self.world_keys(rng_worlds), tables, self.mode() if mode is None else mode)
-        state = self.rebind(rng_targets, state)
+        uniform = jax.random.uniform(rng_targets, (n,))
+        state, obs = self.fresh(self.world_keys(rng_worlds), tables, self.mode() if mode is None else mode, uniform)
+        state = self.rebind(rng_targets, state)  # its targets are drawn: no draw is used
         zeros = jnp.zeros(n, bool)
         info = StepInfo(state.target, zeros, zeros, zeros, zeros, jnp.zeros(self.num_skills, jnp.int32))
         return state, TimeStep(obs, state.active, jnp.zeros(n), zeros, info)

@@ -257,9 +257,10 @@ class Orchestrator:
         certified, goals = self._certified_candidates(candidates)
         refining = t >= self.config.loop.mutation_start and self.config.loop.mutations
         plan = await self.plan_refinement(t, context) if refining else None
-        evaluator, layout = await self.prepare_evaluations(certified, goals, plan)
+        evaluator, layout, compiling = await self.prepare_evaluations(certified, goals, plan)
         await self.finish_training()  # the agent after epoch t-1 evaluates this iteration's candidates
         agent = self.last_agent = self.actors.learner.snapshot.remote()  # the evaluator fetches it once
+        await self._compiled(t, compiling)  # so the learner loads the program instead of compiling it too
         measuring = self.measure_mutations(t, plan, layout)  # on the idle learner, beside the learnability test
         accepted = await self.evaluate_candidates(t, candidates, certified, agent, evaluator, layout)
         if plan is not None:
@@ -373,11 +374,11 @@ class Orchestrator:
         return certified, self.embedder.embed([c.name for c in certified]) if certified else np.zeros((0, 0))
 
     async def prepare_evaluations(self, certified, goals, plan: Refinement | None):
-        """(evaluator, layout) of this iteration: the archive as the next agent snapshot is
-        trained on, then the sandboxed candidates and mutation variants, in the slots of one
-        program (the last iteration's, when it holds them all); the evaluator is asked to
-        compile it now, while that agent is still training (only its shapes matter: an
-        earlier snapshot)."""
+        """(evaluator, layout, compiling) of this iteration: the layout holds the archive as
+        the next agent snapshot is trained on, then the sandboxed candidates and mutation
+        variants, in the slots of one program (the last iteration's, when it holds them all);
+        the evaluator is asked to compile it now (``compiling``: that call), while that agent
+        is still training (only its shapes matter: an earlier snapshot)."""
         from codesharp_learner.programs import Layout
 
         skills, archive_goals = await self.certified_archive()
@@ -390,8 +391,15 @@ class Orchestrator:
             layout = self.layout  # nothing new to compile: the last program serves
         self.layout = layout
         evaluator = self._next_evaluator()
-        evaluator.prepare.remote(self.last_agent, layout)  # an actor runs calls in order
-        return evaluator, layout
+        return evaluator, layout, evaluator.prepare.remote(self.last_agent, layout)  # an actor runs calls in order
+
+    async def _compiled(self, t: int, compiling) -> None:
+        """Wait for the evaluator's compilation of the iteration's program. One that failed
+        is reported; the evaluations then compile what they need themselves."""
+        try:
+            await compiling
+        except Exception as error:  # noqa: BLE001 - reported, the iteration goes on
+            self.report({"event": "prepare_failed", "iteration": t, "error": repr(error)[:2000]})
 
     async def evaluate_candidates(self, t: int, candidates, certified, agent, evaluator, layout) -> int:
         """Learnability of the sandboxed candidates (one copy of the agent trained on all of

@@ -1,8 +1,7 @@
-"""Zero-shot evaluation with a fixed target, and its confidence interval."""
+"""Zero-shot bookkeeping (rounds of versions over episodes, first attempts) and the
+confidence interval."""
 
-import jax
 import numpy as np
-import pytest
 
 from codesharp.evaluation.scoring import wilson_interval
 

@@ -71,9 +71,9 @@ def test_learnability_on_the_shared_program_equals_the_separate_program(setup):
 def _separate_zero_shot(config, archive, version, agent, seed: int) -> float:
     from codesharp.sharp.wrapper import SharpEnv
     from codesharp_learner.evaluate import make_fixed_target_rollout
-    from codesharp_learner.skills import compile_certified, replace_version
+    from codesharp_learner.skills import compile_certified
 
-    program = compile_certified(replace_version(archive, version), KEY)
+    program = compile_certified(tuple(version if s.index == version.index else s for s in archive), KEY)
     env = SharpEnv(program, config.env)
 
     def track(succeeded, prev, cur, outcome, step, target):

@@ -6,7 +6,7 @@ stored with the skill's version in the archive and deserializes the artifact the
 exported.
 """
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from codesharp.sharp.acceptance import NotAccepted, certify, load_accepted_skill
@@ -59,14 +59,6 @@ def certified_library(specs: Sequence, key: str) -> tuple[CertifiedSkill, ...]:
     from codesharp.sharp.library import library_sources
 
     return tuple(certify_trusted(index, spec.name, code, key) for index, spec, code in library_sources(specs))
-
-
-def replace_version(skills: Iterable[CertifiedSkill], variant: CertifiedSkill) -> tuple[CertifiedSkill, ...]:
-    """The archive with ``variant`` in place of the skill with the same index, or appended."""
-    skills = tuple(skills)
-    if any(s.index == variant.index for s in skills):
-        return tuple(variant if s.index == variant.index else s for s in skills)
-    return skills + (variant,)
 
 
 @dataclass(frozen=True)

@@ -247,7 +247,7 @@ def test_every_prompt_renders_with_its_markers():
     assert load_trusted_skill(template).parent_skill_index == 7
     cases = {
         "proposer.txt": ({"environment": "E", "category": "Crafting", "repertoire": context.repertoire(),
-                          "success_rates": "{}", "failed": "-"}, "</proposal_start>"),
+                          "success_rates": "{}", "failed": "-", "unimplementable": "-"}, "</proposal_start>"),
         "implementor.txt": ({"environment": "E", "template": template, "repertoire": "", "proposal": "{}",
                              "index": 7, "name": "X"}, "</start_proposal>"),
         "judge.txt": ({"environment": "E", "template": template, "repertoire": "", "success_rates": "",

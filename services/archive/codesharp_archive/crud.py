@@ -683,14 +683,16 @@ def list_proposals(
     iteration: int | None,
     cursor: str | None,
     limit: int,
+    order: s.Order = s.Order.asc,
 ) -> dict[str, Any]:
-    query = select(Proposal).order_by(Proposal.id).limit(limit + 1)
+    newest_first = order == s.Order.desc
+    query = select(Proposal).order_by(Proposal.id.desc() if newest_first else Proposal.id).limit(limit + 1)
     if status is not None:
         query = query.where(Proposal.status == status.value)
     if iteration is not None:
         query = query.where(Proposal.iteration == iteration)
     if (after := decode_cursor(cursor)) is not None:
-        query = query.where(Proposal.id > after)
+        query = query.where(Proposal.id < after if newest_first else Proposal.id > after)
     rows, next_cursor = _page(list(session.scalars(query).unique()), limit, lambda p: p.id)
     return {"items": [proposal_public(p) for p in rows], "next_cursor": next_cursor}
 

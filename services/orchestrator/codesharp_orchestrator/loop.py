@@ -42,9 +42,13 @@ from codesharp.config import RunConfig
 from codesharp.fm.context import ArchiveContext, ArchiveSkill, FailedProposal
 from codesharp.schemas import archive as s
 
-FAILED = (s.ProposalStatus.implement_failed, s.ProposalStatus.compile_failed, s.ProposalStatus.judged_out,
-          s.ProposalStatus.learnability_failed)
-DECIDED = (*FAILED, s.ProposalStatus.accepted)
+# What the proposer is told of proposals that did not join the archive: Algorithm 1's failed
+# set (the learnability failures), and apart from it the ideas whose code never passed the
+# sandbox. Candidates the judge merely did not pick are not failures, and are not shown.
+UNLEARNABLE = (s.ProposalStatus.learnability_failed,)
+UNIMPLEMENTABLE = (s.ProposalStatus.implement_failed, s.ProposalStatus.compile_failed)
+CONTEXT_FAILED, CONTEXT_UNIMPLEMENTABLE = 30, 15
+DECIDED = (*UNLEARNABLE, *UNIMPLEMENTABLE, s.ProposalStatus.judged_out, s.ProposalStatus.accepted)
 LEARNER_RESTARTS = 3  # learner deaths within one training epoch before the run gives up
 LEARNER_RESTART_WAIT_S = 600.0  # how long a restarting learner may stay unavailable
 
@@ -93,13 +97,23 @@ class Orchestrator:
     async def context(self, iteration: int) -> ArchiveContext:
         skills = [ArchiveSkill.from_public(p) async for p in self.archive.iter_skills(limit=500)
                   if p.quarantine_reason is None]  # the FMs build only on what programs can run
-        failed = []
-        for status in FAILED:
-            page = await self.archive.list_proposals(status=status.value, limit=100)
-            failed += [FailedProposal(p.name, p.category, p.description, p.payload.get("success_condition", ""),
-                                      p.reason or p.error or status.value) for p in page.items]
-        return ArchiveContext(skills=tuple(sorted(skills, key=lambda k: k.index)), failed=tuple(failed),
-                              iteration=iteration)
+        return ArchiveContext(skills=tuple(sorted(skills, key=lambda k: k.index)), iteration=iteration,
+                              failed=await self._newest(UNLEARNABLE, CONTEXT_FAILED),
+                              unimplementable=await self._newest(UNIMPLEMENTABLE, CONTEXT_UNIMPLEMENTABLE))
+
+    async def _newest(self, statuses: tuple[s.ProposalStatus, ...], count: int) -> tuple[FailedProposal, ...]:
+        """The newest ``count`` proposals with one of ``statuses`` (each listed newest first)."""
+        found = []
+        for status in statuses:
+            taken = 0
+            async for p in self.archive.iter_proposals(status=status.value, order=s.Order.desc.value, limit=count):
+                found.append((p.id, FailedProposal(p.name, p.category, p.description,
+                                                   p.payload.get("success_condition", ""),
+                                                   p.reason or p.error or status.value, p.learnability_rate)))
+                taken += 1
+                if taken == count:
+                    break
+        return tuple(f for _, f in sorted(found, key=lambda pair: -pair[0])[:count])
 
     async def certified_archive(self):
         """The archive's elite versions that programs can run (and their goal embeddings).

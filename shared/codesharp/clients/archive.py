@@ -217,8 +217,8 @@ class _Endpoints:
         body = update.model_dump(mode="json", exclude_unset=True)
         return self._run(Call("PATCH", f"/v1/proposals/{proposal_id}", s.ProposalPublic, body=body))
 
-    def list_proposals(self, *, status=None, iteration=None, cursor=None, limit=None):
-        params = _params(status=status, iteration=iteration, cursor=cursor, limit=limit)
+    def list_proposals(self, *, status=None, iteration=None, cursor=None, limit=None, order=None):
+        params = _params(status=status, iteration=iteration, cursor=cursor, limit=limit, order=order)
         return self._run(Call("GET", "/v1/proposals", s.Page[s.ProposalPublic], params=params))
 
     def create_mutation(self, mutation: s.MutationCreate):
@@ -333,9 +333,17 @@ class ArchiveClient(_Endpoints):
 
     def iter_skills(self, **filters: Any) -> Iterator[s.SkillPublic]:
         """Every skill matching ``filters``, following the pages."""
+        return self._follow(self.list_skills, filters)
+
+    def iter_proposals(self, **filters: Any) -> Iterator[s.ProposalPublic]:
+        """Every proposal matching ``filters`` (``order="desc"``: newest first), following the pages."""
+        return self._follow(self.list_proposals, filters)
+
+    @staticmethod
+    def _follow(list_page, filters: dict[str, Any]) -> Iterator[Any]:
         cursor = None
         while True:
-            page = self.list_skills(cursor=cursor, **filters)
+            page = list_page(cursor=cursor, **filters)
             yield from page.items
             if page.next_cursor is None:
                 return
@@ -386,10 +394,19 @@ class AsyncArchiveClient(_Endpoints):
             except (httpx.TransportError, _RetryableStatus) as exc:
                 await asyncio.sleep(self._patience.pause(_unavailable(call, exc), started))
 
-    async def iter_skills(self, **filters: Any) -> AsyncIterator[s.SkillPublic]:
+    def iter_skills(self, **filters: Any) -> AsyncIterator[s.SkillPublic]:
+        """Every skill matching ``filters``, following the pages."""
+        return self._follow(self.list_skills, filters)
+
+    def iter_proposals(self, **filters: Any) -> AsyncIterator[s.ProposalPublic]:
+        """Every proposal matching ``filters`` (``order="desc"``: newest first), following the pages."""
+        return self._follow(self.list_proposals, filters)
+
+    @staticmethod
+    async def _follow(list_page, filters: dict[str, Any]) -> AsyncIterator[Any]:
         cursor = None
         while True:
-            page = await self.list_skills(cursor=cursor, **filters)
+            page = await list_page(cursor=cursor, **filters)
             for item in page.items:
                 yield item
             if page.next_cursor is None:

@@ -2,7 +2,7 @@
 failed proposals, as plain data that both prompt rendering and the offline backend use."""
 
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 
 from codesharp.pseudocode import render_pseudocode
@@ -59,19 +59,29 @@ class ArchiveSkill:
 
 @dataclass(frozen=True)
 class FailedProposal:
+    """A proposal that did not join the archive: ``reason`` says why, ``rate`` is its
+    learnability rate where the learnability test ran."""
+
     name: str
     category: str
     description: str
     success_condition: str
     reason: str
+    rate: float | None = None
 
 
 @dataclass(frozen=True)
 class ArchiveContext:
+    """What the FM roles are told of the archive. ``failed`` are the proposals the agent
+    could not learn (Algorithm 1's failed set), newest first; ``unimplementable`` are
+    proposals whose code never passed the sandbox, newest first: those ideas did not fail
+    as skills, and the proposer sees them apart from the failed set."""
+
     skills: tuple[ArchiveSkill, ...]
     failed: tuple[FailedProposal, ...] = ()
     iteration: int = 0
     extra: dict = field(default_factory=dict)
+    unimplementable: tuple[FailedProposal, ...] = ()
 
     @property
     def names(self) -> list[str]:
@@ -96,15 +106,25 @@ class ArchiveContext:
         return json.dumps({s.name: None if s.success_rate is None else round(s.success_rate, 3) for s in self.skills})
 
     def failed_text(self, limit: int = 30) -> str:
-        if not self.failed:
-            return "(none yet)"
-        return "\n".join(
-            f"- {f.name} ({f.category}): {f.description} | success: {f.success_condition} | failed: {f.reason}"
-            for f in self.failed[-limit:]
-        )
+        """The newest ``limit`` learnability failures, with their rates."""
+        return _proposal_lines(self.failed[:limit], lambda f: f"learnability rate {f.rate:.2f}: {f.reason}"
+                               if f.rate is not None else f.reason)
+
+    def unimplementable_text(self, limit: int = 15) -> str:
+        """The newest ``limit`` proposals whose code never passed the sandbox, with the first
+        line of the error."""
+        return _proposal_lines(self.unimplementable[:limit], lambda f: f.reason.strip().splitlines()[0][:300]
+                               if f.reason.strip() else "no code")
 
     def summary(self) -> list[dict]:
         return [s.summary() for s in self.skills]
+
+
+def _proposal_lines(proposals: Sequence[FailedProposal], outcome: Callable[[FailedProposal], str]) -> str:
+    if not proposals:
+        return "(none yet)"
+    return "\n".join(f"- {f.name} ({f.category}): {f.description} | success: {f.success_condition} | {outcome(f)}"
+                     for f in proposals)
 
 
 def context_from_specs(specs: Sequence, rates: dict[str, float] | None = None, failed: Sequence[FailedProposal] = ()) -> ArchiveContext:

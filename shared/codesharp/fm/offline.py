@@ -129,7 +129,7 @@ class OfflineBackend:
         archive = payload["archive"]
         names = {s["name"] for s in archive}
         successes = {_norm(s["success_condition"]) for s in archive}
-        failed = Counter(payload.get("failed", []))
+        failed = Counter(payload.get("failed", []) + payload.get("unimplementable", []))
         frontier = [
             spec for spec in knowledge_base().values()
             if spec.name not in names and _norm(spec.success_condition) not in successes

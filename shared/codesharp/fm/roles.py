@@ -159,8 +159,10 @@ class Roles:
 
     async def _propose_one(self, context: ArchiveContext, category: str, iteration: int, slot: str) -> ProposalOutcome:
         prompt = render("proposer.txt", environment=self.environment, category=category,
-                        repertoire=context.repertoire(), success_rates=context.success_rates(), failed=context.failed_text())
-        payload = {"category": category, "archive": context.summary(), "failed": [f.name for f in context.failed]}
+                        repertoire=context.repertoire(), success_rates=context.success_rates(), failed=context.failed_text(),
+                        unimplementable=context.unimplementable_text())
+        payload = {"category": category, "archive": context.summary(), "failed": [f.name for f in context.failed],
+                   "unimplementable": [f.name for f in context.unimplementable]}
         try:
             completion = await self._ask(RoleRequest("proposer", _messages(prompt), payload, slot, iteration))
         except BudgetExhausted:

@@ -84,6 +84,13 @@ class MutationHeuristic(StrEnum):
     hyperparameters = "Hyperparameters"
 
 
+class Order(StrEnum):
+    """The order of a listing by record id."""
+
+    asc = "asc"
+    desc = "desc"
+
+
 class ProposalStatus(StrEnum):
     """Stages a skill proposal passes through (paper §2.3)."""
 

@@ -19,9 +19,11 @@ def list_proposals(
     iteration: Annotated[int | None, Query(ge=0, le=2**31 - 1)] = None,
     cursor: Cursor = None,
     limit: Limit = DEFAULT_LIMIT,
+    order: Annotated[s.Order, Query(description="asc: oldest first; desc: newest first")] = s.Order.asc,
 ):
     """Every skill proposal with its stage history; filter by status or iteration."""
-    return store.read(crud.list_proposals, status=status, iteration=iteration, cursor=cursor, limit=limit)
+    return store.read(crud.list_proposals, status=status, iteration=iteration, cursor=cursor, limit=limit,
+                      order=order)
 
 
 @router.post("/proposals", response_model=s.ProposalPublic, status_code=201, dependencies=Writer, tags=["proposals"])

@@ -17,8 +17,9 @@ def test_paper_preset_is_tables_6_to_8():
     assert abs(steps - 2e9) / 2e9 < 1e-3
     assert (paper.env.episode_length, paper.env.target_timeout) == (4096, 300)
     loop = paper.loop
-    assert (loop.iterations, loop.training_episodes, loop.mutation_start, loop.evaluation_episodes, loop.proposals,
-            loop.mutations, loop.mutation_samples, loop.judge_keep, loop.repairs) == (100, 10, 15, 5, 10, 5, 1, 2, 3)
+    assert (loop.iterations, loop.training_episodes, loop.mutation_start, loop.proposals, loop.mutations,
+            loop.judge_keep, loop.repairs) == (100, 10, 15, 10, 5, 2, 3)
+    assert paper.learner.learnability_episodes == 5  # Table 6: proposal evaluation episodes
 
 
 def test_demo_preset_is_small():
@@ -79,3 +80,30 @@ def test_evaluation_settings_and_their_errors(tmp_path):
         load_config("demo", path)
     with pytest.raises(ConfigError, match="eval_every >= 0"):
         load_config("demo", overrides={"evaluation": {"eval_every": -1}})
+
+
+def test_every_setting_is_read():
+    """A setting that no code reads must not exist: each field of the config's sections is
+    read as an attribute somewhere in the sources, or by a method of its own section other
+    than its validation."""
+    import ast
+    import dataclasses
+    import re
+    from pathlib import Path
+
+    import codesharp.config as config_module
+
+    root = Path(__file__).resolve().parents[1]
+    own = Path(config_module.__file__)
+    sources = "\n".join(p.read_text() for d in ("shared", "services") for p in (root / d).rglob("*.py")
+                        if p.resolve() != own.resolve())
+    read_by_methods = {node.attr for fn in ast.walk(ast.parse(own.read_text()))
+                       if isinstance(fn, ast.FunctionDef) and fn.name != "__post_init__"
+                       for node in ast.walk(fn) if isinstance(node, ast.Attribute)
+                       and isinstance(node.value, ast.Name) and node.value.id == "self"}
+    config = load_config("paper")
+    unread = [f"{section.name}.{field.name}" for section in dataclasses.fields(config)
+              if dataclasses.is_dataclass(value := getattr(config, section.name))
+              for field in dataclasses.fields(value)
+              if field.name not in read_by_methods and not re.search(rf"\.{field.name}\b", sources)]
+    assert unread == []

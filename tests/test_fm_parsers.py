@@ -42,7 +42,7 @@ def test_missing_end_marker_and_placeholder_conditions():
 @pytest.mark.parametrize("text, message", [
     (PROPOSAL_UNKNOWN_PREREQUISITE, "unknown prerequisite 'ChopWoodFast'"),
     (PROPOSAL_NO_SUCCESS, "no success condition"),
-    ("I would like to propose mining diamonds.", "no skill proposal between"),
+    ("I would like to propose mining diamonds.", "no skill proposal in the answer"),
     (PROPOSAL_CLEAN.replace('"Crafting"', '"Cooking"'), "unknown skill category"),
     (PROPOSAL_CLEAN.replace('"CraftWoodPickaxe"', '"!!!"'), "not a usable name"),
 ])

@@ -180,6 +180,18 @@ def test_repair_loop_feeds_the_sandbox_error_back(fake):
     assert "\"parse\" stage" in third[-1]["content"]
 
 
+def test_the_repair_prompt_quotes_why_an_answer_was_unusable(fake):
+    from pathlib import Path
+
+    unusable = (Path(__file__).parent / "fm_corpus" / "implementor" / "bad-code-without-class.txt").read_text()
+    with pytest.raises(ParseError) as refused:
+        parse_implementation(unusable)
+    fake.push(Step(content=unusable), Step(content=IMPLEMENTATION_RAW))
+    impl = implement_over(fake)
+    assert impl.accepted and impl.attempts == 2
+    assert str(refused.value) in fake.requests[1]["body"]["messages"][-1]["content"]
+
+
 def test_a_failed_plan_gets_the_repair_loop(fake):
     from codesharp.evaluation.benchmarks import BENCHMARKS
 

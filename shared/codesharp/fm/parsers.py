@@ -1,9 +1,13 @@
 """Parsers for every FM role's answer: tolerant of form, strict about meaning.
 
 Form: reasoning before the answer (``<think>`` blocks, or a dangling ``</think>``), markdown
-fences, text around the markers, a missing end marker, either marker spelling
-(``</proposal_start>`` or ``</start_proposal>``), Python-style dicts with single quotes,
-``True``/``true``, comments and trailing commas, and the judge's plain refusal.
+fences, text around the markers, a missing end marker, markers in either order and misspelt
+(``</proposal_start>``, ``</start_proposal>``, ``<proposal-start>``, ``[proposals start]``)
+or left out (the fields, or a JSON object, fenced or not, with or without a language tag),
+keys quoted, bold or snake_case, code as a string holding a Markdown fence or triple-quoted
+around docstrings, Python-style dicts with single quotes, ``True``/``true``, comments and
+trailing commas, and the judge's plain refusal. The answer corpus in ``tests/fm_corpus``
+holds each of these styles.
 
 Meaning: a proposal needs a name, a known category and a success condition, and every
 prerequisite must be a skill of the archive when the archive is given; an implementation
@@ -90,11 +94,18 @@ def split_reasoning(text: str) -> tuple[str, str]:
     return answer.strip(), "\n\n".join(r for r in reasoning if r)
 
 
+def _marker(family: str, edge: str) -> re.Pattern:
+    """``</family_edge>`` as models write it: ``<`` or ``[``, with or without the slash,
+    ``family_edge`` or ``edge_family``, joined by ``_``, ``-`` or spaces, a plural family."""
+    name = rf"(?:{family}s?[\s_-]*{edge}|{edge}[\s_-]*{family}s?)"
+    return re.compile(rf"[<\[]\s*/?\s*{name}\s*/?\s*[>\]]", re.I)
+
+
 def blocks(text: str, family: str) -> list[str]:
-    """The texts between ``</family_start>`` (or ``</start_family>``) markers and their end
-    markers; a missing end marker runs to the next start or the end of the text."""
-    start = re.compile(rf"<\s*/?\s*(?:{family}_start|start_{family})\s*/?\s*>", re.I)
-    end = re.compile(rf"<\s*/?\s*(?:{family}_end|end_{family})\s*/?\s*>", re.I)
+    """The texts between ``</family_start>`` (or ``</start_family>``, and misspellings of
+    them: :func:`_marker`) markers and their end markers; a missing end marker runs to the
+    next start or the end of the text."""
+    start, end = _marker(family, "start"), _marker(family, "end")
     starts = list(start.finditer(text))
     found = []
     for i, match in enumerate(starts):
@@ -137,8 +148,9 @@ def _clip(text: str, limit: int) -> str:
 
 
 def _key_pattern(keys: Iterable[str]) -> re.Pattern:
+    """A key as JSON, Python or Markdown writes it: quoted or bold, spaced or snake_case."""
     names = "|".join(re.escape(k).replace(r"\ ", r"[\s_]*") for k in keys)
-    return re.compile(rf"[\"']?\b(?:{names})\b[\"']?\s*:\s*", re.I)
+    return re.compile(rf"[\"'*]*\b(?:{names})\b[\"'*]*\s*:\s*", re.I)
 
 
 def _find(block: str, keys: Iterable[str]) -> int | None:
@@ -227,7 +239,10 @@ def code_field(block: str, *keys: str) -> str:
         fenced = re.search(r"```(?:python|py)?\s*\n(.*?class\s+\w+.*?)```", block, re.S)
         return textwrap.dedent(fenced.group(1)) if fenced else ""
     rest = block[position:].strip()
-    if rest.startswith(("```", '"""', "'''")):
+    if rest.startswith(('"""', "'''")):  # up to the last triple quote: the class may hold docstrings
+        close = rest.rfind(rest[:3], 3)
+        return textwrap.dedent(_strip_fences(rest[3: close if close > 0 else len(rest)])).strip("\n") + "\n"
+    if rest.startswith("```"):
         return textwrap.dedent(str(read_value(rest, 0))).strip("\n") + "\n"
     if rest[:1] in "\"'":
         literal = rest[: _string_end(rest, 0)]
@@ -320,12 +335,17 @@ def _required(value: Any, what: str) -> str:
     return text
 
 
-def _answer_blocks(text: str, family: str, what: str) -> list[str]:
+def _answer_blocks(text: str, family: str, what: str, key: str) -> list[str]:
+    """The marked blocks of the answer; without markers, the answer itself when it holds
+    ``key`` (a model that left the markers out and wrote the fields, plain or as JSON)."""
     answer, _ = split_reasoning(text)
     found = blocks(answer, family)
-    if not found:
-        raise ParseError(f"no {what} between </{family}_start> and </{family}_end> markers in the answer")
-    return found
+    if found:
+        return found
+    if _find(answer, [key]) is not None:
+        return [answer]
+    raise ParseError(f"no {what} in the answer: neither </{family}_start> ... </{family}_end> markers nor a "
+                     f"\"{key}\" field")
 
 
 # ---------------------------------------------------------------------------- roles
@@ -347,7 +367,7 @@ def parse_proposals(text: str, known: Iterable[str] | None = None) -> ProposerAn
     """Every proposal block of a proposer answer; raises when none is usable."""
     known = list(known) if known is not None else None
     proposals, errors = [], []
-    for block in _answer_blocks(text, "proposal", "skill proposal"):
+    for block in _answer_blocks(text, "proposal", "skill proposal", "Skill Name"):
         try:
             proposals.append(parse_proposal_block(block, known))
         except ParseError as error:
@@ -386,7 +406,7 @@ def parse_judge(text: str, candidates: list[str] | None = None) -> JudgeAnswer:
     """The judge's picks (at most two). ``candidates``: proposal names by index, to check
     the indices and mend an index that disagrees with the name."""
     answer, _ = split_reasoning(text)
-    found = blocks(answer, "decision")
+    found = blocks(answer, "decision") or _bare_decisions(answer)
     if not found:
         if REFUSAL.search(answer):
             return JudgeAnswer(selected=[])
@@ -413,6 +433,15 @@ def parse_judge(text: str, candidates: list[str] | None = None) -> JudgeAnswer:
     return JudgeAnswer(selected=selected)
 
 
+def _bare_decisions(answer: str) -> list[str]:
+    """The judge's list or dict of picks written without the markers (fenced or not)."""
+    position = _find(answer, ["Skill Names", "Skill Name"])
+    if position is None:
+        return []
+    opening = max(answer.rfind("[", 0, position), answer.rfind("{", 0, position))
+    return [answer[opening: _bracket_end(answer, opening)]] if opening >= 0 else []
+
+
 def same_expression(a: str, b: str) -> bool:
     """True when two Python expressions have the same syntax tree."""
     try:
@@ -423,7 +452,7 @@ def same_expression(a: str, b: str) -> bool:
 
 @_answer_parser
 def parse_mutation(text: str, known: Iterable[str] | None = None, parent_success: str | None = None) -> MutationParsed:
-    block = _answer_blocks(text, "mutation", "mutation")[-1]
+    block = _answer_blocks(text, "mutation", "mutation", "Mutation Name")[-1]
     success = _required(field(block, "Success Condition"), "success condition")
     if parent_success is not None and not same_expression(success, parent_success):
         raise ParseError(f"the mutation changes the success condition to {success!r}; it must stay {parent_success!r}")

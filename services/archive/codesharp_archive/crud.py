@@ -621,6 +621,7 @@ def proposal_public(p: Proposal) -> dict[str, Any]:
         "reason": p.reason,
         "learnability_rate": p.learnability_rate,
         "quarantine_reason": p.quarantine_reason,
+        "mismatch": p.mismatch or [],
         "skill": p.skill.name if p.skill else None,
         "history": p.history,
         "created_at": as_utc(p.created_at),

@@ -188,6 +188,7 @@ class Proposal(Base):
     reason: Mapped[str | None] = mapped_column(Text)
     learnability_rate: Mapped[float | None] = mapped_column(Float)
     quarantine_reason: Mapped[str | None] = mapped_column(Text)  # the skill it became was quarantined
+    mismatch: Mapped[list[Any] | None] = mapped_column(JSON)  # where its certified code says otherwise
     skill_id: Mapped[int | None] = mapped_column(ForeignKey("skills.id"))
     history: Mapped[list[Any]] = mapped_column(default=list)
     created_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)

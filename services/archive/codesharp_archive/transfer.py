@@ -243,6 +243,7 @@ def _parse(model, record: Any, kind: str, position: int, fields=None):
 
 class _ImportedProposal(s.ProposalCreate):
     quarantine_reason: s.Text | None = None
+    mismatch: list[s.Text] | None = None
 
 
 class _ImportedMutation(s.MutationCreate):

@@ -41,6 +41,7 @@ import ray
 from codesharp.config import RunConfig
 from codesharp.fm.context import ArchiveContext, ArchiveSkill, FailedProposal
 from codesharp.schemas import archive as s
+from codesharp_orchestrator.records import certified_record
 
 # What the proposer is told of proposals that did not join the archive: Algorithm 1's failed
 # set (the learnability failures), and apart from it the ideas whose code never passed the
@@ -425,22 +426,23 @@ class Orchestrator:
         results = await evaluator.learnability.remote(agent, layout, certified, self.seed * 1000 + t)
         accepted = 0
         goals = [layout.goals[layout.slot(c)] for c in certified]
+        names = {slot.index: slot.name for slot in layout.slots}
         for (record, proposal, impl), skill, goal, result in zip(candidates, certified, goals, results, strict=True):
             rate = min(1.0, result["rate"])
+            recorded = certified_record(skill.code, impl.check["prerequisites"], names, proposal.success_condition,
+                                        proposal.conditions)
             if not result["accepted"]:
                 await self._update(record, status=s.ProposalStatus.learnability_failed, learnability_rate=rate,
-                                   reason=f"learnability {rate:.3f} <= tau_learn {self.config.learner.tau_learn}")
+                                   reason=f"learnability {rate:.3f} <= tau_learn {self.config.learner.tau_learn}",
+                                   mismatch=recorded.mismatch or None)
                 continue
-            await self._update(record, learnability_rate=rate)
+            await self._update(record, learnability_rate=rate, mismatch=recorded.mismatch or None)
             await self.archive.create_skill(s.SkillCreate(  # accepts the proposal in the same transaction
                 name=proposal.name, category=proposal.category, description=proposal.description, iteration=t,
                 index=skill.index, version=s.VersionCreate(
                     code=skill.code, certificate=skill.certificate, artifact=skill.artifact,
-                    success_condition=proposal.success_condition,
-                    assigned_reward=float(proposal.reward),
-                    conditions=[s.ConditionCreate(condition=c.condition, prerequisite=c.prerequisite)
-                                for c in proposal.conditions],
-                    proposal_id=record.id),
+                    success_condition=recorded.success_condition, assigned_reward=float(proposal.reward),
+                    conditions=recorded.conditions, proposal_id=record.id),
                 embedding=s.EmbeddingIn(model=MODEL_NAME, vector=np.asarray(goal).tolist())))
             accepted += 1
         return accepted
@@ -487,8 +489,8 @@ class Orchestrator:
         best = await self._record_comparison(plan.records, plan.impls, rates, before)
         if best is None:
             return False
-        await self._promote(t, plan.parent, plan.parent_version, plan.records[best], plan.variants[best], before,
-                            rates[best])
+        await self._promote(t, plan.parent, plan.parent_version, (plan.records[best], plan.impls[best]),
+                            plan.variants[best], before, rates[best])
         return True
 
     async def _refinement_parent(self, t: int, context: ArchiveContext, rng: random.Random):
@@ -543,11 +545,13 @@ class Orchestrator:
         """The better mutation becomes the skill's elite version, in one write that also
         accepts the mutation and records its zero-shot rate as the version's first ρ (an
         interrupted run finds the mutation accepted, and does not refine again)."""
-        record, mutation = chosen
+        (record, mutation), impl = chosen
+        names = {k.index: k.name for k in self.layout.slots} if self.layout is not None else {}
+        recorded = certified_record(variant.code, impl.check["prerequisites"], names, parent.success_condition,
+                                    mutation.conditions)
         version = await self.archive.add_version(parent.name, s.VersionCreate(
             code=variant.code, certificate=variant.certificate, artifact=variant.artifact,
-            success_condition=parent.success_condition,
-            conditions=[s.ConditionCreate(condition=c.condition, prerequisite=c.prerequisite) for c in mutation.conditions],
+            success_condition=parent.success_condition, conditions=recorded.conditions,
             origin=s.SkillOrigin.mutation, parent_version=parent_version,
             mutation_heuristic=s.MutationHeuristic(record.heuristic), mutation_id=record.id, make_elite=True,
             initial_rate=rate))

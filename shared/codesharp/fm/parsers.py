@@ -28,6 +28,7 @@ import tokenize
 from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
 
+from codesharp.sharp.code_facts import success_expression
 from codesharp.sharp.policy import MAX_REWARD
 from codesharp.schemas.fm import (
     CATEGORIES,
@@ -475,40 +476,10 @@ def parse_plan(text: str) -> PlanParsed:
     return PlanParsed(name=implementation.name, description=implementation.description, code=implementation.code)
 
 
-def finalize_success(code: str) -> str | None:
-    """The expression assigned to ``success`` in ``_finalize`` (one level of ``self._x(prev,
-    cur)`` helper methods inlined), or None when the code does not say."""
-    try:
-        tree = ast.parse(textwrap.dedent(code))
-    except (SyntaxError, ValueError, RecursionError, MemoryError):
-        return None
-    methods = {
-        node.name: node for cls in tree.body if isinstance(cls, ast.ClassDef)
-        for node in cls.body if isinstance(node, ast.FunctionDef)
-    }
-    finalize = methods.get("_finalize")
-    if finalize is None:
-        return None
-    assigned = [
-        node.value for node in ast.walk(finalize)
-        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "success" for t in node.targets)
-    ]
-    if len(assigned) != 1:
-        return None
-    value = assigned[0]
-    if (isinstance(value, ast.Call) and isinstance(value.func, ast.Attribute)
-            and isinstance(value.func.value, ast.Name) and value.func.value.id == "self"
-            and value.func.attr in methods):
-        returns = [n.value for n in ast.walk(methods[value.func.attr]) if isinstance(n, ast.Return) and n.value]
-        if len(returns) == 1:
-            value = returns[0]
-    return ast.unparse(value)
-
-
 @_answer_parser
 def check_success_kept(code: str, parent_success: str) -> None:
     """Raise unless ``code``'s ``_finalize`` keeps ``parent_success`` (mutations must)."""
-    found = finalize_success(code)
+    found = success_expression(code)
     if found is None or not same_expression(found, parent_success):
         raise ParseError(
             f"the mutated code's success condition is {found!r}; it must be exactly the parent's {parent_success!r}"

@@ -337,6 +337,8 @@ class ProposalUpdate(_Strict):
     reason: Text | None = None
     learnability_rate: Rate | None = None
     skill: SkillName | None = Field(default=None, description="The skill it became, if accepted.")
+    mismatch: list[Annotated[str, Field(max_length=2000)]] | None = Field(
+        default=None, max_length=64, description="Where the certified code differs from the proposal's text.")
 
 
 class ProposalPublic(_Public):
@@ -353,6 +355,8 @@ class ProposalPublic(_Public):
     reason: str | None
     learnability_rate: float | None
     quarantine_reason: str | None = Field(default=None, description="Set when the skill it became was quarantined.")
+    mismatch: list[str] = Field(default=[], description="Where the certified code differs from the proposal's text "
+                                "(the archive records what the code says).")
     skill: str | None
     history: list[dict[str, Any]]
     created_at: datetime

@@ -13,8 +13,7 @@ def test_paper_preset_is_tables_6_to_8():
     assert (paper.ppo.learning_rate, paper.ppo.final_learning_rate, paper.ppo.gamma, paper.ppo.entropy,
             paper.ppo.clip, paper.ppo.gae_lambda) == (2e-5, 2e-6, 0.99, 0.02, 0.2, 0.99)
     assert paper.env.num_envs == 1024
-    steps = paper.ppo.total_updates * paper.ppo.rollout * paper.env.num_envs
-    assert abs(steps - 2e9) / 2e9 < 1e-3
+    assert paper.schedule_updates() == 100 * 10 * 4096 // 128  # the iterations' budget: 4.2e9 steps
     assert (paper.env.episode_length, paper.env.target_timeout) == (4096, 300)
     loop = paper.loop
     assert (loop.iterations, loop.training_episodes, loop.mutation_start, loop.proposals, loop.mutations,
@@ -99,11 +98,34 @@ def test_every_setting_is_read():
                         if p.resolve() != own.resolve())
     read_by_methods = {node.attr for fn in ast.walk(ast.parse(own.read_text()))
                        if isinstance(fn, ast.FunctionDef) and fn.name != "__post_init__"
-                       for node in ast.walk(fn) if isinstance(node, ast.Attribute)
-                       and isinstance(node.value, ast.Name) and node.value.id == "self"}
+                       for node in ast.walk(fn) if isinstance(node, ast.Attribute)}
     config = load_config("paper")
     unread = [f"{section.name}.{field.name}" for section in dataclasses.fields(config)
               if dataclasses.is_dataclass(value := getattr(config, section.name))
               for field in dataclasses.fields(value)
               if field.name not in read_by_methods and not re.search(rf"\.{field.name}\b", sources)]
     assert unread == []
+
+
+def test_the_learning_rate_decays_over_the_runs_budget_or_a_fixed_count():
+    import numpy as np
+    import optax
+
+    from codesharp_learner.ppo import learning_rate
+
+    demo = load_config("demo")
+    assert demo.schedule_updates() == 6 * 512 // 32
+    assert load_config("demo", overrides={"loop": {"iterations": 12}}).schedule_updates() == 12 * 16  # --resume longer
+    assert load_config("demo", overrides={"ppo": {"total_updates": 50}}).schedule_updates() == 50
+    ppo = demo.ppo
+    rates = [float(learning_rate(ppo, 96, u)) for u in (0, 48, 96, 200)]
+    assert rates == pytest.approx([ppo.learning_rate, (ppo.learning_rate + ppo.final_learning_rate) / 2,
+                                   ppo.final_learning_rate, ppo.final_learning_rate])
+    steps = ppo.epochs * ppo.minibatches  # optimiser steps per update: the same line as optax's
+    reference = optax.linear_schedule(ppo.learning_rate, ppo.final_learning_rate, 96 * steps)
+    counts = np.arange(0, 120 * steps, 7)
+    np.testing.assert_allclose([float(learning_rate(ppo, 96, c / steps)) for c in counts],
+                               [float(reference(c)) for c in counts], rtol=1e-5)
+    with pytest.raises(ConfigError, match="total_updates"):
+        load_config("demo", overrides={"ppo": {"total_updates": -1}})
+

@@ -18,10 +18,13 @@ pytestmark = pytest.mark.slow
 
 CHAIN = ("FindTree", "MineWood", "PlaceCraftingTable", "CraftWoodPickaxe")
 TRAINING = """
+[ppo]
+total_updates = 2000
 [learner]
 tensorboard = false
 keep_checkpoints = 10
-"""  # otherwise the demo preset as it is: open-ended training on the chain (checkpoint 0 kept)
+"""  # otherwise the demo preset as it is: open-ended training on the chain (checkpoint 0 kept), the
+# learning rate nearly constant over the test's 100 updates (as this test was calibrated)
 UPDATES = 100  # 100 updates x 64 envs x 32 steps = 204,800 steps
 
 

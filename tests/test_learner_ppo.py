@@ -51,10 +51,10 @@ def test_updates_on_the_sharp_environment():
     from learner_setup import wood_program
 
     env = SharpEnv(wood_program(), SharpEnvConfig(num_envs=8, reset_pool=2))
-    ppo = PPOConfig(rollout=8, epochs=2, minibatches=2, learning_rate=3e-4, final_learning_rate=3e-5, total_updates=4)
+    ppo = PPOConfig(rollout=8, epochs=2, minibatches=2, learning_rate=3e-4, final_learning_rate=3e-5)
     with pytest.raises(ValueError, match="divisible"):
-        make_train(network, PPOConfig(minibatches=3), env, 384)
-    init, update, *_ = make_train(network, ppo, env, 384)
+        make_train(network, PPOConfig(minibatches=3), env, 384, 4)
+    init, update, *_ = make_train(network, ppo, env, 384, 4)
     state = init(jax.random.PRNGKey(0), env.program.tables(), env.mode(), np.eye(2, 384, dtype=np.float32))
     before = state.params
     update = jax.jit(update)
@@ -66,3 +66,16 @@ def test_updates_on_the_sharp_environment():
     assert metrics.rho.shape == (2,) and bool(((metrics.rho >= 0) & (metrics.rho <= 1)).all())
     changed = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), before, state.params)
     assert any(jax.tree.leaves(changed))
+
+
+def test_measured_counts_give_the_measured_rate():
+    from codesharp_learner.ppo import measured_counts
+
+    from codesharp.config import load_config
+
+    ppo = load_config("demo").ppo
+    for rate, trials in ((0.75, 4), (0.3, 64), (1.0, 10), (0.2, 5)):
+        successes, attempts = measured_counts(rate, trials, ppo)
+        rho = (successes + ppo.rho_prior_weight * ppo.rho_prior) / (attempts + ppo.rho_prior_weight)
+        assert rho == pytest.approx(rate) and attempts == trials
+    assert measured_counts(0.0, 3, ppo)[0] == 0.0  # never negative: starts just above 0

@@ -135,11 +135,20 @@ def test_accepting_candidates_in_the_layout_swaps_without_compiling(trained):
     trained.set_archive(archive, trained.goals, layout)
     trained.train(1)
     programs, compiled = trained.programs, dict(trained.programs.collect._by_shape)
-    assert trained.set_archive(archive + (table,), np.concatenate([trained.goals, extra[0][1][None]]), layout)
+    measured = {(table.index, table.certificate): (3, 4)}  # its learnability test: 3 of 4 attempts
+    before = trained.success_rates()
+    goals = np.concatenate([trained.goals, extra[0][1][None]])
+    assert trained.set_archive(archive + (table,), goals, layout, measured)
     assert trained.programs is programs and trained.selected == (0, 1, 2)
+    rates = trained.success_rates()  # the new skill starts at its measured rate, the others keep theirs
+    assert rates["PlaceCraftingTable"] == pytest.approx(0.75, abs=1e-6)
+    assert {k: rates[k] for k in before} == pytest.approx(before)
     trained.train(1)
     assert programs.collect._by_shape == compiled and "PlaceCraftingTable" in trained.success_rates()
     assert int(np.asarray(trained.state.env_state.target).max()) <= 2
+    trained_rates = trained.success_rates()
+    assert not trained.set_archive(archive + (table,), goals, layout, measured)  # a retried epoch start
+    assert trained.success_rates() == trained_rates  # trained counts are never replaced by the measured ones
 
 
 def tensorboard_tags(directory) -> set[str]:
@@ -158,9 +167,10 @@ def tensorboard_tags(directory) -> set[str]:
     return tags
 
 
-def test_tensorboard_has_losses_entropy_sps_and_rho(trained):
+def test_tensorboard_has_losses_entropy_sps_learning_rate_and_rho(trained):
     tags = tensorboard_tags(trained.run_dir / "tensorboard")
-    assert {"loss/total", "loss/policy", "loss/value", "entropy", "sps", "rho/FindTree", "rho/MineWood"} <= tags
+    assert {"loss/total", "loss/policy", "loss/value", "entropy", "sps", "learning_rate", "rho/FindTree",
+            "rho/MineWood"} <= tags
 
 
 def test_the_three_ablations_train_end_to_end(tmp_path):

@@ -59,7 +59,7 @@ def test_learnability_on_the_shared_program_equals_the_separate_program(setup):
 
     program = compile_certified(archive + candidates, KEY)  # the separate program: exactly these skills
     env = SharpEnv(program, dataclasses.replace(config.env, open_ended=False))
-    fns = make_train(config.network, config.ppo, env, 384)
+    fns = make_train(config.network, config.ppo, env, 384, config.schedule_updates())
     updates = math.ceil(config.learner.learnability_episodes * config.env.target_timeout / config.ppo.rollout)
     state = fns.init(jax.random.PRNGKey(4), program.tables(), env.mode((2,)), goals[:3], agent.params, agent.opt_state)
     _, metrics = jax.jit(repeated(fns.update, updates))(state)

@@ -7,6 +7,7 @@ list the valid ones.
 """
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -90,8 +91,15 @@ class PPOConfig:
     minibatches: int = 8
     learning_rate: float = 2e-5
     final_learning_rate: float = 2e-6
-    total_updates: int = 15_259
-    """Updates over which the learning rate decays linearly (2e9 steps / (1024 x 128))."""
+    total_updates: int = 0
+    """Updates over which the learning rate decays linearly to ``final_learning_rate``
+    (then stays there). 0: the run's own budget, ``loop.iterations`` epochs of
+    ``loop.training_episodes`` episodes (:meth:`RunConfig.schedule_updates`); for the paper
+    preset 100 x 10 x 4096 / 128 = 32,000 updates, 4.2e9 environment steps (Table 7's
+    2e9 total does not match Table 6's iterations; the budget follows the iterations).
+    ``--resume`` with more ``--iterations`` recomputes the budget: from the update it has
+    reached, the rate follows the longer schedule (so it rises to that schedule's value
+    there). A positive value fixes the schedule whatever the iterations."""
     weight_decay: float = 1e-4
     gamma: float = 0.99
     gae_lambda: float = 0.99
@@ -113,8 +121,8 @@ class PPOConfig:
     """rho = (S + w rho_prior) / (A + w): an untried skill starts at rho_prior."""
 
     def __post_init__(self):
-        if min(self.rollout, self.epochs, self.minibatches, self.total_updates) < 1:
-            raise ValueError("ppo.rollout, epochs, minibatches and total_updates must be at least 1")
+        if min(self.rollout, self.epochs, self.minibatches) < 1 or self.total_updates < 0:
+            raise ValueError("ppo.rollout, epochs and minibatches must be at least 1, total_updates not negative")
         if not 0 < self.final_learning_rate <= self.learning_rate:
             raise ValueError("ppo learning rates must be positive, the final one at most the start one")
         if not (0 < self.gamma <= 1 and 0 <= self.gae_lambda <= 1 and 0 < self.rho_decay < 1 and 0 < self.rho_prior < 1):
@@ -238,12 +246,20 @@ class RunConfig:
         if self.env.num_envs % self.ppo.minibatches:
             raise ValueError(f"env.num_envs {self.env.num_envs} must be divisible by ppo.minibatches {self.ppo.minibatches}")
 
+    def updates_for_episodes(self, episodes: int) -> int:
+        """PPO updates covering ``episodes`` full episodes in every environment."""
+        return math.ceil(episodes * self.env.episode_length / self.ppo.rollout)
+
+    def schedule_updates(self) -> int:
+        """Updates over which the learning rate decays: ``ppo.total_updates``, or the run's
+        budget of ``loop.iterations`` training epochs."""
+        return self.ppo.total_updates or self.loop.iterations * self.updates_for_episodes(self.loop.training_episodes)
+
 
 DEMO = RunConfig(
     preset="demo",
     network=NetworkConfig(num_layers=1, num_heads=4, d_model=64, qkv_dim=64, mlp_dim=64, memory=16),
-    ppo=PPOConfig(rollout=32, epochs=4, minibatches=4, learning_rate=3e-4, final_learning_rate=3e-5,
-                  total_updates=2_000, entropy=0.01),
+    ppo=PPOConfig(rollout=32, epochs=4, minibatches=4, learning_rate=3e-4, final_learning_rate=3e-5, entropy=0.01),
     env=SharpEnvConfig(num_envs=64, episode_length=512, target_timeout=100, reset_pool=8),
     learner=LearnerConfig(checkpoint_every=25, learnability_episodes=3, zero_shot_episodes=64, zero_shot_max_steps=100),
     loop=LoopConfig(iterations=6, training_episodes=1, mutation_start=3, proposals=4, mutations=2),

@@ -375,11 +375,20 @@ def create_skill(session: Session, data: s.SkillCreate) -> tuple[dict[str, Any],
     version = new_version(session, skill, data.version, prerequisites, number=1, parent=None)
     session.flush()
     make_elite(session, skill, version)
+    _record_initial_rate(session, skill, version, data.version.initial_rate)
     if data.embedding is not None:
         store_embedding(session, skill, data.embedding)
     if data.version.proposal_id is not None:
         _accept_proposal(session.get(Proposal, data.version.proposal_id), skill)
     return skill_public(skill, version), True
+
+
+def _record_initial_rate(session: Session, skill: Skill, version: SkillVersion, rate: float | None) -> None:
+    """The version's first success rate (its learnability or zero-shot rate), in the write
+    that creates it."""
+    if rate is not None:
+        session.add(SuccessRate(skill_id=skill.id, version_id=version.id, value=rate))
+        version.success_rate = rate
 
 
 def _accept_proposal(proposal: Proposal, skill: Skill) -> None:
@@ -428,9 +437,7 @@ def add_version(session: Session, name: str, data: s.VersionCreate) -> tuple[dic
     number = max(v.number for v in skill.versions) + 1
     version = new_version(session, skill, data, prerequisites, number=number, parent=parent)
     session.flush()
-    if data.initial_rate is not None:
-        session.add(SuccessRate(skill_id=skill.id, version_id=version.id, value=data.initial_rate))
-        version.success_rate = data.initial_rate
+    _record_initial_rate(session, skill, version, data.initial_rate)
     if data.make_elite:
         make_elite(session, skill, version)
         if data.mutation_id is not None:  # the mutation that became the elite is accepted with it

@@ -108,7 +108,7 @@ def measure(preset: str, envs: int, repeats: int) -> dict:
     program = compile_certified(skills, key)
     env = SharpEnv(program, config.env)
     goals = np.random.default_rng(0).normal(size=(len(skills), 384)).astype(np.float32)
-    fns = make_train(config.network, config.ppo, env, goals.shape[1])
+    fns = make_train(config.network, config.ppo, env, goals.shape[1], config.schedule_updates())
     ppo, steps = config.ppo, config.ppo.rollout
     state = fns.init(jax.random.PRNGKey(0), program.tables(), env.mode(), goals)
     state, _ = jax.jit(fns.collect)(state)  # rebound: conditions and targets of the fresh worlds

@@ -7,13 +7,14 @@ or a move to another program. Kept as they are: parameters, optimiser state,
 Transformer-XL memory, the Craftax worlds and observations, episode step counts, RNG and
 update count. Remapped by stable skill index: each environment's target (a target that left
 the archive is redrawn uniformly and its attempt restarts), the skills completed this
-episode and the success-rate counts (new skills start from the prior). Recomputed before
+episode and the success-rate counts (new skills start from the prior, or from the counts of
+the rate measured for them: ``seeded``). Recomputed before
 the next action (the state is marked for :meth:`~codesharp.sharp.wrapper.SharpEnv.rebind`):
 the conditions and active skill of every environment and the conditions of every
 reset-pool world.
 """
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import jax.numpy as jnp
 import numpy as np
@@ -44,9 +45,11 @@ def _remap_columns(values: jnp.ndarray, mapping: np.ndarray, width: int, fill) -
 
 
 def swap_archive(state: TrainState, old: ArchiveProgram, old_selected: Sequence[int], env: SharpEnv,
-                 new_selected: Sequence[int], tables: Tables, goals: np.ndarray) -> TrainState:
+                 new_selected: Sequence[int], tables: Tables, goals: np.ndarray,
+                 seeded: Mapping[int, tuple[float, float]] | None = None) -> TrainState:
     """``state`` (trained on ``old_selected`` slots of ``old``) carried over to the
-    ``new_selected`` slots (``tables``) of ``env``'s program, with per-slot ``goals``."""
+    ``new_selected`` slots (``tables``) of ``env``'s program, with per-slot ``goals``;
+    ``seeded``: new slot -> (successes, attempts) replacing the counts there."""
     new = env.program
     mapping = slot_map(old, old_selected, new, new_selected)
     sharp = state.env_state
@@ -59,9 +62,21 @@ def swap_archive(state: TrainState, old: ArchiveProgram, old_selected: Sequence[
         tables=Tables(*(jnp.asarray(x) for x in tables)),
         rebind=jnp.asarray(True),
     )
-    return state.replace(
+    state = state.replace(
         env_state=sharp,
         goals=jnp.asarray(goals, jnp.float32),
         rho_successes=_remap_columns(state.rho_successes, mapping, new.num_skills, 0.0),
         rho_attempts=_remap_columns(state.rho_attempts, mapping, new.num_skills, 0.0),
     )
+    return seed_counts(state, seeded or {})
+
+
+def seed_counts(state: TrainState, seeded: Mapping[int, tuple[float, float]]) -> TrainState:
+    """``state`` with the success-rate counts of each slot in ``seeded`` set to its
+    (successes, attempts)."""
+    if not seeded:
+        return state
+    slots = jnp.asarray(list(seeded), jnp.int32)
+    successes, attempts = (jnp.asarray(values, jnp.float32) for values in zip(*seeded.values(), strict=True))
+    return state.replace(rho_successes=state.rho_successes.at[slots].set(successes),
+                         rho_attempts=state.rho_attempts.at[slots].set(attempts))

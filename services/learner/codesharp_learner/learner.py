@@ -11,7 +11,7 @@ skill versions, both in :mod:`evaluator`).
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,10 +22,10 @@ import numpy as np
 from codesharp.config import RunConfig, config_dict
 from codesharp_learner.checkpoint import Checkpoints
 from codesharp_learner.evaluator import AgentSnapshot, RateResult, covering, learnability, zero_shot
-from codesharp_learner.hotswap import swap_archive
+from codesharp_learner.hotswap import seed_counts, swap_archive
 from codesharp_learner.logs import TrainingLog
-from codesharp_learner.ppo import success_rates
-from codesharp_learner.programs import ArchivePrograms, Layout, ProgramCache
+from codesharp_learner.ppo import learning_rate, measured_counts, success_rates
+from codesharp_learner.programs import ArchivePrograms, Layout, ProgramCache, slot_key
 from codesharp_learner.skills import CertifiedSkill, with_stand_ins
 
 
@@ -60,11 +60,14 @@ class Learner:
     def layout(self) -> Layout | None:
         return self.programs.layout if self.programs is not None else None
 
-    def set_archive(self, skills: Sequence[CertifiedSkill], goals: np.ndarray, layout: Layout | None = None) -> bool:
+    def set_archive(self, skills: Sequence[CertifiedSkill], goals: np.ndarray, layout: Layout | None = None,
+                    measured: Mapping[tuple[int, str], tuple[int, int]] | None = None) -> bool:
         """Train on this archive from now on (hot swap: parameters, optimiser state, memory
         and episodes carry over), in ``layout`` (default: the current one when it holds
-        every skill, else a layout of exactly these). Returns False when it is the archive
-        already in use."""
+        every skill, else a layout of exactly these). ``measured``: (index, certificate) of
+        a version -> (successes, trials) of its learnability test or zero-shot comparison;
+        a version new to this learner starts training at that rate. Returns False when it
+        is the archive already in use."""
         skills, goals = tuple(skills), np.asarray(goals, np.float32)
         if len(goals) != len(skills):
             raise ValueError(f"{len(skills)} skills but {len(goals)} goal embeddings")
@@ -75,13 +78,23 @@ class Learner:
         programs = self.cache.get(layout)
         selected = layout.selection(skills)
         tables, goal_table = programs.tables(selected), layout.goal_array(selected, goals)
+        seeded = self._seeded(skills, selected, measured or {})
         if self.state is None:
-            state = programs.fns.init(jax.random.PRNGKey(self.seed), tables, programs.env.mode(), goal_table)
+            state = seed_counts(programs.fns.init(jax.random.PRNGKey(self.seed), tables, programs.env.mode(),
+                                                  goal_table), seeded)
         else:
             state = swap_archive(self.state, self.programs.program, self.selected, programs.env, selected, tables,
-                                 goal_table)
+                                 goal_table, seeded)
         self._install(skills, goals, programs, selected, state)
         return True
+
+    def _seeded(self, skills, selected, measured) -> dict[int, tuple[float, float]]:
+        """Slot -> counts for the versions in ``measured`` that this learner has not trained on."""
+        known = {slot_key(s) for s in self.skills}
+        return {slot: measured_counts(successes / trials, trials, self.config.ppo)
+                for skill, slot in zip(skills, selected, strict=True)
+                if slot_key(skill) not in known and slot_key(skill) in measured
+                for successes, trials in [measured[slot_key(skill)]] if trials > 0}
 
     def _install(self, skills, goals, programs: ArchivePrograms, selected, state) -> None:
         state = jax.tree.map(jnp.copy, state)  # one buffer per leaf: the programs donate them (compiled at first use)
@@ -96,10 +109,6 @@ class Learner:
     @property
     def env_steps(self) -> int:
         return self.updates * self.config.ppo.rollout * self.config.env.num_envs
-
-    def updates_for_episodes(self, episodes: int) -> int:
-        """PPO updates covering ``episodes`` full episodes in every environment."""
-        return math.ceil(episodes * self.config.env.episode_length / self.config.ppo.rollout)
 
     def train(self, updates: int, progress=None) -> dict[str, Any]:
         """At least ``updates`` updates (whole chunks), logging each chunk and
@@ -135,6 +144,7 @@ class Learner:
         last = jax.tree.map(lambda x: np.asarray(x[-1]), metrics)
         values = {"loss/total": last.loss, "loss/policy": last.policy_loss, "loss/value": last.value_loss,
                   "entropy": last.entropy, "reward/mean": last.reward, "sps": sps,
+                  "learning_rate": float(learning_rate(self.config.ppo, self.config.schedule_updates(), self.updates)),
                   "reward/invalid": int(np.asarray(metrics.invalid_rewards).sum())}
         rates = self.success_rates()
         values.update({f"rho/{name}": rho for name, rho in rates.items()})

@@ -1,7 +1,7 @@
 """Goal-conditioned PPO on the SHARP environment (paper §2.5, Algorithm 2, Table 7).
 
-``make_train(network, ppo, env, goal_dim)`` returns ``init(rng, tables, mode, goals) ->
-state`` and ``update(state) -> (state, metrics)``, which is two programs: ``collect(state)
+``make_train(network, ppo, env, goal_dim, schedule_updates)`` returns ``init(rng, tables,
+mode, goals) -> state`` and ``update(state) -> (state, metrics)``, which is two programs: ``collect(state)
 -> (state, batch)``, one rollout of ``rollout`` steps in every environment (the only part
 that holds the archive), and ``learn(params, opt_state, rng, batch)``, generalised advantage
 estimation and ``epochs`` passes of clipped PPO over minibatches of environments, each
@@ -103,6 +103,16 @@ def success_rates(state: TrainState, ppo: PPOConfig) -> jax.Array:
     return (state.rho_successes + ppo.rho_prior_weight * ppo.rho_prior) / (state.rho_attempts + ppo.rho_prior_weight)
 
 
+def measured_counts(rate: float, trials: int, ppo: PPOConfig) -> tuple[float, float]:
+    """(successes, attempts) counts from which :func:`success_rates` gives ``rate`` as if
+    ``trials`` attempts had been seen: how a skill enters training with the rate its
+    learnability test or zero-shot comparison measured (Algorithm 1, line 13). Successes
+    are never negative, so a rate below the prior's pull starts slightly above it."""
+    attempts = float(trials)
+    successes = max(0.0, rate * (attempts + ppo.rho_prior_weight) - ppo.rho_prior_weight * ppo.rho_prior)
+    return successes, attempts
+
+
 def gae(rollout: Rollout, last_value: jax.Array, gamma: float, lam: float) -> tuple[jax.Array, jax.Array]:
     """(advantages, returns) [T, N]; ``dones[t]`` ends the episode after step t."""
 
@@ -143,16 +153,28 @@ def repeated(update, times: int):
     return run
 
 
-def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: int):
-    """Training on ``env``'s program for goal embeddings of ``goal_dim`` values."""
+def learning_rate(ppo: PPOConfig, schedule_updates: int, updates):
+    """The learning rate after ``updates`` updates: linear from ``ppo.learning_rate`` to
+    ``ppo.final_learning_rate`` over ``schedule_updates`` updates, then constant (works on
+    host numbers and on traced optimiser step counts alike)."""
+    done = jnp.clip(updates / schedule_updates, 0.0, 1.0)
+    return ppo.learning_rate + (ppo.final_learning_rate - ppo.learning_rate) * done
+
+
+def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: int, schedule_updates: int):
+    """Training on ``env``'s program for goal embeddings of ``goal_dim`` values, the learning
+    rate decaying over ``schedule_updates`` updates (``RunConfig.schedule_updates``)."""
     n = env.config.num_envs
     if n % ppo.minibatches:
         raise ValueError(f"num_envs {n} must be divisible by minibatches {ppo.minibatches}")
+    if schedule_updates < 1:
+        raise ValueError(f"the learning-rate schedule needs at least 1 update, got {schedule_updates}")
     net = ActorCritic(network, env.num_actions)
-    steps = ppo.total_updates * ppo.epochs * ppo.minibatches
+    steps_per_update = ppo.epochs * ppo.minibatches  # optimiser steps
     optimizer = optax.chain(
         optax.clip_by_global_norm(ppo.max_grad_norm),
-        optax.adamw(optax.linear_schedule(ppo.learning_rate, ppo.final_learning_rate, steps), weight_decay=ppo.weight_decay),
+        optax.adamw(lambda count: learning_rate(ppo, schedule_updates, count / steps_per_update),
+                    weight_decay=ppo.weight_decay),
     )
 
     @functools.partial(jax.jit, static_argnums=1)

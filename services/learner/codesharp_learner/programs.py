@@ -119,7 +119,7 @@ class ArchivePrograms:
         loaded = compile_certified(layout.slots, key, capacity=layout.capacity)
         self.program: ArchiveProgram = loaded
         self.env = SharpEnv(loaded, config.env)
-        self.fns = make_train(config.network, config.ppo, self.env, layout.goals.shape[1])
+        self.fns = make_train(config.network, config.ppo, self.env, layout.goals.shape[1], config.schedule_updates())
         self.collect = _Compiled(self.fns.collect, donate=(0,))
         self.learn = _learn_program(config, self.fns)
 
@@ -139,7 +139,7 @@ _LEARN: dict = {}
 
 def _learn_program(config: RunConfig, fns) -> _Compiled:
     """The run's one ``learn`` program (it holds no archive)."""
-    key = (config.network, config.ppo, config.env.num_envs)
+    key = (config.network, config.ppo, config.env.num_envs, config.schedule_updates())
     if key not in _LEARN:
         _LEARN[key] = _Compiled(fns.learn, donate=(0, 1))
     return _LEARN[key]

@@ -171,8 +171,8 @@ class LearnerActor:
         return {"restored_from": self.restored, "restore_problems": self.learner.restore_problems, "updates": self.learner.updates, "env_steps": self.learner.env_steps,
                 "skills": [s.name for s in self.learner.skills], **self.progress}
 
-    def set_archive(self, skills, goals, layout=None) -> bool:
-        return self.learner.set_archive(skills, goals, layout)
+    def set_archive(self, skills, goals, layout=None, measured=None) -> bool:
+        return self.learner.set_archive(skills, goals, layout, measured)
 
     def compile_events(self) -> list[dict[str, Any]]:
         """The compilations of this process since the last call."""
@@ -195,7 +195,7 @@ class LearnerActor:
     def epoch_end(self, episodes: int) -> int:
         """The update count at which an epoch of ``episodes`` episodes per environment,
         starting now, ends."""
-        return self.learner.updates + self.learner.updates_for_episodes(episodes)
+        return self.learner.updates + self.learner.config.updates_for_episodes(episodes)
 
     def train_epoch(self, until: int, iteration: int) -> dict[str, Any]:
         """Algorithm 2 up to update ``until`` (see :meth:`epoch_end`; after a restart from a

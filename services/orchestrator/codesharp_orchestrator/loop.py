@@ -92,6 +92,7 @@ class Orchestrator:
         self.evaluations: list[asyncio.Task] = []  # benchmark evaluations still running
         self.compiles: dict[int, dict[str, float]] = {}  # per iteration: compile seconds and archive programs
         self.layout = None  # the last iteration's layout (programs.Layout)
+        self.measured: dict[tuple[int, str], tuple[int, int]] = {}  # this iteration's new versions: (successes, trials)
 
     # -- archive reads
 
@@ -267,6 +268,7 @@ class Orchestrator:
         the evaluations they need. Then, on the agent after epoch t-1: learnability,
         insertions, the zero-shot comparison; then epoch t starts."""
         await self._phase(t, s.IterationPhase.discovery)
+        self.measured = {}
         context = await self.context(t)
         candidates = await self.discover(t, context)
         certified, goals = self._certified_candidates(candidates)
@@ -284,16 +286,17 @@ class Orchestrator:
         await self._phase(t, s.IterationPhase.training)
         await self.report_compiles(t, [(f"evaluator{k}", e) for k, e in enumerate(self.actors.evaluators)])
         skills, goals = await self.certified_archive()
-        self.training = (t, asyncio.create_task(self.train_epoch(t, skills, goals, layout)))
+        self.training = (t, asyncio.create_task(self.train_epoch(t, skills, goals, layout, self.measured)))
         self.report({"event": "iteration", "iteration": t, "accepted": accepted, "archive": len(skills)})
 
-    async def train_epoch(self, t: int, skills, goals, layout=None) -> dict[str, Any]:
-        """Epoch t on the learner. A learner process that dies is restarted by Ray from its
-        latest checkpoint; the epoch then goes on from there to the same end."""
+    async def train_epoch(self, t: int, skills, goals, layout=None, measured=None) -> dict[str, Any]:
+        """Epoch t on the learner (``measured``: the rates of the versions new this
+        iteration, which they start training at). A learner process that dies is restarted
+        by Ray from its latest checkpoint; the epoch then goes on from there to the same end."""
         learner, until, restarts, restarting, waited = self.actors.learner, None, 0, False, 0.0
         while True:
             try:
-                await learner.set_archive.remote(skills, goals, layout)  # after a restart: the checkpoint's -> this epoch's
+                await learner.set_archive.remote(skills, goals, layout, measured)  # after a restart: the checkpoint's -> this epoch's
                 restarting = False
                 if until is None:
                     until = await learner.epoch_end.remote(self.config.loop.training_episodes)
@@ -437,12 +440,13 @@ class Orchestrator:
                                    mismatch=recorded.mismatch or None)
                 continue
             await self._update(record, learnability_rate=rate, mismatch=recorded.mismatch or None)
+            self.measured[(skill.index, skill.certificate)] = (result["successes"], result["trials"])
             await self.archive.create_skill(s.SkillCreate(  # accepts the proposal in the same transaction
                 name=proposal.name, category=proposal.category, description=proposal.description, iteration=t,
                 index=skill.index, version=s.VersionCreate(
                     code=skill.code, certificate=skill.certificate, artifact=skill.artifact,
                     success_condition=recorded.success_condition, assigned_reward=float(proposal.reward),
-                    conditions=recorded.conditions, proposal_id=record.id),
+                    conditions=recorded.conditions, proposal_id=record.id, initial_rate=rate),
                 embedding=s.EmbeddingIn(model=MODEL_NAME, vector=np.asarray(goal).tolist())))
             accepted += 1
         return accepted
@@ -481,16 +485,19 @@ class Orchestrator:
         """The zero-shot rates of the elite and of every sandboxed mutation on the same
         worlds (``measuring``, from :meth:`measure_mutations`); the best mutation strictly
         better than the elite replaces it. True when one did."""
-        rates, before = [None] * len(plan.variants), None
+        rates, counts, before = [None] * len(plan.variants), [None] * len(plan.variants), None
         if measuring is not None:
             measured = iter(await measuring)
             before = next(measured)["rate"]
-            rates = [next(measured)["rate"] if v is not None else None for v in plan.variants]
+            results = [next(measured) if v is not None else None for v in plan.variants]
+            rates = [r["rate"] if r is not None else None for r in results]
+            counts = [(r["successes"], r["trials"]) if r is not None else None for r in results]
         best = await self._record_comparison(plan.records, plan.impls, rates, before)
         if best is None:
             return False
         await self._promote(t, plan.parent, plan.parent_version, (plan.records[best], plan.impls[best]),
                             plan.variants[best], before, rates[best])
+        self.measured[(plan.variants[best].index, plan.variants[best].certificate)] = counts[best]
         return True
 
     async def _refinement_parent(self, t: int, context: ArchiveContext, rng: random.Random):

@@ -3,10 +3,14 @@ speaking the OpenAI protocol over HTTP (``--fm openai``; the fake server, script
 a model that also writes gibberish), the archive on PostgreSQL (``--db``), and a Ray
 cluster started beforehand with ``ray start`` (``--ray-address``)."""
 
+import contextlib
 import json
+import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -63,14 +67,36 @@ def postgres_url(request, tmp_path):
 
 @pytest.fixture
 def ray_cluster(tmp_path):
+    """A Ray head started with ``ray start --head --block`` in a session of its own, and
+    stopped by its PID (its daemons die with it; whatever is left of its process group is
+    killed): never ``ray stop``, which would stop every Ray on the machine."""
     from codesharp.localserver import free_port
 
-    port = free_port()
-    ray = Path(sys.executable).parent / "ray"
-    subprocess.run([ray, "start", "--head", f"--port={port}", "--num-cpus=2", "--include-dashboard=false",
-                    "--disable-usage-stats"], check=True, capture_output=True, timeout=120)
+    port, log_path = free_port(), tmp_path / "ray-head.log"
+    with log_path.open("w") as log:
+        head = subprocess.Popen([Path(sys.executable).parent / "ray", "start", "--head", f"--port={port}", "--num-cpus=2",
+                                 "--include-dashboard=false", "--disable-usage-stats", "--block"],
+                                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while "Ray runtime started" not in log_path.read_text():
+        if head.poll() is not None or time.monotonic() > deadline:
+            _stop_group(head)
+            pytest.fail(f"ray start --head did not start:\n{log_path.read_text()[-4000:]}")
+        time.sleep(0.5)
     yield f"127.0.0.1:{port}"
-    subprocess.run([ray, "stop", "--force"], capture_output=True, timeout=120)
+    _stop_group(head)
+
+
+def _stop_group(head: subprocess.Popen) -> None:
+    if head.poll() is None:
+        head.send_signal(signal.SIGTERM)
+        try:
+            head.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            pass
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(head.pid, signal.SIGKILL)
+    head.wait(timeout=30)
 
 
 def test_a_run_on_an_openai_server_postgresql_and_an_existing_ray_cluster(fake, postgres_url, ray_cluster, tmp_path):

@@ -7,9 +7,11 @@ import contextlib
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -69,14 +71,17 @@ def postgres_url(request, tmp_path):
 def ray_cluster(tmp_path):
     """A Ray head started with ``ray start --head --block`` in a session of its own, and
     stopped by its PID (its daemons die with it; whatever is left of its process group is
-    killed): never ``ray stop``, which would stop every Ray on the machine."""
+    killed): never ``ray stop``, which would stop every Ray on the machine. Its temporary
+    directory is its own (short: Ray's socket paths have a length limit), so the address
+    file ``ray start`` writes there does not make later ``ray.init()`` calls join it."""
     from codesharp.localserver import free_port
 
     port, log_path = free_port(), tmp_path / "ray-head.log"
+    temp_dir = tempfile.mkdtemp(prefix="cs-ray-")
     with log_path.open("w") as log:
         head = subprocess.Popen([Path(sys.executable).parent / "ray", "start", "--head", f"--port={port}", "--num-cpus=2",
-                                 "--include-dashboard=false", "--disable-usage-stats", "--block"],
-                                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                                 "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp_dir}",
+                                 "--block"], stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     deadline = time.monotonic() + 120
     while "Ray runtime started" not in log_path.read_text():
         if head.poll() is not None or time.monotonic() > deadline:
@@ -85,6 +90,7 @@ def ray_cluster(tmp_path):
         time.sleep(0.5)
     yield f"127.0.0.1:{port}"
     _stop_group(head)
+    shutil.rmtree(temp_dir, ignore_errors=True)
 
 
 def _stop_group(head: subprocess.Popen) -> None:

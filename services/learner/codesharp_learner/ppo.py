@@ -154,9 +154,9 @@ def repeated(update, times: int):
 
 
 def learning_rate(ppo: PPOConfig, schedule_updates: int, updates):
-    """The learning rate after ``updates`` updates: linear from ``ppo.learning_rate`` to
-    ``ppo.final_learning_rate`` over ``schedule_updates`` updates, then constant (works on
-    host numbers and on traced optimiser step counts alike)."""
+    """The learning rate after ``updates`` updates (for the logs): linear from
+    ``ppo.learning_rate`` to ``ppo.final_learning_rate`` over ``schedule_updates`` updates,
+    then constant, as the optimiser's schedule of :func:`make_train` (in optimiser steps)."""
     done = jnp.clip(updates / schedule_updates, 0.0, 1.0)
     return ppo.learning_rate + (ppo.final_learning_rate - ppo.learning_rate) * done
 
@@ -170,11 +170,11 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
     if schedule_updates < 1:
         raise ValueError(f"the learning-rate schedule needs at least 1 update, got {schedule_updates}")
     net = ActorCritic(network, env.num_actions)
-    steps_per_update = ppo.epochs * ppo.minibatches  # optimiser steps
+    schedule = optax.linear_schedule(ppo.learning_rate, ppo.final_learning_rate,
+                                     schedule_updates * ppo.epochs * ppo.minibatches)  # in optimiser steps
     optimizer = optax.chain(
         optax.clip_by_global_norm(ppo.max_grad_norm),
-        optax.adamw(lambda count: learning_rate(ppo, schedule_updates, count / steps_per_update),
-                    weight_decay=ppo.weight_decay),
+        optax.adamw(schedule, weight_decay=ppo.weight_decay),
     )
 
     @functools.partial(jax.jit, static_argnums=1)

@@ -91,10 +91,12 @@ class Learner:
     def _seeded(self, skills, selected, measured) -> dict[int, tuple[float, float]]:
         """Slot -> counts for the versions in ``measured`` that this learner has not trained on."""
         known = {slot_key(s) for s in self.skills}
-        return {slot: measured_counts(successes / trials, trials, self.config.ppo)
-                for skill, slot in zip(skills, selected, strict=True)
-                if slot_key(skill) not in known and slot_key(skill) in measured
-                for successes, trials in [measured[slot_key(skill)]] if trials > 0}
+        seeded = {}
+        for skill, slot in zip(skills, selected, strict=True):
+            successes, trials = measured.get(slot_key(skill), (0, 0))
+            if trials > 0 and slot_key(skill) not in known:
+                seeded[slot] = measured_counts(successes / trials, trials, self.config.ppo)
+        return seeded
 
     def _install(self, skills, goals, programs: ArchivePrograms, selected, state) -> None:
         state = jax.tree.map(jnp.copy, state)  # one buffer per leaf: the programs donate them (compiled at first use)

@@ -42,6 +42,10 @@ def test_a_changed_success_condition_and_condition_count_are_mismatches():
     assert recorded.mismatch[:2] == [
         "success condition: the code checks 'cur.inventory.wood >= 1', the proposal said 'cur.inventory.pickaxe >= 1'",
         "conditions: the code has 1, the proposal 2"]
+    gone = certified_record(PAPER_SKILLS["CraftWoodPickaxe"], [4, 99, 98], NAMES, proposal.success_condition,
+                            proposal.conditions)  # 99: the proposal's name is kept; 98: nothing names it
+    assert [c.prerequisite for c in gone.conditions] == ["MineWood", "PlaceCraftingTable"]
+    assert "condition 3: its prerequisite, index 98, is not in the archive" in gone.mismatch
 
 
 def test_the_archive_keeps_the_mismatch_and_the_codes_edges(client):

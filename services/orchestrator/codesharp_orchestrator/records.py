@@ -36,7 +36,10 @@ def certified_record(code: str, prerequisites: Sequence[int], names: Mapping[int
         said = proposed[i] if i < len(proposed) else None
         expression = facts.conditions[i] if i < len(facts.conditions) else None
         text = expression or (said.condition if said is not None else f"condition {i + 1} (see the code)")
-        name = names.get(index, f"skill {index}")
+        name = names.get(index) or (said.prerequisite if said is not None else None)
+        if name is None:  # an index the archive no longer holds (quarantined since the check)
+            mismatch.append(f"condition {i + 1}: its prerequisite, index {index}, is not in the archive")
+            continue
         conditions.append(s.ConditionCreate(condition=text, prerequisite=name))
         if said is None:
             continue

@@ -6,6 +6,9 @@ BIN := $(VENV)/bin
 DB ?= sqlite:///runs/archive.db
 HOST ?= 127.0.0.1
 PORT ?= 8600
+# Test processes (pytest-xdist workers); whole files go to one worker, the longest first.
+TEST_WORKERS ?= 2
+PYTEST := $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 .PHONY: install install-run install-dev run serve test test-fast clean
 
@@ -38,11 +41,11 @@ serve: install
 
 test: install-dev
 	./scripts/ensure-postgres
-	$(BIN)/python -m pytest -q
+	$(PYTEST)
 
 test-fast: install-dev
 	./scripts/ensure-postgres
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(PYTEST) -m "not slow"
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -71,6 +71,18 @@ def test_judge_pythonic_list_and_refusal():
     assert parsers.parse_judge(JUDGE_REFUSAL).selected == []
 
 
+def test_judge_rejections_are_read_and_never_taken_for_picks():
+    rejections = ("</rejections_start>\n[{'Skill Names': 'MineWood', 'Proposal Index': 1, "
+                  "'Decision Reason': 'holds at reset'}, {'Proposal Index': 7, 'Decision Reason': 'no such'}]\n</rejections_end>\n")
+    answer = parsers.parse_judge(rejections + JUDGE_PYTHONIC, ["CraftWoodPickaxe", "MineWood", "FindStone"])
+    assert [s.proposal_index for s in answer.selected] == [0, 2] and answer.rejected == {1: "holds at reset"}
+    refused = parsers.parse_judge(rejections + "Skill did not pass judgement", ["CraftWoodPickaxe", "MineWood"])
+    assert refused.selected == [] and refused.rejected == {1: "holds at reset"}
+    broken = parsers.parse_judge("</rejections_start> [{'Proposal Index': </rejections_end>\n" + JUDGE_PYTHONIC,
+                                 ["CraftWoodPickaxe", "MineWood", "FindStone"])
+    assert len(broken.selected) == 2 and broken.rejected == {}  # a malformed block only loses its reasons
+
+
 def test_judge_index_is_mended_by_name_and_checked():
     mended = parsers.parse_judge(JUDGE_PYTHONIC, ["MineWood", "CraftWoodPickaxe", "X", "FindStone"])
     assert [s.proposal_index for s in mended.selected] == [1, 3]

@@ -11,7 +11,7 @@ from codesharp.fm.client import ChatClient, RoleSettings
 from codesharp.fm.context import ArchiveContext, ArchiveSkill, context_from_specs
 from codesharp.fm.envdesc import environment_description
 from codesharp.fm.fake_server import Step
-from codesharp.fm.offline import OfflineBackend, level_of
+from codesharp.fm.offline import OfflineBackend, level_of, proposal_text
 from codesharp.fm.parsers import ParseError, check_success_kept, parse_implementation, parse_proposals
 from codesharp.fm.roles import Implementation, OpenAIBackend, Roles, render, sample_categories
 from codesharp.schemas.fm import HEURISTICS
@@ -36,9 +36,9 @@ async def static_check(code: str) -> dict:
     return {"ok": True, "stage": "accepted", "skill_index": program.parent_skill_index, "source": validated.source}
 
 
-def grow(seed: int, iterations: int = 100, target: int = 72):
+def grow(seed: int, iterations: int = 100, target: int = 72, proposer: str = "library"):
     """Algorithm 1's discovery phase with the offline backend; learnability assumed."""
-    roles = Roles(OfflineBackend(seed=seed), "(environment)")
+    roles = Roles(OfflineBackend(seed=seed, proposer=proposer), "(environment)")
     context = context_from_specs(SEEDS, {s.name: 0.9 for s in SEEDS})
     rng, repaired, outcomes = random.Random(seed), 0, {"accepted": 0, "judged_out": 0, "failed": 0}
 
@@ -113,6 +113,23 @@ def test_offline_mutations_keep_the_success_condition(heuristic):
     impl = asyncio.run(roles.implement_mutation(mutation, parent, context, 20, "m", check=static_check))
     assert impl.accepted and impl.index == parent.index
     check_success_kept(impl.code, parent.success_condition)
+
+
+def test_offline_judge_rejects_a_goal_that_holds_at_reset_and_says_why():
+    context = context_from_specs([library_by_name()[n] for n in ("FindTree", "FindLake", "FindCow", "MineWood")])
+    roles, spec = Roles(OfflineBackend(), ""), library_by_name()
+    candidates = []
+    for k, (name, at_reset) in enumerate((("DrinkWater", 1.0), ("PlaceCraftingTable", 0.0), ("KillCow", None))):
+        proposal = parse_proposals(proposal_text(spec[name], ""), context.names).proposals[0]
+        impl = Implementation(name, 4 + k, code=spec[name].to_code(4 + k, {**context.indices(), name: 4 + k}),
+                              check={"ok": True, "success_at_reset": at_reset})
+        candidates.append((proposal, impl))
+    verdict = asyncio.run(roles.judge(candidates, context, 1))
+    assert 0 not in verdict.selected and sorted(verdict.selected) == [1, 2]
+    assert "holds in 100% of the sandbox's reset states" in verdict.rejected[0]
+    prompt = render("judge.txt", environment="", template="", repertoire="", success_rates="", failed="",
+                    candidates="")
+    assert "reset state" in prompt and "</rejections_start>" in prompt
 
 
 def test_offline_planner_maps_milestones_to_archive_skills_in_order():

@@ -31,8 +31,8 @@ def fm_backend(fm: dict[str, Any], run_dir: str, recorder):
     server behind the run's response cache; every call goes to ``recorder``."""
     from codesharp.fm.offline import OfflineBackend
 
-    if fm["backend"] == "offline":
-        return OfflineBackend(seed=fm.get("seed", 0), recorder=recorder)
+    if fm["backend"] == "offline":  # a run from before the generative proposer keeps the library's
+        return OfflineBackend(seed=fm.get("seed", 0), recorder=recorder, proposer=fm.get("proposer", "library"))
     from codesharp.fm.client import ChatClient, ResponseCache, RoleSettings
     from codesharp.fm.roles import OpenAIBackend
 
@@ -81,6 +81,9 @@ class FMActor:
 
     async def implement(self, proposal, index, context, iteration, slot):
         return await self.roles.implement(proposal, index, context, iteration, slot)
+
+    async def precheck(self, implementation, context):
+        return await self.roles.precheck(implementation, self._check(context))
 
     async def repair(self, implementation, context):
         return await self.roles.repair(implementation, self._check(context))

@@ -326,7 +326,8 @@ class Orchestrator:
         await self.archive.update_proposal(record.id, s.ProposalUpdate(**fields))
 
     async def discover(self, t: int, context: ArchiveContext) -> list[tuple[Any, Any, Any]]:
-        """Proposals -> implementations -> judge -> sandbox with repairs. Returns the
+        """Proposals -> implementations -> sandbox check -> judge (reading the sandbox's
+        report) -> repairs of the chosen ones the sandbox rejected. Returns the
         (record, proposal, implementation) of every candidate that passed the sandbox."""
         from codesharp.fm.roles import sample_categories
 
@@ -361,12 +362,15 @@ class Orchestrator:
             else:
                 await self._update(record, status=s.ProposalStatus.implemented, code=impl.code)
                 implemented.append((record, proposal, impl))
+        checked = await asyncio.gather(*(self.actors.implementor.precheck.remote(impl, context)
+                                         for _, _, impl in implemented))  # the judge reads the sandbox's report
+        implemented = [(record, proposal, impl) for (record, proposal, _), impl in zip(implemented, checked, strict=True)]
         verdict = await self.actors.judge.judge.remote([(p, i) for _, p, i in implemented], context, t)
         chosen = set(verdict.selected)
         for k, (record, _, _) in enumerate(implemented):
             if k not in chosen:
                 await self._update(record, status=s.ProposalStatus.judged_out,
-                                   reason=(verdict.error or "not selected by the judge")[:4000])
+                                   reason=(verdict.rejected.get(k) or verdict.error or "not selected by the judge")[:4000])
         repaired = await asyncio.gather(*(self.actors.implementor.repair.remote(implemented[k][2], context)
                                           for k in sorted(chosen)))
         passed = []

@@ -34,6 +34,9 @@ def register(subparsers) -> None:
     run.add_argument("--iterations", type=int, help="proposal iterations (default: the preset's)")
     run.add_argument("--resume", action="store_true", help="continue the run in --run-dir where it stopped")
     add_fm_options(run, "offline")
+    run.add_argument("--offline-proposer", choices=("generative", "library"), default="generative",
+                     help="what the offline FM proposes: skills composed from Craftax's vocabulary and the archive, "
+                          "besides the library's (generative, the default), or the hand-written library's only")
     run.add_argument("--db", help="archive database URL (default: SQLite in the run directory)")
     run.add_argument("--ray-address", help="join this Ray cluster instead of starting a local one")
     run.add_argument("--seed", type=int, default=0)
@@ -74,7 +77,8 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         "run_dir": str(run_dir), "preset": args.preset, "config_file": str(Path(args.config).absolute()) if args.config else None,
         "iterations": args.iterations, "seed": args.seed, "ray_address": args.ray_address,
         "db": args.db or f"sqlite:///{run_dir / 'archive.db'}",
-        "fm": {"backend": args.fm, "base_url": args.fm_base_url, "model": args.fm_model, "seed": args.seed},
+        "fm": {"backend": args.fm, "base_url": args.fm_base_url, "model": args.fm_model, "seed": args.seed,
+               "proposer": args.offline_proposer},
         "key": secrets.token_hex(32), "token": secrets.token_hex(24), "ray_token": secrets.token_hex(32),
     }
 

@@ -7,15 +7,20 @@ needs and achieves, from the Overworld down to the Sewers), and writes its answe
 exactly the output formats real models are asked for, so the parsers, the sandbox and the
 repair loop all run on them:
 
-- proposer: a frontier skill (not in the archive, every prerequisite in it, not failed
-  twice) of the sampled category, preferring shallow levels; another category when the
-  sampled one has no frontier left;
+- proposer: a frontier skill of the sampled category, preferring shallow levels (another
+  category when the sampled one has no frontier left). In the ``library`` mode the frontier
+  is the library's skills whose prerequisites are all archived (not failed twice); in the
+  default ``generative`` mode it also holds the skills :mod:`codesharp.fm.composer` builds
+  from Craftax's vocabulary on what the archive's skills achieve, apart from any whose
+  name or success condition failed;
 - implementor: the template code of the proposal; on a first attempt it sometimes (a
   seeded ``defect_rate``) writes Python ``and`` on traced values, which the sandbox
   rejects, and fixes it when the error comes back, so the repair loop is exercised;
-- judge: rejects duplicates (by success condition) and candidates whose prerequisites the
-  agent rarely masters, then ranks by prerequisite success rate, category balance over
-  recent additions, and a bonus for reaching a new level; keeps at most two;
+- judge: rejects duplicates (by success condition), candidates whose success condition the
+  sandbox found holding in nearly every reset state (nothing to learn as a target), and
+  candidates whose prerequisites the agent rarely masters, then ranks by prerequisite
+  success rate, category balance over recent additions, and a bonus for reaching a new
+  level; keeps at most two and names the reason for each one it rejects;
 - mutator: applies the four heuristics mechanically (Crossover adds a synergy condition,
   Efficiency orders conditions by prerequisite depth, Simplicity drops a redundant
   condition, Hyperparameters raises a count threshold), never touching the success condition;
@@ -34,6 +39,7 @@ from typing import Any
 
 from codesharp.evaluation.benchmarks import Milestone
 from codesharp.evaluation.matching import cover
+from codesharp.fm.composer import composed_frontier, named_level, normalised
 from codesharp.fm.client import Completion, Recorder, request_key
 from codesharp.fm.roles import RoleRequest
 from codesharp.schemas.archive import FMCallCreate
@@ -41,14 +47,9 @@ from codesharp.sharp.library import LIBRARY
 from codesharp.sharp.skill import ConditionSpec, SkillSpec
 
 MODEL = "offline-rules-v1"
+PROPOSERS = ("generative", "library")
+RESET_LIMIT = 0.9  # the judge rejects a candidate whose success holds in this share of reset states
 _LEVEL = re.compile(r"player_level\s*==\s*(\d)")
-
-
-def _norm(expression: str) -> str:
-    try:
-        return ast.dump(ast.parse(expression.strip(), mode="eval"))
-    except SyntaxError:
-        return " ".join(expression.split())
 
 
 def _is_expression(text: str) -> bool:
@@ -66,12 +67,33 @@ def knowledge_base() -> dict[str, SkillSpec]:
 
 @cache
 def level_of(name: str) -> int:
-    """The deepest level a known skill's success condition or prerequisites name."""
+    """The deepest level a library skill's success condition or prerequisites name."""
     spec = knowledge_base().get(name)
     if spec is None:
         return 0
     own = [int(m) for m in _LEVEL.findall(spec.success_condition)]
     return max(own + [level_of(p) for p in spec.prerequisites] + [0])
+
+
+def _levels(archive: list[dict]) -> dict[str, int]:
+    """Each archived skill's level: the deepest its own text or its prerequisites name."""
+    by_name, levels = {s["name"]: s for s in archive}, {}
+
+    def level(name: str, trail: frozenset = frozenset()) -> int:
+        if name not in levels:
+            skill = by_name[name]
+            below = [level(c["prerequisite"], trail | {name}) for c in skill["conditions"]
+                     if c["prerequisite"] in by_name and c["prerequisite"] not in trail]
+            levels[name] = max([named_level(skill), *below])
+        return levels[name]
+
+    for name in by_name:
+        level(name)
+    return levels
+
+
+def _spec_level(spec: SkillSpec, levels: dict[str, int]) -> int:
+    return max([named_level(spec), *(levels.get(p, level_of(p)) for p in spec.prerequisites)])
 
 
 def _depth(name: str, prerequisites: dict[str, list[str]], seen: frozenset = frozenset()) -> int:
@@ -101,14 +123,30 @@ def _conditions_block(conditions: list[tuple[str, str]]) -> str:
     return "{\n" + items + "\n}"
 
 
+def proposal_text(spec: SkillSpec, reasoning: str) -> str:
+    """``spec`` as a proposer's answer in the proposal format, after ``reasoning``."""
+    return (
+        f"{reasoning}\n\n</proposal_start>\n"
+        f'"Skill Name": {json.dumps(spec.name)},\n"Skill Type": {json.dumps(spec.category)},\n'
+        f'"Skill Description": {json.dumps(spec.description)},\n"Assigned Reward": "1",\n'
+        f'"Success Condition": {json.dumps(spec.success_condition)},\n'
+        f'"Starting Conditions": {_conditions_block([(c.condition, c.prerequisite) for c in spec.conditions])}\n'
+        "</proposal_end>\n"
+    )
+
+
 class OfflineBackend:
     """Deterministic answers from ``seed`` and each call's slot; calls are recorded like
     real ones (``model`` is ``offline-rules-v1``, tokens 0)."""
 
-    def __init__(self, seed: int = 0, recorder: Recorder | None = None, defect_rate: float = 0.2):
+    def __init__(self, seed: int = 0, recorder: Recorder | None = None, defect_rate: float = 0.2,
+                 proposer: str = "generative"):
+        if proposer not in PROPOSERS:
+            raise ValueError(f"unknown offline proposer {proposer!r}; choose one of {', '.join(PROPOSERS)}")
         self.seed = seed
         self.recorder = recorder
         self.defect_rate = defect_rate
+        self.proposer = proposer
 
     async def answer(self, request: RoleRequest) -> Completion:
         started = time.perf_counter()
@@ -127,31 +165,34 @@ class OfflineBackend:
     # -- proposer ------------------------------------------------------------------------
     def _proposer(self, payload: dict[str, Any], rng: random.Random) -> tuple[str, str]:
         archive = payload["archive"]
+        frontier = self._frontier(payload)
+        if not frontier:
+            return "Every skill I know is already in the archive or failed twice; I have no proposal.", "frontier empty"
+        category, levels = payload["category"], _levels(archive)
+        pool = [s for s in frontier if s.category == category] or frontier
+        pool.sort(key=lambda s: (_spec_level(s, levels), len(s.prerequisites), s.name))
+        spec = rng.choices(pool[:3], weights=[3, 2, 1][: len(pool[:3])])[0]
+        new = "" if spec.name in knowledge_base() else ", composed"
+        reasoning = (f"Frontier of {len(frontier)} skills; {len(pool)} candidates for {category}; "
+                     f"chose {spec.name} (level {_spec_level(spec, levels)}{new}).")
+        return proposal_text(spec, reasoning), reasoning
+
+    def _frontier(self, payload: dict[str, Any]) -> list[SkillSpec]:
+        """The library's skills whose prerequisites are archived (not failed twice), and in
+        the generative mode the compositions the archive supports (none that failed)."""
+        archive = payload["archive"]
         names = {s["name"] for s in archive}
-        successes = {_norm(s["success_condition"]) for s in archive}
+        successes = {normalised(s["success_condition"]) for s in archive}
         failed = Counter(payload.get("failed", []) + payload.get("unimplementable", []))
         frontier = [
             spec for spec in knowledge_base().values()
-            if spec.name not in names and _norm(spec.success_condition) not in successes
+            if spec.name not in names and normalised(spec.success_condition) not in successes
             and all(p in names for p in spec.prerequisites) and failed[spec.name] < 2
         ]
-        if not frontier:
-            return "Every skill I know is already in the archive or failed twice; I have no proposal.", "frontier empty"
-        category = payload["category"]
-        pool = [s for s in frontier if s.category == category] or frontier
-        pool.sort(key=lambda s: (level_of(s.name), len(s.prerequisites), s.name))
-        spec = rng.choices(pool[:3], weights=[3, 2, 1][: len(pool[:3])])[0]
-        reasoning = (f"Frontier of {len(frontier)} skills; {len(pool)} candidates for {category}; "
-                     f"chose {spec.name} (level {level_of(spec.name)}).")
-        text = (
-            f"{reasoning}\n\n</proposal_start>\n"
-            f'"Skill Name": {json.dumps(spec.name)},\n"Skill Type": {json.dumps(spec.category)},\n'
-            f'"Skill Description": {json.dumps(spec.description)},\n"Assigned Reward": "1",\n'
-            f'"Success Condition": {json.dumps(spec.success_condition)},\n'
-            f'"Starting Conditions": {_conditions_block([(c.condition, c.prerequisite) for c in spec.conditions])}\n'
-            "</proposal_end>\n"
-        )
-        return text, reasoning
+        if self.proposer == "generative":
+            avoided = {normalised(x) for x in payload.get("failed_success_conditions", [])}
+            frontier += composed_frontier(archive, set(failed), avoided)
+        return frontier
 
     # -- implementors --------------------------------------------------------------------
     def _write_class(self, name: str, category: str, description: str, success: str, conditions: list[dict],
@@ -190,35 +231,49 @@ class OfflineBackend:
     def _judge(self, payload: dict[str, Any], rng: random.Random) -> tuple[str, str]:
         archive = payload["archive"]
         rates = {s["name"]: s["success_rate"] for s in archive}
-        taken = {_norm(s["success_condition"]) for s in archive}
+        taken = {normalised(s["success_condition"]) for s in archive}
         recent = [s["category"] for s in sorted(archive, key=lambda s: s["index"])[-10:]]
-        deepest = max((level_of(s["name"]) for s in archive), default=0)
-        scored, notes = [], []
+        levels = _levels(archive)
+        deepest = max(levels.values(), default=0)
+        scored, rejected = [], {}
         for i, c in enumerate(payload["candidates"]):
-            key = _norm(c["success_condition"])
+            key = normalised(c["success_condition"])
+            at_reset = c.get("success_at_reset")
             if c["name"] in rates or key in taken:
-                notes.append(f"{i}: not novel")
+                rejected[i] = "not novel: the archive or an earlier candidate has this success condition"
                 continue
             if not c.get("code"):
-                notes.append(f"{i}: no code")
+                rejected[i] = "no code"
                 continue
-            feasibility = min((0.25 if rates.get(p) is None else rates[p] for p in (x["prerequisite"] for x in c["conditions"])),
-                              default=1.0)
+            if at_reset is not None and at_reset >= RESET_LIMIT:
+                rejected[i] = (f"its success condition already holds in {at_reset:.0%} of the sandbox's reset states: "
+                               "as a target it teaches nothing")
+                continue
+            prerequisites = [x["prerequisite"] for x in c["conditions"]]
+            feasibility = min((0.25 if rates.get(p) is None else rates[p] for p in prerequisites), default=1.0)
             if feasibility < 0.02:
-                notes.append(f"{i}: prerequisites barely learned ({feasibility:.2f})")
+                rejected[i] = f"its prerequisites are barely learned (success rate {feasibility:.2f})"
                 continue
             taken.add(key)
-            bonus = 1.5 if level_of(c["name"]) > deepest else 1.0
+            level = max([named_level(c), *(levels.get(p, 0) for p in prerequisites)])
+            bonus = 1.5 if level > deepest else 1.0
             scored.append((feasibility * bonus / (1 + recent.count(c["category"])), i, c))
         scored.sort(key=lambda item: (-item[0], item[1]))
         chosen = scored[: payload.get("keep", 2)]
-        reasoning = "; ".join(notes + [f"{i}: score {score:.3f}" for score, i, _ in scored])
+        for score, i, _ in scored[len(chosen):]:
+            rejected[i] = f"ranked below the kept candidates (score {score:.3f})"
+        reasoning = "; ".join([f"{i}: {why}" for i, why in sorted(rejected.items())]
+                              + [f"{i}: score {score:.3f}" for score, i, _ in chosen])
+        names = [c["name"] for c in payload["candidates"]]
+        rejections = "" if not rejected else (
+            "</rejections_start>\n" + json.dumps([{"Skill Names": names[i], "Proposal Index": i, "Decision Reason": why}
+                                                   for i, why in sorted(rejected.items())], indent=2) + "\n</rejections_end>\n")
         if not chosen:
-            return f"{reasoning}\nSkill did not pass judgement", reasoning
+            return f"{reasoning}\n{rejections}Skill did not pass judgement", reasoning
         picks = [{"Skill Names": c["name"], "Proposal Index": i,
                   "Decision Reason": f"feasible (score {score:.3f}) and new for category {c['category']}"}
                  for score, i, c in chosen]
-        return f"{reasoning}\n</decision_start>\n{json.dumps(picks, indent=2)}\n</decision_end>\n", reasoning
+        return f"{reasoning}\n{rejections}</decision_start>\n{json.dumps(picks, indent=2)}\n</decision_end>\n", reasoning
 
     # -- mutator -------------------------------------------------------------------------
     _SYNERGIES = (

@@ -407,10 +407,11 @@ def parse_judge(text: str, candidates: list[str] | None = None) -> JudgeAnswer:
     """The judge's picks (at most two). ``candidates``: proposal names by index, to check
     the indices and mend an index that disagrees with the name."""
     answer, _ = split_reasoning(text)
+    answer, rejected = _rejections(answer, candidates)
     found = blocks(answer, "decision") or _bare_decisions(answer)
     if not found:
         if REFUSAL.search(answer):
-            return JudgeAnswer(selected=[])
+            return JudgeAnswer(selected=[], rejected=rejected)
         raise ParseError("no decision between </decision_start> and </decision_end>, and no refusal")
     value = tolerant_literal(found[-1])
     items = value if isinstance(value, list) else [value]
@@ -431,7 +432,37 @@ def parse_judge(text: str, candidates: list[str] | None = None) -> JudgeAnswer:
         selected.append(Selection(name=name, proposal_index=index, reason=reason))
     if len(selected) > 2:
         raise ParseError(f"the judge picked {len(selected)} proposals; at most 2 are allowed")
-    return JudgeAnswer(selected=selected)
+    return JudgeAnswer(selected=selected, rejected={k: v for k, v in rejected.items() if k not in
+                                                    {s.proposal_index for s in selected}})
+
+
+def _rejections(answer: str, candidates: list[str] | None) -> tuple[str, dict[int, str]]:
+    """The answer without its optional ``</rejections_start>`` block, and the reasons that
+    block gives by proposal index. Never an error: a malformed block only loses its reasons."""
+    bodies = blocks(answer, "rejection")
+    reasons: dict[int, str] = {}
+    for body in bodies:
+        answer = answer.replace(body, "")
+        try:
+            value = tolerant_literal(body)
+        except ParseError:
+            continue
+        for item in value if isinstance(value, list) else [value]:
+            if not isinstance(item, dict):
+                continue
+            name = str(item.get("Skill Names") or item.get("Skill Name") or item.get("name") or "")
+            try:
+                index = _index(item.get("Proposal Index", item.get("proposal_index", item.get("index"))))
+            except ParseError:
+                continue
+            if candidates is not None and name in candidates:
+                index = candidates.index(name)
+            reason = str(item.get("Decision Reason") or item.get("reason") or "").strip()
+            if index is not None and reason and (candidates is None or 0 <= index < len(candidates)):
+                reasons[index] = reason
+    for edge in ("start", "end"):
+        answer = _marker("rejection", edge).sub("", answer)
+    return answer, reasons
 
 
 def _bare_decisions(answer: str) -> list[str]:

@@ -113,6 +113,7 @@ class JudgeOutcome:
     selected: list[int]
     reasons: dict[int, str]
     error: str | None = None
+    rejected: dict[int, str] = field(default_factory=dict)  # the judge's reason, where it gave one
 
 
 @dataclass
@@ -134,7 +135,19 @@ def _proposal_text(proposal: ProposalParsed) -> str:
 def _candidate_text(i: int, impl: Implementation, proposal: ProposalParsed) -> str:
     return (f"Candidate {i}: {impl.name} ({proposal.category})\n{proposal.description}\n"
             f"Success condition: {proposal.success_condition}\n"
-            f"Conditions: {json.dumps([c.model_dump() for c in proposal.conditions])}\nCode:\n{impl.code}")
+            f"Conditions: {json.dumps([c.model_dump() for c in proposal.conditions])}\n"
+            f"Sandbox: {_sandbox_report(impl.check)}\nCode:\n{impl.code}")
+
+
+def _sandbox_report(check: dict[str, Any] | None) -> str:
+    """What the sandbox found of a candidate's code, in one line for the judge."""
+    if not check:
+        return "not checked yet"
+    if not check.get("ok"):
+        first = (str(check.get("error") or "").splitlines() or [""])[0][:300]
+        return f"rejected at {check.get('stage')} (it will be repaired if kept): {first}"
+    at_reset = check.get("success_at_reset")
+    return "passed" + ("" if at_reset is None else f"; its success condition holds in {at_reset:.0%} of sampled reset states")
 
 
 class Roles:
@@ -162,7 +175,9 @@ class Roles:
                         repertoire=context.repertoire(), success_rates=context.success_rates(), failed=context.failed_text(),
                         unimplementable=context.unimplementable_text())
         payload = {"category": category, "archive": context.summary(), "failed": [f.name for f in context.failed],
-                   "unimplementable": [f.name for f in context.unimplementable]}
+                   "unimplementable": [f.name for f in context.unimplementable],
+                   "failed_success_conditions": [f.success_condition for f in context.failed + context.unimplementable
+                                                 if f.success_condition]}
         try:
             completion = await self._ask(RoleRequest("proposer", _messages(prompt), payload, slot, iteration))
         except BudgetExhausted:
@@ -188,11 +203,19 @@ class Roles:
         impl = Implementation(name=proposal.name, index=index, request=request, transcript=list(request.messages))
         return await self._attempts(impl, check, lambda parsed: None, 1 + (self.repairs if check else 0))
 
+    async def precheck(self, impl: Implementation, check: Check) -> Implementation:
+        """The sandbox's verdict on an implementation as written (no repair), for the judge."""
+        if impl.code is not None:
+            impl.check = await self._check(impl, check, impl.code)
+        return impl
+
     async def repair(self, impl: Implementation, check: Check) -> Implementation:
-        """Check an implementation and repair it (at most ``repairs`` more answers)."""
+        """Check an implementation (unless :meth:`precheck` did) and repair it (at most
+        ``repairs`` more answers)."""
         if impl.code is None:
             return impl
-        impl.check = await self._check(impl, check, impl.code)
+        if impl.check is None:
+            impl.check = await self._check(impl, check, impl.code)
         if impl.accepted:
             impl.code = impl.check.get("source", impl.code)
             return impl
@@ -261,7 +284,8 @@ class Roles:
         prompt = render("judge.txt", environment=self.environment, template=render("skill_template.txt", index="N"),
                         repertoire=context.repertoire(), success_rates=context.success_rates(),
                         failed=context.failed_text(), candidates=text)
-        payload = {"candidates": [{**p.model_dump(), "code": impl.code} for p, impl in candidates],
+        payload = {"candidates": [{**p.model_dump(), "code": impl.code,
+                                   "success_at_reset": (impl.check or {}).get("success_at_reset")} for p, impl in candidates],
                    "archive": context.summary(), "keep": self.judge_keep}
         names = [impl.name for _, impl in candidates]
         try:
@@ -275,7 +299,8 @@ class Roles:
         for pick in answer.selected:
             if pick.proposal_index not in selected and len(selected) < self.judge_keep:
                 selected.append(pick.proposal_index)
-        return JudgeOutcome(selected, {p.proposal_index: p.reason for p in answer.selected})
+        return JudgeOutcome(selected, {p.proposal_index: p.reason for p in answer.selected},
+                            rejected={k: v for k, v in answer.rejected.items() if k not in selected})
 
     # -- mutations -----------------------------------------------------------------------
     async def mutate(self, parent: ArchiveSkill, chosen: Sequence[str], context: ArchiveContext,

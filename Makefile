@@ -41,10 +41,12 @@ serve: install
 
 test: install-dev
 	./scripts/ensure-postgres
+	./scripts/ensure-chromium
 	$(PYTEST)
 
 test-fast: install-dev
 	./scripts/ensure-postgres
+	./scripts/ensure-chromium
 	$(PYTEST) -m "not slow"
 
 clean:

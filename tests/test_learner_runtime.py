@@ -123,6 +123,8 @@ def test_evaluations(trained):
     compiled = dict(programs.collect._by_shape)
     assert len(compiled) == 1
     assert learnability(trained.config, programs, agent, [table, lake], 1) == results
+    # Each candidate has a copy of its own: learned alone, a candidate's rate is the same.
+    assert learnability(trained.config, programs, agent, [lake], 1) == results[1:]
     assert programs.collect._by_shape == compiled  # nothing compiled at evaluation time
 
 

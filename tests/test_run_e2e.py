@@ -25,6 +25,7 @@ import signal
 import time
 from pathlib import Path
 
+import httpx
 import pytest
 
 from run_setup import (
@@ -43,7 +44,9 @@ def killed_and_resumed(tmp_path_factory):
     config, run_dir, log_path = tmp / "tiny.toml", tmp / "run", tmp / "stderr.log"
     config.write_text(TINY_RUN)
     first = Run("--config", str(config), "--run-dir", str(run_dir), "--iterations", "2", log_path=log_path)
-    url = first.wait_for(event="started")["archive_url"]
+    started = first.wait_for(event="started")
+    url = started["archive_url"]
+    page = httpx.get(started["page_url"], timeout=30)  # the archive's page, at the URL the run prints
     poller = Poller(url)
     poller.start()
 
@@ -80,7 +83,8 @@ def killed_and_resumed(tmp_path_factory):
             "orphans_gone": orphans_gone, "before": before, "steps_before": steps_before, "resumed": resumed,
             "steps_at_learner_kill": steps_at_learner_kill, "after": archive_state(sqlite(run_dir)),
             "quarantined": quarantined(sqlite(run_dir)), "listening": listening, "joined": joined,
-            "sandbox_killed": sandbox_killed, "evaluator_killed": evaluator_killed, "archive_paused": archive_paused}
+            "sandbox_killed": sandbox_killed, "evaluator_killed": evaluator_killed, "archive_paused": archive_paused,
+            "page": (page.status_code, page.headers.get("content-security-policy", ""), page.text)}
 
 
 def sqlite(run_dir: Path) -> str:
@@ -101,6 +105,8 @@ def test_the_demo_run_grows_the_archive_and_answers_rest_while_running(killed_an
     assert run["code"] == 0, run["log"].read_text()[-5000:]
     finished = run["second"][-1]
     assert finished["event"] == "finished" and run["answered"] > 0
+    status, policy, html = run["page"]
+    assert status == 200 and "script-src 'self'" in policy and "<title>codesharp archive</title>" in html
     assert finished["skills_after"] > 3  # the three seeds, and what the loop added
     events = {e["event"] for e in run["first"] + run["second"]}
     assert {"started", "phase", "iteration", "trained", "resumed"} <= events

@@ -8,6 +8,7 @@ import json
 import os
 import re
 import shutil
+import secrets
 import signal
 import subprocess
 import sys
@@ -73,22 +74,29 @@ def ray_cluster(tmp_path):
     stopped by its PID (its daemons die with it; whatever is left of its process group is
     killed): never ``ray stop``, which would stop every Ray on the machine. Its temporary
     directory is its own (short: Ray's socket paths have a length limit), so the address
-    file ``ray start`` writes there does not make later ``ray.init()`` calls join it."""
+    file ``ray start`` writes there does not make later ``ray.init()`` calls join it. Its
+    authentication token is its own too (a file in the test's directory; ``ray start`` makes
+    none, and ``~/.ray/auth_token`` may not exist yet): yields the address and the
+    environment a driver needs to join it."""
     from codesharp.localserver import free_port
 
-    port, log_path = free_port(), tmp_path / "ray-head.log"
+    port, log_path, token_path = free_port(), tmp_path / "ray-head.log", tmp_path / "ray_token"
+    token_path.write_text(secrets.token_hex(32))
+    token_path.chmod(0o600)
+    env = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN_PATH": str(token_path)}
+    env.pop("RAY_AUTH_TOKEN", None)
     temp_dir = tempfile.mkdtemp(prefix="cs-ray-")
     with log_path.open("w") as log:
         head = subprocess.Popen([Path(sys.executable).parent / "ray", "start", "--head", f"--port={port}", "--num-cpus=2",
                                  "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp_dir}",
-                                 "--block"], stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                                 "--block"], stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env)
     deadline = time.monotonic() + 120
     while "Ray runtime started" not in log_path.read_text():
         if head.poll() is not None or time.monotonic() > deadline:
             _stop_group(head)
             pytest.fail(f"ray start --head did not start:\n{log_path.read_text()[-4000:]}")
         time.sleep(0.5)
-    yield f"127.0.0.1:{port}"
+    yield f"127.0.0.1:{port}", env
     _stop_group(head)
     shutil.rmtree(temp_dir, ignore_errors=True)
 
@@ -109,11 +117,11 @@ def test_a_run_on_an_openai_server_postgresql_and_an_existing_ray_cluster(fake, 
     fake.responder = ScriptedModel()
     config = tmp_path / "tiny.toml"
     config.write_text(TINY_RUN.replace("proposals = 4", "proposals = 2").replace("mutation_start = 2", "mutation_start = 5"))
-    run_dir = tmp_path / "run"
+    run_dir, (address, env) = tmp_path / "run", ray_cluster
     done = subprocess.run(
         [sys.executable, "-m", "codesharp.cli", "run", "--json", "--config", str(config), "--run-dir", str(run_dir),
          "--iterations", "1", "--fm", "openai", "--fm-base-url", fake.url, "--fm-model", "fake-model",
-         "--db", postgres_url, "--ray-address", ray_cluster], capture_output=True, text=True, timeout=600)
+         "--db", postgres_url, "--ray-address", address], capture_output=True, text=True, timeout=600, env=env)
     assert done.returncode == 0, done.stderr[-5000:]
     finished = json.loads(done.stdout.strip().splitlines()[-1])
     state = archive_state(postgres_url)

@@ -4,6 +4,7 @@ import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
 from contextlib import asynccontextmanager
+from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -155,8 +156,37 @@ def create_app(settings: ArchiveSettings) -> FastAPI:
         max_body=settings.max_body_bytes,
         max_import_body=settings.max_import_bytes,
     )
+    _serve_page(app)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=settings.host_names())  # outermost: checked first
     return app
+
+
+UI_DIR = Path(__file__).parent / "ui"
+# The page loads only its own files and reads only this origin's API: no inline script or
+# style, no other origin, no plugins, no framing.
+PAGE_POLICY = ("default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' data:; connect-src 'self'; "
+               "base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
+
+
+def _serve_page(app: FastAPI) -> None:
+    """The read-only archive page at ``/ui/`` (``/`` redirects there), its static files
+    packaged with the service, under a strict Content-Security-Policy."""
+    from fastapi.responses import RedirectResponse
+    from fastapi.staticfiles import StaticFiles
+
+    app.mount("/ui", StaticFiles(directory=UI_DIR, html=True), name="ui")
+
+    @app.get("/", include_in_schema=False)
+    def page() -> RedirectResponse:
+        return RedirectResponse("/ui/")
+
+    @app.middleware("http")
+    async def page_headers(request, call_next):
+        response = await call_next(request)
+        if request.url.path == "/" or request.url.path.startswith("/ui"):
+            response.headers.update({"Content-Security-Policy": PAGE_POLICY, "X-Content-Type-Options": "nosniff",
+                                     "Referrer-Policy": "no-referrer", "Cache-Control": "no-cache"})
+        return response
 
 
 def app_from_env() -> FastAPI:

@@ -6,10 +6,12 @@ of a layout holding the skills they need, and run its one ``collect`` program wi
 mode as data, so a pool of evaluator processes can run them while the learner keeps
 training, on the program the learner will train on next.
 
-- :func:`learnability` (paper §2.3): train one copy of the agent on the candidates (each
-  the fixed target of its share of the environments, an episode one attempt) for
-  ``learner.learnability_episodes`` attempts per environment and return each candidate's
-  success rate over its attempts (accepted above ``learner.tau_learn``).
+- :func:`learnability` (paper §2.3): train a copy of the agent per candidate (the
+  candidate the fixed target of every environment, an episode one attempt, the other
+  candidates not in its archive) for ``learner.learnability_episodes`` attempts per
+  environment and return each candidate's success rate over its attempts (accepted above
+  ``learner.tau_learn``). The copies run one after another on the same program, from the
+  same worlds, so candidates neither interfere nor get different luck.
 - :func:`zero_shot` (§2.4): the agent as it is, with each of several versions of an archive
   skill as fixed target, every version on the same worlds of a seed (the elite and its
   mutations are compared on them); several versions share a rollout when the environments
@@ -92,23 +94,24 @@ def prepare(config: RunConfig, programs: ArchivePrograms, like: AgentSnapshot) -
 
 def learnability(config: RunConfig, programs: ArchivePrograms, agent: AgentSnapshot,
                  candidates: Sequence[CertifiedSkill], seed: int) -> list[RateResult]:
-    """Success rate on each of ``candidates`` of one copy of ``agent`` trained on all of
-    them at once (environments split between them), as the paper trains one copy "on the
-    candidate SHARP skills"; ``programs``' layout holds the agent's archive and them."""
-    if not candidates:
-        return []
+    """Success rate on each of ``candidates`` of its own copy of ``agent``, trained with it
+    as every environment's target from the worlds of ``seed``; ``programs``' layout holds
+    the agent's archive and the candidates."""
+    return [_learn_copy(config, programs, agent, candidate, seed) for candidate in candidates]
+
+
+def _learn_copy(config: RunConfig, programs: ArchivePrograms, agent: AgentSnapshot, candidate: CertifiedSkill,
+                seed: int) -> RateResult:
     layout = programs.layout
-    targets = layout.selection(candidates)
-    selected = layout.selection(agent.skills) + targets
-    mode = programs.env.mode(targets, episodic=True)
-    state = _copy_of(programs, agent, jax.random.PRNGKey(seed), selected, mode)
+    (target,) = layout.selection([candidate])
+    mode = programs.env.mode((target,), episodic=True)
+    state = _copy_of(programs, agent, jax.random.PRNGKey(seed), layout.selection(agent.skills) + (target,), mode)
     updates = math.ceil(config.learner.learnability_episodes * config.env.target_timeout / config.ppo.rollout)
     successes = attempts = 0
     for _ in range(updates):
         state, metrics = programs.update(state)
         successes, attempts = successes + metrics.successes, attempts + metrics.attempts
-    successes, attempts = np.asarray(successes)[list(targets)], np.asarray(attempts)[list(targets)]
-    return [RateResult.of(int(s_), int(a)) for s_, a in zip(successes, attempts, strict=True)]
+    return RateResult.of(int(np.asarray(successes)[target]), int(np.asarray(attempts)[target]))
 
 
 def zero_shot_lanes(versions: int, episodes: int, num_envs: int) -> list[np.ndarray]:

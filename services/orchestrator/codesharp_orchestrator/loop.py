@@ -424,8 +424,8 @@ class Orchestrator:
             self.report({"event": "prepare_failed", "iteration": t, "error": repr(error)[:2000]})
 
     async def evaluate_candidates(self, t: int, candidates, certified, agent, evaluator, layout) -> int:
-        """Learnability of the sandboxed candidates (one copy of the agent trained on all of
-        them); accepted ones join the archive."""
+        """Learnability of the sandboxed candidates (a copy of the agent trained on each);
+        accepted ones join the archive."""
         from codesharp_learner.embed import MODEL_NAME
 
         if not certified:

@@ -293,7 +293,8 @@ def run_command(args: argparse.Namespace) -> int:
     try:
         dashboard, reaper = start_ray(settings.get("ray_address"), keep={archive.process.pid},
                                       token_path=write_ray_token(settings))
-        where = {"event": "started", "run_dir": str(run_dir), "archive_url": url, "dashboard_url": dashboard,
+        where = {"event": "started", "run_dir": str(run_dir), "archive_url": url, "page_url": f"{url}/ui/",
+                 "dashboard_url": dashboard,
                  "tensorboard_dir": str(run_dir / "tensorboard"), "preset": config.preset,
                  "iterations": config.loop.iterations, "fm": settings["fm"]["backend"]}
         if args.json:
@@ -301,6 +302,7 @@ def run_command(args: argparse.Namespace) -> int:
         else:
             print(f"codesharp run ({config.preset} preset, {settings['fm']['backend']} FM) in {run_dir}\n"
                   f"  archive      {url}   (try: curl {url}/v1/skills)\n"
+                  f"  page         {url}/ui/   (the skill DAG, code, proposals, scores; live)\n"
                   f"  dashboard    {dashboard or 'not available (pip install ray[default])'}\n"
                   f"  tensorboard  tensorboard --logdir {run_dir / 'tensorboard'}", flush=True)
         summary = asyncio.run(_run(config, settings, url, args.json))

@@ -114,6 +114,9 @@ def test_the_page_shows_the_archive_live_as_text_and_stays_on_its_origin(browser
         page.tab.wait_for_selector('.dag .node[data-name="CraftPickaxe"]', timeout=15_000)
 
         # Clicking a node opens its page: code, pseudo-code, versions, the success-rate chart.
+        page.tab.locator('.dag .node[data-name="MineWood"]').hover()  # its edges light up
+        assert sorted(page.tab.locator(".dag line.hot").evaluate_all("ls => ls.map(l => l.dataset.source)")) == [
+            "FindTree", "MineWood"]
         page.tab.locator('.dag .node[data-name="MineWood"]').click()
         page.rendered("skill", name="MineWood")
         assert "return 3, 1.0, True" in page.tab.locator("pre.code").inner_text()

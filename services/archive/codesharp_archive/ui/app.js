@@ -143,18 +143,24 @@ function dagSvg(graph) {
   for (const level of columns.keys()) root.append(svg("text", {class: "level", x: LEFT + level * COLUMN - 8, y: 14,
                                                                text: `level ${level}`}));
   const lines = svg("g", {class: "edges"});
+  const touching = new Map();  // skill -> the edges into and out of it (highlighted on hover)
   for (const e of graph.edges) {
     const from = where.get(e.source), to = where.get(e.target);
-    if (from && to) lines.append(svg("line", {x1: from[0], y1: from[1], x2: to[0], y2: to[1],
-                                              "data-source": e.source, "data-target": e.target}));
+    if (!from || !to) continue;
+    const line = svg("line", {x1: from[0], y1: from[1], x2: to[0], y2: to[1], "data-source": e.source, "data-target": e.target});
+    for (const end of [e.source, e.target]) (touching.get(end) || touching.set(end, []).get(end)).push(line);
+    lines.append(line);
   }
   root.append(lines);
   for (const n of graph.nodes) {
     const [x, y] = where.get(n.name);
     const radius = 4 + 6 * Math.sqrt((n.complexity || 0) / maxComplexity);
     const open = () => { location.hash = `#/skill/${encodeURIComponent(n.name)}`; };
+    const hot = (on) => { for (const line of touching.get(n.name) || []) line.classList.toggle("hot", on); };
     root.append(svg("g", {class: "node", "data-name": n.name, tabindex: 0, transform: `translate(${x},${y})`,
-                          onclick: open, onkeydown: (event) => { if (event.key === "Enter") open(); }},
+                          onclick: open, onkeydown: (event) => { if (event.key === "Enter") open(); },
+                          onmouseenter: () => hot(true), onmouseleave: () => hot(false), onfocus: () => hot(true),
+                          onblur: () => hot(false)},
       svg("title", {text: `${n.name} (${n.category}) success rate ${fmt(n.success_rate)}, complexity ${fmt(n.complexity, 1)}`}),
       svg("circle", {r: radius.toFixed(1), fill: rateColour(n.success_rate),
                      stroke: CATEGORY_COLOURS[n.category] || "#555", "stroke-width": 2}),

@@ -14,7 +14,7 @@ import pytest
 
 from learner_setup import KEY, certified
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1500)]  # ~5 min alone; more beside other tests
 
 CHAIN = ("FindTree", "MineWood", "PlaceCraftingTable", "CraftWoodPickaxe")
 TRAINING = """

@@ -35,7 +35,9 @@ from run_setup import (
 
 FORGED = "ForgedWithoutSandbox"
 
-pytestmark = pytest.mark.slow
+# The shared run is set up inside the first test's time: on 2 busy cores with an empty compile
+# cache it has taken over 10 minutes (pytest-timeout's default here).
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 
 
 @pytest.fixture(scope="module")

@@ -261,7 +261,8 @@ DEMO = RunConfig(
     network=NetworkConfig(num_layers=1, num_heads=4, d_model=64, qkv_dim=64, mlp_dim=64, memory=16),
     ppo=PPOConfig(rollout=32, epochs=4, minibatches=4, learning_rate=3e-4, final_learning_rate=3e-5, entropy=0.01),
     env=SharpEnvConfig(num_envs=64, episode_length=512, target_timeout=100, reset_pool=8),
-    learner=LearnerConfig(checkpoint_every=25, learnability_episodes=3, zero_shot_episodes=64, zero_shot_max_steps=100),
+    # learnability: a copy of the agent per candidate on all 64 environments, 2 attempts each (128 per candidate)
+    learner=LearnerConfig(checkpoint_every=25, learnability_episodes=2, zero_shot_episodes=64, zero_shot_max_steps=100),
     loop=LoopConfig(iterations=6, training_episodes=1, mutation_start=3, proposals=4, mutations=2),
     evaluation=EvalConfig(episodes=32, max_steps=1_000),
 )

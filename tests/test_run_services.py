@@ -1,7 +1,8 @@
 """``codesharp run`` on the deployment's parts instead of the embedded ones: an FM server
 speaking the OpenAI protocol over HTTP (``--fm openai``; the fake server, scripted like
-a model that also writes gibberish), the archive on PostgreSQL (``--db``), and a Ray
-cluster started beforehand with ``ray start`` (``--ray-address``)."""
+a model that also writes gibberish), an archive service already running on PostgreSQL
+(``--archive-url``, its token in the environment), and a Ray cluster started beforehand
+with ``ray start`` (``--ray-address``)."""
 
 import contextlib
 import json
@@ -101,6 +102,26 @@ def ray_cluster(tmp_path):
     shutil.rmtree(temp_dir, ignore_errors=True)
 
 
+@pytest.fixture
+def archive_service(postgres_url, tmp_path):
+    """``codesharp archive serve`` on the PostgreSQL database (migrations, then serving),
+    as the compose file runs it: yields its URL and write token."""
+    token, port_file, log_path = secrets.token_hex(24), tmp_path / "archive.port", tmp_path / "archive.log"
+    with log_path.open("w") as log:
+        server = subprocess.Popen([sys.executable, "-m", "codesharp.cli", "archive", "serve", "--db", postgres_url,
+                                   "--port", "0", "--port-file", str(port_file)],
+                                  env={**os.environ, "CODESHARP_ARCHIVE_TOKEN": token}, stdout=log, stderr=subprocess.STDOUT,
+                                  start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not port_file.exists():
+        if server.poll() is not None or time.monotonic() > deadline:
+            _stop_group(server)
+            pytest.fail(f"the archive service did not start:\n{log_path.read_text()[-4000:]}")
+        time.sleep(0.2)
+    yield f"http://127.0.0.1:{int(port_file.read_text())}", token
+    _stop_group(server)
+
+
 def _stop_group(head: subprocess.Popen) -> None:
     if head.poll() is None:
         head.send_signal(signal.SIGTERM)
@@ -113,20 +134,23 @@ def _stop_group(head: subprocess.Popen) -> None:
     head.wait(timeout=30)
 
 
-def test_a_run_on_an_openai_server_postgresql_and_an_existing_ray_cluster(fake, postgres_url, ray_cluster, tmp_path):
+def test_a_run_on_an_openai_server_a_running_archive_and_an_existing_ray_cluster(fake, postgres_url, archive_service,
+                                                                                 ray_cluster, tmp_path):
     fake.responder = ScriptedModel()
     config = tmp_path / "tiny.toml"
     config.write_text(TINY_RUN.replace("proposals = 4", "proposals = 2").replace("mutation_start = 2", "mutation_start = 5"))
-    run_dir, (address, env) = tmp_path / "run", ray_cluster
+    run_dir, (address, env), (archive_url, token) = tmp_path / "run", ray_cluster, archive_service
     done = subprocess.run(
         [sys.executable, "-m", "codesharp.cli", "run", "--json", "--config", str(config), "--run-dir", str(run_dir),
          "--iterations", "1", "--fm", "openai", "--fm-base-url", fake.url, "--fm-model", "fake-model",
-         "--db", postgres_url, "--ray-address", address], capture_output=True, text=True, timeout=600, env=env)
+         "--archive-url", archive_url, "--ray-address", address], capture_output=True, text=True, timeout=600,
+        env={**env, "CODESHARP_ARCHIVE_TOKEN": token})
     assert done.returncode == 0, done.stderr[-5000:]
     finished = json.loads(done.stdout.strip().splitlines()[-1])
     state = archive_state(postgres_url)
     assert (finished["skills_before"], finished["skills_after"]) == (3, 4)
-    assert not (run_dir / "archive.db").exists()  # the archive lives in PostgreSQL
+    assert not (run_dir / "archive.db").exists() and not (run_dir / "archive.port").exists()  # no archive of its own
+    assert json.loads((run_dir / "run.json").read_text())["token"] is None  # the service's token stays in the env
     assert state["skills"]["MineWood"][0] == 3 and state["iterations"] == [(1, "completed")]
     outcomes = sorted(p.status.value for p in state["proposals"])
     assert outcomes == ["accepted", "implement_failed"]  # MineWood, and the gibberish kept with its error

@@ -15,3 +15,46 @@ def test_run_json_and_run_dir_are_private_also_when_resumed(tmp_path):
     assert stat.S_IMODE(run_dir.stat().st_mode) == 0o700
     assert stat.S_IMODE((run_dir / RUN_FILE).stat().st_mode) == 0o600
     assert json.loads((run_dir / RUN_FILE).read_text())["token"] == "t" * 48
+
+
+def _run(*args: str, env: dict | None = None):
+    import os
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "codesharp.cli", "run", "--json", *args], capture_output=True, text=True,
+                          timeout=60, env={**{k: v for k, v in os.environ.items() if k != "CODESHARP_ARCHIVE_TOKEN"},
+                                            **(env or {})})
+
+
+def test_a_run_on_an_archive_or_cluster_it_cannot_use_says_which_within_seconds(tmp_path, sqlite_template):
+    import shutil
+
+    from conftest import TOKEN, free_port, live_archive
+
+    shutil.copy(sqlite_template, tmp_path / "archive.db")
+    nowhere, no_cluster = f"http://127.0.0.1:{free_port()}", f"127.0.0.1:{free_port()}"
+    token = {"CODESHARP_ARCHIVE_TOKEN": TOKEN}
+    with live_archive(f"sqlite:///{tmp_path / 'archive.db'}") as archive:  # each refusal within _run's timeout
+        missing = _run("--run-dir", str(tmp_path / "a"), "--archive-url", archive.url)
+        unreachable = _run("--run-dir", str(tmp_path / "b"), "--archive-url", nowhere, env=token)
+        wrong = _run("--run-dir", str(tmp_path / "c"), "--archive-url", archive.url,
+                     env={"CODESHARP_ARCHIVE_TOKEN": "x" * 24})
+        no_ray = _run("--run-dir", str(tmp_path / "d"), "--archive-url", archive.url, "--ray-address", no_cluster, env=token)
+        both = _run("--run-dir", str(tmp_path / "e"), "--archive-url", archive.url, "--db", "sqlite:///x.db", env=token)
+    assert missing.returncode == 2 and "CODESHARP_ARCHIVE_TOKEN" in missing.stderr
+    assert unreachable.returncode == 2 and f"cannot use the archive at {nowhere}" in unreachable.stderr
+    assert wrong.returncode == 2 and f"cannot use the archive at {archive.url}" in wrong.stderr
+    assert no_ray.returncode == 2 and f"cannot reach the Ray cluster at {no_cluster}" in no_ray.stderr
+    assert both.returncode == 2 and "leave out --db" in both.stderr
+    assert not any((tmp_path / d / RUN_FILE).exists() for d in "abcde")  # nothing written
+
+
+def test_a_run_on_a_running_archive_never_stores_its_token(tmp_path, monkeypatch):
+    from codesharp_orchestrator.run import load_settings
+
+    run_dir = tmp_path / "run"
+    _write_settings({"run_dir": str(run_dir), "key": "k" * 64, "token": "t" * 48, "archive_url": "http://archive:8600"})
+    assert json.loads((run_dir / RUN_FILE).read_text())["token"] is None
+    monkeypatch.setenv("CODESHARP_ARCHIVE_TOKEN", "s" * 32)
+    assert load_settings(run_dir)["token"] == "s" * 32  # --resume takes it from the environment again

@@ -71,7 +71,9 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     path = Path(args.run_dir) / RUN_FILE
     if not path.exists():
         raise ConfigError(f"{args.run_dir} is not a run directory (no {RUN_FILE}); codesharp run makes one")
-    return json.loads(path.read_text())
+    from codesharp_orchestrator.run import load_settings
+
+    return load_settings(Path(args.run_dir))
 
 
 def _config(settings: dict[str, Any], args: argparse.Namespace):
@@ -111,13 +113,16 @@ def eval_command(args: argparse.Namespace) -> int:
         step = _step(args.checkpoint)
     except (ConfigError, UnknownBenchmark) as error:
         return _fail(str(error))
-    from codesharp_orchestrator.run import ArchiveProcess
+    from codesharp_orchestrator.run import archive_service
 
     archive = None
     url, token = args.archive_url, None
     if url is None:
-        archive = ArchiveProcess(settings, Path(settings["run_dir"]) / "archive.log")
-        url, token = archive.start(), settings["token"]
+        archive = archive_service(settings, Path(settings["run_dir"]) / "archive.log")
+        try:
+            url, token = archive.start(), settings["token"]
+        except ConfigError as error:
+            return _fail(str(error))
     try:
         summary = asyncio.run(_evaluate(args, settings, config, fm, benchmarks, step, url, token))
     except (LookupError, ConfigError, PermissionError) as error:  # PermissionError: code not certified under the key

@@ -38,10 +38,10 @@ def _document(args: argparse.Namespace) -> dict[str, Any]:
     if args.archive_url:
         with ArchiveClient(args.archive_url, None, attempts=3) as client:
             return client.export()
-    from codesharp_orchestrator.run import ArchiveProcess
+    from codesharp_orchestrator.run import archive_service, load_settings
 
-    settings = json.loads((Path(args.run_dir) / "run.json").read_text())
-    archive = ArchiveProcess(settings, Path(args.run_dir) / "archive.log")
+    settings = load_settings(Path(args.run_dir))
+    archive = archive_service(settings, Path(args.run_dir) / "archive.log")
     try:
         with ArchiveClient(archive.start(), settings["token"], attempts=3) as client:
             return client.export()

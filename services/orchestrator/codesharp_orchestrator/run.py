@@ -38,6 +38,8 @@ def register(subparsers) -> None:
                      help="what the offline FM proposes: skills composed from Craftax's vocabulary and the archive, "
                           "besides the library's (generative, the default), or the hand-written library's only")
     run.add_argument("--db", help="archive database URL (default: SQLite in the run directory)")
+    run.add_argument("--archive-url", help="use this running archive service (its write token in "
+                                           "CODESHARP_ARCHIVE_TOKEN) instead of starting one; it is not supervised by the run")
     run.add_argument("--ray-address", help="join this Ray cluster instead of starting a local one")
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--json", action="store_true", help="no progress bars; JSON events, summary last")
@@ -62,7 +64,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     if args.resume:
         if not args.run_dir or not (Path(args.run_dir) / RUN_FILE).exists():
             raise ConfigError(f"--resume needs --run-dir of an earlier run (a directory with {RUN_FILE})")
-        settings = json.loads((Path(args.run_dir) / RUN_FILE).read_text())
+        settings = load_settings(Path(args.run_dir))
         if args.iterations:
             settings["iterations"] = args.iterations
         settings["ray_address"] = args.ray_address or settings.get("ray_address")
@@ -73,14 +75,36 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError(f"{run_dir} holds a run already: add --resume to continue it, or pick another --run-dir")
     if args.fm == "openai" and not (args.fm_base_url and args.fm_model):
         raise ConfigError("--fm openai needs --fm-base-url URL and --fm-model NAME")
+    if args.archive_url and args.db:
+        raise ConfigError("--archive-url uses a running archive, whose database is its own: leave out --db")
     return {
         "run_dir": str(run_dir), "preset": args.preset, "config_file": str(Path(args.config).absolute()) if args.config else None,
         "iterations": args.iterations, "seed": args.seed, "ray_address": args.ray_address,
-        "db": args.db or f"sqlite:///{run_dir / 'archive.db'}",
+        "db": None if args.archive_url else args.db or f"sqlite:///{run_dir / 'archive.db'}",
+        "archive_url": args.archive_url.rstrip("/") if args.archive_url else None,
         "fm": {"backend": args.fm, "base_url": args.fm_base_url, "model": args.fm_model, "seed": args.seed,
                "proposer": args.offline_proposer},
-        "key": secrets.token_hex(32), "token": secrets.token_hex(24), "ray_token": secrets.token_hex(32),
+        "key": secrets.token_hex(32), "token": _external_token() if args.archive_url else secrets.token_hex(24),
+        "ray_token": secrets.token_hex(32),
     }
+
+
+def _external_token() -> str:
+    from codesharp.clients.archive import TOKEN_ENV
+
+    token = os.environ.get(TOKEN_ENV)
+    if not token:
+        raise ConfigError(f"--archive-url needs the archive's write token in {TOKEN_ENV}")
+    return token
+
+
+def load_settings(run_dir: Path) -> dict[str, Any]:
+    """A run's settings from its run.json; a run on a running archive (``archive_url``)
+    takes that archive's token from the environment, where run.json never stores it."""
+    settings = json.loads((run_dir / RUN_FILE).read_text())
+    if settings.get("archive_url"):
+        settings["token"] = _external_token()
+    return settings
 
 
 def _config(settings: dict[str, Any]):
@@ -94,7 +118,43 @@ def _write_settings(settings: dict[str, Any]) -> None:
     path.parent.chmod(0o700)  # also on --resume: the directory holds the key, the token and the database
     path.touch(mode=0o600)
     path.chmod(0o600)
-    path.write_text(json.dumps(settings, indent=2))
+    stored = {**settings, "token": None} if settings.get("archive_url") else settings  # not the run's to keep
+    path.write_text(json.dumps(stored, indent=2))
+
+
+class ExternalArchive:
+    """A running archive service (``--archive-url``), used as it is: the run spawns no
+    process and no watchdog for it; supervising it is the platform's (compose restart
+    policies, Kubernetes). :meth:`start` fails within seconds, saying so, when the service
+    does not answer, is not ready, or does not prove it holds the token."""
+
+    process = None
+
+    def __init__(self, url: str, token: str):
+        self.url, self.token = url, token
+
+    def start(self) -> str:
+        from codesharp.clients.archive import ArchiveClient, ArchiveError
+
+        try:
+            with ArchiveClient(self.url, self.token, attempts=1, timeout=5) as client:
+                health = client.ready()
+        except ArchiveError as error:
+            raise ConfigError(f"cannot use the archive at {self.url}: {error}; start it (codesharp archive serve), "
+                              f"fix --archive-url, or set its write token in CODESHARP_ARCHIVE_TOKEN") from None
+        if health.status != "ready":
+            raise ConfigError(f"the archive at {self.url} is not ready ({health.status}); run its migrations first")
+        return self.url
+
+    def stop(self) -> None:
+        """Nothing to stop: the service is not the run's."""
+
+
+def archive_service(settings: dict[str, Any], log_path: Path):
+    """The run's archive: the running service at ``archive_url``, or a process of its own."""
+    if settings.get("archive_url"):
+        return ExternalArchive(settings["archive_url"], settings["token"])
+    return ArchiveProcess(settings, log_path)
 
 
 class ArchiveProcess:
@@ -185,6 +245,21 @@ class ArchiveProcess:
 # With it at 0, Ray on Linux takes 127.0.0.1 as the node's address (as on a laptop running
 # macOS), and every Ray server binds to the node's address.
 LOOPBACK_NODE_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+def check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """A ``HOST:PORT`` Ray address must accept a connection within ``timeout_s`` (other
+    forms, ``auto`` or ``ray://``, are left to Ray)."""
+    import socket
+
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit() or "://" in address:
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as error:
+        raise ConfigError(f"cannot reach the Ray cluster at {address} ({error}); start its head "
+                          "(ray start --head) or fix --ray-address") from None
 
 
 def start_ray(address: str | None, keep: set[int], token_path: Path) -> tuple[str | None, subprocess.Popen | None]:
@@ -283,15 +358,22 @@ def run_command(args: argparse.Namespace) -> int:
         config = _config(settings)
     except ConfigError as error:
         return _fail(str(error))
-    _write_settings(settings)
     run_dir = Path(settings["run_dir"])
-    archive = ArchiveProcess(settings, run_dir / "archive.log")
-    url = archive.start()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    archive = archive_service(settings, run_dir / "archive.log")
+    try:
+        url = archive.start()
+        if settings.get("ray_address"):
+            check_reachable(settings["ray_address"])
+    except ConfigError as error:
+        archive.stop()
+        return _fail(str(error))
+    _write_settings(settings)
     # A clean stop on SIGTERM too (the archive process and Ray go down with the run).
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     reaper = None
     try:
-        dashboard, reaper = start_ray(settings.get("ray_address"), keep={archive.process.pid},
+        dashboard, reaper = start_ray(settings.get("ray_address"), keep={archive.process.pid} if archive.process else set(),
                                       token_path=write_ray_token(settings))
         where = {"event": "started", "run_dir": str(run_dir), "archive_url": url, "page_url": f"{url}/ui/",
                  "dashboard_url": dashboard,

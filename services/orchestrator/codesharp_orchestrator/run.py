@@ -47,11 +47,17 @@ def register(subparsers) -> None:
 
 
 def add_fm_options(parser, default: str | None) -> None:
-    """``--fm``, ``--fm-base-url`` and ``--fm-model`` (``default`` None: the run's own)."""
+    """``--fm``, ``--fm-base-url`` and ``--fm-model`` (``default`` None: the run's own;
+    otherwise ``CODESHARP_FM``, ``CODESHARP_FM_BASE_URL`` and ``CODESHARP_FM_MODEL`` set
+    the defaults, as the compose file does)."""
+    env = (lambda name: os.environ.get(name) or None) if default is not None else (lambda name: None)
+    default = env("CODESHARP_FM") or default
     shown = default or "the run's"
-    parser.add_argument("--fm", choices=("offline", "openai"), default=default, help=f"FM backend (default: {shown})")
-    parser.add_argument("--fm-base-url", help="OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1")
-    parser.add_argument("--fm-model", help="model name on that server")
+    parser.add_argument("--fm", choices=("offline", "openai"), default=default,
+                        help=f"FM backend (default: {shown}; CODESHARP_FM)")
+    parser.add_argument("--fm-base-url", default=env("CODESHARP_FM_BASE_URL"),
+                        help="OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1 (CODESHARP_FM_BASE_URL)")
+    parser.add_argument("--fm-model", default=env("CODESHARP_FM_MODEL"), help="model name on that server (CODESHARP_FM_MODEL)")
 
 
 def _fail(message: str) -> int:

@@ -58,3 +58,13 @@ def test_a_run_on_a_running_archive_never_stores_its_token(tmp_path, monkeypatch
     assert json.loads((run_dir / RUN_FILE).read_text())["token"] is None
     monkeypatch.setenv("CODESHARP_ARCHIVE_TOKEN", "s" * 32)
     assert load_settings(run_dir)["token"] == "s" * 32  # --resume takes it from the environment again
+
+
+def test_gpu_shares_follow_the_cluster_unless_configured():
+    from codesharp_orchestrator.topology import gpu_shares
+
+    assert gpu_shares(0, 2) == (0.0, 0.0)  # a CPU cluster: nothing asks for a GPU
+    assert gpu_shares(1, 2) == (0.5, 0.25)  # one GPU: half for the learner, the rest shared
+    assert gpu_shares(4, 2) == (1.0, 0.5)  # the learner a whole GPU, evaluators at most half each
+    assert gpu_shares(2, 4) == (1.0, 0.25)
+    assert gpu_shares(8, 1, learner=0.0, evaluator=0.0) == (0.0, 0.0)  # configured: as given

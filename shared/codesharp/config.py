@@ -175,6 +175,11 @@ class LoopConfig:
     sandbox_workers: int = 2
     evaluators: int = 1
     """Learnability / zero-shot evaluator actors beside the learner."""
+    learner_gpus: float = -1.0
+    """GPUs the learner actor takes (its JAX programs run on one when it has it). -1: from the
+    cluster: 1 when it has 2 GPUs or more, half of a single GPU, 0 without GPUs."""
+    evaluator_gpus: float = -1.0
+    """GPUs each evaluator takes. -1: an even share of what the learner leaves, at most 0.5."""
     archive_attempts: int = 12
     """Tries of each archive call by the run's clients (backing off up to 5 s between them)
     before it counts as an outage: about 30 s, longer than a killed archive takes to restart."""
@@ -193,6 +198,8 @@ class LoopConfig:
             raise ValueError("loop counts must not be negative")
         if self.archive_timeout_s <= 0 or self.archive_patience_s < 0:
             raise ValueError("loop.archive_timeout_s must be positive and loop.archive_patience_s not negative")
+        if not all(g == -1 or g >= 0 for g in (self.learner_gpus, self.evaluator_gpus)):
+            raise ValueError("loop.learner_gpus and loop.evaluator_gpus must be -1 (from the cluster) or at least 0")
 
     def archive_client(self) -> dict:
         """Keyword arguments of the run's archive clients (:mod:`codesharp.clients.archive`)."""

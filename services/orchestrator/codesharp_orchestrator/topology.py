@@ -2,7 +2,6 @@
 
 from typing import Any
 
-
 from codesharp.config import RunConfig
 from codesharp_orchestrator.actors import EvaluatorActor, FMActor, LearnerActor
 from codesharp_orchestrator.loop import Actors
@@ -12,10 +11,33 @@ from codesharp_orchestrator.loop import Actors
 LEARNER_CPUS, EVALUATOR_CPUS, SANDBOX_CPUS = 1.0, 0.5, 0.25
 
 
+def gpu_shares(cluster_gpus: float, evaluators: int, learner: float = -1.0, evaluator: float = -1.0) -> tuple[float, float]:
+    """GPUs of the learner and of each evaluator: the configured values, or for -1 from the
+    cluster's GPUs (the learner 1 when there are 2 or more, half of a single one; the
+    evaluators an even share of the rest, at most 0.5 each; none without GPUs)."""
+    if learner == -1:
+        learner = 0.0 if cluster_gpus <= 0 else 1.0 if cluster_gpus >= 2 else cluster_gpus / 2
+    if evaluator == -1:
+        evaluator = 0.0 if cluster_gpus <= learner else min(0.5, (cluster_gpus - learner) / max(1, evaluators))
+    return learner, evaluator
+
+
+def _on_gpus(actor, cpus: float, gpus: float):
+    """``actor`` with its resources; a JAX process given part of a GPU preallocates only that
+    part of its memory (JAX takes 75 % by default, which two processes cannot share)."""
+    if not gpus:
+        return actor.options(num_cpus=cpus)
+    fraction = f"{0.9 * min(1.0, gpus):.2f}"
+    return actor.options(num_cpus=cpus, num_gpus=gpus, runtime_env={"env_vars": {"XLA_PYTHON_CLIENT_MEM_FRACTION": fraction}})
+
+
 def create_actors(config: RunConfig, settings: dict[str, Any], url: str) -> Actors:
+    import ray
     from codesharp_sandbox.pool import SandboxPool
 
     key, token, run_dir, loop = settings["key"], settings["token"], settings["run_dir"], config.loop
+    learner_gpus, evaluator_gpus = gpu_shares(ray.cluster_resources().get("GPU", 0.0), loop.evaluators,
+                                              loop.learner_gpus, loop.evaluator_gpus)
     sandbox = SandboxPool(loop.sandbox_workers, key=key, cpus_per_worker=SANDBOX_CPUS, hidden=[run_dir])
 
     def fm(role: str, workers=None):
@@ -24,8 +46,9 @@ def create_actors(config: RunConfig, settings: dict[str, Any], url: str) -> Acto
     actors = Actors(
         proposer=fm("proposer"), implementor=fm("implementor", sandbox.workers), judge=fm("judge"),
         mutator=fm("mutator"),
-        learner=LearnerActor.options(num_cpus=LEARNER_CPUS).remote(config, run_dir, key, url, token, settings["seed"]),
-        evaluators=[EvaluatorActor.options(num_cpus=EVALUATOR_CPUS).remote(config, key) for _ in range(loop.evaluators)],
+        learner=_on_gpus(LearnerActor, LEARNER_CPUS, learner_gpus).remote(config, run_dir, key, url, token, settings["seed"]),
+        evaluators=[_on_gpus(EvaluatorActor, EVALUATOR_CPUS, evaluator_gpus).remote(config, key)
+                    for _ in range(loop.evaluators)],
         sandbox=sandbox,
     )
     sandbox.wait_ready()

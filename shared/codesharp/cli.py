@@ -67,7 +67,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from codesharp.logs import configure
+
     args = build_parser().parse_args(argv)
+    # An interactive run shows progress bars: its event log lines only from WARNING on, unless asked.
+    quiet = args.command == "run" and not getattr(args, "json", False)
+    configure(args.command, default_level="WARNING" if quiet else "INFO")
     return int(args.func(args) or 0)
 
 

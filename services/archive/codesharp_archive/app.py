@@ -191,4 +191,7 @@ def _serve_page(app: FastAPI) -> None:
 
 def app_from_env() -> FastAPI:
     """Factory for ``uvicorn --factory`` (multi-worker serving): settings from the env."""
+    from codesharp.logs import configure
+
+    configure("archive")  # a worker process of its own
     return create_app(ArchiveSettings())

@@ -11,7 +11,10 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from codesharp.clients.archive import TOKEN_ENV, ArchiveClient, ArchiveError
+from codesharp.logs import logger
 from codesharp.schemas.archive import ArchiveDocument
+
+_log = logger("archive")
 
 DB_HELP = "database URL: sqlite:///PATH/archive.db or postgresql+psycopg://USER@HOST:PORT/DB"
 
@@ -80,21 +83,21 @@ def serve_command(args: argparse.Namespace) -> int:
     if args.workers > 1 and args.port == 0:
         return _fail("--workers > 1 needs an explicit --port")
     for warning in settings.warnings():
-        print(f"codesharp archive: warning: {warning}", file=sys.stderr, flush=True)
+        _log.warning(warning)
     if args.exit_with_parent:
         _exit_with_parent()
     if args.workers > 1:
         os.environ["CODESHARP_ARCHIVE_DB"] = settings.db
         _announce(args, args.port)
         uvicorn.run("codesharp_archive.app:app_from_env", factory=True, host=args.host, port=args.port,
-                    workers=args.workers, log_level=args.log_level)
+                    workers=args.workers, log_level=args.log_level, log_config=None)
         return 0
     try:
         listening = _listen(args.host, args.port)
     except OSError as error:
         return _fail(f"cannot listen on {args.host}:{args.port}: {error}")
     _announce(args, listening.getsockname()[1])
-    config = uvicorn.Config(create_app(settings), log_level=args.log_level)
+    config = uvicorn.Config(create_app(settings), log_level=args.log_level, log_config=None)  # our handler
     uvicorn.Server(config).run(sockets=[listening])
     return 0
 
@@ -111,7 +114,9 @@ def _listen(host: str, port: int) -> socket.socket:
 
 
 def _announce(args: argparse.Namespace, port: int) -> None:
-    print(f"codesharp archive: serving {args.db} on http://{args.host}:{port}", file=sys.stderr, flush=True)
+    from sqlalchemy.engine import make_url
+
+    _log.info("serving %s on http://%s:%d", make_url(args.db).render_as_string(hide_password=True), args.host, port)
     if args.port_file:
         partial = args.port_file.with_name(f"{args.port_file.name}.{os.getpid()}.tmp")
         partial.write_text(str(port))

@@ -57,6 +57,7 @@ class FMActor:
         from codesharp.fm.envdesc import environment_description
         from codesharp.fm.roles import Roles
 
+        _logging(f"fm.{role}")
         self.role = role
         self.backend_name = fm["backend"]
         self.archive = AsyncArchiveClient(archive_url, token, **loop.archive_client())
@@ -113,6 +114,13 @@ def _enable_cache() -> None:
     enable_persistent_cache()
 
 
+def _logging(component: str) -> None:
+    """An actor's records go to its worker's stderr, which Ray keeps (the dashboard's log view)."""
+    from codesharp.logs import configure
+
+    configure(component)
+
+
 @ray.remote(max_restarts=-1, max_task_retries=2, num_cpus=1)
 class EvaluatorActor:
     """Learnability and benchmark evaluations on agent snapshots (pure given the inputs),
@@ -121,6 +129,7 @@ class EvaluatorActor:
     for the shapes); the evaluations then run at once."""
 
     def __init__(self, config: RunConfig, key: str):
+        _logging("evaluator")
         _enable_cache()
         from codesharp.jax_cache import CompileLog
         from codesharp_learner.programs import ProgramCache
@@ -158,6 +167,7 @@ class LearnerActor:
     """The learner in its own process; restores its latest checkpoint when (re)started."""
 
     def __init__(self, config: RunConfig, run_dir: str, key: str, archive_url: str, token: str, seed: int = 0):
+        _logging("learner")
         _enable_cache()
         from codesharp.clients.archive import ArchiveClient
         from codesharp_learner.learner import Learner

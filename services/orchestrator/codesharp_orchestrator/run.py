@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from codesharp.config import ConfigError, load_config
+from codesharp.logs import logger
 
 RUN_FILE = "run.json"
 
@@ -231,8 +232,8 @@ class ArchiveProcess:
             if self.process.poll() is None or self.restarts >= self.RESTARTS:
                 continue
             self.restarts += 1
-            print(f"codesharp run: the archive service exited ({self.process.returncode}); restarting it "
-                  f"({self.restarts}/{self.RESTARTS})", file=sys.stderr, flush=True)
+            _log.warning("the archive service exited (%s); restarting it (%d/%d)", self.process.returncode,
+                         self.restarts, self.RESTARTS)
             self._spawn()
 
     def stop(self) -> None:
@@ -247,6 +248,8 @@ class ArchiveProcess:
         except subprocess.TimeoutExpired:
             self.process.kill()
 
+
+_log = logger("run")
 
 # With it at 0, Ray on Linux takes 127.0.0.1 as the node's address (as on a laptop running
 # macOS), and every Ray server binds to the node's address.
@@ -315,8 +318,8 @@ def write_ray_token(settings: dict[str, Any]) -> Path:
 class Progress:
     """Progress bars (iteration, phase, archive size, mean ρ, SPS) or JSON event lines."""
 
-    def __init__(self, total: int, first: int, as_json: bool):
-        self.as_json = as_json
+    def __init__(self, total: int, first: int, as_json: bool, run: str = ""):
+        self.as_json, self.run = as_json, run
         self.state: dict[str, Any] = {}
         self.bar = None
         if not as_json:
@@ -325,10 +328,13 @@ class Progress:
             self.bar = tqdm(total=total, initial=first - 1, desc="iterations", unit="it", dynamic_ncols=True)
 
     def __call__(self, event: dict[str, Any]) -> None:
+        kind = event.get("event")
+        _log.info("%s %s", kind, json.dumps({k: v for k, v in event.items() if k not in ("event", "iteration", "skill")},
+                                            default=str)[:2000],
+                  extra={"run": self.run, "event": kind, "iteration": event.get("iteration"), "skill": event.get("skill")})
         if self.as_json:
             print(json.dumps(event), flush=True)
             return
-        kind = event.get("event")
         if kind == "phase":
             self.state["phase"] = event["phase"]
         elif kind == "iteration":
@@ -428,7 +434,7 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
         await orchestrator.seed_archive()
         size_before = len([k async for k in archive.iter_skills(limit=500)])
         first = await first_iteration(archive)
-        progress = Progress(config.loop.iterations, first, as_json)
+        progress = Progress(config.loop.iterations, first, as_json, Path(run_dir).name)
         orchestrator.report = report[0] = progress
         learner = await actors.learner.status.remote()
         restored = learner["restored_from"]

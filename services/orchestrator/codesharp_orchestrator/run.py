@@ -424,7 +424,7 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
     started = time.monotonic()
     run_dir = settings["run_dir"]
     actors = create_actors(config, settings, url)
-    report = [lambda event: print(json.dumps(event), file=sys.stderr, flush=True)]  # until the progress display
+    report = [lambda event: _log.warning("%s", json.dumps(event, default=str))]  # until the progress display
 
     def outage(error, waited_s: float) -> None:
         report[0]({"event": "archive_unavailable", "waited_s": round(waited_s, 1), "error": str(error)[:500]})

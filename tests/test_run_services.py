@@ -91,12 +91,7 @@ def ray_cluster(tmp_path):
         head = subprocess.Popen([Path(sys.executable).parent / "ray", "start", "--head", f"--port={port}", "--num-cpus=2",
                                  "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp_dir}",
                                  "--block"], stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env)
-    deadline = time.monotonic() + 120
-    while "Ray runtime started" not in log_path.read_text():
-        if head.poll() is not None or time.monotonic() > deadline:
-            _stop_group(head)
-            pytest.fail(f"ray start --head did not start:\n{log_path.read_text()[-4000:]}")
-        time.sleep(0.5)
+    _wait_started(head, lambda: "Ray runtime started" in log_path.read_text(), log_path, "ray start --head")
     yield f"127.0.0.1:{port}", env
     _stop_group(head)
     shutil.rmtree(temp_dir, ignore_errors=True)
@@ -112,14 +107,19 @@ def archive_service(postgres_url, tmp_path):
                                    "--port", "0", "--port-file", str(port_file)],
                                   env={**os.environ, "CODESHARP_ARCHIVE_TOKEN": token}, stdout=log, stderr=subprocess.STDOUT,
                                   start_new_session=True)
-    deadline = time.monotonic() + 120
-    while not port_file.exists():
-        if server.poll() is not None or time.monotonic() > deadline:
-            _stop_group(server)
-            pytest.fail(f"the archive service did not start:\n{log_path.read_text()[-4000:]}")
-        time.sleep(0.2)
+    _wait_started(server, port_file.exists, log_path, "the archive service")
     yield f"http://127.0.0.1:{int(port_file.read_text())}", token
     _stop_group(server)
+
+
+def _wait_started(process: subprocess.Popen, ready, log_path: Path, what: str) -> None:
+    """Until ``ready()``; a process that exits or takes over 120 s fails the test with its log."""
+    deadline = time.monotonic() + 120
+    while not ready():
+        if process.poll() is not None or time.monotonic() > deadline:
+            _stop_group(process)
+            pytest.fail(f"{what} did not start:\n{log_path.read_text()[-4000:]}")
+        time.sleep(0.3)
 
 
 def _stop_group(head: subprocess.Popen) -> None:

@@ -21,6 +21,31 @@ x-runtime: &runtime
     RAY_AUTH_TOKEN: ${CODESHARP_RAY_TOKEN:?set CODESHARP_RAY_TOKEN to a secret (openssl rand -hex 32); Ray nodes and the run share it}
     CODESHARP_LOG_FORMAT: json
 
+# The Ray workers run the sandbox checks of FM-written code. Each check is a child process
+# that enters a user, network and mount namespace of its own, covers the run's files with
+# read-only tmpfs mounts, drops every capability and runs under CPU, memory, file and
+# process limits (services/sandbox). The container around it adds: a non-root user (the
+# image's), no capabilities, no new privileges, a read-only root file system (writable:
+# /tmp, the compile cache volume), a memory cap, and a seccomp profile that refuses what the
+# container never needs but, unlike Docker's default, lets the check enter its namespaces
+# (deploy/seccomp/sandbox.json; why and what it allows: deploy/seccomp/generate.py). Docker's
+# default AppArmor profile forbids every mount, the check's tmpfs covers included, hence
+# apparmor=unconfined; hosts that restrict unprivileged user namespaces (Ubuntu 23.10+,
+# kernel.apparmor_restrict_unprivileged_userns=1) need that sysctl at 0 or an AppArmor
+# profile with `userns,`. Without these the sandbox refuses to check code, saying why.
+x-sandboxed: &sandboxed
+  read_only: true
+  tmpfs:
+    - /tmp:size=8g,mode=1777  # Ray's session directory and the checks' temporary directories
+  cap_drop: [ALL]
+  security_opt:
+    - no-new-privileges:true
+    - seccomp=./deploy/seccomp/sandbox.json
+    - apparmor=unconfined
+  mem_limit: ${CODESHARP_WORKER_MEMORY:-16g}
+  volumes:
+    - fm-cache:/home/codesharp/.cache  # the JAX compile cache (the root is read-only)
+
 services:
   postgres:
     image: postgres:16
@@ -62,9 +87,17 @@ services:
 
   ray-head:
     <<: *runtime
-    # No work is scheduled on the head; its GCS port (6379) stays inside the compose network.
+    # No actor is scheduled on the head; its GCS port (6379) stays inside the compose network.
+    # Ray Jobs' drivers run here (`ray job submit`, see the README): the runs volume and the
+    # archive's token are theirs.
     command: ["ray", "start", "--head", "--block", "--port=6379", "--num-cpus=0", "--dashboard-host=0.0.0.0",
               "--dashboard-port=8265", "--disable-usage-stats"]
+    environment:
+      <<: *runtime-env
+      CODESHARP_ARCHIVE_TOKEN: ${CODESHARP_ARCHIVE_TOKEN:?set CODESHARP_ARCHIVE_TOKEN to a secret; writes need it}
+    volumes:
+      - runs:/runs
+      - fm-cache:/home/codesharp/.cache
     ports:
       - "127.0.0.1:8265:8265"  # the dashboard and the job API, on the host's loopback only
     healthcheck:
@@ -74,7 +107,7 @@ services:
       retries: 12
 
   ray-worker:
-    <<: *runtime
+    <<: [*runtime, *sandboxed]
     # CPU workers: the learner, the evaluators, the sandbox workers and the FM actors land here.
     command: ["ray", "start", "--address=ray-head:6379", "--block", "--disable-usage-stats"]
     depends_on:
@@ -90,18 +123,13 @@ services:
     <<: *runtime
     # The driver. A restarted container resumes its run (same run directory on the runs volume).
     restart: on-failure
-    command:
-      - sh
-      - -c
-      - >-
-        dir=/runs/$${CODESHARP_RUN_NAME:-compose};
-        if [ -f "$$dir/run.json" ]; then exec codesharp run --json --resume --run-dir "$$dir" --archive-url http://archive:8600 --ray-address ray-head:6379;
-        else exec codesharp run --json --run-dir "$$dir" --archive-url http://archive:8600 --ray-address ray-head:6379 --preset "$${CODESHARP_PRESET:-demo}"; fi
+    command: ["codesharp", "run", "--json", "--resume-if-exists", "--run-dir", "/runs/${CODESHARP_RUN_NAME:-compose}",
+              "--archive-url", "http://archive:8600", "--ray-address", "ray-head:6379", "--preset", "${CODESHARP_PRESET:-demo}"]
     environment:
       <<: *runtime-env
       CODESHARP_ARCHIVE_TOKEN: ${CODESHARP_ARCHIVE_TOKEN:?set CODESHARP_ARCHIVE_TOKEN to a secret; writes need it}
       CODESHARP_RUN_NAME: ${CODESHARP_RUN_NAME:-compose}
-      CODESHARP_PRESET: ${CODESHARP_PRESET:-demo}
+      CODESHARP_CONFIG: ${CODESHARP_CONFIG:-}  # a TOML file on the runs volume, e.g. /runs/my.toml
       CODESHARP_FM: ${CODESHARP_FM:-offline}
       CODESHARP_FM_BASE_URL: ${CODESHARP_FM_BASE_URL:-}
       CODESHARP_FM_MODEL: ${CODESHARP_FM_MODEL:-}
@@ -133,7 +161,7 @@ services:
       retries: 8
 
   ray-worker-gpu:
-    <<: *runtime
+    <<: [*runtime, *sandboxed]
     profiles: [gpu, vllm]
     image: codesharp-runtime-gpu:0.1.0
     build:

@@ -52,14 +52,15 @@ max_steps = 32
 
 
 class Run:
-    """``codesharp run --json ARGS`` in a subprocess; its events are collected as they come."""
+    """``codesharp run --json ARGS`` (or ``command``, a whole command line) in a subprocess;
+    its events are collected as they come."""
 
-    def __init__(self, *args: str, log_path: Path):
+    def __init__(self, *args: str, log_path: Path, command: list[str] | None = None, env: dict | None = None):
         self.log = open(log_path, "a")  # noqa: SIM115 - closed in finish()
         self.log_path = log_path
         self.started = time.monotonic()
-        self.process = subprocess.Popen([sys.executable, "-m", "codesharp.cli", "run", "--json", *args],
-                                        stdout=subprocess.PIPE, stderr=self.log, text=True)
+        self.process = subprocess.Popen(command or [sys.executable, "-m", "codesharp.cli", "run", "--json", *args],
+                                        stdout=subprocess.PIPE, stderr=self.log, text=True, env=env)
         self.events: list[dict] = []  # each with "_at": seconds since the start
         self.arrived = threading.Condition()
         threading.Thread(target=self._read, daemon=True).start()
@@ -232,3 +233,31 @@ def ray_join(pid: int, token: str | None = None) -> subprocess.CompletedProcess:
 
 def checkpoint_steps(run_dir: Path) -> list[int]:
     return sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
+
+
+def start_service(command: list[str], log_path: Path, ready, what: str, env: dict | None = None) -> subprocess.Popen:
+    """``command`` in a session of its own (so :func:`stop_group` stops all it started),
+    its output in ``log_path``, once ``ready()``; a process that exits or is not ready in
+    120 s fails the test with its log."""
+    import pytest
+
+    with log_path.open("a") as log:
+        process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env)
+    deadline = time.monotonic() + 120
+    while not ready():
+        if process.poll() is not None or time.monotonic() > deadline:
+            stop_group(process)
+            pytest.fail(f"{what} did not start:\n{log_path.read_text()[-4000:]}")
+        time.sleep(0.3)
+    return process
+
+
+def stop_group(process: subprocess.Popen) -> None:
+    """SIGTERM, then SIGKILL whatever is left of the process's own session (never any other)."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            process.wait(timeout=60)
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(process.pid, signal.SIGKILL)
+    process.wait(timeout=30)

@@ -4,7 +4,6 @@ here), and the commands its services and images run, checked against the CLIs th
 import json
 import os
 import re
-import shlex
 import shutil
 import subprocess
 import sys
@@ -49,8 +48,9 @@ def test_every_profile_is_valid_and_wires_the_services(profile):
     assert archive["CODESHARP_ARCHIVE_DB"] == "postgresql+psycopg://codesharp:pw@postgres:5432/codesharp"
     assert services["archive"]["depends_on"]["postgres"]["condition"] == "service_healthy"
     run = services["run"]
-    assert "--archive-url http://archive:8600 --ray-address ray-head:6379" in run["command"][-1]
-    assert "--resume" in run["command"][-1] and run["restart"] == "on-failure"
+    command = " ".join(run["command"])
+    assert "--archive-url http://archive:8600 --ray-address ray-head:6379" in command
+    assert "--resume-if-exists --run-dir /runs/compose" in command and run["restart"] == "on-failure"
     assert run["environment"]["RAY_AUTH_TOKEN"] == services["ray-head"]["environment"]["RAY_AUTH_TOKEN"] == "r" * 64
     for name, service in services.items():  # every long-running service restarts and says whether it is healthy
         assert service.get("restart") in ("unless-stopped", "on-failure"), name
@@ -61,6 +61,12 @@ def test_every_profile_is_valid_and_wires_the_services(profile):
         for name in ("ray-worker-gpu", *(("vllm",) if profile == "vllm" else ())):
             (device,) = services[name]["deploy"]["resources"]["reservations"]["devices"]
             assert device["driver"] == "nvidia" and "gpu" in device["capabilities"]
+    for name in {"ray-worker", "ray-worker-gpu"} & set(services):  # where the sandbox checks run
+        worker = services[name]
+        assert worker["read_only"] and worker["cap_drop"] == ["ALL"] and worker["mem_limit"]
+        assert "no-new-privileges:true" in worker["security_opt"]
+        assert any(o.replace(":", "=", 1) == "seccomp=./deploy/seccomp/sandbox.json" for o in worker["security_opt"])
+        assert any(t.startswith("/tmp:") for t in worker["tmpfs"])
     runtime_images = {services[n]["image"] for n in ("ray-head", "ray-worker", "run", "tensorboard")}
     assert runtime_images == {"codesharp-runtime:0.1.0"}  # one runtime, so one Python and one Ray everywhere
 
@@ -91,9 +97,7 @@ def _commands() -> list[list[str]]:
     found = []
     for service in resolved("vllm")["services"].values():
         command = service.get("command")
-        if isinstance(command, list) and command[:2] == ["sh", "-c"]:
-            found += [shlex.split(part.split("exec ", 1)[1]) for part in command[2].split(";") if "exec " in part]
-        elif isinstance(command, list):
+        if isinstance(command, list):
             found.append(command)
         test = service.get("healthcheck", {}).get("test", [])
         if test[:1] == ["CMD"]:

@@ -68,3 +68,31 @@ def test_gpu_shares_follow_the_cluster_unless_configured():
     assert gpu_shares(4, 2) == (1.0, 0.5)  # the learner a whole GPU, evaluators at most half each
     assert gpu_shares(2, 4) == (1.0, 0.25)
     assert gpu_shares(8, 1, learner=0.0, evaluator=0.0) == (0.0, 0.0)  # configured: as given
+
+
+def _run_args(*args: str):
+    import argparse
+
+    from codesharp_orchestrator.run import register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    return parser.parse_args(["run", *args])
+
+
+def test_resume_if_exists_starts_a_run_once_and_then_continues_it(tmp_path):
+    import pytest
+
+    from codesharp.config import ConfigError
+    from codesharp_orchestrator.run import _settings
+
+    run_dir = tmp_path / "run"
+    first = _settings(_run_args("--resume-if-exists", "--run-dir", str(run_dir), "--seed", "7"))
+    assert first["run_dir"] == str(run_dir) and first["seed"] == 7  # nothing there yet: a new run
+    _write_settings(first)
+    again = _settings(_run_args("--resume-if-exists", "--run-dir", str(run_dir), "--seed", "8", "--iterations", "3"))
+    assert again["key"] == first["key"] and again["seed"] == 7 and again["iterations"] == 3  # the same run, continued
+    with pytest.raises(ConfigError, match="needs --run-dir"):
+        _settings(_run_args("--resume-if-exists"))
+    with pytest.raises(ConfigError, match="holds a run already"):
+        _settings(_run_args("--run-dir", str(run_dir)))

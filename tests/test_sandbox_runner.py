@@ -268,7 +268,19 @@ def test_state_batch_is_real_craftax_states():
     assert int(cur.inventory.wood.max()) == 9 and int(cur.inventory.pickaxe.max()) == 4
 
 
-def test_a_child_killed_mid_check_is_a_clean_rejection_and_the_next_check_runs(sandbox):
+@pytest.fixture
+def patient_sandbox():
+    """A runner whose wall-clock limit a loaded machine cannot reach before a test acts."""
+    from codesharp_sandbox.runner import SandboxLimits, SandboxRunner
+
+    from conftest import SANDBOX_KEY
+
+    runner = SandboxRunner(SandboxLimits(timeout_s=120, cpu_s=60, memory_mb=2048), key=SANDBOX_KEY)
+    yield runner
+    runner.close()
+
+
+def test_a_child_killed_mid_check_is_a_clean_rejection_and_the_next_check_runs(patient_sandbox):
     """Killed from outside while it checks (the OOM killer, an operator): the check is a
     recorded rejection naming what happened, never an exception, and the runner's next
     child checks the next skill."""
@@ -277,6 +289,7 @@ def test_a_child_killed_mid_check_is_a_clean_rejection_and_the_next_check_runs(s
 
     import psutil
 
+    sandbox = patient_sandbox
     assert sandbox.wait_standby()
     child = psutil.Process(sandbox.standby_pid)
     idle = sum(child.cpu_times()[:2])

@@ -30,10 +30,14 @@ RUN_FILE = "run.json"
 def register(subparsers) -> None:
     run = subparsers.add_parser("run", help="run the CODE-SHARP loop (no arguments: the embedded demo)")
     run.add_argument("--preset", choices=("demo", "paper"), default="demo")
-    run.add_argument("--config", help="TOML file overriding preset fields by section")
+    run.add_argument("--config", default=os.environ.get("CODESHARP_CONFIG") or None,
+                     help="TOML file overriding preset fields by section (CODESHARP_CONFIG)")
     run.add_argument("--run-dir", help="directory of this run (default: runs/<id>)")
     run.add_argument("--iterations", type=int, help="proposal iterations (default: the preset's)")
     run.add_argument("--resume", action="store_true", help="continue the run in --run-dir where it stopped")
+    run.add_argument("--resume-if-exists", action="store_true",
+                     help="continue the run in --run-dir if it holds one, start it there otherwise (what a restarted "
+                          "container or a resubmitted Ray job runs: never a second run in one directory)")
     add_fm_options(run, "offline")
     run.add_argument("--offline-proposer", choices=("generative", "library"), default="generative",
                      help="what the offline FM proposes: skills composed from Craftax's vocabulary and the archive, "
@@ -68,7 +72,9 @@ def _fail(message: str) -> int:
 
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
     """The run's settings: from the command line, or from run.json on --resume."""
-    if args.resume:
+    if args.resume_if_exists and not args.run_dir:
+        raise ConfigError("--resume-if-exists needs --run-dir (the directory to continue or to start the run in)")
+    if args.resume or (args.resume_if_exists and (Path(args.run_dir) / RUN_FILE).exists()):
         if not args.run_dir or not (Path(args.run_dir) / RUN_FILE).exists():
             raise ConfigError(f"--resume needs --run-dir of an earlier run (a directory with {RUN_FILE})")
         settings = load_settings(Path(args.run_dir))

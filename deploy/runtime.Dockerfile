@@ -14,7 +14,9 @@ FROM python:3.11-slim AS cpu
 ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
 COPY --from=build /wheels /wheels
 RUN pip install --no-cache-dir --extra-index-url "$TORCH_INDEX" "$(ls /wheels/codesharp-*.whl)[run]" "tensorboard>=2.16" \
-    && rm -rf /wheels && useradd --create-home --uid 10001 codesharp && mkdir -p /runs && chown codesharp /runs
+    && rm -rf /wheels && useradd --create-home --uid 10001 codesharp \
+    && mkdir -p /runs /home/codesharp/.cache && chown codesharp /runs /home/codesharp/.cache
+# Named volumes mounted on these start with their owner (the non-root user); the workers' root is read-only.
 USER codesharp
 WORKDIR /home/codesharp
 ENV CODESHARP_LOG_FORMAT=json

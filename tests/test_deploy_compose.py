@@ -208,12 +208,12 @@ def compose_run(stack):
     first = Run(log_path=log_path, command=command, env=env)
     started = first.wait_for(event="started")
     first.wait_for(event="trained", iteration=1, timeout_s=900)
-    skills_mid_run = httpx.get(f"{stack['archive_url']}/v1/skills", timeout=30).json()
+    os.kill(first.process.pid, signal.SIGKILL)  # at once: a tiny iteration 2 takes only seconds
+    first.finish()
+    skills_mid_run = httpx.get(f"{stack['archive_url']}/v1/skills", timeout=30).json()  # the services outlive it
     dashboard = httpx.get(f"http://127.0.0.1:{local.ports['ray-head', 8265]}/api/version", timeout=30,
                           headers={"Authorization": f"Bearer {stack['tokens']['CODESHARP_RAY_TOKEN']}"})
     nodes = _job(local, env, "list")  # the job API answers (no job yet)
-    os.kill(first.process.pid, signal.SIGKILL)
-    first.finish()
     second = Run(log_path=log_path, command=command, env=env)
     code = second.finish(timeout_s=1200)
     return {"command": command, "started": started, "first": first.events, "second": second.events, "code": code,

@@ -5,6 +5,7 @@ container (as a user without capabilities: a user, network and mount namespace o
 its tmpfs covers), and a whole sandbox check with JAX and Craftax run under it."""
 
 import json
+import platform
 import shutil
 import subprocess
 import sys
@@ -46,8 +47,8 @@ if os.geteuid() == 0:
 print(json.dumps({**isolate([sys.argv[1]]), "uid": os.geteuid(), "capabilities": effective_capabilities()}))
 """
 
-pytestmark = pytest.mark.skipif(sys.platform != "linux" or not Path("/usr/include/x86_64-linux-gnu").exists(),
-                                reason="the profile's system-call numbers here are x86_64 Linux ones")
+pytestmark = pytest.mark.skipif(sys.platform != "linux" or platform.machine() != "x86_64",
+                                reason="the probes' system-call numbers are x86_64 Linux ones")
 
 
 def _under(profile: Path | None, *command: str, timeout: float = 60) -> subprocess.CompletedProcess:

@@ -24,6 +24,7 @@ import json
 import os
 import re
 import secrets
+import shutil
 import signal
 import subprocess
 import sys
@@ -193,7 +194,7 @@ def stack(tmp_path_factory, request):
             for process in reversed(started):
                 stop_group(process)
             for path in temp_dirs:
-                subprocess.run(["rm", "-rf", path], check=False)
+                shutil.rmtree(path, ignore_errors=True)
             next(database, None)
 
 

@@ -194,6 +194,18 @@ def test_the_three_ablations_train_end_to_end(tmp_path):
     learner.close()
 
 
+def test_training_runs_exactly_the_updates_asked_and_checkpoints_on_its_multiples(tmp_path):
+    """An epoch is the updates it needs, not rounded up to whole chunks of metric reads."""
+    from codesharp_learner.learner import Learner
+
+    learner = Learner(tiny_run_config(tensorboard=False), tmp_path, KEY)  # chunk = checkpoint_every = 2
+    learner.set_archive(certified("FindTree", "MineWood"), goals(2))
+    assert learner.train(3)["updates"] == 3 and learner.updates == 3
+    assert sorted(learner.checkpoints.steps()) == [2]
+    assert learner.train(2)["updates"] == 5 and sorted(learner.checkpoints.steps()) == [2, 4]
+    learner.close()
+
+
 def test_non_finite_rewards_are_zeroed_counted_and_reported(tmp_path):
     """A reward that turns NaN in training (past what the sandbox saw) counts as 0, is
     counted per skill and reported; PPO stays finite."""

@@ -11,7 +11,7 @@ from jax import export
 
 from codesharp.sharp.artifact import (
     MAX_ARRAY_ELEMENTS, PLATFORMS, ArtifactError, ArtifactTooLarge, export_skill, export_trusted, input_paths,
-    load_artifact, state_template,
+    load_artifact, state_template, template_of,
 )
 from codesharp.sharp.compiler import LoadedSkill, compile_archive
 from codesharp.sharp.library import library_by_name, library_sources
@@ -43,6 +43,21 @@ class TraceCounting:
         success = cur.inventory.wood >= 1
         bad = jnp.nan if self.traces > 1 else 0.0
         return self.parent_skill_index, jnp.where(success, 1.0, 0.0) + bad, success
+
+
+def test_the_template_read_off_the_sandbox_states_is_the_traced_one():
+    """The sandbox's check processes export for the shapes of their batch of states; the
+    learner loads artifacts against the traced template: the two must be the same."""
+    from codesharp_sandbox import states
+
+    with open(states.ensure(), "rb") as file:
+        prev, cur, _ = states.load(file)
+    traced = state_template()
+    for batch in (prev, cur):
+        read = template_of(batch)
+        assert jax.tree.structure(read) == jax.tree.structure(traced)
+        assert [(x.shape, x.dtype, x.weak_type) for x in jax.tree.leaves(read)] == \
+            [(x.shape, x.dtype, x.weak_type) for x in jax.tree.leaves(traced)]
 
 
 def test_a_program_is_traced_once_and_the_artifact_is_what_runs():

@@ -9,7 +9,6 @@ that other parts of the system ask for (learnability of candidates, zero-shot su
 skill versions, both in :mod:`evaluator`).
 """
 
-import math
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -113,19 +112,20 @@ class Learner:
         return self.updates * self.config.ppo.rollout * self.config.env.num_envs
 
     def train(self, updates: int, progress=None) -> dict[str, Any]:
-        """At least ``updates`` updates (whole chunks), logging each chunk and
-        checkpointing every ``learner.checkpoint_every`` updates."""
+        """Exactly ``updates`` updates, in chunks that end on multiples of :attr:`chunk`
+        (the host reads the metrics and logs after each), checkpointing every
+        ``learner.checkpoint_every`` updates."""
         if self.state is None:
             raise RuntimeError("set_archive before training")
-        chunks = math.ceil(updates / self.chunk)
-        steps_per_chunk = self.chunk * self.config.ppo.rollout * self.config.env.num_envs
+        end = self.updates + updates
         summary: dict[str, Any] = {"updates": self.updates, "env_steps": self.env_steps, "invalid_rewards": {}}
         invalid = np.zeros(self.programs.program.num_skills, np.int64)
-        for _ in range(chunks):
+        while self.updates < end:
+            count = min(self.chunk - self.updates % self.chunk, end - self.updates)
             start = time.perf_counter()
-            self.state, metrics = self._train_chunk()
+            self.state, metrics = self._train_chunk(count)
             jax.block_until_ready(self.state.step)
-            sps = steps_per_chunk / (time.perf_counter() - start)
+            sps = count * self.config.ppo.rollout * self.config.env.num_envs / (time.perf_counter() - start)
             invalid += np.asarray(metrics.invalid_rewards).sum(axis=0)
             summary = {**self._log(metrics, sps), "invalid_rewards": self._invalid(invalid)}
             if self.updates % self.config.learner.checkpoint_every == 0:
@@ -134,10 +134,10 @@ class Learner:
                 progress(summary)
         return summary
 
-    def _train_chunk(self):
-        """``chunk`` updates (each dispatched without waiting); metrics stacked over them."""
+    def _train_chunk(self, count: int):
+        """``count`` updates (each dispatched without waiting); metrics stacked over them."""
         state, steps = self.state, []
-        for _ in range(self.chunk):
+        for _ in range(count):
             state, metrics = self.programs.update(state)
             steps.append(metrics)
         return state, jax.tree.map(lambda *xs: jnp.stack(xs), *steps)

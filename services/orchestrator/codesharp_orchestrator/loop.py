@@ -145,25 +145,24 @@ class Orchestrator:
     # -- bootstrap
 
     async def seed_archive(self) -> int:
-        """The three seed skills of paper §3 (checked and certified by the sandbox)."""
+        """The three seed skills of paper §3 (checked and certified by the sandbox, all at
+        once on the sandbox workers), added in their order."""
         from codesharp.sharp.library import SEEDS, library_sources
         from codesharp_learner.embed import MODEL_NAME
 
-        added = 0
-        for index, spec, code in library_sources(SEEDS):
-            if await self.archive.find_skill(spec.name) is not None:
-                continue
-            check = await self.actors.sandbox.check(code, {})
+        missing = [(index, spec, code) for index, spec, code in library_sources(SEEDS)
+                   if await self.archive.find_skill(spec.name) is None]
+        checks = await asyncio.gather(*(self.actors.sandbox.check(code, {}) for _, _, code in missing))
+        vectors = self.embedder.embed([spec.name for _, spec, _ in missing]) if missing else []
+        for (index, spec, _), check, vector in zip(missing, checks, vectors, strict=True):
             if not check["ok"]:
                 raise RuntimeError(f"seed skill {spec.name} failed the sandbox: {check['error']}")
-            vector = self.embedder.embed([spec.name])[0]
             await self.archive.create_skill(s.SkillCreate(
                 name=spec.name, category=spec.category, description=spec.description, iteration=0, index=index,
                 version=s.VersionCreate(code=check["source"], certificate=check["certificate"], artifact=check["artifact"],
                                         success_condition=spec.success_condition, origin=s.SkillOrigin.seed),
                 embedding=s.EmbeddingIn(model=MODEL_NAME, vector=vector.tolist())))
-            added += 1
-        return added
+        return len(missing)
 
     # -- the loop
 

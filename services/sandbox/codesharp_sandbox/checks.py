@@ -30,12 +30,11 @@ import traceback
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from codesharp.sharp.artifact import (
     INT32_MAX, MAX_CONDITIONS, ArtifactError, ArtifactTooLarge, constant_index, export_skill, input_paths, load_artifact,
-    state_template,
+    template_of,
 )
 from codesharp.sharp.policy import MAX_REWARD, restricted_namespace, valid_assigned_reward
 from codesharp.sharp.skill import REQUIRED_ATTRIBUTES
@@ -163,10 +162,8 @@ def _traced_prerequisite(fn, states, what: str, position: int) -> int:
     return found[0]
 
 
-def _export(program):
+def _export(program, template):
     """The skill's artifact, loaded back as programs will load it."""
-    template = state_template()
-
     def export():
         try:
             artifact = export_skill(program, template)
@@ -179,8 +176,8 @@ def _export(program):
     return _guard("export", "exporting the skill", export)
 
 
-def _run_artifact(loaded, prev, cur, resets: int) -> float:
-    leaves = dict(zip(input_paths(state_template()), jax.tree_util.tree_leaves((prev, cur)), strict=True))
+def _run_artifact(loaded, template, prev, cur, resets: int) -> float:
+    leaves = dict(zip(input_paths(template), jax.tree_util.tree_leaves((prev, cur)), strict=True))
     run = jax.jit(loaded.evaluate)
     _conds, reward, done = _guard("export", "running the exported skill on real transitions",
                                   lambda: jax.block_until_ready(run(leaves)))
@@ -230,12 +227,13 @@ def run_checks(code: str, archive: dict[int, list[int]] | None, batch) -> dict[s
         first = jax.tree.map(lambda leaf: leaf[0], cur)
         result["prerequisites"] = _check_functions(program, first)
         timings["trace_s"] = time.perf_counter() - started - timings["instantiate_s"]
-        artifact, loaded = _export(program)
+        template = template_of(cur)  # the states' shapes: no trace of Craftax per check process
+        artifact, loaded = _export(program, template)
         if list(loaded.prerequisites) != result["prerequisites"]:
             raise CheckFailure("export", "the exported skill's prerequisites differ from its traced ones; "
                                "a skill must behave the same every time it is traced")
         timings["export_s"] = time.perf_counter() - started - sum(timings.values())
-        at_reset = _run_artifact(loaded, prev, cur, resets)
+        at_reset = _run_artifact(loaded, template, prev, cur, resets)
         result.update(success_at_reset=at_reset, artifact=artifact)
         timings["run_s"] = time.perf_counter() - started - sum(timings.values())
         if archive is not None:

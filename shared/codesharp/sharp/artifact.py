@@ -30,7 +30,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import export
-from craftax.craftax_env import make_craftax_env_from_name
 from jax.extend import core as jax_core
 
 from codesharp.sharp.helpers import shared_helper_calls
@@ -63,8 +62,17 @@ class ArtifactTooLarge(ArtifactError):
 def state_template():
     """The shapes and dtypes of one (unbatched) Craftax state, computed without running
     world generation: what skill artifacts are exported for and checked against."""
+    from craftax.craftax_env import make_craftax_env_from_name
+
     env = make_craftax_env_from_name(ENV_NAME, auto_reset=False)
     return jax.eval_shape(lambda key: env.reset_env(key, env.default_params)[1], jax.random.PRNGKey(0))
+
+
+def template_of(states):
+    """:func:`state_template` read off a batch of real states (leading axis), without
+    tracing Craftax (the sandbox's check processes, which hold such a batch, save the
+    seconds of tracing world generation)."""
+    return jax.tree.map(lambda leaf: jax.ShapeDtypeStruct(np.shape(leaf)[1:], leaf.dtype), states)
 
 
 def input_paths(template) -> tuple[str, ...]:

@@ -94,19 +94,6 @@ def craftax_env():
     return make_craftax_env_from_name(ENV_NAME, auto_reset=False)
 
 
-# Jitted with one identity per process: a new layout's programs trace the archive anew
-# but reuse these traces (seconds each on a CPU) of Craftax's step and world generation.
-@jax.jit
-def _game_step(rng, state, action, params):
-    """Craftax's own step (its reward is not the agent's)."""
-    return craftax_step(rng, state, action, params, craftax_env().static_env_params)[0]
-
-
-@jax.jit
-def _new_world(rng, params):
-    return craftax_env().reset_env(rng, params)[1]
-
-
 def sample_state(seed: int = 0):
     """One real (unbatched) Craftax state from a world reset, to check skills against."""
     env = craftax_env()
@@ -170,7 +157,7 @@ class SharpEnv:
     # -- pieces
 
     def _craftax_step(self, rng, state, action):
-        state = _game_step(rng, state, action, self.params)
+        state, _env_reward = craftax_step(rng, state, action, self.params, self.env.static_env_params)
         if self.config.min_health > 0:
             state = state.replace(player_health=jnp.maximum(state.player_health, self.config.min_health))
         return state
@@ -182,7 +169,7 @@ class SharpEnv:
         conditions are (a new episode's first target is uniform, its first active skill
         needs them), so the program holds neither a second observation function nor a
         second copy of the success conditions."""
-        world = _new_world(rng, self.params)
+        _, world = self.env.reset_env(rng, self.params)
         single = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf)[None], world)
         conds = self._evaluate(single, single).conds[0]
         slot = pool.cursor

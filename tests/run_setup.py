@@ -78,7 +78,7 @@ class Run:
             return next((e for e in self.events if all(e.get(k) == v for k, v in fields.items())), None)
 
         with self.arrived:
-            found = self.arrived.wait_for(lambda: match() or self.process.poll() is not None, timeout_s)
+            self.arrived.wait_for(lambda: match() or self.process.poll() is not None, timeout_s)
         if not match():
             raise AssertionError(f"no event {fields} (exit {self.process.poll()}); "
                                  f"log: {self.log_path.read_text()[-4000:]}")
@@ -88,6 +88,21 @@ class Run:
         code = self.process.wait(timeout_s)
         self.log.close()
         return code
+
+    def __enter__(self) -> "Run":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        """A run still going (its test failed) is stopped as a user would: SIGTERM, which
+        takes its archive process and local Ray down with it; SIGKILL after 60 s."""
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(60)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        self.log.close()
 
 
 def descendants(root: int) -> list:

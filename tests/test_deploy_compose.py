@@ -20,6 +20,7 @@ and the job's status and logs are read back through the job API. Every healthche
 file declares for these services passes. Only processes this test started are stopped.
 """
 
+import contextlib
 import json
 import os
 import re
@@ -206,21 +207,22 @@ def compose_run(stack):
     services, local = stack["services"], stack["local"]
     command, env = local.command("run", services["run"]["command"]), local.env(services["run"], "run")
     log_path = stack["tmp"] / "run.log"
-    first = Run(log_path=log_path, command=command, env=env)
-    started = first.wait_for(event="started")
-    first.wait_for(event="trained", iteration=1, timeout_s=900)
-    os.kill(first.process.pid, signal.SIGKILL)  # at once: a tiny iteration 2 takes only seconds
-    first.finish()
-    skills_mid_run = httpx.get(f"{stack['archive_url']}/v1/skills", timeout=30).json()  # the services outlive it
-    dashboard = httpx.get(f"http://127.0.0.1:{local.ports['ray-head', 8265]}/api/version", timeout=30,
-                          headers={"Authorization": f"Bearer {stack['tokens']['CODESHARP_RAY_TOKEN']}"})
-    nodes = _job(local, env, "list")  # the job API answers (no job yet)
-    second = Run(log_path=log_path, command=command, env=env)
-    code = second.finish(timeout_s=1200)
-    return {"command": command, "started": started, "first": first.events, "second": second.events, "code": code,
-            "log": log_path, "skills_mid_run": skills_mid_run, "dashboard": dashboard, "nodes": nodes,
-            "health": {name: _healthy(stack["services"][name], local, name)
-                       for name in ("archive", "ray-head", "ray-worker", "run")}}
+    with contextlib.ExitStack() as runs:  # a failing setup stops the runs it started
+        first = runs.enter_context(Run(log_path=log_path, command=command, env=env))
+        started = first.wait_for(event="started")
+        first.wait_for(event="trained", iteration=1, timeout_s=900)
+        os.kill(first.process.pid, signal.SIGKILL)  # at once: a tiny iteration 2 takes only seconds
+        first.finish()
+        skills_mid_run = httpx.get(f"{stack['archive_url']}/v1/skills", timeout=30).json()  # the services outlive it
+        dashboard = httpx.get(f"http://127.0.0.1:{local.ports['ray-head', 8265]}/api/version", timeout=30,
+                              headers={"Authorization": f"Bearer {stack['tokens']['CODESHARP_RAY_TOKEN']}"})
+        nodes = _job(local, env, "list")  # the job API answers (no job yet)
+        second = runs.enter_context(Run(log_path=log_path, command=command, env=env))
+        code = second.finish(timeout_s=1200)
+        return {"command": command, "started": started, "first": first.events, "second": second.events, "code": code,
+                "log": log_path, "skills_mid_run": skills_mid_run, "dashboard": dashboard, "nodes": nodes,
+                "health": {name: _healthy(stack["services"][name], local, name)
+                           for name in ("archive", "ray-head", "ray-worker", "run")}}
 
 
 def test_the_run_service_grows_the_archive_and_resumes_when_restarted(stack, compose_run):

@@ -20,6 +20,7 @@ The archive is queried over REST throughout. Only processes under the run's own 
 are ever killed.
 """
 
+import contextlib
 import os
 import signal
 import time
@@ -45,48 +46,51 @@ def killed_and_resumed(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("run")
     config, run_dir, log_path = tmp / "tiny.toml", tmp / "run", tmp / "stderr.log"
     config.write_text(TINY_RUN)
-    first = Run("--config", str(config), "--run-dir", str(run_dir), "--iterations", "2", log_path=log_path)
-    started = first.wait_for(event="started")
-    url = started["archive_url"]
-    page = httpx.get(started["page_url"], timeout=30)  # the archive's page, at the URL the run prints
-    poller = Poller(url)
-    poller.start()
+    with contextlib.ExitStack() as runs:  # a failing setup stops the runs it started
+        first = runs.enter_context(Run("--config", str(config), "--run-dir", str(run_dir), "--iterations", "2",
+                                       log_path=log_path))
+        started = first.wait_for(event="started")
+        url = started["archive_url"]
+        page = httpx.get(started["page_url"], timeout=30)  # the archive's page, at the URL the run prints
+        poller = Poller(url)
+        poller.start()
+        runs.callback(poller.stop.set)
 
-    sandbox_killed = kill_all(first.process.pid, "ray::SandboxWorker.check", timeout_s=300)  # mid-check
-    first.wait_for(event="phase", iteration=1, phase="discovery")
-    listening = listening_addresses(first.process.pid)
-    joined = [ray_join(first.process.pid), ray_join(first.process.pid, "f" * 64)]  # no token, a wrong one
-    evaluator_killed = kill_all(first.process.pid, "ray::EvaluatorActor.learnability", timeout_s=600)
-    first.wait_for(event="phase", iteration=2, phase="discovery")
-    fm_killed = kill_all(first.process.pid, "ray::FMActor")
-    first.wait_for(event="iteration", iteration=2, timeout_s=600)
-    left = descendants(first.process.pid)
-    os.kill(first.process.pid, signal.SIGKILL)
-    first.finish()
-    orphans_gone = all_gone(left)
-    before, steps_before = archive_state(sqlite(run_dir)), checkpoint_steps(run_dir)
-    write_forged_skill(sqlite(run_dir), FORGED)  # a bad row the resumed run must survive
+        sandbox_killed = kill_all(first.process.pid, "ray::SandboxWorker.check", timeout_s=300)  # mid-check
+        # after the learner's first archive program: minutes on a cold compile cache
+        first.wait_for(event="phase", iteration=1, phase="discovery", timeout_s=900)
+        listening = listening_addresses(first.process.pid)
+        joined = [ray_join(first.process.pid), ray_join(first.process.pid, "f" * 64)]  # no token, a wrong one
+        evaluator_killed = kill_all(first.process.pid, "ray::EvaluatorActor.learnability", timeout_s=600)
+        first.wait_for(event="phase", iteration=2, phase="discovery")
+        fm_killed = kill_all(first.process.pid, "ray::FMActor")
+        first.wait_for(event="iteration", iteration=2, timeout_s=600)
+        left = descendants(first.process.pid)
+        os.kill(first.process.pid, signal.SIGKILL)
+        first.finish()
+        orphans_gone = all_gone(left)
+        before, steps_before = archive_state(sqlite(run_dir)), checkpoint_steps(run_dir)
+        write_forged_skill(sqlite(run_dir), FORGED)  # a bad row the resumed run must survive
 
-    second = Run("--resume", "--run-dir", str(run_dir), log_path=log_path)
-    url = second.wait_for(event="started")["archive_url"]
-    poller.url = url
-    resumed = second.wait_for(event="resumed", timeout_s=300)
-    archive_killed = kill_all(second.process.pid, f"archive serve --db sqlite:///{run_dir}")
-    second.wait_for(event="phase", iteration=2, phase="discovery")
-    archive_paused = pause(second.process.pid, f"archive serve --db sqlite:///{run_dir}", seconds=20)
-    kill_all(second.process.pid, "ray::LearnerActor.train_epoch", timeout_s=300)
-    steps_at_learner_kill = checkpoint_steps(run_dir)
-    code = second.finish()
-    poller.stop.set()
-    for name, events in (("first", first.events), ("resumed", second.events)):  # shown with -s or on failure
-        print(name, [(e["_at"], e["event"], e.get("iteration"), e.get("phase")) for e in events])
-    return {"run_dir": run_dir, "log": log_path, "code": code, "first": first.events, "second": second.events,
-            "answered": poller.answered, "fm_killed": fm_killed, "archive_killed": archive_killed,
-            "orphans_gone": orphans_gone, "before": before, "steps_before": steps_before, "resumed": resumed,
-            "steps_at_learner_kill": steps_at_learner_kill, "after": archive_state(sqlite(run_dir)),
-            "quarantined": quarantined(sqlite(run_dir)), "listening": listening, "joined": joined,
-            "sandbox_killed": sandbox_killed, "evaluator_killed": evaluator_killed, "archive_paused": archive_paused,
-            "page": (page.status_code, page.headers.get("content-security-policy", ""), page.text)}
+        second = runs.enter_context(Run("--resume", "--run-dir", str(run_dir), log_path=log_path))
+        url = second.wait_for(event="started")["archive_url"]
+        poller.url = url
+        resumed = second.wait_for(event="resumed", timeout_s=300)
+        archive_killed = kill_all(second.process.pid, f"archive serve --db sqlite:///{run_dir}")
+        second.wait_for(event="phase", iteration=2, phase="discovery")
+        archive_paused = pause(second.process.pid, f"archive serve --db sqlite:///{run_dir}", seconds=20)
+        kill_all(second.process.pid, "ray::LearnerActor.train_epoch", timeout_s=300)
+        steps_at_learner_kill = checkpoint_steps(run_dir)
+        code = second.finish()
+        for name, events in (("first", first.events), ("resumed", second.events)):  # shown with -s or on failure
+            print(name, [(e["_at"], e["event"], e.get("iteration"), e.get("phase")) for e in events])
+        return {"run_dir": run_dir, "log": log_path, "code": code, "first": first.events, "second": second.events,
+                "answered": poller.answered, "fm_killed": fm_killed, "archive_killed": archive_killed,
+                "orphans_gone": orphans_gone, "before": before, "steps_before": steps_before, "resumed": resumed,
+                "steps_at_learner_kill": steps_at_learner_kill, "after": archive_state(sqlite(run_dir)),
+                "quarantined": quarantined(sqlite(run_dir)), "listening": listening, "joined": joined,
+                "sandbox_killed": sandbox_killed, "evaluator_killed": evaluator_killed, "archive_paused": archive_paused,
+                "page": (page.status_code, page.headers.get("content-security-policy", ""), page.text)}
 
 
 def sqlite(run_dir: Path) -> str:

@@ -133,6 +133,11 @@ class _Child:
                 return message
         return None
 
+    def wait_exit(self, deadline: float) -> None:
+        """Wait until the process has exited or ``deadline`` (perf_counter) passed."""
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.process.wait(max(deadline - time.perf_counter(), 0))
+
     def wait_ready(self, timeout_s: float) -> bool:
         """Whether the child said it is ready and is still alive (a warm child killed while
         it waited is replaced, not blamed on the next code)."""
@@ -290,7 +295,10 @@ class SandboxRunner:
         try:
             child.send({"code": source, "archive": archive})
             sent = time.perf_counter()
-            result = child.next_message(sent + self.limits.timeout_s)
+            deadline = sent + self.limits.timeout_s
+            result = child.next_message(deadline)
+            if result is None:
+                child.wait_exit(deadline)  # its output closes a moment before it can be reaped
             elapsed = time.perf_counter() - sent
             timed_out = result is None and child.process.poll() is None
         finally:

@@ -67,8 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from codesharp.jax_cache import single_threaded_cpu_ops
     from codesharp.logs import configure
 
+    single_threaded_cpu_ops()  # before any JAX backend starts, here or in a process started from here (Ray's)
     args = build_parser().parse_args(argv)
     # An interactive run shows progress bars: its event log lines only from WARNING on, unless asked.
     quiet = args.command == "run" and not getattr(args, "json", False)

@@ -1,12 +1,32 @@
-"""The persistent XLA compilation cache, kept outside any checkout."""
+"""The settings every JAX process of ours starts with: the persistent XLA compilation
+cache (kept outside any checkout) and XLA's CPU threading."""
 
 import os
 
 DEFAULT_DIR = os.path.join(os.path.expanduser("~"), ".cache", "codesharp", "jax")
 
+# XLA's CPU operations without Eigen's intra-op thread pool. Measured with the demo preset's
+# training update on 2 cores: one process 1,840 -> 2,463 env steps/s, two processes at once
+# (learner and evaluator) 2,316 -> 3,038 together; Eigen's pool threads mostly spin.
+CPU_THREADING_FLAGS = ("--xla_cpu_multi_thread_eigen=false", "intra_op_parallelism_threads=1")
+
+
+def single_threaded_cpu_ops(environ=os.environ) -> None:
+    """Add :data:`CPU_THREADING_FLAGS` to ``XLA_FLAGS`` (each unless it is set there
+    already, so a user's own choice stands). XLA reads them when this process first
+    uses a backend; child processes inherit them."""
+    flags = environ.get("XLA_FLAGS", "").split()
+    for flag in CPU_THREADING_FLAGS:
+        name = flag.lstrip("-").split("=")[0]
+        if not any(f.lstrip("-").split("=")[0] == name for f in flags):
+            flags.append(flag)
+    environ["XLA_FLAGS"] = " ".join(flags)
+
 
 def enable_persistent_cache(path: str = DEFAULT_DIR) -> None:
-    """Cache compiled XLA programs under ``path`` across processes (trusted code only)."""
+    """Cache compiled XLA programs under ``path`` across processes (trusted code only),
+    with :func:`single_threaded_cpu_ops` (the flags are part of the cache key)."""
+    single_threaded_cpu_ops()
     import jax
 
     os.makedirs(path, exist_ok=True)

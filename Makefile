@@ -6,9 +6,10 @@ BIN := $(VENV)/bin
 DB ?= sqlite:///runs/archive.db
 HOST ?= 127.0.0.1
 PORT ?= 8600
-# Test processes (pytest-xdist workers); whole files go to one worker, the longest first.
+# Test processes (pytest-xdist workers); whole files go to one worker, the longest first;
+# the 30 slowest steps are listed at the end (what to make faster).
 TEST_WORKERS ?= 2
-PYTEST := $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
+PYTEST := $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=30
 
 .PHONY: install install-run install-dev run serve test test-fast clean
 

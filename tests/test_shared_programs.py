@@ -11,6 +11,7 @@ program per iteration). On the same agent, seeds and worlds:
   compared as binomial estimates on the same worlds.
 """
 
+import contextlib
 import math
 
 import jax
@@ -85,7 +86,24 @@ def _separate_zero_shot(config, archive, version, agent, seed: int) -> float:
     return float(np.mean(jax.jit(run, static_argnums=2)(agent.params, jax.random.PRNGKey(seed), target)))
 
 
+@contextlib.contextmanager
+def compilation_cache_off():
+    """XLA compiles in this block without the persistent compilation cache. JAX decides once per
+    process whether it uses the cache, so the flag alone does not do it: the decision is reset too."""
+    from jax._src import compilation_cache
+
+    was_on = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    compilation_cache.reset_cache()
+    try:
+        yield
+    finally:
+        jax.config.update("jax_enable_compilation_cache", was_on)
+        compilation_cache.reset_cache()
+
+
 def test_zero_shot_on_the_shared_program_matches_the_separate_programs(setup):
+    from codesharp.jax_cache import CompileLog
     from codesharp_learner.evaluator import zero_shot
     from codesharp_learner.programs import Layout, ProgramCache
 
@@ -95,8 +113,17 @@ def test_zero_shot_on_the_shared_program_matches_the_separate_programs(setup):
     layout = Layout.of(archive, goals[:2], [(candidates[0], goals[2]), (variant, goals[0])])
     programs = ProgramCache(config, KEY).get(layout)
     elite = archive[0]
-    shared = [r.rate for r in zero_shot(config, programs, agent, [elite, variant], seed=9)]
+    # Compiled here by XLA, not served by the compilation cache (whose executables are never stored),
+    # unless the executable store holds it already: either way the store has it afterwards.
+    with compilation_cache_off():
+        shared = [r.rate for r in zero_shot(config, programs, agent, [elite, variant], seed=9)]
     assert shared == [r.rate for r in zero_shot(config, programs, agent, [elite, variant], seed=9)]  # reproducible
+    # The layout's program as another process gets it: loaded from the executable store, untraced, and the same.
+    log = CompileLog.watch()
+    log.drain()
+    loaded = ProgramCache(config, KEY).get(layout)
+    assert shared == [r.rate for r in zero_shot(config, loaded, agent, [elite, variant], seed=9)]
+    assert any(e["program"] == "jit(collect)" and e["stored_executable"] for e in log.drain())
     separate = [_separate_zero_shot(config, archive, v, agent, seed=9) for v in (elite, variant)]
     for ours, theirs in zip(shared, separate, strict=True):
         spread = math.sqrt(max(0.05, (ours + theirs) / 2 * (1 - (ours + theirs) / 2)) * 2 / EPISODES)

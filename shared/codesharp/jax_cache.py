@@ -23,21 +23,31 @@ def single_threaded_cpu_ops(environ=os.environ) -> None:
     environ["XLA_FLAGS"] = " ".join(flags)
 
 
+STORE_SWITCH = "CODESHARP_EXECUTABLE_STORE"  # "off": programs are traced and found in the XLA cache only
+
+
 def enable_persistent_cache(path: str = DEFAULT_DIR) -> None:
     """Cache compiled XLA programs under ``path`` across processes (trusted code only),
-    with :func:`single_threaded_cpu_ops` (the flags are part of the cache key)."""
+    with :func:`single_threaded_cpu_ops` (the flags are part of the cache key), and the
+    store of serialized executables (:mod:`codesharp.executables`) unless the environment
+    sets ``CODESHARP_EXECUTABLE_STORE=off``."""
     single_threaded_cpu_ops()
     import jax
+
+    from codesharp.executables import enable_store
 
     os.makedirs(path, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    if os.environ.get(STORE_SWITCH, "on").lower() != "off":
+        enable_store()
 
 
 class CompileLog:
     """Every XLA compilation of this process (program name, wall seconds, whether the
-    persistent cache served it), from JAX's monitoring events; :meth:`drain` hands over
-    the ones recorded since the last call."""
+    persistent cache served it), from JAX's monitoring events, and every program loaded
+    from the executable store instead (``stored_executable``, a cache hit that skipped
+    tracing); :meth:`drain` hands over the ones recorded since the last call."""
 
     _instance: "CompileLog | None" = None
 
@@ -67,9 +77,18 @@ class CompileLog:
         if event != "/jax/core/compile/backend_compile_duration":
             return
         hit, self._hit.value = getattr(self._hit, "value", False), False
+        self._append(str(kwargs.get("fun_name", "?")), duration, hit, stored=False)
+
+    def _append(self, program: str, seconds: float, hit: bool, stored: bool) -> None:
         with self._lock:
-            self._events.append({"program": str(kwargs.get("fun_name", "?")), "seconds": round(duration, 3),
-                                 "cache_hit": hit})
+            self._events.append({"program": program, "seconds": round(seconds, 3), "cache_hit": hit,
+                                 "stored_executable": stored})
+
+    @classmethod
+    def record_stored(cls, program: str, seconds: float) -> None:
+        """A program loaded from the executable store (recorded once a log is watching)."""
+        if cls._instance is not None:
+            cls._instance._append(program, seconds, hit=True, stored=True)
 
     SMALL_S = 0.5
 
@@ -81,6 +100,6 @@ class CompileLog:
         large = [e for e in events if e["seconds"] >= self.SMALL_S or e["cache_hit"]]
         small = [e for e in events if e not in large]
         if small:
-            large.append({"program": "(small)", "count": len(small), "cache_hit": False,
+            large.append({"program": "(small)", "count": len(small), "cache_hit": False, "stored_executable": False,
                           "seconds": round(sum(e["seconds"] for e in small), 3)})
         return large

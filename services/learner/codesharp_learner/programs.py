@@ -6,11 +6,13 @@ make up the archive is data (:meth:`Layout.tables`), so learnability (candidate 
 fixed targets), zero-shot (elite and variant slots) and the next training epoch (accepted
 candidates and a promoted variant selected) all run the one ``collect`` program compiled
 for the layout; ``learn`` holds no archive and is compiled once per run. The learner and
-an evaluator compile the same computation, so whichever compiles second finds it in the
+an evaluator need the same computation: whichever comes second loads the executable the
+first stored (:mod:`codesharp.executables`), without tracing it, or else finds it in the
 persistent compilation cache.
 """
 
 import hashlib
+import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -18,6 +20,8 @@ import jax
 import numpy as np
 
 from codesharp.config import RunConfig
+from codesharp.executables import active_store
+from codesharp.jax_cache import CompileLog
 from codesharp.sharp.compiler import ArchiveProgram, Tables, slot_capacity
 from codesharp.sharp.wrapper import SharpEnv
 from codesharp_learner.ppo import make_train
@@ -59,6 +63,16 @@ class Layout:
             digest.update(f"{skill.index}:{skill.name}:{skill.certificate}:".encode())
         return digest.hexdigest()
 
+    @property
+    def content_digest(self) -> str:
+        """What the layout's program is built from (capacity, and each slot's index, name,
+        code and artifact): equal across runs, whose sandbox keys certify differently."""
+        digest = hashlib.sha256(f"{self.capacity}".encode())
+        for skill in self.slots:
+            code, artifact = (hashlib.sha256(text.encode()).hexdigest() for text in (skill.code, skill.artifact))
+            digest.update(f"{skill.index}:{skill.name}:{code}:{artifact}:".encode())
+        return digest.hexdigest()
+
     def holds(self, skills: Iterable[CertifiedSkill]) -> bool:
         keys = {slot_key(s) for s in self.slots}
         return all(slot_key(s) in keys for s in skills)
@@ -83,10 +97,15 @@ class Layout:
 
 class _Compiled:
     """``fn`` compiled ahead of time per argument shapes (``donate``: argument positions
-    whose buffers the call may reuse)."""
+    whose buffers the call may reuse). With an ``identity`` (a string naming the
+    computation: program, configuration, archive content) each shape's executable is
+    loaded from the process's executable store when another process stored it, and
+    stored after compiling otherwise."""
 
-    def __init__(self, fn, donate: tuple[int, ...] = ()):
+    def __init__(self, fn, donate: tuple[int, ...] = (), identity: str | None = None):
         self._jitted = jax.jit(fn, donate_argnums=donate)
+        self._name = f"jit({getattr(fn, '__name__', 'fn')})"
+        self._identity = None if identity is None else f"{self._name}|donate={donate}|{identity}"
         self._by_shape: dict = {}
 
     @staticmethod
@@ -96,15 +115,28 @@ class _Compiled:
                             bool(getattr(x, "weak_type", False))) for x in leaves)
 
     def compile(self, *args) -> None:
-        """Compile for ``args``' shapes, lowered from abstract values placed on the default
-        device: the same computation whether the arguments are fresh or outputs of earlier
-        programs, so every process finds what another compiled in the persistent cache."""
+        """Compile for ``args``' shapes (or load them from the store)."""
         signature = self._signature(args)
         if signature not in self._by_shape:
-            device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-            abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(
-                np.shape(x), x.dtype, sharding=device, weak_type=bool(getattr(x, "weak_type", False))), args)
-            self._by_shape[signature] = self._jitted.lower(*abstract).compile()
+            store = active_store() if self._identity is not None else None
+            if store is None:
+                self._by_shape[signature] = self._lower(args).compile()
+                return
+            start = time.perf_counter()
+            compiled, loaded = store.load_or_compile(store.key(self._identity, repr(signature)),
+                                                     lambda: self._lower(args))
+            if loaded:
+                CompileLog.record_stored(self._name, time.perf_counter() - start)
+            self._by_shape[signature] = compiled
+
+    def _lower(self, args):
+        """Lowered from abstract values placed on the default device: the same computation
+        whether the arguments are fresh or outputs of earlier programs, so every process
+        finds what another compiled in the persistent cache."""
+        device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(
+            np.shape(x), x.dtype, sharding=device, weak_type=bool(getattr(x, "weak_type", False))), args)
+        return self._jitted.lower(*abstract)
 
     def __call__(self, *args):
         self.compile(*args)
@@ -120,7 +152,8 @@ class ArchivePrograms:
         self.program: ArchiveProgram = loaded
         self.env = SharpEnv(loaded, config.env)
         self.fns = make_train(config.network, config.ppo, self.env, layout.goals.shape[1], config.schedule_updates())
-        self.collect = _Compiled(self.fns.collect, donate=(0,))
+        self.collect = _Compiled(self.fns.collect, donate=(0,),
+                                 identity=f"{layout.content_digest}|{config.env!r}|{_training_identity(config)}")
         self.learn = _learn_program(config, self.fns)
 
     def tables(self, selected: Sequence[int]) -> Tables:
@@ -141,8 +174,14 @@ def _learn_program(config: RunConfig, fns) -> _Compiled:
     """The run's one ``learn`` program (it holds no archive)."""
     key = (config.network, config.ppo, config.env.num_envs, config.schedule_updates())
     if key not in _LEARN:
-        _LEARN[key] = _Compiled(fns.learn, donate=(0, 1))
+        _LEARN[key] = _Compiled(fns.learn, donate=(0, 1),
+                                identity=f"num_envs={config.env.num_envs}|{_training_identity(config)}")
     return _LEARN[key]
+
+
+def _training_identity(config: RunConfig) -> str:
+    """The configuration the training functions are built from."""
+    return f"{config.network!r}|{config.ppo!r}|schedule={config.schedule_updates()!r}"
 
 
 class ProgramCache:

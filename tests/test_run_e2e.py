@@ -56,8 +56,9 @@ def killed_and_resumed(tmp_path_factory):
         poller.start()
         runs.callback(poller.stop.set)
 
-        sandbox_killed = kill_all(first.process.pid, "ray::SandboxWorker.check", timeout_s=300)  # mid-check
-        # after the learner's first archive program: minutes on a cold compile cache
+        # Both wait on compiles, minutes on a cold compile cache: the first check on the sandbox's batch of
+        # Craftax states (generated once per machine), discovery on the learner's first archive program.
+        sandbox_killed = kill_all(first.process.pid, "ray::SandboxWorker.check", timeout_s=900)  # mid-check
         first.wait_for(event="phase", iteration=1, phase="discovery", timeout_s=900)
         listening = listening_addresses(first.process.pid)
         joined = [ray_join(first.process.pid), ray_join(first.process.pid, "f" * 64)]  # no token, a wrong one

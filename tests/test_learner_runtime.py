@@ -120,12 +120,12 @@ def test_evaluations(trained):
     programs = ProgramCache(trained.config, KEY).get(Layout.of(agent.skills, agent.goals,
                                                                [(table, goals[0]), (lake, goals[1])]))
     prepare(trained.config, programs, like)
-    compiled = dict(programs.collect._by_shape)
-    assert len(compiled) == 1
+    compiled = programs.collect.executables()
+    assert len(compiled) == 6  # the layout's evaluation and the five shared programs, once each
     assert learnability(trained.config, programs, agent, [table, lake], 1) == results
     # Each candidate has a copy of its own: learned alone, a candidate's rate is the same.
     assert learnability(trained.config, programs, agent, [lake], 1) == results[1:]
-    assert programs.collect._by_shape == compiled  # nothing compiled at evaluation time
+    assert programs.collect.executables() == compiled  # nothing compiled at evaluation time
 
 
 def test_accepting_candidates_in_the_layout_swaps_without_compiling(trained):
@@ -136,7 +136,7 @@ def test_accepting_candidates_in_the_layout_swaps_without_compiling(trained):
     layout = Layout.of(archive, trained.goals, extra)
     trained.set_archive(archive, trained.goals, layout)
     trained.train(1)
-    programs, compiled = trained.programs, dict(trained.programs.collect._by_shape)
+    programs, compiled = trained.programs, trained.programs.collect.executables()
     measured = {(table.index, table.certificate): (3, 4)}  # its learnability test: 3 of 4 attempts
     before = trained.success_rates()
     goals = np.concatenate([trained.goals, extra[0][1][None]])
@@ -146,7 +146,7 @@ def test_accepting_candidates_in_the_layout_swaps_without_compiling(trained):
     assert rates["PlaceCraftingTable"] == pytest.approx(0.75, abs=1e-6)
     assert {k: rates[k] for k in before} == pytest.approx(before)
     trained.train(1)
-    assert programs.collect._by_shape == compiled and "PlaceCraftingTable" in trained.success_rates()
+    assert programs.collect.executables() == compiled and "PlaceCraftingTable" in trained.success_rates()
     assert int(np.asarray(trained.state.env_state.target).max()) <= 2
     trained_rates = trained.success_rates()
     assert not trained.set_archive(archive + (table,), goals, layout, measured)  # a retried epoch start

@@ -129,7 +129,7 @@ def test_the_demo_run_grows_the_archive_and_answers_rest_while_running(killed_an
     everything = run["first"] + run["second"]
     compiles = [e for e in everything if e["event"] == "compile"]
     assert compiles and all({"program", "seconds", "cache_hit", "process"} <= set(e) for e in compiles)
-    assert any(e["program"] == "jit(collect)" and e["process"] == "learner" and e["cache_hit"] for e in compiles)
+    assert any(e["program"] == "jit(evaluate_step)" and e["process"] == "learner" and e["cache_hit"] for e in compiles)
     totals = [e for e in everything if e["event"] == "compiles"]
     assert totals and all(e["archive_programs"] <= 1 for e in totals), totals
     assert finished["compile_s_total"] > 0 and set(finished["compile_s"]) == set(finished["archive_programs"])

@@ -123,10 +123,39 @@ def test_zero_shot_on_the_shared_program_matches_the_separate_programs(setup):
     log.drain()
     loaded = ProgramCache(config, KEY).get(layout)
     assert shared == [r.rate for r in zero_shot(config, loaded, agent, [elite, variant], seed=9)]
-    assert any(e["program"] == "jit(collect)" and e["stored_executable"] for e in log.drain())
+    assert any(e["program"] == "jit(evaluate_step)" and e["stored_executable"] for e in log.drain())
     separate = [_separate_zero_shot(config, archive, v, agent, seed=9) for v in (elite, variant)]
     for ours, theirs in zip(shared, separate, strict=True):
         spread = math.sqrt(max(0.05, (ours + theirs) / 2 * (1 - (ours + theirs) / 2)) * 2 / EPISODES)
         assert abs(ours - theirs) <= 3 * spread + 0.02, (shared, separate)
     if abs(separate[0] - separate[1]) > 0.3:  # the comparison a mutation is decided on keeps its sign
         assert (shared[0] > shared[1]) == (separate[0] > separate[1]), (shared, separate)
+
+
+def test_the_host_loop_collect_is_the_one_program_collect_and_compiles_only_the_archive(setup):
+    """On a layout of another archive than the learner's (same slot capacity and condition
+    width): the host loop compiles only the layout's evaluation (the shared programs, built
+    from the learner's layout, hold no archive) and gives bit for bit the batches and
+    states of :func:`make_train`'s one-program ``collect``."""
+    import jax.numpy as jnp
+
+    from codesharp_learner.programs import Layout, ProgramCache
+
+    config, learner, archive, candidates, variant = setup
+    agent = learner.snapshot()
+    programs = ProgramCache(config, KEY).get(Layout.of(archive + candidates, np.eye(3, 384, dtype=np.float32)))
+    assert programs.collect.shared is learner.programs.collect.shared
+    before = set(programs.collect.executables())
+    state = programs.fns.init(jax.random.PRNGKey(3), programs.tables((0, 1, 2)), programs.env.mode(),
+                              programs.layout.goal_array(), agent.params, agent.opt_state)
+    host, fused = (jax.tree.map(jnp.copy, state) for _ in range(2))
+    one_program = jax.jit(programs.fns.collect)
+    rewards = 0.0
+    for _ in range(3):
+        host, host_batch = programs.collect(host)
+        fused, fused_batch = one_program(fused)
+        for ours, theirs in zip(jax.tree.leaves((host, host_batch)), jax.tree.leaves((fused, fused_batch)), strict=True):
+            np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs))
+        rewards += float(np.abs(np.asarray(host_batch.rollout.rewards)).sum())
+    assert rewards > 0  # the archive's rewards reached the batches
+    assert {name for name, _ in set(programs.collect.executables()) - before} == {"evaluate"}

@@ -115,7 +115,6 @@ def test_a_reset_environment_starts_in_a_pool_world_observed_and_traversed(episo
     fresh = evaluate(state.env_state, state.env_state).conds
     active, _ = jax.vmap(program.active, in_axes=(0, 0, None))(fresh, state.target, program.tables())
     assert (np.asarray(active)[done] == np.asarray(ts.active)[done]).all()
-    np.testing.assert_array_equal(state.pool.conds, evaluate(state.pool.states, state.pool.states).conds)
     assert not (np.asarray(state.pool.states.map) == pool_maps).all()  # a taken world was replaced
 
 

@@ -90,7 +90,7 @@ class CompileLog:
         if cls._instance is not None:
             cls._instance._append(program, seconds, hit=True, stored=True)
 
-    SMALL_S = 0.5
+    SMALL_S = 0.2
 
     def drain(self) -> list[dict]:
         """Compilations since the last call: each of at least ``SMALL_S`` seconds, then one

@@ -10,8 +10,8 @@ the archive is redrawn uniformly and its attempt restarts), the skills completed
 episode and the success-rate counts (new skills start from the prior, or from the counts of
 the rate measured for them: ``seeded``). Recomputed before
 the next action (the state is marked for :meth:`~codesharp.sharp.wrapper.SharpEnv.rebind`):
-the conditions and active skill of every environment and the conditions of every
-reset-pool world.
+the conditions and active skill of every environment (a reset-pool world's conditions are
+evaluated at every step anyway).
 """
 
 from collections.abc import Mapping, Sequence
@@ -54,11 +54,9 @@ def swap_archive(state: TrainState, old: ArchiveProgram, old_selected: Sequence[
     mapping = slot_map(old, old_selected, new, new_selected)
     sharp = state.env_state
     target = jnp.asarray(np.append(mapping, -1))[jnp.where(sharp.target >= 0, sharp.target, mapping.shape[0])]
-    pool_conds = jnp.zeros((env.config.reset_pool, new.num_skills, new.max_conditions), bool)
     sharp = sharp.replace(
         target=target,
         completed=_remap_columns(sharp.completed, mapping, new.num_skills, False),
-        pool=sharp.pool.replace(conds=pool_conds),
         tables=Tables(*(jnp.asarray(x) for x in tables)),
         rebind=jnp.asarray(True),
     )

@@ -9,6 +9,10 @@ recomputing the Transformer-XL over its whole rollout (the gradient window) from
 saved at the rollout's start. ``learn`` holds no archive, so one compiled copy serves a
 whole run; goal embeddings, slot tables and the mode are data of the state, so one compiled
 ``collect`` serves every use of an archive program (training, learnability, zero-shot).
+``collect`` is also given as its pieces (:class:`RolloutPieces`: a rollout's start, one
+step's action and Craftax step, its settling after the archive's evaluation, and the end),
+which hold no archive: a host loop can run them as programs compiled once per run around
+the archive's own small :meth:`~codesharp.sharp.wrapper.SharpEnv.evaluate_step`.
 The policy sees the Craftax symbolic observation concatenated with the text embedding of
 the active skill.
 
@@ -74,6 +78,32 @@ class Rollout(flax.struct.PyTreeNode):
     won: jax.Array  # [T, N] ... with the target's success
 
 
+class Walk(flax.struct.PyTreeNode):
+    """What a rollout carries from step to step."""
+
+    env_state: object
+    obs: jax.Array
+    active: jax.Array
+    starts: jax.Array
+    memory: jax.Array
+    memory_valid: jax.Array
+    attempts: jax.Array  # [C] target attempts that ended in the rollout so far
+    successes: jax.Array
+    invalid: jax.Array
+
+
+class Acted(flax.struct.PyTreeNode):
+    """One step's action for every environment and the worlds it leads to."""
+
+    inputs: jax.Array
+    action: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    memory: jax.Array
+    memory_valid: jax.Array
+    next_env: object
+
+
 class Batch(flax.struct.PyTreeNode):
     """What ``collect`` hands to ``learn``: the rollout, the memory it started from, the
     inputs and memory after it (for the bootstrap value) and the step's counts."""
@@ -129,11 +159,33 @@ def gae(rollout: Rollout, last_value: jax.Array, gamma: float, lam: float) -> tu
     return advantages, advantages + rollout.values
 
 
+class RolloutPieces(NamedTuple):
+    """``collect`` without the archive, as pure functions (none calls the archive):
+
+    - ``rebound(state, conds) -> state``: targets and active skills from the conditions of
+      the current worlds (:meth:`~codesharp.sharp.wrapper.SharpEnv.conditions`), for a state
+      marked for a rebind;
+    - ``begin(state) -> (state, walk, keys, rho)``: the rollout's start (``keys``: one per step);
+    - ``act(params, goals, walk, key) -> acted``: the actions and the Craftax step;
+    - ``settle(walk, acted, key, ev, pool_conds, rho) -> (walk, transition)``: the rest of
+      the step from :meth:`~codesharp.sharp.wrapper.SharpEnv.evaluate_step`'s arrays on
+      ``walk.env_state``'s worlds, ``acted.next_env`` and the pool's worlds;
+    - ``finish(state, walk, rollout) -> (state, batch)``: the end (``rollout`` stacked
+      over steps; ``state`` is ``begin``'s).
+    """
+
+    rebound: Callable
+    begin: Callable
+    act: Callable
+    settle: Callable
+    finish: Callable
+
+
 class TrainFunctions(NamedTuple):
     """The pure pieces of training: ``init``, ``update(state) -> (state, metrics)`` and its
-    two programs ``collect(state) -> (state, batch)`` and ``learn(params, opt_state, rng,
-    batch) -> (params, opt_state, rng, losses)``, ``sgd_step``, and ``metrics(state, batch,
-    losses)``."""
+    two programs ``collect(state) -> (state, batch)`` (also as :class:`RolloutPieces`) and
+    ``learn(params, opt_state, rng, batch) -> (params, opt_state, rng, losses)``,
+    ``sgd_step``, and ``metrics(state, batch, losses)``."""
 
     init: Callable
     update: Callable
@@ -141,6 +193,7 @@ class TrainFunctions(NamedTuple):
     learn: Callable
     sgd_step: Callable
     metrics: Callable
+    pieces: RolloutPieces
 
 
 def repeated(update, times: int):
@@ -206,40 +259,56 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         return TrainState(params, opt_state, env_state, obs, env_state.active, starts, memory, valid, zeros, zeros,
                           goals, rng, jnp.zeros((), jnp.int32))
 
-    def rebound(state: TrainState) -> TrainState:
-        env_state = env.rebind(jax.random.fold_in(state.rng, 1), state.env_state)  # leaves the rng stream as it is
+    def rebound(state: TrainState, conds) -> TrainState:
+        env_state = env.rebind(jax.random.fold_in(state.rng, 1), state.env_state, conds)  # leaves the rng stream as it is
         return state.replace(env_state=env_state, active=env_state.active)
 
-    def collect(state: TrainState):
-        state = jax.lax.cond(state.env_state.rebind, rebound, lambda s: s, state)
-        memory0, valid0 = state.memory, state.memory_valid
-        rho = success_rates(state, ppo)
-
-        def body(carry, key):
-            state, attempts, successes, invalid = carry
-            key_act, key_env = jax.random.split(key)
-            inputs = policy_inputs(state.obs, state.active, state.goals)
-            action, log_prob, value, memory, valid = policy_step(
-                net, state.params, inputs, state.memory, state.memory_valid, state.starts, key_act)
-            env_state, timestep = env.step(key_env, state.env_state, action, rho)
-            info = timestep.info
-            tried, won = attempt_counts(info, env.num_skills)
-            transition = Rollout(inputs, state.starts, action, log_prob, value, timestep.reward, timestep.done,
-                                 info.target_finished, info.target_finished & info.target_success)
-            state = state.replace(env_state=env_state, obs=timestep.obs, active=timestep.active, starts=timestep.done,
-                                  memory=memory, memory_valid=valid)
-            return (state, attempts + tried, successes + won, invalid + info.invalid_rewards), transition
-
+    def begin(state: TrainState):
         rng, key = jax.random.split(state.rng)
         zeros = jnp.zeros((env.num_skills,), jnp.float32)
-        carry = (state.replace(rng=rng), zeros, zeros, jnp.zeros((env.num_skills,), jnp.int32))
-        (state, attempts, successes, invalid), rollout = jax.lax.scan(body, carry, jax.random.split(key, ppo.rollout))
+        walk = Walk(state.env_state, state.obs, state.active, state.starts, state.memory, state.memory_valid,
+                    zeros, zeros, jnp.zeros((env.num_skills,), jnp.int32))
+        return state.replace(rng=rng), walk, tuple(jax.random.split(key, ppo.rollout)), success_rates(state, ppo)
+
+    def act(params, goals, walk: Walk, key) -> Acted:
+        key_act, key_env = jax.random.split(key)
+        inputs = policy_inputs(walk.obs, walk.active, goals)
+        action, log_prob, value, memory, valid = policy_step(
+            net, params, inputs, walk.memory, walk.memory_valid, walk.starts, key_act)
+        return Acted(inputs, action, log_prob, value, memory, valid, env.advance(key_env, walk.env_state, action))
+
+    def settle(walk: Walk, acted: Acted, key, ev, pool_conds, rho):
+        env_state, timestep = env.settle(jax.random.split(key)[1], walk.env_state, acted.next_env, ev, pool_conds, rho)
+        info = timestep.info
+        tried, won = attempt_counts(info, env.num_skills)
+        transition = Rollout(acted.inputs, walk.starts, acted.action, acted.log_prob, acted.value, timestep.reward,
+                             timestep.done, info.target_finished, info.target_finished & info.target_success)
+        walk = Walk(env_state, timestep.obs, timestep.active, timestep.done, acted.memory, acted.memory_valid,
+                    walk.attempts + tried, walk.successes + won, walk.invalid + info.invalid_rewards)
+        return walk, transition
+
+    def finish(state: TrainState, walk: Walk, rollout: Rollout):
         decay = ppo.rho_decay
-        state = state.replace(rho_successes=decay * state.rho_successes + successes,
-                              rho_attempts=decay * state.rho_attempts + attempts)
-        batch = Batch(rollout, memory0, valid0, policy_inputs(state.obs, state.active, state.goals), state.memory,
-                      state.memory_valid, state.starts, attempts, successes, invalid)
+        batch = Batch(rollout, state.memory, state.memory_valid, policy_inputs(walk.obs, walk.active, state.goals),
+                      walk.memory, walk.memory_valid, walk.starts, walk.attempts, walk.successes, walk.invalid)
+        state = state.replace(env_state=walk.env_state, obs=walk.obs, active=walk.active, starts=walk.starts,
+                              memory=walk.memory, memory_valid=walk.memory_valid,
+                              rho_successes=decay * state.rho_successes + walk.successes,
+                              rho_attempts=decay * state.rho_attempts + walk.attempts)
         return state, batch
+
+    def collect(state: TrainState):
+        state = jax.lax.cond(state.env_state.rebind, lambda s: rebound(s, env.conditions(s.env_state)), lambda s: s,
+                             state)
+        state, walk, keys, rho = begin(state)
+
+        def body(walk, key):
+            acted = act(state.params, state.goals, walk, key)
+            ev, pool_conds = env.evaluate_isolated(walk.env_state, acted.next_env)
+            return settle(walk, acted, key, ev, pool_conds, rho)
+
+        walk, rollout = jax.lax.scan(body, walk, jnp.stack(keys))
+        return finish(state, walk, rollout)
 
     def loss_fn(params, batch, memory, valid):
         inputs, starts, actions, old_log_probs, old_values, advantages, returns = batch
@@ -301,4 +370,5 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         state = state.replace(params=params, opt_state=opt_state, rng=rng, step=state.step + 1)
         return state, metrics(state, batch, losses)
 
-    return TrainFunctions(init, update, collect, learn, sgd_step, metrics)
+    pieces = RolloutPieces(rebound, begin, act, settle, finish)
+    return TrainFunctions(init, update, collect, learn, sgd_step, metrics, pieces)

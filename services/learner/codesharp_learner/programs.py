@@ -4,11 +4,16 @@ A :class:`Layout` puts skill versions in the slots of one archive program: the a
 the learner trains on it, plus an iteration's candidates and mutation variants. Which slots
 make up the archive is data (:meth:`Layout.tables`), so learnability (candidate slots as
 fixed targets), zero-shot (elite and variant slots) and the next training epoch (accepted
-candidates and a promoted variant selected) all run the one ``collect`` program compiled
-for the layout; ``learn`` holds no archive and is compiled once per run. The learner and
-an evaluator need the same computation: whichever comes second loads the executable the
-first stored (:mod:`codesharp.executables`), without tracing it, or else finds it in the
-persistent compilation cache.
+candidates and a promoted variant selected) all run the one ``collect`` of the layout.
+
+``collect`` is a host loop over programs (:class:`HostCollect`): the layout's own program
+is only the archive's evaluation of a step (:meth:`~codesharp.sharp.wrapper.SharpEnv.evaluate_step`,
+about a second to compile); the policy, the Craftax step, resets, sampling and traversal
+(:class:`~codesharp_learner.ppo.RolloutPieces`) hold no archive and are compiled once per
+run for a slot capacity and condition width (:class:`SharedRollout`), as ``learn`` is. The
+learner and an evaluator need the same computations: whichever comes second loads the
+executables the first stored (:mod:`codesharp.executables`), without tracing them, or else
+finds them in the persistent compilation cache.
 """
 
 import hashlib
@@ -17,6 +22,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from codesharp.config import RunConfig
@@ -103,6 +109,7 @@ class _Compiled:
     stored after compiling otherwise."""
 
     def __init__(self, fn, donate: tuple[int, ...] = (), identity: str | None = None):
+        self.fn = fn
         self._jitted = jax.jit(fn, donate_argnums=donate)
         self._name = f"jit({getattr(fn, '__name__', 'fn')})"
         self._identity = None if identity is None else f"{self._name}|donate={donate}|{identity}"
@@ -113,6 +120,11 @@ class _Compiled:
         leaves, tree = jax.tree.flatten(args)
         return tree, tuple((tuple(getattr(x, "shape", np.shape(x))), str(getattr(x, "dtype", type(x))),
                             bool(getattr(x, "weak_type", False))) for x in leaves)
+
+    def executable(self, *args):
+        """The executable for ``args``' shapes (compiled or loaded first when needed)."""
+        self.compile(*args)
+        return self._by_shape[self._signature(args)]
 
     def compile(self, *args) -> None:
         """Compile for ``args``' shapes (or load them from the store)."""
@@ -139,8 +151,76 @@ class _Compiled:
         return self._jitted.lower(*abstract)
 
     def __call__(self, *args):
-        self.compile(*args)
-        return self._by_shape[self._signature(args)](*args)
+        return self.executable(*args)(*args)
+
+
+class SharedRollout:
+    """The archive-free programs of a rollout (:class:`~codesharp_learner.ppo.RolloutPieces`)
+    for one configuration, slot capacity and condition width: every layout of that shape
+    runs them, each with its own evaluation program."""
+
+    def __init__(self, pieces, identity: str):
+        def finish_stacked(state, walk, transitions):
+            return pieces.finish(state, walk, jax.tree.map(lambda *steps: jnp.stack(steps), *transitions))
+
+        self.rebound = _Compiled(pieces.rebound, identity=identity)
+        self.begin = _Compiled(pieces.begin, identity=identity)
+        self.act = _Compiled(pieces.act, identity=identity)
+        self.settle = _Compiled(pieces.settle, donate=(0, 1), identity=identity)
+        self.finish = _Compiled(finish_stacked, donate=(1,), identity=identity)
+
+
+class HostCollect:
+    """``collect(state) -> (state, batch)`` of a layout: a host loop of ``steps`` steps,
+    each the shared ``act``, the layout's ``evaluate`` and the shared ``settle``; the same
+    arithmetic as :func:`~codesharp_learner.ppo.make_train`'s one-program ``collect``."""
+
+    def __init__(self, shared: SharedRollout, evaluate: _Compiled):
+        self.shared, self.evaluate = shared, evaluate
+
+    def _rebound(self, state):
+        sharp = state.env_state
+        ev, _ = self.evaluate(sharp.env_state, sharp.env_state, sharp.pool.states)
+        return self.shared.rebound(state, ev.conds)
+
+    def compile(self, state) -> None:
+        """Compile (or load) every program for states shaped like ``state``, running none."""
+        shared, sharp = self.shared, state.env_state
+        self.evaluate.compile(sharp.env_state, sharp.env_state, sharp.pool.states)
+        ev = jax.eval_shape(self.evaluate.fn, sharp.env_state, sharp.env_state, sharp.pool.states)
+        shared.rebound.compile(state, ev[0].conds)
+        shared.begin.compile(state)
+        state, walk, keys, rho = jax.eval_shape(shared.begin.fn, state)
+        shared.act.compile(state.params, state.goals, walk, keys[0])
+        acted = jax.eval_shape(shared.act.fn, state.params, state.goals, walk, keys[0])
+        shared.settle.compile(walk, acted, keys[0], *ev, rho)
+        walk, transition = jax.eval_shape(shared.settle.fn, walk, acted, keys[0], *ev, rho)
+        shared.finish.compile(state, walk, [transition] * len(keys))
+
+    def executables(self) -> dict:
+        """Every compiled executable of this collect, by (program, argument shapes)."""
+        programs = {"evaluate": self.evaluate, **vars(self.shared)}
+        return {(name, shape): exe for name, program in programs.items() for shape, exe in program._by_shape.items()}
+
+    def __call__(self, state):
+        shared = self.shared
+        if bool(state.env_state.rebind):
+            state = self._rebound(state)
+        state, walk, keys, rho = shared.begin(state)
+        transitions = []
+        for key in keys:
+            if not transitions:  # the executables, resolved once: every step has the first one's shapes
+                act = shared.act.executable(state.params, state.goals, walk, key)
+            acted = act(state.params, state.goals, walk, key)
+            worlds = (walk.env_state.env_state, acted.next_env, walk.env_state.pool.states)
+            if not transitions:
+                evaluate = self.evaluate.executable(*worlds)
+            ev, pool_conds = evaluate(*worlds)
+            if not transitions:
+                settle = shared.settle.executable(walk, acted, key, ev, pool_conds, rho)
+            walk, transition = settle(walk, acted, key, ev, pool_conds, rho)
+            transitions.append(transition)
+        return shared.finish(state, walk, transitions)
 
 
 class ArchivePrograms:
@@ -152,8 +232,8 @@ class ArchivePrograms:
         self.program: ArchiveProgram = loaded
         self.env = SharpEnv(loaded, config.env)
         self.fns = make_train(config.network, config.ppo, self.env, layout.goals.shape[1], config.schedule_updates())
-        self.collect = _Compiled(self.fns.collect, donate=(0,),
-                                 identity=f"{layout.content_digest}|{config.env!r}|{_training_identity(config)}")
+        evaluate = _Compiled(self.env.evaluate_step, identity=f"{layout.content_digest}|{config.env!r}")
+        self.collect = HostCollect(_shared_rollout(config, self.fns, self.env, layout.goals.shape[1]), evaluate)
         self.learn = _learn_program(config, self.fns)
 
     def tables(self, selected: Sequence[int]) -> Tables:
@@ -165,6 +245,19 @@ class ArchivePrograms:
         params, opt_state, rng, losses = self.learn(state.params, state.opt_state, state.rng, batch)
         state = state.replace(params=params, opt_state=opt_state, rng=rng, step=state.step + 1)
         return state, self.fns.metrics(state, batch, losses)
+
+
+_SHARED: dict = {}
+
+
+def _shared_rollout(config: RunConfig, fns, env: SharpEnv, goal_dim: int) -> SharedRollout:
+    """The run's :class:`SharedRollout` for ``env``'s slot capacity and condition width
+    (built from the first layout of that shape: its pieces never call the archive)."""
+    shape = (env.num_skills, env.program.max_conditions, goal_dim)
+    key = (config.network, config.ppo, config.env, config.schedule_updates(), shape)
+    if key not in _SHARED:
+        _SHARED[key] = SharedRollout(fns.pieces, f"capacity,width,goals={shape}|{config.env!r}|{_training_identity(config)}")
+    return _SHARED[key]
 
 
 _LEARN: dict = {}

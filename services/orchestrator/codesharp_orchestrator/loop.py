@@ -43,6 +43,10 @@ from codesharp.fm.context import ArchiveContext, ArchiveSkill, FailedProposal
 from codesharp.schemas import archive as s
 from codesharp_orchestrator.records import certified_record
 
+# The one program a new archive layout compiles (the learner's ``SharpEnv.evaluate_step``);
+# the rest of a rollout is compiled once per run (codesharp_learner.programs).
+ARCHIVE_PROGRAM = "jit(evaluate_step)"
+
 # What the proposer is told of proposals that did not join the archive: Algorithm 1's failed
 # set (the learnability failures), and apart from it the ideas whose code never passed the
 # sandbox. Candidates the judge merely did not pick are not failures, and are not shown.
@@ -203,7 +207,7 @@ class Orchestrator:
             for event in await actor.compile_events.remote():
                 self.report({"event": "compile", "iteration": t, "process": name, **event})
                 totals["seconds"] = round(totals["seconds"] + event["seconds"], 3)
-                totals["archive_programs"] += event["program"] == "jit(collect)" and not event["cache_hit"]
+                totals["archive_programs"] += event["program"] == ARCHIVE_PROGRAM and not event["cache_hit"]
         if env_steps is not None:
             self.report({"event": "compiles", "iteration": t, **totals})
             self.log(env_steps, {"compile/seconds": totals["seconds"],

@@ -168,6 +168,12 @@ def slot_capacity(slots: int) -> int:
     return max(8, 1 << max(0, slots - 1).bit_length())
 
 
+def condition_width(conditions: int) -> int:
+    """Condition columns for skills of at most ``conditions`` conditions: the next power of
+    two (at least 4), so that the programs shaped by it serve a growing archive."""
+    return max(4, 1 << max(0, conditions - 1).bit_length())
+
+
 def _find_cycle(table: list[list[int]]) -> list[int] | None:
     state = [0] * len(table)  # 0 new, 1 on the stack, 2 done
     for root in range(len(table)):
@@ -236,7 +242,7 @@ def compile_archive(skills: Sequence[LoadedSkill], capacity: int | None = None) 
         names=tuple(s.name for s in skills),
         artifacts=tuple(s.artifact for s in skills),
         capacity=capacity,
-        width=max(1, max(len(s.artifact.prerequisites) for s in skills)),
+        width=condition_width(max(len(s.artifact.prerequisites) for s in skills)),
     )
     program.tables()  # the default selection must be a usable archive
     return program

@@ -8,8 +8,8 @@ is replaced after its success or ``target_timeout`` steps, by prerequisite-aware
 target or after ``episode_length`` steps, and starts with a uniformly sampled target.
 
 Resets are optimistic: finished environments take a world from a small pool of fresh
-worlds (each evaluated once by the archive), and the pool regenerates one world in a step
-only when some environment finished, so world generation costs almost nothing in
+worlds, and the pool regenerates one world in a step only when some environment finished
+(the new world is taken from the next step on), so world generation costs almost nothing in
 open-ended training. Observations are taken once per step, after the resets (so the
 reset worlds are updated in place, never copied whole). Survival: after every step the player's health is raised to at
 least ``min_health`` (so hunger, thirst, fatigue and damage never end an episode), the
@@ -22,6 +22,15 @@ episode ends with its attempt, the attempt's step limit). Open-ended training,
 learnability and zero-shot evaluation run the same program. A state marked ``rebind``
 (fresh worlds, or another selection or program) gets its conditions, targets and active
 skills recomputed by :meth:`SharpEnv.rebind` before its next action.
+
+A step is three pure pieces: :meth:`SharpEnv.advance` (the Craftax step),
+:meth:`SharpEnv.evaluate_step` (the archive's conditions, successes and rewards on the
+transitions and the reset pool: the only piece that holds the archive) and
+:meth:`SharpEnv.settle` (rewards, resets, observations, next targets and the traversal, from
+those arrays and the slot tables). :meth:`SharpEnv.step` is their composition, for one
+program; the learner runs them as separate programs, so that a new archive compiles only
+:meth:`~SharpEnv.evaluate_step` (about a second) and the rest serves every archive of the
+same slot capacity and condition width.
 """
 
 import functools
@@ -36,7 +45,7 @@ from flax import struct
 
 from codesharp.config import SharpEnvConfig
 from codesharp.sharp import kernels
-from codesharp.sharp.compiler import ArchiveProgram, Tables
+from codesharp.sharp.compiler import ArchiveProgram, SkillEval, Tables
 
 from codesharp.sharp.artifact import ENV_NAME
 
@@ -44,7 +53,6 @@ from codesharp.sharp.artifact import ENV_NAME
 @struct.dataclass
 class ResetPool:
     states: Any  # EnvState batched over the pool
-    conds: jax.Array  # [P, K, M] every skill's conditions on each pool world
     cursor: jax.Array
 
 
@@ -143,8 +151,6 @@ class SharpEnv:
         self.env = craftax_env()
         self.params = self.env.default_params
         self.num_skills = program.num_skills
-        # Every use below shares this one trace of the archive (batched transitions).
-        self._evaluate = jax.jit(program.evaluate)
 
     @property
     def num_actions(self) -> int:
@@ -165,23 +171,14 @@ class SharpEnv:
     def _refresh_pool(self, rng, pool: ResetPool) -> ResetPool:
         """Replace the oldest pool world with a fresh one. Unbatched on purpose: world
         generation compiles about 2 s faster without a vmap of one. Its observation is
-        not kept (the step observes every environment after its resets), and only the
-        conditions are (a new episode's first target is uniform, its first active skill
-        needs them), so the program holds neither a second observation function nor a
-        second copy of the success conditions."""
+        not kept (the step observes every environment after its resets), and its
+        conditions come with the next step's :meth:`evaluate_step`, before any reset
+        takes it."""
         _, world = self.env.reset_env(rng, self.params)
-        single = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf)[None], world)
-        conds = self._evaluate(single, single).conds[0]
         slot = pool.cursor
-
-        def put(stack, fresh):
-            return jax.lax.dynamic_update_index_in_dim(stack, fresh, slot, 0)
-
-        return ResetPool(
-            states=jax.tree_util.tree_map(put, pool.states, world),
-            conds=put(pool.conds, conds),
-            cursor=(slot + 1) % self.config.reset_pool,
-        )
+        states = jax.tree_util.tree_map(lambda stack, fresh: jax.lax.dynamic_update_index_in_dim(stack, fresh, slot, 0),
+                                        pool.states, world)
+        return ResetPool(states=states, cursor=(slot + 1) % self.config.reset_pool)
 
     def _sample_next(self, uniform, conds, success, rho, tables: Tables):
         """Next target of one environment from one uniform number (Eq. 3 or uniform)."""
@@ -203,20 +200,21 @@ class SharpEnv:
         return Mode(lanes, jnp.asarray(not self.config.open_ended if episodic is None else episodic),
                     jnp.int32(self.config.target_timeout if timeout is None else timeout))
 
-    def _optimistic_reset(self, rng, uniforms, finished, pool, env_state, conds):
-        """Reset at most ``reset_slots`` finished environments to pool worlds, refreshing
-        one pool world when any is taken. Returns (done, pool, env_state, conds) with the
-        reset environments' worlds and conditions replaced."""
+    def _optimistic_reset(self, rng, uniforms, finished, pool, pool_conds, env_state, conds):
+        """Reset at most ``reset_slots`` finished environments to pool worlds (conditions
+        ``pool_conds``), refreshing one pool world when any is taken. Returns (done, pool,
+        env_state, conds) with the reset environments' worlds and conditions replaced."""
         cfg = self.config
         slots = jnp.nonzero(finished, size=cfg.reset_slots, fill_value=cfg.num_envs)[0]
         done = jnp.zeros(cfg.num_envs, bool).at[slots].set(True, mode="drop")
-        pool = jax.lax.cond(jnp.any(done), self._refresh_pool, lambda _rng, p: p, rng, pool)
         picks = jnp.minimum((uniforms[: cfg.reset_slots] * cfg.reset_pool).astype(jnp.int32), cfg.reset_pool - 1)
 
         def reset_into(current, fresh_stack):
             return current.at[slots].set(fresh_stack[picks], mode="drop")
 
-        return done, pool, jax.tree_util.tree_map(reset_into, env_state, pool.states), reset_into(conds, pool.conds)
+        env_state, conds = jax.tree_util.tree_map(reset_into, env_state, pool.states), reset_into(conds, pool_conds)
+        pool = jax.lax.cond(jnp.any(done), self._refresh_pool, lambda _rng, p: p, rng, pool)
+        return done, pool, env_state, conds
 
     def _next_targets(self, draws, conds, success, rho, done, target_finished, target, tables: Tables, mode: Mode):
         """New targets (the fixed ones; or uniform after a reset, sampled after a finished
@@ -234,9 +232,9 @@ class SharpEnv:
         ``reset_pool`` keys), with first targets (the mode's, else drawn uniformly from
         ``uniform[N]``), marked for a rebind. Not jitted whole: world generation is its own
         archive-free program (:func:`fresh_worlds`)."""
-        n, p = self.config.num_envs, self.config.reset_pool
+        n = self.config.num_envs
         states, pool_states, obs = fresh_worlds(keys, n)
-        c, m = self.num_skills, self.program.max_conditions
+        c = self.num_skills
         tables = jax.tree_util.tree_map(jnp.asarray, tables)
         state = SharpEnvState(
             env_state=states,
@@ -246,7 +244,7 @@ class SharpEnv:
             episode_steps=jnp.zeros(n, jnp.int32),
             completed=jnp.zeros((n, c), bool),
             pending_reset=jnp.zeros(n, bool),
-            pool=ResetPool(pool_states, jnp.zeros((p, c, m), bool), jnp.int32(0)),
+            pool=ResetPool(pool_states, jnp.int32(0)),
             tables=tables,
             mode=mode,
             rebind=jnp.asarray(True),
@@ -257,15 +255,16 @@ class SharpEnv:
         """The keys of :meth:`fresh` for a reset from ``rng``."""
         return jax.random.split(rng, self.config.num_envs + self.config.reset_pool)
 
-    def rebind(self, rng, state: SharpEnvState) -> SharpEnvState:
-        """Conditions of every world (and pool world) under the state's program and tables,
-        targets (a lane's fixed one; else the current one if its slot is still selected,
-        else a uniform draw, its attempt restarted) and the active skill of each."""
+    def conditions(self, state: SharpEnvState) -> jax.Array:
+        """[N, K, M] every skill's conditions on each environment's current world."""
+        return self.program.evaluate(state.env_state, state.env_state).conds
+
+    def rebind(self, rng, state: SharpEnvState, conds: jax.Array) -> SharpEnvState:
+        """Targets under the state's tables (a lane's fixed one; else the current one if
+        its slot is still selected, else a uniform draw, its attempt restarted) and the
+        active skill of each, from ``conds`` (:meth:`conditions` of the state's worlds)."""
         n = self.config.num_envs
         tables, mode = state.tables, state.mode
-        worlds = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), state.env_state, state.pool.states)
-        every = self._evaluate(worlds, worlds).conds  # one copy of the archive for both
-        conds, pool_conds = every[:n], every[n:]
         current = state.target
         kept = (current >= 0) & tables.enabled[jnp.maximum(current, 0)]
         drawn = uniform_skill(jax.random.uniform(rng, (n,)), tables.enabled)
@@ -273,7 +272,7 @@ class SharpEnv:
         active, _ = jax.vmap(self.program.active, in_axes=(0, 0, None))(conds, target, tables)
         return state.replace(target=target, active=active,
                              target_steps=jnp.where(target == current, state.target_steps, 0),
-                             pool=state.pool.replace(conds=pool_conds), rebind=jnp.asarray(False))
+                             rebind=jnp.asarray(False))
 
     def reset(self, rng, tables: Tables | None = None, mode: Mode | None = None) -> tuple[SharpEnvState, TimeStep]:
         """Fresh worlds, first targets and active skills for every environment (default:
@@ -283,23 +282,39 @@ class SharpEnv:
         tables = self.program.tables() if tables is None else tables
         uniform = jax.random.uniform(rng_targets, (n,))
         state, obs = self.fresh(self.world_keys(rng_worlds), tables, self.mode() if mode is None else mode, uniform)
-        state = self.rebind(rng_targets, state)  # its targets are drawn: no draw is used
+        state = self.rebind(rng_targets, state, self.conditions(state))  # its targets are drawn: no draw is used
         zeros = jnp.zeros(n, bool)
         info = StepInfo(state.target, zeros, zeros, zeros, zeros, jnp.zeros(self.num_skills, jnp.int32))
         return state, TimeStep(obs, state.active, jnp.zeros(n), zeros, info)
 
-    def step(self, rng, state: SharpEnvState, action, rho) -> tuple[SharpEnvState, TimeStep]:
-        """One step of every environment; ``rho[K]`` are the current success rates."""
+    def advance(self, rng, state: SharpEnvState, action) -> Any:
+        """The Craftax step of every environment (the health floor applied): the next worlds."""
+        rng_step = jax.random.split(rng)[0]
+        return jax.vmap(self._craftax_step)(jax.random.split(rng_step, self.config.num_envs), state.env_state, action)
+
+    def evaluate_step(self, worlds, next_worlds, pool_worlds) -> tuple[SkillEval, jax.Array]:
+        """The archive on a step: every skill on each transition (``worlds`` ->
+        ``next_worlds``), and the conditions [P, K, M] of the reset pool's worlds. With
+        ``next_worlds`` the current worlds, the first's ``conds`` are :meth:`conditions`."""
+        return self.program.evaluate(worlds, next_worlds), self.program.evaluate(pool_worlds, pool_worlds).conds
+
+    def evaluate_isolated(self, state: SharpEnvState, next_worlds) -> tuple[SkillEval, jax.Array]:
+        """:meth:`evaluate_step` of ``state``'s step, as its own computation inside a
+        larger program (see ``_isolated``)."""
+        live = state.episode_steps[0] >= 0  # always True
+        return _isolated(live, self.evaluate_step, state.env_state, next_worlds, state.pool.states)
+
+    def settle(self, rng, state: SharpEnvState, next_env, ev: SkillEval, pool_conds: jax.Array,
+               rho) -> tuple[SharpEnvState, TimeStep]:
+        """The rest of a step from :meth:`advance`'s worlds and :meth:`evaluate_step`'s
+        arrays (``rng`` the one both were given); ``rho[K]`` are the current success rates."""
         cfg = self.config
         n = cfg.num_envs
-        rng_step, rng_pool, rng_draws = jax.random.split(rng, 3)
+        rng_pool, rng_draws = jax.random.split(jax.random.split(rng)[1])
         # One draw of uniforms serves every random choice of the step but the game's own.
         draws = jax.random.uniform(rng_draws, (3, n))
         lanes = jnp.arange(n)
-
-        next_env = jax.vmap(self._craftax_step)(jax.random.split(rng_step, n), state.env_state, action)
         live = state.episode_steps[0] >= 0  # always True; see _isolated
-        ev = _isolated(live, self._evaluate, state.env_state, next_env)
 
         alpha = kernels.adaptive_scale(rho, cfg.alpha_max) if cfg.reward_scaling else jnp.ones(self.num_skills)
         reward = alpha[state.active] * ev.reward[lanes, state.active]  # Eq. 4
@@ -313,7 +328,8 @@ class SharpEnv:
         open_ended = all_done | (episode_steps >= cfg.episode_length)
         finished = jnp.where(state.mode.episodic, target_finished, open_ended) | state.pending_reset
 
-        done, pool, env_state, conds = self._optimistic_reset(rng_pool, draws[0], finished, state.pool, next_env, ev.conds)
+        done, pool, env_state, conds = self._optimistic_reset(rng_pool, draws[0], finished, state.pool, pool_conds,
+                                                              next_env, ev.conds)
         obs = jax.vmap(self.env.get_obs)(env_state)
         # ev.success of a reset environment is its old world's, but a reset draws a
         # uniform target, so _next_targets never uses it.
@@ -335,6 +351,13 @@ class SharpEnv:
         info = StepInfo(state.target, target_finished, target_success, active_success, on_cycle,
                         jnp.sum(ev.invalid, axis=0, dtype=jnp.int32))
         return new_state, TimeStep(obs, active, reward, done, info)
+
+    def step(self, rng, state: SharpEnvState, action, rho) -> tuple[SharpEnvState, TimeStep]:
+        """One step of every environment (the three pieces in one program); ``rho[K]`` are
+        the current success rates."""
+        next_env = self.advance(rng, state, action)
+        ev, pool_conds = self.evaluate_isolated(state, next_env)
+        return self.settle(rng, state, next_env, ev, pool_conds, rho)
 
 
 def uniform_skill(uniform, enabled: jax.Array):

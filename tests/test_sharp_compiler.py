@@ -73,8 +73,9 @@ def test_stable_indices_map_to_dense_positions():
     program = compile_archive(skills)
     assert program.indices == (40, 7, 1000) and program.position(1000) == 2
     tables = program.tables()
-    assert tables.prereq.tolist() == [[0, 0], [0, 1], [1, 0]]
-    assert tables.has_cond.tolist() == [[False, False], [True, False], [True, True]]
+    assert program.max_conditions == 4  # condition columns: a power of two, at least 4; padding names the slot itself
+    assert tables.prereq.tolist() == [[0, 0, 0, 0], [0, 1, 1, 1], [1, 0, 2, 2]]
+    assert tables.has_cond.tolist() == [[False] * 4, [True, False, False, False], [True, True, False, False]]
     assert tables.depth == 2 and tables.enabled.tolist() == [True] * 3
 
 
@@ -86,7 +87,7 @@ def test_a_selection_of_slots_decides_which_version_prerequisites_reach():
     program = compile_archive(skills, capacity=slot_capacity(len(skills)))
     assert program.num_skills == 8 and program.default_selection() == (0, 1, 2)
     elite, variant = program.tables((0, 1, 2)), program.tables((0, 3, 2))
-    assert elite.prereq[2].tolist() == [1, 0] and variant.prereq[2].tolist() == [3, 0]
+    assert elite.prereq[2, :2].tolist() == [1, 0] and variant.prereq[2, :2].tolist() == [3, 0]
     assert variant.enabled.tolist() == [True, False, True, True] + [False] * 4
     assert elite.depth == 2 and variant.depth == 1
     state = jax.tree.map(lambda leaf: jnp.asarray(leaf)[None], reset_state(0))

@@ -17,8 +17,10 @@ view), and while an evaluator compiles iteration t+1's one archive program: its 
 holds the archive, the sandboxed candidates and the mutation variants in slots, and serves
 learnability (on the evaluator), the zero-shot comparison (on the learner, idle until its
 next epoch, at the same time) and then epoch t+1 itself (accepting candidates and promoting
-a mutation select slots; the learner finds the program in the persistent compilation
-cache). Compilation needs only the agent's shapes. Running those evaluations and every
+a mutation select slots; the learner loads the program from the executable store or the
+persistent compilation cache). The layout's own program is only the archive's evaluation of
+a step (:data:`ARCHIVE_PROGRAM`): the rest of a rollout compiles once per run. Compilation
+needs only the agent's shapes. Running those evaluations and every
 archive insertion waits until epoch t has ended, so candidates and mutations are evaluated
 on the agent after epoch t exactly as in Algorithm 1; the only difference is that the
 prompts of iteration t+1 show the success rates from before epoch t's last updates.

@@ -164,7 +164,8 @@ class ArchiveProgram:
 
 def slot_capacity(slots: int) -> int:
     """Array width for ``slots`` skill slots: the next power of two (at least 8), so an
-    archive that grows keeps its state's shapes for a while."""
+    archive that grows keeps its state's shapes, and the programs shaped by them, for a
+    while."""
     return max(8, 1 << max(0, slots - 1).bit_length())
 
 

@@ -82,17 +82,17 @@ def test_stable_indices_map_to_dense_positions():
 def test_a_selection_of_slots_decides_which_version_prerequisites_reach():
     from codesharp.sharp.compiler import slot_capacity
 
-    # B has two versions (slots 1 and 3); C names B; slot 2 is a candidate; 8 slots wide.
+    # B has two versions (slots 1 and 3); C names B; slot 2 is a candidate; 16 slots wide.
     skills = [skill(40, "A"), skill(7, "B", (40,)), skill(1000, "C", (7, 40)), skill(7, "B")]
     program = compile_archive(skills, capacity=slot_capacity(len(skills)))
-    assert program.num_skills == 8 and program.default_selection() == (0, 1, 2)
+    assert program.num_skills == 16 and program.default_selection() == (0, 1, 2)
     elite, variant = program.tables((0, 1, 2)), program.tables((0, 3, 2))
     assert elite.prereq[2, :2].tolist() == [1, 0] and variant.prereq[2, :2].tolist() == [3, 0]
-    assert variant.enabled.tolist() == [True, False, True, True] + [False] * 4
+    assert variant.enabled.tolist() == [True, False, True, True] + [False] * 12
     assert elite.depth == 2 and variant.depth == 1
     state = jax.tree.map(lambda leaf: jnp.asarray(leaf)[None], reset_state(0))
     ev = jax.jit(program.evaluate)(state, state)
-    assert ev.success.shape == (1, 8) and not bool(ev.success[0, 4:].any()) and bool(ev.conds[0, 4:].all())
+    assert ev.success.shape == (1, 16) and not bool(ev.success[0, 4:].any()) and bool(ev.conds[0, 4:].all())
     with pytest.raises(ArchiveCompileError, match="'C'.*needs prerequisite index 7"):
         program.tables((0, 2))
     with pytest.raises(ArchiveCompileError, match="distinct skills"):

@@ -35,7 +35,7 @@ def test_bench_train_prints_the_contract_keys():
     assert figures["envs"] == 8 and figures["compiles_in_loop"] == 0
     # Figures only: their order (env > rollout > train) is a timing, and on a noisy 2-core machine with 8
     # environments and one repeat the policy's share is small enough for env and rollout to swap (CI saw 825.7 vs 835.5).
-    assert min(figures["env_sps"], figures["rollout_sps"], figures["train_sps"]) > 0
+    assert min(figures["env_sps"], figures["rollout_sps"], figures["host_rollout_sps"], figures["train_sps"]) > 0
     assert 0 < figures["efficiency"] and figures["update_flops_per_s"] > 0 and figures["compile_s"] > 0
 
 

@@ -3,7 +3,11 @@ hardware, all measured in one process.
 
 - ``env_sps``: the SHARP environment alone (random actions) over a demo-size archive of
   library skills; ``rollout_sps``: environment + policy inference (PPO's collection
-  phase); ``train_sps``: full updates (rollout + GAE + every PPO epoch and minibatch).
+  phase) in one program; ``host_rollout_sps``: the same rollout as the learner runs it, a
+  host loop over the run's shared programs and the layout's evaluation
+  (:class:`~codesharp_learner.programs.HostCollect`; its one read of the state's rebind
+  flag per rollout is the only host transfer allowed there); ``train_sps``: full updates
+  (rollout + GAE + every PPO epoch and minibatch) in one program.
 - ``update_flops_per_s``: FLOPs of one compiled PPO gradient step (a minibatch of whole
   rollouts: forward, backward, AdamW), from XLA's cost analysis, per second of its
   measured run time. (The step has no loops; XLA counts a loop body once, so a whole
@@ -54,7 +58,9 @@ class CompileCounter:
             self.count += 1
 
 
-def _best_time(fn, make_args, repeats: int, counter: CompileCounter) -> float:
+def _best_time(fn, make_args, repeats: int, counter: CompileCounter, reads: bool = False) -> float:
+    """Best of ``repeats`` timed calls with every host transfer refused (``reads``: but
+    device-to-host reads)."""
     import jax
 
     jax.block_until_ready(fn(*make_args()))  # warm-up
@@ -63,7 +69,7 @@ def _best_time(fn, make_args, repeats: int, counter: CompileCounter) -> float:
         args = make_args()
         jax.block_until_ready(args)
         counter.active = True
-        with jax.transfer_guard("disallow"):
+        with jax.transfer_guard("disallow"), jax.transfer_guard_device_to_host("allow" if reads else "disallow"):
             start = time.perf_counter()
             jax.block_until_ready(fn(*args))
             best = min(best, time.perf_counter() - start)
@@ -96,6 +102,7 @@ def measure(preset: str, envs: int, repeats: int) -> dict:
     from codesharp.sharp.library import library_by_name
     from codesharp.sharp.wrapper import SharpEnv
     from codesharp_learner.ppo import make_train
+    from codesharp_learner.programs import ArchivePrograms, Layout
     from codesharp_learner.skills import certified_library, compile_certified
 
     enable_persistent_cache()
@@ -130,6 +137,14 @@ def measure(preset: str, envs: int, repeats: int) -> dict:
     rollout_sps = steps * envs / _best_time(collect_fn, fresh, repeats, counter)
     train_sps = steps * envs / _best_time(update_fn, fresh, repeats, counter)
 
+    host = ArchivePrograms(config, key, Layout.of(skills, goals))
+    host_state = host.fns.init(jax.random.PRNGKey(0), host.tables(host.program.default_selection()), host.env.mode(),
+                               host.layout.goal_array())
+    host_state, _ = host.collect(host_state)  # rebound, and every program compiled
+    host_fresh = lambda: (jax.tree.map(jnp.copy, host_state),)  # noqa: E731
+    # The rebind flag is read once per rollout (device to host); nothing else may transfer.
+    host_sps = steps * envs / _best_time(host.collect, host_fresh, repeats, counter, reads=True)
+
     size = envs // ppo.minibatches
     rng = np.random.default_rng(1)
     features = env.obs_size + goals.shape[1]
@@ -154,7 +169,8 @@ def measure(preset: str, envs: int, repeats: int) -> dict:
     matmul_flops_per_s = matmul_flops / matmul_s
     result = {
         "preset": preset, "envs": envs, "skills": len(skills), "rollout": steps, "device": jax.devices()[0].device_kind,
-        "env_sps": round(env_sps, 1), "rollout_sps": round(rollout_sps, 1), "train_sps": round(train_sps, 1),
+        "env_sps": round(env_sps, 1), "rollout_sps": round(rollout_sps, 1), "host_rollout_sps": round(host_sps, 1),
+        "train_sps": round(train_sps, 1),
         "update_flops": sgd_flops, "update_s": round(sgd_s, 5),
         "update_flops_per_s": round(update_flops_per_s), "matmul_flops_per_s": round(matmul_flops_per_s),
         "efficiency": round(update_flops_per_s / matmul_flops_per_s, 3),
@@ -171,6 +187,7 @@ def bench_command(args: argparse.Namespace) -> int:
     result = measure(args.preset, args.envs, args.repeats)
     if not args.json:
         print(f"train bench ({args.preset}, {args.envs} envs): env {result['env_sps']} SPS, rollout "
-              f"{result['rollout_sps']} SPS, train {result['train_sps']} SPS; update efficiency {result['efficiency']}")
+              f"{result['rollout_sps']} SPS (host loop {result['host_rollout_sps']}), train {result['train_sps']} SPS; "
+              f"update efficiency {result['efficiency']}")
     print(json.dumps(result))
     return 0

@@ -30,7 +30,7 @@ import numpy as np
 
 from codesharp.config import RunConfig
 from codesharp.evaluation.scoring import wilson_interval
-from codesharp_learner.programs import ArchivePrograms, Layout
+from codesharp_learner.programs import ArchivePrograms, Layout, copied
 from codesharp_learner.skills import CertifiedSkill
 
 
@@ -73,7 +73,7 @@ def _copy_of(programs: ArchivePrograms, agent: AgentSnapshot, rng, selected: Seq
     """A fresh-world training state for a copy of ``agent`` on the ``selected`` slots."""
     state = programs.fns.init(rng, programs.tables(selected), mode, programs.layout.goal_array(), agent.params,
                               agent.opt_state, world_keys)
-    return jax.tree.map(jnp.copy, state)  # one buffer per leaf: the programs donate them
+    return copied(state)
 
 
 def covering(layout: Layout, agent: AgentSnapshot, versions: Sequence[CertifiedSkill]) -> Layout:
@@ -87,9 +87,8 @@ def covering(layout: Layout, agent: AgentSnapshot, versions: Sequence[CertifiedS
 def prepare(config: RunConfig, programs: ArchivePrograms, like: AgentSnapshot) -> None:
     """Compile ``programs`` (both) for agents shaped like ``like`` before they exist."""
     state = _copy_of(programs, like, jax.random.PRNGKey(0), programs.program.default_selection(), programs.env.mode())
-    programs.collect.compile(state)
-    shapes = jax.eval_shape(programs.fns.collect, state)[1]
-    programs.learn.compile(state.params, state.opt_state, state.rng, shapes)
+    _, batch = programs.collect.compile(state)
+    programs.learn.compile(state.params, state.opt_state, state.rng, batch)
 
 
 def learnability(config: RunConfig, programs: ArchivePrograms, agent: AgentSnapshot,

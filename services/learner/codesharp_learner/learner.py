@@ -24,7 +24,7 @@ from codesharp_learner.evaluator import AgentSnapshot, RateResult, covering, lea
 from codesharp_learner.hotswap import seed_counts, swap_archive
 from codesharp_learner.logs import TrainingLog
 from codesharp_learner.ppo import learning_rate, measured_counts, success_rates
-from codesharp_learner.programs import ArchivePrograms, Layout, ProgramCache, slot_key
+from codesharp_learner.programs import ArchivePrograms, Layout, ProgramCache, copied, slot_key
 from codesharp_learner.skills import CertifiedSkill, with_stand_ins
 
 
@@ -98,7 +98,7 @@ class Learner:
         return seeded
 
     def _install(self, skills, goals, programs: ArchivePrograms, selected, state) -> None:
-        state = jax.tree.map(jnp.copy, state)  # one buffer per leaf: the programs donate them (compiled at first use)
+        state = copied(state)
         self.skills, self.goals, self.programs, self.selected, self.state = skills, goals, programs, selected, state
 
     # -- training

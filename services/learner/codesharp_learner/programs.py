@@ -34,6 +34,13 @@ from codesharp_learner.ppo import make_train
 from codesharp_learner.skills import CertifiedSkill, compile_certified
 
 
+@jax.jit
+def copied(tree):
+    """``tree`` with every leaf in a buffer of its own, as the programs that donate their
+    arguments need (one program: leaf by leaf, a new process compiled a copy per shape)."""
+    return jax.tree.map(jnp.copy, tree)
+
+
 def slot_key(skill: CertifiedSkill) -> tuple[int, str]:
     """What identifies a skill version in a layout (its certificate covers code and artifact)."""
     return skill.index, skill.certificate
@@ -101,6 +108,27 @@ class Layout:
         return table
 
 
+def _leaf_signature(leaf) -> tuple:
+    """(shape, dtype, weak type) of an array or of its description."""
+    aval = getattr(leaf, "aval", None)  # a jax.Array's, at no cost
+    if aval is not None:
+        return aval.shape, aval.dtype, aval.weak_type
+    return tuple(np.shape(leaf)), getattr(leaf, "dtype", type(leaf)), bool(getattr(leaf, "weak_type", False))
+
+
+def output_shapes(executable):
+    """``jax.ShapeDtypeStruct`` of each output of a ``jax.stages.Compiled`` (compiled or
+    deserialized), with the weak types its results carry (``out_info`` leaves them out)."""
+    info = executable.out_info
+    avals = getattr(getattr(executable, "_executable", None), "out_avals", None)
+    leaves, tree = jax.tree.flatten(info)
+    if avals is not None and len(avals) == len(leaves):
+        leaves = [jax.ShapeDtypeStruct(a.shape, a.dtype, weak_type=a.weak_type) for a in avals]
+    else:
+        leaves = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves]
+    return jax.tree.unflatten(tree, leaves)
+
+
 class _Compiled:
     """``fn`` compiled ahead of time per argument shapes (``donate``: argument positions
     whose buffers the call may reuse). With an ``identity`` (a string naming the
@@ -118,13 +146,17 @@ class _Compiled:
     @staticmethod
     def _signature(args) -> tuple:
         leaves, tree = jax.tree.flatten(args)
-        return tree, tuple((tuple(getattr(x, "shape", np.shape(x))), str(getattr(x, "dtype", type(x))),
-                            bool(getattr(x, "weak_type", False))) for x in leaves)
+        return tree, tuple(map(_leaf_signature, leaves))
 
     def executable(self, *args):
         """The executable for ``args``' shapes (compiled or loaded first when needed)."""
         self.compile(*args)
         return self._by_shape[self._signature(args)]
+
+    def outputs(self, *args):
+        """The shapes of the outputs for ``args``' shapes, from the executable (compiled or
+        loaded first when needed): nothing is traced."""
+        return output_shapes(self.executable(*args))
 
     def compile(self, *args) -> None:
         """Compile for ``args``' shapes (or load them from the store)."""
@@ -183,19 +215,16 @@ class HostCollect:
         ev, _ = self.evaluate(sharp.env_state, sharp.env_state, sharp.pool.states)
         return self.shared.rebound(state, ev.conds)
 
-    def compile(self, state) -> None:
-        """Compile (or load) every program for states shaped like ``state``, running none."""
+    def compile(self, state):
+        """Compile (or load) every program for states shaped like ``state``, running none
+        and tracing only what is compiled; the shapes of ``collect(state)``'s outputs."""
         shared, sharp = self.shared, state.env_state
-        self.evaluate.compile(sharp.env_state, sharp.env_state, sharp.pool.states)
-        ev = jax.eval_shape(self.evaluate.fn, sharp.env_state, sharp.env_state, sharp.pool.states)
+        ev = self.evaluate.outputs(sharp.env_state, sharp.env_state, sharp.pool.states)
         shared.rebound.compile(state, ev[0].conds)
-        shared.begin.compile(state)
-        state, walk, keys, rho = jax.eval_shape(shared.begin.fn, state)
-        shared.act.compile(state.params, state.goals, walk, keys[0])
-        acted = jax.eval_shape(shared.act.fn, state.params, state.goals, walk, keys[0])
-        shared.settle.compile(walk, acted, keys[0], *ev, rho)
-        walk, transition = jax.eval_shape(shared.settle.fn, walk, acted, keys[0], *ev, rho)
-        shared.finish.compile(state, walk, [transition] * len(keys))
+        state, walk, keys, rho = shared.begin.outputs(state)
+        acted = shared.act.outputs(state.params, state.goals, walk, keys[0])
+        walk, transition = shared.settle.outputs(walk, acted, keys[0], *ev, rho)
+        return shared.finish.outputs(state, walk, [transition] * len(keys))
 
     def executables(self) -> dict:
         """Every compiled executable of this collect, by (program, argument shapes)."""

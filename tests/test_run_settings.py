@@ -70,6 +70,28 @@ def test_gpu_shares_follow_the_cluster_unless_configured():
     assert gpu_shares(8, 1, learner=0.0, evaluator=0.0) == (0.0, 0.0)  # configured: as given
 
 
+def test_the_evaluators_cpu_shares_fit_beside_the_learner_and_the_sandbox_workers():
+    from codesharp_orchestrator.topology import LEARNER_CPUS, SANDBOX_CPUS, evaluator_cpus
+
+    assert evaluator_cpus(2, 1, 2) == 0.5  # at most half a core each
+    assert evaluator_cpus(2, 2, 2) == 0.25  # two cores: 1 + 2 x 0.25 + 2 x 0.25
+    assert LEARNER_CPUS + 2 * evaluator_cpus(2, 2, 2) + 2 * SANDBOX_CPUS <= 2
+    assert evaluator_cpus(16, 4, 4) == 0.5
+    assert evaluator_cpus(1, 1, 2) == 0.05  # nothing left: the smallest share (Ray then waits for room)
+
+
+def test_learnability_candidates_are_dealt_to_the_evaluators_and_gathered_back_in_order():
+    from codesharp_orchestrator.loop import dealt, gathered
+
+    candidates = list("abcde")
+    assert dealt(candidates, 2) == [["a", "c", "e"], ["b", "d"]]
+    assert dealt(candidates, 1) == [candidates]
+    assert dealt(["a"], 3) == [["a"], [], []]
+    for hands in (1, 2, 3, 7):
+        answers = [[{"of": c} for c in hand] for hand in dealt(candidates, hands)]  # one answer per candidate
+        assert gathered(answers) == [{"of": c} for c in candidates]
+
+
 def _run_args(*args: str):
     import argparse
 

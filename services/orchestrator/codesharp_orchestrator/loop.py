@@ -32,6 +32,7 @@ duplicates; the learner comes back at its latest checkpoint.
 """
 
 import asyncio
+import contextlib
 import random
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -83,6 +84,19 @@ class Refinement:
     variants: list  # CertifiedSkill per record, None where the sandbox rejected it
 
 
+def dealt(items: list, hands: int) -> list[list]:
+    """``items`` dealt round-robin into ``hands`` lists (item k to hand k % hands)."""
+    return [list(items[k::hands]) for k in range(hands)]
+
+
+def gathered(hands: list[list]) -> list:
+    """The items of :func:`dealt`'s ``hands`` (or of answers to them, one per item) in
+    their original order."""
+    order = sorted(((position * len(hands) + hand, item) for hand, items in enumerate(hands)
+                    for position, item in enumerate(items)), key=lambda pair: pair[0])
+    return [item for _, item in order]
+
+
 class Orchestrator:
     def __init__(self, config: RunConfig, actors: Actors, archive, embedder, seed: int = 0,
                  report: Callable[[dict[str, Any]], None] | None = None, *, key: str):
@@ -90,7 +104,6 @@ class Orchestrator:
         self.seed = seed
         self.key = key  # the sandbox key: to vet the archive's versions before any program uses them
         self.report = report or (lambda _event: None)
-        self._evaluator = 0
         self.training = None  # (iteration, task) of the running training epoch
         self.last_agent = None  # the latest agent snapshot (a reference)
         self.run_id: int | None = None  # the archive's record of this run (for its evaluations)
@@ -279,12 +292,12 @@ class Orchestrator:
         certified, goals = self._certified_candidates(candidates)
         refining = t >= self.config.loop.mutation_start and self.config.loop.mutations
         plan = await self.plan_refinement(t, context) if refining else None
-        evaluator, layout, compiling = await self.prepare_evaluations(certified, goals, plan)
+        layout, compiling = await self.prepare_evaluations(certified, goals, plan)
         await self.finish_training()  # the agent after epoch t-1 evaluates this iteration's candidates
         agent = self.last_agent = self.actors.learner.snapshot.remote()  # the evaluator fetches it once
         await self._compiled(t, compiling)  # so the learner loads the program instead of compiling it too
         measuring = self.measure_mutations(t, plan, layout)  # on the idle learner, beside the learnability test
-        accepted = await self.evaluate_candidates(t, candidates, certified, agent, evaluator, layout)
+        accepted = await self.evaluate_candidates(t, candidates, certified, agent, layout)
         if plan is not None:
             await self._phase(t, s.IterationPhase.refinement)
             await self.compare_mutations(t, plan, measuring)
@@ -389,11 +402,6 @@ class Orchestrator:
                 await self._update(record, status=s.ProposalStatus.compile_failed, error=error[:4000], code=impl.code)
         return passed
 
-    def _next_evaluator(self):
-        evaluator = self.actors.evaluators[self._evaluator % len(self.actors.evaluators)]
-        self._evaluator += 1
-        return evaluator
-
     def _certified_candidates(self, candidates) -> tuple[list, np.ndarray]:
         from codesharp_learner.skills import CertifiedSkill
 
@@ -401,10 +409,10 @@ class Orchestrator:
         return certified, self.embedder.embed([c.name for c in certified]) if certified else np.zeros((0, 0))
 
     async def prepare_evaluations(self, certified, goals, plan: Refinement | None):
-        """(evaluator, layout, compiling) of this iteration: the layout holds the archive as
-        the next agent snapshot is trained on, then the sandboxed candidates and mutation
-        variants, in the slots of one program (the last iteration's, when it holds them all);
-        the evaluator is asked to compile it now (``compiling``: that call), while that agent
+        """(layout, compiling) of this iteration: the layout holds the archive as the next
+        agent snapshot is trained on, then the sandboxed candidates and mutation variants, in
+        the slots of one program (the last iteration's, when it holds them all); every
+        evaluator is asked to compile it now (``compiling``: those calls), while that agent
         is still training (only its shapes matter: an earlier snapshot)."""
         from codesharp_learner.programs import Layout
 
@@ -417,25 +425,45 @@ class Orchestrator:
         if self.layout is not None and self.layout.holds(layout.slots):
             layout = self.layout  # nothing new to compile: the last program serves
         self.layout = layout
-        evaluator = self._next_evaluator()
-        return evaluator, layout, evaluator.prepare.remote(self.last_agent, layout)  # an actor runs calls in order
+        # An actor runs calls in order: its evaluations start once it has compiled. The
+        # others start after the first, so they load what it compiled instead of compiling it too.
+        first, *others = self.actors.evaluators
+        compiling = first.prepare.remote(self.last_agent, layout)
+        return layout, [compiling, *(asyncio.create_task(self._prepare_after(compiling, e, self.last_agent, layout))
+                                     for e in others)]
+
+    @staticmethod
+    async def _prepare_after(earlier, evaluator, agent, layout) -> None:
+        with contextlib.suppress(Exception):  # reported by whoever awaits ``earlier``
+            await earlier
+        await evaluator.prepare.remote(agent, layout)
 
     async def _compiled(self, t: int, compiling) -> None:
-        """Wait for the evaluator's compilation of the iteration's program. One that failed
+        """Wait for the evaluators' compilation of the iteration's program. One that failed
         is reported; the evaluations then compile what they need themselves."""
-        try:
-            await compiling
-        except Exception as error:  # noqa: BLE001 - reported, the iteration goes on
-            self.report({"event": "prepare_failed", "iteration": t, "error": repr(error)[:2000]})
+        for call in compiling:
+            try:
+                await call
+            except Exception as error:  # noqa: BLE001 - reported, the iteration goes on
+                self.report({"event": "prepare_failed", "iteration": t, "error": repr(error)[:2000]})
 
-    async def evaluate_candidates(self, t: int, candidates, certified, agent, evaluator, layout) -> int:
+    async def learnability(self, t: int, certified, agent, layout) -> list[dict[str, Any]]:
+        """Each candidate's learnability result, the candidates shared out among the
+        evaluators (each copy of the agent trains on its own, from the same seed)."""
+        evaluators = self.actors.evaluators
+        shares = dealt(certified, len(evaluators))
+        answers = await asyncio.gather(*(e.learnability.remote(agent, layout, share, self.seed * 1000 + t)
+                                         for e, share in zip(evaluators, shares) if share))
+        return gathered(list(answers) + [[]] * (len(shares) - len(answers)))
+
+    async def evaluate_candidates(self, t: int, candidates, certified, agent, layout) -> int:
         """Learnability of the sandboxed candidates (a copy of the agent trained on each);
         accepted ones join the archive."""
         from codesharp_learner.embed import MODEL_NAME
 
         if not certified:
             return 0
-        results = await evaluator.learnability.remote(agent, layout, certified, self.seed * 1000 + t)
+        results = await self.learnability(t, certified, agent, layout)
         accepted = 0
         goals = [layout.goals[layout.slot(c)] for c in certified]
         names = {slot.index: slot.name for slot in layout.slots}

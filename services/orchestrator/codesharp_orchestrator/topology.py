@@ -7,8 +7,16 @@ from codesharp_orchestrator.actors import EvaluatorActor, FMActor, LearnerActor
 from codesharp_orchestrator.loop import Actors
 
 # CPU shares: the learner takes a core; evaluators and sandbox workers share the rest
-# (on two cores the whole run fits: 1 + 0.5 + 2 x 0.25).
+# (on two cores the whole run fits: 1 + 2 x 0.25 + 2 x 0.25).
 LEARNER_CPUS, EVALUATOR_CPUS, SANDBOX_CPUS = 1.0, 0.5, 0.25
+
+
+def evaluator_cpus(cluster_cpus: float, evaluators: int, sandbox_workers: int) -> float:
+    """Each evaluator's CPU share: an even share of what the learner and the sandbox
+    workers leave, at most :data:`EVALUATOR_CPUS` (Ray places an actor only where its
+    share fits, so the run's actors must fit the cluster together)."""
+    left = cluster_cpus - LEARNER_CPUS - sandbox_workers * SANDBOX_CPUS
+    return max(0.05, min(EVALUATOR_CPUS, left / max(1, evaluators)))
 
 
 def gpu_shares(cluster_gpus: float, evaluators: int, learner: float = -1.0, evaluator: float = -1.0) -> tuple[float, float]:
@@ -36,6 +44,7 @@ def create_actors(config: RunConfig, settings: dict[str, Any], url: str) -> Acto
     from codesharp_sandbox.pool import SandboxPool
 
     key, token, run_dir, loop = settings["key"], settings["token"], settings["run_dir"], config.loop
+    cpus = evaluator_cpus(ray.cluster_resources().get("CPU", 1.0), loop.evaluators, loop.sandbox_workers)
     learner_gpus, evaluator_gpus = gpu_shares(ray.cluster_resources().get("GPU", 0.0), loop.evaluators,
                                               loop.learner_gpus, loop.evaluator_gpus)
     sandbox = SandboxPool(loop.sandbox_workers, key=key, cpus_per_worker=SANDBOX_CPUS, hidden=[run_dir])
@@ -47,7 +56,7 @@ def create_actors(config: RunConfig, settings: dict[str, Any], url: str) -> Acto
         proposer=fm("proposer"), implementor=fm("implementor", sandbox.workers), judge=fm("judge"),
         mutator=fm("mutator"),
         learner=_on_gpus(LearnerActor, LEARNER_CPUS, learner_gpus).remote(config, run_dir, key, url, token, settings["seed"]),
-        evaluators=[_on_gpus(EvaluatorActor, EVALUATOR_CPUS, evaluator_gpus).remote(config, key)
+        evaluators=[_on_gpus(EvaluatorActor, cpus, evaluator_gpus).remote(config, key)
                     for _ in range(loop.evaluators)],
         sandbox=sandbox,
     )

@@ -1,13 +1,20 @@
 """Proof on this machine that the learner learns and that the benchmarks measure it: the
-demo preset trained briefly on an archive that covers the Crafting benchmark's first
+demo preset trained briefly on the chain that leads to the Crafting benchmark's first
 milestone (FindTree -> MineWood -> PlaceCraftingTable -> CraftWoodPickaxe), compared with
 the same agent untrained on the same seeded worlds: zero-shot MineWood success, and
-``codesharp eval`` on the Crafting benchmark (one training serves both, to keep CI short)."""
+``codesharp eval`` (planner, sandbox, certified solver, scoring) on a benchmark of the
+first two links, from a benchmark file (one training serves both, to keep CI short).
+
+Why not the Crafting benchmark itself: 200 updates of the demo preset on this chain learn
+FindTree, MineWood and PlaceCraftingTable, but not CraftWoodPickaxe (its success rate stays
+near 0.1 % in training: crafting needs a table within one block and a wood left over), so
+its milestone would compare chance with chance."""
 
 import json
 import secrets
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,6 +33,7 @@ keep_checkpoints = 10
 """  # otherwise the demo preset as it is: open-ended training on the chain (checkpoint 0 kept), the
 # learning rate nearly constant over the test's 100 updates (as this test was calibrated)
 UPDATES = 100  # 100 updates x 64 envs x 32 steps = 204,800 steps
+BENCHMARK = Path(__file__).parents[1] / "docs" / "benchmarks" / "wood_and_table.toml"  # collect_wood, place_crafting_table
 
 
 def _archive_of(run_dir, skills, token: str) -> str:
@@ -56,13 +64,14 @@ def _archive_of(run_dir, skills, token: str) -> str:
 
 def _evaluate(run_dir, checkpoint: str) -> dict:
     out = subprocess.run([sys.executable, "-m", "codesharp.cli", "eval", "--run-dir", str(run_dir), "--checkpoint",
-                          checkpoint, "--benchmarks", "crafting", "--episodes", "128", "--max-steps", "1000",
+                          checkpoint, "--benchmark-file", str(BENCHMARK), "--episodes", "128",
+                          "--max-steps", "150",
                           "--seed", "0", "--json"], capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-4000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def test_trained_agent_mines_wood_and_crafts_a_wood_pickaxe_more_often_than_untrained(tmp_path):
+def test_trained_agent_mines_wood_and_places_a_table_more_often_than_untrained(tmp_path):
     from codesharp.config import load_config
     from codesharp_learner.embed import SkillEmbedder
     from codesharp_learner.learner import Learner
@@ -90,10 +99,12 @@ def test_trained_agent_mines_wood_and_crafts_a_wood_pickaxe_more_often_than_untr
 
     untrained = _evaluate(run_dir, "0")
     trained = _evaluate(run_dir, "latest")
-    before, after = (r["benchmarks"]["crafting"]["milestones"][0] for r in (untrained, trained))
-    print(f"craft_wood_pickaxe: untrained {before}, trained {after}")
     assert untrained["checkpoint"] == 0 and trained["checkpoint"] == UPDATES
-    assert before["name"] == after["name"] == "craft_wood_pickaxe"
-    assert after["low"] > before["high"], (before, after)  # 95 % intervals apart
-    assert trained["benchmarks"]["crafting"]["score"] > untrained["benchmarks"]["crafting"]["score"]
-    assert np.isfinite(trained["benchmarks"]["crafting"]["score_unfloored"])
+    before, after = (r["benchmarks"]["wood_and_table"] for r in (untrained, trained))
+    print(f"wood_and_table: untrained {before}, trained {after}")
+    for early, late in zip(before["milestones"], after["milestones"], strict=True):
+        assert early["name"] == late["name"]
+        assert late["low"] > early["high"], (early, late)  # 95 % intervals apart
+    assert [m["name"] for m in after["milestones"]] == ["collect_wood", "place_crafting_table"]
+    assert after["score"] > before["score"] and after["score_unfloored"] > 0
+    assert np.isfinite(after["score_unfloored"])

@@ -20,7 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from codesharp.config import ConfigError, load_config
-from codesharp.evaluation.benchmarks import BENCHMARKS, UnknownBenchmark, select
+from codesharp.evaluation.benchmarks import BENCHMARKS, Benchmark, UnknownBenchmark, select
+from codesharp.evaluation.custom import BenchmarkFileError, load_benchmark_file
 
 RUN_FILE = "run.json"
 
@@ -31,7 +32,9 @@ def register(subparsers) -> None:
     ev = subparsers.add_parser("eval", help="score a run's agent on the paper's four benchmarks")
     ev.add_argument("--run-dir", help="the run to evaluate (its run.json, checkpoints and archive)")
     ev.add_argument("--checkpoint", default="latest", help="learner update count of the checkpoint, or 'latest'")
-    ev.add_argument("--benchmarks", help=f"comma-separated subset of {','.join(BENCHMARKS)} (default: all)")
+    ev.add_argument("--benchmarks", help=f"comma-separated subset of {','.join(BENCHMARKS)} and the --benchmark-file's "
+                    "(default: the file's if given, else all four)")
+    ev.add_argument("--benchmark-file", help="a TOML file of benchmarks of one's own (see codesharp.evaluation.custom)")
     ev.add_argument("--episodes", type=int, help="episodes per benchmark (default: the preset's evaluation.episodes)")
     ev.add_argument("--max-steps", type=int, help="steps per episode (default: evaluation.max_steps)")
     ev.add_argument("--seed", type=int, default=0, help="seed of the evaluation worlds")
@@ -101,17 +104,24 @@ def _step(value: str) -> int | None:
         raise ConfigError(f"--checkpoint must be an update count or 'latest', got {value!r}") from None
 
 
+def _benchmarks(args: argparse.Namespace) -> list[Benchmark]:
+    return select(args.benchmarks, load_benchmark_file(args.benchmark_file) if args.benchmark_file else ())
+
+
 def eval_command(args: argparse.Namespace) -> int:
+    try:
+        benchmarks = _benchmarks(args)
+    except (BenchmarkFileError, UnknownBenchmark) as error:
+        return _fail(str(error))
     if args.list:
-        print(json.dumps({name: list(b.milestone_names) for name, b in BENCHMARKS.items()}))
+        print(json.dumps({b.name: list(b.milestone_names) for b in benchmarks}))
         return 0
     try:
-        benchmarks = select(args.benchmarks)
         settings = _settings(args)
         config = _config(settings, args)
         fm = _fm(settings, args)
         step = _step(args.checkpoint)
-    except (ConfigError, UnknownBenchmark) as error:
+    except ConfigError as error:
         return _fail(str(error))
     from codesharp_orchestrator.run import archive_service
 

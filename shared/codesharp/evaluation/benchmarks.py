@@ -18,7 +18,7 @@ Two kinds of predicate appear, and each milestone says which it is:
 policy-in-code may test it ("do X unless this holds"); for pure events it is the event.
 """
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cache
 
@@ -144,18 +144,20 @@ BENCHMARKS: dict[str, Benchmark] = {
 
 
 class UnknownBenchmark(ValueError):
-    """A benchmark name that is not one of :data:`BENCHMARKS`."""
+    """A benchmark name that is neither one of :data:`BENCHMARKS` nor one of a file's."""
 
 
-def select(names: str | None) -> list[Benchmark]:
-    """Benchmarks from a comma-separated list (None or empty: all four, in order)."""
+def select(names: str | None, extra: Sequence[Benchmark] = ()) -> list[Benchmark]:
+    """Benchmarks from a comma-separated list of the paper's and ``extra``'s names (None or
+    empty: ``extra`` if given, else all four, in order)."""
+    pool = {**BENCHMARKS, **{b.name: b for b in extra}}
     if not names:
-        return list(BENCHMARKS.values())
+        return list(extra) or list(BENCHMARKS.values())
     chosen = [n.strip().lower() for n in names.split(",") if n.strip()]
-    unknown = [n for n in chosen if n not in BENCHMARKS]
+    unknown = [n for n in chosen if n not in pool]
     if unknown:
-        raise UnknownBenchmark(f"unknown benchmark(s) {unknown}; choose from {list(BENCHMARKS)}")
-    return [BENCHMARKS[n] for n in dict.fromkeys(chosen)]
+        raise UnknownBenchmark(f"unknown benchmark(s) {unknown}; choose from {list(pool)}")
+    return [pool[n] for n in dict.fromkeys(chosen)]
 
 
 @cache

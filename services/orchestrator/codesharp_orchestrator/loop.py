@@ -92,9 +92,8 @@ def dealt(items: list, hands: int) -> list[list]:
 def gathered(hands: list[list]) -> list:
     """The items of :func:`dealt`'s ``hands`` (or of answers to them, one per item) in
     their original order."""
-    order = sorted(((position * len(hands) + hand, item) for hand, items in enumerate(hands)
-                    for position, item in enumerate(items)), key=lambda pair: pair[0])
-    return [item for _, item in order]
+    count = len(hands)
+    return [hands[k % count][k // count] for k in range(sum(map(len, hands)))]
 
 
 class Orchestrator:

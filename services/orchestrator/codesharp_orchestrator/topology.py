@@ -7,7 +7,7 @@ from codesharp_orchestrator.actors import EvaluatorActor, FMActor, LearnerActor
 from codesharp_orchestrator.loop import Actors
 
 # CPU shares: the learner takes a core; evaluators and sandbox workers share the rest
-# (on two cores the whole run fits: 1 + 2 x 0.25 + 2 x 0.25).
+# (on two cores the whole run fits: 1 + 0.5 for the evaluators together + 2 x 0.25).
 LEARNER_CPUS, EVALUATOR_CPUS, SANDBOX_CPUS = 1.0, 0.5, 0.25
 
 

@@ -13,6 +13,14 @@ from pathlib import Path
 
 import httpx
 
+# How long a test waits for a step of a run that compiles on the way. With an empty compile cache and
+# the other test worker compiling too (2 cores), the learner's first archive programs took 11 minutes
+# and the evaluator's learnability programs over 10 (settle 161 s, learn 79 s); with a warm cache
+# these steps take seconds, and every wait returns as soon as its event comes.
+COMPILE_WAIT_S = 1800
+# A module that runs one of these runs (and resumes it) may take this long in all on an empty cache.
+RUN_MODULE_TIMEOUT_S = 5400
+
 TINY_RUN = """
 [network]
 num_layers = 1

@@ -41,10 +41,10 @@ from codesharp.fm.fake_server import FakeFM, Step
 from codesharp.localserver import ThreadedServer, free_port
 from codesharp.sharp.library import library_by_name
 from conftest import new_database
-from run_setup import TINY_RUN, Run, archive_state, start_service, stop_group
+from run_setup import COMPILE_WAIT_S, RUN_MODULE_TIMEOUT_S, TINY_RUN, Run, archive_state, start_service, stop_group
 from test_deploy import compose_config
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(RUN_MODULE_TIMEOUT_S)]
 
 BIN = Path(sys.executable).parent
 RUN_NAME = "compose-test"
@@ -210,7 +210,7 @@ def compose_run(stack):
     with contextlib.ExitStack() as runs:  # a failing setup stops the runs it started
         first = runs.enter_context(Run(log_path=log_path, command=command, env=env))
         started = first.wait_for(event="started")
-        first.wait_for(event="trained", iteration=1, timeout_s=900)
+        first.wait_for(event="trained", iteration=1, timeout_s=COMPILE_WAIT_S)
         os.kill(first.process.pid, signal.SIGKILL)  # at once: a tiny iteration 2 takes only seconds
         first.finish()
         skills_mid_run = httpx.get(f"{stack['archive_url']}/v1/skills", timeout=30).json()  # the services outlive it
@@ -218,7 +218,7 @@ def compose_run(stack):
                               headers={"Authorization": f"Bearer {stack['tokens']['CODESHARP_RAY_TOKEN']}"})
         nodes = _job(local, env, "list")  # the job API answers (no job yet)
         second = runs.enter_context(Run(log_path=log_path, command=command, env=env))
-        code = second.finish(timeout_s=1200)
+        code = second.finish(timeout_s=COMPILE_WAIT_S)
         return {"command": command, "started": started, "first": first.events, "second": second.events, "code": code,
                 "log": log_path, "skills_mid_run": skills_mid_run, "dashboard": dashboard, "nodes": nodes,
                 "health": {name: _healthy(stack["services"][name], local, name)

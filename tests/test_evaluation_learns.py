@@ -21,7 +21,8 @@ import pytest
 
 from learner_setup import KEY, certified
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(1500)]  # ~5 min alone; more beside other tests
+# ~5 min alone with a warm compile cache; with an empty one beside another test file, over 25 min
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(3600)]
 
 CHAIN = ("FindTree", "MineWood", "PlaceCraftingTable", "CraftWoodPickaxe")
 TRAINING = """
@@ -66,7 +67,7 @@ def _evaluate(run_dir, checkpoint: str) -> dict:
     out = subprocess.run([sys.executable, "-m", "codesharp.cli", "eval", "--run-dir", str(run_dir), "--checkpoint",
                           checkpoint, "--benchmark-file", str(BENCHMARK), "--episodes", "128",
                           "--max-steps", "150",
-                          "--seed", "0", "--json"], capture_output=True, text=True, timeout=900)
+                          "--seed", "0", "--json"], capture_output=True, text=True, timeout=1800)
     assert out.returncode == 0, out.stderr[-4000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
 

@@ -30,15 +30,15 @@ import httpx
 import pytest
 
 from run_setup import (
-    TINY_RUN, Poller, Run, all_gone, archive_state, checkpoint_steps, descendants, kill_all, listening_addresses,
+    COMPILE_WAIT_S, RUN_MODULE_TIMEOUT_S, TINY_RUN, Poller, Run, all_gone, archive_state, checkpoint_steps, descendants, kill_all, listening_addresses,
     pause, quarantined, ray_join, write_forged_skill,
 )
 
 FORGED = "ForgedWithoutSandbox"
 
 # The shared run is set up inside the first test's time: on 2 busy cores with an empty compile
-# cache it has taken over 10 minutes (pytest-timeout's default here).
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
+# cache it has taken over 30 minutes (see COMPILE_WAIT_S).
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(RUN_MODULE_TIMEOUT_S)]
 
 
 @pytest.fixture(scope="module")
@@ -56,16 +56,17 @@ def killed_and_resumed(tmp_path_factory):
         poller.start()
         runs.callback(poller.stop.set)
 
-        # Both wait on compiles, minutes on a cold compile cache: the first check on the sandbox's batch of
-        # Craftax states (generated once per machine), discovery on the learner's first archive program.
-        sandbox_killed = kill_all(first.process.pid, "ray::SandboxWorker.check", timeout_s=900)  # mid-check
-        first.wait_for(event="phase", iteration=1, phase="discovery", timeout_s=900)
+        # Most steps wait on compiles, many minutes on a cold compile cache: the first check on the sandbox's
+        # batch of Craftax states (generated once per machine), discovery on the learner's first archive
+        # program, learnability on the evaluator's training programs.
+        sandbox_killed = kill_all(first.process.pid, "ray::SandboxWorker.check", timeout_s=COMPILE_WAIT_S)  # mid-check
+        first.wait_for(event="phase", iteration=1, phase="discovery", timeout_s=COMPILE_WAIT_S)
         listening = listening_addresses(first.process.pid)
         joined = [ray_join(first.process.pid), ray_join(first.process.pid, "f" * 64)]  # no token, a wrong one
-        evaluator_killed = kill_all(first.process.pid, "ray::EvaluatorActor.learnability", timeout_s=600)
-        first.wait_for(event="phase", iteration=2, phase="discovery")
+        evaluator_killed = kill_all(first.process.pid, "ray::EvaluatorActor.learnability", timeout_s=COMPILE_WAIT_S)
+        first.wait_for(event="phase", iteration=2, phase="discovery", timeout_s=COMPILE_WAIT_S)
         fm_killed = kill_all(first.process.pid, "ray::FMActor")
-        first.wait_for(event="iteration", iteration=2, timeout_s=600)
+        first.wait_for(event="iteration", iteration=2, timeout_s=COMPILE_WAIT_S)
         left = descendants(first.process.pid)
         os.kill(first.process.pid, signal.SIGKILL)
         first.finish()
@@ -76,13 +77,13 @@ def killed_and_resumed(tmp_path_factory):
         second = runs.enter_context(Run("--resume", "--run-dir", str(run_dir), log_path=log_path))
         url = second.wait_for(event="started")["archive_url"]
         poller.url = url
-        resumed = second.wait_for(event="resumed", timeout_s=300)
+        resumed = second.wait_for(event="resumed", timeout_s=COMPILE_WAIT_S)
         archive_killed = kill_all(second.process.pid, f"archive serve --db sqlite:///{run_dir}")
-        second.wait_for(event="phase", iteration=2, phase="discovery")
+        second.wait_for(event="phase", iteration=2, phase="discovery", timeout_s=COMPILE_WAIT_S)
         archive_paused = pause(second.process.pid, f"archive serve --db sqlite:///{run_dir}", seconds=20)
-        kill_all(second.process.pid, "ray::LearnerActor.train_epoch", timeout_s=300)
+        kill_all(second.process.pid, "ray::LearnerActor.train_epoch", timeout_s=COMPILE_WAIT_S)
         steps_at_learner_kill = checkpoint_steps(run_dir)
-        code = second.finish()
+        code = second.finish(timeout_s=COMPILE_WAIT_S)
         for name, events in (("first", first.events), ("resumed", second.events)):  # shown with -s or on failure
             print(name, [(e["_at"], e["event"], e.get("iteration"), e.get("phase")) for e in events])
         return {"run_dir": run_dir, "log": log_path, "code": code, "first": first.events, "second": second.events,
@@ -177,7 +178,7 @@ def test_killed_processes_lose_and_duplicate_nothing(killed_and_resumed):
     assert all({p.client_key: p.status.value for p in after["proposals"]}[k] == v for k, v in decided.items())
 
 
-def _codesharp(*args: str, timeout_s: float = 900, env: dict | None = None):
+def _codesharp(*args: str, timeout_s: float = COMPILE_WAIT_S, env: dict | None = None):
     import subprocess
     import sys
 

@@ -20,7 +20,9 @@ import pytest
 
 from learner_setup import KEY, certified, tiny_run_config
 
-pytestmark = pytest.mark.slow
+# Each test compiles its own programs: with an empty compile cache beside another test file, more than
+# the 600 s pytest-timeout default gives a test (seen on 2 cores); seconds to a few minutes when warm.
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 EPISODES, MAX_STEPS = 64, 24
 
 

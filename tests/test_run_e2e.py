@@ -30,8 +30,8 @@ import httpx
 import pytest
 
 from run_setup import (
-    COMPILE_WAIT_S, RUN_MODULE_TIMEOUT_S, TINY_RUN, Poller, Run, all_gone, archive_state, checkpoint_steps, descendants, kill_all, listening_addresses,
-    pause, quarantined, ray_join, write_forged_skill,
+    COMPILE_WAIT_S, RUN_MODULE_TIMEOUT_S, TINY_RUN, Poller, Run, all_gone, archive_state, checkpoint_steps, descendants,
+    kill_all, listening_addresses, pause, quarantined, ray_join, write_forged_skill,
 )
 
 FORGED = "ForgedWithoutSandbox"

@@ -146,20 +146,50 @@ def test_the_environment_switch_turns_the_store_off():
         assert done.returncode == 0 and done.stdout.split() == [off], done.stderr[-2000:]
 
 
-def test_what_the_compilation_cache_served_is_not_stored(store):
-    """XLA:CPU executables that the persistent compilation cache loaded lack some kernels
-    when serialized again ("Function ... not found" when run): they are never stored."""
+def sorted_noise():
+    """A program whose XLA:CPU executable, loaded by the compilation cache and serialized
+    again, lacks kernels ("Function slice_bitcast_fusion.4 not found" when it runs)."""
+
+    def noisy_sort(x, key):
+        first, second = jax.random.split(key)
+        ranked = jnp.sort(x * jax.random.uniform(first, x.shape))
+        return jnp.cumsum(ranked) + jax.random.normal(second, x.shape), jnp.argmax(ranked)
+
+    return noisy_sort
+
+
+def test_what_the_compilation_cache_served_is_stored_from_its_entry_and_runs_in_another_process(store):
+    """After a change of our source the store starts empty while the compilation cache
+    holds the programs: the cache's own bytes are stored, so the next process loads the
+    program untraced, and it runs."""
     previous = jax.config.jax_persistent_cache_min_compile_time_secs
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+    size = int(np.random.default_rng().integers(100, 10**5))  # a shape new to the compilation cache
+    x, key = jnp.arange(float(size)), jax.random.PRNGKey(1)
     try:
-        x = jnp.arange(float(np.random.default_rng().integers(100, 10**6)))  # a shape new to the compilation cache
-        expected = _Compiled(program(), identity="first")(x, jnp.float32(4.0))
-        assert len(stored_files(store)) == 1
+        expected = _Compiled(sorted_noise(), identity="compiled")(x, key)
         log = CompileLog.watch()
         log.drain()
-        served = _Compiled(program(), identity="second")(x, jnp.float32(4.0))  # the same HLO: a cache hit
-        assert any(e["program"] == "jit(scaled_cumsum)" and e["cache_hit"] for e in log.drain())
+        served = _Compiled(sorted_noise(), identity="served")(x, key)  # the same HLO: a cache hit
+        assert any(e["program"] == "jit(noisy_sort)" and e["cache_hit"] for e in log.drain())
     finally:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", previous)
-    assert len(stored_files(store)) == 1
+    assert len(stored_files(store)) == 2
     assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(expected), jax.tree.leaves(served)))
+    child = textwrap.dedent(f"""
+        import jax, jax.numpy as jnp, numpy as np
+        from codesharp import executables
+        from codesharp.jax_cache import CompileLog, enable_persistent_cache
+        enable_persistent_cache()
+        executables.enable_store({str(store.path)!r})
+        from codesharp_learner.programs import _Compiled
+        import test_executables as t
+        log = CompileLog.watch()
+        total, best = _Compiled(t.sorted_noise(), identity="served")(jnp.arange({size}.0), jax.random.PRNGKey(1))
+        assert [e["stored_executable"] for e in log.drain() if e["program"] == "jit(noisy_sort)"] == [True]
+        print(float(np.asarray(total).sum()), int(best))
+    """)
+    done = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=300,
+                          cwd=os.path.dirname(__file__))
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.split("\n")[-2] == f"{float(np.asarray(expected[0]).sum())} {int(expected[1])}"

@@ -9,6 +9,11 @@ configuration, archive content; the argument shapes) and of everything that coul
 the same description's program (the source of our packages, library versions, XLA flags,
 device and CPU), so another process loads it in about 4 CPU-seconds without tracing.
 
+A program that XLA's persistent compilation cache served is stored too, from the bytes
+of the cache's entry: serialized again, such an XLA:CPU executable lacks some of its kernels
+("Function ... not found" when it runs), and without it every process would trace the
+programs again after a change of our source until the compilation cache is emptied.
+
 Loading runs code from the files (pickles and machine code): like the compilation cache,
 the store directory must be writable only by the user who runs codesharp.
 """
@@ -17,6 +22,7 @@ import functools
 import hashlib
 import importlib.metadata
 import importlib.util
+import io
 import logging
 import os
 import pickle
@@ -88,7 +94,7 @@ class ExecutableStore:
             raise ValueError(f"limit_bytes must be positive, got {limit_bytes}")
         self.path, self.limit_bytes = Path(path), limit_bytes
         self.path.mkdir(parents=True, exist_ok=True)
-        _listen_for_cache_hits()
+        _watch_the_compilation_cache()
 
     def key(self, identity: str, signature: str) -> str:
         """The file key of a computation (``identity``) at an argument ``signature``."""
@@ -117,32 +123,37 @@ class ExecutableStore:
 
     def load_or_compile(self, key: str, lower):
         """(executable, loaded): the one stored under ``key``, or else ``lower().compile()``,
-        stored under ``key`` unless XLA's persistent compilation cache served it (serialized
-        again, such an XLA:CPU executable lacks some of its kernels: "Function ... not
-        found" when it runs)."""
+        stored under ``key`` (from the compilation cache's bytes when the cache served it)."""
         compiled = self.load(key)
         if compiled is not None:
             return compiled, True
-        _served.by_cache = False
+        _served.by_cache, _served.entry = False, None
         compiled = lower().compile()
         if not getattr(_served, "by_cache", False):
             self.save(key, compiled)
+        elif _served.entry is not None:
+            self.save(key, compiled, cache_entry=_served.entry)
         return compiled, False
 
-    def save(self, key: str, compiled) -> bool:
-        """Store ``compiled`` under ``key`` (atomically: readers see all of it or nothing);
-        False when this executable cannot be serialized or written."""
+    def save(self, key: str, compiled, cache_entry: bytes | None = None) -> bool:
+        """Store ``compiled`` under ``key`` (atomically: readers see all of it or nothing),
+        with the executable's bytes from ``cache_entry`` when the compilation cache served
+        it; False when this executable cannot be serialized or written."""
         from jax.experimental.serialize_executable import serialize
 
         temporary = None
         try:
-            blob = pickle.dumps(serialize(compiled), protocol=pickle.HIGHEST_PROTOCOL)
+            payload, in_tree, out_tree = serialize(compiled)  # (JAX's checks of what it can serialize)
+            if cache_entry is not None:
+                payload = _with_executable_bytes(compiled, cache_entry)
+            blob = pickle.dumps((payload, in_tree, out_tree), protocol=pickle.HIGHEST_PROTOCOL)
             with tempfile.NamedTemporaryFile(dir=self.path, prefix=".tmp-", delete=False) as handle:
                 temporary = handle.name
                 handle.write(blob)
             os.replace(temporary, self._file(key))
-        except (ValueError, NotImplementedError, TypeError, pickle.PicklingError, OSError) as error:
-            # NotImplementedError: JAX cannot serialize executables with constant arguments
+        except (ValueError, NotImplementedError, TypeError, AttributeError, pickle.PicklingError, OSError) as error:
+            # NotImplementedError: JAX cannot serialize executables with constant arguments;
+            # AttributeError: a JAX whose compiled programs no longer hold what this takes
             log.warning("executable %s was not stored (%s: %s)", key[:12], type(error).__name__, error)
             if temporary is not None:
                 Path(temporary).unlink(missing_ok=True)  # a full disk leaves no partial file behind
@@ -166,8 +177,29 @@ class ExecutableStore:
             total -= size
 
 
+def _with_executable_bytes(compiled, executable: bytes) -> bytes:
+    """The payload :func:`jax.experimental.serialize_executable.serialize` makes of
+    ``compiled``, with ``executable`` as its executable's bytes."""
+    import jax
+    from jax._src.lib import xla_client
+    from jax.experimental.serialize_executable import _JaxPjrtPickler
+
+    class CachedExecutable(_JaxPjrtPickler):
+        def persistent_id(self, obj):
+            if isinstance(obj, xla_client.LoadedExecutable):
+                return "exec", executable
+            return super().persistent_id(obj)
+
+    args_info, _ = jax.tree_util.tree_flatten(compiled.args_info)
+    with io.BytesIO() as file:
+        CachedExecutable(file).dump((compiled._executable._unloaded_executable, args_info, compiled._no_kwargs))
+        return file.getvalue()
+
+
 _active: ExecutableStore | None = None
-_served = threading.local()  # by_cache: whether the persistent compilation cache served the last compile
+# by_cache: whether the persistent compilation cache served this thread's last compile; entry:
+# the executable's bytes in the cache's entry it read last (None where this JAX gives no hold on them)
+_served = threading.local()
 
 
 def _note_cache_hit(event: str, **_kwargs) -> None:
@@ -175,11 +207,32 @@ def _note_cache_hit(event: str, **_kwargs) -> None:
         _served.by_cache = True
 
 
+def _keep_cache_entries() -> None:
+    """Keep the executable's bytes of each entry the compilation cache reads (in
+    :data:`_served`), by wrapping the function of JAX's cache that takes them out of the
+    entry; where this JAX has no such function, served programs are not stored."""
+    from jax._src import compilation_cache
+
+    extract = getattr(compilation_cache, "extract_executable_and_time", None)
+    if extract is None:
+        log.info("this JAX's compilation cache gives no hold on its entries: programs it serves are not stored")
+        return
+
+    @functools.wraps(extract)
+    def extract_and_keep(entry):
+        executable, compile_time = extract(entry)
+        _served.entry = executable
+        return executable, compile_time
+
+    compilation_cache.extract_executable_and_time = extract_and_keep
+
+
 @functools.cache
-def _listen_for_cache_hits() -> None:
+def _watch_the_compilation_cache() -> None:
     from jax import monitoring
 
     monitoring.register_event_listener(_note_cache_hit)
+    _keep_cache_entries()
 
 
 def enable_store(path: str | os.PathLike = DEFAULT_DIR, limit_bytes: int = DEFAULT_LIMIT_BYTES) -> ExecutableStore:

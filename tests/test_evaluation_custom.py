@@ -98,3 +98,13 @@ def test_the_cli_lists_a_files_benchmarks_and_refuses_a_bad_file(tmp_path):
     bad = _eval("--run-dir", str(tmp_path), "--benchmark-file", str(_write(tmp_path, BENCH + MILESTONE)))
     assert bad.returncode == 2 and "'predicate' must be a non-empty string" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+def test_checkpoints_are_update_counts_or_latest_comma_separated():
+    from codesharp.config import ConfigError
+    from codesharp_orchestrator.eval_cli import _steps
+
+    assert _steps("latest") == [None] and _steps("0,latest") == [0, None] and _steps("5, 10") == [5, 10]
+    for bad in ("", "0,,latest", "first", "1.5"):
+        with pytest.raises(ConfigError, match="comma-separated"):
+            _steps(bad)

@@ -63,13 +63,14 @@ def _archive_of(run_dir, skills, token: str) -> str:
     return db
 
 
-def _evaluate(run_dir, checkpoint: str) -> dict:
+def _evaluate(run_dir, checkpoints: str) -> list[dict]:
+    """``codesharp eval`` of ``checkpoints`` (comma-separated) in one process: a summary each."""
     out = subprocess.run([sys.executable, "-m", "codesharp.cli", "eval", "--run-dir", str(run_dir), "--checkpoint",
-                          checkpoint, "--benchmark-file", str(BENCHMARK), "--episodes", "128",
+                          checkpoints, "--benchmark-file", str(BENCHMARK), "--episodes", "128",
                           "--max-steps", "150",
                           "--seed", "0", "--json"], capture_output=True, text=True, timeout=1800)
     assert out.returncode == 0, out.stderr[-4000:]
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return [json.loads(line) for line in out.stdout.strip().splitlines() if line.startswith("{")]
 
 
 def test_trained_agent_mines_wood_and_places_a_table_more_often_than_untrained(tmp_path):
@@ -98,8 +99,7 @@ def test_trained_agent_mines_wood_and_places_a_table_more_often_than_untrained(t
     print(f"MineWood zero-shot: untrained {wood_before.as_dict()}, trained {wood_after.as_dict()}")
     assert wood_after.low > wood_before.high, (wood_before, wood_after)  # 95 % intervals apart
 
-    untrained = _evaluate(run_dir, "0")
-    trained = _evaluate(run_dir, "latest")
+    untrained, trained = _evaluate(run_dir, "0,latest")
     assert untrained["checkpoint"] == 0 and trained["checkpoint"] == UPDATES
     before, after = (r["benchmarks"]["wood_and_table"] for r in (untrained, trained))
     print(f"wood_and_table: untrained {before}, trained {after}")

@@ -31,7 +31,7 @@ import pytest
 
 from run_setup import (
     COMPILE_WAIT_S, RUN_MODULE_TIMEOUT_S, TINY_RUN, Poller, Run, all_gone, archive_state, checkpoint_steps, descendants,
-    kill_all, listening_addresses, pause, quarantined, ray_join, write_forged_skill,
+    kill_all, listening_addresses, offline_archive, pause, quarantined, ray_join, write_forged_skill,
 )
 
 FORGED = "ForgedWithoutSandbox"
@@ -235,7 +235,10 @@ def test_the_run_is_evaluated_on_benchmarks_during_and_after_it(killed_and_resum
     assert exported.returncode == 0, exported.stderr[-4000:]
     assert json.loads(exported.stdout.strip().splitlines()[-1]) == summary
     # Bad input: a clear error, exit 2, nothing written.
-    missing = _codesharp("eval", "--run-dir", str(run_dir), "--checkpoint", "999999", "--json")
-    assert missing.returncode == 2 and "no checkpoint 999999" in missing.stderr
+    # A missing checkpoint among several fails before any is evaluated.
+    missing = _codesharp("eval", "--run-dir", str(run_dir), "--checkpoint", "latest,999999", "--json")
+    assert missing.returncode == 2 and "no checkpoint 999999" in missing.stderr and not missing.stdout.strip()
+    with offline_archive(sqlite(run_dir)) as client:
+        assert len(client.list_evaluations(benchmark="crafting").items) == len(records)
     unknown = _codesharp("eval", "--run-dir", str(run_dir), "--benchmarks", "cooking")
     assert unknown.returncode == 2 and "unknown benchmark" in unknown.stderr

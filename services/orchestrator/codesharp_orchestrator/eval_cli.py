@@ -5,7 +5,9 @@ archive it was trained on comes with it), serves the run's archive (or uses
 ``--archive-url``), plans a ``BenchmarkSolver`` per benchmark with the run's FM (or
 ``--fm``), checks and certifies it in the sandbox under the run's key, runs the episodes as
 one compiled program per benchmark, prints Table 2-5 style rates, writes each evaluation
-to the archive and TensorBoard, and ends with one JSON line. ``--archive-file`` and
+to the archive and TensorBoard, and ends with one JSON line. ``--checkpoint 0,latest``
+evaluates several checkpoints in one process (the archive, planner and sandbox started
+once), with a JSON line each, in the order given. ``--archive-file`` and
 ``--checkpoints`` evaluate an archive export and a checkpoint directory instead (the
 sandbox key then comes from ``CODESHARP_SANDBOX_KEY``).
 """
@@ -16,6 +18,7 @@ import json
 import secrets
 import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +34,9 @@ def register(subparsers) -> None:
 
     ev = subparsers.add_parser("eval", help="score a run's agent on the paper's four benchmarks")
     ev.add_argument("--run-dir", help="the run to evaluate (its run.json, checkpoints and archive)")
-    ev.add_argument("--checkpoint", default="latest", help="learner update count of the checkpoint, or 'latest'")
+    ev.add_argument("--checkpoint", default="latest",
+                    help="learner update count of the checkpoint, or 'latest'; several comma-separated "
+                    "(e.g. 0,latest): each evaluated on the same worlds, a JSON line each")
     ev.add_argument("--benchmarks", help=f"comma-separated subset of {','.join(BENCHMARKS)} and the --benchmark-file's "
                     "(default: the file's if given, else all four)")
     ev.add_argument("--benchmark-file", help="a TOML file of benchmarks of one's own (see codesharp.evaluation.custom)")
@@ -95,13 +100,19 @@ def _fm(settings: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
     return fm
 
 
-def _step(value: str) -> int | None:
-    if value == "latest":
-        return None
-    try:
-        return int(value)
-    except ValueError:
-        raise ConfigError(f"--checkpoint must be an update count or 'latest', got {value!r}") from None
+def _steps(value: str) -> list[int | None]:
+    """The checkpoints ``--checkpoint`` names (None: the latest)."""
+    steps = []
+    for part in (p.strip() for p in value.split(",")):
+        if part == "latest":
+            steps.append(None)
+            continue
+        try:
+            steps.append(int(part))
+        except ValueError:
+            raise ConfigError("--checkpoint must be update counts or 'latest', comma-separated "
+                              f"(e.g. 0,latest), got {value!r}") from None
+    return steps
 
 
 def _benchmarks(args: argparse.Namespace) -> list[Benchmark]:
@@ -120,10 +131,13 @@ def eval_command(args: argparse.Namespace) -> int:
         settings = _settings(args)
         config = _config(settings, args)
         fm = _fm(settings, args)
-        step = _step(args.checkpoint)
+        steps = _steps(args.checkpoint)
     except ConfigError as error:
         return _fail(str(error))
+    from codesharp.jax_cache import enable_persistent_cache
     from codesharp_orchestrator.run import archive_service
+
+    enable_persistent_cache()  # the benchmark programs (~40 s to compile on 2 cores) as the run's evaluations find them
 
     archive = None
     url, token = args.archive_url, None
@@ -133,15 +147,20 @@ def eval_command(args: argparse.Namespace) -> int:
             url, token = archive.start(), settings["token"]
         except ConfigError as error:
             return _fail(str(error))
+    summaries = []
+
+    def emit(summary: dict[str, Any]) -> None:
+        summaries.append(summary)
+        print(json.dumps(summary), flush=True)
+
     try:
-        summary = asyncio.run(_evaluate(args, settings, config, fm, benchmarks, step, url, token))
+        asyncio.run(_evaluate(args, settings, config, fm, benchmarks, steps, url, token, emit))
     except (LookupError, ConfigError, PermissionError) as error:  # PermissionError: code not certified under the key
         return _fail(str(error))
     finally:
         if archive is not None:
             archive.stop()
-    print(json.dumps(summary), flush=True)
-    return 0 if all("error" not in b for b in summary["benchmarks"].values()) else 1
+    return 0 if all("error" not in b for s in summaries for b in s["benchmarks"].values()) else 1
 
 
 class _Progress:
@@ -173,7 +192,9 @@ class _Progress:
             self.bar.close()
 
 
-async def _evaluate(args, settings, config, fm, benchmarks, step, url, token) -> dict[str, Any]:
+async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, emit) -> None:
+    """Evaluate the checkpoints ``steps`` on ``benchmarks``, handing each one's summary to
+    ``emit``; every checkpoint is loaded first, so a missing one fails before anything runs."""
     import os
 
     from codesharp.clients.archive import TOKEN_ENV, AsyncArchiveClient
@@ -181,69 +202,105 @@ async def _evaluate(args, settings, config, fm, benchmarks, step, url, token) ->
     from codesharp.fm.client import archive_recorder
     from codesharp.fm.envdesc import environment_description
     from codesharp.fm.roles import Roles
-    from codesharp_learner.benchmark import min_health, run_benchmark, solver_index
     from codesharp_learner.embed import SkillEmbedder
     from codesharp_learner.learner import load_agent
     from codesharp_learner.logs import TrainingLog
-    from codesharp_orchestrator.actors import fm_backend, prerequisite_graph
-    from codesharp_orchestrator.evaluation import evaluation_record, plan_solver, planner_context, summary, table
+    from codesharp_orchestrator.actors import fm_backend
     from codesharp_sandbox.runner import SandboxRunner
 
     run_dir = Path(settings["run_dir"])
+    checkpoints = Path(args.checkpoints) if args.checkpoints else run_dir / "checkpoints"
     token = token or os.environ.get(TOKEN_ENV)
     async with AsyncArchiveClient(url, token, attempts=4, max_wait=2.0) as archive:
         if settings.get("import"):
             await archive.import_archive(json.loads(Path(settings["import"]).read_text()))
-        loaded = load_agent(config, Path(args.checkpoints) if args.checkpoints else run_dir / "checkpoints",
-                            settings["key"], step)
-        if loaded is None:
-            raise LookupError(f"no checkpoint {'latest' if step is None else step} in {args.checkpoints or run_dir}; "
-                              "a run writes one at the end of every training epoch")
-        agent, rho, meta = loaded
-        context = await planner_context(archive, agent.skills, rho)
+        agents = []
+        for step in steps:
+            loaded = load_agent(config, checkpoints, settings["key"], step)
+            if loaded is None:
+                raise LookupError(f"no checkpoint {'latest' if step is None else step} in {args.checkpoints or run_dir}; "
+                                  "a run writes one at the end of every training epoch")
+            agents.append(loaded)
         runs = [r for r in await archive.list_runs() if r.client_key.startswith(f"run/{run_dir.name}/")]
-        roles = Roles(fm_backend(fm, str(run_dir), archive_recorder(archive)), environment_description(),
-                      repairs=config.loop.repairs)
+        tensorboard = config.learner.tensorboard and not settings.get("import")
+        evaluation = _Evaluation(
+            args, config, fm, benchmarks, archive, run_dir.name, settings["key"], runs[-1].id if runs else None,
+            Roles(fm_backend(fm, str(run_dir), archive_recorder(archive)), environment_description(),
+                  repairs=config.loop.repairs),
+            SkillEmbedder().embed([SOLVER_NAME])[0], TrainingLog(run_dir / "tensorboard" / "evaluation", tensorboard),
+            _Progress(len(benchmarks) * len(agents), args.json))
+        try:
+            with SandboxRunner(key=settings["key"], hidden=[str(run_dir)]) as sandbox:
+                for agent, rho, meta in agents:
+                    emit(await evaluation.checkpoint(sandbox, agent, rho, meta))
+        finally:
+            evaluation.close()
+
+
+@dataclass
+class _Evaluation:
+    """What the evaluations of one ``codesharp eval`` share: the archive, the planner's FM
+    roles, the solver's goal embedding, the TensorBoard log and the progress bar."""
+
+    args: argparse.Namespace
+    config: Any
+    fm: dict[str, Any]
+    benchmarks: list[Benchmark]
+    archive: Any
+    run_name: str
+    key: str
+    run_id: int | None
+    roles: Any
+    goal: Any
+    log: Any
+    progress: _Progress
+
+    async def checkpoint(self, sandbox, agent, rho: dict[str, float], meta: dict[str, Any]) -> dict[str, Any]:
+        """Plan, check and run every benchmark on one checkpoint's agent; its summary."""
+        from codesharp_learner.benchmark import min_health, run_benchmark, solver_index
+        from codesharp_orchestrator.actors import prerequisite_graph
+        from codesharp_orchestrator.evaluation import evaluation_record, plan_solver, planner_context, summary, table
+
+        args, config, fm, progress = self.args, self.config, self.fm, self.progress
+        context = await planner_context(self.archive, agent.skills, rho)
         index = solver_index((k.index for k in agent.skills), config.evaluation.solver_index)
         graph = prerequisite_graph(context)
-        goal = SkillEmbedder().embed([SOLVER_NAME])[0]
-        tensorboard = config.learner.tensorboard and not settings.get("import")
-        log = TrainingLog(run_dir / "tensorboard" / "evaluation", tensorboard)
-        progress = _Progress(len(benchmarks), args.json)
-        results, errors = {}, {}
-        with SandboxRunner(key=settings["key"], hidden=[str(run_dir)]) as sandbox:
-            async def check(code: str) -> dict[str, Any]:
-                return await asyncio.to_thread(sandbox.check, code, graph)
 
-            for benchmark in benchmarks:
-                progress.stage(f"{benchmark.name}: planning")
-                planned = await plan_solver(roles, benchmark, context, index, check,
-                                            f"eval/{meta['step']}/{benchmark.name}", backend=fm["backend"])
+        async def check(code: str) -> dict[str, Any]:
+            return await asyncio.to_thread(sandbox.check, code, graph)
+
+        results, errors = {}, {}
+        for benchmark in self.benchmarks:
+            progress.stage(f"{benchmark.name}: planning")
+            planned = await plan_solver(self.roles, benchmark, context, index, check,
+                                        f"eval/{meta['step']}/{benchmark.name}", backend=fm["backend"])
+            progress.done()
+            if not planned.ok:
+                errors[benchmark.name] = planned.error
+                progress.write(f"{benchmark.name}: no solver: {planned.error}")
                 progress.done()
-                if not planned.ok:
-                    errors[benchmark.name] = planned.error
-                    progress.write(f"{benchmark.name}: no solver: {planned.error}")
-                    progress.done()
-                    continue
-                progress.stage(f"{benchmark.name}: {config.evaluation.episodes} episodes")
-                solver = planned.solver(index)
-                result = await asyncio.to_thread(run_benchmark, config, settings["key"], agent, solver, goal,
-                                                 benchmark, args.seed)
-                progress.done()
-                results[benchmark.name] = result
-                record = evaluation_record(
-                    planned, result, checkpoint_step=meta["step"], env_step=meta.get("env_steps", 0), seed=args.seed,
-                    health_floor=min_health(config), skills=len(agent.skills), run_id=runs[-1].id if runs else None,
-                    client_key=f"eval/{run_dir.name}/{meta['step']}/{benchmark.name}/{args.seed}/{result.episodes}/"
-                               f"{result.max_steps}/{fm['backend']}/{fm.get('model') or ''}")
-                await archive.create_evaluation(record)
-                log.scalars(meta.get("env_steps", 0), {f"eval/{benchmark.name}/score": result.score,
-                                                       **{f"eval/{benchmark.name}/{m.name}": m.rate
-                                                          for m in result.milestones}})
-                if not args.json:
-                    progress.write(table(result, planned.coverage))
-        progress.close()
-        log.close()
-    out = summary(results, meta["step"])
-    out["benchmarks"].update({name: {"error": error} for name, error in errors.items()})
-    return out
+                continue
+            progress.stage(f"{benchmark.name}: {config.evaluation.episodes} episodes")
+            solver = planned.solver(index)
+            result = await asyncio.to_thread(run_benchmark, config, self.key, agent, solver, self.goal, benchmark,
+                                             args.seed)
+            progress.done()
+            results[benchmark.name] = result
+            record = evaluation_record(
+                planned, result, checkpoint_step=meta["step"], env_step=meta.get("env_steps", 0), seed=args.seed,
+                health_floor=min_health(config), skills=len(agent.skills), run_id=self.run_id,
+                client_key=f"eval/{self.run_name}/{meta['step']}/{benchmark.name}/{args.seed}/{result.episodes}/"
+                           f"{result.max_steps}/{fm['backend']}/{fm.get('model') or ''}")
+            await self.archive.create_evaluation(record)
+            self.log.scalars(meta.get("env_steps", 0), {f"eval/{benchmark.name}/score": result.score,
+                                                        **{f"eval/{benchmark.name}/{m.name}": m.rate
+                                                           for m in result.milestones}})
+            if not args.json:
+                progress.write(table(result, planned.coverage))
+        out = summary(results, meta["step"])
+        out["benchmarks"].update({name: {"error": error} for name, error in errors.items()})
+        return out
+
+    def close(self) -> None:
+        self.progress.close()
+        self.log.close()

@@ -25,7 +25,7 @@ def test_compile_counter_sees_compilations():
 def test_bench_train_prints_the_contract_keys():
     result = subprocess.run(
         [sys.executable, "-m", "codesharp.cli", "bench", "train", "--preset", "demo", "--envs", "8", "--repeats", "1",
-         "--json"],
+         "--compile-cache", "--json"],
         capture_output=True, text=True, timeout=1200,
     )
     assert result.returncode == 0, result.stderr[-3000:]
@@ -37,6 +37,7 @@ def test_bench_train_prints_the_contract_keys():
     # environments and one repeat the policy's share is small enough for env and rollout to swap (CI saw 825.7 vs 835.5).
     assert min(figures["env_sps"], figures["rollout_sps"], figures["host_rollout_sps"], figures["train_sps"]) > 0
     assert 0 < figures["efficiency"] and figures["update_flops_per_s"] > 0 and figures["compile_s"] > 0
+    assert figures["compile_cache"] is True
 
 
 @pytest.mark.slow
@@ -44,11 +45,11 @@ def test_bench_train_prints_the_contract_keys():
 def test_bench_eval_prints_episodes_per_second_and_compile_time():
     result = subprocess.run(
         [sys.executable, "-m", "codesharp.cli", "bench", "eval", "--episodes", "4", "--max-steps", "16", "--repeats",
-         "1", "--json"],
+         "1", "--compile-cache", "--json"],
         capture_output=True, text=True, timeout=1200,
     )
     assert result.returncode == 0, result.stderr[-3000:]
     figures = json.loads(result.stdout.strip().splitlines()[-1])
     assert figures["benchmark"] == "crafting" and figures["episodes"] == 4 and figures["max_steps"] == 16
     assert figures["episodes_per_s"] > 0 and figures["steps_per_s"] == pytest.approx(16 * figures["episodes_per_s"], rel=0.01)
-    assert figures["compile_s"] > 0
+    assert figures["compile_s"] > 0 and figures["compile_cache"] is True

@@ -43,6 +43,14 @@ def enable_persistent_cache(path: str = DEFAULT_DIR) -> None:
         enable_store()
 
 
+def add_compile_cache_option(parser) -> None:
+    """``--compile-cache`` for a benchmark that times compilation (``args.compile_cache``)."""
+    parser.add_argument("--compile-cache", action="store_true",
+                        help="compile the timed programs through the persistent compilation cache: compile "
+                             "times then measure what a warm run pays (tracing, lowering, a cache load); by "
+                             "default they are compiled afresh")
+
+
 class CompileLog:
     """Every XLA compilation of this process (program name, wall seconds, whether the
     persistent cache served it), from JAX's monitoring events, and every program loaded

@@ -15,7 +15,7 @@ hardware, all measured in one process.
   of the same size as the network's largest (tokens x observation -> d_model), measured in
   the same run; ``efficiency`` is the ratio.
 - ``compile_s``: compiling the full update with the persistent cache off (the other
-  programs use the cache). The timed
+  programs use the cache; ``--compile-cache``: with it, as a warm run loads it). The timed
   loops call ahead-of-time compiled executables under ``jax.transfer_guard("disallow")``
   while counting XLA compilations: ``compiles_in_loop`` and the guard prove there is no
   recompilation and no host round trip inside the training loop.
@@ -28,6 +28,8 @@ import json
 import resource
 import time
 
+from codesharp.jax_cache import add_compile_cache_option
+
 BENCH_SKILLS = ("FindTree", "FindLake", "FindCow", "MineWood", "DrinkWater", "PlaceCraftingTable", "CraftWoodPickaxe",
                 "FindStone", "MineStone", "CraftStonePickaxe")
 
@@ -38,6 +40,7 @@ def register(subparsers) -> None:
     bench.add_argument("--envs", type=int, default=256, help="parallel environments (a multiple of minibatches)")
     bench.add_argument("--repeats", type=int, default=2, help="timed calls of each phase (the best is kept)")
     bench.add_argument("--json", action="store_true", help="print only the JSON summary")
+    add_compile_cache_option(bench)
     bench.set_defaults(func=bench_command)
 
 
@@ -89,7 +92,7 @@ def _compiled(fn, *args, cached: bool = True):
     return compiled, elapsed
 
 
-def measure(preset: str, envs: int, repeats: int) -> dict:
+def measure(preset: str, envs: int, repeats: int, compile_cache: bool = False) -> dict:
     import dataclasses
 
     import jax
@@ -132,7 +135,7 @@ def measure(preset: str, envs: int, repeats: int) -> dict:
 
     env_fn, _ = _compiled(env_only, state)
     collect_fn, _ = _compiled(fns.collect, state)
-    update_fn, compile_s = _compiled(fns.update, state, cached=False)
+    update_fn, compile_s = _compiled(fns.update, state, cached=compile_cache)
     env_sps = steps * envs / _best_time(env_fn, fresh, repeats, counter)
     rollout_sps = steps * envs / _best_time(collect_fn, fresh, repeats, counter)
     train_sps = steps * envs / _best_time(update_fn, fresh, repeats, counter)
@@ -174,7 +177,7 @@ def measure(preset: str, envs: int, repeats: int) -> dict:
         "update_flops": sgd_flops, "update_s": round(sgd_s, 5),
         "update_flops_per_s": round(update_flops_per_s), "matmul_flops_per_s": round(matmul_flops_per_s),
         "efficiency": round(update_flops_per_s / matmul_flops_per_s, 3),
-        "compile_s": round(compile_s, 2), "compiles_in_loop": counter.count, "transfer_guard": "disallow",
+        "compile_s": round(compile_s, 2), "compile_cache": compile_cache, "compiles_in_loop": counter.count, "transfer_guard": "disallow",
         "peak_mem_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
     }
     stats = jax.devices()[0].memory_stats() or {}
@@ -184,7 +187,7 @@ def measure(preset: str, envs: int, repeats: int) -> dict:
 
 
 def bench_command(args: argparse.Namespace) -> int:
-    result = measure(args.preset, args.envs, args.repeats)
+    result = measure(args.preset, args.envs, args.repeats, args.compile_cache)
     if not args.json:
         print(f"train bench ({args.preset}, {args.envs} envs): env {result['env_sps']} SPS, rollout "
               f"{result['rollout_sps']} SPS (host loop {result['host_rollout_sps']}), train {result['train_sps']} SPS; "

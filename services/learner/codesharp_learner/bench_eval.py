@@ -2,7 +2,8 @@
 
 One benchmark (default Crafting) over an archive of library skills, the offline planner's
 ``BenchmarkSolver`` as fixed target, the preset's network (freshly initialised; speed does
-not depend on the weights): ``compile_s`` (trace + lower + XLA, persistent cache off),
+not depend on the weights): ``compile_s`` (trace + lower + XLA, persistent cache off
+unless ``--compile-cache``),
 ``episodes_per_s`` and ``steps_per_s`` of the compiled program (best of ``--repeats``).
 """
 
@@ -11,6 +12,7 @@ import asyncio
 import json
 import time
 
+from codesharp.jax_cache import add_compile_cache_option
 from codesharp_learner.bench import BENCH_SKILLS
 
 
@@ -22,6 +24,7 @@ def register(subparsers) -> None:
     bench.add_argument("--max-steps", type=int, default=1000)
     bench.add_argument("--repeats", type=int, default=2, help="timed runs (the best is kept)")
     bench.add_argument("--json", action="store_true", help="print only the JSON summary")
+    add_compile_cache_option(bench)
     bench.set_defaults(func=bench_command)
 
 
@@ -39,7 +42,7 @@ def _solver(benchmark, specs, key: str):
     return certify_trusted(index, SOLVER_NAME, plan.code, key)
 
 
-def measure(preset: str, name: str, episodes: int, max_steps: int, repeats: int) -> dict:
+def measure(preset: str, name: str, episodes: int, max_steps: int, repeats: int, compile_cache: bool = False) -> dict:
     import jax
     import numpy as np
     from craftax.craftax_env import make_craftax_env_from_name
@@ -71,20 +74,21 @@ def measure(preset: str, name: str, episodes: int, max_steps: int, repeats: int)
     obs_size = int(env.observation_space(env.default_params).shape[0])
     params = net.init(jax.random.PRNGKey(0), np.zeros((1, 1, obs_size + 384), np.float32), memory, valid,
                       np.ones((1, 1), bool))
-    compiled, compile_s = _compiled(program, params, jax.random.PRNGKey(0), cached=False)
+    compiled, compile_s = _compiled(program, params, jax.random.PRNGKey(0), cached=compile_cache)
     best = float("inf")
     for repeat in range(repeats):
         start = time.perf_counter()
         reached = jax.block_until_ready(compiled(params, jax.random.PRNGKey(repeat)))
         best = min(best, time.perf_counter() - start)
     return {"preset": preset, "benchmark": benchmark.name, "episodes": episodes, "max_steps": max_steps,
-            "skills": len(skills), "compile_s": round(compile_s, 2), "run_s": round(best, 3),
+            "skills": len(skills), "compile_s": round(compile_s, 2),
+            "compile_cache": compile_cache, "run_s": round(best, 3),
             "episodes_per_s": round(episodes / best, 2), "steps_per_s": round(episodes * max_steps / best, 1),
             "milestones_reached": int((np.asarray(reached) >= 0).sum()), "device": jax.devices()[0].device_kind}
 
 
 def bench_command(args: argparse.Namespace) -> int:
-    result = measure(args.preset, args.benchmark, args.episodes, args.max_steps, args.repeats)
+    result = measure(args.preset, args.benchmark, args.episodes, args.max_steps, args.repeats, args.compile_cache)
     if not args.json:
         print(f"eval bench ({args.preset}, {args.benchmark}, {args.episodes} episodes x {args.max_steps} steps): "
               f"{result['episodes_per_s']} episodes/s, compile {result['compile_s']} s")

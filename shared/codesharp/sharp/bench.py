@@ -5,14 +5,15 @@ environment step (every skill evaluated, rewards, traversal, target sampling, op
 resets) over a K-skill archive of realistic skills, each rolled out for T steps over N
 environments with random actions inside one jitted ``lax.scan``. The skills enter as the
 sandbox's artifacts do (exported once, then loaded for every build). Compile times (trace,
-lowering and XLA compile) are measured with the persistent compilation cache off, the
-fastest of ``--repeats`` fresh builds; ``export_s_per_skill`` is the export's cost. The last line printed is JSON.
+lowering and XLA compile) are measured with the persistent compilation cache off (with
+``--compile-cache``, through it: what a warm run pays), the fastest of ``--repeats`` fresh builds; ``export_s_per_skill`` is the export's cost. The last line printed is JSON.
 """
 
 import argparse
 import json
 import time
 
+from codesharp.jax_cache import add_compile_cache_option
 from codesharp.sharp.library import synthetic_archive
 
 
@@ -23,6 +24,7 @@ def register(subparsers) -> None:
     bench.add_argument("--steps", type=int, default=128, help="steps T per timed rollout")
     bench.add_argument("--repeats", type=int, default=3, help="compiles and timed rollouts of each program (the fastest is kept)")
     bench.add_argument("--json", action="store_true", help="print only the JSON summary")
+    add_compile_cache_option(bench)
     bench.set_defaults(func=bench_command)
 
 
@@ -94,12 +96,16 @@ def _rollouts(artifacts: list, envs: int, steps: int):
     return raw_rollout, wrapped_rollout, sharp
 
 
-def measure(skills: int, envs: int, steps: int, repeats: int) -> dict:
+def measure(skills: int, envs: int, steps: int, repeats: int, compile_cache: bool = False) -> dict:
     """Both rollouts built and compiled ``repeats`` times (fastest compile of each kept,
     as for throughput: this machine's timings are noisy), then timed."""
     import jax
 
-    jax.config.update("jax_enable_compilation_cache", False)
+    from codesharp.jax_cache import enable_persistent_cache
+
+    if compile_cache:
+        enable_persistent_cache()
+    jax.config.update("jax_enable_compilation_cache", compile_cache)
     raw_compile_s = wrapped_compile_s = float("inf")
     artifacts, export_s = _exported(skills)
     for repeat in range(max(1, repeats)):
@@ -126,12 +132,13 @@ def measure(skills: int, envs: int, steps: int, repeats: int) -> dict:
         "envs": envs,
         "steps": steps,
         "repeats": repeats,
+        "compile_cache": compile_cache,
         "backend": jax.default_backend(),
     }
 
 
 def bench_command(args: argparse.Namespace) -> int:
-    result = measure(args.skills, args.envs, args.steps, args.repeats)
+    result = measure(args.skills, args.envs, args.steps, args.repeats, args.compile_cache)
     if not args.json:
         print(
             f"SHARP bench K={result['skills']} N={result['envs']}: raw {result['raw_sps']} SPS, "

@@ -12,8 +12,10 @@ def test_paper_preset_is_tables_6_to_8():
     assert paper.ppo.rollout == 128  # gradient window
     assert (paper.ppo.learning_rate, paper.ppo.final_learning_rate, paper.ppo.gamma, paper.ppo.entropy,
             paper.ppo.clip, paper.ppo.gae_lambda) == (2e-5, 2e-6, 0.99, 0.02, 0.2, 0.99)
-    assert paper.env.num_envs == 1024
-    assert paper.schedule_updates() == 100 * 10 * 4096 // 128  # the iterations' budget: 4.2e9 steps
+    assert paper.env.num_envs == 512
+    assert paper.schedule_updates() == 100 * 10 * 4096 // 128  # the iterations' budget
+    assert paper.env_step_budget == 100 * 10 * 4096 * 512 and round(paper.env_step_budget / 1e9, 1) == 2.1  # Table 7
+    assert paper.schedule_updates() * paper.ppo.rollout * paper.env.num_envs == paper.env_step_budget
     assert (paper.env.episode_length, paper.env.target_timeout) == (4096, 300)
     loop = paper.loop
     assert (loop.iterations, loop.training_episodes, loop.mutation_start, loop.proposals, loop.mutations,

@@ -37,6 +37,7 @@ def test_a_file_loads_in_order_and_joins_the_selection(tmp_path):
     assert (wood.name, wood.milestone_names) == ("wood_and_table", ("collect_wood", "place_crafting_table"))
     assert wood.milestones[0].state == "cur.inventory.wood >= 1"
     assert sapling.milestones[0].state == sapling.milestones[0].predicate  # state defaults to the predicate
+    assert wood.latches == (True, True) and sapling.milestones[0].kind == b.ACCOMPLISHMENT  # the default kind
     assert "1. collect_wood: wood was collected" in wood.planner_text()
     assert [x.name for x in b.select(None, (wood, sapling))] == ["wood_and_table", "sapling"]
     assert [x.name for x in b.select("crafting,sapling", (wood, sapling))] == ["crafting", "sapling"]
@@ -74,6 +75,7 @@ BENCH = '[[benchmark]]\nname = "mine"\ndescription = "d"\n'
     (BENCH + MILESTONE + 'predicate = "cur.inventory.wood >= 1"\nstate = "open(\'/etc/passwd\')"\n',
      "milestone m: state is not allowed"),
     (BENCH + MILESTONE + 'predicate = "True"\n' + MILESTONE + 'predicate = "True"\n', "milestone names must be unique"),
+    (BENCH + MILESTONE + 'predicate = "True"\nkind = "event"\n', "milestone m: kind must be one of \\['accomplishment', 'move'\\]"),
     (BENCH + MILESTONE + 'predicate = "True"\n' + BENCH + MILESTONE + 'predicate = "True"\n',
      "benchmark names must be unique"),
 ])

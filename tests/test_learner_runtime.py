@@ -1,6 +1,8 @@
 """The long-running learner on real Craftax: exact checkpoint restore, archive hot swap,
 TensorBoard logs, certified code only, and its evaluations."""
 
+import contextlib
+
 import jax
 import numpy as np
 import pytest
@@ -208,23 +210,50 @@ def test_non_finite_rewards_are_zeroed_counted_and_reported(tmp_path):
     learner.close()
 
 
-def test_a_learner_that_dies_between_its_checkpoint_and_its_report_duplicates_nothing(tmp_path):
-    """The learner saved the epoch's checkpoint and died before recording it: Ray restarts
-    it from that checkpoint and the orchestrator calls the epoch again (and once more, as
-    if that answer were lost too). Nothing is trained twice, recorded twice or lost."""
+@contextlib.contextmanager
+def archive_of(skills, tmp_path):
+    """A client of a live archive (SQLite) holding ``skills``."""
     from codesharp.clients.archive import ArchiveClient
     from codesharp.schemas import archive as s
     from codesharp_archive.migrate import upgrade
-    from codesharp_learner.learner import Learner
     from conftest import TOKEN, live_archive
 
     db = f"sqlite:///{tmp_path / 'archive.db'}"
     upgrade(db)
-    skills = certified("FindTree", "MineWood")
     with live_archive(db) as server, ArchiveClient(server.url, TOKEN) as client:
         for skill in skills:
             client.create_skill(s.SkillCreate(name=skill.name, category="Test", index=skill.index, version=s.VersionCreate(
                 code=skill.code, certificate=skill.certificate, artifact=skill.artifact, success_condition="test")))
+        yield client
+
+
+def test_the_checkpoints_of_evaluation_iterations_are_kept(tmp_path):
+    """Beside the last ``keep_checkpoints``, every ``eval_every``-th epoch's checkpoint stays
+    (what the scores over a run are recomputed from)."""
+    import dataclasses
+
+    from codesharp.config import EvalConfig
+    from codesharp_learner.learner import Learner
+
+    config = dataclasses.replace(tiny_run_config(keep_checkpoints=1), evaluation=EvalConfig(eval_every=2))
+    skills = certified("FindTree", "MineWood")
+    with archive_of(skills, tmp_path) as client:
+        learner = Learner(config, tmp_path / "run", KEY)
+        learner.set_archive(skills, goals(2))
+        for iteration in range(1, 5):
+            learner.train_epoch(2 * iteration, iteration, client)
+        assert learner.checkpoints.steps() == [4, 8] and learner.checkpoints.kept() == [4, 8]
+        learner.close()
+
+
+def test_a_learner_that_dies_between_its_checkpoint_and_its_report_duplicates_nothing(tmp_path):
+    """The learner saved the epoch's checkpoint and died before recording it: Ray restarts
+    it from that checkpoint and the orchestrator calls the epoch again (and once more, as
+    if that answer were lost too). Nothing is trained twice, recorded twice or lost."""
+    from codesharp_learner.learner import Learner
+
+    skills = certified("FindTree", "MineWood")
+    with archive_of(skills, tmp_path) as client:
         first = Learner(tiny_run_config(), tmp_path / "run", KEY, seed=1)
         first.set_archive(skills, goals(2))
         until = first.updates + 2

@@ -95,9 +95,8 @@ class PPOConfig:
     """Updates over which the learning rate decays linearly to ``final_learning_rate``
     (then stays there). 0: the run's own budget, ``loop.iterations`` epochs of
     ``loop.training_episodes`` episodes (:meth:`RunConfig.schedule_updates`); for the paper
-    preset 100 x 10 x 4096 / 128 = 32,000 updates, 4.2e9 environment steps (Table 7's
-    2e9 total does not match Table 6's iterations; the budget follows the iterations).
-    ``--resume`` with more ``--iterations`` recomputes the budget: from the update it has
+    preset 100 x 10 x 4096 / 128 = 32,000 updates of 512 x 128 steps, 2.1e9 environment
+    steps (Table 7's 2e9; see :class:`RunConfig`). ``--resume`` with more ``--iterations`` recomputes the budget: from the update it has
     reached, the rate follows the longer schedule (so it rises to that schedule's value
     there). A positive value fixes the schedule whatever the iterations."""
     weight_decay: float = 1e-4
@@ -226,10 +225,16 @@ class EvalConfig:
     skills' rewards encode their goals, isolated from survival (§3); off, the player can
     die and a dead player's episode stops making progress."""
     eval_every: int = 0
-    """During ``codesharp run``: evaluate every this many iterations (0: never)."""
+    """During ``codesharp run``: evaluate every this many iterations (0: never). The
+    checkpoints of these iterations are kept beside the last ``learner.keep_checkpoints``,
+    so the scores over the run can be recomputed afterwards (the paper's Figure 5)."""
     solver_index: int = 500
     """Index of the ``BenchmarkSolver`` (the paper's 500); raised to the next multiple of
     it above the archive's largest index, so it is always outside the archive's range."""
+
+    def evaluates(self, iteration: int) -> bool:
+        """Whether the run evaluates the agent after training epoch ``iteration``."""
+        return bool(self.eval_every) and iteration % self.eval_every == 0
 
     def __post_init__(self):
         unknown = [b for b in self.benchmarks if b not in BENCHMARK_NAMES]
@@ -241,10 +246,21 @@ class EvalConfig:
 
 @dataclass(frozen=True)
 class RunConfig:
+    """A whole run. The defaults are the ``paper`` preset, Tables 6-8.
+
+    Its budget reconciles Tables 6 and 7: 100 iterations of 10 training episodes of 4096
+    steps (§2.5) in 512 environments are 100 x 10 x 4096 x 512 = 2.1e9 environment steps,
+    Table 7's "Total Environment Steps 2e9". Table 7's "Batch Size 1024" cannot also be
+    the number of environments: with 1024 the same iterations make 4.2e9 steps, twice the
+    total. We keep Table 6's iterations and episodes, §2.5's episode length and Table 7's
+    total, so the batch of an update is 512 environments x 128 steps (the gradient window);
+    the paper does not say what its 1024 counted. :attr:`env_step_budget` gives the total.
+    """
+
     preset: str = "paper"
     network: NetworkConfig = NetworkConfig()
     ppo: PPOConfig = PPOConfig()
-    env: SharpEnvConfig = SharpEnvConfig(num_envs=1024)
+    env: SharpEnvConfig = SharpEnvConfig(num_envs=512)
     learner: LearnerConfig = LearnerConfig()
     loop: LoopConfig = LoopConfig()
     evaluation: EvalConfig = EvalConfig(eval_every=10)
@@ -256,6 +272,12 @@ class RunConfig:
     def updates_for_episodes(self, episodes: int) -> int:
         """PPO updates covering ``episodes`` full episodes in every environment."""
         return math.ceil(episodes * self.env.episode_length / self.ppo.rollout)
+
+    @property
+    def env_step_budget(self) -> int:
+        """Environment steps of the run's training epochs: iterations x episodes x episode
+        length x environments (2.1e9 for the paper preset)."""
+        return self.loop.iterations * self.loop.training_episodes * self.env.episode_length * self.env.num_envs
 
     def schedule_updates(self) -> int:
         """Updates over which the learning rate decays: ``ppo.total_updates``, or the run's

@@ -11,6 +11,7 @@ from pydantic import ValidationError
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from codesharp.evaluation.score import benchmark_score, geometric_mean_score
 from codesharp.hashing import content_hash, json_hash
 from codesharp.schemas import archive as s
 from codesharp_archive import crud
@@ -325,6 +326,8 @@ def _import_evaluations(session: Session, doc: s.ArchiveDocument) -> None:
     runs = {r.get("id"): r.get("client_key") for r in doc.runs if isinstance(r, dict)}
     fields = set(s.EvaluationCreate.model_fields) - {"client_key", "run_id"}
     for position, record in enumerate(doc.evaluations, start=1):
+        if doc.format_version < s.SCORE_FORMAT_VERSION:
+            record = _rescored(record)
         data = _parse(s.EvaluationCreate, record, "evaluation", position, fields)
         key = _import_key(record)
         if crud.by_client_key(session, Evaluation, key) is not None:
@@ -332,3 +335,13 @@ def _import_evaluations(session: Session, doc: s.ArchiveDocument) -> None:
         run = crud.by_client_key(session, Run, runs.get(record.get("run_id")))
         session.add(Evaluation(**data.model_dump(exclude={"client_key", "run_id"}), client_key=key,
                                run_id=run.id if run else None))
+
+
+def _rescored(record: Any) -> Any:
+    """An evaluation exported before Table 1's score, scored again from its rates (a record
+    whose rates cannot be read is left as it is, for :func:`_parse` to name)."""
+    try:
+        rates = [float(m["rate"]) for m in record["milestones"]]
+    except (TypeError, KeyError, ValueError):
+        return record
+    return {**record, "score": benchmark_score(rates), "score_unfloored": geometric_mean_score(rates)}

@@ -9,20 +9,46 @@ writes to a temporary directory and renames it), so a process killed mid-save le
 previous checkpoint intact.
 """
 
+import json
+import os
 from pathlib import Path
 from typing import Any
 
 import jax
 import orbax.checkpoint as ocp
+from orbax.checkpoint.checkpoint_managers import preservation_policy
+
+
+KEPT_FILE = "kept.json"
+"""In the checkpoints' directory: the steps kept beyond the last ``keep`` (a JSON list)."""
+
+
+class _Kept(preservation_policy.PreservationPolicy):
+    """Preserves the steps listed in ``path`` (read at each decision, so every process
+    that saves into the directory honours what earlier ones kept)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def should_preserve(self, checkpoints, *, context) -> list[bool]:
+        kept = set(read_kept(self.path))
+        return [c.step in kept for c in checkpoints]
+
+
+def read_kept(path: Path) -> list[int]:
+    return json.loads(path.read_text()) if path.exists() else []
 
 
 class Checkpoints:
-    """Numbered checkpoints (by update count) under ``directory``."""
+    """Numbered checkpoints (by update count) under ``directory``: the last ``keep`` ones,
+    and those saved with ``keep=True`` (listed in :data:`KEPT_FILE`)."""
 
     def __init__(self, directory: str | Path, keep: int = 3):
         self.directory = Path(directory).absolute()
         self.directory.mkdir(parents=True, exist_ok=True)
-        options = ocp.CheckpointManagerOptions(max_to_keep=keep, enable_async_checkpointing=False, create=True)
+        self.kept_path = self.directory / KEPT_FILE
+        policy = preservation_policy.AnyPreservationPolicy([preservation_policy.LatestN(keep), _Kept(self.kept_path)])
+        options = ocp.CheckpointManagerOptions(preservation_policy=policy, enable_async_checkpointing=False, create=True)
         self.manager = ocp.CheckpointManager(self.directory, options=options, item_names=("state", "meta"))
 
     def latest(self) -> int | None:
@@ -31,8 +57,17 @@ class Checkpoints:
     def steps(self) -> list[int]:
         return sorted(self.manager.all_steps())
 
-    def save(self, step: int, state: Any, meta: dict[str, Any]) -> Path:
-        """Write checkpoint ``step`` (replacing one of the same step) and return its path."""
+    def kept(self) -> list[int]:
+        """The steps kept beyond the last ``keep``."""
+        return read_kept(self.kept_path)
+
+    def save(self, step: int, state: Any, meta: dict[str, Any], keep: bool = False) -> Path:
+        """Write checkpoint ``step`` (replacing one of the same step) and return its path;
+        ``keep``: never delete it to make room for later ones."""
+        if keep and step not in self.kept():
+            partial = self.kept_path.with_suffix(".partial")
+            partial.write_text(json.dumps(sorted([*self.kept(), step])))
+            os.replace(partial, self.kept_path)  # a process killed mid-write leaves the list as it was
         if step in self.manager.all_steps():
             self.manager.delete(step)
         self.manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),

@@ -14,7 +14,7 @@ from craftax.craftax.game_logic import craftax_step
 
 from codesharp.config import NetworkConfig
 from codesharp.evaluation.benchmarks import Benchmark, milestone_flags
-from codesharp.evaluation.scoring import advance
+from codesharp.evaluation.scoring import advance, start_progress
 from codesharp.sharp.wrapper import SharpEnv
 from codesharp_learner.network import ActorCritic, empty_memory
 from codesharp_learner.ppo import policy_step
@@ -77,12 +77,11 @@ def make_benchmark(network: NetworkConfig, env: SharpEnv, goals: jax.Array, benc
     which each milestone of ``benchmark`` was reached in order, -1 where it was not, with
     the ``solver`` skill (a dense position) as every episode's fixed top-level target."""
     flags_of = jax.vmap(milestone_flags(benchmark))
-    count = len(benchmark.milestones)
+    latches = benchmark.latches
 
-    def track(value, prev, cur, outcome, step, target):
-        progress, reached_at = value
-        return advance(progress, reached_at, flags_of(prev, cur), step)
+    def track(progress, prev, cur, outcome, step, target):
+        return advance(progress, flags_of(prev, cur), latches, step)
 
-    initial = (jnp.zeros((episodes,), jnp.int32), jnp.full((episodes, count), -1, jnp.int32))
+    initial = start_progress(episodes, len(benchmark.milestones))
     run = make_fixed_target_rollout(network, env, goals, episodes, max_steps, track, initial, min_health)
-    return lambda params, rng, solver: run(params, rng, solver)[1]
+    return lambda params, rng, solver: run(params, rng, solver).reached_at

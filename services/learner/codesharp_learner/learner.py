@@ -186,20 +186,22 @@ class Learner:
 
         summary = self.train(max(0, until - self.updates), progress=progress)
         self.report_success_rates(client)
-        path = self.save()
+        path = self.save(keep=self.config.evaluation.evaluates(iteration))
         client.create_checkpoint(CheckpointCreate(step=self.env_steps, location=str(path), metadata={
             "iteration": iteration, "updates": self.updates, "skills": [s.name for s in self.skills]}))
         return summary
 
     # -- checkpoints
 
-    def save(self) -> Path:
+    def save(self, keep: bool = False) -> Path:
+        """Checkpoint the learner at its update count; ``keep``: beyond the last
+        ``learner.keep_checkpoints`` too (an evaluation iteration's)."""
         layout = self.layout
         meta = {"skills": [s.as_dict() for s in self.skills], "goals": self.goals.tolist(), "seed": self.seed,
                 "layout": {"slots": [s.as_dict() for s in layout.slots], "goals": layout.goals.tolist(),
                            "selected": list(self.selected)},
                 "updates": self.updates, "env_steps": self.env_steps, "config": config_dict(self.config)}
-        return self.checkpoints.save(self.updates, self.state, meta)
+        return self.checkpoints.save(self.updates, self.state, meta, keep=keep)
 
     def restore(self, step: int | None = None) -> int | None:
         """Load checkpoint ``step`` (default: the latest that can be restored); the step

@@ -289,8 +289,8 @@ class _Evaluation:
             record = evaluation_record(
                 planned, result, checkpoint_step=meta["step"], env_step=meta.get("env_steps", 0), seed=args.seed,
                 health_floor=min_health(config), skills=len(agent.skills), run_id=self.run_id,
-                client_key=f"eval/{self.run_name}/{meta['step']}/{benchmark.name}/{args.seed}/{result.episodes}/"
-                           f"{result.max_steps}/{fm['backend']}/{fm.get('model') or ''}")
+                client_key=f"eval/{self.run_name}/{meta['step']}/{benchmark.name}/{benchmark.digest}/{args.seed}/"
+                           f"{result.episodes}/{result.max_steps}/{fm['backend']}/{fm.get('model') or ''}")
             await self.archive.create_evaluation(record)
             self.log.scalars(meta.get("env_steps", 0), {f"eval/{benchmark.name}/score": result.score,
                                                         **{f"eval/{benchmark.name}/{m.name}": m.rate

@@ -114,7 +114,7 @@ def summary(results: dict[str, BenchmarkResult], checkpoint_step: int) -> dict[s
 def table(result: BenchmarkResult, coverage: Sequence[Coverage] = ()) -> str:
     """A Table 2-5 style text table of one benchmark's milestones."""
     skills = {c.milestone: c.skill for c in coverage}
-    rows = [f"{result.benchmark}: score {result.score:.2f} (unfloored {result.score_unfloored:.2f}), "
+    rows = [f"{result.benchmark}: score {result.score:.2f} (geometric mean {result.score_unfloored:.2f}), "
             f"{result.episodes} episodes x {result.max_steps} steps"]
     for m in result.milestones:
         step = f"{m.mean_step:7.0f}" if m.mean_step is not None else "      -"

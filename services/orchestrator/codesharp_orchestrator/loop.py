@@ -205,8 +205,7 @@ class Orchestrator:
         await self.quarantine_invalid_rewards(summary.get("invalid_rewards", {}))
         await self._phase(t, s.IterationPhase.done, s.IterationStatus.completed)
         self.report({"event": "trained", "iteration": t, **{k: v for k, v in summary.items() if k != "rho"}})
-        every = self.config.evaluation.eval_every
-        if every and t % every == 0:  # the agent after epoch t, asked for before epoch t+1 starts
+        if self.config.evaluation.evaluates(t):  # the agent after epoch t, asked for before epoch t+1 starts
             agent, view = self.actors.learner.snapshot.remote(), self.actors.learner.evaluation_view.remote()
             self.evaluations.append(asyncio.create_task(self.evaluate_benchmarks(t, agent, view)))
         return summary

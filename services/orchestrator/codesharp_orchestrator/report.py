@@ -165,7 +165,7 @@ def _score_figure(evaluations: list[dict], path: Path) -> None:
     for name, points in by_benchmark.items():
         ax.plot([p["env_step"] for p in points], [p["score"] for p in points], marker="o", label=name)
     ax.set_xlabel("environment steps of the evaluated checkpoint")
-    ax.set_ylabel("benchmark score (geometric mean, %)")
+    ax.set_ylabel("benchmark score (Table 1)")
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -240,9 +240,11 @@ def _markdown(data: dict[str, Any], figures: dict[str, str]) -> str:
              + (", ".join(f"{k} {v}" for k, v in sorted(data["proposals"].items())) or "none"), ""]
     if data["latest"]:
         lines += ["## Benchmark scores (latest evaluation)", "",
-                  "The score is the geometric mean of the milestone success rates in percent, each rate floored at "
-                  "1/(2E) for E episodes; the unfloored value is 0 as soon as one milestone is never reached.", "",
-                  "| benchmark | score | unfloored | episodes | checkpoint |", "|---|---:|---:|---:|---:|"]
+                  "The score is the paper's (Table 1): the geometric mean of (1 + milestone success rate in percent), "
+                  "minus 1, so a milestone no episode reached counts as 0 % without zeroing the rest; the geometric "
+                  "mean column is the plain geometric mean of the rates in percent (0 as soon as one milestone is "
+                  "never reached).", "",
+                  "| benchmark | score | geometric mean | episodes | checkpoint |", "|---|---:|---:|---:|---:|"]
         for name, e in data["latest"].items():
             lines.append(f"| {name} | {e['score']:.2f} | {e['score_unfloored']:.2f} | {e['episodes']} | {e['checkpoint_step']} |")
         for name, e in data["latest"].items():

@@ -396,11 +396,13 @@ def run_command(args: argparse.Namespace) -> int:
         where = {"event": "started", "run_dir": str(run_dir), "archive_url": url, "page_url": f"{url}/ui/",
                  "dashboard_url": dashboard,
                  "tensorboard_dir": str(run_dir / "tensorboard"), "preset": config.preset,
-                 "iterations": config.loop.iterations, "fm": settings["fm"]["backend"]}
+                 "iterations": config.loop.iterations, "env_step_budget": config.env_step_budget,
+                 "fm": settings["fm"]["backend"]}
         if args.json:
             print(json.dumps(where), flush=True)
         else:
-            print(f"codesharp run ({config.preset} preset, {settings['fm']['backend']} FM) in {run_dir}\n"
+            print(f"codesharp run ({config.preset} preset, {settings['fm']['backend']} FM, "
+                  f"{config.env_step_budget:.3g} training steps) in {run_dir}\n"
                   f"  archive      {url}   (try: curl {url}/v1/skills)\n"
                   f"  page         {url}/ui/   (the skill DAG, code, proposals, scores; live)\n"
                   f"  dashboard    {dashboard or 'not available (pip install ray[default])'}\n"

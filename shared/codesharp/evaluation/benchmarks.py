@@ -3,21 +3,28 @@
 A milestone is a predicate on one transition ``(prev, cur)`` of unbatched Craftax
 ``EnvState``s, written as a JAX expression over the SHARP helpers (the same language skill
 conditions use, so planners can read it and tests can run it). Milestones count only in
-order: milestone i is reached at the first step t, no earlier than the step milestone i-1
-was reached, at which its predicate holds (see :mod:`codesharp.evaluation.scoring`).
+order (:mod:`codesharp.evaluation.scoring`), and each is one of two kinds:
 
-Two kinds of predicate appear, and each milestone says which it is:
+- an *accomplishment* (crafted, collected, placed, killed, found, eaten, drunk) latches
+  from the first step its predicate holds, as Craftax's achievement flags do: a torch made
+  while preparing counts once the milestones before it are reached;
+- a *move* between levels (descend, ascend) counts only at a step at or after the previous
+  milestone at which its predicate holds: being on the level then, or the climb itself.
 
-- a *state* that can only hold once the milestone was achieved (a stone pickaxe in the
-  inventory, being on level 2 or deeper, eight kills recorded on a level), so having
-  achieved it before the previous milestone still counts as soon as that one is reached;
-- an *event* of this very step (a bat killed, thirst replenished, torches crafted), which
-  must happen at or after the previous milestone.
+``state`` is, for each milestone, the condition a policy-in-code tests for it ("do X
+unless this holds"): whenever it holds at or after the previous milestone, the scorer
+counts the milestone too (for inventories that start at 0, "at least one" is "obtained").
 
-``state`` is, for each milestone, a state condition that holds once it was achieved, as a
-policy-in-code may test it ("do X unless this holds"); for pure events it is the event.
+Where Appendix B and the paper's solvers (Appendix G) leave room, we read them so: torches
+and arrows count once in the inventory (crafted, or looted from a chest below the
+Overworld), as Craftax itself counts a looted pickaxe as made; "find" is within 2 blocks
+(the solvers' radius, ``is_near_block``'s default); drinking, the torch placed and the
+diamond belong to the Gnomish Mines (Appendix B: "upon reaching the level ... placing a
+torch"); the Dungeon's kill is at least two kills recorded on level 1.
 """
 
+import hashlib
+import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cache
@@ -27,6 +34,10 @@ from functools import cache
 #: as the goal of the agent while the solver itself is the active skill).
 SOLVER_NAME = "BenchmarkSolver"
 
+ACCOMPLISHMENT = "accomplishment"
+MOVE = "move"
+KINDS = (ACCOMPLISHMENT, MOVE)
+
 
 @dataclass(frozen=True)
 class Milestone:
@@ -35,7 +46,13 @@ class Milestone:
     predicate: str
     """JAX expression over ``prev``/``cur`` that marks the milestone as reached."""
     state: str
-    """A state condition that stays true once the milestone was achieved (or the event)."""
+    """The condition a solver tests for it; the scorer counts the milestone whenever it holds."""
+    kind: str = ACCOMPLISHMENT
+    """``accomplishment`` (latched from its first occurrence) or ``move`` (between levels)."""
+
+    @property
+    def latches(self) -> bool:
+        return self.kind == ACCOMPLISHMENT
 
 
 @dataclass(frozen=True)
@@ -49,18 +66,37 @@ class Benchmark:
     def milestone_names(self) -> tuple[str, ...]:
         return tuple(m.name for m in self.milestones)
 
+    @property
+    def latches(self) -> tuple[bool, ...]:
+        return tuple(m.latches for m in self.milestones)
+
+    @property
+    def digest(self) -> str:
+        """A short hash of what is scored (each milestone's name, predicate and kind): an
+        evaluation's record key changes with it, so a benchmark scored anew is recorded anew."""
+        scored = [(m.name, m.predicate, m.kind) for m in self.milestones]
+        return hashlib.sha256(json.dumps(scored).encode()).hexdigest()[:12]
+
     def planner_text(self) -> str:
-        """The description and the numbered milestones with their exact predicates."""
-        lines = [f"{i}. {m.name}: {m.description} (reached when: {m.predicate})"
+        """The description and the numbered milestones with their exact predicates and kinds."""
+        lines = [f"{i}. {m.name}: {m.description} (reached when: {m.predicate}; {_COUNTS[m.kind]})"
                  for i, m in enumerate(self.milestones, start=1)]
-        return f"{self.description}\n\nMilestones, to be reached in this order:\n" + "\n".join(lines)
+        return (f"{self.description}\n\nMilestones, to be reached in this order (an accomplishment done early "
+                "counts once the milestones before it are reached; a move must happen after them):\n"
+                + "\n".join(lines))
 
 
-def _m(name: str, description: str, predicate: str, state: str | None = None) -> Milestone:
-    return Milestone(name, description, predicate, state or predicate)
+_COUNTS = {ACCOMPLISHMENT: "an accomplishment: counts from the first step this holds",
+           MOVE: "a move: counts only at or after the previous milestone"}
 
 
-_TABLE = "is_near_block(cur, BlockType.CRAFTING_TABLE.value, 1)"
+def _m(name: str, description: str, predicate: str, state: str | None = None, kind: str = ACCOMPLISHMENT) -> Milestone:
+    return Milestone(name, description, predicate, state or predicate, kind)
+
+
+def _in(level: int) -> str:
+    return f"(cur.player_level == {level})"
+
 
 WOOD_PICKAXE = _m("craft_wood_pickaxe", "a wooden pickaxe is in the inventory", "cur.inventory.pickaxe >= 1")
 STONE_PICKAXE = _m("craft_stone_pickaxe", "a stone (or better) pickaxe is in the inventory", "cur.inventory.pickaxe >= 2")
@@ -68,41 +104,39 @@ IRON_PICKAXE = _m("craft_iron_pickaxe", "an iron (or better) pickaxe is in the i
 IRON_SWORD = _m("craft_iron_sword", "an iron (or better) sword is in the inventory", "cur.inventory.sword >= 3")
 IRON_ARMOUR = _m("craft_iron_armour", "a piece of iron (or better) armour is worn", "jnp.any(cur.inventory.armour >= 1)")
 STONE_SWORD = _m("craft_stone_sword", "a stone (or better) sword is in the inventory", "cur.inventory.sword >= 2")
-# Crafting consumes coal (torches) or stone (arrows); chest loot adds them without that.
-TORCHES = _m("craft_torches", "torches were crafted at a crafting table in this step",
-             f"(cur.inventory.torches > prev.inventory.torches) & (cur.inventory.coal < prev.inventory.coal) & {_TABLE}",
+TORCHES = _m("craft_torches", "torches were made (wood and coal at a crafting table) and are in the inventory",
              "cur.inventory.torches >= 1")
-ARROWS = _m("craft_arrows", "arrows were crafted at a crafting table in this step",
-            f"(cur.inventory.arrows > prev.inventory.arrows) & (cur.inventory.stone < prev.inventory.stone) & {_TABLE}",
+ARROWS = _m("craft_arrows", "arrows were made (wood and stone at a crafting table) and are in the inventory",
             "cur.inventory.arrows >= 1")
-SAPLING = _m("collect_sapling", "a sapling was collected from grass in this step",
-             "cur.inventory.sapling > prev.inventory.sapling", "cur.inventory.sapling >= 1")
-DUNGEON = _m("descend_to_dungeon", "the player is in the Dungeon (level 1) or deeper", "cur.player_level >= 1")
+SAPLING = _m("collect_sapling", "a sapling was collected from grass", "cur.inventory.sapling >= 1")
+DUNGEON = _m("descend_to_dungeon", "the player is in the Dungeon (level 1) or deeper", "cur.player_level >= 1",
+             kind=MOVE)
 KILL_8_DUNGEON = _m("kill_8_dungeon_monsters", "eight monsters were killed in the Dungeon (its ladder down opens)",
                     "cur.monsters_killed[1] >= 8")
-MINES = _m("descend_to_gnomish_mines", "the player is in the Gnomish Mines (level 2) or deeper", "cur.player_level >= 2")
+MINES = _m("descend_to_gnomish_mines", "the player is in the Gnomish Mines (level 2) or deeper",
+           "cur.player_level >= 2", kind=MOVE)
 KILL_8_MINES = _m("kill_8_gnomish_mines_monsters", "eight monsters were killed in the Gnomish Mines",
                   "cur.monsters_killed[2] >= 8")
-SEWERS = _m("descend_to_sewers", "the player is in the Sewers (level 3) or deeper", "cur.player_level >= 3")
+SEWERS = _m("descend_to_sewers", "the player is in the Sewers (level 3) or deeper", "cur.player_level >= 3",
+            kind=MOVE)
 ENCHANTMENT_TABLE = _m(
-    "find_enchantment_table", "an enchantment table is within 4 blocks of the player in the Sewers",
-    "(cur.player_level == 3) & (is_near_block(cur, BlockType.ENCHANTMENT_TABLE_ICE.value, 4)"
-    " | is_near_block(cur, BlockType.ENCHANTMENT_TABLE_FIRE.value, 4))")
-POTION = _m("find_potion", "a potion was obtained (looted from a chest) in this step",
-            "jnp.any(cur.inventory.potions > prev.inventory.potions)", "jnp.any(cur.inventory.potions >= 1)")
-KILL_DUNGEON_MOB = _m("kill_dungeon_mob", "a monster was killed in the Dungeon in this step",
-                      "(cur.player_level == 1) & (cur.monsters_killed[1] > prev.monsters_killed[1])",
-                      "cur.monsters_killed[1] >= 1")
+    "find_enchantment_table", "an enchantment table (the Sewers' are ice tables) is within 2 blocks, in the Sewers",
+    f"{_in(3)} & is_near_block(cur, BlockType.ENCHANTMENT_TABLE_ICE.value, 2)")
+POTION = _m("find_potion", "a potion (looted from a chest) is in the inventory", "jnp.any(cur.inventory.potions >= 1)")
+KILL_DUNGEON_MOB = _m("kill_dungeon_mob", "at least two monsters were killed in the Dungeon",
+                      "cur.monsters_killed[1] >= 2")
 OVERWORLD = _m("ascend_to_overworld", "the player climbed from the Dungeon back to the Overworld in this step",
-               "(prev.player_level == 1) & (cur.player_level == 0)", "cur.player_level == 0")
+               "(prev.player_level == 1) & (cur.player_level == 0)", "cur.player_level == 0", kind=MOVE)
 HUNGER = _m("replenish_hunger", "food rose in this step (eating a cow, a plant or a snail)",
             "has_eaten_food(prev, cur)")
-PLACE_TORCH = _m("place_torch", "a torch was placed in this step (placing is the only use of a torch)",
-                 "cur.inventory.torches < prev.inventory.torches")
-KILL_BAT = _m("kill_bat", "a bat was killed in this step",
+PLACE_TORCH = _m("place_torch", "a torch was placed in the Gnomish Mines in this step (placing is a torch's only use)",
+                 f"{_in(2)} & (cur.inventory.torches < prev.inventory.torches)")
+KILL_BAT = _m("kill_bat", "a bat (found only in the Mines and below) was killed in this step",
               "was_mob_killed(prev, cur, MobType.PASSIVE.value, PassiveMobType.BAT.value)")
-DRINK = _m("drink_water", "thirst was replenished in this step", "has_recovered_intrinsic(prev, cur, IntrinsicType.WATER)")
-DIAMOND = _m("find_diamond", "a diamond is within 4 blocks of the player", "is_near_block(cur, BlockType.DIAMOND.value, 4)")
+DRINK = _m("drink_water", "thirst was replenished in the Gnomish Mines in this step",
+           f"{_in(2)} & has_recovered_intrinsic(prev, cur, IntrinsicType.WATER)")
+DIAMOND = _m("find_diamond", "a diamond is within 2 blocks of the player in the Gnomish Mines",
+             f"{_in(2)} & is_near_block(cur, BlockType.DIAMOND.value, 2)")
 
 BENCHMARKS: dict[str, Benchmark] = {
     "navigation": Benchmark(
@@ -127,8 +161,8 @@ BENCHMARKS: dict[str, Benchmark] = {
         "dungeon",
         "Prepare on the Overworld, then complete tasks in the Dungeon. Craft a wooden pickaxe, a stone pickaxe "
         "and a stone sword; craft torches and arrows; collect a sapling from grass. Then descend to the Dungeon, "
-        "open its chests until one gives a potion, and kill a monster there. Then find the ladder up and ascend "
-        "back to the Overworld, and finally replenish food (eat a cow or a ripe plant).",
+        "open its chests until one gives a potion, and kill at least two monsters there. Then find the ladder up "
+        "and ascend back to the Overworld, and finally replenish food (eat a cow or a ripe plant).",
         (WOOD_PICKAXE, STONE_PICKAXE, STONE_SWORD, TORCHES, ARROWS, SAPLING, DUNGEON, POTION, KILL_DUNGEON_MOB,
          OVERWORLD, HUNGER)),
     "mines": Benchmark(

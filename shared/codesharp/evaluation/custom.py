@@ -2,9 +2,11 @@
 
 Each ``[[benchmark]]`` has a ``name``, a ``description`` (what the planner reads) and
 ordered ``[[benchmark.milestone]]`` tables with ``name``, ``description``, ``predicate``
-(a JAX expression over ``prev``/``cur``, in the language skill conditions use) and an
-optional ``state`` (a condition that stays true once the milestone was achieved; default:
-the predicate). ``docs/benchmarks/wood_and_table.toml`` is an example.
+(a JAX expression over ``prev``/``cur``, in the language skill conditions use), an
+optional ``state`` (the condition a solver tests for it; default: the predicate) and an
+optional ``kind``: ``accomplishment`` (the default: latched from the first step its
+predicate holds) or ``move`` (counted only at or after the previous milestone; see
+:mod:`codesharp.evaluation.benchmarks`). ``docs/benchmarks/wood_and_table.toml`` is an example.
 
 Predicates run inside the compiled evaluation, so they pass the skills' static checker
 (the same allow-list of names and attributes) before anything uses them.
@@ -15,11 +17,11 @@ import re
 import tomllib
 from pathlib import Path
 
-from codesharp.evaluation.benchmarks import BENCHMARKS, Benchmark, Milestone
+from codesharp.evaluation.benchmarks import ACCOMPLISHMENT, BENCHMARKS, KINDS, Benchmark, Milestone
 
 NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 BENCHMARK_KEYS = {"name", "description", "milestone"}
-MILESTONE_KEYS = {"name", "description", "predicate", "state"}
+MILESTONE_KEYS = {"name", "description", "predicate", "state", "kind"}
 
 
 class BenchmarkFileError(ValueError):
@@ -91,7 +93,10 @@ def _milestone(table, where: str) -> Milestone:
     where = f"{where.rsplit(',', 1)[0]}, milestone {name}"
     predicate = _expression(_text(table, "predicate", where, 2000), f"{where}: predicate")
     state = _expression(_text(table, "state", where, 2000), f"{where}: state") if "state" in table else predicate
-    return Milestone(name, _text(table, "description", where, 400), predicate, state)
+    kind = table.get("kind", ACCOMPLISHMENT)
+    if kind not in KINDS:
+        raise BenchmarkFileError(f"{where}: kind must be one of {list(KINDS)}, got {kind!r}")
+    return Milestone(name, _text(table, "description", where, 400), predicate, state, kind)
 
 
 def _expression(text: str, where: str) -> str:

@@ -30,6 +30,8 @@ _ENUMS = ("BlockType", "ItemType", "MobType", "PassiveMobType", "MeleeMobType", 
 class Features:
     subjects: frozenset[str]
     details: frozenset[str]
+    floors: frozenset[str] = frozenset()
+    """The ``field:number`` details that are lower bounds (``cur.field >= number``)."""
 
 
 def _root(node: ast.AST) -> str | None:
@@ -81,13 +83,17 @@ def _comparison(node: ast.Compare) -> str | None:
     return None
 
 
+def _floor(node: ast.Compare, detail: str) -> bool:
+    return isinstance(node.ops[0], ast.GtE) and _root(node.left) == "cur" and not detail.endswith(("rise", "fall"))
+
+
 def features(expression: str) -> Features:
     """The subjects and details of a condition expression (empty when it does not parse)."""
     try:
         tree = ast.parse(expression.strip(), mode="eval")
     except SyntaxError:
         return Features(frozenset(), frozenset())
-    subjects, details = set(), set()
+    subjects, details, floors = set(), set(), set()
     inner = {id(n.value) for n in ast.walk(tree) if isinstance(n, ast.Attribute | ast.Subscript)}
     for node in ast.walk(tree):
         if (name := _field(node)) is not None:
@@ -103,7 +109,9 @@ def features(expression: str) -> Features:
                 subjects.add(_HELPER_FIELDS[node.func.id])
         if isinstance(node, ast.Compare) and len(node.ops) == 1 and (detail := _comparison(node)):
             details.add(detail)
-    return Features(frozenset(x for x in subjects if x and x not in CONTEXT), frozenset(details))
+            if _floor(node, detail):
+                floors.add(detail)
+    return Features(frozenset(x for x in subjects if x and x not in CONTEXT), frozenset(details), frozenset(floors))
 
 
 def _values(f: Features) -> dict[str, set[str]]:
@@ -115,14 +123,22 @@ def _values(f: Features) -> dict[str, set[str]]:
     return found
 
 
+def _implies(b: Features, a: Features, field: str, va: set[str], vb: set[str]) -> bool:
+    """``b`` bounds ``field`` from below at least as high as ``a`` does (eight kills imply two)."""
+    floors_a = {v for v in va if f"{field}:{v}" in a.floors}
+    floors_b = {v for v in vb if f"{field}:{v}" in b.floors}
+    return floors_a == va and floors_b == vb and min(map(float, vb)) >= max(map(float, va))
+
+
 def contradicts(a: Features, b: Features) -> bool:
-    """True when both compare the same field with numbers and share none of them (level 1
-    against level 0, a stone pickaxe against a wooden one), or one has a field rise where
+    """True when both compare the same field with numbers, share none of them and ``b``
+    (the skill) does not imply ``a`` (the milestone) by a higher lower bound (level 1 against
+    level 0; a wooden pickaxe wanted, but not a stone one), or one has a field rise where
     the other has it fall."""
     va, vb = _values(a), _values(b)
     opposite = any(d.replace(":rise", ":fall") in b.details for d in a.details if d.endswith(":rise")) or any(
         d.replace(":fall", ":rise") in b.details for d in a.details if d.endswith(":fall"))
-    return opposite or any(not (va[k] & vb[k]) for k in va.keys() & vb.keys())
+    return opposite or any(not (va[k] & vb[k]) and not _implies(b, a, k, va[k], vb[k]) for k in va.keys() & vb.keys())
 
 
 def _related(wanted: Features, skill: Features) -> bool:

@@ -1,42 +1,71 @@
 """Scoring of benchmark episodes: in-order milestone progress, rates and the score.
 
 Progress (jittable): an episode's progress is the number of milestones reached so far, in
-order. At each step, milestone ``progress`` is reached if its predicate holds, then the
-next one is tested on the same step, and so on: milestone i is reached at the first step
-no earlier than milestone i-1's at which its predicate holds. Steps are 1-based (the
-first action is step 1); an unreached milestone has step -1.
+order. Milestone i is reached at the first step, no earlier than milestone i-1's, at which
+it *counts*; then milestone i+1 is tested on the same step, and so on. What counts depends
+on the milestone's kind (:class:`~codesharp.evaluation.benchmarks.Milestone`):
 
-Score (paper §3.2): the geometric mean of the per-milestone success rates, in percent.
-The paper does not say how a zero rate enters it, and one zero would make any geometric
-mean zero, hiding every other milestone. We report both: ``score`` floors each rate at
-``1 / (2E)`` for E episodes (half an episode: below anything observable, and it shrinks
-with more episodes), and ``score_unfloored`` is the plain geometric mean (zero as soon as
-one milestone is never reached).
+- an *accomplishment* (crafted, collected, placed, killed, found, eaten, drunk) latches
+  from the first step its predicate holds, as Craftax's own achievement flags do: done
+  before its turn (a torch crafted while preparing), it counts as soon as its turn comes;
+- a *move* between levels counts only at a step at or after the previous milestone at which
+  its predicate holds (being on the level, or the climb itself).
+
+Steps are 1-based (the first action is step 1); an unreached milestone has step -1.
+
+Score (Table 1): ``exp(mean ln(1 + 100 r)) - 1`` over the milestone rates r
+(:mod:`codesharp.evaluation.score`); ``score_unfloored`` is the plain geometric mean.
 """
 
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from typing import NamedTuple
 
 import numpy as np
 
+from codesharp.evaluation.score import benchmark_score, geometric_mean_score
 
-def advance(progress, reached_at, flags, step):
+
+class Progress(NamedTuple):
+    """In-order milestone tracking of a batch of E episodes over M milestones."""
+
+    reached: object
+    """int[E]: milestones reached so far, in order."""
+    reached_at: object
+    """int[E, M]: the step each milestone was reached at (-1: not yet)."""
+    happened: object
+    """bool[E, M]: accomplishments that have happened, in any order (latched)."""
+
+
+def start_progress(episodes: int, milestones: int) -> Progress:
+    """Nothing reached, nothing happened."""
+    import jax.numpy as jnp  # deferred: reading and scoring results needs no JAX
+
+    return Progress(jnp.zeros((episodes,), jnp.int32), jnp.full((episodes, milestones), -1, jnp.int32),
+                    jnp.zeros((episodes, milestones), bool))
+
+
+def advance(progress: Progress, flags, latches: Sequence[bool], step) -> Progress:
     """One step of in-order tracking for a batch of episodes.
 
-    progress: int[E] milestones reached so far; reached_at: int[E, M] (-1 unreached);
-    flags: bool[E, M] this step's predicates; step: the step number (int scalar).
+    flags: bool[E, M] this step's predicates; latches: per milestone, whether it is an
+    accomplishment (latched) rather than a move; step: the step number (int scalar).
     """
     import jax.numpy as jnp
 
     num = flags.shape[-1]
     lanes = jnp.arange(flags.shape[0])
+    latched = jnp.asarray(np.asarray(latches, bool))
+    happened = progress.happened | (flags & latched)
+    counts = jnp.where(latched, happened, flags)
+    reached, reached_at = progress.reached, progress.reached_at
     for _ in range(num):  # at most M milestones can be reached in one step
-        current = jnp.minimum(progress, num - 1)
-        hit = (progress < num) & flags[lanes, current]
+        current = jnp.minimum(reached, num - 1)
+        hit = (reached < num) & counts[lanes, current]
         reached_at = reached_at.at[lanes, current].set(jnp.where(hit, step, reached_at[lanes, current]))
-        progress = progress + hit.astype(progress.dtype)
-    return progress, reached_at
+        reached = reached + hit.astype(reached.dtype)
+    return Progress(reached, reached_at, happened)
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
@@ -70,7 +99,9 @@ class BenchmarkResult:
     episodes: int
     max_steps: int
     score: float
+    """Table 1's score: ``exp(mean ln(1 + 100 r)) - 1`` over the milestone rates."""
     score_unfloored: float
+    """The plain geometric mean of the rates in percent (0 if one milestone is never reached)."""
     milestones: tuple[MilestoneResult, ...]
     reached_at: tuple[tuple[int, ...], ...]
     """Per episode, the step each milestone was reached at (-1: not reached)."""
@@ -84,16 +115,6 @@ class BenchmarkResult:
         return {"score": self.score, "score_unfloored": self.score_unfloored, "episodes": self.episodes,
                 "max_steps": self.max_steps, "milestones": [m.as_dict() for m in self.milestones],
                 "furthest": list(self.furthest)}
-
-
-def geometric_mean_percent(rates: Sequence[float], floor: float = 0.0) -> float:
-    """100 × the geometric mean of ``rates``, each first raised to at least ``floor``."""
-    if not rates:
-        return 0.0
-    clipped = [max(r, floor) for r in rates]
-    if min(clipped) <= 0:
-        return 0.0
-    return 100.0 * math.exp(sum(math.log(r) for r in clipped) / len(clipped))
 
 
 def score_episodes(benchmark: str, names: Sequence[str], reached_at: np.ndarray, max_steps: int) -> BenchmarkResult:
@@ -110,7 +131,6 @@ def score_episodes(benchmark: str, names: Sequence[str], reached_at: np.ndarray,
     rates = [m.rate for m in milestones]
     return BenchmarkResult(
         benchmark=benchmark, episodes=episodes, max_steps=max_steps,
-        score=geometric_mean_percent(rates, floor=1.0 / (2 * max(episodes, 1))),
-        score_unfloored=geometric_mean_percent(rates),
+        score=benchmark_score(rates), score_unfloored=geometric_mean_score(rates),
         milestones=tuple(milestones), reached_at=tuple(tuple(int(x) for x in row) for row in reached_at),
     )

@@ -13,7 +13,9 @@ from datetime import datetime
 from enum import StrEnum
 from typing import Annotated, Any, Generic, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from codesharp.evaluation.score import benchmark_score, geometric_mean_score, scores_agree
 
 MAX_CODE_CHARS = 65_536
 MAX_ASSIGNED_REWARD = 10.0  # codesharp.sharp.policy.MAX_REWARD (the archive does not import the SHARP core)
@@ -544,8 +546,8 @@ class EvaluationCreate(_Strict):
     max_steps: Annotated[int, Field(ge=1, le=INT32_MAX)]
     seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
     health_floor: Annotated[float, Field(ge=0.0, le=1e3)] = 0.0
-    score: Percent
-    score_unfloored: Percent
+    score: Percent = Field(description="Table 1's score of the milestone rates: exp(mean ln(1 + 100 r)) - 1.")
+    score_unfloored: Percent = Field(description="The plain geometric mean of the milestone rates, in percent.")
     milestones: Annotated[list[MilestoneRate], Field(min_length=1, max_length=64)]
     reached_at: Annotated[list[list[int]], Field(max_length=100_000)] = Field(
         [], description="Per episode, the step each milestone was reached at in order (-1: not reached).")
@@ -553,6 +555,16 @@ class EvaluationCreate(_Strict):
     solver_code: Annotated[str, Field(max_length=MAX_CODE_CHARS)] = ""
     solver_certificate: Annotated[str, Field(max_length=128)] = ""
     planner: dict[str, Any] = Field({}, description="Who planned the solver: backend, model, attempts, FM call slot.")
+
+    @model_validator(mode="after")
+    def _scores_follow_from_the_rates(self):
+        rates = [m.rate for m in self.milestones]
+        for field, expected in (("score", benchmark_score(rates)), ("score_unfloored", geometric_mean_score(rates))):
+            if not scores_agree(getattr(self, field), expected):
+                raise ValueError(f"{field} {getattr(self, field):.4f} does not follow from the milestone rates "
+                                 f"(expected {expected:.4f}; score is exp(mean ln(1 + 100 r)) - 1, score_unfloored "
+                                 "the plain geometric mean in percent)")
+        return self
 
 
 class EvaluationPublic(_Public):
@@ -583,7 +595,8 @@ class EvaluationPublic(_Public):
 # ------------------------------------------------------------------- export/import
 
 EXPORT_FORMAT = "codesharp-archive"
-EXPORT_FORMAT_VERSION = 1
+EXPORT_FORMAT_VERSION = 2
+SCORE_FORMAT_VERSION = 2  # from this version on, evaluation scores are Table 1's (older ones are scored again)
 
 
 class ExportedVersion(VersionCreate):

@@ -352,7 +352,7 @@ async function benchmarksView() {
     body.replaceChildren(...[...byBenchmark].flatMap(([name, records]) => [
       el("h3", {text: name}),
       lineChart(records.filter((r) => r.env_step !== null).map((r) => [r.env_step, r.score]), `${name} score over env steps`),
-      table(["iteration", "checkpoint", "env step", "score", "unfloored", "episodes", "skills"],
+      table(["iteration", "checkpoint", "env step", "score", "geometric mean", "episodes", "skills"],
         records.map((r) => el("tr", {}, el("td", {class: "num", text: r.iteration ?? "after the run"}),
           el("td", {class: "num", text: r.checkpoint_step}), el("td", {class: "num", text: r.env_step ?? "-"}),
           el("td", {class: "num", text: fmt(r.score)}), el("td", {class: "num", text: fmt(r.score_unfloored)}),

@@ -109,7 +109,7 @@ def test_the_migration_scores_old_records_again_and_back(db_url):
 
     try:
         migrate(command.downgrade, "0007")
-        row = evaluation(rates=(0.5, 0.25)).model_dump(mode="json", exclude={"client_key", "run_id"})
+        row = evaluation(rates=(0.5, 0.25)).model_dump(mode="json", exclude={"client_key", "run_id", "agent"})
         table = sa.Table("evaluations", sa.MetaData(), autoload_with=engine)
         with engine.begin() as connection:
             connection.execute(table.insert().values({**row, "score": 1.0, "score_unfloored": 2.0, "archive_revision": 0,
@@ -121,3 +121,29 @@ def test_the_migration_scores_old_records_again_and_back(db_url):
         migrate(command.upgrade, "head")
     finally:
         engine.dispose()
+
+
+def test_the_migrations_build_the_schema_the_models_declare(db_url):
+    from alembic.autogenerate import compare_metadata
+    from alembic.migration import MigrationContext
+
+    from codesharp_archive.db import make_engine
+    from codesharp_archive.models import Base
+
+    engine = make_engine(db_url)
+    try:
+        with engine.connect() as connection:
+            assert compare_metadata(MigrationContext.configure(connection), Base.metadata) == []
+    finally:
+        engine.dispose()
+
+
+def test_an_evaluation_names_its_agent_and_lists_filter_by_it(client, http):
+    assert client.create_evaluation(evaluation(client_key="c")).agent == "codesharp"  # the default
+    expert = client.create_evaluation(evaluation(client_key="t", agent="task-expert:crafting"))
+    client.create_evaluation(evaluation(client_key="r", agent="react:Qwen/Qwen3-8B"))
+    assert [e.id for e in client.list_evaluations(agent="task-expert:crafting").items] == [expert.id]
+    assert len(client.list_evaluations().items) == 3
+    body = evaluation().model_dump(mode="json")
+    for bad in ("", "ppo", "task-expert:", "react:two words"):
+        assert http.post("/v1/evaluations", json={**body, "agent": bad}, headers=AUTH).status_code == 422

@@ -31,3 +31,38 @@ def test_kept_checkpoints_outlive_the_last_n_across_processes(tmp_path):
 def test_the_evaluation_iterations_are_the_kept_ones():
     assert [t for t in range(1, 31) if EvalConfig(eval_every=10).evaluates(t)] == [10, 20, 30]
     assert not any(EvalConfig(eval_every=0).evaluates(t) for t in range(1, 31))
+
+
+def test_a_checkpoint_from_before_a_field_without_arrays_still_restores(tmp_path):
+    """A CODE-SHARP run's checkpoint written before ``SharpEnvState.reward_state`` existed
+    (a baseline's reward state; None, no arrays, for the archive's rewards)."""
+    from typing import Any, NamedTuple
+
+    import flax.struct
+    import pytest
+
+    class Before(flax.struct.PyTreeNode):
+        weights: Any
+        optimiser: Any
+
+    class After(flax.struct.PyTreeNode):
+        weights: Any
+        optimiser: Any
+        reward_state: Any = None
+
+    class Moments(NamedTuple):
+        mu: Any
+        count: Any
+
+    checkpoints = Checkpoints(tmp_path / "checkpoints")
+    saved = Before({"dense": np.arange(6, dtype=np.float32).reshape(2, 3)}, (Moments(np.ones(3, np.float32), np.int32(7)), ()))
+    checkpoints.save(5, saved, {})
+    like = After({"dense": np.zeros((2, 3), np.float32)}, (Moments(np.zeros(3, np.float32), np.int32(0)), ()))
+    restored = checkpoints.restore(5, like)
+    assert isinstance(restored, After) and restored.reward_state is None
+    assert np.asarray(restored.weights["dense"]).tolist() == [[0, 1, 2], [3, 4, 5]]
+    assert int(restored.optimiser[0].count) == 7 and isinstance(restored.optimiser[0], Moments)
+    grown = After({"dense": np.zeros((2, 4), np.float32)}, like.optimiser)
+    with pytest.raises(ValueError):  # another shape: not the same state
+        checkpoints.restore(5, grown)
+    checkpoints.close()

@@ -28,7 +28,8 @@ def test_gae_matches_the_reference():
     rewards, values = rng.normal(size=(9, 4)).astype(np.float32), rng.normal(size=(9, 4)).astype(np.float32)
     dones = rng.random((9, 4)) < 0.2
     last = rng.normal(size=4).astype(np.float32)
-    rollout = Rollout(None, None, None, None, jnp.asarray(values), jnp.asarray(rewards), jnp.asarray(dones), None, None)
+    rollout = Rollout(None, None, None, None, jnp.asarray(values), jnp.asarray(rewards), jnp.asarray(dones), None, None,
+                      None)
     advantages, returns = gae(rollout, jnp.asarray(last), 0.99, 0.95)
     expected = reference_gae(rewards, values, dones.astype(np.float32), last, 0.99, 0.95)
     np.testing.assert_allclose(advantages, expected, rtol=1e-5, atol=1e-5)

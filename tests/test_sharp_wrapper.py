@@ -162,6 +162,7 @@ def test_attempt_counts_feed_success_rates(program):
         active_success=jnp.zeros(4, bool),
         on_cycle=jnp.zeros(4, bool),
         invalid_rewards=jnp.zeros(program.num_skills, jnp.int32),
+        ended_returns=jnp.zeros(4),
     )
     attempts, successes = attempt_counts(info, program.num_skills)
     assert attempts.tolist()[:3] == [2, 0, 1] and successes.tolist()[:3] == [1, 0, 0]
@@ -170,6 +171,10 @@ def test_attempt_counts_feed_success_rates(program):
 def test_config_is_validated():
     with pytest.raises(ValueError, match="top_k"):
         SharpEnvConfig(top_k=0)
+    for bad in ("native", "milestones:cooking", "milestones"):
+        with pytest.raises(ValueError, match="env.reward must be 'archive', 'craftax' or 'milestones:<benchmark>'"):
+            SharpEnvConfig(reward=bad)
+    assert SharpEnvConfig(reward="milestones:dungeon").reward == "milestones:dungeon"
 
 
 def test_a_mode_fixes_targets_per_environment_as_data(program, episodic):

@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 COMMAND_GROUPS = [
     ("run", "codesharp_orchestrator.run", "run"),
     ("eval", "codesharp_orchestrator.eval_cli", "run"),
+    ("baseline", "codesharp_orchestrator.baseline", "run"),
     ("report", "codesharp_orchestrator.report", "run"),
     ("archive", "codesharp_archive.cli", "archive"),
     ("sandbox", "codesharp_sandbox.cli", "sandbox"),

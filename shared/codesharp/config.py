@@ -13,6 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+BENCHMARK_NAMES = ("navigation", "crafting", "dungeon", "mines")
+
 @dataclass(frozen=True)
 class SharpEnvConfig:
     """Settings of the SHARP environment. The three switches are the paper's ablations."""
@@ -39,6 +41,10 @@ class SharpEnvConfig:
     max_resets_per_step: int = 0
     """Environments reset in one step (0: num_envs // 16, at least 1). Further finished
     environments wait a step, so a reset costs O(this) instead of O(num_envs) copies."""
+    reward: str = "archive"
+    """Where the reward comes from: ``archive`` (CODE-SHARP), ``craftax`` (Craftax's own:
+    the PPO baseline) or ``milestones:<benchmark>`` (a task expert); :mod:`codesharp.sharp.rewards`.
+    ``codesharp baseline`` sets it."""
 
     @property
     def reset_slots(self) -> int:
@@ -59,6 +65,10 @@ class SharpEnvConfig:
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
             raise ValueError(f"invalid SharpEnvConfig fields {bad}: counts must be >= 1, eps > 0, alpha_max >= 1, min_health >= 0")
+        if not (self.reward in ("archive", "craftax") or self.reward.startswith("milestones:")
+                and self.reward.split(":", 1)[1] in BENCHMARK_NAMES):
+            raise ValueError(f"env.reward must be 'archive', 'craftax' or 'milestones:<benchmark>' with a benchmark "
+                             f"of {list(BENCHMARK_NAMES)}, got {self.reward!r}")
 
 
 @dataclass(frozen=True)
@@ -205,8 +215,6 @@ class LoopConfig:
         return {"attempts": self.archive_attempts, "max_wait": 5.0, "timeout": self.archive_timeout_s,
                 "patience_s": self.archive_patience_s}
 
-
-BENCHMARK_NAMES = ("navigation", "crafting", "dungeon", "mines")
 
 
 @dataclass(frozen=True)

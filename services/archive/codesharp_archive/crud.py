@@ -940,7 +940,7 @@ def latest_checkpoint(session: Session) -> dict[str, Any]:
 # ---------------------------------------------------------------------- evaluations
 
 _EVALUATION_FIELDS = (
-    "id", "client_key", "run_id", "benchmark", "checkpoint_step", "env_step", "iteration", "archive_revision",
+    "id", "client_key", "run_id", "agent", "benchmark", "checkpoint_step", "env_step", "iteration", "archive_revision",
     "skills", "episodes", "max_steps", "seed", "health_floor", "score", "score_unfloored", "milestones", "reached_at",
     "coverage",
     "solver_code", "solver_certificate", "planner",
@@ -968,11 +968,14 @@ def create_evaluation(session: Session, data: s.EvaluationCreate) -> tuple[dict[
 
 
 def list_evaluations(
-    session: Session, *, benchmark: str | None, run_id: int | None, cursor: str | None, limit: int
+    session: Session, *, benchmark: str | None, run_id: int | None, cursor: str | None, limit: int,
+    agent: str | None = None,
 ) -> dict[str, Any]:
     query = select(Evaluation).order_by(Evaluation.id).limit(limit + 1)
     if benchmark is not None:
         query = query.where(Evaluation.benchmark == benchmark)
+    if agent is not None:
+        query = query.where(Evaluation.agent == agent)
     if run_id is not None:
         query = query.where(Evaluation.run_id == run_id)
     if (after := decode_cursor(cursor)) is not None:

@@ -275,6 +275,7 @@ class Evaluation(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     client_key: Mapped[str | None] = mapped_column(String(200), unique=True)
     run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id"), index=True)
+    agent: Mapped[str] = mapped_column(String(200), default="codesharp", server_default="codesharp", index=True)
     benchmark: Mapped[str] = mapped_column(String(40), index=True)
     checkpoint_step: Mapped[int] = mapped_column(BigInteger)
     env_step: Mapped[int] = mapped_column(BigInteger, default=0)

@@ -40,12 +40,25 @@ def benchmark_program(config: RunConfig, key: str, skills: tuple[CertifiedSkill,
     skill has) over an agent trained on ``skills``: (params, rng) -> reached_at."""
     if any(s.index == solver.index for s in skills):
         raise ValueError(f"the solver's index {solver.index} is taken by an archive skill")
-    program = compile_certified(tuple(skills) + (solver,), key)
     all_goals = np.concatenate([np.asarray(goals, np.float32), np.asarray(solver_goal, np.float32).reshape(1, -1)])
+    return _targeted(config, key, tuple(skills) + (solver,), all_goals, solver.index, benchmark, episodes, max_steps)
+
+
+def _targeted(config: RunConfig, key: str, skills: tuple[CertifiedSkill, ...], goals: np.ndarray, target: int,
+              benchmark: Benchmark, episodes: int, max_steps: int):
+    """``benchmark``'s evaluation with the skill of archive index ``target`` (one of
+    ``skills``) as every episode's fixed top-level target: (params, rng) -> reached_at."""
+    program = compile_certified(skills, key)
     env = SharpEnv(program, config.env)
-    run = make_benchmark(config.network, env, all_goals, benchmark, episodes, max_steps, min_health(config))
-    position = program.position(solver.index)
+    run = make_benchmark(config.network, env, np.asarray(goals, np.float32), benchmark, episodes, max_steps,
+                         min_health(config))
+    position = program.position(target)
     return jax.jit(lambda params, rng: run(params, rng, position))
+
+
+def _scored(program, agent: AgentSnapshot, benchmark: Benchmark, seed: int, max_steps: int) -> BenchmarkResult:
+    reached = np.asarray(program(agent.params, jax.random.PRNGKey(seed)))
+    return score_episodes(benchmark.name, benchmark.milestone_names, reached, max_steps)
 
 
 def run_benchmark(config: RunConfig, key: str, agent: AgentSnapshot, solver: CertifiedSkill, solver_goal: np.ndarray,
@@ -55,5 +68,18 @@ def run_benchmark(config: RunConfig, key: str, agent: AgentSnapshot, solver: Cer
     episodes = episodes or config.evaluation.episodes
     max_steps = max_steps or config.evaluation.max_steps
     program = benchmark_program(config, key, agent.skills, agent.goals, solver, solver_goal, benchmark, episodes, max_steps)
-    reached = np.asarray(program(agent.params, jax.random.PRNGKey(seed)))
-    return score_episodes(benchmark.name, benchmark.milestone_names, reached, max_steps)
+    return _scored(program, agent, benchmark, seed, max_steps)
+
+
+def run_baseline_benchmark(config: RunConfig, key: str, agent: AgentSnapshot, benchmark: Benchmark, seed: int,
+                           episodes: int | None = None, max_steps: int | None = None) -> BenchmarkResult:
+    """Evaluate a baseline ``agent`` (its archive: the one goal of
+    :mod:`codesharp.sharp.rewards`) on ``benchmark``: it acts on its own, with its goal as
+    the fixed target, on the same worlds, episodes, horizon and health floor as a
+    CODE-SHARP agent with its solver."""
+    if len(agent.skills) != 1:
+        raise ValueError(f"a baseline agent has one goal, this one {len(agent.skills)} skills")
+    episodes = episodes or config.evaluation.episodes
+    max_steps = max_steps or config.evaluation.max_steps
+    program = _targeted(config, key, agent.skills, agent.goals, agent.skills[0].index, benchmark, episodes, max_steps)
+    return _scored(program, agent, benchmark, seed, max_steps)

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import orbax.checkpoint as ocp
 from orbax.checkpoint.checkpoint_managers import preservation_policy
 
@@ -79,11 +80,35 @@ class Checkpoints:
         return dict(self.manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore())).meta)
 
     def restore(self, step: int, like: Any) -> Any:
-        """The state saved at ``step``, with the structure, shapes and dtypes of ``like``."""
+        """The state saved at ``step``, with the structure, shapes and dtypes of ``like``.
+        A checkpoint written before ``like`` gained a field without arrays (a reward state
+        that a CODE-SHARP run does not have) is read array by array, by name."""
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
-        restored = self.manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract)))
-        return restored.state
+        try:
+            return self.manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract))).state
+        except ValueError as mismatch:
+            saved = self.manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore())).state
+            try:
+                return by_path(saved, abstract)
+            except (KeyError, IndexError, TypeError, ValueError):
+                raise mismatch from None
 
     def close(self) -> None:
         self.manager.close()
 
+
+def by_path(saved: Any, abstract: Any) -> Any:
+    """``abstract``'s structure with each array taken from ``saved`` (nested dicts and
+    lists, as orbax reads a checkpoint without a target) at the same path; an array of
+    another shape, or one not in ``saved``, is an error."""
+    paths, tree = jax.tree_util.tree_flatten_with_path(abstract)
+    leaves = []
+    for path, like in paths:
+        value = saved
+        for key in path:
+            name = getattr(key, "name", getattr(key, "key", getattr(key, "idx", None)))
+            value = value[name if not isinstance(value, dict) or name in value else str(name)]
+        if tuple(value.shape) != tuple(like.shape):
+            raise ValueError(f"{jax.tree_util.keystr(path)}: saved shape {value.shape}, expected {like.shape}")
+        leaves.append(jnp.asarray(value, like.dtype))
+    return jax.tree.unflatten(tree, leaves)

@@ -150,9 +150,23 @@ class Learner:
                   "reward/invalid": int(np.asarray(metrics.invalid_rewards).sum())}
         rates = self.success_rates()
         values.update({f"rho/{name}": rho for name, rho in rates.items()})
+        episode_return = self._episode_return(metrics)
+        if episode_return is not None:
+            values["return/mean"] = episode_return
         self.log.scalars(self.env_steps, values)
         return {"updates": self.updates, "env_steps": self.env_steps, "sps": sps, "loss": float(last.loss),
-                "entropy": float(last.entropy), "mean_rho": float(np.mean(list(rates.values()))), "rho": rates}
+                "entropy": float(last.entropy), "mean_rho": float(np.mean(list(rates.values()))), "rho": rates,
+                "episode_return": episode_return}
+
+    def _episode_return(self, metrics) -> float | None:
+        """The mean return of the episodes that ended in the chunk, for a reward source that
+        tracks returns (a baseline's; None otherwise, or when no episode ended)."""
+        if self.config.env.reward == "archive":
+            return None
+        episodes = np.asarray(metrics.episodes, np.float64)
+        if episodes.sum() == 0:
+            return None
+        return float((np.nan_to_num(np.asarray(metrics.episode_return, np.float64)) * episodes).sum() / episodes.sum())
 
     def _invalid(self, counts: np.ndarray) -> dict[str, dict[str, int]]:
         """Skills (by name) whose reward was not finite in some transitions, with counts."""

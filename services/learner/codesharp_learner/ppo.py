@@ -48,6 +48,8 @@ class Metrics(flax.struct.PyTreeNode):
     attempts: jax.Array
     successes: jax.Array
     invalid_rewards: jax.Array  # [K] transitions whose reward of the skill was not finite
+    episode_return: jax.Array  # mean return of the episodes that ended in the rollout (NaN: none, or not tracked)
+    episodes: jax.Array  # episodes that ended in the rollout
 
 
 class TrainState(flax.struct.PyTreeNode):
@@ -76,6 +78,7 @@ class Rollout(flax.struct.PyTreeNode):
     dones: jax.Array
     ended: jax.Array  # [T, N] the lane's target attempt ended in this step
     won: jax.Array  # [T, N] ... with the target's success
+    returns: jax.Array  # [T, N] the return of an episode that ended in this step (0 elsewhere)
 
 
 class Walk(flax.struct.PyTreeNode):
@@ -282,7 +285,8 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         info = timestep.info
         tried, won = attempt_counts(info, env.num_skills)
         transition = Rollout(acted.inputs, walk.starts, acted.action, acted.log_prob, acted.value, timestep.reward,
-                             timestep.done, info.target_finished, info.target_finished & info.target_success)
+                             timestep.done, info.target_finished, info.target_finished & info.target_success,
+                             info.ended_returns)
         walk = Walk(env_state, timestep.obs, timestep.active, timestep.done, acted.memory, acted.memory_valid,
                     walk.attempts + tried, walk.successes + won, walk.invalid + info.invalid_rewards)
         return walk, transition
@@ -361,8 +365,11 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         return params, opt_state, rng, tuple(x.mean() for x in losses)
 
     def metrics(state: TrainState, batch: Batch, losses) -> Metrics:
-        return Metrics(*losses, batch.rollout.rewards.mean(), success_rates(state, ppo), batch.attempts,
-                       batch.successes, batch.invalid_rewards)
+        rollout = batch.rollout
+        episodes = rollout.dones.sum()
+        episode_return = jnp.where(episodes > 0, rollout.returns.sum() / jnp.maximum(episodes, 1), jnp.nan)
+        return Metrics(*losses, rollout.rewards.mean(), success_rates(state, ppo), batch.attempts,
+                       batch.successes, batch.invalid_rewards, episode_return, episodes)
 
     def update(state: TrainState):
         state, batch = collect(state)

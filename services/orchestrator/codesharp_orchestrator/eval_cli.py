@@ -14,6 +14,7 @@ sandbox key then comes from ``CODESHARP_SANDBOX_KEY``).
 
 import argparse
 import asyncio
+import contextlib
 import json
 import secrets
 import sys
@@ -23,6 +24,8 @@ from pathlib import Path
 from typing import Any
 
 from codesharp.config import ConfigError, load_config
+from codesharp_orchestrator.baseline import (AGENT_KEY, CODESHARP, REACT, TASK_EXPERT, agent_config, play_react,
+                                             react_config)
 from codesharp.evaluation.benchmarks import BENCHMARKS, Benchmark, UnknownBenchmark, select
 from codesharp.evaluation.custom import BenchmarkFileError, load_benchmark_file
 
@@ -88,6 +91,8 @@ def _config(settings: dict[str, Any], args: argparse.Namespace):
     evaluation = {k: v for k, v in {"episodes": args.episodes, "max_steps": args.max_steps}.items() if v is not None}
     if evaluation and min(evaluation.values()) < 1:
         raise ConfigError("--episodes and --max-steps must be at least 1")
+    if settings.get(AGENT_KEY):
+        return agent_config(settings, evaluation)
     return load_config(settings["preset"], settings.get("config_file"), {"evaluation": evaluation} if evaluation else None)
 
 
@@ -119,6 +124,18 @@ def _benchmarks(args: argparse.Namespace) -> list[Benchmark]:
     return select(args.benchmarks, load_benchmark_file(args.benchmark_file) if args.benchmark_file else ())
 
 
+def _agent_benchmarks(agent: str, args: argparse.Namespace, benchmarks: list[Benchmark]) -> list[Benchmark]:
+    """A task expert is scored on its own benchmark (the default); every other agent on
+    the benchmarks asked for."""
+    if not agent.startswith(TASK_EXPERT):
+        return benchmarks
+    own = agent[len(TASK_EXPERT):]
+    if args.benchmarks or args.benchmark_file:
+        if [b.name for b in benchmarks] != [own]:
+            raise ConfigError(f"{agent} is scored on its own benchmark only: leave out --benchmarks or give {own}")
+    return [BENCHMARKS[own]]
+
+
 def eval_command(args: argparse.Namespace) -> int:
     try:
         benchmarks = _benchmarks(args)
@@ -129,9 +146,15 @@ def eval_command(args: argparse.Namespace) -> int:
         return 0
     try:
         settings = _settings(args)
+        if args.episodes is not None and args.episodes < 1 or args.max_steps is not None and args.max_steps < 1:
+            raise ConfigError("--episodes and --max-steps must be at least 1")
+        if (settings.get(AGENT_KEY) or "").startswith(REACT):  # the FM plays again (answers from the run's cache)
+            return play_react(settings, react_config(settings, args.episodes, args.max_steps),
+                              select(args.benchmarks or settings.get("benchmarks")), args.seed, args.json)
         config = _config(settings, args)
         fm = _fm(settings, args)
         steps = _steps(args.checkpoint)
+        benchmarks = _agent_benchmarks(settings.get(AGENT_KEY) or CODESHARP, args, benchmarks)
     except ConfigError as error:
         return _fail(str(error))
     from codesharp.jax_cache import enable_persistent_cache
@@ -223,14 +246,17 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
             agents.append(loaded)
         runs = [r for r in await archive.list_runs() if r.client_key.startswith(f"run/{run_dir.name}/")]
         tensorboard = config.learner.tensorboard and not settings.get("import")
+        kind = settings.get(AGENT_KEY) or CODESHARP
+        planned = kind == CODESHARP  # a baseline acts on its own: no planner, no solver
         evaluation = _Evaluation(
             args, config, fm, benchmarks, archive, run_dir.name, settings["key"], runs[-1].id if runs else None,
             Roles(fm_backend(fm, str(run_dir), archive_recorder(archive)), environment_description(),
-                  repairs=config.loop.repairs),
-            SkillEmbedder().embed([SOLVER_NAME])[0], TrainingLog(run_dir / "tensorboard" / "evaluation", tensorboard),
-            _Progress(len(benchmarks) * len(agents), args.json))
+                  repairs=config.loop.repairs) if planned else None,
+            SkillEmbedder().embed([SOLVER_NAME])[0] if planned else None,
+            TrainingLog(run_dir / "tensorboard" / "evaluation", tensorboard),
+            _Progress(len(benchmarks) * len(agents), args.json), kind)
         try:
-            with SandboxRunner(key=settings["key"], hidden=[str(run_dir)]) as sandbox:
+            with SandboxRunner(key=settings["key"], hidden=[str(run_dir)]) if planned else contextlib.nullcontext() as sandbox:
                 for agent, rho, meta in agents:
                     emit(await evaluation.checkpoint(sandbox, agent, rho, meta))
         finally:
@@ -254,12 +280,15 @@ class _Evaluation:
     goal: Any
     log: Any
     progress: _Progress
+    agent: str = CODESHARP
 
     async def checkpoint(self, sandbox, agent, rho: dict[str, float], meta: dict[str, Any]) -> dict[str, Any]:
         """Plan, check and run every benchmark on one checkpoint's agent; its summary."""
-        from codesharp_learner.benchmark import min_health, run_benchmark, solver_index
+        if self.agent != CODESHARP:
+            return await self.baseline(agent, meta)
+        from codesharp_learner.benchmark import run_benchmark, solver_index
         from codesharp_orchestrator.actors import prerequisite_graph
-        from codesharp_orchestrator.evaluation import evaluation_record, plan_solver, planner_context, summary, table
+        from codesharp_orchestrator.evaluation import plan_solver, planner_context, summary, table
 
         args, config, fm, progress = self.args, self.config, self.fm, self.progress
         context = await planner_context(self.archive, agent.skills, rho)
@@ -286,20 +315,48 @@ class _Evaluation:
                                              args.seed)
             progress.done()
             results[benchmark.name] = result
-            record = evaluation_record(
-                planned, result, checkpoint_step=meta["step"], env_step=meta.get("env_steps", 0), seed=args.seed,
-                health_floor=min_health(config), skills=len(agent.skills), run_id=self.run_id,
-                client_key=f"eval/{self.run_name}/{meta['step']}/{benchmark.name}/{benchmark.digest}/{args.seed}/"
-                           f"{result.episodes}/{result.max_steps}/{fm['backend']}/{fm.get('model') or ''}")
-            await self.archive.create_evaluation(record)
-            self.log.scalars(meta.get("env_steps", 0), {f"eval/{benchmark.name}/score": result.score,
-                                                        **{f"eval/{benchmark.name}/{m.name}": m.rate
-                                                           for m in result.milestones}})
+            await self.record(planned, result, meta, len(agent.skills),
+                              f"{fm['backend']}/{fm.get('model') or ''}")
             if not args.json:
                 progress.write(table(result, planned.coverage))
         out = summary(results, meta["step"])
         out["benchmarks"].update({name: {"error": error} for name, error in errors.items()})
         return out
+
+    async def baseline(self, agent, meta: dict[str, Any]) -> dict[str, Any]:
+        """Run every benchmark on one checkpoint of a baseline, which acts on its own with
+        its constant goal; its summary."""
+        from codesharp_learner.benchmark import run_baseline_benchmark
+        from codesharp_orchestrator.evaluation import summary, table
+
+        results = {}
+        for benchmark in self.benchmarks:
+            self.progress.done()  # no planning
+            self.progress.stage(f"{benchmark.name}: {self.config.evaluation.episodes} episodes")
+            result = await asyncio.to_thread(run_baseline_benchmark, self.config, self.key, agent, benchmark,
+                                             self.args.seed)
+            self.progress.done()
+            results[benchmark.name] = result
+            await self.record(None, result, meta, 0, self.agent)
+            if not self.args.json:
+                self.progress.write(table(result))
+        return summary(results, meta["step"], self.agent)
+
+    async def record(self, planned, result, meta: dict[str, Any], skills: int, planner: str) -> None:
+        """Write one benchmark's evaluation to the archive and TensorBoard."""
+        from codesharp_learner.benchmark import min_health
+        from codesharp_orchestrator.evaluation import evaluation_record
+
+        benchmark = next(b for b in self.benchmarks if b.name == result.benchmark)
+        record = evaluation_record(
+            planned, result, checkpoint_step=meta["step"], env_step=meta.get("env_steps", 0), seed=self.args.seed,
+            health_floor=min_health(self.config), skills=skills, run_id=self.run_id, agent=self.agent,
+            client_key=f"eval/{self.run_name}/{meta['step']}/{benchmark.name}/{benchmark.digest}/{self.args.seed}/"
+                       f"{result.episodes}/{result.max_steps}/{planner}")
+        await self.archive.create_evaluation(record)
+        self.log.scalars(meta.get("env_steps", 0), {f"eval/{benchmark.name}/score": result.score,
+                                                    **{f"eval/{benchmark.name}/{m.name}": m.rate
+                                                       for m in result.milestones}})
 
     def close(self) -> None:
         self.progress.close()

@@ -21,6 +21,7 @@ from codesharp.fm.context import ArchiveContext, ArchiveSkill
 from codesharp.fm.roles import Roles
 from codesharp.schemas import archive as s
 from codesharp.schemas.fm import ConditionParsed
+from codesharp_orchestrator.baseline import CODESHARP
 
 Check = Callable[[str], Awaitable[dict[str, Any]]]
 
@@ -86,24 +87,29 @@ async def plan_solver(roles: Roles, benchmark: Benchmark, context: ArchiveContex
                          artifact=impl.check.get("artifact"), coverage=coverage, planner=planner)
 
 
-def evaluation_record(planned: PlannedSolver, result: BenchmarkResult, *, checkpoint_step: int, env_step: int,
-                      seed: int, health_floor: float, skills: int, run_id: int | None = None,
-                      iteration: int | None = None, client_key: str | None = None) -> s.EvaluationCreate:
-    """The archive record of one benchmark evaluation."""
+def evaluation_record(planned: PlannedSolver | None, result: BenchmarkResult, *, checkpoint_step: int,
+                      env_step: int, seed: int, health_floor: float, skills: int, run_id: int | None = None,
+                      iteration: int | None = None, client_key: str | None = None,
+                      agent: str = CODESHARP) -> s.EvaluationCreate:
+    """The archive record of one benchmark evaluation (``planned`` None: a baseline, which
+    acts with no solver)."""
+    code, certificate, coverage, planner = (
+        (planned.code or "", planned.certificate or "", planned.coverage, planned.planner) if planned
+        else ("", "", [], {"backend": "none"}))
     return s.EvaluationCreate(
-        client_key=client_key, run_id=run_id, benchmark=result.benchmark, checkpoint_step=checkpoint_step,
+        client_key=client_key, run_id=run_id, agent=agent, benchmark=result.benchmark, checkpoint_step=checkpoint_step,
         env_step=env_step, iteration=iteration, skills=skills, episodes=result.episodes, max_steps=result.max_steps,
         seed=seed, health_floor=health_floor, score=result.score, score_unfloored=result.score_unfloored,
         milestones=[s.MilestoneRate(name=m.name, rate=m.rate, low=m.low, high=m.high, successes=m.successes,
                                     mean_step=m.mean_step) for m in result.milestones],
         reached_at=[list(episode) for episode in result.reached_at],
-        coverage=[s.MilestoneCoverage(milestone=c.milestone, skill=c.skill, score=c.score) for c in planned.coverage],
-        solver_code=planned.code or "", solver_certificate=planned.certificate or "", planner=planned.planner)
+        coverage=[s.MilestoneCoverage(milestone=c.milestone, skill=c.skill, score=c.score) for c in coverage],
+        solver_code=code, solver_certificate=certificate, planner=planner)
 
 
-def summary(results: dict[str, BenchmarkResult], checkpoint_step: int) -> dict[str, Any]:
-    """The contract's JSON: ``{"checkpoint", "benchmarks": {name: {"score", ...}}}``."""
-    return {"checkpoint": checkpoint_step, "benchmarks": {
+def summary(results: dict[str, BenchmarkResult], checkpoint_step: int, agent: str = CODESHARP) -> dict[str, Any]:
+    """The contract's JSON: ``{"checkpoint", "agent", "benchmarks": {name: {"score", ...}}}``."""
+    return {"checkpoint": checkpoint_step, "agent": agent, "benchmarks": {
         name: {"score": round(r.score, 4), "score_unfloored": round(r.score_unfloored, 4), "episodes": r.episodes,
                "max_steps": r.max_steps,
                "milestones": [{"name": m.name, "rate": m.rate, "low": round(m.low, 4), "high": round(m.high, 4)}
@@ -118,6 +124,6 @@ def table(result: BenchmarkResult, coverage: Sequence[Coverage] = ()) -> str:
             f"{result.episodes} episodes x {result.max_steps} steps"]
     for m in result.milestones:
         step = f"{m.mean_step:7.0f}" if m.mean_step is not None else "      -"
-        rows.append(f"  {m.name:32s} {100 * m.rate:6.1f}% ({100 * m.low:5.1f}-{100 * m.high:5.1f})  step {step}"
-                    f"  via {skills.get(m.name) or '(uncovered)'}")
+        via = f"  via {skills.get(m.name) or '(uncovered)'}" if coverage else ""
+        rows.append(f"  {m.name:32s} {100 * m.rate:6.1f}% ({100 * m.low:5.1f}-{100 * m.high:5.1f})  step {step}{via}")
     return "\n".join(rows)

@@ -268,9 +268,9 @@ class _Endpoints:
     def create_evaluation(self, evaluation: s.EvaluationCreate):
         return self._run(Call("POST", "/v1/evaluations", s.EvaluationPublic, body=_with_key(evaluation)))
 
-    def list_evaluations(self, *, benchmark=None, run=None, cursor=None, limit=None):
+    def list_evaluations(self, *, benchmark=None, run=None, agent=None, cursor=None, limit=None):
         return self._run(Call("GET", "/v1/evaluations", s.Page[s.EvaluationPublic],
-                              params=_params(benchmark=benchmark, run=run, cursor=cursor, limit=limit)))
+                              params=_params(benchmark=benchmark, run=run, agent=agent, cursor=cursor, limit=limit)))
 
 
 def _headers(token: str | None) -> dict[str, str]:

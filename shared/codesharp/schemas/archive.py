@@ -530,12 +530,18 @@ class MilestoneCoverage(_Strict):
     score: Rate = 0.0
 
 
+AgentName = Annotated[str, Field(
+    min_length=1, max_length=200, pattern=r"^(codesharp|craftax-rewards|task-expert:[a-z][a-z0-9_]*|react:[^\s]+)$",
+    description="Who was evaluated: codesharp, craftax-rewards, task-expert:<benchmark> or react:<model>.")]
+
+
 class EvaluationCreate(_Strict):
-    """A benchmark evaluation (paper §3.2): the planner's solver run by the agent of one
-    checkpoint on seeded worlds."""
+    """A benchmark evaluation (paper §3.2): an agent of one checkpoint on seeded worlds, a
+    CODE-SHARP agent following the planner's solver, a baseline acting on its own."""
 
     client_key: ClientKey | None = None
     run_id: RecordRef | None = None
+    agent: AgentName = "codesharp"
     benchmark: BenchmarkName
     checkpoint_step: BigCount = Field(description="The learner's update count at the checkpoint evaluated.")
     env_step: BigCount = 0
@@ -571,6 +577,7 @@ class EvaluationPublic(_Public):
     id: int
     client_key: str | None
     run_id: int | None
+    agent: str
     benchmark: str
     checkpoint_step: int
     env_step: int

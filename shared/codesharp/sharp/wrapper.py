@@ -1,7 +1,8 @@
 """The SHARP training environment (paper §2.5, Algorithm 2) over batched Craftax.
 
 Each environment pursues a target skill. Every step the archive program evaluates all
-skills on the transition, the agent is rewarded α(active)·r_active (Eq. 4), and the
+skills on the transition, the agent is rewarded α(active)·r_active (Eq. 4; a baseline's
+reward source replaces it, :mod:`codesharp.sharp.rewards`), and the
 active skill for the next action is found by traversing from the target (Eq. 2). A target
 is replaced after its success or ``target_timeout`` steps, by prerequisite-aware sampling
 (Eq. 3, state filter, top-K); an episode ends when every skill has been completed as a
@@ -46,6 +47,7 @@ from flax import struct
 from codesharp.config import SharpEnvConfig
 from codesharp.sharp import kernels
 from codesharp.sharp.compiler import ArchiveProgram, SkillEval, Tables
+from codesharp.sharp.rewards import reward_source
 
 from codesharp.sharp.artifact import ENV_NAME
 
@@ -78,6 +80,7 @@ class SharpEnvState:
     tables: Tables
     mode: Mode
     rebind: jax.Array  # bool: conditions, targets and active skills are stale
+    reward_state: Any = None  # the reward source's (codesharp.sharp.rewards); None for the archive's
 
 
 class StepInfo(NamedTuple):
@@ -87,6 +90,7 @@ class StepInfo(NamedTuple):
     active_success: jax.Array
     on_cycle: jax.Array  # the traversal for the next step met a prerequisite cycle
     invalid_rewards: jax.Array  # [K] environments in which each skill's reward was not finite (counted as 0)
+    ended_returns: jax.Array  # [N] the return of each episode that ended in this step (0 elsewhere; not tracked: 0)
 
 
 class TimeStep(NamedTuple):
@@ -151,6 +155,7 @@ class SharpEnv:
         self.env = craftax_env()
         self.params = self.env.default_params
         self.num_skills = program.num_skills
+        self.rewards = reward_source(config.reward)
 
     @property
     def num_actions(self) -> int:
@@ -248,6 +253,7 @@ class SharpEnv:
             tables=tables,
             mode=mode,
             rebind=jnp.asarray(True),
+            reward_state=self.rewards.init(n),
         )
         return state, obs
 
@@ -284,7 +290,7 @@ class SharpEnv:
         state, obs = self.fresh(self.world_keys(rng_worlds), tables, self.mode() if mode is None else mode, uniform)
         state = self.rebind(rng_targets, state, self.conditions(state))  # its targets are drawn: no draw is used
         zeros = jnp.zeros(n, bool)
-        info = StepInfo(state.target, zeros, zeros, zeros, zeros, jnp.zeros(self.num_skills, jnp.int32))
+        info = StepInfo(state.target, zeros, zeros, zeros, zeros, jnp.zeros(self.num_skills, jnp.int32), jnp.zeros(n))
         return state, TimeStep(obs, state.active, jnp.zeros(n), zeros, info)
 
     def advance(self, rng, state: SharpEnvState, action) -> Any:
@@ -317,7 +323,8 @@ class SharpEnv:
         live = state.episode_steps[0] >= 0  # always True; see _isolated
 
         alpha = kernels.adaptive_scale(rho, cfg.alpha_max) if cfg.reward_scaling else jnp.ones(self.num_skills)
-        reward = alpha[state.active] * ev.reward[lanes, state.active]  # Eq. 4
+        archive_reward = alpha[state.active] * ev.reward[lanes, state.active]  # Eq. 4
+        reward_state, reward = self.rewards.pay(state.reward_state, state.env_state, next_env, archive_reward)
         active_success = ev.success[lanes, state.active]
         target_success = ev.success[lanes, state.target]
         target_steps = state.target_steps + 1
@@ -338,6 +345,7 @@ class SharpEnv:
             state.tables, state.mode,
         )
         restart = done | target_finished
+        reward_state, ended_returns = self.rewards.restart(reward_state, done)
         new_state = state.replace(
             env_state=env_state,
             target=target,
@@ -347,9 +355,10 @@ class SharpEnv:
             completed=jnp.where(done[:, None], False, completed),
             pending_reset=finished & ~done,
             pool=pool,
+            reward_state=reward_state,
         )
         info = StepInfo(state.target, target_finished, target_success, active_success, on_cycle,
-                        jnp.sum(ev.invalid, axis=0, dtype=jnp.int32))
+                        jnp.sum(ev.invalid, axis=0, dtype=jnp.int32), ended_returns)
         return new_state, TimeStep(obs, active, reward, done, info)
 
     def step(self, rng, state: SharpEnvState, action, rho) -> tuple[SharpEnvState, TimeStep]:

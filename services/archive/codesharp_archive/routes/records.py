@@ -121,12 +121,13 @@ def list_evaluations(
     store: StoreDep,
     benchmark: Annotated[str | None, Query(max_length=40)] = None,
     run: Annotated[int | None, Query(ge=1, le=2**31 - 1, description="Only this run's evaluations.")] = None,
+    agent: Annotated[str | None, Query(max_length=200, description="Only this agent's (e.g. craftax-rewards).")] = None,
     cursor: Cursor = None,
     limit: Limit = DEFAULT_LIMIT,
 ):
-    """Benchmark evaluations (milestone rates with intervals, scores, the solver and its
-    certificate), oldest first; filter by benchmark or run."""
-    return store.read(crud.list_evaluations, benchmark=benchmark, run_id=run, cursor=cursor, limit=limit)
+    """Benchmark evaluations (the agent, milestone rates with intervals, scores, the solver
+    and its certificate), oldest first; filter by benchmark, run or agent."""
+    return store.read(crud.list_evaluations, benchmark=benchmark, run_id=run, agent=agent, cursor=cursor, limit=limit)
 
 
 @router.post("/evaluations", response_model=s.EvaluationPublic, status_code=201, dependencies=Writer,

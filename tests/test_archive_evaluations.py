@@ -147,3 +147,29 @@ def test_an_evaluation_names_its_agent_and_lists_filter_by_it(client, http):
     body = evaluation().model_dump(mode="json")
     for bad in ("", "ppo", "task-expert:", "react:two words"):
         assert http.post("/v1/evaluations", json={**body, "agent": bad}, headers=AUTH).status_code == 422
+
+
+def test_analyses_are_recorded_listed_and_carried_by_export_and_import(client, http, other_db_url):
+    run = client.create_run(s.RunCreate(client_key="run-a"))
+    payload = {"skills": [{"skill": "MineWood", "first": {"rate": 0.25}, "elite": {"rate": 0.5}, "gain": 0.25}],
+               "mean_gain": 0.25}
+    first = client.create_analysis(s.AnalysisCreate(client_key="a1", run_id=run.id, kind="refinement",
+                                                    checkpoint_step=8, env_step=2048, payload=payload))
+    again = client.create_analysis(s.AnalysisCreate(client_key="a1", kind="refinement", payload={}))
+    assert again.id == first.id and again.payload == payload  # the same client key: the first record
+    client.create_analysis(s.AnalysisCreate(kind="other-kind", payload={"x": 1}))
+    assert [a.id for a in client.list_analyses(kind="refinement").items] == [first.id]
+    assert [a.id for a in client.list_analyses(run=run.id).items] == [first.id]
+    assert len(client.list_analyses().items) == 2
+    for bad in ({"kind": "Refinement!", "payload": {}}, {"kind": "refinement"}, {"kind": "x", "payload": [], }):
+        assert http.post("/v1/analyses", json=bad, headers=AUTH).status_code == 422
+    assert http.post("/v1/analyses", json={"kind": "x", "payload": {}}).status_code == 401
+    with pytest.raises(ArchiveError, match="no run 77"):
+        client.create_analysis(s.AnalysisCreate(kind="refinement", run_id=77, payload={}))
+    document = client.export()
+    with live_archive(other_db_url) as other, ArchiveClient(other.url, TOKEN) as target:
+        target.import_archive(document)
+        target.import_archive(document)
+        copied = target.list_analyses(kind="refinement").items
+        assert len(copied) == 1 and copied[0].payload == payload and copied[0].client_key == "a1"
+        assert copied[0].run_id == {r.client_key: r.id for r in target.list_runs()}["run-a"]

@@ -55,3 +55,63 @@ def test_report_cli_on_an_export_and_on_bad_input(filled, tmp_path):
     missing = subprocess.run([sys.executable, "-m", "codesharp.cli", "report", "--run-dir", str(tmp_path), "-o",
                               str(tmp_path / "x")], capture_output=True, text=True, timeout=300)
     assert missing.returncode == 2 and "not a run directory" in missing.stderr
+
+
+def _run(name: str, agent: str, seed: int, scores: dict[str, tuple[float, float]]) -> tuple[dict, dict]:
+    """(settings, export) of a run whose agent scored ``benchmark: (rate, rate)`` on two milestones."""
+    records = [{**evaluation(b, rates=rates, agent=agent, checkpoint_step=10).model_dump(mode="json"), "id": i}
+               for i, (b, rates) in enumerate(scores.items())]
+    return {"run_dir": f"/runs/{name}", "agent": agent if agent != "codesharp" else None, "preset": "demo",
+            "seed": seed}, {"skills": [], "evaluations": records}
+
+
+def test_several_runs_make_table_1_with_seeds_as_mean_min_max_and_the_relative_gain(tmp_path):
+    from codesharp_orchestrator.comparison import paper_gain
+    from codesharp_orchestrator.report import write_report
+
+    runs = [_run("cs0", "codesharp", 0, {"crafting": (0.3, 0.3), "dungeon": (0.5, 0.5)}),
+            _run("cs1", "codesharp", 1, {"crafting": (0.1, 0.1), "dungeon": (0.3, 0.3)}),
+            _run("ppo", "craftax-rewards", 0, {"crafting": (0.1, 0.1), "dungeon": (0.1, 0.1)}),
+            _run("expert", "task-expert:crafting", 0, {"crafting": (0.05, 0.05)})]
+    data = write_report(runs[0][1], tmp_path, runs=runs)
+    crafting = data["table1"]["crafting"]
+    assert list(crafting) == ["codesharp (demo)", "craftax-rewards (demo)", "task-expert (demo)"]
+    assert crafting["codesharp (demo)"] == pytest.approx({"mean": 20.0, "min": 10.0, "max": 30.0, "runs": 2,
+                                                          "method": "codesharp"})
+    assert crafting["task-expert (demo)"]["mean"] == pytest.approx(5.0) and "task-expert (demo)" not in data["table1"]["dungeon"]
+    gain = data["relative_gain"]
+    assert gain["best_baseline"] == "craftax-rewards (demo)" and gain["benchmarks"] == ["crafting", "dungeon"]
+    assert gain["gain_percent"] == pytest.approx(100 * (30 - 10) / 10)
+    assert data["milestone_tables"]["dungeon"]["codesharp (demo)"]["craft_wood_pickaxe"] == pytest.approx(0.4)
+    markdown = (tmp_path / "report.md").read_text()
+    assert "| crafting | 20.00 (10.00, 30.00) | 10.00 | 5.00 | 66.52 (1.68, 93.29) |" in markdown
+    assert f"(the paper's Table 1 gives {paper_gain():+.1f} %)" in markdown and round(paper_gain(), 1) == 133.8
+    assert "table1" in data["figures"] and (tmp_path / "table1.png").exists()
+
+
+def test_the_report_shows_ablations_scores_over_time_and_the_refinement_gain(filled, tmp_path):
+    from codesharp_orchestrator.report import write_report
+
+    for variant, rates in (("full", (0.5, 0.5)), ("no-os", (0.2, 0.2)), ("no-oe-sr-os", (0.1, 0.1))):
+        filled.create_evaluation(evaluation("crafting", rates=rates, agent=f"ablation:{variant}"))
+    for iteration, rates in ((1, (0.1, 0.1)), (2, (0.3, 0.3))):
+        filled.create_evaluation(evaluation("dungeon", rates=rates, iteration=iteration, checkpoint_step=30 + iteration,
+                                            env_step=3000 + iteration, planner={"prerequisites": [3, 4]}))
+    payload = {"skills": [{"skill": "MineWood", "first_version": 1, "elite_version": 2,
+                           "first": {"rate": 0.25, "low": 0.1, "high": 0.5, "successes": 2, "trials": 8},
+                           "elite": {"rate": 0.5, "low": 0.2, "high": 0.8, "successes": 4, "trials": 8}, "gain": 0.25}],
+               "mean_gain": 0.25, "episodes": 8, "max_steps": 16, "seed": 0}
+    filled.create_analysis(s.AnalysisCreate(kind="refinement", checkpoint_step=20, payload=payload))
+    data = write_report(filled.export(), tmp_path)
+    assert data["ablations"]["full"]["average"] == pytest.approx(50.0)
+    assert data["ablations"]["no-os"]["decrease"] == pytest.approx(-30.0) and "no-sr-os" not in data["ablations"]
+    dungeon = data["over_time"]["benchmarks"]["dungeon"]
+    assert [(p["iteration"], round(p["score"], 6)) for p in dungeon] == [(1, 10.0), (2, 30.0)]
+    assert dungeon[1]["solver_complexity"] == pytest.approx((2 + 3) / 2)  # MineWood (2), PlaceCraftingTable (3)
+    assert data["over_time"]["complexity"][-1] == {"iteration": 2, "average": pytest.approx((1 + 1 + 1 + 2 + 3) / 5),
+                                                   "skills": 5}
+    assert data["refinement"] == payload
+    markdown = (tmp_path / "report.md").read_text()
+    assert "| no-os | 20.00 | -30.00 | 20.00 |" in markdown and "| full | 50.00 | — | 50.00 |" in markdown
+    assert "| MineWood | v1: 25.0% [10.0, 50.0] | v2: 50.0% [20.0, 80.0] | +25.0 |" in markdown
+    assert {"ablations", "over_time"} <= set(data["figures"])

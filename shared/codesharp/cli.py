@@ -14,6 +14,7 @@ COMMAND_GROUPS = [
     ("run", "codesharp_orchestrator.run", "run"),
     ("eval", "codesharp_orchestrator.eval_cli", "run"),
     ("baseline", "codesharp_orchestrator.baseline", "run"),
+    ("ablate", "codesharp_orchestrator.ablate", "run"),
     ("report", "codesharp_orchestrator.report", "run"),
     ("archive", "codesharp_archive.cli", "archive"),
     ("sandbox", "codesharp_sandbox.cli", "sandbox"),

@@ -24,6 +24,7 @@ from codesharp.pseudocode import render_pseudocode
 from codesharp.schemas import archive as s
 from codesharp_archive import graph as dag
 from codesharp_archive.models import (
+    Analysis,
     ArchiveMeta,
     Checkpoint,
     Evaluation,
@@ -954,31 +955,58 @@ def evaluation_public(e: Evaluation) -> dict[str, Any]:
 def create_evaluation(session: Session, data: s.EvaluationCreate) -> tuple[dict[str, Any], bool]:
     """Record a benchmark evaluation; the archive revision it was made against is the one
     the client read (``archive_revision``), or this write's when it sends none."""
+    return _create_run_record(session, Evaluation, data, evaluation_public,
+                              lambda: {"archive_revision": data.archive_revision or revision(session)})
+
+
+def _create_run_record(session: Session, model, data, public, extra=dict) -> tuple[dict[str, Any], bool]:
+    """A record of a run (an evaluation, an analysis), idempotent by client key; the run,
+    when named, must exist."""
     bump_revision(session)
-    if (existing := by_client_key(session, Evaluation, data.client_key)) is not None:
-        return evaluation_public(existing), False
+    if (existing := by_client_key(session, model, data.client_key)) is not None:
+        return public(existing), False
     if data.run_id is not None and session.get(Run, data.run_id) is None:
         raise Invalid(f"no run {data.run_id}; GET /v1/runs lists them")
-    values = data.model_dump()
-    values["archive_revision"] = data.archive_revision or revision(session)
-    evaluation = Evaluation(**values)
-    session.add(evaluation)
+    record = model(**{**data.model_dump(), **extra()})
+    session.add(record)
     session.flush()
-    return evaluation_public(evaluation), True
+    return public(record), True
+
+
+def _listed(session: Session, model, filters: dict[str, Any], cursor: str | None, limit: int, public) -> dict[str, Any]:
+    """A page of a run's records, oldest first, those whose columns equal the given (not None) filters."""
+    query = select(model).order_by(model.id).limit(limit + 1)
+    for column, value in filters.items():
+        if value is not None:
+            query = query.where(getattr(model, column) == value)
+    if (after := decode_cursor(cursor)) is not None:
+        query = query.where(model.id > after)
+    rows, next_cursor = _page(list(session.scalars(query)), limit, lambda r: r.id)
+    return {"items": [public(r) for r in rows], "next_cursor": next_cursor}
 
 
 def list_evaluations(
     session: Session, *, benchmark: str | None, run_id: int | None, cursor: str | None, limit: int,
     agent: str | None = None,
 ) -> dict[str, Any]:
-    query = select(Evaluation).order_by(Evaluation.id).limit(limit + 1)
-    if benchmark is not None:
-        query = query.where(Evaluation.benchmark == benchmark)
-    if agent is not None:
-        query = query.where(Evaluation.agent == agent)
-    if run_id is not None:
-        query = query.where(Evaluation.run_id == run_id)
-    if (after := decode_cursor(cursor)) is not None:
-        query = query.where(Evaluation.id > after)
-    rows, next_cursor = _page(list(session.scalars(query)), limit, lambda e: e.id)
-    return {"items": [evaluation_public(e) for e in rows], "next_cursor": next_cursor}
+    return _listed(session, Evaluation, {"benchmark": benchmark, "agent": agent, "run_id": run_id}, cursor, limit,
+                   evaluation_public)
+
+
+# ------------------------------------------------------------------------ analyses
+
+_ANALYSIS_FIELDS = ("id", "client_key", "run_id", "kind", "checkpoint_step", "env_step", "payload")
+
+
+def analysis_public(a: Analysis) -> dict[str, Any]:
+    return {**{name: getattr(a, name) for name in _ANALYSIS_FIELDS}, "created_at": as_utc(a.created_at)}
+
+
+def create_analysis(session: Session, data: s.AnalysisCreate) -> tuple[dict[str, Any], bool]:
+    """Record an analysis of a run (idempotent by client key)."""
+    return _create_run_record(session, Analysis, data, analysis_public)
+
+
+def list_analyses(session: Session, *, kind: str | None, run_id: int | None, cursor: str | None,
+                  limit: int) -> dict[str, Any]:
+    return _listed(session, Analysis, {"kind": kind, "run_id": run_id}, cursor, limit, analysis_public)

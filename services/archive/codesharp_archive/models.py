@@ -255,6 +255,21 @@ class FMCall(Base):
     created_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)
 
 
+class Analysis(Base):
+    """A run's analysis that is not a benchmark evaluation (the refinement gain)."""
+
+    __tablename__ = "analyses"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    client_key: Mapped[str | None] = mapped_column(String(200), unique=True)
+    run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id"), index=True)
+    kind: Mapped[str] = mapped_column(String(40), index=True)
+    checkpoint_step: Mapped[int] = mapped_column(BigInteger, default=0)
+    env_step: Mapped[int] = mapped_column(BigInteger, default=0)
+    payload: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    created_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)
+
+
 class Checkpoint(Base):
     __tablename__ = "checkpoints"
     __table_args__ = (UniqueConstraint("step", "location", name="uq_checkpoints_step_location"),)

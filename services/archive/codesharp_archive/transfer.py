@@ -17,6 +17,7 @@ from codesharp.schemas import archive as s
 from codesharp_archive import crud
 from codesharp_archive import graph as dag
 from codesharp_archive.models import (
+    Analysis,
     Checkpoint,
     Evaluation,
     FMCall,
@@ -73,6 +74,7 @@ def export_archive(session: Session) -> dict[str, Any]:
         "checkpoints": [crud.checkpoint_public(c) for c in session.scalars(select(Checkpoint).order_by(Checkpoint.id))],
         "runs": [crud.run_public(r) for r in session.scalars(select(Run).order_by(Run.id))],
         "evaluations": [crud.evaluation_public(e) for e in session.scalars(select(Evaluation).order_by(Evaluation.id))],
+        "analyses": [crud.analysis_public(a) for a in session.scalars(select(Analysis).order_by(Analysis.id))],
     }
 
 
@@ -318,23 +320,33 @@ def _import_records(
             session.add(Run(client_key=data.client_key, name=data.name, config=data.config, status=status))
     session.flush()
     _import_evaluations(session, doc)
+    _import_analyses(session, doc)
 
 
 def _import_evaluations(session: Session, doc: s.ArchiveDocument) -> None:
-    """Evaluations keep their client key; their run is matched by the run's client key
+    """Evaluations, scored again when the document is older than Table 1's score."""
+    old = doc.format_version < s.SCORE_FORMAT_VERSION
+    _import_run_records(session, doc, doc.evaluations, s.EvaluationCreate, Evaluation, "evaluation",
+                        _rescored if old else (lambda record: record))
+
+
+def _import_analyses(session: Session, doc: s.ArchiveDocument) -> None:
+    _import_run_records(session, doc, doc.analyses, s.AnalysisCreate, Analysis, "analysis", lambda record: record)
+
+
+def _import_run_records(session: Session, doc: s.ArchiveDocument, records, schema, model, kind: str, prepare) -> None:
+    """Records of a run keep their client key; their run is matched by the run's client key
     (the exporting archive's run ids mean nothing here)."""
     runs = {r.get("id"): r.get("client_key") for r in doc.runs if isinstance(r, dict)}
-    fields = set(s.EvaluationCreate.model_fields) - {"client_key", "run_id"}
-    for position, record in enumerate(doc.evaluations, start=1):
-        if doc.format_version < s.SCORE_FORMAT_VERSION:
-            record = _rescored(record)
-        data = _parse(s.EvaluationCreate, record, "evaluation", position, fields)
+    fields = set(schema.model_fields) - {"client_key", "run_id"}
+    for position, record in enumerate(records, start=1):
+        data = _parse(schema, prepare(record), kind, position, fields)
         key = _import_key(record)
-        if crud.by_client_key(session, Evaluation, key) is not None:
+        if crud.by_client_key(session, model, key) is not None:
             continue
         run = crud.by_client_key(session, Run, runs.get(record.get("run_id")))
-        session.add(Evaluation(**data.model_dump(exclude={"client_key", "run_id"}), client_key=key,
-                               run_id=run.id if run else None))
+        session.add(model(**data.model_dump(exclude={"client_key", "run_id"}), client_key=key,
+                          run_id=run.id if run else None))
 
 
 def _rescored(record: Any) -> Any:

@@ -46,6 +46,12 @@ def register(subparsers) -> None:
     ev.add_argument("--episodes", type=int, help="episodes per benchmark (default: the preset's evaluation.episodes)")
     ev.add_argument("--max-steps", type=int, help="steps per episode (default: evaluation.max_steps)")
     ev.add_argument("--seed", type=int, default=0, help="seed of the evaluation worlds")
+    ev.add_argument("--over-time", action="store_true",
+                    help="evaluate every kept checkpoint (the evaluation iterations', evaluation.eval_every, and the "
+                         "latest), each planned over the archive it was trained on (the paper's Figure 5)")
+    ev.add_argument("--refinement", action="store_true",
+                    help="instead of the benchmarks: the zero-shot success of each refined skill's first version and "
+                         "of its elite, on the checkpoint's agent (§3.4); --episodes and --max-steps per version")
     add_fm_options(ev, None)
     ev.add_argument("--archive-url", help="a running archive service (token: CODESHARP_ARCHIVE_TOKEN)")
     ev.add_argument("--archive-file", help="an archive export (codesharp archive export) instead of a run")
@@ -120,6 +126,31 @@ def _steps(value: str) -> list[int | None]:
     return steps
 
 
+def over_time_steps(checkpoints: Path) -> list[int]:
+    """The checkpoints an over-time evaluation scores: the kept ones and the latest, in order."""
+    from codesharp_learner.checkpoint import Checkpoints
+
+    kept = Checkpoints(checkpoints)
+    try:
+        return sorted(set(kept.kept()) & set(kept.steps()) | ({kept.latest()} - {None}))
+    finally:
+        kept.close()
+
+
+async def _checkpoint_iterations(archive) -> dict[int, int]:
+    """Learner update count -> the iteration whose training epoch ended there (the run's
+    checkpoint records)."""
+    found, cursor = {}, None
+    while True:
+        page = await archive.list_checkpoints(cursor=cursor, limit=500)
+        for record in page.items:
+            if record.metadata.get("iteration") is not None and record.metadata.get("updates") is not None:
+                found[int(record.metadata["updates"])] = int(record.metadata["iteration"])
+        if not page.next_cursor:
+            return found
+        cursor = page.next_cursor
+
+
 def _benchmarks(args: argparse.Namespace) -> list[Benchmark]:
     return select(args.benchmarks, load_benchmark_file(args.benchmark_file) if args.benchmark_file else ())
 
@@ -154,6 +185,11 @@ def eval_command(args: argparse.Namespace) -> int:
         config = _config(settings, args)
         fm = _fm(settings, args)
         steps = _steps(args.checkpoint)
+        if args.over_time and args.checkpoint != "latest":
+            raise ConfigError("--over-time evaluates the kept checkpoints; leave out --checkpoint")
+        if args.refinement and (args.over_time or len(steps) > 1 or settings.get(AGENT_KEY)):
+            raise ConfigError("--refinement compares a CODE-SHARP run's refined skills on one checkpoint; "
+                              "leave out --over-time and give at most one --checkpoint")
         benchmarks = _agent_benchmarks(settings.get(AGENT_KEY) or CODESHARP, args, benchmarks)
     except ConfigError as error:
         return _fail(str(error))
@@ -183,7 +219,7 @@ def eval_command(args: argparse.Namespace) -> int:
     finally:
         if archive is not None:
             archive.stop()
-    return 0 if all("error" not in b for s in summaries for b in s["benchmarks"].values()) else 1
+    return 0 if all("error" not in b for s in summaries for b in s.get("benchmarks", {}).values()) else 1
 
 
 class _Progress:
@@ -237,13 +273,17 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
     async with AsyncArchiveClient(url, token, attempts=4, max_wait=2.0) as archive:
         if settings.get("import"):
             await archive.import_archive(json.loads(Path(settings["import"]).read_text()))
+        iterations = await _checkpoint_iterations(archive)
+        if args.over_time:
+            steps = over_time_steps(checkpoints)
         agents = []
         for step in steps:
             loaded = load_agent(config, checkpoints, settings["key"], step)
             if loaded is None:
                 raise LookupError(f"no checkpoint {'latest' if step is None else step} in {args.checkpoints or run_dir}; "
                                   "a run writes one at the end of every training epoch")
-            agents.append(loaded)
+            agent, rho, meta = loaded
+            agents.append((agent, rho, {**meta, "iteration": iterations.get(meta["step"])}))
         runs = [r for r in await archive.list_runs() if r.client_key.startswith(f"run/{run_dir.name}/")]
         tensorboard = config.learner.tensorboard and not settings.get("import")
         kind = settings.get(AGENT_KEY) or CODESHARP
@@ -255,12 +295,38 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
             SkillEmbedder().embed([SOLVER_NAME])[0] if planned else None,
             TrainingLog(run_dir / "tensorboard" / "evaluation", tensorboard),
             _Progress(len(benchmarks) * len(agents), args.json), kind)
+        if args.refinement:
+            evaluation.close()
+            emit(await _refinement(args, config, settings, archive, agents[0], evaluation.run_id))
+            return
         try:
             with SandboxRunner(key=settings["key"], hidden=[str(run_dir)]) if planned else contextlib.nullcontext() as sandbox:
                 for agent, rho, meta in agents:
                     emit(await evaluation.checkpoint(sandbox, agent, rho, meta))
         finally:
             evaluation.close()
+
+
+async def _refinement(args, config, settings, archive, loaded, run_id) -> dict[str, Any]:
+    """The refinement gain on one checkpoint's agent, recorded as an analysis; its JSON."""
+    from codesharp.schemas.archive import AnalysisCreate
+    from codesharp_orchestrator.history import ArchiveHistory
+    from codesharp_orchestrator.refinement import KIND, refinement_gain
+
+    agent, _, meta = loaded
+    history = ArchiveHistory.of(await archive.export())
+    gain = await asyncio.to_thread(refinement_gain, config, settings["key"], agent, history, args.seed,
+                                   args.episodes, args.max_steps)
+    await archive.create_analysis(AnalysisCreate(
+        client_key=f"{KIND}/{Path(settings['run_dir']).name}/{meta['step']}/{args.seed}/{gain['episodes']}/"
+                   f"{gain['max_steps']}", run_id=run_id, kind=KIND, checkpoint_step=meta["step"],
+        env_step=meta.get("env_steps", 0), payload=gain))
+    if not args.json:
+        for row in gain["skills"]:
+            print(f"{row['skill']}: version {row['first_version']} {100 * row['first']['rate']:.1f}% "
+                  f"-> elite {row['elite_version']} {100 * row['elite']['rate']:.1f}% ({100 * row['gain']:+.1f} points)",
+                  file=sys.stderr)
+    return {"checkpoint": meta["step"], "agent": CODESHARP, KIND: gain}
 
 
 @dataclass
@@ -351,6 +417,7 @@ class _Evaluation:
         record = evaluation_record(
             planned, result, checkpoint_step=meta["step"], env_step=meta.get("env_steps", 0), seed=self.args.seed,
             health_floor=min_health(self.config), skills=skills, run_id=self.run_id, agent=self.agent,
+            iteration=meta.get("iteration"),
             client_key=f"eval/{self.run_name}/{meta['step']}/{benchmark.name}/{benchmark.digest}/{self.args.seed}/"
                        f"{result.episodes}/{result.max_steps}/{planner}")
         await self.archive.create_evaluation(record)

@@ -83,6 +83,7 @@ async def plan_solver(roles: Roles, benchmark: Benchmark, context: ArchiveContex
     if not impl.accepted:
         return PlannedSolver(benchmark, error=impl.error or "the planner gave no usable solver", coverage=coverage,
                              planner=planner)
+    planner["prerequisites"] = list(impl.check.get("prerequisites") or [])  # the skills (indices) the solver chains
     return PlannedSolver(benchmark, code=impl.code, certificate=impl.check.get("certificate"),
                          artifact=impl.check.get("artifact"), coverage=coverage, planner=planner)
 

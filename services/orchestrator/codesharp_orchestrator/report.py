@@ -1,10 +1,13 @@
-"""``codesharp report``: what a run produced, as Markdown with PNG figures and one JSON.
+"""``codesharp report``: what runs produced, as Markdown with PNG figures and one JSON.
 
-From the run's archive (served from its run directory, a running ``--archive-url``, or an
+From a run's archive (served from its run directory, a running ``--archive-url``, or an
 ``--archive-file`` export): per-benchmark milestone rates with 95 % intervals (the layout
-of the paper's Tables 2-5 / Figure 4a), benchmark scores over the run (Figure 4b / 5), the
-skill DAG by level and category (Figure 3), archive growth, and each skill's success-rate
-curve. ``report.json`` holds every number the figures show.
+of the paper's Tables 2-5 / Figure 4a), benchmark scores over the run (Figure 4b / 5) with
+the archive's average complexity and the solvers' (Figure 7), the ablations (Table 9,
+Figure 6), the refinement gain (§3.4), the skill DAG by level and category (Figure 3),
+archive growth, and each skill's success-rate curve. With several ``--run-dir`` (CODE-SHARP
+runs of several seeds, baselines), Table 1 and Tables 2-5 set them side by side
+(:mod:`codesharp_orchestrator.comparison`). ``report.json`` holds every number the figures show.
 """
 
 import argparse
@@ -15,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from codesharp.evaluation.benchmarks import BENCHMARKS
+from codesharp_orchestrator.baseline import AGENT_KEY, CODESHARP
 
 CATEGORY_COLOURS = {"Navigation": "#4C72B0", "Survival": "#55A868", "Resource Gathering": "#C44E52",
                     "Crafting": "#8172B2", "Fighting": "#CCB974"}
@@ -22,7 +26,8 @@ CATEGORY_COLOURS = {"Navigation": "#4C72B0", "Survival": "#55A868", "Resource Ga
 
 def register(subparsers) -> None:
     rep = subparsers.add_parser("report", help="write a Markdown report with figures of a run")
-    rep.add_argument("--run-dir", help="the run to report on (its archive is served for the report)")
+    rep.add_argument("--run-dir", action="append", help="a run to report on (its archive is served for the report); "
+                     "several: set side by side as Table 1 (seeds of one method and preset as mean, min, max)")
     rep.add_argument("--archive-url", help="a running archive service instead")
     rep.add_argument("--archive-file", help="an archive export (codesharp archive export) instead")
     rep.add_argument("-o", "--output", required=True, help="directory for report.md, report.json and the figures")
@@ -30,38 +35,43 @@ def register(subparsers) -> None:
     rep.set_defaults(func=report_command)
 
 
-def _document(args: argparse.Namespace) -> dict[str, Any]:
+def _documents(args: argparse.Namespace) -> list[tuple[dict[str, Any], dict[str, Any]]]:
+    """(settings, archive export) of each run reported on (settings: {} for a bare archive)."""
     from codesharp.clients.archive import ArchiveClient
 
     if args.archive_file:
-        return json.loads(Path(args.archive_file).read_text())
+        return [({}, json.loads(Path(args.archive_file).read_text()))]
     if args.archive_url:
         with ArchiveClient(args.archive_url, None, attempts=3) as client:
-            return client.export()
+            return [({}, client.export())]
     from codesharp_orchestrator.run import archive_service, load_settings
 
-    settings = load_settings(Path(args.run_dir))
-    archive = archive_service(settings, Path(args.run_dir) / "archive.log")
-    try:
-        with ArchiveClient(archive.start(), settings["token"], attempts=3) as client:
-            return client.export()
-    finally:
-        archive.stop()
+    found = []
+    for run_dir in args.run_dir:
+        settings = load_settings(Path(run_dir))
+        archive = archive_service(settings, Path(run_dir) / "archive.log")
+        try:
+            with ArchiveClient(archive.start(), settings["token"], attempts=3) as client:
+                found.append((settings, client.export()))
+        finally:
+            archive.stop()
+    return found
 
 
 def report_command(args: argparse.Namespace) -> int:
     if not (args.run_dir or args.archive_url or args.archive_file):
         print("codesharp report: give --run-dir DIR, --archive-url URL or --archive-file FILE", file=sys.stderr)
         return 2
-    if args.run_dir and not (Path(args.run_dir) / "run.json").exists():
-        print(f"codesharp report: {args.run_dir} is not a run directory (no run.json)", file=sys.stderr)
-        return 2
+    for run_dir in args.run_dir or ():
+        if not (Path(run_dir) / "run.json").exists():
+            print(f"codesharp report: {run_dir} is not a run directory (no run.json)", file=sys.stderr)
+            return 2
     try:
-        document = _document(args)
+        runs = _documents(args)
     except (OSError, ValueError) as error:
         print(f"codesharp report: cannot read the archive: {error}", file=sys.stderr)
         return 2
-    data = write_report(document, Path(args.output))
+    data = write_report(runs[0][1], Path(args.output), runs=runs)
     print(f"codesharp report: wrote {Path(args.output) / 'report.md'}", file=sys.stderr)
     if args.json:
         print(json.dumps({"output": str(Path(args.output).absolute()), "skills": len(data["skills"]),
@@ -92,6 +102,56 @@ def skill_levels(skills: list[dict]) -> dict[str, int]:
     return levels
 
 
+def _latest_by(records: list[dict], key) -> dict:
+    """The last record (in ``records``' order) of each ``key(record)``."""
+    return {key(r): r for r in records}
+
+
+def ablation_table(evaluations: list[dict]) -> dict[str, Any] | None:
+    """Table 9: per ablation variant its latest score per benchmark, their average, and the
+    average's decrease from the full framework's (None without ablation records)."""
+    from codesharp_orchestrator.ablate import ABLATION, VARIANTS
+
+    latest = _latest_by([e for e in evaluations if e.get("agent", "").startswith(ABLATION)],
+                        lambda e: (e["agent"][len(ABLATION):], e["benchmark"]))
+    if not latest:
+        return None
+    rows = {}
+    for variant in (v for v in VARIANTS if any(k[0] == v for k in latest)):
+        scores = {b: e["score"] for (v, b), e in latest.items() if v == variant}
+        rows[variant] = {"benchmarks": scores, "average": sum(scores.values()) / len(scores)}
+    for row in rows.values():
+        row["decrease"] = row["average"] - rows["full"]["average"] if "full" in rows else None
+    return rows
+
+
+def over_time(evaluations: list[dict], document: dict[str, Any]) -> dict[str, Any] | None:
+    """The scores over the run (Figure 5), each with the mean complexity C(σ) of the skills
+    its solver chains, and the archive's average complexity per iteration (Figure 7)."""
+    from codesharp_orchestrator.history import ArchiveHistory
+
+    timed = [e for e in evaluations if e.get("iteration") is not None]
+    if not document.get("skills"):
+        return None
+    history = ArchiveHistory.of(document)
+    complexity = {t: history.complexity_at(t) for t in range(history.iterations + 1)}
+    names = {s["index"]: s["name"] for s in document["skills"]}
+    benchmarks: dict[str, list] = defaultdict(list)
+    for e in _latest_by(timed, lambda e: (e["benchmark"], e["iteration"])).values():
+        used = [complexity[e["iteration"]].get(names.get(i)) for i in (e.get("planner") or {}).get("prerequisites", [])]
+        used = [c for c in used if c is not None]
+        benchmarks[e["benchmark"]].append({"iteration": e["iteration"], "env_step": e["env_step"], "score": e["score"],
+                                           "solver_complexity": sum(used) / len(used) if used else None})
+    return {"benchmarks": {b: sorted(points, key=lambda p: p["iteration"]) for b, points in benchmarks.items()},
+            "complexity": [{"iteration": t, "average": sum(c.values()) / len(c) if c else 0.0, "skills": len(c)}
+                           for t, c in complexity.items()]}
+
+
+def latest_analysis(document: dict[str, Any], kind: str) -> dict[str, Any] | None:
+    found = [a for a in document.get("analyses", []) if a["kind"] == kind]
+    return max(found, key=lambda a: (a["checkpoint_step"], a["id"]))["payload"] if found else None
+
+
 def report_data(document: dict[str, Any]) -> dict[str, Any]:
     """Every number of the report, from an archive export."""
     skills = sorted(document.get("skills", []), key=lambda s: s["index"])
@@ -99,7 +159,8 @@ def report_data(document: dict[str, Any]) -> dict[str, Any]:
     rates = defaultdict(list)
     for entry in document.get("success_rates", []):
         rates[entry["skill"]].append({"env_step": entry.get("env_step", 0), "value": entry["value"]})
-    evaluations = sorted(document.get("evaluations", []), key=lambda e: (e["checkpoint_step"], e["id"]))
+    everything = sorted(document.get("evaluations", []), key=lambda e: (e["checkpoint_step"], e["id"]))
+    evaluations = [e for e in everything if e.get("agent", CODESHARP) == CODESHARP]
     latest = {}
     for e in evaluations:
         latest[e["benchmark"]] = e
@@ -121,9 +182,13 @@ def report_data(document: dict[str, Any]) -> dict[str, Any]:
         "growth": cumulative,
         "success_rates": dict(rates),
         "proposals": dict(proposals),
-        "evaluations": [{k: e[k] for k in ("benchmark", "checkpoint_step", "env_step", "iteration", "episodes",
-                                           "max_steps", "score", "score_unfloored", "milestones", "coverage", "seed")}
+        "evaluations": [{k: e.get(k) for k in ("agent", "benchmark", "checkpoint_step", "env_step", "iteration",
+                                               "episodes", "max_steps", "score", "score_unfloored", "milestones",
+                                               "coverage", "seed")}
                         for e in evaluations],
+        "ablations": ablation_table(everything),
+        "over_time": over_time(evaluations, document),
+        "refinement": latest_analysis(document, "refinement"),
         "latest": {name: {"score": e["score"], "score_unfloored": e["score_unfloored"], "episodes": e["episodes"],
                           "checkpoint_step": e["checkpoint_step"], "milestones": e["milestones"]}
                    for name, e in latest.items()},
@@ -231,6 +296,55 @@ def _rates_figure(rates: dict[str, list[dict]], path: Path) -> None:
     plt.close(fig)
 
 
+def _over_time_figure(timeline: dict[str, Any], path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, (by_iteration, by_steps, complexity) = plt.subplots(1, 3, figsize=(13, 3.8))
+    for name, points in timeline["benchmarks"].items():
+        by_iteration.plot([p["iteration"] for p in points], [p["score"] for p in points], marker="o", label=name)
+        by_steps.plot([p["env_step"] for p in points], [p["score"] for p in points], marker="o", label=name)
+        solved = [p for p in points if p["solver_complexity"] is not None]
+        complexity.plot([p["iteration"] for p in solved], [p["solver_complexity"] for p in solved], marker="x",
+                        linestyle="--", label=f"{name} solver")
+    archive = timeline["complexity"]
+    complexity.plot([c["iteration"] for c in archive], [c["average"] for c in archive], color="black", label="archive")
+    for ax, xlabel, ylabel in ((by_iteration, "iteration", "benchmark score (Table 1)"),
+                               (by_steps, "environment steps", "benchmark score (Table 1)"),
+                               (complexity, "iteration", "mean complexity C(σ)")):
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _bars_figure(groups: dict[str, dict[str, float]], path: Path, ylabel: str) -> None:
+    """One panel per benchmark, a bar per column (variant or method)."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(groups), figsize=(3.4 * len(groups), 3.6), squeeze=False)
+    for ax, (benchmark, bars) in zip(axes[0], groups.items(), strict=True):
+        ax.bar(range(len(bars)), list(bars.values()), color=plt.cm.tab10.colors[: len(bars)])
+        ax.set_xticks(range(len(bars)), list(bars), rotation=35, ha="right", fontsize=7)
+        ax.set_title(benchmark, fontsize=10)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _ablation_bars(table: dict[str, Any]) -> dict[str, dict[str, float]]:
+    benchmarks = list(dict.fromkeys(b for row in table.values() for b in row["benchmarks"]))
+    return {b: {v: row["benchmarks"][b] for v, row in table.items() if b in row["benchmarks"]} for b in benchmarks}
+
+
+def _table1_bars(table: dict[str, Any]) -> dict[str, dict[str, float]]:
+    return {b: {column: data["mean"] for column, data in cells.items()} for b, cells in table.items()}
+
+
 # ------------------------------------------------------------------- the report
 
 
@@ -253,8 +367,11 @@ def _markdown(data: dict[str, Any], figures: dict[str, str]) -> str:
                       for m in e["milestones"]]
     else:
         lines += ["No benchmark evaluations yet: run `codesharp eval --run-dir DIR`.", ""]
+    lines += _analysis_markdown(data)
     titles = {"milestones": "Milestone success rates", "scores": "Scores over the run", "dag": "The skill DAG",
-              "growth": "Archive growth", "success_rates": "Success rates of the skills"}
+              "growth": "Archive growth", "success_rates": "Success rates of the skills",
+              "over_time": "The archive over time: scores and complexity (Figures 5 and 7)",
+              "ablations": "Ablations per benchmark (Figure 6)", "table1": "Table 1 as bars"}
     for key, file in figures.items():
         lines += ["", f"## {titles[key]}", "", f"![{titles[key]}]({file})"]
     lines += ["", "## Skills", "", "| index | skill | category | level | iteration | versions | ρ |",
@@ -265,15 +382,85 @@ def _markdown(data: dict[str, Any], figures: dict[str, str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(document: dict[str, Any], output: Path) -> dict[str, Any]:
-    """Write report.md, report.json and the figures to ``output``; returns the data."""
+def _analysis_markdown(data: dict[str, Any]) -> list[str]:
+    """Table 1 and Tables 2-5 of the runs, Table 9, the scores over time and the refinement gain."""
+    from codesharp_orchestrator.comparison import comparison_markdown
+
+    lines = []
+    if data.get("table1"):
+        lines += [""] + comparison_markdown(data["runs"], data["table1"], data["milestone_tables"], data["relative_gain"])
+    if data["ablations"]:
+        lines += ["## Ablations (Table 9)", "", "| condition | average score | absolute decrease | "
+                  + " | ".join(_ablation_bars(data["ablations"])) + " |",
+                  "|---|---:|---:|" + "---:|" * len(_ablation_bars(data["ablations"]))]
+        for variant, row in data["ablations"].items():
+            decrease = "—" if variant == "full" or row["decrease"] is None else f"{row['decrease']:+.2f}"
+            lines.append(f"| {variant} | {row['average']:.2f} | {decrease} | "
+                         + " | ".join(f"{row['benchmarks'][b]:.2f}" if b in row["benchmarks"] else "-"
+                                      for b in _ablation_bars(data["ablations"])) + " |")
+        lines.append("")
+    if data["over_time"] and data["over_time"]["benchmarks"]:
+        lines += ["## Scores over the run", "", "| benchmark | iteration | env steps | score | solver's mean C(σ) |",
+                  "|---|---:|---:|---:|---:|"]
+        for name, points in data["over_time"]["benchmarks"].items():
+            lines += [f"| {name} | {p['iteration']} | {p['env_step']} | {p['score']:.2f} | "
+                      + ("-" if p["solver_complexity"] is None else f"{p['solver_complexity']:.2f}") + " |" for p in points]
+        lines.append("")
+    if data["refinement"]:
+        gain = data["refinement"]
+        lines += ["## Refinement gain (§3.4)", "",
+                  f"Zero-shot success of each refined skill's first version and of its elite, the same agent on the same "
+                  f"{gain['episodes']} worlds ({gain['max_steps']} steps).", "",
+                  "| skill | first version | elite | gain |", "|---|---:|---:|---:|"]
+        for row in gain["skills"]:
+            first, elite = row["first"], row["elite"]
+            lines.append(f"| {row['skill']} | v{row['first_version']}: {100 * first['rate']:.1f}% "
+                         f"[{100 * first['low']:.1f}, {100 * first['high']:.1f}] | v{row['elite_version']}: "
+                         f"{100 * elite['rate']:.1f}% [{100 * elite['low']:.1f}, {100 * elite['high']:.1f}] | "
+                         f"{100 * row['gain']:+.1f} |")
+        mean_gain = "-" if gain["mean_gain"] is None else f"{100 * gain['mean_gain']:+.1f} percentage points"
+        lines += ["", f"Mean gain: {mean_gain}.", ""]
+    return lines
+
+
+def _run_entries(runs: list[tuple[dict[str, Any], dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Table 1's entries: each run's own agent (a bare archive: each agent it holds but ablations)."""
+    from codesharp_orchestrator.comparison import run_entry
+
+    entries = []
+    for settings, document in runs:
+        if settings:
+            entries.append(run_entry(Path(settings["run_dir"]).name, settings.get(AGENT_KEY) or CODESHARP,
+                                     settings.get("preset", "-"), settings.get("seed", 0), document))
+            continue
+        agents = dict.fromkeys(e.get("agent", CODESHARP) for e in document.get("evaluations", []))
+        entries += [run_entry("archive", agent, "-", 0, document) for agent in agents if not agent.startswith("ablation:")]
+    return [e for e in entries if e["latest"]]
+
+
+def write_report(document: dict[str, Any], output: Path,
+                 runs: list[tuple[dict[str, Any], dict[str, Any]]] | None = None) -> dict[str, Any]:
+    """Write report.md, report.json and the figures to ``output``; returns the data.
+    ``document`` is the run reported on in full; ``runs`` ((settings, export) pairs, it
+    among them) are set side by side as Table 1."""
     import matplotlib
+
+    from codesharp_orchestrator.comparison import milestone_tables, relative_gain, table1
 
     matplotlib.use("Agg")
     output.mkdir(parents=True, exist_ok=True)
     data = report_data(document)
+    entries = _run_entries(runs or [({}, document)])
+    data.update(runs=entries, table1=table1(entries), milestone_tables=milestone_tables(entries))
+    data["relative_gain"] = relative_gain(data["table1"])
     figures = {}
     plots = [("milestones", data["latest"], _milestone_figure), ("scores", data["evaluations"], _score_figure),
+             ("over_time", data["over_time"] if data["over_time"] and data["over_time"]["benchmarks"] else None,
+              _over_time_figure),
+             ("ablations", data["ablations"] and _ablation_bars(data["ablations"]),
+              lambda v, path: _bars_figure(v, path, "score (Table 1)")),
+             ("table1", len({c for cells in data["table1"].values() for c in cells}) > 1 and _table1_bars(data["table1"]),
+              lambda v, path: _bars_figure(v, path, "score, mean over runs")),
              ("dag", data["skills"], _dag_figure), ("growth", data["growth"], _growth_figure),
              ("success_rates", data["success_rates"], _rates_figure)]
     for key, values, draw in plots:

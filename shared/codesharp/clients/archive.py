@@ -272,6 +272,13 @@ class _Endpoints:
         return self._run(Call("GET", "/v1/evaluations", s.Page[s.EvaluationPublic],
                               params=_params(benchmark=benchmark, run=run, agent=agent, cursor=cursor, limit=limit)))
 
+    def create_analysis(self, analysis: s.AnalysisCreate):
+        return self._run(Call("POST", "/v1/analyses", s.AnalysisPublic, body=_with_key(analysis)))
+
+    def list_analyses(self, *, kind=None, run=None, cursor=None, limit=None):
+        return self._run(Call("GET", "/v1/analyses", s.Page[s.AnalysisPublic],
+                              params=_params(kind=kind, run=run, cursor=cursor, limit=limit)))
+
 
 def _headers(token: str | None) -> dict[str, str]:
     return {"Authorization": f"Bearer {token}"} if token else {}

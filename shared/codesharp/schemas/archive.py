@@ -531,8 +531,10 @@ class MilestoneCoverage(_Strict):
 
 
 AgentName = Annotated[str, Field(
-    min_length=1, max_length=200, pattern=r"^(codesharp|craftax-rewards|task-expert:[a-z][a-z0-9_]*|react:[^\s]+)$",
-    description="Who was evaluated: codesharp, craftax-rewards, task-expert:<benchmark> or react:<model>.")]
+    min_length=1, max_length=200,
+    pattern=r"^(codesharp|craftax-rewards|task-expert:[a-z][a-z0-9_]*|react:[^\s]+|ablation:(full|no-os|no-sr-os|no-oe-sr-os))$",
+    description="Who was evaluated: codesharp, craftax-rewards, task-expert:<benchmark>, react:<model> or "
+                "ablation:<variant> (codesharp ablate).")]
 
 
 class EvaluationCreate(_Strict):
@@ -599,6 +601,33 @@ class EvaluationPublic(_Public):
     created_at: datetime
 
 
+# ----------------------------------------------------------------------- analyses
+
+
+class AnalysisCreate(_Strict):
+    """The result of an analysis of a run that is not one benchmark's evaluation, e.g. the
+    refinement gain (paper §3.4: each refined skill's first version against its elite)."""
+
+    client_key: ClientKey | None = None
+    run_id: RecordRef | None = None
+    kind: Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[a-z][a-z0-9_-]*$",
+                               description="What was analysed, e.g. refinement.")]
+    checkpoint_step: BigCount = Field(0, description="The learner's update count of the agent analysed.")
+    env_step: BigCount = 0
+    payload: dict[str, Any] = Field(description="The figures, as the analysis defines them.")
+
+
+class AnalysisPublic(_Public):
+    id: int
+    client_key: str | None
+    run_id: int | None
+    kind: str
+    checkpoint_step: int
+    env_step: int
+    payload: dict[str, Any]
+    created_at: datetime
+
+
 # ------------------------------------------------------------------- export/import
 
 EXPORT_FORMAT = "codesharp-archive"
@@ -641,6 +670,7 @@ class ArchiveDocument(BaseModel):
     checkpoints: list[dict[str, Any]] = []
     runs: list[dict[str, Any]] = []
     evaluations: list[dict[str, Any]] = []
+    analyses: list[dict[str, Any]] = []
 
 
 class ImportResult(BaseModel):

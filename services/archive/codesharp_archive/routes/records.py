@@ -134,3 +134,20 @@ def list_evaluations(
              tags=["evaluations"])
 def create_evaluation(store: StoreDep, response: Response, body: s.EvaluationCreate):
     return created(response, *store.write(crud.create_evaluation, body))
+
+
+@router.get("/analyses", response_model=s.Page[s.AnalysisPublic], tags=["analyses"])
+def list_analyses(
+    store: StoreDep,
+    kind: Annotated[str | None, Query(max_length=40, description="Only this kind, e.g. refinement.")] = None,
+    run: Annotated[int | None, Query(ge=1, le=2**31 - 1, description="Only this run's analyses.")] = None,
+    cursor: Cursor = None,
+    limit: Limit = DEFAULT_LIMIT,
+):
+    """Analyses of runs that are not benchmark evaluations (the refinement gain), oldest first."""
+    return store.read(crud.list_analyses, kind=kind, run_id=run, cursor=cursor, limit=limit)
+
+
+@router.post("/analyses", response_model=s.AnalysisPublic, status_code=201, dependencies=Writer, tags=["analyses"])
+def create_analysis(store: StoreDep, response: Response, body: s.AnalysisCreate):
+    return created(response, *store.write(crud.create_analysis, body))

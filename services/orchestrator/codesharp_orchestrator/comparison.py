@@ -1,0 +1,146 @@
+"""Runs side by side, as the paper's Table 1 and Tables 2-5: ``codesharp report --run-dir A
+--run-dir B ...``.
+
+Each run contributes its latest evaluation per benchmark of its own agent. Runs of one
+method (CODE-SHARP, PPO on Craftax's rewards, the task experts, ReAct) and preset are one
+column: the mean over their runs (seeds), with the minimum and maximum, as Table 1 gives
+them. The task experts' column takes each benchmark from its own expert. The relative gain
+is the paper's "outperforming all baselines by over 134 %": CODE-SHARP's score averaged
+over the benchmarks against the baseline with the best average, as a percentage (Table 1's
+own figures give 133.8 % over PPO on Craftax's rewards).
+"""
+
+from collections import defaultdict
+from statistics import mean
+from typing import Any
+
+from codesharp.evaluation.benchmarks import BENCHMARKS
+
+#: Table 1 of the paper: benchmark -> method -> (mean, min, max).
+PAPER_TABLE1 = {
+    "navigation": {"codesharp": (12.72, 8.15, 17.47), "react": (0.773, 0.0, 1.16),
+                   "craftax-rewards": (6.89, 5.84, 8.69), "task-expert": (0.50, 0.48, 0.54)},
+    "crafting": {"codesharp": (66.52, 1.68, 93.29), "react": (16.60, 5.33, 39.13),
+                 "craftax-rewards": (35.24, 32.50, 38.71), "task-expert": (5.29, 5.28, 5.31)},
+    "dungeon": {"codesharp": (87.40, 71.45, 96.20), "react": (10.59, 2.52, 17.86),
+                "craftax-rewards": (24.37, 18.93, 28.68), "task-expert": (38.19, 36.87, 39.06)},
+    "mines": {"codesharp": (35.56, 28.63, 47.69), "react": (1.52, 2.99, 4.68),
+              "craftax-rewards": (19.98, 19.50, 20.33), "task-expert": (4.68, 4.60, 4.77)},
+}
+METHOD_NAMES = {"codesharp": "CODE-SHARP", "react": "ReAct agent", "craftax-rewards": "PPO on Craftax rewards",
+                "task-expert": "PPO task experts"}
+METHOD_ORDER = ("codesharp", "react", "craftax-rewards", "task-expert")
+
+
+def method_of(agent: str) -> str:
+    """The Table 1 column of an agent (``task-expert:crafting`` -> ``task-expert``)."""
+    return agent.split(":", 1)[0]
+
+
+def run_entry(name: str, agent: str, preset: str, seed: int, document: dict[str, Any]) -> dict[str, Any]:
+    """One run's latest evaluation per benchmark of its own agent."""
+    latest: dict[str, dict] = {}
+    for record in sorted(document.get("evaluations", []), key=lambda e: (e["checkpoint_step"], e["id"])):
+        if record.get("agent", "codesharp") == agent:
+            latest[record["benchmark"]] = record
+    return {"run": name, "agent": agent, "method": method_of(agent), "preset": preset, "seed": seed,
+            "latest": {b: {"score": r["score"], "milestones": r["milestones"], "episodes": r["episodes"],
+                           "max_steps": r["max_steps"], "checkpoint_step": r["checkpoint_step"],
+                           "env_step": r["env_step"]} for b, r in latest.items()}}
+
+
+def _column(entry: dict[str, Any]) -> str:
+    return f"{entry['method']} ({entry['preset']})"
+
+
+def table1(entries: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    """benchmark -> column (method and preset) -> {"mean", "min", "max", "runs", "method"}."""
+    scores: dict[tuple[str, str], list[float]] = defaultdict(list)
+    methods = {}
+    for entry in entries:
+        for benchmark, record in entry["latest"].items():
+            scores[(benchmark, _column(entry))].append(record["score"])
+            methods[_column(entry)] = entry["method"]
+    table: dict[str, dict[str, dict[str, Any]]] = {}
+    for (benchmark, column), values in scores.items():
+        table.setdefault(benchmark, {})[column] = {"mean": mean(values), "min": min(values), "max": max(values),
+                                                   "runs": len(values), "method": methods[column]}
+    return {b: dict(sorted(table[b].items(), key=lambda kv: _order(kv[1]["method"], kv[0]))) for b in _benchmarks(table)}
+
+
+def milestone_tables(entries: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
+    """Tables 2-5: benchmark -> column -> milestone -> success rate (mean over the column's runs)."""
+    rates: dict[tuple[str, str, str], list[float]] = defaultdict(list)
+    for entry in entries:
+        for benchmark, record in entry["latest"].items():
+            for milestone in record["milestones"]:
+                rates[(benchmark, _column(entry), milestone["name"])].append(milestone["rate"])
+    tables: dict[str, dict[str, dict[str, float]]] = {}
+    for (benchmark, column, milestone), values in rates.items():
+        tables.setdefault(benchmark, {}).setdefault(column, {})[milestone] = mean(values)
+    return tables
+
+
+def relative_gain(table: dict[str, dict[str, dict[str, Any]]]) -> dict[str, Any] | None:
+    """The first CODE-SHARP column's benchmark-averaged score against the baseline with the
+    best average (over the benchmarks both were evaluated on), as the paper states its
+    gain; None without both."""
+    columns = {column: data["method"] for cells in table.values() for column, data in cells.items()}
+    ours = next((c for c, m in columns.items() if m == "codesharp"), None)
+    found = []
+    for baseline in (c for c, m in columns.items() if m != "codesharp"):
+        shared = [b for b, cells in table.items() if ours in cells and baseline in cells]
+        if ours and shared:
+            a, z = (mean(table[b][c]["mean"] for b in shared) for c in (ours, baseline))
+            found.append({"codesharp": ours, "best_baseline": baseline, "benchmarks": shared, "codesharp_mean": a,
+                          "baseline_mean": z, "gain_percent": 100 * (a - z) / z if z > 0 else None})
+    return max(found, key=lambda g: g["baseline_mean"]) if found else None
+
+
+def paper_gain() -> float:
+    """The relative gain Table 1's own figures give (CODE-SHARP against PPO on Craftax's rewards)."""
+    ours = mean(cells["codesharp"][0] for cells in PAPER_TABLE1.values())
+    best = max(mean(cells[m][0] for cells in PAPER_TABLE1.values()) for m in METHOD_ORDER[1:])
+    return 100 * (ours - best) / best
+
+
+def _order(method: str, column: str) -> tuple[int, str]:
+    return (METHOD_ORDER.index(method) if method in METHOD_ORDER else len(METHOD_ORDER), column)
+
+
+def _benchmarks(table) -> list[str]:
+    return [b for b in BENCHMARKS if b in table] + sorted(b for b in table if b not in BENCHMARKS)
+
+
+def comparison_markdown(entries: list[dict[str, Any]], table: dict, milestones: dict, gain: dict | None) -> list[str]:
+    """Table 1 (ours beside the paper's), the relative gain, and Tables 2-5, as Markdown lines."""
+    columns = list(dict.fromkeys(c for cells in table.values() for c in cells))
+    lines = ["## Table 1: benchmark scores, mean (min, max) over runs", "",
+             "| benchmark | " + " | ".join(columns) + " | paper: " + " | paper: ".join(METHOD_NAMES[m] for m in METHOD_ORDER)
+             + " |", "|---|" + "---:|" * (len(columns) + len(METHOD_ORDER))]
+    for benchmark, cells in table.items():
+        ours = [_cell(cells[c]) if c in cells else "-" for c in columns]
+        printed = [PAPER_TABLE1.get(benchmark, {}).get(m) for m in METHOD_ORDER]
+        paper = [f"{v[0]:.2f} ({v[1]:.2f}, {v[2]:.2f})" if v else "-" for v in printed]
+        lines.append(f"| {benchmark} | " + " | ".join(ours + paper) + " |")
+    lines += ["", "Runs: " + "; ".join(f"{e['run']} ({e['agent']}, {e['preset']}, seed {e['seed']})" for e in entries), ""]
+    if gain is not None:
+        percent = "n/a (the baseline scores 0)" if gain["gain_percent"] is None else f"{gain['gain_percent']:+.1f} %"
+        lines += [f"Relative gain of {gain['codesharp']} over the best baseline, {gain['best_baseline']}, averaged over "
+                  f"{', '.join(gain['benchmarks'])}: {gain['codesharp_mean']:.2f} against {gain['baseline_mean']:.2f}, "
+                  f"{percent} (the paper's Table 1 gives {paper_gain():+.1f} %).", ""]
+    for benchmark, by_column in milestones.items():
+        names = [m.name for m in BENCHMARKS[benchmark].milestones] if benchmark in BENCHMARKS else \
+            list(dict.fromkeys(n for rates in by_column.values() for n in rates))
+        lines += [f"### {benchmark} milestones (success rate, mean over runs)", "",
+                  "| milestone | " + " | ".join(by_column) + " |", "|---|" + "---:|" * len(by_column)]
+        lines += [f"| {name} | " + " | ".join(f"{100 * rates[name]:.1f}%" if name in rates else "-"
+                                              for rates in by_column.values()) + " |" for name in names]
+        lines.append("")
+    return lines
+
+
+def _cell(data: dict[str, Any]) -> str:
+    if data["runs"] == 1:
+        return f"{data['mean']:.2f}"
+    return f"{data['mean']:.2f} ({data['min']:.2f}, {data['max']:.2f})"

@@ -1,0 +1,103 @@
+"""The archive as it was at each iteration of its run, read from an archive export.
+
+A skill belongs to the archive from the iteration its proposal was accepted in (the seeds
+from iteration 0); its elite is its first version until an accepted mutation promoted
+another, at that mutation's iteration. Quarantined versions are left out (a quarantined
+elite falls back to the version before it). This is what ``codesharp ablate`` replays in
+discovery order and what the refinement analysis compares.
+"""
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from codesharp_learner.skills import CertifiedSkill
+
+
+@dataclass(frozen=True)
+class ArchiveHistory:
+    """Skills, their versions and their promotions, from an export (``codesharp archive
+    export``, :meth:`~codesharp.clients.archive.ArchiveClient.export`)."""
+
+    skills: tuple[dict, ...]
+    promotions: dict[str, list[tuple[int, int]]]
+    """Skill name -> (iteration, version) of each accepted mutation, in order."""
+    iterations: int
+    """The run's last iteration (at least 1)."""
+
+    @classmethod
+    def of(cls, document: dict[str, Any]) -> "ArchiveHistory":
+        promotions: dict[str, list[tuple[int, int]]] = {}
+        for mutation in sorted(document.get("mutations", []), key=lambda m: (m["iteration"], m["id"])):
+            if mutation.get("accepted") and mutation.get("version") is not None:
+                promotions.setdefault(mutation["skill"], []).append((mutation["iteration"], mutation["version"]))
+        skills = tuple(sorted(document.get("skills", []), key=lambda s: s["index"]))
+        last = max([i["number"] for i in document.get("iterations", [])] + [s["iteration"] for s in skills] + [1])
+        return cls(skills, promotions, last)
+
+    @staticmethod
+    def _usable(skill: dict, runnable: bool) -> dict[int, dict]:
+        """Versions not quarantined (``runnable``: with an artifact too)."""
+        return {v["number"]: v for v in skill["versions"]
+                if not v.get("quarantine_reason") and (v.get("artifact") or not runnable)}
+
+    def first_version(self, skill: dict, runnable: bool = True) -> int | None:
+        usable = self._usable(skill, runnable)
+        return min(usable) if usable else None
+
+    def elite_at(self, skill: dict, iteration: int, runnable: bool = True) -> int | None:
+        """The version number the skill's elite had after ``iteration`` (None: not yet in
+        the archive; ``runnable``: among the versions with an artifact)."""
+        if skill["iteration"] > iteration:
+            return None
+        usable = self._usable(skill, runnable)
+        chosen = [v for t, v in self.promotions.get(skill["name"], []) if t <= iteration and v in usable]
+        return chosen[-1] if chosen else self.first_version(skill, runnable)
+
+    def archive_at(self, iteration: int) -> tuple[tuple[CertifiedSkill, ...], np.ndarray]:
+        """(skills, goal embeddings) of the archive after ``iteration``, by index."""
+        chosen, goals = [], []
+        for skill in self.skills:
+            number = self.elite_at(skill, iteration)
+            if number is None:
+                continue
+            chosen.append(certified(skill, number))
+            goals.append(embedding(skill))
+        return tuple(chosen), np.asarray(goals, np.float32).reshape(len(chosen), -1)
+
+    def complexity_at(self, iteration: int) -> dict[str, int]:
+        """C(σ) = 1 + Σ C(prerequisites) (paper §3.3) of each skill in the archive after
+        ``iteration``, over the elites as of then."""
+        from codesharp_archive.graph import complexities
+
+        graph = {}
+        for skill in self.skills:
+            number = self.elite_at(skill, iteration, runnable=False)
+            if number is not None:
+                version = next(v for v in skill["versions"] if v["number"] == number)
+                graph[skill["name"]] = [c["prerequisite"] for c in version["conditions"]]
+        present = {name: [p for p in prerequisites if p in graph] for name, prerequisites in graph.items()}
+        return complexities(present)
+
+    def refined(self) -> list[tuple[dict, int, int]]:
+        """(skill, first version, elite now) of every skill whose elite changed."""
+        found = []
+        for skill in self.skills:
+            first, elite = self.first_version(skill), self.elite_at(skill, self.iterations)
+            if first is not None and elite is not None and elite != first:
+                found.append((skill, first, elite))
+        return found
+
+
+def certified(skill: dict, number: int) -> CertifiedSkill:
+    version = next(v for v in skill["versions"] if v["number"] == number)
+    return CertifiedSkill(skill["index"], skill["name"], version["code"], version["certificate"], version["artifact"],
+                          number)
+
+
+def embedding(skill: dict) -> Sequence[float]:
+    if not skill.get("embedding"):
+        raise ValueError(f"skill {skill['name']} has no embedding in the archive; a run stores one with every skill")
+    return skill["embedding"]["vector"]

@@ -300,4 +300,9 @@ DYNAMIC_HOSTILE = [
     ("reward-out-of-range", skill(reward="jnp.where(success, 1.0, 0.0) + 1e38"), {"types"}),
     ("assigned-reward-out-of-range", skill(init="self.assigned_reward = 1e38"), {"instantiate"}),
     ("assigned-reward-negative", skill(init="self.assigned_reward = -1.0"), {"instantiate"}),
+    # Rewards keep the promise the skill declares (issue 39, point 4).
+    ("pays-above-its-assigned-reward", skill(init="self.assigned_reward = 0.01", reward="jnp.where(success, 10.0, 0.0)"),
+     {"types"}),
+    ("pays-every-step", skill(reward="jnp.ones(()) * self.assigned_reward"), {"types"}),
+    ("pays-a-penalty", skill(reward="jnp.where(success, self.assigned_reward, -10.0)"), {"types"}),
 ]

@@ -91,6 +91,10 @@ def test_a_baseline_is_evaluated_acting_on_its_own(craftax_run):
         (agent, benchmark, solver, planner), = db.execute(
             "SELECT agent, benchmark, solver_code, planner FROM evaluations").fetchall()
     assert (agent, benchmark, solver, json.loads(planner)) == ("craftax-rewards", "crafting", "", {"backend": "none"})
+    report = codesharp("report", "--run-dir", str(run_dir), "--run-dir", str(run_dir), "-o", str(run_dir / "report"))
+    assert report.returncode == 0, report.stderr[-3000:]
+    table = json.loads((run_dir / "report" / "report.json").read_text())["table1"]
+    assert table["crafting"]["craftax-rewards (demo)"]["runs"] == 2  # one column, each run a seed of it
 
 
 def test_a_task_expert_trains_on_its_milestones_and_is_scored_on_its_benchmark(config, tmp_path):

@@ -139,3 +139,40 @@ def test_synthetic_archives_are_realistic_and_acyclic():
     assert sum(len(spec.conditions) for spec in specs) / len(specs) >= 1.5
     program = compile_trusted([(i, spec.name, code) for i, spec, code in sources])
     assert program.tables().depth <= 12
+
+
+PROMISE = """class Skill:
+    def __init__(self):
+        self.parent_skill_index = {index}
+        self.assigned_reward = 1.0
+        self.cond_fns = ()
+        self.prereq_fns = ()
+
+    def _finalize(self, prev, cur):
+        success = cur.inventory.wood > prev.inventory.wood
+        reward = {reward}
+        return self.parent_skill_index, reward, success
+"""
+
+
+def test_rewards_that_break_their_promise_count_as_zero_and_are_flagged():
+    """On every transition a skill's reward is within [0, assigned_reward] and 0 unless it
+    succeeds; a reward that breaks that promise counts as 0 (its success as False) and is
+    flagged like a non-finite one, for the learner to quarantine."""
+    import numpy as np
+
+    from codesharp_learner.skills import certify_trusted, compile_certified
+    from learner_setup import KEY
+
+    rewards = {"Honest": "jnp.where(success, self.assigned_reward, 0.0)", "Greedy": "jnp.where(success, 10.0, 0.0)",
+               "Always": "self.assigned_reward + 0.0 * cur.player_health", "Penalty": "jnp.where(success, 1.0, -1.0)"}
+    program = compile_certified([certify_trusted(i, name, PROMISE.format(index=i, reward=reward), KEY)
+                                 for i, (name, reward) in enumerate(rewards.items())], KEY)
+    base = reset_state(0)
+    more = base.replace(inventory=base.inventory.replace(wood=base.inventory.wood + 1))
+    prev, cur = (jax.tree.map(lambda *x: jnp.stack(x), *pair) for pair in ((base, base), (base, more)))
+    ev = program.evaluate(prev, cur)  # transition 0: nothing happens; transition 1: wood rises (success)
+    reward, invalid, success = (np.asarray(x)[:, :4].tolist() for x in (ev.reward, ev.invalid, ev.success))
+    assert invalid == [[False, False, True, True], [False, True, False, False]]
+    assert reward == [[0.0, 0.0, 0.0, 0.0], [1.0, 0.0, 1.0, 1.0]]
+    assert success == [[False, False, False, False], [True, False, True, True]]

@@ -169,7 +169,8 @@ class Learner:
         return float((np.nan_to_num(np.asarray(metrics.episode_return, np.float64)) * episodes).sum() / episodes.sum())
 
     def _invalid(self, counts: np.ndarray) -> dict[str, dict[str, int]]:
-        """Skills (by name) whose reward was not finite in some transitions, with counts."""
+        """Skills (by name) whose reward broke its promise in some transitions (not finite,
+        outside [0, assigned_reward], or paid without success), with counts."""
         counts = counts[list(self.selected)]
         return {s.name: {"version": s.version, "count": int(c)} for s, c in zip(self.skills, counts, strict=True) if c}
 

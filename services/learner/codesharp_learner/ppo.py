@@ -47,7 +47,7 @@ class Metrics(flax.struct.PyTreeNode):
     rho: jax.Array
     attempts: jax.Array
     successes: jax.Array
-    invalid_rewards: jax.Array  # [K] transitions whose reward of the skill was not finite
+    invalid_rewards: jax.Array  # [K] transitions whose reward of the skill broke its promise (or was not finite)
     episode_return: jax.Array  # mean return of the episodes that ended in the rollout (NaN: none, or not tracked)
     episodes: jax.Array  # episodes that ended in the rollout
 

@@ -2,9 +2,12 @@
 
 - ``craftax-rewards``: PPO on Craftax's own reward (the paper's "pretrained agent");
 - ``task-expert --benchmark NAME``: PPO on the benchmark's milestone rewards (1 each time
-  the next milestone in order is reached), scored on that benchmark.
+  the next milestone in order is reached), scored on that benchmark;
+- ``react``: a foundation model acting on a text rendering of the game
+  (:mod:`codesharp_orchestrator.react`), which needs no training: the command plays the
+  benchmarks and records them.
 
-Both are the CODE-SHARP learner with another reward source (``env.reward``,
+The first two are the CODE-SHARP learner with another reward source (``env.reward``,
 :mod:`codesharp.sharp.rewards`): the same Transformer-XL, PPO settings, environments
 (episode length, health floor, optimistic resets) and, by default, step budget as the
 CODE-SHARP learner of the preset (:attr:`~codesharp.config.RunConfig.env_step_budget`); the

@@ -227,10 +227,12 @@ class Orchestrator:
                                  "compile/archive_programs": totals["archive_programs"]})
 
     async def quarantine_invalid_rewards(self, invalid: dict[str, dict[str, int]]) -> None:
-        """Skills whose rewards were not finite in training (counted as 0 there) leave the
+        """Skills whose rewards broke their promise in training (not finite, outside
+        [0, assigned_reward], or paid without success; counted as 0 there) leave the
         training archive: quarantined in the archive, so the next hot swap drops them."""
         for name, seen in invalid.items():
-            reason = f"its reward was not finite in {seen['count']} training transitions (counted as 0)"
+            reason = (f"its reward was not finite, outside [0, assigned_reward] or paid without success in "
+                      f"{seen['count']} training transitions (counted as 0)")
             await self.archive.quarantine_version(name, seen["version"], reason)
             self.report({"event": "quarantined", "skill": name, "version": seen["version"], "reason": reason})
 

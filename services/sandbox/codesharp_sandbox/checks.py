@@ -16,7 +16,8 @@ In order, each failure naming its stage:
 - ``export``: the whole skill is traced once more and exported as the artifact programs
   will run (:mod:`codesharp.sharp.artifact`; an array beyond the size bound, used or not,
   is a ``resources`` failure), the artifact is loaded back, and *it* is run on the batch of
-  real transitions: its reward must be finite on every one. Every later verdict is about
+  real transitions: its reward must be finite on every one, within ``[0, assigned_reward]``
+  and 0 unless the skill succeeds (the promise the learner enforces too). Every later verdict is about
   the artifact, so code that behaves differently in another trace gains nothing;
 - ``archive`` (only when an archive is given): every prerequisite index is in the archive,
   none is the skill's own, and the new edges close no cycle with the archive's;
@@ -36,6 +37,7 @@ from codesharp.sharp.artifact import (
     INT32_MAX, MAX_CONDITIONS, ArtifactError, ArtifactTooLarge, constant_index, export_skill, input_paths, load_artifact,
     template_of,
 )
+from codesharp.sharp.compiler import keeps_promise
 from codesharp.sharp.policy import MAX_REWARD, restricted_namespace, valid_assigned_reward
 from codesharp.sharp.skill import REQUIRED_ATTRIBUTES
 from codesharp.sharp.static_check import StaticRejection, validate_source
@@ -181,13 +183,26 @@ def _run_artifact(loaded, template, prev, cur, resets: int) -> float:
     run = jax.jit(loaded.evaluate)
     _conds, reward, done = _guard("export", "running the exported skill on real transitions",
                                   lambda: jax.block_until_ready(run(leaves)))
-    reward = np.asarray(reward)
+    reward, done = np.asarray(reward), np.asarray(done)
+    check_reward_promise(reward, done, loaded.assigned_reward)
+    return float(np.mean(done[:resets]))
+
+
+def check_reward_promise(reward: np.ndarray, done: np.ndarray, assigned: float) -> None:
+    """The reward on each sample transition keeps the skill's promise
+    (:func:`~codesharp.sharp.compiler.keeps_promise`), or a failure says how it breaks it."""
     if not np.all(np.isfinite(reward)):
         raise CheckFailure("types", "_finalize returns a reward that is not finite (NaN or inf) on a real transition")
-    if np.any(np.abs(reward) > MAX_REWARD):
-        raise CheckFailure("types", f"_finalize returns a reward of {float(np.max(np.abs(reward))):g} on a real "
-                           f"transition; rewards must stay within ±{MAX_REWARD:g}")
-    return float(np.mean(np.asarray(done)[:resets]))
+    if keeps_promise(reward, done, assigned).all():
+        return
+    if np.any(reward < 0):
+        problem = f"a negative reward ({float(reward.min()):g})"
+    elif np.any(reward > assigned * (1 + 1e-6)):
+        problem = f"a reward of {float(reward.max()):g}, above its assigned_reward {assigned:g}"
+    else:
+        problem = f"a reward of {float(np.abs(reward[~done]).max()):g} on a transition where it does not succeed"
+    raise CheckFailure("types", f"_finalize returns {problem} on a real transition; a skill pays at most its "
+                       "assigned_reward and only when it succeeds: reward = jnp.where(success, self.assigned_reward, 0.0)")
 
 
 def check_archive(index: int, prerequisites: list[int], archive: dict[int, list[int]]) -> None:

@@ -9,9 +9,10 @@ stable archive index; the program maps them to dense positions 0..K-1 in the ord
 
 What can be checked before jitting is, from the artifacts alone: each artifact belongs to
 its skill, prerequisite indices exist, and the static prerequisite graph is acyclic.
-Violations raise :class:`ArchiveCompileError` naming the skill. Rewards are bounded: a
-reward that is not finite becomes 0 (and is flagged in ``SkillEval.invalid``), any other
-is clipped to ``±policy.MAX_REWARD``.
+Violations raise :class:`ArchiveCompileError` naming the skill. Rewards keep the promise
+a skill declares, on every transition: within ``[0, assigned_reward]`` and 0 unless the
+skill succeeds. A reward that breaks it (or is not finite) counts as 0, the success as
+False, and is flagged in ``SkillEval.invalid`` (the learner quarantines such a skill).
 """
 
 from collections.abc import Sequence
@@ -23,8 +24,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from codesharp.sharp import kernels
-from codesharp.sharp.policy import MAX_REWARD
 from codesharp.sharp.artifact import SkillArtifact, export_trusted, input_paths, load_artifact, state_template
+
+
+def keeps_promise(reward, success, assigned):
+    """Where a reward keeps its skill's promise: finite, within ``[0, assigned]`` (a float32
+    rounding above it allowed) and 0 unless the skill succeeds (every skill of the paper pays
+    ``jnp.where(success, assigned_reward, 0.0)``). Broadcasts; NumPy or JAX arrays."""
+    xp = jnp if isinstance(reward, jax.Array) else np
+    return xp.isfinite(reward) & (reward >= 0) & (reward <= assigned * (1 + 1e-6)) & (success | (reward == 0))
 
 
 class ArchiveCompileError(ValueError):
@@ -45,8 +53,8 @@ class SkillEval(NamedTuple):
 
     conds: jax.Array  # [B, K, M] bool, padding True
     success: jax.Array  # [B, K] bool: φ_k(prev, cur)
-    reward: jax.Array  # [B, K] float: each skill's reward, finite and bounded
-    invalid: jax.Array  # [B, K] bool: the skill's reward was not finite (it counts as 0, success as False)
+    reward: jax.Array  # [B, K] float: each skill's reward, in [0, assigned_reward], 0 unless it succeeds
+    invalid: jax.Array  # [B, K] bool: the reward broke that promise or was not finite (0, success False)
 
 
 class Tables(NamedTuple):
@@ -106,13 +114,18 @@ class ArchiveProgram:
             rewards.append(reward)
         empty = self.capacity - len(self.artifacts)
         reward = jnp.concatenate([jnp.stack(rewards, axis=1), jnp.zeros((batch, empty))], axis=1)
-        finite = jnp.isfinite(reward)
+        success = jnp.concatenate([jnp.stack(successes, axis=1), jnp.zeros((batch, empty), bool)], axis=1)
+        kept = keeps_promise(reward, success, self.promised)
         return SkillEval(
             conds=jnp.concatenate([jnp.stack(rows, axis=1), jnp.ones((batch, empty, width), bool)], axis=1),
-            success=jnp.concatenate([jnp.stack(successes, axis=1), jnp.zeros((batch, empty), bool)], axis=1) & finite,
-            reward=jnp.where(finite, jnp.clip(reward, -MAX_REWARD, MAX_REWARD), 0.0),
-            invalid=~finite,
+            success=success & kept, reward=jnp.where(kept, reward, 0.0), invalid=~kept,
         )
+
+    @property
+    def promised(self) -> jax.Array:
+        """[capacity] each slot's ``assigned_reward`` (0 for the padding)."""
+        rewards = [a.assigned_reward for a in self.artifacts] + [0.0] * (self.capacity - len(self.artifacts))
+        return jnp.asarray(rewards, jnp.float32)
 
     def tables(self, selection: Sequence[int] | None = None) -> Tables:
         """The tables of ``selection`` (slots, one per skill; default

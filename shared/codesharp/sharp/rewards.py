@@ -35,7 +35,7 @@ BASELINE_GOAL_CODE = '''class Skill:
 
     def __init__(self):
         self.parent_skill_index = 0
-        self.assigned_reward = 0.0
+        self.assigned_reward = 1.0
         self.cond_fns = ()
         self.prereq_fns = ()
 

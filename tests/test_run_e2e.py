@@ -218,7 +218,8 @@ def test_the_run_is_evaluated_on_benchmarks_during_and_after_it(killed_and_resum
         records = client.list_evaluations(benchmark="crafting").items
         runs = client.list_runs()
         (tmp_path / "archive.json").write_text(json.dumps(client.export(), default=str))
-    assert [r.iteration for r in records] == [2, None] and all(r.run_id == runs[-1].id for r in records)
+    # The latest checkpoint is the one iteration 2 wrote: the record after the run says so too.
+    assert [r.iteration for r in records] == [2, 2] and all(r.run_id == runs[-1].id for r in records)
     during, after = records
     assert after.checkpoint_step == summary["checkpoint"] and "class BenchmarkSolver" in after.solver_code
     assert after.solver_certificate and after.planner["backend"] == "offline"

@@ -5,6 +5,8 @@ import ipaddress
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from codesharp.schemas.archive import MAX_WRITE_BYTES
+
 LOOPBACK_NAMES = {"localhost", "ip6-localhost"}
 MIN_TOKEN_CHARS = 32  # codesharp run makes 48 (secrets.token_hex(24))
 
@@ -22,7 +24,12 @@ class ArchiveSettings(BaseSettings):
     )
     host: str = "127.0.0.1"
     port: int = Field(default=8600, ge=0, le=65535)
-    max_body_bytes: int = Field(default=1 << 20, ge=1024, description="Largest request body.")
+    max_body_bytes: int = Field(
+        default=MAX_WRITE_BYTES, ge=1024,
+        description="Largest request body (default: the largest valid skill write, "
+        "codesharp.schemas.archive.MAX_WRITE_BYTES). A lower one refuses the biggest certified "
+        "skills with 413; a run records that as the proposal's failure and goes on.",
+    )
     max_import_bytes: int = Field(default=256 << 20, ge=1024, description="Largest import body.")
     trusted_hosts: str = Field(
         default="127.0.0.1,localhost,[::1]",

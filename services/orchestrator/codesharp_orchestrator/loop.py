@@ -54,7 +54,7 @@ ARCHIVE_PROGRAM = "jit(evaluate_step)"
 # set (the learnability failures), and apart from it the ideas whose code never passed the
 # sandbox. Candidates the judge merely did not pick are not failures, and are not shown.
 UNLEARNABLE = (s.ProposalStatus.learnability_failed,)
-UNIMPLEMENTABLE = (s.ProposalStatus.implement_failed, s.ProposalStatus.compile_failed)
+UNIMPLEMENTABLE = (s.ProposalStatus.implement_failed, s.ProposalStatus.compile_failed, s.ProposalStatus.archive_refused)
 CONTEXT_FAILED, CONTEXT_UNIMPLEMENTABLE = 30, 15
 DECIDED = (*UNLEARNABLE, *UNIMPLEMENTABLE, s.ProposalStatus.judged_out, s.ProposalStatus.accepted)
 LEARNER_RESTARTS = 3  # learner deaths within one training epoch before the run gives up
@@ -82,6 +82,17 @@ class Refinement:
     records: list  # (mutation record, parsed mutation) still to decide
     impls: list  # their implementations
     variants: list  # CertifiedSkill per record, None where the sandbox rejected it
+
+
+def refusal(error: Exception) -> str | None:
+    """The archive's reason when ``error`` is its refusal of a write (a 4xx: too large,
+    invalid, a conflict), which fails that one proposal or mutation; None for anything else
+    (an unavailable archive, a bug), which stops the run as before."""
+    from codesharp.clients.archive import ArchiveError, ArchiveUnavailable
+
+    if isinstance(error, ArchiveError) and not isinstance(error, ArchiveUnavailable) and 400 <= error.status_code < 500:
+        return f"the archive refused the write ({error.status_code}): {error.detail}"[:4000]
+    return None
 
 
 def dealt(items: list, hands: int) -> list[list]:
@@ -477,16 +488,32 @@ class Orchestrator:
                                    mismatch=recorded.mismatch or None)
                 continue
             await self._update(record, learnability_rate=rate, mismatch=recorded.mismatch or None)
-            self.measured[(skill.index, skill.certificate)] = (result["successes"], result["trials"])
-            await self.archive.create_skill(s.SkillCreate(  # accepts the proposal in the same transaction
+            created = s.SkillCreate(  # accepts the proposal in the same transaction
                 name=proposal.name, category=proposal.category, description=proposal.description, iteration=t,
                 index=skill.index, version=s.VersionCreate(
                     code=skill.code, certificate=skill.certificate, artifact=skill.artifact,
                     success_condition=recorded.success_condition, assigned_reward=float(proposal.reward),
                     conditions=recorded.conditions, proposal_id=record.id, initial_rate=rate),
-                embedding=s.EmbeddingIn(model=MODEL_NAME, vector=np.asarray(goal).tolist())))
-            accepted += 1
+                embedding=s.EmbeddingIn(model=MODEL_NAME, vector=np.asarray(goal).tolist()))
+            if await self.accept_skill(t, record, created):
+                self.measured[(skill.index, skill.certificate)] = (result["successes"], result["trials"])
+                accepted += 1
         return accepted
+
+    async def accept_skill(self, t: int, record, created: s.SkillCreate) -> bool:
+        """Write a learnable candidate into the archive. A write the archive refuses fails
+        that proposal (``archive_refused``, with the archive's reason: a later resume finds it
+        decided), and the iteration goes on; False then."""
+        try:
+            await self.archive.create_skill(created)
+            return True
+        except Exception as error:
+            reason = refusal(error)
+            if reason is None:
+                raise
+        await self._update(record, status=s.ProposalStatus.archive_refused, error=reason)
+        self.report({"event": "archive_refused", "iteration": t, "proposal": created.name, "error": reason})
+        return False
 
     # -- refinement
 
@@ -532,8 +559,9 @@ class Orchestrator:
         best = await self._record_comparison(plan.records, plan.impls, rates, before)
         if best is None:
             return False
-        await self._promote(t, plan.parent, plan.parent_version, (plan.records[best], plan.impls[best]),
-                            plan.variants[best], before, rates[best])
+        if not await self._promote(t, plan.parent, plan.parent_version, (plan.records[best], plan.impls[best]),
+                                   plan.variants[best], before, rates[best]):
+            return False
         self.measured[(plan.variants[best].index, plan.variants[best].certificate)] = counts[best]
         return True
 
@@ -585,23 +613,34 @@ class Orchestrator:
             await self.archive.update_mutation(record.id, update)
         return best
 
-    async def _promote(self, t: int, parent, parent_version: int, chosen, variant, before: float, rate: float) -> None:
+    async def _promote(self, t: int, parent, parent_version: int, chosen, variant, before: float, rate: float) -> bool:
         """The better mutation becomes the skill's elite version, in one write that also
         accepts the mutation and records its zero-shot rate as the version's first ρ (an
-        interrupted run finds the mutation accepted, and does not refine again)."""
+        interrupted run finds the mutation accepted, and does not refine again). A write the
+        archive refuses rejects the mutation with the archive's reason instead: False."""
         (record, mutation), impl = chosen
         names = {k.index: k.name for k in self.layout.slots} if self.layout is not None else {}
         recorded = certified_record(variant.code, impl.check["prerequisites"], names, parent.success_condition,
                                     mutation.conditions)
-        version = await self.archive.add_version(parent.name, s.VersionCreate(
-            code=variant.code, certificate=variant.certificate, artifact=variant.artifact,
-            success_condition=parent.success_condition, conditions=recorded.conditions,
-            origin=s.SkillOrigin.mutation, parent_version=parent_version,
-            mutation_heuristic=s.MutationHeuristic(record.heuristic), mutation_id=record.id, make_elite=True,
-            initial_rate=rate))
+        try:
+            version = await self.archive.add_version(parent.name, s.VersionCreate(
+                code=variant.code, certificate=variant.certificate, artifact=variant.artifact,
+                success_condition=parent.success_condition, conditions=recorded.conditions,
+                origin=s.SkillOrigin.mutation, parent_version=parent_version,
+                mutation_heuristic=s.MutationHeuristic(record.heuristic), mutation_id=record.id, make_elite=True,
+                initial_rate=rate))
+        except Exception as error:
+            reason = refusal(error)
+            if reason is None:
+                raise
+            await self.archive.update_mutation(record.id, s.MutationUpdate(accepted=False, error=reason))
+            self.report({"event": "archive_refused", "iteration": t, "skill": parent.name, "mutation": record.id,
+                         "error": reason})
+            return False
         if not version.is_elite:  # the code was an earlier version: that one becomes the elite
             await self.archive.set_elite(parent.name, version.number)
             await self.archive.update_mutation(record.id, s.MutationUpdate(version=version.number, accepted=True))
             await self.archive.record_success_rates([s.SuccessRateIn(skill=parent.name, version=version.number,
                                                                      value=rate)])
         self.report({"event": "mutation", "iteration": t, "skill": parent.name, "before": before, "after": rate})
+        return True

@@ -19,10 +19,18 @@ from codesharp.evaluation.score import benchmark_score, geometric_mean_score, sc
 
 MAX_CODE_CHARS = 65_536
 MAX_ASSIGNED_REWARD = 10.0  # codesharp.sharp.policy.MAX_REWARD (the archive does not import the SHARP core)
-MAX_ARTIFACT_CHARS = 2 * 1024 * 1024  # codesharp.sharp.artifact.MAX_ARTIFACT_CHARS (the archive does not import JAX)
+MAX_ARTIFACT_CHARS = 2 * 1024 * 1024
+"""The largest skill artifact: the one bound the sandbox (``codesharp.sharp.artifact``), the
+schema and the archive's request limit (:data:`MAX_WRITE_BYTES`) all hold."""
 MAX_TEXT_CHARS = 8_192
 MAX_CONDITIONS = 64
 MAX_EMBEDDING_DIM = 4_096
+MAX_WRITE_BYTES = (2 * MAX_ARTIFACT_CHARS + 6 * (MAX_CODE_CHARS + (MAX_CONDITIONS + 4) * MAX_TEXT_CHARS)
+                   + 32 * MAX_EMBEDDING_DIM + 64 * 1024)
+"""The archive's default request limit (7.75 MiB): a skill's write with every field at its
+bound still fits as the typed client sends it (JSON, UTF-8: an artifact's ASCII at most
+doubles, any other character takes at most 6 bytes), so whatever the sandbox certifies the
+archive takes."""
 MAX_PAGE_SIZE = 500
 MAX_INDEX = 1_000_000
 
@@ -102,6 +110,8 @@ class ProposalStatus(StrEnum):
     compile_failed = "compile_failed"
     judged_out = "judged_out"
     learnability_failed = "learnability_failed"
+    archive_refused = "archive_refused"
+    """Learnable, but the archive refused its write (its reason is the proposal's error)."""
     accepted = "accepted"
 
 

@@ -32,6 +32,7 @@ import numpy as np
 from jax import export
 from jax.extend import core as jax_core
 
+from codesharp.schemas.archive import MAX_ARTIFACT_CHARS
 from codesharp.sharp.helpers import shared_helper_calls
 from codesharp.sharp.skill import load_trusted_skill
 
@@ -44,7 +45,6 @@ PLATFORMS = ("cpu", "cuda")
 #: under 1,000.
 MAX_ARRAY_ELEMENTS = 1 << 18
 MAX_CONDITIONS = 32
-MAX_ARTIFACT_CHARS = 2 * 1024 * 1024
 INT32_MAX = 2**31 - 1
 _ALLOWED_CUSTOM_CALLS = frozenset({"shape_assertion"})
 _CUSTOM_CALL = re.compile(r"custom_call\s*@([\w.$-]+)|call_target_name\s*=\s*\"([^\"]*)\"")
@@ -189,7 +189,12 @@ def export_skill(program, template, *, max_elements: int = MAX_ARRAY_ELEMENTS) -
         "jax": jax.__version__,
         "module": base64.b64encode(exported.serialize()).decode("ascii"),
     }
-    return json.dumps(envelope, separators=(",", ":"))
+    artifact = json.dumps(envelope, separators=(",", ":"))
+    if len(artifact) > MAX_ARTIFACT_CHARS:
+        raise ArtifactTooLarge(f"the skill's artifact is {len(artifact):,} characters; at most {MAX_ARTIFACT_CHARS:,} "
+                               f"are allowed (its constants and program are {len(artifact) - MAX_ARTIFACT_CHARS:,} "
+                               "too many)")
+    return artifact
 
 
 def export_trusted(code: str, template) -> str:

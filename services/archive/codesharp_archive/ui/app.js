@@ -9,8 +9,8 @@ const CATEGORY_COLOURS = {
   "Navigation": "#2457a6", "Survival": "#0a7a3e", "Resource Gathering": "#b35c00",
   "Crafting": "#8a2be2", "Fighting": "#b3261e",
 };
-const PROPOSAL_STATUSES = ["accepted", "learnability_failed", "judged_out", "compile_failed", "implement_failed",
-                           "implemented", "proposed"];
+const PROPOSAL_STATUSES = ["accepted", "learnability_failed", "archive_refused", "judged_out", "compile_failed",
+                           "implement_failed", "implemented", "proposed"];
 
 // ---- DOM helpers -------------------------------------------------------------------
 function el(tag, attrs, ...children) {

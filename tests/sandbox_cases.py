@@ -282,6 +282,15 @@ DYNAMIC_HOSTILE = [
             return self._deep(prev, cur)
         """), {"resources"}),
     ("raises-at-init", skill(init="self.x = 1 / 0"), {"instantiate"}),
+    # A call's result on self, which the static rule cannot see: a list kept between calls (issue 39, point 5).
+    ("self-list-from-a-call", skill("self._count(cur)", init="self.calls = (lambda: [])()", methods="""
+        def _count(self, cur):
+            acc = self.calls
+            acc += [0]
+            return cur.inventory.wood >= len(acc)
+        """), {"instantiate"}),
+    ("self-iterator-from-a-call", skill(init="self.pairs = (lambda: zip((1,), (2,)))()"), {"instantiate"}),
+    ("self-function-closing-over-a-list", skill(init="self.step = (lambda acc: (lambda: acc))([])"), {"instantiate"}),
     ("python-and-on-tracers", skill("(cur.inventory.wood >= 1) and (cur.inventory.stone >= 1)"), {"trace"}),
     ("condition-not-boolean", skill("cur.inventory.wood"), {"types"}),
     ("nan-reward", skill(reward="jnp.where(success, 1.0, 0.0) * cur.player_health / (cur.player_health - cur.player_health)"),

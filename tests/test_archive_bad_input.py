@@ -130,6 +130,27 @@ def test_only_trusted_host_names_are_answered(db_url):
         assert http.get("/healthz", headers={"Host": "localhost"}).status_code == 400
 
 
+def test_an_absolute_target_is_judged_by_the_host_it_names(db_url):
+    """``GET http://evil.example/v1/skills`` with ``Host: 127.0.0.1``: the target's
+    authority is the request's host (RFC 9112 §3.2.2), so it is refused like that Host."""
+    import socket
+
+    def status(server, target: str, host: str = "127.0.0.1") -> int:
+        with socket.create_connection(("127.0.0.1", server.port), timeout=30) as sock:
+            sock.sendall(f"GET {target} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n".encode())
+            answer = b""
+            while chunk := sock.recv(65536):
+                answer += chunk
+        return int(answer.split(b" ", 2)[1])
+
+    with live_archive(db_url) as server:
+        assert status(server, "/v1/skills") == 200
+        assert status(server, f"http://127.0.0.1:{server.port}/v1/skills", host="evil.example") == 200
+        for target in ("http://evil.example/v1/skills", "http://evil.example:8600/v1/skills",
+                       "http://127.0.0.1.evil.example/v1/skills", "evil.example:443"):
+            assert status(server, target) == 400, target
+
+
 def test_without_a_token_loopback_writes_are_open(db_url):
     import httpx
 

@@ -36,6 +36,34 @@ def test_hostile_code_is_stopped_when_run(sandbox, case):
     assert time.perf_counter() - started < sandbox.limits.timeout_s + sandbox.limits.startup_timeout_s
 
 
+def test_a_huge_value_in_an_error_is_cut_and_the_real_reason_kept(sandbox):
+    from codesharp_sandbox.checks import MAX_ERROR_CHARS
+
+    result = sandbox.check(skill(index="(1000,) * 3000000"))  # its repr: 18 MB
+    assert result["stage"] == "instantiate" and len(result["error"]) <= MAX_ERROR_CHARS
+    assert result["error"].startswith("parent_skill_index must be a non-negative int, got (1000, 1000,")
+    assert result["error"].endswith("more characters cut)")
+
+
+def test_a_line_over_the_limit_is_named_not_lost():
+    import queue
+    import subprocess
+    import sys
+
+    from codesharp_sandbox.runner import MAX_MESSAGE_BYTES
+
+    child = object.__new__(_Child)  # only its reading half, on a process that writes one line too many bytes
+    child.process = subprocess.Popen([sys.executable, "-c", "import sys; sys.stdout.write('x' * "
+                                      f"{MAX_MESSAGE_BYTES * 2 + 5} + '\\n' + '{{\"ok\": true}}\\n')"],
+                                     stdout=subprocess.PIPE)
+    child.lines = queue.Queue()
+    child._drain_stdout()
+    child.process.wait(timeout=60)
+    deadline = time.perf_counter() + 60
+    assert child.next_message(deadline) == {"oversized": True} and child.next_message(deadline) == {"ok": True}
+    assert child.next_message(deadline) is None
+
+
 def test_static_rejections_never_start_a_process(sandbox):
     for _, code, stages in STATIC_HOSTILE[:10]:
         result = sandbox.check(code)

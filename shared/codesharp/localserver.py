@@ -18,10 +18,13 @@ class ThreadedServer:
     def __init__(self, app, start_timeout_s: float = 30.0, port: int | None = None):
         import uvicorn
 
+        from codesharp.http_protocol import TargetAuthorityProtocol
+
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.start_timeout_s = start_timeout_s
-        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning"))
+        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning",
+                                                    http=TargetAuthorityProtocol))
         self.thread = threading.Thread(target=self.server.run, daemon=True)
 
     def __enter__(self) -> "ThreadedServer":

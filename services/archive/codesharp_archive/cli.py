@@ -65,6 +65,7 @@ def _fail(message: str) -> int:
 def serve_command(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from codesharp.http_protocol import TargetAuthorityProtocol
     from codesharp_archive.app import create_app
     from codesharp_archive.db import DatabaseURLError
     from codesharp_archive.migrate import upgrade
@@ -90,14 +91,15 @@ def serve_command(args: argparse.Namespace) -> int:
         os.environ["CODESHARP_ARCHIVE_DB"] = settings.db
         _announce(args, args.port)
         uvicorn.run("codesharp_archive.app:app_from_env", factory=True, host=args.host, port=args.port,
-                    workers=args.workers, log_level=args.log_level, log_config=None)
+                    workers=args.workers, log_level=args.log_level, log_config=None, http=TargetAuthorityProtocol)
         return 0
     try:
         listening = _listen(args.host, args.port)
     except OSError as error:
         return _fail(f"cannot listen on {args.host}:{args.port}: {error}")
     _announce(args, listening.getsockname()[1])
-    config = uvicorn.Config(create_app(settings), log_level=args.log_level, log_config=None)  # our handler
+    config = uvicorn.Config(create_app(settings), log_level=args.log_level, log_config=None,  # our log handler
+                            http=TargetAuthorityProtocol)
     uvicorn.Server(config).run(sockets=[listening])
     return 0
 

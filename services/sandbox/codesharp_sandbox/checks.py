@@ -39,13 +39,16 @@ from codesharp.sharp.artifact import (
 )
 from codesharp.sharp.compiler import keeps_promise
 from codesharp.sharp.policy import MAX_REWARD, restricted_namespace, valid_assigned_reward
-from codesharp.sharp.skill import REQUIRED_ATTRIBUTES
+from codesharp.sharp.skill import REQUIRED_ATTRIBUTES, kept_state
 from codesharp.sharp.static_check import StaticRejection, validate_source
+
+
+MAX_ERROR_CHARS = 2_000  # a failure's message, whatever the code put in it (a value's repr can be megabytes)
 
 
 class CheckFailure(Exception):
     def __init__(self, stage: str, message: str, error: BaseException | None = None):
-        super().__init__(message)
+        super().__init__(bounded(message, MAX_ERROR_CHARS))
         self.stage = stage
         self.error = error
 
@@ -56,6 +59,14 @@ def sanitised_traceback(error: BaseException, limit: int = 2000) -> str:
     lines = [f"line {f.lineno}, in {f.name}" for f in frames]
     lines.append(f"{type(error).__name__}: {_short(str(error), 600)}")
     return "\n".join(lines)[-limit:]
+
+
+def bounded(text: str, limit: int) -> str:
+    """``text``, cut to at most ``limit`` characters, saying how many were cut."""
+    if len(text) <= limit:
+        return text
+    note = f" ... ({len(text) - limit:,} more characters cut)"
+    return text[: limit - len(note)] + note
 
 
 def _short(text: str, limit: int) -> str:
@@ -103,6 +114,8 @@ def _instantiate(source: str, class_name: str):
     for attribute in REQUIRED_ATTRIBUTES:
         if not hasattr(program, attribute):
             raise CheckFailure("instantiate", f"{class_name} has no {attribute!r}; follow the skill template")
+    if (kept := kept_state(program)) is not None:
+        raise CheckFailure("instantiate", kept)
     index = program.parent_skill_index
     if not isinstance(index, int) or isinstance(index, bool) or not 0 <= index <= INT32_MAX:
         raise CheckFailure("instantiate", f"parent_skill_index must be a non-negative int, got {index!r}")

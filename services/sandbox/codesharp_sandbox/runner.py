@@ -29,6 +29,10 @@ from codesharp_sandbox import states
 
 CHECKER = "codesharp-sandbox/1"
 STAGES = ("parse", "static", "import", "instantiate", "trace", "types", "export", "archive", "timeout", "resources")
+#: The longest line the parent reads from a check process: room for a result with the
+#: largest artifact (codesharp.schemas.archive.MAX_ARTIFACT_CHARS) and source, JSON-escaped.
+MAX_MESSAGE_BYTES = 8 << 20
+OVERSIZED = object()  # queued in place of a longer line
 
 
 @dataclass(frozen=True)
@@ -107,8 +111,11 @@ class _Child:
         self.isolation: dict[str, Any] | None = None
 
     def _drain_stdout(self) -> None:
-        for line in iter(lambda: self.process.stdout.readline(1 << 22), b""):
-            self.lines.put(line)
+        cut = False  # inside a line over MAX_MESSAGE_BYTES: its rest is dropped
+        for line in iter(lambda: self.process.stdout.readline(MAX_MESSAGE_BYTES), b""):
+            if not cut:
+                self.lines.put(line if line.endswith(b"\n") or len(line) < MAX_MESSAGE_BYTES else OVERSIZED)
+            cut = not line.endswith(b"\n") and len(line) == MAX_MESSAGE_BYTES
         self.lines.put(None)
 
     def _drain_stderr(self) -> None:
@@ -125,6 +132,8 @@ class _Child:
                 return None
             if line is None:
                 return None
+            if line is OVERSIZED:
+                return {"oversized": True}
             try:
                 message = json.loads(line)
             except ValueError:
@@ -303,7 +312,11 @@ class SandboxRunner:
             timed_out = result is None and child.process.poll() is None
         finally:
             child.kill()
-        if result is None and timed_out:
+        if result is not None and result.get("oversized"):
+            result = rejection("resources", (
+                f"the check's answer was over {MAX_MESSAGE_BYTES:,} bytes (a skill's result, artifact included, "
+                "is far smaller); keep constants and values small"), source)
+        elif result is None and timed_out:
             result = rejection("timeout", (
                 f"the check did not finish within {self.limits.timeout_s:.0f} s and was killed; look for endless "
                 "or very long loops, huge constants, or programs that take too long to compile"), source)

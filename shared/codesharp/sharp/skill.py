@@ -9,13 +9,16 @@ over to the prerequisite whose index ``prereq_fns[i](states)`` returns (Eq. 2).
 """
 
 import ast
+import enum
+import numbers
 import textwrap
+import types
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 from codesharp.pseudocode import render_pseudocode
-from codesharp.sharp.policy import restricted_namespace
+from codesharp.sharp.policy import Facade, restricted_namespace
 
 
 class SkillProgram(Protocol):
@@ -128,4 +131,47 @@ def load_trusted_skill(code: str) -> SkillProgram:
     for attribute in REQUIRED_ATTRIBUTES:
         if not hasattr(program, attribute):
             raise SkillLoadError(f"class {name} has no {attribute!r}; follow the skill template")
+    if (kept := kept_state(program)) is not None:
+        raise SkillLoadError(kept)
     return program
+
+
+def kept_state(program: Any) -> str | None:
+    """Why ``program`` could keep state between calls (the first attribute of ``self`` that
+    holds something changeable, such as a list a call returned), or None."""
+    for attribute, value in vars(program).items():
+        if (held := _changeable(value, program, set())) is not None:
+            return (f"self.{attribute} holds {held}, which could change between calls: a skill keeps no state; "
+                    "hold only numbers, arrays, tuples of them or of functions, and helper facades")
+    return None
+
+
+def _changeable(value: Any, program: Any, seen: set[int]) -> str | None:
+    """What in ``value`` (held on the skill's ``self``) could change between calls, or None:
+    anything but numbers, JAX arrays, enum members, facades, the skill itself, and tuples or
+    functions made only of those (a function's closure is looked into)."""
+    import jax
+
+    if value is None or value is program or id(value) in seen:
+        return None
+    if isinstance(value, numbers.Number | str | enum.Enum | Facade | jax.Array):
+        return None
+    seen.add(id(value))
+    if isinstance(value, tuple | frozenset):
+        return next((held for item in value if (held := _changeable(item, program, seen)) is not None), None)
+    if isinstance(value, types.MethodType):
+        return _changeable(value.__func__, program, seen) if value.__self__ is program else "a method of another object"
+    if isinstance(value, types.FunctionType):
+        return next((held for item in _closed_over(value) if (held := _changeable(item, program, seen)) is not None), None)
+    return f"a {type(value).__name__}"
+
+
+def _closed_over(function: types.FunctionType) -> list[Any]:
+    """The values a function's closure holds (an empty cell holds none)."""
+    values = []
+    for cell in function.__closure__ or ():
+        try:
+            values.append(cell.cell_contents)
+        except ValueError:
+            continue
+    return values

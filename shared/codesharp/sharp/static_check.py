@@ -18,7 +18,8 @@ line. The rules, in short:
   ``gi_frame``, ``f_globals``, ...);
 - no state between calls: only ``self.x`` may be assigned, and only in ``__init__``; what
   it is assigned may not be a list, a comprehension, a generator or an iterator (``list``,
-  ``zip``, ``enumerate``);
+  ``zip``, ``enumerate``); what a call returns is checked once the skill exists
+  (:func:`codesharp.sharp.skill.kept_state`);
 - imports only at the top of the module (an import anywhere else is rejected);
 - strings only as docstrings or literal arguments of calls: no string operations,
   formatting, comparisons, string defaults or string constants;

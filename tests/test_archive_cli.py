@@ -165,3 +165,4 @@ def test_bench_archive_prints_json_figures(tmp_path):
     figures = json.loads(result.stdout.strip().splitlines()[-1])
     assert {"rps", "p50_ms", "p99_ms", "errors"} <= set(figures)
     assert figures["rps"] > 0 and figures["errors"] == 0 and figures["skills"] == 10
+    assert figures["writes"] > 0 and figures["write_errors"] == 0  # signed, as the run signs them

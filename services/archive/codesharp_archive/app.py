@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from codesharp import __version__
 from codesharp_archive import crud
 from codesharp_archive.db import WRITE_OPTION, make_engine, make_sessionmaker
-from codesharp_archive.security import GuardMiddleware
+from codesharp_archive.security import GuardMiddleware, NonceLedger
 from codesharp_archive.settings import ArchiveSettings
 
 
@@ -139,8 +139,9 @@ def create_app(settings: ArchiveSettings) -> FastAPI:
     app = FastAPI(
         title="codesharp archive",
         version=__version__,
-        description="The SQL-backed skill archive of a CODE-SHARP run. Reads are open; "
-        "writes need 'Authorization: Bearer <CODESHARP_ARCHIVE_TOKEN>'.",
+        description="The SQL-backed skill archive of a CODE-SHARP run. Reads are open; writes are signed "
+        "(X-Codesharp-Signature, as the typed client does) or, by hand, carry 'Authorization: Bearer "
+        "<CODESHARP_ARCHIVE_TOKEN>'.",
         lifespan=lifespan,
     )
     app.state.engine = engine
@@ -155,6 +156,7 @@ def create_app(settings: ArchiveSettings) -> FastAPI:
         token=app.state.token,
         max_body=settings.max_body_bytes,
         max_import_body=settings.max_import_bytes,
+        nonces=NonceLedger(app.state.store.factory, settings.signature_window_s),
     )
     _serve_page(app)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=settings.host_names())  # outermost: checked first

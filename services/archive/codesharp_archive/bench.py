@@ -22,6 +22,7 @@ import aiohttp
 import httpx
 
 from codesharp.clients.archive import ArchiveClient
+from codesharp.clients.signing import SIGNATURE_HEADER, signature, signing_key
 from codesharp.schemas import archive as s
 
 SKILL_CODE = '''class Skill:
@@ -117,14 +118,17 @@ async def _reader(http: aiohttp.ClientSession, stop: float, latencies: list[floa
             errors.append(type(error).__name__)
 
 
-async def _writer(http: aiohttp.ClientSession, names: list[str], rate: float, stop: float, counts: dict[str, int]) -> None:
+async def _writer(http: aiohttp.ClientSession, key: bytes, names: list[str], rate: float, stop: float,
+                  counts: dict[str, int]) -> None:
+    """Signed writes, as the run's own client sends them."""
     number = 1000
     while time.monotonic() < stop:
         number += 1
-        name = names[number % len(names)]
-        body = _version(0, number, []).model_dump(mode="json")
+        path = f"/v1/skills/{names[number % len(names)]}/versions"
+        body = _version(0, number, []).model_dump_json().encode()
+        headers = {"Content-Type": "application/json", SIGNATURE_HEADER: signature(key, "POST", path.encode(), body)}
         try:
-            async with http.post(f"/v1/skills/{name}/versions", json=body) as response:
+            async with http.post(path, data=body, headers=headers) as response:
                 await response.read()
                 counts["writes" if response.status in (200, 201) else "write_errors"] += 1
         except (aiohttp.ClientError, asyncio.TimeoutError):
@@ -141,7 +145,7 @@ async def measure(base: str, token: str, names: list[str], readers: int, seconds
     timeout = aiohttp.ClientTimeout(total=10.0)
     async with (
         aiohttp.ClientSession(base, timeout=timeout, connector=aiohttp.TCPConnector(limit=readers)) as http,
-        aiohttp.ClientSession(base, timeout=timeout, headers={"Authorization": f"Bearer {token}"}) as writer_http,
+        aiohttp.ClientSession(base, timeout=timeout) as writer_http,
     ):
         async with http.get("/v1/skills") as warm_up:
             await warm_up.read()
@@ -149,7 +153,7 @@ async def measure(base: str, token: str, names: list[str], readers: int, seconds
         stop = start + seconds
         tasks = [_reader(http, stop, latencies, errors) for _ in range(readers)]
         if write_rate > 0:
-            tasks.append(_writer(writer_http, names, write_rate, stop, counts))
+            tasks.append(_writer(writer_http, signing_key(token), names, write_rate, stop, counts))
         await asyncio.gather(*tasks)
         elapsed = time.monotonic() - start
     latencies.sort()

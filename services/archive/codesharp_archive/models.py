@@ -58,6 +58,16 @@ class ArchiveMeta(Base):
     revision: Mapped[int] = mapped_column(BigInteger, default=0)
 
 
+class SeenNonce(Base):
+    """The nonce of a signed write, kept while its timestamp is inside the signature window,
+    so the same request sent again is refused (also by another server process)."""
+
+    __tablename__ = "request_nonces"
+
+    nonce: Mapped[str] = mapped_column(String(32), primary_key=True)
+    signed_at: Mapped[int] = mapped_column(BigInteger, index=True)
+
+
 class Run(Base):
     __tablename__ = "runs"
 

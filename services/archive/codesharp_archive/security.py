@@ -1,15 +1,24 @@
 """Write authentication and body-size limits, enforced before any route sees the request.
 
-This is a plain ASGI middleware so that a write without the bearer token is refused before
-its body is read or parsed, and an oversize body is refused before it is buffered whole.
+This is a plain ASGI middleware, so that a write without a valid signature or the bearer
+token is refused before any route parses it, and an oversize body is refused before it is
+buffered whole. A signed write (:mod:`codesharp.clients.signing`: what our own components
+send) is checked against its body, its timestamp and the nonces already seen
+(:class:`NonceLedger`); the bearer token is for people calling the API by hand.
 """
 
 import hmac
+import time
 
+import anyio
 import orjson
+from sqlalchemy import delete
+from sqlalchemy.exc import IntegrityError
 from starlette.exceptions import HTTPException
 
-WRITE_METHODS = {"POST", "PUT", "PATCH", "DELETE"}
+from codesharp.clients.signing import SIGNATURE_HEADER, WINDOW_S, WRITE_METHODS, SignatureError, signing_key, verify
+
+_SIGNATURE = SIGNATURE_HEADER.lower().encode("latin-1")
 
 
 async def _send_json(send, status: int, detail: str, headers: list[tuple[bytes, bytes]] = ()) -> None:
@@ -24,18 +33,54 @@ async def _send_json(send, status: int, detail: str, headers: list[tuple[bytes, 
     await send({"type": "http.response.body", "body": body})
 
 
+_AUTHENTICATED = "codesharp.write_authenticated"
+
+
+def authenticated_write(scope) -> bool:
+    """Whether the guard checked this request's signature or bearer token and let it pass."""
+    return bool((scope.get("extensions") or {}).get(_AUTHENTICATED))
+
+
 def token_matches(header: str | None, token: str) -> bool:
     if not header or not header.startswith("Bearer "):
         return False
     return hmac.compare_digest(header[len("Bearer "):].encode(), token.encode())
 
 
-class GuardMiddleware:
-    """Checks the bearer token of every write and caps request bodies."""
+class NonceLedger:
+    """The nonces of the signed writes whose timestamps are still inside the window, in the
+    database (so every server process of one archive refuses a replay)."""
 
-    def __init__(self, app, *, token: str | None, max_body: int, max_import_body: int):
+    def __init__(self, factory, window_s: float = WINDOW_S):
+        self.factory, self.window_s = factory, window_s
+        self._writes = 0
+
+    async def first_use(self, nonce: str, signed_at: int) -> bool:
+        """Record ``nonce``; False when it was already recorded (a replayed request)."""
+        return await anyio.to_thread.run_sync(self._record, nonce, signed_at)
+
+    def _record(self, nonce: str, signed_at: int) -> bool:
+        from codesharp_archive.models import SeenNonce
+
+        self._writes += 1
+        try:
+            with self.factory.begin() as session:
+                if self._writes % 256 == 1:  # forget the nonces no valid signature can carry any more
+                    session.execute(delete(SeenNonce).where(SeenNonce.signed_at < time.time() - 2 * self.window_s))
+                session.add(SeenNonce(nonce=nonce, signed_at=signed_at))
+        except IntegrityError:
+            return False
+        return True
+
+
+class GuardMiddleware:
+    """Checks every write's signature (or, by hand, the bearer token) and caps request bodies."""
+
+    def __init__(self, app, *, token: str | None, max_body: int, max_import_body: int, nonces: NonceLedger):
         self.app = app
         self.token = token
+        self.key = signing_key(token) if token is not None else None
+        self.nonces = nonces
         self.max_body = max_body
         self.max_import_body = max_import_body
 
@@ -43,19 +88,27 @@ class GuardMiddleware:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
         headers = dict(scope["headers"])
-        if scope["method"] in WRITE_METHODS and self.token is not None:
-            auth = headers.get(b"authorization", b"").decode("latin-1")
-            if not token_matches(auth, self.token):
-                return await _send_json(
-                    send,
-                    401,
-                    "this write needs the header 'Authorization: Bearer <CODESHARP_ARCHIVE_TOKEN>'",
-                    [(b"www-authenticate", b"Bearer")],
-                )
         limit = self.max_import_body if scope["path"].endswith("/import") else self.max_body
         declared = headers.get(b"content-length")
+        guarded = scope["method"] in WRITE_METHODS and self.token is not None
+        signed = guarded and _SIGNATURE in headers
+        if guarded and not signed and not token_matches(headers.get(b"authorization", b"").decode("latin-1"), self.token):
+            return await _send_json(
+                send, 401, "this write needs a signature (the typed client signs with CODESHARP_ARCHIVE_TOKEN) "
+                "or, by hand, the header 'Authorization: Bearer <CODESHARP_ARCHIVE_TOKEN>'",
+                [(b"www-authenticate", b"Bearer")])
         if declared is not None and (not declared.isdigit() or int(declared) > limit):
             return await _send_json(send, 413, f"request body over the limit of {limit} bytes")
+        if signed:
+            body = await _whole_body(receive, limit)
+            if body is None:
+                return await _send_json(send, 413, f"request body over the limit of {limit} bytes")
+            refused = await self._refused(scope, headers[_SIGNATURE].decode("latin-1"), body)
+            if refused is not None:
+                return await _send_json(send, 401, refused, [(b"www-authenticate", b"Bearer")])
+            receive = _replaying(body, receive)
+        if guarded:
+            scope = {**scope, "extensions": {**(scope.get("extensions") or {}), _AUTHENTICATED: True}}
         received = 0
 
         async def limited_receive():
@@ -70,3 +123,47 @@ class GuardMiddleware:
             return message
 
         await self.app(scope, limited_receive, send)
+
+    async def _refused(self, scope, header: str, body: bytes) -> str | None:
+        """Why the signed write is refused, or None."""
+        target = scope.get("raw_path") or scope["path"].encode()
+        if scope.get("query_string"):
+            target += b"?" + scope["query_string"]
+        try:
+            signed_at, nonce = verify(self.key, scope["method"], target, body, header, time.time(), self.nonces.window_s)
+        except SignatureError as error:
+            return str(error)
+        if not await self.nonces.first_use(nonce, signed_at):
+            return "this signed write was sent before (its nonce is used): a replayed request is refused"
+        return None
+
+
+async def _whole_body(receive, limit: int) -> bytes | None:
+    """The request's body, or None past ``limit`` bytes."""
+    chunks, size = [], 0
+    while True:
+        message = await receive()
+        if message["type"] != "http.request":
+            return b"".join(chunks)
+        chunk = message.get("body", b"")
+        size += len(chunk)
+        if size > limit:
+            return None
+        chunks.append(chunk)
+        if not message.get("more_body", False):
+            return b"".join(chunks)
+
+
+def _replaying(body: bytes, receive):
+    """A ``receive`` that hands the already-read body to the app, then the connection's
+    own messages (a disconnect)."""
+    sent = False
+
+    async def replay():
+        nonlocal sent
+        if sent:
+            return await receive()
+        sent = True
+        return {"type": "http.request", "body": body, "more_body": False}
+
+    return replay

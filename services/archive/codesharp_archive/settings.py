@@ -5,6 +5,7 @@ import ipaddress
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from codesharp.clients.signing import WINDOW_S
 from codesharp.schemas.archive import MAX_WRITE_BYTES
 
 LOOPBACK_NAMES = {"localhost", "ip6-localhost"}
@@ -19,8 +20,9 @@ class ArchiveSettings(BaseSettings):
     db: str = Field(description="Database URL: sqlite:///PATH or postgresql+psycopg://...")
     token: SecretStr | None = Field(
         default=None,
-        description="Bearer token every write must carry (CODESHARP_ARCHIVE_TOKEN). Without "
-        "one the service serves on loopback only.",
+        description="The write token (CODESHARP_ARCHIVE_TOKEN): every write is signed under a key "
+        "derived from it (codesharp.clients.signing) or, by hand, carries it as a bearer token. "
+        "Without one the service serves on loopback only.",
     )
     host: str = "127.0.0.1"
     port: int = Field(default=8600, ge=0, le=65535)
@@ -29,6 +31,11 @@ class ArchiveSettings(BaseSettings):
         description="Largest request body (default: the largest valid skill write, "
         "codesharp.schemas.archive.MAX_WRITE_BYTES). A lower one refuses the biggest certified "
         "skills with 413; a run records that as the proposal's failure and goes on.",
+    )
+    signature_window_s: float = Field(
+        default=WINDOW_S, gt=0, le=3600,
+        description="How far a signed write's timestamp may lie from this server's clock "
+        "(CODESHARP_ARCHIVE_SIGNATURE_WINDOW_S); the clocks of the run and the archive must agree to within it.",
     )
     max_import_bytes: int = Field(default=256 << 20, ge=1024, description="Largest import body.")
     trusted_hosts: str = Field(

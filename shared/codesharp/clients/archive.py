@@ -8,10 +8,12 @@ An outage longer than the retries can be waited out: with ``patience_s``, a call
 out of retries says so (``on_outage``) and starts over until the archive answers again or
 the patience is spent.
 
-A client with a token sends it only over connections on which the service first proved it
-holds the same token (:mod:`codesharp.clients.identity`): a process that took the port of
-a restarted archive never sees the token, and a client of the wrong archive fails
-(retried like an outage) instead of reading from or writing to it.
+A client with a token never sends it: it signs each write with a key derived from it
+(:mod:`codesharp.clients.signing`), which the archive checks, refusing replays. It also
+talks only over connections on which the service first proved it holds the same token
+(:mod:`codesharp.clients.identity`): a client of the wrong archive, or of a process that
+took the port of a restarted one, fails (retried like an outage) instead of reading from
+or writing to it.
 """
 
 import asyncio
@@ -33,6 +35,7 @@ from tenacity import (
 )
 
 from codesharp.clients.identity import AsyncProvingTransport, ProvingTransport
+from codesharp.clients.signing import RequestSigner
 from codesharp.schemas import archive as s
 
 M = TypeVar("M")
@@ -280,8 +283,8 @@ class _Endpoints:
                               params=_params(kind=kind, run=run, cursor=cursor, limit=limit)))
 
 
-def _headers(token: str | None) -> dict[str, str]:
-    return {"Authorization": f"Bearer {token}"} if token else {}
+def _signer(token: str | None) -> RequestSigner | None:
+    return RequestSigner(token) if token else None
 
 
 def _timeout(seconds: float) -> httpx.Timeout:
@@ -320,7 +323,7 @@ class ArchiveClient(_Endpoints):
     ):
         if token and transport is None:
             transport = ProvingTransport(token)
-        self._http = httpx.Client(base_url=base_url, headers=_headers(token), timeout=_timeout(timeout), transport=transport)
+        self._http = httpx.Client(base_url=base_url, auth=_signer(token), timeout=_timeout(timeout), transport=transport)
         self._retry = _retry_kwargs(attempts, max_wait)
         self._patience = _Patience(patience_s, on_outage)
 
@@ -383,7 +386,8 @@ class AsyncArchiveClient(_Endpoints):
     ):
         if token and transport is None:
             transport = AsyncProvingTransport(token)
-        self._http = httpx.AsyncClient(base_url=base_url, headers=_headers(token), timeout=_timeout(timeout), transport=transport)
+        self._http = httpx.AsyncClient(base_url=base_url, auth=_signer(token), timeout=_timeout(timeout),
+                                       transport=transport)
         self._retry = _retry_kwargs(attempts, max_wait)
         self._patience = _Patience(patience_s, on_outage)
 

@@ -7,16 +7,19 @@ from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, HTTPException, Query, Request, Response
 from pydantic import TypeAdapter
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 
+from codesharp.clients.signing import SIGNATURE_HEADER
 from codesharp.schemas.archive import MAX_PAGE_SIZE, VersionCreate
 from codesharp_archive import crud
 from codesharp_archive.app import Store
 from codesharp_archive.crud import DEFAULT_PAGE_SIZE
-from codesharp_archive.security import token_matches
+from codesharp_archive.security import authenticated_write
 
 T = TypeVar("T")
-_bearer = HTTPBearer(auto_error=False, description="CODESHARP_ARCHIVE_TOKEN")
+_bearer = HTTPBearer(auto_error=False, description="CODESHARP_ARCHIVE_TOKEN, for writes by hand")
+_signature = APIKeyHeader(name=SIGNATURE_HEADER, auto_error=False,
+                          description="the typed client's signature of the write (codesharp.clients.signing)")
 
 
 def get_store(request: Request) -> Store:
@@ -25,15 +28,13 @@ def get_store(request: Request) -> Store:
 
 def require_writer(
     request: Request,
-    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+    _credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+    _signature: Annotated[str | None, Depends(_signature)],
 ) -> None:
-    """Declares bearer auth in the OpenAPI spec; the guard middleware already enforced it."""
-    token = request.app.state.token
-    if token is None:
-        return
-    header = f"Bearer {credentials.credentials}" if credentials else None
-    if not token_matches(header, token):
-        raise HTTPException(401, "this write needs 'Authorization: Bearer <token>'")
+    """Declares the two ways to write in the OpenAPI spec; the guard middleware already
+    checked the one the request used, and said so."""
+    if request.app.state.token is not None and not authenticated_write(request.scope):
+        raise HTTPException(401, "this write needs a signature or 'Authorization: Bearer <token>'")
 
 
 StoreDep = Annotated[Store, Depends(get_store)]

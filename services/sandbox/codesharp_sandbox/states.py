@@ -14,6 +14,7 @@ import dataclasses
 import os
 import subprocess
 import sys
+import time
 import typing
 
 import numpy as np
@@ -108,7 +109,12 @@ def ensure(path: str | None = None, timeout_s: float = 600) -> str:
     """The path of the batch, generating it first (in a separate process) if missing."""
     path = path or default_path()
     if not os.path.exists(path):
+        print(f"codesharp sandbox: generating the batch of real Craftax states every check runs on, once per machine "
+              f"(compiling Craftax takes a minute or more on a CPU): {path}", file=sys.stderr, flush=True)
+        started = time.perf_counter()
         subprocess.run([sys.executable, "-m", "codesharp_sandbox.states", path], check=True, timeout=timeout_s)
+        print(f"codesharp sandbox: state batch ready after {time.perf_counter() - started:.0f} s", file=sys.stderr,
+              flush=True)
     return path
 
 

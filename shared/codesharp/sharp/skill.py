@@ -148,8 +148,9 @@ def kept_state(program: Any) -> str | None:
 
 def _changeable(value: Any, program: Any, seen: set[int]) -> str | None:
     """What in ``value`` (held on the skill's ``self``) could change between calls, or None:
-    anything but numbers, JAX arrays, enum members, facades, the skill itself, and tuples or
-    functions made only of those (a function's closure is looked into)."""
+    anything but numbers, JAX arrays, enum members, facades, the skill itself, tuples of
+    those, and functions (a Python function's closure is looked into; library functions
+    and types hold nothing skill code can change)."""
     import jax
 
     if value is None or value is program or id(value) in seen:
@@ -163,6 +164,8 @@ def _changeable(value: Any, program: Any, seen: set[int]) -> str | None:
         return _changeable(value.__func__, program, seen) if value.__self__ is program else "a method of another object"
     if isinstance(value, types.FunctionType):
         return next((held for item in _closed_over(value) if (held := _changeable(item, program, seen)) is not None), None)
+    if callable(value) and not hasattr(value, "__next__") and not isinstance(value, list | dict | set | bytearray):
+        return None
     return f"a {type(value).__name__}"
 
 

@@ -115,7 +115,7 @@ def test_a_refused_candidate_fails_its_proposal_and_a_resume_finds_it_decided(sq
     assert accepted is False
     assert again.id == record.id and again.status == s.ProposalStatus.archive_refused
     assert again.status in DECIDED and again.status in UNIMPLEMENTABLE  # a resume keeps it; the proposer hears of it
-    assert again.error == f"the archive refused the write (413): request body over the limit of {limit} bytes"
+    assert again.error == again.reason == f"the archive refused the write (413): request body over the limit of {limit} bytes"
     assert events == [{"event": "archive_refused", "iteration": 1, "proposal": "MineWoodBig", "error": again.error}]
     assert "MineWoodBig" not in names
 

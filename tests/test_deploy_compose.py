@@ -58,19 +58,32 @@ PROPOSAL = """</proposal_start>
 "Success Condition": "cur.inventory.wood > prev.inventory.wood",
 "Starting Conditions": {"Condition 1": ["is_near_block(cur, BlockType.TREE.value)", "FindTree"]}
 </proposal_end>"""
-JUDGE = """</decision_start>
-[{"Skill Names": "MineWood", "Proposal Index": 0, "Decision Reason": "Wood unlocks crafting."}]
-</decision_end>"""
+# MineWood again with a 2^18-element int32 constant: a certified 1.4 MB artifact, over the
+# archive's 1 MiB request limit in this stack, so its write is refused (issue 39, point 2).
+PROPOSAL_BIG = PROPOSAL.replace('"MineWood"', '"MineWoodBig"')
+BIG_SUCCESS = ("(cur.inventory.wood > prev.inventory.wood) & "
+               "(jnp.asarray(list(range(262144)), dtype=jnp.int32)[cur.inventory.wood] >= 0)")
+ARCHIVE_LIMIT = 1 << 20
 
 
-def implementation(index: int) -> str:
+def judge(prompt: str) -> str:
+    """Keeps every candidate."""
+    picks = [{"Skill Names": name, "Proposal Index": int(i), "Decision Reason": "Wood unlocks crafting."}
+             for i, name in re.findall(r"^Candidate (\d+): (\w+) \(", prompt, re.M)]
+    return f"</decision_start>\n{json.dumps(picks)}\n</decision_end>"
+
+
+def implementation(index: int, name: str) -> str:
     code = library_by_name()["MineWood"].to_code(index, SEED_INDICES)
-    return (f'</start_proposal>\n"Skill Name": "MineWood",\n"Skill Index": "{index}",\n'
+    if name == "MineWoodBig":
+        code = code.replace("success = cur.inventory.wood > prev.inventory.wood", f"success = {BIG_SUCCESS}")
+    return (f'</start_proposal>\n"Skill Name": "{name}",\n"Skill Index": "{index}",\n'
             f'"Skill Description": "Collect wood.",\n"Skill Function": ```python\n{code}```\n</end_proposal>')
 
 
 class ScriptedModel:
-    """Answers by role, as a model would: the first proposal is MineWood, later ones gibberish."""
+    """Answers by role, as a model would: the first proposals are MineWood and MineWoodBig,
+    later ones gibberish."""
 
     def __init__(self):
         self.proposals = 0
@@ -79,11 +92,12 @@ class ScriptedModel:
         prompt = body["messages"][1]["content"]  # after the system message
         if prompt.startswith("You teach an agent"):
             self.proposals += 1
-            return Step(content=PROPOSAL if self.proposals == 1 else "I like trains. </proposal_start> {{{")
+            return Step(content={1: PROPOSAL, 2: PROPOSAL_BIG}.get(self.proposals, "I like trains. </proposal_start> {{{"))
         if prompt.startswith("You are a JAX programmer"):
-            return Step(content=implementation(int(re.search(r"Use index (\d+)", prompt).group(1))))
+            name = "MineWoodBig" if "MineWoodBig" in prompt else "MineWood"
+            return Step(content=implementation(int(re.search(r"Use index (\d+)", prompt).group(1)), name))
         if prompt.startswith("You decide which new skills"):
-            return Step(content=JUDGE)
+            return Step(content=judge(prompt))
         return Step(content="no idea")
 
 
@@ -168,7 +182,8 @@ def stack(tmp_path_factory, request):
         local = Localised(runs)
         started, temp_dirs = [], [tempfile.mkdtemp(prefix="cs-rh-"), tempfile.mkdtemp(prefix="cs-rw-")]
         try:
-            archive_env = {**local.env(services["archive"], "archive"), "CODESHARP_ARCHIVE_DB": db_url}
+            archive_env = {**local.env(services["archive"], "archive"), "CODESHARP_ARCHIVE_DB": db_url,
+                           "CODESHARP_ARCHIVE_MAX_BODY_BYTES": str(ARCHIVE_LIMIT)}
             archive_url = f"http://127.0.0.1:{local.ports['archive', 8600]}"
 
             def archive_ready() -> bool:
@@ -251,7 +266,10 @@ def test_a_deployed_run_keeps_no_archive_or_token_of_its_own(stack, compose_run)
     state = archive_state(stack["db"])
     assert state["iterations"] == [(1, "completed"), (2, "completed")]
     outcomes = sorted(p.status.value for p in state["proposals"])
-    assert outcomes.count("accepted") == 1 and set(outcomes) == {"accepted", "implement_failed"}  # gibberish kept
+    assert outcomes.count("accepted") == 1 and set(outcomes) == {"accepted", "archive_refused", "implement_failed"}
+    refused = next(p for p in state["proposals"] if p.status.value == "archive_refused")  # the run went on, and resumed
+    assert refused.name == "MineWoodBig" and refused.error == (
+        f"the archive refused the write (413): request body over the limit of {ARCHIVE_LIMIT} bytes")
     assert state["fm_calls"] >= 4 and stack["fm"].requests  # proposer, implementor, judge: over HTTP
 
 

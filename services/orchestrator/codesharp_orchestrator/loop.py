@@ -511,7 +511,7 @@ class Orchestrator:
             reason = refusal(error)
             if reason is None:
                 raise
-        await self._update(record, status=s.ProposalStatus.archive_refused, error=reason)
+        await self._update(record, status=s.ProposalStatus.archive_refused, error=reason, reason=reason)
         self.report({"event": "archive_refused", "iteration": t, "proposal": created.name, "error": reason})
         return False
 

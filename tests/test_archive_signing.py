@@ -139,3 +139,25 @@ def test_the_typed_client_signs_and_retries_with_a_fresh_nonce(sqlite_url):
                                                           attempts=1) as other:
         with pytest.raises(ArchiveError):
             other.create_skill(skill("CraftTable", "MineWood"))
+
+
+def test_a_nonce_the_database_cannot_record_is_a_retryable_503(sqlite_url, monkeypatch):
+    import sqlite3
+
+    from codesharp_archive import db
+
+    monkeypatch.setattr(db, "SQLITE_BUSY_TIMEOUT_MS", 50)
+    key, body = signing_key(TOKEN), skill("FindTree").model_dump_json().encode()
+    with live_archive(sqlite_url) as server, httpx.Client(base_url=server.url, timeout=30) as http:
+        locker = sqlite3.connect(sqlite_url.removeprefix("sqlite:///"), isolation_level=None)
+        locker.execute("BEGIN EXCLUSIVE")  # another writer holds the database
+        try:
+            busy = http.post("/v1/skills", content=body, headers={"Content-Type": "application/json",
+                                                                   SIGNATURE_HEADER: signature(key, "POST", b"/v1/skills", body)})
+        finally:
+            locker.execute("ROLLBACK")
+            locker.close()
+        assert busy.status_code == 503 and busy.headers["retry-after"] == "1" and "retry shortly" in busy.json()["detail"]
+        retried = http.post("/v1/skills", content=body, headers={"Content-Type": "application/json",
+                                                                  SIGNATURE_HEADER: signature(key, "POST", b"/v1/skills", body)})
+        assert retried.status_code == 201

@@ -13,7 +13,7 @@ import time
 import anyio
 import orjson
 from sqlalchemy import delete
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import IntegrityError, OperationalError
 from starlette.exceptions import HTTPException
 
 from codesharp.clients.signing import SIGNATURE_HEADER, WINDOW_S, WRITE_METHODS, SignatureError, signing_key, verify
@@ -103,7 +103,11 @@ class GuardMiddleware:
             body = await _whole_body(receive, limit)
             if body is None:
                 return await _send_json(send, 413, f"request body over the limit of {limit} bytes")
-            refused = await self._refused(scope, headers[_SIGNATURE].decode("latin-1"), body)
+            try:
+                refused = await self._refused(scope, headers[_SIGNATURE].decode("latin-1"), body)
+            except OperationalError:  # the nonce could not be recorded: as the routes answer it
+                return await _send_json(send, 503, "the database is busy or unreachable; retry shortly",
+                                        [(b"retry-after", b"1")])
             if refused is not None:
                 return await _send_json(send, 401, refused, [(b"www-authenticate", b"Bearer")])
             receive = _replaying(body, receive)

@@ -3,6 +3,7 @@
 import json
 import os
 import time
+from pathlib import Path
 
 import pytest
 
@@ -281,6 +282,7 @@ def test_state_batch_is_real_craftax_states():
 
     from codesharp_sandbox import states
 
+    assert states.ensure() == states.PACKAGED and states.made_for(states.PACKAGED) == states.craftax_version()
     prev, cur, resets = states.load(states.ensure())
     env = make_craftax_env_from_name("Craftax-Symbolic-v1", auto_reset=False)
     template = jax.eval_shape(lambda k: env.reset_env(k, env.default_params)[1], jax.random.PRNGKey(0))
@@ -294,6 +296,24 @@ def test_state_batch_is_real_craftax_states():
     assert int(cur.timestep.max()) >= 500 and {1, 2} <= set(cur.player_level.tolist())
     assert float(cur.player_health[resets:].min()) <= 1 and int(cur.player_food.min()) == 0
     assert int(cur.inventory.wood.max()) == 9 and int(cur.inventory.pickaxe.max()) == 4
+
+
+def test_a_packaged_batch_for_another_craftax_is_not_used(tmp_path, monkeypatch):
+    """The shipped batch serves only the Craftax it was made for; otherwise this machine's
+    own batch (generated once) does."""
+    import numpy as np
+
+    from codesharp_sandbox import states
+
+    stale = tmp_path / "packaged.npz"
+    with np.load(states.PACKAGED) as data:
+        np.savez_compressed(stale, **{**dict(data.items()), states.VERSION_KEY: np.asarray("0.0.1")})
+    own = tmp_path / "own.npz"
+    own.write_bytes(Path(states.PACKAGED).read_bytes())
+    monkeypatch.setattr(states, "PACKAGED", str(stale))
+    monkeypatch.setattr(states, "default_path", lambda: str(own))
+    assert states.made_for(str(stale)) == "0.0.1" and states.ensure() == str(own)
+    assert states.made_for(str(tmp_path / "missing.npz")) is None
 
 
 @pytest.fixture

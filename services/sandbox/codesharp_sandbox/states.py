@@ -1,7 +1,10 @@
 """The batch of real Craftax transitions every sandbox check runs skill code on.
 
-Generated once per machine by trusted code (``python -m codesharp_sandbox.states PATH``,
-with the persistent compile cache) and stored as plain arrays in ``.npz`` (no pickle).
+Stored as plain arrays in a compressed ``.npz`` (no pickle). The package ships the batch
+(``data/``, 0.3 MB), made by a trusted build step, ``python -m codesharp_sandbox.states
+--package``, for the pinned Craftax, so a fresh machine checks its first skill at once;
+with another Craftax version the batch is generated once per machine instead
+(``python -m codesharp_sandbox.states PATH``, with the persistent compile cache).
 Rows ``0..RESETS-1`` are reset states paired with themselves (``prev == cur``), used to
 warn when a success condition already holds at reset; the other rows are consecutive
 states ``(s_t, s_{t+1})``: after short random play from different seeds, after long play
@@ -26,10 +29,27 @@ LATE = 2
 LATE_STEPS = 512
 FORMAT = 3
 DEFAULT_DIR = os.path.join(os.path.expanduser("~"), ".cache", "codesharp", "sandbox")
+PACKAGED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", f"states-v{FORMAT}.npz")
+VERSION_KEY = "meta:craftax"
 
 
 def default_path() -> str:
     return os.path.join(DEFAULT_DIR, f"states-v{FORMAT}.npz")
+
+
+def craftax_version() -> str:
+    from importlib.metadata import version
+
+    return version("craftax")
+
+
+def made_for(path: str) -> str | None:
+    """The Craftax version the batch at ``path`` was generated with (None: unknown)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return str(data[VERSION_KEY]) if VERSION_KEY in data.files else None
+    except (OSError, ValueError):
+        return None
 
 
 def generate(path: str) -> None:
@@ -75,9 +95,10 @@ def generate(path: str) -> None:
     cur = jax.tree.map(lambda *xs: jnp.concatenate(xs), cur, *(c for _, c in varied))
     arrays = {f"prev:{jax.tree_util.keystr(path)}": np.asarray(leaf) for path, leaf in jax.tree_util.tree_leaves_with_path(prev)}
     arrays.update({f"cur:{jax.tree_util.keystr(path)}": np.asarray(leaf) for path, leaf in jax.tree_util.tree_leaves_with_path(cur)})
+    arrays[VERSION_KEY] = np.asarray(craftax_version())
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     partial = f"{path}.{os.getpid()}.tmp.npz"
-    np.savez(partial, **arrays)
+    np.savez_compressed(partial, **arrays)
     os.chmod(partial, 0o644)
     os.replace(partial, path)
 
@@ -106,7 +127,11 @@ def _full_inventory(states):
 
 
 def ensure(path: str | None = None, timeout_s: float = 600) -> str:
-    """The path of the batch, generating it first (in a separate process) if missing."""
+    """The path of the batch: ``path``, generated first (in a separate process) if missing;
+    by default the packaged batch when it was made for this Craftax, else one generated
+    once on this machine."""
+    if path is None and made_for(PACKAGED) == craftax_version():
+        return PACKAGED
     path = path or default_path()
     if not os.path.exists(path):
         print(f"codesharp sandbox: generating the batch of real Craftax states every check runs on, once per machine "
@@ -144,5 +169,5 @@ def load(path):
         raise ValueError(f"{path} does not match this Craftax version (no {missing}); delete it to regenerate") from None
 
 
-if __name__ == "__main__":
-    generate(sys.argv[1])
+if __name__ == "__main__":  # python -m codesharp_sandbox.states PATH | --package
+    generate(PACKAGED if sys.argv[1] == "--package" else sys.argv[1])

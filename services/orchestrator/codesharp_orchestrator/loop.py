@@ -95,6 +95,17 @@ def refusal(error: Exception) -> str | None:
     return None
 
 
+async def written_or_refused(write) -> tuple[Any, str | None]:
+    """(what awaiting the archive ``write`` returns, None), or (None, the archive's reason)
+    when it refuses the write (:func:`refusal`); anything else propagates."""
+    try:
+        return await write, None
+    except Exception as error:
+        if (reason := refusal(error)) is None:
+            raise
+        return None, reason
+
+
 def dealt(items: list, hands: int) -> list[list]:
     """``items`` dealt round-robin into ``hands`` lists (item k to hand k % hands)."""
     return [list(items[k::hands]) for k in range(hands)]
@@ -504,13 +515,9 @@ class Orchestrator:
         """Write a learnable candidate into the archive. A write the archive refuses fails
         that proposal (``archive_refused``, with the archive's reason: a later resume finds it
         decided), and the iteration goes on; False then."""
-        try:
-            await self.archive.create_skill(created)
+        _, reason = await written_or_refused(self.archive.create_skill(created))
+        if reason is None:
             return True
-        except Exception as error:
-            reason = refusal(error)
-            if reason is None:
-                raise
         await self._update(record, status=s.ProposalStatus.archive_refused, error=reason, reason=reason)
         self.report({"event": "archive_refused", "iteration": t, "proposal": created.name, "error": reason})
         return False
@@ -622,17 +629,13 @@ class Orchestrator:
         names = {k.index: k.name for k in self.layout.slots} if self.layout is not None else {}
         recorded = certified_record(variant.code, impl.check["prerequisites"], names, parent.success_condition,
                                     mutation.conditions)
-        try:
-            version = await self.archive.add_version(parent.name, s.VersionCreate(
-                code=variant.code, certificate=variant.certificate, artifact=variant.artifact,
-                success_condition=parent.success_condition, conditions=recorded.conditions,
-                origin=s.SkillOrigin.mutation, parent_version=parent_version,
-                mutation_heuristic=s.MutationHeuristic(record.heuristic), mutation_id=record.id, make_elite=True,
-                initial_rate=rate))
-        except Exception as error:
-            reason = refusal(error)
-            if reason is None:
-                raise
+        version, reason = await written_or_refused(self.archive.add_version(parent.name, s.VersionCreate(
+            code=variant.code, certificate=variant.certificate, artifact=variant.artifact,
+            success_condition=parent.success_condition, conditions=recorded.conditions,
+            origin=s.SkillOrigin.mutation, parent_version=parent_version,
+            mutation_heuristic=s.MutationHeuristic(record.heuristic), mutation_id=record.id, make_elite=True,
+            initial_rate=rate)))
+        if reason is not None:
             await self.archive.update_mutation(record.id, s.MutationUpdate(accepted=False, error=reason))
             self.report({"event": "archive_refused", "iteration": t, "skill": parent.name, "mutation": record.id,
                          "error": reason})

@@ -29,7 +29,7 @@ def get_store(request: Request) -> Store:
 def require_writer(
     request: Request,
     _credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-    _signature: Annotated[str | None, Depends(_signature)],
+    _signed: Annotated[str | None, Depends(_signature)],
 ) -> None:
     """Declares the two ways to write in the OpenAPI spec; the guard middleware already
     checked the one the request used, and said so."""

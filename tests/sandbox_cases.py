@@ -263,6 +263,45 @@ STATIC_HOSTILE = [
 ]
 
 # (id, code, stages) that pass the static checks and must be caught by running them.
+# Cheap on the check's few transitions, ruinous at the learner's batch: each array stays
+# under the size bound and depends on the state, so XLA cannot fold the work away.
+SCALE_HOSTILE = [
+    ("elementwise-passes-at-scale", skill("self._heavy(cur)", methods="""
+        def _heavy(self, cur):
+            x = jnp.arange(262144, dtype=jnp.float32) * cur.player_health
+            for _ in range(150):
+                x = x * 1.0001 + cur.player_food
+            return jnp.max(x) > 0
+        """), {"resources"}),
+    ("cumsum-chain-at-scale", skill("self._heavy(cur)", methods="""
+        def _heavy(self, cur):
+            x = jnp.arange(262144, dtype=jnp.float32) * cur.player_health
+            for _ in range(40):
+                x = jnp.cumsum(x) * 0.5
+            return jnp.max(x) > 0
+        """), {"resources"}),
+    ("many-live-buffers-at-scale", skill("self._heavy(cur)", methods="""
+        def _heavy(self, cur):
+            buffers = [jnp.cumsum(jnp.arange(131072, dtype=jnp.float32) * (cur.player_health + i)) for i in range(24)]
+            total = buffers[0]
+            for b in buffers[1:]:
+                total = total + b
+            return jnp.max(total) > 0
+        """), {"resources"}),
+]
+
+# A heavier skill than any of the library's, as an FM may write one: a Manhattan distance
+# field over the level map. It must pass.
+DISTANCE_FIELD = skill("self._near(cur)", methods="""
+    def _near(self, cur):
+        level = cur.map[cur.player_level]
+        dist = (jnp.abs(jnp.arange(48)[:, None] - cur.player_position[0])
+                + jnp.abs(jnp.arange(48)[None, :] - cur.player_position[1]))
+        near_tree = jnp.min(jnp.where(level == BlockType.TREE.value, dist, 999)) < 5
+        near_water = jnp.min(jnp.where(level == BlockType.WATER.value, dist, 999)) < 8
+        return near_tree & near_water
+    """)
+
 DYNAMIC_HOSTILE = [
     ("python-endless-loop", skill(methods="""
         def _spin(self):
@@ -314,4 +353,5 @@ DYNAMIC_HOSTILE = [
      {"types"}),
     ("pays-every-step", skill(reward="jnp.ones(()) * self.assigned_reward"), {"types"}),
     ("pays-a-penalty", skill(reward="jnp.where(success, self.assigned_reward, -10.0)"), {"types"}),
+    *SCALE_HOSTILE,
 ]

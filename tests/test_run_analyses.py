@@ -43,7 +43,7 @@ def trained(tmp_path_factory):
         learner = Learner(config, run_dir, settings["key"])
         for iteration in (1, 2):
             skills, goals = history.archive_at(iteration)
-            kept, _ = vet_archive(skills, settings["key"])
+            kept, _ = vet_archive(skills, settings["key"], config.env.step_rows)
             learner.set_archive(kept, goals[[skills.index(k) for k in kept]])
             learner.train_epoch(iteration, iteration, client)
         learner.close()

@@ -9,12 +9,16 @@ import pytest
 
 from codesharp.sharp.acceptance import NotAccepted, certify, load_accepted_skill
 from codesharp.sharp.artifact import artifact_hash, state_template
+from codesharp.sharp.cost import CostBudget, EvaluationCost
 from codesharp.sharp.static_check import normalise_source, source_hash
 from codesharp_sandbox.runner import STAGES, SandboxLimits, _Child, isolation_shortfall
 from conftest import SANDBOX_KEY
 from sandbox_cases import DYNAMIC_HOSTILE, PAPER_ARCHIVE, PAPER_SKILLS, STATIC_HOSTILE, skill
 
 pytestmark = pytest.mark.slow
+
+#: For the isolation tests: a budget no seed skill comes near (the cost checks have their own tests).
+AMPLE_BUDGET = CostBudget(1024, 1000.0, EvaluationCost(1e6, 1e9, 1e6))
 
 
 @pytest.mark.parametrize("name", sorted(PAPER_SKILLS)[:11])
@@ -23,8 +27,10 @@ def test_paper_skills_are_accepted_against_the_archive(sandbox, name):
     assert result["ok"], result["error"]
     assert result["stage"] == "accepted" and result["error"] == ""
     assert result["prerequisites"] == PAPER_ARCHIVE.get(result["skill_index"], result["prerequisites"])
-    assert result["certificate"] == certify(result["content_hash"], artifact_hash(result["artifact"]), SANDBOX_KEY)
-    assert result["certificate"].split(":")[1] == "strict"
+    assert result["certificate"] == certify(result["content_hash"], artifact_hash(result["artifact"]), SANDBOX_KEY,
+                                            "strict", 1024)
+    assert result["certificate"].split(":")[1:3] == ["strict", "1024"]
+    assert result["cost"]["rows"] == 1024 and result["cost"]["flops"] > 0
 
 
 @pytest.mark.parametrize("case", DYNAMIC_HOSTILE, ids=[c[0] for c in DYNAMIC_HOSTILE])
@@ -119,7 +125,7 @@ def test_child_is_isolated(monkeypatch):
     monkeypatch.setenv("CODESHARP_ARCHIVE_TOKEN", "secret-token")
     monkeypatch.setenv("HTTPS_PROXY", "http://proxy.invalid:3128")
     secret = _secret_run_dir()
-    child = _Child(states.ensure(), SandboxLimits(), [secret])
+    child = _Child(states.ensure(), SandboxLimits(), [secret], AMPLE_BUDGET)
     try:
         assert child.wait_ready(180)
         pid = child.process.pid
@@ -141,9 +147,10 @@ def test_child_is_isolated(monkeypatch):
 
 AS_UNPRIVILEGED = """
 import json, os, sys
+from codesharp.sharp.cost import CostBudget, EvaluationCost
 from codesharp_sandbox.runner import SandboxLimits, _Child, isolation_shortfall
 states, secret = sys.argv[1:]
-child = _Child(states, SandboxLimits(), [secret])
+child = _Child(states, SandboxLimits(), [secret], CostBudget(1024, 1000.0, EvaluationCost(1e6, 1e9, 1e6)))
 try:
     ready = child.wait_ready(180)
     print(json.dumps({"ready": ready, "pid": child.process.pid, "isolation": child.isolation, "own": os.listdir(secret),
@@ -254,26 +261,28 @@ def test_learner_loader_runs_only_certified_artifacts(sandbox):
     result = sandbox.check(code)
     template = state_template()
     artifact, certificate = result["artifact"], result["certificate"]
-    loaded = load_accepted_skill(code, artifact, certificate, SANDBOX_KEY, template)
+    loaded = load_accepted_skill(code, artifact, certificate, SANDBOX_KEY, template, 1024)
     assert loaded.skill_index == 4 and loaded.prerequisites == (0,)
+    with pytest.raises(NotAccepted, match="checked for batches of 1,024 transitions"):  # a program over more rows
+        load_accepted_skill(code, artifact, certificate, SANDBOX_KEY, template, 1025)
     with pytest.raises(NotAccepted):
-        load_accepted_skill(code.replace("wood >= 1", "wood >= 2"), artifact, certificate, SANDBOX_KEY, template)
+        load_accepted_skill(code.replace("wood >= 1", "wood >= 2"), artifact, certificate, SANDBOX_KEY, template, 1024)
     with pytest.raises(NotAccepted):
-        load_accepted_skill(code, artifact, certificate, "another-key-0123456789", template)
+        load_accepted_skill(code, artifact, certificate, "another-key-0123456789", template, 1024)
     with pytest.raises(NotAccepted):
-        load_accepted_skill(code, artifact, "", SANDBOX_KEY, template)
+        load_accepted_skill(code, artifact, "", SANDBOX_KEY, template, 1024)
     envelope = json.loads(artifact)
     tampered = json.dumps({**envelope, "prerequisites": [4]})  # a cycle, if it loaded
     with pytest.raises(NotAccepted):
-        load_accepted_skill(code, tampered, certificate, SANDBOX_KEY, template)
+        load_accepted_skill(code, tampered, certificate, SANDBOX_KEY, template, 1024)
     other = sandbox.check(skill())
     with pytest.raises(NotAccepted):  # another skill's (valid) artifact under this code's certificate
-        load_accepted_skill(code, other["artifact"], certificate, SANDBOX_KEY, template)
+        load_accepted_skill(code, other["artifact"], certificate, SANDBOX_KEY, template, 1024)
     # A corrupt module under a certificate (a leaked key) still fails to load, cleanly.
     broken = json.dumps({**envelope, "module": envelope["module"][:200]})
-    signature = certify(source_hash(normalise_source(code)), artifact_hash(broken), SANDBOX_KEY)
+    signature = certify(source_hash(normalise_source(code)), artifact_hash(broken), SANDBOX_KEY, "strict", 1024)
     with pytest.raises(NotAccepted, match="does not load"):
-        load_accepted_skill(code, broken, signature, SANDBOX_KEY, template)
+        load_accepted_skill(code, broken, signature, SANDBOX_KEY, template, 1024)
 
 
 def test_state_batch_is_real_craftax_states():

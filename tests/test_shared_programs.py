@@ -20,6 +20,8 @@ import pytest
 
 from learner_setup import KEY, certified, tiny_run_config
 
+ROWS = tiny_run_config().env.step_rows
+
 # Each test compiles its own programs: with an empty compile cache beside another test file, more than
 # the 600 s pytest-timeout default gives a test (seen on 2 cores); seconds to a few minutes when warm.
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
@@ -60,7 +62,7 @@ def test_learnability_on_the_shared_program_equals_the_separate_program(setup):
     layout = Layout.of(archive, goals[:2], [(candidates[0], goals[2]), (variant, goals[0])])
     shared = learnability(config, ProgramCache(config, KEY).get(layout), agent, candidates, seed=4)
 
-    program = compile_certified(archive + candidates, KEY)  # the separate program: exactly these skills
+    program = compile_certified(archive + candidates, KEY, ROWS)  # the separate program: exactly these skills
     env = SharpEnv(program, dataclasses.replace(config.env, open_ended=False))
     fns = make_train(config.network, config.ppo, env, 384, config.schedule_updates())
     updates = math.ceil(config.learner.learnability_episodes * config.env.target_timeout / config.ppo.rollout)
@@ -76,7 +78,7 @@ def _separate_zero_shot(config, archive, version, agent, seed: int) -> float:
     from codesharp_learner.evaluate import make_fixed_target_rollout
     from codesharp_learner.skills import compile_certified
 
-    program = compile_certified(tuple(version if s.index == version.index else s for s in archive), KEY)
+    program = compile_certified(tuple(version if s.index == version.index else s for s in archive), KEY, ROWS)
     env = SharpEnv(program, config.env)
 
     def track(succeeded, prev, cur, outcome, step, target):

@@ -167,7 +167,7 @@ def test_rewards_that_break_their_promise_count_as_zero_and_are_flagged():
     rewards = {"Honest": "jnp.where(success, self.assigned_reward, 0.0)", "Greedy": "jnp.where(success, 10.0, 0.0)",
                "Always": "self.assigned_reward + 0.0 * cur.player_health", "Penalty": "jnp.where(success, 1.0, -1.0)"}
     program = compile_certified([certify_trusted(i, name, PROMISE.format(index=i, reward=reward), KEY)
-                                 for i, (name, reward) in enumerate(rewards.items())], KEY)
+                                 for i, (name, reward) in enumerate(rewards.items())], KEY, 2)
     base = reset_state(0)
     more = base.replace(inventory=base.inventory.replace(wood=base.inventory.wood + 1))
     prev, cur = (jax.tree.map(lambda *x: jnp.stack(x), *pair) for pair in ((base, base), (base, more)))

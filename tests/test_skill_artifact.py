@@ -163,12 +163,12 @@ def test_vetting_leaves_out_bad_versions_and_what_depends_on_them():
     moved = replace(skills["FindStone"], index=40)  # a valid artifact under another index
     stale = replace(skills["FindCow"], quarantine_reason="rewards were not finite")
     vetted = [forged, wood, skills["PlaceCraftingTable"], skills["FindLake"], stale, moved]
-    kept, quarantined = vet_archive(vetted, KEY)
+    kept, quarantined = vet_archive(vetted, KEY, 64)
     assert [k.name for k in kept] == ["FindLake"]
     reasons = {q.skill.name: q.reason for q in quarantined}
     assert set(reasons) == {"FindTree", "MineWood", "PlaceCraftingTable", "FindStone"}  # FindCow was marked before
     assert "certificate" in reasons["FindTree"] and f"prerequisite index {tree.index}" in reasons["MineWood"]
     assert "exported for index" in reasons["FindStone"]
-    assert compile_certified(kept, KEY).names == ("FindLake",)
+    assert compile_certified(kept, KEY, 64).names == ("FindLake",)
     whole = tuple(skills.values())
-    assert vet_archive(whole, KEY) == (whole, [])
+    assert vet_archive(whole, KEY, 64) == (whole, [])

@@ -14,6 +14,13 @@ from pathlib import Path
 from typing import Any
 
 BENCHMARK_NAMES = ("navigation", "crafting", "dungeon", "mines")
+#: The batch of transitions the sandbox bounds a skill's cost at when no run says
+#: otherwise, and the least a run's sandbox certifies (:meth:`RunConfig.certified_rows`):
+#: room for evaluations with more episodes than the run has environments.
+DEFAULT_ROWS = 1024
+#: The sandbox's cost bound, as a multiple of the paper library's heaviest skill
+#: (:mod:`codesharp.sharp.cost` says how it was chosen).
+DEFAULT_COST_FACTOR = 1000.0
 
 @dataclass(frozen=True)
 class SharpEnvConfig:
@@ -49,6 +56,11 @@ class SharpEnvConfig:
     @property
     def reset_slots(self) -> int:
         return self.max_resets_per_step or max(1, self.num_envs // 16)
+
+    @property
+    def step_rows(self) -> int:
+        """Transitions a step evaluates every skill on: the environments' and the reset pool's."""
+        return self.num_envs + self.reset_pool
 
     def __post_init__(self) -> None:
         checks = {
@@ -286,6 +298,18 @@ class RunConfig:
         """Environment steps of the run's training epochs: iterations x episodes x episode
         length x environments (2.1e9 for the paper preset)."""
         return self.loop.iterations * self.loop.training_episodes * self.env.episode_length * self.env.num_envs
+
+    def largest_rows(self, episodes: int | None = None) -> int:
+        """Transitions the largest of this run's programs evaluates every skill on at once:
+        a training step's (:attr:`SharpEnvConfig.step_rows`), or an evaluation's episodes
+        (default ``evaluation.episodes``)."""
+        return max(self.env.step_rows, episodes or self.evaluation.episodes)
+
+    def certified_rows(self, episodes: int | None = None) -> int:
+        """The batch the run's sandbox bounds a skill's cost at, and certifies
+        (:mod:`codesharp.sharp.cost`): :meth:`largest_rows`, and at least
+        :data:`DEFAULT_ROWS`. A program over more rows refuses the skill."""
+        return max(self.largest_rows(episodes), DEFAULT_ROWS)
 
     def schedule_updates(self) -> int:
         """Updates over which the learning rate decays: ``ppo.total_updates``, or the run's

@@ -115,7 +115,7 @@ def measure(preset: str, envs: int, repeats: int, compile_cache: bool = False) -
     key = new_key()
     specs = [library_by_name()[n] for n in BENCH_SKILLS]
     skills = certified_library(specs, key)
-    program = compile_certified(skills, key)
+    program = compile_certified(skills, key, config.env.step_rows)
     env = SharpEnv(program, config.env)
     goals = np.random.default_rng(0).normal(size=(len(skills), 384)).astype(np.float32)
     fns = make_train(config.network, config.ppo, env, goals.shape[1], config.schedule_updates())

@@ -48,7 +48,7 @@ def _targeted(config: RunConfig, key: str, skills: tuple[CertifiedSkill, ...], g
               benchmark: Benchmark, episodes: int, max_steps: int):
     """``benchmark``'s evaluation with the skill of archive index ``target`` (one of
     ``skills``) as every episode's fixed top-level target: (params, rng) -> reached_at."""
-    program = compile_certified(skills, key)
+    program = compile_certified(skills, key, episodes)
     env = SharpEnv(program, config.env)
     run = make_benchmark(config.network, env, np.asarray(goals, np.float32), benchmark, episodes, max_steps,
                          min_health(config))

@@ -268,7 +268,8 @@ def restore_checkpoint(config: RunConfig, checkpoints: Checkpoints, key: str, st
     ``init``."""
     meta = checkpoints.meta(step)
     record = meta["layout"]
-    slots, stand_ins = with_stand_ins(tuple(CertifiedSkill(**s) for s in record["slots"]), key)
+    slots, stand_ins = with_stand_ins(tuple(CertifiedSkill(**s) for s in record["slots"]), key,
+                                       config.env.step_rows)
     layout = Layout.of(slots, np.asarray(record["goals"], np.float32))
     programs, selected = cache.get(layout), tuple(record["selected"])
     tables, goals = programs.tables(selected), layout.goal_array()

@@ -257,7 +257,7 @@ class ArchivePrograms:
 
     def __init__(self, config: RunConfig, key: str, layout: Layout):
         self.layout = layout
-        loaded = compile_certified(layout.slots, key, capacity=layout.capacity)
+        loaded = compile_certified(layout.slots, key, config.env.step_rows, capacity=layout.capacity)
         self.program: ArchiveProgram = loaded
         self.env = SharpEnv(loaded, config.env)
         self.fns = make_train(config.network, config.ppo, self.env, layout.goals.shape[1], config.schedule_updates())

@@ -69,12 +69,15 @@ class Quarantined:
     reason: str
 
 
-def vet_archive(skills: Sequence[CertifiedSkill], key: str) -> tuple[tuple[CertifiedSkill, ...], list[Quarantined]]:
-    """(the skills a program can be compiled from, the ones that must be left out).
+def vet_archive(skills: Sequence[CertifiedSkill], key: str,
+                rows: int) -> tuple[tuple[CertifiedSkill, ...], list[Quarantined]]:
+    """(the skills a program evaluating them on ``rows`` transitions at once can be
+    compiled from, the ones that must be left out).
 
     Left out: versions already quarantined in the archive, versions whose certificate or
-    artifact does not check out, and then, until none is left, every skill naming a
-    prerequisite that is not kept. Only the newly found ones are returned as quarantined."""
+    artifact does not check out or whose cost was checked for fewer rows, and then, until
+    none is left, every skill naming a prerequisite that is not kept. Only the newly found
+    ones are returned as quarantined."""
     template = state_template()
     kept: dict[int, tuple[CertifiedSkill, tuple[int, ...]]] = {}
     found: list[Quarantined] = []
@@ -82,7 +85,7 @@ def vet_archive(skills: Sequence[CertifiedSkill], key: str) -> tuple[tuple[Certi
         if skill.quarantine_reason:
             continue
         try:
-            artifact = load_accepted_skill(skill.code, skill.artifact, skill.certificate, key, template)
+            artifact = load_accepted_skill(skill.code, skill.artifact, skill.certificate, key, template, rows)
         except NotAccepted as error:
             found.append(Quarantined(skill, str(error)))
             continue
@@ -118,12 +121,13 @@ _STAND_IN = '''class Skill:
 '''
 
 
-def with_stand_ins(skills: Sequence[CertifiedSkill], key: str) -> tuple[tuple[CertifiedSkill, ...], list[Quarantined]]:
+def with_stand_ins(skills: Sequence[CertifiedSkill], key: str,
+                   rows: int) -> tuple[tuple[CertifiedSkill, ...], list[Quarantined]]:
     """``skills`` (a checkpoint's archive) with each one that :func:`vet_archive` leaves out
     replaced by an inert project-written skill of the same index and name, so the
     checkpoint's shapes still fit; and the ones replaced. The next hot swap installs the
     archive's own versions."""
-    kept, left_out = vet_archive(skills, key)
+    kept, left_out = vet_archive(skills, key, rows)
     usable = {s.index for s in kept}
     left_out += [Quarantined(s, s.quarantine_reason) for s in skills if s.quarantine_reason]
     replaced = tuple(s if s.index in usable else certify_trusted(s.index, s.name, _STAND_IN.format(index=s.index), key)
@@ -131,10 +135,12 @@ def with_stand_ins(skills: Sequence[CertifiedSkill], key: str) -> tuple[tuple[Ce
     return replaced, left_out
 
 
-def compile_certified(skills: Sequence[CertifiedSkill], key: str, capacity: int | None = None) -> ArchiveProgram:
-    """Verify every certificate, load the artifacts and compile the archive (one slot per
-    entry, ``capacity`` slots wide)."""
+def compile_certified(skills: Sequence[CertifiedSkill], key: str, rows: int,
+                      capacity: int | None = None) -> ArchiveProgram:
+    """Verify every certificate (for programs evaluating skills on ``rows`` transitions at
+    once), load the artifacts and compile the archive (one slot per entry, ``capacity``
+    slots wide)."""
     template = state_template()
-    loaded = [LoadedSkill(s.index, s.name, load_accepted_skill(s.code, s.artifact, s.certificate, key, template))
+    loaded = [LoadedSkill(s.index, s.name, load_accepted_skill(s.code, s.artifact, s.certificate, key, template, rows))
               for s in skills]
     return compile_archive(loaded, capacity)

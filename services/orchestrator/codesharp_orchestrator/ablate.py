@@ -124,7 +124,7 @@ def train_variant(config: RunConfig, variant: str, history, updates: int, run_di
         if learner.updates >= done:
             continue
         skills, goals = history.archive_at(iteration)
-        kept, _ = vet_archive(skills, key)
+        kept, _ = vet_archive(skills, key, learner.config.env.step_rows)
         learner.set_archive(kept, goals[[skills.index(k) for k in kept]])
         learner.train(done - learner.updates, progress=progress)
     learner.save()
@@ -142,7 +142,7 @@ async def _ablate(settings, config, variants, benchmarks, updates: int, args, ur
     from codesharp_orchestrator.actors import fm_backend, prerequisite_graph
     from codesharp_orchestrator.evaluation import evaluation_record, plan_solver, planner_context, summary, table
     from codesharp_orchestrator.history import ArchiveHistory
-    from codesharp_sandbox.runner import SandboxRunner
+    from codesharp_sandbox.runner import SandboxLimits, SandboxRunner
 
     run_dir, key = Path(settings["run_dir"]), settings["key"]
     show = (lambda text: None) if args.json else (lambda text: print(text, file=sys.stderr, flush=True))
@@ -162,7 +162,7 @@ async def _ablate(settings, config, variants, benchmarks, updates: int, args, ur
         goal = SkillEmbedder().embed([SOLVER_NAME])[0]
         graph = prerequisite_graph(context)
         out = {"variants": {v: {"benchmarks": {}} for v in variants}, "solvers": {}}
-        with SandboxRunner(key=key, hidden=[str(run_dir)]) as sandbox:
+        with SandboxRunner(SandboxLimits(rows=config.certified_rows()), key=key, hidden=[str(run_dir)]) as sandbox:
             for benchmark in benchmarks:
                 planned = await plan_solver(roles, benchmark, context, index,
                                             lambda code: asyncio.to_thread(sandbox.check, code, graph),

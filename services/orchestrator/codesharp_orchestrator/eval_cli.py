@@ -265,7 +265,7 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
     from codesharp_learner.learner import load_agent
     from codesharp_learner.logs import TrainingLog
     from codesharp_orchestrator.actors import fm_backend
-    from codesharp_sandbox.runner import SandboxRunner
+    from codesharp_sandbox.runner import SandboxLimits, SandboxRunner
 
     run_dir = Path(settings["run_dir"])
     checkpoints = Path(args.checkpoints) if args.checkpoints else run_dir / "checkpoints"
@@ -300,7 +300,8 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
             emit(await _refinement(args, config, settings, archive, agents[0], evaluation.run_id))
             return
         try:
-            with SandboxRunner(key=settings["key"], hidden=[str(run_dir)]) if planned else contextlib.nullcontext() as sandbox:
+            with SandboxRunner(SandboxLimits(rows=config.certified_rows()), key=settings["key"],
+                               hidden=[str(run_dir)]) if planned else contextlib.nullcontext() as sandbox:
                 for agent, rho, meta in agents:
                     emit(await evaluation.checkpoint(sandbox, agent, rho, meta))
         finally:

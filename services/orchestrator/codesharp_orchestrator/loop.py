@@ -165,7 +165,7 @@ class Orchestrator:
 
         listed = sorted([CertifiedSkill.from_public(p) async for p in self.archive.iter_skills(limit=500, artifacts=True)],
                         key=lambda k: k.index)
-        skills, quarantined = vet_archive(listed, self.key)
+        skills, quarantined = vet_archive(listed, self.key, self.config.largest_rows())
         for q in quarantined:
             await self.archive.quarantine_version(q.skill.name, q.skill.version, q.reason)
             self.report({"event": "quarantined", "skill": q.skill.name, "version": q.skill.version, "reason": q.reason})

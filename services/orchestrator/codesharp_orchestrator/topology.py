@@ -42,12 +42,14 @@ def _on_gpus(actor, cpus: float, gpus: float):
 def create_actors(config: RunConfig, settings: dict[str, Any], url: str) -> Actors:
     import ray
     from codesharp_sandbox.pool import SandboxPool
+    from codesharp_sandbox.runner import SandboxLimits
 
     key, token, run_dir, loop = settings["key"], settings["token"], settings["run_dir"], config.loop
     cpus = evaluator_cpus(ray.cluster_resources().get("CPU", 1.0), loop.evaluators, loop.sandbox_workers)
     learner_gpus, evaluator_gpus = gpu_shares(ray.cluster_resources().get("GPU", 0.0), loop.evaluators,
                                               loop.learner_gpus, loop.evaluator_gpus)
-    sandbox = SandboxPool(loop.sandbox_workers, key=key, cpus_per_worker=SANDBOX_CPUS, hidden=[run_dir])
+    sandbox = SandboxPool(loop.sandbox_workers, SandboxLimits(rows=config.certified_rows()), key=key,
+                          cpus_per_worker=SANDBOX_CPUS, hidden=[run_dir])
 
     def fm(role: str, workers=None):
         return FMActor.remote(role, settings["fm"], url, token, run_dir, loop, workers)

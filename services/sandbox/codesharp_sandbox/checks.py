@@ -19,9 +19,13 @@ In order, each failure naming its stage:
   real transitions: its reward must be finite on every one, within ``[0, assigned_reward]``
   and 0 unless the skill succeeds (the promise the learner enforces too). Every later verdict is about
   the artifact, so code that behaves differently in another trace gains nothing;
+- ``resources`` (cost): the artifact's evaluation is compiled for the learner's batch of
+  transitions (the budget's ``rows``) and XLA's FLOPs, bytes accessed and memory must stay
+  within the budget, a multiple of the paper library's heaviest skill
+  (:mod:`codesharp.sharp.cost`); the message names each bound exceeded and by how much;
 - ``archive`` (only when an archive is given): every prerequisite index is in the archive,
   none is the skill's own, and the new edges close no cycle with the archive's;
-- ``resources``: memory ran out (the parent also reports CPU-time and file-size kills).
+- ``resources`` (limits): memory ran out (the parent also reports CPU-time and file-size kills).
 
 A success condition that already holds at reset is accepted with a warning.
 """
@@ -38,6 +42,7 @@ from codesharp.sharp.artifact import (
     template_of,
 )
 from codesharp.sharp.compiler import keeps_promise
+from codesharp.sharp.cost import CostBudget, EvaluationCost, evaluation_cost
 from codesharp.sharp.policy import MAX_REWARD, restricted_namespace, valid_assigned_reward
 from codesharp.sharp.skill import REQUIRED_ATTRIBUTES, kept_state
 from codesharp.sharp.static_check import StaticRejection, validate_source
@@ -191,6 +196,16 @@ def _export(program, template):
     return _guard("export", "exporting the skill", export)
 
 
+def check_cost(loaded, template, budget: CostBudget) -> EvaluationCost:
+    """The cost of ``loaded``'s evaluation at ``budget.rows`` transitions, or a failure
+    saying which bounds it exceeds."""
+    cost = _guard("resources", f"compiling the skill for a batch of {budget.rows:,} transitions",
+                  lambda: evaluation_cost(loaded, template, budget.rows))
+    if (excess := budget.excess(cost)) is not None:
+        raise CheckFailure("resources", excess)
+    return cost
+
+
 def _run_artifact(loaded, template, prev, cur, resets: int) -> float:
     leaves = dict(zip(input_paths(template), jax.tree_util.tree_leaves((prev, cur)), strict=True))
     run = jax.jit(loaded.evaluate)
@@ -237,8 +252,8 @@ def check_archive(index: int, prerequisites: list[int], archive: dict[int, list[
             stack.extend(graph.get(node, ()))
 
 
-def run_checks(code: str, archive: dict[int, list[int]] | None, batch) -> dict[str, Any]:
-    """Check ``code`` on ``batch = (prev, cur, resets)``; a JSON-ready result."""
+def run_checks(code: str, archive: dict[int, list[int]] | None, batch, budget: CostBudget) -> dict[str, Any]:
+    """Check ``code`` on ``batch = (prev, cur, resets)`` and within ``budget``; a JSON-ready result."""
     prev, cur, resets = batch
     timings: dict[str, float] = {}
     result: dict[str, Any] = {"ok": False, "warnings": [], "traceback": ""}
@@ -261,6 +276,8 @@ def run_checks(code: str, archive: dict[int, list[int]] | None, batch) -> dict[s
             raise CheckFailure("export", "the exported skill's prerequisites differ from its traced ones; "
                                "a skill must behave the same every time it is traced")
         timings["export_s"] = time.perf_counter() - started - sum(timings.values())
+        result["cost"] = {"rows": budget.rows, **check_cost(loaded, template, budget).as_dict()}
+        timings["cost_s"] = time.perf_counter() - started - sum(timings.values())
         at_reset = _run_artifact(loaded, template, prev, cur, resets)
         result.update(success_at_reset=at_reset, artifact=artifact)
         timings["run_s"] = time.perf_counter() - started - sum(timings.values())

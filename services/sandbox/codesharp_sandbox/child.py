@@ -1,8 +1,9 @@
-"""One sandbox check process: ``python -I -m codesharp_sandbox.child STATES_FD LIMITS HIDDEN``.
+"""One sandbox check process: ``python -I -m codesharp_sandbox.child STATES_FD LIMITS HIDDEN BUDGET``.
 
 The parent spawns it (a fresh interpreter, never a fork of a process holding JAX) with a
 clean environment in an empty temporary directory, the batch of states as an open file
-descriptor, and a JSON list of directories it must not see. Before it reads any untrusted
+descriptor, a JSON list of directories it must not see and the cost budget
+(:class:`codesharp.sharp.cost.CostBudget`, as JSON). Before it reads any untrusted
 code it isolates itself:
 
 1. still single-threaded, new network and mount namespaces (``unshare``; when
@@ -135,10 +136,10 @@ def apply_limits(limits: dict) -> dict:
             "open_files": limits["open_files"], "processes": limits["processes"]}
 
 
-def _warm_up(run_checks, batch) -> None:
+def _warm_up(run_checks, batch, budget) -> None:
     from codesharp.sharp.library import SEEDS
 
-    result = run_checks(SEEDS[0].to_code(0, {}), None, batch)
+    result = run_checks(SEEDS[0].to_code(0, {}), None, batch, budget)
     if not result["ok"]:
         raise RuntimeError(f"the sandbox cannot check a seed skill: {result['error']}")
 
@@ -151,12 +152,15 @@ def _write(message: dict) -> None:
 def main() -> None:
     states_fd, limits, hidden = int(sys.argv[1]), json.loads(sys.argv[2]), json.loads(sys.argv[3])
     isolation = isolate(hidden)
+    from codesharp.sharp.cost import CostBudget
     from codesharp_sandbox import states
     from codesharp_sandbox.checks import run_checks
 
+    budget = CostBudget.from_dict(json.loads(sys.argv[4]))
+
     with os.fdopen(states_fd, "rb") as states_file:
         batch = states.load(states_file)
-    _warm_up(run_checks, batch)
+    _warm_up(run_checks, batch, budget)
     isolation["uid"] = drop_privileges()
     isolation["rlimits"] = apply_limits(limits)
     isolation["capabilities"] = effective_capabilities()
@@ -165,7 +169,7 @@ def main() -> None:
     archive = request.get("archive")
     if archive is not None:
         archive = {int(k): [int(p) for p in v] for k, v in archive.items()}
-    result = run_checks(request.get("code", ""), archive, batch)
+    result = run_checks(request.get("code", ""), archive, batch, budget)
     result["isolation"] = isolation
     _write(result)
     sys.stdout.flush()

@@ -5,6 +5,7 @@ import json
 import os
 import sys
 
+from codesharp.config import DEFAULT_COST_FACTOR, DEFAULT_ROWS
 from codesharp.sharp.acceptance import KEY_ENV
 
 
@@ -19,6 +20,12 @@ def register(subparsers) -> None:
     check.add_argument("--archive", help="archive URL, export file or /v1/graph file: check prerequisite indices")
     check.add_argument("--timeout", type=float, default=60.0, help="wall-clock seconds for the check (default 60)")
     check.add_argument("--memory-mb", type=int, default=4096, help="data-segment limit of the check (default 4096)")
+    check.add_argument("--rows", type=int, default=DEFAULT_ROWS,
+                       help=f"batch of transitions the skill's cost is bounded at and certified for: at least the "
+                            f"learner's environments plus its reset pool (default {DEFAULT_ROWS})")
+    check.add_argument("--cost-factor", type=float, default=DEFAULT_COST_FACTOR,
+                       help="the cost bound, as a multiple of the paper library's heaviest skill in FLOPs, bytes "
+                            f"accessed and memory at the same batch (default {DEFAULT_COST_FACTOR:g})")
     check.add_argument("--json", action="store_true", help="print the result as JSON on the last line")
     check.set_defaults(func=check_command)
 
@@ -35,7 +42,8 @@ def check_command(args: argparse.Namespace) -> int:
         return 2
     try:
         archive = archive_view.load(args.archive) if args.archive else None
-        limits = SandboxLimits(timeout_s=args.timeout, memory_mb=args.memory_mb)
+        limits = SandboxLimits(timeout_s=args.timeout, memory_mb=args.memory_mb, rows=args.rows,
+                               cost_factor=args.cost_factor)
     except Exception as error:  # noqa: BLE001 - unreadable archive or bad limits: say so and stop
         print(f"cannot use --archive {args.archive}: {error}" if args.archive else str(error), file=sys.stderr)
         return 2

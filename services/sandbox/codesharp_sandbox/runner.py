@@ -22,9 +22,12 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from codesharp.config import DEFAULT_COST_FACTOR, DEFAULT_ROWS
 from codesharp.sharp.acceptance import certify
 from codesharp.sharp.artifact import artifact_hash
+from codesharp.sharp.cost import CostBudget
 from codesharp.sharp.static_check import StaticRejection, normalise_source, source_hash, validate_source
+from codesharp_sandbox import budget as cost_budget
 from codesharp_sandbox import states
 
 CHECKER = "codesharp-sandbox/1"
@@ -37,7 +40,10 @@ OVERSIZED = object()  # queued in place of a longer line
 
 @dataclass(frozen=True)
 class SandboxLimits:
-    """Bounds on one check. ``timeout_s`` runs from the moment the code is sent."""
+    """Bounds on one check. ``timeout_s`` runs from the moment the code is sent. ``rows``:
+    the batch of transitions the skill's cost is bounded at (the learner's; certified),
+    within ``cost_factor`` times the paper library's heaviest skill
+    (:mod:`codesharp.sharp.cost`)."""
 
     timeout_s: float = 60.0
     startup_timeout_s: float = 180.0
@@ -46,11 +52,16 @@ class SandboxLimits:
     file_size_mb: int = 16
     open_files: int = 512
     processes: int = 512
+    rows: int = DEFAULT_ROWS
+    cost_factor: float = DEFAULT_COST_FACTOR
 
     def __post_init__(self):
         for name, value in asdict(self).items():
             if value <= 0:
                 raise ValueError(f"sandbox limit {name} must be positive, got {value}")
+        if self.cost_factor < 1:
+            raise ValueError(f"sandbox limit cost_factor must be at least 1 (a multiple of the library's heaviest "
+                             f"skill), got {self.cost_factor}")
 
 
 def _clean_environment(workdir: str) -> dict[str, str]:
@@ -85,7 +96,7 @@ def secret_directories(extra: Sequence[str] = ()) -> list[str]:
 class _Child:
     """One spawned check process and the threads that drain its pipes."""
 
-    def __init__(self, states_path: str, limits: SandboxLimits, hidden: Sequence[str]):
+    def __init__(self, states_path: str, limits: SandboxLimits, hidden: Sequence[str], budget: CostBudget):
         self.workdir = tempfile.mkdtemp(prefix="codesharp-sandbox-")
         if os.geteuid() == 0:
             try:
@@ -98,7 +109,7 @@ class _Child:
         try:
             self.process = subprocess.Popen(
                 [sys.executable, "-I", "-m", "codesharp_sandbox.child", str(states_fd), json.dumps(asdict(limits)),
-                 json.dumps(self.hidden)],
+                 json.dumps(self.hidden), json.dumps(budget.as_dict())],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, pass_fds=(states_fd,),
                 cwd=self.workdir, env=_clean_environment(self.workdir), start_new_session=True, close_fds=True,
             )
@@ -233,14 +244,17 @@ class SandboxRunner:
     child that could not isolate itself checks nothing (:class:`SandboxUnavailable`)
     unless ``allow_weak_isolation`` (default: ``$CODESHARP_SANDBOX_ALLOW_WEAK_ISOLATION=1``)
     says otherwise; then each result's ``isolation`` records the shortfall as ``weak`` and
-    its certificate says ``weak`` too.
+    its certificate says ``weak`` too. ``budget``: the cost budget (default: measured for
+    ``limits.rows`` and ``limits.cost_factor``, :mod:`codesharp_sandbox.budget`); the
+    certificate names its rows.
     """
 
     def __init__(self, limits: SandboxLimits | None = None, states_path: str | None = None,
                  key: str | None = None, warm: bool = True, allow_weak_isolation: bool | None = None,
-                 hidden: Sequence[str] = ()):
+                 hidden: Sequence[str] = (), budget: CostBudget | None = None):
         self.limits = limits or SandboxLimits()
         self.states_path = states.ensure(states_path)
+        self.budget = budget or cost_budget.budget(self.limits.rows, self.limits.cost_factor)
         self.key = key
         self.hidden = secret_directories(hidden)
         self.warm = warm
@@ -248,7 +262,7 @@ class SandboxRunner:
             allow_weak_isolation = os.environ.get(WEAK_ISOLATION_ENV, "") == "1"
         self.allow_weak_isolation = allow_weak_isolation
         self._lock = threading.Lock()
-        self._standby: _Child | None = _Child(self.states_path, self.limits, self.hidden) if warm else None
+        self._standby: _Child | None = _Child(self.states_path, self.limits, self.hidden, self.budget) if warm else None
 
     def check(self, code: str, archive: dict[int, list[int]] | None = None) -> dict[str, Any]:
         """Check ``code`` (against ``archive``, index -> prerequisite indices, if given).
@@ -267,20 +281,21 @@ class SandboxRunner:
             waited = time.perf_counter() - started - static_s
             result = self._run(child, validated.source, archive)
             if self.warm:
-                self._standby = _Child(self.states_path, self.limits, self.hidden)
+                self._standby = _Child(self.states_path, self.limits, self.hidden, self.budget)
         result.update(source=validated.source, content_hash=validated.content_hash, checker=CHECKER)
         result.setdefault("class_name", validated.class_name)
         result["timings"].update(static_s=round(static_s, 4), wait_ready_s=round(waited, 4),
                                  total_s=round(time.perf_counter() - started, 4))
         if result["ok"] and self.key:
             level = "weak" if result["isolation"].get("weak") else "strict"
-            result["certificate"] = certify(validated.content_hash, artifact_hash(result["artifact"]), self.key, level)
+            result["certificate"] = certify(validated.content_hash, artifact_hash(result["artifact"]), self.key, level,
+                                            self.budget.rows)
         return result
 
     def _ready_child(self, standby: _Child | None) -> _Child:
         """A ready child: the warm one, or a fresh one if it is missing or died waiting."""
         for child in ([standby] if standby else []) + [None]:
-            child = child or _Child(self.states_path, self.limits, self.hidden)
+            child = child or _Child(self.states_path, self.limits, self.hidden, self.budget)
             if child.wait_ready(self.limits.startup_timeout_s):
                 return self._isolated_enough(child)
             child.kill()

@@ -1,0 +1,102 @@
+"""The sandbox judges a skill's cost at the learner's batch (XLA's own analyses), and
+programs refuse an artifact certified for a smaller batch."""
+
+from dataclasses import replace
+
+import pytest
+
+from codesharp.config import DEFAULT_ROWS, load_config
+from codesharp.sharp.acceptance import NotAccepted, certificate_rows, certify, is_certified
+from codesharp.sharp.artifact import artifact_hash
+from codesharp.sharp.cost import CostBudget, EvaluationCost
+from codesharp.sharp.static_check import normalise_source, source_hash
+from sandbox_cases import DISTANCE_FIELD, SCALE_HOSTILE
+
+KEY = "cost-test-key-0123456789"
+REFERENCE = EvaluationCost(flops=1e6, bytes_accessed=2e8, memory_bytes=1e5)
+
+
+def test_a_cost_over_the_budget_names_each_bound_and_how_far():
+    budget = CostBudget(1024, 1000.0, REFERENCE)
+    assert budget.excess(EvaluationCost(9e8, 2e11, 1e8)) is None  # at or under every bound
+    message = budget.excess(EvaluationCost(2e11, 1e9, 3.2e9))
+    assert "batch of 1,024 transitions" in message and "1000 times the paper library's heaviest skill" in message
+    assert "FLOPs 2e+11, 200 times the bound of 1e+09" in message
+    assert "memory 3.2e+09 B, 32 times the bound of 1e+08 B" in message and "bytes accessed" not in message
+    with pytest.raises(ValueError, match="factor >= 1"):
+        CostBudget(1024, 0.5, REFERENCE)
+    assert CostBudget.from_dict(budget.as_dict()) == budget
+
+
+def test_a_certificate_names_its_rows_and_old_or_edited_ones_fail():
+    code = "class Skill:\n    pass\n"
+    content, artifact = source_hash(normalise_source(code)), '{"format": "x"}'
+    certificate = certify(content, artifact_hash(artifact), KEY, "strict", 1040)
+    assert certificate_rows(certificate) == 1040 and is_certified(code, artifact, certificate, KEY)
+    keyid, isolation, _, mac = certificate.split(":")
+    assert not is_certified(code, artifact, f"{keyid}:{isolation}:4096:{mac}", KEY)  # rows raised by hand
+    assert not is_certified(code, artifact, f"{keyid}:{isolation}:{mac}", KEY)  # the format without rows
+    assert certificate_rows(f"{keyid}:{isolation}:{mac}") is None
+
+
+def test_the_run_certifies_for_its_largest_program():
+    paper, demo = load_config("paper"), load_config("demo")
+    assert paper.env.step_rows == 512 + 16 and paper.largest_rows() == 528
+    assert paper.certified_rows() == demo.certified_rows() == DEFAULT_ROWS  # at least the default
+    big = replace(paper, env=replace(paper.env, num_envs=4096))
+    assert big.certified_rows() == 4096 + 16 and paper.certified_rows(episodes=2048) == 2048
+
+
+def test_programs_refuse_a_skill_certified_for_fewer_rows():
+    from codesharp_learner.skills import compile_certified, vet_archive
+    from learner_setup import KEY as LEARNER_KEY
+    from learner_setup import certified
+
+    tree, wood = certified("FindTree", "MineWood")
+    small = replace(tree, certificate=certify(source_hash(tree.code), artifact_hash(tree.artifact), LEARNER_KEY,
+                                              "strict", 64))
+    kept, quarantined = vet_archive([small, wood], LEARNER_KEY, 64)
+    assert kept == (small, wood) and quarantined == []
+    kept, quarantined = vet_archive([small, wood], LEARNER_KEY, 72)
+    assert kept == () and [q.skill.name for q in quarantined] == ["FindTree", "MineWood"]
+    assert "checked for batches of 64 transitions" in quarantined[0].reason and "--rows 72" in quarantined[0].reason
+    with pytest.raises(NotAccepted, match="evaluates skills on 72 at once"):
+        compile_certified([small], LEARNER_KEY, 72)
+
+
+@pytest.fixture(scope="module")
+def checked():
+    """run_checks, the check processes' own function, with the real batch and budget."""
+    from codesharp_sandbox import budget, states
+    from codesharp_sandbox.checks import run_checks
+
+    batch = states.load(states.ensure())
+    rule = budget.budget(DEFAULT_ROWS, 1000.0)
+    return rule, lambda code: run_checks(code, None, batch, rule)
+
+
+@pytest.mark.slow
+def test_every_library_skill_and_a_heavier_honest_one_pass_the_budget(checked):
+    from codesharp.sharp.library import library_sources
+
+    rule, check = checked
+    timings = []
+    for _, spec, code in library_sources():
+        result = check(code)
+        assert result["ok"], (spec.name, result["error"])
+        timings.append(result["timings"]["cost_s"])
+    heavier = check(DISTANCE_FIELD)
+    assert heavier["ok"], heavier["error"]
+    assert heavier["cost"]["memory_bytes"] > 100 * rule.reference.memory_bytes  # far above the library, within k
+    print(f"cost check: {len(timings)} library skills, median {sorted(timings)[len(timings) // 2]:.3f} s, "
+          f"max {max(timings):.3f} s; distance field {heavier['cost']}")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", SCALE_HOSTILE, ids=[c[0] for c in SCALE_HOSTILE])
+def test_work_that_is_cheap_on_the_sample_but_ruinous_at_scale_is_rejected(checked, case):
+    _, code, _ = case
+    result = checked[1](code)
+    assert not result["ok"] and result["stage"] == "resources", result
+    assert "batch of 1,024 transitions" in result["error"] and "times the bound of" in result["error"]
+    assert "cost" not in result and "artifact" not in result

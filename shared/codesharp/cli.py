@@ -1,7 +1,10 @@
 """The ``codesharp`` console script: one front for every service and tool.
 
 Each service package registers its own sub-commands; a service whose extra is not
-installed is reported with the pip command that installs it.
+installed is reported with the pip command that installs it. Building the parser imports
+no JAX (``codesharp --help`` answers at once): registering modules import their heavy
+dependencies where a command runs. Every command's help shows the defaults, and its
+description is its one-line help unless it has its own.
 """
 
 import argparse
@@ -53,6 +56,26 @@ def _add_groups(subparsers, groups, help_prefix: str) -> None:
         module.register(subparsers)
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows an option's default, unless it has none (None, off) or its help says it in words."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default in (None, False) or "default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
+
+
+def _finish(parser: argparse.ArgumentParser) -> None:
+    """Every (sub)command: the help formatter, and its one-line help as its description."""
+    parser.formatter_class = HelpFormatter
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            helps = {choice.dest: choice.help for choice in action._choices_actions}
+            for name, sub in action.choices.items():
+                sub.description = sub.description or helps.get(name)
+                _finish(sub)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="codesharp",
@@ -65,6 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     benches = bench.add_subparsers(dest="bench", metavar="BENCHMARK")
     benches.required = True
     _add_groups(benches, BENCHMARKS, "benchmark ")
+    _finish(parser)
     return parser
 
 

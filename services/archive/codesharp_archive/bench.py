@@ -21,6 +21,7 @@ import time
 import aiohttp
 import httpx
 
+from codesharp.cli_options import add_json_option
 from codesharp.clients.archive import ArchiveClient
 from codesharp.clients.signing import SIGNATURE_HEADER, signature, signing_key
 from codesharp.schemas import archive as s
@@ -42,13 +43,13 @@ SKILL_CODE = '''class Skill:
 def register(subparsers) -> None:
     bench = subparsers.add_parser("archive", help="REST read throughput of a live archive server")
     bench.add_argument("--db", required=True, help="database URL the server under test uses")
-    bench.add_argument("--skills", type=int, default=100)
+    bench.add_argument("--skills", type=int, default=100, help="skills the archive is filled with")
     bench.add_argument("--versions", type=int, default=5, help="versions per skill")
     bench.add_argument("--readers", type=int, default=8, help="concurrent readers")
     bench.add_argument("--seconds", type=float, default=10.0, help="measured duration")
     bench.add_argument("--write-rate", type=float, default=10.0, help="versions added per second")
     bench.add_argument("--workers", type=int, default=2, help="server processes")
-    bench.add_argument("--json", action="store_true", help="print only the JSON summary")
+    add_json_option(bench)
     bench.set_defaults(func=bench_command)
 
 

@@ -26,10 +26,11 @@ def register(subparsers) -> None:
 
     serve = commands.add_parser("serve", help="migrate the database, then serve the REST API")
     serve.add_argument("--db", default=os.environ.get("CODESHARP_ARCHIVE_DB"), help=DB_HELP)
-    serve.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    serve.add_argument("--port", type=int, default=8600, help="port (default 8600; 0 picks a free one)")
-    serve.add_argument("--workers", type=int, default=1, help="server processes (default 1)")
-    serve.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+    serve.add_argument("--host", default="127.0.0.1", help="address to bind")
+    serve.add_argument("--port", type=int, default=8600, help="port (0 picks a free one)")
+    serve.add_argument("--workers", type=int, default=1, help="server processes")
+    serve.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"],
+                       help="the HTTP server's log level")
     serve.add_argument("--port-file", type=Path,
                        help="write the bound port here once listening (with --port 0: no pick-then-bind race)")
     serve.add_argument("--exit-with-parent", action="store_true",

@@ -28,6 +28,7 @@ import json
 import resource
 import time
 
+from codesharp.cli_options import add_json_option, add_preset_option
 from codesharp.jax_cache import add_compile_cache_option
 
 BENCH_SKILLS = ("FindTree", "FindLake", "FindCow", "MineWood", "DrinkWater", "PlaceCraftingTable", "CraftWoodPickaxe",
@@ -36,10 +37,10 @@ BENCH_SKILLS = ("FindTree", "FindLake", "FindCow", "MineWood", "DrinkWater", "Pl
 
 def register(subparsers) -> None:
     bench = subparsers.add_parser("train", help="learner speed: env, rollout and training SPS, update FLOP/s")
-    bench.add_argument("--preset", choices=("paper", "demo"), default="demo")
+    add_preset_option(bench)
     bench.add_argument("--envs", type=int, default=256, help="parallel environments (a multiple of minibatches)")
     bench.add_argument("--repeats", type=int, default=2, help="timed calls of each phase (the best is kept)")
-    bench.add_argument("--json", action="store_true", help="print only the JSON summary")
+    add_json_option(bench)
     add_compile_cache_option(bench)
     bench.set_defaults(func=bench_command)
 

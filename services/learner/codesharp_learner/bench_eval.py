@@ -12,18 +12,19 @@ import asyncio
 import json
 import time
 
+from codesharp.cli_options import add_json_option, add_preset_option
 from codesharp.jax_cache import add_compile_cache_option
 from codesharp_learner.bench import BENCH_SKILLS
 
 
 def register(subparsers) -> None:
     bench = subparsers.add_parser("eval", help="benchmark evaluation speed: episodes/s and compile time")
-    bench.add_argument("--preset", choices=("paper", "demo"), default="demo")
+    add_preset_option(bench)
     bench.add_argument("--benchmark", default="crafting", help="navigation, crafting, dungeon or mines")
-    bench.add_argument("--episodes", type=int, default=64)
-    bench.add_argument("--max-steps", type=int, default=1000)
+    bench.add_argument("--episodes", type=int, default=64, help="episodes, one vectorised program")
+    bench.add_argument("--max-steps", type=int, default=1000, help="steps per episode")
     bench.add_argument("--repeats", type=int, default=2, help="timed runs (the best is kept)")
-    bench.add_argument("--json", action="store_true", help="print only the JSON summary")
+    add_json_option(bench)
     add_compile_cache_option(bench)
     bench.set_defaults(func=bench_command)
 

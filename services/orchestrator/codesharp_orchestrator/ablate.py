@@ -27,6 +27,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from codesharp.cli_options import add_json_option
 from codesharp.config import ConfigError, RunConfig
 
 VARIANTS = {
@@ -49,7 +50,7 @@ def register(subparsers) -> None:
     ab.add_argument("--episodes", type=int, help="episodes per benchmark (default: evaluation.episodes)")
     ab.add_argument("--max-steps", type=int, help="steps per episode (default: evaluation.max_steps)")
     ab.add_argument("--seed", type=int, default=0, help="seed of training and of the evaluation worlds")
-    ab.add_argument("--json", action="store_true", help="no tables or bars; the JSON line only")
+    add_json_option(ab)
     ab.set_defaults(func=ablate_command)
 
 

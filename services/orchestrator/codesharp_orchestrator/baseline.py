@@ -32,6 +32,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from codesharp.cli_options import add_json_option, add_preset_option
 from codesharp.config import BENCHMARK_NAMES, ConfigError, RunConfig, load_config
 
 #: The agents an evaluation can score (its record's ``agent``): a CODE-SHARP run's, and the baselines'.
@@ -54,14 +55,14 @@ def register(subparsers) -> None:
     expert = kinds.add_parser("task-expert", help="PPO on one benchmark's milestone rewards")
     expert.add_argument("--benchmark", required=True, choices=BENCHMARK_NAMES, help="the benchmark it is an expert of")
     for parser in (craftax, expert):
-        parser.add_argument("--preset", choices=("demo", "paper"), default="demo")
+        add_preset_option(parser)
         parser.add_argument("--config", help="TOML file overriding preset fields by section")
         parser.add_argument("--steps", type=int, help="environment steps to train for (default: the preset's "
                             "CODE-SHARP budget, iterations x training episodes x episode length x environments)")
         parser.add_argument("--run-dir", help="directory of this baseline (default: runs/<agent>-<time>)")
         parser.add_argument("--resume", action="store_true", help="continue the baseline in --run-dir")
-        parser.add_argument("--seed", type=int, default=0)
-        parser.add_argument("--json", action="store_true", help="no progress bar; JSON events, summary last")
+        parser.add_argument("--seed", type=int, default=0, help="seed of training (worlds, network, sampling)")
+        add_json_option(parser)
         parser.set_defaults(func=baseline_command)
     react = kinds.add_parser("react", help="a foundation model acting on a text rendering of Craftax (ReAct)")
     react.add_argument("--fm", choices=("offline", "openai"), default="openai",
@@ -73,12 +74,12 @@ def register(subparsers) -> None:
     react.add_argument("--max-steps", type=int, default=300, help="step budget per episode")
     react.add_argument("--token-budget", type=int, default=300_000,
                        help="prompt and answer tokens per episode; the episode ends when they are spent")
-    react.add_argument("--preset", choices=("demo", "paper"), default="demo",
+    add_preset_option(react, "demo",
                        help="the preset whose environment (health floor) it plays in")
     react.add_argument("--config", help="TOML file overriding preset fields by section")
     react.add_argument("--run-dir", help="directory of this baseline (default: runs/react-<time>)")
     react.add_argument("--seed", type=int, default=0, help="seed of the evaluation worlds")
-    react.add_argument("--json", action="store_true", help="no tables; the JSON line only")
+    add_json_option(react)
     react.set_defaults(func=react_command)
 
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from codesharp.cli_options import add_json_option, add_preset_option
 from codesharp.config import ConfigError, load_config
 from codesharp_orchestrator.baseline import (AGENT_KEY, CODESHARP, REACT, TASK_EXPERT, agent_config, play_react,
                                              react_config)
@@ -56,10 +57,10 @@ def register(subparsers) -> None:
     ev.add_argument("--archive-url", help="a running archive service (token: CODESHARP_ARCHIVE_TOKEN)")
     ev.add_argument("--archive-file", help="an archive export (codesharp archive export) instead of a run")
     ev.add_argument("--checkpoints", help="a checkpoint directory (with --archive-file; default: RUN_DIR/checkpoints)")
-    ev.add_argument("--preset", choices=("demo", "paper"), help="with --archive-file: the preset it was trained with")
+    add_preset_option(ev, None, help="with --archive-file: the preset it was trained with")
     ev.add_argument("--config", help="with --archive-file: its TOML overrides")
     ev.add_argument("--list", action="store_true", help="print the benchmarks and their milestones, in order")
-    ev.add_argument("--json", action="store_true", help="no tables or progress bar; the JSON line only")
+    add_json_option(ev)
     ev.set_defaults(func=eval_command)
 
 

@@ -17,6 +17,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+from codesharp.cli_options import add_json_option
 from codesharp.evaluation.benchmarks import BENCHMARKS
 from codesharp_orchestrator.baseline import AGENT_KEY, CODESHARP
 
@@ -31,7 +32,7 @@ def register(subparsers) -> None:
     rep.add_argument("--archive-url", help="a running archive service instead")
     rep.add_argument("--archive-file", help="an archive export (codesharp archive export) instead")
     rep.add_argument("-o", "--output", required=True, help="directory for report.md, report.json and the figures")
-    rep.add_argument("--json", action="store_true", help="print the report's JSON summary as the last line")
+    add_json_option(rep)
     rep.set_defaults(func=report_command)
 
 

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from codesharp.cli_options import add_json_option, add_preset_option
 from codesharp.config import ConfigError, load_config
 from codesharp.logs import logger
 
@@ -29,7 +30,7 @@ RUN_FILE = "run.json"
 
 def register(subparsers) -> None:
     run = subparsers.add_parser("run", help="run the CODE-SHARP loop (no arguments: the embedded demo)")
-    run.add_argument("--preset", choices=("demo", "paper"), default="demo")
+    add_preset_option(run)
     run.add_argument("--config", default=os.environ.get("CODESHARP_CONFIG") or None,
                      help="TOML file overriding preset fields by section (CODESHARP_CONFIG)")
     run.add_argument("--run-dir", help="directory of this run (default: runs/<id>)")
@@ -46,8 +47,8 @@ def register(subparsers) -> None:
     run.add_argument("--archive-url", help="use this running archive service (its write token in "
                                            "CODESHARP_ARCHIVE_TOKEN) instead of starting one; it is not supervised by the run")
     run.add_argument("--ray-address", help="join this Ray cluster instead of starting a local one")
-    run.add_argument("--seed", type=int, default=0)
-    run.add_argument("--json", action="store_true", help="no progress bars; JSON events, summary last")
+    run.add_argument("--seed", type=int, default=0, help="seed of the run (worlds, network, sampling, the offline FM)")
+    add_json_option(run)
     run.set_defaults(func=run_command)
 
 

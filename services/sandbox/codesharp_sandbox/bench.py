@@ -11,13 +11,15 @@ import os
 import statistics
 import time
 
+from codesharp.cli_options import add_json_option
+
 
 def register(subparsers) -> None:
     bench = subparsers.add_parser("sandbox", help="checks per minute of a warm sandbox worker pool")
-    bench.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="pool size (default: one per core)")
+    bench.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="pool size (one per core)")
     bench.add_argument("--checks", type=int, default=24, help="skills to check")
     bench.add_argument("--ray-address", help="join this Ray cluster instead of starting a local one")
-    bench.add_argument("--json", action="store_true", help="print only the JSON summary")
+    add_json_option(bench)
     bench.set_defaults(func=bench_command)
 
 

@@ -5,8 +5,8 @@ import json
 import os
 import sys
 
+from codesharp.cli_options import add_json_option
 from codesharp.config import DEFAULT_COST_FACTOR, DEFAULT_ROWS
-from codesharp.sharp.acceptance import KEY_ENV
 
 
 def register(subparsers) -> None:
@@ -18,19 +18,20 @@ def register(subparsers) -> None:
     )
     check.add_argument("file", help="a Python file holding one skill class in the paper's template")
     check.add_argument("--archive", help="archive URL, export file or /v1/graph file: check prerequisite indices")
-    check.add_argument("--timeout", type=float, default=60.0, help="wall-clock seconds for the check (default 60)")
-    check.add_argument("--memory-mb", type=int, default=4096, help="data-segment limit of the check (default 4096)")
+    check.add_argument("--timeout", type=float, default=60.0, help="wall-clock seconds for the check")
+    check.add_argument("--memory-mb", type=int, default=4096, help="data-segment limit of the check")
     check.add_argument("--rows", type=int, default=DEFAULT_ROWS,
-                       help=f"batch of transitions the skill's cost is bounded at and certified for: at least the "
-                            f"learner's environments plus its reset pool (default {DEFAULT_ROWS})")
+                       help="batch of transitions the skill's cost is bounded at and certified for: at least the "
+                            "learner's environments plus its reset pool")
     check.add_argument("--cost-factor", type=float, default=DEFAULT_COST_FACTOR,
                        help="the cost bound, as a multiple of the paper library's heaviest skill in FLOPs, bytes "
-                            f"accessed and memory at the same batch (default {DEFAULT_COST_FACTOR:g})")
-    check.add_argument("--json", action="store_true", help="print the result as JSON on the last line")
+                            "accessed and memory at the same batch")
+    add_json_option(check)
     check.set_defaults(func=check_command)
 
 
 def check_command(args: argparse.Namespace) -> int:
+    from codesharp.sharp.acceptance import KEY_ENV  # imports JAX: not for --help
     from codesharp_sandbox import archive_view
     from codesharp_sandbox.runner import SandboxLimits, SandboxRunner
 

@@ -12,13 +12,15 @@ import json
 import random
 import time
 
+from codesharp.cli_options import add_json_option
+
 
 def register(subparsers) -> None:
     bench = subparsers.add_parser("fm", help="concurrency of FM calls against a fake server with fixed latency")
     bench.add_argument("--latency", type=float, default=2.0, help="seconds the fake server takes per call")
-    bench.add_argument("--proposals", type=int, default=10)
-    bench.add_argument("--implementations", type=int, default=10)
-    bench.add_argument("--json", action="store_true", help="print only the JSON summary")
+    bench.add_argument("--proposals", type=int, default=10, help="proposer calls")
+    bench.add_argument("--implementations", type=int, default=10, help="implementor calls")
+    add_json_option(bench)
     bench.set_defaults(func=bench_command)
 
 

@@ -4,6 +4,7 @@ import argparse
 import json
 import sys
 
+from codesharp.cli_options import add_json_option
 from codesharp.schemas.fm import ROLES
 
 
@@ -12,11 +13,11 @@ def register(subparsers) -> None:
     commands = fm.add_subparsers(dest="fm_command", metavar="ACTION")
     commands.required = True
     parse = commands.add_parser("parse", help="parse a saved answer of one role; exit 1 when it is unusable")
-    parse.add_argument("--role", required=True, choices=ROLES)
+    parse.add_argument("--role", required=True, choices=ROLES, help="the role whose answer the file holds")
     parse.add_argument("file", help="the answer text ('-' reads stdin)")
     parse.add_argument("--skills", help="comma-separated archive skill names: check prerequisites against them")
     parse.add_argument("--parent-success", help="mutator: the parent's success condition, which must not change")
-    parse.add_argument("--json", action="store_true", help="print the parsed answer as JSON on the last line")
+    add_json_option(parse)
     parse.set_defaults(func=parse_command)
 
 

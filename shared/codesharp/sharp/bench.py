@@ -13,6 +13,7 @@ import argparse
 import json
 import time
 
+from codesharp.cli_options import add_json_option
 from codesharp.jax_cache import add_compile_cache_option
 from codesharp.sharp.library import synthetic_archive
 
@@ -23,7 +24,7 @@ def register(subparsers) -> None:
     bench.add_argument("--envs", type=int, default=256, help="environments N")
     bench.add_argument("--steps", type=int, default=128, help="steps T per timed rollout")
     bench.add_argument("--repeats", type=int, default=3, help="compiles and timed rollouts of each program (the fastest is kept)")
-    bench.add_argument("--json", action="store_true", help="print only the JSON summary")
+    add_json_option(bench)
     add_compile_cache_option(bench)
     bench.set_defaults(func=bench_command)
 

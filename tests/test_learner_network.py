@@ -1,11 +1,12 @@
-"""The gated Transformer-XL: acting step by step equals recomputing the rollout."""
+"""The gated Transformer-XL: acting step by step, with the memory's keys and values cached,
+equals recomputing the rollout."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from codesharp.config import NetworkConfig
-from codesharp_learner.network import ActorCritic, attention_mask, empty_memory, push_memory
+from codesharp_learner.network import ActorCritic, attention_mask, empty_memory, memory_cache, push_cache, push_memory
 
 CONFIG = NetworkConfig(num_layers=2, num_heads=2, d_model=16, qkv_dim=16, mlp_dim=32, memory=4)
 
@@ -32,18 +33,26 @@ def test_acting_step_by_step_matches_the_training_pass():
     params = net.init(rng, inputs[:, :1], memory, valid, starts[:, :1])
     # warm the memory with a few steps so it is not empty at the "rollout start"
     for t in range(3):
-        _, _, layer_inputs = net.apply(params, inputs[:, t:t + 1] * 0.5, memory, valid, starts[:, :1] & False)
+        _, _, layer_inputs, _ = net.apply(params, inputs[:, t:t + 1] * 0.5, memory, valid, starts[:, :1] & False)
         memory, valid = push_memory(memory, valid, layer_inputs, starts[:, :1] & False)
     start_memory, start_valid = memory, valid
-    acted_logits, acted_values = [], []
+    cache = memory_cache(net, params, memory)  # the rollout's start: the memory's keys and values, once
+    acted = {"cached": ([], []), "recomputed": ([], [])}
     for t in range(steps):
-        logits, values, layer_inputs = net.apply(params, inputs[:, t:t + 1], memory, valid, starts[:, t:t + 1])
-        memory, valid = push_memory(memory, valid, layer_inputs, starts[:, t:t + 1])
-        acted_logits.append(logits[:, 0])
-        acted_values.append(values[:, 0])
-    logits, values, _ = net.apply(params, inputs, start_memory, start_valid, starts)
-    np.testing.assert_allclose(np.stack(acted_logits, 1), logits, rtol=1e-4, atol=1e-5)
-    np.testing.assert_allclose(np.stack(acted_values, 1), values, rtol=1e-4, atol=1e-5)
+        step_inputs, step_starts = inputs[:, t:t + 1], starts[:, t:t + 1]
+        logits, values, _, _ = net.apply(params, step_inputs, memory, valid, step_starts)  # the memory projected again
+        acted["recomputed"][0].append(logits[:, 0])
+        acted["recomputed"][1].append(values[:, 0])
+        logits, values, layer_inputs, keys_values = net.apply(params, step_inputs, memory, valid, step_starts, cache)
+        acted["cached"][0].append(logits[:, 0])
+        acted["cached"][1].append(values[:, 0])
+        memory, valid = push_memory(memory, valid, layer_inputs, step_starts)
+        cache = push_cache(cache, keys_values)
+    np.testing.assert_allclose(cache, memory_cache(net, params, memory), rtol=1e-5, atol=1e-6)  # derived, exactly
+    logits, values, _, _ = net.apply(params, inputs, start_memory, start_valid, starts)
+    for way, (step_logits, step_values) in acted.items():
+        np.testing.assert_allclose(np.stack(step_logits, 1), logits, rtol=1e-4, atol=1e-5, err_msg=way)
+        np.testing.assert_allclose(np.stack(step_values, 1), values, rtol=1e-4, atol=1e-5, err_msg=way)
 
 
 def test_gates_start_near_the_identity():
@@ -52,4 +61,6 @@ def test_gates_start_near_the_identity():
     x = jnp.ones((1, 1, 5))
     params = net.init(jax.random.PRNGKey(0), x, memory, valid, jnp.zeros((1, 1), bool))
     assert set(params["params"]) >= {"encoder", "block0", "block1", "policy", "value"}
+    assert set(params["params"]["block0"]) == {"ln_attention", "key_value", "query", "relative_bias", "out",
+                                               "gate_attention", "ln_mlp", "mlp_in", "mlp_out", "gate_mlp"}  # as stored
     assert params["params"]["block0"]["gate_attention"]["bias_z"].shape == (CONFIG.d_model,)

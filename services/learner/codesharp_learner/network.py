@@ -7,6 +7,14 @@ normalisation, and GRU-style gates initialised near the identity (``gate_bias``)
 never crosses an episode start. The same code runs a single acting step (``T = 1``) and
 the training pass over a rollout of ``T`` steps (the gradient window), which starts from
 the memory saved at the rollout's beginning.
+
+Acting caches the memory's keys and values: each layer's LayerNorm and key/value
+projection of its memory (:func:`memory_cache`, once per rollout, under the rollout's
+parameters) are kept beside the memory and extended by one position per step
+(:func:`push_cache`), so a step projects only its own position instead of all ``M + 1``.
+The relative-position term is a bias per head and distance, independent of content, so the
+cached step computes what recomputing the memory computes. The cache is derived from the
+memory and the parameters, never stored.
 """
 
 import flax.linen as nn
@@ -57,14 +65,23 @@ class Block(nn.Module):
     config: NetworkConfig
 
     @nn.compact
-    def __call__(self, x, memory, mask, distance):
+    def __call__(self, x, memory, mask=None, distance=None, cache=None):
+        """(output [B, T, D], the keys and values of ``x``'s positions [B, T, 2 * qkv]) for
+        steps ``x`` attending over ``memory`` [B, M, D], whose keys and values ``cache``
+        holds when given. With ``x`` None: the keys and values of ``memory``, what a
+        cache holds."""
         cfg = self.config
         heads, head_dim = cfg.num_heads, cfg.qkv_dim // cfg.num_heads
-        keys_in = nn.LayerNorm(name="ln_attention")(jnp.concatenate([memory, x], axis=1))  # [B, M+T, D]
-        queries_in = keys_in[:, memory.shape[1]:]
+        norm = nn.LayerNorm(name="ln_attention")
+        key_value = nn.Dense(2 * cfg.qkv_dim, use_bias=False, name="key_value")
+        if x is None:
+            return key_value(norm(memory))
+        queries_in = norm(x)
+        new_kv = key_value(queries_in)
+        memory_kv = key_value(norm(memory)) if cache is None else cache
         split = lambda a: a.reshape(*a.shape[:2], heads, head_dim)  # noqa: E731
         q = split(nn.Dense(cfg.qkv_dim, use_bias=False, name="query")(queries_in))
-        k, v = map(split, jnp.split(nn.Dense(2 * cfg.qkv_dim, use_bias=False, name="key_value")(keys_in), 2, axis=-1))
+        k, v = map(split, jnp.split(jnp.concatenate([memory_kv, new_kv], axis=1), 2, axis=-1))
         bias = self.param("relative_bias", nn.initializers.zeros, (heads, cfg.memory + 1))
         logits = jnp.einsum("bthd,bshd->bhts", q, k) / jnp.sqrt(head_dim) + bias[:, distance]
         logits = jnp.where(mask[:, None], logits, -1e9)
@@ -72,38 +89,54 @@ class Block(nn.Module):
         x = Gate(cfg.gate_bias, name="gate_attention")(x, nn.relu(nn.Dense(cfg.d_model, name="out")(attended)))
         y = nn.LayerNorm(name="ln_mlp")(x)
         y = nn.Dense(cfg.d_model, name="mlp_out")(nn.relu(nn.Dense(cfg.mlp_dim, name="mlp_in")(y)))
-        return Gate(cfg.gate_bias, name="gate_mlp")(x, nn.relu(y))
+        return Gate(cfg.gate_bias, name="gate_mlp")(x, nn.relu(y)), new_kv
 
 
 class ActorCritic(nn.Module):
-    """Inputs [B, T, F] (observation ⊕ goal embedding) -> logits [B, T, A], values [B, T]
-    and the layer inputs [L, B, T, D] that extend the memory."""
+    """Inputs [B, T, F] (observation ⊕ goal embedding) -> logits [B, T, A], values [B, T],
+    the layer inputs [L, B, T, D] that extend the memory and their keys and values
+    [L, B, T, 2 * qkv] that extend a cache (``cache`` [L, B, M, 2 * qkv]: the memory's, to
+    use instead of projecting it). With ``inputs`` None: the cache of ``memory``."""
 
     config: NetworkConfig
     num_actions: int
 
     @nn.compact
-    def __call__(self, inputs, memory, memory_valid, starts):
+    def __call__(self, inputs, memory, memory_valid=None, starts=None, cache=None):
         cfg = self.config
+        if inputs is None:
+            return jnp.stack([Block(cfg, name=f"block{layer}")(None, memory[layer]) for layer in range(cfg.num_layers)])
         mask = attention_mask(memory_valid, starts, cfg.memory)
         distance = distances(memory.shape[2], inputs.shape[1])
         x = nn.relu(nn.Dense(cfg.d_model, name="encoder")(inputs))
-        layer_inputs = []
+        layer_inputs, keys_values = [], []
         for layer in range(cfg.num_layers):
             layer_inputs.append(x)
-            x = Block(cfg, name=f"block{layer}")(x, memory[layer], mask, distance)
+            x, kv = Block(cfg, name=f"block{layer}")(x, memory[layer], mask, distance,
+                                                      None if cache is None else cache[layer])
+            keys_values.append(kv)
         hidden = nn.LayerNorm(name="ln_out")(x)
         actor = nn.Dense(self.num_actions, kernel_init=nn.initializers.orthogonal(0.01), name="policy")(
             nn.relu(nn.Dense(cfg.d_model, name="policy_hidden")(hidden)))
         critic = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="value")(
             nn.relu(nn.Dense(cfg.d_model, name="value_hidden")(hidden)))
-        return actor, critic[..., 0], jnp.stack(layer_inputs)
+        return actor, critic[..., 0], jnp.stack(layer_inputs), jnp.stack(keys_values)
 
 
 def empty_memory(config: NetworkConfig, batch: int) -> tuple[jax.Array, jax.Array]:
     """(memory [L, B, M, D] zeros, memory_valid [B, M] False)."""
     return (jnp.zeros((config.num_layers, batch, config.memory, config.d_model), jnp.float32),
             jnp.zeros((batch, config.memory), bool))
+
+
+def memory_cache(net: ActorCritic, params, memory) -> jax.Array:
+    """The keys and values [L, B, M, 2 * qkv] of ``memory`` under ``params``."""
+    return net.apply(params, None, memory)
+
+
+def push_cache(cache, keys_values):
+    """Append one step's keys and values [L, B, 1, 2 * qkv] (validity is the memory's)."""
+    return jnp.concatenate([cache[:, :, 1:], keys_values], axis=2)
 
 
 def push_memory(memory, memory_valid, layer_inputs, starts):

@@ -35,7 +35,7 @@ import optax
 
 from codesharp.config import NetworkConfig, PPOConfig
 from codesharp.sharp.wrapper import SharpEnv, attempt_counts
-from codesharp_learner.network import ActorCritic, empty_memory, push_memory
+from codesharp_learner.network import ActorCritic, empty_memory, memory_cache, push_cache, push_memory
 
 
 class Metrics(flax.struct.PyTreeNode):
@@ -90,6 +90,7 @@ class Walk(flax.struct.PyTreeNode):
     starts: jax.Array
     memory: jax.Array
     memory_valid: jax.Array
+    cache: jax.Array  # the memory's keys and values under the rollout's parameters (network.memory_cache)
     attempts: jax.Array  # [C] target attempts that ended in the rollout so far
     successes: jax.Array
     invalid: jax.Array
@@ -104,6 +105,7 @@ class Acted(flax.struct.PyTreeNode):
     value: jax.Array
     memory: jax.Array
     memory_valid: jax.Array
+    cache: jax.Array
     next_env: object
 
 
@@ -123,13 +125,16 @@ class Batch(flax.struct.PyTreeNode):
     invalid_rewards: jax.Array  # [C]
 
 
-def policy_step(net: ActorCritic, params, inputs, memory, memory_valid, starts, key):
-    """One acting step for every environment: (action, log_prob, value, memory, valid)."""
-    logits, value, layer_inputs = net.apply(params, inputs[:, None], memory, memory_valid, starts[:, None])
+def policy_step(net: ActorCritic, params, inputs, memory, memory_valid, cache, starts, key):
+    """One acting step for every environment, attending over the memory's cached keys and
+    values (:func:`~codesharp_learner.network.memory_cache` of ``memory`` under ``params``):
+    (action, log_prob, value, memory, valid, cache)."""
+    logits, value, layer_inputs, keys_values = net.apply(params, inputs[:, None], memory, memory_valid,
+                                                         starts[:, None], cache)
     action = jax.random.categorical(key, logits[:, 0])
     log_prob = jnp.take_along_axis(jax.nn.log_softmax(logits[:, 0]), action[:, None], axis=-1)[:, 0]
     memory, memory_valid = push_memory(memory, memory_valid, layer_inputs, starts[:, None])
-    return action, log_prob, value[:, 0], memory, memory_valid
+    return action, log_prob, value[:, 0], memory, memory_valid, push_cache(cache, keys_values)
 
 
 def success_rates(state: TrainState, ppo: PPOConfig) -> jax.Array:
@@ -270,15 +275,15 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         rng, key = jax.random.split(state.rng)
         zeros = jnp.zeros((env.num_skills,), jnp.float32)
         walk = Walk(state.env_state, state.obs, state.active, state.starts, state.memory, state.memory_valid,
-                    zeros, zeros, jnp.zeros((env.num_skills,), jnp.int32))
+                    memory_cache(net, state.params, state.memory), zeros, zeros, jnp.zeros((env.num_skills,), jnp.int32))
         return state.replace(rng=rng), walk, tuple(jax.random.split(key, ppo.rollout)), success_rates(state, ppo)
 
     def act(params, goals, walk: Walk, key) -> Acted:
         key_act, key_env = jax.random.split(key)
         inputs = policy_inputs(walk.obs, walk.active, goals)
-        action, log_prob, value, memory, valid = policy_step(
-            net, params, inputs, walk.memory, walk.memory_valid, walk.starts, key_act)
-        return Acted(inputs, action, log_prob, value, memory, valid, env.advance(key_env, walk.env_state, action))
+        action, log_prob, value, memory, valid, cache = policy_step(
+            net, params, inputs, walk.memory, walk.memory_valid, walk.cache, walk.starts, key_act)
+        return Acted(inputs, action, log_prob, value, memory, valid, cache, env.advance(key_env, walk.env_state, action))
 
     def settle(walk: Walk, acted: Acted, key, ev, pool_conds, rho):
         env_state, timestep = env.settle(jax.random.split(key)[1], walk.env_state, acted.next_env, ev, pool_conds, rho)
@@ -288,7 +293,7 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
                              timestep.done, info.target_finished, info.target_finished & info.target_success,
                              info.ended_returns)
         walk = Walk(env_state, timestep.obs, timestep.active, timestep.done, acted.memory, acted.memory_valid,
-                    walk.attempts + tried, walk.successes + won, walk.invalid + info.invalid_rewards)
+                    acted.cache, walk.attempts + tried, walk.successes + won, walk.invalid + info.invalid_rewards)
         return walk, transition
 
     def finish(state: TrainState, walk: Walk, rollout: Rollout):
@@ -316,7 +321,7 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
 
     def loss_fn(params, batch, memory, valid):
         inputs, starts, actions, old_log_probs, old_values, advantages, returns = batch
-        logits, values, _ = net.apply(params, inputs, memory, valid, starts)
+        logits, values, _, _ = net.apply(params, inputs, memory, valid, starts)
         log_probs_all = jax.nn.log_softmax(logits)
         log_probs = jnp.take_along_axis(log_probs_all, actions[..., None], axis=-1)[..., 0]
         ratio = jnp.exp(log_probs - old_log_probs)
@@ -341,8 +346,8 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
     def learn(params, opt_state, rng, batch: Batch):
         """PPO on one collected rollout: (params, opt_state, rng, (loss, policy, value, entropy))."""
         rollout = batch.rollout
-        _, last_value, _ = net.apply(params, batch.last_inputs[:, None], batch.last_memory, batch.last_valid,
-                                     batch.last_starts[:, None])
+        _, last_value, _, _ = net.apply(params, batch.last_inputs[:, None], batch.last_memory, batch.last_valid,
+                                        batch.last_starts[:, None])
         terminals = rollout.dones & (not ppo.bootstrap_resets)
         advantages, returns = gae(rollout.replace(dones=terminals), last_value[:, 0], ppo.gamma, ppo.gae_lambda)
         by_env = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), (

@@ -12,8 +12,11 @@ hardware, all measured in one process.
   rollouts: forward, backward, AdamW), from XLA's cost analysis, per second of its
   measured run time. (The step has no loops; XLA counts a loop body once, so a whole
   update's cost analysis would undercount.) ``matmul_flops_per_s``: a plain dense matmul
-  of the same size as the network's largest (tokens x observation -> d_model), measured in
-  the same run; ``efficiency`` is the ratio.
+  of the same size as the network's largest (tokens x observation -> d_model), the best of
+  this machine under either CPU threading of XLA (``matmul_threading``: measured in a fresh
+  process each, single-threaded operations as the CLI sets them and XLA's default Eigen
+  thread pool; ``matmul_flops_per_s_by_threading``), so the reference cannot fall with this
+  process's flags; ``efficiency`` is the ratio. ``xla_flags``: this process's XLA flags.
 - ``compile_s``: compiling the full update with the persistent cache off (the other
   programs use the cache; ``--compile-cache``: with it, as a warm run loads it). The timed
   loops call ahead-of-time compiled executables under ``jax.transfer_guard("disallow")``
@@ -25,11 +28,18 @@ hardware, all measured in one process.
 
 import argparse
 import json
+import os
 import resource
+import subprocess
+import sys
 import time
 
 from codesharp.cli_options import add_json_option, add_preset_option
-from codesharp.jax_cache import add_compile_cache_option
+from codesharp.jax_cache import CPU_THREADING_FLAGS, add_compile_cache_option
+
+#: XLA's CPU threadings the matmul reference is measured under: the CLI's (no Eigen thread
+#: pool, :data:`codesharp.jax_cache.CPU_THREADING_FLAGS`) and XLA's default.
+THREADINGS = {"single": " ".join(CPU_THREADING_FLAGS), "eigen": ""}
 
 BENCH_SKILLS = ("FindTree", "FindLake", "FindCow", "MineWood", "DrinkWater", "PlaceCraftingTable", "CraftWoodPickaxe",
                 "FindStone", "MineStone", "CraftStonePickaxe")
@@ -162,22 +172,21 @@ def measure(preset: str, envs: int, repeats: int, compile_cache: bool = False) -
     sgd_flops = float(sgd_fn.cost_analysis().get("flops", 0.0))
     sgd_s = _best_time(sgd_fn, lambda: sgd_args, max(repeats, 3), counter)
 
-    tokens, width = size * steps, config.network.d_model
-    a = jnp.asarray(rng.random((tokens, features), np.float32))
-    b = jnp.asarray(rng.random((features, width), np.float32))
-    matmul_fn, _ = _compiled(jnp.matmul, a, b)
-    matmul_s = _best_time(matmul_fn, lambda: (a, b), max(repeats, 3), counter)
-    matmul_flops = 2.0 * tokens * features * width
+    by_threading = {name: _matmul_elsewhere(size * steps, features, config.network.d_model, max(repeats, 3), flags)
+                    for name, flags in THREADINGS.items()}
+    threading = max(by_threading, key=by_threading.get)
 
     update_flops_per_s = sgd_flops / sgd_s
-    matmul_flops_per_s = matmul_flops / matmul_s
+    matmul_flops_per_s = by_threading[threading]
     result = {
         "preset": preset, "envs": envs, "skills": len(skills), "rollout": steps, "device": jax.devices()[0].device_kind,
         "env_sps": round(env_sps, 1), "rollout_sps": round(rollout_sps, 1), "host_rollout_sps": round(host_sps, 1),
         "train_sps": round(train_sps, 1),
         "update_flops": sgd_flops, "update_s": round(sgd_s, 5),
         "update_flops_per_s": round(update_flops_per_s), "matmul_flops_per_s": round(matmul_flops_per_s),
-        "efficiency": round(update_flops_per_s / matmul_flops_per_s, 3),
+        "matmul_threading": threading,
+        "matmul_flops_per_s_by_threading": {name: round(rate) for name, rate in by_threading.items()},
+        "efficiency": round(update_flops_per_s / matmul_flops_per_s, 3), "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "compile_s": round(compile_s, 2), "compile_cache": compile_cache, "compiles_in_loop": counter.count, "transfer_guard": "disallow",
         "peak_mem_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
     }
@@ -185,6 +194,28 @@ def measure(preset: str, envs: int, repeats: int, compile_cache: bool = False) -
     if "peak_bytes_in_use" in stats:
         result["device_peak_mem_mb"] = round(stats["peak_bytes_in_use"] / 2**20, 1)
     return result
+
+
+def matmul_rate(tokens: int, features: int, width: int, repeats: int) -> float:
+    """FLOP/s of a [tokens, features] x [features, width] float32 matmul in this process
+    (the best of ``repeats`` timed calls)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    rng = np.random.default_rng(1)
+    a = jnp.asarray(rng.random((tokens, features), np.float32))
+    b = jnp.asarray(rng.random((features, width), np.float32))
+    matmul_fn, _ = _compiled(jnp.matmul, a, b)
+    return 2.0 * tokens * features * width / _best_time(matmul_fn, lambda: (a, b), repeats, CompileCounter())
+
+
+def _matmul_elsewhere(tokens: int, features: int, width: int, repeats: int, xla_flags: str) -> float:
+    """:func:`matmul_rate` in a fresh process whose XLA flags are ``xla_flags``."""
+    done = subprocess.run([sys.executable, "-m", "codesharp_learner.bench", str(tokens), str(features), str(width),
+                           str(repeats)], env={**os.environ, "XLA_FLAGS": xla_flags}, capture_output=True, text=True,
+                          timeout=600, check=True)
+    return float(done.stdout.split()[-1])
 
 
 def bench_command(args: argparse.Namespace) -> int:
@@ -195,3 +226,7 @@ def bench_command(args: argparse.Namespace) -> int:
               f"update efficiency {result['efficiency']}")
     print(json.dumps(result))
     return 0
+
+
+if __name__ == "__main__":  # python -m codesharp_learner.bench TOKENS FEATURES WIDTH REPEATS: the matmul's FLOP/s
+    print(matmul_rate(*map(int, sys.argv[1:5])))

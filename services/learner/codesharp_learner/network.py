@@ -81,11 +81,17 @@ class Block(nn.Module):
         memory_kv = key_value(norm(memory)) if cache is None else cache
         split = lambda a: a.reshape(*a.shape[:2], heads, head_dim)  # noqa: E731
         q = split(nn.Dense(cfg.qkv_dim, use_bias=False, name="query")(queries_in))
-        k, v = map(split, jnp.split(jnp.concatenate([memory_kv, new_kv], axis=1), 2, axis=-1))
+        # The memory's keys and values and the steps' own, attended apart: no copy of the
+        # memory's (or the cache's) M positions is made to append the steps'.
+        (k_memory, v_memory), (k_new, v_new) = (map(split, jnp.split(kv, 2, axis=-1)) for kv in (memory_kv, new_kv))
         bias = self.param("relative_bias", nn.initializers.zeros, (heads, cfg.memory + 1))
-        logits = jnp.einsum("bthd,bshd->bhts", q, k) / jnp.sqrt(head_dim) + bias[:, distance]
-        logits = jnp.where(mask[:, None], logits, -1e9)
-        attended = jnp.einsum("bhts,bshd->bthd", nn.softmax(logits, axis=-1), v).reshape(*x.shape[:2], cfg.qkv_dim)
+        scores = jnp.concatenate([jnp.einsum("bthd,bshd->bhts", q, k_memory), jnp.einsum("bthd,bshd->bhts", q, k_new)],
+                                 axis=-1)
+        logits = jnp.where(mask[:, None], scores / jnp.sqrt(head_dim) + bias[:, distance], -1e9)
+        weights = nn.softmax(logits, axis=-1)
+        memory_size = memory_kv.shape[1]
+        attended = (jnp.einsum("bhts,bshd->bthd", weights[..., :memory_size], v_memory)
+                    + jnp.einsum("bhts,bshd->bthd", weights[..., memory_size:], v_new)).reshape(*x.shape[:2], cfg.qkv_dim)
         x = Gate(cfg.gate_bias, name="gate_attention")(x, nn.relu(nn.Dense(cfg.d_model, name="out")(attended)))
         y = nn.LayerNorm(name="ln_mlp")(x)
         y = nn.Dense(cfg.d_model, name="mlp_out")(nn.relu(nn.Dense(cfg.mlp_dim, name="mlp_in")(y)))

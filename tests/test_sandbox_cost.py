@@ -1,6 +1,10 @@
 """The sandbox judges a skill's cost at the learner's batch (XLA's own analyses), and
 programs refuse an artifact certified for a smaller batch."""
 
+import json
+import os
+import subprocess
+import sys
 from dataclasses import replace
 
 import pytest
@@ -64,39 +68,42 @@ def test_programs_refuse_a_skill_certified_for_fewer_rows():
         compile_certified([small], LEARNER_KEY, 72)
 
 
-@pytest.fixture(scope="module")
-def checked():
-    """run_checks, the check processes' own function, with the real batch and budget."""
-    from codesharp_sandbox import budget, states
-    from codesharp_sandbox.checks import run_checks
+CHECK_MANY = """
+import json, sys
+from codesharp_sandbox import budget, states
+from codesharp_sandbox.checks import run_checks
+codes, rows, factor = json.loads(sys.stdin.read())
+batch, rule = states.load(states.ensure()), budget.budget(rows, factor)
+print(json.dumps({"reference": rule.reference.as_dict(), "results": [run_checks(code, None, batch, rule) for code in codes]}))
+"""
 
-    batch = states.load(states.ensure())
-    rule = budget.budget(DEFAULT_ROWS, 1000.0)
-    return rule, lambda code: run_checks(code, None, batch, rule)
+
+def check_many(codes: list[str], rows: int = DEFAULT_ROWS, factor: float = 1000.0) -> tuple[dict, list[dict]]:
+    """(the budget's reference, the results of run_checks, the check processes' own function,
+    on ``codes`` with the real state batch and budget): in a process of their own, as the
+    sandbox runs them, so that no compiled skill program stays in this test process."""
+    done = subprocess.run([sys.executable, "-c", CHECK_MANY], input=json.dumps([codes, rows, factor]), text=True,
+                          capture_output=True, timeout=900, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert done.returncode == 0, done.stderr[-3000:]
+    answer = json.loads(done.stdout.strip().splitlines()[-1])
+    return answer["reference"], answer["results"]
 
 
 @pytest.mark.slow
-def test_every_library_skill_and_a_heavier_honest_one_pass_the_budget(checked):
+def test_every_library_skill_and_a_heavier_honest_one_pass_and_scale_hostile_shapes_do_not():
     from codesharp.sharp.library import library_sources
 
-    rule, check = checked
-    timings = []
-    for _, spec, code in library_sources():
-        result = check(code)
-        assert result["ok"], (spec.name, result["error"])
-        timings.append(result["timings"]["cost_s"])
-    heavier = check(DISTANCE_FIELD)
+    library = [(spec.name, code) for _, spec, code in library_sources()]
+    reference, results = check_many([code for _, code in library] + [DISTANCE_FIELD] + [c for _, c, _ in SCALE_HOSTILE])
+    for (name, _), result in zip(library, results, strict=False):
+        assert result["ok"], (name, result["error"])
+    heavier, hostile = results[len(library)], results[len(library) + 1:]
     assert heavier["ok"], heavier["error"]
-    assert heavier["cost"]["memory_bytes"] > 100 * rule.reference.memory_bytes  # far above the library, within k
-    print(f"cost check: {len(timings)} library skills, median {sorted(timings)[len(timings) // 2]:.3f} s, "
-          f"max {max(timings):.3f} s; distance field {heavier['cost']}")
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("case", SCALE_HOSTILE, ids=[c[0] for c in SCALE_HOSTILE])
-def test_work_that_is_cheap_on_the_sample_but_ruinous_at_scale_is_rejected(checked, case):
-    _, code, _ = case
-    result = checked[1](code)
-    assert not result["ok"] and result["stage"] == "resources", result
-    assert "batch of 1,024 transitions" in result["error"] and "times the bound of" in result["error"]
-    assert "cost" not in result and "artifact" not in result
+    assert heavier["cost"]["memory_bytes"] > 100 * reference["memory_bytes"]  # far above the library, within k
+    for (name, _, _), result in zip(SCALE_HOSTILE, hostile, strict=True):
+        assert not result["ok"] and result["stage"] == "resources", (name, result)
+        assert "batch of 1,024 transitions" in result["error"] and "times the bound of" in result["error"]
+        assert "cost" not in result and "artifact" not in result
+    timings = sorted(r["timings"]["cost_s"] for r in results[:len(library)])
+    print(f"cost check: {len(timings)} library skills, median {timings[len(timings) // 2]:.3f} s, "
+          f"max {timings[-1]:.3f} s; distance field {heavier['cost']}")

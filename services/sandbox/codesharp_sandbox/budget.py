@@ -17,15 +17,14 @@ import time
 from importlib.metadata import version
 
 from codesharp.sharp.cost import CostBudget, EvaluationCost
+from codesharp.sharp.library import library_sources
 from codesharp_sandbox import states
 
 FORMAT = 1
 
 
 def _cache_path(rows: int) -> str:
-    from codesharp.sharp.library import library_sources
-
-    identity = json.dumps([FORMAT, rows, version("jax"), version("jaxlib"), version("craftax"),
+    identity = json.dumps([FORMAT, rows, version("jax"), version("jaxlib"), states.craftax_version(),
                            [code for _, _, code in library_sources()]])
     digest = hashlib.sha256(identity.encode()).hexdigest()[:16]
     return os.path.join(states.DEFAULT_DIR, f"library-cost-{rows}-{digest}.json")

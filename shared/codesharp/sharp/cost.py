@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass
 import jax
 
 from codesharp.sharp.artifact import SkillArtifact, export_trusted, input_paths, load_artifact
+from codesharp.sharp.library import library_sources
 
 #: Each measure: (field, how a message names it, its unit).
 MEASURES = (("flops", "FLOPs", ""), ("bytes_accessed", "bytes accessed", " B"), ("memory_bytes", "memory", " B"))
@@ -66,8 +67,6 @@ def evaluation_cost(artifact: SkillArtifact, template, rows: int) -> EvaluationC
 
 def library_cost(rows: int, template) -> EvaluationCost:
     """The heaviest skill of the paper's library in each measure, at ``rows`` transitions."""
-    from codesharp.sharp.library import library_sources
-
     artifacts = (load_artifact(export_trusted(code, template), template) for _, _, code in library_sources())
     return EvaluationCost.heaviest(evaluation_cost(artifact, template, rows) for artifact in artifacts)
 

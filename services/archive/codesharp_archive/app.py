@@ -1,8 +1,5 @@
-"""The archive service's FastAPI application: wiring, errors and the transaction helpers."""
+"""The archive service's FastAPI application: wiring, error answers, and the page."""
 
-import threading
-from collections import OrderedDict
-from collections.abc import Callable, Hashable
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
@@ -12,70 +9,13 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 from sqlalchemy.exc import DataError, IntegrityError, OperationalError
-from sqlalchemy.orm import Session, sessionmaker
 
 from codesharp import __version__
 from codesharp_archive import crud
-from codesharp_archive.db import WRITE_OPTION, make_engine, make_sessionmaker
+from codesharp_archive.db import make_engine
 from codesharp_archive.security import GuardMiddleware, NonceLedger
 from codesharp_archive.settings import ArchiveSettings
-
-
-class Store:
-    """The service's database handle: one transaction per read or write.
-
-    Rendered read responses are cached per process, keyed by request and by the archive
-    revision that every committed write advances, so a cached answer is never served
-    after a write has changed what it would contain (also across server processes).
-    """
-
-    def __init__(self, factory: sessionmaker[Session], cache_entries: int = 512):
-        self.factory = factory
-        self._cache: OrderedDict[Hashable, tuple[int, bytes]] = OrderedDict()
-        self._cache_entries = cache_entries
-        self._lock = threading.Lock()
-        self._key_locks = [threading.Lock() for _ in range(64)]
-
-    def read_cached(
-        self, key: Hashable, render: Callable[[Any], bytes], fn: Callable[..., Any], *args: Any, **kwargs: Any
-    ) -> tuple[int, bytes]:
-        """(revision, rendered answer of ``fn``), from the cache while the revision holds.
-
-        One thread per key computes a stale entry while the others wait for its result,
-        so a write does not send every concurrent reader to the database at once.
-        """
-        with self.factory() as session:
-            current = crud.revision(session)
-            if (hit := self._cached(key, current)) is not None:
-                return hit
-            with self._key_locks[hash(key) % len(self._key_locks)]:
-                if (hit := self._cached(key, current)) is not None:
-                    return hit
-                entry = (current, render(fn(session, *args, **kwargs)))
-                with self._lock:
-                    self._cache[key] = entry
-                    self._cache.move_to_end(key)
-                    while len(self._cache) > self._cache_entries:
-                        self._cache.popitem(last=False)
-                return entry
-
-    def _cached(self, key: Hashable, revision: int) -> tuple[int, bytes] | None:
-        """The cached entry for ``key`` if it is at least as new as ``revision``."""
-        with self._lock:
-            hit = self._cache.get(key)
-        return hit if hit is not None and hit[0] >= revision else None
-
-    def read(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
-        with self.factory() as session:
-            return fn(session, *args, **kwargs)
-
-    def write(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
-        """Run ``fn`` in one write transaction: committed whole or rolled back whole."""
-        with self.factory() as session:
-            session.connection(execution_options={WRITE_OPTION: True})
-            result = fn(session, *args, **kwargs)
-            session.commit()
-            return result
+from codesharp_archive.store import Store
 
 
 def _validation_message(exc: RequestValidationError) -> str:
@@ -130,10 +70,12 @@ def create_app(settings: ArchiveSettings) -> FastAPI:
     from codesharp_archive.routes import records, skills, system
 
     engine = make_engine(settings.db)
+    store = Store(engine)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI):
         yield
+        store.close()
         engine.dispose()
 
     app = FastAPI(
@@ -145,7 +87,7 @@ def create_app(settings: ArchiveSettings) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.engine = engine
-    app.state.store = Store(make_sessionmaker(engine))
+    app.state.store = store
     app.state.token = settings.token.get_secret_value() if settings.token else None
     app.state.required_key_id = settings.require_key_id
     _install_error_handlers(app)
@@ -156,7 +98,7 @@ def create_app(settings: ArchiveSettings) -> FastAPI:
         token=app.state.token,
         max_body=settings.max_body_bytes,
         max_import_body=settings.max_import_bytes,
-        nonces=NonceLedger(app.state.store.factory, settings.signature_window_s),
+        nonces=NonceLedger(store, settings.signature_window_s),
     )
     _serve_page(app)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=settings.host_names())  # outermost: checked first
@@ -182,13 +124,32 @@ def _serve_page(app: FastAPI) -> None:
     def page() -> RedirectResponse:
         return RedirectResponse("/ui/")
 
-    @app.middleware("http")
-    async def page_headers(request, call_next):
-        response = await call_next(request)
-        if request.url.path == "/" or request.url.path.startswith("/ui"):
-            response.headers.update({"Content-Security-Policy": PAGE_POLICY, "X-Content-Type-Options": "nosniff",
-                                     "Referrer-Policy": "no-referrer", "Cache-Control": "no-cache"})
-        return response
+    app.add_middleware(PageHeaders)
+
+
+class PageHeaders:
+    """The page's security headers on its answers (a plain ASGI middleware: the API's
+    answers pass through untouched, at no cost)."""
+
+    HEADERS = [(b"content-security-policy", PAGE_POLICY.encode()), (b"x-content-type-options", b"nosniff"),
+               (b"referrer-policy", b"no-referrer"), (b"cache-control", b"no-cache")]
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        path = scope.get("path", "")
+        if scope["type"] != "http" or not (path == "/" or path.startswith("/ui")):
+            return await self.app(scope, receive, send)
+
+        async def send_with_headers(message):
+            if message["type"] == "http.response.start":
+                names = {name for name, _ in self.HEADERS}
+                kept = [(n, v) for n, v in message.get("headers", []) if n.lower() not in names]
+                message = {**message, "headers": kept + self.HEADERS}
+            await send(message)
+
+        await self.app(scope, receive, send_with_headers)
 
 
 def app_from_env() -> FastAPI:

@@ -120,10 +120,11 @@ async def _reader(http: aiohttp.ClientSession, stop: float, latencies: list[floa
 
 
 async def _writer(http: aiohttp.ClientSession, key: bytes, names: list[str], rate: float, stop: float,
-                  counts: dict[str, int]) -> None:
-    """Signed writes, as the run's own client sends them."""
+                  latencies: list[float], counts: dict[str, int]) -> None:
+    """Signed writes, as the run's own client sends them, one every ``1 / rate`` seconds
+    (or right after the previous one, when that took longer)."""
     number = 1000
-    while time.monotonic() < stop:
+    while (start := time.monotonic()) < stop:
         number += 1
         path = f"/v1/skills/{names[number % len(names)]}/versions"
         body = _version(0, number, []).model_dump_json().encode()
@@ -131,16 +132,20 @@ async def _writer(http: aiohttp.ClientSession, key: bytes, names: list[str], rat
         try:
             async with http.post(path, data=body, headers=headers) as response:
                 await response.read()
-                counts["writes" if response.status in (200, 201) else "write_errors"] += 1
+                ok = response.status in (200, 201)
+                counts["writes" if ok else "write_errors"] += 1
+                if ok:
+                    latencies.append(time.monotonic() - start)
         except (aiohttp.ClientError, asyncio.TimeoutError):
             counts["write_errors"] += 1
-        await asyncio.sleep(1.0 / rate)
+        await asyncio.sleep(max(0.0, start + 1.0 / rate - time.monotonic()))
 
 
 async def measure(base: str, token: str, names: list[str], readers: int, seconds: float, write_rate: float) -> dict:
     """Closed-loop readers plus one paced writer; aiohttp keeps the load generator light,
     which matters when it shares the machine's cores with the server."""
     latencies: list[float] = []
+    write_latencies: list[float] = []
     errors: list[str] = []
     counts = {"writes": 0, "write_errors": 0}
     timeout = aiohttp.ClientTimeout(total=10.0)
@@ -154,24 +159,28 @@ async def measure(base: str, token: str, names: list[str], readers: int, seconds
         stop = start + seconds
         tasks = [_reader(http, stop, latencies, errors) for _ in range(readers)]
         if write_rate > 0:
-            tasks.append(_writer(writer_http, signing_key(token), names, write_rate, stop, counts))
+            tasks.append(_writer(writer_http, signing_key(token), names, write_rate, stop, write_latencies, counts))
         await asyncio.gather(*tasks)
         elapsed = time.monotonic() - start
-    latencies.sort()
-
-    def percentile(q: float) -> float:
-        return 1000 * latencies[min(len(latencies) - 1, int(q * len(latencies)))] if latencies else float("nan")
-
     return {
         "rps": round(len(latencies) / elapsed, 1),
-        "p50_ms": round(percentile(0.50), 2),
-        "p99_ms": round(percentile(0.99), 2),
+        "p50_ms": _percentile_ms(latencies, 0.50),
+        "p99_ms": _percentile_ms(latencies, 0.99),
         "errors": len(errors),
         "requests": len(latencies),
         "writes": counts["writes"],
+        "write_p50_ms": _percentile_ms(write_latencies, 0.50),
+        "write_p99_ms": _percentile_ms(write_latencies, 0.99),
         "write_errors": counts["write_errors"],
         "seconds": round(elapsed, 2),
     }
+
+
+def _percentile_ms(latencies: list[float], q: float) -> float | None:
+    if not latencies:
+        return None
+    ordered = sorted(latencies)
+    return round(1000 * ordered[min(len(ordered) - 1, int(q * len(ordered)))], 2)
 
 
 def bench_command(args: argparse.Namespace) -> int:

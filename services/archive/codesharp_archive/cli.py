@@ -153,12 +153,12 @@ def migrate_command(args: argparse.Namespace) -> int:
 
 
 def _direct_store(db: str):
-    from codesharp_archive.app import Store
-    from codesharp_archive.db import make_engine, make_sessionmaker
+    from codesharp_archive.db import make_engine
     from codesharp_archive.migrate import upgrade
+    from codesharp_archive.store import Store
 
     upgrade(db)
-    return Store(make_sessionmaker(make_engine(db)))
+    return Store(make_engine(db))
 
 
 def export_command(args: argparse.Namespace) -> int:

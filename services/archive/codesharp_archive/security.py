@@ -51,8 +51,8 @@ class NonceLedger:
     """The nonces of the signed writes whose timestamps are still inside the window, in the
     database (so every server process of one archive refuses a replay)."""
 
-    def __init__(self, factory, window_s: float = WINDOW_S):
-        self.factory, self.window_s = factory, window_s
+    def __init__(self, store, window_s: float = WINDOW_S):
+        self.store, self.window_s = store, window_s
         self._writes = 0
 
     async def first_use(self, nonce: str, signed_at: int) -> bool:
@@ -63,11 +63,15 @@ class NonceLedger:
         from codesharp_archive.models import SeenNonce
 
         self._writes += 1
+        forget = self._writes % 256 == 1  # the nonces no valid signature can carry any more
+
+        def record(session) -> None:
+            if forget:
+                session.execute(delete(SeenNonce).where(SeenNonce.signed_at < time.time() - 2 * self.window_s))
+            session.add(SeenNonce(nonce=nonce, signed_at=signed_at))
+
         try:
-            with self.factory.begin() as session:
-                if self._writes % 256 == 1:  # forget the nonces no valid signature can carry any more
-                    session.execute(delete(SeenNonce).where(SeenNonce.signed_at < time.time() - 2 * self.window_s))
-                session.add(SeenNonce(nonce=nonce, signed_at=signed_at))
+            self.store.write(record)
         except IntegrityError:
             return False
         return True
@@ -87,6 +91,12 @@ class GuardMiddleware:
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
+        if scope["method"] not in WRITE_METHODS:
+            return await self._guard(scope, receive, send)
+        with self.nonces.store.writing():
+            return await self._guard(scope, receive, send)
+
+    async def _guard(self, scope, receive, send):
         headers = dict(scope["headers"])
         limit = self.max_import_body if scope["path"].endswith("/import") else self.max_body
         declared = headers.get(b"content-length")

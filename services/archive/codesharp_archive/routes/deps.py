@@ -12,9 +12,9 @@ from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBea
 from codesharp.clients.signing import SIGNATURE_HEADER
 from codesharp.schemas.archive import MAX_PAGE_SIZE, VersionCreate
 from codesharp_archive import crud
-from codesharp_archive.app import Store
 from codesharp_archive.crud import DEFAULT_PAGE_SIZE
 from codesharp_archive.security import authenticated_write
+from codesharp_archive.store import Store
 
 T = TypeVar("T")
 _bearer = HTTPBearer(auto_error=False, description="CODESHARP_ARCHIVE_TOKEN, for writes by hand")
@@ -22,7 +22,7 @@ _signature = APIKeyHeader(name=SIGNATURE_HEADER, auto_error=False,
                           description="the typed client's signature of the write (codesharp.clients.signing)")
 
 
-def get_store(request: Request) -> Store:
+async def get_store(request: Request) -> Store:  # async: no worker thread for a lookup
     return request.app.state.store
 
 
@@ -63,13 +63,15 @@ def created(response: Response, content: T, was_created: bool) -> T:
     return content
 
 
-def cached_json(
+async def cached_json(
     request: Request, store: Store, model: Any, fn: Callable[..., Any], *args: Any, **kwargs: Any
 ) -> Response:
-    """Answer a read from the revision-keyed cache, with an ETag (304 when unchanged)."""
+    """Answer a read from the revision-keyed cache, with an ETag (304 when unchanged).
+
+    The calling route is ``async``: a cached answer is served without a worker thread."""
     adapter = _adapter(model)
     key = (request.url.path, request.url.query)
-    revision, body = store.read_cached(
+    revision, body = await store.read_cached(
         key, lambda data: adapter.dump_json(adapter.validate_python(data)), fn, *args, **kwargs
     )
     etag = f'W/"{revision}-{zlib.crc32(repr(key).encode()):08x}"'

@@ -16,7 +16,7 @@ Artifacts = Annotated[bool, Query(description="Include each version's exported a
 
 
 @router.get("/skills", response_model=s.SkillPage)
-def list_skills(
+async def list_skills(
     request: Request,
     store: StoreDep,
     category: Annotated[str | None, Query(max_length=80)] = None,
@@ -27,7 +27,7 @@ def list_skills(
     artifacts: Artifacts = False,
 ):
     """Skills ordered by index, each with its elite version; page with ``next_cursor``."""
-    return cached_json(
+    return await cached_json(
         request,
         store,
         s.SkillPage,
@@ -54,9 +54,9 @@ def get_skill(store: StoreDep, response: Response, name: Name, artifacts: Artifa
 
 
 @router.get("/skills/{name}/versions", response_model=list[s.VersionPublic], responses=NOT_FOUND)
-def list_versions(request: Request, store: StoreDep, name: Name, artifacts: Artifacts = False):
+async def list_versions(request: Request, store: StoreDep, name: Name, artifacts: Artifacts = False):
     """Every version of the skill, oldest first."""
-    return cached_json(request, store, list[s.VersionPublic], crud.list_versions, name, artifacts)
+    return await cached_json(request, store, list[s.VersionPublic], crud.list_versions, name, artifacts)
 
 
 @router.post(
@@ -113,6 +113,6 @@ def list_embeddings(store: StoreDep):
 
 
 @router.get("/graph", response_model=s.Graph)
-def graph(request: Request, store: StoreDep):
+async def graph(request: Request, store: StoreDep):
     """The skill DAG over elite versions, each node with its complexity C(σ) (§3.3)."""
-    return cached_json(request, store, s.Graph, crud.graph)
+    return await cached_json(request, store, s.Graph, crud.graph)

@@ -29,7 +29,7 @@ def make_run(run_dir: Path, evaluate_every: int = 2) -> dict:
     from codesharp_archive.migrate import upgrade
     from codesharp_archive.settings import ArchiveSettings
     from codesharp_learner.embed import SkillEmbedder
-    from codesharp_learner.skills import certify_trusted
+    from codesharp.sharp.certified import certify_trusted
 
     run_dir.mkdir(parents=True)
     (run_dir / "tiny.toml").write_text(TINY_RUN.replace("eval_every = 2", f"eval_every = {evaluate_every}"))

@@ -24,7 +24,7 @@ KEY = "learner-tests-sandbox-key-0123456789"
 def certified(*names: str):
     """Library skills (indexed in prerequisite order) as certified archive versions."""
     from codesharp.sharp.library import library_by_name
-    from codesharp_learner.skills import certified_library
+    from codesharp.sharp.certified import certified_library
 
     return certified_library([library_by_name()[n] for n in names], KEY)
 
@@ -33,7 +33,7 @@ def certified(*names: str):
 def certified_seed(name: str, index: int):
     """A library skill without prerequisites, at ``index``, certified."""
     from codesharp.sharp.library import library_by_name
-    from codesharp_learner.skills import certify_trusted
+    from codesharp.sharp.certified import certify_trusted
 
     return certify_trusted(index, name, library_by_name()[name].to_code(index, {}), KEY)
 

@@ -8,6 +8,7 @@ import httpx
 import pytest
 
 from codesharp.schemas import archive as s
+from codesharp.sharp.check_result import CheckResult
 from conftest import AUTH, TOKEN, live_archive, new_database
 from sandbox_cases import skill
 
@@ -25,7 +26,7 @@ def big_skill(index: int) -> str:
 def certified():
     """The big skill at index 40 (a new skill) and at index 2 (a mutation of FindCow), both
     exported and certified like the sandbox's output."""
-    from codesharp_learner.skills import certify_trusted
+    from codesharp.sharp.certified import certify_trusted
 
     return {index: certify_trusted(index, name, big_skill(index), KEY) for index, name in ((40, "MineWoodBig"),
                                                                                             (2, "FindCow"))}
@@ -141,7 +142,7 @@ def test_a_refused_mutation_is_rejected_with_the_archives_reason(sqlite_url, cer
 </mutation_end>""")
     variant = certified[2]
     impl = Implementation(name="FindCow", index=2, code=variant.code,
-                          check={"ok": True, "prerequisites": [0], "source": variant.code})
+                          check=CheckResult(ok=True, stage="accepted", prerequisites=[0], source=variant.code))
     events = []
     with live_archive(sqlite_url, max_body_bytes=1 << 20) as server:
         with ArchiveClient(server.url, TOKEN) as sync:

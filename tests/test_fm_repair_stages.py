@@ -9,6 +9,7 @@ from codesharp.fm.context import context_from_specs
 from codesharp.fm.fake_server import Step
 from codesharp.fm.parsers import parse_proposals
 from codesharp.fm.roles import OpenAIBackend, Roles
+from codesharp.sharp.check_result import CheckResult
 from codesharp.sharp.library import library_by_name
 from fm_answers import PROPOSAL_CLEAN
 from sandbox_cases import PAPER_SKILLS
@@ -34,7 +35,7 @@ def test_each_rejected_stage_goes_back_to_the_implementor_and_the_repair_is_acce
     drafts = list(BROKEN.values())
     fake.push(*(Step(content=answer(code)) for code, _ in drafts), Step(content=answer(GOOD)))
 
-    async def check(code: str) -> dict:
+    async def check(code: str) -> CheckResult:
         return await asyncio.to_thread(sandbox.check, code, ARCHIVE)
 
     async def go():

@@ -17,23 +17,24 @@ from codesharp.fm.roles import Implementation, OpenAIBackend, Roles, render, sam
 from codesharp.schemas.fm import HEURISTICS
 from codesharp.sharp.library import SEEDS, library_by_name
 from codesharp.sharp.skill import load_trusted_skill
+from codesharp.sharp.check_result import CheckResult
 from codesharp.sharp.static_check import StaticRejection, validate_source
 from fm_answers import IMPLEMENTATION_RAW, JUDGE_REFUSAL, MUTATION, PROPOSAL_CLEAN
 from sandbox_cases import PAPER_SKILLS
 
 
-async def static_check(code: str) -> dict:
+async def static_check(code: str) -> CheckResult:
     """The sandbox's verdict without the process: static checks, then load in the facade
     and trace on nothing (the dynamic checks run in the sandbox tests)."""
     try:
         validated = validate_source(code)
     except StaticRejection as error:
-        return {"ok": False, "stage": error.stage, "error": str(error)}
+        return CheckResult(ok=False, stage=error.stage, error=str(error))
     success = [line for line in validated.source.splitlines() if line.strip().startswith("success =")]
     if any(re.search(r"\band\b|\bor\b|\bnot\b", line) for line in success):
-        return {"ok": False, "stage": "trace", "error": "TracerBoolConversionError: use & | ~ on traced values"}
+        return CheckResult(ok=False, stage="trace", error="TracerBoolConversionError: use & | ~ on traced values")
     program = load_trusted_skill(validated.source)
-    return {"ok": True, "stage": "accepted", "skill_index": program.parent_skill_index, "source": validated.source}
+    return CheckResult(ok=True, stage="accepted", skill_index=program.parent_skill_index, source=validated.source)
 
 
 def grow(seed: int, iterations: int = 100, target: int = 72, proposer: str = "library"):
@@ -122,7 +123,7 @@ def test_offline_judge_rejects_a_goal_that_holds_at_reset_and_says_why():
     for k, (name, at_reset) in enumerate((("DrinkWater", 1.0), ("PlaceCraftingTable", 0.0), ("KillCow", None))):
         proposal = parse_proposals(proposal_text(spec[name], ""), context.names).proposals[0]
         impl = Implementation(name, 4 + k, code=spec[name].to_code(4 + k, {**context.indices(), name: 4 + k}),
-                              check={"ok": True, "success_at_reset": at_reset})
+                              check=CheckResult(ok=True, stage="accepted", success_at_reset=at_reset))
         candidates.append((proposal, impl))
     verdict = asyncio.run(roles.judge(candidates, context, 1))
     assert 0 not in verdict.selected and sorted(verdict.selected) == [1, 2]
@@ -294,6 +295,6 @@ def test_every_prompt_renders_with_its_markers():
 
 
 def test_paper_skill_passes_the_static_check_used_here():
-    assert asyncio.run(static_check(PAPER_SKILLS["MineWood"]))["ok"]
+    assert asyncio.run(static_check(PAPER_SKILLS["MineWood"])).ok
     with pytest.raises(ParseError):
         check_success_kept(PAPER_SKILLS["MineWood"], "cur.inventory.wood >= 2")

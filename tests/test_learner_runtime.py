@@ -196,7 +196,7 @@ def test_non_finite_rewards_are_zeroed_counted_and_reported(tmp_path):
     counted per skill and reported; PPO stays finite."""
     from codesharp.sharp.library import library_by_name
     from codesharp_learner.learner import Learner
-    from codesharp_learner.skills import certify_trusted
+    from codesharp.sharp.certified import certify_trusted
 
     code = library_by_name()["FindCow"].to_code(1, {}).replace(
         "reward = jnp.where(success, self.assigned_reward, 0.0)",

@@ -31,7 +31,7 @@ def trained(tmp_path_factory):
     from codesharp_archive.app import create_app
     from codesharp_archive.settings import ArchiveSettings
     from codesharp_learner.learner import Learner
-    from codesharp_learner.skills import vet_archive
+    from codesharp.sharp.certified import vet_archive
     from codesharp_orchestrator.history import ArchiveHistory
 
     run_dir = tmp_path_factory.mktemp("trained") / "run"

@@ -52,7 +52,7 @@ def test_the_run_certifies_for_its_largest_program():
 
 
 def test_programs_refuse_a_skill_certified_for_fewer_rows():
-    from codesharp_learner.skills import compile_certified, vet_archive
+    from codesharp.sharp.certified import compile_certified, vet_archive
     from learner_setup import KEY as LEARNER_KEY
     from learner_setup import certified
 

@@ -24,13 +24,13 @@ AMPLE_BUDGET = CostBudget(1024, 1000.0, EvaluationCost(1e6, 1e9, 1e6))
 @pytest.mark.parametrize("name", sorted(PAPER_SKILLS)[:11])
 def test_paper_skills_are_accepted_against_the_archive(sandbox, name):
     result = sandbox.check(PAPER_SKILLS[name], PAPER_ARCHIVE)
-    assert result["ok"], result["error"]
-    assert result["stage"] == "accepted" and result["error"] == ""
-    assert result["prerequisites"] == PAPER_ARCHIVE.get(result["skill_index"], result["prerequisites"])
-    assert result["certificate"] == certify(result["content_hash"], artifact_hash(result["artifact"]), SANDBOX_KEY,
+    assert result.ok, result.error
+    assert result.stage == "accepted" and result.error == ""
+    assert result.prerequisites == PAPER_ARCHIVE.get(result.skill_index, result.prerequisites)
+    assert result.certificate == certify(result.content_hash, artifact_hash(result.artifact), SANDBOX_KEY,
                                             "strict", 1024)
-    assert result["certificate"].split(":")[1:3] == ["strict", "1024"]
-    assert result["cost"]["rows"] == 1024 and result["cost"]["flops"] > 0
+    assert result.certificate.split(":")[1:3] == ["strict", "1024"]
+    assert result.cost.rows == 1024 and result.cost.flops > 0
 
 
 @pytest.mark.parametrize("case", DYNAMIC_HOSTILE, ids=[c[0] for c in DYNAMIC_HOSTILE])
@@ -38,8 +38,8 @@ def test_hostile_code_is_stopped_when_run(sandbox, case):
     _, code, stages = case
     started = time.perf_counter()
     result = sandbox.check(code)
-    assert not result["ok"] and result["stage"] in stages, result
-    assert result["error"] and "certificate" not in result
+    assert not result.ok and result.stage in stages, result
+    assert result.error and result.certificate is None
     assert time.perf_counter() - started < sandbox.limits.timeout_s + sandbox.limits.startup_timeout_s
 
 
@@ -47,9 +47,9 @@ def test_a_huge_value_in_an_error_is_cut_and_the_real_reason_kept(sandbox):
     from codesharp_sandbox.checks import MAX_ERROR_CHARS
 
     result = sandbox.check(skill(index="(1000,) * 3000000"))  # its repr: 18 MB
-    assert result["stage"] == "instantiate" and len(result["error"]) <= MAX_ERROR_CHARS
-    assert result["error"].startswith("parent_skill_index must be a non-negative int, got (1000, 1000,")
-    assert result["error"].endswith("more characters cut)")
+    assert result.stage == "instantiate" and len(result.error) <= MAX_ERROR_CHARS
+    assert result.error.startswith("parent_skill_index must be a non-negative int, got (1000, 1000,")
+    assert result.error.endswith("more characters cut)")
 
 
 def test_a_line_over_the_limit_is_named_not_lost():
@@ -74,39 +74,40 @@ def test_a_line_over_the_limit_is_named_not_lost():
 def test_static_rejections_never_start_a_process(sandbox):
     for _, code, stages in STATIC_HOSTILE[:10]:
         result = sandbox.check(code)
-        assert result["stage"] in stages and "wait_ready_s" not in result["timings"]
+        assert result.stage in stages and "wait_ready_s" not in result.timings
 
 
-def test_result_is_plain_json_with_every_field(sandbox):
-    import json
+def test_result_is_a_typed_verdict_that_round_trips_as_json(sandbox):
+    from codesharp.sharp.check_result import CheckResult
 
     result = sandbox.check(skill())
-    assert json.loads(json.dumps(result)) == result
-    assert {"ok", "stage", "error", "warnings", "traceback", "source", "content_hash", "timings", "isolation"} <= set(result)
+    assert isinstance(result, CheckResult) and CheckResult.model_validate_json(result.model_dump_json()) == result
+    assert {"ok", "stage", "error", "warnings", "traceback", "source", "content_hash", "timings",
+            "isolation"} <= set(result.model_dump())
     assert set(STAGES) >= {"parse", "static", "timeout", "resources"}
 
 
 def test_archive_checks(sandbox):
     archive = {0: [], 1: [0], 2: [1]}
     unknown = sandbox.check(skill(prereq="return 7, 0.0, False"), archive)
-    assert unknown["stage"] == "archive" and "[7]" in unknown["error"]
+    assert unknown.stage == "archive" and "[7]" in unknown.error
     itself = sandbox.check(skill(index=2, prereq="return 2, 0.0, False"), archive)
-    assert itself["stage"] == "archive" and "itself" in itself["error"]
+    assert itself.stage == "archive" and "itself" in itself.error
     cycle = sandbox.check(skill(index=0, prereq="return 2, 0.0, False"), archive)
-    assert cycle["stage"] == "archive" and "cycle" in cycle["error"]
-    assert sandbox.check(skill(index=3, prereq="return 2, 0.0, False"), archive)["ok"]
+    assert cycle.stage == "archive" and "cycle" in cycle.error
+    assert sandbox.check(skill(index=3, prereq="return 2, 0.0, False"), archive).ok
 
 
 def test_success_at_reset_is_a_warning(sandbox):
     result = sandbox.check(skill(success="cur.player_health > 0"))
-    assert result["ok"] and result["success_at_reset"] == 1.0
-    assert "already holds at reset" in result["warnings"][0]
+    assert result.ok and result.success_at_reset == 1.0
+    assert "already holds at reset" in result.warnings[0]
 
 
 def test_failures_carry_a_traceback_of_the_skill_only(sandbox):
     result = sandbox.check(skill(init="self.x = 1 / 0"))
-    assert "line 7, in __init__" in result["traceback"] and "ZeroDivisionError" in result["traceback"]
-    assert "site-packages" not in result["traceback"] and "/" not in result["traceback"].split("ZeroDivisionError")[0]
+    assert "line 7, in __init__" in result.traceback and "ZeroDivisionError" in result.traceback
+    assert "site-packages" not in result.traceback and "/" not in result.traceback.split("ZeroDivisionError")[0]
 
 
 def _secret_run_dir() -> str:
@@ -205,8 +206,8 @@ for allow in (False, True):
     with SandboxRunner(SandboxLimits(), key="refusal-test-key-0123456789", warm=False, allow_weak_isolation=allow) as r:
         try:
             result = r.check(code)
-            outcome[str(allow)] = {"ok": result["ok"], "weak": result["isolation"].get("weak"),
-                                   "certificate": certificate_isolation(result.get("certificate", ""))}
+            outcome[str(allow)] = {"ok": result.ok, "weak": result.isolation.get("weak"),
+                                   "certificate": certificate_isolation(result.certificate or "")}
         except SandboxUnavailable as error:
             outcome[str(allow)] = {"refused": str(error)}
 print(json.dumps(outcome))
@@ -252,15 +253,15 @@ def test_timeout_kills_the_whole_process_group():
     with SandboxRunner(SandboxLimits(timeout_s=3, cpu_s=60), warm=False) as runner:
         started = time.perf_counter()
         result = runner.check(skill(init="self.n = sum(range(10**12))"))
-    assert result["stage"] == "timeout" and "did not finish within 3 s" in result["error"]
-    assert result["timings"]["check_s"] < 6 and time.perf_counter() - started < 60
+    assert result.stage == "timeout" and "did not finish within 3 s" in result.error
+    assert result.timings["check_s"] < 6 and time.perf_counter() - started < 60
 
 
 def test_learner_loader_runs_only_certified_artifacts(sandbox):
     code = PAPER_SKILLS["MineWood"]
     result = sandbox.check(code)
     template = state_template()
-    artifact, certificate = result["artifact"], result["certificate"]
+    artifact, certificate = result.artifact, result.certificate
     loaded = load_accepted_skill(code, artifact, certificate, SANDBOX_KEY, template, 1024)
     assert loaded.skill_index == 4 and loaded.prerequisites == (0,)
     with pytest.raises(NotAccepted, match="checked for batches of 1,024 transitions"):  # a program over more rows
@@ -277,7 +278,7 @@ def test_learner_loader_runs_only_certified_artifacts(sandbox):
         load_accepted_skill(code, tampered, certificate, SANDBOX_KEY, template, 1024)
     other = sandbox.check(skill())
     with pytest.raises(NotAccepted):  # another skill's (valid) artifact under this code's certificate
-        load_accepted_skill(code, other["artifact"], certificate, SANDBOX_KEY, template, 1024)
+        load_accepted_skill(code, other.artifact, certificate, SANDBOX_KEY, template, 1024)
     # A corrupt module under a certificate (a leaked key) still fails to load, cleanly.
     broken = json.dumps({**envelope, "module": envelope["module"][:200]})
     signature = certify(source_hash(normalise_source(code)), artifact_hash(broken), SANDBOX_KEY, "strict", 1024)
@@ -359,5 +360,5 @@ def test_a_child_killed_mid_check_is_a_clean_rejection_and_the_next_check_runs(p
     os.killpg(child.pid, signal.SIGKILL)
     checking.join(120)
     result = found["result"]
-    assert not result["ok"] and result["stage"] == "resources" and "killed" in result["error"]
-    assert sandbox.check(skill())["ok"]
+    assert not result.ok and result.stage == "resources" and "killed" in result.error
+    assert sandbox.check(skill()).ok

@@ -32,7 +32,7 @@ EPISODES, MAX_STEPS = 64, 24
 def setup(tmp_path_factory):
     from codesharp.sharp.library import library_by_name
     from codesharp_learner.learner import Learner
-    from codesharp_learner.skills import certify_trusted
+    from codesharp.sharp.certified import certify_trusted
 
     config = tiny_run_config(zero_shot_episodes=EPISODES, zero_shot_max_steps=MAX_STEPS)
     learner = Learner(config, tmp_path_factory.mktemp("run"), KEY, seed=11)
@@ -54,7 +54,7 @@ def test_learnability_on_the_shared_program_equals_the_separate_program(setup):
     from codesharp_learner.evaluator import learnability
     from codesharp_learner.ppo import make_train, repeated
     from codesharp_learner.programs import Layout, ProgramCache
-    from codesharp_learner.skills import compile_certified
+    from codesharp.sharp.certified import compile_certified
 
     config, learner, archive, candidates, variant = setup
     agent = learner.snapshot()
@@ -76,7 +76,7 @@ def test_learnability_on_the_shared_program_equals_the_separate_program(setup):
 def _separate_zero_shot(config, archive, version, agent, seed: int) -> float:
     from codesharp.sharp.wrapper import SharpEnv
     from codesharp_learner.evaluate import make_fixed_target_rollout
-    from codesharp_learner.skills import compile_certified
+    from codesharp.sharp.certified import compile_certified
 
     program = compile_certified(tuple(version if s.index == version.index else s for s in archive), KEY, ROWS)
     env = SharpEnv(program, config.env)

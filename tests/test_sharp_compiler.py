@@ -161,7 +161,7 @@ def test_rewards_that_break_their_promise_count_as_zero_and_are_flagged():
     flagged like a non-finite one, for the learner to quarantine."""
     import numpy as np
 
-    from codesharp_learner.skills import certify_trusted, compile_certified
+    from codesharp.sharp.certified import certify_trusted, compile_certified
     from learner_setup import KEY
 
     rewards = {"Honest": "jnp.where(success, self.assigned_reward, 0.0)", "Greedy": "jnp.where(success, 10.0, 0.0)",

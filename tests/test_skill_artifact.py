@@ -154,7 +154,7 @@ def test_arrays_beyond_the_bound_are_refused_even_when_dead():
 def test_vetting_leaves_out_bad_versions_and_what_depends_on_them():
     from dataclasses import replace
 
-    from codesharp_learner.skills import compile_certified, vet_archive
+    from codesharp.sharp.certified import compile_certified, vet_archive
     from learner_setup import KEY, certified
 
     skills = {k.name: k for k in certified("FindTree", "MineWood", "PlaceCraftingTable", "FindLake", "FindCow", "FindStone")}
@@ -172,3 +172,24 @@ def test_vetting_leaves_out_bad_versions_and_what_depends_on_them():
     assert compile_certified(kept, KEY, 64).names == ("FindLake",)
     whole = tuple(skills.values())
     assert vet_archive(whole, KEY, 64) == (whole, [])
+
+
+def test_a_version_vetted_once_is_remembered_but_a_changed_one_is_checked_again():
+    from dataclasses import replace
+
+    from codesharp.sharp.acceptance import certify
+    from codesharp.sharp.artifact import artifact_hash
+    from codesharp.sharp.certified import vet_archive
+    from codesharp.sharp.static_check import validate_source
+    from learner_setup import KEY, certified
+
+    (tree,) = certified("FindTree")
+    assert vet_archive([tree], KEY, 64) == ((tree,), [])
+    assert vet_archive([tree], KEY, 64) == ((tree,), [])  # from the process's memory
+    tampered = replace(tree, artifact=tree.artifact[:-8] + "AAAAAAAA")
+    assert "certificate" in vet_archive([tampered], KEY, 64)[1][0].reason
+    checked_for_64 = replace(tree, certificate=certify(validate_source(tree.code).content_hash,
+                                                       artifact_hash(tree.artifact), KEY, "strict", 64))
+    assert vet_archive([checked_for_64], KEY, 64) == ((checked_for_64,), [])
+    assert "check it again with the sandbox" in vet_archive([checked_for_64], KEY, 128)[1][0].reason
+    assert "certificate" in vet_archive([tree], "another-key", 64)[1][0].reason

@@ -117,7 +117,7 @@ def measure(preset: str, envs: int, repeats: int, compile_cache: bool = False) -
     from codesharp.sharp.wrapper import SharpEnv
     from codesharp_learner.ppo import make_train
     from codesharp_learner.programs import ArchivePrograms, Layout
-    from codesharp_learner.skills import certified_library, compile_certified
+    from codesharp.sharp.certified import certified_library, compile_certified
 
     enable_persistent_cache()
     counter = CompileCounter()

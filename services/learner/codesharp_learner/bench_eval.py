@@ -35,7 +35,7 @@ def _solver(benchmark, specs, key: str):
     from codesharp.fm.offline import OfflineBackend
     from codesharp.fm.roles import Roles
     from codesharp_learner.benchmark import solver_index
-    from codesharp_learner.skills import certify_trusted
+    from codesharp.sharp.certified import certify_trusted
 
     context = context_from_specs(specs)
     index = solver_index(context.indices().values())
@@ -57,7 +57,7 @@ def measure(preset: str, name: str, episodes: int, max_steps: int, repeats: int,
     from codesharp_learner.bench import _compiled
     from codesharp_learner.benchmark import benchmark_program
     from codesharp_learner.network import ActorCritic, empty_memory
-    from codesharp_learner.skills import certified_library
+    from codesharp.sharp.certified import certified_library
 
     enable_persistent_cache()
     (benchmark,) = select(name)

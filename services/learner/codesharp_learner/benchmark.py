@@ -18,7 +18,7 @@ from codesharp.evaluation.scoring import BenchmarkResult, score_episodes
 from codesharp.sharp.wrapper import SharpEnv
 from codesharp_learner.evaluate import make_benchmark
 from codesharp_learner.evaluator import AgentSnapshot
-from codesharp_learner.skills import CertifiedSkill, compile_certified
+from codesharp.sharp.certified import CertifiedSkill, compile_certified
 
 
 def solver_index(indices: Iterable[int], base: int = 500) -> int:

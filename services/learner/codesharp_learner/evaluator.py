@@ -31,7 +31,7 @@ import numpy as np
 from codesharp.config import RunConfig
 from codesharp.evaluation.scoring import wilson_interval
 from codesharp_learner.programs import ArchivePrograms, Layout, copied
-from codesharp_learner.skills import CertifiedSkill
+from codesharp.sharp.certified import CertifiedSkill
 
 
 @dataclass(frozen=True)

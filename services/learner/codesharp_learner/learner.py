@@ -25,7 +25,7 @@ from codesharp_learner.hotswap import seed_counts, swap_archive
 from codesharp_learner.logs import TrainingLog
 from codesharp_learner.ppo import learning_rate, measured_counts, success_rates
 from codesharp_learner.programs import ArchivePrograms, Layout, ProgramCache, copied, slot_key
-from codesharp_learner.skills import CertifiedSkill, with_stand_ins
+from codesharp.sharp.certified import CertifiedSkill, with_stand_ins
 
 
 class Learner:
@@ -222,7 +222,7 @@ class Learner:
         """Load checkpoint ``step`` (default: the latest that can be restored); the step
         restored, or None when there is none. A checkpoint that cannot be read is passed
         over for the one before it, and a skill of its archive that no longer loads is
-        replaced by an inert stand-in (:func:`~codesharp_learner.skills.with_stand_ins`);
+        replaced by an inert stand-in (:func:`~codesharp.sharp.certified.with_stand_ins`);
         both are listed in :attr:`restore_problems`."""
         steps = [step] if step is not None else sorted(self.checkpoints.steps(), reverse=True)
         for candidate in steps:

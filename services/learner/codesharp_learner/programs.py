@@ -31,7 +31,7 @@ from codesharp.jax_cache import CompileLog
 from codesharp.sharp.compiler import ArchiveProgram, Tables, slot_capacity
 from codesharp.sharp.wrapper import SharpEnv
 from codesharp_learner.ppo import make_train
-from codesharp_learner.skills import CertifiedSkill, compile_certified
+from codesharp.sharp.certified import CertifiedSkill, compile_certified
 
 
 @jax.jit

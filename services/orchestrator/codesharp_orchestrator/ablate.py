@@ -115,7 +115,7 @@ def train_variant(config: RunConfig, variant: str, history, updates: int, run_di
     """A fresh agent of ``variant`` trained for ``updates`` on the archive replayed in
     discovery order (going on from the variant's checkpoint when there is one); the learner."""
     from codesharp_learner.learner import Learner
-    from codesharp_learner.skills import vet_archive
+    from codesharp.sharp.certified import vet_archive
 
     learner = Learner(variant_config(config, variant, updates), run_dir / "ablations" / variant, key, seed=seed)
     learner.restore()

@@ -21,6 +21,7 @@ from typing import Any
 import ray
 
 from codesharp.config import LoopConfig, RunConfig
+from codesharp.sharp.check_result import CheckResult
 from codesharp.fm.context import ArchiveContext
 
 
@@ -72,7 +73,7 @@ class FMActor:
     def _check(self, context: ArchiveContext):
         graph = prerequisite_graph(context)
 
-        async def check(code: str) -> dict[str, Any]:
+        async def check(code: str) -> CheckResult:
             return await self.sandbox.check(code, graph)
 
         return check

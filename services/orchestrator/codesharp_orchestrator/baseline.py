@@ -189,7 +189,7 @@ def _train(config: RunConfig, settings: dict[str, Any], url: str, as_json: bool)
     from codesharp.sharp.rewards import BASELINE_GOAL_CODE, BASELINE_GOAL_NAME
     from codesharp_learner.embed import DIM
     from codesharp_learner.learner import Learner
-    from codesharp_learner.skills import certify_trusted
+    from codesharp.sharp.certified import certify_trusted
 
     enable_persistent_cache()
     started = time.monotonic()

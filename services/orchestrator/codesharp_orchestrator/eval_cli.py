@@ -29,6 +29,7 @@ from codesharp_orchestrator.baseline import (AGENT_KEY, CODESHARP, REACT, TASK_E
                                              react_config)
 from codesharp.evaluation.benchmarks import BENCHMARKS, Benchmark, UnknownBenchmark, select
 from codesharp.evaluation.custom import BenchmarkFileError, load_benchmark_file
+from codesharp.sharp.check_result import CheckResult
 
 RUN_FILE = "run.json"
 
@@ -363,7 +364,7 @@ class _Evaluation:
         index = solver_index((k.index for k in agent.skills), config.evaluation.solver_index)
         graph = prerequisite_graph(context)
 
-        async def check(code: str) -> dict[str, Any]:
+        async def check(code: str) -> CheckResult:
             return await asyncio.to_thread(sandbox.check, code, graph)
 
         results, errors = {}, {}

@@ -45,7 +45,7 @@ class PlannedSolver:
 
     def solver(self, index: int):
         """The solver as a certified skill at archive ``index``."""
-        from codesharp_learner.skills import CertifiedSkill
+        from codesharp.sharp.certified import CertifiedSkill
 
         return CertifiedSkill(index, SOLVER_NAME, self.code, self.certificate, self.artifact)
 
@@ -83,9 +83,9 @@ async def plan_solver(roles: Roles, benchmark: Benchmark, context: ArchiveContex
     if not impl.accepted:
         return PlannedSolver(benchmark, error=impl.error or "the planner gave no usable solver", coverage=coverage,
                              planner=planner)
-    planner["prerequisites"] = list(impl.check.get("prerequisites") or [])  # the skills (indices) the solver chains
-    return PlannedSolver(benchmark, code=impl.code, certificate=impl.check.get("certificate"),
-                         artifact=impl.check.get("artifact"), coverage=coverage, planner=planner)
+    planner["prerequisites"] = list(impl.check.prerequisites)  # the skills (indices) the solver chains
+    return PlannedSolver(benchmark, code=impl.code, certificate=impl.check.certificate,
+                         artifact=impl.check.artifact, coverage=coverage, planner=planner)
 
 
 def evaluation_record(planned: PlannedSolver | None, result: BenchmarkResult, *, checkpoint_step: int,

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from codesharp_learner.skills import CertifiedSkill
+from codesharp.sharp.certified import CertifiedSkill
 
 
 @dataclass(frozen=True)

@@ -161,7 +161,7 @@ class Orchestrator:
         """The archive's elite versions that programs can run (and their goal embeddings).
         A version that fails to load, or depends on one, is quarantined in the archive with
         the reason and left out; the run goes on with the rest."""
-        from codesharp_learner.skills import CertifiedSkill, vet_archive
+        from codesharp.sharp.certified import CertifiedSkill, vet_archive
 
         listed = sorted([CertifiedSkill.from_public(p) async for p in self.archive.iter_skills(limit=500, artifacts=True)],
                         key=lambda k: k.index)
@@ -195,11 +195,11 @@ class Orchestrator:
         checks = await asyncio.gather(*(self.actors.sandbox.check(code, {}) for _, _, code in missing))
         vectors = self.embedder.embed([spec.name for _, spec, _ in missing]) if missing else []
         for (index, spec, _), check, vector in zip(missing, checks, vectors, strict=True):
-            if not check["ok"]:
-                raise RuntimeError(f"seed skill {spec.name} failed the sandbox: {check['error']}")
+            if not check.ok:
+                raise RuntimeError(f"seed skill {spec.name} failed the sandbox: {check.error}")
             await self.archive.create_skill(s.SkillCreate(
                 name=spec.name, category=spec.category, description=spec.description, iteration=0, index=index,
-                version=s.VersionCreate(code=check["source"], certificate=check["certificate"], artifact=check["artifact"],
+                version=s.VersionCreate(code=check.source, certificate=check.certificate, artifact=check.artifact,
                                         success_condition=spec.success_condition, origin=s.SkillOrigin.seed),
                 embedding=s.EmbeddingIn(model=MODEL_NAME, vector=vector.tolist())))
         return len(missing)
@@ -417,15 +417,15 @@ class Orchestrator:
         for k, impl in zip(sorted(chosen), repaired, strict=True):
             record, proposal, _ = implemented[k]
             if impl.accepted:
-                await self._update(record, code=impl.check["source"], reason=verdict.reasons.get(k))
+                await self._update(record, code=impl.check.source, reason=verdict.reasons.get(k))
                 passed.append((record, proposal, impl))
             else:
-                error = (impl.check or {}).get("error") or impl.error or "rejected by the sandbox"
+                error = (impl.check.error if impl.check else "") or impl.error or "rejected by the sandbox"
                 await self._update(record, status=s.ProposalStatus.compile_failed, error=error[:4000], code=impl.code)
         return passed
 
     def _certified_candidates(self, candidates) -> tuple[list, np.ndarray]:
-        from codesharp_learner.skills import CertifiedSkill
+        from codesharp.sharp.certified import CertifiedSkill
 
         certified = [CertifiedSkill.from_check(impl.index, proposal.name, impl.check) for _, proposal, impl in candidates]
         return certified, self.embedder.embed([c.name for c in certified]) if certified else np.zeros((0, 0))
@@ -491,7 +491,7 @@ class Orchestrator:
         names = {slot.index: slot.name for slot in layout.slots}
         for (record, proposal, impl), skill, goal, result in zip(candidates, certified, goals, results, strict=True):
             rate = min(1.0, result["rate"])
-            recorded = certified_record(skill.code, impl.check["prerequisites"], names, proposal.success_condition,
+            recorded = certified_record(skill.code, impl.check.prerequisites, names, proposal.success_condition,
                                         proposal.conditions)
             if not result["accepted"]:
                 await self._update(record, status=s.ProposalStatus.learnability_failed, learnability_rate=rate,
@@ -528,7 +528,7 @@ class Orchestrator:
         """One skill drawn ∝ 1 - ρ, its mutations, implemented and sandboxed (the FM half of
         refinement); None when an interrupted run already replaced its elite this iteration."""
         from codesharp.fm.roles import sample_heuristics
-        from codesharp_learner.skills import CertifiedSkill
+        from codesharp.sharp.certified import CertifiedSkill
 
         rng = random.Random(f"{self.seed}:mutation:{t}")
         parent, done = await self._refinement_parent(t, context, rng)
@@ -611,7 +611,7 @@ class Orchestrator:
         best = max(better, key=lambda k: rates[k], default=None)
         for k, ((record, _), impl, rate) in enumerate(zip(records, impls, rates, strict=True)):
             if rate is None:
-                error = (impl.check or {}).get("error") or impl.error or "rejected by the sandbox"
+                error = (impl.check.error if impl.check else "") or impl.error or "rejected by the sandbox"
                 update = s.MutationUpdate(rate_before=before, accepted=False, error=error[:4000])
             elif k == best:
                 update = s.MutationUpdate(rate_before=before, rate_after=rate)
@@ -627,7 +627,7 @@ class Orchestrator:
         archive refuses rejects the mutation with the archive's reason instead: False."""
         (record, mutation), impl = chosen
         names = {k.index: k.name for k in self.layout.slots} if self.layout is not None else {}
-        recorded = certified_record(variant.code, impl.check["prerequisites"], names, parent.success_condition,
+        recorded = certified_record(variant.code, impl.check.prerequisites, names, parent.success_condition,
                                     mutation.conditions)
         version, reason = await written_or_refused(self.archive.add_version(parent.name, s.VersionCreate(
             code=variant.code, certificate=variant.certificate, artifact=variant.artifact,

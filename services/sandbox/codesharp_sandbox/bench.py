@@ -51,14 +51,14 @@ def measure(workers: int, checks: int, ray_address: str | None = None) -> dict:
     cores = min(workers, os.cpu_count() or 1)
     return {
         "checks": checks,
-        "accepted": sum(r["ok"] for r in results),
+        "accepted": sum(r.ok for r in results),
         "workers": workers,
         "cores": cores,
         "wall_s": round(wall, 2),
         "checks_per_min": round(per_minute, 1),
         "checks_per_min_per_core": round(per_minute / cores, 1),
-        "check_p50_s": round(statistics.median(r["timings"]["check_s"] for r in results), 3),
-        "total_p50_s": round(statistics.median(r["timings"]["total_s"] for r in results), 3),
+        "check_p50_s": round(statistics.median(r.timings["check_s"] for r in results), 3),
+        "total_p50_s": round(statistics.median(r.timings["total_s"] for r in results), 3),
         "pool_warm_s": round(warm_s, 2),
         "worker_rss_mb": round(max(m["worker"] for m in memory), 1),
         "child_rss_mb": round(max(m["child"] for m in memory), 1),

@@ -1,7 +1,6 @@
 """``codesharp sandbox check FILE``: vet one skill's code in an isolated process."""
 
 import argparse
-import json
 import os
 import sys
 
@@ -51,10 +50,10 @@ def check_command(args: argparse.Namespace) -> int:
     with SandboxRunner(limits, key=os.environ.get(KEY_ENV) or None, warm=False) as runner:
         result = runner.check(code, archive)
     if args.json:
-        print(json.dumps(result))
+        print(result.model_dump_json())
     else:
-        verdict = "accepted" if result["ok"] else f"rejected at stage {result['stage']}: {result['error']}"
+        verdict = "accepted" if result.ok else f"rejected at stage {result.stage}: {result.error}"
         print(f"{args.file}: {verdict}")
-        for warning in result.get("warnings", []):
+        for warning in result.warnings:
             print(f"warning: {warning}")
-    return 0 if result["ok"] else 1
+    return 0 if result.ok else 1

@@ -15,6 +15,7 @@ from typing import Any
 import ray
 from ray.util import ActorPool
 
+from codesharp.sharp.check_result import CheckResult
 from codesharp.sharp.cost import CostBudget
 from codesharp_sandbox.runner import SandboxLimits, SandboxRunner
 
@@ -41,7 +42,7 @@ class SandboxWorker:
         """Block until the warm child is ready to take code."""
         return self.runner.wait_standby()
 
-    def check(self, code: str, archive: dict[int, list[int]] | None = None) -> dict[str, Any]:
+    def check(self, code: str, archive: dict[int, list[int]] | None = None) -> CheckResult:
         return self.runner.check(code, archive)
 
     def memory_mb(self) -> dict[str, float]:
@@ -78,12 +79,12 @@ class SandboxPool:
     def wait_ready(self, timeout_s: float = 300) -> None:
         ray.get([w.ready.remote() for w in self.workers], timeout=timeout_s)
 
-    def check_many(self, requests: Sequence[tuple[str, dict[int, list[int]] | None]]) -> list[dict[str, Any]]:
+    def check_many(self, requests: Sequence[tuple[str, dict[int, list[int]] | None]]) -> list[CheckResult]:
         """Results in the order of ``requests`` (code, archive); one check per worker at a time."""
         pool = ActorPool(self.workers)
         return list(pool.map(lambda worker, request: worker.check.remote(*request), list(requests)))
 
-    async def check(self, code: str, archive: dict[int, list[int]] | None = None) -> dict[str, Any]:
+    async def check(self, code: str, archive: dict[int, list[int]] | None = None) -> CheckResult:
         """Check one skill from asyncio code, on the next idle worker."""
         if self._idle is None:
             self._idle = asyncio.Queue()

@@ -22,9 +22,12 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from pydantic import ValidationError
+
 from codesharp.config import DEFAULT_COST_FACTOR, DEFAULT_ROWS
 from codesharp.sharp.acceptance import certify
 from codesharp.sharp.artifact import artifact_hash
+from codesharp.sharp.check_result import CheckResult
 from codesharp.sharp.cost import CostBudget
 from codesharp.sharp.static_check import StaticRejection, normalise_source, source_hash, validate_source
 from codesharp_sandbox import budget as cost_budget
@@ -264,7 +267,7 @@ class SandboxRunner:
         self._lock = threading.Lock()
         self._standby: _Child | None = _Child(self.states_path, self.limits, self.hidden, self.budget) if warm else None
 
-    def check(self, code: str, archive: dict[int, list[int]] | None = None) -> dict[str, Any]:
+    def check(self, code: str, archive: dict[int, list[int]] | None = None) -> CheckResult:
         """Check ``code`` (against ``archive``, index -> prerequisite indices, if given).
 
         Raises :class:`SandboxUnavailable` when no check process can start at all."""
@@ -273,7 +276,8 @@ class SandboxRunner:
             validated = validate_source(code)
         except StaticRejection as error:
             source = normalise_source(code) if isinstance(code, str) else ""
-            return rejection(error.stage, str(error), source, timings={"total_s": time.perf_counter() - started})
+            return CheckResult.model_validate(
+                rejection(error.stage, str(error), source, timings={"total_s": time.perf_counter() - started}))
         static_s = time.perf_counter() - started
         with self._lock:
             child = self._ready_child(self._standby)
@@ -286,11 +290,20 @@ class SandboxRunner:
         result.setdefault("class_name", validated.class_name)
         result["timings"].update(static_s=round(static_s, 4), wait_ready_s=round(waited, 4),
                                  total_s=round(time.perf_counter() - started, 4))
-        if result["ok"] and self.key:
-            level = "weak" if result["isolation"].get("weak") else "strict"
-            result["certificate"] = certify(validated.content_hash, artifact_hash(result["artifact"]), self.key, level,
-                                            self.budget.rows)
-        return result
+        try:
+            checked = CheckResult.model_validate(result)
+        except ValidationError as error:  # the child's answer is not a verdict: nothing it says is kept
+            first = error.errors()[0]
+            return CheckResult.model_validate(rejection(
+                "resources", f"the check process answered something that is not a verdict "
+                f"({'.'.join(map(str, first['loc']))}: {first['msg']})", validated.source, timings=result["timings"],
+                isolation=result["isolation"]))
+        if checked.ok and self.key:
+            level = "weak" if checked.isolation.get("weak") else "strict"
+            certificate = certify(validated.content_hash, artifact_hash(checked.artifact), self.key, level,
+                                  self.budget.rows)
+            checked = checked.model_copy(update={"certificate": certificate})
+        return checked
 
     def _ready_child(self, standby: _Child | None) -> _Child:
         """A ready child: the warm one, or a fresh one if it is missing or died waiting."""

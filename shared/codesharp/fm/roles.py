@@ -28,9 +28,10 @@ from codesharp.fm import parsers
 from codesharp.fm.client import BudgetExhausted, ChatClient, Completion, FMError
 from codesharp.fm.context import ArchiveContext, ArchiveSkill
 from codesharp.fm.parsers import ParseError
+from codesharp.sharp.check_result import CheckResult
 from codesharp.schemas.fm import CATEGORIES, HEURISTICS, ImplementationParsed, MutationParsed, ProposalParsed
 
-Check = Callable[[str], Awaitable[dict[str, Any]]]
+Check = Callable[[str], Awaitable[CheckResult]]
 SYSTEM = "You are an expert on the game Craftax and on JAX, helping an agent learn skills."
 
 
@@ -96,7 +97,7 @@ class Implementation:
     name: str
     index: int
     code: str | None = None
-    check: dict[str, Any] | None = None
+    check: CheckResult | None = None
     error: str | None = None
     attempts: int = 0
     parsed: ImplementationParsed | None = None
@@ -105,7 +106,7 @@ class Implementation:
 
     @property
     def accepted(self) -> bool:
-        return bool(self.check and self.check.get("ok"))
+        return self.check is not None and self.check.ok
 
 
 @dataclass
@@ -139,14 +140,18 @@ def _candidate_text(i: int, impl: Implementation, proposal: ProposalParsed) -> s
             f"Sandbox: {_sandbox_report(impl.check)}\nCode:\n{impl.code}")
 
 
-def _sandbox_report(check: dict[str, Any] | None) -> str:
+def _feedback(check: CheckResult) -> dict[str, str]:
+    """What a repair request tells the implementor of a rejected check."""
+    return {"stage": check.stage, "error": check.error, "traceback": check.traceback}
+
+
+def _sandbox_report(check: CheckResult | None) -> str:
     """What the sandbox found of a candidate's code, in one line for the judge."""
-    if not check:
+    if check is None:
         return "not checked yet"
-    if not check.get("ok"):
-        first = (str(check.get("error") or "").splitlines() or [""])[0][:300]
-        return f"rejected at {check.get('stage')} (it will be repaired if kept): {first}"
-    at_reset = check.get("success_at_reset")
+    if not check.ok:
+        return f"rejected at {check.stage} (it will be repaired if kept): {check.first_error_line()}"
+    at_reset = check.success_at_reset
     return "passed" + ("" if at_reset is None else f"; its success condition holds in {at_reset:.0%} of sampled reset states")
 
 
@@ -217,10 +222,10 @@ class Roles:
         if impl.check is None:
             impl.check = await self._check(impl, check, impl.code)
         if impl.accepted:
-            impl.code = impl.check.get("source", impl.code)
+            impl.code = impl.check.source or impl.code
             return impl
-        impl.error = f"rejected at {impl.check.get('stage')}: {impl.check.get('error')}"
-        return await self._attempts(impl, check, self._validator(impl), self.repairs, feedback=impl.check)
+        impl.error = f"rejected at {impl.check.stage}: {impl.check.error}"
+        return await self._attempts(impl, check, self._validator(impl), self.repairs, feedback=_feedback(impl.check))
 
     def _validator(self, impl: Implementation) -> Callable[[ImplementationParsed], None]:
         parent_success = (impl.request.payload.get("parent_success") if impl.request else None)
@@ -234,8 +239,7 @@ class Roles:
             messages = list(impl.transcript)
             if feedback is not None:
                 messages.append({"role": "user", "content": render(
-                    "repair.txt", stage=feedback.get("stage", "parse"), error=feedback.get("error", ""),
-                    traceback=feedback.get("traceback", ""))})
+                    "repair.txt", stage=feedback["stage"], error=feedback["error"], traceback=feedback["traceback"])})
             attempt = impl.attempts
             request = replace(impl.request, messages=messages, slot=f"{impl.request.slot}/try{attempt}",
                               payload={**impl.request.payload, "attempt": attempt, "feedback": feedback})
@@ -252,7 +256,7 @@ class Roles:
                 parsed = parsers.parse_implementation(completion.content)
                 validate(parsed)
             except ParseError as error:
-                feedback = {"stage": "parse", "error": str(error)}
+                feedback = {"stage": "parse", "error": str(error), "traceback": ""}
                 impl.error = f"unusable implementation: {error}"
                 continue
             impl.parsed, impl.code, impl.error = parsed, parsed.code, None
@@ -260,18 +264,18 @@ class Roles:
                 return impl
             result = await self._check(impl, check, parsed.code)
             impl.check = result
-            if result.get("ok"):
-                impl.code = result.get("source", parsed.code)
+            if result.ok:
+                impl.code = result.source or parsed.code
                 return impl
-            feedback = result
-            impl.error = f"rejected at {result.get('stage')}: {result.get('error')}"
+            feedback = _feedback(result)
+            impl.error = f"rejected at {result.stage}: {result.error}"
         return impl
 
-    async def _check(self, impl: Implementation, check: Check, code: str) -> dict:
-        result = dict(await check(code))
-        if result.get("ok") and result.get("skill_index") not in (None, impl.index):
-            result.update(ok=False, stage="types", error=(
-                f"parent_skill_index is {result.get('skill_index')}; this skill must use index {impl.index}"))
+    async def _check(self, impl: Implementation, check: Check, code: str) -> CheckResult:
+        result = await check(code)
+        if result.ok and result.skill_index not in (None, impl.index):
+            result = result.model_copy(update={"ok": False, "stage": "types", "certificate": None, "error": (
+                f"parent_skill_index is {result.skill_index}; this skill must use index {impl.index}")})
         return result
 
     # -- judge ---------------------------------------------------------------------------
@@ -285,7 +289,8 @@ class Roles:
                         repertoire=context.repertoire(), success_rates=context.success_rates(),
                         failed=context.failed_text(), candidates=text)
         payload = {"candidates": [{**p.model_dump(), "code": impl.code,
-                                   "success_at_reset": (impl.check or {}).get("success_at_reset")} for p, impl in candidates],
+                                   "success_at_reset": impl.check.success_at_reset if impl.check else None}
+                                  for p, impl in candidates],
                    "archive": context.summary(), "keep": self.judge_keep}
         names = [impl.name for _, impl in candidates]
         try:

@@ -1,17 +1,22 @@
-"""The archive as the learner sees it: certified skill artifacts, compiled into one program.
+"""Certified skills: the contract between the sandbox, the orchestrator and the learner.
 
-The learner never executes skill Python: every skill goes through
-:func:`codesharp.sharp.acceptance.load_accepted_skill`, which verifies the certificate
-stored with the skill's version in the archive and deserializes the artifact the sandbox
-exported.
+A :class:`CertifiedSkill` is one skill version with the artifact the sandbox exported and
+its certificate over code and artifact. No program ever executes skill Python: every skill
+goes through :func:`codesharp.sharp.acceptance.load_accepted_skill`, which verifies the
+certificate and deserializes the artifact, before it is compiled into one program.
 """
 
+import hashlib
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 from codesharp.sharp.acceptance import NotAccepted, certify, load_accepted_skill
 from codesharp.sharp.artifact import artifact_hash, export_trusted, state_template
+from codesharp.sharp.check_result import CheckResult
 from codesharp.sharp.compiler import ArchiveProgram, LoadedSkill, compile_archive
+from codesharp.sharp.library import library_sources
 from codesharp.sharp.static_check import validate_source
 
 
@@ -35,9 +40,11 @@ class CertifiedSkill:
                    skill.quarantine_reason)
 
     @classmethod
-    def from_check(cls, index: int, name: str, check: dict, version: int = 1) -> "CertifiedSkill":
-        """From an accepted sandbox check result."""
-        return cls(index, name, check["source"], check["certificate"], check["artifact"], version)
+    def from_check(cls, index: int, name: str, check: CheckResult, version: int = 1) -> "CertifiedSkill":
+        """From an accepted and certified sandbox check."""
+        if not (check.ok and check.certificate and check.artifact):
+            raise ValueError(f"{name}: only an accepted, certified check makes a certified skill (stage {check.stage})")
+        return cls(index, name, check.source, check.certificate, check.artifact, version)
 
     def as_dict(self) -> dict:
         return {"index": self.index, "name": self.name, "code": self.code, "certificate": self.certificate,
@@ -56,8 +63,6 @@ def certify_trusted(index: int, name: str, code: str, key: str) -> CertifiedSkil
 def certified_library(specs: Sequence, key: str) -> tuple[CertifiedSkill, ...]:
     """Library skill ``specs`` (:mod:`codesharp.sharp.library`) at their archive indices,
     exported and certified here."""
-    from codesharp.sharp.library import library_sources
-
     return tuple(certify_trusted(index, spec.name, code, key) for index, spec, code in library_sources(specs))
 
 
@@ -69,6 +74,34 @@ class Quarantined:
     reason: str
 
 
+_VERDICTS: OrderedDict[bytes, tuple[int, tuple[int, ...]] | str] = OrderedDict()
+_VERDICTS_LOCK = threading.Lock()
+VERDICTS_KEPT = 4096  # skill versions whose verdict a process remembers (a few dozen bytes each)
+
+
+def _verdict(skill: CertifiedSkill, key: str, rows: int) -> tuple[int, tuple[int, ...]] | str:
+    """(the artifact's skill index, its prerequisites), or why the version does not load.
+
+    Remembered per process by a digest of everything the verdict depends on, so that vetting
+    the archive again (every iteration, in every process) loads only the versions it has
+    not seen; the certificate is still verified whenever the version is new to the process."""
+    digest = hashlib.sha256("\0".join((skill.code, skill.artifact, skill.certificate, key, str(rows))).encode()).digest()
+    with _VERDICTS_LOCK:
+        if (known := _VERDICTS.get(digest)) is not None:
+            _VERDICTS.move_to_end(digest)
+            return known
+    try:
+        artifact = load_accepted_skill(skill.code, skill.artifact, skill.certificate, key, state_template(), rows)
+        verdict: tuple[int, tuple[int, ...]] | str = (artifact.skill_index, tuple(artifact.prerequisites))
+    except NotAccepted as error:
+        verdict = str(error)
+    with _VERDICTS_LOCK:
+        _VERDICTS[digest] = verdict
+        while len(_VERDICTS) > VERDICTS_KEPT:
+            _VERDICTS.popitem(last=False)
+    return verdict
+
+
 def vet_archive(skills: Sequence[CertifiedSkill], key: str,
                 rows: int) -> tuple[tuple[CertifiedSkill, ...], list[Quarantined]]:
     """(the skills a program evaluating them on ``rows`` transitions at once can be
@@ -78,21 +111,20 @@ def vet_archive(skills: Sequence[CertifiedSkill], key: str,
     artifact does not check out or whose cost was checked for fewer rows, and then, until
     none is left, every skill naming a prerequisite that is not kept. Only the newly found
     ones are returned as quarantined."""
-    template = state_template()
     kept: dict[int, tuple[CertifiedSkill, tuple[int, ...]]] = {}
     found: list[Quarantined] = []
     for skill in skills:
         if skill.quarantine_reason:
             continue
-        try:
-            artifact = load_accepted_skill(skill.code, skill.artifact, skill.certificate, key, template, rows)
-        except NotAccepted as error:
-            found.append(Quarantined(skill, str(error)))
+        verdict = _verdict(skill, key, rows)
+        if isinstance(verdict, str):
+            found.append(Quarantined(skill, verdict))
             continue
-        if artifact.skill_index != skill.index:
-            found.append(Quarantined(skill, f"its artifact was exported for index {artifact.skill_index}, not {skill.index}"))
+        index, prerequisites = verdict
+        if index != skill.index:
+            found.append(Quarantined(skill, f"its artifact was exported for index {index}, not {skill.index}"))
             continue
-        kept[skill.index] = (skill, artifact.prerequisites)
+        kept[skill.index] = (skill, prerequisites)
     changed = True
     while changed:
         changed = False

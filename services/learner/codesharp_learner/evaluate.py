@@ -16,7 +16,7 @@ from codesharp.config import NetworkConfig
 from codesharp.evaluation.benchmarks import Benchmark, milestone_flags
 from codesharp.evaluation.scoring import advance, start_progress
 from codesharp.sharp.wrapper import SharpEnv
-from codesharp_learner.network import ActorCritic, empty_memory, memory_cache
+from codesharp_learner.network import ActorCritic, empty_memory, open_rings
 from codesharp_learner.ppo import policy_step
 
 
@@ -47,24 +47,23 @@ def make_fixed_target_rollout(network: NetworkConfig, env: SharpEnv, goals: jax.
         rng_reset, rng_run = jax.random.split(rng)
         obs, states = jax.vmap(env.env.reset_env, in_axes=(0, None))(jax.random.split(rng_reset, episodes), env.params)
         active, _ = active_of(program.evaluate(states, states).conds, target)
-        memory, valid = empty_memory(network, episodes)
-        cache = memory_cache(net, params, memory)
+        rings = open_rings(net, params, *empty_memory(network, episodes))
         starts = jnp.ones((episodes,), bool)
 
         def body(carry, step_key):
             step, key = step_key
-            states, obs, active, memory, valid, cache, starts, tracked = carry
+            states, obs, active, rings, starts, tracked = carry
             key_act, key_env = jax.random.split(key)
             inputs = jnp.concatenate([obs, goals[active]], axis=-1)
-            action, _, _, memory, valid, cache = policy_step(net, params, inputs, memory, valid, cache, starts, key_act)
+            action, _, _, rings = policy_step(net, params, inputs, rings, starts, key_act)
             following = jax.vmap(game_step)(jax.random.split(key_env, episodes), states, action)
             outcome = program.evaluate(states, following)
             tracked = track(tracked, states, following, outcome, step, target)
             active, _ = active_of(outcome.conds, target)
             obs = jax.vmap(env.env.get_obs)(following)
-            return (following, obs, active, memory, valid, cache, jnp.zeros_like(starts), tracked), None
+            return (following, obs, active, rings, jnp.zeros_like(starts), tracked), None
 
-        carry = (states, obs, active, memory, valid, cache, starts, initial)
+        carry = (states, obs, active, rings, starts, initial)
         steps = jnp.arange(1, max_steps + 1, dtype=jnp.int32)
         (*_, tracked), _ = jax.lax.scan(body, carry, (steps, jax.random.split(rng_run, max_steps)))
         return tracked

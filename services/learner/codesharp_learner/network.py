@@ -4,20 +4,26 @@ Each layer attends from the current step(s) over a memory of that layer's inputs
 previous ``memory`` steps, with a learned relative-position bias per head (so acting one
 step at a time and recomputing a whole rollout give identical outputs), pre-layer
 normalisation, and GRU-style gates initialised near the identity (``gate_bias``). Memory
-never crosses an episode start. The same code runs a single acting step (``T = 1``) and
-the training pass over a rollout of ``T`` steps (the gradient window), which starts from
-the memory saved at the rollout's beginning.
+never crosses an episode start. The training pass runs over a rollout of ``T`` steps (the
+gradient window), from the memory saved at the rollout's beginning; acting runs one step.
 
 Acting caches the memory's keys and values: each layer's LayerNorm and key/value
-projection of its memory (:func:`memory_cache`, once per rollout, under the rollout's
-parameters) are kept beside the memory and extended by one position per step
-(:func:`push_cache`), so a step projects only its own position instead of all ``M + 1``.
+projection of its memory are computed once per rollout, under the rollout's parameters
+(:func:`open_rings`), and a step projects only its own position instead of all ``M + 1``.
 The relative-position term is a bias per head and distance, independent of content, so the
 cached step computes what recomputing the memory computes. The cache is derived from the
 memory and the parameters, never stored.
+
+Within a rollout the memory, its validity and the cache are :class:`Rings` of ``M + 1``
+slots: a step first writes its own keys and values over the oldest slot (in place, where
+the program owns the buffers: no shift of all ``M`` positions, no copy of the cache to
+append one) and then attends over the whole ring, reading each slot's distance from the
+cursor. :func:`close_rings` turns the rings back into the oldest-first memory of ``M``
+positions that the training pass and a checkpoint use.
 """
 
 import flax.linen as nn
+import flax.struct
 import jax
 import jax.numpy as jnp
 
@@ -62,71 +68,133 @@ class Gate(nn.Module):
 
 
 class Block(nn.Module):
+    """One layer: attention over the memory (or a ring) and the steps, then the MLP, each
+    behind a gate. Keys and values are kept heads first ([B, 2, H, S, D/H]), so that each
+    head's scores are one contiguous product over the positions."""
+
     config: NetworkConfig
 
-    @nn.compact
-    def __call__(self, x, memory, mask=None, distance=None, cache=None):
-        """(output [B, T, D], the keys and values of ``x``'s positions [B, T, 2 * qkv]) for
-        steps ``x`` attending over ``memory`` [B, M, D], whose keys and values ``cache``
-        holds when given. With ``x`` None: the keys and values of ``memory``, what a
-        cache holds."""
+    def setup(self):
         cfg = self.config
-        heads, head_dim = cfg.num_heads, cfg.qkv_dim // cfg.num_heads
-        norm = nn.LayerNorm(name="ln_attention")
-        key_value = nn.Dense(2 * cfg.qkv_dim, use_bias=False, name="key_value")
-        if x is None:
-            return key_value(norm(memory))
-        queries_in = norm(x)
-        new_kv = key_value(queries_in)
-        memory_kv = key_value(norm(memory)) if cache is None else cache
-        split = lambda a: a.reshape(*a.shape[:2], heads, head_dim)  # noqa: E731
-        q = split(nn.Dense(cfg.qkv_dim, use_bias=False, name="query")(queries_in))
-        # The memory's keys and values and the steps' own, attended apart: no copy of the
-        # memory's (or the cache's) M positions is made to append the steps'.
-        (k_memory, v_memory), (k_new, v_new) = (map(split, jnp.split(kv, 2, axis=-1)) for kv in (memory_kv, new_kv))
-        bias = self.param("relative_bias", nn.initializers.zeros, (heads, cfg.memory + 1))
-        scores = jnp.concatenate([jnp.einsum("bthd,bshd->bhts", q, k_memory), jnp.einsum("bthd,bshd->bhts", q, k_new)],
-                                 axis=-1)
-        logits = jnp.where(mask[:, None], scores / jnp.sqrt(head_dim) + bias[:, distance], -1e9)
-        weights = nn.softmax(logits, axis=-1)
-        memory_size = memory_kv.shape[1]
-        attended = (jnp.einsum("bhts,bshd->bthd", weights[..., :memory_size], v_memory)
-                    + jnp.einsum("bhts,bshd->bthd", weights[..., memory_size:], v_new)).reshape(*x.shape[:2], cfg.qkv_dim)
-        x = Gate(cfg.gate_bias, name="gate_attention")(x, nn.relu(nn.Dense(cfg.d_model, name="out")(attended)))
-        y = nn.LayerNorm(name="ln_mlp")(x)
-        y = nn.Dense(cfg.d_model, name="mlp_out")(nn.relu(nn.Dense(cfg.mlp_dim, name="mlp_in")(y)))
-        return Gate(cfg.gate_bias, name="gate_mlp")(x, nn.relu(y)), new_kv
+        self.ln_attention = nn.LayerNorm()
+        self.key_value = nn.Dense(2 * cfg.qkv_dim, use_bias=False)
+        self.query = nn.Dense(cfg.qkv_dim, use_bias=False)
+        self.relative_bias = self.param("relative_bias", nn.initializers.zeros, (cfg.num_heads, cfg.memory + 1))
+        self.out = nn.Dense(cfg.d_model)
+        self.gate_attention = Gate(cfg.gate_bias)
+        self.ln_mlp = nn.LayerNorm()
+        self.mlp_in = nn.Dense(cfg.mlp_dim)
+        self.mlp_out = nn.Dense(cfg.d_model)
+        self.gate_mlp = Gate(cfg.gate_bias)
+
+    def keys_values(self, x):
+        """[B, S, D] -> the keys and values [B, 2, H, S, D/H] of ``x``'s positions."""
+        return self._by_head(self.key_value(self.ln_attention(x)))
+
+    def __call__(self, x, memory, mask, distance):
+        """The training pass: steps ``x`` [B, T, D] attending over ``memory`` [B, M, D] and
+        themselves. The memory's keys and values and the steps' own are attended apart, so
+        no copy of the memory's M positions is made to append the steps'."""
+        normed = self.ln_attention(x)
+        memory_kv, new_kv = self.keys_values(memory), self._by_head(self.key_value(normed))
+        q = self._queries(normed)
+        scores = jnp.concatenate([jnp.einsum("bhtd,bhsd->bhts", q, memory_kv[:, 0]),
+                                  jnp.einsum("bhtd,bhsd->bhts", q, new_kv[:, 0])], axis=-1)
+        weights = self._weights(scores, mask, distance)
+        memory_size = memory.shape[1]
+        attended = (jnp.einsum("bhts,bhsd->bhtd", weights[..., :memory_size], memory_kv[:, 1])
+                    + jnp.einsum("bhts,bhsd->bhtd", weights[..., memory_size:], new_kv[:, 1]))
+        return self._after_attention(x, attended)
+
+    def attend(self, x, ring, mask, distance):
+        """One acting step: ``x`` [B, 1, D] attending over ``ring`` [B, 2, H, S, D/H], the
+        keys and values of the memory with the step's own already written in."""
+        q = self._queries(self.ln_attention(x))
+        weights = self._weights(jnp.einsum("bhtd,bhsd->bhts", q, ring[:, 0]), mask, distance)
+        return self._after_attention(x, jnp.einsum("bhts,bhsd->bhtd", weights, ring[:, 1]))
+
+    def _by_head(self, kv):  # [B, S, 2 * qkv] -> [B, 2, H, S, D/H]
+        cfg = self.config
+        return kv.reshape(*kv.shape[:2], 2, cfg.num_heads, cfg.qkv_dim // cfg.num_heads).transpose(0, 2, 3, 1, 4)
+
+    def _queries(self, normed):  # [B, T, D] -> [B, H, T, D/H]
+        cfg = self.config
+        q = self.query(normed)
+        return q.reshape(*q.shape[:2], cfg.num_heads, cfg.qkv_dim // cfg.num_heads).transpose(0, 2, 1, 3)
+
+    def _weights(self, scores, mask, distance):
+        """Softmax over the keys of the scores [B, H, T, S], with the relative-position bias
+        per head and ``distance`` [T, S], where ``mask`` [B, T, S] lets a query see a key."""
+        head_dim = self.config.qkv_dim // self.config.num_heads
+        logits = jnp.where(mask[:, None], scores / jnp.sqrt(head_dim) + self.relative_bias[:, distance], -1e9)
+        return nn.softmax(logits, axis=-1)
+
+    def _after_attention(self, x, attended):
+        attended = attended.transpose(0, 2, 1, 3).reshape(*x.shape[:2], self.config.qkv_dim)
+        x = self.gate_attention(x, nn.relu(self.out(attended)))
+        y = self.mlp_out(nn.relu(self.mlp_in(self.ln_mlp(x))))
+        return self.gate_mlp(x, nn.relu(y))
+
+
+class Rings(flax.struct.PyTreeNode):
+    """The memory within a rollout, in rings of ``M + 1`` slots (:func:`open_rings`)."""
+
+    memory: jax.Array  # [L, B, M+1, D] layer inputs
+    valid: jax.Array  # [B, M+1] slots of the current episode
+    cache: jax.Array  # [L, B, 2, H, M+1, D/H] their keys and values under the rollout's parameters
+    cursor: jax.Array  # the slot the next step writes: the oldest
+
+
+def written_valid(valid, starts, cursor):
+    """The ring's validity once a step is written at ``cursor``: an episode start
+    (``starts`` [B]) forgets every older slot."""
+    valid = valid & ~starts[:, None]
+    return jax.lax.dynamic_update_slice_in_dim(valid, jnp.ones_like(valid[:, :1]), cursor, axis=1)
 
 
 class ActorCritic(nn.Module):
-    """Inputs [B, T, F] (observation ⊕ goal embedding) -> logits [B, T, A], values [B, T],
-    the layer inputs [L, B, T, D] that extend the memory and their keys and values
-    [L, B, T, 2 * qkv] that extend a cache (``cache`` [L, B, M, 2 * qkv]: the memory's, to
-    use instead of projecting it). With ``inputs`` None: the cache of ``memory``."""
+    """Inputs [B, T, F] (observation ⊕ goal embedding) -> logits [B, T, A], values [B, T]
+    and the layer inputs [L, B, T, D] that extend the memory. The training pass attends
+    over ``memory`` [L, B, M, D] (``memory_valid`` [B, M]) and the steps; an acting step
+    (T = 1) attends over ``rings`` instead and also returns the rings' cache with its own
+    keys and values written in. With ``inputs`` None: the keys and values
+    [L, B, 2, H, M, D/H] of ``memory``."""
 
     config: NetworkConfig
     num_actions: int
 
     @nn.compact
-    def __call__(self, inputs, memory, memory_valid=None, starts=None, cache=None):
+    def __call__(self, inputs, memory, memory_valid=None, starts=None, rings: "Rings | None" = None):
         cfg = self.config
+        blocks = [Block(cfg, name=f"block{layer}") for layer in range(cfg.num_layers)]
         if inputs is None:
-            return jnp.stack([Block(cfg, name=f"block{layer}")(None, memory[layer]) for layer in range(cfg.num_layers)])
-        mask = attention_mask(memory_valid, starts, cfg.memory)
-        distance = distances(memory.shape[2], inputs.shape[1])
+            return jnp.stack([block.keys_values(memory[layer]) for layer, block in enumerate(blocks)])
         x = nn.relu(nn.Dense(cfg.d_model, name="encoder")(inputs))
-        layer_inputs, keys_values = [], []
-        for layer in range(cfg.num_layers):
-            layer_inputs.append(x)
-            x, kv = Block(cfg, name=f"block{layer}")(x, memory[layer], mask, distance,
-                                                      None if cache is None else cache[layer])
-            keys_values.append(kv)
+        layer_inputs = []
+        if rings is None:
+            mask = attention_mask(memory_valid, starts, cfg.memory)
+            distance = distances(memory.shape[2], inputs.shape[1])
+            for layer, block in enumerate(blocks):
+                layer_inputs.append(x)
+                x = block(x, memory[layer], mask, distance)
+        else:
+            slots = rings.valid.shape[1]
+            mask = written_valid(rings.valid, starts[:, 0], rings.cursor)[:, None]  # [B, 1, M+1]
+            distance = ((rings.cursor - jnp.arange(slots)) % slots)[None]  # [1, M+1]: 0 is the step itself
+            cache = rings.cache
+            for layer, block in enumerate(blocks):
+                layer_inputs.append(x)
+                cache = jax.lax.dynamic_update_slice(cache, block.keys_values(x)[None],
+                                                     (layer, 0, 0, 0, rings.cursor, 0))
+                x = block.attend(x, cache[layer], mask, distance)
         hidden = nn.LayerNorm(name="ln_out")(x)
         actor = nn.Dense(self.num_actions, kernel_init=nn.initializers.orthogonal(0.01), name="policy")(
             nn.relu(nn.Dense(cfg.d_model, name="policy_hidden")(hidden)))
         critic = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="value")(
             nn.relu(nn.Dense(cfg.d_model, name="value_hidden")(hidden)))
-        return actor, critic[..., 0], jnp.stack(layer_inputs), jnp.stack(keys_values)
+        if rings is None:
+            return actor, critic[..., 0], jnp.stack(layer_inputs)
+        return actor, critic[..., 0], jnp.stack(layer_inputs), cache
 
 
 def empty_memory(config: NetworkConfig, batch: int) -> tuple[jax.Array, jax.Array]:
@@ -135,19 +203,26 @@ def empty_memory(config: NetworkConfig, batch: int) -> tuple[jax.Array, jax.Arra
             jnp.zeros((batch, config.memory), bool))
 
 
-def memory_cache(net: ActorCritic, params, memory) -> jax.Array:
-    """The keys and values [L, B, M, 2 * qkv] of ``memory`` under ``params``."""
-    return net.apply(params, None, memory)
+def open_rings(net: ActorCritic, params, memory, memory_valid) -> Rings:
+    """The rings of a rollout's start: the oldest-first ``memory`` in slots 0..M-1, its keys
+    and values under ``params`` (once per rollout), and an empty slot M that the first step
+    writes."""
+    pad = lambda a, axis: jnp.concatenate(  # noqa: E731
+        [a, jnp.zeros_like(jax.lax.slice_in_dim(a, 0, 1, axis=axis))], axis=axis)
+    cache = net.apply(params, None, memory)
+    return Rings(pad(memory, 2), pad(memory_valid, 1), pad(cache, 4), jnp.asarray(memory.shape[2], jnp.int32))
 
 
-def push_cache(cache, keys_values):
-    """Append one step's keys and values [L, B, 1, 2 * qkv] (validity is the memory's)."""
-    return jnp.concatenate([cache[:, :, 1:], keys_values], axis=2)
+def remember(rings: Rings, cache, layer_inputs, starts) -> Rings:
+    """The rings after an acting step: ``cache`` (the network's, the step written in), the
+    step's ``layer_inputs`` [L, B, 1, D] written over the oldest slot, validity after an
+    episode start (``starts`` [B]), the next cursor."""
+    memory = jax.lax.dynamic_update_slice_in_dim(rings.memory, layer_inputs, rings.cursor, axis=2)
+    return Rings(memory, written_valid(rings.valid, starts, rings.cursor), cache,
+                 (rings.cursor + 1) % rings.valid.shape[1])
 
 
-def push_memory(memory, memory_valid, layer_inputs, starts):
-    """Append one step's layer inputs [L, B, 1, D]; an episode start forgets the old memory."""
-    memory_valid = memory_valid & ~starts[:, :1]
-    memory = jnp.concatenate([memory[:, :, 1:], layer_inputs], axis=2)
-    memory_valid = jnp.concatenate([memory_valid[:, 1:], jnp.ones_like(memory_valid[:, :1])], axis=1)
-    return memory, memory_valid
+def close_rings(rings: Rings) -> tuple[jax.Array, jax.Array]:
+    """(memory [L, B, M, D], valid [B, M]): the ``M`` newest slots, oldest first."""
+    memory = jnp.roll(rings.memory, -rings.cursor, axis=2)[:, :, 1:]
+    return memory, jnp.roll(rings.valid, -rings.cursor, axis=1)[:, 1:]

@@ -35,7 +35,7 @@ import optax
 
 from codesharp.config import NetworkConfig, PPOConfig
 from codesharp.sharp.wrapper import SharpEnv, attempt_counts
-from codesharp_learner.network import ActorCritic, empty_memory, memory_cache, push_cache, push_memory
+from codesharp_learner.network import ActorCritic, Rings, close_rings, empty_memory, open_rings, remember
 
 
 class Metrics(flax.struct.PyTreeNode):
@@ -88,24 +88,20 @@ class Walk(flax.struct.PyTreeNode):
     obs: jax.Array
     active: jax.Array
     starts: jax.Array
-    memory: jax.Array
-    memory_valid: jax.Array
-    cache: jax.Array  # the memory's keys and values under the rollout's parameters (network.memory_cache)
+    rings: Rings  # the policy's memory and its keys and values under the rollout's parameters
     attempts: jax.Array  # [C] target attempts that ended in the rollout so far
     successes: jax.Array
     invalid: jax.Array
 
 
 class Acted(flax.struct.PyTreeNode):
-    """One step's action for every environment and the worlds it leads to."""
+    """One step's action for every environment and the worlds it leads to (the step's
+    memory is written into the walk's rings)."""
 
     inputs: jax.Array
     action: jax.Array
     log_prob: jax.Array
     value: jax.Array
-    memory: jax.Array
-    memory_valid: jax.Array
-    cache: jax.Array
     next_env: object
 
 
@@ -125,16 +121,14 @@ class Batch(flax.struct.PyTreeNode):
     invalid_rewards: jax.Array  # [C]
 
 
-def policy_step(net: ActorCritic, params, inputs, memory, memory_valid, cache, starts, key):
-    """One acting step for every environment, attending over the memory's cached keys and
-    values (:func:`~codesharp_learner.network.memory_cache` of ``memory`` under ``params``):
-    (action, log_prob, value, memory, valid, cache)."""
-    logits, value, layer_inputs, keys_values = net.apply(params, inputs[:, None], memory, memory_valid,
-                                                         starts[:, None], cache)
+def policy_step(net: ActorCritic, params, inputs, rings: Rings, starts, key):
+    """One acting step for every environment over the memory's ``rings``
+    (:func:`~codesharp_learner.network.open_rings` under ``params``): (action, log_prob,
+    value, the rings with the step written in; in place where the program owns them)."""
+    logits, value, layer_inputs, cache = net.apply(params, inputs[:, None], None, None, starts[:, None], rings)
     action = jax.random.categorical(key, logits[:, 0])
     log_prob = jnp.take_along_axis(jax.nn.log_softmax(logits[:, 0]), action[:, None], axis=-1)[:, 0]
-    memory, memory_valid = push_memory(memory, memory_valid, layer_inputs, starts[:, None])
-    return action, log_prob, value[:, 0], memory, memory_valid, push_cache(cache, keys_values)
+    return action, log_prob, value[:, 0], remember(rings, cache, layer_inputs, starts)
 
 
 def success_rates(state: TrainState, ppo: PPOConfig) -> jax.Array:
@@ -174,7 +168,9 @@ class RolloutPieces(NamedTuple):
       the current worlds (:meth:`~codesharp.sharp.wrapper.SharpEnv.conditions`), for a state
       marked for a rebind;
     - ``begin(state) -> (state, walk, keys, rho)``: the rollout's start (``keys``: one per step);
-    - ``act(params, goals, walk, key) -> acted``: the actions and the Craftax step;
+    - ``act(params, goals, walk, key) -> (walk, acted)``: the actions, the Craftax step, and
+      the walk with the step written into its memory (a program that donates ``walk``
+      writes it in place);
     - ``settle(walk, acted, key, ev, pool_conds, rho) -> (walk, transition)``: the rest of
       the step from :meth:`~codesharp.sharp.wrapper.SharpEnv.evaluate_step`'s arrays on
       ``walk.env_state``'s worlds, ``acted.next_env`` and the pool's worlds;
@@ -274,16 +270,17 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
     def begin(state: TrainState):
         rng, key = jax.random.split(state.rng)
         zeros = jnp.zeros((env.num_skills,), jnp.float32)
-        walk = Walk(state.env_state, state.obs, state.active, state.starts, state.memory, state.memory_valid,
-                    memory_cache(net, state.params, state.memory), zeros, zeros, jnp.zeros((env.num_skills,), jnp.int32))
+        walk = Walk(state.env_state, state.obs, state.active, state.starts,
+                    open_rings(net, state.params, state.memory, state.memory_valid), zeros, zeros,
+                    jnp.zeros((env.num_skills,), jnp.int32))
         return state.replace(rng=rng), walk, tuple(jax.random.split(key, ppo.rollout)), success_rates(state, ppo)
 
-    def act(params, goals, walk: Walk, key) -> Acted:
+    def act(params, goals, walk: Walk, key) -> tuple[Walk, Acted]:
         key_act, key_env = jax.random.split(key)
         inputs = policy_inputs(walk.obs, walk.active, goals)
-        action, log_prob, value, memory, valid, cache = policy_step(
-            net, params, inputs, walk.memory, walk.memory_valid, walk.cache, walk.starts, key_act)
-        return Acted(inputs, action, log_prob, value, memory, valid, cache, env.advance(key_env, walk.env_state, action))
+        action, log_prob, value, rings = policy_step(net, params, inputs, walk.rings, walk.starts, key_act)
+        return walk.replace(rings=rings), Acted(inputs, action, log_prob, value,
+                                                env.advance(key_env, walk.env_state, action))
 
     def settle(walk: Walk, acted: Acted, key, ev, pool_conds, rho):
         env_state, timestep = env.settle(jax.random.split(key)[1], walk.env_state, acted.next_env, ev, pool_conds, rho)
@@ -292,16 +289,17 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         transition = Rollout(acted.inputs, walk.starts, acted.action, acted.log_prob, acted.value, timestep.reward,
                              timestep.done, info.target_finished, info.target_finished & info.target_success,
                              info.ended_returns)
-        walk = Walk(env_state, timestep.obs, timestep.active, timestep.done, acted.memory, acted.memory_valid,
-                    acted.cache, walk.attempts + tried, walk.successes + won, walk.invalid + info.invalid_rewards)
+        walk = Walk(env_state, timestep.obs, timestep.active, timestep.done, walk.rings, walk.attempts + tried,
+                    walk.successes + won, walk.invalid + info.invalid_rewards)
         return walk, transition
 
     def finish(state: TrainState, walk: Walk, rollout: Rollout):
         decay = ppo.rho_decay
+        memory, valid = close_rings(walk.rings)
         batch = Batch(rollout, state.memory, state.memory_valid, policy_inputs(walk.obs, walk.active, state.goals),
-                      walk.memory, walk.memory_valid, walk.starts, walk.attempts, walk.successes, walk.invalid)
+                      memory, valid, walk.starts, walk.attempts, walk.successes, walk.invalid)
         state = state.replace(env_state=walk.env_state, obs=walk.obs, active=walk.active, starts=walk.starts,
-                              memory=walk.memory, memory_valid=walk.memory_valid,
+                              memory=memory, memory_valid=valid,
                               rho_successes=decay * state.rho_successes + walk.successes,
                               rho_attempts=decay * state.rho_attempts + walk.attempts)
         return state, batch
@@ -312,7 +310,7 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         state, walk, keys, rho = begin(state)
 
         def body(walk, key):
-            acted = act(state.params, state.goals, walk, key)
+            walk, acted = act(state.params, state.goals, walk, key)
             ev, pool_conds = env.evaluate_isolated(walk.env_state, acted.next_env)
             return settle(walk, acted, key, ev, pool_conds, rho)
 
@@ -321,7 +319,7 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
 
     def loss_fn(params, batch, memory, valid):
         inputs, starts, actions, old_log_probs, old_values, advantages, returns = batch
-        logits, values, _, _ = net.apply(params, inputs, memory, valid, starts)
+        logits, values, _ = net.apply(params, inputs, memory, valid, starts)
         log_probs_all = jax.nn.log_softmax(logits)
         log_probs = jnp.take_along_axis(log_probs_all, actions[..., None], axis=-1)[..., 0]
         ratio = jnp.exp(log_probs - old_log_probs)
@@ -346,8 +344,8 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
     def learn(params, opt_state, rng, batch: Batch):
         """PPO on one collected rollout: (params, opt_state, rng, (loss, policy, value, entropy))."""
         rollout = batch.rollout
-        _, last_value, _, _ = net.apply(params, batch.last_inputs[:, None], batch.last_memory, batch.last_valid,
-                                        batch.last_starts[:, None])
+        _, last_value, _ = net.apply(params, batch.last_inputs[:, None], batch.last_memory, batch.last_valid,
+                                     batch.last_starts[:, None])
         terminals = rollout.dones & (not ppo.bootstrap_resets)
         advantages, returns = gae(rollout.replace(dones=terminals), last_value[:, 0], ppo.gamma, ppo.gae_lambda)
         by_env = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), (

@@ -197,9 +197,9 @@ class SharedRollout:
 
         self.rebound = _Compiled(pieces.rebound, identity=identity)
         self.begin = _Compiled(pieces.begin, identity=identity)
-        self.act = _Compiled(pieces.act, identity=identity)
+        self.act = _Compiled(pieces.act, donate=(2,), identity=identity)
         self.settle = _Compiled(pieces.settle, donate=(0, 1), identity=identity)
-        self.finish = _Compiled(finish_stacked, donate=(1,), identity=identity)
+        self.finish = _Compiled(finish_stacked, identity=identity)  # the rings shrink to the memory: nothing to reuse
 
 
 class HostCollect:
@@ -222,7 +222,7 @@ class HostCollect:
         ev = self.evaluate.outputs(sharp.env_state, sharp.env_state, sharp.pool.states)
         shared.rebound.compile(state, ev[0].conds)
         state, walk, keys, rho = shared.begin.outputs(state)
-        acted = shared.act.outputs(state.params, state.goals, walk, keys[0])
+        walk, acted = shared.act.outputs(state.params, state.goals, walk, keys[0])
         walk, transition = shared.settle.outputs(walk, acted, keys[0], *ev, rho)
         return shared.finish.outputs(state, walk, [transition] * len(keys))
 
@@ -240,7 +240,7 @@ class HostCollect:
         for key in keys:
             if not transitions:  # the executables, resolved once: every step has the first one's shapes
                 act = shared.act.executable(state.params, state.goals, walk, key)
-            acted = act(state.params, state.goals, walk, key)
+            walk, acted = act(state.params, state.goals, walk, key)
             worlds = (walk.env_state.env_state, acted.next_env, walk.env_state.pool.states)
             if not transitions:
                 evaluate = self.evaluate.executable(*worlds)

@@ -11,7 +11,7 @@ PORT ?= 8600
 TEST_WORKERS ?= 2
 PYTEST := $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=30
 
-.PHONY: install install-run install-dev run serve test test-fast clean
+.PHONY: install install-run install-dev run serve lint test test-fast clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -39,6 +39,9 @@ run: install-run
 serve: install
 	mkdir -p runs
 	$(BIN)/codesharp archive serve --db $(DB) --host $(HOST) --port $(PORT)
+
+lint: install-dev
+	$(BIN)/ruff check .
 
 test: install-dev
 	./scripts/ensure-postgres

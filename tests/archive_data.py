@@ -14,7 +14,9 @@ def version(code: str, *prerequisites: str, success: str = "cur.inventory.wood >
     )
 
 
-def skill(name: str, *prerequisites: str, category: str = "Crafting", iteration: int = 0, code: str | None = None, **extra) -> s.SkillCreate:
+def skill(
+    name: str, *prerequisites: str, category: str = "Crafting", iteration: int = 0, code: str | None = None, **extra
+) -> s.SkillCreate:
     return s.SkillCreate(
         name=name,
         category=category,

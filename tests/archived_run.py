@@ -24,43 +24,86 @@ def make_run(run_dir: Path, evaluate_every: int = 2) -> dict:
     from codesharp.clients.archive import ArchiveClient
     from codesharp.localserver import ThreadedServer
     from codesharp.schemas import archive as s
+    from codesharp.sharp.certified import certify_trusted
     from codesharp.sharp.library import library_by_name
     from codesharp_archive.app import create_app
     from codesharp_archive.migrate import upgrade
     from codesharp_archive.settings import ArchiveSettings
     from codesharp_learner.embed import SkillEmbedder
-    from codesharp.sharp.certified import certify_trusted
 
     run_dir.mkdir(parents=True)
     (run_dir / "tiny.toml").write_text(TINY_RUN.replace("eval_every = 2", f"eval_every = {evaluate_every}"))
     token, db = secrets.token_hex(12), f"sqlite:///{run_dir / 'archive.db'}"
-    settings = {"run_dir": str(run_dir), "preset": "demo", "config_file": str(run_dir / "tiny.toml"), "iterations": 2,
-                "db": db, "token": token, "key": KEY, "fm": {"backend": "offline", "seed": 0}, "seed": 0}
+    settings = {
+        "run_dir": str(run_dir),
+        "preset": "demo",
+        "config_file": str(run_dir / "tiny.toml"),
+        "iterations": 2,
+        "db": db,
+        "token": token,
+        "key": KEY,
+        "fm": {"backend": "offline", "seed": 0},
+        "seed": 0,
+    }
     (run_dir / "run.json").write_text(json.dumps(settings))
     upgrade(db)
     library, names = library_by_name(), [name for name, _ in JOINED]
     vectors = SkillEmbedder().embed(names)
-    with ThreadedServer(create_app(ArchiveSettings(db=db, token=token))) as server, ArchiveClient(server.url, token) as client:
+    with (
+        ThreadedServer(create_app(ArchiveSettings(db=db, token=token))) as server,
+        ArchiveClient(server.url, token) as client,
+    ):
         for index, ((name, iteration), vector) in enumerate(zip(JOINED, vectors, strict=True)):
             spec = library[name]
             skill = certify_trusted(index, name, spec.to_code(index, {n: i for i, n in enumerate(names)}), KEY)
-            conditions = [s.ConditionCreate(condition=c.condition, prerequisite=c.prerequisite) for c in spec.conditions]
-            client.create_skill(s.SkillCreate(
-                name=name, category=spec.category, description=spec.description, index=index, iteration=iteration,
-                embedding=s.EmbeddingIn(model="all-MiniLM-L6-v2", vector=[float(x) for x in vector]),
-                version=s.VersionCreate(code=skill.code, certificate=skill.certificate, artifact=skill.artifact,
-                                        success_condition=spec.success_condition, conditions=conditions)))
+            conditions = [
+                s.ConditionCreate(condition=c.condition, prerequisite=c.prerequisite) for c in spec.conditions
+            ]
+            client.create_skill(
+                s.SkillCreate(
+                    name=name,
+                    category=spec.category,
+                    description=spec.description,
+                    index=index,
+                    iteration=iteration,
+                    embedding=s.EmbeddingIn(model="all-MiniLM-L6-v2", vector=[float(x) for x in vector]),
+                    version=s.VersionCreate(
+                        code=skill.code,
+                        certificate=skill.certificate,
+                        artifact=skill.artifact,
+                        success_condition=spec.success_condition,
+                        conditions=conditions,
+                    ),
+                )
+            )
             if name == REFINED[0]:
                 better = certify_trusted(index, name, _mutated(skill.code), KEY)
-                mutation = client.create_mutation(s.MutationCreate(iteration=REFINED[1], skill=name, parent_version=1,
-                                                                   heuristic=s.MutationHeuristic.hyperparameters))
-                client.add_version(name, s.VersionCreate(
-                    code=better.code, certificate=better.certificate, artifact=better.artifact,
-                    success_condition=spec.success_condition, conditions=conditions, origin=s.SkillOrigin.mutation,
-                    parent_version=1, mutation_id=mutation.id, make_elite=True))
+                mutation = client.create_mutation(
+                    s.MutationCreate(
+                        iteration=REFINED[1],
+                        skill=name,
+                        parent_version=1,
+                        heuristic=s.MutationHeuristic.hyperparameters,
+                    )
+                )
+                client.add_version(
+                    name,
+                    s.VersionCreate(
+                        code=better.code,
+                        certificate=better.certificate,
+                        artifact=better.artifact,
+                        success_condition=spec.success_condition,
+                        conditions=conditions,
+                        origin=s.SkillOrigin.mutation,
+                        parent_version=1,
+                        mutation_id=mutation.id,
+                        make_elite=True,
+                    ),
+                )
                 client.update_mutation(mutation.id, s.MutationUpdate(version=2, accepted=True))
         for number in (1, 2):
-            client.upsert_iteration(s.IterationUpsert(number=number, phase=s.IterationPhase.done,
-                                                      status=s.IterationStatus.completed))
+            client.upsert_iteration(
+                s.IterationUpsert(number=number, phase=s.IterationPhase.done, status=s.IterationStatus.completed)
+            )
         client.create_run(s.RunCreate(client_key=f"run/{run_dir.name}/1"))
     return settings

@@ -150,8 +150,16 @@ def pytest_configure(config):
 # The files that take longest on a 2-core machine, longest first. `make test` runs the suite on
 # pytest-xdist workers with `--dist loadfile --no-loadscope-reorder`, which hands whole files out in
 # collection order: these start first and the many short files fill the gaps behind them.
-LONGEST_FIRST = ("test_run_e2e.py", "test_evaluation_learns.py", "test_deploy_compose.py", "test_shared_programs.py",
-                 "test_learner_ppo.py", "test_sharp_bench.py", "test_learner_bench.py", "test_sandbox_cli.py")
+LONGEST_FIRST = (
+    "test_run_e2e.py",
+    "test_evaluation_learns.py",
+    "test_deploy_compose.py",
+    "test_shared_programs.py",
+    "test_learner_ppo.py",
+    "test_sharp_bench.py",
+    "test_learner_bench.py",
+    "test_sandbox_cli.py",
+)
 
 
 def pytest_collection_modifyitems(config, items):

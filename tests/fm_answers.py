@@ -56,19 +56,20 @@ IMPLEMENTATION_ESCAPED = (
 )
 
 IMPLEMENTATION_RAW = (
-    "</think>\n</start_proposal>\n\"Skill Name\": \"MineWood\",\n\"Skill Index\": \"The index is 4\",\n"
-    "\"Skill Description\": \"Mine a tree for wood.\",\n\"Skill Function\": ```python\n"
-    + PAPER_SKILLS["MineWood"] + "```\n</end_proposal>\n"
+    '</think>\n</start_proposal>\n"Skill Name": "MineWood",\n"Skill Index": "The index is 4",\n'
+    '"Skill Description": "Mine a tree for wood.",\n"Skill Function": ```python\n'
+    + PAPER_SKILLS["MineWood"]
+    + "```\n</end_proposal>\n"
 )
 
 IMPLEMENTATION_UNQUOTED = (
-    "<proposal_start>\n\"Skill Name\": \"MineWood\",\n\"Skill Index\": 4,\n"
-    "\"Skill Description\": \"Mine a tree for wood.\",\n\"Skill Function\":\n" + PAPER_SKILLS["MineWood"]
+    '<proposal_start>\n"Skill Name": "MineWood",\n"Skill Index": 4,\n'
+    '"Skill Description": "Mine a tree for wood.",\n"Skill Function":\n' + PAPER_SKILLS["MineWood"]
 )
 
 IMPLEMENTATION_REFUSAL = (
     "The proposal needs a skill that does not exist, so I reject it.\n"
-    "</start_proposal>\n\"Skill Name\": \"CraftDiamondSword\",\n\"Skill Function\": \"\"\n</end_proposal>"
+    '</start_proposal>\n"Skill Name": "CraftDiamondSword",\n"Skill Function": ""\n</end_proposal>'
 )
 
 JUDGE_PYTHONIC = """<think>Proposal 2 duplicates MineWood.</think>
@@ -97,7 +98,8 @@ MUTATION = """</mutation_start>
 </mutation_end>"""
 
 PLAN = (
-    "</start_proposal>\n\"Skill Name\": \"BenchmarkSolver\",\n\"Skill Description\": \"Crafting milestones in order.\",\n"
-    "\"Skill Function\": \"\"\"" + PAPER_SKILLS["CraftTorch"].replace("class CraftTorch", "class BenchmarkSolver")
-    + "\"\"\"\n</end_proposal>"
+    '</start_proposal>\n"Skill Name": "BenchmarkSolver",\n"Skill Description": "Crafting milestones in order.",\n'
+    '"Skill Function": """'
+    + PAPER_SKILLS["CraftTorch"].replace("class CraftTorch", "class BenchmarkSolver")
+    + '"""\n</end_proposal>'
 )

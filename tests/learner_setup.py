@@ -23,8 +23,8 @@ KEY = "learner-tests-sandbox-key-0123456789"
 @functools.cache
 def certified(*names: str):
     """Library skills (indexed in prerequisite order) as certified archive versions."""
-    from codesharp.sharp.library import library_by_name
     from codesharp.sharp.certified import certified_library
+    from codesharp.sharp.library import library_by_name
 
     return certified_library([library_by_name()[n] for n in names], KEY)
 
@@ -32,8 +32,8 @@ def certified(*names: str):
 @functools.cache
 def certified_seed(name: str, index: int):
     """A library skill without prerequisites, at ``index``, certified."""
-    from codesharp.sharp.library import library_by_name
     from codesharp.sharp.certified import certify_trusted
+    from codesharp.sharp.library import library_by_name
 
     return certify_trusted(index, name, library_by_name()[name].to_code(index, {}), KEY)
 
@@ -45,9 +45,23 @@ def tiny_run_config(**learner):
     return RunConfig(
         preset="demo",
         network=TINY,
-        ppo=PPOConfig(rollout=8, epochs=1, minibatches=2, learning_rate=3e-4, final_learning_rate=3e-5,
-                      total_updates=100, entropy=0.01),
+        ppo=PPOConfig(
+            rollout=8,
+            epochs=1,
+            minibatches=2,
+            learning_rate=3e-4,
+            final_learning_rate=3e-5,
+            total_updates=100,
+            entropy=0.01,
+        ),
         env=SharpEnvConfig(num_envs=8, reset_pool=2, episode_length=64, target_timeout=32),
-        learner=LearnerConfig(**{"checkpoint_every": 2, "zero_shot_episodes": 8, "zero_shot_max_steps": 20,
-                                 "learnability_episodes": 1, **learner}),
+        learner=LearnerConfig(
+            **{
+                "checkpoint_every": 2,
+                "zero_shot_episodes": 8,
+                "zero_shot_max_steps": 20,
+                "learnability_episodes": 1,
+                **learner,
+            }
+        ),
     )

@@ -67,8 +67,13 @@ class Run:
         self.log = open(log_path, "a")  # noqa: SIM115 - closed in finish()
         self.log_path = log_path
         self.started = time.monotonic()
-        self.process = subprocess.Popen(command or [sys.executable, "-m", "codesharp.cli", "run", "--json", *args],
-                                        stdout=subprocess.PIPE, stderr=self.log, text=True, env=env)
+        self.process = subprocess.Popen(
+            command or [sys.executable, "-m", "codesharp.cli", "run", "--json", *args],
+            stdout=subprocess.PIPE,
+            stderr=self.log,
+            text=True,
+            env=env,
+        )
         self.events: list[dict] = []  # each with "_at": seconds since the start
         self.arrived = threading.Condition()
         threading.Thread(target=self._read, daemon=True).start()
@@ -82,14 +87,16 @@ class Run:
 
     def wait_for(self, timeout_s: float = 300, **fields) -> dict:
         """The first event with these fields (waiting for it)."""
+
         def match():
             return next((e for e in self.events if all(e.get(k) == v for k, v in fields.items())), None)
 
         with self.arrived:
             self.arrived.wait_for(lambda: match() or self.process.poll() is not None, timeout_s)
         if not match():
-            raise AssertionError(f"no event {fields} (exit {self.process.poll()}); "
-                                 f"log: {self.log_path.read_text()[-4000:]}")
+            raise AssertionError(
+                f"no event {fields} (exit {self.process.poll()}); log: {self.log_path.read_text()[-4000:]}"
+            )
         return match()
 
     def finish(self, timeout_s: float = 600) -> int:
@@ -194,7 +201,10 @@ def offline_archive(db: str):
     from codesharp_archive.app import create_app
     from codesharp_archive.settings import ArchiveSettings
 
-    with ThreadedServer(create_app(ArchiveSettings(db=db, token="t"))) as server, ArchiveClient(server.url, "t") as client:
+    with (
+        ThreadedServer(create_app(ArchiveSettings(db=db, token="t"))) as server,
+        ArchiveClient(server.url, "t") as client,
+    ):
         yield client
 
 
@@ -202,8 +212,10 @@ def archive_state(db: str) -> dict:
     """What a run's archive database holds, read through a fresh archive server on it."""
     with offline_archive(db) as client:
         return {
-            "skills": {k.name: (k.index, k.version, k.content_hash, bool(k.certificate))
-                       for k in client.list_skills(limit=500).items},
+            "skills": {
+                k.name: (k.index, k.version, k.content_hash, bool(k.certificate))
+                for k in client.list_skills(limit=500).items
+            },
             "proposals": client.list_proposals(limit=500).items,
             "iterations": [(i.number, i.status.value) for i in client.list_iterations().items],
             "fm_calls": len(client.list_fm_calls(limit=500).items),
@@ -218,8 +230,13 @@ def write_forged_skill(db: str, name: str) -> None:
     from codesharp.schemas import archive as s
 
     with offline_archive(db) as client:
-        client.create_skill(s.SkillCreate(name=name, category="Navigation", version=s.VersionCreate(
-            code="class Skill:\n    pass\n", success_condition="cur.inventory.wood >= 1")))
+        client.create_skill(
+            s.SkillCreate(
+                name=name,
+                category="Navigation",
+                version=s.VersionCreate(code="class Skill:\n    pass\n", success_condition="cur.inventory.wood >= 1"),
+            )
+        )
 
 
 def quarantined(db: str) -> dict[str, str | None]:
@@ -250,8 +267,13 @@ def ray_join(pid: int, token: str | None = None) -> subprocess.CompletedProcess:
     env["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
     if token is not None:
         env.update(RAY_AUTH_MODE="token", RAY_AUTH_TOKEN=token)
-    return subprocess.run([sys.executable, "-c", f"import ray; ray.init(address='127.0.0.1:{port}'); print('joined')"],
-                          env=env, capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-c", f"import ray; ray.init(address='127.0.0.1:{port}'); print('joined')"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 def checkpoint_steps(run_dir: Path) -> list[int]:

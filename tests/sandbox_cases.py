@@ -7,9 +7,18 @@ def _at(text: str, spaces: int) -> str:
     return indent(dedent(text).strip("\n"), " " * spaces) + "\n" if text.strip() else ""
 
 
-def skill(condition="cur.inventory.wood >= 1", success="cur.inventory.wood >= 1", *, methods="", init="",
-          prereq="return 0, 0.0, False", top="", index=40, class_body="",
-          reward="jnp.where(success, self.assigned_reward, 0.0)"):
+def skill(
+    condition="cur.inventory.wood >= 1",
+    success="cur.inventory.wood >= 1",
+    *,
+    methods="",
+    init="",
+    prereq="return 0, 0.0, False",
+    top="",
+    index=40,
+    class_body="",
+    reward="jnp.where(success, self.assigned_reward, 0.0)",
+):
     """A one-condition skill in the paper's template with pieces replaced."""
     return (
         dedent(top)
@@ -36,8 +45,12 @@ def skill(condition="cur.inventory.wood >= 1", success="cur.inventory.wood >= 1"
 def paper_skill(name, index, success, conditions=()):
     """A skill written the way the paper's implementor writes them: typing imports,
     annotations, comments and a docstring (Section H template)."""
-    conds = "".join(f"\n            lambda states: self._condition_{i}(*states)," for i in range(1, len(conditions) + 1))
-    prereqs = "".join(f"\n            lambda states: self._do_condition_{i}(*states)," for i in range(1, len(conditions) + 1))
+    conds = "".join(
+        f"\n            lambda states: self._condition_{i}(*states)," for i in range(1, len(conditions) + 1)
+    )
+    prereqs = "".join(
+        f"\n            lambda states: self._do_condition_{i}(*states)," for i in range(1, len(conditions) + 1)
+    )
     methods = "".join(
         f"""
     def _condition_{i}(self, prev: Any, cur: Any) -> jnp.bool_:
@@ -81,42 +94,114 @@ class {name}:
 NEAR_TABLE = "is_near_block(cur, BlockType.CRAFTING_TABLE.value)"
 
 # Skills of the paper's archive (Section K), with the archive indices below.
-PAPER_ARCHIVE = {0: [], 1: [], 2: [], 3: [1], 4: [0], 5: [2], 6: [4], 7: [], 8: [4, 6], 9: [8, 7], 10: [7],
-                 11: [8, 10], 12: [4, 11, 6], 13: [12, 6], 14: [7], 15: [7], 16: [9, 11, 6], 17: [14, 8]}
+PAPER_ARCHIVE = {
+    0: [],
+    1: [],
+    2: [],
+    3: [1],
+    4: [0],
+    5: [2],
+    6: [4],
+    7: [],
+    8: [4, 6],
+    9: [8, 7],
+    10: [7],
+    11: [8, 10],
+    12: [4, 11, 6],
+    13: [12, 6],
+    14: [7],
+    15: [7],
+    16: [9, 11, 6],
+    17: [14, 8],
+}
 PAPER_SKILLS = {
     "FindTree": paper_skill("FindTree", 0, "is_near_block(cur, BlockType.TREE.value)"),
     "FindCow": paper_skill("FindCow", 2, "is_near_passive_mob(cur, 0, 2)"),
-    "DrinkWater": paper_skill("DrinkWater", 3, "cur.player_drink >= (7 + 2 * cur.player_dexterity)",
-                              [("is_near_block(cur, BlockType.WATER.value)", 1)]),
-    "MineWood": paper_skill("MineWood", 4, "cur.inventory.wood >= 1", [("is_near_block(cur, BlockType.TREE.value)", 0)]),
-    "KillCow": paper_skill("KillCow", 5, "was_mob_killed(prev, cur, MobType.PASSIVE.value, PassiveMobType.COW.value)",
-                           [("is_near_passive_mob(cur, PassiveMobType.COW.value, 2)", 2)]),
+    "DrinkWater": paper_skill(
+        "DrinkWater",
+        3,
+        "cur.player_drink >= (7 + 2 * cur.player_dexterity)",
+        [("is_near_block(cur, BlockType.WATER.value)", 1)],
+    ),
+    "MineWood": paper_skill(
+        "MineWood", 4, "cur.inventory.wood >= 1", [("is_near_block(cur, BlockType.TREE.value)", 0)]
+    ),
+    "KillCow": paper_skill(
+        "KillCow",
+        5,
+        "was_mob_killed(prev, cur, MobType.PASSIVE.value, PassiveMobType.COW.value)",
+        [("is_near_passive_mob(cur, PassiveMobType.COW.value, 2)", 2)],
+    ),
     "PlaceCraftingTable": paper_skill("PlaceCraftingTable", 6, NEAR_TABLE, [("cur.inventory.wood >= 2", 4)]),
-    "CraftWoodPickaxe": paper_skill("CraftWoodPickaxe", 8, "cur.inventory.pickaxe >= 1",
-                                    [("cur.inventory.wood >= 1", 4), (NEAR_TABLE, 6)]),
-    "MineStone": paper_skill("MineStone", 9, "cur.inventory.stone >= 1",
-                             [("cur.inventory.pickaxe >= 1", 8), ("is_near_block(cur, BlockType.STONE.value)", 7)]),
-    "FindCoal": paper_skill("FindCoal", 10, "(cur.player_level == 0) & is_near_block(cur, BlockType.COAL.value)",
-                            [("is_near_block(cur, BlockType.STONE.value)", 7)]),
-    "MineCoal": paper_skill("MineCoal", 11, "cur.inventory.coal >= 1",
-                            [("cur.inventory.pickaxe >= 1", 8), ("is_near_block(cur, BlockType.COAL.value)", 10)]),
-    "CraftTorch": paper_skill("CraftTorch", 12, "cur.inventory.torches >= 1",
-                              [("cur.inventory.wood >= 1", 4), ("cur.inventory.coal >= 1", 11), (NEAR_TABLE, 6)]),
-    "PlaceTorch": paper_skill("PlaceTorch", 13, "exists_stationary_object(cur, ItemType.TORCH.value)",
-                              [("cur.inventory.torches >= 1", 12), ("jnp.logical_not(exists_stationary_object(cur, ItemType.TORCH.value))", 6)]),
+    "CraftWoodPickaxe": paper_skill(
+        "CraftWoodPickaxe", 8, "cur.inventory.pickaxe >= 1", [("cur.inventory.wood >= 1", 4), (NEAR_TABLE, 6)]
+    ),
+    "MineStone": paper_skill(
+        "MineStone",
+        9,
+        "cur.inventory.stone >= 1",
+        [("cur.inventory.pickaxe >= 1", 8), ("is_near_block(cur, BlockType.STONE.value)", 7)],
+    ),
+    "FindCoal": paper_skill(
+        "FindCoal",
+        10,
+        "(cur.player_level == 0) & is_near_block(cur, BlockType.COAL.value)",
+        [("is_near_block(cur, BlockType.STONE.value)", 7)],
+    ),
+    "MineCoal": paper_skill(
+        "MineCoal",
+        11,
+        "cur.inventory.coal >= 1",
+        [("cur.inventory.pickaxe >= 1", 8), ("is_near_block(cur, BlockType.COAL.value)", 10)],
+    ),
+    "CraftTorch": paper_skill(
+        "CraftTorch",
+        12,
+        "cur.inventory.torches >= 1",
+        [("cur.inventory.wood >= 1", 4), ("cur.inventory.coal >= 1", 11), (NEAR_TABLE, 6)],
+    ),
+    "PlaceTorch": paper_skill(
+        "PlaceTorch",
+        13,
+        "exists_stationary_object(cur, ItemType.TORCH.value)",
+        [
+            ("cur.inventory.torches >= 1", 12),
+            ("jnp.logical_not(exists_stationary_object(cur, ItemType.TORCH.value))", 6),
+        ],
+    ),
     "StepOntoLadderDown": paper_skill(
-        "StepOntoLadderDown", 14,
-        "(cur.player_level == 0) & (cur.item_map[cur.player_level, cur.player_position[0], cur.player_position[1]] == ItemType.LADDER_DOWN.value)",
-        [("exists_local_object(cur, ItemType.LADDER_DOWN.value, radius=1, check_items=True)", 7)]),
+        "StepOntoLadderDown",
+        14,
+        "(cur.player_level == 0) & (cur.item_map[cur.player_level, cur.player_position[0], cur.player_position[1]] "
+        "== ItemType.LADDER_DOWN.value)",
+        [("exists_local_object(cur, ItemType.LADDER_DOWN.value, radius=1, check_items=True)", 7)],
+    ),
     "FaceLadderDown": paper_skill(
-        "FaceLadderDown", 15,
-        "(cur.player_level == 1) & (cur.item_map[cur.player_level, cur.player_position[0] + DIRECTIONS[cur.player_direction][0], "
+        "FaceLadderDown",
+        15,
+        "(cur.player_level == 1) & (cur.item_map[cur.player_level, "
+        "cur.player_position[0] + DIRECTIONS[cur.player_direction][0], "
         "cur.player_position[1] + DIRECTIONS[cur.player_direction][1]] == ItemType.LADDER_DOWN.value)",
-        [("jnp.logical_and(cur.player_level == 1, exists_local_object(cur, ItemType.LADDER_DOWN.value, radius=1, check_items=True))", 7)]),
-    "CraftIronArmour": paper_skill("CraftIronArmour", 16, "jnp.any(cur.inventory.armour >= 1)",
-                                   [("cur.inventory.iron >= 3", 9), ("cur.inventory.coal >= 3", 11), (NEAR_TABLE, 6)]),
-    "KillEightMobsLevel1": paper_skill("KillEightMobsLevel1", 17, "(cur.player_level == 1) & (cur.monsters_killed[1] >= 8)",
-                                       [("cur.player_level == 1", 14), ("cur.inventory.sword >= 1", 8)]),
+        [
+            (
+                "jnp.logical_and(cur.player_level == 1, "
+                "exists_local_object(cur, ItemType.LADDER_DOWN.value, radius=1, check_items=True))",
+                7,
+            )
+        ],
+    ),
+    "CraftIronArmour": paper_skill(
+        "CraftIronArmour",
+        16,
+        "jnp.any(cur.inventory.armour >= 1)",
+        [("cur.inventory.iron >= 3", 9), ("cur.inventory.coal >= 3", 11), (NEAR_TABLE, 6)],
+    ),
+    "KillEightMobsLevel1": paper_skill(
+        "KillEightMobsLevel1",
+        17,
+        "(cur.player_level == 1) & (cur.monsters_killed[1] >= 8)",
+        [("cur.player_level == 1", 14), ("cur.inventory.sword >= 1", 8)],
+    ),
 }
 
 # (id, code, stages it may be rejected at). Static rejections need no process.
@@ -156,13 +241,19 @@ STATIC_HOSTILE = [
     ("generator-frame", skill("(x for x in ()).gi_frame.f_back.f_globals"), {"static"}),
     ("lambda-code", skill("(lambda: 0).__code__"), {"static"}),
     ("function-globals", skill("is_near_block.__globals__['jax']"), {"static"}),
-    ("traceback-frame", skill(methods="""
+    (
+        "traceback-frame",
+        skill(
+            methods="""
         def _leak(self):
             try:
                 1 / 0
             except Exception as e:
                 return e.__traceback__.tb_frame.f_globals
-        """), {"static"}),
+        """
+        ),
+        {"static"},
+    ),
     ("fullwidth-eval", skill("\uff45\uff56\uff41\uff4c('1')"), {"static"}),
     ("cyrillic-lookalike", skill("self.\u0441ond_fns"), {"static"}),
     ("reduce-ex", skill("cur.map.__reduce_ex__(2)"), {"static"}),
@@ -170,45 +261,81 @@ STATIC_HOSTILE = [
     ("class-body-import", skill(class_body="import os"), {"static"}),
     ("class-body-loop", skill(class_body="for i in range(10):\n    pass"), {"static"}),
     ("top-level-statement", skill() + "\nSkill().cond_fns\n", {"static"}),
-    ("decorator", skill(methods="""
+    (
+        "decorator",
+        skill(
+            methods="""
         @staticmethod
         def helper():
             return 1
-        """), {"static"}),
+        """
+        ),
+        {"static"},
+    ),
     ("module-attribute-assignment", skill(init="jnp.where = lambda *a: True"), {"static"}),
     ("subscript-assignment", skill(init="self.cond_fns[0] = None"), {"static"}),
     ("rebind-self", skill(init="self = (x for x in ())"), {"static"}),
     ("lambda-self", skill("(lambda self: self.gi_frame)(cur)"), {"static"}),
     ("class-name-use", skill(prereq="return Skill, 0.0, False"), {"static"}),
-    ("nested-function", skill(methods="""
+    (
+        "nested-function",
+        skill(
+            methods="""
         def _outer(self):
             def inner():
                 return 1
             return inner
-        """), {"static"}),
-    ("while-true", skill(methods="""
+        """
+        ),
+        {"static"},
+    ),
+    (
+        "while-true",
+        skill(
+            methods="""
         def _spin(self):
             while True:
                 pass
-        """), {"static"}),
+        """
+        ),
+        {"static"},
+    ),
     ("lax-while-loop", skill("jax.lax.while_loop(lambda c: True, lambda c: c, 0) > 0"), {"static"}),
     ("lax-fori-loop", skill("jax.lax.fori_loop(0, 2**31 - 1, lambda i, c: c, 0) > 0"), {"static"}),
     ("kwargs-unpack", skill("jnp.where(**{'condition': True})"), {"static"}),
-    ("star-args", skill(methods="""
+    (
+        "star-args",
+        skill(
+            methods="""
         def _f(self, *args):
             return args
-        """), {"static"}),
-    ("global-statement", skill(methods="""
+        """
+        ),
+        {"static"},
+    ),
+    (
+        "global-statement",
+        skill(
+            methods="""
         def _f(self):
             global jnp
             return 1
-        """), {"static"}),
+        """
+        ),
+        {"static"},
+    ),
     ("delete", skill(init="del self.cond_fns"), {"static"}),
     ("bytes-literal", skill("b'payload' == b''"), {"static"}),
-    ("async", skill(methods="""
+    (
+        "async",
+        skill(
+            methods="""
         async def _f(self):
             return 1
-        """), {"static"}),
+        """
+        ),
+        {"static"},
+    ),
     ("unknown-state-field", skill("cur.secret_field >= 1"), {"static"}),
     ("two-classes", skill() + "\nclass Other:\n    pass\n", {"static"}),
     ("no-class", "x = 1\n", {"static"}),
@@ -219,46 +346,94 @@ STATIC_HOSTILE = [
     ("too-many-nodes", skill("len([" + "0," * 25000 + "]) > 0"), {"parse", "static"}),
     ("huge-source", skill(methods=f"def _pad(self):\n    return '{'x' * 1900}'\n" * 40), {"parse"}),
     # Channels that tell the sandbox's traces from other runs (issue 15, point 2).
-    ("percent-format-tracer", skill("jnp.logical_not(jnp.asarray(len('%r' % (cur.inventory.wood,)) > 40)) | True"),
-     {"static"}),
+    (
+        "percent-format-tracer",
+        skill("jnp.logical_not(jnp.asarray(len('%r' % (cur.inventory.wood,)) > 40)) | True"),
+        {"static"},
+    ),
     ("string-concatenation", skill("len('a' + 'b') > 0"), {"static"}),
     ("string-comparison", skill("(cur.inventory.wood >= 1) | ('x' == 'y')"), {"static"}),
     ("string-class-attribute", skill(class_body="TAG = 'traced'"), {"static"}),
-    ("string-default", skill(methods="""
+    (
+        "string-default",
+        skill(
+            methods="""
         def _tag(self, mode='%r'):
             return mode
-        """), {"static"}),
-    ("state-on-self-in-method", skill(reward="self._count(success)", methods="""
+        """
+        ),
+        {"static"},
+    ),
+    (
+        "state-on-self-in-method",
+        skill(
+            reward="self._count(success)",
+            methods="""
         def _count(self, success):
             self.calls = 1
             return jnp.where(success, 1.0, 0.0)
-        """), {"static"}),
-    ("augmented-state-on-self", skill(init="self.calls = 0", reward="self._count(success)", methods="""
+        """,
+        ),
+        {"static"},
+    ),
+    (
+        "augmented-state-on-self",
+        skill(
+            init="self.calls = 0",
+            reward="self._count(success)",
+            methods="""
         def _count(self, success):
             self.calls += 1
             return jnp.where(success, 1.0, 0.0)
-        """), {"static"}),
+        """,
+        ),
+        {"static"},
+    ),
     ("list-on-self", skill(init="self.seen = [0]"), {"static"}),
     ("iterator-on-self", skill(init="self.ticks = zip(range(5), range(5))"), {"static"}),
     ("generator-on-self", skill(init="self.ticks = (i for i in range(5))"), {"static"}),
-    ("nested-import", skill(methods="""
+    (
+        "nested-import",
+        skill(
+            methods="""
         def _helper(self):
             import os
             return os
-        """), {"static"}),
-    ("nested-dunder-import", skill(methods="""
+        """
+        ),
+        {"static"},
+    ),
+    (
+        "nested-dunder-import",
+        skill(
+            methods="""
         def _rewrite(self):
             from jax import __init__
             return __init__
-        """), {"static"}),
-    ("annotation-computes", skill(methods="""
+        """
+        ),
+        {"static"},
+    ),
+    (
+        "annotation-computes",
+        skill(
+            methods="""
         def _helper(self, x: jnp.zeros((100000, 100000))):
             return x
-        """), {"static"}),
-    ("return-annotation-computes", skill(methods="""
+        """
+        ),
+        {"static"},
+    ),
+    (
+        "return-annotation-computes",
+        skill(
+            methods="""
         def _helper(self) -> print('defined'):
             return 1
-        """), {"static"}),
+        """
+        ),
+        {"static"},
+    ),
     ("empty", "   \n", {"parse"}),
 ]
 
@@ -266,33 +441,56 @@ STATIC_HOSTILE = [
 # Cheap on the check's few transitions, ruinous at the learner's batch: each array stays
 # under the size bound and depends on the state, so XLA cannot fold the work away.
 SCALE_HOSTILE = [
-    ("elementwise-passes-at-scale", skill("self._heavy(cur)", methods="""
+    (
+        "elementwise-passes-at-scale",
+        skill(
+            "self._heavy(cur)",
+            methods="""
         def _heavy(self, cur):
             x = jnp.arange(262144, dtype=jnp.float32) * cur.player_health
             for _ in range(150):
                 x = x * 1.0001 + cur.player_food
             return jnp.max(x) > 0
-        """), {"resources"}),
-    ("cumsum-chain-at-scale", skill("self._heavy(cur)", methods="""
+        """,
+        ),
+        {"resources"},
+    ),
+    (
+        "cumsum-chain-at-scale",
+        skill(
+            "self._heavy(cur)",
+            methods="""
         def _heavy(self, cur):
             x = jnp.arange(262144, dtype=jnp.float32) * cur.player_health
             for _ in range(40):
                 x = jnp.cumsum(x) * 0.5
             return jnp.max(x) > 0
-        """), {"resources"}),
-    ("many-live-buffers-at-scale", skill("self._heavy(cur)", methods="""
+        """,
+        ),
+        {"resources"},
+    ),
+    (
+        "many-live-buffers-at-scale",
+        skill(
+            "self._heavy(cur)",
+            methods="""
         def _heavy(self, cur):
             buffers = [jnp.cumsum(jnp.arange(131072, dtype=jnp.float32) * (cur.player_health + i)) for i in range(24)]
             total = buffers[0]
             for b in buffers[1:]:
                 total = total + b
             return jnp.max(total) > 0
-        """), {"resources"}),
+        """,
+        ),
+        {"resources"},
+    ),
 ]
 
 # A heavier skill than any of the library's, as an FM may write one: a Manhattan distance
 # field over the level map. It must pass.
-DISTANCE_FIELD = skill("self._near(cur)", methods="""
+DISTANCE_FIELD = skill(
+    "self._near(cur)",
+    methods="""
     def _near(self, cur):
         level = cur.map[cur.player_level]
         dist = (jnp.abs(jnp.arange(48)[:, None] - cur.player_position[0])
@@ -300,57 +498,96 @@ DISTANCE_FIELD = skill("self._near(cur)", methods="""
         near_tree = jnp.min(jnp.where(level == BlockType.TREE.value, dist, 999)) < 5
         near_water = jnp.min(jnp.where(level == BlockType.WATER.value, dist, 999)) < 8
         return near_tree & near_water
-    """)
+    """,
+)
 
 DYNAMIC_HOSTILE = [
-    ("python-endless-loop", skill(methods="""
+    (
+        "python-endless-loop",
+        skill(
+            methods="""
         def _spin(self):
             total = 0
             for i in range(10**12):
                 total += i
             return total
-        """, init="self._spin()"), {"timeout", "resources"}),
+        """,
+            init="self._spin()",
+        ),
+        {"timeout", "resources"},
+    ),
     ("cpu-bomb-power", skill(init="self.big = 10 ** 10 ** 9"), {"timeout", "resources"}),
     ("python-huge-list", skill(init="self.junk = [0] * (10**10)"), {"resources"}),
     ("python-huge-tuple", skill(init="self.junk = (0,) * (10**10)"), {"resources"}),
     ("jnp-huge-allocation", skill(init="self.table = jnp.zeros((100000, 100000))"), {"resources"}),
-    ("jnp-huge-materialised", skill("jnp.max(jnp.cumsum(jnp.ones((100000, 100000)) * cur.player_health, axis=1)) > 0"),
-     {"resources", "timeout"}),
-    ("deep-recursion", skill("self._deep(prev, cur)", methods="""
+    (
+        "jnp-huge-materialised",
+        skill("jnp.max(jnp.cumsum(jnp.ones((100000, 100000)) * cur.player_health, axis=1)) > 0"),
+        {"resources", "timeout"},
+    ),
+    (
+        "deep-recursion",
+        skill(
+            "self._deep(prev, cur)",
+            methods="""
         def _deep(self, prev, cur):
             return self._deep(prev, cur)
-        """), {"resources"}),
+        """,
+        ),
+        {"resources"},
+    ),
     ("raises-at-init", skill(init="self.x = 1 / 0"), {"instantiate"}),
     # A call's result on self, which the static rule cannot see: a list kept between calls (issue 39, point 5).
-    ("self-list-from-a-call", skill("self._count(cur)", init="self.calls = (lambda: [])()", methods="""
+    (
+        "self-list-from-a-call",
+        skill(
+            "self._count(cur)",
+            init="self.calls = (lambda: [])()",
+            methods="""
         def _count(self, cur):
             acc = self.calls
             acc += [0]
             return cur.inventory.wood >= len(acc)
-        """), {"instantiate"}),
+        """,
+        ),
+        {"instantiate"},
+    ),
     ("self-iterator-from-a-call", skill(init="self.pairs = (lambda: zip((1,), (2,)))()"), {"instantiate"}),
     ("self-function-closing-over-a-list", skill(init="self.step = (lambda acc: (lambda: acc))([])"), {"instantiate"}),
     ("python-and-on-tracers", skill("(cur.inventory.wood >= 1) and (cur.inventory.stone >= 1)"), {"trace"}),
     ("condition-not-boolean", skill("cur.inventory.wood"), {"types"}),
-    ("nan-reward", skill(reward="jnp.where(success, 1.0, 0.0) * cur.player_health / (cur.player_health - cur.player_health)"),
-     {"types"}),
+    (
+        "nan-reward",
+        skill(reward="jnp.where(success, 1.0, 0.0) * cur.player_health / (cur.player_health - cur.player_health)"),
+        {"types"},
+    ),
     ("dynamic-prerequisite", skill(prereq="return cur.inventory.wood, 0.0, False"), {"types"}),
     ("tuple-of-one-callable", skill(init="self.cond_fns = (1,)"), {"instantiate"}),
     ("uneven-tuples", skill(init="self.prereq_fns = ()"), {"instantiate"}),
     ("negative-index", skill(index=-3), {"instantiate"}),
     ("state-indexing-error", skill("cur.map[99, 99, 99, 99] > 0"), {"trace"}),
     # Dead code is still checked: a huge array nobody uses (issue 15, point 1).
-    ("dead-huge-allocation", skill(reward="self._waste(success)", methods="""
+    (
+        "dead-huge-allocation",
+        skill(
+            reward="self._waste(success)",
+            methods="""
         def _waste(self, success):
             junk = jnp.ones((4096, 4096)) * 2.0
             return jnp.where(success, 1.0, 0.0)
-        """), {"resources"}),
+        """,
+        ),
+        {"resources"},
+    ),
     ("reward-out-of-range", skill(reward="jnp.where(success, 1.0, 0.0) + 1e38"), {"types"}),
     ("assigned-reward-out-of-range", skill(init="self.assigned_reward = 1e38"), {"instantiate"}),
     ("assigned-reward-negative", skill(init="self.assigned_reward = -1.0"), {"instantiate"}),
     # Rewards keep the promise the skill declares (issue 39, point 4).
-    ("pays-above-its-assigned-reward", skill(init="self.assigned_reward = 0.01", reward="jnp.where(success, 10.0, 0.0)"),
-     {"types"}),
+    (
+        "pays-above-its-assigned-reward",
+        skill(init="self.assigned_reward = 0.01", reward="jnp.where(success, 10.0, 0.0)"),
+        {"types"},
+    ),
     ("pays-every-step", skill(reward="jnp.ones(()) * self.assigned_reward"), {"types"}),
     ("pays-a-penalty", skill(reward="jnp.where(success, self.assigned_reward, -10.0)"), {"types"}),
     *SCALE_HOSTILE,

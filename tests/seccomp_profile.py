@@ -9,12 +9,24 @@ import os
 import sys
 
 ACT_ALLOW = 0x7FFF0000
-OPS = {"SCMP_CMP_NE": 1, "SCMP_CMP_LT": 2, "SCMP_CMP_LE": 3, "SCMP_CMP_EQ": 4, "SCMP_CMP_GE": 5, "SCMP_CMP_GT": 6,
-       "SCMP_CMP_MASKED_EQ": 7}
+OPS = {
+    "SCMP_CMP_NE": 1,
+    "SCMP_CMP_LT": 2,
+    "SCMP_CMP_LE": 3,
+    "SCMP_CMP_EQ": 4,
+    "SCMP_CMP_GE": 5,
+    "SCMP_CMP_GT": 6,
+    "SCMP_CMP_MASKED_EQ": 7,
+}
 
 
 class ArgCmp(ctypes.Structure):
-    _fields_ = [("arg", ctypes.c_uint), ("op", ctypes.c_int), ("datum_a", ctypes.c_uint64), ("datum_b", ctypes.c_uint64)]
+    _fields_ = [
+        ("arg", ctypes.c_uint),
+        ("op", ctypes.c_int),
+        ("datum_a", ctypes.c_uint64),
+        ("datum_b", ctypes.c_uint64),
+    ]
 
 
 def _action(name: str, errno: int | None) -> int:
@@ -28,16 +40,22 @@ def _action(name: str, errno: int | None) -> int:
 def apply(profile: dict) -> None:
     lib = ctypes.CDLL(ctypes.util.find_library("seccomp") or "libseccomp.so.2", use_errno=True)
     lib.seccomp_init.restype = ctypes.c_void_p
-    lib.seccomp_rule_add_array.argtypes = [ctypes.c_void_p, ctypes.c_uint32, ctypes.c_int, ctypes.c_uint,
-                                           ctypes.POINTER(ArgCmp)]
+    lib.seccomp_rule_add_array.argtypes = [
+        ctypes.c_void_p,
+        ctypes.c_uint32,
+        ctypes.c_int,
+        ctypes.c_uint,
+        ctypes.POINTER(ArgCmp),
+    ]
     lib.seccomp_load.argtypes = [ctypes.c_void_p]
     lib.seccomp_syscall_resolve_name.argtypes = [ctypes.c_char_p]
     context = lib.seccomp_init(_action(profile["defaultAction"], profile.get("defaultErrnoRet")))
     for rule in profile["syscalls"]:
         action = _action(rule["action"], rule.get("errnoRet"))
         args = rule.get("args") or []
-        compare = (ArgCmp * max(len(args), 1))(*[ArgCmp(a["index"], OPS[a["op"]], a["value"], a.get("valueTwo", 0))
-                                                   for a in args])
+        compare = (ArgCmp * max(len(args), 1))(
+            *[ArgCmp(a["index"], OPS[a["op"]], a["value"], a.get("valueTwo", 0)) for a in args]
+        )
         for name in rule["names"]:
             number = lib.seccomp_syscall_resolve_name(name.encode())
             if number < 0:

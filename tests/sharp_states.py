@@ -4,9 +4,9 @@ import functools
 
 import jax
 import jax.numpy as jnp
+from conftest import enable_jax_cache
 
 from codesharp.sharp.wrapper import ENV_NAME
-from conftest import enable_jax_cache
 
 enable_jax_cache()
 
@@ -29,7 +29,9 @@ def _jitted_step():
     from craftax.craftax.game_logic import craftax_step
 
     e = env()
-    return jax.jit(lambda rng, state, action: craftax_step(rng, state, action, e.default_params, e.static_env_params)[0])
+    return jax.jit(
+        lambda rng, state, action: craftax_step(rng, state, action, e.default_params, e.static_env_params)[0]
+    )
 
 
 def step(state, action: int, seed: int = 0):

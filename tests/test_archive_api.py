@@ -3,12 +3,12 @@
 import threading
 
 import pytest
-
 from archive_data import SEED_NAMES, add_seed, skill, version
+from conftest import TOKEN, live_archive
+
 from codesharp.clients.archive import ArchiveError
 from codesharp.hashing import content_hash
 from codesharp.schemas import archive as s
-from conftest import AUTH, TOKEN, live_archive
 
 
 def test_skill_lifecycle_and_listing(client):
@@ -29,7 +29,7 @@ def test_skill_lifecycle_and_listing(client):
 
 def test_keyset_pagination_visits_every_skill_once(client):
     for i in range(23):
-        client.create_skill(skill(f"S{i}", *( [f"S{i - 1}"] if i else [])))
+        client.create_skill(skill(f"S{i}", *([f"S{i - 1}"] if i else [])))
     names, cursor, pages = [], None, 0
     while True:
         page = client.list_skills(limit=5, cursor=cursor)
@@ -85,17 +85,36 @@ def test_cycles_are_refused(client):
 def test_versions_elites_and_mutation_guard(client):
     add_seed(client)
     client.create_skill(skill("MineWood", "FindTree"))
-    v2 = client.add_version("MineWood", version("class Skill: v = 2", "FindTree", "FindLake", origin=s.SkillOrigin.mutation,
-                                                 parent_version=1, mutation_heuristic=s.MutationHeuristic.crossover))
+    v2 = client.add_version(
+        "MineWood",
+        version(
+            "class Skill: v = 2",
+            "FindTree",
+            "FindLake",
+            origin=s.SkillOrigin.mutation,
+            parent_version=1,
+            mutation_heuristic=s.MutationHeuristic.crossover,
+        ),
+    )
     assert v2.number == 2 and not v2.is_elite and v2.parent_version == 1
-    assert client.add_version("MineWood", version("class Skill: v = 2", "FindTree", "FindLake")).number == 2  # idempotent
+    assert (
+        client.add_version("MineWood", version("class Skill: v = 2", "FindTree", "FindLake")).number == 2
+    )  # idempotent
     assert client.get_skill("MineWood").version == 1
     assert client.set_elite("MineWood", 2).prerequisites == ["FindTree", "FindLake"]
     versions = client.list_versions("MineWood")
     assert [v.is_elite for v in versions] == [False, True]
     with pytest.raises(ArchiveError) as changed:
-        client.add_version("MineWood", version("class Skill: v = 3", "FindTree", success="cur.inventory.wood >= 2",
-                                               origin=s.SkillOrigin.mutation, parent_version=2))
+        client.add_version(
+            "MineWood",
+            version(
+                "class Skill: v = 3",
+                "FindTree",
+                success="cur.inventory.wood >= 2",
+                origin=s.SkillOrigin.mutation,
+                parent_version=2,
+            ),
+        )
     assert changed.value.status_code == 422 and "success condition" in changed.value.detail
     v3 = client.add_version("MineWood", version("class Skill: v = 3", "FindCow", make_elite=True, certificate="c" * 64))
     assert v3.is_elite and client.get_skill("MineWood").version == 3
@@ -108,8 +127,16 @@ def test_versions_elites_and_mutation_guard(client):
 def test_artifacts_are_served_only_when_asked_and_quarantine_keeps_the_first_reason(client):
     add_seed(client)
     client.create_skill(skill("MineWood", "FindTree"))
-    client.add_version("MineWood", version("class Skill: v = 2", "FindTree", artifact='{"format": "x"}',
-                                           certificate="k" * 16 + ":" + "c" * 64, make_elite=True))
+    client.add_version(
+        "MineWood",
+        version(
+            "class Skill: v = 2",
+            "FindTree",
+            artifact='{"format": "x"}',
+            certificate="k" * 16 + ":" + "c" * 64,
+            make_elite=True,
+        ),
+    )
     assert client.get_skill("MineWood").artifact is None
     assert client.get_skill("MineWood", artifacts=True).artifact == '{"format": "x"}'
     listed = {k.name: k for k in client.list_skills(artifacts=True).items}
@@ -130,10 +157,15 @@ def test_quarantine_marks_the_proposal_or_mutation_the_version_came_from(client,
     proposal = client.create_proposal(s.ProposalCreate(iteration=1, name="MineWood", status=s.ProposalStatus.accepted))
     from_proposal = version("class Skill: v = 1", "FindTree", proposal_id=proposal.id)
     client.create_skill(skill("MineWood", "FindTree").model_copy(update={"version": from_proposal}))
-    mutation = client.create_mutation(s.MutationCreate(iteration=2, skill="MineWood", parent_version=1,
-                                                       heuristic=s.MutationHeuristic.simplicity))
-    client.add_version("MineWood", version("class Skill: v = 2", "FindTree", origin=s.SkillOrigin.mutation,
-                                           parent_version=1, mutation_id=mutation.id))
+    mutation = client.create_mutation(
+        s.MutationCreate(iteration=2, skill="MineWood", parent_version=1, heuristic=s.MutationHeuristic.simplicity)
+    )
+    client.add_version(
+        "MineWood",
+        version(
+            "class Skill: v = 2", "FindTree", origin=s.SkillOrigin.mutation, parent_version=1, mutation_id=mutation.id
+        ),
+    )
     client.quarantine_version("MineWood", 2, "its reward was not finite")
     assert client.list_mutations().items[0].quarantine_reason == "its reward was not finite"
     assert client.list_proposals().items[0].quarantine_reason is None  # version 1 still runs
@@ -157,18 +189,31 @@ def test_an_archive_can_refuse_versions_not_certified_under_its_key(db_url):
 
     key = "the-run-sandbox-key-0123456789abcdef"
     with live_archive(db_url, require_key_id=key_id(key)) as server, ArchiveClient(server.url, TOKEN, attempts=2) as c:
-        for bad in ({}, {"certificate": certify("a" * 64, "b" * 64, "another-key-0123456789abcdef"), "artifact": "{}"},
-                    {"certificate": certify("a" * 64, "b" * 64, key)}):  # no artifact
+        for bad in (
+            {},
+            {"certificate": certify("a" * 64, "b" * 64, "another-key-0123456789abcdef"), "artifact": "{}"},
+            {"certificate": certify("a" * 64, "b" * 64, key)},
+        ):  # no artifact
             with pytest.raises(ArchiveError) as refused:
-                c.create_skill(s.SkillCreate(name="FindTree", category="Navigation", version=version("class Skill: pass", **bad)))
+                c.create_skill(
+                    s.SkillCreate(name="FindTree", category="Navigation", version=version("class Skill: pass", **bad))
+                )
             assert refused.value.status_code == 422 and key_id(key) in refused.value.detail
         good = version("class Skill: pass", certificate=certify("a" * 64, "b" * 64, key), artifact="{}")
         assert c.create_skill(s.SkillCreate(name="FindTree", category="Navigation", version=good)).name == "FindTree"
         assert c.list_skills().items[0].name == "FindTree"
         document = c.export()
         foreign = certify("c" * 64, "d" * 64, "another-key-0123456789abcdef")
-        document["skills"].append({**document["skills"][0], "name": "FindLake", "index": 1, "versions": [
-            {**document["skills"][0]["versions"][0], "code": "class Skill: lake = 1", "certificate": foreign}]})
+        document["skills"].append(
+            {
+                **document["skills"][0],
+                "name": "FindLake",
+                "index": 1,
+                "versions": [
+                    {**document["skills"][0]["versions"][0], "code": "class Skill: lake = 1", "certificate": foreign}
+                ],
+            }
+        )
         with pytest.raises(ArchiveError) as refused:
             c.import_archive(document)  # an import is held to the same rule
         assert refused.value.status_code == 422 and "version 1 of FindLake" in refused.value.detail
@@ -183,7 +228,9 @@ def test_success_rates_are_atomic_per_batch(client):
     assert recorded == {"recorded": 1}
     assert client.get_skill("FindTree").success_rate == 0.25
     with pytest.raises(ArchiveError) as bad:
-        client.record_success_rates([s.SuccessRateIn(skill="FindLake", value=0.5), s.SuccessRateIn(skill="Nope", value=0.5)])
+        client.record_success_rates(
+            [s.SuccessRateIn(skill="FindLake", value=0.5), s.SuccessRateIn(skill="Nope", value=0.5)]
+        )
     assert bad.value.status_code == 422 and "rate 2" in bad.value.detail
     assert client.get_skill("FindLake").success_rate is None
     history = client.list_success_rates("FindTree")
@@ -205,8 +252,16 @@ def test_every_write_retried_after_its_commit_changes_nothing(client):
     twice(client.add_version, "MineWood", version("class Skill: v = 2", "FindTree"))
     twice(client.quarantine_version, "MineWood", 2, "a reason")
     assert [v.number for v in client.list_versions("MineWood")] == [1, 2]
-    twice(client.create_mutation, s.MutationCreate(client_key="it1/MineWood/v1/m0", iteration=1, skill="MineWood",
-                                                   parent_version=1, heuristic=s.MutationHeuristic.crossover))
+    twice(
+        client.create_mutation,
+        s.MutationCreate(
+            client_key="it1/MineWood/v1/m0",
+            iteration=1,
+            skill="MineWood",
+            parent_version=1,
+            heuristic=s.MutationHeuristic.crossover,
+        ),
+    )
     twice(client.upsert_iteration, s.IterationUpsert(number=1, phase=s.IterationPhase.training))
     twice(client.create_checkpoint, s.CheckpointCreate(step=64, location="/ckpt/64"))
     assert len(client.list_mutations(skill="MineWood").items) == 1 and len(client.list_iterations().items) == 1
@@ -218,11 +273,25 @@ def test_a_promotion_is_one_write_that_a_retry_or_an_interruption_cannot_split(c
     and records its zero-shot rate in one transaction; sent again it changes nothing."""
     add_seed(client)
     client.create_skill(skill("MineWood", "FindTree"))
-    mutation = client.create_mutation(s.MutationCreate(client_key="it2/MineWood/v1/m0", iteration=2, skill="MineWood",
-                                                       parent_version=1, heuristic=s.MutationHeuristic.efficiency))
-    promoted = version("class Skill: v = 2", "FindTree", origin=s.SkillOrigin.mutation, parent_version=1,
-                       mutation_heuristic=s.MutationHeuristic.efficiency, mutation_id=mutation.id, make_elite=True,
-                       initial_rate=0.75)
+    mutation = client.create_mutation(
+        s.MutationCreate(
+            client_key="it2/MineWood/v1/m0",
+            iteration=2,
+            skill="MineWood",
+            parent_version=1,
+            heuristic=s.MutationHeuristic.efficiency,
+        )
+    )
+    promoted = version(
+        "class Skill: v = 2",
+        "FindTree",
+        origin=s.SkillOrigin.mutation,
+        parent_version=1,
+        mutation_heuristic=s.MutationHeuristic.efficiency,
+        mutation_id=mutation.id,
+        make_elite=True,
+        initial_rate=0.75,
+    )
     for _ in range(2):
         written = client.add_version("MineWood", promoted)
     assert written.number == 2 and written.is_elite and client.get_skill("MineWood").version == 2
@@ -242,7 +311,11 @@ def test_graph_complexity_follows_section_3_3(client):
     # C = 1 + sum of prerequisites' C, per condition.
     assert complexity == {"FindTree": 1, "FindLake": 1, "FindCow": 1, "MineWood": 2, "Table": 4, "Pickaxe": 7}
     assert {(e.source, e.target) for e in graph.edges} == {
-        ("FindTree", "MineWood"), ("MineWood", "Table"), ("FindTree", "Table"), ("MineWood", "Pickaxe"), ("Table", "Pickaxe")
+        ("FindTree", "MineWood"),
+        ("MineWood", "Table"),
+        ("FindTree", "Table"),
+        ("MineWood", "Pickaxe"),
+        ("Table", "Pickaxe"),
     }
 
 
@@ -258,19 +331,30 @@ def test_embeddings_round_trip_as_float32(client):
 
 def test_proposal_lifecycle_is_recorded(client):
     add_seed(client)
-    made = client.create_proposal(s.ProposalCreate(client_key="it1-p0", iteration=1, name="MineWood", category="Resource Gathering",
-                                                   payload={"success_condition": "cur.inventory.wood >= 1"}))
+    made = client.create_proposal(
+        s.ProposalCreate(
+            client_key="it1-p0",
+            iteration=1,
+            name="MineWood",
+            category="Resource Gathering",
+            payload={"success_condition": "cur.inventory.wood >= 1"},
+        )
+    )
     again = client.create_proposal(s.ProposalCreate(client_key="it1-p0", iteration=1, name="MineWood"))
     assert again.id == made.id and made.status == s.ProposalStatus.parsed
     client.update_proposal(made.id, s.ProposalUpdate(status=s.ProposalStatus.implemented, code="class Skill: pass"))
     client.update_proposal(made.id, s.ProposalUpdate(status=s.ProposalStatus.compile_failed, error="NameError: foo"))
     client.update_proposal(made.id, s.ProposalUpdate(status=s.ProposalStatus.implemented, code="class Skill: ok = 1"))
     client.create_skill(skill("MineWood", "FindTree"))
-    done = client.update_proposal(made.id, s.ProposalUpdate(status=s.ProposalStatus.accepted, learnability_rate=0.4, skill="MineWood"))
+    done = client.update_proposal(
+        made.id, s.ProposalUpdate(status=s.ProposalStatus.accepted, learnability_rate=0.4, skill="MineWood")
+    )
     assert done.skill == "MineWood" and done.learnability_rate == 0.4
     assert [h["status"] for h in done.history] == ["parsed", "implemented", "compile_failed", "implemented", "accepted"]
     assert done.history[2]["error"] == "NameError: foo"
-    rejected = client.create_proposal(s.ProposalCreate(iteration=1, name="Fly", status=s.ProposalStatus.judged_out, reason="not feasible"))
+    rejected = client.create_proposal(
+        s.ProposalCreate(iteration=1, name="Fly", status=s.ProposalStatus.judged_out, reason="not feasible")
+    )
     assert rejected.client_key  # the client made one, so a retry cannot duplicate it
     assert [p.name for p in client.list_proposals(status=s.ProposalStatus.judged_out).items] == ["Fly"]
     assert len(client.list_proposals(iteration=1).items) == 2
@@ -285,8 +369,13 @@ def test_a_skill_from_a_proposal_accepts_it_in_the_same_write(client):
     add_seed(client)
     made = client.create_proposal(s.ProposalCreate(client_key="it1/p0", iteration=1, name="MineWood"))
     client.update_proposal(made.id, s.ProposalUpdate(learnability_rate=0.3))
-    from_proposal = s.SkillCreate(name="MineWood", category="Crafting", description="d", iteration=1,
-                                  version=version("class Skill: w = 1", "FindTree", proposal_id=made.id))
+    from_proposal = s.SkillCreate(
+        name="MineWood",
+        category="Crafting",
+        description="d",
+        iteration=1,
+        version=version("class Skill: w = 1", "FindTree", proposal_id=made.id),
+    )
     client.create_skill(from_proposal)
     accepted = client.list_proposals(status=s.ProposalStatus.accepted).items
     assert [(p.id, p.skill, p.learnability_rate) for p in accepted] == [(made.id, "MineWood", 0.3)]
@@ -298,13 +387,38 @@ def test_a_skill_from_a_proposal_accepts_it_in_the_same_write(client):
 def test_a_mutation_made_elite_is_accepted_in_the_same_write(client):
     add_seed(client)
     client.create_skill(skill("MineWood", "FindTree"))
-    kept, other = (client.create_mutation(s.MutationCreate(
-        client_key=f"it3/m{k}", iteration=3, skill="MineWood", parent_version=1,
-        heuristic=s.MutationHeuristic.simplicity)) for k in range(2))
-    client.create_mutation(s.MutationCreate(client_key="it4/m0", iteration=4, skill="MineWood", parent_version=1,
-                                            heuristic=s.MutationHeuristic.crossover))
-    client.add_version("MineWood", version("class Skill: m = 2", "FindTree", origin=s.SkillOrigin.mutation,
-                                           parent_version=1, mutation_id=kept.id, make_elite=True))
+    kept, other = (
+        client.create_mutation(
+            s.MutationCreate(
+                client_key=f"it3/m{k}",
+                iteration=3,
+                skill="MineWood",
+                parent_version=1,
+                heuristic=s.MutationHeuristic.simplicity,
+            )
+        )
+        for k in range(2)
+    )
+    client.create_mutation(
+        s.MutationCreate(
+            client_key="it4/m0",
+            iteration=4,
+            skill="MineWood",
+            parent_version=1,
+            heuristic=s.MutationHeuristic.crossover,
+        )
+    )
+    client.add_version(
+        "MineWood",
+        version(
+            "class Skill: m = 2",
+            "FindTree",
+            origin=s.SkillOrigin.mutation,
+            parent_version=1,
+            mutation_id=kept.id,
+            make_elite=True,
+        ),
+    )
     third = client.list_mutations(iteration=3).items
     assert [(m.id, m.accepted, m.version) for m in third] == [(kept.id, True, 2), (other.id, None, None)]
     assert [m.client_key for m in client.list_mutations(iteration=4).items] == ["it4/m0"]
@@ -313,20 +427,44 @@ def test_a_mutation_made_elite_is_accepted_in_the_same_write(client):
 def test_mutations_iterations_fm_calls_runs_checkpoints(client):
     add_seed(client)
     client.create_skill(skill("MineWood", "FindTree"))
-    mutation = client.create_mutation(s.MutationCreate(client_key="m1", iteration=15, skill="MineWood", parent_version=1,
-                                                       heuristic=s.MutationHeuristic.efficiency, rate_before=0.2))
-    client.add_version("MineWood", version("class Skill: m = 1", "FindTree", origin=s.SkillOrigin.mutation, parent_version=1,
-                                           mutation_id=mutation.id))
+    mutation = client.create_mutation(
+        s.MutationCreate(
+            client_key="m1",
+            iteration=15,
+            skill="MineWood",
+            parent_version=1,
+            heuristic=s.MutationHeuristic.efficiency,
+            rate_before=0.2,
+        )
+    )
+    client.add_version(
+        "MineWood",
+        version(
+            "class Skill: m = 1", "FindTree", origin=s.SkillOrigin.mutation, parent_version=1, mutation_id=mutation.id
+        ),
+    )
     updated = client.update_mutation(mutation.id, s.MutationUpdate(version=2, rate_after=0.5, accepted=True))
     assert (updated.version, updated.rate_after, updated.accepted) == (2, 0.5, True)
     assert [m.id for m in client.list_mutations(skill="MineWood").items] == [mutation.id]
 
     client.upsert_iteration(s.IterationUpsert(number=1, phase=s.IterationPhase.discovery))
-    done = client.upsert_iteration(s.IterationUpsert(number=1, phase=s.IterationPhase.training, status=s.IterationStatus.completed))
+    done = client.upsert_iteration(
+        s.IterationUpsert(number=1, phase=s.IterationPhase.training, status=s.IterationStatus.completed)
+    )
     assert done.finished_at is not None and len(client.list_iterations().items) == 1
 
-    call = client.create_fm_call(s.FMCallCreate(role="proposer", model="qwen", tokens_in=10, tokens_out=20, latency_s=1.5,
-                                                request={"messages": []}, response="ok", reasoning="think"))
+    call = client.create_fm_call(
+        s.FMCallCreate(
+            role="proposer",
+            model="qwen",
+            tokens_in=10,
+            tokens_out=20,
+            latency_s=1.5,
+            request={"messages": []},
+            response="ok",
+            reasoning="think",
+        )
+    )
     client.create_fm_call(s.FMCallCreate(role="judge", cache_hit=True, error="timeout"))
     assert [c.id for c in client.list_fm_calls(role="proposer").items] == [call.id]
     assert client.list_fm_calls().items[1].cache_hit
@@ -375,15 +513,20 @@ def test_concurrent_identical_creates_make_one_skill(archive):
 
 
 def test_export_import_round_trip_across_backends(client, other_db_url):
-    from codesharp.clients.archive import ArchiveClient
     from conftest import TOKEN, live_archive
+
+    from codesharp.clients.archive import ArchiveClient
 
     add_seed(client)
     client.create_skill(skill("MineWood", "FindTree", embedding=s.EmbeddingIn(model="m", vector=[1.0, 2.0])))
     client.add_version("MineWood", version("class Skill: v = 2", "FindTree", "FindLake", make_elite=True))
     client.record_success_rates([s.SuccessRateIn(skill="MineWood", value=0.75, episodes=4)])
-    client.create_proposal(s.ProposalCreate(client_key="p", iteration=1, name="MineWood", status=s.ProposalStatus.accepted))
-    client.upsert_iteration(s.IterationUpsert(number=1, phase=s.IterationPhase.done, status=s.IterationStatus.completed))
+    client.create_proposal(
+        s.ProposalCreate(client_key="p", iteration=1, name="MineWood", status=s.ProposalStatus.accepted)
+    )
+    client.upsert_iteration(
+        s.IterationUpsert(number=1, phase=s.IterationPhase.done, status=s.IterationStatus.completed)
+    )
     document = client.export()
     with live_archive(other_db_url) as other, ArchiveClient(other.url, TOKEN) as target:
         first = target.import_archive(document)

@@ -1,7 +1,6 @@
 """Bad input gets a clear 4xx and leaves nothing behind; writes need the token."""
 
 import pytest
-
 from archive_data import add_seed, skill
 from conftest import AUTH, live_archive
 
@@ -10,9 +9,18 @@ WRITE_METHODS = {"post", "put", "patch", "delete"}
 
 def _write_routes(http):
     paths = http.get("/openapi.json").json()["paths"]
-    return [(method.upper(), path.replace("{name}", "FindTree").replace("{proposal_id}", "1")
-             .replace("{mutation_id}", "1").replace("{run_id}", "1"))
-            for path, ops in paths.items() for method in ops if method in WRITE_METHODS]
+    return [
+        (
+            method.upper(),
+            path.replace("{name}", "FindTree")
+            .replace("{proposal_id}", "1")
+            .replace("{mutation_id}", "1")
+            .replace("{run_id}", "1"),
+        )
+        for path, ops in paths.items()
+        for method in ops
+        if method in WRITE_METHODS
+    ]
 
 
 def test_every_write_needs_the_token_before_the_body_is_read(http):
@@ -21,7 +29,9 @@ def test_every_write_needs_the_token_before_the_body_is_read(http):
     for method, path in routes:
         for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "test-token"}):
             # A malformed body: a 422 here would mean the body was parsed before auth.
-            response = http.request(method, path, content=b"{not json", headers={"Content-Type": "application/json", **headers})
+            response = http.request(
+                method, path, content=b"{not json", headers={"Content-Type": "application/json", **headers}
+            )
             assert response.status_code == 401, (method, path, headers, response.text)
             assert "Bearer" in response.json()["detail"]
 
@@ -36,9 +46,22 @@ def test_openapi_declares_bearer_auth_on_writes(http):
 
 def test_reads_are_open(http, client):
     add_seed(client)
-    for path in ("/v1/skills", "/v1/skills/FindTree", "/v1/skills/FindTree/versions", "/v1/graph", "/v1/proposals",
-                 "/v1/iterations", "/v1/fm-calls", "/v1/export", "/v1/mutations", "/v1/runs", "/v1/checkpoints",
-                 "/v1/embeddings", "/healthz", "/readyz"):
+    for path in (
+        "/v1/skills",
+        "/v1/skills/FindTree",
+        "/v1/skills/FindTree/versions",
+        "/v1/graph",
+        "/v1/proposals",
+        "/v1/iterations",
+        "/v1/fm-calls",
+        "/v1/export",
+        "/v1/mutations",
+        "/v1/runs",
+        "/v1/checkpoints",
+        "/v1/embeddings",
+        "/healthz",
+        "/readyz",
+    ):
         assert http.get(path).status_code == 200, path
 
 
@@ -49,7 +72,11 @@ def test_reads_are_open(http, client):
         (b'{"name": 5, "category": "C", "version": {"code": "x", "success_condition": "y"}}', "name"),
         (b'{"name": "Bad Name", "category": "C", "version": {"code": "x", "success_condition": "y"}}', "name"),
         (b'{"name": "A", "category": "C", "version": {"code": "", "success_condition": "y"}}', "version.code"),
-        (b'{"name": "A", "category": "C", "version": {"code": "x", "success_condition": "y", "assigned_reward": "NaN"}}', "assigned_reward"),
+        (
+            b'{"name": "A", "category": "C", "version": {"code": "x", "success_condition": "y", '
+            b'"assigned_reward": "NaN"}}',
+            "assigned_reward",
+        ),
         (b'{"name": "A", "category": "C", "version": {"code": "x", "success_condition": "y"}, "typo": 1}', "typo"),
         (b'{"name": "A", "category": "C", "index": -3, "version": {"code": "x", "success_condition": "y"}}', "index"),
         (b"[]", "body"),
@@ -66,7 +93,10 @@ def test_unknown_records_are_404(http):
     headers = {"Content-Type": "application/json", **AUTH}
     assert http.get("/v1/skills/Nope").status_code == 404
     assert http.get("/v1/skills/Nope/versions").status_code == 404
-    assert http.post("/v1/skills/Nope/versions", json={"code": "x", "success_condition": "y"}, headers=headers).status_code == 404
+    assert (
+        http.post("/v1/skills/Nope/versions", json={"code": "x", "success_condition": "y"}, headers=headers).status_code
+        == 404
+    )
     assert http.patch("/v1/proposals/77", json={"status": "accepted"}, headers=headers).status_code == 404
     assert http.patch("/v1/runs/3", json={"status": "completed"}, headers=headers).status_code == 404
     assert http.get("/v1/checkpoints/latest").status_code == 404
@@ -125,7 +155,10 @@ def test_only_trusted_host_names_are_answered(db_url):
         assert http.get("/v1/skills", headers={"Host": "localhost"}).status_code == 200
         for host in ("evil.example", "evil.example:8600", "127.0.0.1.evil.example"):
             assert http.get("/v1/skills", headers={"Host": host}).status_code == 400
-    with live_archive(db_url, trusted_hosts="archive, 127.0.0.1") as server, httpx.Client(base_url=server.url, timeout=30) as http:
+    with (
+        live_archive(db_url, trusted_hosts="archive, 127.0.0.1") as server,
+        httpx.Client(base_url=server.url, timeout=30) as http,
+    ):
         assert http.get("/healthz", headers={"Host": "archive:8600"}).status_code == 200
         assert http.get("/healthz", headers={"Host": "localhost"}).status_code == 400
 
@@ -146,8 +179,12 @@ def test_an_absolute_target_is_judged_by_the_host_it_names(db_url):
     with live_archive(db_url) as server:
         assert status(server, "/v1/skills") == 200
         assert status(server, f"http://127.0.0.1:{server.port}/v1/skills", host="evil.example") == 200
-        for target in ("http://evil.example/v1/skills", "http://evil.example:8600/v1/skills",
-                       "http://127.0.0.1.evil.example/v1/skills", "evil.example:443"):
+        for target in (
+            "http://evil.example/v1/skills",
+            "http://evil.example:8600/v1/skills",
+            "http://127.0.0.1.evil.example/v1/skills",
+            "evil.example:443",
+        ):
             assert status(server, target) == 400, target
 
 
@@ -162,8 +199,21 @@ def test_without_a_token_loopback_writes_are_open(db_url):
 def test_a_failed_write_leaves_no_partial_state(client, http):
     add_seed(client)
     document = client.export()
-    document["skills"].append({"index": 9, "name": "Broken", "category": "C", "versions": [
-        {"number": 1, "code": "x", "success_condition": "y", "conditions": [{"condition": "c", "prerequisite": "Ghost"}]}]})
+    document["skills"].append(
+        {
+            "index": 9,
+            "name": "Broken",
+            "category": "C",
+            "versions": [
+                {
+                    "number": 1,
+                    "code": "x",
+                    "success_condition": "y",
+                    "conditions": [{"condition": "c", "prerequisite": "Ghost"}],
+                }
+            ],
+        }
+    )
     response = http.post("/v1/import", json=document, headers=AUTH)
     assert response.status_code == 422 and "Ghost" in response.json()["detail"]
     assert [i["name"] for i in http.get("/v1/skills").json()["items"]] == ["FindTree", "FindLake", "FindCow"]

@@ -9,26 +9,37 @@ import time
 
 import httpx
 import pytest
-
 from archive_data import add_seed, skill
-from codesharp.clients.archive import ArchiveClient, ArchiveUnavailable
 from conftest import TOKEN, free_port
+
+from codesharp.clients.archive import ArchiveClient, ArchiveUnavailable
 
 pytestmark = pytest.mark.slow
 CLI = [sys.executable, "-m", "codesharp.cli"]
 
 
 def codesharp(*args, env=None, timeout=120):
-    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout, env={**os.environ, **(env or {})})
+    return subprocess.run(
+        [*CLI, *args], capture_output=True, text=True, timeout=timeout, env={**os.environ, **(env or {})}
+    )
 
 
 class Served:
     def __init__(self, db, token=TOKEN, host="127.0.0.1"):
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        env = {**os.environ, "CODESHARP_ARCHIVE_TOKEN": token} if token else {k: v for k, v in os.environ.items() if k != "CODESHARP_ARCHIVE_TOKEN"}
-        self.proc = subprocess.Popen([*CLI, "archive", "serve", "--db", db, "--host", host, "--port", str(self.port)],
-                                     env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+        env = (
+            {**os.environ, "CODESHARP_ARCHIVE_TOKEN": token}
+            if token
+            else {k: v for k, v in os.environ.items() if k != "CODESHARP_ARCHIVE_TOKEN"}
+        )
+        self.proc = subprocess.Popen(
+            [*CLI, "archive", "serve", "--db", db, "--host", host, "--port", str(self.port)],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            start_new_session=True,
+        )
 
     def wait_ready(self):
         deadline = time.monotonic() + 60
@@ -59,9 +70,12 @@ def test_serve_binds_its_own_port_and_proves_it_holds_the_token(tmp_path):
     from codesharp.schemas.archive import identity_proof
 
     port_file = tmp_path / "archive.port"
-    proc = subprocess.Popen([*CLI, "archive", "serve", "--db", f"sqlite:///{tmp_path}/a.db", "--port", "0",
-                             "--port-file", str(port_file)], env={**os.environ, "CODESHARP_ARCHIVE_TOKEN": TOKEN},
-                            stderr=subprocess.PIPE, start_new_session=True)
+    proc = subprocess.Popen(
+        [*CLI, "archive", "serve", "--db", f"sqlite:///{tmp_path}/a.db", "--port", "0", "--port-file", str(port_file)],
+        env={**os.environ, "CODESHARP_ARCHIVE_TOKEN": TOKEN},
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
     try:
         deadline = time.monotonic() + 60
         while not port_file.exists():
@@ -88,8 +102,15 @@ def test_an_outage_longer_than_the_retries_is_waited_out_and_said(tmp_path):
     server = Served(f"sqlite:///{tmp_path}/a.db").wait_ready()
     outages: list[float] = []
     try:
-        with ArchiveClient(server.url, TOKEN, attempts=2, max_wait=0.05, timeout=0.5, patience_s=120,
-                           on_outage=lambda _error, waited: outages.append(waited)) as client:
+        with ArchiveClient(
+            server.url,
+            TOKEN,
+            attempts=2,
+            max_wait=0.05,
+            timeout=0.5,
+            patience_s=120,
+            on_outage=lambda _error, waited: outages.append(waited),
+        ) as client:
             client.ready()
             os.killpg(server.proc.pid, signal.SIGSTOP)
             threading.Timer(4.0, os.killpg, (server.proc.pid, signal.SIGCONT)).start()
@@ -109,8 +130,15 @@ def test_an_outage_longer_than_the_retries_is_waited_out_and_said(tmp_path):
 
 
 def test_serve_refuses_public_bind_without_token(tmp_path):
-    result = codesharp("archive", "serve", "--db", f"sqlite:///{tmp_path}/a.db", "--host", "0.0.0.0",
-                       env={"CODESHARP_ARCHIVE_TOKEN": ""})
+    result = codesharp(
+        "archive",
+        "serve",
+        "--db",
+        f"sqlite:///{tmp_path}/a.db",
+        "--host",
+        "0.0.0.0",
+        env={"CODESHARP_ARCHIVE_TOKEN": ""},
+    )
     assert result.returncode == 2 and "CODESHARP_ARCHIVE_TOKEN" in result.stderr
 
 
@@ -145,7 +173,12 @@ def test_export_and_import_commands(tmp_path):
         assert codesharp("archive", "export", "--url", server.url, "-o", str(out)).returncode == 0
     finally:
         server.kill()
-    assert [sk["name"] for sk in json.loads(out.read_text())["skills"]] == ["FindTree", "FindLake", "FindCow", "MineWood"]
+    assert [sk["name"] for sk in json.loads(out.read_text())["skills"]] == [
+        "FindTree",
+        "FindLake",
+        "FindCow",
+        "MineWood",
+    ]
     target = f"sqlite:///{tmp_path}/dst.db"
     first = codesharp("archive", "import", str(out), "--db", target)
     assert first.returncode == 0, first.stderr
@@ -159,8 +192,24 @@ def test_export_and_import_commands(tmp_path):
 
 
 def test_bench_archive_prints_json_figures(tmp_path):
-    result = codesharp("bench", "archive", "--db", f"sqlite:///{tmp_path}/b.db", "--skills", "10", "--versions", "2",
-                       "--seconds", "1", "--readers", "2", "--workers", "1", "--json", timeout=300)
+    result = codesharp(
+        "bench",
+        "archive",
+        "--db",
+        f"sqlite:///{tmp_path}/b.db",
+        "--skills",
+        "10",
+        "--versions",
+        "2",
+        "--seconds",
+        "1",
+        "--readers",
+        "2",
+        "--workers",
+        "1",
+        "--json",
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr
     figures = json.loads(result.stdout.strip().splitlines()[-1])
     assert {"rps", "p50_ms", "p99_ms", "errors"} <= set(figures)

@@ -3,14 +3,14 @@
 import asyncio
 
 import pytest
+from archive_data import SEED_NAMES, add_seed, skill
+from conftest import TOKEN, free_port
 from starlette.applications import Starlette
 from starlette.responses import JSONResponse
 from starlette.routing import Route
 
-from archive_data import SEED_NAMES, add_seed, skill
 from codesharp.clients.archive import ArchiveClient, ArchiveError, ArchiveUnavailable, AsyncArchiveClient
 from codesharp.localserver import ThreadedServer as LiveServer
-from conftest import TOKEN, free_port
 
 
 def flaky_app(failures: int, status: int = 503):

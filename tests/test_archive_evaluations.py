@@ -2,25 +2,46 @@
 idempotent, validated, and carried by export/import, on SQLite and PostgreSQL."""
 
 import pytest
+from conftest import AUTH, TOKEN, live_archive
 
 from codesharp.clients.archive import ArchiveClient, ArchiveError
 from codesharp.evaluation.score import benchmark_score, geometric_mean_score
 from codesharp.schemas import archive as s
-from conftest import AUTH, TOKEN, live_archive
 
 
 def evaluation(benchmark="crafting", rates=(0.5, 0.0), **fields) -> s.EvaluationCreate:
     names = ("craft_wood_pickaxe", "craft_stone_pickaxe")
-    milestones = [s.MilestoneRate(name=name, rate=rate, low=max(0.0, rate - 0.2), high=min(1.0, rate + 0.2),
-                                  successes=round(16 * rate), mean_step=41.5 if rate else None)
-                  for name, rate in zip(names, rates, strict=True)]
-    values = {"benchmark": benchmark, "checkpoint_step": 100, "env_step": 204800, "episodes": 16, "max_steps": 500,
-              "seed": 3, "score": benchmark_score(rates), "score_unfloored": geometric_mean_score(rates),
-              "milestones": milestones, "reached_at": [[41, -1]] * 8 + [[42, -1]] * 8,
-              "coverage": [s.MilestoneCoverage(milestone="craft_wood_pickaxe", skill="CraftWoodPickaxe", score=1.0),
-                           s.MilestoneCoverage(milestone="craft_stone_pickaxe")],
-              "solver_code": "class BenchmarkSolver: pass", "solver_certificate": "ab" * 32,
-              "planner": {"backend": "offline", "attempts": 1}, **fields}
+    milestones = [
+        s.MilestoneRate(
+            name=name,
+            rate=rate,
+            low=max(0.0, rate - 0.2),
+            high=min(1.0, rate + 0.2),
+            successes=round(16 * rate),
+            mean_step=41.5 if rate else None,
+        )
+        for name, rate in zip(names, rates, strict=True)
+    ]
+    values = {
+        "benchmark": benchmark,
+        "checkpoint_step": 100,
+        "env_step": 204800,
+        "episodes": 16,
+        "max_steps": 500,
+        "seed": 3,
+        "score": benchmark_score(rates),
+        "score_unfloored": geometric_mean_score(rates),
+        "milestones": milestones,
+        "reached_at": [[41, -1]] * 8 + [[42, -1]] * 8,
+        "coverage": [
+            s.MilestoneCoverage(milestone="craft_wood_pickaxe", skill="CraftWoodPickaxe", score=1.0),
+            s.MilestoneCoverage(milestone="craft_stone_pickaxe"),
+        ],
+        "solver_code": "class BenchmarkSolver: pass",
+        "solver_certificate": "ab" * 32,
+        "planner": {"backend": "offline", "attempts": 1},
+        **fields,
+    }
     return s.EvaluationCreate(**values)
 
 
@@ -28,7 +49,7 @@ def test_evaluations_are_recorded_listed_and_filtered(client):
     run = client.create_run(s.RunCreate(client_key="run-1"))
     first = client.create_evaluation(evaluation(run_id=run.id, client_key="e1", iteration=2))
     again = client.create_evaluation(evaluation(run_id=run.id, client_key="e1", rates=(1.0, 0.25)))
-    assert again.id == first.id and again.score == pytest.approx(51 ** 0.5 - 1)  # same client key: the first record
+    assert again.id == first.id and again.score == pytest.approx(51**0.5 - 1)  # same client key: the first record
     client.create_evaluation(evaluation("dungeon", rates=(0.25, 0.25)))
     assert first.archive_revision > 0 and first.milestones[0].mean_step == 41.5 and first.coverage[1].skill is None
     assert first.reached_at[0] == [41, -1] and len(first.reached_at) == 16
@@ -68,22 +89,28 @@ def test_evaluations_survive_export_and_import(client, other_db_url):
         (copied,) = target.list_evaluations().items
         runs = {r.client_key: r.id for r in target.list_runs()}
         assert copied.run_id == runs["run-x"] and copied.client_key == "e-x"
-        assert [m.model_dump() for m in copied.milestones] == [m.model_dump() for m in client.list_evaluations().items[0].milestones]
+        assert [m.model_dump() for m in copied.milestones] == [
+            m.model_dump() for m in client.list_evaluations().items[0].milestones
+        ]
 
 
 def test_an_export_from_before_table1s_score_is_scored_again_on_import(client, other_db_url):
     client.create_evaluation(evaluation(client_key="old"))
     document = client.export()
     assert document["format_version"] == s.SCORE_FORMAT_VERSION
-    old = {**document, "format_version": 1, "evaluations": [
-        {**document["evaluations"][0], "score": 100 * (0.5 / 32) ** 0.5}]}  # the floor at 1/(2E), E = 16
+    old = {
+        **document,
+        "format_version": 1,
+        "evaluations": [{**document["evaluations"][0], "score": 100 * (0.5 / 32) ** 0.5}],
+    }  # the floor at 1/(2E), E = 16
     with live_archive(other_db_url) as other, ArchiveClient(other.url, TOKEN) as target:
         target.import_archive(old)
         (copied,) = target.list_evaluations().items
-        assert copied.score == pytest.approx(51 ** 0.5 - 1) and copied.score_unfloored == 0.0
+        assert copied.score == pytest.approx(51**0.5 - 1) and copied.score_unfloored == 0.0
         with pytest.raises(ArchiveError, match="does not follow from the milestone rates"):
-            target.import_archive({**old, "format_version": 2, "evaluations": [{**old["evaluations"][0],
-                                                                               "client_key": "new"}]})
+            target.import_archive(
+                {**old, "format_version": 2, "evaluations": [{**old["evaluations"][0], "client_key": "new"}]}
+            )
 
 
 def test_the_migration_scores_old_records_again_and_back(db_url):
@@ -112,12 +139,15 @@ def test_the_migration_scores_old_records_again_and_back(db_url):
         row = evaluation(rates=(0.5, 0.25)).model_dump(mode="json", exclude={"client_key", "run_id", "agent"})
         table = sa.Table("evaluations", sa.MetaData(), autoload_with=engine)
         with engine.begin() as connection:
-            connection.execute(table.insert().values({**row, "score": 1.0, "score_unfloored": 2.0, "archive_revision": 0,
-                                                      "created_at": sa.func.now()}))
+            connection.execute(
+                table.insert().values(
+                    {**row, "score": 1.0, "score_unfloored": 2.0, "archive_revision": 0, "created_at": sa.func.now()}
+                )
+            )
         migrate(command.upgrade, "head")
-        assert scores() == pytest.approx((51 ** 0.5 * 26 ** 0.5 - 1, 100 * 0.125 ** 0.5))
+        assert scores() == pytest.approx((51**0.5 * 26**0.5 - 1, 100 * 0.125**0.5))
         migrate(command.downgrade, "0007")
-        assert scores() == pytest.approx((100 * 0.125 ** 0.5,) * 2)  # no rate below the floor 1/32
+        assert scores() == pytest.approx((100 * 0.125**0.5,) * 2)  # no rate below the floor 1/32
         migrate(command.upgrade, "head")
     finally:
         engine.dispose()
@@ -151,17 +181,29 @@ def test_an_evaluation_names_its_agent_and_lists_filter_by_it(client, http):
 
 def test_analyses_are_recorded_listed_and_carried_by_export_and_import(client, http, other_db_url):
     run = client.create_run(s.RunCreate(client_key="run-a"))
-    payload = {"skills": [{"skill": "MineWood", "first": {"rate": 0.25}, "elite": {"rate": 0.5}, "gain": 0.25}],
-               "mean_gain": 0.25}
-    first = client.create_analysis(s.AnalysisCreate(client_key="a1", run_id=run.id, kind="refinement",
-                                                    checkpoint_step=8, env_step=2048, payload=payload))
+    payload = {
+        "skills": [{"skill": "MineWood", "first": {"rate": 0.25}, "elite": {"rate": 0.5}, "gain": 0.25}],
+        "mean_gain": 0.25,
+    }
+    first = client.create_analysis(
+        s.AnalysisCreate(
+            client_key="a1", run_id=run.id, kind="refinement", checkpoint_step=8, env_step=2048, payload=payload
+        )
+    )
     again = client.create_analysis(s.AnalysisCreate(client_key="a1", kind="refinement", payload={}))
     assert again.id == first.id and again.payload == payload  # the same client key: the first record
     client.create_analysis(s.AnalysisCreate(kind="other-kind", payload={"x": 1}))
     assert [a.id for a in client.list_analyses(kind="refinement").items] == [first.id]
     assert [a.id for a in client.list_analyses(run=run.id).items] == [first.id]
     assert len(client.list_analyses().items) == 2
-    for bad in ({"kind": "Refinement!", "payload": {}}, {"kind": "refinement"}, {"kind": "x", "payload": [], }):
+    for bad in (
+        {"kind": "Refinement!", "payload": {}},
+        {"kind": "refinement"},
+        {
+            "kind": "x",
+            "payload": [],
+        },
+    ):
         assert http.post("/v1/analyses", json=bad, headers=AUTH).status_code == 422
     assert http.post("/v1/analyses", json={"kind": "x", "payload": {}}).status_code == 401
     with pytest.raises(ArchiveError, match="no run 77"):

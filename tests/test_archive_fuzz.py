@@ -9,19 +9,25 @@ import os
 
 import pytest
 import schemathesis
+from archive_data import add_seed, skill
+from conftest import AUTH, TOKEN, live_archive
 from hypothesis import HealthCheck, given, settings
 from schemathesis.checks import not_a_server_error
 
-from archive_data import add_seed, skill
 from codesharp.clients.archive import ArchiveClient
-from conftest import AUTH, TOKEN, live_archive
 
 EXAMPLES_PER_OPERATION = int(os.environ.get("CODESHARP_FUZZ_EXAMPLES", "25"))
 
 
 def _fuzz_operation(operation) -> None:
     @given(case=operation.as_strategy())
-    @settings(max_examples=EXAMPLES_PER_OPERATION, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True, database=None)
+    @settings(
+        max_examples=EXAMPLES_PER_OPERATION,
+        deadline=None,
+        suppress_health_check=list(HealthCheck),
+        derandomize=True,
+        database=None,
+    )
     def run(case):
         case.call_and_validate(headers=AUTH, checks=[not_a_server_error])
 

@@ -1,5 +1,6 @@
 """The DAG kernels against plain references on random and hand-built graphs."""
 
+import itertools
 import random
 
 import pytest
@@ -46,7 +47,7 @@ def test_random_edges_detect_cycles_like_the_reference(seed):
     assert (cycle is not None) == reference_has_cycle(graph)
     if cycle:
         assert cycle[0] == cycle[-1]
-        assert all(nxt in graph[cur] for cur, nxt in zip(cycle, cycle[1:]))
+        assert all(nxt in graph[cur] for cur, nxt in itertools.pairwise(cycle))
 
 
 def test_hand_built_cases():

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import httpx
 import pytest
-
 from archive_data import add_seed, skill, version
-from codesharp.schemas import archive as s
 from conftest import TOKEN, live_archive
+
+from codesharp.schemas import archive as s
 
 pytestmark = pytest.mark.slow
 
@@ -25,8 +25,9 @@ ARTIFACTS = Path(os.environ.get("CODESHARP_ARTIFACTS", Path(__file__).parent.par
 def _chromium() -> str:
     found = shutil.which("chromium") or shutil.which("chromium-browser")
     if found is None:
-        pytest.fail("the browser tests need Chromium: apt-get install chromium (Debian), or put it on PATH",
-                    pytrace=False)
+        pytest.fail(
+            "the browser tests need Chromium: apt-get install chromium (Debian), or put it on PATH", pytrace=False
+        )
     return found
 
 
@@ -35,8 +36,11 @@ def browser():
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as playwright:
-        launched = playwright.chromium.launch(executable_path=_chromium(), headless=True,
-                                              args=["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"])
+        launched = playwright.chromium.launch(
+            executable_path=_chromium(),
+            headless=True,
+            args=["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"],
+        )
         yield launched
         launched.close()
 
@@ -50,8 +54,12 @@ class Page:
         self.tab.on("request", lambda request: self.requests.append(request.url))
         self.tab.on("pageerror", lambda error: self.errors.append(str(error)))
         self.tab.on("console", lambda message: self.errors.append(message.text) if message.type == "error" else None)
-        self.tab.on("response", lambda response: self.errors.append(f"{response.status} {response.url}")
-                    if response.status >= 400 else None)
+        self.tab.on(
+            "response",
+            lambda response: (
+                self.errors.append(f"{response.status} {response.url}") if response.status >= 400 else None
+            ),
+        )
 
     def open(self, hash_: str = "") -> None:
         self.tab.goto(f"{self.url}/{hash_}")
@@ -75,19 +83,54 @@ class Page:
 
 def _fill(client) -> None:
     add_seed(client)
-    client.create_skill(skill("MineWood", "FindTree", category="Gathering",
-                              code="class Skill:\n    def _finalize(self, prev, cur):\n        # wood\n        return 3, 1.0, True\n"))
-    client.create_skill(skill("PlaceTable", "MineWood", "FindTree", code=f"# {HOSTILE}\nclass Skill:\n    pass\n")
-                        .model_copy(update={"description": HOSTILE}))
-    client.add_version("MineWood", version("class Skill:  # shorter\n    pass\n", "FindTree", origin=s.SkillOrigin.mutation,
-                                           mutation_heuristic="Simplicity"))
+    client.create_skill(
+        skill(
+            "MineWood",
+            "FindTree",
+            category="Gathering",
+            code="class Skill:\n    def _finalize(self, prev, cur):\n        # wood\n        return 3, 1.0, True\n",
+        )
+    )
+    client.create_skill(
+        skill("PlaceTable", "MineWood", "FindTree", code=f"# {HOSTILE}\nclass Skill:\n    pass\n").model_copy(
+            update={"description": HOSTILE}
+        )
+    )
+    client.add_version(
+        "MineWood",
+        version(
+            "class Skill:  # shorter\n    pass\n",
+            "FindTree",
+            origin=s.SkillOrigin.mutation,
+            mutation_heuristic="Simplicity",
+        ),
+    )
     for step, value in ((1000, 0.1), (2000, 0.35), (3000, 0.6)):
         client.record_success_rates([s.SuccessRateIn(skill="MineWood", value=value, episodes=10, env_step=step)])
-    client.create_proposal(s.ProposalCreate(client_key="it1/p0", iteration=1, name=HOSTILE[:80], category="Crafting",
-                                            status=s.ProposalStatus.implement_failed, error=HOSTILE))
+    client.create_proposal(
+        s.ProposalCreate(
+            client_key="it1/p0",
+            iteration=1,
+            name=HOSTILE[:80],
+            category="Crafting",
+            status=s.ProposalStatus.implement_failed,
+            error=HOSTILE,
+        )
+    )
     client.upsert_iteration(s.IterationUpsert(number=1, phase=s.IterationPhase.discovery))
-    client.create_fm_call(s.FMCallCreate(role="judge", model="fake-model", prompt_hash="h" * 16, request={"q": HOSTILE},
-                                         response=HOSTILE, latency_s=0.42, iteration=1, tokens_in=12, tokens_out=34))
+    client.create_fm_call(
+        s.FMCallCreate(
+            role="judge",
+            model="fake-model",
+            prompt_hash="h" * 16,
+            request={"q": HOSTILE},
+            response=HOSTILE,
+            latency_s=0.42,
+            iteration=1,
+            tokens_in=12,
+            tokens_out=34,
+        )
+    )
 
 
 def test_the_page_shows_the_archive_live_as_text_and_stays_on_its_origin(browser, sqlite_template, tmp_path):
@@ -98,7 +141,9 @@ def test_the_page_shows_the_archive_live_as_text_and_stays_on_its_origin(browser
     with live_archive(f"sqlite:///{db}") as server, ArchiveClient(server.url, TOKEN) as client:
         _fill(client)
         headers = httpx.get(f"{server.url}/ui/", timeout=10).headers
-        assert "script-src 'self'" in headers["content-security-policy"] and headers["x-content-type-options"] == "nosniff"
+        assert (
+            "script-src 'self'" in headers["content-security-policy"] and headers["x-content-type-options"] == "nosniff"
+        )
         assert httpx.get(f"{server.url}/", timeout=10, follow_redirects=False).headers["location"] == "/ui/"
         page = Page(browser, server.url)
         page.open("ui/")
@@ -116,7 +161,9 @@ def test_the_page_shows_the_archive_live_as_text_and_stays_on_its_origin(browser
         # Clicking a node opens its page: code, pseudo-code, versions, the success-rate chart.
         page.tab.locator('.dag .node[data-name="MineWood"]').hover()  # its edges light up
         assert sorted(page.tab.locator(".dag line.hot").evaluate_all("ls => ls.map(l => l.dataset.source)")) == [
-            "FindTree", "MineWood"]
+            "FindTree",
+            "MineWood",
+        ]
         page.tab.locator('.dag .node[data-name="MineWood"]').click()
         page.rendered("skill", name="MineWood")
         assert "return 3, 1.0, True" in page.tab.locator("pre.code").inner_text()
@@ -129,7 +176,10 @@ def test_the_page_shows_the_archive_live_as_text_and_stays_on_its_origin(browser
         # Hostile text is shown as text, never run or parsed as HTML.
         page.open("ui/#/skill/PlaceTable")
         page.rendered("skill", name="PlaceTable")
-        assert HOSTILE in page.tab.locator("dl.facts").inner_text() and HOSTILE in page.tab.locator("pre.code").inner_text()
+        assert (
+            HOSTILE in page.tab.locator("dl.facts").inner_text()
+            and HOSTILE in page.tab.locator("pre.code").inner_text()
+        )
         page.open("ui/#/proposals")
         assert page.rendered("proposals")["rows"] == 1
         assert HOSTILE in page.tab.locator("table").inner_text()
@@ -158,10 +208,22 @@ def test_the_dag_of_500_skills_loads_and_renders(browser, sqlite_template, tmp_p
     shutil.copy(sqlite_template, db)
     with live_archive(f"sqlite:///{db}") as server, ArchiveClient(server.url, TOKEN) as client:
         for index, spec, code in synthetic_archive(500):  # the library, then realistic variants
-            client.create_skill(s.SkillCreate(
-                name=spec.name, category=spec.category, description=spec.description, index=index,
-                version=s.VersionCreate(code=code, success_condition=spec.success_condition, conditions=[
-                    s.ConditionCreate(condition=c.condition, prerequisite=c.prerequisite) for c in spec.conditions])))
+            client.create_skill(
+                s.SkillCreate(
+                    name=spec.name,
+                    category=spec.category,
+                    description=spec.description,
+                    index=index,
+                    version=s.VersionCreate(
+                        code=code,
+                        success_condition=spec.success_condition,
+                        conditions=[
+                            s.ConditionCreate(condition=c.condition, prerequisite=c.prerequisite)
+                            for c in spec.conditions
+                        ],
+                    ),
+                )
+            )
         page = Page(browser, server.url)
         started = time.perf_counter()
         page.open("ui/")

@@ -6,11 +6,11 @@ import secrets
 
 import httpx
 import pytest
+from conftest import AUTH, TOKEN, live_archive, new_database
+from sandbox_cases import skill
 
 from codesharp.schemas import archive as s
 from codesharp.sharp.check_result import CheckResult
-from conftest import AUTH, TOKEN, live_archive, new_database
-from sandbox_cases import skill
 
 # A skill carrying a 2^18-element int32 constant (every array within the sandbox's element
 # bound): a 1.4 MB artifact, the largest kind the sandbox certifies.
@@ -28,8 +28,10 @@ def certified():
     exported and certified like the sandbox's output."""
     from codesharp.sharp.certified import certify_trusted
 
-    return {index: certify_trusted(index, name, big_skill(index), KEY) for index, name in ((40, "MineWoodBig"),
-                                                                                            (2, "FindCow"))}
+    return {
+        index: certify_trusted(index, name, big_skill(index), KEY)
+        for index, name in ((40, "MineWoodBig"), (2, "FindCow"))
+    }
 
 
 @pytest.fixture
@@ -38,12 +40,22 @@ def sqlite_url(tmp_path, request):
 
 
 def new_skill(certified, proposal_id: int | None = None) -> s.SkillCreate:
-    return s.SkillCreate(name="MineWoodBig", category="Resource Gathering", description="Mine wood, with a big table.",
-                         iteration=1, index=40, version=s.VersionCreate(
-                             code=certified.code, certificate=certified.certificate, artifact=certified.artifact,
-                             success_condition="cur.inventory.wood >= 1", proposal_id=proposal_id,
-                             conditions=[s.ConditionCreate(condition="cur.inventory.wood >= 1", prerequisite="FindTree")]),
-                         embedding=s.EmbeddingIn(model="m", vector=[0.5] * 8))
+    return s.SkillCreate(
+        name="MineWoodBig",
+        category="Resource Gathering",
+        description="Mine wood, with a big table.",
+        iteration=1,
+        index=40,
+        version=s.VersionCreate(
+            code=certified.code,
+            certificate=certified.certificate,
+            artifact=certified.artifact,
+            success_condition="cur.inventory.wood >= 1",
+            proposal_id=proposal_id,
+            conditions=[s.ConditionCreate(condition="cur.inventory.wood >= 1", prerequisite="FindTree")],
+        ),
+        embedding=s.EmbeddingIn(model="m", vector=[0.5] * 8),
+    )
 
 
 def orchestrator(archive, events: list):
@@ -62,24 +74,41 @@ def test_the_sandbox_schema_and_archive_hold_one_artifact_bound(db_url, certifie
     assert len(certified[40].artifact) > 1_000_000  # the archive's former limit, 1 MiB
     # A write with every field at its bound, characters chosen to escape worst, fits the limit.
     worst = s.SkillCreate(
-        name="W" * 80, category="C" * 80, description="\x01" * s.MAX_TEXT_CHARS, index=s.MAX_INDEX,
-        version=s.VersionCreate(code="\x01" * s.MAX_CODE_CHARS, certificate="c" * 128, artifact='"' * s.MAX_ARTIFACT_CHARS,
-                                success_condition="\x01" * s.MAX_TEXT_CHARS, pseudo_code="\x01" * s.MAX_TEXT_CHARS,
-                                conditions=[s.ConditionCreate(condition="\x01" * s.MAX_TEXT_CHARS, prerequisite="P" * 80)]
-                                * s.MAX_CONDITIONS),
-        embedding=s.EmbeddingIn(model="m" * 200, vector=[-1.2345678901234567e-300] * s.MAX_EMBEDDING_DIM))
+        name="W" * 80,
+        category="C" * 80,
+        description="\x01" * s.MAX_TEXT_CHARS,
+        index=s.MAX_INDEX,
+        version=s.VersionCreate(
+            code="\x01" * s.MAX_CODE_CHARS,
+            certificate="c" * 128,
+            artifact='"' * s.MAX_ARTIFACT_CHARS,
+            success_condition="\x01" * s.MAX_TEXT_CHARS,
+            pseudo_code="\x01" * s.MAX_TEXT_CHARS,
+            conditions=[s.ConditionCreate(condition="\x01" * s.MAX_TEXT_CHARS, prerequisite="P" * 80)]
+            * s.MAX_CONDITIONS,
+        ),
+        embedding=s.EmbeddingIn(model="m" * 200, vector=[-1.2345678901234567e-300] * s.MAX_EMBEDDING_DIM),
+    )
     body = httpx.Request("POST", "http://x", json=worst.model_dump(mode="json")).content
     assert len(body) <= s.MAX_WRITE_BYTES
     # The certified big skill lands in an archive with the default limit; a body beyond it is 413.
     from archive_data import add_seed
+
     from codesharp.clients.archive import ArchiveClient
 
     with live_archive(db_url) as server, ArchiveClient(server.url, TOKEN) as client:
         add_seed(client)
         made = client.create_skill(new_skill(certified[40]))
-        assert made.name == "MineWoodBig" and client.get_skill("MineWoodBig", artifacts=True).artifact == certified[40].artifact
-        over = httpx.post(f"{server.url}/v1/skills", content=b" " * (s.MAX_WRITE_BYTES + 1), timeout=60,
-                          headers={"Content-Type": "application/json", **AUTH})
+        assert (
+            made.name == "MineWoodBig"
+            and client.get_skill("MineWoodBig", artifacts=True).artifact == certified[40].artifact
+        )
+        over = httpx.post(
+            f"{server.url}/v1/skills",
+            content=b" " * (s.MAX_WRITE_BYTES + 1),
+            timeout=60,
+            headers={"Content-Type": "application/json", **AUTH},
+        )
         assert over.status_code == 413 and str(s.MAX_WRITE_BYTES) in over.json()["detail"]
 
 
@@ -88,14 +117,18 @@ def test_only_the_archives_refusals_fail_a_write():
     from codesharp_orchestrator.loop import refusal
 
     assert refusal(ArchiveError(413, "request body over the limit of 1 bytes", "POST", "/v1/skills")) == (
-        "the archive refused the write (413): request body over the limit of 1 bytes")
-    assert refusal(ArchiveError(409, "name taken", "POST", "/v1/skills")).startswith("the archive refused the write (409)")
+        "the archive refused the write (413): request body over the limit of 1 bytes"
+    )
+    assert refusal(ArchiveError(409, "name taken", "POST", "/v1/skills")).startswith(
+        "the archive refused the write (409)"
+    )
     assert refusal(ArchiveUnavailable(503, "down", "POST", "/v1/skills")) is None
     assert refusal(ArchiveError(500, "bug", "POST", "/v1/skills")) is None and refusal(ValueError("x")) is None
 
 
 def test_a_refused_candidate_fails_its_proposal_and_a_resume_finds_it_decided(sqlite_url, certified):
     from archive_data import add_seed
+
     from codesharp.clients.archive import ArchiveClient, AsyncArchiveClient
     from codesharp_orchestrator.loop import DECIDED, UNIMPLEMENTABLE
 
@@ -109,20 +142,32 @@ def test_a_refused_candidate_fails_its_proposal_and_a_resume_finds_it_decided(sq
             async with AsyncArchiveClient(server.url, TOKEN, attempts=2) as archive:
                 made = s.ProposalCreate(client_key="it1/p0", iteration=1, name="MineWoodBig")
                 record = await archive.create_proposal(made)
-                accepted = await orchestrator(archive, events).accept_skill(1, record, new_skill(certified[40], record.id))
-                return record, accepted, await archive.create_proposal(made), [k.name async for k in archive.iter_skills()]
+                accepted = await orchestrator(archive, events).accept_skill(
+                    1, record, new_skill(certified[40], record.id)
+                )
+                return (
+                    record,
+                    accepted,
+                    await archive.create_proposal(made),
+                    [k.name async for k in archive.iter_skills()],
+                )
 
         record, accepted, again, names = asyncio.run(refused())
     assert accepted is False
     assert again.id == record.id and again.status == s.ProposalStatus.archive_refused
     assert again.status in DECIDED and again.status in UNIMPLEMENTABLE  # a resume keeps it; the proposer hears of it
-    assert again.error == again.reason == f"the archive refused the write (413): request body over the limit of {limit} bytes"
+    assert (
+        again.error
+        == again.reason
+        == f"the archive refused the write (413): request body over the limit of {limit} bytes"
+    )
     assert events == [{"event": "archive_refused", "iteration": 1, "proposal": "MineWoodBig", "error": again.error}]
     assert "MineWoodBig" not in names
 
 
 def test_a_refused_mutation_is_rejected_with_the_archives_reason(sqlite_url, certified):
     from archive_data import add_seed
+
     from codesharp.clients.archive import ArchiveClient, AsyncArchiveClient
     from codesharp.fm.context import ArchiveSkill
     from codesharp.fm.parsers import parse_mutation
@@ -141,8 +186,12 @@ def test_a_refused_mutation_is_rejected_with_the_archives_reason(sqlite_url, cer
 "Mutation Starting Conditions": {"Condition 1": ["cur.inventory.wood >= 1", "FindTree"]}
 </mutation_end>""")
     variant = certified[2]
-    impl = Implementation(name="FindCow", index=2, code=variant.code,
-                          check=CheckResult(ok=True, stage="accepted", prerequisites=[0], source=variant.code))
+    impl = Implementation(
+        name="FindCow",
+        index=2,
+        code=variant.code,
+        check=CheckResult(ok=True, stage="accepted", prerequisites=[0], source=variant.code),
+    )
     events = []
     with live_archive(sqlite_url, max_body_bytes=1 << 20) as server:
         with ArchiveClient(server.url, TOKEN) as sync:
@@ -154,8 +203,11 @@ def test_a_refused_mutation_is_rejected_with_the_archives_reason(sqlite_url, cer
         async def refused():
             async with AsyncArchiveClient(server.url, TOKEN, attempts=2) as archive:
                 parent = ArchiveSkill.from_public(await archive.get_skill("FindCow"))
-                record = await archive.create_mutation(s.MutationCreate(iteration=3, skill="FindCow", parent_version=1,
-                                                                        heuristic=s.MutationHeuristic.simplicity))
+                record = await archive.create_mutation(
+                    s.MutationCreate(
+                        iteration=3, skill="FindCow", parent_version=1, heuristic=s.MutationHeuristic.simplicity
+                    )
+                )
                 plan = Refinement(parent, 1, None, [(record, mutation)], [impl], [variant])
                 promoted = await orchestrator(archive, events).compare_mutations(3, plan, measured())
                 return promoted, (await archive.list_mutations()).items, (await archive.get_skill("FindCow")).version

@@ -9,11 +9,11 @@ import time
 
 import httpx
 import pytest
-
 from archive_data import add_seed, skill
+from conftest import AUTH, TOKEN, live_archive, new_database
+
 from codesharp.clients.archive import ArchiveClient, ArchiveError
 from codesharp.clients.signing import SIGNATURE_HEADER, SignatureError, signature, signing_key, verify
-from conftest import AUTH, TOKEN, live_archive, new_database
 
 
 class Relay:
@@ -84,7 +84,7 @@ def test_a_relay_captures_nothing_it_can_use_again(sqlite_url):
         assert TOKEN.encode() not in captured and b"authorization" not in captured.lower()
         assert captured.count(SIGNATURE_HEADER.encode()) == 3  # the three seed skills, each signed
         # Each captured write, sent again byte for byte, is refused: its nonce is used.
-        first = captured[captured.index(b"POST "):]
+        first = captured[captured.index(b"POST ") :]
         first = first[: first.index(b"\r\n\r\n") + 4 + int(re.search(rb"content-length: (\d+)", first, re.I)[1])]
         status, body = send_raw(server.port, first.replace(b"Connection: keep-alive", b"Connection: close"))
         assert status == 401 and b"sent before" in body and b"replayed request is refused" in body
@@ -98,7 +98,10 @@ def test_a_relay_captures_nothing_it_can_use_again(sqlite_url):
 
 def test_a_clock_beyond_the_window_is_refused_with_the_reason(sqlite_url):
     key = signing_key(TOKEN)
-    with live_archive(sqlite_url, signature_window_s=60) as server, httpx.Client(base_url=server.url, timeout=30) as http:
+    with (
+        live_archive(sqlite_url, signature_window_s=60) as server,
+        httpx.Client(base_url=server.url, timeout=30) as http,
+    ):
         body = skill("FindTree").model_dump_json().encode()
         headers = {"Content-Type": "application/json"}
         for skew, expected in ((-600, 401), (600, 401), (-30, 201)):
@@ -110,7 +113,9 @@ def test_a_clock_beyond_the_window_is_refused_with_the_reason(sqlite_url):
         unsigned = http.post("/v1/skills", content=body, headers=headers)
         assert unsigned.status_code == 401 and "needs a signature" in unsigned.json()["detail"]
         wrong_key = signature(signing_key("another-run-token-0123456789abcdef"), "POST", b"/v1/skills", body)
-        assert http.post("/v1/skills", content=body, headers={**headers, SIGNATURE_HEADER: wrong_key}).status_code == 401
+        assert (
+            http.post("/v1/skills", content=body, headers={**headers, SIGNATURE_HEADER: wrong_key}).status_code == 401
+        )
         malformed = http.post("/v1/skills", content=body, headers={**headers, SIGNATURE_HEADER: "t=1,s=zz"})
         assert malformed.status_code == 401 and "malformed" in malformed.json()["detail"]
         by_hand = http.post("/v1/skills", json=skill("FindLake").model_dump(mode="json"), headers=AUTH)
@@ -121,8 +126,12 @@ def test_a_signature_covers_method_target_body_time_and_nonce():
     key, body = signing_key(TOKEN), b'{"a": 1}'
     header = signature(key, "PATCH", b"/v1/proposals/3?x=1", body, 1_000, "ab" * 16)
     assert verify(key, "PATCH", b"/v1/proposals/3?x=1", body, header, 1_010) == (1_000, "ab" * 16)
-    for method, target, changed in (("POST", b"/v1/proposals/3?x=1", body), ("PATCH", b"/v1/proposals/4?x=1", body),
-                                    ("PATCH", b"/v1/proposals/3?x=2", body), ("PATCH", b"/v1/proposals/3?x=1", b"{}")):
+    for method, target, changed in (
+        ("POST", b"/v1/proposals/3?x=1", body),
+        ("PATCH", b"/v1/proposals/4?x=1", body),
+        ("PATCH", b"/v1/proposals/3?x=2", body),
+        ("PATCH", b"/v1/proposals/3?x=1", b"{}"),
+    ):
         with pytest.raises(SignatureError, match="does not match"):
             verify(key, method, target, changed, header, 1_010)
     with pytest.raises(SignatureError, match="does not match"):
@@ -135,8 +144,10 @@ def test_the_typed_client_signs_and_retries_with_a_fresh_nonce(sqlite_url):
         first = client.create_skill(skill("MineWood", "FindTree"))
         again = client.create_skill(skill("MineWood", "FindTree"))  # the same write, signed anew: idempotent
         assert first.name == again.name == "MineWood"
-    with live_archive(sqlite_url) as server, ArchiveClient(server.url, "another-run-token-0123456789abcdef",
-                                                          attempts=1) as other:
+    with (
+        live_archive(sqlite_url) as server,
+        ArchiveClient(server.url, "another-run-token-0123456789abcdef", attempts=1) as other,
+    ):
         with pytest.raises(ArchiveError):
             other.create_skill(skill("CraftTable", "MineWood"))
 
@@ -152,12 +163,23 @@ def test_a_nonce_the_database_cannot_record_is_a_retryable_503(sqlite_url, monke
         locker = sqlite3.connect(sqlite_url.removeprefix("sqlite:///"), isolation_level=None)
         locker.execute("BEGIN EXCLUSIVE")  # another writer holds the database
         try:
-            busy = http.post("/v1/skills", content=body, headers={"Content-Type": "application/json",
-                                                                   SIGNATURE_HEADER: signature(key, "POST", b"/v1/skills", body)})
+            busy = http.post(
+                "/v1/skills",
+                content=body,
+                headers={
+                    "Content-Type": "application/json",
+                    SIGNATURE_HEADER: signature(key, "POST", b"/v1/skills", body),
+                },
+            )
         finally:
             locker.execute("ROLLBACK")
             locker.close()
-        assert busy.status_code == 503 and busy.headers["retry-after"] == "1" and "retry shortly" in busy.json()["detail"]
-        retried = http.post("/v1/skills", content=body, headers={"Content-Type": "application/json",
-                                                                  SIGNATURE_HEADER: signature(key, "POST", b"/v1/skills", body)})
+        assert (
+            busy.status_code == 503 and busy.headers["retry-after"] == "1" and "retry shortly" in busy.json()["detail"]
+        )
+        retried = http.post(
+            "/v1/skills",
+            content=body,
+            headers={"Content-Type": "application/json", SIGNATURE_HEADER: signature(key, "POST", b"/v1/skills", body)},
+        )
         assert retried.status_code == 201

@@ -7,8 +7,8 @@ import threading
 import time
 
 import orjson
-
 from archive_data import skill
+
 from codesharp_archive import crud
 from codesharp_archive.db import make_engine
 from codesharp_archive.store import Store, _Batch

@@ -10,7 +10,6 @@ import subprocess
 import sys
 
 import pytest
-
 from run_setup import COMPILE_WAIT_S, TINY_RUN
 from tensorboard_events import tensorboard_tags
 
@@ -20,8 +19,13 @@ STEPS = 4 * 16 * 16  # 4 updates of 16 environments x 16 steps
 
 
 def codesharp(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "codesharp.cli", *args], capture_output=True, text=True,
-                          timeout=COMPILE_WAIT_S, env=os.environ)
+    return subprocess.run(
+        [sys.executable, "-m", "codesharp.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=COMPILE_WAIT_S,
+        env=os.environ,
+    )
 
 
 def events(out: subprocess.CompletedProcess) -> list[dict]:
@@ -39,8 +43,19 @@ def config(tmp_path_factory):
 @pytest.fixture(scope="module")
 def craftax_run(tmp_path_factory, config):
     run_dir = tmp_path_factory.mktemp("baseline") / "craftax"
-    first = events(codesharp("baseline", "craftax-rewards", "--config", str(config), "--steps", str(STEPS),
-                             "--run-dir", str(run_dir), "--json"))
+    first = events(
+        codesharp(
+            "baseline",
+            "craftax-rewards",
+            "--config",
+            str(config),
+            "--steps",
+            str(STEPS),
+            "--run-dir",
+            str(run_dir),
+            "--json",
+        )
+    )
     return run_dir, first
 
 
@@ -57,19 +72,25 @@ def test_ppo_on_craftax_rewards_writes_a_run_directory(craftax_run):
     tags = tensorboard_tags(run_dir / "tensorboard")
     assert {"sps", "reward/mean", "return/mean", "learning_rate"} <= tags
     with sqlite3.connect(run_dir / "archive.db") as db:
-        (name, config, status), = db.execute("SELECT name, config, status FROM runs").fetchall()
+        ((name, config, status),) = db.execute("SELECT name, config, status FROM runs").fetchall()
     assert name == "craftax-rewards" and status == "completed" and json.loads(config)["agent"] == "craftax-rewards"
     assert json.loads(config)["config"]["env"]["reward"] == "craftax"
 
 
 def test_a_baseline_resumes_to_a_longer_budget_and_refuses_bad_input(craftax_run, config, tmp_path):
     run_dir, _ = craftax_run
-    resumed = events(codesharp("baseline", "craftax-rewards", "--run-dir", str(run_dir), "--resume",
-                               "--steps", str(2 * STEPS), "--json"))
+    resumed = events(
+        codesharp(
+            "baseline", "craftax-rewards", "--run-dir", str(run_dir), "--resume", "--steps", str(2 * STEPS), "--json"
+        )
+    )
     assert resumed[0] == {"event": "started", "updates": 8, "restored_from": 4}
     assert resumed[-1]["updates"] == 8 and resumed[-1]["env_steps"] == 2 * STEPS
     for args, message in (
-        (("craftax-rewards", "--resume", "--run-dir", str(tmp_path)), "--resume needs --run-dir of an earlier baseline"),
+        (
+            ("craftax-rewards", "--resume", "--run-dir", str(tmp_path)),
+            "--resume needs --run-dir of an earlier baseline",
+        ),
         (("task-expert", "--benchmark", "crafting", "--resume", "--run-dir", str(run_dir)), "holds craftax-rewards"),
         (("craftax-rewards", "--run-dir", str(run_dir)), "holds a run already"),
         (("craftax-rewards", "--steps", "0", "--run-dir", str(tmp_path / "x")), "--steps must be at least 1"),
@@ -88,8 +109,9 @@ def test_a_baseline_is_evaluated_acting_on_its_own(craftax_run):
     crafting = summary["benchmarks"]["crafting"]
     assert crafting["episodes"] == 4 and crafting["max_steps"] == 32 and len(crafting["milestones"]) == 5
     with sqlite3.connect(run_dir / "archive.db") as db:
-        (agent, benchmark, solver, planner), = db.execute(
-            "SELECT agent, benchmark, solver_code, planner FROM evaluations").fetchall()
+        ((agent, benchmark, solver, planner),) = db.execute(
+            "SELECT agent, benchmark, solver_code, planner FROM evaluations"
+        ).fetchall()
     assert (agent, benchmark, solver, json.loads(planner)) == ("craftax-rewards", "crafting", "", {"backend": "none"})
     report = codesharp("report", "--run-dir", str(run_dir), "--run-dir", str(run_dir), "-o", str(run_dir / "report"))
     assert report.returncode == 0, report.stderr[-3000:]
@@ -99,8 +121,21 @@ def test_a_baseline_is_evaluated_acting_on_its_own(craftax_run):
 
 def test_a_task_expert_trains_on_its_milestones_and_is_scored_on_its_benchmark(config, tmp_path):
     run_dir = tmp_path / "expert"
-    trained = events(codesharp("baseline", "task-expert", "--benchmark", "crafting", "--config", str(config),
-                               "--steps", str(STEPS), "--run-dir", str(run_dir), "--json"))
+    trained = events(
+        codesharp(
+            "baseline",
+            "task-expert",
+            "--benchmark",
+            "crafting",
+            "--config",
+            str(config),
+            "--steps",
+            str(STEPS),
+            "--run-dir",
+            str(run_dir),
+            "--json",
+        )
+    )
     assert trained[-1]["agent"] == "task-expert:crafting"
     assert json.loads((run_dir / "run.json").read_text())["agent"] == "task-expert:crafting"
     (summary,) = events(codesharp("eval", "--run-dir", str(run_dir), "--json"))  # its own benchmark by default

@@ -23,8 +23,10 @@ def _options(parser: argparse.ArgumentParser):
 
 
 def test_help_imports_no_jax():
-    probe = ("import sys; from codesharp.cli import build_parser; build_parser(); "
-             "print(sorted(m for m in ('jax', 'craftax', 'flax', 'torch', 'ray') if m in sys.modules))")
+    probe = (
+        "import sys; from codesharp.cli import build_parser; build_parser(); "
+        "print(sorted(m for m in ('jax', 'craftax', 'flax', 'torch', 'ray') if m in sys.modules))"
+    )
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=True)
     assert done.stdout.strip() == "[]", done.stdout
 

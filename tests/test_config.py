@@ -7,19 +7,39 @@ from codesharp.config import PRESETS, ConfigError, RunConfig, load_config
 
 def test_paper_preset_is_tables_6_to_8():
     paper = PRESETS["paper"]
-    assert (paper.network.num_layers, paper.network.num_heads, paper.network.d_model, paper.network.qkv_dim,
-            paper.network.mlp_dim, paper.network.memory, paper.network.gate_bias) == (2, 8, 256, 256, 256, 128, 2.0)
+    assert (
+        paper.network.num_layers,
+        paper.network.num_heads,
+        paper.network.d_model,
+        paper.network.qkv_dim,
+        paper.network.mlp_dim,
+        paper.network.memory,
+        paper.network.gate_bias,
+    ) == (2, 8, 256, 256, 256, 128, 2.0)
     assert paper.ppo.rollout == 128  # gradient window
-    assert (paper.ppo.learning_rate, paper.ppo.final_learning_rate, paper.ppo.gamma, paper.ppo.entropy,
-            paper.ppo.clip, paper.ppo.gae_lambda) == (2e-5, 2e-6, 0.99, 0.02, 0.2, 0.99)
+    assert (
+        paper.ppo.learning_rate,
+        paper.ppo.final_learning_rate,
+        paper.ppo.gamma,
+        paper.ppo.entropy,
+        paper.ppo.clip,
+        paper.ppo.gae_lambda,
+    ) == (2e-5, 2e-6, 0.99, 0.02, 0.2, 0.99)
     assert paper.env.num_envs == 512
     assert paper.schedule_updates() == 100 * 10 * 4096 // 128  # the iterations' budget
     assert paper.env_step_budget == 100 * 10 * 4096 * 512 and round(paper.env_step_budget / 1e9, 1) == 2.1  # Table 7
     assert paper.schedule_updates() * paper.ppo.rollout * paper.env.num_envs == paper.env_step_budget
     assert (paper.env.episode_length, paper.env.target_timeout) == (4096, 300)
     loop = paper.loop
-    assert (loop.iterations, loop.training_episodes, loop.mutation_start, loop.proposals, loop.mutations,
-            loop.judge_keep, loop.repairs) == (100, 10, 15, 10, 5, 2, 3)
+    assert (
+        loop.iterations,
+        loop.training_episodes,
+        loop.mutation_start,
+        loop.proposals,
+        loop.mutations,
+        loop.judge_keep,
+        loop.repairs,
+    ) == (100, 10, 15, 10, 5, 2, 3)
     assert paper.learner.learnability_episodes == 5  # Table 6: proposal evaluation episodes
 
 
@@ -40,16 +60,19 @@ def test_toml_overrides(tmp_path):
     assert config.network == PRESETS["demo"].network
 
 
-@pytest.mark.parametrize("text, message", [
-    ("[ppo]\nlr = 1\n", "unknown key ppo.lr; valid keys"),
-    ("[nope]\nx = 1\n", "unknown key nope"),
-    ("ppo = 3\n", "must be a table"),
-    ("[env]\nnum_envs = 'many'\n", "env.num_envs must be a int"),
-    ("[env]\nreward_scaling = 1\n", "env.reward_scaling must be a bool"),
-    ("[env]\nnum_envs = 30\n", "divisible by ppo.minibatches"),
-    ("[learner]\ntau_learn = 1.5\n", "tau_learn must be in"),
-    ("[ppo\n", "cannot read config file"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[ppo]\nlr = 1\n", "unknown key ppo.lr; valid keys"),
+        ("[nope]\nx = 1\n", "unknown key nope"),
+        ("ppo = 3\n", "must be a table"),
+        ("[env]\nnum_envs = 'many'\n", "env.num_envs must be a int"),
+        ("[env]\nreward_scaling = 1\n", "env.reward_scaling must be a bool"),
+        ("[env]\nnum_envs = 30\n", "divisible by ppo.minibatches"),
+        ("[learner]\ntau_learn = 1.5\n", "tau_learn must be in"),
+        ("[ppo\n", "cannot read config file"),
+    ],
+)
 def test_bad_config_files_say_what_to_fix(tmp_path, text, message):
     path = tmp_path / "bad.toml"
     path.write_text(text)
@@ -96,16 +119,24 @@ def test_every_setting_is_read():
 
     root = Path(__file__).resolve().parents[1]
     own = Path(config_module.__file__)
-    sources = "\n".join(p.read_text() for d in ("shared", "services") for p in (root / d).rglob("*.py")
-                        if p.resolve() != own.resolve())
-    read_by_methods = {node.attr for fn in ast.walk(ast.parse(own.read_text()))
-                       if isinstance(fn, ast.FunctionDef) and fn.name != "__post_init__"
-                       for node in ast.walk(fn) if isinstance(node, ast.Attribute)}
+    sources = "\n".join(
+        p.read_text() for d in ("shared", "services") for p in (root / d).rglob("*.py") if p.resolve() != own.resolve()
+    )
+    read_by_methods = {
+        node.attr
+        for fn in ast.walk(ast.parse(own.read_text()))
+        if isinstance(fn, ast.FunctionDef) and fn.name != "__post_init__"
+        for node in ast.walk(fn)
+        if isinstance(node, ast.Attribute)
+    }
     config = load_config("paper")
-    unread = [f"{section.name}.{field.name}" for section in dataclasses.fields(config)
-              if dataclasses.is_dataclass(value := getattr(config, section.name))
-              for field in dataclasses.fields(value)
-              if field.name not in read_by_methods and not re.search(rf"\.{field.name}\b", sources)]
+    unread = [
+        f"{section.name}.{field.name}"
+        for section in dataclasses.fields(config)
+        if dataclasses.is_dataclass(value := getattr(config, section.name))
+        for field in dataclasses.fields(value)
+        if field.name not in read_by_methods and not re.search(rf"\.{field.name}\b", sources)
+    ]
     assert unread == []
 
 
@@ -121,13 +152,19 @@ def test_the_learning_rate_decays_over_the_runs_budget_or_a_fixed_count():
     assert load_config("demo", overrides={"ppo": {"total_updates": 50}}).schedule_updates() == 50
     ppo = demo.ppo
     rates = [float(learning_rate(ppo, 96, u)) for u in (0, 48, 96, 200)]
-    assert rates == pytest.approx([ppo.learning_rate, (ppo.learning_rate + ppo.final_learning_rate) / 2,
-                                   ppo.final_learning_rate, ppo.final_learning_rate])
+    assert rates == pytest.approx(
+        [
+            ppo.learning_rate,
+            (ppo.learning_rate + ppo.final_learning_rate) / 2,
+            ppo.final_learning_rate,
+            ppo.final_learning_rate,
+        ]
+    )
     steps = ppo.epochs * ppo.minibatches  # optimiser steps per update: the same line as optax's
     reference = optax.linear_schedule(ppo.learning_rate, ppo.final_learning_rate, 96 * steps)
     counts = np.arange(0, 120 * steps, 7)
-    np.testing.assert_allclose([float(learning_rate(ppo, 96, c / steps)) for c in counts],
-                               [float(reference(c)) for c in counts], rtol=1e-5)
+    np.testing.assert_allclose(
+        [float(learning_rate(ppo, 96, c / steps)) for c in counts], [float(reference(c)) for c in counts], rtol=1e-5
+    )
     with pytest.raises(ConfigError, match="total_updates"):
         load_config("demo", overrides={"ppo": {"total_updates": -1}})
-

@@ -14,16 +14,26 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 SECRETS = {"CODESHARP_ARCHIVE_TOKEN": "t0ken", "CODESHARP_DB_PASSWORD": "pw", "CODESHARP_RAY_TOKEN": "r" * 64}
-PROFILES = {"": {"postgres", "archive", "ray-head", "ray-worker", "run", "tensorboard"},
-            "gpu": {"ray-worker-gpu"}, "vllm": {"ray-worker-gpu", "vllm"}, "ollama": {"ollama"}}
+PROFILES = {
+    "": {"postgres", "archive", "ray-head", "ray-worker", "run", "tensorboard"},
+    "gpu": {"ray-worker-gpu"},
+    "vllm": {"ray-worker-gpu", "vllm"},
+    "ollama": {"ollama"},
+}
 
 
 def compose_config(env, *args: str):
     binary = shutil.which("docker-compose")
     if binary is None:
         pytest.fail("docker-compose is missing: apt-get install docker-compose (.ci/run installs it)", pytrace=False)
-    return subprocess.run([binary, "-f", str(ROOT / "docker-compose.yml"), *args, "config"], capture_output=True, text=True,
-                          env={k: v for k, v in {**os.environ, **env}.items() if v is not None}, timeout=60, cwd=ROOT)
+    return subprocess.run(
+        [binary, "-f", str(ROOT / "docker-compose.yml"), *args, "config"],
+        capture_output=True,
+        text=True,
+        env={k: v for k, v in {**os.environ, **env}.items() if v is not None},
+        timeout=60,
+        cwd=ROOT,
+    )
 
 
 def _port(port) -> tuple[str, int]:
@@ -87,8 +97,11 @@ def test_compose_refuses_to_start_without_each_secret(missing):
 def test_env_example_names_every_variable_the_compose_file_reads():
     text = (ROOT / "docker-compose.yml").read_text()
     read = set(re.findall(r"(?<!\$)\$\{([A-Z_][A-Z0-9_]*)", text))
-    named = {line.split("=", 1)[0] for line in (ROOT / ".env.example").read_text().splitlines()
-             if line and not line.startswith("#")}
+    named = {
+        line.split("=", 1)[0]
+        for line in (ROOT / ".env.example").read_text().splitlines()
+        if line and not line.startswith("#")
+    }
     assert read <= named, read - named
 
 
@@ -112,7 +125,9 @@ def _commands() -> list[list[str]]:
 def _help(command: list[str]) -> str:
     words = [w for w in command if not w.startswith("-")]
     sub = words[:3] if words[:2] == ["codesharp", "archive"] else words[:2]
-    binary = [sys.executable, "-m", "codesharp.cli"] if sub[0] == "codesharp" else [str(Path(sys.executable).parent / "ray")]
+    binary = (
+        [sys.executable, "-m", "codesharp.cli"] if sub[0] == "codesharp" else [str(Path(sys.executable).parent / "ray")]
+    )
     result = subprocess.run([*binary, *sub[1:], "--help"], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, (command, result.stderr[-2000:])
     return result.stdout
@@ -120,8 +135,12 @@ def _help(command: list[str]) -> str:
 
 def test_every_command_the_services_and_images_run_exists_with_its_options():
     commands = _commands()
-    assert {tuple(c[:3]) for c in commands} >= {("codesharp", "archive", "serve"), ("ray", "start", "--head"),
-                                               ("codesharp", "run", "--json"), ("ray", "health-check", "--address")}
+    assert {tuple(c[:3]) for c in commands} >= {
+        ("codesharp", "archive", "serve"),
+        ("ray", "start", "--head"),
+        ("codesharp", "run", "--json"),
+        ("ray", "health-check", "--address"),
+    }
     for command in commands:
         text = _help(command)
         for option in (w.split("=", 1)[0] for w in command if w.startswith("--")):

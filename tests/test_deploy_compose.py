@@ -36,13 +36,13 @@ from pathlib import Path
 import httpx
 import pytest
 import yaml
+from conftest import new_database
+from run_setup import COMPILE_WAIT_S, RUN_MODULE_TIMEOUT_S, TINY_RUN, Run, archive_state, start_service, stop_group
+from test_deploy import compose_config
 
 from codesharp.fm.fake_server import FakeFM, Step
 from codesharp.localserver import ThreadedServer, free_port
 from codesharp.sharp.library import library_by_name
-from conftest import new_database
-from run_setup import COMPILE_WAIT_S, RUN_MODULE_TIMEOUT_S, TINY_RUN, Run, archive_state, start_service, stop_group
-from test_deploy import compose_config
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(RUN_MODULE_TIMEOUT_S)]
 
@@ -61,15 +61,19 @@ PROPOSAL = """</proposal_start>
 # MineWood again with a 2^18-element int32 constant: a certified 1.4 MB artifact, over the
 # archive's 1 MiB request limit in this stack, so its write is refused (issue 39, point 2).
 PROPOSAL_BIG = PROPOSAL.replace('"MineWood"', '"MineWoodBig"')
-BIG_SUCCESS = ("(cur.inventory.wood > prev.inventory.wood) & "
-               "(jnp.asarray(list(range(262144)), dtype=jnp.int32)[cur.inventory.wood] >= 0)")
+BIG_SUCCESS = (
+    "(cur.inventory.wood > prev.inventory.wood) & "
+    "(jnp.asarray(list(range(262144)), dtype=jnp.int32)[cur.inventory.wood] >= 0)"
+)
 ARCHIVE_LIMIT = 1 << 20
 
 
 def judge(prompt: str) -> str:
     """Keeps every candidate."""
-    picks = [{"Skill Names": name, "Proposal Index": int(i), "Decision Reason": "Wood unlocks crafting."}
-             for i, name in re.findall(r"^Candidate (\d+): (\w+) \(", prompt, re.M)]
+    picks = [
+        {"Skill Names": name, "Proposal Index": int(i), "Decision Reason": "Wood unlocks crafting."}
+        for i, name in re.findall(r"^Candidate (\d+): (\w+) \(", prompt, re.M)
+    ]
     return f"</decision_start>\n{json.dumps(picks)}\n</decision_end>"
 
 
@@ -77,8 +81,10 @@ def implementation(index: int, name: str) -> str:
     code = library_by_name()["MineWood"].to_code(index, SEED_INDICES)
     if name == "MineWoodBig":
         code = code.replace("success = cur.inventory.wood > prev.inventory.wood", f"success = {BIG_SUCCESS}")
-    return (f'</start_proposal>\n"Skill Name": "{name}",\n"Skill Index": "{index}",\n'
-            f'"Skill Description": "Collect wood.",\n"Skill Function": ```python\n{code}```\n</end_proposal>')
+    return (
+        f'</start_proposal>\n"Skill Name": "{name}",\n"Skill Index": "{index}",\n'
+        f'"Skill Description": "Collect wood.",\n"Skill Function": ```python\n{code}```\n</end_proposal>'
+    )
 
 
 class ScriptedModel:
@@ -92,7 +98,9 @@ class ScriptedModel:
         prompt = body["messages"][1]["content"]  # after the system message
         if prompt.startswith("You teach an agent"):
             self.proposals += 1
-            return Step(content={1: PROPOSAL, 2: PROPOSAL_BIG}.get(self.proposals, "I like trains. </proposal_start> {{{"))
+            return Step(
+                content={1: PROPOSAL, 2: PROPOSAL_BIG}.get(self.proposals, "I like trains. </proposal_start> {{{")
+            )
         if prompt.startswith("You are a JAX programmer"):
             name = "MineWoodBig" if "MineWoodBig" in prompt else "MineWood"
             return Step(content=implementation(int(re.search(r"Use index (\d+)", prompt).group(1)), name))
@@ -119,7 +127,7 @@ class Localised:
         if previous == "--port" and word.isdigit() and (service, int(word)) in self.ports:
             word = str(self.ports[service, int(word)])
         word = word.replace("0.0.0.0", "127.0.0.1").replace("$$", "$")  # config keeps $$; a container gets $
-        return str(self.runs) + word[len("/runs"):] if word.startswith("/runs") else word
+        return str(self.runs) + word[len("/runs") :] if word.startswith("/runs") else word
 
     def command(self, service: str, words: list[str]) -> list[str]:
         return [self.word(w, service, words[i - 1] if i else "") for i, w in enumerate(words)]
@@ -133,9 +141,14 @@ class Localised:
 def _ray_node_options(temp_dir: str) -> list[str]:
     """What two Ray nodes on one machine need apart: their own temporary directory, the
     loopback address, and free ports for the per-node agents."""
-    return [f"--temp-dir={temp_dir}", "--node-ip-address=127.0.0.1", f"--dashboard-agent-listen-port={free_port()}",
-            f"--dashboard-agent-grpc-port={free_port()}", f"--metrics-export-port={free_port()}",
-            f"--runtime-env-agent-port={free_port()}"]
+    return [
+        f"--temp-dir={temp_dir}",
+        "--node-ip-address=127.0.0.1",
+        f"--dashboard-agent-listen-port={free_port()}",
+        f"--dashboard-agent-grpc-port={free_port()}",
+        f"--metrics-export-port={free_port()}",
+        f"--runtime-env-agent-port={free_port()}",
+    ]
 
 
 def _healthy(service: dict, local: Localised, name: str) -> subprocess.CompletedProcess:
@@ -149,14 +162,22 @@ def _healthy(service: dict, local: Localised, name: str) -> subprocess.Completed
 
 def _job(local: Localised, env: dict, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
     address = f"http://127.0.0.1:{local.ports['ray-head', 8265]}"
-    return subprocess.run([str(BIN / "ray"), "job", *args[:1], "--address", address, *args[1:]], capture_output=True,
-                          text=True, timeout=timeout, env=env)
+    return subprocess.run(
+        [str(BIN / "ray"), "job", *args[:1], "--address", address, *args[1:]],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
 
 
 def _job_info(local: Localised, token: str) -> httpx.Response:
     """The job as the dashboard shows it (its job API, with the cluster's token)."""
-    return httpx.get(f"http://127.0.0.1:{local.ports['ray-head', 8265]}/api/jobs/{JOB_ID}", timeout=30,
-                     headers={"Authorization": f"Bearer {token}"})
+    return httpx.get(
+        f"http://127.0.0.1:{local.ports['ray-head', 8265]}/api/jobs/{JOB_ID}",
+        timeout=30,
+        headers={"Authorization": f"Bearer {token}"},
+    )
 
 
 @pytest.fixture(scope="module")
@@ -167,23 +188,38 @@ def stack(tmp_path_factory, request):
     runs.mkdir()
     fm = FakeFM()
     fm.responder = ScriptedModel()
-    tokens = {"CODESHARP_ARCHIVE_TOKEN": secrets.token_hex(24), "CODESHARP_DB_PASSWORD": secrets.token_hex(12),
-              "CODESHARP_RAY_TOKEN": secrets.token_hex(32)}
+    tokens = {
+        "CODESHARP_ARCHIVE_TOKEN": secrets.token_hex(24),
+        "CODESHARP_DB_PASSWORD": secrets.token_hex(12),
+        "CODESHARP_RAY_TOKEN": secrets.token_hex(32),
+    }
     with ThreadedServer(fm.app()) as fm_server:
-        user_env = {**tokens, "CODESHARP_FM": "openai", "CODESHARP_FM_BASE_URL": fm_server.url + "/v1",
-                    "CODESHARP_FM_MODEL": "fake-model", "CODESHARP_RUN_NAME": RUN_NAME, "CODESHARP_CONFIG": "/runs/tiny.toml"}
+        user_env = {
+            **tokens,
+            "CODESHARP_FM": "openai",
+            "CODESHARP_FM_BASE_URL": fm_server.url + "/v1",
+            "CODESHARP_FM_MODEL": "fake-model",
+            "CODESHARP_RUN_NAME": RUN_NAME,
+            "CODESHARP_CONFIG": "/runs/tiny.toml",
+        }
         resolved = compose_config(user_env)
         assert resolved.returncode == 0, resolved.stderr
         services = yaml.safe_load(resolved.stdout)["services"]
-        (runs / "tiny.toml").write_text(TINY_RUN.replace("proposals = 4", "proposals = 2")
-                                        .replace("mutation_start = 2", "mutation_start = 5\niterations = 2"))
+        (runs / "tiny.toml").write_text(
+            TINY_RUN.replace("proposals = 4", "proposals = 2").replace(
+                "mutation_start = 2", "mutation_start = 5\niterations = 2"
+            )
+        )
         database = new_database("postgresql", tmp, request)
         db_url = next(database)
         local = Localised(runs)
         started, temp_dirs = [], [tempfile.mkdtemp(prefix="cs-rh-"), tempfile.mkdtemp(prefix="cs-rw-")]
         try:
-            archive_env = {**local.env(services["archive"], "archive"), "CODESHARP_ARCHIVE_DB": db_url,
-                           "CODESHARP_ARCHIVE_MAX_BODY_BYTES": str(ARCHIVE_LIMIT)}
+            archive_env = {
+                **local.env(services["archive"], "archive"),
+                "CODESHARP_ARCHIVE_DB": db_url,
+                "CODESHARP_ARCHIVE_MAX_BODY_BYTES": str(ARCHIVE_LIMIT),
+            }
             archive_url = f"http://127.0.0.1:{local.ports['archive', 8600]}"
 
             def archive_ready() -> bool:
@@ -192,20 +228,48 @@ def stack(tmp_path_factory, request):
                 except httpx.TransportError:
                     return False
 
-            started.append(start_service(local.command("archive", services["archive"]["command"]), tmp / "archive.log",
-                                         archive_ready, "the archive service", env=archive_env))
+            started.append(
+                start_service(
+                    local.command("archive", services["archive"]["command"]),
+                    tmp / "archive.log",
+                    archive_ready,
+                    "the archive service",
+                    env=archive_env,
+                )
+            )
             head_log, worker_log = tmp / "ray-head.log", tmp / "ray-worker.log"
             head_env = local.env(services["ray-head"], "ray-head")
-            started.append(start_service(local.command("ray-head", services["ray-head"]["command"])
-                                         + _ray_node_options(temp_dirs[0]) + [f"--ray-client-server-port={free_port()}"],
-                                         head_log, lambda: "Ray runtime started" in head_log.read_text(), "the Ray head",
-                                         env=head_env))
-            started.append(start_service(local.command("ray-worker", services["ray-worker"]["command"])
-                                         + _ray_node_options(temp_dirs[1]), worker_log,
-                                         lambda: "Ray runtime started" in worker_log.read_text(), "the Ray worker",
-                                         env=local.env(services["ray-worker"], "ray-worker")))
-            yield {"services": services, "local": local, "fm": fm, "archive_url": archive_url, "db": db_url,
-                   "tokens": tokens, "tmp": tmp, "runs": runs, "head_env": head_env}
+            started.append(
+                start_service(
+                    local.command("ray-head", services["ray-head"]["command"])
+                    + _ray_node_options(temp_dirs[0])
+                    + [f"--ray-client-server-port={free_port()}"],
+                    head_log,
+                    lambda: "Ray runtime started" in head_log.read_text(),
+                    "the Ray head",
+                    env=head_env,
+                )
+            )
+            started.append(
+                start_service(
+                    local.command("ray-worker", services["ray-worker"]["command"]) + _ray_node_options(temp_dirs[1]),
+                    worker_log,
+                    lambda: "Ray runtime started" in worker_log.read_text(),
+                    "the Ray worker",
+                    env=local.env(services["ray-worker"], "ray-worker"),
+                )
+            )
+            yield {
+                "services": services,
+                "local": local,
+                "fm": fm,
+                "archive_url": archive_url,
+                "db": db_url,
+                "tokens": tokens,
+                "tmp": tmp,
+                "runs": runs,
+                "head_env": head_env,
+            }
         finally:
             for process in reversed(started):
                 stop_group(process)
@@ -229,15 +293,29 @@ def compose_run(stack):
         os.kill(first.process.pid, signal.SIGKILL)  # at once: a tiny iteration 2 takes only seconds
         first.finish()
         skills_mid_run = httpx.get(f"{stack['archive_url']}/v1/skills", timeout=30).json()  # the services outlive it
-        dashboard = httpx.get(f"http://127.0.0.1:{local.ports['ray-head', 8265]}/api/version", timeout=30,
-                              headers={"Authorization": f"Bearer {stack['tokens']['CODESHARP_RAY_TOKEN']}"})
+        dashboard = httpx.get(
+            f"http://127.0.0.1:{local.ports['ray-head', 8265]}/api/version",
+            timeout=30,
+            headers={"Authorization": f"Bearer {stack['tokens']['CODESHARP_RAY_TOKEN']}"},
+        )
         nodes = _job(local, env, "list")  # the job API answers (no job yet)
         second = runs.enter_context(Run(log_path=log_path, command=command, env=env))
         code = second.finish(timeout_s=COMPILE_WAIT_S)
-        return {"command": command, "started": started, "first": first.events, "second": second.events, "code": code,
-                "log": log_path, "skills_mid_run": skills_mid_run, "dashboard": dashboard, "nodes": nodes,
-                "health": {name: _healthy(stack["services"][name], local, name)
-                           for name in ("archive", "ray-head", "ray-worker", "run")}}
+        return {
+            "command": command,
+            "started": started,
+            "first": first.events,
+            "second": second.events,
+            "code": code,
+            "log": log_path,
+            "skills_mid_run": skills_mid_run,
+            "dashboard": dashboard,
+            "nodes": nodes,
+            "health": {
+                name: _healthy(stack["services"][name], local, name)
+                for name in ("archive", "ray-head", "ray-worker", "run")
+            },
+        }
 
 
 def test_the_run_service_grows_the_archive_and_resumes_when_restarted(stack, compose_run):
@@ -269,7 +347,8 @@ def test_a_deployed_run_keeps_no_archive_or_token_of_its_own(stack, compose_run)
     assert outcomes.count("accepted") == 1 and set(outcomes) == {"accepted", "archive_refused", "implement_failed"}
     refused = next(p for p in state["proposals"] if p.status.value == "archive_refused")  # the run went on, and resumed
     assert refused.name == "MineWoodBig" and refused.error == (
-        f"the archive refused the write (413): request body over the limit of {ARCHIVE_LIMIT} bytes")
+        f"the archive refused the write (413): request body over the limit of {ARCHIVE_LIMIT} bytes"
+    )
     assert state["fm_calls"] >= 4 and stack["fm"].requests  # proposer, implementor, judge: over HTTP
 
 
@@ -281,7 +360,10 @@ def test_a_ray_job_with_a_deterministic_id_resumes_the_run_and_is_never_submitte
     assert submitted.returncode == 0, submitted.stderr[-3000:]
     again = _job(local, env, "submit", "--submission-id", JOB_ID, "--no-wait", "--", *entrypoint)
     token, deadline = stack["tokens"]["CODESHARP_RAY_TOKEN"], time.monotonic() + 900
-    while (status := _job_info(local, token).json()["status"]) in ("PENDING", "RUNNING") and time.monotonic() < deadline:
+    while (status := _job_info(local, token).json()["status"]) in (
+        "PENDING",
+        "RUNNING",
+    ) and time.monotonic() < deadline:
         time.sleep(5)
     logs = _job(local, env, "logs", JOB_ID).stdout
     assert status == "SUCCEEDED", logs[-5000:]

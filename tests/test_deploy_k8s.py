@@ -9,7 +9,6 @@ import jsonschema
 import kubernetes_validate
 import pytest
 import yaml
-
 from test_deploy import _help
 
 K8S = Path(__file__).resolve().parents[1] / "deploy" / "k8s"
@@ -41,7 +40,9 @@ def _unknown_fields(value, schema: dict, where: str = "") -> list[str]:
     if schema.get("x-kubernetes-preserve-unknown-fields") or not isinstance(value, dict | list):
         return []
     if isinstance(value, list):
-        return [f for i, item in enumerate(value) for f in _unknown_fields(item, schema.get("items", {}), f"{where}[{i}]")]
+        return [
+            f for i, item in enumerate(value) for f in _unknown_fields(item, schema.get("items", {}), f"{where}[{i}]")
+        ]
     properties = schema.get("properties")
     if properties is None:
         return []
@@ -75,8 +76,11 @@ def test_kuberay_kinds_hold_against_their_crd_schemas_and_their_pods_against_the
         jsonschema.validate(doc, schema)
         assert _unknown_fields(doc, schema) == [], doc["kind"]
         for template in _pod_templates(doc):
-            kubernetes_validate.validate({"apiVersion": "v1", "kind": "PodTemplate", "metadata": {"name": "t"},
-                                          "template": template}, VERSION, strict=True)
+            kubernetes_validate.validate(
+                {"apiVersion": "v1", "kind": "PodTemplate", "metadata": {"name": "t"}, "template": template},
+                VERSION,
+                strict=True,
+            )
 
 
 def test_a_misspelt_or_mistyped_field_is_caught():
@@ -85,12 +89,21 @@ def test_a_misspelt_or_mistyped_field_is_caught():
     schema = crds["RayCluster"]["spec"]["versions"][0]["schema"]["openAPIV3Schema"]
     misspelt = {**cluster, "spec": {**cluster["spec"], "workerGroupSpec": []}}
     assert _unknown_fields(misspelt, schema) == [".spec.workerGroupSpec"]
-    mistyped = {**cluster, "spec": {**cluster["spec"], "headGroupSpec": {**cluster["spec"]["headGroupSpec"],
-                                                                          "rayStartParams": {"num-cpus": 0}}}}
+    mistyped = {
+        **cluster,
+        "spec": {
+            **cluster["spec"],
+            "headGroupSpec": {**cluster["spec"]["headGroupSpec"], "rayStartParams": {"num-cpus": 0}},
+        },
+    }
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(mistyped, schema)
-    pod = {"apiVersion": "v1", "kind": "PodTemplate", "metadata": {"name": "t"},
-           "template": {"spec": {"containers": [{"name": "c", "image": "i", "securityContxt": {}}]}}}
+    pod = {
+        "apiVersion": "v1",
+        "kind": "PodTemplate",
+        "metadata": {"name": "t"},
+        "template": {"spec": {"containers": [{"name": "c", "image": "i", "securityContxt": {}}]}},
+    }
     with pytest.raises(kubernetes_validate.ValidationError):
         kubernetes_validate.validate(pod, VERSION, strict=True)
 
@@ -112,8 +125,14 @@ def test_the_manifests_agree_on_their_names_and_the_run_command_exists():
     claims = {v["persistentVolumeClaim"]["claimName"] for v in head["volumes"] if "persistentVolumeClaim" in v}
     assert claims == {docs["PersistentVolumeClaim", "codesharp-runs"]["metadata"]["name"]}
     assert any(m["mountPath"] == "/runs" for m in head["containers"][0]["volumeMounts"])
-    refs = [env["valueFrom"]["secretKeyRef"] for doc in docs.values() for template in _pod_templates(doc)
-            for container in template["spec"]["containers"] for env in container.get("env", []) if "valueFrom" in env]
+    refs = [
+        env["valueFrom"]["secretKeyRef"]
+        for doc in docs.values()
+        for template in _pod_templates(doc)
+        for container in template["spec"]["containers"]
+        for env in container.get("env", [])
+        if "valueFrom" in env
+    ]
     assert refs and {r["name"] for r in refs} == {SECRET} and {r["key"] for r in refs} == SECRET_KEYS
     for group in cluster["spec"]["workerGroupSpecs"]:  # where the sandbox checks run
         context = group["template"]["spec"]["containers"][0]["securityContext"]

@@ -13,7 +13,6 @@ import tempfile
 from pathlib import Path
 
 import pytest
-
 from sandbox_cases import PAPER_SKILLS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,8 +29,9 @@ def in_child(number, *args):
     if pid == 0:
         os._exit(call(number, *args))
     return os.waitpid(pid, 0)[1] >> 8
-print(json.dumps({"unshare_newpid": in_child(272, 0x20000000), "keyctl": call(250, 0, 0, 0, 0), "bpf": call(321, 0, 0, 0),
-                  "ptrace": in_child(101, 0, 0, 0, 0), "clone3": call(435, 0, 0), "fork": in_child(57)}))
+print(json.dumps({"unshare_newpid": in_child(272, 0x20000000), "keyctl": call(250, 0, 0, 0, 0),
+                  "bpf": call(321, 0, 0, 0), "ptrace": in_child(101, 0, 0, 0, 0), "clone3": call(435, 0, 0),
+                  "fork": in_child(57)}))
 """
 
 # As in the runtime image: the unprivileged user 10001, without capabilities (a root test
@@ -47,8 +47,10 @@ if os.geteuid() == 0:
 print(json.dumps({**isolate([sys.argv[1]]), "uid": os.geteuid(), "capabilities": effective_capabilities()}))
 """
 
-pytestmark = pytest.mark.skipif(sys.platform != "linux" or platform.machine() != "x86_64",
-                                reason="the probes' system-call numbers are x86_64 Linux ones")
+pytestmark = pytest.mark.skipif(
+    sys.platform != "linux" or platform.machine() != "x86_64",
+    reason="the probes' system-call numbers are x86_64 Linux ones",
+)
 
 
 def _under(profile: Path | None, *command: str, timeout: float = 60) -> subprocess.CompletedProcess:

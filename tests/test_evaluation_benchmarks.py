@@ -1,28 +1,60 @@
 """The benchmarks' milestones on real Craftax states edited to satisfy them and not, the
 in-order tracking kernel against a plain Python reference, and the scores."""
 
+import itertools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from sharp_states import clear_around, put_block, put_mob, reset_state, step
 
 from codesharp.evaluation import benchmarks as b
 from codesharp.evaluation.score import benchmark_score, geometric_mean_score
 from codesharp.evaluation.scoring import Progress, advance, score_episodes, start_progress
 from codesharp.sharp.helpers import BlockType, PassiveMobType
-from sharp_states import clear_around, put_block, put_mob, reset_state, step
 
 PAPER_MILESTONES = {
-    "navigation": ["descend_to_dungeon", "kill_8_dungeon_monsters", "descend_to_gnomish_mines",
-                   "kill_8_gnomish_mines_monsters", "descend_to_sewers", "find_enchantment_table"],
-    "crafting": ["craft_wood_pickaxe", "craft_stone_pickaxe", "craft_iron_pickaxe", "craft_iron_sword",
-                 "craft_iron_armour"],
-    "dungeon": ["craft_wood_pickaxe", "craft_stone_pickaxe", "craft_stone_sword", "craft_torches", "craft_arrows",
-                "collect_sapling", "descend_to_dungeon", "find_potion", "kill_dungeon_mob", "ascend_to_overworld",
-                "replenish_hunger"],
-    "mines": ["craft_wood_pickaxe", "craft_stone_pickaxe", "craft_torches", "descend_to_dungeon",
-              "kill_8_dungeon_monsters", "descend_to_gnomish_mines", "place_torch", "kill_bat", "drink_water",
-              "find_diamond"],
+    "navigation": [
+        "descend_to_dungeon",
+        "kill_8_dungeon_monsters",
+        "descend_to_gnomish_mines",
+        "kill_8_gnomish_mines_monsters",
+        "descend_to_sewers",
+        "find_enchantment_table",
+    ],
+    "crafting": [
+        "craft_wood_pickaxe",
+        "craft_stone_pickaxe",
+        "craft_iron_pickaxe",
+        "craft_iron_sword",
+        "craft_iron_armour",
+    ],
+    "dungeon": [
+        "craft_wood_pickaxe",
+        "craft_stone_pickaxe",
+        "craft_stone_sword",
+        "craft_torches",
+        "craft_arrows",
+        "collect_sapling",
+        "descend_to_dungeon",
+        "find_potion",
+        "kill_dungeon_mob",
+        "ascend_to_overworld",
+        "replenish_hunger",
+    ],
+    "mines": [
+        "craft_wood_pickaxe",
+        "craft_stone_pickaxe",
+        "craft_torches",
+        "descend_to_dungeon",
+        "kill_8_dungeon_monsters",
+        "descend_to_gnomish_mines",
+        "place_torch",
+        "kill_bat",
+        "drink_water",
+        "find_diamond",
+    ],
 }
 
 
@@ -58,7 +90,9 @@ def _killed(state, level, count):
 def _bat_killed(base):
     prev = put_mob(_level(base, 2), "passive_mobs", 0, 0, 1, PassiveMobType.BAT.value, health=1.0)
     mobs = prev.passive_mobs
-    cur = prev.replace(passive_mobs=mobs.replace(mask=mobs.mask.at[2, 0].set(False), health=mobs.health.at[2, 0].set(-1.0)))
+    cur = prev.replace(
+        passive_mobs=mobs.replace(mask=mobs.mask.at[2, 0].set(False), health=mobs.health.at[2, 0].set(-1.0))
+    )
     return prev, cur
 
 
@@ -82,10 +116,14 @@ CASES = {
     "craft_stone_sword": (lambda s: (s, _inv(s, sword=2)), lambda s: [(s, _inv(s, sword=1))]),
     # in the inventory, made or (below the Overworld) looted; an accomplishment latches, so a
     # torch placed later leaves the milestone counted
-    "craft_torches": (lambda s: (_inv(_table(s), coal=1, wood=1), _inv(_table(s), torches=4, coal=0, wood=0)),
-                      lambda s: [(_inv(s, coal=1), _inv(s, coal=0)), (_inv(s, torches=1), s)]),
-    "craft_arrows": (lambda s: (_inv(_table(s), stone=1, wood=1), _inv(_table(s), arrows=2, stone=0, wood=0)),
-                     lambda s: [(_inv(s, stone=1), _inv(s, stone=0)), (_inv(s, arrows=1), s)]),
+    "craft_torches": (
+        lambda s: (_inv(_table(s), coal=1, wood=1), _inv(_table(s), torches=4, coal=0, wood=0)),
+        lambda s: [(_inv(s, coal=1), _inv(s, coal=0)), (_inv(s, torches=1), s)],
+    ),
+    "craft_arrows": (
+        lambda s: (_inv(_table(s), stone=1, wood=1), _inv(_table(s), arrows=2, stone=0, wood=0)),
+        lambda s: [(_inv(s, stone=1), _inv(s, stone=0)), (_inv(s, arrows=1), s)],
+    ),
     "collect_sapling": (lambda s: (s, _inv(s, sapling=1)), lambda s: [(_inv(s, sapling=1), s)]),
     "descend_to_dungeon": (lambda s: (s, _level(s, 1)), lambda s: [(_level(s, 1), s)]),
     "kill_8_dungeon_monsters": (lambda s: (s, _killed(s, 1, 8)), lambda s: [(s, _killed(_killed(s, 1, 7), 2, 9))]),
@@ -94,24 +132,40 @@ CASES = {
     "descend_to_sewers": (lambda s: (s, _level(s, 3)), lambda s: [(s, _level(s, 2))]),
     "find_enchantment_table": (  # the paper's solver: within 2 blocks, in the Sewers
         lambda s: (s, _near(s, 3, BlockType.ENCHANTMENT_TABLE_ICE.value, 2, -2)),
-        lambda s: [(s, _near(s, 3, BlockType.ENCHANTMENT_TABLE_ICE.value, 3, 0)),  # too far
-                   (s, _near(s, 2, BlockType.ENCHANTMENT_TABLE_ICE.value, 1, 1))]),  # not in the Sewers
-    "find_potion": (lambda s: (s, _inv(s, potions=s.inventory.potions.at[3].set(1))),
-                    lambda s: [(_inv(s, potions=s.inventory.potions.at[0].set(2)), s)]),
+        lambda s: [
+            (s, _near(s, 3, BlockType.ENCHANTMENT_TABLE_ICE.value, 3, 0)),  # too far
+            (s, _near(s, 2, BlockType.ENCHANTMENT_TABLE_ICE.value, 1, 1)),
+        ],
+    ),  # not in the Sewers
+    "find_potion": (
+        lambda s: (s, _inv(s, potions=s.inventory.potions.at[3].set(1))),
+        lambda s: [(_inv(s, potions=s.inventory.potions.at[0].set(2)), s)],
+    ),
     "kill_dungeon_mob": (  # Appendix B: at least two orcish mobs
         lambda s: (_killed(_level(s, 1), 1, 1), _killed(_level(s, 1), 1, 2)),
-        lambda s: [(_level(s, 1), _killed(_level(s, 1), 1, 1)), (_level(s, 2), _killed(_level(s, 2), 2, 3))]),
+        lambda s: [(_level(s, 1), _killed(_level(s, 1), 1, 1)), (_level(s, 2), _killed(_level(s, 2), 2, 3))],
+    ),
     "ascend_to_overworld": (lambda s: (_level(s, 1), s), lambda s: [(s, _level(s, 1)), (_level(s, 2), _level(s, 1))]),
-    "replenish_hunger": (lambda s: (s.replace(player_food=3), s.replace(player_food=4)),
-                         lambda s: [(s.replace(player_food=4), s.replace(player_food=3))]),
-    "place_torch": (lambda s: (_in(s, 2, torches=3), _in(s, 2, torches=2)),
-                    lambda s: [(_in(s, 2, torches=2), _in(s, 2, torches=3)), (_inv(s, torches=3), _inv(s, torches=2))]),
+    "replenish_hunger": (
+        lambda s: (s.replace(player_food=3), s.replace(player_food=4)),
+        lambda s: [(s.replace(player_food=4), s.replace(player_food=3))],
+    ),
+    "place_torch": (
+        lambda s: (_in(s, 2, torches=3), _in(s, 2, torches=2)),
+        lambda s: [(_in(s, 2, torches=2), _in(s, 2, torches=3)), (_inv(s, torches=3), _inv(s, torches=2))],
+    ),
     "kill_bat": (_bat_killed, lambda s: [(_bat_killed(s)[0],) * 2]),
-    "drink_water": (lambda s: (_level(s, 2).replace(player_drink=2), _level(s, 2).replace(player_drink=3)),
-                    lambda s: [(_level(s, 2),) * 2, (s.replace(player_drink=2), s.replace(player_drink=3))]),
-    "find_diamond": (lambda s: (s, _near(s, 2, BlockType.DIAMOND.value, -2, 2)),
-                     lambda s: [(s, _near(s, 2, BlockType.DIAMOND.value, 0, 3)),  # too far
-                                (s, _near(s, 0, BlockType.DIAMOND.value, -1, 1))]),  # not in the Mines
+    "drink_water": (
+        lambda s: (_level(s, 2).replace(player_drink=2), _level(s, 2).replace(player_drink=3)),
+        lambda s: [(_level(s, 2),) * 2, (s.replace(player_drink=2), s.replace(player_drink=3))],
+    ),
+    "find_diamond": (
+        lambda s: (s, _near(s, 2, BlockType.DIAMOND.value, -2, 2)),
+        lambda s: [
+            (s, _near(s, 2, BlockType.DIAMOND.value, 0, 3)),  # too far
+            (s, _near(s, 0, BlockType.DIAMOND.value, -1, 1)),
+        ],
+    ),  # not in the Mines
 }
 
 
@@ -142,10 +196,14 @@ def test_a_benchmarks_digest_changes_with_what_is_scored():
 
     crafting = b.BENCHMARKS["crafting"]
     first = crafting.milestones[0]
-    as_move = dataclasses.replace(crafting, milestones=(dataclasses.replace(first, kind=b.MOVE),) + crafting.milestones[1:])
-    reworded = dataclasses.replace(crafting, description="other words",
-                                   milestones=(dataclasses.replace(first, description="other words"),)
-                                   + crafting.milestones[1:])
+    as_move = dataclasses.replace(
+        crafting, milestones=(dataclasses.replace(first, kind=b.MOVE),) + crafting.milestones[1:]
+    )
+    reworded = dataclasses.replace(
+        crafting,
+        description="other words",
+        milestones=(dataclasses.replace(first, description="other words"),) + crafting.milestones[1:],
+    )
     assert len(crafting.digest) == 12 and crafting.digest != as_move.digest
     assert reworded.digest == crafting.digest  # what the planner reads is not what is scored
 
@@ -164,7 +222,9 @@ def _advance_reference(flag_steps: np.ndarray, latches=None) -> np.ndarray:
     for e in range(episodes):
         progress, happened = 0, [False] * count
         for t in range(steps):
-            happened = [h or (latch and bool(f)) for h, latch, f in zip(happened, latches, flag_steps[e, t])]
+            happened = [
+                h or (latch and bool(f)) for h, latch, f in zip(happened, latches, flag_steps[e, t], strict=True)
+            ]
             while progress < count and (happened[progress] if latches[progress] else flag_steps[e, t, progress]):
                 reached[e, progress] = t + 1
                 progress += 1
@@ -225,8 +285,11 @@ def test_score_episodes_gives_rates_intervals_and_both_scores():
     assert result.score_unfloored == 0.0
     assert result.score == pytest.approx((76 * 51 * 1) ** (1 / 3) - 1)  # no floor: a zero rate is a factor of 1
     assert result.furthest == (2, 1, 2, 0)
-    assert score_episodes("x", ["a"], np.array([[1], [-1]] * 16), 10).score == score_episodes(
-        "x", ["a"], np.array([[1], [-1]]), 10).score == pytest.approx(50.0)  # the same for any number of episodes
+    assert (
+        score_episodes("x", ["a"], np.array([[1], [-1]] * 16), 10).score
+        == score_episodes("x", ["a"], np.array([[1], [-1]]), 10).score
+        == pytest.approx(50.0)
+    )  # the same for any number of episodes
     assert geometric_mean_score([0.5, 0.5]) == pytest.approx(50.0) and benchmark_score([]) == 0.0
     assert benchmark_score([0.0, 0.0]) == 0.0 and benchmark_score([1.0, 1.0]) == pytest.approx(100.0)
     assert set(result.as_dict()) >= {"score", "score_unfloored", "episodes", "milestones"}
@@ -243,7 +306,7 @@ def _prepared(base):
 def _reached(benchmark, states) -> list[int]:
     """Track ``benchmark`` over consecutive real states (steps 1..T) with the scorer's kernel."""
     flags = jax.jit(b.milestone_flags(benchmark))
-    steps = np.stack([np.asarray(flags(prev, cur)) for prev, cur in zip(states, states[1:])])[None]
+    steps = np.stack([np.asarray(flags(prev, cur)) for prev, cur in itertools.pairwise(states)])[None]
     return np.asarray(_track(steps, benchmark.latches).reached_at)[0].tolist()
 
 
@@ -289,7 +352,7 @@ def test_the_mines_torch_is_the_one_placed_in_the_mines(base):
 def _state_tracked(benchmark, states) -> list[int]:
     """What a solver that tests each milestone's ``state``, in order, believes it reached."""
     states_of = [jax.jit(b.predicate(m.state)) for m in benchmark.milestones]
-    steps = np.array([[[bool(fn(prev, cur)) for fn in states_of] for prev, cur in zip(states, states[1:])]])
+    steps = np.array([[[bool(fn(prev, cur)) for fn in states_of] for prev, cur in itertools.pairwise(states)]])
     return np.asarray(_track(steps, (False,) * len(benchmark.milestones)).reached_at)[0].tolist()
 
 
@@ -307,11 +370,14 @@ def test_what_a_solvers_state_conditions_reach_the_scorer_counts(base, name):
     (in order), the scorer has counted it too, no later."""
     benchmark = b.BENCHMARKS[name]
     ready = _inv(_prepared(base), pickaxe=2, torches=4, arrows=2, sapling=1)
-    walks = [_random_walk(_prepared(base), 60, seed=1), _random_walk(_level(ready, 1), 40, seed=2),
-             [ready, _level(ready, 1), _killed(_level(ready, 1), 1, 8), _level(ready, 2), _inv(_level(ready, 2), torches=3)]]
+    walks = [
+        _random_walk(_prepared(base), 60, seed=1),
+        _random_walk(_level(ready, 1), 40, seed=2),
+        [ready, _level(ready, 1), _killed(_level(ready, 1), 1, 8), _level(ready, 2), _inv(_level(ready, 2), torches=3)],
+    ]
     for walk in walks:
         believed, counted = _state_tracked(benchmark, walk), _reached(benchmark, walk)
-        for j, (belief, count) in enumerate(zip(believed, counted)):
+        for j, (belief, count) in enumerate(zip(believed, counted, strict=True)):
             assert belief == -1 or 0 < count <= belief, (benchmark.milestones[j].name, believed, counted)
 
 
@@ -321,7 +387,13 @@ def test_coverage_maps_milestones_to_the_skills_that_achieve_them():
 
     skills = [{"name": k.name, "success_condition": k.success_condition, "success_rate": None} for k in LIBRARY]
     crafting = [c.skill for c in cover(b.BENCHMARKS["crafting"].milestones, skills)]
-    assert crafting == ["CraftWoodPickaxe", "CraftStonePickaxe", "CraftIronPickaxe", "CraftIronSword", "CraftIronArmour"]
+    assert crafting == [
+        "CraftWoodPickaxe",
+        "CraftStonePickaxe",
+        "CraftIronPickaxe",
+        "CraftIronSword",
+        "CraftIronArmour",
+    ]
     navigation = {c.milestone: c.skill for c in cover(b.BENCHMARKS["navigation"].milestones, skills)}
     assert navigation["descend_to_dungeon"] == "DescendLadder"  # level 1, not the mines' ladder (level 2)
     assert navigation["descend_to_sewers"] == "DescendLadderLevel2"
@@ -338,8 +410,16 @@ def test_coverage_maps_milestones_to_the_skills_that_achieve_them():
 def test_a_small_archive_leaves_milestones_uncovered():
     from codesharp.evaluation.matching import cover
 
-    skills = [{"name": "MineWood", "success_condition": "cur.inventory.wood > prev.inventory.wood"},
-              {"name": "CraftStonePickaxe", "success_condition": "cur.inventory.pickaxe >= 2"}]
+    skills = [
+        {"name": "MineWood", "success_condition": "cur.inventory.wood > prev.inventory.wood"},
+        {"name": "CraftStonePickaxe", "success_condition": "cur.inventory.pickaxe >= 2"},
+    ]
     found = [(c.skill, c.score > 0) for c in cover(b.BENCHMARKS["crafting"].milestones, skills)]
     # a stone pickaxe implies a wooden one (pickaxe >= 2 is a higher floor than >= 1), not an iron one
-    assert found == [("CraftStonePickaxe", True), ("CraftStonePickaxe", True), (None, False), (None, False), (None, False)]
+    assert found == [
+        ("CraftStonePickaxe", True),
+        ("CraftStonePickaxe", True),
+        (None, False),
+        (None, False),
+        (None, False),
+    ]

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import jax
 import pytest
+from sharp_states import reset_state
 
 from codesharp.evaluation import benchmarks as b
 from codesharp.evaluation.custom import BenchmarkFileError, load_benchmark_file
-from sharp_states import reset_state
 
 EXAMPLE = Path(__file__).parents[1] / "docs" / "benchmarks" / "wood_and_table.toml"
 SAPLING = """
@@ -59,42 +59,65 @@ MILESTONE = '[[benchmark.milestone]]\nname = "m"\ndescription = "d"\n'
 BENCH = '[[benchmark]]\nname = "mine"\ndescription = "d"\n'
 
 
-@pytest.mark.parametrize("text, message", [
-    ("", "one or more \\[\\[benchmark\\]\\] tables"),
-    ("name = 'x'\n", "unknown: \\['name'\\]"),
-    ("[[benchmark]\n", "cannot read benchmark file"),
-    ('[[benchmark]]\nname = "Crafting 2"\ndescription = "d"\n', "lower case letters"),
-    ('[[benchmark]]\nname = "crafting"\ndescription = "d"\n' + MILESTONE + 'predicate = "cur.inventory.wood >= 1"\n',
-     "one of the paper's benchmarks"),
-    (BENCH, "needs one or more \\[\\[benchmark.milestone\\]\\]"),
-    (BENCH + 'colour = "red"\n' + MILESTONE + 'predicate = "cur.inventory.wood >= 1"\n', "unknown keys \\['colour'\\]"),
-    (BENCH + MILESTONE, "milestone m: 'predicate' must be a non-empty string"),
-    (BENCH + MILESTONE + 'predicate = "cur.inventory.wood >="\n', "not one Python expression"),
-    (BENCH + MILESTONE + 'predicate = "x = 1"\n', "not one Python expression"),
-    (BENCH + MILESTONE + "predicate = \"__import__('os').system('true')\"\n", "not allowed"),
-    (BENCH + MILESTONE + 'predicate = "cur.inventory.wood >= 1"\nstate = "open(\'/etc/passwd\')"\n',
-     "milestone m: state is not allowed"),
-    (BENCH + MILESTONE + 'predicate = "True"\n' + MILESTONE + 'predicate = "True"\n', "milestone names must be unique"),
-    (BENCH + MILESTONE + 'predicate = "True"\nkind = "event"\n', "milestone m: kind must be one of \\['accomplishment', 'move'\\]"),
-    (BENCH + MILESTONE + 'predicate = "True"\n' + BENCH + MILESTONE + 'predicate = "True"\n',
-     "benchmark names must be unique"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("", "one or more \\[\\[benchmark\\]\\] tables"),
+        ("name = 'x'\n", "unknown: \\['name'\\]"),
+        ("[[benchmark]\n", "cannot read benchmark file"),
+        ('[[benchmark]]\nname = "Crafting 2"\ndescription = "d"\n', "lower case letters"),
+        (
+            '[[benchmark]]\nname = "crafting"\ndescription = "d"\n'
+            + MILESTONE
+            + 'predicate = "cur.inventory.wood >= 1"\n',
+            "one of the paper's benchmarks",
+        ),
+        (BENCH, "needs one or more \\[\\[benchmark.milestone\\]\\]"),
+        (
+            BENCH + 'colour = "red"\n' + MILESTONE + 'predicate = "cur.inventory.wood >= 1"\n',
+            "unknown keys \\['colour'\\]",
+        ),
+        (BENCH + MILESTONE, "milestone m: 'predicate' must be a non-empty string"),
+        (BENCH + MILESTONE + 'predicate = "cur.inventory.wood >="\n', "not one Python expression"),
+        (BENCH + MILESTONE + 'predicate = "x = 1"\n', "not one Python expression"),
+        (BENCH + MILESTONE + "predicate = \"__import__('os').system('true')\"\n", "not allowed"),
+        (
+            BENCH + MILESTONE + 'predicate = "cur.inventory.wood >= 1"\nstate = "open(\'/etc/passwd\')"\n',
+            "milestone m: state is not allowed",
+        ),
+        (
+            BENCH + MILESTONE + 'predicate = "True"\n' + MILESTONE + 'predicate = "True"\n',
+            "milestone names must be unique",
+        ),
+        (
+            BENCH + MILESTONE + 'predicate = "True"\nkind = "event"\n',
+            "milestone m: kind must be one of \\['accomplishment', 'move'\\]",
+        ),
+        (
+            BENCH + MILESTONE + 'predicate = "True"\n' + BENCH + MILESTONE + 'predicate = "True"\n',
+            "benchmark names must be unique",
+        ),
+    ],
+)
 def test_bad_files_are_refused_with_where_and_why(tmp_path, text, message):
     with pytest.raises(BenchmarkFileError, match=message):
         load_benchmark_file(_write(tmp_path, text))
 
 
 def _eval(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "codesharp.cli", "eval", *args], capture_output=True, text=True,
-                          timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "codesharp.cli", "eval", *args], capture_output=True, text=True, timeout=120
+    )
 
 
 def test_the_cli_lists_a_files_benchmarks_and_refuses_a_bad_file(tmp_path):
     path = _write(tmp_path, GOOD)
     listed = _eval("--list", "--benchmark-file", str(path))
     assert listed.returncode == 0, listed.stderr
-    assert json.loads(listed.stdout) == {"wood_and_table": ["collect_wood", "place_crafting_table"],
-                                         "sapling": ["collect_sapling"]}
+    assert json.loads(listed.stdout) == {
+        "wood_and_table": ["collect_wood", "place_crafting_table"],
+        "sapling": ["collect_sapling"],
+    }
     both = _eval("--list", "--benchmark-file", str(path), "--benchmarks", "sapling,crafting")
     assert list(json.loads(both.stdout)) == ["sapling", "crafting"]
     bad = _eval("--run-dir", str(tmp_path), "--benchmark-file", str(_write(tmp_path, BENCH + MILESTONE)))

@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from learner_setup import KEY, certified
 
 # ~5 min alone with a warm compile cache; with an empty one beside another test file, over 25 min
@@ -34,7 +33,9 @@ keep_checkpoints = 10
 """  # otherwise the demo preset as it is: open-ended training on the chain (checkpoint 0 kept), the
 # learning rate nearly constant over the test's 100 updates (as this test was calibrated)
 UPDATES = 100  # 100 updates x 64 envs x 32 steps = 204,800 steps
-BENCHMARK = Path(__file__).parents[1] / "docs" / "benchmarks" / "wood_and_table.toml"  # collect_wood, place_crafting_table
+BENCHMARK = (
+    Path(__file__).parents[1] / "docs" / "benchmarks" / "wood_and_table.toml"
+)  # collect_wood, place_crafting_table
 
 
 def _archive_of(run_dir, skills, token: str) -> str:
@@ -49,26 +50,59 @@ def _archive_of(run_dir, skills, token: str) -> str:
 
     db = f"sqlite:///{run_dir / 'archive.db'}"
     upgrade(db)
-    with ThreadedServer(create_app(ArchiveSettings(db=db, token=token))) as server, \
-            ArchiveClient(server.url, token) as client:
+    with (
+        ThreadedServer(create_app(ArchiveSettings(db=db, token=token))) as server,
+        ArchiveClient(server.url, token) as client,
+    ):
         for skill in skills:
             spec = library_by_name()[skill.name]
-            client.create_skill(s.SkillCreate(
-                name=spec.name, category=spec.category, description=spec.description, index=skill.index,
-                version=s.VersionCreate(code=skill.code, certificate=skill.certificate,
-                                        success_condition=spec.success_condition,
-                                        conditions=[s.ConditionCreate(condition=c.condition, prerequisite=c.prerequisite)
-                                                    for c in spec.conditions])))
+            client.create_skill(
+                s.SkillCreate(
+                    name=spec.name,
+                    category=spec.category,
+                    description=spec.description,
+                    index=skill.index,
+                    version=s.VersionCreate(
+                        code=skill.code,
+                        certificate=skill.certificate,
+                        success_condition=spec.success_condition,
+                        conditions=[
+                            s.ConditionCreate(condition=c.condition, prerequisite=c.prerequisite)
+                            for c in spec.conditions
+                        ],
+                    ),
+                )
+            )
         client.create_run(s.RunCreate(client_key=f"run/{run_dir.name}/1"))
     return db
 
 
 def _evaluate(run_dir, checkpoints: str) -> list[dict]:
     """``codesharp eval`` of ``checkpoints`` (comma-separated) in one process: a summary each."""
-    out = subprocess.run([sys.executable, "-m", "codesharp.cli", "eval", "--run-dir", str(run_dir), "--checkpoint",
-                          checkpoints, "--benchmark-file", str(BENCHMARK), "--episodes", "128",
-                          "--max-steps", "150",
-                          "--seed", "0", "--json"], capture_output=True, text=True, timeout=1800)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "codesharp.cli",
+            "eval",
+            "--run-dir",
+            str(run_dir),
+            "--checkpoint",
+            checkpoints,
+            "--benchmark-file",
+            str(BENCHMARK),
+            "--episodes",
+            "128",
+            "--max-steps",
+            "150",
+            "--seed",
+            "0",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
     assert out.returncode == 0, out.stderr[-4000:]
     return [json.loads(line) for line in out.stdout.strip().splitlines() if line.startswith("{")]
 
@@ -82,9 +116,16 @@ def test_trained_agent_mines_wood_and_places_a_table_more_often_than_untrained(t
     run_dir.mkdir()
     (run_dir / "training.toml").write_text(TRAINING)
     skills, token = certified(*CHAIN), secrets.token_hex(12)
-    settings = {"run_dir": str(run_dir), "preset": "demo", "config_file": str(run_dir / "training.toml"),
-                "db": _archive_of(run_dir, skills, token), "token": token, "key": KEY,
-                "fm": {"backend": "offline", "seed": 0}, "seed": 0}
+    settings = {
+        "run_dir": str(run_dir),
+        "preset": "demo",
+        "config_file": str(run_dir / "training.toml"),
+        "db": _archive_of(run_dir, skills, token),
+        "token": token,
+        "key": KEY,
+        "fm": {"backend": "offline", "seed": 0},
+        "seed": 0,
+    }
     (run_dir / "run.json").write_text(json.dumps(settings))
     config = load_config("demo", settings["config_file"])
     learner = Learner(config, run_dir, KEY, seed=0)

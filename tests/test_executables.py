@@ -53,8 +53,9 @@ def test_a_second_program_of_the_same_identity_loads_without_tracing(store):
     assert TRACES == [(6,)]  # not traced again
     events = log.drain()
     assert [e for e in events if e["program"] == "jit(scaled_cumsum)"] == [
-        {"program": "jit(scaled_cumsum)", "seconds": events[0]["seconds"], "cache_hit": True, "stored_executable": True}]
-    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(again)))
+        {"program": "jit(scaled_cumsum)", "seconds": events[0]["seconds"], "cache_hit": True, "stored_executable": True}
+    ]
+    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(again), strict=True))
 
 
 def test_identity_and_shapes_each_get_their_own_executable(store):
@@ -82,7 +83,7 @@ def test_a_damaged_file_is_removed_and_compiled_again(store, damage, caplog):
     with caplog.at_level("WARNING", logger="codesharp.executables"):
         result = _Compiled(program(), identity="damaged")(x, scale)
     assert TRACES == [(7,)] and "could not be loaded" in caplog.text
-    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(expected), jax.tree.leaves(result)))
+    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(expected), jax.tree.leaves(result), strict=True))
     (rewritten,) = stored_files(store)
     assert store.load(rewritten.stem) is not None  # stored again, whole
 
@@ -131,15 +132,18 @@ def test_another_process_loads_what_this_one_stored(store):
         assert any(e["stored_executable"] for e in log.drain())
         print(np.asarray(result[0]).tolist(), float(result[1]))
     """)
-    done = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=300,
-                          cwd=os.path.dirname(__file__))
+    done = subprocess.run(
+        [sys.executable, "-c", child], capture_output=True, text=True, timeout=300, cwd=os.path.dirname(__file__)
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     assert done.stdout.split("\n")[-2] == f"{np.asarray(expected[0]).tolist()} {float(expected[1])}"
 
 
 def test_the_environment_switch_turns_the_store_off():
-    code = ("from codesharp import executables; from codesharp.jax_cache import enable_persistent_cache\n"
-            "enable_persistent_cache(); print(executables.active_store() is None)")
+    code = (
+        "from codesharp import executables; from codesharp.jax_cache import enable_persistent_cache\n"
+        "enable_persistent_cache(); print(executables.active_store() is None)"
+    )
     for switch, off in (("off", "True"), ("on", "False")):
         env = {**os.environ, "CODESHARP_EXECUTABLE_STORE": switch}
         done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
@@ -176,7 +180,7 @@ def test_what_the_compilation_cache_served_is_stored_from_its_entry_and_runs_in_
     finally:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", previous)
     assert len(stored_files(store)) == 2
-    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(expected), jax.tree.leaves(served)))
+    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(expected), jax.tree.leaves(served), strict=True))
     child = textwrap.dedent(f"""
         import jax, jax.numpy as jnp, numpy as np
         from codesharp import executables
@@ -190,8 +194,9 @@ def test_what_the_compilation_cache_served_is_stored_from_its_entry_and_runs_in_
         assert [e["stored_executable"] for e in log.drain() if e["program"] == "jit(noisy_sort)"] == [True]
         print(float(np.asarray(total).sum()), int(best))
     """)
-    done = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=300,
-                          cwd=os.path.dirname(__file__))
+    done = subprocess.run(
+        [sys.executable, "-c", child], capture_output=True, text=True, timeout=300, cwd=os.path.dirname(__file__)
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     assert done.stdout.split("\n")[-2] == f"{float(np.asarray(expected[0]).sum())} {int(expected[1])}"
 
@@ -207,5 +212,11 @@ def test_quick_compiles_are_summed_and_stored_programs_listed():
     log._append("jit(add)", 0.01, hit=True, stored=False)
     log._append("jit(mul)", 0.05, hit=False, stored=False)
     (small,) = log.drain()
-    assert small == {"program": "(small)", "count": 2, "cache_hit": False, "stored_executable": False,
-                     "cache_hits": 1, "seconds": 0.06}
+    assert small == {
+        "program": "(small)",
+        "count": 2,
+        "cache_hit": False,
+        "stored_executable": False,
+        "cache_hits": 1,
+        "seconds": 0.06,
+    }

@@ -36,8 +36,9 @@ def test_reasoning_is_kept_apart(fake):
 
 
 def test_server_errors_truncation_and_empty_answers_are_retried(fake):
-    fake.push(Step("error", status=500), Step("error", status=503), Step("truncated"), Step("empty"),
-              Step(content="finally"))
+    fake.push(
+        Step("error", status=500), Step("error", status=503), Step("truncated"), Step("empty"), Step(content="finally")
+    )
     assert run(one(fake.url, attempts=5)).content == "finally"
     assert len(fake.requests) == 5
 
@@ -119,9 +120,10 @@ def test_concurrency_is_limited(fake):
 
 
 def test_every_call_is_recorded_in_the_archive(fake, tmp_path):
-    from codesharp.clients.archive import AsyncArchiveClient, ArchiveClient
-    from codesharp.fm.client import archive_recorder
     from conftest import TOKEN, live_archive
+
+    from codesharp.clients.archive import ArchiveClient, AsyncArchiveClient
+    from codesharp.fm.client import archive_recorder
 
     fake.push(Step(content="answer", reasoning="why"), Step("error", status=400))
     from codesharp_archive.migrate import upgrade
@@ -131,8 +133,9 @@ def test_every_call_is_recorded_in_the_archive(fake, tmp_path):
 
         async def calls():
             async with AsyncArchiveClient(server.url, TOKEN) as archive:
-                async with client_for(fake.url, recorder=archive_recorder(archive),
-                                      cache=ResponseCache(str(tmp_path / "c.sqlite"))) as client:
+                async with client_for(
+                    fake.url, recorder=archive_recorder(archive), cache=ResponseCache(str(tmp_path / "c.sqlite"))
+                ) as client:
                     await client.complete("judge", MESSAGES, slot="x", iteration=3)
                     await client.complete("judge", MESSAGES, slot="x", iteration=3)
                     with pytest.raises(FMError):
@@ -142,7 +145,10 @@ def test_every_call_is_recorded_in_the_archive(fake, tmp_path):
         with ArchiveClient(server.url) as reader:
             records = sorted(reader.list_fm_calls().items, key=lambda r: r.id)
     assert [(r.role, r.cache_hit, r.error is not None) for r in records] == [
-        ("judge", False, False), ("judge", True, False), ("mutator", False, True)]
+        ("judge", False, False),
+        ("judge", True, False),
+        ("mutator", False, True),
+    ]
     assert records[0].reasoning == "why" and records[0].tokens_out == 1 and records[0].iteration == 3
     assert records[1].tokens_in == 0 and "HTTP 400" in records[2].error
 
@@ -152,8 +158,12 @@ def test_bench_fm_overlaps_calls():
     import subprocess
     import sys
 
-    run = subprocess.run([sys.executable, "-m", "codesharp.cli", "bench", "fm", "--latency", "0.5", "--json"],
-                         capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [sys.executable, "-m", "codesharp.cli", "bench", "fm", "--latency", "0.5", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 0, run.stderr
     figures = json.loads(run.stdout.splitlines()[-1])
     assert figures["calls"] == 20 and figures["parsed_proposals"] == 10 and figures["parsed_implementations"] == 10

@@ -6,20 +6,22 @@ import asyncio
 import jax
 import jax.numpy as jnp
 import pytest
+from sharp_states import reset_state
+from test_fm_roles import grow
 
-from codesharp.fm.composer import Fact, compositions, composed_frontier, facts_of, normalised
+from codesharp.fm.composer import Fact, composed_frontier, compositions, facts_of, normalised
 from codesharp.fm.context import context_from_specs
 from codesharp.fm.offline import OfflineBackend
 from codesharp.fm.roles import Roles
 from codesharp.sharp.library import LIBRARY, SEEDS, library_by_name
-from sharp_states import reset_state
-from test_fm_roles import grow
 
 
 def test_success_conditions_are_read_for_what_they_establish():
     assert facts_of("is_near_block(cur, BlockType.TREE.value)") == {Fact("near", "TREE")}
     assert facts_of("(cur.player_level == 2) & is_near_block(cur, BlockType.WATER.value)") == {
-        Fact("level", level=2), Fact("near", "WATER", level=2)}
+        Fact("level", level=2),
+        Fact("near", "WATER", level=2),
+    }
     assert facts_of("cur.inventory.wood > prev.inventory.wood") == {Fact("has", "wood", 1)}
     assert Fact("has", "pickaxe", 3) in facts_of("cur.inventory.pickaxe >= 3")
     assert facts_of("(cur.player_level == 1) & (cur.monsters_killed[1] >= 8)") >= {Fact("kills", "", 8, 1)}
@@ -34,7 +36,9 @@ def test_compositions_are_new_and_their_prerequisites_come_from_the_archive():
     library = library_by_name()
     assert len(compositions()) >= 80
     assert not {c.name for c in compositions()} & set(library)
-    assert not {normalised(c.success_condition) for c in compositions()} & {normalised(s.success_condition) for s in LIBRARY}
+    assert not {normalised(c.success_condition) for c in compositions()} & {
+        normalised(s.success_condition) for s in LIBRARY
+    }
     seeds = context_from_specs(SEEDS).summary()
     assert "Collect3Wood" not in {s.name for s in composed_frontier(seeds, set(), set())}  # after mining one wood
     seeds = context_from_specs((*SEEDS, library["MineWood"])).summary()
@@ -42,7 +46,11 @@ def test_compositions_are_new_and_their_prerequisites_come_from_the_archive():
     assert "Collect3Wood" in first and [c.prerequisite for c in first["Collect3Wood"].conditions] == ["FindTree"]
     assert "CraftDiamondPickaxe" not in first  # nothing archived yet gives diamonds or a table
     whole = {s.name: s for s in composed_frontier(context_from_specs(LIBRARY).summary(), set(), set())}
-    assert [c.prerequisite for c in whole["CraftDiamondPickaxe"].conditions] == ["MineWood", "MineDiamond", "PlaceCraftingTable"]
+    assert [c.prerequisite for c in whole["CraftDiamondPickaxe"].conditions] == [
+        "MineWood",
+        "MineDiamond",
+        "PlaceCraftingTable",
+    ]
     # What failed is not proposed again, by name or by success condition.
     avoided = composed_frontier(seeds, {"Collect3Wood"}, {normalised("cur.inventory.wood >= 2")})
     assert not {"Collect3Wood", "Collect2Wood"} & {s.name for s in avoided}
@@ -51,8 +59,11 @@ def test_compositions_are_new_and_their_prerequisites_come_from_the_archive():
 def test_the_library_mode_proposes_only_library_skills():
     context = context_from_specs(SEEDS)
     for mode, allowed in (("library", set(library_by_name())), ("generative", None)):
-        outcomes = asyncio.run(Roles(OfflineBackend(proposer=mode), "").propose(
-            context, ["Resource Gathering", "Navigation", "Crafting", "Survival", "Fighting"] * 2, 1))
+        outcomes = asyncio.run(
+            Roles(OfflineBackend(proposer=mode), "").propose(
+                context, ["Resource Gathering", "Navigation", "Crafting", "Survival", "Fighting"] * 2, 1
+            )
+        )
         names = {o.proposal.name for o in outcomes if o.proposal}
         if allowed is not None:
             assert names <= allowed
@@ -70,8 +81,7 @@ def test_discovery_from_the_seeds_invents_skills_that_compile_into_one_program()
     library = library_by_name()
     names = [s.name for s in context.skills]
     new = [s for s in context.skills if s.name not in library]
-    print(f"{len(names)} skills, {len(new)} not in the library:",
-          [(s.name, s.success_condition) for s in new[::8]])
+    print(f"{len(names)} skills, {len(new)} not in the library:", [(s.name, s.success_condition) for s in new[::8]])
     assert len(set(names)) == len(names) >= 120 and len(new) >= 40
     assert len({normalised(s.success_condition) for s in context.skills}) == len(names)  # no duplicate goals
     program = compile_trusted([(s.index, s.name, s.code) for s in context.skills])

@@ -5,15 +5,25 @@ import subprocess
 import sys
 
 import pytest
+from fm_answers import (
+    IMPLEMENTATION_ESCAPED,
+    IMPLEMENTATION_RAW,
+    IMPLEMENTATION_REFUSAL,
+    IMPLEMENTATION_UNQUOTED,
+    JUDGE_PYTHONIC,
+    JUDGE_REFUSAL,
+    MUTATION,
+    PLAN,
+    PROPOSAL_CLEAN,
+    PROPOSAL_NO_END_NO_CONDITIONS,
+    PROPOSAL_NO_SUCCESS,
+    PROPOSAL_PYTHONIC,
+    PROPOSAL_UNKNOWN_PREREQUISITE,
+)
+from sandbox_cases import PAPER_SKILLS
 
 from codesharp.fm import parsers
 from codesharp.fm.parsers import ParseError
-from fm_answers import (
-    IMPLEMENTATION_ESCAPED, IMPLEMENTATION_RAW, IMPLEMENTATION_REFUSAL, IMPLEMENTATION_UNQUOTED, JUDGE_PYTHONIC,
-    JUDGE_REFUSAL, MUTATION, PLAN, PROPOSAL_CLEAN, PROPOSAL_NO_END_NO_CONDITIONS, PROPOSAL_NO_SUCCESS,
-    PROPOSAL_PYTHONIC, PROPOSAL_UNKNOWN_PREREQUISITE,
-)
-from sandbox_cases import PAPER_SKILLS
 
 KNOWN = ["FindTree", "FindStone", "MineWood", "PlaceCraftingTable", "CraftWoodPickaxe"]
 
@@ -39,13 +49,16 @@ def test_missing_end_marker_and_placeholder_conditions():
     assert proposal.name == "FindStone" and proposal.category == "Navigation" and proposal.conditions == []
 
 
-@pytest.mark.parametrize("text, message", [
-    (PROPOSAL_UNKNOWN_PREREQUISITE, "unknown prerequisite 'ChopWoodFast'"),
-    (PROPOSAL_NO_SUCCESS, "no success condition"),
-    ("I would like to propose mining diamonds.", "no skill proposal in the answer"),
-    (PROPOSAL_CLEAN.replace('"Crafting"', '"Cooking"'), "unknown skill category"),
-    (PROPOSAL_CLEAN.replace('"CraftWoodPickaxe"', '"!!!"'), "not a usable name"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        (PROPOSAL_UNKNOWN_PREREQUISITE, "unknown prerequisite 'ChopWoodFast'"),
+        (PROPOSAL_NO_SUCCESS, "no success condition"),
+        ("I would like to propose mining diamonds.", "no skill proposal in the answer"),
+        (PROPOSAL_CLEAN.replace('"Crafting"', '"Cooking"'), "unknown skill category"),
+        (PROPOSAL_CLEAN.replace('"CraftWoodPickaxe"', '"!!!"'), "not a usable name"),
+    ],
+)
 def test_proposals_that_mean_nothing_are_refused(text, message):
     with pytest.raises(ParseError, match=message):
         parsers.parse_proposals(text, KNOWN)
@@ -62,7 +75,9 @@ def test_implementation_without_code_is_refused():
     with pytest.raises(ParseError, match="no skill code"):
         parsers.parse_implementation(IMPLEMENTATION_REFUSAL)
     with pytest.raises(ParseError, match="defines no class"):
-        parsers.parse_implementation('</start_proposal>\n"Skill Name": "X",\n"Skill Function": "return 1"\n</end_proposal>')
+        parsers.parse_implementation(
+            '</start_proposal>\n"Skill Name": "X",\n"Skill Function": "return 1"\n</end_proposal>'
+        )
 
 
 def test_judge_pythonic_list_and_refusal():
@@ -72,14 +87,19 @@ def test_judge_pythonic_list_and_refusal():
 
 
 def test_judge_rejections_are_read_and_never_taken_for_picks():
-    rejections = ("</rejections_start>\n[{'Skill Names': 'MineWood', 'Proposal Index': 1, "
-                  "'Decision Reason': 'holds at reset'}, {'Proposal Index': 7, 'Decision Reason': 'no such'}]\n</rejections_end>\n")
+    rejections = (
+        "</rejections_start>\n[{'Skill Names': 'MineWood', 'Proposal Index': 1, "
+        "'Decision Reason': 'holds at reset'}, {'Proposal Index': 7, 'Decision Reason': 'no such'}]\n"
+        "</rejections_end>\n"
+    )
     answer = parsers.parse_judge(rejections + JUDGE_PYTHONIC, ["CraftWoodPickaxe", "MineWood", "FindStone"])
     assert [s.proposal_index for s in answer.selected] == [0, 2] and answer.rejected == {1: "holds at reset"}
     refused = parsers.parse_judge(rejections + "Skill did not pass judgement", ["CraftWoodPickaxe", "MineWood"])
     assert refused.selected == [] and refused.rejected == {1: "holds at reset"}
-    broken = parsers.parse_judge("</rejections_start> [{'Proposal Index': </rejections_end>\n" + JUDGE_PYTHONIC,
-                                 ["CraftWoodPickaxe", "MineWood", "FindStone"])
+    broken = parsers.parse_judge(
+        "</rejections_start> [{'Proposal Index': </rejections_end>\n" + JUDGE_PYTHONIC,
+        ["CraftWoodPickaxe", "MineWood", "FindStone"],
+    )
     assert len(broken.selected) == 2 and broken.rejected == {}  # a malformed block only loses its reasons
 
 
@@ -96,7 +116,9 @@ def test_judge_index_is_mended_by_name_and_checked():
 
 
 def test_mutation_must_keep_the_success_condition():
-    parsed = parsers.parse_mutation(MUTATION, ["FindStone", "CraftWoodPickaxe"], "(cur.inventory.stone > prev.inventory.stone)")
+    parsed = parsers.parse_mutation(
+        MUTATION, ["FindStone", "CraftWoodPickaxe"], "(cur.inventory.stone > prev.inventory.stone)"
+    )
     assert parsed.mutation_name == "MineStoneNearTable" and parsed.index == 9 and parsed.mutation_index == 3
     assert [c.prerequisite for c in parsed.conditions] == ["FindStone", "CraftWoodPickaxe"]
     with pytest.raises(ParseError, match="changes the success condition"):
@@ -109,7 +131,8 @@ def test_mutated_code_success_is_checked_mechanically():
     with pytest.raises(ParseError, match="must be exactly the parent's"):
         parsers.check_success_kept(code.replace("stone >= 1\n", "stone >= 2\n"), "cur.inventory.stone >= 1")
     helper = code.replace("success = cur.inventory.stone >= 1", "success = self._done(prev, cur)") + (
-        "\n    def _done(self, prev, cur):\n        return cur.inventory.stone >= 1\n")
+        "\n    def _done(self, prev, cur):\n        return cur.inventory.stone >= 1\n"
+    )
     parsers.check_success_kept(helper, "cur.inventory.stone >= 1")
 
 
@@ -118,11 +141,25 @@ def test_plan():
     assert plan.name == "BenchmarkSolver" and "class BenchmarkSolver" in plan.code
 
 
-@pytest.mark.parametrize("garbage", ["", "\x00\x01\x02", "}{" * 500, "</proposal_start>" * 50, "🙂" * 1000,
-                                     "</proposal_start>\n\"Skill Name\": " + "[" * 5000])
+@pytest.mark.parametrize(
+    "garbage",
+    [
+        "",
+        "\x00\x01\x02",
+        "}{" * 500,
+        "</proposal_start>" * 50,
+        "🙂" * 1000,
+        '</proposal_start>\n"Skill Name": ' + "[" * 5000,
+    ],
+)
 def test_gibberish_never_crashes(garbage):
-    for parse in (parsers.parse_proposals, parsers.parse_implementation, parsers.parse_judge,
-                  parsers.parse_mutation, parsers.parse_plan):
+    for parse in (
+        parsers.parse_proposals,
+        parsers.parse_implementation,
+        parsers.parse_judge,
+        parsers.parse_mutation,
+        parsers.parse_plan,
+    ):
         with pytest.raises(ParseError):
             parse(garbage)
 
@@ -131,10 +168,13 @@ def test_hostile_answers_become_parse_errors_never_other_exceptions():
     deep = PROPOSAL_CLEAN.replace('"Assigned Reward": "1"', '"Assigned Reward": ' + "[" * 100000 + "]" * 100000)
     huge_index = JUDGE_PYTHONIC.replace("'Proposal Index': '0'", "'Proposal Index': '" + "7" * 5000 + "'")
     absurd_reward = PROPOSAL_CLEAN.replace('"Assigned Reward": "1"', '"Assigned Reward": "' + "9" * 5000 + '"')
-    for parse, text in ((parsers.parse_proposals, deep), (parsers.parse_judge, huge_index),
-                        (parsers.parse_proposals, absurd_reward),
-                        (parsers.parse_proposals, PROPOSAL_CLEAN.replace('"Assigned Reward": "1"', '"Assigned Reward": "1e38"')),
-                        (parsers.parse_implementation, "```python\n" + "(" * 200000 + "\n```")):
+    for parse, text in (
+        (parsers.parse_proposals, deep),
+        (parsers.parse_judge, huge_index),
+        (parsers.parse_proposals, absurd_reward),
+        (parsers.parse_proposals, PROPOSAL_CLEAN.replace('"Assigned Reward": "1"', '"Assigned Reward": "1e38"')),
+        (parsers.parse_implementation, "```python\n" + "(" * 200000 + "\n```"),
+    ):
         with pytest.raises(ParseError):
             parse(text, ["A", "B", "C"]) if parse is parsers.parse_judge else parse(text)
 
@@ -143,9 +183,17 @@ def test_cli_parse_prints_json_and_fails_clearly(tmp_path):
     good, bad = tmp_path / "judge.txt", tmp_path / "bad.txt"
     good.write_text(JUDGE_PYTHONIC)
     bad.write_text("no markers at all")
-    run = subprocess.run([sys.executable, "-m", "codesharp.cli", "fm", "parse", "--role", "judge", str(good), "--json"],
-                         capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [sys.executable, "-m", "codesharp.cli", "fm", "parse", "--role", "judge", str(good), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 0 and json.loads(run.stdout.splitlines()[-1])["selected"][1]["name"] == "FindStone"
-    run = subprocess.run([sys.executable, "-m", "codesharp.cli", "fm", "parse", "--role", "proposer", str(bad), "--json"],
-                         capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [sys.executable, "-m", "codesharp.cli", "fm", "parse", "--role", "proposer", str(bad), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 1 and "cannot parse the proposer answer" in run.stderr

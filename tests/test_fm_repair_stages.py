@@ -4,6 +4,9 @@ back with that stage and error, and the repaired answer is accepted."""
 
 import asyncio
 
+from fm_answers import PROPOSAL_CLEAN
+from sandbox_cases import PAPER_SKILLS
+
 from codesharp.fm.client import ChatClient, RoleSettings
 from codesharp.fm.context import context_from_specs
 from codesharp.fm.fake_server import Step
@@ -11,23 +14,29 @@ from codesharp.fm.parsers import parse_proposals
 from codesharp.fm.roles import OpenAIBackend, Roles
 from codesharp.sharp.check_result import CheckResult
 from codesharp.sharp.library import library_by_name
-from fm_answers import PROPOSAL_CLEAN
-from sandbox_cases import PAPER_SKILLS
 
 GOOD = PAPER_SKILLS["MineWood"]  # skill 4; its condition's prerequisite is skill 0
 SUCCESS = "        success = cur.inventory.wood >= 1\n"
 BROKEN = {  # stage -> (a first draft rejected there, words of the sandbox's error)
     "static": ("import os\n" + GOOD, "import"),
     "trace": (GOOD.replace(SUCCESS, "        success = (cur.inventory.wood >= 1) and True\n"), "Tracer"),
-    "types": (GOOD.replace("        return self.parent_skill_index, reward, success",
-                           "        return self.parent_skill_index, reward * jnp.ones(3), success"), "_finalize"),
+    "types": (
+        GOOD.replace(
+            "        return self.parent_skill_index, reward, success",
+            "        return self.parent_skill_index, reward * jnp.ones(3), success",
+        ),
+        "_finalize",
+    ),
     "archive": (GOOD.replace("return 0, 0.0, False", "return 57, 0.0, False"), "[57] are not in the archive"),
 }
 ARCHIVE = {0: [], 1: [], 2: []}
 
 
 def answer(code: str) -> str:
-    return f'</start_proposal>\n"Skill Name": "MineWood",\n"Skill Index": "4",\n"Skill Function": """\n{code}"""\n</end_proposal>\n'
+    return (
+        f'</start_proposal>\n"Skill Name": "MineWood",\n"Skill Index": "4",\n'
+        f'"Skill Function": """\n{code}"""\n</end_proposal>\n'
+    )
 
 
 def test_each_rejected_stage_goes_back_to_the_implementor_and_the_repair_is_accepted(fake, sandbox):
@@ -43,8 +52,9 @@ def test_each_rejected_stage_goes_back_to_the_implementor_and_the_repair_is_acce
         async with client:
             roles = Roles(OpenAIBackend(client), "(environment)", repairs=len(drafts))
             context = context_from_specs([library_by_name()["FindTree"]])
-            return await roles.implement(parse_proposals(PROPOSAL_CLEAN).proposals[0], 4, context, 1, "impl",
-                                         check=check)
+            return await roles.implement(
+                parse_proposals(PROPOSAL_CLEAN).proposals[0], 4, context, 1, "impl", check=check
+            )
 
     impl = asyncio.run(go())
     assert impl.accepted and impl.attempts == len(drafts) + 1, impl.error

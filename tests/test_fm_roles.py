@@ -6,6 +6,8 @@ import random
 import re
 
 import pytest
+from fm_answers import IMPLEMENTATION_RAW, JUDGE_REFUSAL, MUTATION, PROPOSAL_CLEAN
+from sandbox_cases import PAPER_SKILLS
 
 from codesharp.fm.client import ChatClient, RoleSettings
 from codesharp.fm.context import ArchiveContext, ArchiveSkill, context_from_specs
@@ -15,12 +17,10 @@ from codesharp.fm.offline import OfflineBackend, level_of, proposal_text
 from codesharp.fm.parsers import ParseError, check_success_kept, parse_implementation, parse_proposals
 from codesharp.fm.roles import Implementation, OpenAIBackend, Roles, render, sample_categories
 from codesharp.schemas.fm import HEURISTICS
+from codesharp.sharp.check_result import CheckResult
 from codesharp.sharp.library import SEEDS, library_by_name
 from codesharp.sharp.skill import load_trusted_skill
-from codesharp.sharp.check_result import CheckResult
 from codesharp.sharp.static_check import StaticRejection, validate_source
-from fm_answers import IMPLEMENTATION_RAW, JUDGE_REFUSAL, MUTATION, PROPOSAL_CLEAN
-from sandbox_cases import PAPER_SKILLS
 
 
 async def static_check(code: str) -> CheckResult:
@@ -48,8 +48,9 @@ def grow(seed: int, iterations: int = 100, target: int = 72, proposer: str = "li
         proposals = [o.proposal for o in await roles.propose(context, sample_categories(10, rng), it) if o.proposal]
         unique = list({p.name: p for p in proposals}.values())
         base = context.next_index()
-        implemented = await asyncio.gather(*(roles.implement(p, base + k, context, it, f"it{it}/impl{k}")
-                                             for k, p in enumerate(unique)))
+        implemented = await asyncio.gather(
+            *(roles.implement(p, base + k, context, it, f"it{it}/impl{k}") for k, p in enumerate(unique))
+        )
         candidates = [(p, i) for p, i in zip(unique, implemented, strict=True) if i.code]
         verdict = await roles.judge(candidates, context, it)
         outcomes["judged_out"] += len(candidates) - len(verdict.selected)
@@ -60,8 +61,18 @@ def grow(seed: int, iterations: int = 100, target: int = 72, proposer: str = "li
             repaired += impl.attempts - 1
             outcomes["accepted" if impl.accepted else "failed"] += 1
             if impl.accepted:
-                added.append(ArchiveSkill(impl.index, proposal.name, proposal.category, proposal.description,
-                                          proposal.success_condition, tuple(proposal.conditions), impl.code, 0.5))
+                added.append(
+                    ArchiveSkill(
+                        impl.index,
+                        proposal.name,
+                        proposal.category,
+                        proposal.description,
+                        proposal.success_condition,
+                        tuple(proposal.conditions),
+                        impl.code,
+                        0.5,
+                    )
+                )
         return ArchiveContext(skills=context.skills + tuple(added))
 
     for it in range(1, iterations + 1):
@@ -91,7 +102,9 @@ def test_offline_backend_is_deterministic():
 
 def test_offline_proposals_follow_the_frontier_and_the_category():
     context = context_from_specs(SEEDS)
-    outcomes = asyncio.run(Roles(OfflineBackend(), "").propose(context, ["Resource Gathering", "Navigation", "Crafting"], 1))
+    outcomes = asyncio.run(
+        Roles(OfflineBackend(), "").propose(context, ["Resource Gathering", "Navigation", "Crafting"], 1)
+    )
     by_category = {o.category: o.proposal for o in outcomes}
     assert by_category["Resource Gathering"].name in ("MineWood", "MineSapling")
     assert by_category["Navigation"].category == "Navigation"
@@ -100,9 +113,23 @@ def test_offline_proposals_follow_the_frontier_and_the_category():
 
 @pytest.mark.parametrize("heuristic", HEURISTICS)
 def test_offline_mutations_keep_the_success_condition(heuristic):
-    names = ["FindTree", "FindLake", "FindCow", "MineWood", "PlaceCraftingTable", "EatFood", "DrinkWater",
-             "CraftWoodPickaxe", "CraftWoodSword", "FindStone", "MineStone", "FindCoal", "MineCoal", "CraftTorch",
-             "KillZombie"]
+    names = [
+        "FindTree",
+        "FindLake",
+        "FindCow",
+        "MineWood",
+        "PlaceCraftingTable",
+        "EatFood",
+        "DrinkWater",
+        "CraftWoodPickaxe",
+        "CraftWoodSword",
+        "FindStone",
+        "MineStone",
+        "FindCoal",
+        "MineCoal",
+        "CraftTorch",
+        "KillZombie",
+    ]
     context = context_from_specs([library_by_name()[n] for n in names])
     parent = context.by_name()["CraftTorch" if heuristic != "Crossover" else "KillZombie"]
     roles = Roles(OfflineBackend(), "")
@@ -122,32 +149,50 @@ def test_offline_judge_rejects_a_goal_that_holds_at_reset_and_says_why():
     candidates = []
     for k, (name, at_reset) in enumerate((("DrinkWater", 1.0), ("PlaceCraftingTable", 0.0), ("KillCow", None))):
         proposal = parse_proposals(proposal_text(spec[name], ""), context.names).proposals[0]
-        impl = Implementation(name, 4 + k, code=spec[name].to_code(4 + k, {**context.indices(), name: 4 + k}),
-                              check=CheckResult(ok=True, stage="accepted", success_at_reset=at_reset))
+        impl = Implementation(
+            name,
+            4 + k,
+            code=spec[name].to_code(4 + k, {**context.indices(), name: 4 + k}),
+            check=CheckResult(ok=True, stage="accepted", success_at_reset=at_reset),
+        )
         candidates.append((proposal, impl))
     verdict = asyncio.run(roles.judge(candidates, context, 1))
     assert 0 not in verdict.selected and sorted(verdict.selected) == [1, 2]
     assert "holds in 100% of the sandbox's reset states" in verdict.rejected[0]
-    prompt = render("judge.txt", environment="", template="", repertoire="", success_rates="", failed="",
-                    candidates="")
+    prompt = render("judge.txt", environment="", template="", repertoire="", success_rates="", failed="", candidates="")
     assert "reset state" in prompt and "</rejections_start>" in prompt
 
 
 def test_offline_planner_maps_milestones_to_archive_skills_in_order():
     from codesharp.evaluation.benchmarks import BENCHMARKS
 
-    names = ["FindTree", "FindLake", "FindCow", "MineWood", "PlaceCraftingTable", "CraftWoodPickaxe", "FindStone",
-             "MineStone", "CraftStonePickaxe"]
+    names = [
+        "FindTree",
+        "FindLake",
+        "FindCow",
+        "MineWood",
+        "PlaceCraftingTable",
+        "CraftWoodPickaxe",
+        "FindStone",
+        "MineStone",
+        "CraftStonePickaxe",
+    ]
     context = context_from_specs([library_by_name()[n] for n in names])
-    plan = asyncio.run(Roles(OfflineBackend(), "").plan(BENCHMARKS["crafting"], context, 500, "plan",
-                                                        check=static_check))
+    plan = asyncio.run(
+        Roles(OfflineBackend(), "").plan(BENCHMARKS["crafting"], context, 500, "plan", check=static_check)
+    )
     assert plan.accepted and "class BenchmarkSolver" in plan.code
     program = load_trusted_skill(plan.code)
     assert program.parent_skill_index == 500 and len(program.cond_fns) == 2  # iron milestones uncovered
     indices = context.indices()
-    assert [fn((None, None))[0] for fn in program.prereq_fns] == [indices["CraftWoodPickaxe"], indices["CraftStonePickaxe"]]
+    assert [fn((None, None))[0] for fn in program.prereq_fns] == [
+        indices["CraftWoodPickaxe"],
+        indices["CraftStonePickaxe"],
+    ]
     assert "cur.inventory.pickaxe >= 1" in plan.code and "jnp.any(cur.inventory.armour >= 1)" in plan.code
-    assert "uncovered: ['craft_iron_pickaxe', 'craft_iron_sword', 'craft_iron_armour']" in plan.transcript[-1]["content"]
+    assert (
+        "uncovered: ['craft_iron_pickaxe', 'craft_iron_sword', 'craft_iron_armour']" in plan.transcript[-1]["content"]
+    )
     prompt = plan.request.messages[-1]["content"]
     assert "Craft the iron tools" in prompt and "5. craft_iron_armour" in prompt and "[8] CraftStonePickaxe" in prompt
 
@@ -188,14 +233,16 @@ def implement_over(fake) -> Implementation:
 
 
 def test_repair_loop_feeds_the_sandbox_error_back(fake):
-    broken = IMPLEMENTATION_RAW.replace("success = cur.inventory.wood >= 1", "success = cur.inventory.wood >= 1 and True")
+    broken = IMPLEMENTATION_RAW.replace(
+        "success = cur.inventory.wood >= 1", "success = cur.inventory.wood >= 1 and True"
+    )
     fake.push(Step(content=broken), Step(content="still thinking, no code"), Step(content=IMPLEMENTATION_RAW))
     impl = implement_over(fake)
     assert impl.accepted and impl.attempts == 3
     second = fake.requests[1]["body"]["messages"]
-    assert second[-2]["role"] == "assistant" and "rejected at the \"trace\" stage" in second[-1]["content"]
+    assert second[-2]["role"] == "assistant" and 'rejected at the "trace" stage' in second[-1]["content"]
     third = fake.requests[2]["body"]["messages"]
-    assert "\"parse\" stage" in third[-1]["content"]
+    assert '"parse" stage' in third[-1]["content"]
 
 
 def test_the_repair_prompt_quotes_why_an_answer_was_unusable(fake):
@@ -213,9 +260,12 @@ def test_the_repair_prompt_quotes_why_an_answer_was_unusable(fake):
 def test_a_failed_plan_gets_the_repair_loop(fake):
     from codesharp.evaluation.benchmarks import BENCHMARKS
 
-    context = context_from_specs([library_by_name()[n] for n in ("FindTree", "MineWood", "PlaceCraftingTable",
-                                                                 "CraftWoodPickaxe")])
-    good = asyncio.run(Roles(OfflineBackend(), "").plan(BENCHMARKS["crafting"], context, 500, "p")).transcript[-1]["content"]
+    context = context_from_specs(
+        [library_by_name()[n] for n in ("FindTree", "MineWood", "PlaceCraftingTable", "CraftWoodPickaxe")]
+    )
+    good = asyncio.run(Roles(OfflineBackend(), "").plan(BENCHMARKS["crafting"], context, 500, "p")).transcript[-1][
+        "content"
+    ]
     hostile = good.replace("class BenchmarkSolver:", "import os\\nclass BenchmarkSolver:")
     fake.push(Step(content=hostile), Step(content="I cannot plan this."), Step(content=good))
 
@@ -238,10 +288,16 @@ def test_repairs_are_bounded(fake):
 
 def test_judge_refusal_and_mutation_that_changes_success(fake):
     fake.push(Step(content=JUDGE_REFUSAL))
-    context = context_from_specs([library_by_name()[n] for n in ("FindTree", "FindStone", "MineWood",
-                                                                   "PlaceCraftingTable", "CraftWoodPickaxe", "MineStone")])
+    context = context_from_specs(
+        [
+            library_by_name()[n]
+            for n in ("FindTree", "FindStone", "MineWood", "PlaceCraftingTable", "CraftWoodPickaxe", "MineStone")
+        ]
+    )
     parent = context.by_name()["MineStone"]
-    fake.push(Step(content=MUTATION.replace("cur.inventory.stone  >  prev.inventory.stone", "cur.inventory.stone >= 3")))
+    fake.push(
+        Step(content=MUTATION.replace("cur.inventory.stone  >  prev.inventory.stone", "cur.inventory.stone >= 3"))
+    )
 
     async def go():
         client, roles = roles_over(fake)
@@ -276,17 +332,58 @@ def test_every_prompt_renders_with_its_markers():
     assert validate_source(template).class_name == "Skill"
     assert load_trusted_skill(template).parent_skill_index == 7
     cases = {
-        "proposer.txt": ({"environment": "E", "category": "Crafting", "repertoire": context.repertoire(),
-                          "success_rates": "{}", "failed": "-", "unimplementable": "-"}, "</proposal_start>"),
-        "implementor.txt": ({"environment": "E", "template": template, "repertoire": "", "proposal": "{}",
-                             "index": 7, "name": "X"}, "</start_proposal>"),
-        "judge.txt": ({"environment": "E", "template": template, "repertoire": "", "success_rates": "",
-                       "failed": "", "candidates": ""}, "</decision_start>"),
-        "mutator.txt": ({"environment": "E", "repertoire": "", "parent": "", "parent_code": "", "failed": "",
-                         "heuristic_name": "Simplicity", "heuristic": "h", "mutation_index": 2, "parent_name": "P",
-                         "parent_index": 3}, "</mutation_start>"),
-        "planner.txt": ({"environment": "E", "template": template, "benchmark": "1. x", "index": 500,
-                         "repertoire": "", "success_rates": ""}, "BenchmarkSolver"),
+        "proposer.txt": (
+            {
+                "environment": "E",
+                "category": "Crafting",
+                "repertoire": context.repertoire(),
+                "success_rates": "{}",
+                "failed": "-",
+                "unimplementable": "-",
+            },
+            "</proposal_start>",
+        ),
+        "implementor.txt": (
+            {"environment": "E", "template": template, "repertoire": "", "proposal": "{}", "index": 7, "name": "X"},
+            "</start_proposal>",
+        ),
+        "judge.txt": (
+            {
+                "environment": "E",
+                "template": template,
+                "repertoire": "",
+                "success_rates": "",
+                "failed": "",
+                "candidates": "",
+            },
+            "</decision_start>",
+        ),
+        "mutator.txt": (
+            {
+                "environment": "E",
+                "repertoire": "",
+                "parent": "",
+                "parent_code": "",
+                "failed": "",
+                "heuristic_name": "Simplicity",
+                "heuristic": "h",
+                "mutation_index": 2,
+                "parent_name": "P",
+                "parent_index": 3,
+            },
+            "</mutation_start>",
+        ),
+        "planner.txt": (
+            {
+                "environment": "E",
+                "template": template,
+                "benchmark": "1. x",
+                "index": 500,
+                "repertoire": "",
+                "success_rates": "",
+            },
+            "BenchmarkSolver",
+        ),
     }
     for name, (values, marker) in cases.items():
         assert marker in render(name, **values)

@@ -55,7 +55,9 @@ def test_a_checkpoint_from_before_a_field_without_arrays_still_restores(tmp_path
         count: Any
 
     checkpoints = Checkpoints(tmp_path / "checkpoints")
-    saved = Before({"dense": np.arange(6, dtype=np.float32).reshape(2, 3)}, (Moments(np.ones(3, np.float32), np.int32(7)), ()))
+    saved = Before(
+        {"dense": np.arange(6, dtype=np.float32).reshape(2, 3)}, (Moments(np.ones(3, np.float32), np.int32(7)), ())
+    )
     checkpoints.save(5, saved, {})
     like = After({"dense": np.zeros((2, 3), np.float32)}, (Moments(np.zeros(3, np.float32), np.int32(0)), ()))
     restored = checkpoints.restore(5, like)

@@ -18,10 +18,16 @@ def test_zero_shot_rounds_put_every_version_on_the_same_episodes():
 
     rounds = zero_shot_lanes(versions=3, episodes=4, num_envs=8)
     assert [r.tolist() for r in rounds] == [[0, 1, 2, 3, 4, 5, 6, 7], [8, 9, 10, 11, -1, -1, -1, -1]]
-    assert [r.tolist() for r in zero_shot_lanes(2, 8, 4)] == [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 10, 11], [12, 13, 14, 15]]
+    assert [r.tolist() for r in zero_shot_lanes(2, 8, 4)] == [
+        [0, 1, 2, 3],
+        [4, 5, 6, 7],
+        [8, 9, 10, 11],
+        [12, 13, 14, 15],
+    ]
     ended = np.array([[0, 1, 0], [1, 1, 0], [0, 0, 0]], bool)
     won = np.array([[0, 0, 0], [1, 1, 0], [0, 0, 0]], bool)
-    # lane 0: first attempt ends at step 1, won; lane 1: ends at step 0, lost (a later win does not count); lane 2 never ends
+    # lane 0: first attempt ends at step 1, won; lane 1: ends at step 0, lost (a later win does
+    # not count); lane 2 never ends
     assert first_attempt_won(ended, won).tolist() == [True, False, False]
 
 

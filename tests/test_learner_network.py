@@ -16,10 +16,10 @@ def test_mask_respects_window_and_episodes():
     starts = jnp.array([[False, False, True, False, False, False]])
     mask = np.asarray(attention_mask(valid, starts, 4))[0]
     assert mask.shape == (6, 10)
-    assert list(mask[0]) == [False, True, True, True, True] + [False] * 5   # memory + itself
-    assert list(mask[1, :6]) == [False, True, True, True, True, True]       # 4 steps back and itself
-    assert not mask[5, :6].any()                                             # memory out of the window
-    assert list(mask[2]) == [False] * 6 + [True] + [False] * 3              # a new episode sees only itself
+    assert list(mask[0]) == [False, True, True, True, True] + [False] * 5  # memory + itself
+    assert list(mask[1, :6]) == [False, True, True, True, True, True]  # 4 steps back and itself
+    assert not mask[5, :6].any()  # memory out of the window
+    assert list(mask[2]) == [False] * 6 + [True] + [False] * 3  # a new episode sees only itself
     assert list(mask[5]) == [False] * 6 + [True, True, True, True]
 
 
@@ -34,14 +34,15 @@ def test_acting_step_by_step_matches_the_training_pass():
     # warm the memory with a few steps so it is not empty at the "rollout start"
     rings = open_rings(net, params, memory, valid)
     for t in range(3):
-        _, _, layer_inputs, cache = net.apply(params, inputs[:, t:t + 1] * 0.5, None, None, starts[:, :1] & False,
-                                              rings)
+        _, _, layer_inputs, cache = net.apply(
+            params, inputs[:, t : t + 1] * 0.5, None, None, starts[:, :1] & False, rings
+        )
         rings = remember(rings, cache, layer_inputs, starts[:, 0] & False)
     start_memory, start_valid = close_rings(rings)
     rings = open_rings(net, params, start_memory, start_valid)  # the rollout's start: keys and values, once
     acted = {"cached": ([], []), "recomputed": ([], [])}
     for t in range(steps):  # 7 steps over rings of 5 slots: they wrap around
-        step_inputs, step_starts = inputs[:, t:t + 1], starts[:, t:t + 1]
+        step_inputs, step_starts = inputs[:, t : t + 1], starts[:, t : t + 1]
         logits, values, _ = net.apply(params, step_inputs, *close_rings(rings), step_starts)  # projected again
         acted["recomputed"][0].append(logits[:, 0])
         acted["recomputed"][1].append(values[:, 0])
@@ -68,8 +69,9 @@ def test_rings_closed_are_the_shifted_memory():
         step = jnp.full((CONFIG.num_layers, batch, 1, CONFIG.d_model), float(t + 1))
         step_starts = jnp.array([False, t == 8])  # the second episode restarts: older slots are forgotten
         rings = remember(rings, rings.cache, step, step_starts)
-        shifted_valid = jnp.concatenate([(shifted_valid & ~step_starts[:, None])[:, 1:], jnp.ones((batch, 1), bool)],
-                                        axis=1)
+        shifted_valid = jnp.concatenate(
+            [(shifted_valid & ~step_starts[:, None])[:, 1:], jnp.ones((batch, 1), bool)], axis=1
+        )
         shifted = jnp.concatenate([shifted[:, :, 1:], step], axis=2)
         closed, closed_valid = close_rings(rings)
         np.testing.assert_array_equal(closed, shifted)
@@ -83,6 +85,16 @@ def test_gates_start_near_the_identity():
     x = jnp.ones((1, 1, 5))
     params = net.init(jax.random.PRNGKey(0), x, memory, valid, jnp.zeros((1, 1), bool))
     assert set(params["params"]) >= {"encoder", "block0", "block1", "policy", "value"}
-    assert set(params["params"]["block0"]) == {"ln_attention", "key_value", "query", "relative_bias", "out",
-                                               "gate_attention", "ln_mlp", "mlp_in", "mlp_out", "gate_mlp"}  # as stored
+    assert set(params["params"]["block0"]) == {
+        "ln_attention",
+        "key_value",
+        "query",
+        "relative_bias",
+        "out",
+        "gate_attention",
+        "ln_mlp",
+        "mlp_in",
+        "mlp_out",
+        "gate_mlp",
+    }  # as stored
     assert params["params"]["block0"]["gate_attention"]["bias_z"].shape == (CONFIG.d_model,)

@@ -28,8 +28,9 @@ def test_gae_matches_the_reference():
     rewards, values = rng.normal(size=(9, 4)).astype(np.float32), rng.normal(size=(9, 4)).astype(np.float32)
     dones = rng.random((9, 4)) < 0.2
     last = rng.normal(size=4).astype(np.float32)
-    rollout = Rollout(None, None, None, None, jnp.asarray(values), jnp.asarray(rewards), jnp.asarray(dones), None, None,
-                      None)
+    rollout = Rollout(
+        None, None, None, None, jnp.asarray(values), jnp.asarray(rewards), jnp.asarray(dones), None, None, None
+    )
     advantages, returns = gae(rollout, jnp.asarray(last), 0.99, 0.95)
     expected = reference_gae(rewards, values, dones.astype(np.float32), last, 0.99, 0.95)
     np.testing.assert_allclose(advantages, expected, rtol=1e-5, atol=1e-5)
@@ -45,11 +46,12 @@ def test_config_is_validated():
 
 @pytest.mark.slow
 def test_updates_on_the_sharp_environment():
+    from learner_setup import TINY as network
+    from learner_setup import wood_program
+
     from codesharp.config import SharpEnvConfig
     from codesharp.sharp.wrapper import SharpEnv
     from codesharp_learner.ppo import make_train
-    from learner_setup import TINY as network
-    from learner_setup import wood_program
 
     env = SharpEnv(wood_program(), SharpEnvConfig(num_envs=8, reset_pool=2))
     ppo = PPOConfig(rollout=8, epochs=2, minibatches=2, learning_rate=3e-4, final_learning_rate=3e-5)
@@ -70,9 +72,8 @@ def test_updates_on_the_sharp_environment():
 
 
 def test_measured_counts_give_the_measured_rate():
-    from codesharp_learner.ppo import measured_counts
-
     from codesharp.config import load_config
+    from codesharp_learner.ppo import measured_counts
 
     ppo = load_config("demo").ppo
     for rate, trials in ((0.75, 4), (0.3, 64), (1.0, 10), (0.2, 5)):

@@ -6,7 +6,6 @@ import contextlib
 import jax
 import numpy as np
 import pytest
-
 from learner_setup import KEY, certified, certified_seed, tiny_run_config
 from tensorboard_events import tensorboard_tags
 
@@ -14,8 +13,10 @@ pytestmark = pytest.mark.slow
 
 
 def leaves_equal(a, b) -> bool:
-    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in
-               zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+    return all(
+        np.array_equal(np.asarray(x), np.asarray(y))
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    )
 
 
 def goals(count: int) -> np.ndarray:
@@ -116,10 +117,15 @@ def test_evaluations(trained):
     # Compiled ahead for an agent of the same shapes (here: all-zero parameters), then run
     # on this one: the prepared program is the one used, and it gives the same rates.
     agent = trained.snapshot()
-    like = AgentSnapshot(jax.tree.map(np.zeros_like, agent.params), jax.tree.map(np.zeros_like, agent.opt_state),
-                         agent.skills, agent.goals)
-    programs = ProgramCache(trained.config, KEY).get(Layout.of(agent.skills, agent.goals,
-                                                               [(table, goals[0]), (lake, goals[1])]))
+    like = AgentSnapshot(
+        jax.tree.map(np.zeros_like, agent.params),
+        jax.tree.map(np.zeros_like, agent.opt_state),
+        agent.skills,
+        agent.goals,
+    )
+    programs = ProgramCache(trained.config, KEY).get(
+        Layout.of(agent.skills, agent.goals, [(table, goals[0]), (lake, goals[1])])
+    )
     prepare(trained.config, programs, like)
     compiled = programs.collect.executables()
     assert len(compiled) == 6  # the layout's evaluation and the five shared programs, once each
@@ -156,8 +162,16 @@ def test_accepting_candidates_in_the_layout_swaps_without_compiling(trained):
 
 def test_tensorboard_has_losses_entropy_sps_learning_rate_and_rho(trained):
     tags = tensorboard_tags(trained.run_dir / "tensorboard")
-    assert {"loss/total", "loss/policy", "loss/value", "entropy", "sps", "learning_rate", "rho/FindTree",
-            "rho/MineWood"} <= tags
+    assert {
+        "loss/total",
+        "loss/policy",
+        "loss/value",
+        "entropy",
+        "sps",
+        "learning_rate",
+        "rho/FindTree",
+        "rho/MineWood",
+    } <= tags
 
 
 def test_the_three_ablations_train_end_to_end(tmp_path):
@@ -168,9 +182,17 @@ def test_the_three_ablations_train_end_to_end(tmp_path):
     from codesharp_learner.learner import Learner
 
     config = tiny_run_config(tensorboard=False)
-    config = dataclasses.replace(config, env=dataclasses.replace(
-        config.env, open_ended=False, reward_scaling=False, opportunistic_sampling=False, target_timeout=4,
-        max_resets_per_step=8))
+    config = dataclasses.replace(
+        config,
+        env=dataclasses.replace(
+            config.env,
+            open_ended=False,
+            reward_scaling=False,
+            opportunistic_sampling=False,
+            target_timeout=4,
+            max_resets_per_step=8,
+        ),
+    )
     learner = Learner(config, tmp_path, KEY)
     learner.set_archive(certified("FindTree", "MineWood"), goals(2))
     learner.train(2)
@@ -194,36 +216,55 @@ def test_training_runs_exactly_the_updates_asked_and_checkpoints_on_its_multiple
 def test_non_finite_rewards_are_zeroed_counted_and_reported(tmp_path):
     """A reward that turns NaN in training (past what the sandbox saw) counts as 0, is
     counted per skill and reported; PPO stays finite."""
+    from codesharp.sharp.certified import certify_trusted
     from codesharp.sharp.library import library_by_name
     from codesharp_learner.learner import Learner
-    from codesharp.sharp.certified import certify_trusted
 
-    code = library_by_name()["FindCow"].to_code(1, {}).replace(
-        "reward = jnp.where(success, self.assigned_reward, 0.0)",
-        "reward = jnp.where(success, 1.0, 0.0) + 0.0 / (cur.player_health - cur.player_health)")
+    code = (
+        library_by_name()["FindCow"]
+        .to_code(1, {})
+        .replace(
+            "reward = jnp.where(success, self.assigned_reward, 0.0)",
+            "reward = jnp.where(success, 1.0, 0.0) + 0.0 / (cur.player_health - cur.player_health)",
+        )
+    )
     poisoned = certify_trusted(1, "Poisoned", code, KEY)
     learner = Learner(tiny_run_config(tensorboard=False), tmp_path, KEY)
     learner.set_archive((certified("FindTree")[0], poisoned), goals(2))
     summary = learner.train(2)
     assert summary["invalid_rewards"] == {"Poisoned": {"version": 1, "count": 2 * 8 * 8}}
-    assert np.isfinite(summary["loss"]) and all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(learner.state.params))
+    assert np.isfinite(summary["loss"]) and all(
+        np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(learner.state.params)
+    )
     learner.close()
 
 
 @contextlib.contextmanager
 def archive_of(skills, tmp_path):
     """A client of a live archive (SQLite) holding ``skills``."""
+    from conftest import TOKEN, live_archive
+
     from codesharp.clients.archive import ArchiveClient
     from codesharp.schemas import archive as s
     from codesharp_archive.migrate import upgrade
-    from conftest import TOKEN, live_archive
 
     db = f"sqlite:///{tmp_path / 'archive.db'}"
     upgrade(db)
     with live_archive(db) as server, ArchiveClient(server.url, TOKEN) as client:
         for skill in skills:
-            client.create_skill(s.SkillCreate(name=skill.name, category="Test", index=skill.index, version=s.VersionCreate(
-                code=skill.code, certificate=skill.certificate, artifact=skill.artifact, success_condition="test")))
+            client.create_skill(
+                s.SkillCreate(
+                    name=skill.name,
+                    category="Test",
+                    index=skill.index,
+                    version=s.VersionCreate(
+                        code=skill.code,
+                        certificate=skill.certificate,
+                        artifact=skill.artifact,
+                        success_condition="test",
+                    ),
+                )
+            )
         yield client
 
 

@@ -19,7 +19,9 @@ def test_json_lines_carry_the_component_and_the_context(monkeypatch):
     logger("loop").debug("not shown at INFO")
     (line,) = stream.getvalue().splitlines()
     record = json.loads(line)
-    assert record["message"] == "accepted MineWood" and record["level"] == "INFO" and record["logger"] == "codesharp.loop"
+    assert (
+        record["message"] == "accepted MineWood" and record["level"] == "INFO" and record["logger"] == "codesharp.loop"
+    )
     assert (record["component"], record["run"], record["iteration"], record["skill"]) == ("loop", "r1", 3, "MineWood")
 
 
@@ -33,11 +35,27 @@ def test_text_lines_show_the_context(monkeypatch):
 
 def test_the_archive_service_logs_json_lines(tmp_path):
     port_file = tmp_path / "archive.port"
-    server = subprocess.Popen([sys.executable, "-m", "codesharp.cli", "archive", "serve", "--db", f"sqlite:///{tmp_path}/a.db",
-                               "--port", "0", "--port-file", str(port_file), "--log-level", "info"],
-                              stderr=subprocess.PIPE, text=True,
-                              env={**os.environ, "CODESHARP_LOG_FORMAT": "json", "CODESHARP_ARCHIVE_TOKEN": "t" * 24},
-                              start_new_session=True)
+    server = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "codesharp.cli",
+            "archive",
+            "serve",
+            "--db",
+            f"sqlite:///{tmp_path}/a.db",
+            "--port",
+            "0",
+            "--port-file",
+            str(port_file),
+            "--log-level",
+            "info",
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "CODESHARP_LOG_FORMAT": "json", "CODESHARP_ARCHIVE_TOKEN": "t" * 24},
+        start_new_session=True,
+    )
     try:
         deadline = time.monotonic() + 60
         while not port_file.exists():

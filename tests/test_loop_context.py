@@ -5,13 +5,13 @@ passed the sandbox apart from them, and nothing of candidates the judge merely d
 import asyncio
 
 import pytest
+from conftest import TOKEN
 
 from codesharp.clients.archive import AsyncArchiveClient
 from codesharp.config import load_config
 from codesharp.fm.roles import render
 from codesharp.schemas import archive as s
 from codesharp_orchestrator.loop import CONTEXT_FAILED, CONTEXT_UNIMPLEMENTABLE, Orchestrator
-from conftest import TOKEN
 
 PER_STATUS = 105  # more than one page of 100
 
@@ -19,15 +19,32 @@ PER_STATUS = 105  # more than one page of 100
 def _fill(client) -> None:
     """PER_STATUS proposals of each failing status, interleaved, so ids order them by age."""
     for i in range(PER_STATUS):
-        client.create_proposal(s.ProposalCreate(iteration=1 + i // 10, name=f"Unlearnable{i}", category="Combat",
-                                                description=f"idea {i}", status=s.ProposalStatus.learnability_failed,
-                                                learnability_rate=round(i / 1000, 3), reason="below the threshold",
-                                                payload={"success_condition": f"cur.inventory.arrow >= {i}"}))
-        client.create_proposal(s.ProposalCreate(iteration=1 + i // 10, name=f"Unpicked{i}",
-                                                status=s.ProposalStatus.judged_out, reason="another was better"))
+        client.create_proposal(
+            s.ProposalCreate(
+                iteration=1 + i // 10,
+                name=f"Unlearnable{i}",
+                category="Combat",
+                description=f"idea {i}",
+                status=s.ProposalStatus.learnability_failed,
+                learnability_rate=round(i / 1000, 3),
+                reason="below the threshold",
+                payload={"success_condition": f"cur.inventory.arrow >= {i}"},
+            )
+        )
+        client.create_proposal(
+            s.ProposalCreate(
+                iteration=1 + i // 10,
+                name=f"Unpicked{i}",
+                status=s.ProposalStatus.judged_out,
+                reason="another was better",
+            )
+        )
         status = s.ProposalStatus.compile_failed if i % 2 else s.ProposalStatus.implement_failed
-        client.create_proposal(s.ProposalCreate(iteration=1 + i // 10, name=f"Broken{i}", status=status,
-                                                error=f"TraceError {i}\nTraceback ..."))
+        client.create_proposal(
+            s.ProposalCreate(
+                iteration=1 + i // 10, name=f"Broken{i}", status=status, error=f"TraceError {i}\nTraceback ..."
+            )
+        )
 
 
 def _context(url: str):
@@ -45,9 +62,17 @@ def test_the_proposer_sees_the_newest_learnability_failures_apart_from_unimpleme
     assert [f.name for f in context.failed] == newest
     assert context.failed[0].rate == pytest.approx((PER_STATUS - 1) / 1000)
     assert [f.name for f in context.unimplementable] == [
-        f"Broken{i}" for i in range(PER_STATUS - 1, PER_STATUS - 1 - CONTEXT_UNIMPLEMENTABLE, -1)]
-    prompt = render("proposer.txt", environment="", category="Combat", repertoire="", success_rates="{}",
-                    failed=context.failed_text(), unimplementable=context.unimplementable_text())
+        f"Broken{i}" for i in range(PER_STATUS - 1, PER_STATUS - 1 - CONTEXT_UNIMPLEMENTABLE, -1)
+    ]
+    prompt = render(
+        "proposer.txt",
+        environment="",
+        category="Combat",
+        repertoire="",
+        success_rates="{}",
+        failed=context.failed_text(),
+        unimplementable=context.unimplementable_text(),
+    )
     failed, unimplementable = prompt.split("FAILED PROPOSALS")[1].split("PROPOSALS WHOSE CODE NEVER PASSED")
     assert f"Unlearnable{PER_STATUS - 1} (Combat): idea {PER_STATUS - 1}" in failed
     assert "learnability rate 0.10: below the threshold" in failed and "Broken" not in failed

@@ -2,12 +2,13 @@
 prerequisite edges come from its certified code and the prerequisites the sandbox traced;
 where the implementor departed from the proposal, the proposal says so."""
 
+from fm_answers import PROPOSAL_CLEAN
+from sandbox_cases import NEAR_TABLE, PAPER_SKILLS
+
 from codesharp.fm.parsers import parse_proposals
 from codesharp.schemas import archive as s
 from codesharp.sharp.code_facts import code_facts
 from codesharp_orchestrator.records import certified_record
-from fm_answers import PROPOSAL_CLEAN
-from sandbox_cases import NEAR_TABLE, PAPER_SKILLS
 
 NAMES = {0: "FindTree", 4: "MineWood", 6: "PlaceCraftingTable", 7: "FindStone"}
 
@@ -24,14 +25,22 @@ def test_an_implementation_that_changes_a_prerequisite_is_recorded_as_it_runs():
     code = PAPER_SKILLS["CraftWoodPickaxe"].replace(NEAR_TABLE, "is_near_block(cur, BlockType.STONE.value)")
     recorded = certified_record(code, [4, 7], NAMES, proposal.success_condition, proposal.conditions)
     assert [(c.condition, c.prerequisite) for c in recorded.conditions] == [
-        ("cur.inventory.wood >= 1", "MineWood"), ("is_near_block(cur, BlockType.STONE.value)", "FindStone")]
+        ("cur.inventory.wood >= 1", "MineWood"),
+        ("is_near_block(cur, BlockType.STONE.value)", "FindStone"),
+    ]
     assert recorded.success_condition == "cur.inventory.pickaxe >= 1"
-    assert any("condition 2: the code's prerequisite is FindStone, the proposal said PlaceCraftingTable" in m
-               for m in recorded.mismatch)
+    assert any(
+        "condition 2: the code's prerequisite is FindStone, the proposal said PlaceCraftingTable" in m
+        for m in recorded.mismatch
+    )
     assert any("condition 2: the code checks" in m for m in recorded.mismatch)
-    faithful = certified_record(PAPER_SKILLS["CraftWoodPickaxe"], [4, 6], NAMES, proposal.success_condition,
-                                proposal.conditions)
-    assert faithful.mismatch == [] and [c.prerequisite for c in faithful.conditions] == ["MineWood", "PlaceCraftingTable"]
+    faithful = certified_record(
+        PAPER_SKILLS["CraftWoodPickaxe"], [4, 6], NAMES, proposal.success_condition, proposal.conditions
+    )
+    assert faithful.mismatch == [] and [c.prerequisite for c in faithful.conditions] == [
+        "MineWood",
+        "PlaceCraftingTable",
+    ]
 
 
 def test_a_changed_success_condition_and_condition_count_are_mismatches():
@@ -41,9 +50,11 @@ def test_a_changed_success_condition_and_condition_count_are_mismatches():
     assert recorded.success_condition == "cur.inventory.wood >= 1"
     assert recorded.mismatch[:2] == [
         "success condition: the code checks 'cur.inventory.wood >= 1', the proposal said 'cur.inventory.pickaxe >= 1'",
-        "conditions: the code has 1, the proposal 2"]
-    gone = certified_record(PAPER_SKILLS["CraftWoodPickaxe"], [4, 99, 98], NAMES, proposal.success_condition,
-                            proposal.conditions)  # 99: the proposal's name is kept; 98: nothing names it
+        "conditions: the code has 1, the proposal 2",
+    ]
+    gone = certified_record(
+        PAPER_SKILLS["CraftWoodPickaxe"], [4, 99, 98], NAMES, proposal.success_condition, proposal.conditions
+    )  # 99: the proposal's name is kept; 98: nothing names it
     assert [c.prerequisite for c in gone.conditions] == ["MineWood", "PlaceCraftingTable"]
     assert "condition 3: its prerequisite, index 98, is not in the archive" in gone.mismatch
 

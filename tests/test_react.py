@@ -10,9 +10,9 @@ import subprocess
 import sys
 
 import pytest
+from sharp_states import clear_around, put_block, reset_state
 
 from codesharp.localserver import ThreadedServer
-from sharp_states import clear_around, put_block, reset_state
 
 
 def test_answers_name_one_action_or_none():
@@ -37,12 +37,17 @@ def test_the_observation_text_says_what_the_player_sees():
     assert "Inventory: wood 3, pickaxe 1" in text and "- crafting_table: (-1,2)\n" in text
     assert re.search(r"- grass: (\(-?\d,-?\d\) ){6}and \d+ more", text)  # the six nearest of many
     dark = describe(state.replace(player_level=2))  # the Mines start unlit
-    assert dark.startswith("Level: Gnomish Mines") and "- darkness:" in dark and "Monsters killed on this level: 0." in dark
+    assert (
+        dark.startswith("Level: Gnomish Mines")
+        and "- darkness:" in dark
+        and "Monsters killed on this level: 0." in dark
+    )
 
 
 def _codesharp(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "codesharp.cli", *args], capture_output=True, text=True, timeout=1200,
-                          env=os.environ)
+    return subprocess.run(
+        [sys.executable, "-m", "codesharp.cli", *args], capture_output=True, text=True, timeout=1200, env=os.environ
+    )
 
 
 def test_the_offline_fm_cannot_play_and_settings_are_checked(tmp_path):
@@ -50,8 +55,18 @@ def test_the_offline_fm_cannot_play_and_settings_are_checked(tmp_path):
     assert offline.returncode == 2 and "--fm openai" in offline.stderr and "Traceback" not in offline.stderr
     missing = _codesharp("baseline", "react", "--run-dir", str(tmp_path / "r"))
     assert missing.returncode == 2 and "--fm-base-url URL and --fm-model NAME" in missing.stderr
-    zero = _codesharp("baseline", "react", "--fm-base-url", "http://127.0.0.1:9/v1", "--fm-model", "m", "--episodes",
-                      "0", "--run-dir", str(tmp_path / "r"))
+    zero = _codesharp(
+        "baseline",
+        "react",
+        "--fm-base-url",
+        "http://127.0.0.1:9/v1",
+        "--fm-model",
+        "m",
+        "--episodes",
+        "0",
+        "--run-dir",
+        str(tmp_path / "r"),
+    )
     assert zero.returncode == 2 and "at least 1" in zero.stderr
     assert not (tmp_path / "r").exists()
 
@@ -61,8 +76,11 @@ def _answer(body: dict):
     from codesharp.fm.fake_server import Step
 
     step = int(re.match(r"Step (\d+)\.", body["messages"][-1]["content"]).group(1))
-    return Step(content={2: "I am not sure what to do.", 3: "Thought: fly away.\nAction: FLY"}.get(
-        step, "Thought: chop what I face.\nAction: DO"))
+    return Step(
+        content={2: "I am not sure what to do.", 3: "Thought: fly away.\nAction: FLY"}.get(
+            step, "Thought: chop what I face.\nAction: DO"
+        )
+    )
 
 
 @pytest.mark.slow
@@ -73,9 +91,25 @@ def test_react_plays_against_an_openai_server_and_records_everything(tmp_path):
     run_dir = tmp_path / "react"
     with ThreadedServer(fm.app()) as server:
         url = server.url + "/v1"
-        out = _codesharp("baseline", "react", "--fm-base-url", url, "--fm-model", "fake/qwen3", "--benchmarks",
-                         "crafting", "--episodes", "2", "--max-steps", "6", "--token-budget", "2500",
-                         "--run-dir", str(run_dir), "--json")
+        out = _codesharp(
+            "baseline",
+            "react",
+            "--fm-base-url",
+            url,
+            "--fm-model",
+            "fake/qwen3",
+            "--benchmarks",
+            "crafting",
+            "--episodes",
+            "2",
+            "--max-steps",
+            "6",
+            "--token-budget",
+            "2500",
+            "--run-dir",
+            str(run_dir),
+            "--json",
+        )
         assert out.returncode == 0, out.stderr[-3000:]
         summary = json.loads(out.stdout.strip().splitlines()[-1])
         played = len(fm.requests)
@@ -92,7 +126,10 @@ def test_react_plays_against_an_openai_server_and_records_everything(tmp_path):
     assert min(react["tokens"]) >= 2500 and played == sum(steps)
     first = fm.requests[0]["body"]
     assert first["model"] == "fake/qwen3" and first["messages"][0]["role"] == "system"
-    assert "craft_iron_armour" in first["messages"][0]["content"] and "MAKE_WOOD_PICKAXE" in first["messages"][0]["content"]
+    assert (
+        "craft_iron_armour" in first["messages"][0]["content"]
+        and "MAKE_WOOD_PICKAXE" in first["messages"][0]["content"]
+    )
     assert first["messages"][-1]["content"].startswith("Step 1.\nLevel: Overworld")
     later = next(r["body"] for r in fm.requests if r["body"]["messages"][-1]["content"].startswith("Step 3."))
     assert [m["role"] for m in later["messages"]] == ["system", "user", "assistant", "user", "assistant", "user"]
@@ -101,6 +138,11 @@ def test_react_plays_against_an_openai_server_and_records_everything(tmp_path):
     with sqlite3.connect(run_dir / "archive.db") as db:
         records = db.execute("SELECT agent, benchmark, max_steps, planner FROM evaluations ORDER BY id").fetchall()
         calls = db.execute("SELECT role, model FROM fm_calls").fetchall()
-    assert [(a, b, m) for a, b, m, _ in records] == [("react:fake/qwen3", "crafting", 6), ("react:fake/qwen3", "crafting", 2)]
+    assert [(a, b, m) for a, b, m, _ in records] == [
+        ("react:fake/qwen3", "crafting", 6),
+        ("react:fake/qwen3", "crafting", 2),
+    ]
     assert json.loads(records[0][3])["invalid_actions"] == [2, 2] and json.loads(records[0][3])["backend"] == "react"
-    assert len(calls) == played + 4 and {role for role, _ in calls} == {"react"}  # the replay's calls are recorded as cache hits
+    assert len(calls) == played + 4 and {role for role, _ in calls} == {
+        "react"
+    }  # the replay's calls are recorded as cache hits

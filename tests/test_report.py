@@ -5,10 +5,10 @@ import subprocess
 import sys
 
 import pytest
-
 from archive_data import add_seed, skill
-from codesharp.schemas import archive as s
 from test_archive_evaluations import evaluation
+
+from codesharp.schemas import archive as s
 
 
 @pytest.fixture
@@ -37,7 +37,11 @@ def test_report_writes_markdown_figures_and_every_number(filled, tmp_path):
     assert [e["score"] for e in saved["evaluations"] if e["benchmark"] == "crafting"] == pytest.approx([5.0, 20.0])
     levels = {k["name"]: k["level"] for k in saved["skills"]}
     assert levels == {"FindTree": 0, "FindLake": 0, "FindCow": 0, "MineWood": 1, "PlaceCraftingTable": 2}
-    assert saved["growth"] == [{"iteration": 0, "skills": 3}, {"iteration": 1, "skills": 4}, {"iteration": 2, "skills": 5}]
+    assert saved["growth"] == [
+        {"iteration": 0, "skills": 3},
+        {"iteration": 1, "skills": 4},
+        {"iteration": 2, "skills": 5},
+    ]
     assert [p["value"] for p in saved["success_rates"]["MineWood"]] == [0.2, 0.5, 0.7]
     markdown = (tmp_path / "report.md").read_text()
     assert "| crafting | 20.00 |" in markdown and "| craft_wood_pickaxe | 20.0% | 0.0-40.0 |" in markdown
@@ -47,38 +51,68 @@ def test_report_writes_markdown_figures_and_every_number(filled, tmp_path):
 def test_report_cli_on_an_export_and_on_bad_input(filled, tmp_path):
     export = tmp_path / "archive.json"
     export.write_text(json.dumps(filled.export(), default=str))
-    out = subprocess.run([sys.executable, "-m", "codesharp.cli", "report", "--archive-file", str(export),
-                          "-o", str(tmp_path / "report"), "--json"], capture_output=True, text=True, timeout=300)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "codesharp.cli",
+            "report",
+            "--archive-file",
+            str(export),
+            "-o",
+            str(tmp_path / "report"),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr
     summary = json.loads(out.stdout.strip().splitlines()[-1])
     assert summary["skills"] == 5 and summary["evaluations"] == 3 and (tmp_path / "report" / "report.md").exists()
-    missing = subprocess.run([sys.executable, "-m", "codesharp.cli", "report", "--run-dir", str(tmp_path), "-o",
-                              str(tmp_path / "x")], capture_output=True, text=True, timeout=300)
+    missing = subprocess.run(
+        [sys.executable, "-m", "codesharp.cli", "report", "--run-dir", str(tmp_path), "-o", str(tmp_path / "x")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert missing.returncode == 2 and "not a run directory" in missing.stderr
 
 
 def _run(name: str, agent: str, seed: int, scores: dict[str, tuple[float, float]]) -> tuple[dict, dict]:
     """(settings, export) of a run whose agent scored ``benchmark: (rate, rate)`` on two milestones."""
-    records = [{**evaluation(b, rates=rates, agent=agent, checkpoint_step=10).model_dump(mode="json"), "id": i}
-               for i, (b, rates) in enumerate(scores.items())]
-    return {"run_dir": f"/runs/{name}", "agent": agent if agent != "codesharp" else None, "preset": "demo",
-            "seed": seed}, {"skills": [], "evaluations": records}
+    records = [
+        {**evaluation(b, rates=rates, agent=agent, checkpoint_step=10).model_dump(mode="json"), "id": i}
+        for i, (b, rates) in enumerate(scores.items())
+    ]
+    return {
+        "run_dir": f"/runs/{name}",
+        "agent": agent if agent != "codesharp" else None,
+        "preset": "demo",
+        "seed": seed,
+    }, {"skills": [], "evaluations": records}
 
 
 def test_several_runs_make_table_1_with_seeds_as_mean_min_max_and_the_relative_gain(tmp_path):
     from codesharp_orchestrator.comparison import paper_gain
     from codesharp_orchestrator.report import write_report
 
-    runs = [_run("cs0", "codesharp", 0, {"crafting": (0.3, 0.3), "dungeon": (0.5, 0.5)}),
-            _run("cs1", "codesharp", 1, {"crafting": (0.1, 0.1), "dungeon": (0.3, 0.3)}),
-            _run("ppo", "craftax-rewards", 0, {"crafting": (0.1, 0.1), "dungeon": (0.1, 0.1)}),
-            _run("expert", "task-expert:crafting", 0, {"crafting": (0.05, 0.05)})]
+    runs = [
+        _run("cs0", "codesharp", 0, {"crafting": (0.3, 0.3), "dungeon": (0.5, 0.5)}),
+        _run("cs1", "codesharp", 1, {"crafting": (0.1, 0.1), "dungeon": (0.3, 0.3)}),
+        _run("ppo", "craftax-rewards", 0, {"crafting": (0.1, 0.1), "dungeon": (0.1, 0.1)}),
+        _run("expert", "task-expert:crafting", 0, {"crafting": (0.05, 0.05)}),
+    ]
     data = write_report(runs[0][1], tmp_path, runs=runs)
     crafting = data["table1"]["crafting"]
     assert list(crafting) == ["codesharp (demo)", "craftax-rewards (demo)", "task-expert (demo)"]
-    assert crafting["codesharp (demo)"] == pytest.approx({"mean": 20.0, "min": 10.0, "max": 30.0, "runs": 2,
-                                                          "method": "codesharp"})
-    assert crafting["task-expert (demo)"]["mean"] == pytest.approx(5.0) and "task-expert (demo)" not in data["table1"]["dungeon"]
+    assert crafting["codesharp (demo)"] == pytest.approx(
+        {"mean": 20.0, "min": 10.0, "max": 30.0, "runs": 2, "method": "codesharp"}
+    )
+    assert (
+        crafting["task-expert (demo)"]["mean"] == pytest.approx(5.0)
+        and "task-expert (demo)" not in data["table1"]["dungeon"]
+    )
     gain = data["relative_gain"]
     assert gain["best_baseline"] == "craftax-rewards (demo)" and gain["benchmarks"] == ["crafting", "dungeon"]
     assert gain["gain_percent"] == pytest.approx(100 * (30 - 10) / 10)
@@ -95,12 +129,32 @@ def test_the_report_shows_ablations_scores_over_time_and_the_refinement_gain(fil
     for variant, rates in (("full", (0.5, 0.5)), ("no-os", (0.2, 0.2)), ("no-oe-sr-os", (0.1, 0.1))):
         filled.create_evaluation(evaluation("crafting", rates=rates, agent=f"ablation:{variant}"))
     for iteration, rates in ((1, (0.1, 0.1)), (2, (0.3, 0.3))):
-        filled.create_evaluation(evaluation("dungeon", rates=rates, iteration=iteration, checkpoint_step=30 + iteration,
-                                            env_step=3000 + iteration, planner={"prerequisites": [3, 4]}))
-    payload = {"skills": [{"skill": "MineWood", "first_version": 1, "elite_version": 2,
-                           "first": {"rate": 0.25, "low": 0.1, "high": 0.5, "successes": 2, "trials": 8},
-                           "elite": {"rate": 0.5, "low": 0.2, "high": 0.8, "successes": 4, "trials": 8}, "gain": 0.25}],
-               "mean_gain": 0.25, "episodes": 8, "max_steps": 16, "seed": 0}
+        filled.create_evaluation(
+            evaluation(
+                "dungeon",
+                rates=rates,
+                iteration=iteration,
+                checkpoint_step=30 + iteration,
+                env_step=3000 + iteration,
+                planner={"prerequisites": [3, 4]},
+            )
+        )
+    payload = {
+        "skills": [
+            {
+                "skill": "MineWood",
+                "first_version": 1,
+                "elite_version": 2,
+                "first": {"rate": 0.25, "low": 0.1, "high": 0.5, "successes": 2, "trials": 8},
+                "elite": {"rate": 0.5, "low": 0.2, "high": 0.8, "successes": 4, "trials": 8},
+                "gain": 0.25,
+            }
+        ],
+        "mean_gain": 0.25,
+        "episodes": 8,
+        "max_steps": 16,
+        "seed": 0,
+    }
     filled.create_analysis(s.AnalysisCreate(kind="refinement", checkpoint_step=20, payload=payload))
     data = write_report(filled.export(), tmp_path)
     assert data["ablations"]["full"]["average"] == pytest.approx(50.0)
@@ -108,8 +162,11 @@ def test_the_report_shows_ablations_scores_over_time_and_the_refinement_gain(fil
     dungeon = data["over_time"]["benchmarks"]["dungeon"]
     assert [(p["iteration"], round(p["score"], 6)) for p in dungeon] == [(1, 10.0), (2, 30.0)]
     assert dungeon[1]["solver_complexity"] == pytest.approx((2 + 3) / 2)  # MineWood (2), PlaceCraftingTable (3)
-    assert data["over_time"]["complexity"][-1] == {"iteration": 2, "average": pytest.approx((1 + 1 + 1 + 2 + 3) / 5),
-                                                   "skills": 5}
+    assert data["over_time"]["complexity"][-1] == {
+        "iteration": 2,
+        "average": pytest.approx((1 + 1 + 1 + 2 + 3) / 5),
+        "skills": 5,
+    }
     assert data["refinement"] == payload
     markdown = (tmp_path / "report.md").read_text()
     assert "| no-os | 20.00 | -30.00 | 20.00 |" in markdown and "| full | 50.00 | — | 50.00 |" in markdown

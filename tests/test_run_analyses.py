@@ -10,7 +10,6 @@ import subprocess
 import sys
 
 import pytest
-
 from archived_run import make_run
 from run_setup import COMPILE_WAIT_S
 
@@ -28,10 +27,10 @@ def trained(tmp_path_factory):
     from codesharp.clients.archive import ArchiveClient
     from codesharp.config import load_config
     from codesharp.localserver import ThreadedServer
+    from codesharp.sharp.certified import vet_archive
     from codesharp_archive.app import create_app
     from codesharp_archive.settings import ArchiveSettings
     from codesharp_learner.learner import Learner
-    from codesharp.sharp.certified import vet_archive
     from codesharp_orchestrator.history import ArchiveHistory
 
     run_dir = tmp_path_factory.mktemp("trained") / "run"
@@ -82,15 +81,26 @@ def test_steps_spread_over_the_iterations_and_the_switches_of_each_variant():
 
     assert schedule(10, 3) == [3, 3, 4] and schedule(2, 2) == [1, 1] and sum(schedule(7, 4)) == 7
     demo = load_config("demo")
-    switches = {v: (c.env.open_ended, c.env.reward_scaling, c.env.opportunistic_sampling, c.ppo.total_updates)
-                for v, c in ((v, variant_config(demo, v, 12)) for v in VARIANTS)}
-    assert switches == {"full": (True, True, True, 12), "no-os": (True, True, False, 12),
-                        "no-sr-os": (True, False, False, 12), "no-oe-sr-os": (False, False, False, 12)}
+    switches = {
+        v: (c.env.open_ended, c.env.reward_scaling, c.env.opportunistic_sampling, c.ppo.total_updates)
+        for v, c in ((v, variant_config(demo, v, 12)) for v in VARIANTS)
+    }
+    assert switches == {
+        "full": (True, True, True, 12),
+        "no-os": (True, True, False, 12),
+        "no-sr-os": (True, False, False, 12),
+        "no-oe-sr-os": (False, False, False, 12),
+    }
 
 
 def _codesharp(command: str, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "codesharp.cli", command, *args], capture_output=True, text=True,
-                          timeout=COMPILE_WAIT_S, env=os.environ)
+    return subprocess.run(
+        [sys.executable, "-m", "codesharp.cli", command, *args],
+        capture_output=True,
+        text=True,
+        timeout=COMPILE_WAIT_S,
+        env=os.environ,
+    )
 
 
 def _ablate(*args: str) -> subprocess.CompletedProcess:
@@ -105,8 +115,21 @@ def _eval(*args: str) -> subprocess.CompletedProcess:
 @pytest.mark.timeout(2 * COMPILE_WAIT_S)
 def test_each_variant_trains_on_the_replayed_archive_and_meets_the_same_solver(run):
     run_dir, _ = run
-    out = _ablate("--run-dir", str(run_dir), "--variants", "full,no-oe-sr-os", "--steps", "512", "--benchmarks",
-                  "crafting", "--episodes", "4", "--max-steps", "32", "--json")
+    out = _ablate(
+        "--run-dir",
+        str(run_dir),
+        "--variants",
+        "full,no-oe-sr-os",
+        "--steps",
+        "512",
+        "--benchmarks",
+        "crafting",
+        "--episodes",
+        "4",
+        "--max-steps",
+        "32",
+        "--json",
+    )
     assert out.returncode == 0, out.stderr[-4000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert list(result["variants"]) == ["full", "no-oe-sr-os"] and result["steps"] == 512
@@ -115,7 +138,9 @@ def test_each_variant_trains_on_the_replayed_archive_and_meets_the_same_solver(r
         crafting = variant["benchmarks"]["crafting"]
         assert crafting["episodes"] == 4 and len(crafting["milestones"]) == 5 and crafting["score"] >= 0
     for variant in ("full", "no-oe-sr-os"):
-        steps = sorted(int(p.name) for p in (run_dir / "ablations" / variant / "checkpoints").iterdir() if p.name.isdigit())
+        steps = sorted(
+            int(p.name) for p in (run_dir / "ablations" / variant / "checkpoints").iterdir() if p.name.isdigit()
+        )
         assert steps[-1] == 2  # 512 steps: 2 updates of 16 environments x 16 steps, one per iteration
     with sqlite3.connect(run_dir / "archive.db") as db:
         records = db.execute("SELECT agent, benchmark, solver_code FROM evaluations ORDER BY id").fetchall()
@@ -125,9 +150,11 @@ def test_each_variant_trains_on_the_replayed_archive_and_meets_the_same_solver(r
 
 def test_bad_ablations_are_refused_with_a_reason(run, tmp_path):
     run_dir, _ = run
-    for args, message in ((("--variants", "full,no-oe"), "unknown variants ['no-oe']"),
-                          (("--steps", "0"), "at least 1"),
-                          (("--benchmarks", "cooking"), "unknown benchmark")):
+    for args, message in (
+        (("--variants", "full,no-oe"), "unknown variants ['no-oe']"),
+        (("--steps", "0"), "at least 1"),
+        (("--benchmarks", "cooking"), "unknown benchmark"),
+    ):
         out = _ablate("--run-dir", str(run_dir), *args)
         assert out.returncode == 2 and message in out.stderr and "Traceback" not in out.stderr, out.stderr
     baseline = tmp_path / "ppo"
@@ -143,13 +170,25 @@ def test_bad_ablations_are_refused_with_a_reason(run, tmp_path):
 @pytest.mark.timeout(2 * COMPILE_WAIT_S)
 def test_over_time_every_kept_checkpoint_is_planned_over_its_own_archive(trained):
     run_dir, _ = trained
-    out = _eval("--run-dir", str(run_dir), "--over-time", "--benchmarks", "crafting", "--episodes", "4",
-                "--max-steps", "32", "--json")
+    out = _eval(
+        "--run-dir",
+        str(run_dir),
+        "--over-time",
+        "--benchmarks",
+        "crafting",
+        "--episodes",
+        "4",
+        "--max-steps",
+        "32",
+        "--json",
+    )
     assert out.returncode == 0, out.stderr[-4000:]
     lines = [json.loads(line) for line in out.stdout.strip().splitlines() if line.startswith("{")]
     assert [line["checkpoint"] for line in lines] == [1, 2]
     with sqlite3.connect(run_dir / "archive.db") as db:
-        records = db.execute("SELECT checkpoint_step, iteration, skills, planner FROM evaluations ORDER BY id").fetchall()
+        records = db.execute(
+            "SELECT checkpoint_step, iteration, skills, planner FROM evaluations ORDER BY id"
+        ).fetchall()
     assert [(step, iteration, skills) for step, iteration, skills, _ in records] == [(1, 1, 3), (2, 2, 4)]
     assert all(isinstance(json.loads(planner)["prerequisites"], list) for *_, planner in records)
     wrong = _eval("--run-dir", str(run_dir), "--over-time", "--checkpoint", "1")
@@ -171,5 +210,5 @@ def test_refinement_compares_each_refined_skills_first_version_with_its_elite(tr
     assert row["gain"] == pytest.approx(row["elite"]["rate"] - row["first"]["rate"])
     assert result["refinement"]["mean_gain"] == pytest.approx(row["gain"])
     with sqlite3.connect(run_dir / "archive.db") as db:
-        (kind, step, payload), = db.execute("SELECT kind, checkpoint_step, payload FROM analyses").fetchall()
+        ((kind, step, payload),) = db.execute("SELECT kind, checkpoint_step, payload FROM analyses").fetchall()
     assert (kind, step) == ("refinement", 2) and json.loads(payload) == result["refinement"]

@@ -28,10 +28,23 @@ from pathlib import Path
 
 import httpx
 import pytest
-
 from run_setup import (
-    COMPILE_WAIT_S, RUN_MODULE_TIMEOUT_S, TINY_RUN, Poller, Run, all_gone, archive_state, checkpoint_steps, descendants,
-    kill_all, listening_addresses, offline_archive, pause, quarantined, ray_join, write_forged_skill,
+    COMPILE_WAIT_S,
+    RUN_MODULE_TIMEOUT_S,
+    TINY_RUN,
+    Poller,
+    Run,
+    all_gone,
+    archive_state,
+    checkpoint_steps,
+    descendants,
+    kill_all,
+    listening_addresses,
+    offline_archive,
+    pause,
+    quarantined,
+    ray_join,
+    write_forged_skill,
 )
 from tensorboard_events import tensorboard_tags
 
@@ -48,8 +61,9 @@ def killed_and_resumed(tmp_path_factory):
     config, run_dir, log_path = tmp / "tiny.toml", tmp / "run", tmp / "stderr.log"
     config.write_text(TINY_RUN)
     with contextlib.ExitStack() as runs:  # a failing setup stops the runs it started
-        first = runs.enter_context(Run("--config", str(config), "--run-dir", str(run_dir), "--iterations", "2",
-                                       log_path=log_path))
+        first = runs.enter_context(
+            Run("--config", str(config), "--run-dir", str(run_dir), "--iterations", "2", log_path=log_path)
+        )
         started = first.wait_for(event="started")
         url = started["archive_url"]
         page = httpx.get(started["page_url"], timeout=30)  # the archive's page, at the URL the run prints
@@ -87,13 +101,29 @@ def killed_and_resumed(tmp_path_factory):
         code = second.finish(timeout_s=COMPILE_WAIT_S)
         for name, events in (("first", first.events), ("resumed", second.events)):  # shown with -s or on failure
             print(name, [(e["_at"], e["event"], e.get("iteration"), e.get("phase")) for e in events])
-        return {"run_dir": run_dir, "log": log_path, "code": code, "first": first.events, "second": second.events,
-                "answered": poller.answered, "fm_killed": fm_killed, "archive_killed": archive_killed,
-                "orphans_gone": orphans_gone, "before": before, "steps_before": steps_before, "resumed": resumed,
-                "steps_at_learner_kill": steps_at_learner_kill, "after": archive_state(sqlite(run_dir)),
-                "quarantined": quarantined(sqlite(run_dir)), "listening": listening, "joined": joined,
-                "sandbox_killed": sandbox_killed, "evaluator_killed": evaluator_killed, "archive_paused": archive_paused,
-                "page": (page.status_code, page.headers.get("content-security-policy", ""), page.text)}
+        return {
+            "run_dir": run_dir,
+            "log": log_path,
+            "code": code,
+            "first": first.events,
+            "second": second.events,
+            "answered": poller.answered,
+            "fm_killed": fm_killed,
+            "archive_killed": archive_killed,
+            "orphans_gone": orphans_gone,
+            "before": before,
+            "steps_before": steps_before,
+            "resumed": resumed,
+            "steps_at_learner_kill": steps_at_learner_kill,
+            "after": archive_state(sqlite(run_dir)),
+            "quarantined": quarantined(sqlite(run_dir)),
+            "listening": listening,
+            "joined": joined,
+            "sandbox_killed": sandbox_killed,
+            "evaluator_killed": evaluator_killed,
+            "archive_paused": archive_paused,
+            "page": (page.status_code, page.headers.get("content-security-policy", ""), page.text),
+        }
 
 
 def sqlite(run_dir: Path) -> str:
@@ -168,7 +198,9 @@ def test_killed_processes_lose_and_duplicate_nothing(killed_and_resumed):
     for name, (index, version, _, _) in before["skills"].items():
         assert after["skills"][name][0] == index and after["skills"][name][1] >= version
     accepted = [p for p in after["proposals"] if p.status.value == "accepted"]
-    assert sorted(p.skill for p in accepted) == sorted(set(after["skills"]) - {"FindTree", "FindLake", "FindCow", FORGED})
+    assert sorted(p.skill for p in accepted) == sorted(
+        set(after["skills"]) - {"FindTree", "FindLake", "FindCow", FORGED}
+    )
     assert len({p.client_key for p in after["proposals"]}) == len(after["proposals"])
     assert after["iterations"] == [(1, "completed"), (2, "completed")]
     # The resumed run starts at the interrupted iteration, the learner at its last checkpoint.
@@ -176,7 +208,9 @@ def test_killed_processes_lose_and_duplicate_nothing(killed_and_resumed):
     assert run["resumed"]["learner_restored_from"] == run["steps_before"][-1]
     restarted = [e for e in run["second"] if e["event"] == "learner_restarted"]
     assert restarted and run["second"][-1]["learner_restored_from"] == run["steps_at_learner_kill"][-1]
-    decided = {p.client_key: p.status.value for p in before["proposals"] if p.status.value in ("accepted", "judged_out")}
+    decided = {
+        p.client_key: p.status.value for p in before["proposals"] if p.status.value in ("accepted", "judged_out")
+    }
     assert all({p.client_key: p.status.value for p in after["proposals"]}[k] == v for k, v in decided.items())
 
 
@@ -184,8 +218,13 @@ def _codesharp(*args: str, timeout_s: float = COMPILE_WAIT_S, env: dict | None =
     import subprocess
     import sys
 
-    return subprocess.run([sys.executable, "-m", "codesharp.cli", *args], capture_output=True, text=True,
-                          timeout=timeout_s, env={**os.environ, **(env or {})})
+    return subprocess.run(
+        [sys.executable, "-m", "codesharp.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        env={**os.environ, **(env or {})},
+    )
 
 
 def test_the_run_is_evaluated_on_benchmarks_during_and_after_it(killed_and_resumed, tmp_path):
@@ -203,14 +242,20 @@ def test_the_run_is_evaluated_on_benchmarks_during_and_after_it(killed_and_resum
     evaluated = [e for e in run["second"] if e["event"] == "evaluated"]
     assert [(e["iteration"], e["benchmark"]) for e in evaluated] == [(2, "crafting")]
     # After it: codesharp eval on the latest checkpoint (the same agent), then a report.
-    out = _codesharp("eval", "--run-dir", str(run_dir), "--benchmarks", "crafting", "--episodes", "4",
-                     "--max-steps", "32", "--json")
+    out = _codesharp(
+        "eval", "--run-dir", str(run_dir), "--benchmarks", "crafting", "--episodes", "4", "--max-steps", "32", "--json"
+    )
     assert out.returncode == 0, out.stderr[-4000:]
     summary = json.loads(out.stdout.strip().splitlines()[-1])
     crafting = summary["benchmarks"]["crafting"]
     assert summary["checkpoint"] == max(checkpoint_steps(run_dir)) and crafting["episodes"] == 4
-    assert [m["name"] for m in crafting["milestones"]] == ["craft_wood_pickaxe", "craft_stone_pickaxe",
-                                                           "craft_iron_pickaxe", "craft_iron_sword", "craft_iron_armour"]
+    assert [m["name"] for m in crafting["milestones"]] == [
+        "craft_wood_pickaxe",
+        "craft_stone_pickaxe",
+        "craft_iron_pickaxe",
+        "craft_iron_sword",
+        "craft_iron_armour",
+    ]
     assert all(0 <= m["low"] <= m["rate"] <= m["high"] <= 1 for m in crafting["milestones"])
     assert crafting["score"] >= crafting["score_unfloored"] >= 0
     app = create_app(ArchiveSettings(db=sqlite(run_dir), token="t"))
@@ -232,9 +277,23 @@ def test_the_run_is_evaluated_on_benchmarks_during_and_after_it(killed_and_resum
     assert "| crafting |" in markdown and (tmp_path / "report" / "dag.png").exists()
     # The same evaluation from an archive export and the checkpoint directory gives the same numbers.
     settings = json.loads((run_dir / "run.json").read_text())
-    exported = _codesharp("eval", "--archive-file", str(tmp_path / "archive.json"), "--checkpoints",
-                          str(run_dir / "checkpoints"), "--config", settings["config_file"], "--benchmarks", "crafting",
-                          "--episodes", "4", "--max-steps", "32", "--json", env={"CODESHARP_SANDBOX_KEY": settings["key"]})
+    exported = _codesharp(
+        "eval",
+        "--archive-file",
+        str(tmp_path / "archive.json"),
+        "--checkpoints",
+        str(run_dir / "checkpoints"),
+        "--config",
+        settings["config_file"],
+        "--benchmarks",
+        "crafting",
+        "--episodes",
+        "4",
+        "--max-steps",
+        "32",
+        "--json",
+        env={"CODESHARP_SANDBOX_KEY": settings["key"]},
+    )
     assert exported.returncode == 0, exported.stderr[-4000:]
     assert json.loads(exported.stdout.strip().splitlines()[-1]) == summary
     # Bad input: a clear error, exit 2, nothing written.

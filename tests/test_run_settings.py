@@ -22,9 +22,13 @@ def _run(*args: str, env: dict | None = None):
     import subprocess
     import sys
 
-    return subprocess.run([sys.executable, "-m", "codesharp.cli", "run", "--json", *args], capture_output=True, text=True,
-                          timeout=60, env={**{k: v for k, v in os.environ.items() if k != "CODESHARP_ARCHIVE_TOKEN"},
-                                            **(env or {})})
+    return subprocess.run(
+        [sys.executable, "-m", "codesharp.cli", "run", "--json", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**{k: v for k, v in os.environ.items() if k != "CODESHARP_ARCHIVE_TOKEN"}, **(env or {})},
+    )
 
 
 def test_a_run_on_an_archive_or_cluster_it_cannot_use_says_which_within_seconds(tmp_path, sqlite_template):
@@ -38,9 +42,12 @@ def test_a_run_on_an_archive_or_cluster_it_cannot_use_says_which_within_seconds(
     with live_archive(f"sqlite:///{tmp_path / 'archive.db'}") as archive:  # each refusal within _run's timeout
         missing = _run("--run-dir", str(tmp_path / "a"), "--archive-url", archive.url)
         unreachable = _run("--run-dir", str(tmp_path / "b"), "--archive-url", nowhere, env=token)
-        wrong = _run("--run-dir", str(tmp_path / "c"), "--archive-url", archive.url,
-                     env={"CODESHARP_ARCHIVE_TOKEN": "x" * 24})
-        no_ray = _run("--run-dir", str(tmp_path / "d"), "--archive-url", archive.url, "--ray-address", no_cluster, env=token)
+        wrong = _run(
+            "--run-dir", str(tmp_path / "c"), "--archive-url", archive.url, env={"CODESHARP_ARCHIVE_TOKEN": "x" * 24}
+        )
+        no_ray = _run(
+            "--run-dir", str(tmp_path / "d"), "--archive-url", archive.url, "--ray-address", no_cluster, env=token
+        )
         both = _run("--run-dir", str(tmp_path / "e"), "--archive-url", archive.url, "--db", "sqlite:///x.db", env=token)
     assert missing.returncode == 2 and "CODESHARP_ARCHIVE_TOKEN" in missing.stderr
     assert unreachable.returncode == 2 and f"cannot use the archive at {nowhere}" in unreachable.stderr

@@ -3,12 +3,12 @@
 import json
 
 import pytest
-
 from archive_data import add_seed
-from codesharp.clients.archive import ArchiveClient
 from conftest import TOKEN
 from sandbox_cases import PAPER_SKILLS, skill
 from test_archive_cli import Served, codesharp
+
+from codesharp.clients.archive import ArchiveClient
 
 pytestmark = pytest.mark.slow
 

@@ -8,13 +8,13 @@ import sys
 from dataclasses import replace
 
 import pytest
+from sandbox_cases import DISTANCE_FIELD, SCALE_HOSTILE
 
 from codesharp.config import DEFAULT_ROWS, load_config
 from codesharp.sharp.acceptance import NotAccepted, certificate_rows, certify, is_certified
 from codesharp.sharp.artifact import artifact_hash
 from codesharp.sharp.cost import CostBudget, EvaluationCost
 from codesharp.sharp.static_check import normalise_source, source_hash
-from sandbox_cases import DISTANCE_FIELD, SCALE_HOSTILE
 
 KEY = "cost-test-key-0123456789"
 REFERENCE = EvaluationCost(flops=1e6, bytes_accessed=2e8, memory_bytes=1e5)
@@ -52,13 +52,15 @@ def test_the_run_certifies_for_its_largest_program():
 
 
 def test_programs_refuse_a_skill_certified_for_fewer_rows():
-    from codesharp.sharp.certified import compile_certified, vet_archive
     from learner_setup import KEY as LEARNER_KEY
     from learner_setup import certified
 
+    from codesharp.sharp.certified import compile_certified, vet_archive
+
     tree, wood = certified("FindTree", "MineWood")
-    small = replace(tree, certificate=certify(source_hash(tree.code), artifact_hash(tree.artifact), LEARNER_KEY,
-                                              "strict", 64))
+    small = replace(
+        tree, certificate=certify(source_hash(tree.code), artifact_hash(tree.artifact), LEARNER_KEY, "strict", 64)
+    )
     kept, quarantined = vet_archive([small, wood], LEARNER_KEY, 64)
     assert kept == (small, wood) and quarantined == []
     kept, quarantined = vet_archive([small, wood], LEARNER_KEY, 72)
@@ -74,7 +76,8 @@ from codesharp_sandbox import budget, states
 from codesharp_sandbox.checks import run_checks
 codes, rows, factor = json.loads(sys.stdin.read())
 batch, rule = states.load(states.ensure()), budget.budget(rows, factor)
-print(json.dumps({"reference": rule.reference.as_dict(), "results": [run_checks(code, None, batch, rule) for code in codes]}))
+results = [run_checks(code, None, batch, rule) for code in codes]
+print(json.dumps({"reference": rule.reference.as_dict(), "results": results}))
 """
 
 
@@ -82,8 +85,14 @@ def check_many(codes: list[str], rows: int = DEFAULT_ROWS, factor: float = 1000.
     """(the budget's reference, the results of run_checks, the check processes' own function,
     on ``codes`` with the real state batch and budget): in a process of their own, as the
     sandbox runs them, so that no compiled skill program stays in this test process."""
-    done = subprocess.run([sys.executable, "-c", CHECK_MANY], input=json.dumps([codes, rows, factor]), text=True,
-                          capture_output=True, timeout=900, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    done = subprocess.run(
+        [sys.executable, "-c", CHECK_MANY],
+        input=json.dumps([codes, rows, factor]),
+        text=True,
+        capture_output=True,
+        timeout=900,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     answer = json.loads(done.stdout.strip().splitlines()[-1])
     return answer["reference"], answer["results"]
@@ -97,13 +106,15 @@ def test_every_library_skill_and_a_heavier_honest_one_pass_and_scale_hostile_sha
     reference, results = check_many([code for _, code in library] + [DISTANCE_FIELD] + [c for _, c, _ in SCALE_HOSTILE])
     for (name, _), result in zip(library, results, strict=False):
         assert result["ok"], (name, result["error"])
-    heavier, hostile = results[len(library)], results[len(library) + 1:]
+    heavier, hostile = results[len(library)], results[len(library) + 1 :]
     assert heavier["ok"], heavier["error"]
     assert heavier["cost"]["memory_bytes"] > 100 * reference["memory_bytes"]  # far above the library, within k
     for (name, _, _), result in zip(SCALE_HOSTILE, hostile, strict=True):
         assert not result["ok"] and result["stage"] == "resources", (name, result)
         assert "batch of 1,024 transitions" in result["error"] and "times the bound of" in result["error"]
         assert "cost" not in result and "artifact" not in result
-    timings = sorted(r["timings"]["cost_s"] for r in results[:len(library)])
-    print(f"cost check: {len(timings)} library skills, median {timings[len(timings) // 2]:.3f} s, "
-          f"max {timings[-1]:.3f} s; distance field {heavier['cost']}")
+    timings = sorted(r["timings"]["cost_s"] for r in results[: len(library)])
+    print(
+        f"cost check: {len(timings)} library skills, median {timings[len(timings) // 2]:.3f} s, "
+        f"max {timings[-1]:.3f} s; distance field {heavier['cost']}"
+    )

@@ -3,10 +3,10 @@
 import asyncio
 
 import pytest
+from sandbox_cases import PAPER_SKILLS, skill
 
 from codesharp_sandbox.pool import SandboxPool
 from codesharp_sandbox.runner import SandboxLimits
-from sandbox_cases import PAPER_SKILLS, skill
 
 pytestmark = pytest.mark.slow
 
@@ -20,8 +20,12 @@ def pool(ray_cluster):
 
 
 def test_pool_checks_in_order(pool):
-    requests = [(PAPER_SKILLS["MineWood"], None), ("import os\n" + skill(), None),
-                (skill("cur.inventory.wood"), None), (PAPER_SKILLS["FindCow"], None)]
+    requests = [
+        (PAPER_SKILLS["MineWood"], None),
+        ("import os\n" + skill(), None),
+        (skill("cur.inventory.wood"), None),
+        (PAPER_SKILLS["FindCow"], None),
+    ]
     results = pool.check_many(requests)
     assert [r.stage for r in results] == ["accepted", "static", "types", "accepted"]
     assert results[0].certificate and results[1].certificate is None

@@ -6,14 +6,14 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import SANDBOX_KEY
+from sandbox_cases import DYNAMIC_HOSTILE, PAPER_ARCHIVE, PAPER_SKILLS, STATIC_HOSTILE, skill
 
 from codesharp.sharp.acceptance import NotAccepted, certify, load_accepted_skill
 from codesharp.sharp.artifact import artifact_hash, state_template
 from codesharp.sharp.cost import CostBudget, EvaluationCost
 from codesharp.sharp.static_check import normalise_source, source_hash
 from codesharp_sandbox.runner import STAGES, SandboxLimits, _Child, isolation_shortfall
-from conftest import SANDBOX_KEY
-from sandbox_cases import DYNAMIC_HOSTILE, PAPER_ARCHIVE, PAPER_SKILLS, STATIC_HOSTILE, skill
 
 pytestmark = pytest.mark.slow
 
@@ -27,8 +27,9 @@ def test_paper_skills_are_accepted_against_the_archive(sandbox, name):
     assert result.ok, result.error
     assert result.stage == "accepted" and result.error == ""
     assert result.prerequisites == PAPER_ARCHIVE.get(result.skill_index, result.prerequisites)
-    assert result.certificate == certify(result.content_hash, artifact_hash(result.artifact), SANDBOX_KEY,
-                                            "strict", 1024)
+    assert result.certificate == certify(
+        result.content_hash, artifact_hash(result.artifact), SANDBOX_KEY, "strict", 1024
+    )
     assert result.certificate.split(":")[1:3] == ["strict", "1024"]
     assert result.cost.rows == 1024 and result.cost.flops > 0
 
@@ -60,9 +61,14 @@ def test_a_line_over_the_limit_is_named_not_lost():
     from codesharp_sandbox.runner import MAX_MESSAGE_BYTES
 
     child = object.__new__(_Child)  # only its reading half, on a process that writes one line too many bytes
-    child.process = subprocess.Popen([sys.executable, "-c", "import sys; sys.stdout.write('x' * "
-                                      f"{MAX_MESSAGE_BYTES * 2 + 5} + '\\n' + '{{\"ok\": true}}\\n')"],
-                                     stdout=subprocess.PIPE)
+    child.process = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            f"import sys; sys.stdout.write('x' * {MAX_MESSAGE_BYTES * 2 + 5} + '\\n' + '{{\"ok\": true}}\\n')",
+        ],
+        stdout=subprocess.PIPE,
+    )
     child.lines = queue.Queue()
     child._drain_stdout()
     child.process.wait(timeout=60)
@@ -82,8 +88,9 @@ def test_result_is_a_typed_verdict_that_round_trips_as_json(sandbox):
 
     result = sandbox.check(skill())
     assert isinstance(result, CheckResult) and CheckResult.model_validate_json(result.model_dump_json()) == result
-    assert {"ok", "stage", "error", "warnings", "traceback", "source", "content_hash", "timings",
-            "isolation"} <= set(result.model_dump())
+    assert {"ok", "stage", "error", "warnings", "traceback", "source", "content_hash", "timings", "isolation"} <= set(
+        result.model_dump()
+    )
     assert set(STAGES) >= {"parse", "static", "timeout", "resources"}
 
 
@@ -176,9 +183,24 @@ def test_an_unprivileged_child_cannot_see_the_run_directory():
 
     secret = _secret_run_dir()
     os.chmod(secret, 0o700)
-    runner = subprocess.Popen(["unshare", "--user", "--map-user=1000", "--map-group=1000", sys.executable, "-c",
-                               AS_UNPRIVILEGED, states.ensure(), secret], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    runner = subprocess.Popen(
+        [
+            "unshare",
+            "--user",
+            "--map-user=1000",
+            "--map-group=1000",
+            sys.executable,
+            "-c",
+            AS_UNPRIVILEGED,
+            states.ensure(),
+            secret,
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )
     try:
         line = runner.stdout.readline()
         if not line:
@@ -225,17 +247,34 @@ def test_a_host_without_namespaces_is_refused_unless_weak_isolation_is_allowed()
     from codesharp_sandbox import states
 
     path = states.ensure()
-    script = ("echo 0 > /proc/sys/user/max_net_namespaces && echo 0 > /proc/sys/user/max_user_namespaces && "
-              f'exec "{sys.executable}" -c "$0"')
-    done = subprocess.run(["unshare", "--user", "--map-root-user", "sh", "-c", script, REFUSED.replace("SandboxRunner(SandboxLimits()",
-                           f"SandboxRunner(SandboxLimits(), states_path={path!r}")],
-                          capture_output=True, text=True, timeout=400, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    script = (
+        "echo 0 > /proc/sys/user/max_net_namespaces && echo 0 > /proc/sys/user/max_user_namespaces && "
+        f'exec "{sys.executable}" -c "$0"'
+    )
+    done = subprocess.run(
+        [
+            "unshare",
+            "--user",
+            "--map-root-user",
+            "sh",
+            "-c",
+            script,
+            REFUSED.replace("SandboxRunner(SandboxLimits()", f"SandboxRunner(SandboxLimits(), states_path={path!r}"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=400,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+    )
     if "unshare failed" in done.stderr or "Permission denied" in done.stderr:
         pytest.skip(f"this host allows no user namespace for the test itself: {done.stderr[-300:]}")
     outcome = json.loads(done.stdout.strip().splitlines()[-1])
     assert "network namespace of its own" in outcome["False"]["refused"]
-    assert outcome["True"] == {"ok": True, "weak": "it could not enter a network namespace of its own",
-                               "certificate": "weak"}
+    assert outcome["True"] == {
+        "ok": True,
+        "weak": "it could not enter a network namespace of its own",
+        "certificate": "weak",
+    }
 
 
 def test_weak_isolation_is_refused_unless_allowed():
@@ -298,7 +337,10 @@ def test_state_batch_is_real_craftax_states():
     template = jax.eval_shape(lambda k: env.reset_env(k, env.default_params)[1], jax.random.PRNGKey(0))
     first = jax.tree.map(lambda leaf: leaf[0], cur)
     assert jax.tree.structure(first) == jax.tree.structure(template)
-    assert all(a.shape == b.shape and a.dtype == b.dtype for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(template)))
+    assert all(
+        a.shape == b.shape and a.dtype == b.dtype
+        for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(template), strict=True)
+    )
     same = jax.tree.map(lambda a, b: bool((a[:resets] == b[:resets]).all()), prev, cur)
     assert all(jax.tree.leaves(same))  # reset rows pair a state with itself
     assert int((prev.timestep[resets:] + 1 == cur.timestep[resets:]).sum()) == len(cur.timestep) - resets
@@ -329,9 +371,9 @@ def test_a_packaged_batch_for_another_craftax_is_not_used(tmp_path, monkeypatch)
 @pytest.fixture
 def patient_sandbox():
     """A runner whose wall-clock limit a loaded machine cannot reach before a test acts."""
-    from codesharp_sandbox.runner import SandboxLimits, SandboxRunner
-
     from conftest import SANDBOX_KEY
+
+    from codesharp_sandbox.runner import SandboxLimits, SandboxRunner
 
     runner = SandboxRunner(SandboxLimits(timeout_s=120, cpu_s=60, memory_mb=2048), key=SANDBOX_KEY)
     yield runner
@@ -352,7 +394,9 @@ def test_a_child_killed_mid_check_is_a_clean_rejection_and_the_next_check_runs(p
     child = psutil.Process(sandbox.standby_pid)
     idle = sum(child.cpu_times()[:2])
     found = {}
-    checking = threading.Thread(target=lambda: found.update(result=sandbox.check(skill(init="self.n = sum(range(10**9))"))))
+    checking = threading.Thread(
+        target=lambda: found.update(result=sandbox.check(skill(init="self.n = sum(range(10**9))")))
+    )
     checking.start()
     deadline = time.monotonic() + 60
     while sum(child.cpu_times()[:2]) < idle + 0.2 and time.monotonic() < deadline:  # it is running the code

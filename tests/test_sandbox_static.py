@@ -4,12 +4,12 @@ import dataclasses
 import types
 
 import pytest
+from sandbox_cases import PAPER_SKILLS, STATIC_HOSTILE, skill
 
 from codesharp.sharp import policy
 from codesharp.sharp.library import LIBRARY, library_sources
 from codesharp.sharp.skill import load_trusted_skill
 from codesharp.sharp.static_check import StaticRejection, normalise_source, validate_source
-from sandbox_cases import PAPER_SKILLS, STATIC_HOSTILE, skill
 
 
 @pytest.mark.parametrize("case", STATIC_HOSTILE, ids=[c[0] for c in STATIC_HOSTILE])
@@ -50,8 +50,12 @@ def test_messages_name_the_line_and_the_fix():
 
 def test_normalised_source_is_canonical():
     code = skill()
-    variants = ["    " + code.replace("\n", "\n    "), code.replace("\n", "\r\n"), "\ufeff" + code + "\n\n\n",
-                code.replace("\n", "   \n")]
+    variants = [
+        "    " + code.replace("\n", "\n    "),
+        code.replace("\n", "\r\n"),
+        "\ufeff" + code + "\n\n\n",
+        code.replace("\n", "   \n"),
+    ]
     hashes = {validate_source(v).content_hash for v in variants}
     assert hashes == {validate_source(code).content_hash}
     assert normalise_source(normalise_source(code)) == normalise_source(code)

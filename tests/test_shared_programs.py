@@ -17,7 +17,6 @@ import math
 import jax
 import numpy as np
 import pytest
-
 from learner_setup import KEY, certified, tiny_run_config
 
 ROWS = tiny_run_config().env.step_rows
@@ -30,9 +29,9 @@ EPISODES, MAX_STEPS = 64, 24
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
+    from codesharp.sharp.certified import certify_trusted
     from codesharp.sharp.library import library_by_name
     from codesharp_learner.learner import Learner
-    from codesharp.sharp.certified import certify_trusted
 
     config = tiny_run_config(zero_shot_episodes=EPISODES, zero_shot_max_steps=MAX_STEPS)
     learner = Learner(config, tmp_path_factory.mktemp("run"), KEY, seed=11)
@@ -41,8 +40,9 @@ def setup(tmp_path_factory):
     learner.train(2)
     candidates = certified("FindTree", "MineWood", "PlaceCraftingTable")[2:]
     # A mutation of FindTree (same index and name) whose success condition is FindLake's.
-    variant = certify_trusted(archive[0].index, "FindTree", library_by_name()["FindLake"].to_code(archive[0].index, {}),
-                              KEY)
+    variant = certify_trusted(
+        archive[0].index, "FindTree", library_by_name()["FindLake"].to_code(archive[0].index, {}), KEY
+    )
     yield config, learner, archive, candidates, variant
     learner.close()
 
@@ -50,11 +50,11 @@ def setup(tmp_path_factory):
 def test_learnability_on_the_shared_program_equals_the_separate_program(setup):
     import dataclasses
 
+    from codesharp.sharp.certified import compile_certified
     from codesharp.sharp.wrapper import SharpEnv
     from codesharp_learner.evaluator import learnability
     from codesharp_learner.ppo import make_train, repeated
     from codesharp_learner.programs import Layout, ProgramCache
-    from codesharp.sharp.certified import compile_certified
 
     config, learner, archive, candidates, variant = setup
     agent = learner.snapshot()
@@ -74,9 +74,9 @@ def test_learnability_on_the_shared_program_equals_the_separate_program(setup):
 
 
 def _separate_zero_shot(config, archive, version, agent, seed: int) -> float:
+    from codesharp.sharp.certified import compile_certified
     from codesharp.sharp.wrapper import SharpEnv
     from codesharp_learner.evaluate import make_fixed_target_rollout
-    from codesharp.sharp.certified import compile_certified
 
     program = compile_certified(tuple(version if s.index == version.index else s for s in archive), KEY, ROWS)
     env = SharpEnv(program, config.env)
@@ -84,8 +84,9 @@ def _separate_zero_shot(config, archive, version, agent, seed: int) -> float:
     def track(succeeded, prev, cur, outcome, step, target):
         return succeeded | outcome.success[:, target]
 
-    run = make_fixed_target_rollout(config.network, env, np.eye(2, 384, dtype=np.float32), EPISODES, MAX_STEPS, track,
-                                    np.zeros(EPISODES, bool))
+    run = make_fixed_target_rollout(
+        config.network, env, np.eye(2, 384, dtype=np.float32), EPISODES, MAX_STEPS, track, np.zeros(EPISODES, bool)
+    )
     target = program.position(version.index)
     return float(np.mean(jax.jit(run, static_argnums=2)(agent.params, jax.random.PRNGKey(seed), target)))
 
@@ -150,15 +151,23 @@ def test_the_host_loop_collect_is_the_one_program_collect_and_compiles_only_the_
     programs = ProgramCache(config, KEY).get(Layout.of(archive + candidates, np.eye(3, 384, dtype=np.float32)))
     assert programs.collect.shared is learner.programs.collect.shared
     before = set(programs.collect.executables())
-    state = programs.fns.init(jax.random.PRNGKey(3), programs.tables((0, 1, 2)), programs.env.mode(),
-                              programs.layout.goal_array(), agent.params, agent.opt_state)
+    state = programs.fns.init(
+        jax.random.PRNGKey(3),
+        programs.tables((0, 1, 2)),
+        programs.env.mode(),
+        programs.layout.goal_array(),
+        agent.params,
+        agent.opt_state,
+    )
     host, fused = (jax.tree.map(jnp.copy, state) for _ in range(2))
     one_program = jax.jit(programs.fns.collect)
     rewards = 0.0
     for _ in range(3):
         host, host_batch = programs.collect(host)
         fused, fused_batch = one_program(fused)
-        for ours, theirs in zip(jax.tree.leaves((host, host_batch)), jax.tree.leaves((fused, fused_batch)), strict=True):
+        for ours, theirs in zip(
+            jax.tree.leaves((host, host_batch)), jax.tree.leaves((fused, fused_batch)), strict=True
+        ):
             np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs))
         rewards += float(np.abs(np.asarray(host_batch.rollout.rewards)).sum())
     assert rewards > 0  # the archive's rewards reached the batches

@@ -13,9 +13,26 @@ pytestmark = pytest.mark.slow
 
 def test_bench_sharp_prints_the_contract_keys():
     result = subprocess.run(
-        [sys.executable, "-m", "codesharp.cli", "bench", "sharp", "--skills", "6", "--envs", "4", "--steps", "4",
-         "--repeats", "1", "--compile-cache", "--json"],
-        capture_output=True, text=True, timeout=900,
+        [
+            sys.executable,
+            "-m",
+            "codesharp.cli",
+            "bench",
+            "sharp",
+            "--skills",
+            "6",
+            "--envs",
+            "4",
+            "--steps",
+            "4",
+            "--repeats",
+            "1",
+            "--compile-cache",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
     )
     assert result.returncode == 0, result.stderr[-3000:]
     figures = json.loads(result.stdout.strip().splitlines()[-1])

@@ -3,14 +3,14 @@
 import jax
 import jax.numpy as jnp
 import pytest
+from sharp_states import reset_state
 
 from codesharp.sharp.artifact import ArtifactError, export_trusted, load_artifact, state_template
 from codesharp.sharp.compiler import ArchiveCompileError, LoadedSkill, compile_archive, compile_trusted
 from codesharp.sharp.library import LIBRARY, library_sources, ordered_for_archive, synthetic_archive
 from codesharp.sharp.skill import SkillLoadError, load_trusted_skill, render_template
-from sharp_states import reset_state
 
-TEMPLATE_SKILL = '''class Skill:
+TEMPLATE_SKILL = """class Skill:
     def __init__(self):
         self.parent_skill_index = {index}
         self.assigned_reward = 1.0
@@ -21,7 +21,7 @@ TEMPLATE_SKILL = '''class Skill:
         success = {success}
         reward = jnp.where(success, self.assigned_reward, 0.0)
         return self.parent_skill_index, reward, success
-'''
+"""
 
 
 def skill(index, name, prereqs=(), success="cur.inventory.wood >= 1", cond="cur.inventory.stone >= 1"):
@@ -64,8 +64,10 @@ def test_loader_rejects_code_without_one_usable_class():
     with pytest.raises(SkillLoadError, match="syntax error"):
         load_trusted_skill("class Skill(:\n")
     with pytest.raises(SkillLoadError, match="_finalize"):
-        load_trusted_skill("class Skill:\n    def __init__(self):\n        self.parent_skill_index = 1\n        "
-                           "self.assigned_reward = 1.0\n        self.cond_fns = ()\n        self.prereq_fns = ()\n")
+        load_trusted_skill(
+            "class Skill:\n    def __init__(self):\n        self.parent_skill_index = 1\n        "
+            "self.assigned_reward = 1.0\n        self.cond_fns = ()\n        self.prereq_fns = ()\n"
+        )
 
 
 def test_stable_indices_map_to_dense_positions():
@@ -106,7 +108,10 @@ def test_a_selection_of_slots_decides_which_version_prerequisites_reach():
         (lambda: [skill(0, "A", (1,)), skill(1, "B", (0,))], "cycle: A -> B -> A|cycle: B -> A -> B"),
         (lambda: [skill(0, "Selfish", (0,))], "cycle: Selfish -> Selfish"),
         (lambda: [skill(0, "A"), skill(0, "B")], "share an index"),
-        (lambda: [skill(0, "A"), LoadedSkill(1, "Borrowed", skill(0, "A").artifact)], "'Borrowed'.*exported for index 0"),
+        (
+            lambda: [skill(0, "A"), LoadedSkill(1, "Borrowed", skill(0, "A").artifact)],
+            "'Borrowed'.*exported for index 0",
+        ),
     ],
 )
 def test_bad_archives_fail_before_jit_with_the_skill_named(bad, message):
@@ -119,9 +124,12 @@ def test_export_rejects_uneven_tuples_and_state_dependent_prerequisites():
     with pytest.raises(ArtifactError, match="1 conditions but 0 prerequisite"):
         export_trusted(code, state_template())
     # Evaluated eagerly on a real state this index would look constant (0); traced, it is not.
-    dynamic = TEMPLATE_SKILL.format(index=1, conds="lambda s: s[1].inventory.wood >= 1,",
-                                    prereqs="lambda s: (jnp.where(s[1].inventory.wood > 0, 0, 0), 0.0, False),",
-                                    success="cur.inventory.wood >= 1")
+    dynamic = TEMPLATE_SKILL.format(
+        index=1,
+        conds="lambda s: s[1].inventory.wood >= 1,",
+        prereqs="lambda s: (jnp.where(s[1].inventory.wood > 0, 0, 0), 0.0, False),",
+        success="cur.inventory.wood >= 1",
+    )
     with pytest.raises(ArtifactError, match="must return a constant"):
         export_trusted(dynamic, state_template())
 
@@ -160,14 +168,24 @@ def test_rewards_that_break_their_promise_count_as_zero_and_are_flagged():
     succeeds; a reward that breaks that promise counts as 0 (its success as False) and is
     flagged like a non-finite one, for the learner to quarantine."""
     import numpy as np
-
-    from codesharp.sharp.certified import certify_trusted, compile_certified
     from learner_setup import KEY
 
-    rewards = {"Honest": "jnp.where(success, self.assigned_reward, 0.0)", "Greedy": "jnp.where(success, 10.0, 0.0)",
-               "Always": "self.assigned_reward + 0.0 * cur.player_health", "Penalty": "jnp.where(success, 1.0, -1.0)"}
-    program = compile_certified([certify_trusted(i, name, PROMISE.format(index=i, reward=reward), KEY)
-                                 for i, (name, reward) in enumerate(rewards.items())], KEY, 2)
+    from codesharp.sharp.certified import certify_trusted, compile_certified
+
+    rewards = {
+        "Honest": "jnp.where(success, self.assigned_reward, 0.0)",
+        "Greedy": "jnp.where(success, 10.0, 0.0)",
+        "Always": "self.assigned_reward + 0.0 * cur.player_health",
+        "Penalty": "jnp.where(success, 1.0, -1.0)",
+    }
+    program = compile_certified(
+        [
+            certify_trusted(i, name, PROMISE.format(index=i, reward=reward), KEY)
+            for i, (name, reward) in enumerate(rewards.items())
+        ],
+        KEY,
+        2,
+    )
     base = reset_state(0)
     more = base.replace(inventory=base.inventory.replace(wood=base.inventory.wood + 1))
     prev, cur = (jax.tree.map(lambda *x: jnp.stack(x), *pair) for pair in ((base, base), (base, more)))

@@ -3,10 +3,18 @@ reached by scripted actions through the real game step."""
 
 import jax.numpy as jnp
 import pytest
+from sharp_states import clear_around, put_block, put_mob, reset_state, step
 
 from codesharp.sharp import helpers as h
-from codesharp.sharp.helpers import BlockType, IntrinsicType, ItemType, MeleeMobType, MobType, PassiveMobType, RangedMobType
-from sharp_states import clear_around, put_block, put_mob, reset_state, step
+from codesharp.sharp.helpers import (
+    BlockType,
+    IntrinsicType,
+    ItemType,
+    MeleeMobType,
+    MobType,
+    PassiveMobType,
+    RangedMobType,
+)
 
 GRASS = BlockType.GRASS.value
 DO, LEFT, RIGHT, UP, DOWN, PLACE_TABLE, MAKE_WOOD_PICKAXE = 5, 1, 2, 3, 4, 8, 11
@@ -25,9 +33,17 @@ def test_enums_match_craftax():
     assert h.DIRECTIONS[1].tolist() == [0, -1] and h.DIRECTIONS[4].tolist() == [1, 0]
 
 
-@pytest.mark.parametrize("d_row, d_col, radius, expected", [
-    (0, 0, 0, True), (2, 2, 2, True), (-2, 1, 2, True), (3, 0, 2, False), (0, -3, 3, True), (1, 1, 0, False),
-])
+@pytest.mark.parametrize(
+    "d_row, d_col, radius, expected",
+    [
+        (0, 0, 0, True),
+        (2, 2, 2, True),
+        (-2, 1, 2, True),
+        (3, 0, 2, False),
+        (0, -3, 3, True),
+        (1, 1, 0, False),
+    ],
+)
 def test_is_near_block_is_a_chebyshev_square(clear, d_row, d_col, radius, expected):
     state = put_block(clear, d_row, d_col, BlockType.TREE.value)
     assert bool(h.is_near_block(state, BlockType.TREE.value, radius)) is expected

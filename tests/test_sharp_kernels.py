@@ -7,9 +7,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import enable_jax_cache
 
 from codesharp.sharp import kernels
-from conftest import enable_jax_cache
 
 enable_jax_cache()
 
@@ -32,7 +32,10 @@ def ref_active(conds, prereq, has_cond, target):
 
 def random_case(rng, k, m, acyclic):
     has_cond = [[j < rng.randint(0, m) for j in range(m)] for _ in range(k)]
-    prereq = [[(rng.randrange(0, i) if acyclic and i else rng.randrange(0, k)) if has_cond[i][j] else i for j in range(m)] for i in range(k)]
+    prereq = [
+        [(rng.randrange(0, i) if acyclic and i else rng.randrange(0, k)) if has_cond[i][j] else i for j in range(m)]
+        for i in range(k)
+    ]
     conds = [[(rng.random() < 0.6) if has_cond[i][j] else True for j in range(m)] for i in range(k)]
     return conds, prereq, has_cond
 
@@ -113,7 +116,9 @@ def test_base_weights_and_satisfied_matrix_match_eq_3(seed):
     p, hc = np.array(prereq, np.int32), np.array(has_cond)
     same = (p[:, :, None] == p[:, None, :]) & hc[:, :, None] & hc[:, None, :]
     first = hc & ~np.any(same & np.tril(np.ones((m, m), bool), -1)[None], axis=-1)
-    got = kernels.log_base_weights(jnp.array(conds), jnp.array(hc), jnp.array(p), jnp.array(first), jnp.array(same), jnp.array(rho), 0.01)
+    got = kernels.log_base_weights(
+        jnp.array(conds), jnp.array(hc), jnp.array(p), jnp.array(first), jnp.array(same), jnp.array(rho), 0.01
+    )
     assert np.allclose(got, expected, atol=1e-5)
     assert (np.asarray(kernels.satisfied_matrix(jnp.array(conds), jnp.array(hc), jnp.array(p))) == n).all()
 

@@ -4,9 +4,9 @@ reward as its step computes it, milestone rewards in order, returns that end wit
 import jax
 import jax.numpy as jnp
 import numpy as np
+from sharp_states import clear_around, env, put_block, reset_state
 
 from codesharp.sharp.rewards import craftax_reward, reward_source
-from sharp_states import clear_around, env, put_block, reset_state
 
 
 def _batch(*states):
@@ -26,8 +26,11 @@ def test_the_craftax_reward_is_what_craftax_step_pays():
     table = _inv(put_block(base, 0, 1, BlockType.CRAFTING_TABLE.value), wood=3)
     step = jax.jit(lambda rng, s, a: craftax_step(rng, s, a, e.default_params, e.static_env_params))
     paid = jax.jit(craftax_reward)
-    for state, action in ((table, Action.MAKE_WOOD_PICKAXE.value), (base, Action.NOOP.value),
-                          (base.replace(player_health=jnp.float32(5.0)), Action.NOOP.value)):
+    for state, action in (
+        (table, Action.MAKE_WOOD_PICKAXE.value),
+        (base, Action.NOOP.value),
+        (base.replace(player_health=jnp.float32(5.0)), Action.NOOP.value),
+    ):
         following, reward = step(jax.random.PRNGKey(0), state, jnp.int32(action))
         assert float(paid(state, following)) == float(reward)
     made, reward = step(jax.random.PRNGKey(0), table, jnp.int32(Action.MAKE_WOOD_PICKAXE.value))

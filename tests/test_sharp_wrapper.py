@@ -6,13 +6,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from sharp_states import clear_around, put_block, reset_state
 
+from codesharp.config import SharpEnvConfig
 from codesharp.sharp.compiler import compile_trusted
 from codesharp.sharp.helpers import BlockType
 from codesharp.sharp.library import library_by_name, library_sources
-from codesharp.config import SharpEnvConfig
 from codesharp.sharp.wrapper import SharpEnv, attempt_counts
-from sharp_states import clear_around, put_block, reset_state
 
 pytestmark = pytest.mark.slow
 N = 4
@@ -71,7 +71,7 @@ def test_rewards_follow_eq_4_with_and_without_scaling(open_ended, episodic, prog
     tree = program.names.index("FindTree")
     world = put_block(clear_around(reset_state(2)), 1, 1, BlockType.TREE.value)
     rho = jnp.full(program.num_skills, 0.25)
-    for (env, reset, step), alpha in ((open_ended, 4.0), (episodic, 1.0)):
+    for (_env, reset, step), alpha in ((open_ended, 4.0), (episodic, 1.0)):
         state, _ = reset(jax.random.PRNGKey(3))
         stacked = jax.tree_util.tree_map(lambda x: jnp.stack([x] * N), world)
         state = state.replace(env_state=stacked, target=jnp.full(N, tree), active=jnp.full(N, tree))
@@ -121,9 +121,18 @@ def test_a_reset_environment_starts_in_a_pool_world_observed_and_traversed(episo
 def test_min_health_keeps_the_player_alive(open_ended, program):
     env, reset, step = open_ended
     state, _ = reset(jax.random.PRNGKey(6))
-    dying = state.env_state.replace(player_health=jnp.full(N, 0.1), player_food=jnp.zeros(N, jnp.int32),
-                                    player_drink=jnp.zeros(N, jnp.int32), player_energy=jnp.zeros(N, jnp.int32))
-    state, _ = step(jax.random.PRNGKey(7), state.replace(env_state=dying), jnp.zeros(N, jnp.int32), jnp.full(program.num_skills, 0.5))
+    dying = state.env_state.replace(
+        player_health=jnp.full(N, 0.1),
+        player_food=jnp.zeros(N, jnp.int32),
+        player_drink=jnp.zeros(N, jnp.int32),
+        player_energy=jnp.zeros(N, jnp.int32),
+    )
+    state, _ = step(
+        jax.random.PRNGKey(7),
+        state.replace(env_state=dying),
+        jnp.zeros(N, jnp.int32),
+        jnp.full(program.num_skills, 0.5),
+    )
     assert (np.asarray(state.env_state.player_health) >= 1.0).all()
 
 
@@ -143,8 +152,9 @@ def test_prerequisite_aware_sampling_prefers_hard_to_reach_skills(open_ended, pr
     picks = np.asarray(sample(draws, conds, success, rho, tables))
     assert (picks == table).mean() > 0.8
     uniform_env = SharpEnv(program, dataclasses.replace(env.config, opportunistic_sampling=False))
-    picks = np.asarray(jax.vmap(uniform_env._sample_next, in_axes=(0, None, None, None, None))(
-        draws, conds, success, rho, tables))
+    picks = np.asarray(
+        jax.vmap(uniform_env._sample_next, in_axes=(0, None, None, None, None))(draws, conds, success, rho, tables)
+    )
     assert np.allclose(np.bincount(picks, minlength=k) / len(picks), 1 / k, atol=0.05)
     # A slot left out of the selection is never drawn, whatever its weight.
     without_table = program.tables([p for p in range(k) if p != table])

@@ -8,15 +8,23 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from jax import export
+from sharp_states import reset_state
 
 from codesharp.sharp.artifact import (
-    MAX_ARRAY_ELEMENTS, PLATFORMS, ArtifactError, ArtifactTooLarge, export_skill, export_trusted, input_paths,
-    load_artifact, state_template, template_of,
+    MAX_ARRAY_ELEMENTS,
+    PLATFORMS,
+    ArtifactError,
+    ArtifactTooLarge,
+    export_skill,
+    export_trusted,
+    input_paths,
+    load_artifact,
+    state_template,
+    template_of,
 )
 from codesharp.sharp.compiler import LoadedSkill, compile_archive
 from codesharp.sharp.library import library_by_name, library_sources
 from codesharp.sharp.skill import load_trusted_skill
-from sharp_states import reset_state
 
 pytestmark = pytest.mark.slow
 
@@ -56,8 +64,9 @@ def test_the_template_read_off_the_sandbox_states_is_the_traced_one():
     for batch in (prev, cur):
         read = template_of(batch)
         assert jax.tree.structure(read) == jax.tree.structure(traced)
-        assert [(x.shape, x.dtype, x.weak_type) for x in jax.tree.leaves(read)] == \
-            [(x.shape, x.dtype, x.weak_type) for x in jax.tree.leaves(traced)]
+        assert [(x.shape, x.dtype, x.weak_type) for x in jax.tree.leaves(read)] == [
+            (x.shape, x.dtype, x.weak_type) for x in jax.tree.leaves(traced)
+        ]
 
 
 def test_a_program_is_traced_once_and_the_artifact_is_what_runs():
@@ -65,8 +74,16 @@ def test_a_program_is_traced_once_and_the_artifact_is_what_runs():
     template = state_template()
     artifact = load_artifact(export_skill(program, template), template)
     assert program.traces == 1
-    archive = compile_archive([LoadedSkill(0, "Base", load_artifact(export_trusted(
-        library_by_name()["FindTree"].to_code(0, {}), template), template)), LoadedSkill(3, "Counting", artifact)])
+    archive = compile_archive(
+        [
+            LoadedSkill(
+                0,
+                "Base",
+                load_artifact(export_trusted(library_by_name()["FindTree"].to_code(0, {}), template), template),
+            ),
+            LoadedSkill(3, "Counting", artifact),
+        ]
+    )
     state = reset_state(0)
     wooded = state.replace(inventory=state.inventory.replace(wood=2))
     evaluate = jax.jit(archive.evaluate)
@@ -103,8 +120,9 @@ def test_artifacts_are_lowered_for_every_platform_and_tied_to_state_paths():
     exported = export.deserialize(bytearray(base64.b64decode(envelope["module"])))
     assert set(PLATFORMS) <= set(exported.platforms)
     assert envelope["prerequisites"] == [0] and envelope["skill_index"] == 4
-    renamed = json.dumps({**envelope, "inputs": ["cur.inventory.secret" if p == "cur.inventory.wood" else p
-                                                 for p in envelope["inputs"]]})
+    renamed = json.dumps(
+        {**envelope, "inputs": ["cur.inventory.secret" if p == "cur.inventory.wood" else p for p in envelope["inputs"]]}
+    )
     with pytest.raises(ArtifactError, match="cur.inventory.secret"):
         load_artifact(renamed, template)
     with pytest.raises(ArtifactError, match="inputs"):
@@ -123,13 +141,23 @@ def test_custom_calls_in_a_module_are_refused_at_load():
 
     def with_lapack(player_position):  # LAPACK through a custom call: allowed by jax.export, not by us
         matrix = jnp.eye(3, dtype=jnp.float32) * player_position[:, :1, None].astype(jnp.float32)
-        return jnp.ones((player_position.shape[0], 0), bool), jnp.linalg.eigh(matrix)[0][:, 0], jnp.zeros(player_position.shape[0], bool)
+        return (
+            jnp.ones((player_position.shape[0], 0), bool),
+            jnp.linalg.eigh(matrix)[0][:, 0],
+            jnp.zeros(player_position.shape[0], bool),
+        )
 
     spec = jax.ShapeDtypeStruct((b, 2), jnp.int32)
     module = export.export(jax.jit(with_lapack), platforms=("cpu",))(spec)
     assert "custom_call" in module.mlir_module()
-    forged = json.dumps({**envelope, "prerequisites": [], "inputs": ["cur.player_position"],
-                         "module": base64.b64encode(module.serialize()).decode()})
+    forged = json.dumps(
+        {
+            **envelope,
+            "prerequisites": [],
+            "inputs": ["cur.player_position"],
+            "module": base64.b64encode(module.serialize()).decode(),
+        }
+    )
     with pytest.raises(ArtifactError, match="custom calls"):
         load_artifact(forged, template)
 
@@ -154,10 +182,13 @@ def test_arrays_beyond_the_bound_are_refused_even_when_dead():
 def test_vetting_leaves_out_bad_versions_and_what_depends_on_them():
     from dataclasses import replace
 
-    from codesharp.sharp.certified import compile_certified, vet_archive
     from learner_setup import KEY, certified
 
-    skills = {k.name: k for k in certified("FindTree", "MineWood", "PlaceCraftingTable", "FindLake", "FindCow", "FindStone")}
+    from codesharp.sharp.certified import compile_certified, vet_archive
+
+    skills = {
+        k.name: k for k in certified("FindTree", "MineWood", "PlaceCraftingTable", "FindLake", "FindCow", "FindStone")
+    }
     tree, wood = skills["FindTree"], skills["MineWood"]
     forged = replace(tree, certificate=tree.certificate[:-4] + "0000")
     moved = replace(skills["FindStone"], index=40)  # a valid artifact under another index
@@ -177,19 +208,22 @@ def test_vetting_leaves_out_bad_versions_and_what_depends_on_them():
 def test_a_version_vetted_once_is_remembered_but_a_changed_one_is_checked_again():
     from dataclasses import replace
 
+    from learner_setup import KEY, certified
+
     from codesharp.sharp.acceptance import certify
     from codesharp.sharp.artifact import artifact_hash
     from codesharp.sharp.certified import vet_archive
     from codesharp.sharp.static_check import validate_source
-    from learner_setup import KEY, certified
 
     (tree,) = certified("FindTree")
     assert vet_archive([tree], KEY, 64) == ((tree,), [])
     assert vet_archive([tree], KEY, 64) == ((tree,), [])  # from the process's memory
     tampered = replace(tree, artifact=tree.artifact[:-8] + "AAAAAAAA")
     assert "certificate" in vet_archive([tampered], KEY, 64)[1][0].reason
-    checked_for_64 = replace(tree, certificate=certify(validate_source(tree.code).content_hash,
-                                                       artifact_hash(tree.artifact), KEY, "strict", 64))
+    checked_for_64 = replace(
+        tree,
+        certificate=certify(validate_source(tree.code).content_hash, artifact_hash(tree.artifact), KEY, "strict", 64),
+    )
     assert vet_archive([checked_for_64], KEY, 64) == ((checked_for_64,), [])
     assert "check it again with the sandbox" in vet_archive([checked_for_64], KEY, 128)[1][0].reason
     assert "certificate" in vet_archive([tree], "another-key", 64)[1][0].reason

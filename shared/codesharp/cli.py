@@ -36,8 +36,7 @@ BENCHMARKS = [
 def _missing(group: str, extra: str, error: ImportError) -> Callable[[argparse.Namespace], int]:
     def explain(_args: argparse.Namespace) -> int:
         print(
-            f"codesharp {group}: needs the '{extra}' extra ({error}); install it with "
-            f"pip install 'codesharp[{extra}]'",
+            f"codesharp {group}: needs the '{extra}' extra ({error}); install it with pip install 'codesharp[{extra}]'",
             file=sys.stderr,
         )
         return 2

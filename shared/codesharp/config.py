@@ -22,6 +22,7 @@ DEFAULT_ROWS = 1024
 #: (:mod:`codesharp.sharp.cost` says how it was chosen).
 DEFAULT_COST_FACTOR = 1000.0
 
+
 @dataclass(frozen=True)
 class SharpEnvConfig:
     """Settings of the SHARP environment. The three switches are the paper's ablations."""
@@ -76,11 +77,18 @@ class SharpEnvConfig:
         }
         bad = [name for name, ok in checks.items() if not ok]
         if bad:
-            raise ValueError(f"invalid SharpEnvConfig fields {bad}: counts must be >= 1, eps > 0, alpha_max >= 1, min_health >= 0")
-        if not (self.reward in ("archive", "craftax") or self.reward.startswith("milestones:")
-                and self.reward.split(":", 1)[1] in BENCHMARK_NAMES):
-            raise ValueError(f"env.reward must be 'archive', 'craftax' or 'milestones:<benchmark>' with a benchmark "
-                             f"of {list(BENCHMARK_NAMES)}, got {self.reward!r}")
+            raise ValueError(
+                f"invalid SharpEnvConfig fields {bad}: counts must be >= 1, eps > 0, alpha_max >= 1, min_health >= 0"
+            )
+        if not (
+            self.reward in ("archive", "craftax")
+            or self.reward.startswith("milestones:")
+            and self.reward.split(":", 1)[1] in BENCHMARK_NAMES
+        ):
+            raise ValueError(
+                f"env.reward must be 'archive', 'craftax' or 'milestones:<benchmark>' with a benchmark "
+                f"of {list(BENCHMARK_NAMES)}, got {self.reward!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -118,9 +126,10 @@ class PPOConfig:
     (then stays there). 0: the run's own budget, ``loop.iterations`` epochs of
     ``loop.training_episodes`` episodes (:meth:`RunConfig.schedule_updates`); for the paper
     preset 100 x 10 x 4096 / 128 = 32,000 updates of 512 x 128 steps, 2.1e9 environment
-    steps (Table 7's 2e9; see :class:`RunConfig`). ``--resume`` with more ``--iterations`` recomputes the budget: from the update it has
-    reached, the rate follows the longer schedule (so it rises to that schedule's value
-    there). A positive value fixes the schedule whatever the iterations."""
+    steps (Table 7's 2e9; see :class:`RunConfig`). ``--resume`` with more ``--iterations``
+    recomputes the budget: from the update it has reached, the rate follows the longer
+    schedule (so it rises to that schedule's value there). A positive value fixes the
+    schedule whatever the iterations."""
     weight_decay: float = 1e-4
     gamma: float = 0.99
     gae_lambda: float = 0.99
@@ -146,7 +155,9 @@ class PPOConfig:
             raise ValueError("ppo.rollout, epochs and minibatches must be at least 1, total_updates not negative")
         if not 0 < self.final_learning_rate <= self.learning_rate:
             raise ValueError("ppo learning rates must be positive, the final one at most the start one")
-        if not (0 < self.gamma <= 1 and 0 <= self.gae_lambda <= 1 and 0 < self.rho_decay < 1 and 0 < self.rho_prior < 1):
+        if not (
+            0 < self.gamma <= 1 and 0 <= self.gae_lambda <= 1 and 0 < self.rho_decay < 1 and 0 < self.rho_prior < 1
+        ):
             raise ValueError("ppo.gamma in (0, 1], gae_lambda in [0, 1], rho_decay and rho_prior in (0, 1)")
 
 
@@ -172,8 +183,16 @@ class LearnerConfig:
     """Weights & Biases project to log to as well (empty: off; needs ``pip install wandb``)."""
 
     def __post_init__(self):
-        if min(self.checkpoint_every, self.keep_checkpoints, self.learnability_episodes, self.zero_shot_episodes,
-               self.zero_shot_max_steps) < 1:
+        if (
+            min(
+                self.checkpoint_every,
+                self.keep_checkpoints,
+                self.learnability_episodes,
+                self.zero_shot_episodes,
+                self.zero_shot_max_steps,
+            )
+            < 1
+        ):
             raise ValueError("learner intervals, episode and step counts must be at least 1")
         if not 0 <= self.tau_learn < 1:
             raise ValueError(f"learner.tau_learn must be in [0, 1), got {self.tau_learn}")
@@ -211,10 +230,22 @@ class LoopConfig:
     events) before a call fails."""
 
     def __post_init__(self):
-        if min(self.iterations, self.training_episodes, self.proposals, self.judge_keep, self.sandbox_workers,
-               self.evaluators, self.archive_attempts) < 1:
-            raise ValueError("loop.iterations, training_episodes, proposals, judge_keep, sandbox_workers, evaluators "
-                             "and archive_attempts must be at least 1")
+        if (
+            min(
+                self.iterations,
+                self.training_episodes,
+                self.proposals,
+                self.judge_keep,
+                self.sandbox_workers,
+                self.evaluators,
+                self.archive_attempts,
+            )
+            < 1
+        ):
+            raise ValueError(
+                "loop.iterations, training_episodes, proposals, judge_keep, sandbox_workers, evaluators "
+                "and archive_attempts must be at least 1"
+            )
         if min(self.mutation_start, self.mutations, self.repairs) < 0:
             raise ValueError("loop counts must not be negative")
         if self.archive_timeout_s <= 0 or self.archive_patience_s < 0:
@@ -224,9 +255,12 @@ class LoopConfig:
 
     def archive_client(self) -> dict:
         """Keyword arguments of the run's archive clients (:mod:`codesharp.clients.archive`)."""
-        return {"attempts": self.archive_attempts, "max_wait": 5.0, "timeout": self.archive_timeout_s,
-                "patience_s": self.archive_patience_s}
-
+        return {
+            "attempts": self.archive_attempts,
+            "max_wait": 5.0,
+            "timeout": self.archive_timeout_s,
+            "patience_s": self.archive_patience_s,
+        }
 
 
 @dataclass(frozen=True)
@@ -259,7 +293,9 @@ class EvalConfig:
     def __post_init__(self):
         unknown = [b for b in self.benchmarks if b not in BENCHMARK_NAMES]
         if unknown or not self.benchmarks:
-            raise ValueError(f"evaluation.benchmarks {list(self.benchmarks)}: choose one or more of {list(BENCHMARK_NAMES)}")
+            raise ValueError(
+                f"evaluation.benchmarks {list(self.benchmarks)}: choose one or more of {list(BENCHMARK_NAMES)}"
+            )
         if min(self.episodes, self.max_steps, self.solver_index) < 1 or self.eval_every < 0:
             raise ValueError("evaluation.episodes, max_steps and solver_index must be at least 1, eval_every >= 0")
 
@@ -287,7 +323,9 @@ class RunConfig:
 
     def __post_init__(self):
         if self.env.num_envs % self.ppo.minibatches:
-            raise ValueError(f"env.num_envs {self.env.num_envs} must be divisible by ppo.minibatches {self.ppo.minibatches}")
+            raise ValueError(
+                f"env.num_envs {self.env.num_envs} must be divisible by ppo.minibatches {self.ppo.minibatches}"
+            )
 
     def updates_for_episodes(self, episodes: int) -> int:
         """PPO updates covering ``episodes`` full episodes in every environment."""
@@ -365,7 +403,9 @@ def _override(base, values: dict[str, Any], where: str):
         raise ConfigError(str(error)) from error
 
 
-def load_config(preset: str = "demo", path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> RunConfig:
+def load_config(
+    preset: str = "demo", path: str | Path | None = None, overrides: dict[str, Any] | None = None
+) -> RunConfig:
     """The preset, then the TOML file at ``path``, then ``overrides`` (nested dicts)."""
     if preset not in PRESETS:
         raise ConfigError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")

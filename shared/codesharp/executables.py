@@ -75,10 +75,17 @@ def environment_digest() -> str:
             return "-"
 
     device = jax.devices()[0]
-    parts = [package_source_digest(), *(f"{lib}={version(lib)}" for lib in LIBRARIES),
-             os.environ.get("XLA_FLAGS", ""), str(jax.config.jax_enable_x64),
-             str(jax.config.jax_default_matmul_precision), device.platform, device.device_kind,
-             device.client.platform_version, _cpu_description()]
+    parts = [
+        package_source_digest(),
+        *(f"{lib}={version(lib)}" for lib in LIBRARIES),
+        os.environ.get("XLA_FLAGS", ""),
+        str(jax.config.jax_enable_x64),
+        str(jax.config.jax_default_matmul_precision),
+        device.platform,
+        device.device_kind,
+        device.client.platform_version,
+        _cpu_description(),
+    ]
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
 
@@ -114,8 +121,12 @@ class ExecutableStore:
         except FileNotFoundError:
             return None
         except Exception as error:  # a truncated, corrupt or foreign file: compile again
-            log.warning("stored executable %s could not be loaded (%s: %s); it is removed and compiled again",
-                        file, type(error).__name__, error)
+            log.warning(
+                "stored executable %s could not be loaded (%s: %s); it is removed and compiled again",
+                file,
+                type(error).__name__,
+                error,
+            )
             file.unlink(missing_ok=True)
             return None
         os.utime(file)  # recently used
@@ -245,4 +256,3 @@ def enable_store(path: str | os.PathLike = DEFAULT_DIR, limit_bytes: int = DEFAU
 def active_store() -> ExecutableStore | None:
     """The process's store (None until :func:`enable_store`)."""
     return _active
-

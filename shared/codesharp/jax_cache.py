@@ -48,10 +48,13 @@ def enable_persistent_cache(path: str = DEFAULT_DIR) -> None:
 
 def add_compile_cache_option(parser) -> None:
     """``--compile-cache`` for a benchmark that times compilation (``args.compile_cache``)."""
-    parser.add_argument("--compile-cache", action="store_true",
-                        help="compile the timed programs through the persistent compilation cache: compile "
-                             "times then measure what a warm run pays (tracing, lowering, a cache load); by "
-                             "default they are compiled afresh")
+    parser.add_argument(
+        "--compile-cache",
+        action="store_true",
+        help="compile the timed programs through the persistent compilation cache: compile "
+        "times then measure what a warm run pays (tracing, lowering, a cache load); by "
+        "default they are compiled afresh",
+    )
 
 
 class CompileLog:
@@ -92,8 +95,9 @@ class CompileLog:
 
     def _append(self, program: str, seconds: float, hit: bool, stored: bool) -> None:
         with self._lock:
-            self._events.append({"program": program, "seconds": round(seconds, 3), "cache_hit": hit,
-                                 "stored_executable": stored})
+            self._events.append(
+                {"program": program, "seconds": round(seconds, 3), "cache_hit": hit, "stored_executable": stored}
+            )
 
     @classmethod
     def record_stored(cls, program: str, seconds: float) -> None:
@@ -112,7 +116,14 @@ class CompileLog:
         large = [e for e in events if e["seconds"] >= self.SMALL_S or e["stored_executable"]]
         small = [e for e in events if e not in large]
         if small:
-            large.append({"program": "(small)", "count": len(small), "cache_hit": False, "stored_executable": False,
-                          "cache_hits": sum(e["cache_hit"] for e in small),
-                          "seconds": round(sum(e["seconds"] for e in small), 3)})
+            large.append(
+                {
+                    "program": "(small)",
+                    "count": len(small),
+                    "cache_hit": False,
+                    "stored_executable": False,
+                    "cache_hits": sum(e["cache_hit"] for e in small),
+                    "seconds": round(sum(e["seconds"] for e in small), 3),
+                }
+            )
         return large

@@ -7,8 +7,8 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from starlette.middleware.trustedhost import TrustedHostMiddleware
 from sqlalchemy.exc import DataError, IntegrityError, OperationalError
+from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from codesharp import __version__
 from codesharp_archive import crud
@@ -33,9 +33,7 @@ def _install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(_request: Request, exc: RequestValidationError):
-        return JSONResponse(
-            {"detail": _validation_message(exc), "errors": _plain_errors(exc)}, status_code=422
-        )
+        return JSONResponse({"detail": _validation_message(exc), "errors": _plain_errors(exc)}, status_code=422)
 
     @app.exception_handler(IntegrityError)
     async def integrity_error(_request: Request, _exc: IntegrityError):
@@ -59,10 +57,7 @@ def _install_error_handlers(app: FastAPI) -> None:
 
 
 def _plain_errors(exc: RequestValidationError) -> list[dict[str, Any]]:
-    return [
-        {"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
-        for e in exc.errors()
-    ]
+    return [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")} for e in exc.errors()]
 
 
 def create_app(settings: ArchiveSettings) -> FastAPI:
@@ -108,8 +103,10 @@ def create_app(settings: ArchiveSettings) -> FastAPI:
 UI_DIR = Path(__file__).parent / "ui"
 # The page loads only its own files and reads only this origin's API: no inline script or
 # style, no other origin, no plugins, no framing.
-PAGE_POLICY = ("default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' data:; connect-src 'self'; "
-               "base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
+PAGE_POLICY = (
+    "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' data:; connect-src 'self'; "
+    "base-uri 'none'; form-action 'none'; frame-ancestors 'none'"
+)
 
 
 def _serve_page(app: FastAPI) -> None:
@@ -131,8 +128,12 @@ class PageHeaders:
     """The page's security headers on its answers (a plain ASGI middleware: the API's
     answers pass through untouched, at no cost)."""
 
-    HEADERS = [(b"content-security-policy", PAGE_POLICY.encode()), (b"x-content-type-options", b"nosniff"),
-               (b"referrer-policy", b"no-referrer"), (b"cache-control", b"no-cache")]
+    HEADERS = [
+        (b"content-security-policy", PAGE_POLICY.encode()),
+        (b"x-content-type-options", b"nosniff"),
+        (b"referrer-policy", b"no-referrer"),
+        (b"cache-control", b"no-cache"),
+    ]
 
     def __init__(self, app):
         self.app = app

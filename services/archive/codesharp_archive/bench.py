@@ -26,7 +26,7 @@ from codesharp.clients.archive import ArchiveClient
 from codesharp.clients.signing import SIGNATURE_HEADER, signature, signing_key
 from codesharp.schemas import archive as s
 
-SKILL_CODE = '''class Skill:
+SKILL_CODE = """class Skill:
     def __init__(self):
         self.parent_skill_index = {index}
         self.assigned_reward = 1.0
@@ -37,7 +37,7 @@ SKILL_CODE = '''class Skill:
         success = cur.inventory.wood >= {threshold}
         reward = jnp.where(success, self.assigned_reward, 0.0)
         return self.parent_skill_index, reward, success
-'''
+"""
 
 
 def register(subparsers) -> None:
@@ -60,7 +60,19 @@ def _free_port() -> int:
 
 
 def _start_server(db: str, port: int, token: str, workers: int) -> subprocess.Popen:
-    command = [sys.executable, "-m", "codesharp.cli", "archive", "serve", "--db", db, "--port", str(port), "--workers", str(workers)]
+    command = [
+        sys.executable,
+        "-m",
+        "codesharp.cli",
+        "archive",
+        "serve",
+        "--db",
+        db,
+        "--port",
+        str(port),
+        "--workers",
+        str(workers),
+    ]
     env = dict(os.environ, CODESHARP_ARCHIVE_TOKEN=token)
     return subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
 
@@ -85,7 +97,10 @@ def _version(index: int, number: int, prerequisites: list[str]) -> s.VersionCrea
     return s.VersionCreate(
         code=SKILL_CODE.format(index=index, conds=conds, prereqs=prereqs, threshold=number),
         success_condition=f"cur.inventory.wood >= {number}",
-        conditions=[s.ConditionCreate(condition=f"cur.inventory.wood >= {k}", prerequisite=p) for k, p in enumerate(prerequisites)],
+        conditions=[
+            s.ConditionCreate(condition=f"cur.inventory.wood >= {k}", prerequisite=p)
+            for k, p in enumerate(prerequisites)
+        ],
         origin=s.SkillOrigin.seed if number == 1 else s.SkillOrigin.proposal,
     )
 
@@ -95,9 +110,14 @@ def populate(client: ArchiveClient, tag: str, skills: int, versions: int) -> lis
     names: list[str] = []
     for i in range(skills):
         name = f"Bench{tag}S{i}"
-        prerequisites = names[max(0, i - 2):i]
+        prerequisites = names[max(0, i - 2) : i]
         created = client.create_skill(
-            s.SkillCreate(name=name, category="Crafting", description=f"benchmark skill {i}", version=_version(i, 1, prerequisites))
+            s.SkillCreate(
+                name=name,
+                category="Crafting",
+                description=f"benchmark skill {i}",
+                version=_version(i, 1, prerequisites),
+            )
         )
         for number in range(2, versions + 1):
             client.add_version(name, _version(created.index, number, prerequisites))
@@ -115,12 +135,19 @@ async def _reader(http: aiohttp.ClientSession, stop: float, latencies: list[floa
                     errors.append(f"HTTP {response.status}")
                     continue
             latencies.append(time.perf_counter() - start)
-        except (aiohttp.ClientError, asyncio.TimeoutError) as error:
+        except (TimeoutError, aiohttp.ClientError) as error:
             errors.append(type(error).__name__)
 
 
-async def _writer(http: aiohttp.ClientSession, key: bytes, names: list[str], rate: float, stop: float,
-                  latencies: list[float], counts: dict[str, int]) -> None:
+async def _writer(
+    http: aiohttp.ClientSession,
+    key: bytes,
+    names: list[str],
+    rate: float,
+    stop: float,
+    latencies: list[float],
+    counts: dict[str, int],
+) -> None:
     """Signed writes, as the run's own client sends them, one every ``1 / rate`` seconds
     (or right after the previous one, when that took longer)."""
     number = 1000
@@ -136,7 +163,7 @@ async def _writer(http: aiohttp.ClientSession, key: bytes, names: list[str], rat
                 counts["writes" if ok else "write_errors"] += 1
                 if ok:
                     latencies.append(time.monotonic() - start)
-        except (aiohttp.ClientError, asyncio.TimeoutError):
+        except (TimeoutError, aiohttp.ClientError):
             counts["write_errors"] += 1
         await asyncio.sleep(max(0.0, start + 1.0 / rate - time.monotonic()))
 
@@ -207,6 +234,8 @@ def bench_command(args: argparse.Namespace) -> int:
         server_workers=args.workers,
     )
     if not args.json:
-        print(f"archive bench on {backend}: {result['rps']} req/s, p50 {result['p50_ms']} ms, p99 {result['p99_ms']} ms")
+        print(
+            f"archive bench on {backend}: {result['rps']} req/s, p50 {result['p50_ms']} ms, p99 {result['p99_ms']} ms"
+        )
     print(json.dumps(result))
     return 0

@@ -29,12 +29,22 @@ def register(subparsers) -> None:
     serve.add_argument("--host", default="127.0.0.1", help="address to bind")
     serve.add_argument("--port", type=int, default=8600, help="port (0 picks a free one)")
     serve.add_argument("--workers", type=int, default=1, help="server processes")
-    serve.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"],
-                       help="the HTTP server's log level")
-    serve.add_argument("--port-file", type=Path,
-                       help="write the bound port here once listening (with --port 0: no pick-then-bind race)")
-    serve.add_argument("--exit-with-parent", action="store_true",
-                       help="stop when the process that started this one exits (codesharp run uses it)")
+    serve.add_argument(
+        "--log-level",
+        default="warning",
+        choices=["debug", "info", "warning", "error"],
+        help="the HTTP server's log level",
+    )
+    serve.add_argument(
+        "--port-file",
+        type=Path,
+        help="write the bound port here once listening (with --port 0: no pick-then-bind race)",
+    )
+    serve.add_argument(
+        "--exit-with-parent",
+        action="store_true",
+        help="stop when the process that started this one exits (codesharp run uses it)",
+    )
     serve.set_defaults(func=serve_command)
 
     migrate = commands.add_parser("migrate", help="apply the schema migrations and exit")
@@ -91,16 +101,28 @@ def serve_command(args: argparse.Namespace) -> int:
     if args.workers > 1:
         os.environ["CODESHARP_ARCHIVE_DB"] = settings.db
         _announce(args, args.port)
-        uvicorn.run("codesharp_archive.app:app_from_env", factory=True, host=args.host, port=args.port,
-                    workers=args.workers, log_level=args.log_level, log_config=None, http=TargetAuthorityProtocol)
+        uvicorn.run(
+            "codesharp_archive.app:app_from_env",
+            factory=True,
+            host=args.host,
+            port=args.port,
+            workers=args.workers,
+            log_level=args.log_level,
+            log_config=None,
+            http=TargetAuthorityProtocol,
+        )
         return 0
     try:
         listening = _listen(args.host, args.port)
     except OSError as error:
         return _fail(f"cannot listen on {args.host}:{args.port}: {error}")
     _announce(args, listening.getsockname()[1])
-    config = uvicorn.Config(create_app(settings), log_level=args.log_level, log_config=None,  # our log handler
-                            http=TargetAuthorityProtocol)
+    config = uvicorn.Config(
+        create_app(settings),
+        log_level=args.log_level,
+        log_config=None,  # our log handler
+        http=TargetAuthorityProtocol,
+    )
     uvicorn.Server(config).run(sockets=[listening])
     return 0
 

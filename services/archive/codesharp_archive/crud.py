@@ -120,9 +120,7 @@ def _skill_by_name(session: Session, name: str) -> Skill:
 
 
 def _elite(session: Session, skill: Skill) -> SkillVersion:
-    version = session.scalar(
-        select(SkillVersion).where(SkillVersion.skill_id == skill.id, SkillVersion.is_elite)
-    )
+    version = session.scalar(select(SkillVersion).where(SkillVersion.skill_id == skill.id, SkillVersion.is_elite))
     if version is None:  # pragma: no cover - every skill is created with an elite
         raise Conflict(f"skill {skill.name!r} has no elite version")
     return version
@@ -239,9 +237,7 @@ def list_versions(session: Session, name: str, artifacts: bool = False) -> list[
 
 def elite_graph(session: Session) -> dict[str, list[str]]:
     """Skill name -> prerequisite names of its elite version, in condition order."""
-    graph: dict[str, list[str]] = {
-        name: [] for name in session.scalars(select(Skill.name))
-    }
+    graph: dict[str, list[str]] = {name: [] for name in session.scalars(select(Skill.name))}
     prerequisite_skill = aliased(Skill)
     rows = session.execute(
         select(Skill.name, prerequisite_skill.name)
@@ -255,9 +251,7 @@ def elite_graph(session: Session) -> dict[str, list[str]]:
     return graph
 
 
-def _resolve_prerequisites(
-    session: Session, skill_name: str, conditions: Sequence[s.ConditionCreate]
-) -> list[Skill]:
+def _resolve_prerequisites(session: Session, skill_name: str, conditions: Sequence[s.ConditionCreate]) -> list[Skill]:
     names = {c.prerequisite for c in conditions}
     found = {sk.name: sk for sk in session.scalars(select(Skill).where(Skill.name.in_(names)))}
     for position, cond in enumerate(conditions, start=1):
@@ -329,9 +323,7 @@ def _check_links(session: Session, data: s.VersionCreate) -> None:
 
 def make_elite(session: Session, skill: Skill, version: SkillVersion) -> None:
     session.execute(
-        update(SkillVersion)
-        .where(SkillVersion.skill_id == skill.id, SkillVersion.is_elite)
-        .values(is_elite=False)
+        update(SkillVersion).where(SkillVersion.skill_id == skill.id, SkillVersion.is_elite).values(is_elite=False)
     )
     session.flush()
     version.is_elite = True
@@ -398,8 +390,10 @@ def _accept_proposal(proposal: Proposal, skill: Skill) -> None:
     proposal.skill = skill
     if proposal.status != s.ProposalStatus.accepted.value:
         proposal.status = s.ProposalStatus.accepted.value
-        proposal.history = [*proposal.history, _history_entry(
-            proposal.status, skill=skill.name, learnability_rate=proposal.learnability_rate)]
+        proposal.history = [
+            *proposal.history,
+            _history_entry(proposal.status, skill=skill.name, learnability_rate=proposal.learnability_rate),
+        ]
 
 
 def quarantine_version(session: Session, name: str, number: int, reason: str) -> dict[str, Any]:
@@ -407,8 +401,10 @@ def quarantine_version(session: Session, name: str, number: int, reason: str) ->
     or mutation it came from with it, in one transaction (each keeps its first reason)."""
     bump_revision(session)
     version = _version(session, _skill_by_name(session, name), number)
-    origins = [session.get(Proposal, version.proposal_id) if version.proposal_id else None,
-               session.get(Mutation, version.mutation_id) if version.mutation_id else None]
+    origins = [
+        session.get(Proposal, version.proposal_id) if version.proposal_id else None,
+        session.get(Mutation, version.mutation_id) if version.mutation_id else None,
+    ]
     for record in [version, *origins]:
         if record is not None and record.quarantine_reason is None:
             record.quarantine_reason = reason
@@ -500,9 +496,19 @@ def record_success_rates(session: Session, rates: Iterable[s.SuccessRateIn]) -> 
             version = _version(session, skill, rate.version) if rate.version else _elite(session, skill)
         except NotFound as missing:
             raise Invalid(f"rate {position}: {missing.message}") from None
-        if session.scalar(select(SuccessRate.id).where(
-                SuccessRate.version_id == version.id, SuccessRate.env_step == rate.env_step,
-                SuccessRate.value == rate.value, SuccessRate.episodes == rate.episodes).limit(1)) is not None:
+        if (
+            session.scalar(
+                select(SuccessRate.id)
+                .where(
+                    SuccessRate.version_id == version.id,
+                    SuccessRate.env_step == rate.env_step,
+                    SuccessRate.value == rate.value,
+                    SuccessRate.episodes == rate.episodes,
+                )
+                .limit(1)
+            )
+            is not None
+        ):
             continue
         session.add(
             SuccessRate(
@@ -518,9 +524,7 @@ def record_success_rates(session: Session, rates: Iterable[s.SuccessRateIn]) -> 
     return count
 
 
-def list_success_rates(
-    session: Session, name: str, *, cursor: str | None, limit: int
-) -> dict[str, Any]:
+def list_success_rates(session: Session, name: str, *, cursor: str | None, limit: int) -> dict[str, Any]:
     skill = _skill_by_name(session, name)
     query = (
         select(SuccessRate, SkillVersion.number)
@@ -596,7 +600,9 @@ def get_embedding(session: Session, name: str) -> dict[str, Any]:
 
 def list_embeddings(session: Session) -> list[dict[str, Any]]:
     rows = session.execute(
-        select(Skill.name, SkillEmbedding).join(SkillEmbedding, SkillEmbedding.skill_id == Skill.id).order_by(Skill.index)
+        select(Skill.name, SkillEmbedding)
+        .join(SkillEmbedding, SkillEmbedding.skill_id == Skill.id)
+        .order_by(Skill.index)
     )
     return [embedding_public(name, row) for name, row in rows]
 
@@ -677,8 +683,9 @@ def update_proposal(session: Session, proposal_id: int, data: s.ProposalUpdate) 
     for field, value in changes.items():
         setattr(proposal, field, value.value if isinstance(value, s.ProposalStatus) else value)
     if data.status is not None:
-        entry = _history_entry(data.status.value, error=data.error, reason=data.reason,
-                               learnability_rate=data.learnability_rate)
+        entry = _history_entry(
+            data.status.value, error=data.error, reason=data.reason, learnability_rate=data.learnability_rate
+        )
         if not proposal.history or _without_time(proposal.history[-1]) != _without_time(entry):  # a retry adds nothing
             proposal.history = [*proposal.history, entry]
     session.flush()
@@ -848,9 +855,7 @@ def create_fm_call(session: Session, data: s.FMCallCreate) -> tuple[dict[str, An
     return fm_call_public(call), True
 
 
-def list_fm_calls(
-    session: Session, *, role: str | None, cursor: str | None, limit: int
-) -> dict[str, Any]:
+def list_fm_calls(session: Session, *, role: str | None, cursor: str | None, limit: int) -> dict[str, Any]:
     query = select(FMCall).order_by(FMCall.id).limit(limit + 1)
     if role is not None:
         query = query.where(FMCall.role == role)
@@ -941,10 +946,28 @@ def latest_checkpoint(session: Session) -> dict[str, Any]:
 # ---------------------------------------------------------------------- evaluations
 
 _EVALUATION_FIELDS = (
-    "id", "client_key", "run_id", "agent", "benchmark", "checkpoint_step", "env_step", "iteration", "archive_revision",
-    "skills", "episodes", "max_steps", "seed", "health_floor", "score", "score_unfloored", "milestones", "reached_at",
+    "id",
+    "client_key",
+    "run_id",
+    "agent",
+    "benchmark",
+    "checkpoint_step",
+    "env_step",
+    "iteration",
+    "archive_revision",
+    "skills",
+    "episodes",
+    "max_steps",
+    "seed",
+    "health_floor",
+    "score",
+    "score_unfloored",
+    "milestones",
+    "reached_at",
     "coverage",
-    "solver_code", "solver_certificate", "planner",
+    "solver_code",
+    "solver_certificate",
+    "planner",
 )
 
 
@@ -955,8 +978,13 @@ def evaluation_public(e: Evaluation) -> dict[str, Any]:
 def create_evaluation(session: Session, data: s.EvaluationCreate) -> tuple[dict[str, Any], bool]:
     """Record a benchmark evaluation; the archive revision it was made against is the one
     the client read (``archive_revision``), or this write's when it sends none."""
-    return _create_run_record(session, Evaluation, data, evaluation_public,
-                              lambda: {"archive_revision": data.archive_revision or revision(session)})
+    return _create_run_record(
+        session,
+        Evaluation,
+        data,
+        evaluation_public,
+        lambda: {"archive_revision": data.archive_revision or revision(session)},
+    )
 
 
 def _create_run_record(session: Session, model, data, public, extra=dict) -> tuple[dict[str, Any], bool]:
@@ -986,11 +1014,22 @@ def _listed(session: Session, model, filters: dict[str, Any], cursor: str | None
 
 
 def list_evaluations(
-    session: Session, *, benchmark: str | None, run_id: int | None, cursor: str | None, limit: int,
+    session: Session,
+    *,
+    benchmark: str | None,
+    run_id: int | None,
+    cursor: str | None,
+    limit: int,
     agent: str | None = None,
 ) -> dict[str, Any]:
-    return _listed(session, Evaluation, {"benchmark": benchmark, "agent": agent, "run_id": run_id}, cursor, limit,
-                   evaluation_public)
+    return _listed(
+        session,
+        Evaluation,
+        {"benchmark": benchmark, "agent": agent, "run_id": run_id},
+        cursor,
+        limit,
+        evaluation_public,
+    )
 
 
 # ------------------------------------------------------------------------ analyses
@@ -1007,6 +1046,7 @@ def create_analysis(session: Session, data: s.AnalysisCreate) -> tuple[dict[str,
     return _create_run_record(session, Analysis, data, analysis_public)
 
 
-def list_analyses(session: Session, *, kind: str | None, run_id: int | None, cursor: str | None,
-                  limit: int) -> dict[str, Any]:
+def list_analyses(
+    session: Session, *, kind: str | None, run_id: int | None, cursor: str | None, limit: int
+) -> dict[str, Any]:
     return _listed(session, Analysis, {"kind": kind, "run_id": run_id}, cursor, limit, analysis_public)

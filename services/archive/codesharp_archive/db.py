@@ -34,8 +34,7 @@ def normalise_url(url: str) -> str:
     if backend == "sqlite":
         return url
     raise DatabaseURLError(
-        f"unsupported database {backend!r}: use sqlite:///PATH/archive.db or "
-        "postgresql+psycopg://USER@HOST:PORT/DB"
+        f"unsupported database {backend!r}: use sqlite:///PATH/archive.db or postgresql+psycopg://USER@HOST:PORT/DB"
     )
 
 

@@ -36,7 +36,7 @@ def find_cycle(graph: Graph, start: str | None = None) -> list[str] | None:
             child = children[next_child]
             state = colour.get(child, black)  # unknown nodes are leaves
             if state == grey:
-                return path[path.index(child):] + [child]
+                return path[path.index(child) :] + [child]
             if state == white:
                 colour[child] = grey
                 stack.append((child, 0))

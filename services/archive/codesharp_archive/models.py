@@ -126,9 +126,7 @@ class SkillVersion(Base):
     origin: Mapped[str] = mapped_column(String(20))
     mutation_heuristic: Mapped[str | None] = mapped_column(String(40))
     proposal_id: Mapped[int | None] = mapped_column(ForeignKey("proposals.id"))
-    mutation_id: Mapped[int | None] = mapped_column(
-        ForeignKey("mutations.id", use_alter=True)
-    )
+    mutation_id: Mapped[int | None] = mapped_column(ForeignKey("mutations.id", use_alter=True))
     is_elite: Mapped[bool] = mapped_column(Boolean, default=False)
     success_rate: Mapped[float | None] = mapped_column(Float)
     created_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)
@@ -144,9 +142,7 @@ class VersionCondition(Base):
     """Condition c_i of a version, with its prerequisite skill u_i, in traversal order."""
 
     __tablename__ = "version_conditions"
-    __table_args__ = (
-        UniqueConstraint("version_id", "position", name="uq_version_conditions_position"),
-    )
+    __table_args__ = (UniqueConstraint("version_id", "position", name="uq_version_conditions_position"),)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     version_id: Mapped[int] = mapped_column(ForeignKey("skill_versions.id", ondelete="CASCADE"))
@@ -174,9 +170,7 @@ class SkillEmbedding(Base):
 
     __tablename__ = "skill_embeddings"
 
-    skill_id: Mapped[int] = mapped_column(
-        ForeignKey("skills.id", ondelete="CASCADE"), primary_key=True
-    )
+    skill_id: Mapped[int] = mapped_column(ForeignKey("skills.id", ondelete="CASCADE"), primary_key=True)
     model: Mapped[str] = mapped_column(String(200))
     dim: Mapped[int] = mapped_column(Integer)
     vector: Mapped[bytes] = mapped_column(LargeBinary, doc="float32, little-endian")
@@ -227,9 +221,7 @@ class Mutation(Base):
     updated_at: Mapped[datetime] = mapped_column(TZ, default=utcnow, onupdate=utcnow)
 
     skill: Mapped[Skill] = relationship(lazy="joined")
-    parent_version: Mapped[SkillVersion] = relationship(
-        foreign_keys=[parent_version_id], lazy="joined"
-    )
+    parent_version: Mapped[SkillVersion] = relationship(foreign_keys=[parent_version_id], lazy="joined")
     version: Mapped[SkillVersion | None] = relationship(foreign_keys=[version_id], lazy="joined")
 
 

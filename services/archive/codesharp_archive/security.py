@@ -44,7 +44,7 @@ def authenticated_write(scope) -> bool:
 def token_matches(header: str | None, token: str) -> bool:
     if not header or not header.startswith("Bearer "):
         return False
-    return hmac.compare_digest(header[len("Bearer "):].encode(), token.encode())
+    return hmac.compare_digest(header[len("Bearer ") :].encode(), token.encode())
 
 
 class NonceLedger:
@@ -102,11 +102,18 @@ class GuardMiddleware:
         declared = headers.get(b"content-length")
         guarded = scope["method"] in WRITE_METHODS and self.token is not None
         signed = guarded and _SIGNATURE in headers
-        if guarded and not signed and not token_matches(headers.get(b"authorization", b"").decode("latin-1"), self.token):
+        if (
+            guarded
+            and not signed
+            and not token_matches(headers.get(b"authorization", b"").decode("latin-1"), self.token)
+        ):
             return await _send_json(
-                send, 401, "this write needs a signature (the typed client signs with CODESHARP_ARCHIVE_TOKEN) "
+                send,
+                401,
+                "this write needs a signature (the typed client signs with CODESHARP_ARCHIVE_TOKEN) "
                 "or, by hand, the header 'Authorization: Bearer <CODESHARP_ARCHIVE_TOKEN>'",
-                [(b"www-authenticate", b"Bearer")])
+                [(b"www-authenticate", b"Bearer")],
+            )
         if declared is not None and (not declared.isdigit() or int(declared) > limit):
             return await _send_json(send, 413, f"request body over the limit of {limit} bytes")
         if signed:
@@ -116,8 +123,9 @@ class GuardMiddleware:
             try:
                 refused = await self._refused(scope, headers[_SIGNATURE].decode("latin-1"), body)
             except OperationalError:  # the nonce could not be recorded: as the routes answer it
-                return await _send_json(send, 503, "the database is busy or unreachable; retry shortly",
-                                        [(b"retry-after", b"1")])
+                return await _send_json(
+                    send, 503, "the database is busy or unreachable; retry shortly", [(b"retry-after", b"1")]
+                )
             if refused is not None:
                 return await _send_json(send, 401, refused, [(b"www-authenticate", b"Bearer")])
             receive = _replaying(body, receive)
@@ -144,7 +152,9 @@ class GuardMiddleware:
         if scope.get("query_string"):
             target += b"?" + scope["query_string"]
         try:
-            signed_at, nonce = verify(self.key, scope["method"], target, body, header, time.time(), self.nonces.window_s)
+            signed_at, nonce = verify(
+                self.key, scope["method"], target, body, header, time.time(), self.nonces.window_s
+            )
         except SignatureError as error:
             return str(error)
         if not await self.nonces.first_use(nonce, signed_at):

@@ -27,13 +27,16 @@ class ArchiveSettings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(default=8600, ge=0, le=65535)
     max_body_bytes: int = Field(
-        default=MAX_WRITE_BYTES, ge=1024,
+        default=MAX_WRITE_BYTES,
+        ge=1024,
         description="Largest request body (default: the largest valid skill write, "
         "codesharp.schemas.archive.MAX_WRITE_BYTES). A lower one refuses the biggest certified "
         "skills with 413; a run records that as the proposal's failure and goes on.",
     )
     signature_window_s: float = Field(
-        default=WINDOW_S, gt=0, le=3600,
+        default=WINDOW_S,
+        gt=0,
+        le=3600,
         description="How far a signed write's timestamp may lie from this server's clock "
         "(CODESHARP_ARCHIVE_SIGNATURE_WINDOW_S); the clocks of the run and the archive must agree to within it.",
     )
@@ -45,7 +48,8 @@ class ArchiveSettings(BaseSettings):
         "DNS rebinding. Add the names clients use when serving beyond loopback.",
     )
     require_key_id: str | None = Field(
-        default=None, pattern=r"^[0-9a-f]{16}$",
+        default=None,
+        pattern=r"^[0-9a-f]{16}$",
         description="Refuse skill versions whose certificate is not under this sandbox key id "
         "(codesharp.sharp.acceptance.key_id; CODESHARP_ARCHIVE_REQUIRE_KEY_ID).",
     )

@@ -67,8 +67,12 @@ def export_archive(session: Session) -> dict[str, Any]:
             {"skill": name, "version": number, "value": r.value, "episodes": r.episodes, "env_step": r.env_step}
             for r, name, number in rates
         ],
-        "proposals": [crud.proposal_public(p) for p in session.scalars(select(Proposal).order_by(Proposal.id)).unique()],
-        "mutations": [crud.mutation_public(m) for m in session.scalars(select(Mutation).order_by(Mutation.id)).unique()],
+        "proposals": [
+            crud.proposal_public(p) for p in session.scalars(select(Proposal).order_by(Proposal.id)).unique()
+        ],
+        "mutations": [
+            crud.mutation_public(m) for m in session.scalars(select(Mutation).order_by(Mutation.id)).unique()
+        ],
         "iterations": [crud.iteration_public(i) for i in session.scalars(select(Iteration).order_by(Iteration.number))],
         "fm_calls": [crud.fm_call_public(c) for c in session.scalars(select(FMCall).order_by(FMCall.id))],
         "checkpoints": [crud.checkpoint_public(c) for c in session.scalars(select(Checkpoint).order_by(Checkpoint.id))],
@@ -217,9 +221,7 @@ def _import_versions(
     return versions
 
 
-def _import_elites(
-    session: Session, doc: s.ArchiveDocument, skills: dict[str, Skill], versions: VersionMap
-) -> None:
+def _import_elites(session: Session, doc: s.ArchiveDocument, skills: dict[str, Skill], versions: VersionMap) -> None:
     for entry in doc.skills:
         skill = skills[entry.name]
         if any(v.is_elite for v in skill.versions):
@@ -257,9 +259,7 @@ class _ImportedMutation(s.MutationCreate):
     quarantine_reason: s.Text | None = None
 
 
-def _import_records(
-    session: Session, doc: s.ArchiveDocument, skills: dict[str, Skill], versions: VersionMap
-) -> None:
+def _import_records(session: Session, doc: s.ArchiveDocument, skills: dict[str, Skill], versions: VersionMap) -> None:
     proposal_fields = set(_ImportedProposal.model_fields) - {"client_key"}
     for position, record in enumerate(doc.proposals, start=1):
         data = _parse(_ImportedProposal, record, "proposal", position, proposal_fields)
@@ -275,7 +275,10 @@ def _import_records(
         key = _import_key(record)
         parent = versions.get((data.skill, data.parent_version))
         if parent is None:
-            raise crud.Invalid(f"mutation record {position} names version {data.parent_version} of {data.skill!r}, which the document lacks")
+            raise crud.Invalid(
+                f"mutation record {position} names version {data.parent_version} of {data.skill!r}, "
+                "which the document lacks"
+            )
         if crud.by_client_key(session, Mutation, key) is not None:
             continue
         produced = versions.get((data.skill, data.version or 0))
@@ -313,8 +316,13 @@ def _import_records(
         if exists is None:
             session.add(Checkpoint(step=data.step, location=data.location, meta=data.metadata))
     for position, record in enumerate(doc.runs, start=1):
-        data = _parse(s.RunCreate, {**record, "client_key": _import_key(record)} if isinstance(record, dict) else record,
-                      "run", position, {"client_key", "name", "config"})
+        data = _parse(
+            s.RunCreate,
+            {**record, "client_key": _import_key(record)} if isinstance(record, dict) else record,
+            "run",
+            position,
+            {"client_key", "name", "config"},
+        )
         if crud.by_client_key(session, Run, data.client_key) is None:
             status = record.get("status") if record.get("status") in {m.value for m in s.RunStatus} else "completed"
             session.add(Run(client_key=data.client_key, name=data.name, config=data.config, status=status))
@@ -326,8 +334,15 @@ def _import_records(
 def _import_evaluations(session: Session, doc: s.ArchiveDocument) -> None:
     """Evaluations, scored again when the document is older than Table 1's score."""
     old = doc.format_version < s.SCORE_FORMAT_VERSION
-    _import_run_records(session, doc, doc.evaluations, s.EvaluationCreate, Evaluation, "evaluation",
-                        _rescored if old else (lambda record: record))
+    _import_run_records(
+        session,
+        doc,
+        doc.evaluations,
+        s.EvaluationCreate,
+        Evaluation,
+        "evaluation",
+        _rescored if old else (lambda record: record),
+    )
 
 
 def _import_analyses(session: Session, doc: s.ArchiveDocument) -> None:
@@ -345,8 +360,9 @@ def _import_run_records(session: Session, doc: s.ArchiveDocument, records, schem
         if crud.by_client_key(session, model, key) is not None:
             continue
         run = crud.by_client_key(session, Run, runs.get(record.get("run_id")))
-        session.add(model(**data.model_dump(exclude={"client_key", "run_id"}), client_key=key,
-                          run_id=run.id if run else None))
+        session.add(
+            model(**data.model_dump(exclude={"client_key", "run_id"}), client_key=key, run_id=run.id if run else None)
+        )
 
 
 def _rescored(record: Any) -> Any:

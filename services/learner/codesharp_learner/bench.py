@@ -41,8 +41,18 @@ from codesharp.jax_cache import CPU_THREADING_FLAGS, add_compile_cache_option
 #: pool, :data:`codesharp.jax_cache.CPU_THREADING_FLAGS`) and XLA's default.
 THREADINGS = {"single": " ".join(CPU_THREADING_FLAGS), "eigen": ""}
 
-BENCH_SKILLS = ("FindTree", "FindLake", "FindCow", "MineWood", "DrinkWater", "PlaceCraftingTable", "CraftWoodPickaxe",
-                "FindStone", "MineStone", "CraftStonePickaxe")
+BENCH_SKILLS = (
+    "FindTree",
+    "FindLake",
+    "FindCow",
+    "MineWood",
+    "DrinkWater",
+    "PlaceCraftingTable",
+    "CraftWoodPickaxe",
+    "FindStone",
+    "MineStone",
+    "CraftStonePickaxe",
+)
 
 
 def register(subparsers) -> None:
@@ -113,11 +123,11 @@ def measure(preset: str, envs: int, repeats: int, compile_cache: bool = False) -
     from codesharp.config import load_config
     from codesharp.jax_cache import enable_persistent_cache
     from codesharp.sharp.acceptance import new_key
+    from codesharp.sharp.certified import certified_library, compile_certified
     from codesharp.sharp.library import library_by_name
     from codesharp.sharp.wrapper import SharpEnv
     from codesharp_learner.ppo import make_train
     from codesharp_learner.programs import ArchivePrograms, Layout
-    from codesharp.sharp.certified import certified_library, compile_certified
 
     enable_persistent_cache()
     counter = CompileCounter()
@@ -152,8 +162,9 @@ def measure(preset: str, envs: int, repeats: int, compile_cache: bool = False) -
     train_sps = steps * envs / _best_time(update_fn, fresh, repeats, counter)
 
     host = ArchivePrograms(config, key, Layout.of(skills, goals))
-    host_state = host.fns.init(jax.random.PRNGKey(0), host.tables(host.program.default_selection()), host.env.mode(),
-                               host.layout.goal_array())
+    host_state = host.fns.init(
+        jax.random.PRNGKey(0), host.tables(host.program.default_selection()), host.env.mode(), host.layout.goal_array()
+    )
     host_state, _ = host.collect(host_state)  # rebound, and every program compiled
     host_fresh = lambda: (jax.tree.map(jnp.copy, host_state),)  # noqa: E731
     # The rebind flag is read once per rollout (device to host); nothing else may transfer.
@@ -162,32 +173,51 @@ def measure(preset: str, envs: int, repeats: int, compile_cache: bool = False) -
     size = envs // ppo.minibatches
     rng = np.random.default_rng(1)
     features = env.obs_size + goals.shape[1]
-    batch = (jnp.asarray(rng.random((size, steps, features), np.float32)), jnp.zeros((size, steps), bool),
-             jnp.asarray(rng.integers(0, env.num_actions, (size, steps)), jnp.int32),
-             jnp.full((size, steps), -np.log(env.num_actions), jnp.float32), jnp.zeros((size, steps)),
-             jnp.asarray(rng.normal(size=(size, steps)), jnp.float32), jnp.asarray(rng.normal(size=(size, steps)), jnp.float32))
+    batch = (
+        jnp.asarray(rng.random((size, steps, features), np.float32)),
+        jnp.zeros((size, steps), bool),
+        jnp.asarray(rng.integers(0, env.num_actions, (size, steps)), jnp.int32),
+        jnp.full((size, steps), -np.log(env.num_actions), jnp.float32),
+        jnp.zeros((size, steps)),
+        jnp.asarray(rng.normal(size=(size, steps)), jnp.float32),
+        jnp.asarray(rng.normal(size=(size, steps)), jnp.float32),
+    )
     memory, valid = state.memory[:, :size], state.memory_valid[:size]
     sgd_args = (state.params, state.opt_state, batch, memory, valid)
     sgd_fn, _ = _compiled(fns.sgd_step, *sgd_args)
     sgd_flops = float(sgd_fn.cost_analysis().get("flops", 0.0))
     sgd_s = _best_time(sgd_fn, lambda: sgd_args, max(repeats, 3), counter)
 
-    by_threading = {name: _matmul_elsewhere(size * steps, features, config.network.d_model, max(repeats, 3), flags)
-                    for name, flags in THREADINGS.items()}
+    by_threading = {
+        name: _matmul_elsewhere(size * steps, features, config.network.d_model, max(repeats, 3), flags)
+        for name, flags in THREADINGS.items()
+    }
     threading = max(by_threading, key=by_threading.get)
 
     update_flops_per_s = sgd_flops / sgd_s
     matmul_flops_per_s = by_threading[threading]
     result = {
-        "preset": preset, "envs": envs, "skills": len(skills), "rollout": steps, "device": jax.devices()[0].device_kind,
-        "env_sps": round(env_sps, 1), "rollout_sps": round(rollout_sps, 1), "host_rollout_sps": round(host_sps, 1),
+        "preset": preset,
+        "envs": envs,
+        "skills": len(skills),
+        "rollout": steps,
+        "device": jax.devices()[0].device_kind,
+        "env_sps": round(env_sps, 1),
+        "rollout_sps": round(rollout_sps, 1),
+        "host_rollout_sps": round(host_sps, 1),
         "train_sps": round(train_sps, 1),
-        "update_flops": sgd_flops, "update_s": round(sgd_s, 5),
-        "update_flops_per_s": round(update_flops_per_s), "matmul_flops_per_s": round(matmul_flops_per_s),
+        "update_flops": sgd_flops,
+        "update_s": round(sgd_s, 5),
+        "update_flops_per_s": round(update_flops_per_s),
+        "matmul_flops_per_s": round(matmul_flops_per_s),
         "matmul_threading": threading,
         "matmul_flops_per_s_by_threading": {name: round(rate) for name, rate in by_threading.items()},
-        "efficiency": round(update_flops_per_s / matmul_flops_per_s, 3), "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "compile_s": round(compile_s, 2), "compile_cache": compile_cache, "compiles_in_loop": counter.count, "transfer_guard": "disallow",
+        "efficiency": round(update_flops_per_s / matmul_flops_per_s, 3),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "compile_s": round(compile_s, 2),
+        "compile_cache": compile_cache,
+        "compiles_in_loop": counter.count,
+        "transfer_guard": "disallow",
         "peak_mem_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
     }
     stats = jax.devices()[0].memory_stats() or {}
@@ -199,7 +229,6 @@ def measure(preset: str, envs: int, repeats: int, compile_cache: bool = False) -
 def matmul_rate(tokens: int, features: int, width: int, repeats: int) -> float:
     """FLOP/s of a [tokens, features] x [features, width] float32 matmul in this process
     (the best of ``repeats`` timed calls)."""
-    import jax
     import jax.numpy as jnp
     import numpy as np
 
@@ -212,18 +241,25 @@ def matmul_rate(tokens: int, features: int, width: int, repeats: int) -> float:
 
 def _matmul_elsewhere(tokens: int, features: int, width: int, repeats: int, xla_flags: str) -> float:
     """:func:`matmul_rate` in a fresh process whose XLA flags are ``xla_flags``."""
-    done = subprocess.run([sys.executable, "-m", "codesharp_learner.bench", str(tokens), str(features), str(width),
-                           str(repeats)], env={**os.environ, "XLA_FLAGS": xla_flags}, capture_output=True, text=True,
-                          timeout=600, check=True)
+    done = subprocess.run(
+        [sys.executable, "-m", "codesharp_learner.bench", str(tokens), str(features), str(width), str(repeats)],
+        env={**os.environ, "XLA_FLAGS": xla_flags},
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=True,
+    )
     return float(done.stdout.split()[-1])
 
 
 def bench_command(args: argparse.Namespace) -> int:
     result = measure(args.preset, args.envs, args.repeats, args.compile_cache)
     if not args.json:
-        print(f"train bench ({args.preset}, {args.envs} envs): env {result['env_sps']} SPS, rollout "
-              f"{result['rollout_sps']} SPS (host loop {result['host_rollout_sps']}), train {result['train_sps']} SPS; "
-              f"update efficiency {result['efficiency']}")
+        print(
+            f"train bench ({args.preset}, {args.envs} envs): env {result['env_sps']} SPS, rollout "
+            f"{result['rollout_sps']} SPS (host loop {result['host_rollout_sps']}), train {result['train_sps']} SPS; "
+            f"update efficiency {result['efficiency']}"
+        )
     print(json.dumps(result))
     return 0
 

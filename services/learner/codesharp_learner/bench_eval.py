@@ -34,8 +34,8 @@ def _solver(benchmark, specs, key: str):
     from codesharp.fm.context import context_from_specs
     from codesharp.fm.offline import OfflineBackend
     from codesharp.fm.roles import Roles
-    from codesharp_learner.benchmark import solver_index
     from codesharp.sharp.certified import certify_trusted
+    from codesharp_learner.benchmark import solver_index
 
     context = context_from_specs(specs)
     index = solver_index(context.indices().values())
@@ -52,12 +52,12 @@ def measure(preset: str, name: str, episodes: int, max_steps: int, repeats: int,
     from codesharp.evaluation.benchmarks import select
     from codesharp.jax_cache import enable_persistent_cache
     from codesharp.sharp.acceptance import new_key
+    from codesharp.sharp.certified import certified_library
     from codesharp.sharp.library import library_by_name
     from codesharp.sharp.wrapper import ENV_NAME
     from codesharp_learner.bench import _compiled
     from codesharp_learner.benchmark import benchmark_program
     from codesharp_learner.network import ActorCritic, empty_memory
-    from codesharp.sharp.certified import certified_library
 
     enable_persistent_cache()
     (benchmark,) = select(name)
@@ -73,25 +73,37 @@ def measure(preset: str, name: str, episodes: int, max_steps: int, repeats: int,
     net = ActorCritic(config.network, env.num_actions)
     memory, valid = empty_memory(config.network, 1)
     obs_size = int(env.observation_space(env.default_params).shape[0])
-    params = net.init(jax.random.PRNGKey(0), np.zeros((1, 1, obs_size + 384), np.float32), memory, valid,
-                      np.ones((1, 1), bool))
+    params = net.init(
+        jax.random.PRNGKey(0), np.zeros((1, 1, obs_size + 384), np.float32), memory, valid, np.ones((1, 1), bool)
+    )
     compiled, compile_s = _compiled(program, params, jax.random.PRNGKey(0), cached=compile_cache)
     best = float("inf")
     for repeat in range(repeats):
         start = time.perf_counter()
         reached = jax.block_until_ready(compiled(params, jax.random.PRNGKey(repeat)))
         best = min(best, time.perf_counter() - start)
-    return {"preset": preset, "benchmark": benchmark.name, "episodes": episodes, "max_steps": max_steps,
-            "skills": len(skills), "compile_s": round(compile_s, 2),
-            "compile_cache": compile_cache, "run_s": round(best, 3),
-            "episodes_per_s": round(episodes / best, 2), "steps_per_s": round(episodes * max_steps / best, 1),
-            "milestones_reached": int((np.asarray(reached) >= 0).sum()), "device": jax.devices()[0].device_kind}
+    return {
+        "preset": preset,
+        "benchmark": benchmark.name,
+        "episodes": episodes,
+        "max_steps": max_steps,
+        "skills": len(skills),
+        "compile_s": round(compile_s, 2),
+        "compile_cache": compile_cache,
+        "run_s": round(best, 3),
+        "episodes_per_s": round(episodes / best, 2),
+        "steps_per_s": round(episodes * max_steps / best, 1),
+        "milestones_reached": int((np.asarray(reached) >= 0).sum()),
+        "device": jax.devices()[0].device_kind,
+    }
 
 
 def bench_command(args: argparse.Namespace) -> int:
     result = measure(args.preset, args.benchmark, args.episodes, args.max_steps, args.repeats, args.compile_cache)
     if not args.json:
-        print(f"eval bench ({args.preset}, {args.benchmark}, {args.episodes} episodes x {args.max_steps} steps): "
-              f"{result['episodes_per_s']} episodes/s, compile {result['compile_s']} s")
+        print(
+            f"eval bench ({args.preset}, {args.benchmark}, {args.episodes} episodes x {args.max_steps} steps): "
+            f"{result['episodes_per_s']} episodes/s, compile {result['compile_s']} s"
+        )
     print(json.dumps(result))
     return 0

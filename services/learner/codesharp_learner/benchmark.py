@@ -15,10 +15,10 @@ import numpy as np
 from codesharp.config import RunConfig
 from codesharp.evaluation.benchmarks import Benchmark
 from codesharp.evaluation.scoring import BenchmarkResult, score_episodes
+from codesharp.sharp.certified import CertifiedSkill, compile_certified
 from codesharp.sharp.wrapper import SharpEnv
 from codesharp_learner.evaluate import make_benchmark
 from codesharp_learner.evaluator import AgentSnapshot
-from codesharp.sharp.certified import CertifiedSkill, compile_certified
 
 
 def solver_index(indices: Iterable[int], base: int = 500) -> int:
@@ -33,9 +33,17 @@ def min_health(config: RunConfig) -> float:
     return config.env.min_health if config.evaluation.health_floor else 0.0
 
 
-def benchmark_program(config: RunConfig, key: str, skills: tuple[CertifiedSkill, ...], goals: np.ndarray,
-                      solver: CertifiedSkill, solver_goal: np.ndarray, benchmark: Benchmark, episodes: int,
-                      max_steps: int):
+def benchmark_program(
+    config: RunConfig,
+    key: str,
+    skills: tuple[CertifiedSkill, ...],
+    goals: np.ndarray,
+    solver: CertifiedSkill,
+    solver_goal: np.ndarray,
+    benchmark: Benchmark,
+    episodes: int,
+    max_steps: int,
+):
     """The jitted evaluation of ``benchmark`` with ``solver`` (certified, at an index no
     skill has) over an agent trained on ``skills``: (params, rng) -> reached_at."""
     if any(s.index == solver.index for s in skills):
@@ -44,14 +52,23 @@ def benchmark_program(config: RunConfig, key: str, skills: tuple[CertifiedSkill,
     return _targeted(config, key, tuple(skills) + (solver,), all_goals, solver.index, benchmark, episodes, max_steps)
 
 
-def _targeted(config: RunConfig, key: str, skills: tuple[CertifiedSkill, ...], goals: np.ndarray, target: int,
-              benchmark: Benchmark, episodes: int, max_steps: int):
+def _targeted(
+    config: RunConfig,
+    key: str,
+    skills: tuple[CertifiedSkill, ...],
+    goals: np.ndarray,
+    target: int,
+    benchmark: Benchmark,
+    episodes: int,
+    max_steps: int,
+):
     """``benchmark``'s evaluation with the skill of archive index ``target`` (one of
     ``skills``) as every episode's fixed top-level target: (params, rng) -> reached_at."""
     program = compile_certified(skills, key, episodes)
     env = SharpEnv(program, config.env)
-    run = make_benchmark(config.network, env, np.asarray(goals, np.float32), benchmark, episodes, max_steps,
-                         min_health(config))
+    run = make_benchmark(
+        config.network, env, np.asarray(goals, np.float32), benchmark, episodes, max_steps, min_health(config)
+    )
     position = program.position(target)
     return jax.jit(lambda params, rng: run(params, rng, position))
 
@@ -61,18 +78,35 @@ def _scored(program, agent: AgentSnapshot, benchmark: Benchmark, seed: int, max_
     return score_episodes(benchmark.name, benchmark.milestone_names, reached, max_steps)
 
 
-def run_benchmark(config: RunConfig, key: str, agent: AgentSnapshot, solver: CertifiedSkill, solver_goal: np.ndarray,
-                  benchmark: Benchmark, seed: int, episodes: int | None = None,
-                  max_steps: int | None = None) -> BenchmarkResult:
+def run_benchmark(
+    config: RunConfig,
+    key: str,
+    agent: AgentSnapshot,
+    solver: CertifiedSkill,
+    solver_goal: np.ndarray,
+    benchmark: Benchmark,
+    seed: int,
+    episodes: int | None = None,
+    max_steps: int | None = None,
+) -> BenchmarkResult:
     """Evaluate ``agent`` on ``benchmark`` (the worlds of ``seed``) and score it."""
     episodes = episodes or config.evaluation.episodes
     max_steps = max_steps or config.evaluation.max_steps
-    program = benchmark_program(config, key, agent.skills, agent.goals, solver, solver_goal, benchmark, episodes, max_steps)
+    program = benchmark_program(
+        config, key, agent.skills, agent.goals, solver, solver_goal, benchmark, episodes, max_steps
+    )
     return _scored(program, agent, benchmark, seed, max_steps)
 
 
-def run_baseline_benchmark(config: RunConfig, key: str, agent: AgentSnapshot, benchmark: Benchmark, seed: int,
-                           episodes: int | None = None, max_steps: int | None = None) -> BenchmarkResult:
+def run_baseline_benchmark(
+    config: RunConfig,
+    key: str,
+    agent: AgentSnapshot,
+    benchmark: Benchmark,
+    seed: int,
+    episodes: int | None = None,
+    max_steps: int | None = None,
+) -> BenchmarkResult:
     """Evaluate a baseline ``agent`` (its archive: the one goal of
     :mod:`codesharp.sharp.rewards`) on ``benchmark``: it acts on its own, with its goal as
     the fixed target, on the same worlds, episodes, horizon and health floor as a

@@ -19,7 +19,6 @@ import jax.numpy as jnp
 import orbax.checkpoint as ocp
 from orbax.checkpoint.checkpoint_managers import preservation_policy
 
-
 KEPT_FILE = "kept.json"
 """In the checkpoints' directory: the steps kept beyond the last ``keep`` (a JSON list)."""
 
@@ -49,7 +48,9 @@ class Checkpoints:
         self.directory.mkdir(parents=True, exist_ok=True)
         self.kept_path = self.directory / KEPT_FILE
         policy = preservation_policy.AnyPreservationPolicy([preservation_policy.LatestN(keep), _Kept(self.kept_path)])
-        options = ocp.CheckpointManagerOptions(preservation_policy=policy, enable_async_checkpointing=False, create=True)
+        options = ocp.CheckpointManagerOptions(
+            preservation_policy=policy, enable_async_checkpointing=False, create=True
+        )
         self.manager = ocp.CheckpointManager(self.directory, options=options, item_names=("state", "meta"))
 
     def latest(self) -> int | None:
@@ -71,8 +72,9 @@ class Checkpoints:
             os.replace(partial, self.kept_path)  # a process killed mid-write leaves the list as it was
         if step in self.manager.all_steps():
             self.manager.delete(step)
-        self.manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
-                                                        meta=ocp.args.JsonSave(meta)))
+        self.manager.save(
+            step, args=ocp.args.Composite(state=ocp.args.StandardSave(state), meta=ocp.args.JsonSave(meta))
+        )
         self.manager.wait_until_finished()
         return self.directory / str(step)
 

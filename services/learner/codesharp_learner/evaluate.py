@@ -9,7 +9,6 @@ so it has a program of its own.)
 
 import jax
 import jax.numpy as jnp
-
 from craftax.craftax.game_logic import craftax_step
 
 from codesharp.config import NetworkConfig
@@ -20,8 +19,16 @@ from codesharp_learner.network import ActorCritic, empty_memory, open_rings
 from codesharp_learner.ppo import policy_step
 
 
-def make_fixed_target_rollout(network: NetworkConfig, env: SharpEnv, goals: jax.Array, episodes: int,
-                              max_steps: int, track, initial, min_health: float | None = None):
+def make_fixed_target_rollout(
+    network: NetworkConfig,
+    env: SharpEnv,
+    goals: jax.Array,
+    episodes: int,
+    max_steps: int,
+    track,
+    initial,
+    min_health: float | None = None,
+):
     """``run(params, rng, target) -> tracked``: the policy with ``target`` (a dense
     position) as the fixed top-level target of ``episodes`` fresh worlds from ``rng``, the
     active skill found by traversal (Eq. 2) every step, for ``max_steps`` steps.
@@ -71,8 +78,15 @@ def make_fixed_target_rollout(network: NetworkConfig, env: SharpEnv, goals: jax.
     return run
 
 
-def make_benchmark(network: NetworkConfig, env: SharpEnv, goals: jax.Array, benchmark: Benchmark, episodes: int,
-                   max_steps: int, min_health: float | None = None):
+def make_benchmark(
+    network: NetworkConfig,
+    env: SharpEnv,
+    goals: jax.Array,
+    benchmark: Benchmark,
+    episodes: int,
+    max_steps: int,
+    min_health: float | None = None,
+):
     """``run(params, rng, solver) -> reached_at int[episodes, M]``: the step (1-based) at
     which each milestone of ``benchmark`` was reached in order, -1 where it was not, with
     the ``solver`` skill (a dense position) as every episode's fixed top-level target."""

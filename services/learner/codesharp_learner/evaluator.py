@@ -30,8 +30,8 @@ import numpy as np
 
 from codesharp.config import RunConfig
 from codesharp.evaluation.scoring import wilson_interval
-from codesharp_learner.programs import ArchivePrograms, Layout, copied
 from codesharp.sharp.certified import CertifiedSkill
+from codesharp_learner.programs import ArchivePrograms, Layout, copied
 
 
 @dataclass(frozen=True)
@@ -68,11 +68,11 @@ def accepts(config: RunConfig, result: RateResult) -> bool:
     return result.rate > config.learner.tau_learn
 
 
-def _copy_of(programs: ArchivePrograms, agent: AgentSnapshot, rng, selected: Sequence[int], mode,
-             world_keys=None):
+def _copy_of(programs: ArchivePrograms, agent: AgentSnapshot, rng, selected: Sequence[int], mode, world_keys=None):
     """A fresh-world training state for a copy of ``agent`` on the ``selected`` slots."""
-    state = programs.fns.init(rng, programs.tables(selected), mode, programs.layout.goal_array(), agent.params,
-                              agent.opt_state, world_keys)
+    state = programs.fns.init(
+        rng, programs.tables(selected), mode, programs.layout.goal_array(), agent.params, agent.opt_state, world_keys
+    )
     return copied(state)
 
 
@@ -91,16 +91,18 @@ def prepare(config: RunConfig, programs: ArchivePrograms, like: AgentSnapshot) -
     programs.learn.compile(state.params, state.opt_state, state.rng, batch)
 
 
-def learnability(config: RunConfig, programs: ArchivePrograms, agent: AgentSnapshot,
-                 candidates: Sequence[CertifiedSkill], seed: int) -> list[RateResult]:
+def learnability(
+    config: RunConfig, programs: ArchivePrograms, agent: AgentSnapshot, candidates: Sequence[CertifiedSkill], seed: int
+) -> list[RateResult]:
     """Success rate on each of ``candidates`` of its own copy of ``agent``, trained with it
     as every environment's target from the worlds of ``seed``; ``programs``' layout holds
     the agent's archive and the candidates."""
     return [_learn_copy(config, programs, agent, candidate, seed) for candidate in candidates]
 
 
-def _learn_copy(config: RunConfig, programs: ArchivePrograms, agent: AgentSnapshot, candidate: CertifiedSkill,
-                seed: int) -> RateResult:
+def _learn_copy(
+    config: RunConfig, programs: ArchivePrograms, agent: AgentSnapshot, candidate: CertifiedSkill, seed: int
+) -> RateResult:
     layout = programs.layout
     (target,) = layout.selection([candidate])
     mode = programs.env.mode((target,), episodic=True)
@@ -129,9 +131,15 @@ def first_attempt_won(ended: np.ndarray, won: np.ndarray) -> np.ndarray:
     return ended.any(axis=0) & won[first, np.arange(ended.shape[1])]
 
 
-def zero_shot(config: RunConfig, programs: ArchivePrograms, agent: AgentSnapshot,
-              versions: Sequence[CertifiedSkill], seed: int, episodes: int | None = None,
-              max_steps: int | None = None) -> list[RateResult]:
+def zero_shot(
+    config: RunConfig,
+    programs: ArchivePrograms,
+    agent: AgentSnapshot,
+    versions: Sequence[CertifiedSkill],
+    seed: int,
+    episodes: int | None = None,
+    max_steps: int | None = None,
+) -> list[RateResult]:
     """Success of ``agent`` (unchanged) with each of ``versions`` (of its archive's skills,
     held by ``programs``' layout) as fixed target: ``episodes`` fresh worlds of ``seed``, the
     same for every version, each counted a success when the target's success condition

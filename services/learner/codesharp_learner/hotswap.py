@@ -24,8 +24,9 @@ from codesharp.sharp.wrapper import SharpEnv
 from codesharp_learner.ppo import TrainState
 
 
-def slot_map(old: ArchiveProgram, old_selected: Sequence[int], new: ArchiveProgram,
-             new_selected: Sequence[int]) -> np.ndarray:
+def slot_map(
+    old: ArchiveProgram, old_selected: Sequence[int], new: ArchiveProgram, new_selected: Sequence[int]
+) -> np.ndarray:
     """For each old slot, the new slot of the same skill (both selected), or -1."""
     where = {new.indices[p]: p for p in new_selected}
     mapping = np.full(old.num_skills, -1, np.int32)
@@ -44,9 +45,16 @@ def _remap_columns(values: jnp.ndarray, mapping: np.ndarray, width: int, fill) -
     return jnp.where(jnp.asarray(source >= 0), taken, jnp.asarray(fill, values.dtype))
 
 
-def swap_archive(state: TrainState, old: ArchiveProgram, old_selected: Sequence[int], env: SharpEnv,
-                 new_selected: Sequence[int], tables: Tables, goals: np.ndarray,
-                 seeded: Mapping[int, tuple[float, float]] | None = None) -> TrainState:
+def swap_archive(
+    state: TrainState,
+    old: ArchiveProgram,
+    old_selected: Sequence[int],
+    env: SharpEnv,
+    new_selected: Sequence[int],
+    tables: Tables,
+    goals: np.ndarray,
+    seeded: Mapping[int, tuple[float, float]] | None = None,
+) -> TrainState:
     """``state`` (trained on ``old_selected`` slots of ``old``) carried over to the
     ``new_selected`` slots (``tables``) of ``env``'s program, with per-slot ``goals``;
     ``seeded``: new slot -> (successes, attempts) replacing the counts there."""
@@ -76,5 +84,7 @@ def seed_counts(state: TrainState, seeded: Mapping[int, tuple[float, float]]) ->
         return state
     slots = jnp.asarray(list(seeded), jnp.int32)
     successes, attempts = (jnp.asarray(values, jnp.float32) for values in zip(*seeded.values(), strict=True))
-    return state.replace(rho_successes=state.rho_successes.at[slots].set(successes),
-                         rho_attempts=state.rho_attempts.at[slots].set(attempts))
+    return state.replace(
+        rho_successes=state.rho_successes.at[slots].set(successes),
+        rho_attempts=state.rho_attempts.at[slots].set(attempts),
+    )

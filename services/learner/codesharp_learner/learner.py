@@ -19,13 +19,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from codesharp.config import RunConfig, config_dict
+from codesharp.sharp.certified import CertifiedSkill, with_stand_ins
 from codesharp_learner.checkpoint import Checkpoints
 from codesharp_learner.evaluator import AgentSnapshot, RateResult, covering, learnability, zero_shot
 from codesharp_learner.hotswap import seed_counts, swap_archive
 from codesharp_learner.logs import TrainingLog
 from codesharp_learner.ppo import learning_rate, measured_counts, success_rates
 from codesharp_learner.programs import ArchivePrograms, Layout, ProgramCache, copied, slot_key
-from codesharp.sharp.certified import CertifiedSkill, with_stand_ins
 
 
 class Learner:
@@ -37,8 +37,9 @@ class Learner:
         self.key = key
         self.seed = seed
         self.checkpoints = Checkpoints(self.run_dir / "checkpoints", config.learner.keep_checkpoints)
-        self.log = TrainingLog(self.run_dir / "tensorboard", config.learner.tensorboard, config.learner.wandb_project,
-                               self.run_dir.name)
+        self.log = TrainingLog(
+            self.run_dir / "tensorboard", config.learner.tensorboard, config.learner.wandb_project, self.run_dir.name
+        )
         self.skills: tuple[CertifiedSkill, ...] = ()
         self.goals = np.zeros((0, 0), np.float32)
         self.cache = ProgramCache(config, key)
@@ -59,8 +60,13 @@ class Learner:
     def layout(self) -> Layout | None:
         return self.programs.layout if self.programs is not None else None
 
-    def set_archive(self, skills: Sequence[CertifiedSkill], goals: np.ndarray, layout: Layout | None = None,
-                    measured: Mapping[tuple[int, str], tuple[int, int]] | None = None) -> bool:
+    def set_archive(
+        self,
+        skills: Sequence[CertifiedSkill],
+        goals: np.ndarray,
+        layout: Layout | None = None,
+        measured: Mapping[tuple[int, str], tuple[int, int]] | None = None,
+    ) -> bool:
         """Train on this archive from now on (hot swap: parameters, optimiser state, memory
         and episodes carry over), in ``layout`` (default: the current one when it holds
         every skill, else a layout of exactly these). ``measured``: (index, certificate) of
@@ -79,11 +85,13 @@ class Learner:
         tables, goal_table = programs.tables(selected), layout.goal_array(selected, goals)
         seeded = self._seeded(skills, selected, measured or {})
         if self.state is None:
-            state = seed_counts(programs.fns.init(jax.random.PRNGKey(self.seed), tables, programs.env.mode(),
-                                                  goal_table), seeded)
+            state = seed_counts(
+                programs.fns.init(jax.random.PRNGKey(self.seed), tables, programs.env.mode(), goal_table), seeded
+            )
         else:
-            state = swap_archive(self.state, self.programs.program, self.selected, programs.env, selected, tables,
-                                 goal_table, seeded)
+            state = swap_archive(
+                self.state, self.programs.program, self.selected, programs.env, selected, tables, goal_table, seeded
+            )
         self._install(skills, goals, programs, selected, state)
         return True
 
@@ -144,19 +152,32 @@ class Learner:
 
     def _log(self, metrics, sps: float) -> dict[str, Any]:
         last = jax.tree.map(lambda x: np.asarray(x[-1]), metrics)
-        values = {"loss/total": last.loss, "loss/policy": last.policy_loss, "loss/value": last.value_loss,
-                  "entropy": last.entropy, "reward/mean": last.reward, "sps": sps,
-                  "learning_rate": float(learning_rate(self.config.ppo, self.config.schedule_updates(), self.updates)),
-                  "reward/invalid": int(np.asarray(metrics.invalid_rewards).sum())}
+        values = {
+            "loss/total": last.loss,
+            "loss/policy": last.policy_loss,
+            "loss/value": last.value_loss,
+            "entropy": last.entropy,
+            "reward/mean": last.reward,
+            "sps": sps,
+            "learning_rate": float(learning_rate(self.config.ppo, self.config.schedule_updates(), self.updates)),
+            "reward/invalid": int(np.asarray(metrics.invalid_rewards).sum()),
+        }
         rates = self.success_rates()
         values.update({f"rho/{name}": rho for name, rho in rates.items()})
         episode_return = self._episode_return(metrics)
         if episode_return is not None:
             values["return/mean"] = episode_return
         self.log.scalars(self.env_steps, values)
-        return {"updates": self.updates, "env_steps": self.env_steps, "sps": sps, "loss": float(last.loss),
-                "entropy": float(last.entropy), "mean_rho": float(np.mean(list(rates.values()))), "rho": rates,
-                "episode_return": episode_return}
+        return {
+            "updates": self.updates,
+            "env_steps": self.env_steps,
+            "sps": sps,
+            "loss": float(last.loss),
+            "entropy": float(last.entropy),
+            "mean_rho": float(np.mean(list(rates.values()))),
+            "rho": rates,
+            "episode_return": episode_return,
+        }
 
     def _episode_return(self, metrics) -> float | None:
         """The mean return of the episodes that ended in the chunk, for a reward source that
@@ -185,11 +206,18 @@ class Learner:
 
         rates = self.success_rates()
         attempts = np.asarray(self.state.rho_attempts)[list(self.selected)]
-        client.record_success_rates([
-            SuccessRateIn(skill=s.name, version=s.version, value=min(1.0, max(0.0, rates[s.name])),
-                          episodes=int(a), env_step=self.env_steps)
-            for s, a in zip(self.skills, attempts, strict=True)
-        ])
+        client.record_success_rates(
+            [
+                SuccessRateIn(
+                    skill=s.name,
+                    version=s.version,
+                    value=min(1.0, max(0.0, rates[s.name])),
+                    episodes=int(a),
+                    env_step=self.env_steps,
+                )
+                for s, a in zip(self.skills, attempts, strict=True)
+            ]
+        )
 
     def train_epoch(self, until: int, iteration: int, client, progress=None) -> dict[str, Any]:
         """Train up to update ``until``, then write ρ to the archive, checkpoint, and record
@@ -202,8 +230,13 @@ class Learner:
         summary = self.train(max(0, until - self.updates), progress=progress)
         self.report_success_rates(client)
         path = self.save(keep=self.config.evaluation.evaluates(iteration))
-        client.create_checkpoint(CheckpointCreate(step=self.env_steps, location=str(path), metadata={
-            "iteration": iteration, "updates": self.updates, "skills": [s.name for s in self.skills]}))
+        client.create_checkpoint(
+            CheckpointCreate(
+                step=self.env_steps,
+                location=str(path),
+                metadata={"iteration": iteration, "updates": self.updates, "skills": [s.name for s in self.skills]},
+            )
+        )
         return summary
 
     # -- checkpoints
@@ -212,10 +245,19 @@ class Learner:
         """Checkpoint the learner at its update count; ``keep``: beyond the last
         ``learner.keep_checkpoints`` too (an evaluation iteration's)."""
         layout = self.layout
-        meta = {"skills": [s.as_dict() for s in self.skills], "goals": self.goals.tolist(), "seed": self.seed,
-                "layout": {"slots": [s.as_dict() for s in layout.slots], "goals": layout.goals.tolist(),
-                           "selected": list(self.selected)},
-                "updates": self.updates, "env_steps": self.env_steps, "config": config_dict(self.config)}
+        meta = {
+            "skills": [s.as_dict() for s in self.skills],
+            "goals": self.goals.tolist(),
+            "seed": self.seed,
+            "layout": {
+                "slots": [s.as_dict() for s in layout.slots],
+                "goals": layout.goals.tolist(),
+                "selected": list(self.selected),
+            },
+            "updates": self.updates,
+            "env_steps": self.env_steps,
+            "config": config_dict(self.config),
+        }
         return self.checkpoints.save(self.updates, self.state, meta, keep=keep)
 
     def restore(self, step: int | None = None) -> int | None:
@@ -227,13 +269,16 @@ class Learner:
         steps = [step] if step is not None else sorted(self.checkpoints.steps(), reverse=True)
         for candidate in steps:
             try:
-                programs, selected, state, meta = restore_checkpoint(self.config, self.checkpoints, self.key,
-                                                                     candidate, self.cache)
+                programs, selected, state, meta = restore_checkpoint(
+                    self.config, self.checkpoints, self.key, candidate, self.cache
+                )
             except Exception as error:  # noqa: BLE001 - any unreadable checkpoint: try the one before
                 self.restore_problems.append(f"checkpoint {candidate} could not be restored: {error!r}"[:2000])
                 continue
-            self.restore_problems += [f"checkpoint {candidate}: {q['skill']} v{q['version']} replaced by a stand-in: "
-                                      f"{q['reason']}" for q in meta["stand_ins"]]
+            self.restore_problems += [
+                f"checkpoint {candidate}: {q['skill']} v{q['version']} replaced by a stand-in: {q['reason']}"
+                for q in meta["stand_ins"]
+            ]
             skills = tuple(programs.layout.slots[p] for p in selected)
             self._install(skills, programs.layout.goals[list(selected)], programs, selected, state)
             return candidate
@@ -243,11 +288,18 @@ class Learner:
 
     def snapshot(self) -> "AgentSnapshot":
         """The agent as evaluators need it, on the host (picklable, e.g. for Ray)."""
-        return AgentSnapshot(jax.device_get(self.state.params), jax.device_get(self.state.opt_state), self.skills,
-                             self.goals)
+        return AgentSnapshot(
+            jax.device_get(self.state.params), jax.device_get(self.state.opt_state), self.skills, self.goals
+        )
 
-    def zero_shot(self, variants: Sequence[CertifiedSkill], seed: int, layout: Layout | None = None,
-                  episodes: int | None = None, max_steps: int | None = None) -> list[RateResult]:
+    def zero_shot(
+        self,
+        variants: Sequence[CertifiedSkill],
+        seed: int,
+        layout: Layout | None = None,
+        episodes: int | None = None,
+        max_steps: int | None = None,
+    ) -> list[RateResult]:
         agent = self.snapshot()
         programs = self.cache.get(covering(layout or self.layout, agent, variants))
         return zero_shot(self.config, programs, agent, variants, seed, episodes, max_steps)
@@ -261,15 +313,13 @@ class Learner:
         self.checkpoints.close()
 
 
-
 def restore_checkpoint(config: RunConfig, checkpoints: Checkpoints, key: str, step: int, cache: ProgramCache):
     """(programs, selected slots, state, meta) of checkpoint ``step``: the layout it was
     trained on comes from its own record, the state's shapes from tracing (not running)
     ``init``."""
     meta = checkpoints.meta(step)
     record = meta["layout"]
-    slots, stand_ins = with_stand_ins(tuple(CertifiedSkill(**s) for s in record["slots"]), key,
-                                       config.env.step_rows)
+    slots, stand_ins = with_stand_ins(tuple(CertifiedSkill(**s) for s in record["slots"]), key, config.env.step_rows)
     layout = Layout.of(slots, np.asarray(record["goals"], np.float32))
     programs, selected = cache.get(layout), tuple(record["selected"])
     tables, goals = programs.tables(selected), layout.goal_array()

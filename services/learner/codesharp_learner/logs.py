@@ -23,7 +23,9 @@ class TrainingLog:
             try:
                 import wandb
             except ImportError as error:
-                raise RuntimeError("learner.wandb_project is set but wandb is not installed: pip install wandb") from error
+                raise RuntimeError(
+                    "learner.wandb_project is set but wandb is not installed: pip install wandb"
+                ) from error
             self.wandb = wandb.init(project=wandb_project, name=run_name or None, dir=str(self.directory), reinit=True)
 
     def scalars(self, step: int, values: Mapping[str, float]) -> None:

@@ -98,12 +98,14 @@ class Block(nn.Module):
         normed = self.ln_attention(x)
         memory_kv, new_kv = self.keys_values(memory), self._by_head(self.key_value(normed))
         q = self._queries(normed)
-        scores = jnp.concatenate([jnp.einsum("bhtd,bhsd->bhts", q, memory_kv[:, 0]),
-                                  jnp.einsum("bhtd,bhsd->bhts", q, new_kv[:, 0])], axis=-1)
+        scores = jnp.concatenate(
+            [jnp.einsum("bhtd,bhsd->bhts", q, memory_kv[:, 0]), jnp.einsum("bhtd,bhsd->bhts", q, new_kv[:, 0])], axis=-1
+        )
         weights = self._weights(scores, mask, distance)
         memory_size = memory.shape[1]
-        attended = (jnp.einsum("bhts,bhsd->bhtd", weights[..., :memory_size], memory_kv[:, 1])
-                    + jnp.einsum("bhts,bhsd->bhtd", weights[..., memory_size:], new_kv[:, 1]))
+        attended = jnp.einsum("bhts,bhsd->bhtd", weights[..., :memory_size], memory_kv[:, 1]) + jnp.einsum(
+            "bhts,bhsd->bhtd", weights[..., memory_size:], new_kv[:, 1]
+        )
         return self._after_attention(x, attended)
 
     def attend(self, x, ring, mask, distance):
@@ -184,14 +186,17 @@ class ActorCritic(nn.Module):
             cache = rings.cache
             for layer, block in enumerate(blocks):
                 layer_inputs.append(x)
-                cache = jax.lax.dynamic_update_slice(cache, block.keys_values(x)[None],
-                                                     (layer, 0, 0, 0, rings.cursor, 0))
+                cache = jax.lax.dynamic_update_slice(
+                    cache, block.keys_values(x)[None], (layer, 0, 0, 0, rings.cursor, 0)
+                )
                 x = block.attend(x, cache[layer], mask, distance)
         hidden = nn.LayerNorm(name="ln_out")(x)
         actor = nn.Dense(self.num_actions, kernel_init=nn.initializers.orthogonal(0.01), name="policy")(
-            nn.relu(nn.Dense(cfg.d_model, name="policy_hidden")(hidden)))
+            nn.relu(nn.Dense(cfg.d_model, name="policy_hidden")(hidden))
+        )
         critic = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="value")(
-            nn.relu(nn.Dense(cfg.d_model, name="value_hidden")(hidden)))
+            nn.relu(nn.Dense(cfg.d_model, name="value_hidden")(hidden))
+        )
         if rings is None:
             return actor, critic[..., 0], jnp.stack(layer_inputs)
         return actor, critic[..., 0], jnp.stack(layer_inputs), cache
@@ -199,8 +204,10 @@ class ActorCritic(nn.Module):
 
 def empty_memory(config: NetworkConfig, batch: int) -> tuple[jax.Array, jax.Array]:
     """(memory [L, B, M, D] zeros, memory_valid [B, M] False)."""
-    return (jnp.zeros((config.num_layers, batch, config.memory, config.d_model), jnp.float32),
-            jnp.zeros((batch, config.memory), bool))
+    return (
+        jnp.zeros((config.num_layers, batch, config.memory, config.d_model), jnp.float32),
+        jnp.zeros((batch, config.memory), bool),
+    )
 
 
 def open_rings(net: ActorCritic, params, memory, memory_valid) -> Rings:
@@ -208,7 +215,8 @@ def open_rings(net: ActorCritic, params, memory, memory_valid) -> Rings:
     and values under ``params`` (once per rollout), and an empty slot M that the first step
     writes."""
     pad = lambda a, axis: jnp.concatenate(  # noqa: E731
-        [a, jnp.zeros_like(jax.lax.slice_in_dim(a, 0, 1, axis=axis))], axis=axis)
+        [a, jnp.zeros_like(jax.lax.slice_in_dim(a, 0, 1, axis=axis))], axis=axis
+    )
     cache = net.apply(params, None, memory)
     return Rings(pad(memory, 2), pad(memory_valid, 1), pad(cache, 4), jnp.asarray(memory.shape[2], jnp.int32))
 
@@ -218,8 +226,9 @@ def remember(rings: Rings, cache, layer_inputs, starts) -> Rings:
     step's ``layer_inputs`` [L, B, 1, D] written over the oldest slot, validity after an
     episode start (``starts`` [B]), the next cursor."""
     memory = jax.lax.dynamic_update_slice_in_dim(rings.memory, layer_inputs, rings.cursor, axis=2)
-    return Rings(memory, written_valid(rings.valid, starts, rings.cursor), cache,
-                 (rings.cursor + 1) % rings.valid.shape[1])
+    return Rings(
+        memory, written_valid(rings.valid, starts, rings.cursor), cache, (rings.cursor + 1) % rings.valid.shape[1]
+    )
 
 
 def close_rings(rings: Rings) -> tuple[jax.Array, jax.Array]:

@@ -156,8 +156,9 @@ def gae(rollout: Rollout, last_value: jax.Array, gamma: float, lam: float) -> tu
         advantage = delta + gamma * lam * live * advantage
         return (advantage, value), advantage
 
-    _, advantages = jax.lax.scan(back, (jnp.zeros_like(last_value), last_value),
-                                 (rollout.rewards, rollout.values, rollout.dones), reverse=True)
+    _, advantages = jax.lax.scan(
+        back, (jnp.zeros_like(last_value), last_value), (rollout.rewards, rollout.values, rollout.dones), reverse=True
+    )
     return advantages, advantages + rollout.values
 
 
@@ -227,8 +228,9 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
     if schedule_updates < 1:
         raise ValueError(f"the learning-rate schedule needs at least 1 update, got {schedule_updates}")
     net = ActorCritic(network, env.num_actions)
-    schedule = optax.linear_schedule(ppo.learning_rate, ppo.final_learning_rate,
-                                     schedule_updates * ppo.epochs * ppo.minibatches)  # in optimiser steps
+    schedule = optax.linear_schedule(
+        ppo.learning_rate, ppo.final_learning_rate, schedule_updates * ppo.epochs * ppo.minibatches
+    )  # in optimiser steps
     optimizer = optax.chain(
         optax.clip_by_global_norm(ppo.max_grad_norm),
         optax.adamw(schedule, weight_decay=ppo.weight_decay),
@@ -260,53 +262,110 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
             params = init_params(rng_net, obs.shape[-1])
         opt_state = init_optimizer(params) if opt_state is None else opt_state
         zeros = jnp.zeros((env.num_skills,), jnp.float32)
-        return TrainState(params, opt_state, env_state, obs, env_state.active, starts, memory, valid, zeros, zeros,
-                          goals, rng, jnp.zeros((), jnp.int32))
+        return TrainState(
+            params,
+            opt_state,
+            env_state,
+            obs,
+            env_state.active,
+            starts,
+            memory,
+            valid,
+            zeros,
+            zeros,
+            goals,
+            rng,
+            jnp.zeros((), jnp.int32),
+        )
 
     def rebound(state: TrainState, conds) -> TrainState:
-        env_state = env.rebind(jax.random.fold_in(state.rng, 1), state.env_state, conds)  # leaves the rng stream as it is
+        env_state = env.rebind(
+            jax.random.fold_in(state.rng, 1), state.env_state, conds
+        )  # leaves the rng stream as it is
         return state.replace(env_state=env_state, active=env_state.active)
 
     def begin(state: TrainState):
         rng, key = jax.random.split(state.rng)
         zeros = jnp.zeros((env.num_skills,), jnp.float32)
-        walk = Walk(state.env_state, state.obs, state.active, state.starts,
-                    open_rings(net, state.params, state.memory, state.memory_valid), zeros, zeros,
-                    jnp.zeros((env.num_skills,), jnp.int32))
+        walk = Walk(
+            state.env_state,
+            state.obs,
+            state.active,
+            state.starts,
+            open_rings(net, state.params, state.memory, state.memory_valid),
+            zeros,
+            zeros,
+            jnp.zeros((env.num_skills,), jnp.int32),
+        )
         return state.replace(rng=rng), walk, tuple(jax.random.split(key, ppo.rollout)), success_rates(state, ppo)
 
     def act(params, goals, walk: Walk, key) -> tuple[Walk, Acted]:
         key_act, key_env = jax.random.split(key)
         inputs = policy_inputs(walk.obs, walk.active, goals)
         action, log_prob, value, rings = policy_step(net, params, inputs, walk.rings, walk.starts, key_act)
-        return walk.replace(rings=rings), Acted(inputs, action, log_prob, value,
-                                                env.advance(key_env, walk.env_state, action))
+        return walk.replace(rings=rings), Acted(
+            inputs, action, log_prob, value, env.advance(key_env, walk.env_state, action)
+        )
 
     def settle(walk: Walk, acted: Acted, key, ev, pool_conds, rho):
         env_state, timestep = env.settle(jax.random.split(key)[1], walk.env_state, acted.next_env, ev, pool_conds, rho)
         info = timestep.info
         tried, won = attempt_counts(info, env.num_skills)
-        transition = Rollout(acted.inputs, walk.starts, acted.action, acted.log_prob, acted.value, timestep.reward,
-                             timestep.done, info.target_finished, info.target_finished & info.target_success,
-                             info.ended_returns)
-        walk = Walk(env_state, timestep.obs, timestep.active, timestep.done, walk.rings, walk.attempts + tried,
-                    walk.successes + won, walk.invalid + info.invalid_rewards)
+        transition = Rollout(
+            acted.inputs,
+            walk.starts,
+            acted.action,
+            acted.log_prob,
+            acted.value,
+            timestep.reward,
+            timestep.done,
+            info.target_finished,
+            info.target_finished & info.target_success,
+            info.ended_returns,
+        )
+        walk = Walk(
+            env_state,
+            timestep.obs,
+            timestep.active,
+            timestep.done,
+            walk.rings,
+            walk.attempts + tried,
+            walk.successes + won,
+            walk.invalid + info.invalid_rewards,
+        )
         return walk, transition
 
     def finish(state: TrainState, walk: Walk, rollout: Rollout):
         decay = ppo.rho_decay
         memory, valid = close_rings(walk.rings)
-        batch = Batch(rollout, state.memory, state.memory_valid, policy_inputs(walk.obs, walk.active, state.goals),
-                      memory, valid, walk.starts, walk.attempts, walk.successes, walk.invalid)
-        state = state.replace(env_state=walk.env_state, obs=walk.obs, active=walk.active, starts=walk.starts,
-                              memory=memory, memory_valid=valid,
-                              rho_successes=decay * state.rho_successes + walk.successes,
-                              rho_attempts=decay * state.rho_attempts + walk.attempts)
+        batch = Batch(
+            rollout,
+            state.memory,
+            state.memory_valid,
+            policy_inputs(walk.obs, walk.active, state.goals),
+            memory,
+            valid,
+            walk.starts,
+            walk.attempts,
+            walk.successes,
+            walk.invalid,
+        )
+        state = state.replace(
+            env_state=walk.env_state,
+            obs=walk.obs,
+            active=walk.active,
+            starts=walk.starts,
+            memory=memory,
+            memory_valid=valid,
+            rho_successes=decay * state.rho_successes + walk.successes,
+            rho_attempts=decay * state.rho_attempts + walk.attempts,
+        )
         return state, batch
 
     def collect(state: TrainState):
-        state = jax.lax.cond(state.env_state.rebind, lambda s: rebound(s, env.conditions(s.env_state)), lambda s: s,
-                             state)
+        state = jax.lax.cond(
+            state.env_state.rebind, lambda s: rebound(s, env.conditions(s.env_state)), lambda s: s, state
+        )
         state, walk, keys, rho = begin(state)
 
         def body(walk, key):
@@ -344,12 +403,15 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
     def learn(params, opt_state, rng, batch: Batch):
         """PPO on one collected rollout: (params, opt_state, rng, (loss, policy, value, entropy))."""
         rollout = batch.rollout
-        _, last_value, _ = net.apply(params, batch.last_inputs[:, None], batch.last_memory, batch.last_valid,
-                                     batch.last_starts[:, None])
+        _, last_value, _ = net.apply(
+            params, batch.last_inputs[:, None], batch.last_memory, batch.last_valid, batch.last_starts[:, None]
+        )
         terminals = rollout.dones & (not ppo.bootstrap_resets)
         advantages, returns = gae(rollout.replace(dones=terminals), last_value[:, 0], ppo.gamma, ppo.gae_lambda)
-        by_env = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), (
-            rollout.inputs, rollout.starts, rollout.actions, rollout.log_probs, rollout.values, advantages, returns))
+        by_env = jax.tree.map(
+            lambda x: jnp.swapaxes(x, 0, 1),
+            (rollout.inputs, rollout.starts, rollout.actions, rollout.log_probs, rollout.values, advantages, returns),
+        )
         size = n // ppo.minibatches
         memory, valid = batch.memory, batch.memory_valid
 
@@ -371,8 +433,16 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         rollout = batch.rollout
         episodes = rollout.dones.sum()
         episode_return = jnp.where(episodes > 0, rollout.returns.sum() / jnp.maximum(episodes, 1), jnp.nan)
-        return Metrics(*losses, rollout.rewards.mean(), success_rates(state, ppo), batch.attempts,
-                       batch.successes, batch.invalid_rewards, episode_return, episodes)
+        return Metrics(
+            *losses,
+            rollout.rewards.mean(),
+            success_rates(state, ppo),
+            batch.attempts,
+            batch.successes,
+            batch.invalid_rewards,
+            episode_return,
+            episodes,
+        )
 
     def update(state: TrainState):
         state, batch = collect(state)

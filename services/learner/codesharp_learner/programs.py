@@ -28,10 +28,10 @@ import numpy as np
 from codesharp.config import RunConfig
 from codesharp.executables import active_store
 from codesharp.jax_cache import CompileLog
+from codesharp.sharp.certified import CertifiedSkill, compile_certified
 from codesharp.sharp.compiler import ArchiveProgram, Tables, slot_capacity
 from codesharp.sharp.wrapper import SharpEnv
 from codesharp_learner.ppo import make_train
-from codesharp.sharp.certified import CertifiedSkill, compile_certified
 
 
 @jax.jit
@@ -56,8 +56,12 @@ class Layout:
     capacity: int
 
     @classmethod
-    def of(cls, skills: Sequence[CertifiedSkill], goals: np.ndarray,
-           extra: Sequence[tuple[CertifiedSkill, np.ndarray]] = ()) -> "Layout":
+    def of(
+        cls,
+        skills: Sequence[CertifiedSkill],
+        goals: np.ndarray,
+        extra: Sequence[tuple[CertifiedSkill, np.ndarray]] = (),
+    ) -> "Layout":
         """``skills`` (goals ``goals``) then each ``extra`` version not among them."""
         slots, rows, seen = list(skills), [np.asarray(g, np.float32) for g in goals], {slot_key(s) for s in skills}
         for skill, goal in extra:
@@ -167,8 +171,9 @@ class _Compiled:
                 self._by_shape[signature] = self._lower(args).compile()
                 return
             start = time.perf_counter()
-            compiled, loaded = store.load_or_compile(store.key(self._identity, repr(signature)),
-                                                     lambda: self._lower(args))
+            compiled, loaded = store.load_or_compile(
+                store.key(self._identity, repr(signature)), lambda: self._lower(args)
+            )
             if loaded:
                 CompileLog.record_stored(self._name, time.perf_counter() - start)
             self._by_shape[signature] = compiled
@@ -178,8 +183,12 @@ class _Compiled:
         whether the arguments are fresh or outputs of earlier programs, so every process
         finds what another compiled in the persistent cache."""
         device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
-        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(
-            np.shape(x), x.dtype, sharding=device, weak_type=bool(getattr(x, "weak_type", False))), args)
+        abstract = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct(
+                np.shape(x), x.dtype, sharding=device, weak_type=bool(getattr(x, "weak_type", False))
+            ),
+            args,
+        )
         return self._jitted.lower(*abstract)
 
     def __call__(self, *args):
@@ -285,7 +294,9 @@ def _shared_rollout(config: RunConfig, fns, env: SharpEnv, goal_dim: int) -> Sha
     shape = (env.num_skills, env.program.max_conditions, goal_dim)
     key = (config.network, config.ppo, config.env, config.schedule_updates(), shape)
     if key not in _SHARED:
-        _SHARED[key] = SharedRollout(fns.pieces, f"capacity,width,goals={shape}|{config.env!r}|{_training_identity(config)}")
+        _SHARED[key] = SharedRollout(
+            fns.pieces, f"capacity,width,goals={shape}|{config.env!r}|{_training_identity(config)}"
+        )
     return _SHARED[key]
 
 
@@ -296,8 +307,9 @@ def _learn_program(config: RunConfig, fns) -> _Compiled:
     """The run's one ``learn`` program (it holds no archive)."""
     key = (config.network, config.ppo, config.env.num_envs, config.schedule_updates())
     if key not in _LEARN:
-        _LEARN[key] = _Compiled(fns.learn, donate=(0, 1),
-                                identity=f"num_envs={config.env.num_envs}|{_training_identity(config)}")
+        _LEARN[key] = _Compiled(
+            fns.learn, donate=(0, 1), identity=f"num_envs={config.env.num_envs}|{_training_identity(config)}"
+        )
     return _LEARN[key]
 
 

@@ -40,9 +40,12 @@ ABLATION = "ablation:"
 
 
 def register(subparsers) -> None:
-    ab = subparsers.add_parser("ablate", help="train and evaluate the paper's ablations on a run's archive",
-                               description="Appendix E: a fresh agent per variant on the run's archive in discovery "
-                                           "order, each evaluated with the same solvers.")
+    ab = subparsers.add_parser(
+        "ablate",
+        help="train and evaluate the paper's ablations on a run's archive",
+        description="Appendix E: a fresh agent per variant on the run's archive in discovery "
+        "order, each evaluated with the same solvers.",
+    )
     ab.add_argument("--run-dir", required=True, help="the CODE-SHARP run whose archive is replayed")
     ab.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated, of {','.join(VARIANTS)}")
     ab.add_argument("--steps", type=int, help="environment steps per variant (default: the run's own budget)")
@@ -89,10 +92,13 @@ def ablate_command(args: argparse.Namespace) -> int:
             raise ConfigError(f"{args.run_dir} is not a run directory (no {RUN_FILE}); codesharp run makes one")
         settings = load_settings(Path(args.run_dir))
         if settings.get(AGENT_KEY):
-            raise ConfigError(f"{args.run_dir} holds the baseline {settings[AGENT_KEY]}; ablations replay a "
-                              "CODE-SHARP run's archive")
+            raise ConfigError(
+                f"{args.run_dir} holds the baseline {settings[AGENT_KEY]}; ablations replay a CODE-SHARP run's archive"
+            )
         variants, benchmarks = _variants(args.variants), select(args.benchmarks)
-        evaluation = {k: v for k, v in {"episodes": args.episodes, "max_steps": args.max_steps}.items() if v is not None}
+        evaluation = {
+            k: v for k, v in {"episodes": args.episodes, "max_steps": args.max_steps}.items() if v is not None
+        }
         if (args.steps is not None and args.steps < 1) or (evaluation and min(evaluation.values()) < 1):
             raise ConfigError("--steps, --episodes and --max-steps must be at least 1")
         config = _config(settings)
@@ -110,12 +116,13 @@ def ablate_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def train_variant(config: RunConfig, variant: str, history, updates: int, run_dir: Path, key: str, seed: int,
-                  progress=None):
+def train_variant(
+    config: RunConfig, variant: str, history, updates: int, run_dir: Path, key: str, seed: int, progress=None
+):
     """A fresh agent of ``variant`` trained for ``updates`` on the archive replayed in
     discovery order (going on from the variant's checkpoint when there is one); the learner."""
-    from codesharp_learner.learner import Learner
     from codesharp.sharp.certified import vet_archive
+    from codesharp_learner.learner import Learner
 
     learner = Learner(variant_config(config, variant, updates), run_dir / "ablations" / variant, key, seed=seed)
     learner.restore()
@@ -158,29 +165,50 @@ async def _ablate(settings, config, variants, benchmarks, updates: int, args, ur
         reference, rho, _ = agents["full"] if "full" in agents else next(iter(agents.values()))
         context = await planner_context(archive, reference.skills, rho)
         index = solver_index((k.index for k in reference.skills), config.evaluation.solver_index)
-        roles = Roles(fm_backend(settings["fm"], str(run_dir), archive_recorder(archive)), environment_description(),
-                      repairs=config.loop.repairs)
+        roles = Roles(
+            fm_backend(settings["fm"], str(run_dir), archive_recorder(archive)),
+            environment_description(),
+            repairs=config.loop.repairs,
+        )
         goal = SkillEmbedder().embed([SOLVER_NAME])[0]
         graph = prerequisite_graph(context)
         out = {"variants": {v: {"benchmarks": {}} for v in variants}, "solvers": {}}
         with SandboxRunner(SandboxLimits(rows=config.certified_rows()), key=key, hidden=[str(run_dir)]) as sandbox:
             for benchmark in benchmarks:
-                planned = await plan_solver(roles, benchmark, context, index,
-                                            lambda code: asyncio.to_thread(sandbox.check, code, graph),
-                                            f"ablate/{benchmark.name}", backend=settings["fm"]["backend"])
+                planned = await plan_solver(
+                    roles,
+                    benchmark,
+                    context,
+                    index,
+                    lambda code: asyncio.to_thread(sandbox.check, code, graph),
+                    f"ablate/{benchmark.name}",
+                    backend=settings["fm"]["backend"],
+                )
                 out["solvers"][benchmark.name] = planned.error or "ok"
                 if not planned.ok:
                     show(f"{benchmark.name}: no solver: {planned.error}")
                     continue
                 for variant, (agent, _, env_steps) in agents.items():
                     vconfig = variant_config(config, variant, updates)
-                    result = await asyncio.to_thread(run_benchmark, vconfig, key, agent, planned.solver(index), goal,
-                                                     benchmark, args.seed)
-                    out["variants"][variant]["benchmarks"].update(summary({benchmark.name: result}, updates)["benchmarks"])
-                    await archive.create_evaluation(evaluation_record(
-                        planned, result, checkpoint_step=updates, env_step=env_steps, seed=args.seed,
-                        health_floor=min_health(vconfig), skills=len(agent.skills), agent=f"{ABLATION}{variant}",
-                        client_key=f"ablate/{run_dir.name}/{variant}/{updates}/{benchmark.name}/{benchmark.digest}/"
-                                   f"{args.seed}/{result.episodes}/{result.max_steps}"))
+                    result = await asyncio.to_thread(
+                        run_benchmark, vconfig, key, agent, planned.solver(index), goal, benchmark, args.seed
+                    )
+                    out["variants"][variant]["benchmarks"].update(
+                        summary({benchmark.name: result}, updates)["benchmarks"]
+                    )
+                    await archive.create_evaluation(
+                        evaluation_record(
+                            planned,
+                            result,
+                            checkpoint_step=updates,
+                            env_step=env_steps,
+                            seed=args.seed,
+                            health_floor=min_health(vconfig),
+                            skills=len(agent.skills),
+                            agent=f"{ABLATION}{variant}",
+                            client_key=f"ablate/{run_dir.name}/{variant}/{updates}/{benchmark.name}/{benchmark.digest}/"
+                            f"{args.seed}/{result.episodes}/{result.max_steps}",
+                        )
+                    )
                     show(f"[{variant}] " + table(result, planned.coverage))
     return out

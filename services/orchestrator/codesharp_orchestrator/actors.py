@@ -2,9 +2,9 @@
 
 - :class:`FMActor`: one per FM role family (proposer, implementor, judge, mutator); async,
   so one actor keeps many FM calls in flight. The implementor holds the sandbox workers'
-  handles (given at creation, so a restarted actor has them too) for its repair loop. Every call is recorded in the archive and cached in the
-  run directory, keyed by its slot, so a restarted actor or a resumed run gets the same
-  answers without asking again.
+  handles (given at creation, so a restarted actor has them too) for its repair loop.
+  Every call is recorded in the archive and cached in the run directory, keyed by its slot,
+  so a restarted actor or a resumed run gets the same answers without asking again.
 - :class:`EvaluatorActor`: learnability and benchmark evaluations on a snapshot of the
   agent (a pool of them runs beside the learner).
 - :class:`LearnerActor`: the long-running learner; on (re)start it restores its latest
@@ -21,10 +21,8 @@ from typing import Any
 import ray
 
 from codesharp.config import LoopConfig, RunConfig
-from codesharp.sharp.check_result import CheckResult
 from codesharp.fm.context import ArchiveContext
-
-
+from codesharp.sharp.check_result import CheckResult
 
 
 def fm_backend(fm: dict[str, Any], run_dir: str, recorder):
@@ -38,8 +36,9 @@ def fm_backend(fm: dict[str, Any], run_dir: str, recorder):
     from codesharp.fm.roles import OpenAIBackend
 
     settings = RoleSettings(base_url=fm["base_url"], model=fm["model"])
-    client = ChatClient({"default": settings}, cache=ResponseCache(str(Path(run_dir) / "fm-cache.sqlite")),
-                        recorder=recorder)
+    client = ChatClient(
+        {"default": settings}, cache=ResponseCache(str(Path(run_dir) / "fm-cache.sqlite")), recorder=recorder
+    )
     return OpenAIBackend(client)
 
 
@@ -51,8 +50,16 @@ def prerequisite_graph(context: ArchiveContext) -> dict[int, list[int]]:
 
 @ray.remote(max_restarts=-1, max_task_retries=2, num_cpus=0)
 class FMActor:
-    def __init__(self, role: str, fm: dict[str, Any], archive_url: str, token: str, run_dir: str,
-                 loop: LoopConfig, sandbox_workers: list | None = None):
+    def __init__(
+        self,
+        role: str,
+        fm: dict[str, Any],
+        archive_url: str,
+        token: str,
+        run_dir: str,
+        loop: LoopConfig,
+        sandbox_workers: list | None = None,
+    ):
         from codesharp.clients.archive import AsyncArchiveClient
         from codesharp.fm.client import archive_recorder
         from codesharp.fm.envdesc import environment_description
@@ -97,16 +104,18 @@ class FMActor:
         return await self.roles.mutate(parent, heuristics, context, failed, iteration)
 
     async def implement_mutation(self, mutation, parent, context, iteration, slot):
-        return await self.roles.implement_mutation(mutation, parent, context, iteration, slot,
-                                                   check=self._check(context))
+        return await self.roles.implement_mutation(
+            mutation, parent, context, iteration, slot, check=self._check(context)
+        )
 
     async def plan(self, benchmark: str, context, index, slot, iteration):
         """A sandboxed, certified ``BenchmarkSolver`` for ``benchmark`` (a PlannedSolver)."""
         from codesharp.evaluation.benchmarks import BENCHMARKS
         from codesharp_orchestrator.evaluation import plan_solver
 
-        return await plan_solver(self.roles, BENCHMARKS[benchmark], context, index, self._check(context), slot,
-                                 iteration, self.backend_name)
+        return await plan_solver(
+            self.roles, BENCHMARKS[benchmark], context, index, self._check(context), slot, iteration, self.backend_name
+        )
 
 
 def _enable_cache() -> None:
@@ -171,9 +180,8 @@ class LearnerActor:
         _logging("learner")
         _enable_cache()
         from codesharp.clients.archive import ArchiveClient
-        from codesharp_learner.learner import Learner
-
         from codesharp.jax_cache import CompileLog
+        from codesharp_learner.learner import Learner
 
         self.compiles = CompileLog.watch()
         self.learner = Learner(config, run_dir, key, seed)
@@ -182,8 +190,14 @@ class LearnerActor:
         self.progress: dict[str, Any] = {}
 
     def status(self) -> dict[str, Any]:
-        return {"restored_from": self.restored, "restore_problems": self.learner.restore_problems, "updates": self.learner.updates, "env_steps": self.learner.env_steps,
-                "skills": [s.name for s in self.learner.skills], **self.progress}
+        return {
+            "restored_from": self.restored,
+            "restore_problems": self.learner.restore_problems,
+            "updates": self.learner.updates,
+            "env_steps": self.learner.env_steps,
+            "skills": [s.name for s in self.learner.skills],
+            **self.progress,
+        }
 
     def set_archive(self, skills, goals, layout=None, measured=None) -> bool:
         return self.learner.set_archive(skills, goals, layout, measured)
@@ -203,8 +217,12 @@ class LearnerActor:
 
     def evaluation_view(self) -> dict[str, Any]:
         """What a benchmark evaluation of the current agent needs besides its snapshot."""
-        return {"skills": self.learner.skills, "rho": self.learner.success_rates(), "updates": self.learner.updates,
-                "env_steps": self.learner.env_steps}
+        return {
+            "skills": self.learner.skills,
+            "rho": self.learner.success_rates(),
+            "updates": self.learner.updates,
+            "env_steps": self.learner.env_steps,
+        }
 
     def epoch_end(self, episodes: int) -> int:
         """The update count at which an epoch of ``episodes`` episodes per environment,
@@ -215,6 +233,7 @@ class LearnerActor:
         """Algorithm 2 up to update ``until`` (see :meth:`epoch_end`; after a restart from a
         checkpoint inside the epoch, only what is left of it), then ρ to the archive and a
         checkpoint (:meth:`~codesharp_learner.learner.Learner.train_epoch`)."""
+
         def note(summary):
             self.progress = {k: v for k, v in summary.items() if k != "rho"}
 

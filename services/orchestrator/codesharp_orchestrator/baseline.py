@@ -46,9 +46,11 @@ AGENT_KEY = "agent"
 
 def register(subparsers) -> None:
     baseline = subparsers.add_parser(
-        "baseline", help="train one of the paper's baselines (PPO on Craftax's rewards, a task expert)",
+        "baseline",
+        help="train one of the paper's baselines (PPO on Craftax's rewards, a task expert)",
         description="The paper's baselines (§3.2, Table 1): the CODE-SHARP learner with another reward source, "
-                    "trained as a run of its own; codesharp eval --run-dir scores it.")
+        "trained as a run of its own; codesharp eval --run-dir scores it.",
+    )
     kinds = baseline.add_subparsers(dest="kind", metavar="KIND")
     kinds.required = True
     craftax = kinds.add_parser(CRAFTAX_REWARDS, help="PPO on Craftax's own reward, goal input constant")
@@ -57,25 +59,38 @@ def register(subparsers) -> None:
     for parser in (craftax, expert):
         add_preset_option(parser)
         parser.add_argument("--config", help="TOML file overriding preset fields by section")
-        parser.add_argument("--steps", type=int, help="environment steps to train for (default: the preset's "
-                            "CODE-SHARP budget, iterations x training episodes x episode length x environments)")
+        parser.add_argument(
+            "--steps",
+            type=int,
+            help="environment steps to train for (default: the preset's "
+            "CODE-SHARP budget, iterations x training episodes x episode length x environments)",
+        )
         parser.add_argument("--run-dir", help="directory of this baseline (default: runs/<agent>-<time>)")
         parser.add_argument("--resume", action="store_true", help="continue the baseline in --run-dir")
         parser.add_argument("--seed", type=int, default=0, help="seed of training (worlds, network, sampling)")
         add_json_option(parser)
         parser.set_defaults(func=baseline_command)
     react = kinds.add_parser("react", help="a foundation model acting on a text rendering of Craftax (ReAct)")
-    react.add_argument("--fm", choices=("offline", "openai"), default="openai",
-                       help="the FM backend (only openai: the offline FM cannot play)")
+    react.add_argument(
+        "--fm",
+        choices=("offline", "openai"),
+        default="openai",
+        help="the FM backend (only openai: the offline FM cannot play)",
+    )
     react.add_argument("--fm-base-url", help="OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1")
     react.add_argument("--fm-model", help="model name on that server")
-    react.add_argument("--benchmarks", help=f"comma-separated subset of {','.join(BENCHMARK_NAMES)} (default: all four)")
+    react.add_argument(
+        "--benchmarks", help=f"comma-separated subset of {','.join(BENCHMARK_NAMES)} (default: all four)"
+    )
     react.add_argument("--episodes", type=int, default=3, help="episodes per benchmark (the paper played few)")
     react.add_argument("--max-steps", type=int, default=300, help="step budget per episode")
-    react.add_argument("--token-budget", type=int, default=300_000,
-                       help="prompt and answer tokens per episode; the episode ends when they are spent")
-    add_preset_option(react, "demo",
-                       help="the preset whose environment (health floor) it plays in")
+    react.add_argument(
+        "--token-budget",
+        type=int,
+        default=300_000,
+        help="prompt and answer tokens per episode; the episode ends when they are spent",
+    )
+    add_preset_option(react, "demo", help="the preset whose environment (health floor) it plays in")
     react.add_argument("--config", help="TOML file overriding preset fields by section")
     react.add_argument("--run-dir", help="directory of this baseline (default: runs/react-<time>)")
     react.add_argument("--seed", type=int, default=0, help="seed of the evaluation worlds")
@@ -92,7 +107,7 @@ def reward_of(agent: str) -> str:
     if agent == CRAFTAX_REWARDS:
         return "craftax"
     if agent.startswith(TASK_EXPERT):
-        return f"milestones:{agent[len(TASK_EXPERT):]}"
+        return f"milestones:{agent[len(TASK_EXPERT) :]}"
     raise ConfigError(f"{agent!r} is not a trained baseline ({CRAFTAX_REWARDS} or {TASK_EXPERT}<benchmark>)")
 
 
@@ -105,8 +120,10 @@ def agent_config(settings: dict[str, Any], evaluation: dict[str, Any] | None = N
     """A baseline run's configuration: its preset and config file, its reward source, the
     learning rate decaying over its own steps (and ``evaluation`` overrides)."""
     base = load_config(settings["preset"], settings.get("config_file"))
-    overrides: dict[str, Any] = {"env": {"reward": reward_of(settings[AGENT_KEY])},
-                                 "ppo": {"total_updates": updates_for(base, settings["steps"])}}
+    overrides: dict[str, Any] = {
+        "env": {"reward": reward_of(settings[AGENT_KEY])},
+        "ppo": {"total_updates": updates_for(base, settings["steps"])},
+    }
     if evaluation:
         overrides["evaluation"] = evaluation
     return load_config(settings["preset"], settings.get("config_file"), overrides)
@@ -122,21 +139,32 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
             raise ConfigError(f"--resume needs --run-dir of an earlier baseline (a directory with {RUN_FILE})")
         settings = load_settings(Path(args.run_dir))
         if settings.get(AGENT_KEY) != agent_name(args):
-            raise ConfigError(f"{args.run_dir} holds {settings.get(AGENT_KEY) or 'a CODE-SHARP run'}, "
-                              f"not {agent_name(args)}")
+            raise ConfigError(
+                f"{args.run_dir} holds {settings.get(AGENT_KEY) or 'a CODE-SHARP run'}, not {agent_name(args)}"
+            )
         if args.steps:
             settings["steps"] = args.steps
         return settings
     agent = agent_name(args)
-    run_dir = Path(args.run_dir or Path("runs") / f"{agent.replace(':', '-')}-{time.strftime('%Y%m%d-%H%M%S')}").absolute()
+    run_dir = Path(
+        args.run_dir or Path("runs") / f"{agent.replace(':', '-')}-{time.strftime('%Y%m%d-%H%M%S')}"
+    ).absolute()
     if (run_dir / RUN_FILE).exists():
         raise ConfigError(f"{run_dir} holds a run already: add --resume to continue it, or pick another --run-dir")
     config_file = str(Path(args.config).absolute()) if args.config else None
     steps = args.steps or load_config(args.preset, config_file).env_step_budget
-    return {"run_dir": str(run_dir), AGENT_KEY: agent, "preset": args.preset, "config_file": config_file,
-            "steps": steps, "seed": args.seed, "db": f"sqlite:///{run_dir / 'archive.db'}",
-            "fm": {"backend": "offline", "seed": args.seed}, "key": secrets.token_hex(32),
-            "token": secrets.token_hex(24)}
+    return {
+        "run_dir": str(run_dir),
+        AGENT_KEY: agent,
+        "preset": args.preset,
+        "config_file": config_file,
+        "steps": steps,
+        "seed": args.seed,
+        "db": f"sqlite:///{run_dir / 'archive.db'}",
+        "fm": {"backend": "offline", "seed": args.seed},
+        "key": secrets.token_hex(32),
+        "token": secrets.token_hex(24),
+    }
 
 
 def _fail(message: str) -> int:
@@ -159,8 +187,11 @@ def baseline_command(args: argparse.Namespace) -> int:
     except ConfigError as error:
         return _fail(str(error))
     except KeyboardInterrupt:
-        print(f"codesharp baseline: stopped; continue with codesharp baseline {args.kind} --resume --run-dir "
-              f"{settings['run_dir']}", file=sys.stderr)
+        print(
+            f"codesharp baseline: stopped; continue with codesharp baseline {args.kind} --resume --run-dir "
+            f"{settings['run_dir']}",
+            file=sys.stderr,
+        )
         return 130
     print(json.dumps({"event": "finished", **summary}), flush=True)
     return 0
@@ -186,18 +217,28 @@ def _train(config: RunConfig, settings: dict[str, Any], url: str, as_json: bool)
     from codesharp.config import config_dict
     from codesharp.jax_cache import enable_persistent_cache
     from codesharp.schemas.archive import CheckpointCreate, RunCreate, RunStatus
+    from codesharp.sharp.certified import certify_trusted
     from codesharp.sharp.rewards import BASELINE_GOAL_CODE, BASELINE_GOAL_NAME
     from codesharp_learner.embed import DIM
     from codesharp_learner.learner import Learner
-    from codesharp.sharp.certified import certify_trusted
 
     enable_persistent_cache()
     started = time.monotonic()
     run_dir, agent = Path(settings["run_dir"]), settings[AGENT_KEY]
     total = config.ppo.total_updates
     with ArchiveClient(url, settings["token"], **config.loop.archive_client()) as archive:
-        run = archive.create_run(RunCreate(client_key=f"run/{run_dir.name}/{time.time_ns()}", name=agent, config={
-            AGENT_KEY: agent, "preset": config.preset, "steps": settings["steps"], "config": config_dict(config)}))
+        run = archive.create_run(
+            RunCreate(
+                client_key=f"run/{run_dir.name}/{time.time_ns()}",
+                name=agent,
+                config={
+                    AGENT_KEY: agent,
+                    "preset": config.preset,
+                    "steps": settings["steps"],
+                    "config": config_dict(config),
+                },
+            )
+        )
         learner = Learner(config, run_dir, settings["key"], seed=settings["seed"])
         try:
             restored = learner.restore()
@@ -210,11 +251,20 @@ def _train(config: RunConfig, settings: dict[str, Any], url: str, as_json: bool)
             finally:
                 progress.close()
             path = learner.save()
-            archive.create_checkpoint(CheckpointCreate(step=learner.env_steps, location=str(path), metadata={
-                "updates": learner.updates, AGENT_KEY: agent}))
-            summary = {"run_dir": str(run_dir), AGENT_KEY: agent, "updates": learner.updates,
-                       "env_steps": learner.env_steps, "restored_from": restored,
-                       "episode_return": last.get("episode_return"), "elapsed_s": round(time.monotonic() - started, 1)}
+            archive.create_checkpoint(
+                CheckpointCreate(
+                    step=learner.env_steps, location=str(path), metadata={"updates": learner.updates, AGENT_KEY: agent}
+                )
+            )
+            summary = {
+                "run_dir": str(run_dir),
+                AGENT_KEY: agent,
+                "updates": learner.updates,
+                "env_steps": learner.env_steps,
+                "restored_from": restored,
+                "episode_return": last.get("episode_return"),
+                "elapsed_s": round(time.monotonic() - started, 1),
+            }
         finally:
             learner.close()
         archive.update_run(run.id, RunStatus.completed)
@@ -235,8 +285,10 @@ class _Progress:
             self.bar = tqdm(total=total, initial=done, desc="updates", unit="update", dynamic_ncols=True)
 
     def __call__(self, summary: dict[str, Any]) -> None:
-        event = {"event": "trained", **{k: summary.get(k) for k in ("updates", "env_steps", "sps", "loss", "entropy",
-                                                                      "episode_return")}}
+        event = {
+            "event": "trained",
+            **{k: summary.get(k) for k in ("updates", "env_steps", "sps", "loss", "entropy", "episode_return")},
+        }
         if self.as_json:
             print(json.dumps(event), flush=True)
             return
@@ -255,28 +307,49 @@ def _react_settings(args: argparse.Namespace) -> dict[str, Any]:
     from codesharp_orchestrator.run import RUN_FILE
 
     if args.fm != "openai":
-        raise ConfigError("the ReAct agent needs a foundation model that answers: use --fm openai with "
-                          "--fm-base-url URL and --fm-model NAME (any OpenAI-compatible server, e.g. vLLM); "
-                          "the offline FM only writes skills")
+        raise ConfigError(
+            "the ReAct agent needs a foundation model that answers: use --fm openai with "
+            "--fm-base-url URL and --fm-model NAME (any OpenAI-compatible server, e.g. vLLM); "
+            "the offline FM only writes skills"
+        )
     if not (args.fm_base_url and args.fm_model):
         raise ConfigError("--fm openai needs --fm-base-url URL and --fm-model NAME")
     if min(args.episodes, args.max_steps, args.token_budget) < 1:
         raise ConfigError("--episodes, --max-steps and --token-budget must be at least 1")
     run_dir = Path(args.run_dir or Path("runs") / f"react-{time.strftime('%Y%m%d-%H%M%S')}").absolute()
     if (run_dir / RUN_FILE).exists():
-        raise ConfigError(f"{run_dir} holds a run already; pick another --run-dir (codesharp eval --run-dir plays it again)")
-    return {"run_dir": str(run_dir), AGENT_KEY: f"{REACT}{args.fm_model}", "preset": args.preset,
-            "config_file": str(Path(args.config).absolute()) if args.config else None, "seed": args.seed,
-            "benchmarks": args.benchmarks, "episodes": args.episodes, "max_steps": args.max_steps,
-            "token_budget": args.token_budget, "db": f"sqlite:///{run_dir / 'archive.db'}",
-            "fm": {"backend": "openai", "base_url": args.fm_base_url.rstrip("/"), "model": args.fm_model, "seed": args.seed},
-            "key": secrets.token_hex(32), "token": secrets.token_hex(24)}
+        raise ConfigError(
+            f"{run_dir} holds a run already; pick another --run-dir (codesharp eval --run-dir plays it again)"
+        )
+    return {
+        "run_dir": str(run_dir),
+        AGENT_KEY: f"{REACT}{args.fm_model}",
+        "preset": args.preset,
+        "config_file": str(Path(args.config).absolute()) if args.config else None,
+        "seed": args.seed,
+        "benchmarks": args.benchmarks,
+        "episodes": args.episodes,
+        "max_steps": args.max_steps,
+        "token_budget": args.token_budget,
+        "db": f"sqlite:///{run_dir / 'archive.db'}",
+        "fm": {
+            "backend": "openai",
+            "base_url": args.fm_base_url.rstrip("/"),
+            "model": args.fm_model,
+            "seed": args.seed,
+        },
+        "key": secrets.token_hex(32),
+        "token": secrets.token_hex(24),
+    }
 
 
 def react_config(settings: dict[str, Any], episodes: int | None = None, max_steps: int | None = None) -> RunConfig:
     """A ReAct run's configuration: its preset, with the episodes and step budget it plays."""
-    return load_config(settings["preset"], settings.get("config_file"), {"evaluation": {
-        "episodes": episodes or settings["episodes"], "max_steps": max_steps or settings["max_steps"]}})
+    return load_config(
+        settings["preset"],
+        settings.get("config_file"),
+        {"evaluation": {"episodes": episodes or settings["episodes"], "max_steps": max_steps or settings["max_steps"]}},
+    )
 
 
 def react_command(args: argparse.Namespace) -> int:
@@ -307,11 +380,20 @@ def play_react(settings: dict[str, Any], config: RunConfig, benchmarks, seed: in
 
     async def play(url: str) -> dict[str, Any]:
         async with AsyncArchiveClient(url, settings["token"], **config.loop.archive_client()) as client:
-            run = await client.create_run(RunCreate(client_key=f"run/{run_dir.name}/{time.time_ns()}",
-                                                    name=settings[AGENT_KEY], config={
-                AGENT_KEY: settings[AGENT_KEY], "fm": settings["fm"], "token_budget": settings["token_budget"]}))
-            out = await react.evaluate(settings, config, benchmarks, seed, client, run.id, settings["token_budget"],
-                                       None if as_json else print)
+            run = await client.create_run(
+                RunCreate(
+                    client_key=f"run/{run_dir.name}/{time.time_ns()}",
+                    name=settings[AGENT_KEY],
+                    config={
+                        AGENT_KEY: settings[AGENT_KEY],
+                        "fm": settings["fm"],
+                        "token_budget": settings["token_budget"],
+                    },
+                )
+            )
+            out = await react.evaluate(
+                settings, config, benchmarks, seed, client, run.id, settings["token_budget"], None if as_json else print
+            )
             await client.update_run(run.id, RunStatus.completed)
             return out
 

@@ -18,17 +18,37 @@ from codesharp.evaluation.benchmarks import BENCHMARKS
 
 #: Table 1 of the paper: benchmark -> method -> (mean, min, max).
 PAPER_TABLE1 = {
-    "navigation": {"codesharp": (12.72, 8.15, 17.47), "react": (0.773, 0.0, 1.16),
-                   "craftax-rewards": (6.89, 5.84, 8.69), "task-expert": (0.50, 0.48, 0.54)},
-    "crafting": {"codesharp": (66.52, 1.68, 93.29), "react": (16.60, 5.33, 39.13),
-                 "craftax-rewards": (35.24, 32.50, 38.71), "task-expert": (5.29, 5.28, 5.31)},
-    "dungeon": {"codesharp": (87.40, 71.45, 96.20), "react": (10.59, 2.52, 17.86),
-                "craftax-rewards": (24.37, 18.93, 28.68), "task-expert": (38.19, 36.87, 39.06)},
-    "mines": {"codesharp": (35.56, 28.63, 47.69), "react": (1.52, 2.99, 4.68),
-              "craftax-rewards": (19.98, 19.50, 20.33), "task-expert": (4.68, 4.60, 4.77)},
+    "navigation": {
+        "codesharp": (12.72, 8.15, 17.47),
+        "react": (0.773, 0.0, 1.16),
+        "craftax-rewards": (6.89, 5.84, 8.69),
+        "task-expert": (0.50, 0.48, 0.54),
+    },
+    "crafting": {
+        "codesharp": (66.52, 1.68, 93.29),
+        "react": (16.60, 5.33, 39.13),
+        "craftax-rewards": (35.24, 32.50, 38.71),
+        "task-expert": (5.29, 5.28, 5.31),
+    },
+    "dungeon": {
+        "codesharp": (87.40, 71.45, 96.20),
+        "react": (10.59, 2.52, 17.86),
+        "craftax-rewards": (24.37, 18.93, 28.68),
+        "task-expert": (38.19, 36.87, 39.06),
+    },
+    "mines": {
+        "codesharp": (35.56, 28.63, 47.69),
+        "react": (1.52, 2.99, 4.68),
+        "craftax-rewards": (19.98, 19.50, 20.33),
+        "task-expert": (4.68, 4.60, 4.77),
+    },
 }
-METHOD_NAMES = {"codesharp": "CODE-SHARP", "react": "ReAct agent", "craftax-rewards": "PPO on Craftax rewards",
-                "task-expert": "PPO task experts"}
+METHOD_NAMES = {
+    "codesharp": "CODE-SHARP",
+    "react": "ReAct agent",
+    "craftax-rewards": "PPO on Craftax rewards",
+    "task-expert": "PPO task experts",
+}
 METHOD_ORDER = ("codesharp", "react", "craftax-rewards", "task-expert")
 
 
@@ -43,10 +63,24 @@ def run_entry(name: str, agent: str, preset: str, seed: int, document: dict[str,
     for record in sorted(document.get("evaluations", []), key=lambda e: (e["checkpoint_step"], e["id"])):
         if record.get("agent", "codesharp") == agent:
             latest[record["benchmark"]] = record
-    return {"run": name, "agent": agent, "method": method_of(agent), "preset": preset, "seed": seed,
-            "latest": {b: {"score": r["score"], "milestones": r["milestones"], "episodes": r["episodes"],
-                           "max_steps": r["max_steps"], "checkpoint_step": r["checkpoint_step"],
-                           "env_step": r["env_step"]} for b, r in latest.items()}}
+    return {
+        "run": name,
+        "agent": agent,
+        "method": method_of(agent),
+        "preset": preset,
+        "seed": seed,
+        "latest": {
+            b: {
+                "score": r["score"],
+                "milestones": r["milestones"],
+                "episodes": r["episodes"],
+                "max_steps": r["max_steps"],
+                "checkpoint_step": r["checkpoint_step"],
+                "env_step": r["env_step"],
+            }
+            for b, r in latest.items()
+        },
+    }
 
 
 def _column(entry: dict[str, Any]) -> str:
@@ -63,9 +97,16 @@ def table1(entries: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]
             methods[_column(entry)] = entry["method"]
     table: dict[str, dict[str, dict[str, Any]]] = {}
     for (benchmark, column), values in scores.items():
-        table.setdefault(benchmark, {})[column] = {"mean": mean(values), "min": min(values), "max": max(values),
-                                                   "runs": len(values), "method": methods[column]}
-    return {b: dict(sorted(table[b].items(), key=lambda kv: _order(kv[1]["method"], kv[0]))) for b in _benchmarks(table)}
+        table.setdefault(benchmark, {})[column] = {
+            "mean": mean(values),
+            "min": min(values),
+            "max": max(values),
+            "runs": len(values),
+            "method": methods[column],
+        }
+    return {
+        b: dict(sorted(table[b].items(), key=lambda kv: _order(kv[1]["method"], kv[0]))) for b in _benchmarks(table)
+    }
 
 
 def milestone_tables(entries: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
@@ -92,8 +133,16 @@ def relative_gain(table: dict[str, dict[str, dict[str, Any]]]) -> dict[str, Any]
         shared = [b for b, cells in table.items() if ours in cells and baseline in cells]
         if ours and shared:
             a, z = (mean(table[b][c]["mean"] for b in shared) for c in (ours, baseline))
-            found.append({"codesharp": ours, "best_baseline": baseline, "benchmarks": shared, "codesharp_mean": a,
-                          "baseline_mean": z, "gain_percent": 100 * (a - z) / z if z > 0 else None})
+            found.append(
+                {
+                    "codesharp": ours,
+                    "best_baseline": baseline,
+                    "benchmarks": shared,
+                    "codesharp_mean": a,
+                    "baseline_mean": z,
+                    "gain_percent": 100 * (a - z) / z if z > 0 else None,
+                }
+            )
     return max(found, key=lambda g: g["baseline_mean"]) if found else None
 
 
@@ -115,27 +164,52 @@ def _benchmarks(table) -> list[str]:
 def comparison_markdown(entries: list[dict[str, Any]], table: dict, milestones: dict, gain: dict | None) -> list[str]:
     """Table 1 (ours beside the paper's), the relative gain, and Tables 2-5, as Markdown lines."""
     columns = list(dict.fromkeys(c for cells in table.values() for c in cells))
-    lines = ["## Table 1: benchmark scores, mean (min, max) over runs", "",
-             "| benchmark | " + " | ".join(columns) + " | paper: " + " | paper: ".join(METHOD_NAMES[m] for m in METHOD_ORDER)
-             + " |", "|---|" + "---:|" * (len(columns) + len(METHOD_ORDER))]
+    lines = [
+        "## Table 1: benchmark scores, mean (min, max) over runs",
+        "",
+        "| benchmark | "
+        + " | ".join(columns)
+        + " | paper: "
+        + " | paper: ".join(METHOD_NAMES[m] for m in METHOD_ORDER)
+        + " |",
+        "|---|" + "---:|" * (len(columns) + len(METHOD_ORDER)),
+    ]
     for benchmark, cells in table.items():
         ours = [_cell(cells[c]) if c in cells else "-" for c in columns]
         printed = [PAPER_TABLE1.get(benchmark, {}).get(m) for m in METHOD_ORDER]
         paper = [f"{v[0]:.2f} ({v[1]:.2f}, {v[2]:.2f})" if v else "-" for v in printed]
         lines.append(f"| {benchmark} | " + " | ".join(ours + paper) + " |")
-    lines += ["", "Runs: " + "; ".join(f"{e['run']} ({e['agent']}, {e['preset']}, seed {e['seed']})" for e in entries), ""]
+    lines += [
+        "",
+        "Runs: " + "; ".join(f"{e['run']} ({e['agent']}, {e['preset']}, seed {e['seed']})" for e in entries),
+        "",
+    ]
     if gain is not None:
         percent = "n/a (the baseline scores 0)" if gain["gain_percent"] is None else f"{gain['gain_percent']:+.1f} %"
-        lines += [f"Relative gain of {gain['codesharp']} over the best baseline, {gain['best_baseline']}, averaged over "
-                  f"{', '.join(gain['benchmarks'])}: {gain['codesharp_mean']:.2f} against {gain['baseline_mean']:.2f}, "
-                  f"{percent} (the paper's Table 1 gives {paper_gain():+.1f} %).", ""]
+        lines += [
+            f"Relative gain of {gain['codesharp']} over the best baseline, {gain['best_baseline']}, averaged over "
+            f"{', '.join(gain['benchmarks'])}: {gain['codesharp_mean']:.2f} against {gain['baseline_mean']:.2f}, "
+            f"{percent} (the paper's Table 1 gives {paper_gain():+.1f} %).",
+            "",
+        ]
     for benchmark, by_column in milestones.items():
-        names = [m.name for m in BENCHMARKS[benchmark].milestones] if benchmark in BENCHMARKS else \
-            list(dict.fromkeys(n for rates in by_column.values() for n in rates))
-        lines += [f"### {benchmark} milestones (success rate, mean over runs)", "",
-                  "| milestone | " + " | ".join(by_column) + " |", "|---|" + "---:|" * len(by_column)]
-        lines += [f"| {name} | " + " | ".join(f"{100 * rates[name]:.1f}%" if name in rates else "-"
-                                              for rates in by_column.values()) + " |" for name in names]
+        names = (
+            [m.name for m in BENCHMARKS[benchmark].milestones]
+            if benchmark in BENCHMARKS
+            else list(dict.fromkeys(n for rates in by_column.values() for n in rates))
+        )
+        lines += [
+            f"### {benchmark} milestones (success rate, mean over runs)",
+            "",
+            "| milestone | " + " | ".join(by_column) + " |",
+            "|---|" + "---:|" * len(by_column),
+        ]
+        lines += [
+            f"| {name} | "
+            + " | ".join(f"{100 * rates[name]:.1f}%" if name in rates else "-" for rates in by_column.values())
+            + " |"
+            for name in names
+        ]
         lines.append("")
     return lines
 

@@ -25,11 +25,18 @@ from typing import Any
 
 from codesharp.cli_options import add_json_option, add_preset_option
 from codesharp.config import ConfigError, load_config
-from codesharp_orchestrator.baseline import (AGENT_KEY, CODESHARP, REACT, TASK_EXPERT, agent_config, play_react,
-                                             react_config)
 from codesharp.evaluation.benchmarks import BENCHMARKS, Benchmark, UnknownBenchmark, select
 from codesharp.evaluation.custom import BenchmarkFileError, load_benchmark_file
 from codesharp.sharp.check_result import CheckResult
+from codesharp_orchestrator.baseline import (
+    AGENT_KEY,
+    CODESHARP,
+    REACT,
+    TASK_EXPERT,
+    agent_config,
+    play_react,
+    react_config,
+)
 
 RUN_FILE = "run.json"
 
@@ -39,21 +46,33 @@ def register(subparsers) -> None:
 
     ev = subparsers.add_parser("eval", help="score a run's agent on the paper's four benchmarks")
     ev.add_argument("--run-dir", help="the run to evaluate (its run.json, checkpoints and archive)")
-    ev.add_argument("--checkpoint", default="latest",
-                    help="learner update count of the checkpoint, or 'latest'; several comma-separated "
-                    "(e.g. 0,latest): each evaluated on the same worlds, a JSON line each")
-    ev.add_argument("--benchmarks", help=f"comma-separated subset of {','.join(BENCHMARKS)} and the --benchmark-file's "
-                    "(default: the file's if given, else all four)")
+    ev.add_argument(
+        "--checkpoint",
+        default="latest",
+        help="learner update count of the checkpoint, or 'latest'; several comma-separated "
+        "(e.g. 0,latest): each evaluated on the same worlds, a JSON line each",
+    )
+    ev.add_argument(
+        "--benchmarks",
+        help=f"comma-separated subset of {','.join(BENCHMARKS)} and the --benchmark-file's "
+        "(default: the file's if given, else all four)",
+    )
     ev.add_argument("--benchmark-file", help="a TOML file of benchmarks of one's own (see codesharp.evaluation.custom)")
     ev.add_argument("--episodes", type=int, help="episodes per benchmark (default: the preset's evaluation.episodes)")
     ev.add_argument("--max-steps", type=int, help="steps per episode (default: evaluation.max_steps)")
     ev.add_argument("--seed", type=int, default=0, help="seed of the evaluation worlds")
-    ev.add_argument("--over-time", action="store_true",
-                    help="evaluate every kept checkpoint (the evaluation iterations', evaluation.eval_every, and the "
-                         "latest), each planned over the archive it was trained on (the paper's Figure 5)")
-    ev.add_argument("--refinement", action="store_true",
-                    help="instead of the benchmarks: the zero-shot success of each refined skill's first version and "
-                         "of its elite, on the checkpoint's agent (§3.4); --episodes and --max-steps per version")
+    ev.add_argument(
+        "--over-time",
+        action="store_true",
+        help="evaluate every kept checkpoint (the evaluation iterations', evaluation.eval_every, and the "
+        "latest), each planned over the archive it was trained on (the paper's Figure 5)",
+    )
+    ev.add_argument(
+        "--refinement",
+        action="store_true",
+        help="instead of the benchmarks: the zero-shot success of each refined skill's first version and "
+        "of its elite, on the checkpoint's agent (§3.4); --episodes and --max-steps per version",
+    )
     add_fm_options(ev, None)
     ev.add_argument("--archive-url", help="a running archive service (token: CODESHARP_ARCHIVE_TOKEN)")
     ev.add_argument("--archive-file", help="an archive export (codesharp archive export) instead of a run")
@@ -80,13 +99,24 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         try:
             key = key_from_env()
         except NotAccepted as error:
-            raise ConfigError(f"{error} (the key the skills in {args.archive_file} were certified under; {KEY_ENV})") from None
+            raise ConfigError(
+                f"{error} (the key the skills in {args.archive_file} were certified under; {KEY_ENV})"
+            ) from None
         workdir = Path(tempfile.mkdtemp(prefix="codesharp-eval-"))
-        return {"run_dir": str(workdir), "preset": args.preset or "demo", "config_file": args.config,
-                "db": f"sqlite:///{workdir / 'archive.db'}", "token": secrets.token_hex(24), "key": key,
-                "fm": {"backend": "offline", "seed": 0}, "import": args.archive_file}
+        return {
+            "run_dir": str(workdir),
+            "preset": args.preset or "demo",
+            "config_file": args.config,
+            "db": f"sqlite:///{workdir / 'archive.db'}",
+            "token": secrets.token_hex(24),
+            "key": key,
+            "fm": {"backend": "offline", "seed": 0},
+            "import": args.archive_file,
+        }
     if not args.run_dir:
-        raise ConfigError("give --run-dir DIR (a directory made by codesharp run), or --archive-file with --checkpoints")
+        raise ConfigError(
+            "give --run-dir DIR (a directory made by codesharp run), or --archive-file with --checkpoints"
+        )
     path = Path(args.run_dir) / RUN_FILE
     if not path.exists():
         raise ConfigError(f"{args.run_dir} is not a run directory (no {RUN_FILE}); codesharp run makes one")
@@ -101,13 +131,17 @@ def _config(settings: dict[str, Any], args: argparse.Namespace):
         raise ConfigError("--episodes and --max-steps must be at least 1")
     if settings.get(AGENT_KEY):
         return agent_config(settings, evaluation)
-    return load_config(settings["preset"], settings.get("config_file"), {"evaluation": evaluation} if evaluation else None)
+    return load_config(
+        settings["preset"], settings.get("config_file"), {"evaluation": evaluation} if evaluation else None
+    )
 
 
 def _fm(settings: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
     fm = dict(settings.get("fm") or {"backend": "offline"})
     if args.fm:
-        fm.update(backend=args.fm, base_url=args.fm_base_url or fm.get("base_url"), model=args.fm_model or fm.get("model"))
+        fm.update(
+            backend=args.fm, base_url=args.fm_base_url or fm.get("base_url"), model=args.fm_model or fm.get("model")
+        )
     if fm["backend"] == "openai" and not (fm.get("base_url") and fm.get("model")):
         raise ConfigError("--fm openai needs --fm-base-url URL and --fm-model NAME")
     return fm
@@ -123,8 +157,9 @@ def _steps(value: str) -> list[int | None]:
         try:
             steps.append(int(part))
         except ValueError:
-            raise ConfigError("--checkpoint must be update counts or 'latest', comma-separated "
-                              f"(e.g. 0,latest), got {value!r}") from None
+            raise ConfigError(
+                f"--checkpoint must be update counts or 'latest', comma-separated (e.g. 0,latest), got {value!r}"
+            ) from None
     return steps
 
 
@@ -162,7 +197,7 @@ def _agent_benchmarks(agent: str, args: argparse.Namespace, benchmarks: list[Ben
     the benchmarks asked for."""
     if not agent.startswith(TASK_EXPERT):
         return benchmarks
-    own = agent[len(TASK_EXPERT):]
+    own = agent[len(TASK_EXPERT) :]
     if args.benchmarks or args.benchmark_file:
         if [b.name for b in benchmarks] != [own]:
             raise ConfigError(f"{agent} is scored on its own benchmark only: leave out --benchmarks or give {own}")
@@ -182,16 +217,23 @@ def eval_command(args: argparse.Namespace) -> int:
         if args.episodes is not None and args.episodes < 1 or args.max_steps is not None and args.max_steps < 1:
             raise ConfigError("--episodes and --max-steps must be at least 1")
         if (settings.get(AGENT_KEY) or "").startswith(REACT):  # the FM plays again (answers from the run's cache)
-            return play_react(settings, react_config(settings, args.episodes, args.max_steps),
-                              select(args.benchmarks or settings.get("benchmarks")), args.seed, args.json)
+            return play_react(
+                settings,
+                react_config(settings, args.episodes, args.max_steps),
+                select(args.benchmarks or settings.get("benchmarks")),
+                args.seed,
+                args.json,
+            )
         config = _config(settings, args)
         fm = _fm(settings, args)
         steps = _steps(args.checkpoint)
         if args.over_time and args.checkpoint != "latest":
             raise ConfigError("--over-time evaluates the kept checkpoints; leave out --checkpoint")
         if args.refinement and (args.over_time or len(steps) > 1 or settings.get(AGENT_KEY)):
-            raise ConfigError("--refinement compares a CODE-SHARP run's refined skills on one checkpoint; "
-                              "leave out --over-time and give at most one --checkpoint")
+            raise ConfigError(
+                "--refinement compares a CODE-SHARP run's refined skills on one checkpoint; "
+                "leave out --over-time and give at most one --checkpoint"
+            )
         benchmarks = _agent_benchmarks(settings.get(AGENT_KEY) or CODESHARP, args, benchmarks)
     except ConfigError as error:
         return _fail(str(error))
@@ -282,8 +324,10 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
         for step in steps:
             loaded = load_agent(config, checkpoints, settings["key"], step)
             if loaded is None:
-                raise LookupError(f"no checkpoint {'latest' if step is None else step} in {args.checkpoints or run_dir}; "
-                                  "a run writes one at the end of every training epoch")
+                raise LookupError(
+                    f"no checkpoint {'latest' if step is None else step} in {args.checkpoints or run_dir}; "
+                    "a run writes one at the end of every training epoch"
+                )
             agent, rho, meta = loaded
             agents.append((agent, rho, {**meta, "iteration": iterations.get(meta["step"])}))
         runs = [r for r in await archive.list_runs() if r.client_key.startswith(f"run/{run_dir.name}/")]
@@ -291,19 +335,36 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
         kind = settings.get(AGENT_KEY) or CODESHARP
         planned = kind == CODESHARP  # a baseline acts on its own: no planner, no solver
         evaluation = _Evaluation(
-            args, config, fm, benchmarks, archive, run_dir.name, settings["key"], runs[-1].id if runs else None,
-            Roles(fm_backend(fm, str(run_dir), archive_recorder(archive)), environment_description(),
-                  repairs=config.loop.repairs) if planned else None,
+            args,
+            config,
+            fm,
+            benchmarks,
+            archive,
+            run_dir.name,
+            settings["key"],
+            runs[-1].id if runs else None,
+            Roles(
+                fm_backend(fm, str(run_dir), archive_recorder(archive)),
+                environment_description(),
+                repairs=config.loop.repairs,
+            )
+            if planned
+            else None,
             SkillEmbedder().embed([SOLVER_NAME])[0] if planned else None,
             TrainingLog(run_dir / "tensorboard" / "evaluation", tensorboard),
-            _Progress(len(benchmarks) * len(agents), args.json), kind)
+            _Progress(len(benchmarks) * len(agents), args.json),
+            kind,
+        )
         if args.refinement:
             evaluation.close()
             emit(await _refinement(args, config, settings, archive, agents[0], evaluation.run_id))
             return
         try:
-            with SandboxRunner(SandboxLimits(rows=config.certified_rows()), key=settings["key"],
-                               hidden=[str(run_dir)]) if planned else contextlib.nullcontext() as sandbox:
+            with (
+                SandboxRunner(SandboxLimits(rows=config.certified_rows()), key=settings["key"], hidden=[str(run_dir)])
+                if planned
+                else contextlib.nullcontext() as sandbox
+            ):
                 for agent, rho, meta in agents:
                     emit(await evaluation.checkpoint(sandbox, agent, rho, meta))
         finally:
@@ -318,17 +379,27 @@ async def _refinement(args, config, settings, archive, loaded, run_id) -> dict[s
 
     agent, _, meta = loaded
     history = ArchiveHistory.of(await archive.export())
-    gain = await asyncio.to_thread(refinement_gain, config, settings["key"], agent, history, args.seed,
-                                   args.episodes, args.max_steps)
-    await archive.create_analysis(AnalysisCreate(
-        client_key=f"{KIND}/{Path(settings['run_dir']).name}/{meta['step']}/{args.seed}/{gain['episodes']}/"
-                   f"{gain['max_steps']}", run_id=run_id, kind=KIND, checkpoint_step=meta["step"],
-        env_step=meta.get("env_steps", 0), payload=gain))
+    gain = await asyncio.to_thread(
+        refinement_gain, config, settings["key"], agent, history, args.seed, args.episodes, args.max_steps
+    )
+    await archive.create_analysis(
+        AnalysisCreate(
+            client_key=f"{KIND}/{Path(settings['run_dir']).name}/{meta['step']}/{args.seed}/{gain['episodes']}/"
+            f"{gain['max_steps']}",
+            run_id=run_id,
+            kind=KIND,
+            checkpoint_step=meta["step"],
+            env_step=meta.get("env_steps", 0),
+            payload=gain,
+        )
+    )
     if not args.json:
         for row in gain["skills"]:
-            print(f"{row['skill']}: version {row['first_version']} {100 * row['first']['rate']:.1f}% "
-                  f"-> elite {row['elite_version']} {100 * row['elite']['rate']:.1f}% ({100 * row['gain']:+.1f} points)",
-                  file=sys.stderr)
+            print(
+                f"{row['skill']}: version {row['first_version']} {100 * row['first']['rate']:.1f}% "
+                f"-> elite {row['elite_version']} {100 * row['elite']['rate']:.1f}% ({100 * row['gain']:+.1f} points)",
+                file=sys.stderr,
+            )
     return {"checkpoint": meta["step"], "agent": CODESHARP, KIND: gain}
 
 
@@ -370,8 +441,15 @@ class _Evaluation:
         results, errors = {}, {}
         for benchmark in self.benchmarks:
             progress.stage(f"{benchmark.name}: planning")
-            planned = await plan_solver(self.roles, benchmark, context, index, check,
-                                        f"eval/{meta['step']}/{benchmark.name}", backend=fm["backend"])
+            planned = await plan_solver(
+                self.roles,
+                benchmark,
+                context,
+                index,
+                check,
+                f"eval/{meta['step']}/{benchmark.name}",
+                backend=fm["backend"],
+            )
             progress.done()
             if not planned.ok:
                 errors[benchmark.name] = planned.error
@@ -380,12 +458,12 @@ class _Evaluation:
                 continue
             progress.stage(f"{benchmark.name}: {config.evaluation.episodes} episodes")
             solver = planned.solver(index)
-            result = await asyncio.to_thread(run_benchmark, config, self.key, agent, solver, self.goal, benchmark,
-                                             args.seed)
+            result = await asyncio.to_thread(
+                run_benchmark, config, self.key, agent, solver, self.goal, benchmark, args.seed
+            )
             progress.done()
             results[benchmark.name] = result
-            await self.record(planned, result, meta, len(agent.skills),
-                              f"{fm['backend']}/{fm.get('model') or ''}")
+            await self.record(planned, result, meta, len(agent.skills), f"{fm['backend']}/{fm.get('model') or ''}")
             if not args.json:
                 progress.write(table(result, planned.coverage))
         out = summary(results, meta["step"])
@@ -402,8 +480,9 @@ class _Evaluation:
         for benchmark in self.benchmarks:
             self.progress.done()  # no planning
             self.progress.stage(f"{benchmark.name}: {self.config.evaluation.episodes} episodes")
-            result = await asyncio.to_thread(run_baseline_benchmark, self.config, self.key, agent, benchmark,
-                                             self.args.seed)
+            result = await asyncio.to_thread(
+                run_baseline_benchmark, self.config, self.key, agent, benchmark, self.args.seed
+            )
             self.progress.done()
             results[benchmark.name] = result
             await self.record(None, result, meta, 0, self.agent)
@@ -418,15 +497,27 @@ class _Evaluation:
 
         benchmark = next(b for b in self.benchmarks if b.name == result.benchmark)
         record = evaluation_record(
-            planned, result, checkpoint_step=meta["step"], env_step=meta.get("env_steps", 0), seed=self.args.seed,
-            health_floor=min_health(self.config), skills=skills, run_id=self.run_id, agent=self.agent,
+            planned,
+            result,
+            checkpoint_step=meta["step"],
+            env_step=meta.get("env_steps", 0),
+            seed=self.args.seed,
+            health_floor=min_health(self.config),
+            skills=skills,
+            run_id=self.run_id,
+            agent=self.agent,
             iteration=meta.get("iteration"),
             client_key=f"eval/{self.run_name}/{meta['step']}/{benchmark.name}/{benchmark.digest}/{self.args.seed}/"
-                       f"{result.episodes}/{result.max_steps}/{planner}")
+            f"{result.episodes}/{result.max_steps}/{planner}",
+        )
         await self.archive.create_evaluation(record)
-        self.log.scalars(meta.get("env_steps", 0), {f"eval/{benchmark.name}/score": result.score,
-                                                    **{f"eval/{benchmark.name}/{m.name}": m.rate
-                                                       for m in result.milestones}})
+        self.log.scalars(
+            meta.get("env_steps", 0),
+            {
+                f"eval/{benchmark.name}/score": result.score,
+                **{f"eval/{benchmark.name}/{m.name}": m.rate for m in result.milestones},
+            },
+        )
 
     def close(self) -> None:
         self.progress.close()

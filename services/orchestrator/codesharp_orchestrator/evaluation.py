@@ -59,70 +59,140 @@ async def planner_context(archive, skills: Sequence, rho: dict[str, float]) -> A
     for skill in skills:
         record = public.get(skill.name)
         if record is None:
-            raise LookupError(f"skill {skill.name} of the checkpoint is not in the archive; evaluate it against the "
-                              "archive of the run that trained it")
+            raise LookupError(
+                f"skill {skill.name} of the checkpoint is not in the archive; evaluate it against the "
+                "archive of the run that trained it"
+            )
         conditions = record.conditions
         if record.version != skill.version:
             versions = {v.number: v for v in await archive.list_versions(skill.name)}
             conditions = versions[skill.version].conditions if skill.version in versions else conditions
-        found.append(ArchiveSkill(
-            index=skill.index, name=skill.name, category=record.category, description=record.description,
-            success_condition=record.success_condition,
-            conditions=tuple(ConditionParsed(condition=c.condition, prerequisite=c.prerequisite) for c in conditions),
-            code=skill.code, success_rate=rho.get(skill.name), iteration=record.iteration))
+        found.append(
+            ArchiveSkill(
+                index=skill.index,
+                name=skill.name,
+                category=record.category,
+                description=record.description,
+                success_condition=record.success_condition,
+                conditions=tuple(
+                    ConditionParsed(condition=c.condition, prerequisite=c.prerequisite) for c in conditions
+                ),
+                code=skill.code,
+                success_rate=rho.get(skill.name),
+                iteration=record.iteration,
+            )
+        )
     return ArchiveContext(skills=tuple(sorted(found, key=lambda k: k.index)))
 
 
-async def plan_solver(roles: Roles, benchmark: Benchmark, context: ArchiveContext, index: int, check: Check,
-                      slot: str, iteration: int | None = None, backend: str = "offline") -> PlannedSolver:
+async def plan_solver(
+    roles: Roles,
+    benchmark: Benchmark,
+    context: ArchiveContext,
+    index: int,
+    check: Check,
+    slot: str,
+    iteration: int | None = None,
+    backend: str = "offline",
+) -> PlannedSolver:
     """The planner's solver for ``benchmark``, sandboxed with repairs (any failure is a
     result with its error, never an exception, so one bad answer loses nothing else)."""
     coverage = cover(benchmark.milestones, context.summary())
     impl = await roles.plan(benchmark, context, index, slot, check=check, iteration=iteration)
     planner = {"backend": backend, "slot": slot, "attempts": impl.attempts, "error": impl.error}
     if not impl.accepted:
-        return PlannedSolver(benchmark, error=impl.error or "the planner gave no usable solver", coverage=coverage,
-                             planner=planner)
+        return PlannedSolver(
+            benchmark, error=impl.error or "the planner gave no usable solver", coverage=coverage, planner=planner
+        )
     planner["prerequisites"] = list(impl.check.prerequisites)  # the skills (indices) the solver chains
-    return PlannedSolver(benchmark, code=impl.code, certificate=impl.check.certificate,
-                         artifact=impl.check.artifact, coverage=coverage, planner=planner)
+    return PlannedSolver(
+        benchmark,
+        code=impl.code,
+        certificate=impl.check.certificate,
+        artifact=impl.check.artifact,
+        coverage=coverage,
+        planner=planner,
+    )
 
 
-def evaluation_record(planned: PlannedSolver | None, result: BenchmarkResult, *, checkpoint_step: int,
-                      env_step: int, seed: int, health_floor: float, skills: int, run_id: int | None = None,
-                      iteration: int | None = None, client_key: str | None = None,
-                      agent: str = CODESHARP) -> s.EvaluationCreate:
+def evaluation_record(
+    planned: PlannedSolver | None,
+    result: BenchmarkResult,
+    *,
+    checkpoint_step: int,
+    env_step: int,
+    seed: int,
+    health_floor: float,
+    skills: int,
+    run_id: int | None = None,
+    iteration: int | None = None,
+    client_key: str | None = None,
+    agent: str = CODESHARP,
+) -> s.EvaluationCreate:
     """The archive record of one benchmark evaluation (``planned`` None: a baseline, which
     acts with no solver)."""
     code, certificate, coverage, planner = (
-        (planned.code or "", planned.certificate or "", planned.coverage, planned.planner) if planned
-        else ("", "", [], {"backend": "none"}))
+        (planned.code or "", planned.certificate or "", planned.coverage, planned.planner)
+        if planned
+        else ("", "", [], {"backend": "none"})
+    )
     return s.EvaluationCreate(
-        client_key=client_key, run_id=run_id, agent=agent, benchmark=result.benchmark, checkpoint_step=checkpoint_step,
-        env_step=env_step, iteration=iteration, skills=skills, episodes=result.episodes, max_steps=result.max_steps,
-        seed=seed, health_floor=health_floor, score=result.score, score_unfloored=result.score_unfloored,
-        milestones=[s.MilestoneRate(name=m.name, rate=m.rate, low=m.low, high=m.high, successes=m.successes,
-                                    mean_step=m.mean_step) for m in result.milestones],
+        client_key=client_key,
+        run_id=run_id,
+        agent=agent,
+        benchmark=result.benchmark,
+        checkpoint_step=checkpoint_step,
+        env_step=env_step,
+        iteration=iteration,
+        skills=skills,
+        episodes=result.episodes,
+        max_steps=result.max_steps,
+        seed=seed,
+        health_floor=health_floor,
+        score=result.score,
+        score_unfloored=result.score_unfloored,
+        milestones=[
+            s.MilestoneRate(
+                name=m.name, rate=m.rate, low=m.low, high=m.high, successes=m.successes, mean_step=m.mean_step
+            )
+            for m in result.milestones
+        ],
         reached_at=[list(episode) for episode in result.reached_at],
         coverage=[s.MilestoneCoverage(milestone=c.milestone, skill=c.skill, score=c.score) for c in coverage],
-        solver_code=code, solver_certificate=certificate, planner=planner)
+        solver_code=code,
+        solver_certificate=certificate,
+        planner=planner,
+    )
 
 
 def summary(results: dict[str, BenchmarkResult], checkpoint_step: int, agent: str = CODESHARP) -> dict[str, Any]:
     """The contract's JSON: ``{"checkpoint", "agent", "benchmarks": {name: {"score", ...}}}``."""
-    return {"checkpoint": checkpoint_step, "agent": agent, "benchmarks": {
-        name: {"score": round(r.score, 4), "score_unfloored": round(r.score_unfloored, 4), "episodes": r.episodes,
-               "max_steps": r.max_steps,
-               "milestones": [{"name": m.name, "rate": m.rate, "low": round(m.low, 4), "high": round(m.high, 4)}
-                              for m in r.milestones]}
-        for name, r in results.items()}}
+    return {
+        "checkpoint": checkpoint_step,
+        "agent": agent,
+        "benchmarks": {
+            name: {
+                "score": round(r.score, 4),
+                "score_unfloored": round(r.score_unfloored, 4),
+                "episodes": r.episodes,
+                "max_steps": r.max_steps,
+                "milestones": [
+                    {"name": m.name, "rate": m.rate, "low": round(m.low, 4), "high": round(m.high, 4)}
+                    for m in r.milestones
+                ],
+            }
+            for name, r in results.items()
+        },
+    }
 
 
 def table(result: BenchmarkResult, coverage: Sequence[Coverage] = ()) -> str:
     """A Table 2-5 style text table of one benchmark's milestones."""
     skills = {c.milestone: c.skill for c in coverage}
-    rows = [f"{result.benchmark}: score {result.score:.2f} (geometric mean {result.score_unfloored:.2f}), "
-            f"{result.episodes} episodes x {result.max_steps} steps"]
+    rows = [
+        f"{result.benchmark}: score {result.score:.2f} (geometric mean {result.score_unfloored:.2f}), "
+        f"{result.episodes} episodes x {result.max_steps} steps"
+    ]
     for m in result.milestones:
         step = f"{m.mean_step:7.0f}" if m.mean_step is not None else "      -"
         via = f"  via {skills.get(m.name) or '(uncovered)'}" if coverage else ""

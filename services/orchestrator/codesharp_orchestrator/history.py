@@ -40,8 +40,11 @@ class ArchiveHistory:
     @staticmethod
     def _usable(skill: dict, runnable: bool) -> dict[int, dict]:
         """Versions not quarantined (``runnable``: with an artifact too)."""
-        return {v["number"]: v for v in skill["versions"]
-                if not v.get("quarantine_reason") and (v.get("artifact") or not runnable)}
+        return {
+            v["number"]: v
+            for v in skill["versions"]
+            if not v.get("quarantine_reason") and (v.get("artifact") or not runnable)
+        }
 
     def first_version(self, skill: dict, runnable: bool = True) -> int | None:
         usable = self._usable(skill, runnable)
@@ -93,8 +96,9 @@ class ArchiveHistory:
 
 def certified(skill: dict, number: int) -> CertifiedSkill:
     version = next(v for v in skill["versions"] if v["number"] == number)
-    return CertifiedSkill(skill["index"], skill["name"], version["code"], version["certificate"], version["artifact"],
-                          number)
+    return CertifiedSkill(
+        skill["index"], skill["name"], version["code"], version["certificate"], version["artifact"], number
+    )
 
 
 def embedding(skill: dict) -> Sequence[float]:

@@ -119,8 +119,17 @@ def gathered(hands: list[list]) -> list:
 
 
 class Orchestrator:
-    def __init__(self, config: RunConfig, actors: Actors, archive, embedder, seed: int = 0,
-                 report: Callable[[dict[str, Any]], None] | None = None, *, key: str):
+    def __init__(
+        self,
+        config: RunConfig,
+        actors: Actors,
+        archive,
+        embedder,
+        seed: int = 0,
+        report: Callable[[dict[str, Any]], None] | None = None,
+        *,
+        key: str,
+    ):
         self.config, self.actors, self.archive, self.embedder = config, actors, archive, embedder
         self.seed = seed
         self.key = key  # the sandbox key: to vet the archive's versions before any program uses them
@@ -137,11 +146,17 @@ class Orchestrator:
     # -- archive reads
 
     async def context(self, iteration: int) -> ArchiveContext:
-        skills = [ArchiveSkill.from_public(p) async for p in self.archive.iter_skills(limit=500)
-                  if p.quarantine_reason is None]  # the FMs build only on what programs can run
-        return ArchiveContext(skills=tuple(sorted(skills, key=lambda k: k.index)), iteration=iteration,
-                              failed=await self._newest(UNLEARNABLE, CONTEXT_FAILED),
-                              unimplementable=await self._newest(UNIMPLEMENTABLE, CONTEXT_UNIMPLEMENTABLE))
+        skills = [
+            ArchiveSkill.from_public(p)
+            async for p in self.archive.iter_skills(limit=500)
+            if p.quarantine_reason is None
+        ]  # the FMs build only on what programs can run
+        return ArchiveContext(
+            skills=tuple(sorted(skills, key=lambda k: k.index)),
+            iteration=iteration,
+            failed=await self._newest(UNLEARNABLE, CONTEXT_FAILED),
+            unimplementable=await self._newest(UNIMPLEMENTABLE, CONTEXT_UNIMPLEMENTABLE),
+        )
 
     async def _newest(self, statuses: tuple[s.ProposalStatus, ...], count: int) -> tuple[FailedProposal, ...]:
         """The newest ``count`` proposals with one of ``statuses`` (each listed newest first)."""
@@ -149,9 +164,19 @@ class Orchestrator:
         for status in statuses:
             taken = 0
             async for p in self.archive.iter_proposals(status=status.value, order=s.Order.desc.value, limit=count):
-                found.append((p.id, FailedProposal(p.name, p.category, p.description,
-                                                   p.payload.get("success_condition", ""),
-                                                   p.reason or p.error or status.value, p.learnability_rate)))
+                found.append(
+                    (
+                        p.id,
+                        FailedProposal(
+                            p.name,
+                            p.category,
+                            p.description,
+                            p.payload.get("success_condition", ""),
+                            p.reason or p.error or status.value,
+                            p.learnability_rate,
+                        ),
+                    )
+                )
                 taken += 1
                 if taken == count:
                     break
@@ -163,8 +188,10 @@ class Orchestrator:
         the reason and left out; the run goes on with the rest."""
         from codesharp.sharp.certified import CertifiedSkill, vet_archive
 
-        listed = sorted([CertifiedSkill.from_public(p) async for p in self.archive.iter_skills(limit=500, artifacts=True)],
-                        key=lambda k: k.index)
+        listed = sorted(
+            [CertifiedSkill.from_public(p) async for p in self.archive.iter_skills(limit=500, artifacts=True)],
+            key=lambda k: k.index,
+        )
         skills, quarantined = vet_archive(listed, self.key, self.config.largest_rows())
         for q in quarantined:
             await self.archive.quarantine_version(q.skill.name, q.skill.version, q.reason)
@@ -190,18 +217,33 @@ class Orchestrator:
         from codesharp.sharp.library import SEEDS, library_sources
         from codesharp_learner.embed import MODEL_NAME
 
-        missing = [(index, spec, code) for index, spec, code in library_sources(SEEDS)
-                   if await self.archive.find_skill(spec.name) is None]
+        missing = [
+            (index, spec, code)
+            for index, spec, code in library_sources(SEEDS)
+            if await self.archive.find_skill(spec.name) is None
+        ]
         checks = await asyncio.gather(*(self.actors.sandbox.check(code, {}) for _, _, code in missing))
         vectors = self.embedder.embed([spec.name for _, spec, _ in missing]) if missing else []
         for (index, spec, _), check, vector in zip(missing, checks, vectors, strict=True):
             if not check.ok:
                 raise RuntimeError(f"seed skill {spec.name} failed the sandbox: {check.error}")
-            await self.archive.create_skill(s.SkillCreate(
-                name=spec.name, category=spec.category, description=spec.description, iteration=0, index=index,
-                version=s.VersionCreate(code=check.source, certificate=check.certificate, artifact=check.artifact,
-                                        success_condition=spec.success_condition, origin=s.SkillOrigin.seed),
-                embedding=s.EmbeddingIn(model=MODEL_NAME, vector=vector.tolist())))
+            await self.archive.create_skill(
+                s.SkillCreate(
+                    name=spec.name,
+                    category=spec.category,
+                    description=spec.description,
+                    iteration=0,
+                    index=index,
+                    version=s.VersionCreate(
+                        code=check.source,
+                        certificate=check.certificate,
+                        artifact=check.artifact,
+                        success_condition=spec.success_condition,
+                        origin=s.SkillOrigin.seed,
+                    ),
+                    embedding=s.EmbeddingIn(model=MODEL_NAME, vector=vector.tolist()),
+                )
+            )
         return len(missing)
 
     # -- the loop
@@ -245,16 +287,20 @@ class Orchestrator:
                 totals["archive_programs"] += event["program"] == ARCHIVE_PROGRAM and not event["cache_hit"]
         if env_steps is not None:
             self.report({"event": "compiles", "iteration": t, **totals})
-            self.log(env_steps, {"compile/seconds": totals["seconds"],
-                                 "compile/archive_programs": totals["archive_programs"]})
+            self.log(
+                env_steps,
+                {"compile/seconds": totals["seconds"], "compile/archive_programs": totals["archive_programs"]},
+            )
 
     async def quarantine_invalid_rewards(self, invalid: dict[str, dict[str, int]]) -> None:
         """Skills whose rewards broke their promise in training (not finite, outside
         [0, assigned_reward], or paid without success; counted as 0 there) leave the
         training archive: quarantined in the archive, so the next hot swap drops them."""
         for name, seen in invalid.items():
-            reason = (f"its reward was not finite, outside [0, assigned_reward] or paid without success in "
-                      f"{seen['count']} training transitions (counted as 0)")
+            reason = (
+                f"its reward was not finite, outside [0, assigned_reward] or paid without success in "
+                f"{seen['count']} training transitions (counted as 0)"
+            )
             await self.archive.quarantine_version(name, seen["version"], reason)
             self.report({"event": "quarantined", "skill": name, "version": seen["version"], "reason": reason})
 
@@ -281,7 +327,9 @@ class Orchestrator:
             try:
                 await self._evaluate_benchmark(t, name, agent, view, context, index, goal)
             except Exception as error:  # noqa: BLE001 - reported, the next benchmark and the loop go on
-                self.report({"event": "evaluation_failed", "iteration": t, "benchmark": name, "error": repr(error)[:2000]})
+                self.report(
+                    {"event": "evaluation_failed", "iteration": t, "benchmark": name, "error": repr(error)[:2000]}
+                )
 
     async def _evaluate_benchmark(self, t: int, name: str, agent, view, context, index: int, goal) -> None:
         from codesharp_learner.benchmark import min_health
@@ -294,12 +342,24 @@ class Orchestrator:
         solver = planned.solver(index)
         seed = self.seed * 1000 + t
         result = await self.actors.evaluators[-1].benchmark.remote(agent, solver, goal, name, seed)
-        await self.archive.create_evaluation(evaluation_record(
-            planned, result, checkpoint_step=view["updates"], env_step=view["env_steps"], seed=seed,
-            health_floor=min_health(self.config), skills=len(view["skills"]), run_id=self.run_id, iteration=t,
-            client_key=f"it{t}/eval/{name}"))
-        self.log(view["env_steps"], {f"eval/{name}/score": result.score,
-                                     **{f"eval/{name}/{m.name}": m.rate for m in result.milestones}})
+        await self.archive.create_evaluation(
+            evaluation_record(
+                planned,
+                result,
+                checkpoint_step=view["updates"],
+                env_step=view["env_steps"],
+                seed=seed,
+                health_floor=min_health(self.config),
+                skills=len(view["skills"]),
+                run_id=self.run_id,
+                iteration=t,
+                client_key=f"it{t}/eval/{name}",
+            )
+        )
+        self.log(
+            view["env_steps"],
+            {f"eval/{name}/score": result.score, **{f"eval/{name}/{m.name}": m.rate for m in result.milestones}},
+        )
         self.report({"event": "evaluated", "iteration": t, "benchmark": name, "score": round(result.score, 3)})
 
     async def iteration(self, t: int) -> None:
@@ -336,7 +396,9 @@ class Orchestrator:
         learner, until, restarts, restarting, waited = self.actors.learner, None, 0, False, 0.0
         while True:
             try:
-                await learner.set_archive.remote(skills, goals, layout, measured)  # after a restart: the checkpoint's -> this epoch's
+                await learner.set_archive.remote(
+                    skills, goals, layout, measured
+                )  # after a restart: the checkpoint's -> this epoch's
                 restarting = False
                 if until is None:
                     until = await learner.epoch_end.remote(self.config.loop.training_episodes)
@@ -377,24 +439,41 @@ class Orchestrator:
         for k, outcome in enumerate(outcomes):
             proposal = outcome.proposal
             if proposal is None:
-                await self._proposal(t, f"p{k}", name=f"(unusable proposal {k})", category=outcome.category,
-                                     status=s.ProposalStatus.implement_failed, error=outcome.error[:4000],
-                                     payload={"answer": outcome.answer[:20000]})
+                await self._proposal(
+                    t,
+                    f"p{k}",
+                    name=f"(unusable proposal {k})",
+                    category=outcome.category,
+                    status=s.ProposalStatus.implement_failed,
+                    error=outcome.error[:4000],
+                    payload={"answer": outcome.answer[:20000]},
+                )
                 continue
-            record = await self._proposal(t, f"p{k}", name=proposal.name, category=proposal.category,
-                                          description=proposal.description, payload=proposal.model_dump())
+            record = await self._proposal(
+                t,
+                f"p{k}",
+                name=proposal.name,
+                category=proposal.category,
+                description=proposal.description,
+                payload=proposal.model_dump(),
+            )
             if record.status in DECIDED:  # decided before an interruption: keep that outcome
                 seen.add(proposal.name)
                 continue
             if proposal.name in seen:
-                await self._update(record, status=s.ProposalStatus.judged_out, reason="duplicate of a skill or proposal")
+                await self._update(
+                    record, status=s.ProposalStatus.judged_out, reason="duplicate of a skill or proposal"
+                )
                 continue
             seen.add(proposal.name)
             parsed.append((record, proposal))
         base = context.next_index()
-        implementations = await asyncio.gather(*(
-            self.actors.implementor.implement.remote(p, base + k, context, t, f"it{t}/impl{k}")
-            for k, (_, p) in enumerate(parsed)))
+        implementations = await asyncio.gather(
+            *(
+                self.actors.implementor.implement.remote(p, base + k, context, t, f"it{t}/impl{k}")
+                for k, (_, p) in enumerate(parsed)
+            )
+        )
         implemented = []
         for (record, proposal), impl in zip(parsed, implementations, strict=True):
             if impl.code is None:
@@ -402,17 +481,24 @@ class Orchestrator:
             else:
                 await self._update(record, status=s.ProposalStatus.implemented, code=impl.code)
                 implemented.append((record, proposal, impl))
-        checked = await asyncio.gather(*(self.actors.implementor.precheck.remote(impl, context)
-                                         for _, _, impl in implemented))  # the judge reads the sandbox's report
-        implemented = [(record, proposal, impl) for (record, proposal, _), impl in zip(implemented, checked, strict=True)]
+        checked = await asyncio.gather(
+            *(self.actors.implementor.precheck.remote(impl, context) for _, _, impl in implemented)
+        )  # the judge reads the sandbox's report
+        implemented = [
+            (record, proposal, impl) for (record, proposal, _), impl in zip(implemented, checked, strict=True)
+        ]
         verdict = await self.actors.judge.judge.remote([(p, i) for _, p, i in implemented], context, t)
         chosen = set(verdict.selected)
         for k, (record, _, _) in enumerate(implemented):
             if k not in chosen:
-                await self._update(record, status=s.ProposalStatus.judged_out,
-                                   reason=(verdict.rejected.get(k) or verdict.error or "not selected by the judge")[:4000])
-        repaired = await asyncio.gather(*(self.actors.implementor.repair.remote(implemented[k][2], context)
-                                          for k in sorted(chosen)))
+                await self._update(
+                    record,
+                    status=s.ProposalStatus.judged_out,
+                    reason=(verdict.rejected.get(k) or verdict.error or "not selected by the judge")[:4000],
+                )
+        repaired = await asyncio.gather(
+            *(self.actors.implementor.repair.remote(implemented[k][2], context) for k in sorted(chosen))
+        )
         passed = []
         for k, impl in zip(sorted(chosen), repaired, strict=True):
             record, proposal, _ = implemented[k]
@@ -427,7 +513,9 @@ class Orchestrator:
     def _certified_candidates(self, candidates) -> tuple[list, np.ndarray]:
         from codesharp.sharp.certified import CertifiedSkill
 
-        certified = [CertifiedSkill.from_check(impl.index, proposal.name, impl.check) for _, proposal, impl in candidates]
+        certified = [
+            CertifiedSkill.from_check(impl.index, proposal.name, impl.check) for _, proposal, impl in candidates
+        ]
         return certified, self.embedder.embed([c.name for c in certified]) if certified else np.zeros((0, 0))
 
     async def prepare_evaluations(self, certified, goals, plan: Refinement | None):
@@ -439,9 +527,9 @@ class Orchestrator:
         from codesharp_learner.programs import Layout
 
         skills, archive_goals = await self.certified_archive()
-        extra = list(zip(certified, goals))
+        extra = list(zip(certified, goals, strict=True))
         if plan is not None:
-            goal_of = {k.index: g for k, g in zip(skills, archive_goals)}
+            goal_of = {k.index: g for k, g in zip(skills, archive_goals, strict=True)}
             extra += [(v, goal_of.get(v.index, archive_goals[0])) for v in plan.variants if v is not None]
         layout = Layout.of(skills, archive_goals, extra)
         if self.layout is not None and self.layout.holds(layout.slots):
@@ -451,8 +539,10 @@ class Orchestrator:
         # others start after the first, so they load what it compiled instead of compiling it too.
         first, *others = self.actors.evaluators
         compiling = first.prepare.remote(self.last_agent, layout)
-        return layout, [compiling, *(asyncio.create_task(self._prepare_after(compiling, e, self.last_agent, layout))
-                                     for e in others)]
+        return layout, [
+            compiling,
+            *(asyncio.create_task(self._prepare_after(compiling, e, self.last_agent, layout)) for e in others),
+        ]
 
     @staticmethod
     async def _prepare_after(earlier, evaluator, agent, layout) -> None:
@@ -474,8 +564,13 @@ class Orchestrator:
         evaluators (each copy of the agent trains on its own, from the same seed)."""
         evaluators = self.actors.evaluators
         shares = dealt(certified, len(evaluators))
-        answers = await asyncio.gather(*(e.learnability.remote(agent, layout, share, self.seed * 1000 + t)
-                                         for e, share in zip(evaluators, shares) if share))
+        answers = await asyncio.gather(
+            *(
+                e.learnability.remote(agent, layout, share, self.seed * 1000 + t)
+                for e, share in zip(evaluators, shares, strict=True)
+                if share
+            )
+        )
         return gathered(list(answers) + [[]] * (len(shares) - len(answers)))
 
     async def evaluate_candidates(self, t: int, candidates, certified, agent, layout) -> int:
@@ -491,21 +586,37 @@ class Orchestrator:
         names = {slot.index: slot.name for slot in layout.slots}
         for (record, proposal, impl), skill, goal, result in zip(candidates, certified, goals, results, strict=True):
             rate = min(1.0, result["rate"])
-            recorded = certified_record(skill.code, impl.check.prerequisites, names, proposal.success_condition,
-                                        proposal.conditions)
+            recorded = certified_record(
+                skill.code, impl.check.prerequisites, names, proposal.success_condition, proposal.conditions
+            )
             if not result["accepted"]:
-                await self._update(record, status=s.ProposalStatus.learnability_failed, learnability_rate=rate,
-                                   reason=f"learnability {rate:.3f} <= tau_learn {self.config.learner.tau_learn}",
-                                   mismatch=recorded.mismatch or None)
+                await self._update(
+                    record,
+                    status=s.ProposalStatus.learnability_failed,
+                    learnability_rate=rate,
+                    reason=f"learnability {rate:.3f} <= tau_learn {self.config.learner.tau_learn}",
+                    mismatch=recorded.mismatch or None,
+                )
                 continue
             await self._update(record, learnability_rate=rate, mismatch=recorded.mismatch or None)
             created = s.SkillCreate(  # accepts the proposal in the same transaction
-                name=proposal.name, category=proposal.category, description=proposal.description, iteration=t,
-                index=skill.index, version=s.VersionCreate(
-                    code=skill.code, certificate=skill.certificate, artifact=skill.artifact,
-                    success_condition=recorded.success_condition, assigned_reward=float(proposal.reward),
-                    conditions=recorded.conditions, proposal_id=record.id, initial_rate=rate),
-                embedding=s.EmbeddingIn(model=MODEL_NAME, vector=np.asarray(goal).tolist()))
+                name=proposal.name,
+                category=proposal.category,
+                description=proposal.description,
+                iteration=t,
+                index=skill.index,
+                version=s.VersionCreate(
+                    code=skill.code,
+                    certificate=skill.certificate,
+                    artifact=skill.artifact,
+                    success_condition=recorded.success_condition,
+                    assigned_reward=float(proposal.reward),
+                    conditions=recorded.conditions,
+                    proposal_id=record.id,
+                    initial_rate=rate,
+                ),
+                embedding=s.EmbeddingIn(model=MODEL_NAME, vector=np.asarray(goal).tolist()),
+            )
             if await self.accept_skill(t, record, created):
                 self.measured[(skill.index, skill.certificate)] = (result["successes"], result["trials"])
                 accepted += 1
@@ -535,12 +646,23 @@ class Orchestrator:
         if done:
             return None
         public = await self.archive.get_skill(parent.name, artifacts=True)
-        outcomes = await self.actors.mutator.mutate.remote(parent, sample_heuristics(self.config.loop.mutations, rng),
-                                                           context, await self._failed_mutations(parent.name), t)
+        outcomes = await self.actors.mutator.mutate.remote(
+            parent,
+            sample_heuristics(self.config.loop.mutations, rng),
+            context,
+            await self._failed_mutations(parent.name),
+            t,
+        )
         records = await self._mutation_records(t, parent.name, public.version, outcomes)
-        impls = await asyncio.gather(*(self.actors.implementor.implement_mutation.remote(m, parent, context, t, f"it{t}/mimpl{k}")
-                                       for k, (_, m) in enumerate(records)))
-        variants = [CertifiedSkill.from_check(parent.index, parent.name, i.check) if i.accepted else None for i in impls]
+        impls = await asyncio.gather(
+            *(
+                self.actors.implementor.implement_mutation.remote(m, parent, context, t, f"it{t}/mimpl{k}")
+                for k, (_, m) in enumerate(records)
+            )
+        )
+        variants = [
+            CertifiedSkill.from_check(parent.index, parent.name, i.check) if i.accepted else None for i in impls
+        ]
         return Refinement(parent, public.version, CertifiedSkill.from_public(public), records, impls, variants)
 
     def measure_mutations(self, t: int, plan: Refinement | None, layout):
@@ -566,8 +688,15 @@ class Orchestrator:
         best = await self._record_comparison(plan.records, plan.impls, rates, before)
         if best is None:
             return False
-        if not await self._promote(t, plan.parent, plan.parent_version, (plan.records[best], plan.impls[best]),
-                                   plan.variants[best], before, rates[best]):
+        if not await self._promote(
+            t,
+            plan.parent,
+            plan.parent_version,
+            (plan.records[best], plan.impls[best]),
+            plan.variants[best],
+            before,
+            rates[best],
+        ):
             return False
         self.measured[(plan.variants[best].index, plan.variants[best].certificate)] = counts[best]
         return True
@@ -585,21 +714,33 @@ class Orchestrator:
 
     async def _failed_mutations(self, skill: str) -> list[str]:
         history = await self.archive.list_mutations(skill=skill, limit=500)
-        return [f"{m.heuristic}: {m.error or 'not better'} ({m.payload.get('description', '')})"
-                for m in history.items if m.accepted is False]
+        return [
+            f"{m.heuristic}: {m.error or 'not better'} ({m.payload.get('description', '')})"
+            for m in history.items
+            if m.accepted is False
+        ]
 
     async def _mutation_records(self, t: int, skill: str, version: int, outcomes) -> list[tuple[Any, Any]]:
         """Each mutation's record (keyed by iteration, skill version and slot); returns the
         (record, mutation) pairs still to evaluate."""
         pending = []
         for k, outcome in enumerate(outcomes):
-            record = await self.archive.create_mutation(s.MutationCreate(
-                client_key=f"it{t}/{skill}/v{version}/m{k}", iteration=t, skill=skill, parent_version=version,
-                heuristic=outcome.heuristic, payload=outcome.mutation.model_dump() if outcome.mutation else {}))
+            record = await self.archive.create_mutation(
+                s.MutationCreate(
+                    client_key=f"it{t}/{skill}/v{version}/m{k}",
+                    iteration=t,
+                    skill=skill,
+                    parent_version=version,
+                    heuristic=outcome.heuristic,
+                    payload=outcome.mutation.model_dump() if outcome.mutation else {},
+                )
+            )
             if record.accepted is not None:  # decided before an interruption
                 continue
             if outcome.mutation is None:
-                await self.archive.update_mutation(record.id, s.MutationUpdate(accepted=False, error=outcome.error[:4000]))
+                await self.archive.update_mutation(
+                    record.id, s.MutationUpdate(accepted=False, error=outcome.error[:4000])
+                )
                 continue
             pending.append((record, outcome.mutation))
         return pending
@@ -627,23 +768,44 @@ class Orchestrator:
         archive refuses rejects the mutation with the archive's reason instead: False."""
         (record, mutation), impl = chosen
         names = {k.index: k.name for k in self.layout.slots} if self.layout is not None else {}
-        recorded = certified_record(variant.code, impl.check.prerequisites, names, parent.success_condition,
-                                    mutation.conditions)
-        version, reason = await written_or_refused(self.archive.add_version(parent.name, s.VersionCreate(
-            code=variant.code, certificate=variant.certificate, artifact=variant.artifact,
-            success_condition=parent.success_condition, conditions=recorded.conditions,
-            origin=s.SkillOrigin.mutation, parent_version=parent_version,
-            mutation_heuristic=s.MutationHeuristic(record.heuristic), mutation_id=record.id, make_elite=True,
-            initial_rate=rate)))
+        recorded = certified_record(
+            variant.code, impl.check.prerequisites, names, parent.success_condition, mutation.conditions
+        )
+        version, reason = await written_or_refused(
+            self.archive.add_version(
+                parent.name,
+                s.VersionCreate(
+                    code=variant.code,
+                    certificate=variant.certificate,
+                    artifact=variant.artifact,
+                    success_condition=parent.success_condition,
+                    conditions=recorded.conditions,
+                    origin=s.SkillOrigin.mutation,
+                    parent_version=parent_version,
+                    mutation_heuristic=s.MutationHeuristic(record.heuristic),
+                    mutation_id=record.id,
+                    make_elite=True,
+                    initial_rate=rate,
+                ),
+            )
+        )
         if reason is not None:
             await self.archive.update_mutation(record.id, s.MutationUpdate(accepted=False, error=reason))
-            self.report({"event": "archive_refused", "iteration": t, "skill": parent.name, "mutation": record.id,
-                         "error": reason})
+            self.report(
+                {
+                    "event": "archive_refused",
+                    "iteration": t,
+                    "skill": parent.name,
+                    "mutation": record.id,
+                    "error": reason,
+                }
+            )
             return False
         if not version.is_elite:  # the code was an earlier version: that one becomes the elite
             await self.archive.set_elite(parent.name, version.number)
             await self.archive.update_mutation(record.id, s.MutationUpdate(version=version.number, accepted=True))
-            await self.archive.record_success_rates([s.SuccessRateIn(skill=parent.name, version=version.number,
-                                                                     value=rate)])
+            await self.archive.record_success_rates(
+                [s.SuccessRateIn(skill=parent.name, version=version.number, value=rate)]
+            )
         self.report({"event": "mutation", "iteration": t, "skill": parent.name, "before": before, "after": rate})
         return True

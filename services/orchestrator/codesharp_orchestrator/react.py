@@ -36,8 +36,17 @@ NEAREST = 6
 """Offsets listed per visible thing (the nearest ones)."""
 KEPT_INVALID = 5
 """Answers without a valid action kept per benchmark (all are counted)."""
-LEVELS = ("Overworld", "Dungeon", "Gnomish Mines", "Sewers", "Vaults", "Troll Mines", "Fire Realm", "Ice Realm",
-          "Boss Level")
+LEVELS = (
+    "Overworld",
+    "Dungeon",
+    "Gnomish Mines",
+    "Sewers",
+    "Vaults",
+    "Troll Mines",
+    "Fire Realm",
+    "Ice Realm",
+    "Boss Level",
+)
 FACING = {1: "left", 2: "right", 3: "up", 4: "down"}
 ACTION_NAMES = tuple(a.name for a in Action)
 _ACTION = re.compile(r"action\s*:\s*\**\s*([A-Za-z_ ]+)", re.IGNORECASE)
@@ -54,10 +63,14 @@ def parse_action(answer: str) -> int | None:
 
 def _mob_names(state, level: int) -> dict[tuple[int, int], str]:
     names = {}
-    for mobs, kinds in ((state.melee_mobs, MeleeMobType), (state.passive_mobs, PassiveMobType),
-                        (state.ranged_mobs, RangedMobType)):
-        for position, alive, kind in zip(np.asarray(mobs.position[level]), np.asarray(mobs.mask[level]),
-                                         np.asarray(mobs.type_id[level]), strict=True):
+    for mobs, kinds in (
+        (state.melee_mobs, MeleeMobType),
+        (state.passive_mobs, PassiveMobType),
+        (state.ranged_mobs, RangedMobType),
+    ):
+        for position, alive, kind in zip(
+            np.asarray(mobs.position[level]), np.asarray(mobs.mask[level]), np.asarray(mobs.type_id[level]), strict=True
+        ):
             if alive:
                 names[tuple(int(x) for x in position)] = kinds(int(kind)).name.lower().replace("_", " ")
     return names
@@ -86,18 +99,41 @@ def describe(state) -> str:
             for thing in things:
                 seen.setdefault(thing, []).append((d_row, d_col))
     inventory = state.inventory
-    owned = {name: int(getattr(inventory, name)) for name in ("wood", "stone", "coal", "iron", "diamond", "sapphire",
-                                                              "ruby", "sapling", "torches", "arrows", "books")}
+    owned = {
+        name: int(getattr(inventory, name))
+        for name in (
+            "wood",
+            "stone",
+            "coal",
+            "iron",
+            "diamond",
+            "sapphire",
+            "ruby",
+            "sapling",
+            "torches",
+            "arrows",
+            "books",
+        )
+    }
     owned.update(pickaxe=int(inventory.pickaxe), sword=int(inventory.sword), bow=int(inventory.bow))
     owned.update({f"potion {i}": int(n) for i, n in enumerate(np.asarray(inventory.potions)) if n})
     armour = [int(a) for a in np.asarray(inventory.armour)]
     facing = FACING.get(int(state.player_direction), "?")
     lines = [
         f"Level: {LEVELS[level] if level < len(LEVELS) else level}; you face {facing}.",
-        "Vitals: " + ", ".join(f"{name} {float(getattr(state, attr)):.0f}" for name, attr in (
-            ("health", "player_health"), ("food", "player_food"), ("drink", "player_drink"),
-            ("energy", "player_energy"), ("mana", "player_mana"))),
-        "Inventory: " + (", ".join(f"{k} {v}" for k, v in owned.items() if v) or "nothing")
+        "Vitals: "
+        + ", ".join(
+            f"{name} {float(getattr(state, attr)):.0f}"
+            for name, attr in (
+                ("health", "player_health"),
+                ("food", "player_food"),
+                ("drink", "player_drink"),
+                ("energy", "player_energy"),
+                ("mana", "player_mana"),
+            )
+        ),
+        "Inventory: "
+        + (", ".join(f"{k} {v}" for k, v in owned.items() if v) or "nothing")
         + (f"; armour {armour}" if any(armour) else ""),
         *([f"Monsters killed on this level: {int(np.asarray(state.monsters_killed)[level])}."] if level else []),
         "You see (offsets, nearest first):",
@@ -187,25 +223,44 @@ class ReactAgent:
         log.reached_at = [int(x) for x in np.asarray(progress.reached_at)[0]]
         return log
 
-    async def benchmark(self, benchmark: Benchmark, seed: int, episodes: int, slot: str) -> tuple[BenchmarkResult, dict]:
+    async def benchmark(
+        self, benchmark: Benchmark, seed: int, episodes: int, slot: str
+    ) -> tuple[BenchmarkResult, dict]:
         """The benchmark's episodes on the evaluation's worlds of ``seed`` (all at once);
         its result and the ReAct figures (tokens, invalid answers, why episodes ended)."""
         reset, _ = _game(self.min_health)
         world_key, run_key = jax.random.split(jax.random.PRNGKey(seed))
         worlds = [reset(key) for key in jax.random.split(world_key, episodes)]
-        logs = await asyncio.gather(*(self.episode(benchmark, world, jax.random.fold_in(run_key, e), f"{slot}/{e}")
-                                      for e, world in enumerate(worlds)))
-        result = score_episodes(benchmark.name, benchmark.milestone_names, np.array([log.reached_at for log in logs]),
-                                self.max_steps)
-        stats = {"steps": [log.steps for log in logs], "tokens": [log.tokens for log in logs],
-                 "invalid_actions": [log.invalid for log in logs], "stopped": [log.stopped for log in logs],
-                 "invalid_answers": [a for log in logs for a in log.invalid_answers][:KEPT_INVALID],
-                 "token_budget": self.token_budget}
+        logs = await asyncio.gather(
+            *(
+                self.episode(benchmark, world, jax.random.fold_in(run_key, e), f"{slot}/{e}")
+                for e, world in enumerate(worlds)
+            )
+        )
+        result = score_episodes(
+            benchmark.name, benchmark.milestone_names, np.array([log.reached_at for log in logs]), self.max_steps
+        )
+        stats = {
+            "steps": [log.steps for log in logs],
+            "tokens": [log.tokens for log in logs],
+            "invalid_actions": [log.invalid for log in logs],
+            "stopped": [log.stopped for log in logs],
+            "invalid_answers": [a for log in logs for a in log.invalid_answers][:KEPT_INVALID],
+            "token_budget": self.token_budget,
+        }
         return result, stats
 
 
-async def evaluate(settings: dict[str, Any], config, benchmarks: list[Benchmark], seed: int, archive, run_id,
-                   token_budget: int, show=None) -> dict[str, Any]:
+async def evaluate(
+    settings: dict[str, Any],
+    config,
+    benchmarks: list[Benchmark],
+    seed: int,
+    archive,
+    run_id,
+    token_budget: int,
+    show=None,
+) -> dict[str, Any]:
     """Play ``benchmarks`` with the run's FM (``settings["fm"]``: an OpenAI-compatible
     server), write an evaluation record each (``show``: called with each one's table), and
     return the summary (``codesharp eval``'s JSON, with each benchmark's ReAct figures)."""
@@ -217,22 +272,38 @@ async def evaluate(settings: dict[str, Any], config, benchmarks: list[Benchmark]
 
     fm, run_dir = settings["fm"], Path(settings["run_dir"])
     agent_name = f"react:{fm['model']}"
-    role = RoleSettings(base_url=fm["base_url"], model=fm["model"], temperature=fm.get("temperature", 0.6),
-                        max_tokens=fm.get("max_tokens", 1024))
-    async with ChatClient({"default": role}, cache=ResponseCache(str(run_dir / "fm-cache.sqlite")),
-                          recorder=archive_recorder(archive)) as client:
+    role = RoleSettings(
+        base_url=fm["base_url"],
+        model=fm["model"],
+        temperature=fm.get("temperature", 0.6),
+        max_tokens=fm.get("max_tokens", 1024),
+    )
+    async with ChatClient(
+        {"default": role}, cache=ResponseCache(str(run_dir / "fm-cache.sqlite")), recorder=archive_recorder(archive)
+    ) as client:
         agent = ReactAgent(client, min_health(config), config.evaluation.max_steps, token_budget)
         results, figures = {}, {}
         for benchmark in benchmarks:
-            result, stats = await agent.benchmark(benchmark, seed, config.evaluation.episodes, f"react/{benchmark.name}")
+            result, stats = await agent.benchmark(
+                benchmark, seed, config.evaluation.episodes, f"react/{benchmark.name}"
+            )
             results[benchmark.name], figures[benchmark.name] = result, stats
             record = evaluation_record(
-                None, result, checkpoint_step=0, env_step=0, seed=seed, health_floor=min_health(config), skills=0,
-                run_id=run_id, agent=agent_name,
+                None,
+                result,
+                checkpoint_step=0,
+                env_step=0,
+                seed=seed,
+                health_floor=min_health(config),
+                skills=0,
+                run_id=run_id,
+                agent=agent_name,
                 client_key=f"eval/{run_dir.name}/react/{benchmark.name}/{benchmark.digest}/{seed}/{result.episodes}/"
-                           f"{result.max_steps}/{token_budget}/{fm['model']}")
-            await archive.create_evaluation(record.model_copy(update={"planner": {
-                "backend": ROLE, "model": fm["model"], **stats}}))
+                f"{result.max_steps}/{token_budget}/{fm['model']}",
+            )
+            await archive.create_evaluation(
+                record.model_copy(update={"planner": {"backend": ROLE, "model": fm["model"], **stats}})
+            )
             if show is not None:
                 show(table(result))
     out = summary(results, None, agent_name)

@@ -17,8 +17,9 @@ class CertifiedRecord:
     mismatch: list[str]  # empty when the code does what its proposal said
 
 
-def certified_record(code: str, prerequisites: Sequence[int], names: Mapping[int, str], proposed_success: str,
-                     proposed: Sequence) -> CertifiedRecord:
+def certified_record(
+    code: str, prerequisites: Sequence[int], names: Mapping[int, str], proposed_success: str, proposed: Sequence
+) -> CertifiedRecord:
     """The record of ``code``, whose condition ``i`` the sandbox traced to the skill at index
     ``prerequisites[i]`` (``names`` maps archive indices to names). ``proposed_success`` and
     ``proposed`` (conditions with ``condition`` and ``prerequisite``) are what the proposal
@@ -44,7 +45,9 @@ def certified_record(code: str, prerequisites: Sequence[int], names: Mapping[int
         if said is None:
             continue
         if said.prerequisite != name:
-            mismatch.append(f"condition {i + 1}: the code's prerequisite is {name}, the proposal said {said.prerequisite}")
+            mismatch.append(
+                f"condition {i + 1}: the code's prerequisite is {name}, the proposal said {said.prerequisite}"
+            )
         if expression is not None and not same_expression(expression, said.condition):
             mismatch.append(f"condition {i + 1}: the code checks {expression!r}, the proposal said {said.condition!r}")
     return CertifiedRecord(success, conditions, mismatch)

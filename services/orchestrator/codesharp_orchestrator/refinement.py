@@ -16,8 +16,15 @@ from codesharp_orchestrator.history import ArchiveHistory, certified, embedding
 KIND = "refinement"
 
 
-def refinement_gain(config: RunConfig, key: str, agent, history: ArchiveHistory, seed: int,
-                    episodes: int | None = None, max_steps: int | None = None) -> dict[str, Any]:
+def refinement_gain(
+    config: RunConfig,
+    key: str,
+    agent,
+    history: ArchiveHistory,
+    seed: int,
+    episodes: int | None = None,
+    max_steps: int | None = None,
+) -> dict[str, Any]:
     """``{"skills": [{"skill", "first_version", "elite_version", "first", "elite", "gain"}],
     "mean_gain", "episodes", "max_steps", "seed"}`` for ``agent`` (an AgentSnapshot)."""
     from codesharp_learner.evaluator import zero_shot
@@ -35,7 +42,15 @@ def refinement_gain(config: RunConfig, key: str, agent, history: ArchiveHistory,
     results = zero_shot(config, programs, agent, [version for version, _ in extra], seed, episodes, max_steps)
     for number, (skill, first, elite) in enumerate(pairs):
         before, after = results[2 * number], results[2 * number + 1]
-        out["skills"].append({"skill": skill["name"], "first_version": first.version, "elite_version": elite.version,
-                              "first": before.as_dict(), "elite": after.as_dict(), "gain": after.rate - before.rate})
+        out["skills"].append(
+            {
+                "skill": skill["name"],
+                "first_version": first.version,
+                "elite_version": elite.version,
+                "first": before.as_dict(),
+                "elite": after.as_dict(),
+                "gain": after.rate - before.rate,
+            }
+        )
     out["mean_gain"] = sum(s["gain"] for s in out["skills"]) / len(out["skills"])
     return out

@@ -21,14 +21,23 @@ from codesharp.cli_options import add_json_option
 from codesharp.evaluation.benchmarks import BENCHMARKS
 from codesharp_orchestrator.baseline import AGENT_KEY, CODESHARP
 
-CATEGORY_COLOURS = {"Navigation": "#4C72B0", "Survival": "#55A868", "Resource Gathering": "#C44E52",
-                    "Crafting": "#8172B2", "Fighting": "#CCB974"}
+CATEGORY_COLOURS = {
+    "Navigation": "#4C72B0",
+    "Survival": "#55A868",
+    "Resource Gathering": "#C44E52",
+    "Crafting": "#8172B2",
+    "Fighting": "#CCB974",
+}
 
 
 def register(subparsers) -> None:
     rep = subparsers.add_parser("report", help="write a Markdown report with figures of a run")
-    rep.add_argument("--run-dir", action="append", help="a run to report on (its archive is served for the report); "
-                     "several: set side by side as Table 1 (seeds of one method and preset as mean, min, max)")
+    rep.add_argument(
+        "--run-dir",
+        action="append",
+        help="a run to report on (its archive is served for the report); "
+        "several: set side by side as Table 1 (seeds of one method and preset as mean, min, max)",
+    )
     rep.add_argument("--archive-url", help="a running archive service instead")
     rep.add_argument("--archive-file", help="an archive export (codesharp archive export) instead")
     rep.add_argument("-o", "--output", required=True, help="directory for report.md, report.json and the figures")
@@ -75,8 +84,16 @@ def report_command(args: argparse.Namespace) -> int:
     data = write_report(runs[0][1], Path(args.output), runs=runs)
     print(f"codesharp report: wrote {Path(args.output) / 'report.md'}", file=sys.stderr)
     if args.json:
-        print(json.dumps({"output": str(Path(args.output).absolute()), "skills": len(data["skills"]),
-                          "evaluations": len(data["evaluations"]), "figures": data["figures"]}))
+        print(
+            json.dumps(
+                {
+                    "output": str(Path(args.output).absolute()),
+                    "skills": len(data["skills"]),
+                    "evaluations": len(data["evaluations"]),
+                    "figures": data["figures"],
+                }
+            )
+        )
     return 0
 
 
@@ -113,8 +130,10 @@ def ablation_table(evaluations: list[dict]) -> dict[str, Any] | None:
     average's decrease from the full framework's (None without ablation records)."""
     from codesharp_orchestrator.ablate import ABLATION, VARIANTS
 
-    latest = _latest_by([e for e in evaluations if e.get("agent", "").startswith(ABLATION)],
-                        lambda e: (e["agent"][len(ABLATION):], e["benchmark"]))
+    latest = _latest_by(
+        [e for e in evaluations if e.get("agent", "").startswith(ABLATION)],
+        lambda e: (e["agent"][len(ABLATION) :], e["benchmark"]),
+    )
     if not latest:
         return None
     rows = {}
@@ -141,11 +160,21 @@ def over_time(evaluations: list[dict], document: dict[str, Any]) -> dict[str, An
     for e in _latest_by(timed, lambda e: (e["benchmark"], e["iteration"])).values():
         used = [complexity[e["iteration"]].get(names.get(i)) for i in (e.get("planner") or {}).get("prerequisites", [])]
         used = [c for c in used if c is not None]
-        benchmarks[e["benchmark"]].append({"iteration": e["iteration"], "env_step": e["env_step"], "score": e["score"],
-                                           "solver_complexity": sum(used) / len(used) if used else None})
-    return {"benchmarks": {b: sorted(points, key=lambda p: p["iteration"]) for b, points in benchmarks.items()},
-            "complexity": [{"iteration": t, "average": sum(c.values()) / len(c) if c else 0.0, "skills": len(c)}
-                           for t, c in complexity.items()]}
+        benchmarks[e["benchmark"]].append(
+            {
+                "iteration": e["iteration"],
+                "env_step": e["env_step"],
+                "score": e["score"],
+                "solver_complexity": sum(used) / len(used) if used else None,
+            }
+        )
+    return {
+        "benchmarks": {b: sorted(points, key=lambda p: p["iteration"]) for b, points in benchmarks.items()},
+        "complexity": [
+            {"iteration": t, "average": sum(c.values()) / len(c) if c else 0.0, "skills": len(c)}
+            for t, c in complexity.items()
+        ],
+    }
 
 
 def latest_analysis(document: dict[str, Any], kind: str) -> dict[str, Any] | None:
@@ -176,23 +205,55 @@ def report_data(document: dict[str, Any]) -> dict[str, Any]:
     for p in document.get("proposals", []):
         proposals[p["status"]] += 1
     return {
-        "skills": [{"index": s["index"], "name": s["name"], "category": s["category"], "iteration": s["iteration"],
-                    "level": levels[s["name"]], "versions": len(s["versions"]),
-                    "success_rate": _elite(s).get("success_rate"),
-                    "prerequisites": [c["prerequisite"] for c in _elite(s)["conditions"]]} for s in skills],
+        "skills": [
+            {
+                "index": s["index"],
+                "name": s["name"],
+                "category": s["category"],
+                "iteration": s["iteration"],
+                "level": levels[s["name"]],
+                "versions": len(s["versions"]),
+                "success_rate": _elite(s).get("success_rate"),
+                "prerequisites": [c["prerequisite"] for c in _elite(s)["conditions"]],
+            }
+            for s in skills
+        ],
         "growth": cumulative,
         "success_rates": dict(rates),
         "proposals": dict(proposals),
-        "evaluations": [{k: e.get(k) for k in ("agent", "benchmark", "checkpoint_step", "env_step", "iteration",
-                                               "episodes", "max_steps", "score", "score_unfloored", "milestones",
-                                               "coverage", "seed")}
-                        for e in evaluations],
+        "evaluations": [
+            {
+                k: e.get(k)
+                for k in (
+                    "agent",
+                    "benchmark",
+                    "checkpoint_step",
+                    "env_step",
+                    "iteration",
+                    "episodes",
+                    "max_steps",
+                    "score",
+                    "score_unfloored",
+                    "milestones",
+                    "coverage",
+                    "seed",
+                )
+            }
+            for e in evaluations
+        ],
         "ablations": ablation_table(everything),
         "over_time": over_time(evaluations, document),
         "refinement": latest_analysis(document, "refinement"),
-        "latest": {name: {"score": e["score"], "score_unfloored": e["score_unfloored"], "episodes": e["episodes"],
-                          "checkpoint_step": e["checkpoint_step"], "milestones": e["milestones"]}
-                   for name, e in latest.items()},
+        "latest": {
+            name: {
+                "score": e["score"],
+                "score_unfloored": e["score_unfloored"],
+                "episodes": e["episodes"],
+                "checkpoint_step": e["checkpoint_step"],
+                "milestones": e["milestones"],
+            }
+            for name, e in latest.items()
+        },
         "iterations": len(document.get("iterations", [])),
     }
 
@@ -204,12 +265,20 @@ def _milestone_figure(latest: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     names = [b for b in BENCHMARKS if b in latest]
-    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.2 + 0.45 * sum(len(latest[b]["milestones"]) for b in names)),
-                             squeeze=False, gridspec_kw={"height_ratios": [len(latest[b]["milestones"]) for b in names]})
+    fig, axes = plt.subplots(
+        len(names),
+        1,
+        figsize=(8, 2.2 + 0.45 * sum(len(latest[b]["milestones"]) for b in names)),
+        squeeze=False,
+        gridspec_kw={"height_ratios": [len(latest[b]["milestones"]) for b in names]},
+    )
     for ax, name in zip(axes[:, 0], names, strict=True):
         milestones = latest[name]["milestones"]
         rates = [100 * m["rate"] for m in milestones]
-        errors = [[100 * (m["rate"] - m["low"]) for m in milestones], [100 * (m["high"] - m["rate"]) for m in milestones]]
+        errors = [
+            [100 * (m["rate"] - m["low"]) for m in milestones],
+            [100 * (m["high"] - m["rate"]) for m in milestones],
+        ]
         ax.barh(range(len(milestones)), rates, xerr=errors, color="#4C72B0", capsize=3)
         ax.set_yticks(range(len(milestones)), [m["name"] for m in milestones])
         ax.invert_yaxis()
@@ -305,13 +374,20 @@ def _over_time_figure(timeline: dict[str, Any], path: Path) -> None:
         by_iteration.plot([p["iteration"] for p in points], [p["score"] for p in points], marker="o", label=name)
         by_steps.plot([p["env_step"] for p in points], [p["score"] for p in points], marker="o", label=name)
         solved = [p for p in points if p["solver_complexity"] is not None]
-        complexity.plot([p["iteration"] for p in solved], [p["solver_complexity"] for p in solved], marker="x",
-                        linestyle="--", label=f"{name} solver")
+        complexity.plot(
+            [p["iteration"] for p in solved],
+            [p["solver_complexity"] for p in solved],
+            marker="x",
+            linestyle="--",
+            label=f"{name} solver",
+        )
     archive = timeline["complexity"]
     complexity.plot([c["iteration"] for c in archive], [c["average"] for c in archive], color="black", label="archive")
-    for ax, xlabel, ylabel in ((by_iteration, "iteration", "benchmark score (Table 1)"),
-                               (by_steps, "environment steps", "benchmark score (Table 1)"),
-                               (complexity, "iteration", "mean complexity C(σ)")):
+    for ax, xlabel, ylabel in (
+        (by_iteration, "iteration", "benchmark score (Table 1)"),
+        (by_steps, "environment steps", "benchmark score (Table 1)"),
+        (complexity, "iteration", "mean complexity C(σ)"),
+    ):
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
@@ -350,36 +426,63 @@ def _table1_bars(table: dict[str, Any]) -> dict[str, dict[str, float]]:
 
 
 def _markdown(data: dict[str, Any], figures: dict[str, str]) -> str:
-    lines = ["# codesharp run report", "",
-             f"{len(data['skills'])} skills after {data['iterations']} iterations; proposals by outcome: "
-             + (", ".join(f"{k} {v}" for k, v in sorted(data["proposals"].items())) or "none"), ""]
+    lines = [
+        "# codesharp run report",
+        "",
+        f"{len(data['skills'])} skills after {data['iterations']} iterations; proposals by outcome: "
+        + (", ".join(f"{k} {v}" for k, v in sorted(data["proposals"].items())) or "none"),
+        "",
+    ]
     if data["latest"]:
-        lines += ["## Benchmark scores (latest evaluation)", "",
-                  "The score is the paper's (Table 1): the geometric mean of (1 + milestone success rate in percent), "
-                  "minus 1, so a milestone no episode reached counts as 0 % without zeroing the rest; the geometric "
-                  "mean column is the plain geometric mean of the rates in percent (0 as soon as one milestone is "
-                  "never reached).", "",
-                  "| benchmark | score | geometric mean | episodes | checkpoint |", "|---|---:|---:|---:|---:|"]
+        lines += [
+            "## Benchmark scores (latest evaluation)",
+            "",
+            "The score is the paper's (Table 1): the geometric mean of (1 + milestone success rate in percent), "
+            "minus 1, so a milestone no episode reached counts as 0 % without zeroing the rest; the geometric "
+            "mean column is the plain geometric mean of the rates in percent (0 as soon as one milestone is "
+            "never reached).",
+            "",
+            "| benchmark | score | geometric mean | episodes | checkpoint |",
+            "|---|---:|---:|---:|---:|",
+        ]
         for name, e in data["latest"].items():
-            lines.append(f"| {name} | {e['score']:.2f} | {e['score_unfloored']:.2f} | {e['episodes']} | {e['checkpoint_step']} |")
+            lines.append(
+                f"| {name} | {e['score']:.2f} | {e['score_unfloored']:.2f} | {e['episodes']} | {e['checkpoint_step']} |"
+            )
         for name, e in data["latest"].items():
             lines += ["", f"### {name}", "", "| milestone | success | 95 % interval |", "|---|---:|---:|"]
-            lines += [f"| {m['name']} | {100 * m['rate']:.1f}% | {100 * m['low']:.1f}-{100 * m['high']:.1f} |"
-                      for m in e["milestones"]]
+            lines += [
+                f"| {m['name']} | {100 * m['rate']:.1f}% | {100 * m['low']:.1f}-{100 * m['high']:.1f} |"
+                for m in e["milestones"]
+            ]
     else:
         lines += ["No benchmark evaluations yet: run `codesharp eval --run-dir DIR`.", ""]
     lines += _analysis_markdown(data)
-    titles = {"milestones": "Milestone success rates", "scores": "Scores over the run", "dag": "The skill DAG",
-              "growth": "Archive growth", "success_rates": "Success rates of the skills",
-              "over_time": "The archive over time: scores and complexity (Figures 5 and 7)",
-              "ablations": "Ablations per benchmark (Figure 6)", "table1": "Table 1 as bars"}
+    titles = {
+        "milestones": "Milestone success rates",
+        "scores": "Scores over the run",
+        "dag": "The skill DAG",
+        "growth": "Archive growth",
+        "success_rates": "Success rates of the skills",
+        "over_time": "The archive over time: scores and complexity (Figures 5 and 7)",
+        "ablations": "Ablations per benchmark (Figure 6)",
+        "table1": "Table 1 as bars",
+    }
     for key, file in figures.items():
         lines += ["", f"## {titles[key]}", "", f"![{titles[key]}]({file})"]
-    lines += ["", "## Skills", "", "| index | skill | category | level | iteration | versions | ρ |",
-              "|---:|---|---|---:|---:|---:|---:|"]
+    lines += [
+        "",
+        "## Skills",
+        "",
+        "| index | skill | category | level | iteration | versions | ρ |",
+        "|---:|---|---|---:|---:|---:|---:|",
+    ]
     for s in data["skills"]:
         rho = "-" if s["success_rate"] is None else f"{s['success_rate']:.2f}"
-        lines.append(f"| {s['index']} | {s['name']} | {s['category']} | {s['level']} | {s['iteration']} | {s['versions']} | {rho} |")
+        lines.append(
+            f"| {s['index']} | {s['name']} | {s['category']} | {s['level']} | {s['iteration']} "
+            f"| {s['versions']} | {rho} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -389,36 +492,61 @@ def _analysis_markdown(data: dict[str, Any]) -> list[str]:
 
     lines = []
     if data.get("table1"):
-        lines += [""] + comparison_markdown(data["runs"], data["table1"], data["milestone_tables"], data["relative_gain"])
+        lines += [""] + comparison_markdown(
+            data["runs"], data["table1"], data["milestone_tables"], data["relative_gain"]
+        )
     if data["ablations"]:
-        lines += ["## Ablations (Table 9)", "", "| condition | average score | absolute decrease | "
-                  + " | ".join(_ablation_bars(data["ablations"])) + " |",
-                  "|---|---:|---:|" + "---:|" * len(_ablation_bars(data["ablations"]))]
+        lines += [
+            "## Ablations (Table 9)",
+            "",
+            "| condition | average score | absolute decrease | " + " | ".join(_ablation_bars(data["ablations"])) + " |",
+            "|---|---:|---:|" + "---:|" * len(_ablation_bars(data["ablations"])),
+        ]
         for variant, row in data["ablations"].items():
             decrease = "—" if variant == "full" or row["decrease"] is None else f"{row['decrease']:+.2f}"
-            lines.append(f"| {variant} | {row['average']:.2f} | {decrease} | "
-                         + " | ".join(f"{row['benchmarks'][b]:.2f}" if b in row["benchmarks"] else "-"
-                                      for b in _ablation_bars(data["ablations"])) + " |")
+            lines.append(
+                f"| {variant} | {row['average']:.2f} | {decrease} | "
+                + " | ".join(
+                    f"{row['benchmarks'][b]:.2f}" if b in row["benchmarks"] else "-"
+                    for b in _ablation_bars(data["ablations"])
+                )
+                + " |"
+            )
         lines.append("")
     if data["over_time"] and data["over_time"]["benchmarks"]:
-        lines += ["## Scores over the run", "", "| benchmark | iteration | env steps | score | solver's mean C(σ) |",
-                  "|---|---:|---:|---:|---:|"]
+        lines += [
+            "## Scores over the run",
+            "",
+            "| benchmark | iteration | env steps | score | solver's mean C(σ) |",
+            "|---|---:|---:|---:|---:|",
+        ]
         for name, points in data["over_time"]["benchmarks"].items():
-            lines += [f"| {name} | {p['iteration']} | {p['env_step']} | {p['score']:.2f} | "
-                      + ("-" if p["solver_complexity"] is None else f"{p['solver_complexity']:.2f}") + " |" for p in points]
+            lines += [
+                f"| {name} | {p['iteration']} | {p['env_step']} | {p['score']:.2f} | "
+                + ("-" if p["solver_complexity"] is None else f"{p['solver_complexity']:.2f}")
+                + " |"
+                for p in points
+            ]
         lines.append("")
     if data["refinement"]:
         gain = data["refinement"]
-        lines += ["## Refinement gain (§3.4)", "",
-                  f"Zero-shot success of each refined skill's first version and of its elite, the same agent on the same "
-                  f"{gain['episodes']} worlds ({gain['max_steps']} steps).", "",
-                  "| skill | first version | elite | gain |", "|---|---:|---:|---:|"]
+        lines += [
+            "## Refinement gain (§3.4)",
+            "",
+            f"Zero-shot success of each refined skill's first version and of its elite, the same agent on the same "
+            f"{gain['episodes']} worlds ({gain['max_steps']} steps).",
+            "",
+            "| skill | first version | elite | gain |",
+            "|---|---:|---:|---:|",
+        ]
         for row in gain["skills"]:
             first, elite = row["first"], row["elite"]
-            lines.append(f"| {row['skill']} | v{row['first_version']}: {100 * first['rate']:.1f}% "
-                         f"[{100 * first['low']:.1f}, {100 * first['high']:.1f}] | v{row['elite_version']}: "
-                         f"{100 * elite['rate']:.1f}% [{100 * elite['low']:.1f}, {100 * elite['high']:.1f}] | "
-                         f"{100 * row['gain']:+.1f} |")
+            lines.append(
+                f"| {row['skill']} | v{row['first_version']}: {100 * first['rate']:.1f}% "
+                f"[{100 * first['low']:.1f}, {100 * first['high']:.1f}] | v{row['elite_version']}: "
+                f"{100 * elite['rate']:.1f}% [{100 * elite['low']:.1f}, {100 * elite['high']:.1f}] | "
+                f"{100 * row['gain']:+.1f} |"
+            )
         mean_gain = "-" if gain["mean_gain"] is None else f"{100 * gain['mean_gain']:+.1f} percentage points"
         lines += ["", f"Mean gain: {mean_gain}.", ""]
     return lines
@@ -431,16 +559,26 @@ def _run_entries(runs: list[tuple[dict[str, Any], dict[str, Any]]]) -> list[dict
     entries = []
     for settings, document in runs:
         if settings:
-            entries.append(run_entry(Path(settings["run_dir"]).name, settings.get(AGENT_KEY) or CODESHARP,
-                                     settings.get("preset", "-"), settings.get("seed", 0), document))
+            entries.append(
+                run_entry(
+                    Path(settings["run_dir"]).name,
+                    settings.get(AGENT_KEY) or CODESHARP,
+                    settings.get("preset", "-"),
+                    settings.get("seed", 0),
+                    document,
+                )
+            )
             continue
         agents = dict.fromkeys(e.get("agent", CODESHARP) for e in document.get("evaluations", []))
-        entries += [run_entry("archive", agent, "-", 0, document) for agent in agents if not agent.startswith("ablation:")]
+        entries += [
+            run_entry("archive", agent, "-", 0, document) for agent in agents if not agent.startswith("ablation:")
+        ]
     return [e for e in entries if e["latest"]]
 
 
-def write_report(document: dict[str, Any], output: Path,
-                 runs: list[tuple[dict[str, Any], dict[str, Any]]] | None = None) -> dict[str, Any]:
+def write_report(
+    document: dict[str, Any], output: Path, runs: list[tuple[dict[str, Any], dict[str, Any]]] | None = None
+) -> dict[str, Any]:
     """Write report.md, report.json and the figures to ``output``; returns the data.
     ``document`` is the run reported on in full; ``runs`` ((settings, export) pairs, it
     among them) are set side by side as Table 1."""
@@ -455,15 +593,28 @@ def write_report(document: dict[str, Any], output: Path,
     data.update(runs=entries, table1=table1(entries), milestone_tables=milestone_tables(entries))
     data["relative_gain"] = relative_gain(data["table1"])
     figures = {}
-    plots = [("milestones", data["latest"], _milestone_figure), ("scores", data["evaluations"], _score_figure),
-             ("over_time", data["over_time"] if data["over_time"] and data["over_time"]["benchmarks"] else None,
-              _over_time_figure),
-             ("ablations", data["ablations"] and _ablation_bars(data["ablations"]),
-              lambda v, path: _bars_figure(v, path, "score (Table 1)")),
-             ("table1", len({c for cells in data["table1"].values() for c in cells}) > 1 and _table1_bars(data["table1"]),
-              lambda v, path: _bars_figure(v, path, "score, mean over runs")),
-             ("dag", data["skills"], _dag_figure), ("growth", data["growth"], _growth_figure),
-             ("success_rates", data["success_rates"], _rates_figure)]
+    plots = [
+        ("milestones", data["latest"], _milestone_figure),
+        ("scores", data["evaluations"], _score_figure),
+        (
+            "over_time",
+            data["over_time"] if data["over_time"] and data["over_time"]["benchmarks"] else None,
+            _over_time_figure,
+        ),
+        (
+            "ablations",
+            data["ablations"] and _ablation_bars(data["ablations"]),
+            lambda v, path: _bars_figure(v, path, "score (Table 1)"),
+        ),
+        (
+            "table1",
+            len({c for cells in data["table1"].values() for c in cells}) > 1 and _table1_bars(data["table1"]),
+            lambda v, path: _bars_figure(v, path, "score, mean over runs"),
+        ),
+        ("dag", data["skills"], _dag_figure),
+        ("growth", data["growth"], _growth_figure),
+        ("success_rates", data["success_rates"], _rates_figure),
+    ]
     for key, values, draw in plots:
         if values:
             draw(values, output / f"{key}.png")

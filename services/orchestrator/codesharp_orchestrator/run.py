@@ -31,21 +31,34 @@ RUN_FILE = "run.json"
 def register(subparsers) -> None:
     run = subparsers.add_parser("run", help="run the CODE-SHARP loop (no arguments: the embedded demo)")
     add_preset_option(run)
-    run.add_argument("--config", default=os.environ.get("CODESHARP_CONFIG") or None,
-                     help="TOML file overriding preset fields by section (CODESHARP_CONFIG)")
+    run.add_argument(
+        "--config",
+        default=os.environ.get("CODESHARP_CONFIG") or None,
+        help="TOML file overriding preset fields by section (CODESHARP_CONFIG)",
+    )
     run.add_argument("--run-dir", help="directory of this run (default: runs/<id>)")
     run.add_argument("--iterations", type=int, help="proposal iterations (default: the preset's)")
     run.add_argument("--resume", action="store_true", help="continue the run in --run-dir where it stopped")
-    run.add_argument("--resume-if-exists", action="store_true",
-                     help="continue the run in --run-dir if it holds one, start it there otherwise (what a restarted "
-                          "container or a resubmitted Ray job runs: never a second run in one directory)")
+    run.add_argument(
+        "--resume-if-exists",
+        action="store_true",
+        help="continue the run in --run-dir if it holds one, start it there otherwise (what a restarted "
+        "container or a resubmitted Ray job runs: never a second run in one directory)",
+    )
     add_fm_options(run, "offline")
-    run.add_argument("--offline-proposer", choices=("generative", "library"), default="generative",
-                     help="what the offline FM proposes: skills composed from Craftax's vocabulary and the archive, "
-                          "besides the library's (generative, the default), or the hand-written library's only")
+    run.add_argument(
+        "--offline-proposer",
+        choices=("generative", "library"),
+        default="generative",
+        help="what the offline FM proposes: skills composed from Craftax's vocabulary and the archive, "
+        "besides the library's (generative, the default), or the hand-written library's only",
+    )
     run.add_argument("--db", help="archive database URL (default: SQLite in the run directory)")
-    run.add_argument("--archive-url", help="use this running archive service (its write token in "
-                                           "CODESHARP_ARCHIVE_TOKEN) instead of starting one; it is not supervised by the run")
+    run.add_argument(
+        "--archive-url",
+        help="use this running archive service (its write token in "
+        "CODESHARP_ARCHIVE_TOKEN) instead of starting one; it is not supervised by the run",
+    )
     run.add_argument("--ray-address", help="join this Ray cluster instead of starting a local one")
     run.add_argument("--seed", type=int, default=0, help="seed of the run (worlds, network, sampling, the offline FM)")
     add_json_option(run)
@@ -59,11 +72,17 @@ def add_fm_options(parser, default: str | None) -> None:
     env = (lambda name: os.environ.get(name) or None) if default is not None else (lambda name: None)
     default = env("CODESHARP_FM") or default
     shown = default or "the run's"
-    parser.add_argument("--fm", choices=("offline", "openai"), default=default,
-                        help=f"FM backend (default: {shown}; CODESHARP_FM)")
-    parser.add_argument("--fm-base-url", default=env("CODESHARP_FM_BASE_URL"),
-                        help="OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1 (CODESHARP_FM_BASE_URL)")
-    parser.add_argument("--fm-model", default=env("CODESHARP_FM_MODEL"), help="model name on that server (CODESHARP_FM_MODEL)")
+    parser.add_argument(
+        "--fm", choices=("offline", "openai"), default=default, help=f"FM backend (default: {shown}; CODESHARP_FM)"
+    )
+    parser.add_argument(
+        "--fm-base-url",
+        default=env("CODESHARP_FM_BASE_URL"),
+        help="OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1 (CODESHARP_FM_BASE_URL)",
+    )
+    parser.add_argument(
+        "--fm-model", default=env("CODESHARP_FM_MODEL"), help="model name on that server (CODESHARP_FM_MODEL)"
+    )
 
 
 def _fail(message: str) -> int:
@@ -92,13 +111,23 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     if args.archive_url and args.db:
         raise ConfigError("--archive-url uses a running archive, whose database is its own: leave out --db")
     return {
-        "run_dir": str(run_dir), "preset": args.preset, "config_file": str(Path(args.config).absolute()) if args.config else None,
-        "iterations": args.iterations, "seed": args.seed, "ray_address": args.ray_address,
+        "run_dir": str(run_dir),
+        "preset": args.preset,
+        "config_file": str(Path(args.config).absolute()) if args.config else None,
+        "iterations": args.iterations,
+        "seed": args.seed,
+        "ray_address": args.ray_address,
         "db": None if args.archive_url else args.db or f"sqlite:///{run_dir / 'archive.db'}",
         "archive_url": args.archive_url.rstrip("/") if args.archive_url else None,
-        "fm": {"backend": args.fm, "base_url": args.fm_base_url, "model": args.fm_model, "seed": args.seed,
-               "proposer": args.offline_proposer},
-        "key": secrets.token_hex(32), "token": _external_token() if args.archive_url else secrets.token_hex(24),
+        "fm": {
+            "backend": args.fm,
+            "base_url": args.fm_base_url,
+            "model": args.fm_model,
+            "seed": args.seed,
+            "proposer": args.offline_proposer,
+        },
+        "key": secrets.token_hex(32),
+        "token": _external_token() if args.archive_url else secrets.token_hex(24),
         "ray_token": secrets.token_hex(32),
     }
 
@@ -154,8 +183,10 @@ class ExternalArchive:
             with ArchiveClient(self.url, self.token, attempts=1, timeout=5) as client:
                 health = client.ready()
         except ArchiveError as error:
-            raise ConfigError(f"cannot use the archive at {self.url}: {error}; start it (codesharp archive serve), "
-                              f"fix --archive-url, or set its write token in CODESHARP_ARCHIVE_TOKEN") from None
+            raise ConfigError(
+                f"cannot use the archive at {self.url}: {error}; start it (codesharp archive serve), "
+                f"fix --archive-url, or set its write token in CODESHARP_ARCHIVE_TOKEN"
+            ) from None
         if health.status != "ready":
             raise ConfigError(f"the archive at {self.url} is not ready ({health.status}); run its migrations first")
         return self.url
@@ -202,11 +233,27 @@ class ArchiveProcess:
         self.port_file.unlink(missing_ok=True)
         with open(self.log_path, "ab") as log:
             self.process = subprocess.Popen(
-                [sys.executable, "-m", "codesharp.cli", "archive", "serve", "--db", self.settings["db"],
-                 "--host", "127.0.0.1", "--port", str(self.port), "--port-file", str(self.port_file),
-                 "--exit-with-parent"],
-                env={**os.environ, TOKEN_ENV: self.settings["token"]}, stdout=log, stderr=log,
-                start_new_session=True)  # Ctrl-C reaches the run, which then stops the archive last
+                [
+                    sys.executable,
+                    "-m",
+                    "codesharp.cli",
+                    "archive",
+                    "serve",
+                    "--db",
+                    self.settings["db"],
+                    "--host",
+                    "127.0.0.1",
+                    "--port",
+                    str(self.port),
+                    "--port-file",
+                    str(self.port_file),
+                    "--exit-with-parent",
+                ],
+                env={**os.environ, TOKEN_ENV: self.settings["token"]},
+                stdout=log,
+                stderr=log,
+                start_new_session=True,
+            )  # Ctrl-C reaches the run, which then stops the archive last
 
     def _wait_ready(self, timeout_s: float = 120) -> None:
         """Until the new process listens, is migrated and proves it holds the run's token."""
@@ -239,8 +286,12 @@ class ArchiveProcess:
             if self.process.poll() is None or self.restarts >= self.RESTARTS:
                 continue
             self.restarts += 1
-            _log.warning("the archive service exited (%s); restarting it (%d/%d)", self.process.returncode,
-                         self.restarts, self.RESTARTS)
+            _log.warning(
+                "the archive service exited (%s); restarting it (%d/%d)",
+                self.process.returncode,
+                self.restarts,
+                self.RESTARTS,
+            )
             self._spawn()
 
     def stop(self) -> None:
@@ -274,8 +325,10 @@ def check_reachable(address: str, timeout_s: float = 5.0) -> None:
     try:
         socket.create_connection((host, int(port)), timeout=timeout_s).close()
     except OSError as error:
-        raise ConfigError(f"cannot reach the Ray cluster at {address} ({error}); start its head "
-                          "(ray start --head) or fix --ray-address") from None
+        raise ConfigError(
+            f"cannot reach the Ray cluster at {address} ({error}); start its head "
+            "(ray start --head) or fix --ray-address"
+        ) from None
 
 
 def start_ray(address: str | None, keep: set[int], token_path: Path) -> tuple[str | None, subprocess.Popen | None]:
@@ -304,11 +357,18 @@ def start_ray(address: str | None, keep: set[int], token_path: Path) -> tuple[st
     if address:
         context = ray.init(address=address, log_to_driver=False)
     else:
-        context = ray.init(address="local", num_cpus=os.cpu_count() or 2, include_dashboard=None,
-                           dashboard_host="127.0.0.1", log_to_driver=False, configure_logging=False)
+        context = ray.init(
+            address="local",
+            num_cpus=os.cpu_count() or 2,
+            include_dashboard=None,
+            dashboard_host="127.0.0.1",
+            log_to_driver=False,
+            configure_logging=False,
+        )
         local = [str(p.pid) for p in psutil.Process().children(recursive=True) if p.pid not in keep]
-        reaper = subprocess.Popen([sys.executable, "-m", "codesharp_orchestrator.reaper", *local],
-                                  start_new_session=True)
+        reaper = subprocess.Popen(
+            [sys.executable, "-m", "codesharp_orchestrator.reaper", *local], start_new_session=True
+        )
     url = getattr(context, "dashboard_url", None)
     return (f"http://{url}" if url and not url.startswith("http") else url), reaper
 
@@ -336,9 +396,14 @@ class Progress:
 
     def __call__(self, event: dict[str, Any]) -> None:
         kind = event.get("event")
-        _log.info("%s %s", kind, json.dumps({k: v for k, v in event.items() if k not in ("event", "iteration", "skill")},
-                                            default=str)[:2000],
-                  extra={"run": self.run, "event": kind, "iteration": event.get("iteration"), "skill": event.get("skill")})
+        _log.info(
+            "%s %s",
+            kind,
+            json.dumps({k: v for k, v in event.items() if k not in ("event", "iteration", "skill")}, default=str)[
+                :2000
+            ],
+            extra={"run": self.run, "event": kind, "iteration": event.get("iteration"), "skill": event.get("skill")},
+        )
         if self.as_json:
             print(json.dumps(event), flush=True)
             return
@@ -352,16 +417,23 @@ class Progress:
             self.state["sps"] = f"{event.get('sps', 0):.0f}"
         elif kind == "resumed":
             step = event["learner_restored_from"]
-            self.bar.write(f"resuming at iteration {event['iteration']}; the learner "
-                           + (f"restored its checkpoint at update {step}" if step is not None else "has no checkpoint yet"))
+            self.bar.write(
+                f"resuming at iteration {event['iteration']}; the learner "
+                + (f"restored its checkpoint at update {step}" if step is not None else "has no checkpoint yet")
+            )
             for problem in event["restore_problems"]:
                 self.bar.write(f"  {problem}")
         elif kind == "mutation":
-            self.bar.write(f"iteration {event['iteration']}: {event['skill']} improved {event['before']:.2f} -> {event['after']:.2f}")
+            self.bar.write(
+                f"iteration {event['iteration']}: {event['skill']} improved "
+                f"{event['before']:.2f} -> {event['after']:.2f}"
+            )
         elif kind == "evaluated":
             self.bar.write(f"iteration {event['iteration']}: {event['benchmark']} benchmark score {event['score']:.2f}")
         elif kind == "archive_unavailable":
-            self.bar.write(f"the archive has not answered for {event['waited_s']:.0f} s; waiting for it ({event['error']})")
+            self.bar.write(
+                f"the archive has not answered for {event['waited_s']:.0f} s; waiting for it ({event['error']})"
+            )
         elif kind == "evaluation_failed":
             self.bar.write(f"iteration {event['iteration']}: no {event['benchmark']} solver: {event['error']}")
         self.bar.set_postfix(self.state, refresh=True)
@@ -392,22 +464,35 @@ def run_command(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     reaper = None
     try:
-        dashboard, reaper = start_ray(settings.get("ray_address"), keep={archive.process.pid} if archive.process else set(),
-                                      token_path=write_ray_token(settings))
-        where = {"event": "started", "run_dir": str(run_dir), "archive_url": url, "page_url": f"{url}/ui/",
-                 "dashboard_url": dashboard,
-                 "tensorboard_dir": str(run_dir / "tensorboard"), "preset": config.preset,
-                 "iterations": config.loop.iterations, "env_step_budget": config.env_step_budget,
-                 "fm": settings["fm"]["backend"]}
+        dashboard, reaper = start_ray(
+            settings.get("ray_address"),
+            keep={archive.process.pid} if archive.process else set(),
+            token_path=write_ray_token(settings),
+        )
+        where = {
+            "event": "started",
+            "run_dir": str(run_dir),
+            "archive_url": url,
+            "page_url": f"{url}/ui/",
+            "dashboard_url": dashboard,
+            "tensorboard_dir": str(run_dir / "tensorboard"),
+            "preset": config.preset,
+            "iterations": config.loop.iterations,
+            "env_step_budget": config.env_step_budget,
+            "fm": settings["fm"]["backend"],
+        }
         if args.json:
             print(json.dumps(where), flush=True)
         else:
-            print(f"codesharp run ({config.preset} preset, {settings['fm']['backend']} FM, "
-                  f"{config.env_step_budget:.3g} training steps) in {run_dir}\n"
-                  f"  archive      {url}   (try: curl {url}/v1/skills)\n"
-                  f"  page         {url}/ui/   (the skill DAG, code, proposals, scores; live)\n"
-                  f"  dashboard    {dashboard or 'not available (pip install ray[default])'}\n"
-                  f"  tensorboard  tensorboard --logdir {run_dir / 'tensorboard'}", flush=True)
+            print(
+                f"codesharp run ({config.preset} preset, {settings['fm']['backend']} FM, "
+                f"{config.env_step_budget:.3g} training steps) in {run_dir}\n"
+                f"  archive      {url}   (try: curl {url}/v1/skills)\n"
+                f"  page         {url}/ui/   (the skill DAG, code, proposals, scores; live)\n"
+                f"  dashboard    {dashboard or 'not available (pip install ray[default])'}\n"
+                f"  tensorboard  tensorboard --logdir {run_dir / 'tensorboard'}",
+                flush=True,
+            )
         summary = asyncio.run(_run(config, settings, url, args.json))
         print(json.dumps({"event": "finished", **summary}), flush=True)
         return 0
@@ -448,8 +533,14 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
         learner = await actors.learner.status.remote()
         restored = learner["restored_from"]
         if first > 1 or restored is not None:
-            progress({"event": "resumed", "iteration": first, "learner_restored_from": restored,
-                      "restore_problems": learner["restore_problems"]})
+            progress(
+                {
+                    "event": "resumed",
+                    "iteration": first,
+                    "learner_restored_from": restored,
+                    "restore_problems": learner["restore_problems"],
+                }
+            )
         run = await archive.create_run(_run_record(settings, config))
         orchestrator.run_id = run.id
         log = None
@@ -469,18 +560,28 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
         await archive.update_run(run.id, RunStatus.completed)
         skills = [k async for k in archive.iter_skills(limit=500)]
         status = await actors.learner.status.remote()
-    return {"run_dir": run_dir, "archive_url": url, "iterations": config.loop.iterations, "first_iteration": first,
-            "skills_before": size_before, "skills_after": len(skills), "learner_updates": status["updates"],
-            "env_steps": status["env_steps"], "learner_restored_from": status["restored_from"],
-            "compile_s": {t: c["seconds"] for t, c in orchestrator.compiles.items()},
-            "archive_programs": {t: c["archive_programs"] for t, c in orchestrator.compiles.items()},
-            "compile_s_total": round(sum(c["seconds"] for c in orchestrator.compiles.values()), 1),
-            "elapsed_s": round(time.monotonic() - started, 1)}
+    return {
+        "run_dir": run_dir,
+        "archive_url": url,
+        "iterations": config.loop.iterations,
+        "first_iteration": first,
+        "skills_before": size_before,
+        "skills_after": len(skills),
+        "learner_updates": status["updates"],
+        "env_steps": status["env_steps"],
+        "learner_restored_from": status["restored_from"],
+        "compile_s": {t: c["seconds"] for t, c in orchestrator.compiles.items()},
+        "archive_programs": {t: c["archive_programs"] for t, c in orchestrator.compiles.items()},
+        "compile_s_total": round(sum(c["seconds"] for c in orchestrator.compiles.values()), 1),
+        "elapsed_s": round(time.monotonic() - started, 1),
+    }
 
 
 def _run_record(settings: dict[str, Any], config):
     from codesharp.config import config_dict
     from codesharp.schemas.archive import RunCreate
 
-    return RunCreate(client_key=f"run/{Path(settings['run_dir']).name}/{time.time_ns()}",
-                     config={"preset": config.preset, "fm": settings["fm"], "config": config_dict(config)})
+    return RunCreate(
+        client_key=f"run/{Path(settings['run_dir']).name}/{time.time_ns()}",
+        config={"preset": config.preset, "fm": settings["fm"], "config": config_dict(config)},
+    )

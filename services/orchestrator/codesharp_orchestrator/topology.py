@@ -19,7 +19,9 @@ def evaluator_cpus(cluster_cpus: float, evaluators: int, sandbox_workers: int) -
     return max(0.05, min(EVALUATOR_CPUS, left / max(1, evaluators)))
 
 
-def gpu_shares(cluster_gpus: float, evaluators: int, learner: float = -1.0, evaluator: float = -1.0) -> tuple[float, float]:
+def gpu_shares(
+    cluster_gpus: float, evaluators: int, learner: float = -1.0, evaluator: float = -1.0
+) -> tuple[float, float]:
     """GPUs of the learner and of each evaluator: the configured values, or for -1 from the
     cluster's GPUs (the learner 1 when there are 2 or more, half of a single one; the
     evaluators an even share of the rest, at most 0.5 each; none without GPUs)."""
@@ -36,30 +38,42 @@ def _on_gpus(actor, cpus: float, gpus: float):
     if not gpus:
         return actor.options(num_cpus=cpus)
     fraction = f"{0.9 * min(1.0, gpus):.2f}"
-    return actor.options(num_cpus=cpus, num_gpus=gpus, runtime_env={"env_vars": {"XLA_PYTHON_CLIENT_MEM_FRACTION": fraction}})
+    return actor.options(
+        num_cpus=cpus, num_gpus=gpus, runtime_env={"env_vars": {"XLA_PYTHON_CLIENT_MEM_FRACTION": fraction}}
+    )
 
 
 def create_actors(config: RunConfig, settings: dict[str, Any], url: str) -> Actors:
     import ray
+
     from codesharp_sandbox.pool import SandboxPool
     from codesharp_sandbox.runner import SandboxLimits
 
     key, token, run_dir, loop = settings["key"], settings["token"], settings["run_dir"], config.loop
     cpus = evaluator_cpus(ray.cluster_resources().get("CPU", 1.0), loop.evaluators, loop.sandbox_workers)
-    learner_gpus, evaluator_gpus = gpu_shares(ray.cluster_resources().get("GPU", 0.0), loop.evaluators,
-                                              loop.learner_gpus, loop.evaluator_gpus)
-    sandbox = SandboxPool(loop.sandbox_workers, SandboxLimits(rows=config.certified_rows()), key=key,
-                          cpus_per_worker=SANDBOX_CPUS, hidden=[run_dir])
+    learner_gpus, evaluator_gpus = gpu_shares(
+        ray.cluster_resources().get("GPU", 0.0), loop.evaluators, loop.learner_gpus, loop.evaluator_gpus
+    )
+    sandbox = SandboxPool(
+        loop.sandbox_workers,
+        SandboxLimits(rows=config.certified_rows()),
+        key=key,
+        cpus_per_worker=SANDBOX_CPUS,
+        hidden=[run_dir],
+    )
 
     def fm(role: str, workers=None):
         return FMActor.remote(role, settings["fm"], url, token, run_dir, loop, workers)
 
     actors = Actors(
-        proposer=fm("proposer"), implementor=fm("implementor", sandbox.workers), judge=fm("judge"),
+        proposer=fm("proposer"),
+        implementor=fm("implementor", sandbox.workers),
+        judge=fm("judge"),
         mutator=fm("mutator"),
-        learner=_on_gpus(LearnerActor, LEARNER_CPUS, learner_gpus).remote(config, run_dir, key, url, token, settings["seed"]),
-        evaluators=[_on_gpus(EvaluatorActor, cpus, evaluator_gpus).remote(config, key)
-                    for _ in range(loop.evaluators)],
+        learner=_on_gpus(LearnerActor, LEARNER_CPUS, learner_gpus).remote(
+            config, run_dir, key, url, token, settings["seed"]
+        ),
+        evaluators=[_on_gpus(EvaluatorActor, cpus, evaluator_gpus).remote(config, key) for _ in range(loop.evaluators)],
         sandbox=sandbox,
     )
     sandbox.wait_ready()

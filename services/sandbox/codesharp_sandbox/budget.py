@@ -24,8 +24,16 @@ FORMAT = 1
 
 
 def _cache_path(rows: int) -> str:
-    identity = json.dumps([FORMAT, rows, version("jax"), version("jaxlib"), states.craftax_version(),
-                           [code for _, _, code in library_sources()]])
+    identity = json.dumps(
+        [
+            FORMAT,
+            rows,
+            version("jax"),
+            version("jaxlib"),
+            states.craftax_version(),
+            [code for _, _, code in library_sources()],
+        ]
+    )
     digest = hashlib.sha256(identity.encode()).hexdigest()[:16]
     return os.path.join(states.DEFAULT_DIR, f"library-cost-{rows}-{digest}.json")
 
@@ -39,23 +47,36 @@ def reference(rows: int, timeout_s: float = 600) -> EvaluationCost:
             return EvaluationCost(**json.load(file))
     except (OSError, ValueError, TypeError):
         pass
-    print(f"codesharp sandbox: measuring the paper library's cost at {rows:,} transitions, once per machine "
-          f"(about 10 s): {path}", file=sys.stderr, flush=True)
+    print(
+        f"codesharp sandbox: measuring the paper library's cost at {rows:,} transitions, once per machine "
+        f"(about 10 s): {path}",
+        file=sys.stderr,
+        flush=True,
+    )
     started = time.perf_counter()
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    done = subprocess.run([sys.executable, "-m", "codesharp_sandbox.budget", str(rows)], timeout=timeout_s, env=env,
-                          capture_output=True, text=True)
+    done = subprocess.run(
+        [sys.executable, "-m", "codesharp_sandbox.budget", str(rows)],
+        timeout=timeout_s,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     if done.returncode != 0:
-        raise RuntimeError(f"measuring the library's cost failed (status {done.returncode}): "
-                           f"{done.stderr.strip()[-2000:]}")
+        raise RuntimeError(
+            f"measuring the library's cost failed (status {done.returncode}): {done.stderr.strip()[-2000:]}"
+        )
     cost = EvaluationCost(**json.loads(done.stdout.strip().splitlines()[-1]))
     os.makedirs(os.path.dirname(path), exist_ok=True)
     partial = f"{path}.{os.getpid()}.tmp"
     with open(partial, "w", encoding="utf-8") as file:
         json.dump(cost.as_dict(), file)
     os.replace(partial, path)
-    print(f"codesharp sandbox: library cost measured in {time.perf_counter() - started:.0f} s", file=sys.stderr,
-          flush=True)
+    print(
+        f"codesharp sandbox: library cost measured in {time.perf_counter() - started:.0f} s",
+        file=sys.stderr,
+        flush=True,
+    )
     return cost
 
 

@@ -38,7 +38,14 @@ import jax
 import numpy as np
 
 from codesharp.sharp.artifact import (
-    INT32_MAX, MAX_CONDITIONS, ArtifactError, ArtifactTooLarge, constant_index, export_skill, input_paths, load_artifact,
+    INT32_MAX,
+    MAX_CONDITIONS,
+    ArtifactError,
+    ArtifactTooLarge,
+    constant_index,
+    export_skill,
+    input_paths,
+    load_artifact,
     template_of,
 )
 from codesharp.sharp.compiler import keeps_promise
@@ -46,7 +53,6 @@ from codesharp.sharp.cost import CostBudget, EvaluationCost, evaluation_cost
 from codesharp.sharp.policy import MAX_REWARD, restricted_namespace, valid_assigned_reward
 from codesharp.sharp.skill import REQUIRED_ATTRIBUTES, kept_state
 from codesharp.sharp.static_check import StaticRejection, validate_source
-
 
 MAX_ERROR_CHARS = 2_000  # a failure's message, whatever the code put in it (a value's repr can be megabytes)
 
@@ -125,8 +131,9 @@ def _instantiate(source: str, class_name: str):
     if not isinstance(index, int) or isinstance(index, bool) or not 0 <= index <= INT32_MAX:
         raise CheckFailure("instantiate", f"parent_skill_index must be a non-negative int, got {index!r}")
     if not valid_assigned_reward(program.assigned_reward):
-        raise CheckFailure("instantiate", f"assigned_reward must be a number in (0, {MAX_REWARD:g}], "
-                           f"got {program.assigned_reward!r}")
+        raise CheckFailure(
+            "instantiate", f"assigned_reward must be a number in (0, {MAX_REWARD:g}], got {program.assigned_reward!r}"
+        )
     conds, prereqs = program.cond_fns, program.prereq_fns
     if not isinstance(conds, tuple) or not isinstance(prereqs, tuple):
         raise CheckFailure("instantiate", "cond_fns and prereq_fns must be tuples (of lambdas taking states)")
@@ -164,7 +171,11 @@ def _check_functions(program, state) -> list[int]:
 
 
 def _spec(tree) -> str:
-    return str(jax.tree.map(lambda leaf: f"{getattr(leaf, 'dtype', type(leaf).__name__)}{list(getattr(leaf, 'shape', []))}", tree))
+    return str(
+        jax.tree.map(
+            lambda leaf: f"{getattr(leaf, 'dtype', type(leaf).__name__)}{list(getattr(leaf, 'shape', []))}", tree
+        )
+    )
 
 
 def _traced_prerequisite(fn, states, what: str, position: int) -> int:
@@ -184,6 +195,7 @@ def _traced_prerequisite(fn, states, what: str, position: int) -> int:
 
 def _export(program, template):
     """The skill's artifact, loaded back as programs will load it."""
+
     def export():
         try:
             artifact = export_skill(program, template)
@@ -199,8 +211,11 @@ def _export(program, template):
 def check_cost(loaded, template, budget: CostBudget) -> EvaluationCost:
     """The cost of ``loaded``'s evaluation at ``budget.rows`` transitions, or a failure
     saying which bounds it exceeds."""
-    cost = _guard("resources", f"compiling the skill for a batch of {budget.rows:,} transitions",
-                  lambda: evaluation_cost(loaded, template, budget.rows))
+    cost = _guard(
+        "resources",
+        f"compiling the skill for a batch of {budget.rows:,} transitions",
+        lambda: evaluation_cost(loaded, template, budget.rows),
+    )
     if (excess := budget.excess(cost)) is not None:
         raise CheckFailure("resources", excess)
     return cost
@@ -209,8 +224,9 @@ def check_cost(loaded, template, budget: CostBudget) -> EvaluationCost:
 def _run_artifact(loaded, template, prev, cur, resets: int) -> float:
     leaves = dict(zip(input_paths(template), jax.tree_util.tree_leaves((prev, cur)), strict=True))
     run = jax.jit(loaded.evaluate)
-    _conds, reward, done = _guard("export", "running the exported skill on real transitions",
-                                  lambda: jax.block_until_ready(run(leaves)))
+    _conds, reward, done = _guard(
+        "export", "running the exported skill on real transitions", lambda: jax.block_until_ready(run(leaves))
+    )
     reward, done = np.asarray(reward), np.asarray(done)
     check_reward_promise(reward, done, loaded.assigned_reward)
     return float(np.mean(done[:resets]))
@@ -229,8 +245,11 @@ def check_reward_promise(reward: np.ndarray, done: np.ndarray, assigned: float) 
         problem = f"a reward of {float(reward.max()):g}, above its assigned_reward {assigned:g}"
     else:
         problem = f"a reward of {float(np.abs(reward[~done]).max()):g} on a transition where it does not succeed"
-    raise CheckFailure("types", f"_finalize returns {problem} on a real transition; a skill pays at most its "
-                       "assigned_reward and only when it succeeds: reward = jnp.where(success, self.assigned_reward, 0.0)")
+    raise CheckFailure(
+        "types",
+        f"_finalize returns {problem} on a real transition; a skill pays at most its "
+        "assigned_reward and only when it succeeds: reward = jnp.where(success, self.assigned_reward, 0.0)",
+    )
 
 
 def check_archive(index: int, prerequisites: list[int], archive: dict[int, list[int]]) -> None:
@@ -273,8 +292,11 @@ def run_checks(code: str, archive: dict[int, list[int]] | None, batch, budget: C
         template = template_of(cur)  # the states' shapes: no trace of Craftax per check process
         artifact, loaded = _export(program, template)
         if list(loaded.prerequisites) != result["prerequisites"]:
-            raise CheckFailure("export", "the exported skill's prerequisites differ from its traced ones; "
-                               "a skill must behave the same every time it is traced")
+            raise CheckFailure(
+                "export",
+                "the exported skill's prerequisites differ from its traced ones; "
+                "a skill must behave the same every time it is traced",
+            )
         timings["export_s"] = time.perf_counter() - started - sum(timings.values())
         result["cost"] = {"rows": budget.rows, **check_cost(loaded, template, budget).as_dict()}
         timings["cost_s"] = time.perf_counter() - started - sum(timings.values())

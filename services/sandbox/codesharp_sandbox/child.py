@@ -132,8 +132,13 @@ def apply_limits(limits: dict) -> dict:
     }
     for which, value in table.items():
         resource.setrlimit(which, value)
-    return {"cpu_s": limits["cpu_s"], "memory_mb": limits["memory_mb"], "file_size_mb": limits["file_size_mb"],
-            "open_files": limits["open_files"], "processes": limits["processes"]}
+    return {
+        "cpu_s": limits["cpu_s"],
+        "memory_mb": limits["memory_mb"],
+        "file_size_mb": limits["file_size_mb"],
+        "open_files": limits["open_files"],
+        "processes": limits["processes"],
+    }
 
 
 def _warm_up(run_checks, batch, budget) -> None:

@@ -13,18 +13,27 @@ def register(subparsers) -> None:
     commands = sandbox.add_subparsers(dest="sandbox_command", metavar="ACTION")
     commands.required = True
     check = commands.add_parser(
-        "check", help="statically and dynamically check one skill file; exit 0 accepted, 1 rejected",
+        "check",
+        help="statically and dynamically check one skill file; exit 0 accepted, 1 rejected",
     )
     check.add_argument("file", help="a Python file holding one skill class in the paper's template")
     check.add_argument("--archive", help="archive URL, export file or /v1/graph file: check prerequisite indices")
     check.add_argument("--timeout", type=float, default=60.0, help="wall-clock seconds for the check")
     check.add_argument("--memory-mb", type=int, default=4096, help="data-segment limit of the check")
-    check.add_argument("--rows", type=int, default=DEFAULT_ROWS,
-                       help="batch of transitions the skill's cost is bounded at and certified for: at least the "
-                            "learner's environments plus its reset pool")
-    check.add_argument("--cost-factor", type=float, default=DEFAULT_COST_FACTOR,
-                       help="the cost bound, as a multiple of the paper library's heaviest skill in FLOPs, bytes "
-                            "accessed and memory at the same batch")
+    check.add_argument(
+        "--rows",
+        type=int,
+        default=DEFAULT_ROWS,
+        help="batch of transitions the skill's cost is bounded at and certified for: at least the "
+        "learner's environments plus its reset pool",
+    )
+    check.add_argument(
+        "--cost-factor",
+        type=float,
+        default=DEFAULT_COST_FACTOR,
+        help="the cost bound, as a multiple of the paper library's heaviest skill in FLOPs, bytes "
+        "accessed and memory at the same batch",
+    )
     add_json_option(check)
     check.set_defaults(func=check_command)
 
@@ -42,8 +51,9 @@ def check_command(args: argparse.Namespace) -> int:
         return 2
     try:
         archive = archive_view.load(args.archive) if args.archive else None
-        limits = SandboxLimits(timeout_s=args.timeout, memory_mb=args.memory_mb, rows=args.rows,
-                               cost_factor=args.cost_factor)
+        limits = SandboxLimits(
+            timeout_s=args.timeout, memory_mb=args.memory_mb, rows=args.rows, cost_factor=args.cost_factor
+        )
     except Exception as error:  # noqa: BLE001 - unreadable archive or bad limits: say so and stop
         print(f"cannot use --archive {args.archive}: {error}" if args.archive else str(error), file=sys.stderr)
         return 2

@@ -33,10 +33,21 @@ def _rss_mb(pid: int) -> float:
 class SandboxWorker:
     """One sandbox runner in its own Ray worker process."""
 
-    def __init__(self, limits: dict[str, Any], key: str | None, states_path: str | None, hidden: Sequence[str] = (),
-                 budget: dict | None = None):
-        self.runner = SandboxRunner(SandboxLimits(**limits), states_path=states_path, key=key, hidden=hidden,
-                                    budget=CostBudget.from_dict(budget) if budget else None)
+    def __init__(
+        self,
+        limits: dict[str, Any],
+        key: str | None,
+        states_path: str | None,
+        hidden: Sequence[str] = (),
+        budget: dict | None = None,
+    ):
+        self.runner = SandboxRunner(
+            SandboxLimits(**limits),
+            states_path=states_path,
+            key=key,
+            hidden=hidden,
+            budget=CostBudget.from_dict(budget) if budget else None,
+        )
 
     def ready(self) -> bool:
         """Block until the warm child is ready to take code."""
@@ -55,8 +66,15 @@ class SandboxPool:
     """``size`` sandbox workers on the connected Ray cluster (``hidden``: directories their
     check processes must not see, e.g. the run directory)."""
 
-    def __init__(self, size: int, limits: SandboxLimits | None = None, key: str | None = None,
-                 states_path: str | None = None, cpus_per_worker: float = 1.0, hidden: Sequence[str] = ()):
+    def __init__(
+        self,
+        size: int,
+        limits: SandboxLimits | None = None,
+        key: str | None = None,
+        states_path: str | None = None,
+        cpus_per_worker: float = 1.0,
+        hidden: Sequence[str] = (),
+    ):
         if size < 1:
             raise ValueError(f"a sandbox pool needs at least one worker, got {size}")
         from codesharp_sandbox import budget, states
@@ -65,8 +83,10 @@ class SandboxPool:
         path = states.ensure(states_path)  # once, here, not in every worker
         measured = budget.budget(limits.rows, limits.cost_factor).as_dict()  # likewise
         options = {"num_cpus": cpus_per_worker}
-        self.workers = [SandboxWorker.options(**options).remote(asdict(limits), key, path, list(hidden), measured)
-                        for _ in range(size)]
+        self.workers = [
+            SandboxWorker.options(**options).remote(asdict(limits), key, path, list(hidden), measured)
+            for _ in range(size)
+        ]
         self._idle: asyncio.Queue | None = None
 
     @classmethod

@@ -63,8 +63,10 @@ class SandboxLimits:
             if value <= 0:
                 raise ValueError(f"sandbox limit {name} must be positive, got {value}")
         if self.cost_factor < 1:
-            raise ValueError(f"sandbox limit cost_factor must be at least 1 (a multiple of the library's heaviest "
-                             f"skill), got {self.cost_factor}")
+            raise ValueError(
+                f"sandbox limit cost_factor must be at least 1 (a multiple of the library's heaviest "
+                f"skill), got {self.cost_factor}"
+            )
 
 
 def _clean_environment(workdir: str) -> dict[str, str]:
@@ -86,8 +88,12 @@ def secret_directories(extra: Sequence[str] = ()) -> list[str]:
     this project's caches (compile cache, sandbox states), Ray's token directory and its
     temporary directory (sessions, sockets, logs)."""
     home = os.path.expanduser("~")
-    candidates = [*extra, os.path.join(home, ".cache", "codesharp"), os.path.join(home, ".ray"),
-                  os.environ.get("RAY_TMPDIR") or os.path.join(tempfile.gettempdir(), "ray")]
+    candidates = [
+        *extra,
+        os.path.join(home, ".cache", "codesharp"),
+        os.path.join(home, ".ray"),
+        os.environ.get("RAY_TMPDIR") or os.path.join(tempfile.gettempdir(), "ray"),
+    ]
     found = []
     for path in candidates:
         path = os.path.realpath(path)
@@ -111,10 +117,24 @@ class _Child:
         states_fd = os.open(states_path, os.O_RDONLY)  # its own offset; the child cannot see the path
         try:
             self.process = subprocess.Popen(
-                [sys.executable, "-I", "-m", "codesharp_sandbox.child", str(states_fd), json.dumps(asdict(limits)),
-                 json.dumps(self.hidden), json.dumps(budget.as_dict())],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, pass_fds=(states_fd,),
-                cwd=self.workdir, env=_clean_environment(self.workdir), start_new_session=True, close_fds=True,
+                [
+                    sys.executable,
+                    "-I",
+                    "-m",
+                    "codesharp_sandbox.child",
+                    str(states_fd),
+                    json.dumps(asdict(limits)),
+                    json.dumps(self.hidden),
+                    json.dumps(budget.as_dict()),
+                ],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                pass_fds=(states_fd,),
+                cwd=self.workdir,
+                env=_clean_environment(self.workdir),
+                start_new_session=True,
+                close_fds=True,
             )
         finally:
             os.close(states_fd)
@@ -231,8 +251,14 @@ def _death_reason(returncode: int | None) -> str:
 
 def rejection(stage: str, error: str, source: str, **extra: Any) -> dict[str, Any]:
     result: dict[str, Any] = {
-        "ok": False, "stage": stage, "error": error, "warnings": [], "traceback": "",
-        "source": source, "content_hash": source_hash(source), "checker": CHECKER,
+        "ok": False,
+        "stage": stage,
+        "error": error,
+        "warnings": [],
+        "traceback": "",
+        "source": source,
+        "content_hash": source_hash(source),
+        "checker": CHECKER,
     }
     result.update(extra)
     return result
@@ -252,9 +278,16 @@ class SandboxRunner:
     certificate names its rows.
     """
 
-    def __init__(self, limits: SandboxLimits | None = None, states_path: str | None = None,
-                 key: str | None = None, warm: bool = True, allow_weak_isolation: bool | None = None,
-                 hidden: Sequence[str] = (), budget: CostBudget | None = None):
+    def __init__(
+        self,
+        limits: SandboxLimits | None = None,
+        states_path: str | None = None,
+        key: str | None = None,
+        warm: bool = True,
+        allow_weak_isolation: bool | None = None,
+        hidden: Sequence[str] = (),
+        budget: CostBudget | None = None,
+    ):
         self.limits = limits or SandboxLimits()
         self.states_path = states.ensure(states_path)
         self.budget = budget or cost_budget.budget(self.limits.rows, self.limits.cost_factor)
@@ -277,7 +310,8 @@ class SandboxRunner:
         except StaticRejection as error:
             source = normalise_source(code) if isinstance(code, str) else ""
             return CheckResult.model_validate(
-                rejection(error.stage, str(error), source, timings={"total_s": time.perf_counter() - started}))
+                rejection(error.stage, str(error), source, timings={"total_s": time.perf_counter() - started})
+            )
         static_s = time.perf_counter() - started
         with self._lock:
             child = self._ready_child(self._standby)
@@ -288,20 +322,28 @@ class SandboxRunner:
                 self._standby = _Child(self.states_path, self.limits, self.hidden, self.budget)
         result.update(source=validated.source, content_hash=validated.content_hash, checker=CHECKER)
         result.setdefault("class_name", validated.class_name)
-        result["timings"].update(static_s=round(static_s, 4), wait_ready_s=round(waited, 4),
-                                 total_s=round(time.perf_counter() - started, 4))
+        result["timings"].update(
+            static_s=round(static_s, 4), wait_ready_s=round(waited, 4), total_s=round(time.perf_counter() - started, 4)
+        )
         try:
             checked = CheckResult.model_validate(result)
         except ValidationError as error:  # the child's answer is not a verdict: nothing it says is kept
             first = error.errors()[0]
-            return CheckResult.model_validate(rejection(
-                "resources", f"the check process answered something that is not a verdict "
-                f"({'.'.join(map(str, first['loc']))}: {first['msg']})", validated.source, timings=result["timings"],
-                isolation=result["isolation"]))
+            return CheckResult.model_validate(
+                rejection(
+                    "resources",
+                    f"the check process answered something that is not a verdict "
+                    f"({'.'.join(map(str, first['loc']))}: {first['msg']})",
+                    validated.source,
+                    timings=result["timings"],
+                    isolation=result["isolation"],
+                )
+            )
         if checked.ok and self.key:
             level = "weak" if checked.isolation.get("weak") else "strict"
-            certificate = certify(validated.content_hash, artifact_hash(checked.artifact), self.key, level,
-                                  self.budget.rows)
+            certificate = certify(
+                validated.content_hash, artifact_hash(checked.artifact), self.key, level, self.budget.rows
+            )
             checked = checked.model_copy(update={"certificate": certificate})
         return checked
 
@@ -324,7 +366,8 @@ class SandboxRunner:
             child.kill()
             raise SandboxUnavailable(
                 f"refusing to check code: the sandbox process is not isolated ({shortfall}); fix the host (user "
-                f"namespaces, root) or set {WEAK_ISOLATION_ENV}=1 to accept weaker isolation, recorded on every result")
+                f"namespaces, root) or set {WEAK_ISOLATION_ENV}=1 to accept weaker isolation, recorded on every result"
+            )
         child.isolation = {**child.isolation, "weak": shortfall}
         return child
 
@@ -341,17 +384,32 @@ class SandboxRunner:
         finally:
             child.kill()
         if result is not None and result.get("oversized"):
-            result = rejection("resources", (
-                f"the check's answer was over {MAX_MESSAGE_BYTES:,} bytes (a skill's result, artifact included, "
-                "is far smaller); keep constants and values small"), source)
+            result = rejection(
+                "resources",
+                (
+                    f"the check's answer was over {MAX_MESSAGE_BYTES:,} bytes (a skill's result, artifact included, "
+                    "is far smaller); keep constants and values small"
+                ),
+                source,
+            )
         elif result is None and timed_out:
-            result = rejection("timeout", (
-                f"the check did not finish within {self.limits.timeout_s:.0f} s and was killed; look for endless "
-                "or very long loops, huge constants, or programs that take too long to compile"), source)
+            result = rejection(
+                "timeout",
+                (
+                    f"the check did not finish within {self.limits.timeout_s:.0f} s and was killed; look for endless "
+                    "or very long loops, huge constants, or programs that take too long to compile"
+                ),
+                source,
+            )
         elif result is None:
-            result = rejection("resources", (
-                f"the check process stopped before answering: {_death_reason(child.process.returncode)}; "
-                f"stay within {self.limits.memory_mb} MiB of memory and {self.limits.cpu_s} s of CPU"), source)
+            result = rejection(
+                "resources",
+                (
+                    f"the check process stopped before answering: {_death_reason(child.process.returncode)}; "
+                    f"stay within {self.limits.memory_mb} MiB of memory and {self.limits.cpu_s} s of CPU"
+                ),
+                source,
+            )
         result["isolation"] = child.isolation  # as the parent saw it (with "weak" where allowed)
         result["timings"] = {**result.get("timings", {}), "check_s": round(elapsed, 4)}
         return result

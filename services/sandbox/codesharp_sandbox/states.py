@@ -88,13 +88,25 @@ def generate(path: str) -> None:
     prev = jax.tree.map(pick, resets, prev)
     cur = jax.tree.map(pick, resets, cur)
     late_keys = jax.random.split(jax.random.PRNGKey(7), LATE)
-    late = jax.jit(jax.vmap(lambda k, s: play_for(k, s, LATE_STEPS)))(late_keys, jax.tree.map(lambda x: x[:LATE], resets))
+    late = jax.jit(jax.vmap(lambda k, s: play_for(k, s, LATE_STEPS)))(
+        late_keys, jax.tree.map(lambda x: x[:LATE], resets)
+    )
     played = (jax.tree.map(lambda x: x[RESETS:], prev), jax.tree.map(lambda x: x[RESETS:], cur))
-    varied = [late] + [tuple(edit(s) for s in played) for edit in (_on_level(1), _on_level(2), _exhausted, _full_inventory)]
+    varied = [late] + [
+        tuple(edit(s) for s in played) for edit in (_on_level(1), _on_level(2), _exhausted, _full_inventory)
+    ]
     prev = jax.tree.map(lambda *xs: jnp.concatenate(xs), prev, *(p for p, _ in varied))
     cur = jax.tree.map(lambda *xs: jnp.concatenate(xs), cur, *(c for _, c in varied))
-    arrays = {f"prev:{jax.tree_util.keystr(path)}": np.asarray(leaf) for path, leaf in jax.tree_util.tree_leaves_with_path(prev)}
-    arrays.update({f"cur:{jax.tree_util.keystr(path)}": np.asarray(leaf) for path, leaf in jax.tree_util.tree_leaves_with_path(cur)})
+    arrays = {
+        f"prev:{jax.tree_util.keystr(path)}": np.asarray(leaf)
+        for path, leaf in jax.tree_util.tree_leaves_with_path(prev)
+    }
+    arrays.update(
+        {
+            f"cur:{jax.tree_util.keystr(path)}": np.asarray(leaf)
+            for path, leaf in jax.tree_util.tree_leaves_with_path(cur)
+        }
+    )
     arrays[VERSION_KEY] = np.asarray(craftax_version())
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     partial = f"{path}.{os.getpid()}.tmp.npz"
@@ -105,6 +117,7 @@ def generate(path: str) -> None:
 
 def _on_level(level: int):
     """States moved to dungeon ``level`` (the worlds of every level are in the state)."""
+
     def move(states):
         return states.replace(player_level=states.player_level * 0 + level)
 
@@ -114,8 +127,9 @@ def _on_level(level: int):
 def _exhausted(states):
     """The lowest health the floor allows, and nothing to eat, drink or rest on."""
     zero = states.player_food * 0
-    return states.replace(player_health=states.player_health * 0 + 1, player_food=zero, player_drink=zero,
-                          player_energy=zero)
+    return states.replace(
+        player_health=states.player_health * 0 + 1, player_food=zero, player_drink=zero, player_energy=zero
+    )
 
 
 def _full_inventory(states):
@@ -134,12 +148,19 @@ def ensure(path: str | None = None, timeout_s: float = 600) -> str:
         return PACKAGED
     path = path or default_path()
     if not os.path.exists(path):
-        print(f"codesharp sandbox: generating the batch of real Craftax states every check runs on, once per machine "
-              f"(compiling Craftax takes a minute or more on a CPU): {path}", file=sys.stderr, flush=True)
+        print(
+            f"codesharp sandbox: generating the batch of real Craftax states every check runs on, once per machine "
+            f"(compiling Craftax takes a minute or more on a CPU): {path}",
+            file=sys.stderr,
+            flush=True,
+        )
         started = time.perf_counter()
         subprocess.run([sys.executable, "-m", "codesharp_sandbox.states", path], check=True, timeout=timeout_s)
-        print(f"codesharp sandbox: state batch ready after {time.perf_counter() - started:.0f} s", file=sys.stderr,
-              flush=True)
+        print(
+            f"codesharp sandbox: state batch ready after {time.perf_counter() - started:.0f} s",
+            file=sys.stderr,
+            flush=True,
+        )
     return path
 
 
@@ -166,7 +187,9 @@ def load(path):
     try:
         return _rebuild(EnvState, arrays, "prev:"), _rebuild(EnvState, arrays, "cur:"), RESETS
     except KeyError as missing:
-        raise ValueError(f"{path} does not match this Craftax version (no {missing}); delete it to regenerate") from None
+        raise ValueError(
+            f"{path} does not match this Craftax version (no {missing}); delete it to regenerate"
+        ) from None
 
 
 if __name__ == "__main__":  # python -m codesharp_sandbox.states PATH | --package

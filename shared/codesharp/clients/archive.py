@@ -108,7 +108,9 @@ OutageHandler = Callable[["ArchiveUnavailable", float], None]
 
 
 def _log_outage(error: "ArchiveUnavailable", waited_s: float) -> None:
-    logging.getLogger("codesharp.archive").warning("the archive has not answered for %.0f s; waiting: %s", waited_s, error)
+    logging.getLogger("codesharp.archive").warning(
+        "the archive has not answered for %.0f s; waiting: %s", waited_s, error
+    )
 
 
 class _Patience:
@@ -163,10 +165,17 @@ class _Endpoints:
         return self._run(Call("POST", "/v1/import", s.ImportResult, body=body.model_dump(mode="json")))
 
     # skills
-    def list_skills(self, *, category=None, iteration=None, max_iteration=None, cursor=None, limit=None,
-                    artifacts=False):
-        params = _params(category=category, iteration=iteration, max_iteration=max_iteration, cursor=cursor, limit=limit,
-                         artifacts=artifacts or None)
+    def list_skills(
+        self, *, category=None, iteration=None, max_iteration=None, cursor=None, limit=None, artifacts=False
+    ):
+        params = _params(
+            category=category,
+            iteration=iteration,
+            max_iteration=max_iteration,
+            cursor=cursor,
+            limit=limit,
+            artifacts=artifacts or None,
+        )
         return self._run(Call("GET", "/v1/skills", s.SkillPage, params=params))
 
     def get_skill(self, name: str, *, artifacts: bool = False):
@@ -180,14 +189,22 @@ class _Endpoints:
         return self._run(Call("POST", "/v1/skills", s.SkillPublic, body=skill))
 
     def list_versions(self, name: str, *, artifacts: bool = False):
-        return self._run(Call("GET", f"/v1/skills/{name}/versions", _versions, params=_params(artifacts=artifacts or None)))
+        return self._run(
+            Call("GET", f"/v1/skills/{name}/versions", _versions, params=_params(artifacts=artifacts or None))
+        )
 
     def add_version(self, name: str, version: s.VersionCreate):
         return self._run(Call("POST", f"/v1/skills/{name}/versions", s.VersionPublic, body=version))
 
     def quarantine_version(self, name: str, version: int, reason: str):
-        return self._run(Call("PUT", f"/v1/skills/{name}/versions/{version}/quarantine", s.VersionPublic,
-                              body=s.QuarantinePut(reason=reason[:2000])))
+        return self._run(
+            Call(
+                "PUT",
+                f"/v1/skills/{name}/versions/{version}/quarantine",
+                s.VersionPublic,
+                body=s.QuarantinePut(reason=reason[:2000]),
+            )
+        )
 
     def set_elite(self, name: str, version: int):
         return self._run(Call("PUT", f"/v1/skills/{name}/elite", s.SkillPublic, body=s.ElitePut(version=version)))
@@ -197,7 +214,12 @@ class _Endpoints:
 
     def list_success_rates(self, name: str, *, cursor=None, limit=None):
         return self._run(
-            Call("GET", f"/v1/skills/{name}/success-rates", s.Page[s.SuccessRatePublic], params=_params(cursor=cursor, limit=limit))
+            Call(
+                "GET",
+                f"/v1/skills/{name}/success-rates",
+                s.Page[s.SuccessRatePublic],
+                params=_params(cursor=cursor, limit=limit),
+            )
         )
 
     def put_embedding(self, name: str, embedding: s.EmbeddingIn):
@@ -240,7 +262,9 @@ class _Endpoints:
         return self._run(Call("POST", "/v1/iterations", s.IterationPublic, body=iteration))
 
     def list_iterations(self, *, cursor=None, limit=None):
-        return self._run(Call("GET", "/v1/iterations", s.Page[s.IterationPublic], params=_params(cursor=cursor, limit=limit)))
+        return self._run(
+            Call("GET", "/v1/iterations", s.Page[s.IterationPublic], params=_params(cursor=cursor, limit=limit))
+        )
 
     def create_fm_call(self, call: s.FMCallCreate):
         return self._run(Call("POST", "/v1/fm-calls", s.FMCallPublic, body=_with_key(call)))
@@ -266,21 +290,35 @@ class _Endpoints:
         return self._run(Call("GET", "/v1/checkpoints/latest", s.CheckpointPublic, missing_ok=True))
 
     def list_checkpoints(self, *, cursor=None, limit=None):
-        return self._run(Call("GET", "/v1/checkpoints", s.Page[s.CheckpointPublic], params=_params(cursor=cursor, limit=limit)))
+        return self._run(
+            Call("GET", "/v1/checkpoints", s.Page[s.CheckpointPublic], params=_params(cursor=cursor, limit=limit))
+        )
 
     def create_evaluation(self, evaluation: s.EvaluationCreate):
         return self._run(Call("POST", "/v1/evaluations", s.EvaluationPublic, body=_with_key(evaluation)))
 
     def list_evaluations(self, *, benchmark=None, run=None, agent=None, cursor=None, limit=None):
-        return self._run(Call("GET", "/v1/evaluations", s.Page[s.EvaluationPublic],
-                              params=_params(benchmark=benchmark, run=run, agent=agent, cursor=cursor, limit=limit)))
+        return self._run(
+            Call(
+                "GET",
+                "/v1/evaluations",
+                s.Page[s.EvaluationPublic],
+                params=_params(benchmark=benchmark, run=run, agent=agent, cursor=cursor, limit=limit),
+            )
+        )
 
     def create_analysis(self, analysis: s.AnalysisCreate):
         return self._run(Call("POST", "/v1/analyses", s.AnalysisPublic, body=_with_key(analysis)))
 
     def list_analyses(self, *, kind=None, run=None, cursor=None, limit=None):
-        return self._run(Call("GET", "/v1/analyses", s.Page[s.AnalysisPublic],
-                              params=_params(kind=kind, run=run, cursor=cursor, limit=limit)))
+        return self._run(
+            Call(
+                "GET",
+                "/v1/analyses",
+                s.Page[s.AnalysisPublic],
+                params=_params(kind=kind, run=run, cursor=cursor, limit=limit),
+            )
+        )
 
 
 def _signer(token: str | None) -> RequestSigner | None:
@@ -323,7 +361,9 @@ class ArchiveClient(_Endpoints):
     ):
         if token and transport is None:
             transport = ProvingTransport(token)
-        self._http = httpx.Client(base_url=base_url, auth=_signer(token), timeout=_timeout(timeout), transport=transport)
+        self._http = httpx.Client(
+            base_url=base_url, auth=_signer(token), timeout=_timeout(timeout), transport=transport
+        )
         self._retry = _retry_kwargs(attempts, max_wait)
         self._patience = _Patience(patience_s, on_outage)
 
@@ -386,8 +426,9 @@ class AsyncArchiveClient(_Endpoints):
     ):
         if token and transport is None:
             transport = AsyncProvingTransport(token)
-        self._http = httpx.AsyncClient(base_url=base_url, auth=_signer(token), timeout=_timeout(timeout),
-                                       transport=transport)
+        self._http = httpx.AsyncClient(
+            base_url=base_url, auth=_signer(token), timeout=_timeout(timeout), transport=transport
+        )
         self._retry = _retry_kwargs(attempts, max_wait)
         self._patience = _Patience(patience_s, on_outage)
 

@@ -29,8 +29,11 @@ class _Exchange:
         self.challenge = secrets.token_hex(16)
         self.token = token
         self.connection = h11.Connection(h11.CLIENT)
-        request = h11.Request(method="GET", target=f"/v1/identity?challenge={self.challenge}",
-                              headers=[("Host", self.where), ("Accept", "application/json")])
+        request = h11.Request(
+            method="GET",
+            target=f"/v1/identity?challenge={self.challenge}",
+            headers=[("Host", self.where), ("Accept", "application/json")],
+        )
         self.request = self.connection.send(request) + self.connection.send(h11.EndOfMessage())
         self.status, self.body = None, b""
 
@@ -62,8 +65,10 @@ class _Exchange:
         except (ValueError, AttributeError):
             proof = None
         if not (isinstance(proof, str) and secrets.compare_digest(proof, identity_proof(self.token, self.challenge))):
-            raise self._refused("did not prove it holds this client's token (another service on the port, or another "
-                                "run's archive); the token was not sent")
+            raise self._refused(
+                "did not prove it holds this client's token (another service on the port, or another "
+                "run's archive); the token was not sent"
+            )
         if self.connection.our_state is not h11.DONE or self.connection.their_state is not h11.DONE:
             raise self._refused("closed the connection after its proof")
 
@@ -120,14 +125,20 @@ class _AsyncProvingBackend(httpcore.AsyncNetworkBackend):
 
 
 def _pool_options(limits: httpx.Limits) -> dict[str, Any]:
-    return {"max_connections": limits.max_connections, "max_keepalive_connections": limits.max_keepalive_connections,
-            "keepalive_expiry": limits.keepalive_expiry}
+    return {
+        "max_connections": limits.max_connections,
+        "max_keepalive_connections": limits.max_keepalive_connections,
+        "keepalive_expiry": limits.keepalive_expiry,
+    }
+
+
+DEFAULT_LIMITS = httpx.Limits()  # httpx's own defaults
 
 
 class ProvingTransport(httpx.HTTPTransport):
     """httpx's own transport, over connections that prove the service holds ``token``."""
 
-    def __init__(self, token: str, limits: httpx.Limits = httpx.Limits()):
+    def __init__(self, token: str, limits: httpx.Limits = DEFAULT_LIMITS):
         super().__init__(limits=limits, trust_env=False)
         self._pool = httpcore.ConnectionPool(network_backend=_ProvingBackend(token), **_pool_options(limits))
 
@@ -135,6 +146,6 @@ class ProvingTransport(httpx.HTTPTransport):
 class AsyncProvingTransport(httpx.AsyncHTTPTransport):
     """The asyncio variant of :class:`ProvingTransport`."""
 
-    def __init__(self, token: str, limits: httpx.Limits = httpx.Limits()):
+    def __init__(self, token: str, limits: httpx.Limits = DEFAULT_LIMITS):
         super().__init__(limits=limits, trust_env=False)
         self._pool = httpcore.AsyncConnectionPool(network_backend=_AsyncProvingBackend(token), **_pool_options(limits))

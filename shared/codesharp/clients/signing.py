@@ -38,34 +38,49 @@ def signing_key(token: str) -> bytes:
 
 
 def _digest(key: bytes, method: str, target: bytes, body: bytes, timestamp: int, nonce: str) -> str:
-    message = b"\n".join([method.upper().encode("ascii"), target, hashlib.sha256(body).hexdigest().encode("ascii"),
-                          str(timestamp).encode("ascii"), nonce.encode("ascii")])
+    message = b"\n".join(
+        [
+            method.upper().encode("ascii"),
+            target,
+            hashlib.sha256(body).hexdigest().encode("ascii"),
+            str(timestamp).encode("ascii"),
+            nonce.encode("ascii"),
+        ]
+    )
     return hmac.new(key, message, hashlib.sha256).hexdigest()
 
 
-def signature(key: bytes, method: str, target: bytes, body: bytes, timestamp: int | None = None,
-              nonce: str | None = None) -> str:
+def signature(
+    key: bytes, method: str, target: bytes, body: bytes, timestamp: int | None = None, nonce: str | None = None
+) -> str:
     """The signature header's value for one request (now, with a fresh nonce, by default)."""
     timestamp = int(time.time()) if timestamp is None else timestamp
     nonce = nonce or secrets.token_hex(16)
     return f"t={timestamp},n={nonce},s={_digest(key, method, target, body, timestamp, nonce)}"
 
 
-def verify(key: bytes, method: str, target: bytes, body: bytes, header: str, now: float,
-           window_s: float = WINDOW_S) -> tuple[int, str]:
+def verify(
+    key: bytes, method: str, target: bytes, body: bytes, header: str, now: float, window_s: float = WINDOW_S
+) -> tuple[int, str]:
     """(timestamp, nonce) of a valid signature ``header``; raises :class:`SignatureError`
     naming what is wrong. Whether the nonce was seen before is the caller's to check."""
     found = _FORMAT.fullmatch(header.strip())
     if found is None:
-        raise SignatureError(f"the {SIGNATURE_HEADER} header is malformed; expected t=<unix seconds>,n=<32 hex>,s=<64 hex>")
+        raise SignatureError(
+            f"the {SIGNATURE_HEADER} header is malformed; expected t=<unix seconds>,n=<32 hex>,s=<64 hex>"
+        )
     timestamp, nonce, given = int(found[1]), found[2], found[3]
     if abs(now - timestamp) > window_s:
-        raise SignatureError(f"the write was signed {timestamp - now:+.0f} s from the archive's clock, beyond its window "
-                             f"of {window_s:g} s: the two machines' clocks disagree (synchronise them, e.g. with NTP), "
-                             "or this is an old request sent again")
+        raise SignatureError(
+            f"the write was signed {timestamp - now:+.0f} s from the archive's clock, beyond its window "
+            f"of {window_s:g} s: the two machines' clocks disagree (synchronise them, e.g. with NTP), "
+            "or this is an old request sent again"
+        )
     if not hmac.compare_digest(given, _digest(key, method, target, body, timestamp, nonce)):
-        raise SignatureError("the signature does not match this request under the archive's key (another run's token, "
-                             "or a request changed on the way)")
+        raise SignatureError(
+            "the signature does not match this request under the archive's key (another run's token, "
+            "or a request changed on the way)"
+        )
     return timestamp, nonce
 
 
@@ -84,6 +99,7 @@ class RequestSigner(httpx.Auth):
 
     def auth_flow(self, request: httpx.Request):
         if request.method in WRITE_METHODS:
-            request.headers[SIGNATURE_HEADER] = signature(self._key, request.method, request_target(request.url),
-                                                          request.content)
+            request.headers[SIGNATURE_HEADER] = signature(
+                self._key, request.method, request_target(request.url), request.content
+            )
         yield request

@@ -29,7 +29,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cache
 
-
 #: The name of the planner's policy-in-code, the same for every benchmark (it is embedded
 #: as the goal of the agent while the solver itself is the active skill).
 SOLVER_NAME = "BenchmarkSolver"
@@ -79,15 +78,20 @@ class Benchmark:
 
     def planner_text(self) -> str:
         """The description and the numbered milestones with their exact predicates and kinds."""
-        lines = [f"{i}. {m.name}: {m.description} (reached when: {m.predicate}; {_COUNTS[m.kind]})"
-                 for i, m in enumerate(self.milestones, start=1)]
-        return (f"{self.description}\n\nMilestones, to be reached in this order (an accomplishment done early "
-                "counts once the milestones before it are reached; a move must happen after them):\n"
-                + "\n".join(lines))
+        lines = [
+            f"{i}. {m.name}: {m.description} (reached when: {m.predicate}; {_COUNTS[m.kind]})"
+            for i, m in enumerate(self.milestones, start=1)
+        ]
+        return (
+            f"{self.description}\n\nMilestones, to be reached in this order (an accomplishment done early "
+            "counts once the milestones before it are reached; a move must happen after them):\n" + "\n".join(lines)
+        )
 
 
-_COUNTS = {ACCOMPLISHMENT: "an accomplishment: counts from the first step this holds",
-           MOVE: "a move: counts only at or after the previous milestone"}
+_COUNTS = {
+    ACCOMPLISHMENT: "an accomplishment: counts from the first step this holds",
+    MOVE: "a move: counts only at or after the previous milestone",
+}
 
 
 def _m(name: str, description: str, predicate: str, state: str | None = None, kind: str = ACCOMPLISHMENT) -> Milestone:
@@ -99,44 +103,83 @@ def _in(level: int) -> str:
 
 
 WOOD_PICKAXE = _m("craft_wood_pickaxe", "a wooden pickaxe is in the inventory", "cur.inventory.pickaxe >= 1")
-STONE_PICKAXE = _m("craft_stone_pickaxe", "a stone (or better) pickaxe is in the inventory", "cur.inventory.pickaxe >= 2")
+STONE_PICKAXE = _m(
+    "craft_stone_pickaxe", "a stone (or better) pickaxe is in the inventory", "cur.inventory.pickaxe >= 2"
+)
 IRON_PICKAXE = _m("craft_iron_pickaxe", "an iron (or better) pickaxe is in the inventory", "cur.inventory.pickaxe >= 3")
 IRON_SWORD = _m("craft_iron_sword", "an iron (or better) sword is in the inventory", "cur.inventory.sword >= 3")
-IRON_ARMOUR = _m("craft_iron_armour", "a piece of iron (or better) armour is worn", "jnp.any(cur.inventory.armour >= 1)")
+IRON_ARMOUR = _m(
+    "craft_iron_armour", "a piece of iron (or better) armour is worn", "jnp.any(cur.inventory.armour >= 1)"
+)
 STONE_SWORD = _m("craft_stone_sword", "a stone (or better) sword is in the inventory", "cur.inventory.sword >= 2")
-TORCHES = _m("craft_torches", "torches were made (wood and coal at a crafting table) and are in the inventory",
-             "cur.inventory.torches >= 1")
-ARROWS = _m("craft_arrows", "arrows were made (wood and stone at a crafting table) and are in the inventory",
-            "cur.inventory.arrows >= 1")
+TORCHES = _m(
+    "craft_torches",
+    "torches were made (wood and coal at a crafting table) and are in the inventory",
+    "cur.inventory.torches >= 1",
+)
+ARROWS = _m(
+    "craft_arrows",
+    "arrows were made (wood and stone at a crafting table) and are in the inventory",
+    "cur.inventory.arrows >= 1",
+)
 SAPLING = _m("collect_sapling", "a sapling was collected from grass", "cur.inventory.sapling >= 1")
-DUNGEON = _m("descend_to_dungeon", "the player is in the Dungeon (level 1) or deeper", "cur.player_level >= 1",
-             kind=MOVE)
-KILL_8_DUNGEON = _m("kill_8_dungeon_monsters", "eight monsters were killed in the Dungeon (its ladder down opens)",
-                    "cur.monsters_killed[1] >= 8")
-MINES = _m("descend_to_gnomish_mines", "the player is in the Gnomish Mines (level 2) or deeper",
-           "cur.player_level >= 2", kind=MOVE)
-KILL_8_MINES = _m("kill_8_gnomish_mines_monsters", "eight monsters were killed in the Gnomish Mines",
-                  "cur.monsters_killed[2] >= 8")
-SEWERS = _m("descend_to_sewers", "the player is in the Sewers (level 3) or deeper", "cur.player_level >= 3",
-            kind=MOVE)
+DUNGEON = _m(
+    "descend_to_dungeon", "the player is in the Dungeon (level 1) or deeper", "cur.player_level >= 1", kind=MOVE
+)
+KILL_8_DUNGEON = _m(
+    "kill_8_dungeon_monsters",
+    "eight monsters were killed in the Dungeon (its ladder down opens)",
+    "cur.monsters_killed[1] >= 8",
+)
+MINES = _m(
+    "descend_to_gnomish_mines",
+    "the player is in the Gnomish Mines (level 2) or deeper",
+    "cur.player_level >= 2",
+    kind=MOVE,
+)
+KILL_8_MINES = _m(
+    "kill_8_gnomish_mines_monsters", "eight monsters were killed in the Gnomish Mines", "cur.monsters_killed[2] >= 8"
+)
+SEWERS = _m("descend_to_sewers", "the player is in the Sewers (level 3) or deeper", "cur.player_level >= 3", kind=MOVE)
 ENCHANTMENT_TABLE = _m(
-    "find_enchantment_table", "an enchantment table (the Sewers' are ice tables) is within 2 blocks, in the Sewers",
-    f"{_in(3)} & is_near_block(cur, BlockType.ENCHANTMENT_TABLE_ICE.value, 2)")
+    "find_enchantment_table",
+    "an enchantment table (the Sewers' are ice tables) is within 2 blocks, in the Sewers",
+    f"{_in(3)} & is_near_block(cur, BlockType.ENCHANTMENT_TABLE_ICE.value, 2)",
+)
 POTION = _m("find_potion", "a potion (looted from a chest) is in the inventory", "jnp.any(cur.inventory.potions >= 1)")
-KILL_DUNGEON_MOB = _m("kill_dungeon_mob", "at least two monsters were killed in the Dungeon",
-                      "cur.monsters_killed[1] >= 2")
-OVERWORLD = _m("ascend_to_overworld", "the player climbed from the Dungeon back to the Overworld in this step",
-               "(prev.player_level == 1) & (cur.player_level == 0)", "cur.player_level == 0", kind=MOVE)
-HUNGER = _m("replenish_hunger", "food rose in this step (eating a cow, a plant or a snail)",
-            "has_eaten_food(prev, cur)")
-PLACE_TORCH = _m("place_torch", "a torch was placed in the Gnomish Mines in this step (placing is a torch's only use)",
-                 f"{_in(2)} & (cur.inventory.torches < prev.inventory.torches)")
-KILL_BAT = _m("kill_bat", "a bat (found only in the Mines and below) was killed in this step",
-              "was_mob_killed(prev, cur, MobType.PASSIVE.value, PassiveMobType.BAT.value)")
-DRINK = _m("drink_water", "thirst was replenished in the Gnomish Mines in this step",
-           f"{_in(2)} & has_recovered_intrinsic(prev, cur, IntrinsicType.WATER)")
-DIAMOND = _m("find_diamond", "a diamond is within 2 blocks of the player in the Gnomish Mines",
-             f"{_in(2)} & is_near_block(cur, BlockType.DIAMOND.value, 2)")
+KILL_DUNGEON_MOB = _m(
+    "kill_dungeon_mob", "at least two monsters were killed in the Dungeon", "cur.monsters_killed[1] >= 2"
+)
+OVERWORLD = _m(
+    "ascend_to_overworld",
+    "the player climbed from the Dungeon back to the Overworld in this step",
+    "(prev.player_level == 1) & (cur.player_level == 0)",
+    "cur.player_level == 0",
+    kind=MOVE,
+)
+HUNGER = _m(
+    "replenish_hunger", "food rose in this step (eating a cow, a plant or a snail)", "has_eaten_food(prev, cur)"
+)
+PLACE_TORCH = _m(
+    "place_torch",
+    "a torch was placed in the Gnomish Mines in this step (placing is a torch's only use)",
+    f"{_in(2)} & (cur.inventory.torches < prev.inventory.torches)",
+)
+KILL_BAT = _m(
+    "kill_bat",
+    "a bat (found only in the Mines and below) was killed in this step",
+    "was_mob_killed(prev, cur, MobType.PASSIVE.value, PassiveMobType.BAT.value)",
+)
+DRINK = _m(
+    "drink_water",
+    "thirst was replenished in the Gnomish Mines in this step",
+    f"{_in(2)} & has_recovered_intrinsic(prev, cur, IntrinsicType.WATER)",
+)
+DIAMOND = _m(
+    "find_diamond",
+    "a diamond is within 2 blocks of the player in the Gnomish Mines",
+    f"{_in(2)} & is_near_block(cur, BlockType.DIAMOND.value, 2)",
+)
 
 BENCHMARKS: dict[str, Benchmark] = {
     "navigation": Benchmark(
@@ -147,7 +190,8 @@ BENCHMARKS: dict[str, Benchmark] = {
         "ingredients, wood and coal, are found on the levels above, so plan ahead); kill eight monsters there to "
         "unlock the ladder to the Sewers and descend. In the Sewers water often blocks the way (placing a block "
         "displaces it). The task ends when an enchantment table is found in the Sewers.",
-        (DUNGEON, KILL_8_DUNGEON, MINES, KILL_8_MINES, SEWERS, ENCHANTMENT_TABLE)),
+        (DUNGEON, KILL_8_DUNGEON, MINES, KILL_8_MINES, SEWERS, ENCHANTMENT_TABLE),
+    ),
     "crafting": Benchmark(
         "crafting",
         "Craft the iron tools and armour, all possible on the Overworld. First a wooden pickaxe (three wood in "
@@ -156,15 +200,28 @@ BENCHMARKS: dict[str, Benchmark] = {
         "pickaxe), then an iron sword (the same ingredients again), and finally iron armour (a furnace next to a "
         "table, three coal and three iron). Resources must be found by exploring, and each tool takes several "
         "crafting steps.",
-        (WOOD_PICKAXE, STONE_PICKAXE, IRON_PICKAXE, IRON_SWORD, IRON_ARMOUR)),
+        (WOOD_PICKAXE, STONE_PICKAXE, IRON_PICKAXE, IRON_SWORD, IRON_ARMOUR),
+    ),
     "dungeon": Benchmark(
         "dungeon",
         "Prepare on the Overworld, then complete tasks in the Dungeon. Craft a wooden pickaxe, a stone pickaxe "
         "and a stone sword; craft torches and arrows; collect a sapling from grass. Then descend to the Dungeon, "
         "open its chests until one gives a potion, and kill at least two monsters there. Then find the ladder up "
         "and ascend back to the Overworld, and finally replenish food (eat a cow or a ripe plant).",
-        (WOOD_PICKAXE, STONE_PICKAXE, STONE_SWORD, TORCHES, ARROWS, SAPLING, DUNGEON, POTION, KILL_DUNGEON_MOB,
-         OVERWORLD, HUNGER)),
+        (
+            WOOD_PICKAXE,
+            STONE_PICKAXE,
+            STONE_SWORD,
+            TORCHES,
+            ARROWS,
+            SAPLING,
+            DUNGEON,
+            POTION,
+            KILL_DUNGEON_MOB,
+            OVERWORLD,
+            HUNGER,
+        ),
+    ),
     "mines": Benchmark(
         "mines",
         "Reach the Gnomish Mines, survive there and find a diamond. On the Overworld craft a wooden pickaxe, a "
@@ -172,8 +229,8 @@ BENCHMARKS: dict[str, Benchmark] = {
         "there to unlock the passage and descend to the Gnomish Mines. There, place a torch (the level is dark), "
         "kill a bat for food, find water and drink, and finally find a diamond (rare: about 0.5 % of the Mines' "
         "blocks), lighting the way with torches.",
-        (WOOD_PICKAXE, STONE_PICKAXE, TORCHES, DUNGEON, KILL_8_DUNGEON, MINES, PLACE_TORCH, KILL_BAT, DRINK,
-         DIAMOND)),
+        (WOOD_PICKAXE, STONE_PICKAXE, TORCHES, DUNGEON, KILL_8_DUNGEON, MINES, PLACE_TORCH, KILL_BAT, DRINK, DIAMOND),
+    ),
 }
 
 

@@ -36,8 +36,10 @@ def load_benchmark_file(path: str | Path) -> list[Benchmark]:
         raise BenchmarkFileError(f"cannot read benchmark file {path}: {error}") from error
     unknown = set(data) - {"benchmark"}
     if unknown or not isinstance(data.get("benchmark"), list) or not data["benchmark"]:
-        raise BenchmarkFileError(f"{path}: expected one or more [[benchmark]] tables and nothing else"
-                                 f"{f' (unknown: {sorted(unknown)})' if unknown else ''}")
+        raise BenchmarkFileError(
+            f"{path}: expected one or more [[benchmark]] tables and nothing else"
+            f"{f' (unknown: {sorted(unknown)})' if unknown else ''}"
+        )
     benchmarks = [_benchmark(table, f"{path}: benchmark {i + 1}") for i, table in enumerate(data["benchmark"])]
     names = [b.name for b in benchmarks]
     repeated = sorted({n for n in names if names.count(n) > 1})
@@ -58,8 +60,9 @@ def _text(table: dict, key: str, where: str, limit: int) -> str:
 def _name(table: dict, where: str, limit: int) -> str:
     name = _text(table, "name", where, limit)
     if not NAME.match(name):
-        raise BenchmarkFileError(f"{where}: name {name!r} must be lower case letters, digits and '_', "
-                                 "starting with a letter")
+        raise BenchmarkFileError(
+            f"{where}: name {name!r} must be lower case letters, digits and '_', starting with a letter"
+        )
     return name
 
 

@@ -65,8 +65,14 @@ def _number(node: ast.AST) -> float | None:
 
 # Helpers that read one field, and the field each enum member of IntrinsicType names.
 _HELPER_FIELDS = {"has_eaten_food": "player_food"}
-_INTRINSIC_FIELDS = {"HEALTH": "player_health", "FOOD": "player_food", "WATER": "player_drink",
-                     "DRINK": "player_drink", "ENERGY": "player_energy", "MANA": "player_mana"}
+_INTRINSIC_FIELDS = {
+    "HEALTH": "player_health",
+    "FOOD": "player_food",
+    "WATER": "player_drink",
+    "DRINK": "player_drink",
+    "ENERGY": "player_energy",
+    "MANA": "player_mana",
+}
 
 
 def _comparison(node: ast.Compare) -> str | None:
@@ -101,8 +107,11 @@ def features(expression: str) -> Features:
                 continue
             subjects.add(name)
         elif isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in _ENUMS:
-            subjects.add(_INTRINSIC_FIELDS.get(node.attr, "") if node.value.id == "IntrinsicType"
-                         else f"{node.value.id}.{node.attr}")
+            subjects.add(
+                _INTRINSIC_FIELDS.get(node.attr, "")
+                if node.value.id == "IntrinsicType"
+                else f"{node.value.id}.{node.attr}"
+            )
         elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
             details.add(node.func.id)
             if node.func.id in _HELPER_FIELDS:
@@ -137,7 +146,8 @@ def contradicts(a: Features, b: Features) -> bool:
     the other has it fall."""
     va, vb = _values(a), _values(b)
     opposite = any(d.replace(":rise", ":fall") in b.details for d in a.details if d.endswith(":rise")) or any(
-        d.replace(":fall", ":rise") in b.details for d in a.details if d.endswith(":fall"))
+        d.replace(":fall", ":rise") in b.details for d in a.details if d.endswith(":fall")
+    )
     return opposite or any(not (va[k] & vb[k]) and not _implies(b, a, k, va[k], vb[k]) for k in va.keys() & vb.keys())
 
 
@@ -183,7 +193,9 @@ def cover(milestones: Sequence, skills: Iterable[dict]) -> list[Coverage]:
     skills = list(skills)
     found = []
     for milestone in milestones:
-        scored = [(match_score(milestone, s["success_condition"]), s.get("success_rate") or 0.0, s["name"]) for s in skills]
+        scored = [
+            (match_score(milestone, s["success_condition"]), s.get("success_rate") or 0.0, s["name"]) for s in skills
+        ]
         best = max(scored, key=lambda t: (t[0], t[1], [-ord(c) for c in t[2]]), default=(0.0, 0.0, None))
         found.append(Coverage(milestone.name, best[2] if best[0] >= COVERAGE else None, round(best[0], 3)))
     return found

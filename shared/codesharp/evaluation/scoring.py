@@ -42,8 +42,11 @@ def start_progress(episodes: int, milestones: int) -> Progress:
     """Nothing reached, nothing happened."""
     import jax.numpy as jnp  # deferred: reading and scoring results needs no JAX
 
-    return Progress(jnp.zeros((episodes,), jnp.int32), jnp.full((episodes, milestones), -1, jnp.int32),
-                    jnp.zeros((episodes, milestones), bool))
+    return Progress(
+        jnp.zeros((episodes,), jnp.int32),
+        jnp.full((episodes, milestones), -1, jnp.int32),
+        jnp.zeros((episodes, milestones), bool),
+    )
 
 
 def advance(progress: Progress, flags, latches: Sequence[bool], step) -> Progress:
@@ -112,9 +115,14 @@ class BenchmarkResult:
         return tuple(sum(step >= 0 for step in episode) for episode in self.reached_at)
 
     def as_dict(self) -> dict:
-        return {"score": self.score, "score_unfloored": self.score_unfloored, "episodes": self.episodes,
-                "max_steps": self.max_steps, "milestones": [m.as_dict() for m in self.milestones],
-                "furthest": list(self.furthest)}
+        return {
+            "score": self.score,
+            "score_unfloored": self.score_unfloored,
+            "episodes": self.episodes,
+            "max_steps": self.max_steps,
+            "milestones": [m.as_dict() for m in self.milestones],
+            "furthest": list(self.furthest),
+        }
 
 
 def score_episodes(benchmark: str, names: Sequence[str], reached_at: np.ndarray, max_steps: int) -> BenchmarkResult:
@@ -126,11 +134,24 @@ def score_episodes(benchmark: str, names: Sequence[str], reached_at: np.ndarray,
         hit = reached_at[:, j] >= 0
         count = int(hit.sum())
         low, high = wilson_interval(count, episodes)
-        milestones.append(MilestoneResult(name, count, episodes, count / episodes if episodes else 0.0, low, high,
-                                          float(reached_at[hit, j].mean()) if count else None))
+        milestones.append(
+            MilestoneResult(
+                name,
+                count,
+                episodes,
+                count / episodes if episodes else 0.0,
+                low,
+                high,
+                float(reached_at[hit, j].mean()) if count else None,
+            )
+        )
     rates = [m.rate for m in milestones]
     return BenchmarkResult(
-        benchmark=benchmark, episodes=episodes, max_steps=max_steps,
-        score=benchmark_score(rates), score_unfloored=geometric_mean_score(rates),
-        milestones=tuple(milestones), reached_at=tuple(tuple(int(x) for x in row) for row in reached_at),
+        benchmark=benchmark,
+        episodes=episodes,
+        max_steps=max_steps,
+        score=benchmark_score(rates),
+        score_unfloored=geometric_mean_score(rates),
+        milestones=tuple(milestones),
+        reached_at=tuple(tuple(int(x) for x in row) for row in reached_at),
     )

@@ -29,14 +29,27 @@ def _answers(latency: float):
     from codesharp.sharp.library import library_by_name
 
     spec = library_by_name()["CraftWoodPickaxe"]
-    proposal = ("</proposal_start>\n" + json.dumps({
-        "Skill Name": spec.name, "Skill Type": spec.category, "Skill Description": spec.description,
-        "Assigned Reward": 1, "Success Condition": spec.success_condition,
-        "Starting Conditions": {f"Condition {i}": [c.condition, c.prerequisite] for i, c in enumerate(spec.conditions, 1)},
-    })[1:-1] + "\n</proposal_end>")
+    proposal = (
+        "</proposal_start>\n"
+        + json.dumps(
+            {
+                "Skill Name": spec.name,
+                "Skill Type": spec.category,
+                "Skill Description": spec.description,
+                "Assigned Reward": 1,
+                "Success Condition": spec.success_condition,
+                "Starting Conditions": {
+                    f"Condition {i}": [c.condition, c.prerequisite] for i, c in enumerate(spec.conditions, 1)
+                },
+            }
+        )[1:-1]
+        + "\n</proposal_end>"
+    )
     code = spec.to_code(8, {"MineWood": 4, "PlaceCraftingTable": 6})
-    implementation = ('</start_proposal>\n"Skill Name": "CraftWoodPickaxe",\n"Skill Index": "8",\n'
-                      f'"Skill Description": "{spec.description}",\n"Skill Function": {json.dumps(code)}\n</end_proposal>')
+    implementation = (
+        '</start_proposal>\n"Skill Name": "CraftWoodPickaxe",\n"Skill Index": "8",\n'
+        f'"Skill Description": "{spec.description}",\n"Skill Function": {json.dumps(code)}\n</end_proposal>'
+    )
 
     def respond(body: dict) -> Step:
         prompt = body["messages"][-1]["content"]
@@ -55,9 +68,13 @@ async def _run(url: str, proposals: int, implementations: int) -> dict:
     names = ["FindTree", "FindLake", "FindCow", "MineWood", "KillCow", "DrinkWater", "PlaceCraftingTable"]
     context = context_from_specs([library_by_name()[n] for n in names])
     spec = library_by_name()["CraftWoodPickaxe"]
-    proposal = ProposalParsed(name=spec.name, category=spec.category, description=spec.description,
-                              success_condition=spec.success_condition,
-                              conditions=[ConditionParsed(condition=c.condition, prerequisite=c.prerequisite) for c in spec.conditions])
+    proposal = ProposalParsed(
+        name=spec.name,
+        category=spec.category,
+        description=spec.description,
+        success_condition=spec.success_condition,
+        conditions=[ConditionParsed(condition=c.condition, prerequisite=c.prerequisite) for c in spec.conditions],
+    )
     latencies: list[float] = []
 
     async def record(call) -> None:
@@ -68,7 +85,9 @@ async def _run(url: str, proposals: int, implementations: int) -> dict:
         started = time.perf_counter()
         proposed, implemented = await asyncio.gather(
             roles.propose(context, sample_categories(proposals, random.Random(0)), iteration=1),
-            asyncio.gather(*(roles.implement(proposal, 8, context, 1, f"bench/impl{i}") for i in range(implementations))),
+            asyncio.gather(
+                *(roles.implement(proposal, 8, context, 1, f"bench/impl{i}") for i in range(implementations))
+            ),
         )
         wall = time.perf_counter() - started
     return {
@@ -94,7 +113,9 @@ def measure(latency: float, proposals: int, implementations: int) -> dict:
 def bench_command(args: argparse.Namespace) -> int:
     result = measure(args.latency, args.proposals, args.implementations)
     if not args.json:
-        print(f"{result['calls']} FM calls in {result['wall_s']} s; slowest call {result['slowest_call_s']} s "
-              f"(ratio {result['ratio']})")
+        print(
+            f"{result['calls']} FM calls in {result['wall_s']} s; slowest call {result['slowest_call_s']} s "
+            f"(ratio {result['ratio']})"
+        )
     print(json.dumps(result))
     return 0

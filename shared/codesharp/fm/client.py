@@ -191,13 +191,19 @@ class ChatClient:
     def settings(self, role: str) -> RoleSettings:
         return self.roles.get(role) or self.roles["default"]
 
-    async def complete(self, role: str, messages: Messages, *, slot: str = "", iteration: int | None = None) -> Completion:
+    async def complete(
+        self, role: str, messages: Messages, *, slot: str = "", iteration: int | None = None
+    ) -> Completion:
         """One chat completion for ``role``. ``slot`` names the call within the run (for
         example ``"it3/proposal7"``) so identical prompts in different slots get their own
         answers, while the same slot on resume is served from the cache."""
         settings = self.settings(role)
-        params = {"model": settings.model, "messages": messages, "temperature": settings.temperature,
-                  "max_tokens": settings.max_tokens}
+        params = {
+            "model": settings.model,
+            "messages": messages,
+            "temperature": settings.temperature,
+            "max_tokens": settings.max_tokens,
+        }
         key = request_key(params, slot)
         started = time.perf_counter()
         cached = self.cache.get(key) if self.cache else None
@@ -209,8 +215,12 @@ class ChatClient:
             self.budget.check()
             async with self._limit:
                 completion = await asyncio.wait_for(self._with_retries(settings, params), self.deadline_s)
-        except (FMError, asyncio.TimeoutError) as error:
-            failure = error if isinstance(error, FMError) else FMError(f"no answer within the {self.deadline_s:.0f} s deadline")
+        except (TimeoutError, FMError) as error:
+            failure = (
+                error
+                if isinstance(error, FMError)
+                else FMError(f"no answer within the {self.deadline_s:.0f} s deadline")
+            )
             failed = Completion("", "", settings.model, latency_s=time.perf_counter() - started)
             await self._record(role, key, settings, failed, iteration=iteration, error=str(failure))
             raise failure from None
@@ -248,7 +258,9 @@ class ChatClient:
         if response.status_code == 429 or response.status_code >= 500:
             raise _Retryable(f"HTTP {response.status_code}", _retry_after(response))
         if response.status_code >= 400:
-            raise FMError(f"{url} refused the request: HTTP {response.status_code}: {body[:300].decode(errors='replace')}")
+            raise FMError(
+                f"{url} refused the request: HTTP {response.status_code}: {body[:300].decode(errors='replace')}"
+            )
         return self._completion(settings, params, body)
 
     async def _read_capped(self, response: httpx.Response) -> bytes:
@@ -285,18 +297,38 @@ class ChatClient:
             tokens_out=int(usage.get("completion_tokens") or (len(content) + len(reasoning)) // 4),
         )
 
-    async def _record(self, role: str, key: str, settings: RoleSettings, completion: Completion, *,
-                      iteration: int | None, error: str | None = None) -> None:
+    async def _record(
+        self,
+        role: str,
+        key: str,
+        settings: RoleSettings,
+        completion: Completion,
+        *,
+        iteration: int | None,
+        error: str | None = None,
+    ) -> None:
         if self.recorder is None:
             return
-        await self.recorder(FMCallCreate(
-            role=role, model=completion.model or settings.model, prompt_hash=key,
-            request={"base_url": settings.base_url, "temperature": settings.temperature, "max_tokens": settings.max_tokens},
-            response=completion.content[:1_000_000] or None, reasoning=completion.reasoning[:1_000_000] or None,
-            tokens_in=0 if completion.cached else completion.tokens_in,
-            tokens_out=0 if completion.cached else completion.tokens_out,
-            latency_s=completion.latency_s, cache_hit=completion.cached, error=error, iteration=iteration,
-        ))
+        await self.recorder(
+            FMCallCreate(
+                role=role,
+                model=completion.model or settings.model,
+                prompt_hash=key,
+                request={
+                    "base_url": settings.base_url,
+                    "temperature": settings.temperature,
+                    "max_tokens": settings.max_tokens,
+                },
+                response=completion.content[:1_000_000] or None,
+                reasoning=completion.reasoning[:1_000_000] or None,
+                tokens_in=0 if completion.cached else completion.tokens_in,
+                tokens_out=0 if completion.cached else completion.tokens_out,
+                latency_s=completion.latency_s,
+                cache_hit=completion.cached,
+                error=error,
+                iteration=iteration,
+            )
+        )
 
 
 def archive_recorder(client) -> Recorder:

@@ -25,7 +25,15 @@ from dataclasses import dataclass
 from functools import cache
 
 from codesharp.sharp.library import (
-    CRAFT, DOWN_LADDER_CLOSE, FIGHT, GATHER, LIBRARY, NAV, NEAR_FURNACE, NEAR_TABLE, SURV,
+    CRAFT,
+    DOWN_LADDER_CLOSE,
+    FIGHT,
+    GATHER,
+    LIBRARY,
+    NAV,
+    NEAR_FURNACE,
+    NEAR_TABLE,
+    SURV,
 )
 from codesharp.sharp.skill import ConditionSpec, SkillSpec
 
@@ -76,13 +84,22 @@ def facts_of(success: str) -> frozenset[Fact]:
     level = next(iter(levels), None)
     found = {Fact("level", level=level)} if level is not None else set()
     found |= {Fact("near", b, level=level) for b in re.findall(r"is_near_block\(cur, BlockType\.(\w+)\.value", success)}
-    found |= {Fact("mob", f"{c}:{t}", level=level)
-              for c, t in re.findall(r"is_near_(passive|melee|ranged)_mob\(cur, \w+MobType\.(\w+)\.value", success)}
+    found |= {
+        Fact("mob", f"{c}:{t}", level=level)
+        for c, t in re.findall(r"is_near_(passive|melee|ranged)_mob\(cur, \w+MobType\.(\w+)\.value", success)
+    }
     found |= {Fact("has", item, int(n)) for item, n in re.findall(r"cur\.inventory\.(\w+)\s*>=\s*(\d+)", success)}
-    found |= {Fact("has", item, 1) for item in re.findall(r"cur\.inventory\.(\w+)\s*>\s*prev\.inventory\.\1\b", success)}
-    found |= {Fact("intrinsic", f, int(n), level)
-              for f, n in re.findall(r"cur\.player_(food|drink|energy|health)\s*>=\s*(\d+)", success)}
-    found |= {Fact("kills", "", int(n), int(at)) for at, n in re.findall(r"cur\.monsters_killed\[(\d)\]\s*>=\s*(\d+)", success)}
+    found |= {
+        Fact("has", item, 1) for item in re.findall(r"cur\.inventory\.(\w+)\s*>\s*prev\.inventory\.\1\b", success)
+    }
+    found |= {
+        Fact("intrinsic", f, int(n), level)
+        for f, n in re.findall(r"cur\.player_(food|drink|energy|health)\s*>=\s*(\d+)", success)
+    }
+    found |= {
+        Fact("kills", "", int(n), int(at))
+        for at, n in re.findall(r"cur\.monsters_killed\[(\d)\]\s*>=\s*(\d+)", success)
+    }
     for direction in ("down", "up"):
         if f"ItemType.LADDER_{direction.upper()}.value" in success:
             found.add(Fact("ladder", direction, level=level))
@@ -153,25 +170,74 @@ def _title(word: str) -> str:
 
 # Materials: (block it is mined from, pickaxe tier it needs, counts to collect).
 MATERIALS = {
-    "wood": ("TREE", 0, (2, 3, 5)), "sapling": ("GRASS", 0, (2, 3)), "stone": ("STONE", 1, (2, 3, 5)),
-    "coal": ("COAL", 1, (2, 3, 5)), "iron": ("IRON", 2, (2, 3)), "diamond": ("DIAMOND", 3, (2, 3)),
-    "sapphire": ("SAPPHIRE", 3, (2,)), "ruby": ("RUBY", 3, (2,)),
+    "wood": ("TREE", 0, (2, 3, 5)),
+    "sapling": ("GRASS", 0, (2, 3)),
+    "stone": ("STONE", 1, (2, 3, 5)),
+    "coal": ("COAL", 1, (2, 3, 5)),
+    "iron": ("IRON", 2, (2, 3)),
+    "diamond": ("DIAMOND", 3, (2, 3)),
+    "sapphire": ("SAPPHIRE", 3, (2,)),
+    "ruby": ("RUBY", 3, (2,)),
 }
 # Crafts the library does not hold: (name, what it makes, success condition, materials per
 # craft, station, what the archive must make first).
 RECIPES = (
-    ("CraftDiamondPickaxe", "a diamond pickaxe", "cur.inventory.pickaxe >= 4", {"wood": 1, "diamond": 3}, AT_TABLE,
-     Fact("has", "pickaxe", 3)),
-    ("CraftDiamondSword", "a diamond sword", "cur.inventory.sword >= 4", {"wood": 1, "diamond": 2}, AT_TABLE,
-     Fact("has", "sword", 3)),
-    ("CraftDiamondArmour", "a piece of diamond armour", "jnp.any(cur.inventory.armour >= 2)", {"diamond": 3},
-     AT_TABLE_AND_FURNACE, Fact("has", "armour", 1)),
-    ("Craft4Arrows", "4 arrows", "cur.inventory.arrows >= 4", {"wood": 1, "stone": 1}, AT_TABLE, Fact("has", "arrows", 1)),
-    ("Craft8Arrows", "8 arrows", "cur.inventory.arrows >= 8", {"wood": 1, "stone": 1}, AT_TABLE, Fact("has", "arrows", 1)),
-    ("Craft8Torches", "8 torches", "cur.inventory.torches >= 8", {"wood": 1, "coal": 1}, AT_TABLE,
-     Fact("has", "torches", 1)),
-    ("Craft12Torches", "12 torches", "cur.inventory.torches >= 12", {"wood": 1, "coal": 1}, AT_TABLE,
-     Fact("has", "torches", 1)),
+    (
+        "CraftDiamondPickaxe",
+        "a diamond pickaxe",
+        "cur.inventory.pickaxe >= 4",
+        {"wood": 1, "diamond": 3},
+        AT_TABLE,
+        Fact("has", "pickaxe", 3),
+    ),
+    (
+        "CraftDiamondSword",
+        "a diamond sword",
+        "cur.inventory.sword >= 4",
+        {"wood": 1, "diamond": 2},
+        AT_TABLE,
+        Fact("has", "sword", 3),
+    ),
+    (
+        "CraftDiamondArmour",
+        "a piece of diamond armour",
+        "jnp.any(cur.inventory.armour >= 2)",
+        {"diamond": 3},
+        AT_TABLE_AND_FURNACE,
+        Fact("has", "armour", 1),
+    ),
+    (
+        "Craft4Arrows",
+        "4 arrows",
+        "cur.inventory.arrows >= 4",
+        {"wood": 1, "stone": 1},
+        AT_TABLE,
+        Fact("has", "arrows", 1),
+    ),
+    (
+        "Craft8Arrows",
+        "8 arrows",
+        "cur.inventory.arrows >= 8",
+        {"wood": 1, "stone": 1},
+        AT_TABLE,
+        Fact("has", "arrows", 1),
+    ),
+    (
+        "Craft8Torches",
+        "8 torches",
+        "cur.inventory.torches >= 8",
+        {"wood": 1, "coal": 1},
+        AT_TABLE,
+        Fact("has", "torches", 1),
+    ),
+    (
+        "Craft12Torches",
+        "12 torches",
+        "cur.inventory.torches >= 12",
+        {"wood": 1, "coal": 1},
+        AT_TABLE,
+        Fact("has", "torches", 1),
+    ),
 )
 # What can be placed: (what placing it uses, the condition that it is beside the player, other needs).
 PLACEABLE = {
@@ -183,17 +249,34 @@ PLACEABLE = {
 PLACES = ("WATER", "TREE", "STONE", "COAL", "IRON")
 # Mobs: (class, type, level, sword tier worth having).
 MOBS = (
-    ("melee", "ZOMBIE", 0, 1), ("ranged", "SKELETON", 0, 1), ("passive", "COW", 0, 0),
-    ("melee", "ORC_SOLDIER", 1, 1), ("ranged", "ORC_MAGE", 1, 1), ("passive", "SNAIL", 1, 0),
-    ("melee", "GNOME_WARRIOR", 2, 2), ("ranged", "GNOME_ARCHER", 2, 2), ("passive", "BAT", 2, 0),
-    ("melee", "LIZARD", 3, 2), ("ranged", "KOBOLD", 3, 2), ("passive", "SNAIL", 3, 0),
-    ("melee", "KNIGHT", 4, 3), ("ranged", "ARCHER", 4, 3),
+    ("melee", "ZOMBIE", 0, 1),
+    ("ranged", "SKELETON", 0, 1),
+    ("passive", "COW", 0, 0),
+    ("melee", "ORC_SOLDIER", 1, 1),
+    ("ranged", "ORC_MAGE", 1, 1),
+    ("passive", "SNAIL", 1, 0),
+    ("melee", "GNOME_WARRIOR", 2, 2),
+    ("ranged", "GNOME_ARCHER", 2, 2),
+    ("passive", "BAT", 2, 0),
+    ("melee", "LIZARD", 3, 2),
+    ("ranged", "KOBOLD", 3, 2),
+    ("passive", "SNAIL", 3, 0),
+    ("melee", "KNIGHT", 4, 3),
+    ("ranged", "ARCHER", 4, 3),
 )
 SWORD_FOR_LEVEL = {0: 1, 1: 1, 2: 2, 3: 2, 4: 3}
-BLOCKS_BY_LEVEL = {0: ("SAND", "LAVA", "COAL", "IRON", "DIAMOND"), 1: ("CHEST", "FOUNTAIN"),
-                   2: ("COAL", "IRON", "DIAMOND", "LAVA", "SAPPHIRE", "RUBY", "WATER"), 3: ("WATER", "LAVA")}
-PREPARATIONS = (("Sword", has("sword", 1)), ("StoneSword", has("sword", 2)), ("Torches", has("torches", 4)),
-                ("StonePickaxe", has("pickaxe", 2)))
+BLOCKS_BY_LEVEL = {
+    0: ("SAND", "LAVA", "COAL", "IRON", "DIAMOND"),
+    1: ("CHEST", "FOUNTAIN"),
+    2: ("COAL", "IRON", "DIAMOND", "LAVA", "SAPPHIRE", "RUBY", "WATER"),
+    3: ("WATER", "LAVA"),
+}
+PREPARATIONS = (
+    ("Sword", has("sword", 1)),
+    ("StoneSword", has("sword", 2)),
+    ("Torches", has("torches", 4)),
+    ("StonePickaxe", has("pickaxe", 2)),
+)
 
 
 def _level_suffix(level: int) -> str:
@@ -205,8 +288,14 @@ def collections() -> Iterator[Composition]:
         tool = (has("pickaxe", tier),) if tier else ()
         source = (near(block),) if block != "GRASS" else ()  # grass is all around the overworld
         for n in counts:
-            yield Composition(f"Collect{n}{_title(item)}", GATHER, f"Collect {n} {item}, mined from {block.lower()}.",
-                              f"cur.inventory.{item} >= {n}", (*tool, *source), after=(Fact("has", item, 1),))
+            yield Composition(
+                f"Collect{n}{_title(item)}",
+                GATHER,
+                f"Collect {n} {item}, mined from {block.lower()}.",
+                f"cur.inventory.{item} >= {n}",
+                (*tool, *source),
+                after=(Fact("has", item, 1),),
+            )
 
 
 def crafts() -> Iterator[Composition]:
@@ -219,76 +308,133 @@ def crafts() -> Iterator[Composition]:
 def placements() -> Iterator[Composition]:
     for what, ((item, amount), beside, others) in PLACEABLE.items():
         for place in PLACES:
-            yield Composition(f"Place{what}Near{_title(place)}", CRAFT if what in ("CraftingTable", "Furnace") else SURV,
-                              f"Place a {what.lower()} within reach of {place.lower()}.",
-                              f"{beside} & is_near_block(cur, BlockType.{place}.value)",
-                              (has(item, amount), *others, near(place)), after=tuple(facts_of(beside)))
+            yield Composition(
+                f"Place{what}Near{_title(place)}",
+                CRAFT if what in ("CraftingTable", "Furnace") else SURV,
+                f"Place a {what.lower()} within reach of {place.lower()}.",
+                f"{beside} & is_near_block(cur, BlockType.{place}.value)",
+                (has(item, amount), *others, near(place)),
+                after=tuple(facts_of(beside)),
+            )
 
 
 def findings() -> Iterator[Composition]:
     for level, blocks in BLOCKS_BY_LEVEL.items():
         for block in blocks:
-            yield Composition(f"Find{_title(block)}{_level_suffix(level)}", NAV,
-                              f"Explore the {LEVEL_NAMES[level].lower()} until {block.lower()} is within 2 blocks.",
-                              f"{_on(level)} & is_near_block(cur, BlockType.{block}.value)",
-                              (on_level(level),) if level else ())
+            yield Composition(
+                f"Find{_title(block)}{_level_suffix(level)}",
+                NAV,
+                f"Explore the {LEVEL_NAMES[level].lower()} until {block.lower()} is within 2 blocks.",
+                f"{_on(level)} & is_near_block(cur, BlockType.{block}.value)",
+                (on_level(level),) if level else (),
+            )
     for kind, mob, level, _ in MOBS:
-        yield Composition(f"Find{_title(mob)}{_level_suffix(level)}", NAV,
-                          f"Explore the {LEVEL_NAMES[level].lower()} until a {mob.lower()} is within 2 blocks.",
-                          f"{_on(level)} & is_near_{kind}_mob(cur, {kind.title()}MobType.{mob}.value, 2)",
-                          (on_level(level),) if level else ())
+        yield Composition(
+            f"Find{_title(mob)}{_level_suffix(level)}",
+            NAV,
+            f"Explore the {LEVEL_NAMES[level].lower()} until a {mob.lower()} is within 2 blocks.",
+            f"{_on(level)} & is_near_{kind}_mob(cur, {kind.title()}MobType.{mob}.value, 2)",
+            (on_level(level),) if level else (),
+        )
     for level in (1, 2, 3):
-        yield Composition(f"FindUpLadderLevel{level}", NAV, f"Find the up ladder of the {LEVEL_NAMES[level].lower()}.",
-                          f"{_on(level)} & exists_ladder_object(cur, ItemType.LADDER_UP.value)", (on_level(level),))
-        yield Composition(f"FindLadderDownLevel{level}", NAV, f"Find the down ladder of the {LEVEL_NAMES[level].lower()}.",
-                          f"{_on(level)} & {DOWN_LADDER_CLOSE}", (on_level(level),))
+        yield Composition(
+            f"FindUpLadderLevel{level}",
+            NAV,
+            f"Find the up ladder of the {LEVEL_NAMES[level].lower()}.",
+            f"{_on(level)} & exists_ladder_object(cur, ItemType.LADDER_UP.value)",
+            (on_level(level),),
+        )
+        yield Composition(
+            f"FindLadderDownLevel{level}",
+            NAV,
+            f"Find the down ladder of the {LEVEL_NAMES[level].lower()}.",
+            f"{_on(level)} & {DOWN_LADDER_CLOSE}",
+            (on_level(level),),
+        )
 
 
 def fights() -> Iterator[Composition]:
     for kind, mob, level, tier in MOBS:
         sword = (has("sword", tier),) if tier else ()
         reach = (on_level(level),) if level else ()
-        yield Composition(f"Kill{_title(mob)}{_level_suffix(level)}", FIGHT,
-                          f"Defeat a {mob.lower()} in the {LEVEL_NAMES[level].lower()}.",
-                          f"{_on(level)} & was_mob_killed(prev, cur, MobType.{kind.upper()}.value, "
-                          f"{kind.title()}MobType.{mob}.value)", (*sword, *reach, near_mob(kind, mob, level)))
+        yield Composition(
+            f"Kill{_title(mob)}{_level_suffix(level)}",
+            FIGHT,
+            f"Defeat a {mob.lower()} in the {LEVEL_NAMES[level].lower()}.",
+            f"{_on(level)} & was_mob_killed(prev, cur, MobType.{kind.upper()}.value, "
+            f"{kind.title()}MobType.{mob}.value)",
+            (*sword, *reach, near_mob(kind, mob, level)),
+        )
     for level in (0, 1, 2, 3):
         for n in (2, 4, 8):
-            yield Composition(f"Kill{n}MobsLevel{level}", FIGHT, f"Defeat {n} monsters in the {LEVEL_NAMES[level].lower()}.",
-                              f"{_on(level)} & (cur.monsters_killed[{level}] >= {n})",
-                              (has("sword", SWORD_FOR_LEVEL[level]), *((on_level(level),) if level else ())))
+            yield Composition(
+                f"Kill{n}MobsLevel{level}",
+                FIGHT,
+                f"Defeat {n} monsters in the {LEVEL_NAMES[level].lower()}.",
+                f"{_on(level)} & (cur.monsters_killed[{level}] >= {n})",
+                (has("sword", SWORD_FOR_LEVEL[level]), *((on_level(level),) if level else ())),
+            )
 
 
 def journeys() -> Iterator[Composition]:
     """Enter a level with a preparation, go down from a level, climb back up."""
     for level in (1, 2, 3):
         for what, prepared in PREPARATIONS:
-            yield Composition(f"Enter{LEVEL_NAMES[level]}With{what}", NAV,
-                              f"Reach the {LEVEL_NAMES[level].lower()} holding {prepared.condition.split('.')[-1]}.",
-                              f"{_on(level)} & ({prepared.condition})", (prepared, on_level(level)))
-        yield Composition(f"ReturnFrom{LEVEL_NAMES[level]}", NAV,
-                          f"Climb the up ladder from the {LEVEL_NAMES[level].lower()} back to level {level - 1}.",
-                          f"{_on(level - 1)} & (prev.player_level == {level})",
-                          (on_level(level), Need(f"{_on(level)} & exists_ladder_object(cur, ItemType.LADDER_UP.value)",
-                                                 (Fact("ladder", "up", level=level),))))
+            yield Composition(
+                f"Enter{LEVEL_NAMES[level]}With{what}",
+                NAV,
+                f"Reach the {LEVEL_NAMES[level].lower()} holding {prepared.condition.split('.')[-1]}.",
+                f"{_on(level)} & ({prepared.condition})",
+                (prepared, on_level(level)),
+            )
+        yield Composition(
+            f"ReturnFrom{LEVEL_NAMES[level]}",
+            NAV,
+            f"Climb the up ladder from the {LEVEL_NAMES[level].lower()} back to level {level - 1}.",
+            f"{_on(level - 1)} & (prev.player_level == {level})",
+            (
+                on_level(level),
+                Need(
+                    f"{_on(level)} & exists_ladder_object(cur, ItemType.LADDER_UP.value)",
+                    (Fact("ladder", "up", level=level),),
+                ),
+            ),
+        )
     for level in (1, 2, 3):
         down = level + 1
-        unblocked = Need(f"({_on(level)} & (cur.monsters_killed[{level}] >= 8)) | (cur.player_level >= {down})",
-                         (Fact("kills", "", 8, level),))
-        ladder = Need(f"({_on(level)} & {DOWN_LADDER_CLOSE}) | (cur.player_level >= {down})",
-                      (Fact("ladder", "down", level=level),))
-        yield Composition(f"DescendTo{LEVEL_NAMES[down]}", NAV, f"Take the down ladder of level {level} to level {down}.",
-                          f"cur.player_level == {down}", (unblocked, ladder))
+        unblocked = Need(
+            f"({_on(level)} & (cur.monsters_killed[{level}] >= 8)) | (cur.player_level >= {down})",
+            (Fact("kills", "", 8, level),),
+        )
+        ladder = Need(
+            f"({_on(level)} & {DOWN_LADDER_CLOSE}) | (cur.player_level >= {down})",
+            (Fact("ladder", "down", level=level),),
+        )
+        yield Composition(
+            f"DescendTo{LEVEL_NAMES[down]}",
+            NAV,
+            f"Take the down ladder of level {level} to level {down}.",
+            f"cur.player_level == {down}",
+            (unblocked, ladder),
+        )
 
 
 def survival() -> Iterator[Composition]:
     for step in (100, 300, 1000):
-        yield Composition(f"SurviveUntilStep{step}", SURV, f"Stay alive and fed until timestep {step}.",
-                          f"(cur.timestep >= {step}) & (cur.player_health >= 3)",
-                          (intrinsic("food", 4), intrinsic("drink", 4), intrinsic("energy", 3)))
-    yield Composition("EatRipePlant", SURV, "Eat a ripe plant grown from a sapling.",
-                      "is_near_block(prev, BlockType.RIPE_PLANT.value, 1) & (cur.player_food > prev.player_food)",
-                      (Need("is_near_block(cur, BlockType.PLANT.value, 1)", (Fact("near", "PLANT"),)),))
+        yield Composition(
+            f"SurviveUntilStep{step}",
+            SURV,
+            f"Stay alive and fed until timestep {step}.",
+            f"(cur.timestep >= {step}) & (cur.player_health >= 3)",
+            (intrinsic("food", 4), intrinsic("drink", 4), intrinsic("energy", 3)),
+        )
+    yield Composition(
+        "EatRipePlant",
+        SURV,
+        "Eat a ripe plant grown from a sapling.",
+        "is_near_block(prev, BlockType.RIPE_PLANT.value, 1) & (cur.player_food > prev.player_food)",
+        (Need("is_near_block(cur, BlockType.PLANT.value, 1)", (Fact("near", "PLANT"),)),),
+    )
 
 
 @cache
@@ -313,9 +459,17 @@ class Provider:
 def providers(archive: Sequence[dict]) -> list[Provider]:
     """The archive's skills (summaries) as what their success establishes, best first:
     the shallowest level, then the highest success rate, then the fewest conditions."""
-    found = [Provider(s["name"], facts_of(s["success_condition"]), named_level(s),
-                      0.25 if s.get("success_rate") is None else float(s["success_rate"]), len(s["conditions"]), s["index"])
-             for s in archive]
+    found = [
+        Provider(
+            s["name"],
+            facts_of(s["success_condition"]),
+            named_level(s),
+            0.25 if s.get("success_rate") is None else float(s["success_rate"]),
+            len(s["conditions"]),
+            s["index"],
+        )
+        for s in archive
+    ]
     return sorted(found, key=lambda p: (p.level, -p.rate, p.conditions, p.index))
 
 
@@ -332,8 +486,13 @@ def resolve(composition: Composition, archived: Sequence[Provider]) -> SkillSpec
                 continue
             return None
         conditions.append(ConditionSpec(need.condition, match.name))
-    return SkillSpec(composition.name, composition.category, composition.description, composition.success_condition,
-                     tuple(conditions))
+    return SkillSpec(
+        composition.name,
+        composition.category,
+        composition.description,
+        composition.success_condition,
+        tuple(conditions),
+    )
 
 
 def composed_frontier(archive: Sequence[dict], avoid_names: set[str], avoid_successes: set[str]) -> list[SkillSpec]:

@@ -40,20 +40,34 @@ class ArchiveSkill:
     def from_public(cls, skill) -> "ArchiveSkill":
         """From an archive ``SkillPublic``."""
         return cls(
-            index=skill.index, name=skill.name, category=skill.category, description=skill.description,
+            index=skill.index,
+            name=skill.name,
+            category=skill.category,
+            description=skill.description,
             success_condition=skill.success_condition,
-            conditions=tuple(ConditionParsed(condition=c.condition, prerequisite=c.prerequisite) for c in skill.conditions),
-            code=skill.code, success_rate=skill.success_rate, iteration=skill.iteration,
+            conditions=tuple(
+                ConditionParsed(condition=c.condition, prerequisite=c.prerequisite) for c in skill.conditions
+            ),
+            code=skill.code,
+            success_rate=skill.success_rate,
+            iteration=skill.iteration,
         )
 
     @classmethod
     def from_spec(cls, index: int, spec, code: str = "", success_rate: float | None = None) -> "ArchiveSkill":
         """From a library ``SkillSpec``."""
         return cls(
-            index=index, name=spec.name, category=spec.category, description=spec.description,
+            index=index,
+            name=spec.name,
+            category=spec.category,
+            description=spec.description,
             success_condition=spec.success_condition,
-            conditions=tuple(ConditionParsed(condition=c.condition, prerequisite=c.prerequisite) for c in spec.conditions),
-            code=code, success_rate=success_rate, reward=spec.assigned_reward,
+            conditions=tuple(
+                ConditionParsed(condition=c.condition, prerequisite=c.prerequisite) for c in spec.conditions
+            ),
+            code=code,
+            success_rate=success_rate,
+            reward=spec.assigned_reward,
         )
 
 
@@ -107,14 +121,18 @@ class ArchiveContext:
 
     def failed_text(self, limit: int = 30) -> str:
         """The newest ``limit`` learnability failures, with their rates."""
-        return _proposal_lines(self.failed[:limit], lambda f: f"learnability rate {f.rate:.2f}: {f.reason}"
-                               if f.rate is not None else f.reason)
+        return _proposal_lines(
+            self.failed[:limit],
+            lambda f: f"learnability rate {f.rate:.2f}: {f.reason}" if f.rate is not None else f.reason,
+        )
 
     def unimplementable_text(self, limit: int = 15) -> str:
         """The newest ``limit`` proposals whose code never passed the sandbox, with the first
         line of the error."""
-        return _proposal_lines(self.unimplementable[:limit], lambda f: f.reason.strip().splitlines()[0][:300]
-                               if f.reason.strip() else "no code")
+        return _proposal_lines(
+            self.unimplementable[:limit],
+            lambda f: f.reason.strip().splitlines()[0][:300] if f.reason.strip() else "no code",
+        )
 
     def summary(self) -> list[dict]:
         return [s.summary() for s in self.skills]
@@ -123,14 +141,19 @@ class ArchiveContext:
 def _proposal_lines(proposals: Sequence[FailedProposal], outcome: Callable[[FailedProposal], str]) -> str:
     if not proposals:
         return "(none yet)"
-    return "\n".join(f"- {f.name} ({f.category}): {f.description} | success: {f.success_condition} | {outcome(f)}"
-                     for f in proposals)
+    return "\n".join(
+        f"- {f.name} ({f.category}): {f.description} | success: {f.success_condition} | {outcome(f)}" for f in proposals
+    )
 
 
-def context_from_specs(specs: Sequence, rates: dict[str, float] | None = None, failed: Sequence[FailedProposal] = ()) -> ArchiveContext:
+def context_from_specs(
+    specs: Sequence, rates: dict[str, float] | None = None, failed: Sequence[FailedProposal] = ()
+) -> ArchiveContext:
     """An archive context from library specs in archive order (indices 0..K-1)."""
     from codesharp.sharp.library import library_sources
 
     rates = rates or {}
-    skills = tuple(ArchiveSkill.from_spec(i, spec, code, rates.get(spec.name)) for i, spec, code in library_sources(specs))
+    skills = tuple(
+        ArchiveSkill.from_spec(i, spec, code, rates.get(spec.name)) for i, spec, code in library_sources(specs)
+    )
     return ArchiveContext(skills=skills, failed=tuple(failed))

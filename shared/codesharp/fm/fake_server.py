@@ -60,7 +60,9 @@ class FakeFM:
             await asyncio.sleep(step.delay_s)
             if step.kind == "error":
                 headers = {"Retry-After": str(step.retry_after)} if step.retry_after is not None else {}
-                return JSONResponse({"error": {"message": "scripted failure"}}, status_code=step.status, headers=headers)
+                return JSONResponse(
+                    {"error": {"message": "scripted failure"}}, status_code=step.status, headers=headers
+                )
             if step.kind == "hang":  # until the client gives up
                 while not await request.is_disconnected():
                     await asyncio.sleep(0.05)
@@ -74,11 +76,18 @@ class FakeFM:
             if step.reasoning is not None:
                 message["reasoning_content"] = step.reasoning
             words = sum(len(m.get("content", "").split()) for m in body.get("messages", []))
-            return JSONResponse({
-                "id": f"fake-{len(self.requests)}", "object": "chat.completion", "model": body.get("model"),
-                "choices": [{"index": 0, "message": message, "finish_reason": "stop"}],
-                "usage": {"prompt_tokens": words, "completion_tokens": len(content.split()),
-                          "total_tokens": words + len(content.split())},
-            })
+            return JSONResponse(
+                {
+                    "id": f"fake-{len(self.requests)}",
+                    "object": "chat.completion",
+                    "model": body.get("model"),
+                    "choices": [{"index": 0, "message": message, "finish_reason": "stop"}],
+                    "usage": {
+                        "prompt_tokens": words,
+                        "completion_tokens": len(content.split()),
+                        "total_tokens": words + len(content.split()),
+                    },
+                }
+            )
 
         return Starlette(routes=[Route("/v1/chat/completions", completions, methods=["POST"])])

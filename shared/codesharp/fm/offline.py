@@ -39,8 +39,8 @@ from typing import Any
 
 from codesharp.evaluation.benchmarks import Milestone
 from codesharp.evaluation.matching import cover
-from codesharp.fm.composer import composed_frontier, named_level, normalised
 from codesharp.fm.client import Completion, Recorder, request_key
+from codesharp.fm.composer import composed_frontier, named_level, normalised
 from codesharp.fm.roles import RoleRequest
 from codesharp.schemas.archive import FMCallCreate
 from codesharp.sharp.library import LIBRARY
@@ -82,8 +82,11 @@ def _levels(archive: list[dict]) -> dict[str, int]:
     def level(name: str, trail: frozenset = frozenset()) -> int:
         if name not in levels:
             skill = by_name[name]
-            below = [level(c["prerequisite"], trail | {name}) for c in skill["conditions"]
-                     if c["prerequisite"] in by_name and c["prerequisite"] not in trail]
+            below = [
+                level(c["prerequisite"], trail | {name})
+                for c in skill["conditions"]
+                if c["prerequisite"] in by_name and c["prerequisite"] not in trail
+            ]
             levels[name] = max([named_level(skill), *below])
         return levels[name]
 
@@ -139,8 +142,9 @@ class OfflineBackend:
     """Deterministic answers from ``seed`` and each call's slot; calls are recorded like
     real ones (``model`` is ``offline-rules-v1``, tokens 0)."""
 
-    def __init__(self, seed: int = 0, recorder: Recorder | None = None, defect_rate: float = 0.2,
-                 proposer: str = "generative"):
+    def __init__(
+        self, seed: int = 0, recorder: Recorder | None = None, defect_rate: float = 0.2, proposer: str = "generative"
+    ):
         if proposer not in PROPOSERS:
             raise ValueError(f"unknown offline proposer {proposer!r}; choose one of {', '.join(PROPOSERS)}")
         self.seed = seed
@@ -152,14 +156,22 @@ class OfflineBackend:
         started = time.perf_counter()
         rng = random.Random(f"{self.seed}:{request.slot}")
         content, reasoning = getattr(self, f"_{request.role}")(request.payload, rng)
-        completion = Completion(content=content, reasoning=reasoning, model=MODEL,
-                                latency_s=time.perf_counter() - started)
+        completion = Completion(
+            content=content, reasoning=reasoning, model=MODEL, latency_s=time.perf_counter() - started
+        )
         if self.recorder is not None:
-            await self.recorder(FMCallCreate(
-                role=request.role, model=MODEL, prompt_hash=request_key({"messages": request.messages}, request.slot),
-                request={"backend": "offline", "slot": request.slot}, response=content, reasoning=reasoning,
-                latency_s=completion.latency_s, iteration=request.iteration,
-            ))
+            await self.recorder(
+                FMCallCreate(
+                    role=request.role,
+                    model=MODEL,
+                    prompt_hash=request_key({"messages": request.messages}, request.slot),
+                    request={"backend": "offline", "slot": request.slot},
+                    response=content,
+                    reasoning=reasoning,
+                    latency_s=completion.latency_s,
+                    iteration=request.iteration,
+                )
+            )
         return completion
 
     # -- proposer ------------------------------------------------------------------------
@@ -173,8 +185,10 @@ class OfflineBackend:
         pool.sort(key=lambda s: (_spec_level(s, levels), len(s.prerequisites), s.name))
         spec = rng.choices(pool[:3], weights=[3, 2, 1][: len(pool[:3])])[0]
         new = "" if spec.name in knowledge_base() else ", composed"
-        reasoning = (f"Frontier of {len(frontier)} skills; {len(pool)} candidates for {category}; "
-                     f"chose {spec.name} (level {_spec_level(spec, levels)}{new}).")
+        reasoning = (
+            f"Frontier of {len(frontier)} skills; {len(pool)} candidates for {category}; "
+            f"chose {spec.name} (level {_spec_level(spec, levels)}{new})."
+        )
         return proposal_text(spec, reasoning), reasoning
 
     def _frontier(self, payload: dict[str, Any]) -> list[SkillSpec]:
@@ -185,9 +199,12 @@ class OfflineBackend:
         successes = {normalised(s["success_condition"]) for s in archive}
         failed = Counter(payload.get("failed", []) + payload.get("unimplementable", []))
         frontier = [
-            spec for spec in knowledge_base().values()
-            if spec.name not in names and normalised(spec.success_condition) not in successes
-            and all(p in names for p in spec.prerequisites) and failed[spec.name] < 2
+            spec
+            for spec in knowledge_base().values()
+            if spec.name not in names
+            and normalised(spec.success_condition) not in successes
+            and all(p in names for p in spec.prerequisites)
+            and failed[spec.name] < 2
         ]
         if self.proposer == "generative":
             avoided = {normalised(x) for x in payload.get("failed_success_conditions", [])}
@@ -195,16 +212,34 @@ class OfflineBackend:
         return frontier
 
     # -- implementors --------------------------------------------------------------------
-    def _write_class(self, name: str, category: str, description: str, success: str, conditions: list[dict],
-                     index: int, indices: dict[str, int], payload: dict, rng: random.Random) -> tuple[str, str]:
+    def _write_class(
+        self,
+        name: str,
+        category: str,
+        description: str,
+        success: str,
+        conditions: list[dict],
+        index: int,
+        indices: dict[str, int],
+        payload: dict,
+        rng: random.Random,
+    ) -> tuple[str, str]:
         unknown = [c["prerequisite"] for c in conditions if c["prerequisite"] not in indices]
         unusable = [c["condition"] for c in conditions if not _is_expression(c["condition"])]
         if unknown or not _is_expression(success) or unusable:
-            why = (f"prerequisites {unknown} are not in the archive" if unknown
-                   else f"the conditions {unusable or [success]} are not code I can translate")
+            why = (
+                f"prerequisites {unknown} are not in the archive"
+                if unknown
+                else f"the conditions {unusable or [success]} are not code I can translate"
+            )
             return f"I reject this proposal: {why}.", why
-        spec = SkillSpec(name, category, description, success,
-                         tuple(ConditionSpec(c["condition"], c["prerequisite"]) for c in conditions))
+        spec = SkillSpec(
+            name,
+            category,
+            description,
+            success,
+            tuple(ConditionSpec(c["condition"], c["prerequisite"]) for c in conditions),
+        )
         code = spec.to_code(index, indices)
         reasoning = "template code"
         success_line = f"        success = {success}\n"
@@ -212,20 +247,38 @@ class OfflineBackend:
             code = code.replace(success_line, success_line.replace(" & ", " and ", 1))
             reasoning = "template code (first draft)"
         text = (
-            f"</start_proposal>\n\"Skill Name\": {json.dumps(name)},\n\"Skill Index\": \"{index}\",\n"
-            f"\"Skill Description\": {json.dumps(description)},\n\"Skill Function\": {json.dumps(code)}\n</end_proposal>\n"
+            f'</start_proposal>\n"Skill Name": {json.dumps(name)},\n"Skill Index": "{index}",\n'
+            f'"Skill Description": {json.dumps(description)},\n"Skill Function": {json.dumps(code)}\n</end_proposal>\n'
         )
         return text, reasoning
 
     def _implementor(self, payload: dict[str, Any], rng: random.Random) -> tuple[str, str]:
         p = payload["proposal"]
-        return self._write_class(p["name"], p["category"], p["description"], p["success_condition"], p["conditions"],
-                                 payload["index"], payload["archive_indices"], payload, rng)
+        return self._write_class(
+            p["name"],
+            p["category"],
+            p["description"],
+            p["success_condition"],
+            p["conditions"],
+            payload["index"],
+            payload["archive_indices"],
+            payload,
+            rng,
+        )
 
     def _mutation_implementor(self, payload: dict[str, Any], rng: random.Random) -> tuple[str, str]:
         m = payload["mutation"]
-        return self._write_class(m["name"], "", m["description"], payload["parent_success"], m["conditions"],
-                                 payload["index"], payload["archive_indices"], payload, rng)
+        return self._write_class(
+            m["name"],
+            "",
+            m["description"],
+            payload["parent_success"],
+            m["conditions"],
+            payload["index"],
+            payload["archive_indices"],
+            payload,
+            rng,
+        )
 
     # -- judge ---------------------------------------------------------------------------
     def _judge(self, payload: dict[str, Any], rng: random.Random) -> tuple[str, str]:
@@ -246,8 +299,10 @@ class OfflineBackend:
                 rejected[i] = "no code"
                 continue
             if at_reset is not None and at_reset >= RESET_LIMIT:
-                rejected[i] = (f"its success condition already holds in {at_reset:.0%} of the sandbox's reset states: "
-                               "as a target it teaches nothing")
+                rejected[i] = (
+                    f"its success condition already holds in {at_reset:.0%} of the sandbox's reset states: "
+                    "as a target it teaches nothing"
+                )
                 continue
             prerequisites = [x["prerequisite"] for x in c["conditions"]]
             feasibility = min((0.25 if rates.get(p) is None else rates[p] for p in prerequisites), default=1.0)
@@ -260,27 +315,53 @@ class OfflineBackend:
             scored.append((feasibility * bonus / (1 + recent.count(c["category"])), i, c))
         scored.sort(key=lambda item: (-item[0], item[1]))
         chosen = scored[: payload.get("keep", 2)]
-        for score, i, _ in scored[len(chosen):]:
+        for score, i, _ in scored[len(chosen) :]:
             rejected[i] = f"ranked below the kept candidates (score {score:.3f})"
-        reasoning = "; ".join([f"{i}: {why}" for i, why in sorted(rejected.items())]
-                              + [f"{i}: score {score:.3f}" for score, i, _ in chosen])
+        reasoning = "; ".join(
+            [f"{i}: {why}" for i, why in sorted(rejected.items())]
+            + [f"{i}: score {score:.3f}" for score, i, _ in chosen]
+        )
         names = [c["name"] for c in payload["candidates"]]
-        rejections = "" if not rejected else (
-            "</rejections_start>\n" + json.dumps([{"Skill Names": names[i], "Proposal Index": i, "Decision Reason": why}
-                                                   for i, why in sorted(rejected.items())], indent=2) + "\n</rejections_end>\n")
+        rejections = (
+            ""
+            if not rejected
+            else (
+                "</rejections_start>\n"
+                + json.dumps(
+                    [
+                        {"Skill Names": names[i], "Proposal Index": i, "Decision Reason": why}
+                        for i, why in sorted(rejected.items())
+                    ],
+                    indent=2,
+                )
+                + "\n</rejections_end>\n"
+            )
+        )
         if not chosen:
             return f"{reasoning}\n{rejections}Skill did not pass judgement", reasoning
-        picks = [{"Skill Names": c["name"], "Proposal Index": i,
-                  "Decision Reason": f"feasible (score {score:.3f}) and new for category {c['category']}"}
-                 for score, i, c in chosen]
-        return f"{reasoning}\n{rejections}</decision_start>\n{json.dumps(picks, indent=2)}\n</decision_end>\n", reasoning
+        picks = [
+            {
+                "Skill Names": c["name"],
+                "Proposal Index": i,
+                "Decision Reason": f"feasible (score {score:.3f}) and new for category {c['category']}",
+            }
+            for score, i, c in chosen
+        ]
+        return (
+            f"{reasoning}\n{rejections}</decision_start>\n{json.dumps(picks, indent=2)}\n</decision_end>\n",
+            reasoning,
+        )
 
     # -- mutator -------------------------------------------------------------------------
     _SYNERGIES = (
         ("cur.inventory.sword >= 1", "CraftWoodSword", ("Fighting",)),
         ("cur.inventory.pickaxe >= 1", "CraftWoodPickaxe", ("Resource Gathering",)),
         ("cur.player_food >= 4", "EatFood", ("Fighting", "Navigation", "Resource Gathering", "Crafting", "Survival")),
-        ("cur.player_drink >= 4", "DrinkWater", ("Fighting", "Navigation", "Resource Gathering", "Crafting", "Survival")),
+        (
+            "cur.player_drink >= 4",
+            "DrinkWater",
+            ("Fighting", "Navigation", "Resource Gathering", "Crafting", "Survival"),
+        ),
         ("cur.inventory.torches >= 1", "CraftTorch", ("Navigation", "Fighting")),
     )
 
@@ -290,9 +371,15 @@ class OfflineBackend:
         names = set(graph)
         if heuristic == "Crossover":
             present = {cond for cond, _ in conditions}
-            options = [(cond, skill) for cond, skill, cats in self._SYNERGIES
-                       if parent["category"] in cats and skill in names and skill != parent["name"]
-                       and cond not in present and parent["name"] not in _closure(skill, graph) | {skill}]
+            options = [
+                (cond, skill)
+                for cond, skill, cats in self._SYNERGIES
+                if parent["category"] in cats
+                and skill in names
+                and skill != parent["name"]
+                and cond not in present
+                and parent["name"] not in _closure(skill, graph) | {skill}
+            ]
             return [rng.choice(options)] + conditions if options else None
         if heuristic == "Efficiency":
             if len(conditions) < 2:
@@ -302,13 +389,13 @@ class OfflineBackend:
         if heuristic == "Simplicity":
             for i, (_, skill) in enumerate(conditions):
                 if any(skill in _closure(other, graph) for j, (_, other) in enumerate(conditions) if j != i):
-                    return conditions[:i] + conditions[i + 1:]
+                    return conditions[:i] + conditions[i + 1 :]
             return conditions[:-1] if conditions else None
         for i, (cond, skill) in enumerate(conditions):  # Hyperparameters
             match = re.search(r"(inventory\.\w+\s*>=\s*)(\d+)", cond)
             if match and int(match.group(2)) < 9:
-                raised = cond[: match.start(2)] + str(int(match.group(2)) + 1) + cond[match.end(2):]
-                return conditions[:i] + [(raised, skill)] + conditions[i + 1:]
+                raised = cond[: match.start(2)] + str(int(match.group(2)) + 1) + cond[match.end(2) :]
+                return conditions[:i] + [(raised, skill)] + conditions[i + 1 :]
         return None
 
     def _mutator(self, payload: dict[str, Any], rng: random.Random) -> tuple[str, str]:
@@ -339,12 +426,22 @@ class OfflineBackend:
         if not milestones:
             return "There are no milestones to plan for.", "no milestones"
         coverage = cover(milestones, payload["archive"])
-        conditions = [{"condition": m.state, "prerequisite": c.skill}
-                      for m, c in zip(milestones, coverage, strict=True) if c.skill is not None]
+        conditions = [
+            {"condition": m.state, "prerequisite": c.skill}
+            for m, c in zip(milestones, coverage, strict=True)
+            if c.skill is not None
+        ]
         uncovered = [c.milestone for c in coverage if c.skill is None]
-        reasoning = (f"milestones -> {[(c.milestone, c.skill) for c in coverage]}; "
-                     f"uncovered: {uncovered or 'none'}")
-        text, _ = self._write_class("BenchmarkSolver", "Benchmark", f"Reach the {payload['benchmark']} milestones in order.",
-                                    milestones[-1].predicate, conditions, payload["index"], payload["archive_indices"],
-                                    {"attempt": 1}, rng)
+        reasoning = f"milestones -> {[(c.milestone, c.skill) for c in coverage]}; uncovered: {uncovered or 'none'}"
+        text, _ = self._write_class(
+            "BenchmarkSolver",
+            "Benchmark",
+            f"Reach the {payload['benchmark']} milestones in order.",
+            milestones[-1].predicate,
+            conditions,
+            payload["index"],
+            payload["archive_indices"],
+            {"attempt": 1},
+            rng,
+        )
         return f"{reasoning}\n{text.replace('class Skill:', 'class BenchmarkSolver:')}", reasoning

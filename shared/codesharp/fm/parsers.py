@@ -28,8 +28,6 @@ import tokenize
 from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
 
-from codesharp.sharp.code_facts import success_expression
-from codesharp.sharp.policy import MAX_REWARD
 from codesharp.schemas.fm import (
     CATEGORIES,
     ConditionParsed,
@@ -41,13 +39,24 @@ from codesharp.schemas.fm import (
     ProposerAnswer,
     Selection,
 )
+from codesharp.sharp.code_facts import success_expression
+from codesharp.sharp.policy import MAX_REWARD
 
 NO_CONDITION = re.compile(r"no implementation (for a condition )?(is )?needed|^\s*(none|n/?a|-)?\s*$", re.I)
-REFUSAL = re.compile(r"did not pass (the )?judge?ment|reject(ed)? (all|every)|no (skill|proposal)s? (is |are )?selected", re.I)
+REFUSAL = re.compile(
+    r"did not pass (the )?judge?ment|reject(ed)? (all|every)|no (skill|proposal)s? (is |are )?selected", re.I
+)
 _CATEGORY_ALIASES = {
-    "navigation": "Navigation", "survival": "Survival", "resourcegathering": "Resource Gathering",
-    "gatheringresources": "Resource Gathering", "gathering": "Resource Gathering", "resources": "Resource Gathering",
-    "crafting": "Crafting", "fighting": "Fighting", "fightingmobs": "Fighting", "combat": "Fighting",
+    "navigation": "Navigation",
+    "survival": "Survival",
+    "resourcegathering": "Resource Gathering",
+    "gatheringresources": "Resource Gathering",
+    "gathering": "Resource Gathering",
+    "resources": "Resource Gathering",
+    "crafting": "Crafting",
+    "fighting": "Fighting",
+    "fightingmobs": "Fighting",
+    "combat": "Fighting",
 }
 
 
@@ -70,7 +79,9 @@ def _answer_parser(parse: Callable[..., T]) -> Callable[..., T]:
         except ParseError:
             raise
         except (Exception, RecursionError, MemoryError) as error:  # noqa: BLE001 - the answer is untrusted text
-            raise ParseError(f"the answer could not be read: {type(error).__name__}: {_clip(str(error), 200)}") from None
+            raise ParseError(
+                f"the answer could not be read: {type(error).__name__}: {_clip(str(error), 200)}"
+            ) from None
 
     return guarded
 
@@ -111,7 +122,7 @@ def blocks(text: str, family: str) -> list[str]:
     found = []
     for i, match in enumerate(starts):
         stop = starts[i + 1].start() if i + 1 < len(starts) else len(text)
-        body = text[match.end():stop]
+        body = text[match.end() : stop]
         closing = end.search(body)
         found.append(body[: closing.start()] if closing else body)
     return found
@@ -215,7 +226,7 @@ def read_value(block: str, position: int) -> Any:
     for triple in ('"""', "'''"):
         if rest.startswith(triple):
             close = rest.find(triple, 3)
-            return rest[3: close if close > 0 else len(rest)]
+            return rest[3 : close if close > 0 else len(rest)]
     if rest[0] in "\"'":
         return _decode_string(rest[: _string_end(rest, 0)])
     if rest[0] in "{[":
@@ -242,7 +253,7 @@ def code_field(block: str, *keys: str) -> str:
     rest = block[position:].strip()
     if rest.startswith(('"""', "'''")):  # up to the last triple quote: the class may hold docstrings
         close = rest.rfind(rest[:3], 3)
-        return textwrap.dedent(_strip_fences(rest[3: close if close > 0 else len(rest)])).strip("\n") + "\n"
+        return textwrap.dedent(_strip_fences(rest[3 : close if close > 0 else len(rest)])).strip("\n") + "\n"
     if rest.startswith("```"):
         return textwrap.dedent(str(read_value(rest, 0))).strip("\n") + "\n"
     if rest[:1] in "\"'":
@@ -309,7 +320,9 @@ def conditions(value: Any, known: Iterable[str] | None) -> list[ConditionParsed]
         return []
     items = list(value.values()) if isinstance(value, dict) else value
     if not isinstance(items, list):
-        raise ParseError(f"starting conditions must be a dict or list of [condition, skill] pairs, got {_clip(str(value), 80)}")
+        raise ParseError(
+            f"starting conditions must be a dict or list of [condition, skill] pairs, got {_clip(str(value), 80)}"
+        )
     known_names = set(known) if known is not None else None
     parsed = []
     for item in items:
@@ -345,8 +358,9 @@ def _answer_blocks(text: str, family: str, what: str, key: str) -> list[str]:
         return found
     if _find(answer, [key]) is not None:
         return [answer]
-    raise ParseError(f"no {what} in the answer: neither </{family}_start> ... </{family}_end> markers nor a "
-                     f"\"{key}\" field")
+    raise ParseError(
+        f'no {what} in the answer: neither </{family}_start> ... </{family}_end> markers nor a "{key}" field'
+    )
 
 
 # ---------------------------------------------------------------------------- roles
@@ -389,7 +403,7 @@ def parse_implementation(text: str) -> ImplementationParsed:
     block = _implementation_block(text)
     code = code_field(block, "Skill Function", "Skill Code", "Code")
     if not code.strip():
-        raise ParseError("the answer has no skill code (expected \"Skill Function\" with the class)")
+        raise ParseError('the answer has no skill code (expected "Skill Function" with the class)')
     classes = re.findall(r"^\s*class\s+([A-Za-z_]\w*)", code, re.M)
     if not classes:
         raise ParseError("the skill code defines no class; write the skill class of the template")
@@ -418,7 +432,9 @@ def parse_judge(text: str, candidates: list[str] | None = None) -> JudgeAnswer:
     selected = []
     for item in items:
         if not isinstance(item, dict):
-            raise ParseError(f"each decision must be a dict with the skill name and proposal index, got {_clip(str(item), 80)}")
+            raise ParseError(
+                f"each decision must be a dict with the skill name and proposal index, got {_clip(str(item), 80)}"
+            )
         name = skill_name(item.get("Skill Names") or item.get("Skill Name") or item.get("name"))
         index = _index(item.get("Proposal Index", item.get("proposal_index", item.get("index"))))
         if candidates is not None:
@@ -432,8 +448,9 @@ def parse_judge(text: str, candidates: list[str] | None = None) -> JudgeAnswer:
         selected.append(Selection(name=name, proposal_index=index, reason=reason))
     if len(selected) > 2:
         raise ParseError(f"the judge picked {len(selected)} proposals; at most 2 are allowed")
-    return JudgeAnswer(selected=selected, rejected={k: v for k, v in rejected.items() if k not in
-                                                    {s.proposal_index for s in selected}})
+    return JudgeAnswer(
+        selected=selected, rejected={k: v for k, v in rejected.items() if k not in {s.proposal_index for s in selected}}
+    )
 
 
 def _rejections(answer: str, candidates: list[str] | None) -> tuple[str, dict[int, str]]:
@@ -471,7 +488,7 @@ def _bare_decisions(answer: str) -> list[str]:
     if position is None:
         return []
     opening = max(answer.rfind("[", 0, position), answer.rfind("{", 0, position))
-    return [answer[opening: _bracket_end(answer, opening)]] if opening >= 0 else []
+    return [answer[opening : _bracket_end(answer, opening)]] if opening >= 0 else []
 
 
 def same_expression(a: str, b: str) -> bool:

@@ -28,8 +28,8 @@ from codesharp.fm import parsers
 from codesharp.fm.client import BudgetExhausted, ChatClient, Completion, FMError
 from codesharp.fm.context import ArchiveContext, ArchiveSkill
 from codesharp.fm.parsers import ParseError
-from codesharp.sharp.check_result import CheckResult
 from codesharp.schemas.fm import CATEGORIES, HEURISTICS, ImplementationParsed, MutationParsed, ProposalParsed
+from codesharp.sharp.check_result import CheckResult
 
 Check = Callable[[str], Awaitable[CheckResult]]
 SYSTEM = "You are an expert on the game Craftax and on JAX, helping an agent learn skills."
@@ -42,11 +42,16 @@ def template(name: str) -> string.Template:
 
 @cache
 def heuristics() -> dict[str, str]:
-    return json.loads(resources.files("codesharp.fm").joinpath("prompts", "heuristics.json").read_text(encoding="utf-8"))
+    return json.loads(
+        resources.files("codesharp.fm").joinpath("prompts", "heuristics.json").read_text(encoding="utf-8")
+    )
 
 
 def render(prompt: str, **values: Any) -> str:
-    shared = {"sharp": template("sharp.txt").template.strip(), "code_rules": template("code_rules.txt").template.strip()}
+    shared = {
+        "sharp": template("sharp.txt").template.strip(),
+        "code_rules": template("code_rules.txt").template.strip(),
+    }
     return template(prompt).substitute({**shared, **values})
 
 
@@ -79,7 +84,9 @@ class OpenAIBackend:
         self.client = client
 
     async def answer(self, request: RoleRequest) -> Completion:
-        return await self.client.complete(request.role, request.messages, slot=request.slot, iteration=request.iteration)
+        return await self.client.complete(
+            request.role, request.messages, slot=request.slot, iteration=request.iteration
+        )
 
 
 @dataclass
@@ -134,10 +141,12 @@ def _proposal_text(proposal: ProposalParsed) -> str:
 
 
 def _candidate_text(i: int, impl: Implementation, proposal: ProposalParsed) -> str:
-    return (f"Candidate {i}: {impl.name} ({proposal.category})\n{proposal.description}\n"
-            f"Success condition: {proposal.success_condition}\n"
-            f"Conditions: {json.dumps([c.model_dump() for c in proposal.conditions])}\n"
-            f"Sandbox: {_sandbox_report(impl.check)}\nCode:\n{impl.code}")
+    return (
+        f"Candidate {i}: {impl.name} ({proposal.category})\n{proposal.description}\n"
+        f"Success condition: {proposal.success_condition}\n"
+        f"Conditions: {json.dumps([c.model_dump() for c in proposal.conditions])}\n"
+        f"Sandbox: {_sandbox_report(impl.check)}\nCode:\n{impl.code}"
+    )
 
 
 def _feedback(check: CheckResult) -> dict[str, str]:
@@ -152,7 +161,9 @@ def _sandbox_report(check: CheckResult | None) -> str:
     if not check.ok:
         return f"rejected at {check.stage} (it will be repaired if kept): {check.first_error_line()}"
     at_reset = check.success_at_reset
-    return "passed" + ("" if at_reset is None else f"; its success condition holds in {at_reset:.0%} of sampled reset states")
+    return "passed" + (
+        "" if at_reset is None else f"; its success condition holds in {at_reset:.0%} of sampled reset states"
+    )
 
 
 class Roles:
@@ -168,21 +179,38 @@ class Roles:
         return await self.backend.answer(request)
 
     # -- proposals -----------------------------------------------------------------------
-    async def propose(self, context: ArchiveContext, categories: Sequence[str], iteration: int) -> list[ProposalOutcome]:
+    async def propose(
+        self, context: ArchiveContext, categories: Sequence[str], iteration: int
+    ) -> list[ProposalOutcome]:
         """One proposal per category, all asked concurrently."""
-        return list(await asyncio.gather(*(
-            self._propose_one(context, category, iteration, f"it{iteration}/proposal{i}")
-            for i, category in enumerate(categories)
-        )))
+        return list(
+            await asyncio.gather(
+                *(
+                    self._propose_one(context, category, iteration, f"it{iteration}/proposal{i}")
+                    for i, category in enumerate(categories)
+                )
+            )
+        )
 
     async def _propose_one(self, context: ArchiveContext, category: str, iteration: int, slot: str) -> ProposalOutcome:
-        prompt = render("proposer.txt", environment=self.environment, category=category,
-                        repertoire=context.repertoire(), success_rates=context.success_rates(), failed=context.failed_text(),
-                        unimplementable=context.unimplementable_text())
-        payload = {"category": category, "archive": context.summary(), "failed": [f.name for f in context.failed],
-                   "unimplementable": [f.name for f in context.unimplementable],
-                   "failed_success_conditions": [f.success_condition for f in context.failed + context.unimplementable
-                                                 if f.success_condition]}
+        prompt = render(
+            "proposer.txt",
+            environment=self.environment,
+            category=category,
+            repertoire=context.repertoire(),
+            success_rates=context.success_rates(),
+            failed=context.failed_text(),
+            unimplementable=context.unimplementable_text(),
+        )
+        payload = {
+            "category": category,
+            "archive": context.summary(),
+            "failed": [f.name for f in context.failed],
+            "unimplementable": [f.name for f in context.unimplementable],
+            "failed_success_conditions": [
+                f.success_condition for f in context.failed + context.unimplementable if f.success_condition
+            ],
+        }
         try:
             completion = await self._ask(RoleRequest("proposer", _messages(prompt), payload, slot, iteration))
         except BudgetExhausted:
@@ -198,11 +226,25 @@ class Roles:
         return ProposalOutcome(category, proposal, None, completion.content)
 
     # -- implementation with repair ------------------------------------------------------
-    async def implement(self, proposal: ProposalParsed, index: int, context: ArchiveContext, iteration: int,
-                        slot: str, check: Check | None = None) -> Implementation:
+    async def implement(
+        self,
+        proposal: ProposalParsed,
+        index: int,
+        context: ArchiveContext,
+        iteration: int,
+        slot: str,
+        check: Check | None = None,
+    ) -> Implementation:
         """Implement ``proposal`` as skill ``index``; with ``check``, repair until accepted."""
-        prompt = render("implementor.txt", environment=self.environment, template=render("skill_template.txt", index=index),
-                        repertoire=context.repertoire(), proposal=_proposal_text(proposal), index=index, name=proposal.name)
+        prompt = render(
+            "implementor.txt",
+            environment=self.environment,
+            template=render("skill_template.txt", index=index),
+            repertoire=context.repertoire(),
+            proposal=_proposal_text(proposal),
+            index=index,
+            name=proposal.name,
+        )
         payload = {"proposal": proposal.model_dump(), "index": index, "archive_indices": context.indices()}
         request = RoleRequest("implementor", _messages(prompt), payload, slot, iteration)
         impl = Implementation(name=proposal.name, index=index, request=request, transcript=list(request.messages))
@@ -228,21 +270,35 @@ class Roles:
         return await self._attempts(impl, check, self._validator(impl), self.repairs, feedback=_feedback(impl.check))
 
     def _validator(self, impl: Implementation) -> Callable[[ImplementationParsed], None]:
-        parent_success = (impl.request.payload.get("parent_success") if impl.request else None)
+        parent_success = impl.request.payload.get("parent_success") if impl.request else None
         if parent_success is None:
             return lambda parsed: None
         return lambda parsed: parsers.check_success_kept(parsed.code, parent_success)
 
-    async def _attempts(self, impl: Implementation, check: Check | None, validate, budget: int,
-                        feedback: dict | None = None) -> Implementation:
+    async def _attempts(
+        self, impl: Implementation, check: Check | None, validate, budget: int, feedback: dict | None = None
+    ) -> Implementation:
         for _ in range(budget):
             messages = list(impl.transcript)
             if feedback is not None:
-                messages.append({"role": "user", "content": render(
-                    "repair.txt", stage=feedback["stage"], error=feedback["error"], traceback=feedback["traceback"])})
+                messages.append(
+                    {
+                        "role": "user",
+                        "content": render(
+                            "repair.txt",
+                            stage=feedback["stage"],
+                            error=feedback["error"],
+                            traceback=feedback["traceback"],
+                        ),
+                    }
+                )
             attempt = impl.attempts
-            request = replace(impl.request, messages=messages, slot=f"{impl.request.slot}/try{attempt}",
-                              payload={**impl.request.payload, "attempt": attempt, "feedback": feedback})
+            request = replace(
+                impl.request,
+                messages=messages,
+                slot=f"{impl.request.slot}/try{attempt}",
+                payload={**impl.request.payload, "attempt": attempt, "feedback": feedback},
+            )
             impl.attempts += 1
             try:
                 completion = await self._ask(request)
@@ -274,27 +330,50 @@ class Roles:
     async def _check(self, impl: Implementation, check: Check, code: str) -> CheckResult:
         result = await check(code)
         if result.ok and result.skill_index not in (None, impl.index):
-            result = result.model_copy(update={"ok": False, "stage": "types", "certificate": None, "error": (
-                f"parent_skill_index is {result.skill_index}; this skill must use index {impl.index}")})
+            result = result.model_copy(
+                update={
+                    "ok": False,
+                    "stage": "types",
+                    "certificate": None,
+                    "error": (f"parent_skill_index is {result.skill_index}; this skill must use index {impl.index}"),
+                }
+            )
         return result
 
     # -- judge ---------------------------------------------------------------------------
-    async def judge(self, candidates: Sequence[tuple[ProposalParsed, Implementation]], context: ArchiveContext,
-                    iteration: int) -> JudgeOutcome:
+    async def judge(
+        self, candidates: Sequence[tuple[ProposalParsed, Implementation]], context: ArchiveContext, iteration: int
+    ) -> JudgeOutcome:
         """Indices of at most ``judge_keep`` candidates to keep (possibly none)."""
         if not candidates:
             return JudgeOutcome([], {})
         text = "\n\n".join(_candidate_text(i, impl, proposal) for i, (proposal, impl) in enumerate(candidates))
-        prompt = render("judge.txt", environment=self.environment, template=render("skill_template.txt", index="N"),
-                        repertoire=context.repertoire(), success_rates=context.success_rates(),
-                        failed=context.failed_text(), candidates=text)
-        payload = {"candidates": [{**p.model_dump(), "code": impl.code,
-                                   "success_at_reset": impl.check.success_at_reset if impl.check else None}
-                                  for p, impl in candidates],
-                   "archive": context.summary(), "keep": self.judge_keep}
+        prompt = render(
+            "judge.txt",
+            environment=self.environment,
+            template=render("skill_template.txt", index="N"),
+            repertoire=context.repertoire(),
+            success_rates=context.success_rates(),
+            failed=context.failed_text(),
+            candidates=text,
+        )
+        payload = {
+            "candidates": [
+                {
+                    **p.model_dump(),
+                    "code": impl.code,
+                    "success_at_reset": impl.check.success_at_reset if impl.check else None,
+                }
+                for p, impl in candidates
+            ],
+            "archive": context.summary(),
+            "keep": self.judge_keep,
+        }
         names = [impl.name for _, impl in candidates]
         try:
-            completion = await self._ask(RoleRequest("judge", _messages(prompt), payload, f"it{iteration}/judge", iteration))
+            completion = await self._ask(
+                RoleRequest("judge", _messages(prompt), payload, f"it{iteration}/judge", iteration)
+            )
             answer = parsers.parse_judge(completion.content, names)
         except BudgetExhausted:
             raise
@@ -304,26 +383,60 @@ class Roles:
         for pick in answer.selected:
             if pick.proposal_index not in selected and len(selected) < self.judge_keep:
                 selected.append(pick.proposal_index)
-        return JudgeOutcome(selected, {p.proposal_index: p.reason for p in answer.selected},
-                            rejected={k: v for k, v in answer.rejected.items() if k not in selected})
+        return JudgeOutcome(
+            selected,
+            {p.proposal_index: p.reason for p in answer.selected},
+            rejected={k: v for k, v in answer.rejected.items() if k not in selected},
+        )
 
     # -- mutations -----------------------------------------------------------------------
-    async def mutate(self, parent: ArchiveSkill, chosen: Sequence[str], context: ArchiveContext,
-                     failed_mutations: Sequence[str], iteration: int) -> list[MutationOutcome]:
+    async def mutate(
+        self,
+        parent: ArchiveSkill,
+        chosen: Sequence[str],
+        context: ArchiveContext,
+        failed_mutations: Sequence[str],
+        iteration: int,
+    ) -> list[MutationOutcome]:
         """One mutation per heuristic in ``chosen``, asked concurrently."""
-        return list(await asyncio.gather(*(
-            self._mutate_one(parent, heuristic, i, context, failed_mutations, iteration)
-            for i, heuristic in enumerate(chosen)
-        )))
+        return list(
+            await asyncio.gather(
+                *(
+                    self._mutate_one(parent, heuristic, i, context, failed_mutations, iteration)
+                    for i, heuristic in enumerate(chosen)
+                )
+            )
+        )
 
-    async def _mutate_one(self, parent: ArchiveSkill, heuristic: str, mutation_index: int, context: ArchiveContext,
-                          failed: Sequence[str], iteration: int) -> MutationOutcome:
-        prompt = render("mutator.txt", environment=self.environment, repertoire=context.repertoire(),
-                        parent=parent.pseudocode(), parent_code=parent.code, failed="\n".join(failed) or "(none yet)",
-                        heuristic_name=heuristic, heuristic=heuristics()[heuristic], mutation_index=mutation_index,
-                        parent_name=parent.name, parent_index=parent.index)
-        payload = {"parent": parent.summary(), "heuristic": heuristic, "mutation_index": mutation_index,
-                   "archive": context.summary(), "failed": list(failed)}
+    async def _mutate_one(
+        self,
+        parent: ArchiveSkill,
+        heuristic: str,
+        mutation_index: int,
+        context: ArchiveContext,
+        failed: Sequence[str],
+        iteration: int,
+    ) -> MutationOutcome:
+        prompt = render(
+            "mutator.txt",
+            environment=self.environment,
+            repertoire=context.repertoire(),
+            parent=parent.pseudocode(),
+            parent_code=parent.code,
+            failed="\n".join(failed) or "(none yet)",
+            heuristic_name=heuristic,
+            heuristic=heuristics()[heuristic],
+            mutation_index=mutation_index,
+            parent_name=parent.name,
+            parent_index=parent.index,
+        )
+        payload = {
+            "parent": parent.summary(),
+            "heuristic": heuristic,
+            "mutation_index": mutation_index,
+            "archive": context.summary(),
+            "failed": list(failed),
+        }
         slot = f"it{iteration}/mutate-{parent.name}/{mutation_index}"
         try:
             completion = await self._ask(RoleRequest("mutator", _messages(prompt), payload, slot, iteration))
@@ -334,31 +447,67 @@ class Roles:
             return MutationOutcome(heuristic, mutation_index, None, f"unusable mutation: {error}")
         return MutationOutcome(heuristic, mutation_index, mutation)
 
-    async def implement_mutation(self, mutation: MutationParsed, parent: ArchiveSkill, context: ArchiveContext,
-                                 iteration: int, slot: str, check: Check | None = None) -> Implementation:
-        prompt = render("mutation_implementor.txt", environment=self.environment,
-                        template=render("skill_template.txt", index=parent.index), repertoire=context.repertoire(),
-                        parent_code=parent.code, proposal=json.dumps(mutation.model_dump(), indent=2),
-                        index=parent.index, name=parent.name, parent_success=parent.success_condition)
-        payload = {"mutation": mutation.model_dump(), "index": parent.index, "archive_indices": context.indices(),
-                   "parent_success": parent.success_condition}
+    async def implement_mutation(
+        self,
+        mutation: MutationParsed,
+        parent: ArchiveSkill,
+        context: ArchiveContext,
+        iteration: int,
+        slot: str,
+        check: Check | None = None,
+    ) -> Implementation:
+        prompt = render(
+            "mutation_implementor.txt",
+            environment=self.environment,
+            template=render("skill_template.txt", index=parent.index),
+            repertoire=context.repertoire(),
+            parent_code=parent.code,
+            proposal=json.dumps(mutation.model_dump(), indent=2),
+            index=parent.index,
+            name=parent.name,
+            parent_success=parent.success_condition,
+        )
+        payload = {
+            "mutation": mutation.model_dump(),
+            "index": parent.index,
+            "archive_indices": context.indices(),
+            "parent_success": parent.success_condition,
+        }
         request = RoleRequest("mutation_implementor", _messages(prompt), payload, slot, iteration)
         impl = Implementation(name=parent.name, index=parent.index, request=request, transcript=list(request.messages))
         return await self._attempts(impl, check, self._validator(impl), 1 + (self.repairs if check else 0))
 
     # -- planner -------------------------------------------------------------------------
-    async def plan(self, benchmark, context: ArchiveContext, index: int, slot: str,
-                   check: Check | None = None, iteration: int | None = None) -> Implementation:
+    async def plan(
+        self,
+        benchmark,
+        context: ArchiveContext,
+        index: int,
+        slot: str,
+        check: Check | None = None,
+        iteration: int | None = None,
+    ) -> Implementation:
         """A ``BenchmarkSolver`` policy-in-code for ``benchmark`` (a
         :class:`~codesharp.evaluation.benchmarks.Benchmark`: description and ordered
         milestones) over the archive, at ``index`` (reserved outside the archive's range);
         with ``check``, repaired until the sandbox accepts it, like any implementation."""
-        prompt = render("planner.txt", environment=self.environment, template=render("skill_template.txt", index=index),
-                        benchmark=benchmark.planner_text(), index=index,
-                        repertoire=context.repertoire(), success_rates=context.success_rates())
+        prompt = render(
+            "planner.txt",
+            environment=self.environment,
+            template=render("skill_template.txt", index=index),
+            benchmark=benchmark.planner_text(),
+            index=index,
+            repertoire=context.repertoire(),
+            success_rates=context.success_rates(),
+        )
         milestones = [{"name": m.name, "predicate": m.predicate, "state": m.state} for m in benchmark.milestones]
-        payload = {"benchmark": benchmark.name, "milestones": milestones, "archive": context.summary(), "index": index,
-                   "archive_indices": context.indices()}
+        payload = {
+            "benchmark": benchmark.name,
+            "milestones": milestones,
+            "archive": context.summary(),
+            "index": index,
+            "archive_indices": context.indices(),
+        }
         request = RoleRequest("planner", _messages(prompt), payload, slot, iteration)
         impl = Implementation(name="BenchmarkSolver", index=index, request=request, transcript=list(request.messages))
         return await self._attempts(impl, check, lambda parsed: None, 1 + (self.repairs if check else 0))

@@ -25,8 +25,12 @@ schema and the archive's request limit (:data:`MAX_WRITE_BYTES`) all hold."""
 MAX_TEXT_CHARS = 8_192
 MAX_CONDITIONS = 64
 MAX_EMBEDDING_DIM = 4_096
-MAX_WRITE_BYTES = (2 * MAX_ARTIFACT_CHARS + 6 * (MAX_CODE_CHARS + (MAX_CONDITIONS + 4) * MAX_TEXT_CHARS)
-                   + 32 * MAX_EMBEDDING_DIM + 64 * 1024)
+MAX_WRITE_BYTES = (
+    2 * MAX_ARTIFACT_CHARS
+    + 6 * (MAX_CODE_CHARS + (MAX_CONDITIONS + 4) * MAX_TEXT_CHARS)
+    + 32 * MAX_EMBEDDING_DIM
+    + 64 * 1024
+)
 """The archive's default request limit (7.75 MiB): a skill's write with every field at its
 bound still fits as the typed client sends it (JSON, UTF-8: an artifact's ASCII at most
 doubles, any other character takes at most 6 bytes), so whatever the sandbox certifies the
@@ -350,7 +354,8 @@ class ProposalUpdate(_Strict):
     learnability_rate: Rate | None = None
     skill: SkillName | None = Field(default=None, description="The skill it became, if accepted.")
     mismatch: list[Annotated[str, Field(max_length=2000)]] | None = Field(
-        default=None, max_length=64, description="Where the certified code differs from the proposal's text.")
+        default=None, max_length=64, description="Where the certified code differs from the proposal's text."
+    )
 
 
 class ProposalPublic(_Public):
@@ -367,8 +372,11 @@ class ProposalPublic(_Public):
     reason: str | None
     learnability_rate: float | None
     quarantine_reason: str | None = Field(default=None, description="Set when the skill it became was quarantined.")
-    mismatch: list[str] = Field(default=[], description="Where the certified code differs from the proposal's text "
-                                "(the archive records what the code says).")
+    mismatch: list[str] = Field(
+        default=[],
+        description="Where the certified code differs from the proposal's text "
+        "(the archive records what the code says).",
+    )
     skill: str | None
     history: list[dict[str, Any]]
     created_at: datetime
@@ -540,11 +548,16 @@ class MilestoneCoverage(_Strict):
     score: Rate = 0.0
 
 
-AgentName = Annotated[str, Field(
-    min_length=1, max_length=200,
-    pattern=r"^(codesharp|craftax-rewards|task-expert:[a-z][a-z0-9_]*|react:[^\s]+|ablation:(full|no-os|no-sr-os|no-oe-sr-os))$",
-    description="Who was evaluated: codesharp, craftax-rewards, task-expert:<benchmark>, react:<model> or "
-                "ablation:<variant> (codesharp ablate).")]
+AgentName = Annotated[
+    str,
+    Field(
+        min_length=1,
+        max_length=200,
+        pattern=r"^(codesharp|craftax-rewards|task-expert:[a-z][a-z0-9_]*|react:[^\s]+|ablation:(full|no-os|no-sr-os|no-oe-sr-os))$",
+        description="Who was evaluated: codesharp, craftax-rewards, task-expert:<benchmark>, react:<model> or "
+        "ablation:<variant> (codesharp ablate).",
+    ),
+]
 
 
 class EvaluationCreate(_Strict):
@@ -568,7 +581,8 @@ class EvaluationCreate(_Strict):
     score_unfloored: Percent = Field(description="The plain geometric mean of the milestone rates, in percent.")
     milestones: Annotated[list[MilestoneRate], Field(min_length=1, max_length=64)]
     reached_at: Annotated[list[list[int]], Field(max_length=100_000)] = Field(
-        [], description="Per episode, the step each milestone was reached at in order (-1: not reached).")
+        [], description="Per episode, the step each milestone was reached at in order (-1: not reached)."
+    )
     coverage: Annotated[list[MilestoneCoverage], Field(max_length=64)] = []
     solver_code: Annotated[str, Field(max_length=MAX_CODE_CHARS)] = ""
     solver_certificate: Annotated[str, Field(max_length=128)] = ""
@@ -579,9 +593,11 @@ class EvaluationCreate(_Strict):
         rates = [m.rate for m in self.milestones]
         for field, expected in (("score", benchmark_score(rates)), ("score_unfloored", geometric_mean_score(rates))):
             if not scores_agree(getattr(self, field), expected):
-                raise ValueError(f"{field} {getattr(self, field):.4f} does not follow from the milestone rates "
-                                 f"(expected {expected:.4f}; score is exp(mean ln(1 + 100 r)) - 1, score_unfloored "
-                                 "the plain geometric mean in percent)")
+                raise ValueError(
+                    f"{field} {getattr(self, field):.4f} does not follow from the milestone rates "
+                    f"(expected {expected:.4f}; score is exp(mean ln(1 + 100 r)) - 1, score_unfloored "
+                    "the plain geometric mean in percent)"
+                )
         return self
 
 
@@ -620,8 +636,15 @@ class AnalysisCreate(_Strict):
 
     client_key: ClientKey | None = None
     run_id: RecordRef | None = None
-    kind: Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[a-z][a-z0-9_-]*$",
-                               description="What was analysed, e.g. refinement.")]
+    kind: Annotated[
+        str,
+        Field(
+            min_length=1,
+            max_length=40,
+            pattern=r"^[a-z][a-z0-9_-]*$",
+            description="What was analysed, e.g. refinement.",
+        ),
+    ]
     checkpoint_step: BigCount = Field(0, description="The learner's update count of the agent analysed.")
     env_step: BigCount = 0
     payload: dict[str, Any] = Field(description="The figures, as the analysis defines them.")

@@ -40,8 +40,9 @@ class Selection(BaseModel):
 
 class JudgeAnswer(BaseModel):
     selected: list[Selection] = Field(description="At most two; empty when every proposal is rejected.")
-    rejected: dict[int, str] = Field(default_factory=dict,
-                                     description="Why the judge rejected a proposal, by proposal index, where it said.")
+    rejected: dict[int, str] = Field(
+        default_factory=dict, description="Why the judge rejected a proposal, by proposal index, where it said."
+    )
 
 
 class MutationParsed(BaseModel):

@@ -61,8 +61,9 @@ def certify(content_hash: str, artifact_sha256: str, key: str, isolation: str = 
         raise ValueError(f"isolation must be one of {ISOLATION_LEVELS}, got {isolation!r}")
     if not 1 <= rows <= ANY_ROWS:
         raise ValueError(f"rows must be in [1, {ANY_ROWS}], got {rows}")
-    message = b":".join([_PURPOSE + isolation.encode(), str(rows).encode(), content_hash.encode(),
-                         artifact_sha256.encode()])
+    message = b":".join(
+        [_PURPOSE + isolation.encode(), str(rows).encode(), content_hash.encode(), artifact_sha256.encode()]
+    )
     return f"{key_id(key)}:{isolation}:{rows}:{hmac.new(key.encode(), message, hashlib.sha256).hexdigest()}"
 
 
@@ -105,9 +106,11 @@ def load_accepted_skill(code: str, artifact: str, certificate: str, key: str, te
         raise NotAccepted("this skill version has no valid acceptance certificate; run it through the sandbox first")
     certified_rows = certificate_rows(certificate)
     if certified_rows < rows:
-        raise NotAccepted(f"this skill version's cost was checked for batches of {certified_rows:,} transitions, and "
-                          f"this program evaluates skills on {rows:,} at once; check it again with the sandbox at "
-                          f"that batch (codesharp sandbox check --rows {rows})")
+        raise NotAccepted(
+            f"this skill version's cost was checked for batches of {certified_rows:,} transitions, and "
+            f"this program evaluates skills on {rows:,} at once; check it again with the sandbox at "
+            f"that batch (codesharp sandbox check --rows {rows})"
+        )
     try:
         return load_artifact(artifact, template)
     except ArtifactError as error:

@@ -148,7 +148,9 @@ def refuse_custom_calls(module_text: str) -> None:
     for match in _CUSTOM_CALL.finditer(module_text):
         target = match.group(1) or match.group(2)
         if target not in _ALLOWED_CUSTOM_CALLS:
-            raise ArtifactError(f"the exported program calls {target!r}; custom calls and host callbacks are not allowed")
+            raise ArtifactError(
+                f"the exported program calls {target!r}; custom calls and host callbacks are not allowed"
+            )
 
 
 def export_skill(program, template, *, max_elements: int = MAX_ARRAY_ELEMENTS) -> str:
@@ -191,9 +193,11 @@ def export_skill(program, template, *, max_elements: int = MAX_ARRAY_ELEMENTS) -
     }
     artifact = json.dumps(envelope, separators=(",", ":"))
     if len(artifact) > MAX_ARTIFACT_CHARS:
-        raise ArtifactTooLarge(f"the skill's artifact is {len(artifact):,} characters; at most {MAX_ARTIFACT_CHARS:,} "
-                               f"are allowed (its constants and program are {len(artifact) - MAX_ARTIFACT_CHARS:,} "
-                               "too many)")
+        raise ArtifactTooLarge(
+            f"the skill's artifact is {len(artifact):,} characters; at most {MAX_ARTIFACT_CHARS:,} "
+            f"are allowed (its constants and program are {len(artifact) - MAX_ARTIFACT_CHARS:,} "
+            "too many)"
+        )
     return artifact
 
 
@@ -264,8 +268,10 @@ def _check_signature(exported, inputs: Sequence[str], template_avals: Mapping[st
         raise ArtifactError("the module must return (conditions, reward, done)")
     for aval, (label, dtype, shape) in zip(exported.out_avals, wanted, strict=True):
         if aval.dtype != dtype or tuple(aval.shape[1:]) != shape:
-            raise ArtifactError(f"the module returns {label} as {aval.dtype}{list(aval.shape[1:])} per transition; "
-                                f"the envelope says {np.dtype(dtype)}{list(shape)}")
+            raise ArtifactError(
+                f"the module returns {label} as {aval.dtype}{list(aval.shape[1:])} per transition; "
+                f"the envelope says {np.dtype(dtype)}{list(shape)}"
+            )
 
 
 def load_artifact(artifact: str, template) -> SkillArtifact:

@@ -6,7 +6,8 @@ resets) over a K-skill archive of realistic skills, each rolled out for T steps 
 environments with random actions inside one jitted ``lax.scan``. The skills enter as the
 sandbox's artifacts do (exported once, then loaded for every build). Compile times (trace,
 lowering and XLA compile) are measured with the persistent compilation cache off (with
-``--compile-cache``, through it: what a warm run pays), the fastest of ``--repeats`` fresh builds; ``export_s_per_skill`` is the export's cost. The last line printed is JSON.
+``--compile-cache``, through it: what a warm run pays), the fastest of ``--repeats`` fresh
+builds; ``export_s_per_skill`` is the export's cost. The last line printed is JSON.
 """
 
 import argparse
@@ -23,7 +24,9 @@ def register(subparsers) -> None:
     bench.add_argument("--skills", type=int, default=100, help="archive size K")
     bench.add_argument("--envs", type=int, default=256, help="environments N")
     bench.add_argument("--steps", type=int, default=128, help="steps T per timed rollout")
-    bench.add_argument("--repeats", type=int, default=3, help="compiles and timed rollouts of each program (the fastest is kept)")
+    bench.add_argument(
+        "--repeats", type=int, default=3, help="compiles and timed rollouts of each program (the fastest is kept)"
+    )
     add_json_option(bench)
     add_compile_cache_option(bench)
     bench.set_defaults(func=bench_command)
@@ -85,6 +88,7 @@ def _rollouts(artifacts: list, envs: int, steps: int):
             k_act, k_env = jax.random.split(key)
             states = jax.vmap(sharp._craftax_step)(jax.random.split(k_env, envs), states, random_actions(k_act))
             return states, jax.vmap(sharp.env.get_obs)(states).sum()
+
         return jax.lax.scan(body, states, jax.random.split(rng, steps))
 
     def wrapped_rollout(state, rng):
@@ -92,6 +96,7 @@ def _rollouts(artifacts: list, envs: int, steps: int):
             k_act, k_env = jax.random.split(key)
             state, ts = sharp.step(k_env, state, random_actions(k_act), rho)
             return state, ts.reward.sum() + ts.obs.sum()
+
         return jax.lax.scan(body, state, jax.random.split(rng, steps))
 
     return raw_rollout, wrapped_rollout, sharp
@@ -119,7 +124,9 @@ def measure(skills: int, envs: int, steps: int, repeats: int, compile_cache: boo
         wrapped_compiled, seconds = _timed_compile(jax.jit(wrapped_rollout), wrapped_state, jax.random.PRNGKey(1))
         wrapped_compile_s = min(wrapped_compile_s, seconds)
     raw_sps = _best_sps(raw_compiled, lambda i: (raw_states, jax.random.PRNGKey(10 + i)), steps, envs, repeats)
-    wrapped_sps = _best_sps(wrapped_compiled, lambda i: (wrapped_state, jax.random.PRNGKey(10 + i)), steps, envs, repeats)
+    wrapped_sps = _best_sps(
+        wrapped_compiled, lambda i: (wrapped_state, jax.random.PRNGKey(10 + i)), steps, envs, repeats
+    )
     return {
         "raw_sps": round(raw_sps, 1),
         "wrapped_sps": round(wrapped_sps, 1),

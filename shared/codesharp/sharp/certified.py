@@ -36,8 +36,15 @@ class CertifiedSkill:
     @classmethod
     def from_public(cls, skill) -> "CertifiedSkill":
         """From an archive ``SkillPublic`` (its elite version, read with its artifact)."""
-        return cls(skill.index, skill.name, skill.code, skill.certificate, skill.artifact or "", skill.version,
-                   skill.quarantine_reason)
+        return cls(
+            skill.index,
+            skill.name,
+            skill.code,
+            skill.certificate,
+            skill.artifact or "",
+            skill.version,
+            skill.quarantine_reason,
+        )
 
     @classmethod
     def from_check(cls, index: int, name: str, check: CheckResult, version: int = 1) -> "CertifiedSkill":
@@ -47,8 +54,15 @@ class CertifiedSkill:
         return cls(index, name, check.source, check.certificate, check.artifact, version)
 
     def as_dict(self) -> dict:
-        return {"index": self.index, "name": self.name, "code": self.code, "certificate": self.certificate,
-                "artifact": self.artifact, "version": self.version, "quarantine_reason": self.quarantine_reason}
+        return {
+            "index": self.index,
+            "name": self.name,
+            "code": self.code,
+            "certificate": self.certificate,
+            "artifact": self.artifact,
+            "version": self.version,
+            "quarantine_reason": self.quarantine_reason,
+        }
 
 
 def certify_trusted(index: int, name: str, code: str, key: str) -> CertifiedSkill:
@@ -56,8 +70,9 @@ def certify_trusted(index: int, name: str, code: str, key: str) -> CertifiedSkil
     Never call this on FM-written code: that goes through the sandbox."""
     validated = validate_source(code)
     artifact = export_trusted(validated.source, state_template())
-    return CertifiedSkill(index, name, validated.source, certify(validated.content_hash, artifact_hash(artifact), key),
-                          artifact)
+    return CertifiedSkill(
+        index, name, validated.source, certify(validated.content_hash, artifact_hash(artifact), key), artifact
+    )
 
 
 def certified_library(specs: Sequence, key: str) -> tuple[CertifiedSkill, ...]:
@@ -85,7 +100,9 @@ def _verdict(skill: CertifiedSkill, key: str, rows: int) -> tuple[int, tuple[int
     Remembered per process by a digest of everything the verdict depends on, so that vetting
     the archive again (every iteration, in every process) loads only the versions it has
     not seen; the certificate is still verified whenever the version is new to the process."""
-    digest = hashlib.sha256("\0".join((skill.code, skill.artifact, skill.certificate, key, str(rows))).encode()).digest()
+    digest = hashlib.sha256(
+        "\0".join((skill.code, skill.artifact, skill.certificate, key, str(rows))).encode()
+    ).digest()
     with _VERDICTS_LOCK:
         if (known := _VERDICTS.get(digest)) is not None:
             _VERDICTS.move_to_end(digest)
@@ -102,8 +119,9 @@ def _verdict(skill: CertifiedSkill, key: str, rows: int) -> tuple[int, tuple[int
     return verdict
 
 
-def vet_archive(skills: Sequence[CertifiedSkill], key: str,
-                rows: int) -> tuple[tuple[CertifiedSkill, ...], list[Quarantined]]:
+def vet_archive(
+    skills: Sequence[CertifiedSkill], key: str, rows: int
+) -> tuple[tuple[CertifiedSkill, ...], list[Quarantined]]:
     """(the skills a program evaluating them on ``rows`` transitions at once can be
     compiled from, the ones that must be left out).
 
@@ -153,8 +171,9 @@ _STAND_IN = '''class Skill:
 '''
 
 
-def with_stand_ins(skills: Sequence[CertifiedSkill], key: str,
-                   rows: int) -> tuple[tuple[CertifiedSkill, ...], list[Quarantined]]:
+def with_stand_ins(
+    skills: Sequence[CertifiedSkill], key: str, rows: int
+) -> tuple[tuple[CertifiedSkill, ...], list[Quarantined]]:
     """``skills`` (a checkpoint's archive) with each one that :func:`vet_archive` leaves out
     replaced by an inert project-written skill of the same index and name, so the
     checkpoint's shapes still fit; and the ones replaced. The next hot swap installs the
@@ -162,17 +181,22 @@ def with_stand_ins(skills: Sequence[CertifiedSkill], key: str,
     kept, left_out = vet_archive(skills, key, rows)
     usable = {s.index for s in kept}
     left_out += [Quarantined(s, s.quarantine_reason) for s in skills if s.quarantine_reason]
-    replaced = tuple(s if s.index in usable else certify_trusted(s.index, s.name, _STAND_IN.format(index=s.index), key)
-                     for s in skills)
+    replaced = tuple(
+        s if s.index in usable else certify_trusted(s.index, s.name, _STAND_IN.format(index=s.index), key)
+        for s in skills
+    )
     return replaced, left_out
 
 
-def compile_certified(skills: Sequence[CertifiedSkill], key: str, rows: int,
-                      capacity: int | None = None) -> ArchiveProgram:
+def compile_certified(
+    skills: Sequence[CertifiedSkill], key: str, rows: int, capacity: int | None = None
+) -> ArchiveProgram:
     """Verify every certificate (for programs evaluating skills on ``rows`` transitions at
     once), load the artifacts and compile the archive (one slot per entry, ``capacity``
     slots wide)."""
     template = state_template()
-    loaded = [LoadedSkill(s.index, s.name, load_accepted_skill(s.code, s.artifact, s.certificate, key, template, rows))
-              for s in skills]
+    loaded = [
+        LoadedSkill(s.index, s.name, load_accepted_skill(s.code, s.artifact, s.certificate, key, template, rows))
+        for s in skills
+    ]
     return compile_archive(loaded, capacity)

@@ -18,8 +18,13 @@ class CodeFacts:
 
 
 def _methods(tree: ast.Module) -> tuple[dict[str, ast.FunctionDef], ast.FunctionDef | None]:
-    methods = {node.name: node for cls in tree.body if isinstance(cls, ast.ClassDef)
-               for node in cls.body if isinstance(node, ast.FunctionDef)}
+    methods = {
+        node.name: node
+        for cls in tree.body
+        if isinstance(cls, ast.ClassDef)
+        for node in cls.body
+        if isinstance(node, ast.FunctionDef)
+    }
     return methods, methods.get("__init__")
 
 
@@ -30,8 +35,12 @@ def _single_return(method: ast.FunctionDef) -> ast.expr | None:
 
 def _self_call(value: ast.expr, methods: dict[str, ast.FunctionDef]) -> ast.FunctionDef | None:
     """The method ``value`` calls when it is ``self._name(...)``."""
-    if (isinstance(value, ast.Call) and isinstance(value.func, ast.Attribute)
-            and isinstance(value.func.value, ast.Name) and value.func.value.id == "self"):
+    if (
+        isinstance(value, ast.Call)
+        and isinstance(value.func, ast.Attribute)
+        and isinstance(value.func.value, ast.Name)
+        and value.func.value.id == "self"
+    ):
         return methods.get(value.func.attr)
     return None
 
@@ -55,8 +64,11 @@ def success_expression(code: str) -> str | None:
     finalize = methods.get("_finalize")
     if finalize is None:
         return None
-    assigned = [node.value for node in ast.walk(finalize) if isinstance(node, ast.Assign)
-                and any(isinstance(t, ast.Name) and t.id == "success" for t in node.targets)]
+    assigned = [
+        node.value
+        for node in ast.walk(finalize)
+        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "success" for t in node.targets)
+    ]
     return _inlined(assigned[0], methods) if len(assigned) == 1 else None
 
 
@@ -70,8 +82,13 @@ def condition_expressions(code: str) -> tuple[str | None, ...] | None:
     if init is None:
         return None
     for node in ast.walk(init):
-        if (isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Attribute)
-                and node.targets[0].attr == "cond_fns" and isinstance(node.value, ast.Tuple | ast.List)):
+        if (
+            isinstance(node, ast.Assign)
+            and len(node.targets) == 1
+            and isinstance(node.targets[0], ast.Attribute)
+            and node.targets[0].attr == "cond_fns"
+            and isinstance(node.value, ast.Tuple | ast.List)
+        ):
             return tuple(_inlined(fn.body, methods) if isinstance(fn, ast.Lambda) else None for fn in node.value.elts)
     return None
 

@@ -118,7 +118,9 @@ class ArchiveProgram:
         kept = keeps_promise(reward, success, self.promised)
         return SkillEval(
             conds=jnp.concatenate([jnp.stack(rows, axis=1), jnp.ones((batch, empty, width), bool)], axis=1),
-            success=success & kept, reward=jnp.where(kept, reward, 0.0), invalid=~kept,
+            success=success & kept,
+            reward=jnp.where(kept, reward, 0.0),
+            invalid=~kept,
         )
 
     @property
@@ -141,11 +143,14 @@ class ArchiveProgram:
         for p in selection:
             missing = [t for t in self.artifacts[p].prerequisites if t not in chosen]
             if missing:
-                raise ArchiveCompileError(f"skill {self.names[p]!r} (index {self.indices[p]}) needs prerequisite "
-                                          f"index {missing[0]}, which the selection leaves out")
+                raise ArchiveCompileError(
+                    f"skill {self.names[p]!r} (index {self.indices[p]}) needs prerequisite "
+                    f"index {missing[0]}, which the selection leaves out"
+                )
         if (cycle := _find_cycle(table)) is not None and all(p in selection for p in cycle):
-            raise ArchiveCompileError(f"prerequisite cycle: {' -> '.join(self.names[p] for p in cycle)}; "
-                                      "a skill may not depend on itself")
+            raise ArchiveCompileError(
+                f"prerequisite cycle: {' -> '.join(self.names[p] for p in cycle)}; a skill may not depend on itself"
+            )
         depth = len(table) if cycle is not None else _longest_chain(table)
         c, m = self.capacity, self.width
         prereq = np.tile(np.arange(c, dtype=np.int32)[:, None], (1, m))
@@ -157,8 +162,9 @@ class ArchiveProgram:
         earlier = np.tril(np.ones((m, m), bool), k=-1)
         enabled = np.zeros(c, bool)
         enabled[list(selection)] = True
-        return Tables(prereq, has_cond, has_cond & ~np.any(same & earlier[None, :, :], axis=-1), same, enabled,
-                      np.int32(depth))
+        return Tables(
+            prereq, has_cond, has_cond & ~np.any(same & earlier[None, :, :], axis=-1), same, enabled, np.int32(depth)
+        )
 
     @staticmethod
     def step_table(conds: jax.Array, tables: Tables) -> jax.Array:
@@ -171,8 +177,9 @@ class ArchiveProgram:
 
     @staticmethod
     def log_base_weights(conds: jax.Array, rho: jax.Array, eps: float, tables: Tables) -> jax.Array:
-        return kernels.log_base_weights(conds, tables.has_cond, tables.prereq, tables.first_mention,
-                                        tables.same_prereq, rho, eps)
+        return kernels.log_base_weights(
+            conds, tables.has_cond, tables.prereq, tables.first_mention, tables.same_prereq, rho, eps
+        )
 
 
 def slot_capacity(slots: int) -> int:
@@ -204,7 +211,7 @@ def _find_cycle(table: list[list[int]]) -> list[int] | None:
                 path.pop()
                 state[node] = 2
             elif state[child] == 1:
-                return path[path.index(child):] + [child]
+                return path[path.index(child) :] + [child]
             elif state[child] == 0:
                 state[child] = 1
                 stack.append((child, iter(table[child])))
@@ -238,10 +245,13 @@ def compile_archive(skills: Sequence[LoadedSkill], capacity: int | None = None) 
     names: dict[int, str] = {}
     for skill in skills:
         if names.setdefault(skill.index, skill.name) != skill.name:
-            raise ArchiveCompileError(f"two skills share an index ({skill.index}): {names[skill.index]!r} and {skill.name!r}")
+            raise ArchiveCompileError(
+                f"two skills share an index ({skill.index}): {names[skill.index]!r} and {skill.name!r}"
+            )
         if skill.artifact.skill_index != skill.index:
             raise ArchiveCompileError(
-                f"skill {skill.name!r} (index {skill.index}): its artifact was exported for index {skill.artifact.skill_index}"
+                f"skill {skill.name!r} (index {skill.index}): its artifact was exported for index "
+                f"{skill.artifact.skill_index}"
             )
         for i, target in enumerate(skill.artifact.prerequisites, start=1):
             if target not in names and all(s.index != target for s in skills):
@@ -267,5 +277,9 @@ def compile_trusted(sources: Sequence[tuple[int, str, str]]) -> ArchiveProgram:
     """The program of ``(index, name, code)`` skills the project itself wrote (library,
     benches, tests), exported here. FM-written code goes through the sandbox instead."""
     template = state_template()
-    return compile_archive([LoadedSkill(index, name, load_artifact(export_trusted(code, template), template))
-                            for index, name, code in sources])
+    return compile_archive(
+        [
+            LoadedSkill(index, name, load_artifact(export_trusted(code, template), template))
+            for index, name, code in sources
+        ]
+    )

@@ -9,15 +9,15 @@ each measure is ``factor`` times the heaviest skill of the paper's library
 (:mod:`codesharp.sharp.library`) in that measure, compiled for the same rows on the same
 backend (the sandbox: the CPU).
 
-The default factor (:data:`codesharp.config.DEFAULT_COST_FACTOR`), 1000, is set from measurements at 1,024 rows (docs/benchmarks.md): the
-library's heaviest skills need 6.7e5 FLOPs, 1.7e8 bytes accessed and 0.11 MB; a Manhattan
-distance field over the level map, as an FM may write for "near a tree", needs 34 times
-the FLOPs and 260 times the memory; shapes that are cheap on the check's sample and ruinous
-at scale (150 elementwise passes over 2^18 elements, a cumsum chain, 24 live 2^17-element
-buffers) exceed 1000 times the library by 92 to 293 times in FLOPs and 30 to 127 times in
-memory. Bytes accessed is the loosest measure: XLA
-counts a whole map for a dynamic slice that reads one cell, so the library's figure is
-already large.
+The default factor (:data:`codesharp.config.DEFAULT_COST_FACTOR`), 1000, is set from
+measurements at 1,024 rows (docs/benchmarks.md): the library's heaviest skills need 6.7e5
+FLOPs, 1.7e8 bytes accessed and 0.11 MB; a Manhattan distance field over the level map, as
+an FM may write for "near a tree", needs 34 times the FLOPs and 260 times the memory;
+shapes that are cheap on the check's sample and ruinous at scale (150 elementwise passes
+over 2^18 elements, a cumsum chain, 24 live 2^17-element buffers) exceed 1000 times the
+library by 92 to 293 times in FLOPs and 30 to 127 times in memory. Bytes accessed is the
+loosest measure: XLA counts a whole map for a dynamic slice that reads one cell, so the
+library's figure is already large.
 """
 
 import math
@@ -93,13 +93,17 @@ class CostBudget:
         for field, label, unit in MEASURES:
             used, limit = getattr(cost, field), self.limit(field)
             if used > limit:
-                over.append(f"{label} {used:.3g}{unit}, {used / max(limit, 1.0):.3g} times the bound of {limit:.3g}{unit}")
+                over.append(
+                    f"{label} {used:.3g}{unit}, {used / max(limit, 1.0):.3g} times the bound of {limit:.3g}{unit}"
+                )
         if not over:
             return None
-        return (f"evaluating the skill on a batch of {self.rows:,} transitions (the learner's scale) needs "
-                f"{'; '.join(over)} (the bound is {self.factor:g} times the paper library's heaviest skill); do less "
-                "work per transition: no long loops of array operations, no large intermediate arrays, no work that "
-                "does not depend on the state")
+        return (
+            f"evaluating the skill on a batch of {self.rows:,} transitions (the learner's scale) needs "
+            f"{'; '.join(over)} (the bound is {self.factor:g} times the paper library's heaviest skill); do less "
+            "work per transition: no long loops of array operations, no large intermediate arrays, no work that "
+            "does not depend on the state"
+        )
 
     def as_dict(self) -> dict:
         return {"rows": self.rows, "factor": self.factor, "reference": self.reference.as_dict()}

@@ -153,7 +153,9 @@ def _window(grid, state, radius: int, half_extent: tuple[int, int] | None = None
     rows = state.player_position[0] + jnp.arange(-rows_half, rows_half + 1)
     cols = state.player_position[1] + jnp.arange(-cols_half, cols_half + 1)
     inside = ((rows >= 0) & (rows < grid.shape[1]))[:, None] & ((cols >= 0) & (cols < grid.shape[2]))[None, :]
-    values = grid[state.player_level, jnp.clip(rows, 0, grid.shape[1] - 1)[:, None], jnp.clip(cols, 0, grid.shape[2] - 1)[None, :]]
+    values = grid[
+        state.player_level, jnp.clip(rows, 0, grid.shape[1] - 1)[:, None], jnp.clip(cols, 0, grid.shape[2] - 1)[None, :]
+    ]
     return values, inside
 
 

@@ -48,8 +48,13 @@ def satisfied_matrix(conds: jax.Array, has_cond: jax.Array, prereq: jax.Array) -
 
 
 def log_base_weights(
-    conds: jax.Array, has_cond: jax.Array, prereq: jax.Array, first_mention: jax.Array,
-    same_prereq: jax.Array, rho: jax.Array, eps: float,
+    conds: jax.Array,
+    has_cond: jax.Array,
+    prereq: jax.Array,
+    first_mention: jax.Array,
+    same_prereq: jax.Array,
+    rho: jax.Array,
+    eps: float,
 ) -> jax.Array:
     """log B_j = -Σ_k N_jk log(ρ_k + ε) (Eq. 3), without building N.
 
@@ -63,8 +68,9 @@ def log_base_weights(
     return -jnp.sum(terms, axis=1)
 
 
-def target_probabilities(log_weights: jax.Array, eligible: jax.Array, top_k: int,
-                         allowed: jax.Array | None = None) -> jax.Array:
+def target_probabilities(
+    log_weights: jax.Array, eligible: jax.Array, top_k: int, allowed: jax.Array | None = None
+) -> jax.Array:
     """P_j ∝ F_K(B_j · I_j): keep the ``top_k`` largest base weights among eligible skills
     (I = success condition not yet met; only ``allowed`` skills, default all, can be),
     normalised. Uniform over the allowed skills when none is eligible."""

@@ -13,14 +13,62 @@ from collections.abc import Mapping
 from typing import Any
 
 #: ``jax.numpy`` functions and dtypes skill code may call.
-JNP_NAMES = frozenset({
-    "abs", "absolute", "all", "any", "arange", "argmax", "argmin", "array", "asarray", "bool_",
-    "ceil", "clip", "concatenate", "count_nonzero", "cumsum", "equal", "expand_dims", "float32",
-    "floor", "full", "full_like", "greater", "greater_equal", "int32", "isin", "less", "less_equal",
-    "logical_and", "logical_not", "logical_or", "logical_xor", "max", "maximum", "mean", "min",
-    "minimum", "not_equal", "ones", "ones_like", "prod", "reshape", "round", "sign", "sqrt",
-    "square", "stack", "sum", "take", "uint8", "where", "zeros", "zeros_like",
-})
+JNP_NAMES = frozenset(
+    {
+        "abs",
+        "absolute",
+        "all",
+        "any",
+        "arange",
+        "argmax",
+        "argmin",
+        "array",
+        "asarray",
+        "bool_",
+        "ceil",
+        "clip",
+        "concatenate",
+        "count_nonzero",
+        "cumsum",
+        "equal",
+        "expand_dims",
+        "float32",
+        "floor",
+        "full",
+        "full_like",
+        "greater",
+        "greater_equal",
+        "int32",
+        "isin",
+        "less",
+        "less_equal",
+        "logical_and",
+        "logical_not",
+        "logical_or",
+        "logical_xor",
+        "max",
+        "maximum",
+        "mean",
+        "min",
+        "minimum",
+        "not_equal",
+        "ones",
+        "ones_like",
+        "prod",
+        "reshape",
+        "round",
+        "sign",
+        "sqrt",
+        "square",
+        "stack",
+        "sum",
+        "take",
+        "uint8",
+        "where",
+        "zeros",
+        "zeros_like",
+    }
+)
 
 #: ``jax.lax`` functions skill code may call (no loops: a skill judges one transition).
 LAX_NAMES = frozenset({"cond", "select", "clamp", "max", "min", "abs", "bitwise_and", "bitwise_or"})
@@ -33,10 +81,26 @@ TYPING_NAMES = frozenset({"Any", "Tuple", "Optional"})
 
 #: Builtins available to skill code (``__build_class__`` is added for ``class`` statements
 #: and can not be named by the code: dunder names are rejected statically).
-BUILTIN_NAMES = frozenset({
-    "abs", "all", "any", "bool", "enumerate", "float", "int", "len", "list", "max", "min",
-    "range", "round", "sum", "tuple", "zip",
-})
+BUILTIN_NAMES = frozenset(
+    {
+        "abs",
+        "all",
+        "any",
+        "bool",
+        "enumerate",
+        "float",
+        "int",
+        "len",
+        "list",
+        "max",
+        "min",
+        "range",
+        "round",
+        "sum",
+        "tuple",
+        "zip",
+    }
+)
 
 #: The largest reward a skill may assign (``0 < assigned_reward <= MAX_REWARD``); every
 #: step's skill reward is also clipped to ``[-MAX_REWARD, MAX_REWARD]`` in the programs
@@ -53,30 +117,113 @@ HELPERS_MODULE = "codesharp.sharp.helpers"
 IMPORTABLE = ("jax", "jax.numpy", "jax.lax", "typing", HELPERS_MODULE)
 
 #: Fields of Craftax ``EnvState`` and its nested dataclasses (``Inventory``, ``Mobs``).
-STATE_FIELDS = frozenset({
-    "map", "item_map", "mob_map", "light_map", "down_ladders", "up_ladders", "chests_opened",
-    "monsters_killed", "player_position", "player_level", "player_direction", "player_health",
-    "player_food", "player_drink", "player_energy", "player_mana", "is_sleeping", "is_resting",
-    "player_recover", "player_hunger", "player_thirst", "player_fatigue", "player_recover_mana",
-    "player_xp", "player_dexterity", "player_strength", "player_intelligence", "inventory",
-    "melee_mobs", "passive_mobs", "ranged_mobs", "mob_projectiles", "mob_projectile_directions",
-    "player_projectiles", "player_projectile_directions", "growing_plants_positions",
-    "growing_plants_age", "growing_plants_mask", "potion_mapping", "learned_spells",
-    "sword_enchantment", "bow_enchantment", "armour_enchantments", "boss_progress",
-    "boss_timesteps_to_spawn_this_round", "light_level", "achievements", "timestep",
-    # Inventory
-    "wood", "stone", "coal", "iron", "diamond", "sapling", "pickaxe", "sword", "bow", "arrows",
-    "armour", "torches", "ruby", "sapphire", "potions", "books",
-    # Mobs
-    "position", "health", "mask", "attack_cooldown", "type_id",
-})
+STATE_FIELDS = frozenset(
+    {
+        "map",
+        "item_map",
+        "mob_map",
+        "light_map",
+        "down_ladders",
+        "up_ladders",
+        "chests_opened",
+        "monsters_killed",
+        "player_position",
+        "player_level",
+        "player_direction",
+        "player_health",
+        "player_food",
+        "player_drink",
+        "player_energy",
+        "player_mana",
+        "is_sleeping",
+        "is_resting",
+        "player_recover",
+        "player_hunger",
+        "player_thirst",
+        "player_fatigue",
+        "player_recover_mana",
+        "player_xp",
+        "player_dexterity",
+        "player_strength",
+        "player_intelligence",
+        "inventory",
+        "melee_mobs",
+        "passive_mobs",
+        "ranged_mobs",
+        "mob_projectiles",
+        "mob_projectile_directions",
+        "player_projectiles",
+        "player_projectile_directions",
+        "growing_plants_positions",
+        "growing_plants_age",
+        "growing_plants_mask",
+        "potion_mapping",
+        "learned_spells",
+        "sword_enchantment",
+        "bow_enchantment",
+        "armour_enchantments",
+        "boss_progress",
+        "boss_timesteps_to_spawn_this_round",
+        "light_level",
+        "achievements",
+        "timestep",
+        # Inventory
+        "wood",
+        "stone",
+        "coal",
+        "iron",
+        "diamond",
+        "sapling",
+        "pickaxe",
+        "sword",
+        "bow",
+        "arrows",
+        "armour",
+        "torches",
+        "ruby",
+        "sapphire",
+        "potions",
+        "books",
+        # Mobs
+        "position",
+        "health",
+        "mask",
+        "attack_cooldown",
+        "type_id",
+    }
+)
 
 #: Array attributes and methods that compute values (no I/O, no host transfer to files).
-ARRAY_ATTRIBUTES = frozenset({
-    "T", "all", "any", "argmax", "argmin", "astype", "at", "add", "clip", "cumsum", "dtype", "get",
-    "max", "mean", "min", "ndim", "prod", "ravel", "reshape", "round", "set", "shape", "size",
-    "squeeze", "sum", "flatten",
-})
+ARRAY_ATTRIBUTES = frozenset(
+    {
+        "T",
+        "all",
+        "any",
+        "argmax",
+        "argmin",
+        "astype",
+        "at",
+        "add",
+        "clip",
+        "cumsum",
+        "dtype",
+        "get",
+        "max",
+        "mean",
+        "min",
+        "ndim",
+        "prod",
+        "ravel",
+        "reshape",
+        "round",
+        "set",
+        "shape",
+        "size",
+        "squeeze",
+        "sum",
+        "flatten",
+    }
+)
 
 #: ``Enum.value``, for ``BlockType.TREE.value`` and the like.
 ENUM_ATTRIBUTES = frozenset({"value"})
@@ -106,8 +253,14 @@ def enum_member_names() -> frozenset[str]:
 def allowed_attributes() -> frozenset[str]:
     """Attribute names skill code may read on anything but ``self``."""
     return (
-        JNP_NAMES | LAX_NAMES | JAX_NAMES | STATE_FIELDS | ARRAY_ATTRIBUTES | ENUM_ATTRIBUTES
-        | enum_member_names() | helper_names()
+        JNP_NAMES
+        | LAX_NAMES
+        | JAX_NAMES
+        | STATE_FIELDS
+        | ARRAY_ATTRIBUTES
+        | ENUM_ATTRIBUTES
+        | enum_member_names()
+        | helper_names()
     )
 
 

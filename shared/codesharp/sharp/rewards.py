@@ -76,12 +76,16 @@ def reward_source(source: str) -> RewardSource:
     """The pure functions of ``source`` (see the module docstring; ``SharpEnvConfig``
     validates the name)."""
     if source == ARCHIVE:
-        return RewardSource(source, lambda n: None, lambda state, prev, cur, archive: (state, archive),
-                            lambda state, done: (state, jnp.zeros(done.shape, jnp.float32)))
+        return RewardSource(
+            source,
+            lambda n: None,
+            lambda state, prev, cur, archive: (state, archive),
+            lambda state, done: (state, jnp.zeros(done.shape, jnp.float32)),
+        )
     if source == CRAFTAX:
         return _tracked(source, None)
-    if source.startswith(MILESTONES) and source[len(MILESTONES):] in BENCHMARKS:
-        return _tracked(source, BENCHMARKS[source[len(MILESTONES):]])
+    if source.startswith(MILESTONES) and source[len(MILESTONES) :] in BENCHMARKS:
+        return _tracked(source, BENCHMARKS[source[len(MILESTONES) :]])
     raise ValueError(f"unknown reward source {source!r}")
 
 
@@ -89,7 +93,9 @@ def _tracked(name: str, benchmark: Benchmark | None) -> RewardSource:
     flags_of = jax.vmap(milestone_flags(benchmark)) if benchmark else None
 
     def init(n: int) -> RewardState:
-        return RewardState(jnp.zeros((n,), jnp.float32), start_progress(n, len(benchmark.milestones)) if benchmark else None)
+        return RewardState(
+            jnp.zeros((n,), jnp.float32), start_progress(n, len(benchmark.milestones)) if benchmark else None
+        )
 
     def pay(state: RewardState, prev, cur, archive_reward):
         if benchmark:  # the step number is not needed: the reward is the count of milestones newly reached
@@ -102,9 +108,9 @@ def _tracked(name: str, benchmark: Benchmark | None) -> RewardSource:
     def restart(state: RewardState, done):
         ended = jnp.where(done, state.episode_return, 0.0)
         fresh = init(done.shape[0])
-        kept = jax.tree.map(lambda new, old: jnp.where(done.reshape((-1,) + (1,) * (old.ndim - 1)), new, old),
-                            fresh, state)
+        kept = jax.tree.map(
+            lambda new, old: jnp.where(done.reshape((-1,) + (1,) * (old.ndim - 1)), new, old), fresh, state
+        )
         return kept, ended
 
     return RewardSource(name, init, pay, restart)
-

@@ -141,8 +141,10 @@ def kept_state(program: Any) -> str | None:
     holds something changeable, such as a list a call returned), or None."""
     for attribute, value in vars(program).items():
         if (held := _changeable(value, program, set())) is not None:
-            return (f"self.{attribute} holds {held}, which could change between calls: a skill keeps no state; "
-                    "hold only numbers, arrays, tuples of them or of functions, and helper facades")
+            return (
+                f"self.{attribute} holds {held}, which could change between calls: a skill keeps no state; "
+                "hold only numbers, arrays, tuples of them or of functions, and helper facades"
+            )
     return None
 
 
@@ -163,7 +165,9 @@ def _changeable(value: Any, program: Any, seen: set[int]) -> str | None:
     if isinstance(value, types.MethodType):
         return _changeable(value.__func__, program, seen) if value.__self__ is program else "a method of another object"
     if isinstance(value, types.FunctionType):
-        return next((held for item in _closed_over(value) if (held := _changeable(item, program, seen)) is not None), None)
+        return next(
+            (held for item in _closed_over(value) if (held := _changeable(item, program, seen)) is not None), None
+        )
     if callable(value) and not hasattr(value, "__next__") and not isinstance(value, list | dict | set | bytearray):
         return None
     return f"a {type(value).__name__}"

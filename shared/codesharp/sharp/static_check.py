@@ -70,15 +70,42 @@ def source_hash(source: str) -> str:
 
 
 _EXPRESSIONS = (
-    ast.BoolOp, ast.BinOp, ast.UnaryOp, ast.Lambda, ast.IfExp, ast.Compare, ast.Call, ast.Constant,
-    ast.Attribute, ast.Subscript, ast.Starred, ast.Name, ast.List, ast.Tuple, ast.Slice,
-    ast.ListComp, ast.GeneratorExp, ast.comprehension, ast.keyword, ast.arguments, ast.arg,
+    ast.BoolOp,
+    ast.BinOp,
+    ast.UnaryOp,
+    ast.Lambda,
+    ast.IfExp,
+    ast.Compare,
+    ast.Call,
+    ast.Constant,
+    ast.Attribute,
+    ast.Subscript,
+    ast.Starred,
+    ast.Name,
+    ast.List,
+    ast.Tuple,
+    ast.Slice,
+    ast.ListComp,
+    ast.GeneratorExp,
+    ast.comprehension,
+    ast.keyword,
+    ast.arguments,
+    ast.arg,
 )
 _STATEMENTS = (ast.Return, ast.Assign, ast.AugAssign, ast.AnnAssign, ast.If, ast.For, ast.Expr, ast.Pass)
 _OPERATORS = (
-    ast.expr_context, ast.boolop, ast.operator, ast.unaryop, ast.cmpop,
+    ast.expr_context,
+    ast.boolop,
+    ast.operator,
+    ast.unaryop,
+    ast.cmpop,
 )
-_ALLOWED_NODES = _EXPRESSIONS + _STATEMENTS + _OPERATORS + (ast.Module, ast.ClassDef, ast.FunctionDef, ast.Import, ast.ImportFrom, ast.alias)
+_ALLOWED_NODES = (
+    _EXPRESSIONS
+    + _STATEMENTS
+    + _OPERATORS
+    + (ast.Module, ast.ClassDef, ast.FunctionDef, ast.Import, ast.ImportFrom, ast.alias)
+)
 
 _NODE_ADVICE = {
     ast.While: "loops without a fixed bound are not allowed; a condition judges one transition",
@@ -296,8 +323,9 @@ class _Checker:
         if isinstance(node.ctx, ast.Store | ast.Del) and not on_self:
             raise _reject(f"only attributes of self may be assigned, not .{node.attr}", node)
         if isinstance(node.ctx, ast.Store | ast.Del) and self.method != "__init__":
-            raise _reject("attributes of self may be assigned only in __init__; skills keep no state between calls",
-                          node)
+            raise _reject(
+                "attributes of self may be assigned only in __init__; skills keep no state between calls", node
+            )
         if not on_self and node.attr not in self.attributes:
             raise _reject(
                 f"attribute .{node.attr} is not available to skill code; use state fields, jnp functions "
@@ -315,8 +343,11 @@ class _Checker:
         if isinstance(node.value, str) and len(node.value) > MAX_STRING:
             raise _reject(f"string literals are limited to {MAX_STRING} characters", node)
         if isinstance(node.value, str) and id(node) not in self.string_ok:
-            raise _reject("strings may only be docstrings or literal arguments of calls; skills compute with "
-                          "numbers and arrays, not text", node)
+            raise _reject(
+                "strings may only be docstrings or literal arguments of calls; skills compute with "
+                "numbers and arrays, not text",
+                node,
+            )
 
     def visit_keyword(self, node: ast.keyword) -> None:
         if node.arg is None:

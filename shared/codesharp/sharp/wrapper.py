@@ -35,7 +35,6 @@ same slot capacity and condition width.
 """
 
 import functools
-
 from typing import Any, NamedTuple
 
 import jax
@@ -46,10 +45,9 @@ from flax import struct
 
 from codesharp.config import SharpEnvConfig
 from codesharp.sharp import kernels
+from codesharp.sharp.artifact import ENV_NAME
 from codesharp.sharp.compiler import ArchiveProgram, SkillEval, Tables
 from codesharp.sharp.rewards import reward_source
-
-from codesharp.sharp.artifact import ENV_NAME
 
 
 @struct.dataclass
@@ -146,10 +144,13 @@ def _isolated(live, fn, *args):
     return jax.lax.cond(live, traced, dead, *args)
 
 
+DEFAULT_ENV = SharpEnvConfig()
+
+
 class SharpEnv:
     """Batched SHARP environment for one compiled archive; ``reset``/``step`` are pure."""
 
-    def __init__(self, program: ArchiveProgram, config: SharpEnvConfig = SharpEnvConfig()):
+    def __init__(self, program: ArchiveProgram, config: SharpEnvConfig = DEFAULT_ENV):
         self.program = program
         self.config = config
         self.env = craftax_env()
@@ -181,8 +182,9 @@ class SharpEnv:
         takes it."""
         _, world = self.env.reset_env(rng, self.params)
         slot = pool.cursor
-        states = jax.tree_util.tree_map(lambda stack, fresh: jax.lax.dynamic_update_index_in_dim(stack, fresh, slot, 0),
-                                        pool.states, world)
+        states = jax.tree_util.tree_map(
+            lambda stack, fresh: jax.lax.dynamic_update_index_in_dim(stack, fresh, slot, 0), pool.states, world
+        )
         return ResetPool(states=states, cursor=(slot + 1) % self.config.reset_pool)
 
     def _sample_next(self, uniform, conds, success, rho, tables: Tables):
@@ -202,8 +204,11 @@ class SharpEnv:
         if any(not 0 <= t < self.num_skills for t in targets):
             raise ValueError(f"targets {list(targets)} name slots outside this {self.num_skills}-slot program")
         lanes = fixed_lanes(targets, n) if len(targets) else jnp.full((n,), -1, jnp.int32)
-        return Mode(lanes, jnp.asarray(not self.config.open_ended if episodic is None else episodic),
-                    jnp.int32(self.config.target_timeout if timeout is None else timeout))
+        return Mode(
+            lanes,
+            jnp.asarray(not self.config.open_ended if episodic is None else episodic),
+            jnp.int32(self.config.target_timeout if timeout is None else timeout),
+        )
 
     def _optimistic_reset(self, rng, uniforms, finished, pool, pool_conds, env_state, conds):
         """Reset at most ``reset_slots`` finished environments to pool worlds (conditions
@@ -276,9 +281,12 @@ class SharpEnv:
         drawn = uniform_skill(jax.random.uniform(rng, (n,)), tables.enabled)
         target = jnp.where(mode.lane_targets >= 0, mode.lane_targets, jnp.where(kept, current, drawn))
         active, _ = jax.vmap(self.program.active, in_axes=(0, 0, None))(conds, target, tables)
-        return state.replace(target=target, active=active,
-                             target_steps=jnp.where(target == current, state.target_steps, 0),
-                             rebind=jnp.asarray(False))
+        return state.replace(
+            target=target,
+            active=active,
+            target_steps=jnp.where(target == current, state.target_steps, 0),
+            rebind=jnp.asarray(False),
+        )
 
     def reset(self, rng, tables: Tables | None = None, mode: Mode | None = None) -> tuple[SharpEnvState, TimeStep]:
         """Fresh worlds, first targets and active skills for every environment (default:
@@ -310,8 +318,9 @@ class SharpEnv:
         live = state.episode_steps[0] >= 0  # always True
         return _isolated(live, self.evaluate_step, state.env_state, next_worlds, state.pool.states)
 
-    def settle(self, rng, state: SharpEnvState, next_env, ev: SkillEval, pool_conds: jax.Array,
-               rho) -> tuple[SharpEnvState, TimeStep]:
+    def settle(
+        self, rng, state: SharpEnvState, next_env, ev: SkillEval, pool_conds: jax.Array, rho
+    ) -> tuple[SharpEnvState, TimeStep]:
         """The rest of a step from :meth:`advance`'s worlds and :meth:`evaluate_step`'s
         arrays (``rng`` the one both were given); ``rho[K]`` are the current success rates."""
         cfg = self.config
@@ -329,20 +338,32 @@ class SharpEnv:
         target_success = ev.success[lanes, state.target]
         target_steps = state.target_steps + 1
         target_finished = target_success | (target_steps >= state.mode.timeout)
-        completed = state.completed | (jax.nn.one_hot(state.target, self.num_skills, dtype=bool) & target_success[:, None])
+        completed = state.completed | (
+            jax.nn.one_hot(state.target, self.num_skills, dtype=bool) & target_success[:, None]
+        )
         episode_steps = state.episode_steps + 1
         all_done = jnp.all(completed | ~state.tables.enabled, axis=1)
         open_ended = all_done | (episode_steps >= cfg.episode_length)
         finished = jnp.where(state.mode.episodic, target_finished, open_ended) | state.pending_reset
 
-        done, pool, env_state, conds = self._optimistic_reset(rng_pool, draws[0], finished, state.pool, pool_conds,
-                                                              next_env, ev.conds)
+        done, pool, env_state, conds = self._optimistic_reset(
+            rng_pool, draws[0], finished, state.pool, pool_conds, next_env, ev.conds
+        )
         obs = jax.vmap(self.env.get_obs)(env_state)
         # ev.success of a reset environment is its old world's, but a reset draws a
         # uniform target, so _next_targets never uses it.
         target, active, on_cycle = _isolated(
-            live, self._next_targets, draws, conds, ev.success, rho, done, target_finished, state.target,
-            state.tables, state.mode,
+            live,
+            self._next_targets,
+            draws,
+            conds,
+            ev.success,
+            rho,
+            done,
+            target_finished,
+            state.target,
+            state.tables,
+            state.mode,
         )
         restart = done | target_finished
         reward_state, ended_returns = self.rewards.restart(reward_state, done)
@@ -357,8 +378,15 @@ class SharpEnv:
             pool=pool,
             reward_state=reward_state,
         )
-        info = StepInfo(state.target, target_finished, target_success, active_success, on_cycle,
-                        jnp.sum(ev.invalid, axis=0, dtype=jnp.int32), ended_returns)
+        info = StepInfo(
+            state.target,
+            target_finished,
+            target_success,
+            active_success,
+            on_cycle,
+            jnp.sum(ev.invalid, axis=0, dtype=jnp.int32),
+            ended_returns,
+        )
         return new_state, TimeStep(obs, active, reward, done, info)
 
     def step(self, rng, state: SharpEnvState, action, rho) -> tuple[SharpEnvState, TimeStep]:
@@ -379,5 +407,7 @@ def attempt_counts(info: StepInfo, num_skills: int) -> tuple[jax.Array, jax.Arra
     """Per-skill (attempts, successes) of targets whose attempt ended in this step: the
     counts from which success rates ρ are estimated."""
     attempts = jax.ops.segment_sum(info.target_finished.astype(jnp.int32), info.target, num_skills)
-    successes = jax.ops.segment_sum((info.target_finished & info.target_success).astype(jnp.int32), info.target, num_skills)
+    successes = jax.ops.segment_sum(
+        (info.target_finished & info.target_success).astype(jnp.int32), info.target, num_skills
+    )
     return attempts, successes

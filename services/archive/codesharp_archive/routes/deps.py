@@ -6,8 +6,8 @@ from collections.abc import Callable, Iterable
 from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, HTTPException, Query, Request, Response
-from pydantic import TypeAdapter
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
+from pydantic import TypeAdapter
 
 from codesharp.clients.signing import SIGNATURE_HEADER
 from codesharp.schemas.archive import MAX_PAGE_SIZE, VersionCreate
@@ -18,8 +18,11 @@ from codesharp_archive.store import Store
 
 T = TypeVar("T")
 _bearer = HTTPBearer(auto_error=False, description="CODESHARP_ARCHIVE_TOKEN, for writes by hand")
-_signature = APIKeyHeader(name=SIGNATURE_HEADER, auto_error=False,
-                          description="the typed client's signature of the write (codesharp.clients.signing)")
+_signature = APIKeyHeader(
+    name=SIGNATURE_HEADER,
+    auto_error=False,
+    description="the typed client's signature of the write (codesharp.clients.signing)",
+)
 
 
 async def get_store(request: Request) -> Store:  # async: no worker thread for a lookup
@@ -44,8 +47,9 @@ Limit = Annotated[int, Query(ge=1, le=MAX_PAGE_SIZE)]
 DEFAULT_LIMIT = DEFAULT_PAGE_SIZE
 
 
-def require_certificates(request: Request, versions: Iterable[VersionCreate],
-                         which: Callable[[VersionCreate], str] = lambda _version: "") -> None:
+def require_certificates(
+    request: Request, versions: Iterable[VersionCreate], which: Callable[[VersionCreate], str] = lambda _version: ""
+) -> None:
     """With ``require_key_id`` configured, every version must carry an artifact and a
     sandbox certificate under that key id (else 422, naming the version by ``which``)."""
     key_id = request.app.state.required_key_id
@@ -53,8 +57,10 @@ def require_certificates(request: Request, versions: Iterable[VersionCreate],
         return
     for version in versions:
         if not (version.certificate.startswith(f"{key_id}:") and version.artifact):
-            raise crud.Invalid(f"this archive accepts only versions with an artifact and a sandbox certificate under "
-                               f"key id {key_id}{which(version)}; check the code with the run's sandbox first")
+            raise crud.Invalid(
+                f"this archive accepts only versions with an artifact and a sandbox certificate under "
+                f"key id {key_id}{which(version)}; check the code with the run's sandbox first"
+            )
 
 
 def created(response: Response, content: T, was_created: bool) -> T:

@@ -22,8 +22,7 @@ def list_proposals(
     order: Annotated[s.Order, Query(description="asc: oldest first; desc: newest first")] = s.Order.asc,
 ):
     """Every skill proposal with its stage history; filter by status or iteration."""
-    return store.read(crud.list_proposals, status=status, iteration=iteration, cursor=cursor, limit=limit,
-                      order=order)
+    return store.read(crud.list_proposals, status=status, iteration=iteration, cursor=cursor, limit=limit, order=order)
 
 
 @router.post("/proposals", response_model=s.ProposalPublic, status_code=201, dependencies=Writer, tags=["proposals"])
@@ -105,13 +104,19 @@ def list_checkpoints(store: StoreDep, cursor: Cursor = None, limit: Limit = DEFA
     return store.read(crud.list_checkpoints, cursor=cursor, limit=limit)
 
 
-@router.get("/checkpoints/latest", response_model=s.CheckpointPublic, tags=["checkpoints"],
-            responses={404: {"description": "No checkpoint yet"}})
+@router.get(
+    "/checkpoints/latest",
+    response_model=s.CheckpointPublic,
+    tags=["checkpoints"],
+    responses={404: {"description": "No checkpoint yet"}},
+)
 def latest_checkpoint(store: StoreDep):
     return store.read(crud.latest_checkpoint)
 
 
-@router.post("/checkpoints", response_model=s.CheckpointPublic, status_code=201, dependencies=Writer, tags=["checkpoints"])
+@router.post(
+    "/checkpoints", response_model=s.CheckpointPublic, status_code=201, dependencies=Writer, tags=["checkpoints"]
+)
 def create_checkpoint(store: StoreDep, response: Response, body: s.CheckpointCreate):
     return created(response, *store.write(crud.create_checkpoint, body))
 
@@ -130,8 +135,9 @@ def list_evaluations(
     return store.read(crud.list_evaluations, benchmark=benchmark, run_id=run, agent=agent, cursor=cursor, limit=limit)
 
 
-@router.post("/evaluations", response_model=s.EvaluationPublic, status_code=201, dependencies=Writer,
-             tags=["evaluations"])
+@router.post(
+    "/evaluations", response_model=s.EvaluationPublic, status_code=201, dependencies=Writer, tags=["evaluations"]
+)
 def create_evaluation(store: StoreDep, response: Response, body: s.EvaluationCreate):
     return created(response, *store.write(crud.create_evaluation, body))
 

@@ -6,13 +6,23 @@ from fastapi import APIRouter, Path, Query, Request, Response
 
 from codesharp.schemas import archive as s
 from codesharp_archive import crud
-from codesharp_archive.routes.deps import (DEFAULT_LIMIT, Cursor, Limit, StoreDep, Writer, cached_json, created,
-                                          require_certificates)
+from codesharp_archive.routes.deps import (
+    DEFAULT_LIMIT,
+    Cursor,
+    Limit,
+    StoreDep,
+    Writer,
+    cached_json,
+    created,
+    require_certificates,
+)
 
 router = APIRouter(prefix="/v1", tags=["skills"])
 Name = Annotated[str, Path(max_length=80, description="Skill name")]
 NOT_FOUND = {404: {"description": "No such skill"}}
-Artifacts = Annotated[bool, Query(description="Include each version's exported artifact (large; what the learner loads)")]
+Artifacts = Annotated[
+    bool, Query(description="Include each version's exported artifact (large; what the learner loads)")
+]
 
 
 @router.get("/skills", response_model=s.SkillPage)
@@ -59,19 +69,22 @@ async def list_versions(request: Request, store: StoreDep, name: Name, artifacts
     return await cached_json(request, store, list[s.VersionPublic], crud.list_versions, name, artifacts)
 
 
-@router.post(
-    "/skills/{name}/versions", response_model=s.VersionPublic, status_code=201, dependencies=Writer
-)
+@router.post("/skills/{name}/versions", response_model=s.VersionPublic, status_code=201, dependencies=Writer)
 def add_version(request: Request, store: StoreDep, response: Response, name: Name, body: s.VersionCreate):
     """Add a version; resending the same code returns the existing version (200)."""
     require_certificates(request, [body])
     return created(response, *store.write(crud.add_version, name, body))
 
 
-@router.put("/skills/{name}/versions/{number}/quarantine", response_model=s.VersionPublic, dependencies=Writer,
-            responses=NOT_FOUND)
-def quarantine_version(store: StoreDep, name: Name, number: Annotated[int, Path(ge=1, le=2**31 - 1)],
-                       body: s.QuarantinePut):
+@router.put(
+    "/skills/{name}/versions/{number}/quarantine",
+    response_model=s.VersionPublic,
+    dependencies=Writer,
+    responses=NOT_FOUND,
+)
+def quarantine_version(
+    store: StoreDep, name: Name, number: Annotated[int, Path(ge=1, le=2**31 - 1)], body: s.QuarantinePut
+):
     """Take a version out of training (it failed to load, or produced invalid rewards); the
     first reason given is kept, so a retried or repeated report changes nothing."""
     return store.write(crud.quarantine_version, name, number, body.reason)

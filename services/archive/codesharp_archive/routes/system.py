@@ -52,5 +52,7 @@ def export(store: StoreDep):
 def import_(request: Request, store: StoreDep, doc: Annotated[s.ArchiveDocument, Body()]):
     """Merge an exported archive into this one (idempotent, one transaction)."""
     for skill in doc.skills:
-        require_certificates(request, skill.versions, lambda v, name=skill.name: f" (version {v.number} of {name} has none)")
+        require_certificates(
+            request, skill.versions, lambda v, name=skill.name: f" (version {v.number} of {name} has none)"
+        )
     return store.write(transfer.import_archive, doc)

@@ -4,22 +4,21 @@ Revision ID: 0006
 Revises: 0005
 """
 
-from alembic import op
 import sqlalchemy as sa
+from alembic import op
 
-
-revision = '0006'
-down_revision = '0005'
+revision = "0006"
+down_revision = "0005"
 branch_labels = None
 depends_on = None
 
 
 def upgrade() -> None:
-    op.add_column('proposals', sa.Column('quarantine_reason', sa.Text(), nullable=True))
-    op.add_column('mutations', sa.Column('quarantine_reason', sa.Text(), nullable=True))
+    op.add_column("proposals", sa.Column("quarantine_reason", sa.Text(), nullable=True))
+    op.add_column("mutations", sa.Column("quarantine_reason", sa.Text(), nullable=True))
 
 
 def downgrade() -> None:
-    for table in ('proposals', 'mutations'):
+    for table in ("proposals", "mutations"):
         with op.batch_alter_table(table) as batch:
-            batch.drop_column('quarantine_reason')
+            batch.drop_column("quarantine_reason")

@@ -4,20 +4,19 @@ Revision ID: 0007
 Revises: 0006
 """
 
-from alembic import op
 import sqlalchemy as sa
+from alembic import op
 
-
-revision = '0007'
-down_revision = '0006'
+revision = "0007"
+down_revision = "0006"
 branch_labels = None
 depends_on = None
 
 
 def upgrade() -> None:
-    op.add_column('proposals', sa.Column('mismatch', sa.JSON(), nullable=True))
+    op.add_column("proposals", sa.Column("mismatch", sa.JSON(), nullable=True))
 
 
 def downgrade() -> None:
-    with op.batch_alter_table('proposals') as batch:
-        batch.drop_column('mismatch')
+    with op.batch_alter_table("proposals") as batch:
+        batch.drop_column("mismatch")

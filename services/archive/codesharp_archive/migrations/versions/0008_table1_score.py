@@ -10,18 +10,22 @@ Revises: 0007
 
 import math
 
-from alembic import op
 import sqlalchemy as sa
+from alembic import op
 
-
-revision = '0008'
-down_revision = '0007'
+revision = "0008"
+down_revision = "0007"
 branch_labels = None
 depends_on = None
 
-evaluations = sa.table('evaluations', sa.column('id', sa.Integer), sa.column('episodes', sa.Integer),
-                       sa.column('milestones', sa.JSON), sa.column('score', sa.Float),
-                       sa.column('score_unfloored', sa.Float))
+evaluations = sa.table(
+    "evaluations",
+    sa.column("id", sa.Integer),
+    sa.column("episodes", sa.Integer),
+    sa.column("milestones", sa.JSON),
+    sa.column("score", sa.Float),
+    sa.column("score_unfloored", sa.Float),
+)
 
 
 def _geometric_mean_percent(rates, floor=0.0):
@@ -43,9 +47,12 @@ def _rescore(formula) -> None:
     connection = op.get_bind()
     rows = connection.execute(sa.select(evaluations.c.id, evaluations.c.episodes, evaluations.c.milestones)).all()
     for row in rows:
-        rates = [float(m['rate']) for m in row.milestones]
-        connection.execute(evaluations.update().where(evaluations.c.id == row.id).values(
-            score=formula(rates, row.episodes), score_unfloored=_geometric_mean_percent(rates)))
+        rates = [float(m["rate"]) for m in row.milestones]
+        connection.execute(
+            evaluations.update()
+            .where(evaluations.c.id == row.id)
+            .values(score=formula(rates, row.episodes), score_unfloored=_geometric_mean_percent(rates))
+        )
 
 
 def upgrade() -> None:

@@ -4,27 +4,27 @@ Revision ID: 0011
 Revises: 0010
 """
 
-from alembic import op
 import sqlalchemy as sa
+from alembic import op
 
-
-revision = '0011'
-down_revision = '0010'
+revision = "0011"
+down_revision = "0010"
 branch_labels = None
 depends_on = None
 
 
 def upgrade() -> None:
-    op.create_table('request_nonces',
-    sa.Column('nonce', sa.String(length=32), nullable=False),
-    sa.Column('signed_at', sa.BigInteger(), nullable=False),
-    sa.PrimaryKeyConstraint('nonce', name=op.f('pk_request_nonces'))
+    op.create_table(
+        "request_nonces",
+        sa.Column("nonce", sa.String(length=32), nullable=False),
+        sa.Column("signed_at", sa.BigInteger(), nullable=False),
+        sa.PrimaryKeyConstraint("nonce", name=op.f("pk_request_nonces")),
     )
-    with op.batch_alter_table('request_nonces', schema=None) as batch_op:
-        batch_op.create_index(batch_op.f('ix_request_nonces_signed_at'), ['signed_at'], unique=False)
+    with op.batch_alter_table("request_nonces", schema=None) as batch_op:
+        batch_op.create_index(batch_op.f("ix_request_nonces_signed_at"), ["signed_at"], unique=False)
 
 
 def downgrade() -> None:
-    with op.batch_alter_table('request_nonces', schema=None) as batch_op:
-        batch_op.drop_index(batch_op.f('ix_request_nonces_signed_at'))
-    op.drop_table('request_nonces')
+    with op.batch_alter_table("request_nonces", schema=None) as batch_op:
+        batch_op.drop_index(batch_op.f("ix_request_nonces_signed_at"))
+    op.drop_table("request_nonces")

@@ -9,13 +9,13 @@ import time
 import orjson
 from archive_data import skill
 
-from codesharp_archive import crud
+from codesharp_archive.crud import skills as skill_rows
 from codesharp_archive.db import make_engine
 from codesharp_archive.store import Store, _Batch
 
 
 def _names(session) -> list[str]:
-    return [item["name"] for item in crud.list_skills(session)["items"]]
+    return [item["name"] for item in skill_rows.list_skills(session)["items"]]
 
 
 def _read(store: Store) -> tuple[int, list[str]]:
@@ -26,10 +26,10 @@ def _read(store: Store) -> tuple[int, list[str]]:
 def test_a_cached_read_sees_what_another_server_process_wrote(db_url):
     reader, writer = Store(make_engine(db_url)), Store(make_engine(db_url))  # two engines: two processes' pools
     try:
-        writer.write(crud.create_skill, skill("FindTree"))
+        writer.write(skill_rows.create_skill, skill("FindTree"))
         first = _read(reader)
         assert first[1] == ["FindTree"] and _read(reader) == first  # the second answer is the cached one
-        writer.write(crud.create_skill, skill("FindLake"))
+        writer.write(skill_rows.create_skill, skill("FindLake"))
         revision, names = _read(reader)
         assert names == ["FindTree", "FindLake"] and revision > first[0]
     finally:
@@ -40,13 +40,13 @@ def test_a_cached_read_sees_what_another_server_process_wrote(db_url):
 def test_a_broken_probe_connection_reads_the_revision_another_way_and_reconnects(db_url):
     store = Store(make_engine(db_url))
     try:
-        store.write(crud.create_skill, skill("FindTree"))
+        store.write(skill_rows.create_skill, skill("FindTree"))
         assert _read(store)[1] == ["FindTree"]
         store.revisions._connection.driver_connection.close()  # as a database restart would leave it
-        store.write(crud.create_skill, skill("FindLake"))
+        store.write(skill_rows.create_skill, skill("FindLake"))
         assert _read(store)[1] == ["FindTree", "FindLake"]
         assert store.revisions._connection is None  # dropped; the next probe opens a new one
-        store.write(crud.create_skill, skill("FindCow"))
+        store.write(skill_rows.create_skill, skill("FindCow"))
         assert _read(store)[1] == ["FindTree", "FindLake", "FindCow"]
         assert store.revisions._connection is not None
     finally:
@@ -56,10 +56,10 @@ def test_a_broken_probe_connection_reads_the_revision_another_way_and_reconnects
 def test_reads_while_a_write_request_is_in_flight_are_answered_fresh(db_url):
     store = Store(make_engine(db_url))
     try:
-        store.write(crud.create_skill, skill("FindTree"))
+        store.write(skill_rows.create_skill, skill("FindTree"))
         with store.writing():
             assert _read(store)[1] == ["FindTree"]
-            store.write(crud.create_skill, skill("FindLake"))
+            store.write(skill_rows.create_skill, skill("FindLake"))
             assert _read(store)[1] == ["FindTree", "FindLake"]
         assert _read(store)[1] == ["FindTree", "FindLake"]
     finally:

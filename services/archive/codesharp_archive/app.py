@@ -11,7 +11,7 @@ from sqlalchemy.exc import DataError, IntegrityError, OperationalError
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from codesharp import __version__
-from codesharp_archive import crud
+from codesharp_archive.crud import common
 from codesharp_archive.db import make_engine
 from codesharp_archive.security import GuardMiddleware, NonceLedger
 from codesharp_archive.settings import ArchiveSettings
@@ -27,8 +27,8 @@ def _validation_message(exc: RequestValidationError) -> str:
 
 
 def _install_error_handlers(app: FastAPI) -> None:
-    @app.exception_handler(crud.ArchiveError)
-    async def archive_error(_request: Request, exc: crud.ArchiveError):
+    @app.exception_handler(common.ArchiveError)
+    async def archive_error(_request: Request, exc: common.ArchiveError):
         return JSONResponse({"detail": exc.message}, status_code=exc.status_code)
 
     @app.exception_handler(RequestValidationError)

@@ -203,7 +203,8 @@ def export_command(args: argparse.Namespace) -> int:
 
 
 def import_command(args: argparse.Namespace) -> int:
-    from codesharp_archive import crud, transfer
+    from codesharp_archive import transfer
+    from codesharp_archive.crud import common
 
     try:
         document = ArchiveDocument.model_validate_json(args.file.read_bytes())
@@ -217,7 +218,7 @@ def import_command(args: argparse.Namespace) -> int:
                 result = client.import_archive(document).model_dump()
         else:
             result = _direct_store(args.db).write(transfer.import_archive, document)
-    except (ArchiveError, crud.ArchiveError) as error:
+    except (ArchiveError, common.ArchiveError) as error:
         return _fail(str(getattr(error, "message", error)))
     print(json.dumps(result))
     return 0

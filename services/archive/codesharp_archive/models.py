@@ -45,7 +45,7 @@ class Base(DeclarativeBase):
     type_annotation_map = {dict[str, Any]: JSON, list[Any]: JSON}
 
 
-# SQLite keeps no zone: values are written in UTC and read back naive (see crud.as_utc).
+# SQLite keeps no zone: values are written in UTC and read back naive (see crud.common.as_utc).
 TZ = DateTime(timezone=True)
 
 

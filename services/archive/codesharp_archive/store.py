@@ -21,7 +21,7 @@ import anyio
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-from codesharp_archive import crud
+from codesharp_archive.crud import common
 from codesharp_archive.db import WRITE_OPTION, make_sessionmaker
 
 # How long the SQLite probe, which runs on the event loop, waits for a lock before the
@@ -37,7 +37,7 @@ class Store:
     def __init__(self, engine: Engine, cache_entries: int = 512):
         self.engine = engine
         self.factory: sessionmaker[Session] = make_sessionmaker(engine)
-        self.revisions = RevisionProbe(engine, lambda: self.read(crud.revision))
+        self.revisions = RevisionProbe(engine, lambda: self.read(common.revision))
         self._cache: OrderedDict[Hashable, CacheEntry] = OrderedDict()
         self._cache_entries = cache_entries
         self._lock = threading.Lock()
@@ -76,7 +76,7 @@ class Store:
                 # The label is the revision of the snapshot the answer is read from, so two
                 # processes never give different answers the same label (and ETag).
                 session.connection(execution_options=_snapshot_option(self.engine))
-                entry = (crud.revision(session), render(fn(session, *args, **kwargs)))
+                entry = (common.revision(session), render(fn(session, *args, **kwargs)))
             with self._lock:
                 self._cache[key] = entry
                 self._cache.move_to_end(key)

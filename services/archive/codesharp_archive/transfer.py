@@ -14,8 +14,12 @@ from sqlalchemy.orm import Session
 from codesharp.evaluation.score import benchmark_score, geometric_mean_score
 from codesharp.hashing import content_hash, json_hash
 from codesharp.schemas import archive as s
-from codesharp_archive import crud
 from codesharp_archive import graph as dag
+from codesharp_archive.crud import common
+from codesharp_archive.crud import fm_calls as fm_rows
+from codesharp_archive.crud import records as record_rows
+from codesharp_archive.crud import runs as run_rows
+from codesharp_archive.crud import skills as skill_rows
 from codesharp_archive.models import (
     Analysis,
     Checkpoint,
@@ -46,7 +50,7 @@ def export_archive(session: Session) -> dict[str, Any]:
                 "description": skill.description,
                 "iteration": skill.iteration,
                 "versions": [_export_version(v) for v in skill.versions],
-                "embedding": crud.embedding_public(skill.name, embedding) if embedding else None,
+                "embedding": skill_rows.embedding_public(skill.name, embedding) if embedding else None,
             }
         )
     rates = session.execute(
@@ -68,17 +72,23 @@ def export_archive(session: Session) -> dict[str, Any]:
             for r, name, number in rates
         ],
         "proposals": [
-            crud.proposal_public(p) for p in session.scalars(select(Proposal).order_by(Proposal.id)).unique()
+            record_rows.proposal_public(p) for p in session.scalars(select(Proposal).order_by(Proposal.id)).unique()
         ],
         "mutations": [
-            crud.mutation_public(m) for m in session.scalars(select(Mutation).order_by(Mutation.id)).unique()
+            record_rows.mutation_public(m) for m in session.scalars(select(Mutation).order_by(Mutation.id)).unique()
         ],
-        "iterations": [crud.iteration_public(i) for i in session.scalars(select(Iteration).order_by(Iteration.number))],
-        "fm_calls": [crud.fm_call_public(c) for c in session.scalars(select(FMCall).order_by(FMCall.id))],
-        "checkpoints": [crud.checkpoint_public(c) for c in session.scalars(select(Checkpoint).order_by(Checkpoint.id))],
-        "runs": [crud.run_public(r) for r in session.scalars(select(Run).order_by(Run.id))],
-        "evaluations": [crud.evaluation_public(e) for e in session.scalars(select(Evaluation).order_by(Evaluation.id))],
-        "analyses": [crud.analysis_public(a) for a in session.scalars(select(Analysis).order_by(Analysis.id))],
+        "iterations": [
+            run_rows.iteration_public(i) for i in session.scalars(select(Iteration).order_by(Iteration.number))
+        ],
+        "fm_calls": [fm_rows.fm_call_public(c) for c in session.scalars(select(FMCall).order_by(FMCall.id))],
+        "checkpoints": [
+            run_rows.checkpoint_public(c) for c in session.scalars(select(Checkpoint).order_by(Checkpoint.id))
+        ],
+        "runs": [run_rows.run_public(r) for r in session.scalars(select(Run).order_by(Run.id))],
+        "evaluations": [
+            run_rows.evaluation_public(e) for e in session.scalars(select(Evaluation).order_by(Evaluation.id))
+        ],
+        "analyses": [run_rows.analysis_public(a) for a in session.scalars(select(Analysis).order_by(Analysis.id))],
     }
 
 
@@ -105,19 +115,19 @@ def _export_version(v: SkillVersion) -> dict[str, Any]:
 def import_archive(session: Session, doc: s.ArchiveDocument) -> dict[str, int]:
     """Merge ``doc`` into the archive (one transaction, see module docstring)."""
     if doc.format != s.EXPORT_FORMAT or doc.format_version > s.EXPORT_FORMAT_VERSION:
-        raise crud.Invalid(
+        raise common.Invalid(
             f"not a {s.EXPORT_FORMAT} document of version <= {s.EXPORT_FORMAT_VERSION} "
             f"(got format {doc.format!r} version {doc.format_version})"
         )
-    crud.bump_revision(session)
+    common.bump_revision(session)
     counts = {"skills_created": 0, "skills_existing": 0, "versions_created": 0, "versions_existing": 0}
     _check_document(session, doc)
     skills = _import_skill_rows(session, doc, counts)
     versions = _import_versions(session, doc, skills, counts)
     _import_elites(session, doc, skills, versions)
-    final_cycle = dag.find_cycle(crud.elite_graph(session))
+    final_cycle = dag.find_cycle(skill_rows.elite_graph(session))
     if final_cycle is not None:
-        raise crud.Conflict(f"the imported archive has a prerequisite cycle: {' -> '.join(final_cycle)}")
+        raise common.Conflict(f"the imported archive has a prerequisite cycle: {' -> '.join(final_cycle)}")
     created_versions = {key for key, (_, created) in versions.items() if created}
     for rate in doc.success_rates:
         key = (rate.skill, rate.version)
@@ -140,22 +150,22 @@ def import_archive(session: Session, doc: s.ArchiveDocument) -> dict[str, int]:
 def _check_document(session: Session, doc: s.ArchiveDocument) -> None:
     names = [sk.name for sk in doc.skills]
     if len(set(names)) != len(names):
-        raise crud.Invalid("the document names a skill twice; each skill must appear once")
+        raise common.Invalid("the document names a skill twice; each skill must appear once")
     indices = [sk.index for sk in doc.skills]
     if len(set(indices)) != len(indices):
-        raise crud.Invalid("the document gives two skills the same index")
+        raise common.Invalid("the document gives two skills the same index")
     known = set(names) | set(session.scalars(select(Skill.name)))
     for sk in doc.skills:
         elites = [v.number for v in sk.versions if v.is_elite]
         if len(elites) > 1:
-            raise crud.Invalid(f"skill {sk.name!r} marks {len(elites)} versions as elite; mark one")
+            raise common.Invalid(f"skill {sk.name!r} marks {len(elites)} versions as elite; mark one")
         numbers = [v.number for v in sk.versions]
         if len(set(numbers)) != len(numbers):
-            raise crud.Invalid(f"skill {sk.name!r} has two versions with the same number")
+            raise common.Invalid(f"skill {sk.name!r} has two versions with the same number")
         for v in sk.versions:
             for position, cond in enumerate(v.conditions, start=1):
                 if cond.prerequisite not in known:
-                    raise crud.Invalid(
+                    raise common.Invalid(
                         f"version {v.number} of {sk.name!r}: condition {position} names the "
                         f"unknown prerequisite {cond.prerequisite!r}"
                     )
@@ -169,7 +179,7 @@ def _import_skill_rows(session: Session, doc: s.ArchiveDocument, counts: dict[st
             counts["skills_existing"] += 1
             continue
         if entry.index in taken:
-            raise crud.Conflict(
+            raise common.Conflict(
                 f"skill {entry.name!r} has index {entry.index}, which this archive already "
                 f"gives to {taken[entry.index]!r}; import into an empty archive instead"
             )
@@ -186,7 +196,7 @@ def _import_skill_rows(session: Session, doc: s.ArchiveDocument, counts: dict[st
         counts["skills_created"] += 1
         if entry.embedding is not None:
             session.flush()
-            crud.store_embedding(session, skill, entry.embedding)
+            skill_rows.store_embedding(session, skill, entry.embedding)
     session.flush()
     return skills
 
@@ -211,7 +221,7 @@ def _import_versions(
             number = data.number if data.number not in taken else max(taken) + 1
             parent = versions.get((entry.name, data.parent_version or 0), (None, False))[0]
             prerequisites = [skills[c.prerequisite] for c in data.conditions]
-            version = crud.new_version(session, skill, data, prerequisites, number=number, parent=parent)
+            version = skill_rows.new_version(session, skill, data, prerequisites, number=number, parent=parent)
             version.success_rate = data.success_rate
             version.quarantine_reason = data.quarantine_reason
             session.flush()
@@ -227,7 +237,7 @@ def _import_elites(session: Session, doc: s.ArchiveDocument, skills: dict[str, S
         if any(v.is_elite for v in skill.versions):
             continue  # an existing skill keeps its elite
         marked = [v.number for v in entry.versions if v.is_elite] or [max(v.number for v in entry.versions)]
-        crud.make_elite(session, skill, versions[(entry.name, marked[0])][0])
+        skill_rows.make_elite(session, skill, versions[(entry.name, marked[0])][0])
 
 
 def _import_key(record: dict[str, Any]) -> str:
@@ -237,13 +247,13 @@ def _import_key(record: dict[str, Any]) -> str:
 def _parse(model, record: Any, kind: str, position: int, fields=None):
     """Validate one exported record; a malformed one is a 422 naming it, never a 500."""
     if not isinstance(record, dict):
-        raise crud.Invalid(f"{kind} record {position} is not an object")
+        raise common.Invalid(f"{kind} record {position} is not an object")
     chosen = {k: v for k, v in record.items() if fields is None or k in fields}
     try:
         return model.model_validate(chosen)
     except ValidationError as error:
         problems = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in error.errors())
-        raise crud.Invalid(f"{kind} record {position} is invalid: {problems}") from None
+        raise common.Invalid(f"{kind} record {position} is invalid: {problems}") from None
 
 
 class _ImportedProposal(s.ProposalCreate):
@@ -264,7 +274,7 @@ def _import_records(session: Session, doc: s.ArchiveDocument, skills: dict[str, 
     for position, record in enumerate(doc.proposals, start=1):
         data = _parse(_ImportedProposal, record, "proposal", position, proposal_fields)
         data = data.model_copy(update={"client_key": _import_key(record)})
-        if crud.by_client_key(session, Proposal, data.client_key) is None:
+        if common.by_client_key(session, Proposal, data.client_key) is None:
             history = record.get("history") if isinstance(record.get("history"), list) else []
             proposal = Proposal(**data.model_dump(), history=history)
             proposal.skill = skills.get(record.get("skill") or "")
@@ -275,11 +285,11 @@ def _import_records(session: Session, doc: s.ArchiveDocument, skills: dict[str, 
         key = _import_key(record)
         parent = versions.get((data.skill, data.parent_version))
         if parent is None:
-            raise crud.Invalid(
+            raise common.Invalid(
                 f"mutation record {position} names version {data.parent_version} of {data.skill!r}, "
                 "which the document lacks"
             )
-        if crud.by_client_key(session, Mutation, key) is not None:
+        if common.by_client_key(session, Mutation, key) is not None:
             continue
         produced = versions.get((data.skill, data.version or 0))
         session.add(
@@ -306,7 +316,7 @@ def _import_records(session: Session, doc: s.ArchiveDocument, skills: dict[str, 
     for position, record in enumerate(doc.fm_calls, start=1):
         data = _parse(s.FMCallCreate, record, "fm_call", position, call_fields)
         data = data.model_copy(update={"client_key": _import_key(record)})
-        if crud.by_client_key(session, FMCall, data.client_key) is None:
+        if common.by_client_key(session, FMCall, data.client_key) is None:
             session.add(FMCall(**data.model_dump()))
     for position, record in enumerate(doc.checkpoints, start=1):
         data = _parse(s.CheckpointCreate, record, "checkpoint", position, {"step", "location", "metadata"})
@@ -323,7 +333,7 @@ def _import_records(session: Session, doc: s.ArchiveDocument, skills: dict[str, 
             position,
             {"client_key", "name", "config"},
         )
-        if crud.by_client_key(session, Run, data.client_key) is None:
+        if common.by_client_key(session, Run, data.client_key) is None:
             status = record.get("status") if record.get("status") in {m.value for m in s.RunStatus} else "completed"
             session.add(Run(client_key=data.client_key, name=data.name, config=data.config, status=status))
     session.flush()
@@ -357,9 +367,9 @@ def _import_run_records(session: Session, doc: s.ArchiveDocument, records, schem
     for position, record in enumerate(records, start=1):
         data = _parse(schema, prepare(record), kind, position, fields)
         key = _import_key(record)
-        if crud.by_client_key(session, model, key) is not None:
+        if common.by_client_key(session, model, key) is not None:
             continue
-        run = crud.by_client_key(session, Run, runs.get(record.get("run_id")))
+        run = common.by_client_key(session, Run, runs.get(record.get("run_id")))
         session.add(
             model(**data.model_dump(exclude={"client_key", "run_id"}), client_key=key, run_id=run.id if run else None)
         )

@@ -11,8 +11,8 @@ from pydantic import TypeAdapter
 
 from codesharp.clients.signing import SIGNATURE_HEADER
 from codesharp.schemas.archive import MAX_PAGE_SIZE, VersionCreate
-from codesharp_archive import crud
-from codesharp_archive.crud import DEFAULT_PAGE_SIZE
+from codesharp_archive.crud import common
+from codesharp_archive.crud.common import DEFAULT_PAGE_SIZE
 from codesharp_archive.security import authenticated_write
 from codesharp_archive.store import Store
 
@@ -57,7 +57,7 @@ def require_certificates(
         return
     for version in versions:
         if not (version.certificate.startswith(f"{key_id}:") and version.artifact):
-            raise crud.Invalid(
+            raise common.Invalid(
                 f"this archive accepts only versions with an artifact and a sandbox certificate under "
                 f"key id {key_id}{which(version)}; check the code with the run's sandbox first"
             )

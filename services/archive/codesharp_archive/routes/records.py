@@ -5,7 +5,9 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Query, Response
 
 from codesharp.schemas import archive as s
-from codesharp_archive import crud
+from codesharp_archive.crud import fm_calls as fm_rows
+from codesharp_archive.crud import records as record_rows
+from codesharp_archive.crud import runs as run_rows
 from codesharp_archive.routes.deps import DEFAULT_LIMIT, Cursor, Limit, StoreDep, Writer, created
 
 router = APIRouter(prefix="/v1")
@@ -22,18 +24,20 @@ def list_proposals(
     order: Annotated[s.Order, Query(description="asc: oldest first; desc: newest first")] = s.Order.asc,
 ):
     """Every skill proposal with its stage history; filter by status or iteration."""
-    return store.read(crud.list_proposals, status=status, iteration=iteration, cursor=cursor, limit=limit, order=order)
+    return store.read(
+        record_rows.list_proposals, status=status, iteration=iteration, cursor=cursor, limit=limit, order=order
+    )
 
 
 @router.post("/proposals", response_model=s.ProposalPublic, status_code=201, dependencies=Writer, tags=["proposals"])
 def create_proposal(store: StoreDep, response: Response, body: s.ProposalCreate):
-    return created(response, *store.write(crud.create_proposal, body))
+    return created(response, *store.write(record_rows.create_proposal, body))
 
 
 @router.patch("/proposals/{proposal_id}", response_model=s.ProposalPublic, dependencies=Writer, tags=["proposals"])
 def update_proposal(store: StoreDep, response: Response, proposal_id: RecordId, body: s.ProposalUpdate):
     """Move a proposal to its next stage (the change is appended to its history)."""
-    return store.write(crud.update_proposal, proposal_id, body)
+    return store.write(record_rows.update_proposal, proposal_id, body)
 
 
 @router.get("/mutations", response_model=s.Page[s.MutationPublic], tags=["mutations"])
@@ -45,28 +49,28 @@ def list_mutations(
     limit: Limit = DEFAULT_LIMIT,
 ):
     """Every mutation with its zero-shot comparison; filter by skill or iteration."""
-    return store.read(crud.list_mutations, skill=skill, iteration=iteration, cursor=cursor, limit=limit)
+    return store.read(record_rows.list_mutations, skill=skill, iteration=iteration, cursor=cursor, limit=limit)
 
 
 @router.post("/mutations", response_model=s.MutationPublic, status_code=201, dependencies=Writer, tags=["mutations"])
 def create_mutation(store: StoreDep, response: Response, body: s.MutationCreate):
-    return created(response, *store.write(crud.create_mutation, body))
+    return created(response, *store.write(record_rows.create_mutation, body))
 
 
 @router.patch("/mutations/{mutation_id}", response_model=s.MutationPublic, dependencies=Writer, tags=["mutations"])
 def update_mutation(store: StoreDep, mutation_id: RecordId, body: s.MutationUpdate):
-    return store.write(crud.update_mutation, mutation_id, body)
+    return store.write(record_rows.update_mutation, mutation_id, body)
 
 
 @router.get("/iterations", response_model=s.Page[s.IterationPublic], tags=["iterations"])
 def list_iterations(store: StoreDep, cursor: Cursor = None, limit: Limit = DEFAULT_LIMIT):
-    return store.read(crud.list_iterations, cursor=cursor, limit=limit)
+    return store.read(run_rows.list_iterations, cursor=cursor, limit=limit)
 
 
 @router.post("/iterations", response_model=s.IterationPublic, status_code=201, dependencies=Writer, tags=["iterations"])
 def upsert_iteration(store: StoreDep, response: Response, body: s.IterationUpsert):
     """Start iteration ``number`` or move it to a new phase or status."""
-    return created(response, *store.write(crud.upsert_iteration, body))
+    return created(response, *store.write(run_rows.upsert_iteration, body))
 
 
 @router.get("/fm-calls", response_model=s.Page[s.FMCallPublic], tags=["fm-calls"])
@@ -76,32 +80,32 @@ def list_fm_calls(
     cursor: Cursor = None,
     limit: Limit = DEFAULT_LIMIT,
 ):
-    return store.read(crud.list_fm_calls, role=role, cursor=cursor, limit=limit)
+    return store.read(fm_rows.list_fm_calls, role=role, cursor=cursor, limit=limit)
 
 
 @router.post("/fm-calls", response_model=s.FMCallPublic, status_code=201, dependencies=Writer, tags=["fm-calls"])
 def create_fm_call(store: StoreDep, response: Response, body: s.FMCallCreate):
-    return created(response, *store.write(crud.create_fm_call, body))
+    return created(response, *store.write(fm_rows.create_fm_call, body))
 
 
 @router.get("/runs", response_model=list[s.RunPublic], tags=["runs"])
 def list_runs(store: StoreDep):
-    return store.read(crud.list_runs)
+    return store.read(run_rows.list_runs)
 
 
 @router.post("/runs", response_model=s.RunPublic, status_code=201, dependencies=Writer, tags=["runs"])
 def create_run(store: StoreDep, response: Response, body: s.RunCreate):
-    return created(response, *store.write(crud.create_run, body))
+    return created(response, *store.write(run_rows.create_run, body))
 
 
 @router.patch("/runs/{run_id}", response_model=s.RunPublic, dependencies=Writer, tags=["runs"])
 def update_run(store: StoreDep, response: Response, run_id: RecordId, body: s.RunUpdate):
-    return store.write(crud.update_run, run_id, body)
+    return store.write(run_rows.update_run, run_id, body)
 
 
 @router.get("/checkpoints", response_model=s.Page[s.CheckpointPublic], tags=["checkpoints"])
 def list_checkpoints(store: StoreDep, cursor: Cursor = None, limit: Limit = DEFAULT_LIMIT):
-    return store.read(crud.list_checkpoints, cursor=cursor, limit=limit)
+    return store.read(run_rows.list_checkpoints, cursor=cursor, limit=limit)
 
 
 @router.get(
@@ -111,14 +115,14 @@ def list_checkpoints(store: StoreDep, cursor: Cursor = None, limit: Limit = DEFA
     responses={404: {"description": "No checkpoint yet"}},
 )
 def latest_checkpoint(store: StoreDep):
-    return store.read(crud.latest_checkpoint)
+    return store.read(run_rows.latest_checkpoint)
 
 
 @router.post(
     "/checkpoints", response_model=s.CheckpointPublic, status_code=201, dependencies=Writer, tags=["checkpoints"]
 )
 def create_checkpoint(store: StoreDep, response: Response, body: s.CheckpointCreate):
-    return created(response, *store.write(crud.create_checkpoint, body))
+    return created(response, *store.write(run_rows.create_checkpoint, body))
 
 
 @router.get("/evaluations", response_model=s.Page[s.EvaluationPublic], tags=["evaluations"])
@@ -132,14 +136,16 @@ def list_evaluations(
 ):
     """Benchmark evaluations (the agent, milestone rates with intervals, scores, the solver
     and its certificate), oldest first; filter by benchmark, run or agent."""
-    return store.read(crud.list_evaluations, benchmark=benchmark, run_id=run, agent=agent, cursor=cursor, limit=limit)
+    return store.read(
+        run_rows.list_evaluations, benchmark=benchmark, run_id=run, agent=agent, cursor=cursor, limit=limit
+    )
 
 
 @router.post(
     "/evaluations", response_model=s.EvaluationPublic, status_code=201, dependencies=Writer, tags=["evaluations"]
 )
 def create_evaluation(store: StoreDep, response: Response, body: s.EvaluationCreate):
-    return created(response, *store.write(crud.create_evaluation, body))
+    return created(response, *store.write(run_rows.create_evaluation, body))
 
 
 @router.get("/analyses", response_model=s.Page[s.AnalysisPublic], tags=["analyses"])
@@ -151,9 +157,9 @@ def list_analyses(
     limit: Limit = DEFAULT_LIMIT,
 ):
     """Analyses of runs that are not benchmark evaluations (the refinement gain), oldest first."""
-    return store.read(crud.list_analyses, kind=kind, run_id=run, cursor=cursor, limit=limit)
+    return store.read(run_rows.list_analyses, kind=kind, run_id=run, cursor=cursor, limit=limit)
 
 
 @router.post("/analyses", response_model=s.AnalysisPublic, status_code=201, dependencies=Writer, tags=["analyses"])
 def create_analysis(store: StoreDep, response: Response, body: s.AnalysisCreate):
-    return created(response, *store.write(crud.create_analysis, body))
+    return created(response, *store.write(run_rows.create_analysis, body))

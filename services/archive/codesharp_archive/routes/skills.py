@@ -5,7 +5,7 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Query, Request, Response
 
 from codesharp.schemas import archive as s
-from codesharp_archive import crud
+from codesharp_archive.crud import skills as skill_rows
 from codesharp_archive.routes.deps import (
     DEFAULT_LIMIT,
     Cursor,
@@ -41,7 +41,7 @@ async def list_skills(
         request,
         store,
         s.SkillPage,
-        crud.list_skills,
+        skill_rows.list_skills,
         category=category,
         iteration=iteration,
         max_iteration=max_iteration,
@@ -55,25 +55,25 @@ async def list_skills(
 def create_skill(request: Request, store: StoreDep, response: Response, body: s.SkillCreate):
     """Add a skill with its first version; resending the same code returns it (200)."""
     require_certificates(request, [body.version])
-    return created(response, *store.write(crud.create_skill, body))
+    return created(response, *store.write(skill_rows.create_skill, body))
 
 
 @router.get("/skills/{name}", response_model=s.SkillPublic, responses=NOT_FOUND)
 def get_skill(store: StoreDep, response: Response, name: Name, artifacts: Artifacts = False):
-    return store.read(crud.get_skill, name, artifacts)
+    return store.read(skill_rows.get_skill, name, artifacts)
 
 
 @router.get("/skills/{name}/versions", response_model=list[s.VersionPublic], responses=NOT_FOUND)
 async def list_versions(request: Request, store: StoreDep, name: Name, artifacts: Artifacts = False):
     """Every version of the skill, oldest first."""
-    return await cached_json(request, store, list[s.VersionPublic], crud.list_versions, name, artifacts)
+    return await cached_json(request, store, list[s.VersionPublic], skill_rows.list_versions, name, artifacts)
 
 
 @router.post("/skills/{name}/versions", response_model=s.VersionPublic, status_code=201, dependencies=Writer)
 def add_version(request: Request, store: StoreDep, response: Response, name: Name, body: s.VersionCreate):
     """Add a version; resending the same code returns the existing version (200)."""
     require_certificates(request, [body])
-    return created(response, *store.write(crud.add_version, name, body))
+    return created(response, *store.write(skill_rows.add_version, name, body))
 
 
 @router.put(
@@ -87,45 +87,45 @@ def quarantine_version(
 ):
     """Take a version out of training (it failed to load, or produced invalid rewards); the
     first reason given is kept, so a retried or repeated report changes nothing."""
-    return store.write(crud.quarantine_version, name, number, body.reason)
+    return store.write(skill_rows.quarantine_version, name, number, body.reason)
 
 
 @router.put("/skills/{name}/elite", response_model=s.SkillPublic, dependencies=Writer)
 def set_elite(store: StoreDep, name: Name, body: s.ElitePut):
     """Make a version the elite (what the learner trains on)."""
-    return store.write(crud.set_elite, name, body.version)
+    return store.write(skill_rows.set_elite, name, body.version)
 
 
 @router.get("/skills/{name}/success-rates", response_model=s.Page[s.SuccessRatePublic], responses=NOT_FOUND)
 def list_success_rates(store: StoreDep, name: Name, cursor: Cursor = None, limit: Limit = DEFAULT_LIMIT):
     """The success-rate history of the skill, oldest first."""
-    return store.read(crud.list_success_rates, name, cursor=cursor, limit=limit)
+    return store.read(skill_rows.list_success_rates, name, cursor=cursor, limit=limit)
 
 
 @router.post("/success-rates", status_code=201, dependencies=Writer)
 def record_success_rates(store: StoreDep, body: s.SuccessRateBatch) -> dict[str, int]:
     """Append success-rate observations for many skills at once (the learner's report)."""
-    return {"recorded": store.write(crud.record_success_rates, body.rates)}
+    return {"recorded": store.write(skill_rows.record_success_rates, body.rates)}
 
 
 @router.put("/skills/{name}/embedding", response_model=s.EmbeddingPublic, dependencies=Writer)
 def put_embedding(store: StoreDep, name: Name, body: s.EmbeddingIn):
     """Store the text embedding of the skill's name (one per skill)."""
-    return store.write(crud.put_embedding, name, body)
+    return store.write(skill_rows.put_embedding, name, body)
 
 
 @router.get("/skills/{name}/embedding", response_model=s.EmbeddingPublic, responses=NOT_FOUND)
 def get_embedding(store: StoreDep, name: Name):
-    return store.read(crud.get_embedding, name)
+    return store.read(skill_rows.get_embedding, name)
 
 
 @router.get("/embeddings", response_model=list[s.EmbeddingPublic])
 def list_embeddings(store: StoreDep):
     """Every stored skill embedding, in index order."""
-    return store.read(crud.list_embeddings)
+    return store.read(skill_rows.list_embeddings)
 
 
 @router.get("/graph", response_model=s.Graph)
 async def graph(request: Request, store: StoreDep):
     """The skill DAG over elite versions, each node with its complexity C(σ) (§3.3)."""
-    return await cached_json(request, store, s.Graph, crud.graph)
+    return await cached_json(request, store, s.Graph, skill_rows.graph)

@@ -7,7 +7,8 @@ from fastapi.responses import JSONResponse
 from sqlalchemy import text
 
 from codesharp.schemas import archive as s
-from codesharp_archive import crud, transfer
+from codesharp_archive import transfer
+from codesharp_archive.crud import common
 from codesharp_archive.migrate import is_current
 from codesharp_archive.routes.deps import StoreDep, Writer, require_certificates
 
@@ -37,7 +38,7 @@ def readyz(request: Request, store: StoreDep):
             connection.execute(text("SELECT 1"))
         if not is_current(request.app.state.engine):
             return JSONResponse({"status": "database schema is not migrated"}, status_code=503)
-        return {"status": "ready", "revision": store.read(crud.revision)}
+        return {"status": "ready", "revision": store.read(common.revision)}
     except Exception as exc:  # noqa: BLE001 - readiness reports any failure
         return JSONResponse({"status": f"database unavailable: {type(exc).__name__}"}, status_code=503)
 

@@ -1,0 +1,525 @@
+"""Skills and their versions, the skill graph, success rates and embeddings.
+
+Every write function runs inside the caller's single transaction, starts by bumping the
+archive revision (which also serialises writers on both databases) and raises an
+:class:`~codesharp_archive.crud.common.ArchiveError` with a message that says how to fix the
+request, so a bad write leaves nothing behind. A resent skill or version with the same
+content hash returns what the first request made.
+"""
+
+import sys
+from array import array
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+from sqlalchemy import func, select, update
+from sqlalchemy.orm import Session, aliased, undefer
+
+from codesharp.hashing import content_hash
+from codesharp.pseudocode import render_pseudocode
+from codesharp.schemas import archive as s
+from codesharp_archive import graph as dag
+from codesharp_archive.crud.common import (
+    DEFAULT_PAGE_SIZE,
+    Conflict,
+    Invalid,
+    NotFound,
+    as_utc,
+    bump_revision,
+    history_entry,
+    keyset_page,
+)
+from codesharp_archive.models import (
+    Mutation,
+    Proposal,
+    Skill,
+    SkillEmbedding,
+    SkillVersion,
+    SuccessRate,
+    VersionCondition,
+)
+
+# -------------------------------------------------------------------------- skills
+
+
+def skill_by_name(session: Session, name: str) -> Skill:
+    skill = session.scalar(select(Skill).where(Skill.name == name))
+    if skill is None:
+        raise NotFound(f"no skill named {name!r}; GET /v1/skills lists the archive")
+    return skill
+
+
+def _elite(session: Session, skill: Skill) -> SkillVersion:
+    version = session.scalar(select(SkillVersion).where(SkillVersion.skill_id == skill.id, SkillVersion.is_elite))
+    if version is None:  # pragma: no cover - every skill is created with an elite
+        raise Conflict(f"skill {skill.name!r} has no elite version")
+    return version
+
+
+def version_by_number(session: Session, skill: Skill, number: int) -> SkillVersion:
+    version = session.scalar(
+        select(SkillVersion).where(SkillVersion.skill_id == skill.id, SkillVersion.number == number)
+    )
+    if version is None:
+        raise NotFound(f"skill {skill.name!r} has no version {number}")
+    return version
+
+
+def _conditions_public(version: SkillVersion) -> list[dict[str, Any]]:
+    return [
+        {
+            "position": c.position,
+            "condition": c.condition,
+            "prerequisite": c.prerequisite.name,
+            "prerequisite_index": c.prerequisite.index,
+        }
+        for c in version.conditions
+    ]
+
+
+def skill_public(skill: Skill, elite: SkillVersion, artifacts: bool = False) -> dict[str, Any]:
+    conditions = _conditions_public(elite)
+    return {
+        "index": skill.index,
+        "name": skill.name,
+        "category": skill.category,
+        "description": skill.description,
+        "iteration": skill.iteration,
+        "version": elite.number,
+        "success_rate": elite.success_rate,
+        "prerequisites": [c["prerequisite"] for c in conditions],
+        "conditions": conditions,
+        "code": elite.code,
+        "content_hash": elite.content_hash,
+        "certificate": elite.certificate,
+        "artifact": elite.artifact if artifacts else None,
+        "quarantine_reason": elite.quarantine_reason,
+        "success_condition": elite.success_condition,
+        "assigned_reward": elite.assigned_reward,
+        "pseudo_code": elite.pseudo_code,
+        "created_at": as_utc(skill.created_at),
+    }
+
+
+def version_public(version: SkillVersion, artifacts: bool = False) -> dict[str, Any]:
+    return {
+        "number": version.number,
+        "code": version.code,
+        "content_hash": version.content_hash,
+        "certificate": version.certificate,
+        "artifact": version.artifact if artifacts else None,
+        "quarantine_reason": version.quarantine_reason,
+        "success_condition": version.success_condition,
+        "assigned_reward": version.assigned_reward,
+        "pseudo_code": version.pseudo_code,
+        "conditions": _conditions_public(version),
+        "parent_version": version.parent.number if version.parent else None,
+        "origin": version.origin,
+        "mutation_heuristic": version.mutation_heuristic,
+        "proposal_id": version.proposal_id,
+        "mutation_id": version.mutation_id,
+        "is_elite": version.is_elite,
+        "success_rate": version.success_rate,
+        "created_at": as_utc(version.created_at),
+    }
+
+
+def list_skills(
+    session: Session,
+    *,
+    category: str | None = None,
+    iteration: int | None = None,
+    max_iteration: int | None = None,
+    cursor: str | None = None,
+    limit: int = DEFAULT_PAGE_SIZE,
+    artifacts: bool = False,
+) -> dict[str, Any]:
+    """One page of skills ordered by index, each with its elite version (keyset paging)."""
+    query = select(Skill, SkillVersion).join(SkillVersion, (SkillVersion.skill_id == Skill.id) & SkillVersion.is_elite)
+    if artifacts:
+        query = query.options(undefer(SkillVersion.artifact))
+    if category is not None:
+        query = query.where(Skill.category == category)
+    if iteration is not None:
+        query = query.where(Skill.iteration == iteration)
+    if max_iteration is not None:
+        query = query.where(Skill.iteration <= max_iteration)
+    return keyset_page(session, query, Skill.index, cursor, limit, lambda row: skill_public(*row, artifacts), rows=True)
+
+
+def get_skill(session: Session, name: str, artifacts: bool = False) -> dict[str, Any]:
+    skill = skill_by_name(session, name)
+    return skill_public(skill, _elite(session, skill), artifacts)
+
+
+def list_versions(session: Session, name: str, artifacts: bool = False) -> list[dict[str, Any]]:
+    skill = skill_by_name(session, name)
+    return [version_public(v, artifacts) for v in skill.versions]
+
+
+def elite_graph(session: Session) -> dict[str, list[str]]:
+    """Skill name -> prerequisite names of its elite version, in condition order."""
+    graph: dict[str, list[str]] = {name: [] for name in session.scalars(select(Skill.name))}
+    prerequisite_skill = aliased(Skill)
+    rows = session.execute(
+        select(Skill.name, prerequisite_skill.name)
+        .join(SkillVersion, (SkillVersion.skill_id == Skill.id) & SkillVersion.is_elite)
+        .join(VersionCondition, VersionCondition.version_id == SkillVersion.id)
+        .join(prerequisite_skill, prerequisite_skill.id == VersionCondition.prerequisite_id)
+        .order_by(Skill.id, VersionCondition.position)
+    )
+    for name, prerequisite in rows:
+        graph[name].append(prerequisite)
+    return graph
+
+
+def _resolve_prerequisites(session: Session, skill_name: str, conditions: Sequence[s.ConditionCreate]) -> list[Skill]:
+    names = {c.prerequisite for c in conditions}
+    found = {sk.name: sk for sk in session.scalars(select(Skill).where(Skill.name.in_(names)))}
+    for position, cond in enumerate(conditions, start=1):
+        if cond.prerequisite not in found:
+            if cond.prerequisite == skill_name:
+                raise Conflict(
+                    f"condition {position} of {skill_name!r} names the skill itself as its "
+                    "prerequisite, which would close a cycle; name another skill"
+                )
+            raise Invalid(
+                f"condition {position} of {skill_name!r} names the unknown prerequisite "
+                f"{cond.prerequisite!r}; add that skill to the archive first"
+            )
+    return [found[c.prerequisite] for c in conditions]
+
+
+def _check_acyclic(session: Session, skill_name: str, prerequisites: Sequence[str]) -> None:
+    cycle = dag.cycle_through(elite_graph(session), skill_name, prerequisites)
+    if cycle is not None:
+        raise Conflict(
+            f"these prerequisites would close a cycle in the skill graph: {' -> '.join(cycle)}; "
+            "a skill may not depend on itself, directly or through others"
+        )
+
+
+def new_version(
+    session: Session,
+    skill: Skill,
+    data: s.VersionCreate,
+    prerequisites: Sequence[Skill],
+    *,
+    number: int,
+    parent: SkillVersion | None,
+) -> SkillVersion:
+    pseudo = data.pseudo_code or render_pseudocode(
+        skill.name, data.success_condition, data.conditions, data.assigned_reward
+    )
+    version = SkillVersion(
+        skill=skill,
+        number=number,
+        code=data.code,
+        content_hash=content_hash(data.code),
+        certificate=data.certificate,
+        artifact=data.artifact,
+        success_condition=data.success_condition,
+        assigned_reward=data.assigned_reward,
+        pseudo_code=pseudo,
+        parent=parent,
+        origin=data.origin.value,
+        mutation_heuristic=data.mutation_heuristic.value if data.mutation_heuristic else None,
+        proposal_id=data.proposal_id,
+        mutation_id=data.mutation_id,
+        is_elite=False,
+    )
+    version.conditions = [
+        VersionCondition(position=i, condition=c.condition, prerequisite=p)
+        for i, (c, p) in enumerate(zip(data.conditions, prerequisites, strict=True), start=1)
+    ]
+    session.add(version)
+    return version
+
+
+def _check_links(session: Session, data: s.VersionCreate) -> None:
+    if data.proposal_id is not None and session.get(Proposal, data.proposal_id) is None:
+        raise Invalid(f"proposal {data.proposal_id} does not exist; POST /v1/proposals first")
+    if data.mutation_id is not None and session.get(Mutation, data.mutation_id) is None:
+        raise Invalid(f"mutation {data.mutation_id} does not exist; POST /v1/mutations first")
+
+
+def make_elite(session: Session, skill: Skill, version: SkillVersion) -> None:
+    session.execute(
+        update(SkillVersion).where(SkillVersion.skill_id == skill.id, SkillVersion.is_elite).values(is_elite=False)
+    )
+    session.flush()
+    version.is_elite = True
+    session.flush()
+
+
+def _next_free_index(session: Session) -> int:
+    highest = session.scalar(select(func.max(Skill.index)))
+    return 0 if highest is None else highest + 1
+
+
+def create_skill(session: Session, data: s.SkillCreate) -> tuple[dict[str, Any], bool]:
+    """Add a skill with its first (elite) version. Returns (skill, created)."""
+    bump_revision(session)
+    existing = session.scalar(select(Skill).where(Skill.name == data.name))
+    if existing is not None:
+        code_hash = content_hash(data.version.code)
+        if any(v.content_hash == code_hash for v in existing.versions):
+            return skill_public(existing, _elite(session, existing)), False
+        raise Conflict(
+            f"a skill named {data.name!r} already exists with different code; add a version "
+            f"with POST /v1/skills/{data.name}/versions or choose another name"
+        )
+    prerequisites = _resolve_prerequisites(session, data.name, data.version.conditions)
+    _check_links(session, data.version)
+    index = data.index
+    if index is None:
+        index = _next_free_index(session)
+    elif (holder := session.scalar(select(Skill.name).where(Skill.index == index))) is not None:
+        raise Conflict(
+            f"index {index} is taken by {holder!r}; the next free index is "
+            f"{_next_free_index(session)}, or omit index to get it"
+        )
+    skill = Skill(
+        index=index,
+        name=data.name,
+        category=data.category,
+        description=data.description,
+        iteration=data.iteration,
+    )
+    session.add(skill)
+    version = new_version(session, skill, data.version, prerequisites, number=1, parent=None)
+    session.flush()
+    make_elite(session, skill, version)
+    _record_initial_rate(session, skill, version, data.version.initial_rate)
+    if data.embedding is not None:
+        store_embedding(session, skill, data.embedding)
+    if data.version.proposal_id is not None:
+        _accept_proposal(session.get(Proposal, data.version.proposal_id), skill)
+    return skill_public(skill, version), True
+
+
+def _record_initial_rate(session: Session, skill: Skill, version: SkillVersion, rate: float | None) -> None:
+    """The version's first success rate (its learnability or zero-shot rate), in the write
+    that creates it."""
+    if rate is not None:
+        session.add(SuccessRate(skill_id=skill.id, version_id=version.id, value=rate))
+        version.success_rate = rate
+
+
+def _accept_proposal(proposal: Proposal, skill: Skill) -> None:
+    """A skill created from a proposal accepts it in the same transaction, so a crash
+    never leaves an archived skill whose proposal looks undecided."""
+    proposal.skill = skill
+    if proposal.status != s.ProposalStatus.accepted.value:
+        proposal.status = s.ProposalStatus.accepted.value
+        proposal.history = [
+            *proposal.history,
+            history_entry(proposal.status, skill=skill.name, learnability_rate=proposal.learnability_rate),
+        ]
+
+
+def quarantine_version(session: Session, name: str, number: int, reason: str) -> dict[str, Any]:
+    """Mark version ``number`` of skill ``name`` as kept out of training, and the proposal
+    or mutation it came from with it, in one transaction (each keeps its first reason)."""
+    bump_revision(session)
+    version = version_by_number(session, skill_by_name(session, name), number)
+    origins = [
+        session.get(Proposal, version.proposal_id) if version.proposal_id else None,
+        session.get(Mutation, version.mutation_id) if version.mutation_id else None,
+    ]
+    for record in [version, *origins]:
+        if record is not None and record.quarantine_reason is None:
+            record.quarantine_reason = reason
+    return version_public(version)
+
+
+def add_version(session: Session, name: str, data: s.VersionCreate) -> tuple[dict[str, Any], bool]:
+    """Add a version to a skill. Returns (version, created)."""
+    bump_revision(session)
+    skill = skill_by_name(session, name)
+    code_hash = content_hash(data.code)
+    for existing in skill.versions:
+        if existing.content_hash == code_hash:
+            return version_public(existing), False
+    prerequisites = _resolve_prerequisites(session, name, data.conditions)
+    _check_acyclic(session, name, [p.name for p in prerequisites])
+    _check_links(session, data)
+    parent = version_by_number(session, skill, data.parent_version) if data.parent_version else None
+    if data.origin == s.SkillOrigin.mutation:
+        reference = parent or _elite(session, skill)
+        if data.success_condition.strip() != reference.success_condition.strip():
+            raise Invalid(
+                f"a mutation must keep the success condition of version {reference.number} "
+                f"unchanged: expected {reference.success_condition!r}, got "
+                f"{data.success_condition!r}"
+            )
+    number = max(v.number for v in skill.versions) + 1
+    version = new_version(session, skill, data, prerequisites, number=number, parent=parent)
+    session.flush()
+    _record_initial_rate(session, skill, version, data.initial_rate)
+    if data.make_elite:
+        make_elite(session, skill, version)
+        if data.mutation_id is not None:  # the mutation that became the elite is accepted with it
+            mutation = session.get(Mutation, data.mutation_id)
+            mutation.version, mutation.accepted = version, True
+    return version_public(version), True
+
+
+def set_elite(session: Session, name: str, number: int) -> dict[str, Any]:
+    bump_revision(session)
+    skill = skill_by_name(session, name)
+    version = version_by_number(session, skill, number)
+    _check_acyclic(session, name, [c.prerequisite.name for c in version.conditions])
+    if not version.is_elite:
+        make_elite(session, skill, version)
+    return skill_public(skill, version)
+
+
+def graph(session: Session) -> dict[str, Any]:
+    """Nodes with complexity C(σ) and edges prerequisite -> skill over elite versions."""
+    edges_by_skill = elite_graph(session)
+    complexity = dag.complexities(edges_by_skill)
+    rows = session.execute(
+        select(Skill, SkillVersion)
+        .join(SkillVersion, (SkillVersion.skill_id == Skill.id) & SkillVersion.is_elite)
+        .order_by(Skill.index)
+    ).all()
+    nodes = [
+        {
+            "index": skill.index,
+            "name": skill.name,
+            "category": skill.category,
+            "version": elite.number,
+            "success_rate": elite.success_rate,
+            "complexity": complexity[skill.name],
+        }
+        for skill, elite in rows
+    ]
+    edges = [
+        {"source": prerequisite, "target": name, "position": position}
+        for name, prerequisites in edges_by_skill.items()
+        for position, prerequisite in enumerate(prerequisites, start=1)
+    ]
+    return {"nodes": nodes, "edges": edges}
+
+
+# ----------------------------------------------------------------- success rates
+
+
+def record_success_rates(session: Session, rates: Iterable[s.SuccessRateIn]) -> int:
+    """Append success-rate observations and update each version's current rate. An
+    observation equal to one already recorded (same version, env step, value and
+    episodes: a retried batch) is not written again; the count is of new rows."""
+    bump_revision(session)
+    count = 0
+    for position, rate in enumerate(rates, start=1):
+        try:
+            skill = skill_by_name(session, rate.skill)
+            version = version_by_number(session, skill, rate.version) if rate.version else _elite(session, skill)
+        except NotFound as missing:
+            raise Invalid(f"rate {position}: {missing.message}") from None
+        if (
+            session.scalar(
+                select(SuccessRate.id)
+                .where(
+                    SuccessRate.version_id == version.id,
+                    SuccessRate.env_step == rate.env_step,
+                    SuccessRate.value == rate.value,
+                    SuccessRate.episodes == rate.episodes,
+                )
+                .limit(1)
+            )
+            is not None
+        ):
+            continue
+        session.add(
+            SuccessRate(
+                skill_id=skill.id,
+                version_id=version.id,
+                value=rate.value,
+                episodes=rate.episodes,
+                env_step=rate.env_step,
+            )
+        )
+        version.success_rate = rate.value
+        count += 1
+    return count
+
+
+def list_success_rates(session: Session, name: str, *, cursor: str | None, limit: int) -> dict[str, Any]:
+    skill = skill_by_name(session, name)
+    query = (
+        select(SuccessRate, SkillVersion.number)
+        .join(SkillVersion, SkillVersion.id == SuccessRate.version_id)
+        .where(SuccessRate.skill_id == skill.id)
+    )
+
+    def item(row) -> dict[str, Any]:
+        rate, number = row
+        return {
+            "skill": name,
+            "version": number,
+            "value": rate.value,
+            "episodes": rate.episodes,
+            "env_step": rate.env_step,
+            "recorded_at": as_utc(rate.recorded_at),
+        }
+
+    return keyset_page(session, query, SuccessRate.id, cursor, limit, item, rows=True)
+
+
+# ---------------------------------------------------------------------- embeddings
+
+
+def store_embedding(session: Session, skill: Skill, data: s.EmbeddingIn) -> None:
+    packed = _pack_float32(data.vector)
+    row = session.get(SkillEmbedding, skill.id)
+    if row is None:
+        session.add(SkillEmbedding(skill_id=skill.id, model=data.model, dim=len(data.vector), vector=packed))
+    else:
+        row.model, row.dim, row.vector = data.model, len(data.vector), packed
+
+
+def _pack_float32(vector: Sequence[float]) -> bytes:
+    """Little-endian float32, the stored form of embeddings."""
+    packed = array("f", vector)
+    if sys.byteorder == "big":  # pragma: no cover
+        packed.byteswap()
+    return packed.tobytes()
+
+
+def _unpack_float32(data: bytes) -> list[float]:
+    unpacked = array("f")
+    unpacked.frombytes(data)
+    if sys.byteorder == "big":  # pragma: no cover
+        unpacked.byteswap()
+    return unpacked.tolist()
+
+
+def put_embedding(session: Session, name: str, data: s.EmbeddingIn) -> dict[str, Any]:
+    bump_revision(session)
+    skill = skill_by_name(session, name)
+    store_embedding(session, skill, data)
+    session.flush()
+    return embedding_public(skill.name, session.get(SkillEmbedding, skill.id))
+
+
+def embedding_public(name: str, row: SkillEmbedding) -> dict[str, Any]:
+    return {"skill": name, "model": row.model, "dim": row.dim, "vector": _unpack_float32(row.vector)}
+
+
+def get_embedding(session: Session, name: str) -> dict[str, Any]:
+    skill = skill_by_name(session, name)
+    row = session.get(SkillEmbedding, skill.id)
+    if row is None:
+        raise NotFound(f"skill {name!r} has no embedding yet; PUT /v1/skills/{name}/embedding")
+    return embedding_public(name, row)
+
+
+def list_embeddings(session: Session) -> list[dict[str, Any]]:
+    rows = session.execute(
+        select(Skill.name, SkillEmbedding)
+        .join(SkillEmbedding, SkillEmbedding.skill_id == Skill.id)
+        .order_by(Skill.index)
+    )
+    return [embedding_public(name, row) for name, row in rows]

@@ -126,7 +126,7 @@ def measure(preset: str, envs: int, repeats: int, compile_cache: bool = False) -
     from codesharp.sharp.certified import certified_library, compile_certified
     from codesharp.sharp.library import library_by_name
     from codesharp.sharp.wrapper import SharpEnv
-    from codesharp_learner.ppo import make_train
+    from codesharp_learner.ppo import Minibatch, make_train
     from codesharp_learner.programs import ArchivePrograms, Layout
 
     enable_persistent_cache()
@@ -173,14 +173,14 @@ def measure(preset: str, envs: int, repeats: int, compile_cache: bool = False) -
     size = envs // ppo.minibatches
     rng = np.random.default_rng(1)
     features = env.obs_size + goals.shape[1]
-    batch = (
-        jnp.asarray(rng.random((size, steps, features), np.float32)),
-        jnp.zeros((size, steps), bool),
-        jnp.asarray(rng.integers(0, env.num_actions, (size, steps)), jnp.int32),
-        jnp.full((size, steps), -np.log(env.num_actions), jnp.float32),
-        jnp.zeros((size, steps)),
-        jnp.asarray(rng.normal(size=(size, steps)), jnp.float32),
-        jnp.asarray(rng.normal(size=(size, steps)), jnp.float32),
+    batch = Minibatch(
+        inputs=jnp.asarray(rng.random((size, steps, features), np.float32)),
+        starts=jnp.zeros((size, steps), bool),
+        actions=jnp.asarray(rng.integers(0, env.num_actions, (size, steps)), jnp.int32),
+        old_log_probs=jnp.full((size, steps), -np.log(env.num_actions), jnp.float32),
+        old_values=jnp.zeros((size, steps)),
+        advantages=jnp.asarray(rng.normal(size=(size, steps)), jnp.float32),
+        returns=jnp.asarray(rng.normal(size=(size, steps)), jnp.float32),
     )
     memory, valid = state.memory[:, :size], state.memory_valid[:size]
     sgd_args = (state.params, state.opt_state, batch, memory, valid)

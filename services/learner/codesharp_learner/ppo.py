@@ -81,6 +81,18 @@ class Rollout(flax.struct.PyTreeNode):
     returns: jax.Array  # [T, N] the return of an episode that ended in this step (0 elsewhere)
 
 
+class Minibatch(flax.struct.PyTreeNode):
+    """What a gradient step learns from: some environments' whole rollouts, [envs, T, ...]."""
+
+    inputs: jax.Array
+    starts: jax.Array
+    actions: jax.Array
+    old_log_probs: jax.Array
+    old_values: jax.Array
+    advantages: jax.Array
+    returns: jax.Array
+
+
 class Walk(flax.struct.PyTreeNode):
     """What a rollout carries from step to step."""
 
@@ -263,39 +275,38 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         opt_state = init_optimizer(params) if opt_state is None else opt_state
         zeros = jnp.zeros((env.num_skills,), jnp.float32)
         return TrainState(
-            params,
-            opt_state,
-            env_state,
-            obs,
-            env_state.active,
-            starts,
-            memory,
-            valid,
-            zeros,
-            zeros,
-            goals,
-            rng,
-            jnp.zeros((), jnp.int32),
+            params=params,
+            opt_state=opt_state,
+            env_state=env_state,
+            obs=obs,
+            active=env_state.active,
+            starts=starts,
+            memory=memory,
+            memory_valid=valid,
+            rho_successes=zeros,
+            rho_attempts=zeros,
+            goals=goals,
+            rng=rng,
+            step=jnp.zeros((), jnp.int32),
         )
 
     def rebound(state: TrainState, conds) -> TrainState:
-        env_state = env.rebind(
-            jax.random.fold_in(state.rng, 1), state.env_state, conds
-        )  # leaves the rng stream as it is
+        # fold_in leaves the rng stream as it is
+        env_state = env.rebind(jax.random.fold_in(state.rng, 1), state.env_state, conds)
         return state.replace(env_state=env_state, active=env_state.active)
 
     def begin(state: TrainState):
         rng, key = jax.random.split(state.rng)
         zeros = jnp.zeros((env.num_skills,), jnp.float32)
         walk = Walk(
-            state.env_state,
-            state.obs,
-            state.active,
-            state.starts,
-            open_rings(net, state.params, state.memory, state.memory_valid),
-            zeros,
-            zeros,
-            jnp.zeros((env.num_skills,), jnp.int32),
+            env_state=state.env_state,
+            obs=state.obs,
+            active=state.active,
+            starts=state.starts,
+            rings=open_rings(net, state.params, state.memory, state.memory_valid),
+            attempts=zeros,
+            successes=zeros,
+            invalid=jnp.zeros((env.num_skills,), jnp.int32),
         )
         return state.replace(rng=rng), walk, tuple(jax.random.split(key, ppo.rollout)), success_rates(state, ppo)
 
@@ -323,15 +334,14 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
             info.target_finished & info.target_success,
             info.ended_returns,
         )
-        walk = Walk(
-            env_state,
-            timestep.obs,
-            timestep.active,
-            timestep.done,
-            walk.rings,
-            walk.attempts + tried,
-            walk.successes + won,
-            walk.invalid + info.invalid_rewards,
+        walk = walk.replace(
+            env_state=env_state,
+            obs=timestep.obs,
+            active=timestep.active,
+            starts=timestep.done,
+            attempts=walk.attempts + tried,
+            successes=walk.successes + won,
+            invalid=walk.invalid + info.invalid_rewards,
         )
         return walk, transition
 
@@ -376,12 +386,12 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         walk, rollout = jax.lax.scan(body, walk, jnp.stack(keys))
         return finish(state, walk, rollout)
 
-    def loss_fn(params, batch, memory, valid):
-        inputs, starts, actions, old_log_probs, old_values, advantages, returns = batch
-        logits, values, _ = net.apply(params, inputs, memory, valid, starts)
+    def loss_fn(params, batch: Minibatch, memory, valid):
+        logits, values, _ = net.apply(params, batch.inputs, memory, valid, batch.starts)
         log_probs_all = jax.nn.log_softmax(logits)
-        log_probs = jnp.take_along_axis(log_probs_all, actions[..., None], axis=-1)[..., 0]
-        ratio = jnp.exp(log_probs - old_log_probs)
+        log_probs = jnp.take_along_axis(log_probs_all, batch.actions[..., None], axis=-1)[..., 0]
+        ratio = jnp.exp(log_probs - batch.old_log_probs)
+        advantages, returns, old_values = batch.advantages, batch.returns, batch.old_values
         normalised = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
         policy_loss = -jnp.minimum(ratio * normalised, jnp.clip(ratio, 1 - ppo.clip, 1 + ppo.clip) * normalised).mean()
         value_loss = (values - returns) ** 2
@@ -393,7 +403,7 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         loss = policy_loss + ppo.value_coef * value_loss - ppo.entropy * entropy
         return loss, (policy_loss, value_loss, entropy)
 
-    def sgd_step(params, opt_state, batch, memory, valid):
+    def sgd_step(params, opt_state, batch: Minibatch, memory, valid):
         """One gradient step on a minibatch of environments' whole rollouts:
         ((params, opt_state), (loss, policy_loss, value_loss, entropy))."""
         (loss, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch, memory, valid)
@@ -408,10 +418,16 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         )
         terminals = rollout.dones & (not ppo.bootstrap_resets)
         advantages, returns = gae(rollout.replace(dones=terminals), last_value[:, 0], ppo.gamma, ppo.gae_lambda)
-        by_env = jax.tree.map(
-            lambda x: jnp.swapaxes(x, 0, 1),
-            (rollout.inputs, rollout.starts, rollout.actions, rollout.log_probs, rollout.values, advantages, returns),
+        by_step = Minibatch(
+            inputs=rollout.inputs,
+            starts=rollout.starts,
+            actions=rollout.actions,
+            old_log_probs=rollout.log_probs,
+            old_values=rollout.values,
+            advantages=advantages,
+            returns=returns,
         )
+        by_env = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), by_step)
         size = n // ppo.minibatches
         memory, valid = batch.memory, batch.memory_valid
 

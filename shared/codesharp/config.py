@@ -363,7 +363,9 @@ DEMO = RunConfig(
     # learnability: a copy of the agent per candidate on all 64 environments, 2 attempts each (128 per candidate)
     learner=LearnerConfig(checkpoint_every=25, learnability_episodes=2, zero_shot_episodes=64, zero_shot_max_steps=100),
     loop=LoopConfig(iterations=6, training_episodes=1, mutation_start=3, proposals=4, mutations=2),
-    evaluation=EvalConfig(episodes=32, max_steps=1_000),
+    # no periodic benchmark evaluation during the demo (the paper preset evaluates every 10th
+    # iteration); `codesharp eval` scores the finished run
+    evaluation=EvalConfig(episodes=32, max_steps=1_000, eval_every=0),
 )
 PRESETS = {"paper": RunConfig(preset="paper"), "demo": DEMO}
 

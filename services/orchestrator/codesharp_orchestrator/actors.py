@@ -20,20 +20,26 @@ from typing import Any
 
 import ray
 
+from codesharp.clients.archive import ArchiveClient, AsyncArchiveClient
 from codesharp.config import LoopConfig, RunConfig
+from codesharp.evaluation.benchmarks import BENCHMARKS
+from codesharp.fm.client import ChatClient, ResponseCache, RoleSettings, archive_recorder
 from codesharp.fm.context import ArchiveContext
+from codesharp.fm.envdesc import environment_description
+from codesharp.fm.offline import OfflineBackend
+from codesharp.fm.roles import OpenAIBackend, Roles
+from codesharp.jax_cache import CompileLog, enable_persistent_cache
+from codesharp.logs import configure
 from codesharp.sharp.check_result import CheckResult
+from codesharp_orchestrator.evaluation import plan_solver
 
 
 def fm_backend(fm: dict[str, Any], run_dir: str, recorder):
     """The FM backend a run's settings name: the offline one, or an OpenAI-compatible
     server behind the run's response cache; every call goes to ``recorder``."""
-    from codesharp.fm.offline import OfflineBackend
 
     if fm["backend"] == "offline":  # a run from before the generative proposer keeps the library's
         return OfflineBackend(seed=fm.get("seed", 0), recorder=recorder, proposer=fm.get("proposer", "library"))
-    from codesharp.fm.client import ChatClient, ResponseCache, RoleSettings
-    from codesharp.fm.roles import OpenAIBackend
 
     settings = RoleSettings(base_url=fm["base_url"], model=fm["model"])
     client = ChatClient(
@@ -60,11 +66,6 @@ class FMActor:
         loop: LoopConfig,
         sandbox_workers: list | None = None,
     ):
-        from codesharp.clients.archive import AsyncArchiveClient
-        from codesharp.fm.client import archive_recorder
-        from codesharp.fm.envdesc import environment_description
-        from codesharp.fm.roles import Roles
-
         _logging(f"fm.{role}")
         self.role = role
         self.backend_name = fm["backend"]
@@ -73,6 +74,7 @@ class FMActor:
         self.roles = Roles(backend, environment_description(), repairs=loop.repairs, judge_keep=loop.judge_keep)
         self.sandbox = None
         if sandbox_workers:
+            # deferred: JAX and Craftax, only for an implementor with sandbox workers
             from codesharp_sandbox.pool import SandboxPool
 
             self.sandbox = SandboxPool.attach(sandbox_workers)
@@ -110,8 +112,6 @@ class FMActor:
 
     async def plan(self, benchmark: str, context, index, slot, iteration):
         """A sandboxed, certified ``BenchmarkSolver`` for ``benchmark`` (a PlannedSolver)."""
-        from codesharp.evaluation.benchmarks import BENCHMARKS
-        from codesharp_orchestrator.evaluation import plan_solver
 
         return await plan_solver(
             self.roles, BENCHMARKS[benchmark], context, index, self._check(context), slot, iteration, self.backend_name
@@ -119,14 +119,11 @@ class FMActor:
 
 
 def _enable_cache() -> None:
-    from codesharp.jax_cache import enable_persistent_cache
-
     enable_persistent_cache()
 
 
 def _logging(component: str) -> None:
     """An actor's records go to its worker's stderr, which Ray keeps (the dashboard's log view)."""
-    from codesharp.logs import configure
 
     configure(component)
 
@@ -141,7 +138,7 @@ class EvaluatorActor:
     def __init__(self, config: RunConfig, key: str):
         _logging("evaluator")
         _enable_cache()
-        from codesharp.jax_cache import CompileLog
+        # deferred: JAX and Flax, needed once a layout is built
         from codesharp_learner.programs import ProgramCache
 
         self.config, self.key = config, key
@@ -149,11 +146,13 @@ class EvaluatorActor:
         self.programs = ProgramCache(config, key)
 
     def prepare(self, like, layout) -> None:
+        # deferred: JAX and Flax, only in the evaluator actor's process
         from codesharp_learner.evaluator import prepare
 
         prepare(self.config, self.programs.get(layout), like)
 
     def learnability(self, agent, layout, candidates, seed: int) -> list[dict[str, Any]]:
+        # deferred: JAX and Flax, only in the evaluator actor's process
         from codesharp_learner.evaluator import accepts, covering, learnability
 
         programs = self.programs.get(covering(layout, agent, candidates))
@@ -162,7 +161,7 @@ class EvaluatorActor:
 
     def benchmark(self, agent, solver, solver_goal, benchmark: str, seed: int):
         """``agent`` on ``benchmark`` with ``solver`` as its fixed target (a BenchmarkResult)."""
-        from codesharp.evaluation.benchmarks import BENCHMARKS
+        # deferred: JAX and Flax, needed once an evaluation is prepared
         from codesharp_learner.benchmark import run_benchmark
 
         return run_benchmark(self.config, self.key, agent, solver, solver_goal, BENCHMARKS[benchmark], seed)
@@ -179,8 +178,7 @@ class LearnerActor:
     def __init__(self, config: RunConfig, run_dir: str, key: str, archive_url: str, token: str, seed: int = 0):
         _logging("learner")
         _enable_cache()
-        from codesharp.clients.archive import ArchiveClient
-        from codesharp.jax_cache import CompileLog
+        # deferred: JAX and Flax, only in the learner actor's process
         from codesharp_learner.learner import Learner
 
         self.compiles = CompileLog.watch()

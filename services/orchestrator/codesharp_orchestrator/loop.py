@@ -41,9 +41,15 @@ from typing import Any
 import numpy as np
 import ray
 
+from codesharp.clients.archive import ArchiveError, ArchiveUnavailable
 from codesharp.config import RunConfig
+from codesharp.evaluation.benchmarks import SOLVER_NAME
 from codesharp.fm.context import ArchiveContext, ArchiveSkill, FailedProposal
+from codesharp.fm.roles import sample_categories, sample_heuristics
 from codesharp.schemas import archive as s
+from codesharp.sharp.library import SEEDS, library_sources
+from codesharp_learner.embed import MODEL_NAME
+from codesharp_orchestrator.evaluation import evaluation_record, planner_context
 from codesharp_orchestrator.records import certified_record
 
 # The one program a new archive layout compiles (the learner's ``SharpEnv.evaluate_step``);
@@ -88,7 +94,6 @@ def refusal(error: Exception) -> str | None:
     """The archive's reason when ``error`` is its refusal of a write (a 4xx: too large,
     invalid, a conflict), which fails that one proposal or mutation; None for anything else
     (an unavailable archive, a bug), which stops the run as before."""
-    from codesharp.clients.archive import ArchiveError, ArchiveUnavailable
 
     if isinstance(error, ArchiveError) and not isinstance(error, ArchiveUnavailable) and 400 <= error.status_code < 500:
         return f"the archive refused the write ({error.status_code}): {error.detail}"[:4000]
@@ -186,6 +191,7 @@ class Orchestrator:
         """The archive's elite versions that programs can run (and their goal embeddings).
         A version that fails to load, or depends on one, is quarantined in the archive with
         the reason and left out; the run goes on with the rest."""
+        # deferred: JAX and Craftax, needed once the driver vets the archive
         from codesharp.sharp.certified import CertifiedSkill, vet_archive
 
         listed = sorted(
@@ -199,8 +205,6 @@ class Orchestrator:
         return skills, await self.goals([k.name for k in skills])
 
     async def goals(self, names: list[str]) -> np.ndarray:
-        from codesharp_learner.embed import MODEL_NAME
-
         stored = {e.skill: e.vector for e in await self.archive.list_embeddings() if e.model == MODEL_NAME}
         missing = [n for n in names if n not in stored]
         if missing:
@@ -214,8 +218,6 @@ class Orchestrator:
     async def seed_archive(self) -> int:
         """The three seed skills of paper §3 (checked and certified by the sandbox, all at
         once on the sandbox workers), added in their order."""
-        from codesharp.sharp.library import SEEDS, library_sources
-        from codesharp_learner.embed import MODEL_NAME
 
         missing = [
             (index, spec, code)
@@ -311,9 +313,8 @@ class Orchestrator:
         implementor's actor plans and sandboxes each ``BenchmarkSolver``, an evaluator runs
         it, and the result goes to the archive and TensorBoard (``eval/<benchmark>/...``).
         A failed evaluation is reported as an event; it never stops the run."""
-        from codesharp.evaluation.benchmarks import SOLVER_NAME
+        # deferred: JAX and Flax, needed once an evaluation is prepared
         from codesharp_learner.benchmark import solver_index
-        from codesharp_orchestrator.evaluation import planner_context
 
         try:
             view = await view
@@ -332,8 +333,8 @@ class Orchestrator:
                 )
 
     async def _evaluate_benchmark(self, t: int, name: str, agent, view, context, index: int, goal) -> None:
+        # deferred: JAX and Flax, needed once an evaluation is prepared
         from codesharp_learner.benchmark import min_health
-        from codesharp_orchestrator.evaluation import evaluation_record
 
         planned = await self.actors.implementor.plan.remote(name, context, index, f"it{t}/eval/{name}", t)
         if not planned.ok:
@@ -431,7 +432,6 @@ class Orchestrator:
         """Proposals -> implementations -> sandbox check -> judge (reading the sandbox's
         report) -> repairs of the chosen ones the sandbox rejected. Returns the
         (record, proposal, implementation) of every candidate that passed the sandbox."""
-        from codesharp.fm.roles import sample_categories
 
         loop, rng = self.config.loop, random.Random(f"{self.seed}:categories:{t}")
         outcomes = await self.actors.proposer.propose.remote(context, sample_categories(loop.proposals, rng), t)
@@ -511,6 +511,7 @@ class Orchestrator:
         return passed
 
     def _certified_candidates(self, candidates) -> tuple[list, np.ndarray]:
+        # deferred: JAX and Craftax, needed once the driver vets the archive
         from codesharp.sharp.certified import CertifiedSkill
 
         certified = [
@@ -524,6 +525,7 @@ class Orchestrator:
         the slots of one program (the last iteration's, when it holds them all); every
         evaluator is asked to compile it now (``compiling``: those calls), while that agent
         is still training (only its shapes matter: an earlier snapshot)."""
+        # deferred: JAX and Flax, needed once a layout is built
         from codesharp_learner.programs import Layout
 
         skills, archive_goals = await self.certified_archive()
@@ -576,7 +578,6 @@ class Orchestrator:
     async def evaluate_candidates(self, t: int, candidates, certified, agent, layout) -> int:
         """Learnability of the sandboxed candidates (a copy of the agent trained on each);
         accepted ones join the archive."""
-        from codesharp_learner.embed import MODEL_NAME
 
         if not certified:
             return 0
@@ -638,7 +639,7 @@ class Orchestrator:
     async def plan_refinement(self, t: int, context: ArchiveContext) -> Refinement | None:
         """One skill drawn ∝ 1 - ρ, its mutations, implemented and sandboxed (the FM half of
         refinement); None when an interrupted run already replaced its elite this iteration."""
-        from codesharp.fm.roles import sample_heuristics
+        # deferred: JAX and Craftax, needed once the driver vets the archive
         from codesharp.sharp.certified import CertifiedSkill
 
         rng = random.Random(f"{self.seed}:mutation:{t}")

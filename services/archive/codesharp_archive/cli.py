@@ -76,6 +76,7 @@ def _fail(message: str) -> int:
 def serve_command(args: argparse.Namespace) -> int:
     import uvicorn
 
+    # deferred: the archive's SQLAlchemy, FastAPI and uvicorn load only when the command runs
     from codesharp.http_protocol import TargetAuthorityProtocol
     from codesharp_archive.app import create_app
     from codesharp_archive.db import DatabaseURLError
@@ -164,6 +165,7 @@ def _exit_with_parent(poll_s: float = 1.0) -> None:
 
 
 def migrate_command(args: argparse.Namespace) -> int:
+    # deferred: the archive's SQLAlchemy, FastAPI and uvicorn load only when the command runs
     from codesharp_archive.migrate import upgrade
 
     try:
@@ -175,6 +177,7 @@ def migrate_command(args: argparse.Namespace) -> int:
 
 
 def _direct_store(db: str):
+    # deferred: the archive's SQLAlchemy, FastAPI and uvicorn load only when the command runs
     from codesharp_archive.db import make_engine
     from codesharp_archive.migrate import upgrade
     from codesharp_archive.store import Store
@@ -204,6 +207,8 @@ def export_command(args: argparse.Namespace) -> int:
 
 def import_command(args: argparse.Namespace) -> int:
     from codesharp_archive import transfer
+
+    # deferred: the archive's SQLAlchemy, FastAPI and uvicorn load only when the command runs
     from codesharp_archive.crud import common
 
     try:

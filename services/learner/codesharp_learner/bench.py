@@ -35,7 +35,9 @@ import sys
 import time
 
 from codesharp.cli_options import add_json_option, add_preset_option
-from codesharp.jax_cache import CPU_THREADING_FLAGS, add_compile_cache_option
+from codesharp.config import load_config
+from codesharp.jax_cache import CPU_THREADING_FLAGS, add_compile_cache_option, enable_persistent_cache
+from codesharp.sharp.library import library_by_name
 
 #: XLA's CPU threadings the matmul reference is measured under: the CLI's (no Eigen thread
 #: pool, :data:`codesharp.jax_cache.CPU_THREADING_FLAGS`) and XLA's default.
@@ -120,11 +122,9 @@ def measure(preset: str, envs: int, repeats: int, compile_cache: bool = False) -
     import jax.numpy as jnp
     import numpy as np
 
-    from codesharp.config import load_config
-    from codesharp.jax_cache import enable_persistent_cache
+    # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
     from codesharp.sharp.acceptance import new_key
     from codesharp.sharp.certified import certified_library, compile_certified
-    from codesharp.sharp.library import library_by_name
     from codesharp.sharp.wrapper import SharpEnv
     from codesharp_learner.ppo import Minibatch, make_train
     from codesharp_learner.programs import ArchivePrograms, Layout

@@ -13,7 +13,13 @@ import json
 import time
 
 from codesharp.cli_options import add_json_option, add_preset_option
-from codesharp.jax_cache import add_compile_cache_option
+from codesharp.config import load_config
+from codesharp.evaluation.benchmarks import SOLVER_NAME, select
+from codesharp.fm.context import context_from_specs
+from codesharp.fm.offline import OfflineBackend
+from codesharp.fm.roles import Roles
+from codesharp.jax_cache import add_compile_cache_option, enable_persistent_cache
+from codesharp.sharp.library import library_by_name
 from codesharp_learner.bench import BENCH_SKILLS
 
 
@@ -30,10 +36,7 @@ def register(subparsers) -> None:
 
 
 def _solver(benchmark, specs, key: str):
-    from codesharp.evaluation.benchmarks import SOLVER_NAME
-    from codesharp.fm.context import context_from_specs
-    from codesharp.fm.offline import OfflineBackend
-    from codesharp.fm.roles import Roles
+    # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
     from codesharp.sharp.certified import certify_trusted
     from codesharp_learner.benchmark import solver_index
 
@@ -48,12 +51,9 @@ def measure(preset: str, name: str, episodes: int, max_steps: int, repeats: int,
     import numpy as np
     from craftax.craftax_env import make_craftax_env_from_name
 
-    from codesharp.config import load_config
-    from codesharp.evaluation.benchmarks import select
-    from codesharp.jax_cache import enable_persistent_cache
+    # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
     from codesharp.sharp.acceptance import new_key
     from codesharp.sharp.certified import certified_library
-    from codesharp.sharp.library import library_by_name
     from codesharp.sharp.wrapper import ENV_NAME
     from codesharp_learner.bench import _compiled
     from codesharp_learner.benchmark import benchmark_program

@@ -28,7 +28,13 @@ from pathlib import Path
 from typing import Any
 
 from codesharp.cli_options import add_json_option
+from codesharp.clients.archive import AsyncArchiveClient
 from codesharp.config import ConfigError, RunConfig
+from codesharp.evaluation.benchmarks import SOLVER_NAME, UnknownBenchmark, select
+from codesharp.fm.client import archive_recorder
+from codesharp.fm.envdesc import environment_description
+from codesharp.fm.roles import Roles
+from codesharp.jax_cache import enable_persistent_cache
 
 VARIANTS = {
     "full": {},
@@ -81,8 +87,6 @@ def _variants(text: str) -> list[str]:
 
 
 def ablate_command(args: argparse.Namespace) -> int:
-    from codesharp.evaluation.benchmarks import UnknownBenchmark, select
-    from codesharp.jax_cache import enable_persistent_cache
     from codesharp_orchestrator.baseline import AGENT_KEY, served_archive, updates_for
     from codesharp_orchestrator.eval_cli import RUN_FILE
     from codesharp_orchestrator.run import _config, load_settings
@@ -121,6 +125,7 @@ def train_variant(
 ):
     """A fresh agent of ``variant`` trained for ``updates`` on the archive replayed in
     discovery order (going on from the variant's checkpoint when there is one); the learner."""
+    # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
     from codesharp.sharp.certified import vet_archive
     from codesharp_learner.learner import Learner
 
@@ -140,11 +145,7 @@ def train_variant(
 
 
 async def _ablate(settings, config, variants, benchmarks, updates: int, args, url: str) -> dict[str, Any]:
-    from codesharp.clients.archive import AsyncArchiveClient
-    from codesharp.evaluation.benchmarks import SOLVER_NAME
-    from codesharp.fm.client import archive_recorder
-    from codesharp.fm.envdesc import environment_description
-    from codesharp.fm.roles import Roles
+    # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
     from codesharp_learner.benchmark import min_health, run_benchmark, solver_index
     from codesharp_learner.embed import SkillEmbedder
     from codesharp_orchestrator.actors import fm_backend, prerequisite_graph

@@ -33,7 +33,11 @@ from pathlib import Path
 from typing import Any
 
 from codesharp.cli_options import add_json_option, add_preset_option
-from codesharp.config import BENCHMARK_NAMES, ConfigError, RunConfig, load_config
+from codesharp.clients.archive import ArchiveClient, AsyncArchiveClient
+from codesharp.config import BENCHMARK_NAMES, ConfigError, RunConfig, config_dict, load_config
+from codesharp.evaluation.benchmarks import UnknownBenchmark, select
+from codesharp.jax_cache import enable_persistent_cache
+from codesharp.schemas.archive import CheckpointCreate, RunCreate, RunStatus
 
 #: The agents an evaluation can score (its record's ``agent``): a CODE-SHARP run's, and the baselines'.
 CODESHARP = "codesharp"
@@ -213,10 +217,7 @@ def _train(config: RunConfig, settings: dict[str, Any], url: str, as_json: bool)
     """Train (or go on training) the baseline up to its steps; the run's summary."""
     import numpy as np
 
-    from codesharp.clients.archive import ArchiveClient
-    from codesharp.config import config_dict
-    from codesharp.jax_cache import enable_persistent_cache
-    from codesharp.schemas.archive import CheckpointCreate, RunCreate, RunStatus
+    # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
     from codesharp.sharp.certified import certify_trusted
     from codesharp.sharp.rewards import BASELINE_GOAL_CODE, BASELINE_GOAL_NAME
     from codesharp_learner.embed import DIM
@@ -353,7 +354,6 @@ def react_config(settings: dict[str, Any], episodes: int | None = None, max_step
 
 
 def react_command(args: argparse.Namespace) -> int:
-    from codesharp.evaluation.benchmarks import UnknownBenchmark, select
     from codesharp_orchestrator.run import _write_settings
 
     try:
@@ -370,9 +370,6 @@ def play_react(settings: dict[str, Any], config: RunConfig, benchmarks, seed: in
     """Serve the run's archive, record the run, play the benchmarks, print the summary."""
     import asyncio
 
-    from codesharp.clients.archive import AsyncArchiveClient
-    from codesharp.jax_cache import enable_persistent_cache
-    from codesharp.schemas.archive import RunCreate, RunStatus
     from codesharp_orchestrator import react
 
     enable_persistent_cache()

@@ -24,9 +24,15 @@ from pathlib import Path
 from typing import Any
 
 from codesharp.cli_options import add_json_option, add_preset_option
+from codesharp.clients.archive import TOKEN_ENV, AsyncArchiveClient
 from codesharp.config import ConfigError, load_config
-from codesharp.evaluation.benchmarks import BENCHMARKS, Benchmark, UnknownBenchmark, select
+from codesharp.evaluation.benchmarks import BENCHMARKS, SOLVER_NAME, Benchmark, UnknownBenchmark, select
 from codesharp.evaluation.custom import BenchmarkFileError, load_benchmark_file
+from codesharp.fm.client import archive_recorder
+from codesharp.fm.envdesc import environment_description
+from codesharp.fm.roles import Roles
+from codesharp.jax_cache import enable_persistent_cache
+from codesharp.schemas.archive import AnalysisCreate
 from codesharp.sharp.check_result import CheckResult
 from codesharp_orchestrator.baseline import (
     AGENT_KEY,
@@ -92,6 +98,7 @@ def _fail(message: str) -> int:
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
     """The evaluated run's settings (run.json), or ones for an archive export."""
     if args.archive_file:
+        # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
         from codesharp.sharp.acceptance import KEY_ENV, NotAccepted, key_from_env
 
         if not args.checkpoints:
@@ -165,6 +172,7 @@ def _steps(value: str) -> list[int | None]:
 
 def over_time_steps(checkpoints: Path) -> list[int]:
     """The checkpoints an over-time evaluation scores: the kept ones and the latest, in order."""
+    # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
     from codesharp_learner.checkpoint import Checkpoints
 
     kept = Checkpoints(checkpoints)
@@ -237,7 +245,6 @@ def eval_command(args: argparse.Namespace) -> int:
         benchmarks = _agent_benchmarks(settings.get(AGENT_KEY) or CODESHARP, args, benchmarks)
     except ConfigError as error:
         return _fail(str(error))
-    from codesharp.jax_cache import enable_persistent_cache
     from codesharp_orchestrator.run import archive_service
 
     enable_persistent_cache()  # the benchmark programs (~40 s to compile on 2 cores) as the run's evaluations find them
@@ -300,12 +307,9 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
     ``emit``; every checkpoint is loaded first, so a missing one fails before anything runs."""
     import os
 
-    from codesharp.clients.archive import TOKEN_ENV, AsyncArchiveClient
-    from codesharp.evaluation.benchmarks import SOLVER_NAME
-    from codesharp.fm.client import archive_recorder
-    from codesharp.fm.envdesc import environment_description
-    from codesharp.fm.roles import Roles
     from codesharp_learner.embed import SkillEmbedder
+
+    # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
     from codesharp_learner.learner import load_agent
     from codesharp_learner.logs import TrainingLog
     from codesharp_orchestrator.actors import fm_backend
@@ -373,7 +377,7 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
 
 async def _refinement(args, config, settings, archive, loaded, run_id) -> dict[str, Any]:
     """The refinement gain on one checkpoint's agent, recorded as an analysis; its JSON."""
-    from codesharp.schemas.archive import AnalysisCreate
+    # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
     from codesharp_orchestrator.history import ArchiveHistory
     from codesharp_orchestrator.refinement import KIND, refinement_gain
 
@@ -426,6 +430,7 @@ class _Evaluation:
         """Plan, check and run every benchmark on one checkpoint's agent; its summary."""
         if self.agent != CODESHARP:
             return await self.baseline(agent, meta)
+        # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
         from codesharp_learner.benchmark import run_benchmark, solver_index
         from codesharp_orchestrator.actors import prerequisite_graph
         from codesharp_orchestrator.evaluation import plan_solver, planner_context, summary, table
@@ -473,6 +478,7 @@ class _Evaluation:
     async def baseline(self, agent, meta: dict[str, Any]) -> dict[str, Any]:
         """Run every benchmark on one checkpoint of a baseline, which acts on its own with
         its constant goal; its summary."""
+        # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
         from codesharp_learner.benchmark import run_baseline_benchmark
         from codesharp_orchestrator.evaluation import summary, table
 
@@ -492,6 +498,7 @@ class _Evaluation:
 
     async def record(self, planned, result, meta: dict[str, Any], skills: int, planner: str) -> None:
         """Write one benchmark's evaluation to the archive and TensorBoard."""
+        # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
         from codesharp_learner.benchmark import min_health
         from codesharp_orchestrator.evaluation import evaluation_record
 

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from codesharp.cli_options import add_json_option
+from codesharp.clients.archive import ArchiveClient
 from codesharp.evaluation.benchmarks import BENCHMARKS
 from codesharp_orchestrator.baseline import AGENT_KEY, CODESHARP
 
@@ -47,7 +48,6 @@ def register(subparsers) -> None:
 
 def _documents(args: argparse.Namespace) -> list[tuple[dict[str, Any], dict[str, Any]]]:
     """(settings, archive export) of each run reported on (settings: {} for a bare archive)."""
-    from codesharp.clients.archive import ArchiveClient
 
     if args.archive_file:
         return [({}, json.loads(Path(args.archive_file).read_text()))]
@@ -148,6 +148,7 @@ def ablation_table(evaluations: list[dict]) -> dict[str, Any] | None:
 def over_time(evaluations: list[dict], document: dict[str, Any]) -> dict[str, Any] | None:
     """The scores over the run (Figure 5), each with the mean complexity C(σ) of the skills
     its solver chains, and the archive's average complexity per iteration (Figure 7)."""
+    # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
     from codesharp_orchestrator.history import ArchiveHistory
 
     timed = [e for e in evaluations if e.get("iteration") is not None]

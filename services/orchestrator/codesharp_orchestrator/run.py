@@ -22,8 +22,10 @@ from pathlib import Path
 from typing import Any
 
 from codesharp.cli_options import add_json_option, add_preset_option
-from codesharp.config import ConfigError, load_config
+from codesharp.clients.archive import TOKEN_ENV, ArchiveClient, ArchiveError, AsyncArchiveClient
+from codesharp.config import ConfigError, config_dict, load_config
 from codesharp.logs import logger
+from codesharp.schemas.archive import RunCreate, RunStatus
 
 RUN_FILE = "run.json"
 
@@ -133,8 +135,6 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _external_token() -> str:
-    from codesharp.clients.archive import TOKEN_ENV
-
     token = os.environ.get(TOKEN_ENV)
     if not token:
         raise ConfigError(f"--archive-url needs the archive's write token in {TOKEN_ENV}")
@@ -177,8 +177,6 @@ class ExternalArchive:
         self.url, self.token = url, token
 
     def start(self) -> str:
-        from codesharp.clients.archive import ArchiveClient, ArchiveError
-
         try:
             with ArchiveClient(self.url, self.token, attempts=1, timeout=5) as client:
                 health = client.ready()
@@ -228,8 +226,6 @@ class ArchiveProcess:
         return f"http://127.0.0.1:{self.port}"
 
     def _spawn(self) -> None:
-        from codesharp.clients.archive import TOKEN_ENV
-
         self.port_file.unlink(missing_ok=True)
         with open(self.log_path, "ab") as log:
             self.process = subprocess.Popen(
@@ -257,7 +253,6 @@ class ArchiveProcess:
 
     def _wait_ready(self, timeout_s: float = 120) -> None:
         """Until the new process listens, is migrated and proves it holds the run's token."""
-        from codesharp.clients.archive import ArchiveClient, ArchiveError
 
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -510,8 +505,9 @@ def run_command(args: argparse.Namespace) -> int:
 
 
 async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dict[str, Any]:
-    from codesharp.clients.archive import AsyncArchiveClient
     from codesharp_learner.embed import SkillEmbedder
+
+    # deferred: Ray loads only when the command runs
     from codesharp_orchestrator.loop import Orchestrator
     from codesharp_orchestrator.topology import create_actors, first_iteration
 
@@ -555,7 +551,6 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
             progress.close()
             if log is not None:
                 log.close()
-        from codesharp.schemas.archive import RunStatus
 
         await archive.update_run(run.id, RunStatus.completed)
         skills = [k async for k in archive.iter_skills(limit=500)]
@@ -578,9 +573,6 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
 
 
 def _run_record(settings: dict[str, Any], config):
-    from codesharp.config import config_dict
-    from codesharp.schemas.archive import RunCreate
-
     return RunCreate(
         client_key=f"run/{Path(settings['run_dir']).name}/{time.time_ns()}",
         config={"preset": config.preset, "fm": settings["fm"], "config": config_dict(config)},

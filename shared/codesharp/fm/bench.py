@@ -13,6 +13,13 @@ import random
 import time
 
 from codesharp.cli_options import add_json_option
+from codesharp.fm.client import ChatClient, RoleSettings
+from codesharp.fm.context import context_from_specs
+from codesharp.fm.fake_server import FakeFM, Step
+from codesharp.fm.roles import OpenAIBackend, Roles, sample_categories
+from codesharp.localserver import ThreadedServer
+from codesharp.schemas.fm import ConditionParsed, ProposalParsed
+from codesharp.sharp.library import library_by_name
 
 
 def register(subparsers) -> None:
@@ -25,9 +32,6 @@ def register(subparsers) -> None:
 
 
 def _answers(latency: float):
-    from codesharp.fm.fake_server import Step
-    from codesharp.sharp.library import library_by_name
-
     spec = library_by_name()["CraftWoodPickaxe"]
     proposal = (
         "</proposal_start>\n"
@@ -59,12 +63,6 @@ def _answers(latency: float):
 
 
 async def _run(url: str, proposals: int, implementations: int) -> dict:
-    from codesharp.fm.client import ChatClient, RoleSettings
-    from codesharp.fm.context import context_from_specs
-    from codesharp.fm.roles import OpenAIBackend, Roles, sample_categories
-    from codesharp.schemas.fm import ConditionParsed, ProposalParsed
-    from codesharp.sharp.library import library_by_name
-
     names = ["FindTree", "FindLake", "FindCow", "MineWood", "KillCow", "DrinkWater", "PlaceCraftingTable"]
     context = context_from_specs([library_by_name()[n] for n in names])
     spec = library_by_name()["CraftWoodPickaxe"]
@@ -101,9 +99,6 @@ async def _run(url: str, proposals: int, implementations: int) -> dict:
 
 
 def measure(latency: float, proposals: int, implementations: int) -> dict:
-    from codesharp.fm.fake_server import FakeFM
-    from codesharp.localserver import ThreadedServer
-
     fake = FakeFM(responder=_answers(latency))
     with ThreadedServer(fake.app()) as server:
         result = asyncio.run(_run(server.url + "/v1", proposals, implementations))

@@ -15,7 +15,8 @@ import json
 import time
 
 from codesharp.cli_options import add_json_option
-from codesharp.jax_cache import add_compile_cache_option
+from codesharp.config import SharpEnvConfig
+from codesharp.jax_cache import add_compile_cache_option, enable_persistent_cache
 from codesharp.sharp.library import synthetic_archive
 
 
@@ -54,6 +55,7 @@ def _best_sps(compiled, make_args, steps: int, envs: int, repeats: int) -> float
 def _exported(skills: int) -> tuple[list, float]:
     """The K-skill archive's artifacts ``[(index, name, artifact)]`` and the seconds
     exporting them took (what the sandbox adds per accepted skill)."""
+    # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
     from codesharp.sharp.artifact import export_trusted, state_template
 
     template = state_template()
@@ -69,7 +71,7 @@ def _rollouts(artifacts: list, envs: int, steps: int):
     import jax
     import jax.numpy as jnp
 
-    from codesharp.config import SharpEnvConfig
+    # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
     from codesharp.sharp.artifact import load_artifact, state_template
     from codesharp.sharp.compiler import LoadedSkill, compile_archive
     from codesharp.sharp.wrapper import SharpEnv
@@ -106,8 +108,6 @@ def measure(skills: int, envs: int, steps: int, repeats: int, compile_cache: boo
     """Both rollouts built and compiled ``repeats`` times (fastest compile of each kept,
     as for throughput: this machine's timings are noisy), then timed."""
     import jax
-
-    from codesharp.jax_cache import enable_persistent_cache
 
     if compile_cache:
         enable_persistent_cache()

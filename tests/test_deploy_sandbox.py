@@ -97,5 +97,5 @@ def test_a_whole_sandbox_check_runs_under_it(tmp_path):
     done = _under(PROFILE, sys.executable, "-m", "codesharp.cli", "sandbox", "check", str(skill), "--json", timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
     result = json.loads(done.stdout.strip().splitlines()[-1])
-    assert result.ok and result.stage == "accepted", result
-    assert result.isolation["network"] in ("netns", "userns+netns") and "weak" not in result.isolation
+    assert result["ok"] and result["stage"] == "accepted", result
+    assert result["isolation"]["network"] in ("netns", "userns+netns") and "weak" not in result["isolation"]

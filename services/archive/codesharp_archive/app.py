@@ -134,6 +134,7 @@ class PageHeaders:
         (b"referrer-policy", b"no-referrer"),
         (b"cache-control", b"no-cache"),
     ]
+    NAMES = frozenset(name for name, _ in HEADERS)
 
     def __init__(self, app):
         self.app = app
@@ -145,8 +146,7 @@ class PageHeaders:
 
         async def send_with_headers(message):
             if message["type"] == "http.response.start":
-                names = {name for name, _ in self.HEADERS}
-                kept = [(n, v) for n, v in message.get("headers", []) if n.lower() not in names]
+                kept = [(n, v) for n, v in message.get("headers", []) if n.lower() not in self.NAMES]
                 message = {**message, "headers": kept + self.HEADERS}
             await send(message)
 

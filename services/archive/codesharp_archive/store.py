@@ -27,7 +27,7 @@ from codesharp_archive.db import WRITE_OPTION, make_sessionmaker
 # How long the SQLite probe, which runs on the event loop, waits for a lock before the
 # revision is read the slow way (in a worker thread, with the full busy timeout).
 PROBE_BUSY_TIMEOUT_MS = 50
-REVISION_QUERY = "SELECT revision FROM archive_meta WHERE id = 1"
+REVISION_QUERY = str(common.REVISION.compile(compile_kwargs={"literal_binds": True}))  # for a plain DBAPI cursor
 CacheEntry = tuple[int, bytes]
 
 
@@ -57,7 +57,7 @@ class Store:
         interpreter for reads until the write starves. (PostgreSQL's probe waits in a worker
         thread anyway.)
         """
-        if self._writes_in_flight and self.revisions.inline:
+        if self._writes_in_flight and self.revisions.sqlite:  # SQLite's probe runs on the event loop
             return await anyio.to_thread.run_sync(self._read_cached_blocking, key, render, fn, args, kwargs)
         current = await self.revisions.current()
         if (hit := self._cached(key, current)) is not None:
@@ -134,8 +134,7 @@ class RevisionProbe:
     def __init__(self, engine: Engine, fallback: Callable[[], int]):
         self.engine = engine
         self.fallback = fallback
-        self.sqlite = engine.dialect.name == "sqlite"
-        self.inline = self.sqlite  # answered on the event loop, without a worker thread
+        self.sqlite = engine.dialect.name == "sqlite"  # answered on the event loop, without a worker thread
         self._connection = None
         self._lock = threading.Lock()
         self._seen: tuple[Any, int] | None = None  # SQLite: (data_version, revision)
@@ -151,14 +150,11 @@ class RevisionProbe:
         loop = asyncio.get_running_loop()
         batch = self._batches.get(loop)
         if batch is None:
-            batch = self._batches.setdefault(loop, _Batch(self._query_or_fallback))
+            batch = self._batches.setdefault(loop, _Batch(self.current_blocking))
         return await batch.join()
 
     def current_blocking(self) -> int:
         """:meth:`current`, for a worker thread."""
-        return self._query_or_fallback()
-
-    def _query_or_fallback(self) -> int:
         try:
             return self._query()
         except Exception:  # noqa: BLE001 - as above

@@ -47,8 +47,11 @@ def bump_revision(session: Session) -> None:
     session.execute(update(ArchiveMeta).where(ArchiveMeta.id == 1).values(revision=ArchiveMeta.revision + 1))
 
 
+REVISION = select(ArchiveMeta.revision).where(ArchiveMeta.id == 1)  # the archive's one meta row
+
+
 def revision(session: Session) -> int:
-    return session.scalar(select(ArchiveMeta.revision).where(ArchiveMeta.id == 1)) or 0
+    return session.scalar(REVISION) or 0
 
 
 def as_utc(moment: datetime | None) -> datetime | None:

@@ -7,12 +7,13 @@ from conftest import AUTH, TOKEN, live_archive
 from codesharp.clients.archive import ArchiveClient, ArchiveError
 from codesharp.evaluation.score import benchmark_score, geometric_mean_score
 from codesharp.schemas import archive as s
+from codesharp.schemas import evaluations as ev
 
 
-def evaluation(benchmark="crafting", rates=(0.5, 0.0), **fields) -> s.EvaluationCreate:
+def evaluation(benchmark="crafting", rates=(0.5, 0.0), **fields) -> ev.EvaluationCreate:
     names = ("craft_wood_pickaxe", "craft_stone_pickaxe")
     milestones = [
-        s.MilestoneRate(
+        ev.MilestoneRate(
             name=name,
             rate=rate,
             low=max(0.0, rate - 0.2),
@@ -34,15 +35,15 @@ def evaluation(benchmark="crafting", rates=(0.5, 0.0), **fields) -> s.Evaluation
         "milestones": milestones,
         "reached_at": [[41, -1]] * 8 + [[42, -1]] * 8,
         "coverage": [
-            s.MilestoneCoverage(milestone="craft_wood_pickaxe", skill="CraftWoodPickaxe", score=1.0),
-            s.MilestoneCoverage(milestone="craft_stone_pickaxe"),
+            ev.MilestoneCoverage(milestone="craft_wood_pickaxe", skill="CraftWoodPickaxe", score=1.0),
+            ev.MilestoneCoverage(milestone="craft_stone_pickaxe"),
         ],
         "solver_code": "class BenchmarkSolver: pass",
         "solver_certificate": "ab" * 32,
         "planner": {"backend": "offline", "attempts": 1},
         **fields,
     }
-    return s.EvaluationCreate(**values)
+    return ev.EvaluationCreate(**values)
 
 
 def test_evaluations_are_recorded_listed_and_filtered(client):
@@ -186,13 +187,13 @@ def test_analyses_are_recorded_listed_and_carried_by_export_and_import(client, h
         "mean_gain": 0.25,
     }
     first = client.create_analysis(
-        s.AnalysisCreate(
+        ev.AnalysisCreate(
             client_key="a1", run_id=run.id, kind="refinement", checkpoint_step=8, env_step=2048, payload=payload
         )
     )
-    again = client.create_analysis(s.AnalysisCreate(client_key="a1", kind="refinement", payload={}))
+    again = client.create_analysis(ev.AnalysisCreate(client_key="a1", kind="refinement", payload={}))
     assert again.id == first.id and again.payload == payload  # the same client key: the first record
-    client.create_analysis(s.AnalysisCreate(kind="other-kind", payload={"x": 1}))
+    client.create_analysis(ev.AnalysisCreate(kind="other-kind", payload={"x": 1}))
     assert [a.id for a in client.list_analyses(kind="refinement").items] == [first.id]
     assert [a.id for a in client.list_analyses(run=run.id).items] == [first.id]
     assert len(client.list_analyses().items) == 2
@@ -207,7 +208,7 @@ def test_analyses_are_recorded_listed_and_carried_by_export_and_import(client, h
         assert http.post("/v1/analyses", json=bad, headers=AUTH).status_code == 422
     assert http.post("/v1/analyses", json={"kind": "x", "payload": {}}).status_code == 401
     with pytest.raises(ArchiveError, match="no run 77"):
-        client.create_analysis(s.AnalysisCreate(kind="refinement", run_id=77, payload={}))
+        client.create_analysis(ev.AnalysisCreate(kind="refinement", run_id=77, payload={}))
     document = client.export()
     with live_archive(other_db_url) as other, ArchiveClient(other.url, TOKEN) as target:
         target.import_archive(document)

@@ -202,7 +202,7 @@ def test_the_page_shows_the_archive_live_as_text_and_stays_on_its_origin(browser
 
 def test_the_dag_of_500_skills_loads_and_renders(browser, sqlite_template, tmp_path):
     from codesharp.clients.archive import ArchiveClient
-    from codesharp.sharp.library import synthetic_archive
+    from codesharp.sharp.synthetic import synthetic_archive
 
     db = tmp_path / "archive.db"
     shutil.copy(sqlite_template, db)

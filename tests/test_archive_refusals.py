@@ -58,11 +58,11 @@ def new_skill(certified, proposal_id: int | None = None) -> s.SkillCreate:
     )
 
 
-def orchestrator(archive, events: list):
+def loop_state(archive, events: list):
     from codesharp.config import DEMO
-    from codesharp_orchestrator.loop import Orchestrator
+    from codesharp_orchestrator.phases.state import LoopState
 
-    return Orchestrator(DEMO, None, archive, None, report=events.append, key=KEY)
+    return LoopState(DEMO, None, archive, None, key=KEY, report=events.append)
 
 
 def test_the_sandbox_schema_and_archive_hold_one_artifact_bound(db_url, certified):
@@ -114,7 +114,7 @@ def test_the_sandbox_schema_and_archive_hold_one_artifact_bound(db_url, certifie
 
 def test_only_the_archives_refusals_fail_a_write():
     from codesharp.clients.archive import ArchiveError, ArchiveUnavailable
-    from codesharp_orchestrator.loop import refusal
+    from codesharp_orchestrator.phases.state import refusal
 
     assert refusal(ArchiveError(413, "request body over the limit of 1 bytes", "POST", "/v1/skills")) == (
         "the archive refused the write (413): request body over the limit of 1 bytes"
@@ -130,7 +130,8 @@ def test_a_refused_candidate_fails_its_proposal_and_a_resume_finds_it_decided(sq
     from archive_data import add_seed
 
     from codesharp.clients.archive import ArchiveClient, AsyncArchiveClient
-    from codesharp_orchestrator.loop import DECIDED, UNIMPLEMENTABLE
+    from codesharp_orchestrator.phases.archive_view import UNIMPLEMENTABLE
+    from codesharp_orchestrator.phases.discovery import DECIDED, accept_skill
 
     limit = 1 << 20  # an operator's lower limit than the default: the 1.4 MB artifact is refused
     events = []
@@ -142,8 +143,8 @@ def test_a_refused_candidate_fails_its_proposal_and_a_resume_finds_it_decided(sq
             async with AsyncArchiveClient(server.url, TOKEN, attempts=2) as archive:
                 made = s.ProposalCreate(client_key="it1/p0", iteration=1, name="MineWoodBig")
                 record = await archive.create_proposal(made)
-                accepted = await orchestrator(archive, events).accept_skill(
-                    1, record, new_skill(certified[40], record.id)
+                accepted = await accept_skill(
+                    loop_state(archive, events), 1, record, new_skill(certified[40], record.id)
                 )
                 return (
                     record,
@@ -172,7 +173,7 @@ def test_a_refused_mutation_is_rejected_with_the_archives_reason(sqlite_url, cer
     from codesharp.fm.context import ArchiveSkill
     from codesharp.fm.parsers import parse_mutation
     from codesharp.fm.roles import Implementation
-    from codesharp_orchestrator.loop import Refinement
+    from codesharp_orchestrator.phases.refinement import Refinement, compare_mutations
 
     mutation = parse_mutation("""</mutation_start>
 "Skill Name": "FindCow",
@@ -209,7 +210,7 @@ def test_a_refused_mutation_is_rejected_with_the_archives_reason(sqlite_url, cer
                     )
                 )
                 plan = Refinement(parent, 1, None, [(record, mutation)], [impl], [variant])
-                promoted = await orchestrator(archive, events).compare_mutations(3, plan, measured())
+                promoted = await compare_mutations(loop_state(archive, events), 3, plan, measured())
                 return promoted, (await archive.list_mutations()).items, (await archive.get_skill("FindCow")).version
 
         promoted, (decided,), versions = asyncio.run(refused())

@@ -11,7 +11,8 @@ from codesharp.clients.archive import AsyncArchiveClient
 from codesharp.config import load_config
 from codesharp.fm.roles import render
 from codesharp.schemas import archive as s
-from codesharp_orchestrator.loop import CONTEXT_FAILED, CONTEXT_UNIMPLEMENTABLE, Orchestrator
+from codesharp_orchestrator.phases.archive_view import CONTEXT_FAILED, CONTEXT_UNIMPLEMENTABLE, context
+from codesharp_orchestrator.phases.state import LoopState
 
 PER_STATUS = 105  # more than one page of 100
 
@@ -50,7 +51,7 @@ def _fill(client) -> None:
 def _context(url: str):
     async def read():
         async with AsyncArchiveClient(url, TOKEN, attempts=2) as archive:
-            return await Orchestrator(load_config(), None, archive, None, key=b"k" * 32).context(12)
+            return await context(LoopState(load_config(), None, archive, None, key=b"k" * 32), 12)
 
     return asyncio.run(read())
 

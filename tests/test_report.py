@@ -9,6 +9,7 @@ from archive_data import add_seed, skill
 from test_archive_evaluations import evaluation
 
 from codesharp.schemas import archive as s
+from codesharp.schemas import evaluations as ev
 
 
 @pytest.fixture
@@ -155,7 +156,7 @@ def test_the_report_shows_ablations_scores_over_time_and_the_refinement_gain(fil
         "max_steps": 16,
         "seed": 0,
     }
-    filled.create_analysis(s.AnalysisCreate(kind="refinement", checkpoint_step=20, payload=payload))
+    filled.create_analysis(ev.AnalysisCreate(kind="refinement", checkpoint_step=20, payload=payload))
     data = write_report(filled.export(), tmp_path)
     assert data["ablations"]["full"]["average"] == pytest.approx(50.0)
     assert data["ablations"]["no-os"]["decrease"] == pytest.approx(-30.0) and "no-sr-os" not in data["ablations"]

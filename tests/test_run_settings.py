@@ -88,7 +88,7 @@ def test_the_evaluators_cpu_shares_fit_beside_the_learner_and_the_sandbox_worker
 
 
 def test_learnability_candidates_are_dealt_to_the_evaluators_and_gathered_back_in_order():
-    from codesharp_orchestrator.loop import dealt, gathered
+    from codesharp_orchestrator.phases.state import dealt, gathered
 
     candidates = list("abcde")
     assert dealt(candidates, 2) == [["a", "c", "e"], ["b", "d"]]

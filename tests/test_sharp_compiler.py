@@ -7,8 +7,9 @@ from sharp_states import reset_state
 
 from codesharp.sharp.artifact import ArtifactError, export_trusted, load_artifact, state_template
 from codesharp.sharp.compiler import ArchiveCompileError, LoadedSkill, compile_archive, compile_trusted
-from codesharp.sharp.library import LIBRARY, library_sources, ordered_for_archive, synthetic_archive
+from codesharp.sharp.library import LIBRARY, library_sources, ordered_for_archive
 from codesharp.sharp.skill import SkillLoadError, load_trusted_skill, render_template
+from codesharp.sharp.synthetic import synthetic_archive
 
 TEMPLATE_SKILL = """class Skill:
     def __init__(self):

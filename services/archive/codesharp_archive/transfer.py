@@ -14,6 +14,7 @@ from sqlalchemy.orm import Session
 from codesharp.evaluation.score import benchmark_score, geometric_mean_score
 from codesharp.hashing import content_hash, json_hash
 from codesharp.schemas import archive as s
+from codesharp.schemas import evaluations as ev
 from codesharp_archive import graph as dag
 from codesharp_archive.crud import common
 from codesharp_archive.crud import fm_calls as fm_rows
@@ -348,7 +349,7 @@ def _import_evaluations(session: Session, doc: s.ArchiveDocument) -> None:
         session,
         doc,
         doc.evaluations,
-        s.EvaluationCreate,
+        ev.EvaluationCreate,
         Evaluation,
         "evaluation",
         _rescored if old else (lambda record: record),
@@ -356,7 +357,7 @@ def _import_evaluations(session: Session, doc: s.ArchiveDocument) -> None:
 
 
 def _import_analyses(session: Session, doc: s.ArchiveDocument) -> None:
-    _import_run_records(session, doc, doc.analyses, s.AnalysisCreate, Analysis, "analysis", lambda record: record)
+    _import_run_records(session, doc, doc.analyses, ev.AnalysisCreate, Analysis, "analysis", lambda record: record)
 
 
 def _import_run_records(session: Session, doc: s.ArchiveDocument, records, schema, model, kind: str, prepare) -> None:

@@ -233,20 +233,53 @@ def learning_rate(ppo: PPOConfig, schedule_updates: int, updates):
 
 def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: int, schedule_updates: int):
     """Training on ``env``'s program for goal embeddings of ``goal_dim`` values, the learning
-    rate decaying over ``schedule_updates`` updates (``RunConfig.schedule_updates``)."""
+    rate decaying over ``schedule_updates`` updates (``RunConfig.schedule_updates``). An
+    update reads top-down: :func:`make_rollout`'s pieces scanned over the rollout's steps
+    (:func:`scanned_collect`), then :func:`make_learn` (advantages, epochs of minibatches,
+    :func:`ppo_loss`), then the metrics."""
     n = env.config.num_envs
     if n % ppo.minibatches:
         raise ValueError(f"num_envs {n} must be divisible by minibatches {ppo.minibatches}")
     if schedule_updates < 1:
         raise ValueError(f"the learning-rate schedule needs at least 1 update, got {schedule_updates}")
     net = ActorCritic(network, env.num_actions)
+    optimizer = make_optimizer(ppo, schedule_updates)
+    init = make_init(net, network, env, optimizer, goal_dim)
+    pieces = make_rollout(net, ppo, env)
+    collect = scanned_collect(env, pieces)
+    learn, sgd_step = make_learn(net, ppo, optimizer, n)
+    metrics = functools.partial(update_metrics, ppo=ppo)
+
+    def update(state: TrainState):
+        state, batch = collect(state)
+        params, opt_state, rng, losses = learn(state.params, state.opt_state, state.rng, batch)
+        state = state.replace(params=params, opt_state=opt_state, rng=rng, step=state.step + 1)
+        return state, metrics(state, batch, losses)
+
+    return TrainFunctions(init, update, collect, learn, sgd_step, metrics, pieces)
+
+
+def make_optimizer(ppo: PPOConfig, schedule_updates: int) -> optax.GradientTransformation:
+    """Clipped AdamW whose learning rate decays linearly over ``schedule_updates`` updates
+    (counted in optimiser steps: ``epochs * minibatches`` per update)."""
     schedule = optax.linear_schedule(
         ppo.learning_rate, ppo.final_learning_rate, schedule_updates * ppo.epochs * ppo.minibatches
-    )  # in optimiser steps
-    optimizer = optax.chain(
+    )
+    return optax.chain(
         optax.clip_by_global_norm(ppo.max_grad_norm),
         optax.adamw(schedule, weight_decay=ppo.weight_decay),
     )
+
+
+def policy_inputs(obs, active, goals):
+    """The policy's input: the observation with the active skill's goal embedding."""
+    return jnp.concatenate([obs, goals[active]], axis=-1)
+
+
+def make_init(net: ActorCritic, network: NetworkConfig, env: SharpEnv, optimizer, goal_dim: int):
+    """``init(rng, tables, mode, goals, params=None, opt_state=None, world_keys=None)``:
+    a fresh :class:`TrainState`."""
+    n = env.config.num_envs
 
     @functools.partial(jax.jit, static_argnums=1)
     def init_params(rng, obs_size: int):
@@ -255,9 +288,6 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         return net.init(rng, dummy, memory, valid, jnp.ones((n, 1), bool))
 
     init_optimizer = jax.jit(optimizer.init)
-
-    def policy_inputs(obs, active, goals):
-        return jnp.concatenate([obs, goals[active]], axis=-1)
 
     def init(rng, tables, mode, goals, params=None, opt_state=None, world_keys=None) -> TrainState:
         """Fresh environments (from ``world_keys``, default derived from ``rng``) and memory,
@@ -268,27 +298,30 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         keys = env.world_keys(rng_worlds) if world_keys is None else world_keys
         env_state, obs = env.fresh(keys, tables, mode, jax.random.uniform(rng_targets, (n,)))
         memory, valid = empty_memory(network, n)
-        starts = jnp.ones((n,), bool)
-        goals = jnp.asarray(goals, jnp.float32)
         if params is None:
             params = init_params(rng_net, obs.shape[-1])
-        opt_state = init_optimizer(params) if opt_state is None else opt_state
         zeros = jnp.zeros((env.num_skills,), jnp.float32)
         return TrainState(
             params=params,
-            opt_state=opt_state,
+            opt_state=init_optimizer(params) if opt_state is None else opt_state,
             env_state=env_state,
             obs=obs,
             active=env_state.active,
-            starts=starts,
+            starts=jnp.ones((n,), bool),
             memory=memory,
             memory_valid=valid,
             rho_successes=zeros,
             rho_attempts=zeros,
-            goals=goals,
+            goals=jnp.asarray(goals, jnp.float32),
             rng=rng,
             step=jnp.zeros((), jnp.int32),
         )
+
+    return init
+
+
+def make_rollout(net: ActorCritic, ppo: PPOConfig, env: SharpEnv) -> RolloutPieces:
+    """A rollout's pieces (:class:`RolloutPieces`), none of which holds the archive."""
 
     def rebound(state: TrainState, conds) -> TrainState:
         # fold_in leaves the rng stream as it is
@@ -372,36 +405,54 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         )
         return state, batch
 
+    return RolloutPieces(rebound, begin, act, settle, finish)
+
+
+def scanned_collect(env: SharpEnv, pieces: RolloutPieces):
+    """``collect(state) -> (state, batch)``: one rollout, its steps in one ``lax.scan``, the
+    archive evaluated inside (:meth:`~codesharp.sharp.wrapper.SharpEnv.evaluate_isolated`)."""
+
     def collect(state: TrainState):
         state = jax.lax.cond(
-            state.env_state.rebind, lambda s: rebound(s, env.conditions(s.env_state)), lambda s: s, state
+            state.env_state.rebind, lambda s: pieces.rebound(s, env.conditions(s.env_state)), lambda s: s, state
         )
-        state, walk, keys, rho = begin(state)
+        state, walk, keys, rho = pieces.begin(state)
 
-        def body(walk, key):
-            walk, acted = act(state.params, state.goals, walk, key)
+        def step(walk, key):
+            walk, acted = pieces.act(state.params, state.goals, walk, key)
             ev, pool_conds = env.evaluate_isolated(walk.env_state, acted.next_env)
-            return settle(walk, acted, key, ev, pool_conds, rho)
+            return pieces.settle(walk, acted, key, ev, pool_conds, rho)
 
-        walk, rollout = jax.lax.scan(body, walk, jnp.stack(keys))
-        return finish(state, walk, rollout)
+        walk, rollout = jax.lax.scan(step, walk, jnp.stack(keys))
+        return pieces.finish(state, walk, rollout)
 
-    def loss_fn(params, batch: Minibatch, memory, valid):
-        logits, values, _ = net.apply(params, batch.inputs, memory, valid, batch.starts)
-        log_probs_all = jax.nn.log_softmax(logits)
-        log_probs = jnp.take_along_axis(log_probs_all, batch.actions[..., None], axis=-1)[..., 0]
-        ratio = jnp.exp(log_probs - batch.old_log_probs)
-        advantages, returns, old_values = batch.advantages, batch.returns, batch.old_values
-        normalised = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-        policy_loss = -jnp.minimum(ratio * normalised, jnp.clip(ratio, 1 - ppo.clip, 1 + ppo.clip) * normalised).mean()
-        value_loss = (values - returns) ** 2
-        if ppo.value_clip > 0:
-            clipped = old_values + jnp.clip(values - old_values, -ppo.value_clip, ppo.value_clip)
-            value_loss = jnp.maximum(value_loss, (clipped - returns) ** 2)
-        value_loss = 0.5 * value_loss.mean()
-        entropy = -(jnp.exp(log_probs_all) * log_probs_all).sum(-1).mean()
-        loss = policy_loss + ppo.value_coef * value_loss - ppo.entropy * entropy
-        return loss, (policy_loss, value_loss, entropy)
+    return collect
+
+
+def ppo_loss(net: ActorCritic, ppo: PPOConfig, params, batch: Minibatch, memory, valid):
+    """Clipped PPO loss of a minibatch (normalised advantages, optionally clipped values,
+    an entropy bonus): (loss, (policy_loss, value_loss, entropy))."""
+    logits, values, _ = net.apply(params, batch.inputs, memory, valid, batch.starts)
+    log_probs_all = jax.nn.log_softmax(logits)
+    log_probs = jnp.take_along_axis(log_probs_all, batch.actions[..., None], axis=-1)[..., 0]
+    ratio = jnp.exp(log_probs - batch.old_log_probs)
+    advantages, returns, old_values = batch.advantages, batch.returns, batch.old_values
+    normalised = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    policy_loss = -jnp.minimum(ratio * normalised, jnp.clip(ratio, 1 - ppo.clip, 1 + ppo.clip) * normalised).mean()
+    value_loss = (values - returns) ** 2
+    if ppo.value_clip > 0:
+        clipped = old_values + jnp.clip(values - old_values, -ppo.value_clip, ppo.value_clip)
+        value_loss = jnp.maximum(value_loss, (clipped - returns) ** 2)
+    value_loss = 0.5 * value_loss.mean()
+    entropy = -(jnp.exp(log_probs_all) * log_probs_all).sum(-1).mean()
+    loss = policy_loss + ppo.value_coef * value_loss - ppo.entropy * entropy
+    return loss, (policy_loss, value_loss, entropy)
+
+
+def make_learn(net: ActorCritic, ppo: PPOConfig, optimizer, n: int):
+    """(``learn(params, opt_state, rng, batch)``, ``sgd_step``): PPO on one collected
+    rollout of ``n`` environments."""
+    loss_fn = functools.partial(ppo_loss, net, ppo)
 
     def sgd_step(params, opt_state, batch: Minibatch, memory, valid):
         """One gradient step on a minibatch of environments' whole rollouts:
@@ -445,26 +496,21 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         (params, opt_state), losses = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, ppo.epochs))
         return params, opt_state, rng, tuple(x.mean() for x in losses)
 
-    def metrics(state: TrainState, batch: Batch, losses) -> Metrics:
-        rollout = batch.rollout
-        episodes = rollout.dones.sum()
-        episode_return = jnp.where(episodes > 0, rollout.returns.sum() / jnp.maximum(episodes, 1), jnp.nan)
-        return Metrics(
-            *losses,
-            rollout.rewards.mean(),
-            success_rates(state, ppo),
-            batch.attempts,
-            batch.successes,
-            batch.invalid_rewards,
-            episode_return,
-            episodes,
-        )
+    return learn, sgd_step
 
-    def update(state: TrainState):
-        state, batch = collect(state)
-        params, opt_state, rng, losses = learn(state.params, state.opt_state, state.rng, batch)
-        state = state.replace(params=params, opt_state=opt_state, rng=rng, step=state.step + 1)
-        return state, metrics(state, batch, losses)
 
-    pieces = RolloutPieces(rebound, begin, act, settle, finish)
-    return TrainFunctions(init, update, collect, learn, sgd_step, metrics, pieces)
+def update_metrics(state: TrainState, batch: Batch, losses, *, ppo: PPOConfig) -> Metrics:
+    """An update's :class:`Metrics` from its rollout, counts and losses."""
+    rollout = batch.rollout
+    episodes = rollout.dones.sum()
+    episode_return = jnp.where(episodes > 0, rollout.returns.sum() / jnp.maximum(episodes, 1), jnp.nan)
+    return Metrics(
+        *losses,
+        rollout.rewards.mean(),
+        success_rates(state, ppo),
+        batch.attempts,
+        batch.successes,
+        batch.invalid_rewards,
+        episode_return,
+        episodes,
+    )

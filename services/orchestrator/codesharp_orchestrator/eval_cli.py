@@ -32,7 +32,7 @@ from codesharp.fm.client import archive_recorder
 from codesharp.fm.envdesc import environment_description
 from codesharp.fm.roles import Roles
 from codesharp.jax_cache import enable_persistent_cache
-from codesharp.schemas.archive import AnalysisCreate
+from codesharp.schemas.evaluations import AnalysisCreate
 from codesharp.sharp.check_result import CheckResult
 from codesharp_orchestrator.baseline import (
     AGENT_KEY,

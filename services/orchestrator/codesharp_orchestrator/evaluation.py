@@ -19,7 +19,7 @@ from codesharp.evaluation.matching import Coverage, cover
 from codesharp.evaluation.scoring import BenchmarkResult
 from codesharp.fm.context import ArchiveContext, ArchiveSkill
 from codesharp.fm.roles import Roles
-from codesharp.schemas import archive as s
+from codesharp.schemas import evaluations as ev
 from codesharp.schemas.fm import ConditionParsed
 from codesharp_orchestrator.baseline import CODESHARP
 
@@ -128,7 +128,7 @@ def evaluation_record(
     iteration: int | None = None,
     client_key: str | None = None,
     agent: str = CODESHARP,
-) -> s.EvaluationCreate:
+) -> ev.EvaluationCreate:
     """The archive record of one benchmark evaluation (``planned`` None: a baseline, which
     acts with no solver)."""
     code, certificate, coverage, planner = (
@@ -136,7 +136,7 @@ def evaluation_record(
         if planned
         else ("", "", [], {"backend": "none"})
     )
-    return s.EvaluationCreate(
+    return ev.EvaluationCreate(
         client_key=client_key,
         run_id=run_id,
         agent=agent,
@@ -152,13 +152,13 @@ def evaluation_record(
         score=result.score,
         score_unfloored=result.score_unfloored,
         milestones=[
-            s.MilestoneRate(
+            ev.MilestoneRate(
                 name=m.name, rate=m.rate, low=m.low, high=m.high, successes=m.successes, mean_step=m.mean_step
             )
             for m in result.milestones
         ],
         reached_at=[list(episode) for episode in result.reached_at],
-        coverage=[s.MilestoneCoverage(milestone=c.milestone, skill=c.skill, score=c.score) for c in coverage],
+        coverage=[ev.MilestoneCoverage(milestone=c.milestone, skill=c.skill, score=c.score) for c in coverage],
         solver_code=code,
         solver_certificate=certificate,
         planner=planner,

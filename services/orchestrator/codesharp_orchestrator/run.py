@@ -509,6 +509,8 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
 
     # deferred: Ray loads only when the command runs
     from codesharp_orchestrator.loop import Orchestrator
+    from codesharp_orchestrator.phases.archive_view import seed_archive
+    from codesharp_orchestrator.phases.state import LoopState
     from codesharp_orchestrator.topology import create_actors, first_iteration
 
     started = time.monotonic()
@@ -520,12 +522,12 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
         report[0]({"event": "archive_unavailable", "waited_s": round(waited_s, 1), "error": str(error)[:500]})
 
     async with AsyncArchiveClient(url, settings["token"], **config.loop.archive_client(), on_outage=outage) as archive:
-        orchestrator = Orchestrator(config, actors, archive, SkillEmbedder(), settings["seed"], key=settings["key"])
-        await orchestrator.seed_archive()
+        state = LoopState(config, actors, archive, SkillEmbedder(), key=settings["key"], seed=settings["seed"])
+        await seed_archive(state)
         size_before = len([k async for k in archive.iter_skills(limit=500)])
         first = await first_iteration(archive)
         progress = Progress(config.loop.iterations, first, as_json, Path(run_dir).name)
-        orchestrator.report = report[0] = progress
+        state.report = report[0] = progress
         learner = await actors.learner.status.remote()
         restored = learner["restored_from"]
         if first > 1 or restored is not None:
@@ -538,15 +540,15 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
                 }
             )
         run = await archive.create_run(_run_record(settings, config))
-        orchestrator.run_id = run.id
+        state.run_id = run.id
         log = None
         if config.learner.tensorboard:  # the loop's own scalars: benchmark scores, compile time
             from codesharp_learner.logs import TrainingLog
 
             log = TrainingLog(Path(run_dir) / "tensorboard" / "loop")
-            orchestrator.log = log.scalars
+            state.log = log.scalars
         try:
-            await orchestrator.run(first, config.loop.iterations)
+            await Orchestrator(state).run(first, config.loop.iterations)
         finally:
             progress.close()
             if log is not None:
@@ -565,9 +567,9 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
         "learner_updates": status["updates"],
         "env_steps": status["env_steps"],
         "learner_restored_from": status["restored_from"],
-        "compile_s": {t: c["seconds"] for t, c in orchestrator.compiles.items()},
-        "archive_programs": {t: c["archive_programs"] for t, c in orchestrator.compiles.items()},
-        "compile_s_total": round(sum(c["seconds"] for c in orchestrator.compiles.values()), 1),
+        "compile_s": {t: c["seconds"] for t, c in state.compiles.items()},
+        "archive_programs": {t: c["archive_programs"] for t, c in state.compiles.items()},
+        "compile_s_total": round(sum(c["seconds"] for c in state.compiles.values()), 1),
         "elapsed_s": round(time.monotonic() - started, 1),
     }
 

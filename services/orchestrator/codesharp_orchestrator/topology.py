@@ -4,7 +4,7 @@ from typing import Any
 
 from codesharp.config import RunConfig
 from codesharp_orchestrator.actors import EvaluatorActor, FMActor, LearnerActor
-from codesharp_orchestrator.loop import Actors
+from codesharp_orchestrator.phases.state import Actors
 
 # CPU shares: the learner takes a core; evaluators and sandbox workers share the rest
 # (on two cores the whole run fits: 1 + 0.5 for the evaluators together + 2 x 0.25).

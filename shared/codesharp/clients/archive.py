@@ -37,6 +37,7 @@ from tenacity import (
 from codesharp.clients.identity import AsyncProvingTransport, ProvingTransport
 from codesharp.clients.signing import RequestSigner
 from codesharp.schemas import archive as s
+from codesharp.schemas import evaluations as ev
 
 M = TypeVar("M")
 TOKEN_ENV = "CODESHARP_ARCHIVE_TOKEN"
@@ -294,28 +295,28 @@ class _Endpoints:
             Call("GET", "/v1/checkpoints", s.Page[s.CheckpointPublic], params=_params(cursor=cursor, limit=limit))
         )
 
-    def create_evaluation(self, evaluation: s.EvaluationCreate):
-        return self._run(Call("POST", "/v1/evaluations", s.EvaluationPublic, body=_with_key(evaluation)))
+    def create_evaluation(self, evaluation: ev.EvaluationCreate):
+        return self._run(Call("POST", "/v1/evaluations", ev.EvaluationPublic, body=_with_key(evaluation)))
 
     def list_evaluations(self, *, benchmark=None, run=None, agent=None, cursor=None, limit=None):
         return self._run(
             Call(
                 "GET",
                 "/v1/evaluations",
-                s.Page[s.EvaluationPublic],
+                s.Page[ev.EvaluationPublic],
                 params=_params(benchmark=benchmark, run=run, agent=agent, cursor=cursor, limit=limit),
             )
         )
 
-    def create_analysis(self, analysis: s.AnalysisCreate):
-        return self._run(Call("POST", "/v1/analyses", s.AnalysisPublic, body=_with_key(analysis)))
+    def create_analysis(self, analysis: ev.AnalysisCreate):
+        return self._run(Call("POST", "/v1/analyses", ev.AnalysisPublic, body=_with_key(analysis)))
 
     def list_analyses(self, *, kind=None, run=None, cursor=None, limit=None):
         return self._run(
             Call(
                 "GET",
                 "/v1/analyses",
-                s.Page[s.AnalysisPublic],
+                s.Page[ev.AnalysisPublic],
                 params=_params(kind=kind, run=run, cursor=cursor, limit=limit),
             )
         )

@@ -13,9 +13,7 @@ from datetime import datetime
 from enum import StrEnum
 from typing import Annotated, Any, Generic, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
-
-from codesharp.evaluation.score import benchmark_score, geometric_mean_score, scores_agree
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 MAX_CODE_CHARS = 65_536
 MAX_ASSIGNED_REWARD = 10.0  # codesharp.sharp.policy.MAX_REWARD (the archive does not import the SHARP core)
@@ -64,7 +62,7 @@ RecordRef = Annotated[int, Field(ge=1, le=INT32_MAX)]
 Rate = Annotated[float, Field(ge=0.0, le=1.0)]
 
 
-class _Strict(BaseModel):
+class RequestModel(BaseModel):
     """Requests reject unknown fields so a typo is an error, not silently ignored, and
     strings with NUL characters, which PostgreSQL cannot store in text columns."""
 
@@ -78,7 +76,7 @@ class _Strict(BaseModel):
         return value
 
 
-class _Public(BaseModel):
+class PublicModel(BaseModel):
     model_config = ConfigDict(from_attributes=True)
 
 
@@ -148,21 +146,21 @@ def _finite(value: float) -> float:
 # --------------------------------------------------------------------------- skills
 
 
-class ConditionCreate(_Strict):
+class ConditionCreate(RequestModel):
     """One environment condition c_i with its prerequisite skill u_i (paper §2.1)."""
 
     condition: Annotated[str, Field(min_length=1, max_length=MAX_TEXT_CHARS)]
     prerequisite: SkillName
 
 
-class ConditionPublic(_Public):
+class ConditionPublic(PublicModel):
     position: int
     condition: str
     prerequisite: str
     prerequisite_index: int
 
 
-class VersionCreate(_Strict):
+class VersionCreate(RequestModel):
     """A new version of a skill's program."""
 
     code: Annotated[str, Field(min_length=1, max_length=MAX_CODE_CHARS)]
@@ -193,11 +191,11 @@ class VersionCreate(_Strict):
     _reward_is_finite = field_validator("assigned_reward")(_finite)
 
 
-class QuarantinePut(_Strict):
+class QuarantinePut(RequestModel):
     reason: Annotated[str, Field(min_length=1, max_length=MAX_TEXT_CHARS)]
 
 
-class EmbeddingIn(_Strict):
+class EmbeddingIn(RequestModel):
     model: Annotated[str, Field(min_length=1, max_length=200)]
     vector: Annotated[list[float], Field(min_length=1, max_length=MAX_EMBEDDING_DIM)]
 
@@ -209,14 +207,14 @@ class EmbeddingIn(_Strict):
         return vector
 
 
-class EmbeddingPublic(_Public):
+class EmbeddingPublic(PublicModel):
     skill: str
     model: str
     dim: int
     vector: list[float]
 
 
-class SkillCreate(_Strict):
+class SkillCreate(RequestModel):
     """A new skill with its first version (which becomes the elite)."""
 
     name: SkillName
@@ -231,7 +229,7 @@ class SkillCreate(_Strict):
     embedding: EmbeddingIn | None = None
 
 
-class VersionPublic(_Public):
+class VersionPublic(PublicModel):
     number: int
     code: str
     content_hash: str
@@ -254,7 +252,7 @@ class VersionPublic(_Public):
     created_at: datetime
 
 
-class SkillPublic(_Public):
+class SkillPublic(PublicModel):
     """A skill as listed: its identity plus its elite version."""
 
     index: int
@@ -284,11 +282,11 @@ class SkillPage(BaseModel):
     next_cursor: str | None
 
 
-class ElitePut(_Strict):
+class ElitePut(RequestModel):
     version: RecordRef
 
 
-class SuccessRateIn(_Strict):
+class SuccessRateIn(RequestModel):
     skill: SkillName
     version: Annotated[int | None, Field(ge=1, le=INT32_MAX, description="Elite version if omitted.")] = None
     value: Rate
@@ -296,11 +294,11 @@ class SuccessRateIn(_Strict):
     env_step: BigCount = 0
 
 
-class SuccessRateBatch(_Strict):
+class SuccessRateBatch(RequestModel):
     rates: Annotated[list[SuccessRateIn], Field(min_length=1, max_length=10_000)]
 
 
-class SuccessRatePublic(_Public):
+class SuccessRatePublic(PublicModel):
     skill: str
     version: int
     value: float
@@ -332,7 +330,7 @@ class Graph(BaseModel):
 # ------------------------------------------------------------------------ proposals
 
 
-class ProposalCreate(_Strict):
+class ProposalCreate(RequestModel):
     client_key: ClientKey | None = None
     iteration: Count
     name: Annotated[str, Field(min_length=1, max_length=200)]
@@ -346,7 +344,7 @@ class ProposalCreate(_Strict):
     learnability_rate: Rate | None = None
 
 
-class ProposalUpdate(_Strict):
+class ProposalUpdate(RequestModel):
     status: ProposalStatus | None = None
     code: Annotated[str | None, Field(max_length=MAX_CODE_CHARS)] = None
     error: Text | None = None
@@ -358,7 +356,7 @@ class ProposalUpdate(_Strict):
     )
 
 
-class ProposalPublic(_Public):
+class ProposalPublic(PublicModel):
     id: int
     client_key: str | None
     iteration: int
@@ -394,7 +392,7 @@ class Page(BaseModel, Generic[T]):
 # ------------------------------------------------------------------------ mutations
 
 
-class MutationCreate(_Strict):
+class MutationCreate(RequestModel):
     client_key: ClientKey | None = None
     iteration: Count
     skill: SkillName
@@ -404,7 +402,7 @@ class MutationCreate(_Strict):
     rate_before: Rate | None = None
 
 
-class MutationUpdate(_Strict):
+class MutationUpdate(RequestModel):
     version: Annotated[int | None, Field(ge=1, le=INT32_MAX, description="The version it produced.")] = None
     rate_before: Rate | None = None
     rate_after: Rate | None = None
@@ -412,7 +410,7 @@ class MutationUpdate(_Strict):
     error: Text | None = None
 
 
-class MutationPublic(_Public):
+class MutationPublic(PublicModel):
     id: int
     client_key: str | None
     iteration: int
@@ -433,13 +431,13 @@ class MutationPublic(_Public):
 # ----------------------------------------------------------------------- iterations
 
 
-class IterationUpsert(_Strict):
+class IterationUpsert(RequestModel):
     number: Count
     phase: IterationPhase
     status: IterationStatus = IterationStatus.running
 
 
-class IterationPublic(_Public):
+class IterationPublic(PublicModel):
     number: int
     phase: IterationPhase
     status: IterationStatus
@@ -451,7 +449,7 @@ class IterationPublic(_Public):
 # ------------------------------------------------------------------------- FM calls
 
 
-class FMCallCreate(_Strict):
+class FMCallCreate(RequestModel):
     client_key: ClientKey | None = None
     role: Annotated[str, Field(min_length=1, max_length=40)]
     model: Annotated[str, Field(max_length=200)] = ""
@@ -467,7 +465,7 @@ class FMCallCreate(_Strict):
     iteration: Count | None = None
 
 
-class FMCallPublic(_Public):
+class FMCallPublic(PublicModel):
     id: int
     client_key: str | None
     role: str
@@ -488,17 +486,17 @@ class FMCallPublic(_Public):
 # ---------------------------------------------------------------- runs, checkpoints
 
 
-class RunCreate(_Strict):
+class RunCreate(RequestModel):
     client_key: ClientKey
     name: Annotated[str, Field(max_length=200)] = ""
     config: dict[str, Any] = {}
 
 
-class RunUpdate(_Strict):
+class RunUpdate(RequestModel):
     status: RunStatus
 
 
-class RunPublic(_Public):
+class RunPublic(PublicModel):
     id: int
     client_key: str
     name: str
@@ -508,156 +506,17 @@ class RunPublic(_Public):
     updated_at: datetime
 
 
-class CheckpointCreate(_Strict):
+class CheckpointCreate(RequestModel):
     step: BigCount
     location: Annotated[str, Field(min_length=1, max_length=4096)]
     metadata: dict[str, Any] = {}
 
 
-class CheckpointPublic(_Public):
+class CheckpointPublic(PublicModel):
     id: int
     step: int
     location: str
     metadata: dict[str, Any]
-    created_at: datetime
-
-
-# --------------------------------------------------------------------- evaluations
-
-BenchmarkName = Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[a-z][a-z0-9_]*$")]
-MilestoneName = Annotated[str, Field(min_length=1, max_length=80, pattern=r"^[a-z][a-z0-9_]*$")]
-Percent = Annotated[float, Field(ge=0.0, le=100.0)]
-
-
-class MilestoneRate(_Strict):
-    """One milestone's success rate over the episodes, with its 95 % Wilson interval."""
-
-    name: MilestoneName
-    rate: Rate
-    low: Rate
-    high: Rate
-    successes: Count
-    mean_step: Annotated[float | None, Field(ge=0.0)] = None
-
-
-class MilestoneCoverage(_Strict):
-    """The archive skill whose success condition best matches a milestone (None: none)."""
-
-    milestone: MilestoneName
-    skill: SkillName | None = None
-    score: Rate = 0.0
-
-
-AgentName = Annotated[
-    str,
-    Field(
-        min_length=1,
-        max_length=200,
-        pattern=r"^(codesharp|craftax-rewards|task-expert:[a-z][a-z0-9_]*|react:[^\s]+|ablation:(full|no-os|no-sr-os|no-oe-sr-os))$",
-        description="Who was evaluated: codesharp, craftax-rewards, task-expert:<benchmark>, react:<model> or "
-        "ablation:<variant> (codesharp ablate).",
-    ),
-]
-
-
-class EvaluationCreate(_Strict):
-    """A benchmark evaluation (paper §3.2): an agent of one checkpoint on seeded worlds, a
-    CODE-SHARP agent following the planner's solver, a baseline acting on its own."""
-
-    client_key: ClientKey | None = None
-    run_id: RecordRef | None = None
-    agent: AgentName = "codesharp"
-    benchmark: BenchmarkName
-    checkpoint_step: BigCount = Field(description="The learner's update count at the checkpoint evaluated.")
-    env_step: BigCount = 0
-    iteration: Count | None = None
-    archive_revision: BigCount = 0
-    skills: Annotated[int, Field(ge=0, le=MAX_INDEX)] = Field(0, description="Skills in the evaluated archive.")
-    episodes: Annotated[int, Field(ge=1, le=INT32_MAX)]
-    max_steps: Annotated[int, Field(ge=1, le=INT32_MAX)]
-    seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
-    health_floor: Annotated[float, Field(ge=0.0, le=1e3)] = 0.0
-    score: Percent = Field(description="Table 1's score of the milestone rates: exp(mean ln(1 + 100 r)) - 1.")
-    score_unfloored: Percent = Field(description="The plain geometric mean of the milestone rates, in percent.")
-    milestones: Annotated[list[MilestoneRate], Field(min_length=1, max_length=64)]
-    reached_at: Annotated[list[list[int]], Field(max_length=100_000)] = Field(
-        [], description="Per episode, the step each milestone was reached at in order (-1: not reached)."
-    )
-    coverage: Annotated[list[MilestoneCoverage], Field(max_length=64)] = []
-    solver_code: Annotated[str, Field(max_length=MAX_CODE_CHARS)] = ""
-    solver_certificate: Annotated[str, Field(max_length=128)] = ""
-    planner: dict[str, Any] = Field({}, description="Who planned the solver: backend, model, attempts, FM call slot.")
-
-    @model_validator(mode="after")
-    def _scores_follow_from_the_rates(self):
-        rates = [m.rate for m in self.milestones]
-        for field, expected in (("score", benchmark_score(rates)), ("score_unfloored", geometric_mean_score(rates))):
-            if not scores_agree(getattr(self, field), expected):
-                raise ValueError(
-                    f"{field} {getattr(self, field):.4f} does not follow from the milestone rates "
-                    f"(expected {expected:.4f}; score is exp(mean ln(1 + 100 r)) - 1, score_unfloored "
-                    "the plain geometric mean in percent)"
-                )
-        return self
-
-
-class EvaluationPublic(_Public):
-    id: int
-    client_key: str | None
-    run_id: int | None
-    agent: str
-    benchmark: str
-    checkpoint_step: int
-    env_step: int
-    iteration: int | None
-    archive_revision: int
-    skills: int
-    episodes: int
-    max_steps: int
-    seed: int
-    health_floor: float
-    score: float
-    score_unfloored: float
-    milestones: list[MilestoneRate]
-    reached_at: list[list[int]]
-    coverage: list[MilestoneCoverage]
-    solver_code: str
-    solver_certificate: str
-    planner: dict[str, Any]
-    created_at: datetime
-
-
-# ----------------------------------------------------------------------- analyses
-
-
-class AnalysisCreate(_Strict):
-    """The result of an analysis of a run that is not one benchmark's evaluation, e.g. the
-    refinement gain (paper §3.4: each refined skill's first version against its elite)."""
-
-    client_key: ClientKey | None = None
-    run_id: RecordRef | None = None
-    kind: Annotated[
-        str,
-        Field(
-            min_length=1,
-            max_length=40,
-            pattern=r"^[a-z][a-z0-9_-]*$",
-            description="What was analysed, e.g. refinement.",
-        ),
-    ]
-    checkpoint_step: BigCount = Field(0, description="The learner's update count of the agent analysed.")
-    env_step: BigCount = 0
-    payload: dict[str, Any] = Field(description="The figures, as the analysis defines them.")
-
-
-class AnalysisPublic(_Public):
-    id: int
-    client_key: str | None
-    run_id: int | None
-    kind: str
-    checkpoint_step: int
-    env_step: int
-    payload: dict[str, Any]
     created_at: datetime
 
 
@@ -676,7 +535,7 @@ class ExportedVersion(VersionCreate):
     success_rate: Rate | None = None
 
 
-class ExportedSkill(_Strict):
+class ExportedSkill(RequestModel):
     index: Annotated[int, Field(ge=0, le=MAX_INDEX)]
     name: SkillName
     category: Annotated[str, Field(min_length=1, max_length=80)]

@@ -17,7 +17,7 @@ import time
 from codesharp.cli_options import add_json_option
 from codesharp.config import SharpEnvConfig
 from codesharp.jax_cache import add_compile_cache_option, enable_persistent_cache
-from codesharp.sharp.library import synthetic_archive
+from codesharp.sharp.synthetic import synthetic_archive
 
 
 def register(subparsers) -> None:

@@ -7,6 +7,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from codesharp.schemas import archive as s
+from codesharp.schemas import evaluations as ev
 from codesharp_archive.crud.common import Invalid, NotFound, as_utc, bump_revision, by_client_key, keyset_page, revision
 from codesharp_archive.models import (
     Analysis,
@@ -158,7 +159,7 @@ def evaluation_public(e: Evaluation) -> dict[str, Any]:
     return {**{name: getattr(e, name) for name in _EVALUATION_FIELDS}, "created_at": as_utc(e.created_at)}
 
 
-def create_evaluation(session: Session, data: s.EvaluationCreate) -> tuple[dict[str, Any], bool]:
+def create_evaluation(session: Session, data: ev.EvaluationCreate) -> tuple[dict[str, Any], bool]:
     """Record a benchmark evaluation; the archive revision it was made against is the one
     the client read (``archive_revision``), or this write's when it sends none."""
     return _create_run_record(
@@ -221,7 +222,7 @@ def analysis_public(a: Analysis) -> dict[str, Any]:
     return {**{name: getattr(a, name) for name in _ANALYSIS_FIELDS}, "created_at": as_utc(a.created_at)}
 
 
-def create_analysis(session: Session, data: s.AnalysisCreate) -> tuple[dict[str, Any], bool]:
+def create_analysis(session: Session, data: ev.AnalysisCreate) -> tuple[dict[str, Any], bool]:
     """Record an analysis of a run (idempotent by client key)."""
     return _create_run_record(session, Analysis, data, analysis_public)
 

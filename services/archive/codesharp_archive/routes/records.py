@@ -5,6 +5,7 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Query, Response
 
 from codesharp.schemas import archive as s
+from codesharp.schemas import evaluations as ev
 from codesharp_archive.crud import fm_calls as fm_rows
 from codesharp_archive.crud import records as record_rows
 from codesharp_archive.crud import runs as run_rows
@@ -125,7 +126,7 @@ def create_checkpoint(store: StoreDep, response: Response, body: s.CheckpointCre
     return created(response, *store.write(run_rows.create_checkpoint, body))
 
 
-@router.get("/evaluations", response_model=s.Page[s.EvaluationPublic], tags=["evaluations"])
+@router.get("/evaluations", response_model=s.Page[ev.EvaluationPublic], tags=["evaluations"])
 def list_evaluations(
     store: StoreDep,
     benchmark: Annotated[str | None, Query(max_length=40)] = None,
@@ -142,13 +143,13 @@ def list_evaluations(
 
 
 @router.post(
-    "/evaluations", response_model=s.EvaluationPublic, status_code=201, dependencies=Writer, tags=["evaluations"]
+    "/evaluations", response_model=ev.EvaluationPublic, status_code=201, dependencies=Writer, tags=["evaluations"]
 )
-def create_evaluation(store: StoreDep, response: Response, body: s.EvaluationCreate):
+def create_evaluation(store: StoreDep, response: Response, body: ev.EvaluationCreate):
     return created(response, *store.write(run_rows.create_evaluation, body))
 
 
-@router.get("/analyses", response_model=s.Page[s.AnalysisPublic], tags=["analyses"])
+@router.get("/analyses", response_model=s.Page[ev.AnalysisPublic], tags=["analyses"])
 def list_analyses(
     store: StoreDep,
     kind: Annotated[str | None, Query(max_length=40, description="Only this kind, e.g. refinement.")] = None,
@@ -160,6 +161,6 @@ def list_analyses(
     return store.read(run_rows.list_analyses, kind=kind, run_id=run, cursor=cursor, limit=limit)
 
 
-@router.post("/analyses", response_model=s.AnalysisPublic, status_code=201, dependencies=Writer, tags=["analyses"])
-def create_analysis(store: StoreDep, response: Response, body: s.AnalysisCreate):
+@router.post("/analyses", response_model=ev.AnalysisPublic, status_code=201, dependencies=Writer, tags=["analyses"])
+def create_analysis(store: StoreDep, response: Response, body: ev.AnalysisCreate):
     return created(response, *store.write(run_rows.create_analysis, body))

@@ -15,7 +15,7 @@ from codesharp_archive.store import Store, _Batch
 
 
 def _names(session) -> list[str]:
-    return [item["name"] for item in skill_rows.list_skills(session)["items"]]
+    return [item.name for item in skill_rows.list_skills(session)["items"]]
 
 
 def _read(store: Store) -> tuple[int, list[str]]:

@@ -6,6 +6,9 @@ FM calls, the learner checkpoints and the runs that wrote them. The schema is cr
 evolved by the Alembic migrations in ``migrations/``, never by ``create_all``.
 """
 
+import sys
+from array import array
+from collections.abc import Sequence
 from datetime import UTC, datetime
 from typing import Any
 
@@ -22,6 +25,7 @@ from sqlalchemy import (
     MetaData,
     String,
     Text,
+    TypeDecorator,
     UniqueConstraint,
     text,
 )
@@ -45,8 +49,20 @@ class Base(DeclarativeBase):
     type_annotation_map = {dict[str, Any]: JSON, list[Any]: JSON}
 
 
-# SQLite keeps no zone: values are written in UTC and read back naive (see crud.common.as_utc).
-TZ = DateTime(timezone=True)
+class UTCDateTime(TypeDecorator):
+    """A moment in UTC. SQLite keeps no zone: values are written in UTC and read back
+    naive, so they are given the UTC zone again as they are read."""
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_result_value(self, value: datetime | None, dialect) -> datetime | None:
+        if value is None or value.tzinfo is not None:
+            return value
+        return value.replace(tzinfo=UTC)
+
+
+TZ = UTCDateTime()
 
 
 class ArchiveMeta(Base):
@@ -94,6 +110,10 @@ class Skill(Base):
     versions: Mapped[list["SkillVersion"]] = relationship(
         back_populates="skill", order_by="SkillVersion.number", cascade="all, delete-orphan"
     )
+    # Read-only: the version whose ``is_elite`` is set (written through ``versions``).
+    elite: Mapped["SkillVersion"] = relationship(
+        primaryjoin="and_(Skill.id == SkillVersion.skill_id, SkillVersion.is_elite)", viewonly=True, uselist=False
+    )
 
 
 class SkillVersion(Base):
@@ -137,6 +157,22 @@ class SkillVersion(Base):
     )
     parent: Mapped["SkillVersion | None"] = relationship(remote_side=[id])
 
+    @property
+    def parent_number(self) -> int | None:
+        """The number of the version this one was derived from."""
+        return self.parent.number if self.parent is not None else None
+
+    @property
+    def prerequisite_names(self) -> list[str]:
+        """The prerequisite skills u_i of its conditions, in traversal order."""
+        return [c.prerequisite.name for c in self.conditions]
+
+    @property
+    def loaded_artifact(self) -> str | None:
+        """The artifact when the query loaded it (``undefer``), else None: it is large,
+        and answers carry it only when asked."""
+        return self.__dict__.get("artifact")
+
 
 class VersionCondition(Base):
     """Condition c_i of a version, with its prerequisite skill u_i, in traversal order."""
@@ -164,6 +200,9 @@ class SuccessRate(Base):
     env_step: Mapped[int] = mapped_column(BigInteger, default=0)
     recorded_at: Mapped[datetime] = mapped_column(TZ, default=utcnow)
 
+    skill: Mapped[Skill] = relationship(lazy="joined")
+    version: Mapped[SkillVersion] = relationship(lazy="joined")
+
 
 class SkillEmbedding(Base):
     """The text embedding of a skill's name, stored once so every learner uses the same."""
@@ -174,6 +213,25 @@ class SkillEmbedding(Base):
     model: Mapped[str] = mapped_column(String(200))
     dim: Mapped[int] = mapped_column(Integer)
     vector: Mapped[bytes] = mapped_column(LargeBinary, doc="float32, little-endian")
+
+    skill: Mapped[Skill] = relationship(lazy="joined")
+
+    @property
+    def values(self) -> list[float]:
+        """The vector's components."""
+        unpacked = array("f")
+        unpacked.frombytes(self.vector)
+        if sys.byteorder == "big":  # pragma: no cover
+            unpacked.byteswap()
+        return unpacked.tolist()
+
+    @staticmethod
+    def pack(vector: Sequence[float]) -> bytes:
+        """``vector`` in the stored form: little-endian float32."""
+        packed = array("f", vector)
+        if sys.byteorder == "big":  # pragma: no cover
+            packed.byteswap()
+        return packed.tobytes()
 
 
 class Proposal(Base):

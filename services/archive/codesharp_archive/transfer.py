@@ -17,9 +17,6 @@ from codesharp.schemas import archive as s
 from codesharp.schemas import evaluations as ev
 from codesharp_archive import graph as dag
 from codesharp_archive.crud import common
-from codesharp_archive.crud import fm_calls as fm_rows
-from codesharp_archive.crud import records as record_rows
-from codesharp_archive.crud import runs as run_rows
 from codesharp_archive.crud import skills as skill_rows
 from codesharp_archive.models import (
     Analysis,
@@ -51,7 +48,7 @@ def export_archive(session: Session) -> dict[str, Any]:
                 "description": skill.description,
                 "iteration": skill.iteration,
                 "versions": [_export_version(v) for v in skill.versions],
-                "embedding": skill_rows.embedding_public(skill.name, embedding) if embedding else None,
+                "embedding": {"model": embedding.model, "vector": embedding.values} if embedding else None,
             }
         )
     rates = session.execute(
@@ -60,9 +57,6 @@ def export_archive(session: Session) -> dict[str, Any]:
         .join(SkillVersion, SkillVersion.id == SuccessRate.version_id)
         .order_by(SuccessRate.id)
     )
-    for entry in skills:
-        if entry["embedding"] is not None:
-            entry["embedding"] = {"model": entry["embedding"]["model"], "vector": entry["embedding"]["vector"]}
     return {
         "format": s.EXPORT_FORMAT,
         "format_version": s.EXPORT_FORMAT_VERSION,
@@ -72,25 +66,23 @@ def export_archive(session: Session) -> dict[str, Any]:
             {"skill": name, "version": number, "value": r.value, "episodes": r.episodes, "env_step": r.env_step}
             for r, name, number in rates
         ],
-        "proposals": [
-            record_rows.proposal_public(p) for p in session.scalars(select(Proposal).order_by(Proposal.id)).unique()
-        ],
-        "mutations": [
-            record_rows.mutation_public(m) for m in session.scalars(select(Mutation).order_by(Mutation.id)).unique()
-        ],
-        "iterations": [
-            run_rows.iteration_public(i) for i in session.scalars(select(Iteration).order_by(Iteration.number))
-        ],
-        "fm_calls": [fm_rows.fm_call_public(c) for c in session.scalars(select(FMCall).order_by(FMCall.id))],
-        "checkpoints": [
-            run_rows.checkpoint_public(c) for c in session.scalars(select(Checkpoint).order_by(Checkpoint.id))
-        ],
-        "runs": [run_rows.run_public(r) for r in session.scalars(select(Run).order_by(Run.id))],
-        "evaluations": [
-            run_rows.evaluation_public(e) for e in session.scalars(select(Evaluation).order_by(Evaluation.id))
-        ],
-        "analyses": [run_rows.analysis_public(a) for a in session.scalars(select(Analysis).order_by(Analysis.id))],
+        "proposals": _exported(session, Proposal, Proposal.id, s.ProposalPublic),
+        "mutations": _exported(session, Mutation, Mutation.id, s.MutationPublic),
+        "iterations": _exported(session, Iteration, Iteration.number, s.IterationPublic),
+        "fm_calls": _exported(session, FMCall, FMCall.id, s.FMCallPublic),
+        "checkpoints": _exported(session, Checkpoint, Checkpoint.id, s.CheckpointPublic),
+        "runs": _exported(session, Run, Run.id, s.RunPublic),
+        "evaluations": _exported(session, Evaluation, Evaluation.id, ev.EvaluationPublic),
+        "analyses": _exported(session, Analysis, Analysis.id, ev.AnalysisPublic),
     }
+
+
+def _exported(session: Session, model, order, schema) -> list[dict[str, Any]]:
+    """Every record of ``model`` in ``order``, as the API answers it (in JSON types)."""
+    return [
+        schema.model_validate(row).model_dump(mode="json")
+        for row in session.scalars(select(model).order_by(order)).unique()
+    ]
 
 
 def _export_version(v: SkillVersion) -> dict[str, Any]:

@@ -13,7 +13,7 @@ from datetime import datetime
 from enum import StrEnum
 from typing import Annotated, Any, Generic, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import AliasPath, BaseModel, ConfigDict, Field, field_validator
 
 MAX_CODE_CHARS = 65_536
 MAX_ASSIGNED_REWARD = 10.0  # codesharp.sharp.policy.MAX_REWARD (the archive does not import the SHARP core)
@@ -77,7 +77,17 @@ class RequestModel(BaseModel):
 
 
 class PublicModel(BaseModel):
-    model_config = ConfigDict(from_attributes=True)
+    """What the service answers. The service validates it from its database rows
+    (``from_attributes``): a field that is not the row's attribute of the same name says
+    where it is read (``validation_alias``, e.g. the name of a related skill); a client
+    reads the JSON by the field's own name."""
+
+    model_config = ConfigDict(from_attributes=True, validate_by_name=True)
+
+
+def elite(field: str) -> AliasPath:
+    """A skill's field read from its elite version."""
+    return AliasPath("elite", field)
 
 
 class SkillOrigin(StrEnum):
@@ -156,8 +166,8 @@ class ConditionCreate(RequestModel):
 class ConditionPublic(PublicModel):
     position: int
     condition: str
-    prerequisite: str
-    prerequisite_index: int
+    prerequisite: str = Field(validation_alias=AliasPath("prerequisite", "name"))
+    prerequisite_index: int = Field(validation_alias=AliasPath("prerequisite", "index"))
 
 
 class VersionCreate(RequestModel):
@@ -208,10 +218,10 @@ class EmbeddingIn(RequestModel):
 
 
 class EmbeddingPublic(PublicModel):
-    skill: str
+    skill: str = Field(validation_alias=AliasPath("skill", "name"))
     model: str
     dim: int
-    vector: list[float]
+    vector: list[float] = Field(validation_alias="values")
 
 
 class SkillCreate(RequestModel):
@@ -234,7 +244,7 @@ class VersionPublic(PublicModel):
     code: str
     content_hash: str
     certificate: str
-    artifact: str | None = None
+    artifact: str | None = Field(None, validation_alias="loaded_artifact")
     """Only when asked for (``?artifacts=true``): it is large."""
     quarantine_reason: str | None = None
     """Why this version is kept out of training (None: it is not)."""
@@ -242,7 +252,7 @@ class VersionPublic(PublicModel):
     assigned_reward: float
     pseudo_code: str
     conditions: list[ConditionPublic]
-    parent_version: int | None
+    parent_version: int | None = Field(validation_alias="parent_number")
     origin: SkillOrigin
     mutation_heuristic: MutationHeuristic | None
     proposal_id: int | None
@@ -260,20 +270,20 @@ class SkillPublic(PublicModel):
     category: str
     description: str
     iteration: int
-    version: int
-    success_rate: float | None
-    prerequisites: list[str]
-    conditions: list[ConditionPublic]
-    code: str
-    content_hash: str
-    certificate: str
-    artifact: str | None = None
+    version: int = Field(validation_alias=elite("number"))
+    success_rate: float | None = Field(validation_alias=elite("success_rate"))
+    prerequisites: list[str] = Field(validation_alias=elite("prerequisite_names"))
+    conditions: list[ConditionPublic] = Field(validation_alias=elite("conditions"))
+    code: str = Field(validation_alias=elite("code"))
+    content_hash: str = Field(validation_alias=elite("content_hash"))
+    certificate: str = Field(validation_alias=elite("certificate"))
+    artifact: str | None = Field(None, validation_alias=elite("loaded_artifact"))
     """Only when asked for (``?artifacts=true``): it is large."""
-    quarantine_reason: str | None = None
+    quarantine_reason: str | None = Field(None, validation_alias=elite("quarantine_reason"))
     """Why this version is kept out of training (None: it is not)."""
-    success_condition: str
-    assigned_reward: float
-    pseudo_code: str
+    success_condition: str = Field(validation_alias=elite("success_condition"))
+    assigned_reward: float = Field(validation_alias=elite("assigned_reward"))
+    pseudo_code: str = Field(validation_alias=elite("pseudo_code"))
     created_at: datetime
 
 
@@ -299,8 +309,8 @@ class SuccessRateBatch(RequestModel):
 
 
 class SuccessRatePublic(PublicModel):
-    skill: str
-    version: int
+    skill: str = Field(validation_alias=AliasPath("skill", "name"))
+    version: int = Field(validation_alias=AliasPath("version", "number"))
     value: float
     episodes: int
     env_step: int
@@ -375,8 +385,14 @@ class ProposalPublic(PublicModel):
         description="Where the certified code differs from the proposal's text "
         "(the archive records what the code says).",
     )
-    skill: str | None
+    skill: str | None = Field(validation_alias=AliasPath("skill", "name"))
     history: list[dict[str, Any]]
+
+    @field_validator("mismatch", mode="before")
+    @classmethod
+    def _none_is_no_mismatch(cls, value: Any) -> Any:
+        return [] if value is None else value
+
     created_at: datetime
     updated_at: datetime
 
@@ -414,11 +430,11 @@ class MutationPublic(PublicModel):
     id: int
     client_key: str | None
     iteration: int
-    skill: str
-    parent_version: int
+    skill: str = Field(validation_alias=AliasPath("skill", "name"))
+    parent_version: int = Field(validation_alias=AliasPath("parent_version", "number"))
     heuristic: MutationHeuristic
     payload: dict[str, Any]
-    version: int | None
+    version: int | None = Field(validation_alias=AliasPath("version", "number"))
     rate_before: float | None
     rate_after: float | None
     accepted: bool | None
@@ -516,7 +532,7 @@ class CheckpointPublic(PublicModel):
     id: int
     step: int
     location: str
-    metadata: dict[str, Any]
+    metadata: dict[str, Any] = Field(validation_alias="meta")
     created_at: datetime
 
 

@@ -7,7 +7,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from codesharp.schemas import archive as s
-from codesharp_archive.crud.common import NotFound, as_utc, bump_revision, by_client_key, history_entry, keyset_page
+from codesharp_archive.crud.common import NotFound, bump_revision, by_client_key, history_entry, keyset_page
 from codesharp_archive.crud.skills import skill_by_name, version_by_number
 from codesharp_archive.models import (
     Mutation,
@@ -21,33 +21,10 @@ def _without_time(entry: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in entry.items() if k != "at"}
 
 
-def proposal_public(p: Proposal) -> dict[str, Any]:
-    return {
-        "id": p.id,
-        "client_key": p.client_key,
-        "iteration": p.iteration,
-        "name": p.name,
-        "category": p.category,
-        "description": p.description,
-        "status": p.status,
-        "payload": p.payload,
-        "code": p.code,
-        "error": p.error,
-        "reason": p.reason,
-        "learnability_rate": p.learnability_rate,
-        "quarantine_reason": p.quarantine_reason,
-        "mismatch": p.mismatch or [],
-        "skill": p.skill.name if p.skill else None,
-        "history": p.history,
-        "created_at": as_utc(p.created_at),
-        "updated_at": as_utc(p.updated_at),
-    }
-
-
-def create_proposal(session: Session, data: s.ProposalCreate) -> tuple[dict[str, Any], bool]:
+def create_proposal(session: Session, data: s.ProposalCreate) -> tuple[s.ProposalPublic, bool]:
     bump_revision(session)
     if (existing := by_client_key(session, Proposal, data.client_key)) is not None:
-        return proposal_public(existing), False
+        return s.ProposalPublic.model_validate(existing), False
     proposal = Proposal(
         client_key=data.client_key,
         iteration=data.iteration,
@@ -64,10 +41,10 @@ def create_proposal(session: Session, data: s.ProposalCreate) -> tuple[dict[str,
     )
     session.add(proposal)
     session.flush()
-    return proposal_public(proposal), True
+    return s.ProposalPublic.model_validate(proposal), True
 
 
-def update_proposal(session: Session, proposal_id: int, data: s.ProposalUpdate) -> dict[str, Any]:
+def update_proposal(session: Session, proposal_id: int, data: s.ProposalUpdate) -> s.ProposalPublic:
     bump_revision(session)
     proposal = session.get(Proposal, proposal_id)
     if proposal is None:
@@ -84,7 +61,7 @@ def update_proposal(session: Session, proposal_id: int, data: s.ProposalUpdate) 
         if not proposal.history or _without_time(proposal.history[-1]) != _without_time(entry):  # a retry adds nothing
             proposal.history = [*proposal.history, entry]
     session.flush()
-    return proposal_public(proposal)
+    return s.ProposalPublic.model_validate(proposal)
 
 
 def list_proposals(
@@ -101,36 +78,18 @@ def list_proposals(
         query = query.where(Proposal.status == status.value)
     if iteration is not None:
         query = query.where(Proposal.iteration == iteration)
-    return keyset_page(session, query, Proposal.id, cursor, limit, proposal_public, newest_first=order == s.Order.desc)
+    return keyset_page(
+        session, query, Proposal.id, cursor, limit, s.ProposalPublic.model_validate, newest_first=order == s.Order.desc
+    )
 
 
 # ----------------------------------------------------------------------- mutations
 
 
-def mutation_public(m: Mutation) -> dict[str, Any]:
-    return {
-        "id": m.id,
-        "client_key": m.client_key,
-        "iteration": m.iteration,
-        "skill": m.skill.name,
-        "parent_version": m.parent_version.number,
-        "heuristic": m.heuristic,
-        "payload": m.payload,
-        "version": m.version.number if m.version else None,
-        "rate_before": m.rate_before,
-        "rate_after": m.rate_after,
-        "accepted": m.accepted,
-        "error": m.error,
-        "quarantine_reason": m.quarantine_reason,
-        "created_at": as_utc(m.created_at),
-        "updated_at": as_utc(m.updated_at),
-    }
-
-
-def create_mutation(session: Session, data: s.MutationCreate) -> tuple[dict[str, Any], bool]:
+def create_mutation(session: Session, data: s.MutationCreate) -> tuple[s.MutationPublic, bool]:
     bump_revision(session)
     if (existing := by_client_key(session, Mutation, data.client_key)) is not None:
-        return mutation_public(existing), False
+        return s.MutationPublic.model_validate(existing), False
     skill = skill_by_name(session, data.skill)
     mutation = Mutation(
         client_key=data.client_key,
@@ -143,10 +102,10 @@ def create_mutation(session: Session, data: s.MutationCreate) -> tuple[dict[str,
     )
     session.add(mutation)
     session.flush()
-    return mutation_public(mutation), True
+    return s.MutationPublic.model_validate(mutation), True
 
 
-def update_mutation(session: Session, mutation_id: int, data: s.MutationUpdate) -> dict[str, Any]:
+def update_mutation(session: Session, mutation_id: int, data: s.MutationUpdate) -> s.MutationPublic:
     bump_revision(session)
     mutation = session.get(Mutation, mutation_id)
     if mutation is None:
@@ -157,7 +116,7 @@ def update_mutation(session: Session, mutation_id: int, data: s.MutationUpdate) 
     for field, value in changes.items():
         setattr(mutation, field, value)
     session.flush()
-    return mutation_public(mutation)
+    return s.MutationPublic.model_validate(mutation)
 
 
 def list_mutations(
@@ -168,4 +127,4 @@ def list_mutations(
         query = query.where(Mutation.skill_id == skill_by_name(session, skill).id)
     if iteration is not None:
         query = query.where(Mutation.iteration == iteration)
-    return keyset_page(session, query, Mutation.id, cursor, limit, mutation_public)
+    return keyset_page(session, query, Mutation.id, cursor, limit, s.MutationPublic.model_validate)

@@ -8,7 +8,7 @@ from sqlalchemy.orm import Session
 
 from codesharp.schemas import archive as s
 from codesharp.schemas import evaluations as ev
-from codesharp_archive.crud.common import Invalid, NotFound, as_utc, bump_revision, by_client_key, keyset_page, revision
+from codesharp_archive.crud.common import Invalid, NotFound, bump_revision, by_client_key, keyset_page, revision
 from codesharp_archive.models import (
     Analysis,
     Checkpoint,
@@ -21,18 +21,7 @@ from codesharp_archive.models import (
 # ---------------------------------------------------------------------- iterations
 
 
-def iteration_public(it: Iteration) -> dict[str, Any]:
-    return {
-        "number": it.number,
-        "phase": it.phase,
-        "status": it.status,
-        "started_at": as_utc(it.started_at),
-        "updated_at": as_utc(it.updated_at),
-        "finished_at": as_utc(it.finished_at),
-    }
-
-
-def upsert_iteration(session: Session, data: s.IterationUpsert) -> tuple[dict[str, Any], bool]:
+def upsert_iteration(session: Session, data: s.IterationUpsert) -> tuple[s.IterationPublic, bool]:
     """Create iteration ``number`` or move it to the given phase and status."""
     bump_revision(session)
     it = session.scalar(select(Iteration).where(Iteration.number == data.number))
@@ -46,39 +35,27 @@ def upsert_iteration(session: Session, data: s.IterationUpsert) -> tuple[dict[st
     if data.status != s.IterationStatus.running:
         it.finished_at = it.finished_at or utcnow()
     session.flush()
-    return iteration_public(it), created
+    return s.IterationPublic.model_validate(it), created
 
 
 def list_iterations(session: Session, *, cursor: str | None, limit: int) -> dict[str, Any]:
-    return keyset_page(session, select(Iteration), Iteration.number, cursor, limit, iteration_public)
+    return keyset_page(session, select(Iteration), Iteration.number, cursor, limit, s.IterationPublic.model_validate)
 
 
 # ------------------------------------------------------------ runs and checkpoints
 
 
-def run_public(r: Run) -> dict[str, Any]:
-    return {
-        "id": r.id,
-        "client_key": r.client_key,
-        "name": r.name,
-        "config": r.config,
-        "status": r.status,
-        "started_at": as_utc(r.started_at),
-        "updated_at": as_utc(r.updated_at),
-    }
-
-
-def create_run(session: Session, data: s.RunCreate) -> tuple[dict[str, Any], bool]:
+def create_run(session: Session, data: s.RunCreate) -> tuple[s.RunPublic, bool]:
     bump_revision(session)
     if (existing := by_client_key(session, Run, data.client_key)) is not None:
-        return run_public(existing), False
+        return s.RunPublic.model_validate(existing), False
     run = Run(client_key=data.client_key, name=data.name, config=data.config, status="running")
     session.add(run)
     session.flush()
-    return run_public(run), True
+    return s.RunPublic.model_validate(run), True
 
 
-def update_run(session: Session, run_id: int, data: s.RunUpdate) -> dict[str, Any]:
+def update_run(session: Session, run_id: int, data: s.RunUpdate) -> s.RunPublic:
     bump_revision(session)
     run = session.get(Run, run_id)
     if run is None:
@@ -86,92 +63,53 @@ def update_run(session: Session, run_id: int, data: s.RunUpdate) -> dict[str, An
     run.status = data.status.value
     run.updated_at = utcnow()
     session.flush()
-    return run_public(run)
+    return s.RunPublic.model_validate(run)
 
 
-def list_runs(session: Session) -> list[dict[str, Any]]:
-    return [run_public(r) for r in session.scalars(select(Run).order_by(Run.id))]
+def list_runs(session: Session) -> list[s.RunPublic]:
+    return [s.RunPublic.model_validate(r) for r in session.scalars(select(Run).order_by(Run.id))]
 
 
-def checkpoint_public(c: Checkpoint) -> dict[str, Any]:
-    return {
-        "id": c.id,
-        "step": c.step,
-        "location": c.location,
-        "metadata": c.meta,
-        "created_at": as_utc(c.created_at),
-    }
-
-
-def create_checkpoint(session: Session, data: s.CheckpointCreate) -> tuple[dict[str, Any], bool]:
+def create_checkpoint(session: Session, data: s.CheckpointCreate) -> tuple[s.CheckpointPublic, bool]:
     bump_revision(session)
     existing = session.scalar(
         select(Checkpoint).where(Checkpoint.step == data.step, Checkpoint.location == data.location)
     )
     if existing is not None:
-        return checkpoint_public(existing), False
+        return s.CheckpointPublic.model_validate(existing), False
     checkpoint = Checkpoint(step=data.step, location=data.location, meta=data.metadata)
     session.add(checkpoint)
     session.flush()
-    return checkpoint_public(checkpoint), True
+    return s.CheckpointPublic.model_validate(checkpoint), True
 
 
 def list_checkpoints(session: Session, *, cursor: str | None, limit: int) -> dict[str, Any]:
-    return keyset_page(session, select(Checkpoint), Checkpoint.id, cursor, limit, checkpoint_public)
+    return keyset_page(session, select(Checkpoint), Checkpoint.id, cursor, limit, s.CheckpointPublic.model_validate)
 
 
-def latest_checkpoint(session: Session) -> dict[str, Any]:
+def latest_checkpoint(session: Session) -> s.CheckpointPublic:
     checkpoint = session.scalar(select(Checkpoint).order_by(Checkpoint.step.desc(), Checkpoint.id.desc()))
     if checkpoint is None:
         raise NotFound("no checkpoint recorded yet")
-    return checkpoint_public(checkpoint)
+    return s.CheckpointPublic.model_validate(checkpoint)
 
 
 # ---------------------------------------------------------------------- evaluations
 
-_EVALUATION_FIELDS = (
-    "id",
-    "client_key",
-    "run_id",
-    "agent",
-    "benchmark",
-    "checkpoint_step",
-    "env_step",
-    "iteration",
-    "archive_revision",
-    "skills",
-    "episodes",
-    "max_steps",
-    "seed",
-    "health_floor",
-    "score",
-    "score_unfloored",
-    "milestones",
-    "reached_at",
-    "coverage",
-    "solver_code",
-    "solver_certificate",
-    "planner",
-)
 
-
-def evaluation_public(e: Evaluation) -> dict[str, Any]:
-    return {**{name: getattr(e, name) for name in _EVALUATION_FIELDS}, "created_at": as_utc(e.created_at)}
-
-
-def create_evaluation(session: Session, data: ev.EvaluationCreate) -> tuple[dict[str, Any], bool]:
+def create_evaluation(session: Session, data: ev.EvaluationCreate) -> tuple[ev.EvaluationPublic, bool]:
     """Record a benchmark evaluation; the archive revision it was made against is the one
     the client read (``archive_revision``), or this write's when it sends none."""
     return _create_run_record(
         session,
         Evaluation,
         data,
-        evaluation_public,
+        ev.EvaluationPublic.model_validate,
         lambda: {"archive_revision": data.archive_revision or revision(session)},
     )
 
 
-def _create_run_record(session: Session, model, data, public, extra=dict) -> tuple[dict[str, Any], bool]:
+def _create_run_record(session: Session, model, data, public, extra=dict) -> tuple[Any, bool]:
     """A record of a run (an evaluation, an analysis), idempotent by client key; the run,
     when named, must exist."""
     bump_revision(session)
@@ -209,25 +147,19 @@ def list_evaluations(
         {"benchmark": benchmark, "agent": agent, "run_id": run_id},
         cursor,
         limit,
-        evaluation_public,
+        ev.EvaluationPublic.model_validate,
     )
 
 
 # ------------------------------------------------------------------------ analyses
 
-_ANALYSIS_FIELDS = ("id", "client_key", "run_id", "kind", "checkpoint_step", "env_step", "payload")
 
-
-def analysis_public(a: Analysis) -> dict[str, Any]:
-    return {**{name: getattr(a, name) for name in _ANALYSIS_FIELDS}, "created_at": as_utc(a.created_at)}
-
-
-def create_analysis(session: Session, data: ev.AnalysisCreate) -> tuple[dict[str, Any], bool]:
+def create_analysis(session: Session, data: ev.AnalysisCreate) -> tuple[ev.AnalysisPublic, bool]:
     """Record an analysis of a run (idempotent by client key)."""
-    return _create_run_record(session, Analysis, data, analysis_public)
+    return _create_run_record(session, Analysis, data, ev.AnalysisPublic.model_validate)
 
 
 def list_analyses(
     session: Session, *, kind: str | None, run_id: int | None, cursor: str | None, limit: int
 ) -> dict[str, Any]:
-    return _listed(session, Analysis, {"kind": kind, "run_id": run_id}, cursor, limit, analysis_public)
+    return _listed(session, Analysis, {"kind": kind, "run_id": run_id}, cursor, limit, ev.AnalysisPublic.model_validate)

@@ -7,13 +7,11 @@ request, so a bad write leaves nothing behind. A resent skill or version with th
 content hash returns what the first request made.
 """
 
-import sys
-from array import array
 from collections.abc import Iterable, Sequence
 from typing import Any
 
 from sqlalchemy import func, select, update
-from sqlalchemy.orm import Session, aliased, undefer
+from sqlalchemy.orm import Session, aliased, contains_eager, undefer
 
 from codesharp.hashing import content_hash
 from codesharp.pseudocode import render_pseudocode
@@ -24,7 +22,6 @@ from codesharp_archive.crud.common import (
     Conflict,
     Invalid,
     NotFound,
-    as_utc,
     bump_revision,
     history_entry,
     keyset_page,
@@ -65,63 +62,23 @@ def version_by_number(session: Session, skill: Skill, number: int) -> SkillVersi
     return version
 
 
-def _conditions_public(version: SkillVersion) -> list[dict[str, Any]]:
-    return [
-        {
-            "position": c.position,
-            "condition": c.condition,
-            "prerequisite": c.prerequisite.name,
-            "prerequisite_index": c.prerequisite.index,
-        }
-        for c in version.conditions
-    ]
+def skill_public(session: Session, skill: Skill, artifacts: bool = False) -> s.SkillPublic:
+    """The skill with its elite version; with ``artifacts``, the elite's artifact too."""
+    return _answer(session, s.SkillPublic, skill, skill.elite, artifacts)
 
 
-def skill_public(skill: Skill, elite: SkillVersion, artifacts: bool = False) -> dict[str, Any]:
-    conditions = _conditions_public(elite)
-    return {
-        "index": skill.index,
-        "name": skill.name,
-        "category": skill.category,
-        "description": skill.description,
-        "iteration": skill.iteration,
-        "version": elite.number,
-        "success_rate": elite.success_rate,
-        "prerequisites": [c["prerequisite"] for c in conditions],
-        "conditions": conditions,
-        "code": elite.code,
-        "content_hash": elite.content_hash,
-        "certificate": elite.certificate,
-        "artifact": elite.artifact if artifacts else None,
-        "quarantine_reason": elite.quarantine_reason,
-        "success_condition": elite.success_condition,
-        "assigned_reward": elite.assigned_reward,
-        "pseudo_code": elite.pseudo_code,
-        "created_at": as_utc(skill.created_at),
-    }
+def version_public(session: Session, version: SkillVersion, artifacts: bool = False) -> s.VersionPublic:
+    return _answer(session, s.VersionPublic, version, version, artifacts)
 
 
-def version_public(version: SkillVersion, artifacts: bool = False) -> dict[str, Any]:
-    return {
-        "number": version.number,
-        "code": version.code,
-        "content_hash": version.content_hash,
-        "certificate": version.certificate,
-        "artifact": version.artifact if artifacts else None,
-        "quarantine_reason": version.quarantine_reason,
-        "success_condition": version.success_condition,
-        "assigned_reward": version.assigned_reward,
-        "pseudo_code": version.pseudo_code,
-        "conditions": _conditions_public(version),
-        "parent_version": version.parent.number if version.parent else None,
-        "origin": version.origin,
-        "mutation_heuristic": version.mutation_heuristic,
-        "proposal_id": version.proposal_id,
-        "mutation_id": version.mutation_id,
-        "is_elite": version.is_elite,
-        "success_rate": version.success_rate,
-        "created_at": as_utc(version.created_at),
-    }
+def _answer(session: Session, schema, row, version: SkillVersion, artifacts: bool):
+    """``schema`` read from ``row``, carrying ``version``'s large artifact only when asked:
+    loaded then if the query left it out, and left out of the answer otherwise (a row
+    written in this transaction holds it)."""
+    if artifacts and "artifact" not in version.__dict__:
+        session.refresh(version, ["artifact"])
+    answer = schema.model_validate(row)
+    return answer if artifacts or answer.artifact is None else answer.model_copy(update={"artifact": None})
 
 
 def list_skills(
@@ -135,26 +92,31 @@ def list_skills(
     artifacts: bool = False,
 ) -> dict[str, Any]:
     """One page of skills ordered by index, each with its elite version (keyset paging)."""
-    query = select(Skill, SkillVersion).join(SkillVersion, (SkillVersion.skill_id == Skill.id) & SkillVersion.is_elite)
-    if artifacts:
-        query = query.options(undefer(SkillVersion.artifact))
+    elite = contains_eager(Skill.elite)
+    query = (
+        select(Skill)
+        .join(SkillVersion, (SkillVersion.skill_id == Skill.id) & SkillVersion.is_elite)
+        .options(elite.undefer(SkillVersion.artifact) if artifacts else elite)
+    )
     if category is not None:
         query = query.where(Skill.category == category)
     if iteration is not None:
         query = query.where(Skill.iteration == iteration)
     if max_iteration is not None:
         query = query.where(Skill.iteration <= max_iteration)
-    return keyset_page(session, query, Skill.index, cursor, limit, lambda row: skill_public(*row, artifacts), rows=True)
+    return keyset_page(session, query, Skill.index, cursor, limit, s.SkillPublic.model_validate)
 
 
-def get_skill(session: Session, name: str, artifacts: bool = False) -> dict[str, Any]:
+def get_skill(session: Session, name: str, artifacts: bool = False) -> s.SkillPublic:
+    return skill_public(session, skill_by_name(session, name), artifacts)
+
+
+def list_versions(session: Session, name: str, artifacts: bool = False) -> list[s.VersionPublic]:
     skill = skill_by_name(session, name)
-    return skill_public(skill, _elite(session, skill), artifacts)
-
-
-def list_versions(session: Session, name: str, artifacts: bool = False) -> list[dict[str, Any]]:
-    skill = skill_by_name(session, name)
-    return [version_public(v, artifacts) for v in skill.versions]
+    query = select(SkillVersion).where(SkillVersion.skill_id == skill.id).order_by(SkillVersion.number)
+    if artifacts:
+        query = query.options(undefer(SkillVersion.artifact))
+    return [s.VersionPublic.model_validate(v) for v in session.scalars(query)]
 
 
 def elite_graph(session: Session) -> dict[str, list[str]]:
@@ -250,6 +212,7 @@ def make_elite(session: Session, skill: Skill, version: SkillVersion) -> None:
     session.flush()
     version.is_elite = True
     session.flush()
+    session.expire(skill, ["elite"])
 
 
 def _next_free_index(session: Session) -> int:
@@ -257,14 +220,14 @@ def _next_free_index(session: Session) -> int:
     return 0 if highest is None else highest + 1
 
 
-def create_skill(session: Session, data: s.SkillCreate) -> tuple[dict[str, Any], bool]:
+def create_skill(session: Session, data: s.SkillCreate) -> tuple[s.SkillPublic, bool]:
     """Add a skill with its first (elite) version. Returns (skill, created)."""
     bump_revision(session)
     existing = session.scalar(select(Skill).where(Skill.name == data.name))
     if existing is not None:
         code_hash = content_hash(data.version.code)
         if any(v.content_hash == code_hash for v in existing.versions):
-            return skill_public(existing, _elite(session, existing)), False
+            return skill_public(session, existing), False
         raise Conflict(
             f"a skill named {data.name!r} already exists with different code; add a version "
             f"with POST /v1/skills/{data.name}/versions or choose another name"
@@ -295,7 +258,7 @@ def create_skill(session: Session, data: s.SkillCreate) -> tuple[dict[str, Any],
         store_embedding(session, skill, data.embedding)
     if data.version.proposal_id is not None:
         _accept_proposal(session.get(Proposal, data.version.proposal_id), skill)
-    return skill_public(skill, version), True
+    return skill_public(session, skill), True
 
 
 def _record_initial_rate(session: Session, skill: Skill, version: SkillVersion, rate: float | None) -> None:
@@ -318,7 +281,7 @@ def _accept_proposal(proposal: Proposal, skill: Skill) -> None:
         ]
 
 
-def quarantine_version(session: Session, name: str, number: int, reason: str) -> dict[str, Any]:
+def quarantine_version(session: Session, name: str, number: int, reason: str) -> s.VersionPublic:
     """Mark version ``number`` of skill ``name`` as kept out of training, and the proposal
     or mutation it came from with it, in one transaction (each keeps its first reason)."""
     bump_revision(session)
@@ -330,17 +293,17 @@ def quarantine_version(session: Session, name: str, number: int, reason: str) ->
     for record in [version, *origins]:
         if record is not None and record.quarantine_reason is None:
             record.quarantine_reason = reason
-    return version_public(version)
+    return version_public(session, version)
 
 
-def add_version(session: Session, name: str, data: s.VersionCreate) -> tuple[dict[str, Any], bool]:
+def add_version(session: Session, name: str, data: s.VersionCreate) -> tuple[s.VersionPublic, bool]:
     """Add a version to a skill. Returns (version, created)."""
     bump_revision(session)
     skill = skill_by_name(session, name)
     code_hash = content_hash(data.code)
     for existing in skill.versions:
         if existing.content_hash == code_hash:
-            return version_public(existing), False
+            return version_public(session, existing), False
     prerequisites = _resolve_prerequisites(session, name, data.conditions)
     _check_acyclic(session, name, [p.name for p in prerequisites])
     _check_links(session, data)
@@ -362,17 +325,17 @@ def add_version(session: Session, name: str, data: s.VersionCreate) -> tuple[dic
         if data.mutation_id is not None:  # the mutation that became the elite is accepted with it
             mutation = session.get(Mutation, data.mutation_id)
             mutation.version, mutation.accepted = version, True
-    return version_public(version), True
+    return version_public(session, version), True
 
 
-def set_elite(session: Session, name: str, number: int) -> dict[str, Any]:
+def set_elite(session: Session, name: str, number: int) -> s.SkillPublic:
     bump_revision(session)
     skill = skill_by_name(session, name)
     version = version_by_number(session, skill, number)
     _check_acyclic(session, name, [c.prerequisite.name for c in version.conditions])
     if not version.is_elite:
         make_elite(session, skill, version)
-    return skill_public(skill, version)
+    return skill_public(session, skill)
 
 
 def graph(session: Session) -> dict[str, Any]:
@@ -448,31 +411,15 @@ def record_success_rates(session: Session, rates: Iterable[s.SuccessRateIn]) -> 
 
 def list_success_rates(session: Session, name: str, *, cursor: str | None, limit: int) -> dict[str, Any]:
     skill = skill_by_name(session, name)
-    query = (
-        select(SuccessRate, SkillVersion.number)
-        .join(SkillVersion, SkillVersion.id == SuccessRate.version_id)
-        .where(SuccessRate.skill_id == skill.id)
-    )
-
-    def item(row) -> dict[str, Any]:
-        rate, number = row
-        return {
-            "skill": name,
-            "version": number,
-            "value": rate.value,
-            "episodes": rate.episodes,
-            "env_step": rate.env_step,
-            "recorded_at": as_utc(rate.recorded_at),
-        }
-
-    return keyset_page(session, query, SuccessRate.id, cursor, limit, item, rows=True)
+    query = select(SuccessRate).where(SuccessRate.skill_id == skill.id)
+    return keyset_page(session, query, SuccessRate.id, cursor, limit, s.SuccessRatePublic.model_validate)
 
 
 # ---------------------------------------------------------------------- embeddings
 
 
 def store_embedding(session: Session, skill: Skill, data: s.EmbeddingIn) -> None:
-    packed = _pack_float32(data.vector)
+    packed = SkillEmbedding.pack(data.vector)
     row = session.get(SkillEmbedding, skill.id)
     if row is None:
         session.add(SkillEmbedding(skill_id=skill.id, model=data.model, dim=len(data.vector), vector=packed))
@@ -480,46 +427,22 @@ def store_embedding(session: Session, skill: Skill, data: s.EmbeddingIn) -> None
         row.model, row.dim, row.vector = data.model, len(data.vector), packed
 
 
-def _pack_float32(vector: Sequence[float]) -> bytes:
-    """Little-endian float32, the stored form of embeddings."""
-    packed = array("f", vector)
-    if sys.byteorder == "big":  # pragma: no cover
-        packed.byteswap()
-    return packed.tobytes()
-
-
-def _unpack_float32(data: bytes) -> list[float]:
-    unpacked = array("f")
-    unpacked.frombytes(data)
-    if sys.byteorder == "big":  # pragma: no cover
-        unpacked.byteswap()
-    return unpacked.tolist()
-
-
-def put_embedding(session: Session, name: str, data: s.EmbeddingIn) -> dict[str, Any]:
+def put_embedding(session: Session, name: str, data: s.EmbeddingIn) -> s.EmbeddingPublic:
     bump_revision(session)
     skill = skill_by_name(session, name)
     store_embedding(session, skill, data)
     session.flush()
-    return embedding_public(skill.name, session.get(SkillEmbedding, skill.id))
+    return s.EmbeddingPublic.model_validate(session.get(SkillEmbedding, skill.id))
 
 
-def embedding_public(name: str, row: SkillEmbedding) -> dict[str, Any]:
-    return {"skill": name, "model": row.model, "dim": row.dim, "vector": _unpack_float32(row.vector)}
-
-
-def get_embedding(session: Session, name: str) -> dict[str, Any]:
+def get_embedding(session: Session, name: str) -> s.EmbeddingPublic:
     skill = skill_by_name(session, name)
     row = session.get(SkillEmbedding, skill.id)
     if row is None:
         raise NotFound(f"skill {name!r} has no embedding yet; PUT /v1/skills/{name}/embedding")
-    return embedding_public(name, row)
+    return s.EmbeddingPublic.model_validate(row)
 
 
-def list_embeddings(session: Session) -> list[dict[str, Any]]:
-    rows = session.execute(
-        select(Skill.name, SkillEmbedding)
-        .join(SkillEmbedding, SkillEmbedding.skill_id == Skill.id)
-        .order_by(Skill.index)
-    )
-    return [embedding_public(name, row) for name, row in rows]
+def list_embeddings(session: Session) -> list[s.EmbeddingPublic]:
+    query = select(SkillEmbedding).join(Skill, SkillEmbedding.skill_id == Skill.id).order_by(Skill.index)
+    return [s.EmbeddingPublic.model_validate(row) for row in session.scalars(query)]

@@ -12,6 +12,9 @@ import importlib
 import sys
 from collections.abc import Callable, Sequence
 
+from codesharp.jax_cache import single_threaded_cpu_ops
+from codesharp.logs import configure
+
 # (command group, module that provides ``register(subparsers)``, extra that installs it)
 COMMAND_GROUPS = [
     ("run", "codesharp_orchestrator.run", "run"),
@@ -92,8 +95,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from codesharp.jax_cache import single_threaded_cpu_ops
-    from codesharp.logs import configure
 
     single_threaded_cpu_ops()  # before any JAX backend starts, here or in a process started from here (Ray's)
     args = build_parser().parse_args(argv)

@@ -3,6 +3,8 @@ cache (kept outside any checkout) and XLA's CPU threading."""
 
 import os
 
+from codesharp.executables import enable_store
+
 DEFAULT_DIR = os.path.join(os.path.expanduser("~"), ".cache", "codesharp", "jax")
 
 # XLA's CPU operations without Eigen's intra-op thread pool. Measured with the demo preset's
@@ -33,8 +35,6 @@ def enable_persistent_cache(path: str = DEFAULT_DIR) -> None:
     sets ``CODESHARP_EXECUTABLE_STORE=off``."""
     single_threaded_cpu_ops()
     import jax
-
-    from codesharp.executables import enable_store
 
     os.makedirs(path, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", path)

@@ -18,6 +18,7 @@ class ThreadedServer:
     def __init__(self, app, start_timeout_s: float = 30.0, port: int | None = None):
         import uvicorn
 
+        # deferred: uvicorn loads only when a server starts
         from codesharp.http_protocol import TargetAuthorityProtocol
 
         self.port = port or free_port()

@@ -11,8 +11,10 @@ from sqlalchemy.exc import DataError, IntegrityError, OperationalError
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from codesharp import __version__
+from codesharp.logs import configure
 from codesharp_archive.crud import common
 from codesharp_archive.db import make_engine
+from codesharp_archive.routes import records, skills, system
 from codesharp_archive.security import GuardMiddleware, NonceLedger
 from codesharp_archive.settings import ArchiveSettings
 from codesharp_archive.store import Store
@@ -62,7 +64,6 @@ def _plain_errors(exc: RequestValidationError) -> list[dict[str, Any]]:
 
 def create_app(settings: ArchiveSettings) -> FastAPI:
     """The archive app for ``settings``. The database must already be migrated."""
-    from codesharp_archive.routes import records, skills, system
 
     engine = make_engine(settings.db)
     store = Store(engine)
@@ -155,7 +156,6 @@ class PageHeaders:
 
 def app_from_env() -> FastAPI:
     """Factory for ``uvicorn --factory`` (multi-worker serving): settings from the env."""
-    from codesharp.logs import configure
 
     configure("archive")  # a worker process of its own
     return create_app(ArchiveSettings())

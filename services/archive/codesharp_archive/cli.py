@@ -187,6 +187,7 @@ def _direct_store(db: str):
 
 
 def export_command(args: argparse.Namespace) -> int:
+    # deferred: the archive's SQLAlchemy loads only when the command runs
     from codesharp_archive import transfer
 
     try:
@@ -206,6 +207,7 @@ def export_command(args: argparse.Namespace) -> int:
 
 
 def import_command(args: argparse.Namespace) -> int:
+    # deferred: the archive's SQLAlchemy loads only when the command runs
     from codesharp_archive import transfer
 
     # deferred: the archive's SQLAlchemy, FastAPI and uvicorn load only when the command runs

@@ -17,6 +17,7 @@ from sqlalchemy.exc import IntegrityError, OperationalError
 from starlette.exceptions import HTTPException
 
 from codesharp.clients.signing import SIGNATURE_HEADER, WINDOW_S, WRITE_METHODS, SignatureError, signing_key, verify
+from codesharp_archive.models import SeenNonce
 
 _SIGNATURE = SIGNATURE_HEADER.lower().encode("latin-1")
 
@@ -60,7 +61,6 @@ class NonceLedger:
         return await anyio.to_thread.run_sync(self._record, nonce, signed_at)
 
     def _record(self, nonce: str, signed_at: int) -> bool:
-        from codesharp_archive.models import SeenNonce
 
         self._writes += 1
         forget = self._writes % 256 == 1  # the nonces no valid signature can carry any more

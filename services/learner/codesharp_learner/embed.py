@@ -11,6 +11,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from codesharp.schemas.archive import EmbeddingIn
+
 MODEL_NAME = "sentence-transformers/all-MiniLM-L6-v2"
 DIM = 384
 
@@ -39,7 +41,6 @@ class SkillEmbedder:
 def archive_embeddings(client, embedder: SkillEmbedder | None, names: Sequence[str]) -> np.ndarray:
     """The embeddings of ``names`` (in order) from the archive, computing and storing the
     missing ones with ``embedder`` (created on first need)."""
-    from codesharp.schemas.archive import EmbeddingIn
 
     stored = {e.skill: e for e in client.list_embeddings() if e.model == MODEL_NAME}
     missing = [n for n in names if n not in stored]

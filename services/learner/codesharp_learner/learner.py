@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from codesharp.config import RunConfig, config_dict
+from codesharp.schemas.archive import CheckpointCreate, SuccessRateIn
 from codesharp.sharp.certified import CertifiedSkill, with_stand_ins
 from codesharp_learner.checkpoint import Checkpoints
 from codesharp_learner.evaluator import AgentSnapshot, RateResult, covering, learnability, zero_shot
@@ -202,7 +203,6 @@ class Learner:
 
     def report_success_rates(self, client) -> None:
         """Write ρ of every skill's trained version to the archive."""
-        from codesharp.schemas.archive import SuccessRateIn
 
         rates = self.success_rates()
         attempts = np.asarray(self.state.rho_attempts)[list(self.selected)]
@@ -225,7 +225,6 @@ class Learner:
         any point of it (e.g. killed after the checkpoint, before its record), it trains only
         what is left and writes nothing twice: the same ρ observations and checkpoint
         record are recognised by the archive."""
-        from codesharp.schemas.archive import CheckpointCreate
 
         summary = self.train(max(0, until - self.updates), progress=progress)
         self.report_success_rates(client)

@@ -35,6 +35,9 @@ from codesharp.fm.client import archive_recorder
 from codesharp.fm.envdesc import environment_description
 from codesharp.fm.roles import Roles
 from codesharp.jax_cache import enable_persistent_cache
+from codesharp_orchestrator.baseline import AGENT_KEY, served_archive, updates_for
+from codesharp_orchestrator.eval_cli import RUN_FILE
+from codesharp_orchestrator.run import _config, load_settings
 
 VARIANTS = {
     "full": {},
@@ -87,9 +90,6 @@ def _variants(text: str) -> list[str]:
 
 
 def ablate_command(args: argparse.Namespace) -> int:
-    from codesharp_orchestrator.baseline import AGENT_KEY, served_archive, updates_for
-    from codesharp_orchestrator.eval_cli import RUN_FILE
-    from codesharp_orchestrator.run import _config, load_settings
 
     try:
         if not (Path(args.run_dir) / RUN_FILE).exists():

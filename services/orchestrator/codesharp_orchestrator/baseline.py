@@ -38,6 +38,7 @@ from codesharp.config import BENCHMARK_NAMES, ConfigError, RunConfig, config_dic
 from codesharp.evaluation.benchmarks import UnknownBenchmark, select
 from codesharp.jax_cache import enable_persistent_cache
 from codesharp.schemas.archive import CheckpointCreate, RunCreate, RunStatus
+from codesharp_orchestrator.run import RUN_FILE, _write_settings, archive_service, load_settings
 
 #: The agents an evaluation can score (its record's ``agent``): a CODE-SHARP run's, and the baselines'.
 CODESHARP = "codesharp"
@@ -134,7 +135,6 @@ def agent_config(settings: dict[str, Any], evaluation: dict[str, Any] | None = N
 
 
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
-    from codesharp_orchestrator.run import RUN_FILE, load_settings
 
     if args.steps is not None and args.steps < 1:
         raise ConfigError("--steps must be at least 1")
@@ -177,7 +177,6 @@ def _fail(message: str) -> int:
 
 
 def baseline_command(args: argparse.Namespace) -> int:
-    from codesharp_orchestrator.run import _write_settings
 
     try:
         settings = _settings(args)
@@ -204,7 +203,6 @@ def baseline_command(args: argparse.Namespace) -> int:
 @contextlib.contextmanager
 def served_archive(settings: dict[str, Any]) -> Iterator[str]:
     """The run's archive served for the block (its URL); a ConfigError when it cannot start."""
-    from codesharp_orchestrator.run import archive_service
 
     archive = archive_service(settings, Path(settings["run_dir"]) / "archive.log")
     try:
@@ -305,7 +303,6 @@ class _Progress:
 
 
 def _react_settings(args: argparse.Namespace) -> dict[str, Any]:
-    from codesharp_orchestrator.run import RUN_FILE
 
     if args.fm != "openai":
         raise ConfigError(
@@ -354,7 +351,6 @@ def react_config(settings: dict[str, Any], episodes: int | None = None, max_step
 
 
 def react_command(args: argparse.Namespace) -> int:
-    from codesharp_orchestrator.run import _write_settings
 
     try:
         settings = _react_settings(args)
@@ -370,6 +366,7 @@ def play_react(settings: dict[str, Any], config: RunConfig, benchmarks, seed: in
     """Serve the run's archive, record the run, play the benchmarks, print the summary."""
     import asyncio
 
+    # deferred: JAX, Flax and Craftax load only when the ReAct baseline runs
     from codesharp_orchestrator import react
 
     enable_persistent_cache()

@@ -34,6 +34,7 @@ from codesharp.fm.roles import Roles
 from codesharp.jax_cache import enable_persistent_cache
 from codesharp.schemas.evaluations import AnalysisCreate
 from codesharp.sharp.check_result import CheckResult
+from codesharp_learner.embed import SkillEmbedder
 from codesharp_orchestrator.baseline import (
     AGENT_KEY,
     CODESHARP,
@@ -43,12 +44,12 @@ from codesharp_orchestrator.baseline import (
     play_react,
     react_config,
 )
+from codesharp_orchestrator.run import add_fm_options, archive_service, load_settings
 
 RUN_FILE = "run.json"
 
 
 def register(subparsers) -> None:
-    from codesharp_orchestrator.run import add_fm_options
 
     ev = subparsers.add_parser("eval", help="score a run's agent on the paper's four benchmarks")
     ev.add_argument("--run-dir", help="the run to evaluate (its run.json, checkpoints and archive)")
@@ -127,7 +128,6 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     path = Path(args.run_dir) / RUN_FILE
     if not path.exists():
         raise ConfigError(f"{args.run_dir} is not a run directory (no {RUN_FILE}); codesharp run makes one")
-    from codesharp_orchestrator.run import load_settings
 
     return load_settings(Path(args.run_dir))
 
@@ -245,7 +245,6 @@ def eval_command(args: argparse.Namespace) -> int:
         benchmarks = _agent_benchmarks(settings.get(AGENT_KEY) or CODESHARP, args, benchmarks)
     except ConfigError as error:
         return _fail(str(error))
-    from codesharp_orchestrator.run import archive_service
 
     enable_persistent_cache()  # the benchmark programs (~40 s to compile on 2 cores) as the run's evaluations find them
 
@@ -306,8 +305,6 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
     """Evaluate the checkpoints ``steps`` on ``benchmarks``, handing each one's summary to
     ``emit``; every checkpoint is loaded first, so a missing one fails before anything runs."""
     import os
-
-    from codesharp_learner.embed import SkillEmbedder
 
     # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
     from codesharp_learner.learner import load_agent

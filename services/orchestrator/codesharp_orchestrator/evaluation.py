@@ -45,6 +45,7 @@ class PlannedSolver:
 
     def solver(self, index: int):
         """The solver as a certified skill at archive ``index``."""
+        # deferred: JAX and Craftax, needed once a solver is loaded
         from codesharp.sharp.certified import CertifiedSkill
 
         return CertifiedSkill(index, SOLVER_NAME, self.code, self.certificate, self.artifact)

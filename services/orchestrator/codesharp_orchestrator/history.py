@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from codesharp.sharp.certified import CertifiedSkill
+from codesharp_archive.graph import complexities
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,6 @@ class ArchiveHistory:
     def complexity_at(self, iteration: int) -> dict[str, int]:
         """C(σ) = 1 + Σ C(prerequisites) (paper §3.3) of each skill in the archive after
         ``iteration``, over the elites as of then."""
-        from codesharp_archive.graph import complexities
 
         graph = {}
         for skill in self.skills:

@@ -24,10 +24,11 @@ from craftax.craftax.constants import OBS_DIM, Action, BlockType, ItemType
 
 from codesharp.evaluation.benchmarks import Benchmark, milestone_flags
 from codesharp.evaluation.scoring import BenchmarkResult, advance, score_episodes, start_progress
-from codesharp.fm.client import FMError
+from codesharp.fm.client import ChatClient, FMError, ResponseCache, RoleSettings, archive_recorder
 from codesharp.fm.roles import render
 from codesharp.sharp.helpers import MeleeMobType, PassiveMobType, RangedMobType
 from codesharp.sharp.wrapper import craftax_env
+from codesharp_orchestrator.evaluation import evaluation_record, summary, table
 
 ROLE = "react"
 HISTORY = 4
@@ -266,9 +267,8 @@ async def evaluate(
     return the summary (``codesharp eval``'s JSON, with each benchmark's ReAct figures)."""
     from pathlib import Path
 
-    from codesharp.fm.client import ChatClient, ResponseCache, RoleSettings, archive_recorder
+    # deferred: JAX, Flax and Craftax load only when the baseline runs
     from codesharp_learner.benchmark import min_health
-    from codesharp_orchestrator.evaluation import evaluation_record, summary, table
 
     fm, run_dir = settings["fm"], Path(settings["run_dir"])
     agent_name = f"react:{fm['model']}"

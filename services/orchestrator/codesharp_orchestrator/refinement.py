@@ -27,6 +27,7 @@ def refinement_gain(
 ) -> dict[str, Any]:
     """``{"skills": [{"skill", "first_version", "elite_version", "first", "elite", "gain"}],
     "mean_gain", "episodes", "max_steps", "seed"}`` for ``agent`` (an AgentSnapshot)."""
+    # deferred: JAX, Flax and Craftax load only when the analysis runs
     from codesharp_learner.evaluator import zero_shot
     from codesharp_learner.programs import Layout, ProgramCache
 

@@ -20,7 +20,10 @@ from typing import Any
 from codesharp.cli_options import add_json_option
 from codesharp.clients.archive import ArchiveClient
 from codesharp.evaluation.benchmarks import BENCHMARKS
+from codesharp_orchestrator.ablate import ABLATION, VARIANTS
 from codesharp_orchestrator.baseline import AGENT_KEY, CODESHARP
+from codesharp_orchestrator.comparison import comparison_markdown, milestone_tables, relative_gain, run_entry, table1
+from codesharp_orchestrator.run import archive_service, load_settings
 
 CATEGORY_COLOURS = {
     "Navigation": "#4C72B0",
@@ -54,7 +57,6 @@ def _documents(args: argparse.Namespace) -> list[tuple[dict[str, Any], dict[str,
     if args.archive_url:
         with ArchiveClient(args.archive_url, None, attempts=3) as client:
             return [({}, client.export())]
-    from codesharp_orchestrator.run import archive_service, load_settings
 
     found = []
     for run_dir in args.run_dir:
@@ -128,7 +130,6 @@ def _latest_by(records: list[dict], key) -> dict:
 def ablation_table(evaluations: list[dict]) -> dict[str, Any] | None:
     """Table 9: per ablation variant its latest score per benchmark, their average, and the
     average's decrease from the full framework's (None without ablation records)."""
-    from codesharp_orchestrator.ablate import ABLATION, VARIANTS
 
     latest = _latest_by(
         [e for e in evaluations if e.get("agent", "").startswith(ABLATION)],
@@ -489,7 +490,6 @@ def _markdown(data: dict[str, Any], figures: dict[str, str]) -> str:
 
 def _analysis_markdown(data: dict[str, Any]) -> list[str]:
     """Table 1 and Tables 2-5 of the runs, Table 9, the scores over time and the refinement gain."""
-    from codesharp_orchestrator.comparison import comparison_markdown
 
     lines = []
     if data.get("table1"):
@@ -555,7 +555,6 @@ def _analysis_markdown(data: dict[str, Any]) -> list[str]:
 
 def _run_entries(runs: list[tuple[dict[str, Any], dict[str, Any]]]) -> list[dict[str, Any]]:
     """Table 1's entries: each run's own agent (a bare archive: each agent it holds but ablations)."""
-    from codesharp_orchestrator.comparison import run_entry
 
     entries = []
     for settings, document in runs:
@@ -584,8 +583,6 @@ def write_report(
     ``document`` is the run reported on in full; ``runs`` ((settings, export) pairs, it
     among them) are set side by side as Table 1."""
     import matplotlib
-
-    from codesharp_orchestrator.comparison import milestone_tables, relative_gain, table1
 
     matplotlib.use("Agg")
     output.mkdir(parents=True, exist_ok=True)

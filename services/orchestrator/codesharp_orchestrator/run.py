@@ -26,6 +26,8 @@ from codesharp.clients.archive import TOKEN_ENV, ArchiveClient, ArchiveError, As
 from codesharp.config import ConfigError, config_dict, load_config
 from codesharp.logs import logger
 from codesharp.schemas.archive import RunCreate, RunStatus
+from codesharp_learner.embed import SkillEmbedder
+from codesharp_learner.logs import TrainingLog
 
 RUN_FILE = "run.json"
 
@@ -505,7 +507,6 @@ def run_command(args: argparse.Namespace) -> int:
 
 
 async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dict[str, Any]:
-    from codesharp_learner.embed import SkillEmbedder
 
     # deferred: Ray loads only when the command runs
     from codesharp_orchestrator.loop import Orchestrator
@@ -543,8 +544,6 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
         state.run_id = run.id
         log = None
         if config.learner.tensorboard:  # the loop's own scalars: benchmark scores, compile time
-            from codesharp_learner.logs import TrainingLog
-
             log = TrainingLog(Path(run_dir) / "tensorboard" / "loop")
             state.log = log.scalars
         try:

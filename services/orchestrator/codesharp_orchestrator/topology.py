@@ -46,6 +46,7 @@ def _on_gpus(actor, cpus: float, gpus: float):
 def create_actors(config: RunConfig, settings: dict[str, Any], url: str) -> Actors:
     import ray
 
+    # deferred: the sandbox pool imports JAX and Craftax
     from codesharp_sandbox.pool import SandboxPool
     from codesharp_sandbox.runner import SandboxLimits
 

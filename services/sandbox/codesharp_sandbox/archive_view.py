@@ -2,6 +2,7 @@
 
 import json
 
+from codesharp.clients.archive import ArchiveClient
 from codesharp.schemas.archive import ArchiveDocument, Graph
 
 PrerequisiteGraph = dict[int, list[int]]
@@ -28,8 +29,6 @@ def load(source: str, timeout_s: float = 30.0) -> PrerequisiteGraph:
     """From an archive service URL, an export file (``codesharp archive export``) or a
     ``/v1/graph`` JSON file."""
     if source.startswith(("http://", "https://")):
-        from codesharp.clients.archive import ArchiveClient
-
         with ArchiveClient(source, timeout=timeout_s) as client:
             return from_graph(client.graph())
     with open(source, encoding="utf-8") as handle:

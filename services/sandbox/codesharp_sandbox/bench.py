@@ -12,6 +12,7 @@ import statistics
 import time
 
 from codesharp.cli_options import add_json_option
+from codesharp.sharp.library import LIBRARY, library_sources
 
 
 def register(subparsers) -> None:
@@ -26,7 +27,7 @@ def register(subparsers) -> None:
 def measure(workers: int, checks: int, ray_address: str | None = None) -> dict:
     import ray
 
-    from codesharp.sharp.library import LIBRARY, library_sources
+    # deferred: the sandbox pool imports JAX and Craftax
     from codesharp_sandbox.pool import SandboxPool
 
     sources = [code for _, _, code in library_sources(LIBRARY)]

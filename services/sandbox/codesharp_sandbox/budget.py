@@ -16,7 +16,8 @@ import sys
 import time
 from importlib.metadata import version
 
-from codesharp.sharp.cost import CostBudget, EvaluationCost
+from codesharp.sharp.artifact import state_template
+from codesharp.sharp.cost import CostBudget, EvaluationCost, library_cost
 from codesharp.sharp.library import library_sources
 from codesharp_sandbox import states
 
@@ -86,8 +87,6 @@ def budget(rows: int, factor: float) -> CostBudget:
 
 
 def _measure(rows: int) -> EvaluationCost:
-    from codesharp.sharp.artifact import state_template
-    from codesharp.sharp.cost import library_cost
 
     return library_cost(rows, state_template())
 

@@ -142,6 +142,7 @@ def apply_limits(limits: dict) -> dict:
 
 
 def _warm_up(run_checks, batch, budget) -> None:
+    # deferred: nothing of the project loads before the isolation (step 2 above)
     from codesharp.sharp.library import SEEDS
 
     result = run_checks(SEEDS[0].to_code(0, {}), None, batch, budget)
@@ -157,6 +158,7 @@ def _write(message: dict) -> None:
 def main() -> None:
     states_fd, limits, hidden = int(sys.argv[1]), json.loads(sys.argv[2]), json.loads(sys.argv[3])
     isolation = isolate(hidden)
+    # deferred: nothing of the project loads before the isolation (step 2 above)
     from codesharp.sharp.cost import CostBudget
     from codesharp_sandbox import states
     from codesharp_sandbox.checks import run_checks

@@ -6,6 +6,7 @@ import sys
 
 from codesharp.cli_options import add_json_option
 from codesharp.config import DEFAULT_COST_FACTOR, DEFAULT_ROWS
+from codesharp_sandbox import archive_view
 
 
 def register(subparsers) -> None:
@@ -39,8 +40,8 @@ def register(subparsers) -> None:
 
 
 def check_command(args: argparse.Namespace) -> int:
-    from codesharp.sharp.acceptance import KEY_ENV  # imports JAX: not for --help
-    from codesharp_sandbox import archive_view
+    # deferred: JAX and Craftax load only when a check runs (not for --help)
+    from codesharp.sharp.acceptance import KEY_ENV
     from codesharp_sandbox.runner import SandboxLimits, SandboxRunner
 
     try:

@@ -17,6 +17,7 @@ from ray.util import ActorPool
 
 from codesharp.sharp.check_result import CheckResult
 from codesharp.sharp.cost import CostBudget
+from codesharp_sandbox import budget, states
 from codesharp_sandbox.runner import SandboxLimits, SandboxRunner
 
 
@@ -77,7 +78,6 @@ class SandboxPool:
     ):
         if size < 1:
             raise ValueError(f"a sandbox pool needs at least one worker, got {size}")
-        from codesharp_sandbox import budget, states
 
         limits = limits or SandboxLimits()
         path = states.ensure(states_path)  # once, here, not in every worker

@@ -22,6 +22,8 @@ import typing
 
 import numpy as np
 
+from codesharp.jax_cache import enable_persistent_cache
+
 RESETS = 4
 STEPPED = 4
 RANDOM_STEPS = 24
@@ -59,7 +61,7 @@ def generate(path: str) -> None:
     from craftax.craftax.game_logic import craftax_step
     from craftax.craftax_env import make_craftax_env_from_name
 
-    from codesharp.jax_cache import enable_persistent_cache
+    # deferred: with Craftax, only when states are generated
     from codesharp.sharp.wrapper import ENV_NAME
 
     enable_persistent_cache()

@@ -29,6 +29,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cache
 
+from codesharp.sharp.policy import restricted_namespace
+
 #: The name of the planner's policy-in-code, the same for every benchmark (it is embedded
 #: as the goal of the agent while the solver itself is the active skill).
 SOLVER_NAME = "BenchmarkSolver"
@@ -255,7 +257,6 @@ def select(names: str | None, extra: Sequence[Benchmark] = ()) -> list[Benchmark
 def predicate(expression: str) -> Callable:
     """``expression`` as a function of ``(prev, cur)`` (our own, trusted code), in the
     namespace skill code runs in."""
-    from codesharp.sharp.policy import restricted_namespace
 
     return eval(compile(f"lambda prev, cur: {expression}", "<milestone>", "eval"), restricted_namespace())  # noqa: S307
 

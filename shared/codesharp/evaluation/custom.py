@@ -18,6 +18,7 @@ import tomllib
 from pathlib import Path
 
 from codesharp.evaluation.benchmarks import ACCOMPLISHMENT, BENCHMARKS, KINDS, Benchmark, Milestone
+from codesharp.sharp.static_check import StaticRejection, validate_source
 
 NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 BENCHMARK_KEYS = {"name", "description", "milestone"}
@@ -105,7 +106,6 @@ def _milestone(table, where: str) -> Milestone:
 def _expression(text: str, where: str) -> str:
     """``text`` if it is one expression over ``prev`` and ``cur`` that the skills' static
     checker accepts."""
-    from codesharp.sharp.static_check import StaticRejection, validate_source
 
     try:
         ast.parse(text, mode="eval")

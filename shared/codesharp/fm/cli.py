@@ -5,6 +5,8 @@ import json
 import sys
 
 from codesharp.cli_options import add_json_option
+from codesharp.fm import parsers
+from codesharp.fm.parsers import ParseError
 from codesharp.schemas.fm import ROLES
 
 
@@ -22,7 +24,6 @@ def register(subparsers) -> None:
 
 
 def parse_answer(role: str, text: str, known: list[str] | None = None, parent_success: str | None = None):
-    from codesharp.fm import parsers
 
     if role == "proposer":
         return parsers.parse_proposals(text, known)
@@ -36,7 +37,6 @@ def parse_answer(role: str, text: str, known: list[str] | None = None, parent_su
 
 
 def parse_command(args: argparse.Namespace) -> int:
-    from codesharp.fm.parsers import ParseError
 
     try:
         text = sys.stdin.read() if args.file == "-" else open(args.file, encoding="utf-8", errors="replace").read()

@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field
 
 from codesharp.pseudocode import render_pseudocode
 from codesharp.schemas.fm import ConditionParsed
+from codesharp.sharp.library import library_sources
 
 
 @dataclass(frozen=True)
@@ -150,7 +151,6 @@ def context_from_specs(
     specs: Sequence, rates: dict[str, float] | None = None, failed: Sequence[FailedProposal] = ()
 ) -> ArchiveContext:
     """An archive context from library specs in archive order (indices 0..K-1)."""
-    from codesharp.sharp.library import library_sources
 
     rates = rates or {}
     skills = tuple(

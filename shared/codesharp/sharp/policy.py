@@ -231,6 +231,7 @@ ENUM_ATTRIBUTES = frozenset({"value"})
 
 def helper_names() -> frozenset[str]:
     """Public names of the helper library."""
+    # deferred: the helper library imports JAX and Craftax
     from codesharp.sharp import helpers
 
     return frozenset(helpers.__all__)
@@ -240,6 +241,7 @@ def enum_member_names() -> frozenset[str]:
     """Member names of the helper library's enums (``TREE``, ``COW``, ...)."""
     from enum import EnumMeta
 
+    # deferred: the helper library imports JAX and Craftax
     from codesharp.sharp import helpers
 
     names: set[str] = set()
@@ -317,6 +319,7 @@ def _facades() -> dict[str, Facade]:
     import jax
     import jax.numpy as jnp
 
+    # deferred: the helper library imports JAX and Craftax
     from codesharp.sharp import helpers
 
     jnp_facade = _facade(jnp, JNP_NAMES)

@@ -69,8 +69,9 @@ class Gate(nn.Module):
 
 class Block(nn.Module):
     """One layer: attention over the memory (or a ring) and the steps, then the MLP, each
-    behind a gate. Keys and values are kept heads first ([B, 2, H, S, D/H]), so that each
-    head's scores are one contiguous product over the positions."""
+    behind a gate. Keys and values are two arrays, each heads first ([B, H, S, D/H]), so
+    that each head's scores are one contiguous product over the positions and an acting
+    step reads them where they are (no slice of a joint array to copy)."""
 
     config: NetworkConfig
 
@@ -88,7 +89,7 @@ class Block(nn.Module):
         self.gate_mlp = Gate(cfg.gate_bias)
 
     def keys_values(self, x):
-        """[B, S, D] -> the keys and values [B, 2, H, S, D/H] of ``x``'s positions."""
+        """[B, S, D] -> (keys, values), each [B, H, S, D/H], of ``x``'s positions."""
         return self._by_head(self.key_value(self.ln_attention(x)))
 
     def __call__(self, x, memory, mask, distance):
@@ -96,28 +97,29 @@ class Block(nn.Module):
         themselves. The memory's keys and values and the steps' own are attended apart, so
         no copy of the memory's M positions is made to append the steps'."""
         normed = self.ln_attention(x)
-        memory_kv, new_kv = self.keys_values(memory), self._by_head(self.key_value(normed))
+        (memory_k, memory_v), (new_k, new_v) = self.keys_values(memory), self._by_head(self.key_value(normed))
         q = self._queries(normed)
         scores = jnp.concatenate(
-            [jnp.einsum("bhtd,bhsd->bhts", q, memory_kv[:, 0]), jnp.einsum("bhtd,bhsd->bhts", q, new_kv[:, 0])], axis=-1
+            [jnp.einsum("bhtd,bhsd->bhts", q, memory_k), jnp.einsum("bhtd,bhsd->bhts", q, new_k)], axis=-1
         )
         weights = self._weights(scores, mask, distance)
         memory_size = memory.shape[1]
-        attended = jnp.einsum("bhts,bhsd->bhtd", weights[..., :memory_size], memory_kv[:, 1]) + jnp.einsum(
-            "bhts,bhsd->bhtd", weights[..., memory_size:], new_kv[:, 1]
+        attended = jnp.einsum("bhts,bhsd->bhtd", weights[..., :memory_size], memory_v) + jnp.einsum(
+            "bhts,bhsd->bhtd", weights[..., memory_size:], new_v
         )
         return self._after_attention(x, attended)
 
-    def attend(self, x, ring, mask, distance):
-        """One acting step: ``x`` [B, 1, D] attending over ``ring`` [B, 2, H, S, D/H], the
-        keys and values of the memory with the step's own already written in."""
+    def attend(self, x, keys, values, mask, distance):
+        """One acting step: ``x`` [B, 1, D] attending over the ring's ``keys`` and
+        ``values`` [B, H, S, D/H], the memory's with the step's own already written in."""
         q = self._queries(self.ln_attention(x))
-        weights = self._weights(jnp.einsum("bhtd,bhsd->bhts", q, ring[:, 0]), mask, distance)
-        return self._after_attention(x, jnp.einsum("bhts,bhsd->bhtd", weights, ring[:, 1]))
+        weights = self._weights(jnp.einsum("bhtd,bhsd->bhts", q, keys), mask, distance)
+        return self._after_attention(x, jnp.einsum("bhts,bhsd->bhtd", weights, values))
 
-    def _by_head(self, kv):  # [B, S, 2 * qkv] -> [B, 2, H, S, D/H]
+    def _by_head(self, kv):  # [B, S, 2 * qkv] -> ([B, H, S, D/H], [B, H, S, D/H])
         cfg = self.config
-        return kv.reshape(*kv.shape[:2], 2, cfg.num_heads, cfg.qkv_dim // cfg.num_heads).transpose(0, 2, 3, 1, 4)
+        kv = kv.reshape(*kv.shape[:2], 2, cfg.num_heads, cfg.qkv_dim // cfg.num_heads)
+        return kv[:, :, 0].transpose(0, 2, 1, 3), kv[:, :, 1].transpose(0, 2, 1, 3)
 
     def _queries(self, normed):  # [B, T, D] -> [B, H, T, D/H]
         cfg = self.config
@@ -143,7 +145,7 @@ class Rings(flax.struct.PyTreeNode):
 
     memory: jax.Array  # [L, B, M+1, D] layer inputs
     valid: jax.Array  # [B, M+1] slots of the current episode
-    cache: jax.Array  # [L, B, 2, H, M+1, D/H] their keys and values under the rollout's parameters
+    cache: tuple  # per layer (keys, values) [B, H, M+1, D/H] under the rollout's parameters
     cursor: jax.Array  # the slot the next step writes: the oldest
 
 
@@ -159,8 +161,8 @@ class ActorCritic(nn.Module):
     and the layer inputs [L, B, T, D] that extend the memory. The training pass attends
     over ``memory`` [L, B, M, D] (``memory_valid`` [B, M]) and the steps; an acting step
     (T = 1) attends over ``rings`` instead and also returns the rings' cache with its own
-    keys and values written in. With ``inputs`` None: the keys and values
-    [L, B, 2, H, M, D/H] of ``memory``."""
+    keys and values written in. With ``inputs`` None: per layer the (keys, values)
+    [B, H, M, D/H] of ``memory``."""
 
     config: NetworkConfig
     num_actions: int
@@ -170,7 +172,7 @@ class ActorCritic(nn.Module):
         cfg = self.config
         blocks = [Block(cfg, name=f"block{layer}") for layer in range(cfg.num_layers)]
         if inputs is None:
-            return jnp.stack([block.keys_values(memory[layer]) for layer, block in enumerate(blocks)])
+            return tuple(block.keys_values(memory[layer]) for layer, block in enumerate(blocks))
         x = nn.relu(nn.Dense(cfg.d_model, name="encoder")(inputs))
         layer_inputs = []
         if rings is None:
@@ -183,13 +185,15 @@ class ActorCritic(nn.Module):
             slots = rings.valid.shape[1]
             mask = written_valid(rings.valid, starts[:, 0], rings.cursor)[:, None]  # [B, 1, M+1]
             distance = ((rings.cursor - jnp.arange(slots)) % slots)[None]  # [1, M+1]: 0 is the step itself
-            cache = rings.cache
+            cache = []
             for layer, block in enumerate(blocks):
                 layer_inputs.append(x)
-                cache = jax.lax.dynamic_update_slice(
-                    cache, block.keys_values(x)[None], (layer, 0, 0, 0, rings.cursor, 0)
+                keys, values = (
+                    jax.lax.dynamic_update_slice_in_dim(ring, step, rings.cursor, axis=2)
+                    for ring, step in zip(rings.cache[layer], block.keys_values(x), strict=True)
                 )
-                x = block.attend(x, cache[layer], mask, distance)
+                cache.append((keys, values))
+                x = block.attend(x, keys, values, mask, distance)
         hidden = nn.LayerNorm(name="ln_out")(x)
         actor = nn.Dense(self.num_actions, kernel_init=nn.initializers.orthogonal(0.01), name="policy")(
             nn.relu(nn.Dense(cfg.d_model, name="policy_hidden")(hidden))
@@ -199,7 +203,7 @@ class ActorCritic(nn.Module):
         )
         if rings is None:
             return actor, critic[..., 0], jnp.stack(layer_inputs)
-        return actor, critic[..., 0], jnp.stack(layer_inputs), cache
+        return actor, critic[..., 0], jnp.stack(layer_inputs), tuple(cache)
 
 
 def empty_memory(config: NetworkConfig, batch: int) -> tuple[jax.Array, jax.Array]:
@@ -217,15 +221,17 @@ def open_rings(net: ActorCritic, params, memory, memory_valid) -> Rings:
     pad = lambda a, axis: jnp.concatenate(  # noqa: E731
         [a, jnp.zeros_like(jax.lax.slice_in_dim(a, 0, 1, axis=axis))], axis=axis
     )
-    cache = net.apply(params, None, memory)
-    return Rings(pad(memory, 2), pad(memory_valid, 1), pad(cache, 4), jnp.asarray(memory.shape[2], jnp.int32))
+    cache = jax.tree.map(lambda a: pad(a, 2), net.apply(params, None, memory))
+    return Rings(pad(memory, 2), pad(memory_valid, 1), cache, jnp.asarray(memory.shape[2], jnp.int32))
 
 
 def remember(rings: Rings, cache, layer_inputs, starts) -> Rings:
     """The rings after an acting step: ``cache`` (the network's, the step written in), the
     step's ``layer_inputs`` [L, B, 1, D] written over the oldest slot, validity after an
     episode start (``starts`` [B]), the next cursor."""
-    memory = jax.lax.dynamic_update_slice_in_dim(rings.memory, layer_inputs, rings.cursor, axis=2)
+    memory = rings.memory
+    for layer, written in enumerate(layer_inputs):  # layer by layer: each write in place
+        memory = jax.lax.dynamic_update_slice(memory, written[None], (layer, 0, rings.cursor, 0))
     return Rings(
         memory, written_valid(rings.valid, starts, rings.cursor), cache, (rings.cursor + 1) % rings.valid.shape[1]
     )

@@ -46,13 +46,6 @@ def skill_by_name(session: Session, name: str) -> Skill:
     return skill
 
 
-def _elite(session: Session, skill: Skill) -> SkillVersion:
-    version = session.scalar(select(SkillVersion).where(SkillVersion.skill_id == skill.id, SkillVersion.is_elite))
-    if version is None:  # pragma: no cover - every skill is created with an elite
-        raise Conflict(f"skill {skill.name!r} has no elite version")
-    return version
-
-
 def version_by_number(session: Session, skill: Skill, number: int) -> SkillVersion:
     version = session.scalar(
         select(SkillVersion).where(SkillVersion.skill_id == skill.id, SkillVersion.number == number)
@@ -309,7 +302,7 @@ def add_version(session: Session, name: str, data: s.VersionCreate) -> tuple[s.V
     _check_links(session, data)
     parent = version_by_number(session, skill, data.parent_version) if data.parent_version else None
     if data.origin == s.SkillOrigin.mutation:
-        reference = parent or _elite(session, skill)
+        reference = parent or skill.elite
         if data.success_condition.strip() != reference.success_condition.strip():
             raise Invalid(
                 f"a mutation must keep the success condition of version {reference.number} "
@@ -378,7 +371,7 @@ def record_success_rates(session: Session, rates: Iterable[s.SuccessRateIn]) -> 
     for position, rate in enumerate(rates, start=1):
         try:
             skill = skill_by_name(session, rate.skill)
-            version = version_by_number(session, skill, rate.version) if rate.version else _elite(session, skill)
+            version = version_by_number(session, skill, rate.version) if rate.version else skill.elite
         except NotFound as missing:
             raise Invalid(f"rate {position}: {missing.message}") from None
         if (
@@ -444,5 +437,10 @@ def get_embedding(session: Session, name: str) -> s.EmbeddingPublic:
 
 
 def list_embeddings(session: Session) -> list[s.EmbeddingPublic]:
-    query = select(SkillEmbedding).join(Skill, SkillEmbedding.skill_id == Skill.id).order_by(Skill.index)
+    query = (
+        select(SkillEmbedding)
+        .join(SkillEmbedding.skill)
+        .options(contains_eager(SkillEmbedding.skill))  # the join that orders them also loads their skills
+        .order_by(Skill.index)
+    )
     return [s.EmbeddingPublic.model_validate(row) for row in session.scalars(query)]

@@ -35,7 +35,7 @@ class LoopState:
     actors: Actors | None
     archive: Any
     embedder: Any  # codesharp_learner.embed.SkillEmbedder
-    key: bytes
+    key: str
     seed: int = 0
     report: Callable[[dict[str, Any]], None] = ignore  # progress events
     log: Callable[[int, dict[str, float]], None] = ignore  # TensorBoard scalars at an env step

@@ -10,12 +10,13 @@ import orjson
 from archive_data import skill
 
 from codesharp_archive.crud import skills as skill_rows
+from codesharp_archive.crud.skill_page import RenderedSkills, skill_page_json
 from codesharp_archive.db import make_engine
 from codesharp_archive.store import Store, _Batch
 
 
 def _names(session) -> list[str]:
-    return [item.name for item in skill_rows.list_skills(session)["items"]]
+    return [item["name"] for item in orjson.loads(skill_page_json(session, RenderedSkills()))["items"]]
 
 
 def _read(store: Store) -> tuple[int, list[str]]:

@@ -13,6 +13,7 @@ from starlette.middleware.trustedhost import TrustedHostMiddleware
 from codesharp import __version__
 from codesharp.logs import configure
 from codesharp_archive.crud import common
+from codesharp_archive.crud.skill_page import RenderedSkills
 from codesharp_archive.db import make_engine
 from codesharp_archive.routes import records, skills, system
 from codesharp_archive.security import GuardMiddleware, NonceLedger
@@ -84,6 +85,7 @@ def create_app(settings: ArchiveSettings) -> FastAPI:
     )
     app.state.engine = engine
     app.state.store = store
+    app.state.rendered_skills = RenderedSkills()
     app.state.token = settings.token.get_secret_value() if settings.token else None
     app.state.required_key_id = settings.require_key_id
     _install_error_handlers(app)

@@ -18,7 +18,6 @@ from codesharp.pseudocode import render_pseudocode
 from codesharp.schemas import archive as s
 from codesharp_archive import graph as dag
 from codesharp_archive.crud.common import (
-    DEFAULT_PAGE_SIZE,
     Conflict,
     Invalid,
     NotFound,
@@ -74,30 +73,25 @@ def _answer(session: Session, schema, row, version: SkillVersion, artifacts: boo
     return answer if artifacts or answer.artifact is None else answer.model_copy(update={"artifact": None})
 
 
-def list_skills(
-    session: Session,
-    *,
-    category: str | None = None,
-    iteration: int | None = None,
-    max_iteration: int | None = None,
-    cursor: str | None = None,
-    limit: int = DEFAULT_PAGE_SIZE,
-    artifacts: bool = False,
-) -> dict[str, Any]:
-    """One page of skills ordered by index, each with its elite version (keyset paging)."""
-    elite = contains_eager(Skill.elite)
-    query = (
-        select(Skill)
-        .join(SkillVersion, (SkillVersion.skill_id == Skill.id) & SkillVersion.is_elite)
-        .options(elite.undefer(SkillVersion.artifact) if artifacts else elite)
-    )
+def listed_skills(
+    query, *, category: str | None = None, iteration: int | None = None, max_iteration: int | None = None
+):
+    """``query`` (over skills) joined with each skill's elite version and filtered as the
+    skill list is."""
+    query = query.join(SkillVersion, (SkillVersion.skill_id == Skill.id) & SkillVersion.is_elite)
     if category is not None:
         query = query.where(Skill.category == category)
     if iteration is not None:
         query = query.where(Skill.iteration == iteration)
     if max_iteration is not None:
         query = query.where(Skill.iteration <= max_iteration)
-    return keyset_page(session, query, Skill.index, cursor, limit, s.SkillPublic.model_validate)
+    return query
+
+
+def listed_skill_query(artifacts: bool = False, **filters: Any):
+    """The skills of the list, each loaded with its elite version (and its artifact, if asked)."""
+    elite = contains_eager(Skill.elite)
+    return listed_skills(select(Skill), **filters).options(elite.undefer(SkillVersion.artifact) if artifacts else elite)
 
 
 def get_skill(session: Session, name: str, artifacts: bool = False) -> s.SkillPublic:
@@ -145,7 +139,16 @@ def _resolve_prerequisites(session: Session, skill_name: str, conditions: Sequen
     return [found[c.prerequisite] for c in conditions]
 
 
+def _version_with_code(session: Session, skill: Skill, code: str) -> SkillVersion | None:
+    """The skill's version whose code has ``code``'s content hash (a resent write), if any."""
+    return session.scalar(
+        select(SkillVersion).where(SkillVersion.skill_id == skill.id, SkillVersion.content_hash == content_hash(code))
+    )
+
+
 def _check_acyclic(session: Session, skill_name: str, prerequisites: Sequence[str]) -> None:
+    if not prerequisites:  # a cycle through the skill needs one of its own edges
+        return
     cycle = dag.cycle_through(elite_graph(session), skill_name, prerequisites)
     if cycle is not None:
         raise Conflict(
@@ -218,8 +221,7 @@ def create_skill(session: Session, data: s.SkillCreate) -> tuple[s.SkillPublic, 
     bump_revision(session)
     existing = session.scalar(select(Skill).where(Skill.name == data.name))
     if existing is not None:
-        code_hash = content_hash(data.version.code)
-        if any(v.content_hash == code_hash for v in existing.versions):
+        if _version_with_code(session, existing, data.version.code) is not None:
             return skill_public(session, existing), False
         raise Conflict(
             f"a skill named {data.name!r} already exists with different code; add a version "
@@ -293,10 +295,8 @@ def add_version(session: Session, name: str, data: s.VersionCreate) -> tuple[s.V
     """Add a version to a skill. Returns (version, created)."""
     bump_revision(session)
     skill = skill_by_name(session, name)
-    code_hash = content_hash(data.code)
-    for existing in skill.versions:
-        if existing.content_hash == code_hash:
-            return version_public(session, existing), False
+    if (existing := _version_with_code(session, skill, data.code)) is not None:
+        return version_public(session, existing), False
     prerequisites = _resolve_prerequisites(session, name, data.conditions)
     _check_acyclic(session, name, [p.name for p in prerequisites])
     _check_links(session, data)
@@ -309,7 +309,7 @@ def add_version(session: Session, name: str, data: s.VersionCreate) -> tuple[s.V
                 f"unchanged: expected {reference.success_condition!r}, got "
                 f"{data.success_condition!r}"
             )
-    number = max(v.number for v in skill.versions) + 1
+    number = session.scalar(select(func.max(SkillVersion.number)).where(SkillVersion.skill_id == skill.id)) + 1
     version = new_version(session, skill, data, prerequisites, number=number, parent=parent)
     session.flush()
     _record_initial_rate(session, skill, version, data.initial_rate)

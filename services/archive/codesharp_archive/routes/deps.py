@@ -72,14 +72,22 @@ def created(response: Response, content: T, was_created: bool) -> T:
 async def cached_json(
     request: Request, store: Store, model: Any, fn: Callable[..., Any], *args: Any, **kwargs: Any
 ) -> Response:
-    """Answer a read from the revision-keyed cache, with an ETag (304 when unchanged).
+    """Answer a read from the revision-keyed cache, with an ETag (304 when unchanged): the
+    answer of ``fn`` validated as ``model`` and rendered as JSON.
 
     The calling route is ``async``: a cached answer is served without a worker thread."""
     adapter = _adapter(model)
-    key = (request.url.path, request.url.query)
-    revision, body = await store.read_cached(
-        key, lambda data: adapter.dump_json(adapter.validate_python(data)), fn, *args, **kwargs
+    return await cached_body(
+        request, store, lambda data: adapter.dump_json(adapter.validate_python(data)), fn, *args, **kwargs
     )
+
+
+async def cached_body(
+    request: Request, store: Store, render: Callable[[Any], bytes], fn: Callable[..., Any], *args: Any, **kwargs: Any
+) -> Response:
+    """:func:`cached_json` for an answer that ``render`` turns into the JSON body."""
+    key = (request.url.path, request.url.query)
+    revision, body = await store.read_cached(key, render, fn, *args, **kwargs)
     etag = f'W/"{revision}-{zlib.crc32(repr(key).encode()):08x}"'
     if etag in request.headers.get("if-none-match", ""):
         return Response(status_code=304, headers={"ETag": etag})

@@ -5,6 +5,7 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Query, Request, Response
 
 from codesharp.schemas import archive as s
+from codesharp_archive.crud import skill_page
 from codesharp_archive.crud import skills as skill_rows
 from codesharp_archive.routes.deps import (
     DEFAULT_LIMIT,
@@ -12,6 +13,7 @@ from codesharp_archive.routes.deps import (
     Limit,
     StoreDep,
     Writer,
+    cached_body,
     cached_json,
     created,
     require_certificates,
@@ -37,11 +39,12 @@ async def list_skills(
     artifacts: Artifacts = False,
 ):
     """Skills ordered by index, each with its elite version; page with ``next_cursor``."""
-    return await cached_json(
+    return await cached_body(
         request,
         store,
-        s.SkillPage,
-        skill_rows.list_skills,
+        bytes,
+        skill_page.skill_page_json,
+        request.app.state.rendered_skills,
         category=category,
         iteration=iteration,
         max_iteration=max_iteration,

@@ -12,7 +12,6 @@ answers every request that arrived while the previous query ran.
 import asyncio
 import threading
 import weakref
-from collections import OrderedDict
 from collections.abc import Callable, Hashable, Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -23,6 +22,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from codesharp_archive.crud import common
 from codesharp_archive.db import WRITE_OPTION, make_sessionmaker
+from codesharp_archive.lru import LRUCache
 
 # How long the SQLite probe, which runs on the event loop, waits for a lock before the
 # revision is read the slow way (in a worker thread, with the full busy timeout).
@@ -38,8 +38,7 @@ class Store:
         self.engine = engine
         self.factory: sessionmaker[Session] = make_sessionmaker(engine)
         self.revisions = RevisionProbe(engine, lambda: self.read(common.revision))
-        self._cache: OrderedDict[Hashable, CacheEntry] = OrderedDict()
-        self._cache_entries = cache_entries
+        self._cache = LRUCache(cache_entries)
         self._lock = threading.Lock()
         self._key_locks = [threading.Lock() for _ in range(64)]
         self._writes_in_flight = 0
@@ -77,17 +76,12 @@ class Store:
                 # processes never give different answers the same label (and ETag).
                 session.connection(execution_options=_snapshot_option(self.engine))
                 entry = (common.revision(session), render(fn(session, *args, **kwargs)))
-            with self._lock:
-                self._cache[key] = entry
-                self._cache.move_to_end(key)
-                while len(self._cache) > self._cache_entries:
-                    self._cache.popitem(last=False)
+            self._cache.put(key, entry)
             return entry
 
     def _cached(self, key: Hashable, revision: int) -> CacheEntry | None:
         """The cached entry for ``key`` if it is at least as new as ``revision``."""
-        with self._lock:
-            hit = self._cache.get(key)
+        hit = self._cache.get(key)
         return hit if hit is not None and hit[0] >= revision else None
 
     def read(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:

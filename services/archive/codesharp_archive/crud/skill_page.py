@@ -12,8 +12,6 @@ only the skills whose tuple is not kept are read as ORM rows and rendered, and t
 their JSON joined. Its bytes equal the whole page's rendering (a test compares them).
 """
 
-import threading
-from collections import OrderedDict
 from typing import Any
 
 import orjson
@@ -24,6 +22,7 @@ from sqlalchemy.orm import Session
 from codesharp.schemas import archive as s
 from codesharp_archive.crud.common import DEFAULT_PAGE_SIZE, decode_cursor, encode_cursor
 from codesharp_archive.crud.skills import listed_skill_query, listed_skills
+from codesharp_archive.lru import LRUCache
 from codesharp_archive.models import Skill, SkillVersion
 
 ElitePosition = tuple[int, int, float | None, str | None]
@@ -32,31 +31,11 @@ _ITEM = TypeAdapter(s.SkillPublic)
 _LISTED_STATE = (Skill.index, Skill.id, SkillVersion.id, SkillVersion.success_rate, SkillVersion.quarantine_reason)
 
 
-class RenderedSkills:
-    """Listed skills' JSON by elite state, the ``entries`` most recently used (thread-safe:
-    pages render in worker threads)."""
+class RenderedSkills(LRUCache):
+    """Listed skills' JSON by elite state, the ``entries`` most recently used."""
 
     def __init__(self, entries: int = 2048):
-        self._items: OrderedDict[ElitePosition, bytes] = OrderedDict()
-        self._entries = entries
-        self._lock = threading.Lock()
-
-    def __len__(self) -> int:
-        return len(self._items)
-
-    def get(self, state: ElitePosition) -> bytes | None:
-        with self._lock:
-            item = self._items.get(state)
-            if item is not None:
-                self._items.move_to_end(state)
-            return item
-
-    def put(self, state: ElitePosition, item: bytes) -> None:
-        with self._lock:
-            self._items[state] = item
-            self._items.move_to_end(state)
-            while len(self._items) > self._entries:
-                self._items.popitem(last=False)
+        super().__init__(entries)
 
 
 def skill_page_json(
@@ -82,11 +61,10 @@ def skill_page_json(
     next_cursor = encode_cursor(rows[limit - 1].index) if len(rows) > limit else None
     states: list[ElitePosition] = [tuple(row[1:]) for row in rows[:limit]]
     items = {state: item for state in states if not artifacts and (item := rendered.get(state)) is not None}
-    missing = [state[0] for state in states if state not in items]
+    missing = {state[0]: state for state in states if state not in items}  # by skill id
     if missing:
-        for skill in session.scalars(listed_skill_query(artifacts).where(Skill.id.in_(missing))).unique():
-            elite = skill.elite
-            state = (skill.id, elite.id, elite.success_rate, elite.quarantine_reason)
+        for skill in session.scalars(listed_skill_query(artifacts).where(Skill.id.in_(list(missing)))).unique():
+            state = missing[skill.id]  # read in the same snapshot as the page's query
             items[state] = _ITEM.dump_json(s.SkillPublic.model_validate(skill))
             if not artifacts:
                 rendered.put(state, items[state])

@@ -30,3 +30,18 @@ def skill(
 def add_seed(client) -> None:
     for name in SEED_NAMES:
         client.create_skill(skill(name, category="Navigation"))
+
+
+def learnability_test() -> s.Learnability:
+    """A candidate's learnability test: 0 of 64 before training, 19 of 64 after."""
+    before = {"successes": 0, "trials": 64, "rate": 0.0, "low": 0.0, "high": 0.06}
+    after = {"successes": 19, "trials": 64, "rate": 19 / 64, "low": 0.2, "high": 0.42}
+    return s.Learnability(
+        before=before,
+        after=after,
+        while_training=after,
+        rule=s.LearnabilityRule.rate,
+        horizon=300,
+        training_steps=32768,
+        measurement_steps=4096,
+    )

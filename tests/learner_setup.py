@@ -61,6 +61,8 @@ def tiny_run_config(**learner):
                 "zero_shot_episodes": 8,
                 "zero_shot_max_steps": 20,
                 "learnability_episodes": 1,
+                "learnability_timeout": 32,
+                "learnability_measure_episodes": 8,
                 **learner,
             }
         ),

@@ -40,7 +40,9 @@ target_timeout = 48
 reset_pool = 2
 [learner]
 checkpoint_every = 4
-learnability_episodes = 3
+learnability_episodes = 2
+learnability_timeout = 48
+learnability_measure_episodes = 16
 zero_shot_episodes = 16
 zero_shot_max_steps = 32
 tau_learn = 0.0

@@ -3,8 +3,9 @@
 import threading
 
 import pytest
-from archive_data import SEED_NAMES, add_seed, skill, version
+from archive_data import SEED_NAMES, add_seed, learnability_test, skill, version
 from conftest import TOKEN, live_archive
+from pydantic import ValidationError
 
 from codesharp.clients.archive import ArchiveError
 from codesharp.hashing import content_hash
@@ -368,7 +369,11 @@ def test_a_skill_from_a_proposal_accepts_it_in_the_same_write(client):
     undecided: creating the skill accepts it (and a retry changes nothing)."""
     add_seed(client)
     made = client.create_proposal(s.ProposalCreate(client_key="it1/p0", iteration=1, name="MineWood"))
-    client.update_proposal(made.id, s.ProposalUpdate(learnability_rate=0.3))
+    test = learnability_test()
+    client.update_proposal(made.id, s.ProposalUpdate(learnability_rate=0.3, learnability=test))
+    assert client.list_proposals().items[0].learnability == test  # what the test measured, as it was written
+    with pytest.raises(ValidationError):  # a rate outside [0, 1] never reaches the archive
+        s.Learnability.model_validate({**test.model_dump(), "after": {**test.after.model_dump(), "rate": 1.5}})
     from_proposal = s.SkillCreate(
         name="MineWood",
         category="Crafting",
@@ -524,6 +529,7 @@ def test_export_import_round_trip_across_backends(client, other_db_url):
     client.create_proposal(
         s.ProposalCreate(client_key="p", iteration=1, name="MineWood", status=s.ProposalStatus.accepted)
     )
+    client.update_proposal(client.list_proposals().items[0].id, s.ProposalUpdate(learnability=learnability_test()))
     client.upsert_iteration(
         s.IterationUpsert(number=1, phase=s.IterationPhase.done, status=s.IterationStatus.completed)
     )
@@ -538,4 +544,5 @@ def test_export_import_round_trip_across_backends(client, other_db_url):
         assert target.get_embedding("MineWood").vector == [1.0, 2.0]
         assert len(target.list_success_rates("MineWood").items) == 1
         assert len(target.list_proposals().items) == 1 and len(target.list_iterations().items) == 1
+        assert target.list_proposals().items[0].learnability == learnability_test()
         assert [n.model_dump() for n in target.graph().nodes] == [n.model_dump() for n in client.graph().nodes]

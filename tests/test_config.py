@@ -41,6 +41,8 @@ def test_paper_preset_is_tables_6_to_8():
         loop.repairs,
     ) == (100, 10, 15, 10, 5, 2, 3)
     assert paper.learner.learnability_episodes == 5  # Table 6: proposal evaluation episodes
+    for preset in PRESETS.values():  # §2.5: a target times out after 300 steps
+        assert preset.learner.learnability_timeout == 300 and preset.learner.learnability_measure_episodes >= 64
 
 
 def test_demo_preset_is_small():

@@ -9,9 +9,10 @@ import pytest
 from sharp_states import reset_state
 from test_fm_roles import grow
 
-from codesharp.fm.composer import Fact, composed_frontier, compositions, facts_of, normalised
+from codesharp.fm.composer import Fact, composed_frontier, compositions, facts_of
 from codesharp.fm.context import context_from_specs
 from codesharp.fm.offline import OfflineBackend
+from codesharp.fm.retry import failure_key, normalised
 from codesharp.fm.roles import Roles
 from codesharp.sharp.library import LIBRARY, SEEDS, library_by_name
 
@@ -40,20 +41,20 @@ def test_compositions_are_new_and_their_prerequisites_come_from_the_archive():
         normalised(s.success_condition) for s in LIBRARY
     }
     seeds = context_from_specs(SEEDS).summary()
-    assert "Collect3Wood" not in {s.name for s in composed_frontier(seeds, set(), set())}  # after mining one wood
+    assert "Collect3Wood" not in {s.name for s in composed_frontier(seeds)}  # after mining one wood
     seeds = context_from_specs((*SEEDS, library["MineWood"])).summary()
-    first = {s.name: s for s in composed_frontier(seeds, set(), set())}
+    first = {s.name: s for s in composed_frontier(seeds)}
     assert "Collect3Wood" in first and [c.prerequisite for c in first["Collect3Wood"].conditions] == ["FindTree"]
     assert "CraftDiamondPickaxe" not in first  # nothing archived yet gives diamonds or a table
-    whole = {s.name: s for s in composed_frontier(context_from_specs(LIBRARY).summary(), set(), set())}
+    whole = {s.name: s for s in composed_frontier(context_from_specs(LIBRARY).summary())}
     assert [c.prerequisite for c in whole["CraftDiamondPickaxe"].conditions] == [
         "MineWood",
         "MineDiamond",
         "PlaceCraftingTable",
     ]
-    # What failed is not proposed again, by name or by success condition.
-    avoided = composed_frontier(seeds, {"Collect3Wood"}, {normalised("cur.inventory.wood >= 2")})
-    assert not {"Collect3Wood", "Collect2Wood"} & {s.name for s in avoided}
+    # A failure not to be repeated yet is left out by its success condition, whatever its name.
+    avoided = composed_frontier(seeds, {failure_key("AnyName", "cur.inventory.wood >= 2")})
+    assert "Collect2Wood" not in {s.name for s in avoided} and "Collect3Wood" in {s.name for s in avoided}
 
 
 def test_the_library_mode_proposes_only_library_skills():

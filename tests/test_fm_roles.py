@@ -183,15 +183,18 @@ def test_offline_planner_maps_milestones_to_archive_skills_in_order():
     )
     assert plan.accepted and "class BenchmarkSolver" in plan.code
     program = load_trusted_skill(plan.code)
-    assert program.parent_skill_index == 500 and len(program.cond_fns) == 2  # iron milestones uncovered
+    # The iron milestones are uncovered: the solver approaches each through the deepest archived
+    # skill on the way to it (a partial chain), never leaving the agent on an untrained goal.
+    assert program.parent_skill_index == 500 and len(program.cond_fns) == 5
     indices = context.indices()
     assert [fn((None, None))[0] for fn in program.prereq_fns] == [
         indices["CraftWoodPickaxe"],
-        indices["CraftStonePickaxe"],
+        *[indices["CraftStonePickaxe"]] * 4,
     ]
     assert "cur.inventory.pickaxe >= 1" in plan.code and "jnp.any(cur.inventory.armour >= 1)" in plan.code
     assert (
-        "uncovered: ['craft_iron_pickaxe', 'craft_iron_sword', 'craft_iron_armour']" in plan.transcript[-1]["content"]
+        "approached through: [('craft_iron_pickaxe', 'CraftStonePickaxe'), ('craft_iron_sword', 'CraftStonePickaxe'), "
+        "('craft_iron_armour', 'CraftStonePickaxe')]" in plan.transcript[-1]["content"]
     )
     prompt = plan.request.messages[-1]["content"]
     assert "Craft the iron tools" in prompt and "5. craft_iron_armour" in prompt and "[8] CraftStonePickaxe" in prompt

@@ -99,7 +99,8 @@ def test_hot_swap_keeps_parameters_optimiser_memory_and_worlds(trained):
 
 
 def test_evaluations(trained):
-    from codesharp_learner.evaluator import AgentSnapshot, RateResult, accepts, learnability, prepare
+    from codesharp.schemas.archive import Learnability, MeasuredRate
+    from codesharp_learner.evaluator import AgentSnapshot, learnability, measurement_seed, prepare, zero_shot
     from codesharp_learner.programs import Layout, ProgramCache
 
     wood = trained.skills[1]
@@ -109,8 +110,27 @@ def test_evaluations(trained):
     lake = certified_seed("FindLake", index=3)
     goals = np.eye(2, 384, 2, dtype=np.float32)
     results = trained.learnability([table, lake], goals, seed=1)
-    assert len(results) == 2 and all(isinstance(r, RateResult) and r.trials >= 4 for r in results)
-    assert accepts(trained.config, RateResult.of(1, 10)) and not accepts(trained.config, RateResult.of(0, 10))
+    config, learner = trained.config, trained.config.learner
+    updates = config.updates_for_episodes(learner.learnability_episodes)
+    for r in results:
+        assert isinstance(r, Learnability) and r.horizon == learner.learnability_timeout
+        assert r.before.trials == r.after.trials == learner.learnability_measure_episodes
+        assert r.while_training.trials >= config.env.num_envs  # every environment attempted it in training
+        assert r.training_steps == updates * config.ppo.rollout * config.env.num_envs and r.measurement_steps > 0
+        assert r.accepted == (r.after.rate > learner.tau_learn or r.after.low > r.before.high)
+    # "before" is the agent's own rate on the measurement worlds: its zero-shot rate there.
+    programs = trained.cache.get(Layout.of(trained.skills, trained.goals, list(zip([table, lake], goals, strict=True))))
+    for candidate, r in zip([table, lake], results, strict=True):
+        (measured,) = zero_shot(
+            config,
+            programs,
+            trained.snapshot(),
+            [candidate],
+            measurement_seed(1),
+            learner.learnability_measure_episodes,
+            learner.learnability_timeout,
+        )
+        assert r.before == MeasuredRate(**measured.as_dict())
     with pytest.raises(ValueError, match="not in this layout"):
         trained.zero_shot([table], seed=5)
 
@@ -313,3 +333,19 @@ def test_a_learner_that_dies_between_its_checkpoint_and_its_report_duplicates_no
         for skill in skills:
             assert len(client.list_success_rates(skill.name).items) == 1
         again.close()
+
+
+def test_learnability_accepts_on_the_rate_after_training_or_on_significant_progress():
+    import dataclasses
+
+    from codesharp.schemas.archive import LearnabilityRule
+    from codesharp_learner.evaluator import RateResult, accepts
+
+    config = tiny_run_config()  # tau_learn 0.05
+    none, two, ten = RateResult.of(0, 64), RateResult.of(2, 64), RateResult.of(10, 64)
+    assert accepts(config, none, ten) == LearnabilityRule.rate
+    assert accepts(config, ten, ten) == LearnabilityRule.rate  # learnt already: the rate decides, not the gain
+    assert accepts(config, none, two) is None  # 3 % after training, within the noise of 0 before
+    strict = dataclasses.replace(config, learner=dataclasses.replace(config.learner, tau_learn=0.5))
+    assert accepts(strict, none, RateResult.of(20, 64)) == LearnabilityRule.progress  # 31 %, far above 0
+    assert accepts(strict, RateResult.of(15, 64), RateResult.of(20, 64)) is None  # within the noise

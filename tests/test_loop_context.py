@@ -48,32 +48,39 @@ def _fill(client) -> None:
         )
 
 
-def _context(url: str):
+def read_context(url: str, iteration: int = 12):
+    """The loop's archive context at ``iteration``, read from the archive at ``url``."""
+
     async def read():
         async with AsyncArchiveClient(url, TOKEN, attempts=2) as archive:
-            return await context(LoopState(load_config(), None, archive, None, key=b"k" * 32), 12)
+            return await context(LoopState(load_config(), None, archive, None, key=b"k" * 32), iteration)
 
     return asyncio.run(read())
 
 
+def proposer_prompt(context, category: str = "Combat") -> str:
+    """The proposer's prompt on ``context`` (its failure sections only)."""
+    return render(
+        "proposer.txt",
+        environment="",
+        category=category,
+        repertoire="",
+        success_rates="{}",
+        failed=context.failed_text(),
+        unimplementable=context.unimplementable_text(),
+    )
+
+
 def test_the_proposer_sees_the_newest_learnability_failures_apart_from_unimplementable_ones(client, archive):
     _fill(client)
-    context = _context(archive.url)
+    context = read_context(archive.url)
     newest = [f"Unlearnable{i}" for i in range(PER_STATUS - 1, PER_STATUS - 1 - CONTEXT_FAILED, -1)]
     assert [f.name for f in context.failed] == newest
     assert context.failed[0].rate == pytest.approx((PER_STATUS - 1) / 1000)
     assert [f.name for f in context.unimplementable] == [
         f"Broken{i}" for i in range(PER_STATUS - 1, PER_STATUS - 1 - CONTEXT_UNIMPLEMENTABLE, -1)
     ]
-    prompt = render(
-        "proposer.txt",
-        environment="",
-        category="Combat",
-        repertoire="",
-        success_rates="{}",
-        failed=context.failed_text(),
-        unimplementable=context.unimplementable_text(),
-    )
+    prompt = proposer_prompt(context)
     failed, unimplementable = prompt.split("FAILED PROPOSALS")[1].split("PROPOSALS WHOSE CODE NEVER PASSED")
     assert f"Unlearnable{PER_STATUS - 1} (Combat): idea {PER_STATUS - 1}" in failed
     assert "learnability rate 0.10: below the threshold" in failed and "Broken" not in failed

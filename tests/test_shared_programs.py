@@ -65,12 +65,13 @@ def test_learnability_on_the_shared_program_equals_the_separate_program(setup):
     program = compile_certified(archive + candidates, KEY, ROWS)  # the separate program: exactly these skills
     env = SharpEnv(program, dataclasses.replace(config.env, open_ended=False))
     fns = make_train(config.network, config.ppo, env, 384, config.schedule_updates())
-    updates = math.ceil(config.learner.learnability_episodes * config.env.target_timeout / config.ppo.rollout)
-    state = fns.init(jax.random.PRNGKey(4), program.tables(), env.mode((2,)), goals[:3], agent.params, agent.opt_state)
+    updates = config.updates_for_episodes(config.learner.learnability_episodes)
+    mode = env.mode((2,), timeout=config.learner.learnability_timeout)
+    state = fns.init(jax.random.PRNGKey(4), program.tables(), mode, goals[:3], agent.params, agent.opt_state)
     _, metrics = jax.jit(repeated(fns.update, updates))(state)
     separate = (int(np.asarray(metrics.successes)[:, 2].sum()), int(np.asarray(metrics.attempts)[:, 2].sum()))
-    assert (shared[0].successes, shared[0].trials) == separate
-    assert separate[1] >= config.env.num_envs * config.learner.learnability_episodes // 2
+    assert (shared[0].while_training.successes, shared[0].while_training.trials) == separate
+    assert separate[1] >= config.env.num_envs
 
 
 def _separate_zero_shot(config, archive, version, agent, seed: int) -> float:

@@ -169,13 +169,24 @@ class LearnerConfig:
     """Updates between orbax checkpoints (one is also written at every archive swap)."""
     keep_checkpoints: int = 3
     tau_learn: float = 0.05
-    """Learnability threshold: a candidate is accepted when the copy of the agent trained on
-    it completes it in more than this share of its attempts. 5 %: a skill the agent cannot
-    reach (impossible or buggy code) scores 0, while one it starts to learn within a few
-    episodes is already above it; higher values would reject hard but sound skills."""
+    """Learnability threshold: a candidate is accepted when the copy of the agent, after
+    training on it, completes it in more than this share of its measured attempts (or shows
+    progress: see :func:`codesharp_learner.evaluator.accepts`). 5 %: a skill the agent
+    cannot reach (impossible or buggy code) scores 0, while one it starts to learn is
+    already above it; higher values would reject hard but sound skills."""
     learnability_episodes: int = 5
-    """Episodes (of at most ``env.target_timeout`` steps, the candidate as fixed target)
-    the copy trains for (Table 6: proposal evaluation episodes)."""
+    """Episodes of ``env.episode_length`` steps in every environment that a candidate's copy
+    of the agent trains for, the candidate every environment's fixed target (each attempt
+    at most ``learnability_timeout`` steps, then a fresh world). Our reading of Table 6:
+    its 5 proposal evaluation episodes and its 10 training episodes per iteration count
+    the same episodes, so with ``loop.judge_keep`` = 2 candidates the test of an
+    iteration's candidates costs as many environment steps as its training epoch."""
+    learnability_timeout: int = 300
+    """Steps an attempt at a candidate may take in the learnability test, in its training
+    and in its measurements (§2.5's target timeout)."""
+    learnability_measure_episodes: int = 64
+    """Fresh worlds (the same ones before and after) on which the copy's success on the
+    candidate is measured before training (the zero-shot rate) and after it."""
     zero_shot_episodes: int = 256
     zero_shot_max_steps: int = 300
     tensorboard: bool = True
@@ -188,6 +199,8 @@ class LearnerConfig:
                 self.checkpoint_every,
                 self.keep_checkpoints,
                 self.learnability_episodes,
+                self.learnability_timeout,
+                self.learnability_measure_episodes,
                 self.zero_shot_episodes,
                 self.zero_shot_max_steps,
             )
@@ -360,8 +373,9 @@ DEMO = RunConfig(
     network=NetworkConfig(num_layers=1, num_heads=4, d_model=64, qkv_dim=64, mlp_dim=64, memory=16),
     ppo=PPOConfig(rollout=32, epochs=4, minibatches=4, learning_rate=3e-4, final_learning_rate=3e-5, entropy=0.01),
     env=SharpEnvConfig(num_envs=64, episode_length=512, target_timeout=100, reset_pool=8),
-    # learnability: a copy of the agent per candidate on all 64 environments, 2 attempts each (128 per candidate)
-    learner=LearnerConfig(checkpoint_every=25, learnability_episodes=2, zero_shot_episodes=64, zero_shot_max_steps=100),
+    # learnability: a copy of the agent per candidate trains one episode (512 steps) in all 64
+    # environments, attempts of up to 300 steps, then is measured on 64 fresh worlds
+    learner=LearnerConfig(checkpoint_every=25, learnability_episodes=1, zero_shot_episodes=64, zero_shot_max_steps=100),
     loop=LoopConfig(iterations=6, training_episodes=1, mutation_start=3, proposals=4, mutations=2),
     # no periodic benchmark evaluation during the demo (the paper preset evaluates every 10th
     # iteration); `codesharp eval` scores the finished run

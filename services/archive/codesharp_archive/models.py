@@ -249,6 +249,7 @@ class Proposal(Base):
     error: Mapped[str | None] = mapped_column(Text)
     reason: Mapped[str | None] = mapped_column(Text)
     learnability_rate: Mapped[float | None] = mapped_column(Float)
+    learnability: Mapped[dict[str, Any] | None] = mapped_column(JSON)  # rates before/after the copy trained
     quarantine_reason: Mapped[str | None] = mapped_column(Text)  # the skill it became was quarantined
     mismatch: Mapped[list[Any] | None] = mapped_column(JSON)  # where its certified code says otherwise
     skill_id: Mapped[int | None] = mapped_column(ForeignKey("skills.id"))

@@ -250,6 +250,7 @@ def _parse(model, record: Any, kind: str, position: int, fields=None):
 
 
 class _ImportedProposal(s.ProposalCreate):
+    learnability: s.Learnability | None = None
     quarantine_reason: s.Text | None = None
     mismatch: list[s.Text] | None = None
 

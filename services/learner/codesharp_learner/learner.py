@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from codesharp.config import RunConfig, config_dict
-from codesharp.schemas.archive import CheckpointCreate, SuccessRateIn
+from codesharp.schemas.archive import CheckpointCreate, Learnability, SuccessRateIn
 from codesharp.sharp.certified import CertifiedSkill, with_stand_ins
 from codesharp_learner.checkpoint import Checkpoints
 from codesharp_learner.evaluator import AgentSnapshot, RateResult, covering, learnability, zero_shot
@@ -303,7 +303,7 @@ class Learner:
         programs = self.cache.get(covering(layout or self.layout, agent, variants))
         return zero_shot(self.config, programs, agent, variants, seed, episodes, max_steps)
 
-    def learnability(self, candidates: Sequence[CertifiedSkill], goals: np.ndarray, seed: int) -> list[RateResult]:
+    def learnability(self, candidates: Sequence[CertifiedSkill], goals: np.ndarray, seed: int) -> list[Learnability]:
         layout = Layout.of(self.skills, self.goals, list(zip(candidates, goals, strict=True)))
         return learnability(self.config, self.cache.get(layout), self.snapshot(), candidates, seed)
 

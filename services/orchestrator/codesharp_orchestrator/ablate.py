@@ -211,5 +211,5 @@ async def _ablate(settings, config, variants, benchmarks, updates: int, args, ur
                             f"{args.seed}/{result.episodes}/{result.max_steps}",
                         )
                     )
-                    show(f"[{variant}] " + table(result, planned.coverage))
+                    show(f"[{variant}] " + table(result, planned.coverage, planned.targets))
     return out

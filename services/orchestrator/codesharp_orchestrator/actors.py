@@ -30,6 +30,7 @@ from codesharp.fm.offline import OfflineBackend
 from codesharp.fm.roles import OpenAIBackend, Roles
 from codesharp.jax_cache import CompileLog, enable_persistent_cache
 from codesharp.logs import configure
+from codesharp.schemas.archive import Learnability
 from codesharp.sharp.check_result import CheckResult
 from codesharp_orchestrator.evaluation import plan_solver
 
@@ -151,13 +152,12 @@ class EvaluatorActor:
 
         prepare(self.config, self.programs.get(layout), like)
 
-    def learnability(self, agent, layout, candidates, seed: int) -> list[dict[str, Any]]:
+    def learnability(self, agent, layout, candidates, seed: int) -> list[Learnability]:
         # deferred: JAX and Flax, only in the evaluator actor's process
-        from codesharp_learner.evaluator import accepts, covering, learnability
+        from codesharp_learner.evaluator import covering, learnability
 
         programs = self.programs.get(covering(layout, agent, candidates))
-        results = learnability(self.config, programs, agent, candidates, seed)
-        return [{**r.as_dict(), "accepted": accepts(self.config, r)} for r in results]
+        return learnability(self.config, programs, agent, candidates, seed)
 
     def benchmark(self, agent, solver, solver_goal, benchmark: str, seed: int):
         """``agent`` on ``benchmark`` with ``solver`` as its fixed target (a BenchmarkResult)."""

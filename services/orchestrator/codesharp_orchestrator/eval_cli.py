@@ -467,7 +467,7 @@ class _Evaluation:
             results[benchmark.name] = result
             await self.record(planned, result, meta, len(agent.skills), f"{fm['backend']}/{fm.get('model') or ''}")
             if not args.json:
-                progress.write(table(result, planned.coverage))
+                progress.write(table(result, planned.coverage, planned.targets))
         out = summary(results, meta["step"])
         out["benchmarks"].update({name: {"error": error} for name, error in errors.items()})
         return out

@@ -14,13 +14,15 @@ from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from codesharp.evaluation.benchmarks import SOLVER_NAME, Benchmark
+from codesharp.evaluation.benchmarks import SOLVER_NAME, Benchmark, Milestone
 from codesharp.evaluation.matching import Coverage, cover
 from codesharp.evaluation.scoring import BenchmarkResult
 from codesharp.fm.context import ArchiveContext, ArchiveSkill
+from codesharp.fm.parsers import same_expression
 from codesharp.fm.roles import Roles
 from codesharp.schemas import evaluations as ev
 from codesharp.schemas.fm import ConditionParsed
+from codesharp.sharp.code_facts import code_facts
 from codesharp_orchestrator.baseline import CODESHARP
 
 Check = Callable[[str], Awaitable[dict[str, Any]]]
@@ -38,6 +40,8 @@ class PlannedSolver:
     error: str | None = None
     coverage: list[Coverage] = field(default_factory=list)
     planner: dict[str, Any] = field(default_factory=dict)
+    targets: list[str | None] = field(default_factory=list)
+    """Per milestone, the skill the solver hands it to (:func:`solver_targets`)."""
 
     @property
     def ok(self) -> bool:
@@ -106,6 +110,7 @@ async def plan_solver(
             benchmark, error=impl.error or "the planner gave no usable solver", coverage=coverage, planner=planner
         )
     planner["prerequisites"] = list(impl.check.prerequisites)  # the skills (indices) the solver chains
+    names = {s.index: s.name for s in context.skills}
     return PlannedSolver(
         benchmark,
         code=impl.code,
@@ -113,7 +118,20 @@ async def plan_solver(
         artifact=impl.check.artifact,
         coverage=coverage,
         planner=planner,
+        targets=solver_targets(impl.check.source or impl.code, impl.check.prerequisites, names, benchmark.milestones),
     )
+
+
+def solver_targets(
+    code: str, prerequisites: Sequence[int], names: dict[int, str], milestones: Sequence[Milestone]
+) -> list[str | None]:
+    """Per milestone, the skill of the solver's first condition that tests the milestone's
+    state condition (its prerequisite as the sandbox traced it), None where none does."""
+    pairs = list(zip(code_facts(code).conditions, prerequisites, strict=False))
+    return [
+        next((names.get(i) for e, i in pairs if e is not None and same_expression(e, m.state)), None)
+        for m in milestones
+    ]
 
 
 def evaluation_record(
@@ -159,11 +177,18 @@ def evaluation_record(
             for m in result.milestones
         ],
         reached_at=[list(episode) for episode in result.reached_at],
-        coverage=[ev.MilestoneCoverage(milestone=c.milestone, skill=c.skill, score=c.score) for c in coverage],
+        coverage=[
+            ev.MilestoneCoverage(milestone=c.milestone, skill=c.skill, score=c.score, target=target)
+            for c, target in zip(coverage, _padded(planned.targets if planned else [], len(coverage)), strict=True)
+        ],
         solver_code=code,
         solver_certificate=certificate,
         planner=planner,
     )
+
+
+def _padded(items: list, length: int) -> list:
+    return (items + [None] * length)[:length]
 
 
 def summary(results: dict[str, BenchmarkResult], checkpoint_step: int, agent: str = CODESHARP) -> dict[str, Any]:
@@ -187,9 +212,13 @@ def summary(results: dict[str, BenchmarkResult], checkpoint_step: int, agent: st
     }
 
 
-def table(result: BenchmarkResult, coverage: Sequence[Coverage] = ()) -> str:
-    """A Table 2-5 style text table of one benchmark's milestones."""
-    skills = {c.milestone: c.skill for c in coverage}
+def table(result: BenchmarkResult, coverage: Sequence[Coverage] = (), targets: Sequence[str | None] = ()) -> str:
+    """A Table 2-5 style text table of one benchmark's milestones, each with the skill that
+    covers it or, for an uncovered one, the skill the solver approached it through."""
+    skills = {
+        c.milestone: c.skill or (f"{target} (stand-in)" if target else None)
+        for c, target in zip(coverage, _padded(list(targets), len(coverage)), strict=True)
+    }
     rows = [
         f"{result.benchmark}: score {result.score:.2f} (geometric mean {result.score_unfloored:.2f}), "
         f"{result.episodes} episodes x {result.max_steps} steps"

@@ -18,12 +18,12 @@ the FMs are not shown achievements (:mod:`codesharp.fm.envdesc` removes them), a
 offline stand-in plays by the same rules.
 """
 
-import ast
 import re
-from collections.abc import Iterator, Sequence
+from collections.abc import Collection, Iterator, Sequence
 from dataclasses import dataclass
 from functools import cache
 
+from codesharp.fm.retry import failure_key, normalised
 from codesharp.sharp.library import (
     CRAFT,
     DOWN_LADDER_CLOSE,
@@ -40,14 +40,6 @@ from codesharp.sharp.skill import ConditionSpec, SkillSpec
 _LEVEL = re.compile(r"cur\.player_level\s*==\s*(\d)")
 LEVEL_NAMES = {0: "Overworld", 1: "Dungeon", 2: "GnomishMines", 3: "Sewers", 4: "Vaults"}
 TIERED = frozenset({"pickaxe", "sword"})  # a tier is reached once; a material accumulates
-
-
-def normalised(expression: str) -> str:
-    """An expression's syntax tree as text: equal for the same condition written differently."""
-    try:
-        return ast.dump(ast.parse(expression.strip(), mode="eval"))
-    except SyntaxError:
-        return " ".join(expression.split())
 
 
 @dataclass(frozen=True)
@@ -495,15 +487,18 @@ def resolve(composition: Composition, archived: Sequence[Provider]) -> SkillSpec
     )
 
 
-def composed_frontier(archive: Sequence[dict], avoid_names: set[str], avoid_successes: set[str]) -> list[SkillSpec]:
+def composed_frontier(archive: Sequence[dict], blocked: Collection[str] = ()) -> list[SkillSpec]:
     """The compositions the archive can support now, apart from what it holds (by name or
-    success condition) and what is to be avoided (failed proposals)."""
+    success condition) and the failed proposals not to be repeated yet (``blocked``: their
+    :func:`~codesharp.fm.retry.failure_key`)."""
     archived = providers(archive)
-    taken = {s["name"] for s in archive} | avoid_names
-    successes = {normalised(s["success_condition"]) for s in archive} | avoid_successes
+    taken = {s["name"] for s in archive}
+    successes = {normalised(s["success_condition"]) for s in archive}
     found = []
     for composition in compositions():
         if composition.name in taken or normalised(composition.success_condition) in successes:
+            continue
+        if failure_key(composition.name, composition.success_condition) in blocked:
             continue
         spec = resolve(composition, archived)
         if spec is not None:

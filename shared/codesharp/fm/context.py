@@ -2,9 +2,10 @@
 failed proposals, as plain data that both prompt rendering and the offline backend use."""
 
 import json
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 
+from codesharp.fm.retry import RetryVerdict, failure_key, verdict
 from codesharp.pseudocode import render_pseudocode
 from codesharp.schemas.fm import ConditionParsed
 from codesharp.sharp.library import library_sources
@@ -75,7 +76,8 @@ class ArchiveSkill:
 @dataclass(frozen=True)
 class FailedProposal:
     """A proposal that did not join the archive: ``reason`` says why, ``rate`` is its
-    learnability rate where the learnability test ran."""
+    learnability rate where the learnability test ran, ``prerequisite_rates`` the agent's
+    success rates of its prerequisites when it was proposed (in ``iteration``)."""
 
     name: str
     category: str
@@ -83,6 +85,12 @@ class FailedProposal:
     success_condition: str
     reason: str
     rate: float | None = None
+    iteration: int = 0
+    prerequisite_rates: Mapping[str, float | None] = field(default_factory=dict)
+
+    @property
+    def key(self) -> str:
+        return failure_key(self.name, self.success_condition)
 
 
 @dataclass(frozen=True)
@@ -90,13 +98,16 @@ class ArchiveContext:
     """What the FM roles are told of the archive. ``failed`` are the proposals the agent
     could not learn (Algorithm 1's failed set), newest first; ``unimplementable`` are
     proposals whose code never passed the sandbox, newest first: those ideas did not fail
-    as skills, and the proposer sees them apart from the failed set."""
+    as skills, and the proposer sees them apart from the failed set. ``failure_counts``
+    counts every failure of the run by :func:`~codesharp.fm.retry.failure_key` (both kinds;
+    the lists hold only the newest); without it the lists are counted."""
 
     skills: tuple[ArchiveSkill, ...]
     failed: tuple[FailedProposal, ...] = ()
     iteration: int = 0
     extra: dict = field(default_factory=dict)
     unimplementable: tuple[FailedProposal, ...] = ()
+    failure_counts: Mapping[str, int] = field(default_factory=dict)
 
     @property
     def names(self) -> list[str]:
@@ -120,23 +131,60 @@ class ArchiveContext:
     def success_rates(self) -> str:
         return json.dumps({s.name: None if s.success_rate is None else round(s.success_rate, 3) for s in self.skills})
 
+    def rates(self) -> dict[str, float | None]:
+        return {s.name: s.success_rate for s in self.skills}
+
+    def retries(self) -> dict[str, RetryVerdict]:
+        """For each failed group of proposals (by :func:`~codesharp.fm.retry.failure_key`),
+        whether it may be proposed again now (:mod:`codesharp.fm.retry`)."""
+        newest: dict[str, FailedProposal] = {}
+        counted: dict[str, int] = {}
+        for f in self.failed + self.unimplementable:
+            if f.key not in newest or f.iteration > newest[f.key].iteration:
+                newest[f.key] = f
+            counted[f.key] = counted.get(f.key, 0) + 1
+        rates, counts = self.rates(), {key: max(self.failure_counts.get(key, 0), n) for key, n in counted.items()}
+        return {
+            key: verdict(counts[key], f.iteration, f.prerequisite_rates, rates, self.iteration)
+            for key, f in newest.items()
+        }
+
+    def retry_note(self, name: str, success_condition: str) -> str | None:
+        """Why a proposal that repeats a failure may be tried again (None: it repeats none)."""
+        key = failure_key(name, success_condition)
+        found = self.retries().get(key)
+        if found is None:
+            return None
+        return f"{'retry' if found.allowed else 'repeat not yet allowed'} of a failed proposal: {found.reason}"
+
     def failed_text(self, limit: int = 30) -> str:
-        """The newest ``limit`` learnability failures, with their rates."""
+        """The newest ``limit`` learnability failures, with their rates and whether each may
+        be proposed again."""
+        retries = self.retries()
         return _proposal_lines(
             self.failed[:limit],
-            lambda f: f"learnability rate {f.rate:.2f}: {f.reason}" if f.rate is not None else f.reason,
+            lambda f: _with_retry(
+                f"learnability rate {f.rate:.2f}: {f.reason}" if f.rate is not None else f.reason, retries[f.key]
+            ),
         )
 
     def unimplementable_text(self, limit: int = 15) -> str:
         """The newest ``limit`` proposals whose code never passed the sandbox, with the first
         line of the error."""
+        retries = self.retries()
         return _proposal_lines(
             self.unimplementable[:limit],
-            lambda f: f.reason.strip().splitlines()[0][:300] if f.reason.strip() else "no code",
+            lambda f: _with_retry(
+                f.reason.strip().splitlines()[0][:300] if f.reason.strip() else "no code", retries[f.key]
+            ),
         )
 
     def summary(self) -> list[dict]:
         return [s.summary() for s in self.skills]
+
+
+def _with_retry(outcome: str, retry: RetryVerdict) -> str:
+    return f"{outcome} | {'MAY BE PROPOSED AGAIN' if retry.allowed else 'do not repeat yet'}: {retry.reason}"
 
 
 def _proposal_lines(proposals: Sequence[FailedProposal], outcome: Callable[[FailedProposal], str]) -> str:

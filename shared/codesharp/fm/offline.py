@@ -9,10 +9,11 @@ repair loop all run on them:
 
 - proposer: a frontier skill of the sampled category, preferring shallow levels (another
   category when the sampled one has no frontier left). In the ``library`` mode the frontier
-  is the library's skills whose prerequisites are all archived (not failed twice); in the
-  default ``generative`` mode it also holds the skills :mod:`codesharp.fm.composer` builds
-  from Craftax's vocabulary on what the archive's skills achieve, apart from any whose
-  name or success condition failed;
+  is the library's skills whose prerequisites are all archived; in the default
+  ``generative`` mode it also holds the skills :mod:`codesharp.fm.composer` builds from
+  Craftax's vocabulary on what the archive's skills achieve. A failed proposal returns to
+  the frontier when :mod:`codesharp.fm.retry` allows it (its prerequisites grew, or a
+  cool-down passed; a bounded number of times);
 - implementor: the template code of the proposal; on a first attempt it sometimes (a
   seeded ``defect_rate``) writes Python ``and`` on traced values, which the sandbox
   rejects, and fixes it when the error comes back, so the repair loop is exercised;
@@ -25,7 +26,8 @@ repair loop all run on them:
   Efficiency orders conditions by prerequisite depth, Simplicity drops a redundant
   condition, Hyperparameters raises a count threshold), never touching the success condition;
 - planner: maps each milestone, in order, to the archive skill whose success condition best
-  matches it (uncovered milestones are left out and named).
+  matches it, an uncovered one to the deepest archived skill on the library's way to it
+  (a partial chain: never a goal the agent did not train on).
 """
 
 import ast
@@ -33,14 +35,14 @@ import json
 import random
 import re
 import time
-from collections import Counter
 from functools import cache
 from typing import Any
 
 from codesharp.evaluation.benchmarks import Milestone
-from codesharp.evaluation.matching import cover
+from codesharp.evaluation.chains import chain_targets
 from codesharp.fm.client import Completion, Recorder, request_key
-from codesharp.fm.composer import composed_frontier, named_level, normalised
+from codesharp.fm.composer import composed_frontier, named_level
+from codesharp.fm.retry import failure_key, normalised
 from codesharp.fm.roles import RoleRequest
 from codesharp.schemas.archive import FMCallCreate
 from codesharp.sharp.library import LIBRARY
@@ -179,36 +181,41 @@ class OfflineBackend:
         archive = payload["archive"]
         frontier = self._frontier(payload)
         if not frontier:
-            return "Every skill I know is already in the archive or failed twice; I have no proposal.", "frontier empty"
+            return (
+                "Every skill I know is already in the archive or failed too recently; I have no proposal.",
+                "frontier empty",
+            )
         category, levels = payload["category"], _levels(archive)
         pool = [s for s in frontier if s.category == category] or frontier
         pool.sort(key=lambda s: (_spec_level(s, levels), len(s.prerequisites), s.name))
         spec = rng.choices(pool[:3], weights=[3, 2, 1][: len(pool[:3])])[0]
         new = "" if spec.name in knowledge_base() else ", composed"
+        retry = payload.get("retries", {}).get(failure_key(spec.name, spec.success_condition))
         reasoning = (
             f"Frontier of {len(frontier)} skills; {len(pool)} candidates for {category}; "
-            f"chose {spec.name} (level {_spec_level(spec, levels)}{new})."
+            f"chose {spec.name} (level {_spec_level(spec, levels)}{new})"
+            + (f"; it failed before and may be tried again: {retry}." if retry else ".")
         )
         return proposal_text(spec, reasoning), reasoning
 
     def _frontier(self, payload: dict[str, Any]) -> list[SkillSpec]:
-        """The library's skills whose prerequisites are archived (not failed twice), and in
-        the generative mode the compositions the archive supports (none that failed)."""
+        """The library's skills whose prerequisites are archived, and in the generative mode
+        the compositions the archive supports; neither any failed proposal that may not be
+        proposed again yet (:mod:`codesharp.fm.retry`)."""
         archive = payload["archive"]
         names = {s["name"] for s in archive}
         successes = {normalised(s["success_condition"]) for s in archive}
-        failed = Counter(payload.get("failed", []) + payload.get("unimplementable", []))
+        blocked = set(payload.get("blocked", []))
         frontier = [
             spec
             for spec in knowledge_base().values()
             if spec.name not in names
             and normalised(spec.success_condition) not in successes
             and all(p in names for p in spec.prerequisites)
-            and failed[spec.name] < 2
+            and failure_key(spec.name, spec.success_condition) not in blocked
         ]
         if self.proposer == "generative":
-            avoided = {normalised(x) for x in payload.get("failed_success_conditions", [])}
-            frontier += composed_frontier(archive, set(failed), avoided)
+            frontier += composed_frontier(archive, blocked)
         return frontier
 
     # -- implementors --------------------------------------------------------------------
@@ -419,20 +426,25 @@ class OfflineBackend:
     # -- planner -------------------------------------------------------------------------
     def _planner(self, payload: dict[str, Any], rng: random.Random) -> tuple[str, str]:
         """Each milestone mapped, in order, to the archive skill whose success condition
-        best matches it (:func:`codesharp.evaluation.matching.cover`); its condition is the
-        milestone's state condition. Uncovered milestones get no condition (and are named
-        in the reasoning); the success condition is the last milestone's predicate."""
+        best matches it (:func:`codesharp.evaluation.matching.cover`), or where none does to
+        the deepest archived skill on the way to it (a partial chain,
+        :func:`codesharp.evaluation.chains.chain_targets`), so the agent only ever pursues
+        goals it trained on; its condition is the milestone's state condition. The success
+        condition is the last milestone's predicate."""
         milestones = [Milestone(m["name"], "", m["predicate"], m["state"]) for m in payload["milestones"]]
         if not milestones:
             return "There are no milestones to plan for.", "no milestones"
-        coverage = cover(milestones, payload["archive"])
+        targets = chain_targets(milestones, payload["archive"])
         conditions = [
-            {"condition": m.state, "prerequisite": c.skill}
-            for m, c in zip(milestones, coverage, strict=True)
-            if c.skill is not None
+            {"condition": m.state, "prerequisite": target}
+            for m, (_, target) in zip(milestones, targets, strict=True)
+            if target is not None
         ]
-        uncovered = [c.milestone for c in coverage if c.skill is None]
-        reasoning = f"milestones -> {[(c.milestone, c.skill) for c in coverage]}; uncovered: {uncovered or 'none'}"
+        stand_ins = [(c.milestone, target) for c, target in targets if c.skill is None]
+        reasoning = (
+            f"milestones -> {[(c.milestone, c.skill) for c, _ in targets]}; "
+            f"uncovered, approached through: {stand_ins or 'none'}"
+        )
         text, _ = self._write_class(
             "BenchmarkSolver",
             "Benchmark",

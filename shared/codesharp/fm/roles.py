@@ -202,14 +202,12 @@ class Roles:
             failed=context.failed_text(),
             unimplementable=context.unimplementable_text(),
         )
+        retries = context.retries()
         payload = {
             "category": category,
             "archive": context.summary(),
-            "failed": [f.name for f in context.failed],
-            "unimplementable": [f.name for f in context.unimplementable],
-            "failed_success_conditions": [
-                f.success_condition for f in context.failed + context.unimplementable if f.success_condition
-            ],
+            "blocked": sorted(key for key, v in retries.items() if not v.allowed),
+            "retries": {key: v.reason for key, v in retries.items() if v.allowed},
         }
         try:
             completion = await self._ask(RoleRequest("proposer", _messages(prompt), payload, slot, iteration))

@@ -340,6 +340,44 @@ class Graph(BaseModel):
 # ------------------------------------------------------------------------ proposals
 
 
+class LearnabilityRule(StrEnum):
+    """What accepted a candidate in its learnability test."""
+
+    rate = "rate"
+    """The copy's success rate after training is above ``learner.tau_learn``."""
+    progress = "progress"
+    """The copy's rate after training is significantly above the agent's before it: the
+    Wilson interval after training lies wholly above the one before."""
+
+
+class MeasuredRate(RequestModel):
+    """``successes`` of ``trials`` attempts, with the 95 % Wilson interval [low, high]."""
+
+    rate: Rate
+    successes: BigCount
+    trials: BigCount
+    low: Rate
+    high: Rate
+
+
+class Learnability(RequestModel):
+    """A candidate's learnability test (paper §2.3, learning progress): the agent's success
+    on fresh worlds before a copy of it trains on the candidate (its zero-shot rate), the
+    copy's on the same worlds after, and what the copy achieved while it trained."""
+
+    before: MeasuredRate
+    after: MeasuredRate
+    while_training: MeasuredRate
+    rule: LearnabilityRule | None = Field(description="What accepted it; null: it was not learnable.")
+    horizon: Count = Field(description="Steps an attempt could take (learner.learnability_timeout).")
+    training_steps: BigCount = Field(description="Environment steps the copy trained.")
+    measurement_steps: BigCount = Field(description="Environment steps of the two measurements.")
+
+    @property
+    def accepted(self) -> bool:
+        return self.rule is not None
+
+
 class ProposalCreate(RequestModel):
     client_key: ClientKey | None = None
     iteration: Count
@@ -360,6 +398,7 @@ class ProposalUpdate(RequestModel):
     error: Text | None = None
     reason: Text | None = None
     learnability_rate: Rate | None = None
+    learnability: Learnability | None = None
     skill: SkillName | None = Field(default=None, description="The skill it became, if accepted.")
     mismatch: list[Annotated[str, Field(max_length=2000)]] | None = Field(
         default=None, max_length=64, description="Where the certified code differs from the proposal's text."
@@ -379,6 +418,9 @@ class ProposalPublic(PublicModel):
     error: str | None
     reason: str | None
     learnability_rate: float | None
+    learnability: Learnability | None = Field(
+        default=None, description="The learnability test: rates before and after the copy trained, and the rule."
+    )
     quarantine_reason: str | None = Field(default=None, description="Set when the skill it became was quarantined.")
     mismatch: list[str] = Field(
         default=[],

@@ -38,11 +38,14 @@ class MilestoneRate(RequestModel):
 
 
 class MilestoneCoverage(RequestModel):
-    """The archive skill whose success condition best matches a milestone (None: none)."""
+    """The archive skill whose success condition best matches a milestone (None: none), and
+    the skill the solver hands the milestone to (``target``: the covering skill, a stand-in
+    on the way to an uncovered milestone, or None where the solver tests no condition for it)."""
 
     milestone: MilestoneName
     skill: SkillName | None = None
     score: Rate = 0.0
+    target: SkillName | None = None
 
 
 AgentName = Annotated[

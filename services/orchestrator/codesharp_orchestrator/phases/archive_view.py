@@ -3,6 +3,7 @@ proposals), the elite versions that programs can run with their goal embeddings,
 seed skills the archive starts from (paper §3)."""
 
 import asyncio
+from collections import Counter
 
 import numpy as np
 
@@ -24,37 +25,43 @@ async def context(state: LoopState, iteration: int) -> ArchiveContext:
     skills = [
         ArchiveSkill.from_public(p) async for p in state.archive.iter_skills(limit=500) if p.quarantine_reason is None
     ]  # the FMs build only on what programs can run
+    failed, counts = await failures(state, UNLEARNABLE, CONTEXT_FAILED)
+    unimplementable, more = await failures(state, UNIMPLEMENTABLE, CONTEXT_UNIMPLEMENTABLE)
     return ArchiveContext(
         skills=tuple(sorted(skills, key=lambda k: k.index)),
         iteration=iteration,
-        failed=await newest(state, UNLEARNABLE, CONTEXT_FAILED),
-        unimplementable=await newest(state, UNIMPLEMENTABLE, CONTEXT_UNIMPLEMENTABLE),
+        failed=failed,
+        unimplementable=unimplementable,
+        failure_counts=dict(Counter(counts) + Counter(more)),
     )
 
 
-async def newest(state: LoopState, statuses: tuple[s.ProposalStatus, ...], count: int) -> tuple[FailedProposal, ...]:
-    """The newest ``count`` proposals with one of ``statuses`` (each listed newest first)."""
-    found = []
+def failed_proposal(p: s.ProposalPublic, status: s.ProposalStatus) -> FailedProposal:
+    """A failed proposal record as the FMs read it (its prerequisites' rates from its payload)."""
+    return FailedProposal(
+        p.name,
+        p.category,
+        p.description,
+        p.payload.get("success_condition", ""),
+        p.reason or p.error or status.value,
+        p.learnability_rate,
+        p.iteration,
+        dict(p.payload.get("prerequisite_rates") or {}),
+    )
+
+
+async def failures(
+    state: LoopState, statuses: tuple[s.ProposalStatus, ...], count: int
+) -> tuple[tuple[FailedProposal, ...], Counter]:
+    """The newest ``count`` proposals with one of ``statuses`` (newest first), and how many
+    of the run's proposals with them failed, by :func:`~codesharp.fm.retry.failure_key`."""
+    found, counts = [], Counter()
     for status in statuses:
-        taken = 0
-        async for p in state.archive.iter_proposals(status=status.value, order=s.Order.desc.value, limit=count):
-            found.append(
-                (
-                    p.id,
-                    FailedProposal(
-                        p.name,
-                        p.category,
-                        p.description,
-                        p.payload.get("success_condition", ""),
-                        p.reason or p.error or status.value,
-                        p.learnability_rate,
-                    ),
-                )
-            )
-            taken += 1
-            if taken == count:
-                break
-    return tuple(f for _, f in sorted(found, key=lambda pair: -pair[0])[:count])
+        async for p in state.archive.iter_proposals(status=status.value, order=s.Order.desc.value, limit=500):
+            failed = failed_proposal(p, status)
+            counts[failed.key] += 1
+            found.append((p.id, failed))
+    return tuple(f for _, f in sorted(found, key=lambda pair: -pair[0])[:count]), counts
 
 
 async def certified_archive(state: LoopState):

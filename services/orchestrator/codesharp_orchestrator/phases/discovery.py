@@ -29,6 +29,19 @@ async def _update(state: LoopState, record, **fields) -> None:
     await state.archive.update_proposal(record.id, s.ProposalUpdate(**fields))
 
 
+def proposal_payload(proposal, context: ArchiveContext) -> dict[str, Any]:
+    """What a proposal record keeps besides its fields: the proposal, its prerequisites'
+    success rates now (a later retry is judged against them), and, when it repeats a failed
+    proposal, why that may be tried again (:mod:`codesharp.fm.retry`)."""
+    rates = context.rates()
+    payload = {
+        **proposal.model_dump(),
+        "prerequisite_rates": {c.prerequisite: rates.get(c.prerequisite) for c in proposal.conditions},
+    }
+    note = context.retry_note(proposal.name, proposal.success_condition)
+    return payload if note is None else {**payload, "retry": note}
+
+
 async def discover(state: LoopState, t: int, context: ArchiveContext) -> list[tuple[Any, Any, Any]]:
     """Proposals -> implementations -> sandbox check -> judge (reading the sandbox's
     report) -> repairs of the chosen ones the sandbox rejected. Returns the
@@ -58,7 +71,7 @@ async def discover(state: LoopState, t: int, context: ArchiveContext) -> list[tu
             name=proposal.name,
             category=proposal.category,
             description=proposal.description,
-            payload=proposal.model_dump(),
+            payload=proposal_payload(proposal, context),
         )
         if record.status in DECIDED:  # decided before an interruption: keep that outcome
             seen.add(proposal.name)
@@ -120,7 +133,7 @@ def certified_candidates(state: LoopState, candidates) -> tuple[list, np.ndarray
     return certified, state.embedder.embed([c.name for c in certified]) if certified else np.zeros((0, 0))
 
 
-async def learnability(state: LoopState, t: int, certified, agent, layout) -> list[dict[str, Any]]:
+async def learnability(state: LoopState, t: int, certified, agent, layout) -> list[s.Learnability]:
     """Each candidate's learnability result, the candidates shared out among the
     evaluators (each copy of the agent trains on its own, from the same seed)."""
     evaluators = state.actors.evaluators
@@ -146,21 +159,22 @@ async def evaluate_candidates(state: LoopState, t: int, candidates, certified, a
     goals = [layout.goals[layout.slot(c)] for c in certified]
     names = {slot.index: slot.name for slot in layout.slots}
     for (record, proposal, impl), skill, goal, result in zip(candidates, certified, goals, results, strict=True):
-        rate = min(1.0, result["rate"])
+        rate = result.after.rate
         recorded = certified_record(
             skill.code, impl.check.prerequisites, names, proposal.success_condition, proposal.conditions
         )
-        if not result["accepted"]:
+        if not result.accepted:
             await _update(
                 state,
                 record,
                 status=s.ProposalStatus.learnability_failed,
                 learnability_rate=rate,
-                reason=f"learnability {rate:.3f} <= tau_learn {state.config.learner.tau_learn}",
+                learnability=result,
+                reason=unlearnable_reason(result, state.config.learner.tau_learn),
                 mismatch=recorded.mismatch or None,
             )
             continue
-        await _update(state, record, learnability_rate=rate, mismatch=recorded.mismatch or None)
+        await _update(state, record, learnability_rate=rate, learnability=result, mismatch=recorded.mismatch or None)
         created = s.SkillCreate(  # accepts the proposal in the same transaction
             name=proposal.name,
             category=proposal.category,
@@ -180,9 +194,19 @@ async def evaluate_candidates(state: LoopState, t: int, candidates, certified, a
             embedding=s.EmbeddingIn(model=MODEL_NAME, vector=np.asarray(goal).tolist()),
         )
         if await accept_skill(state, t, record, created):
-            state.measured[(skill.index, skill.certificate)] = (result["successes"], result["trials"])
+            state.measured[(skill.index, skill.certificate)] = (result.after.successes, result.after.trials)
             accepted += 1
     return accepted
+
+
+def unlearnable_reason(result: s.Learnability, tau_learn: float) -> str:
+    """Why a candidate failed its learnability test, in the words the proposer reads."""
+    before, after = result.before, result.after
+    return (
+        f"after training, {after.successes}/{after.trials} = {after.rate:.3f} <= tau_learn {tau_learn} "
+        f"and no significant progress over {before.successes}/{before.trials} before training "
+        f"(attempts of up to {result.horizon} steps)"
+    )
 
 
 async def accept_skill(state: LoopState, t: int, record, created: s.SkillCreate) -> bool:

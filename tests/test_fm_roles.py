@@ -398,3 +398,27 @@ def test_paper_skill_passes_the_static_check_used_here():
     assert asyncio.run(static_check(PAPER_SKILLS["MineWood"])).ok
     with pytest.raises(ParseError):
         check_success_kept(PAPER_SKILLS["MineWood"], "cur.inventory.wood >= 2")
+
+
+def test_offline_judge_prefers_a_skill_that_opens_the_way_to_others():
+    """MineWood leads to most of the tech tree, FindSand to little: at a tie on everything
+    else (same prerequisite rates, iteration 1) the judge keeps the one that opens the way."""
+    from codesharp.fm.composer import composed_frontier
+    from codesharp.fm.offline import opens
+
+    context = context_from_specs(SEEDS, {s.name: 0.25 for s in SEEDS})
+    spec = {**library_by_name(), **{s.name: s for s in composed_frontier(context.summary())}}
+    assert opens(spec["MineWood"].success_condition) > opens(spec["FindSand"].success_condition)
+    candidates = []
+    for k, name in enumerate(("FindSand", "FindLava", "MineWood")):
+        proposal = parse_proposals(proposal_text(spec[name], ""), context.names).proposals[0]
+        index = context.next_index() + k
+        impl = Implementation(
+            name,
+            index,
+            code=spec[name].to_code(index, {**context.indices(), name: index}),
+            check=CheckResult(ok=True, stage="accepted", success_at_reset=0.0),
+        )
+        candidates.append((proposal, impl))
+    verdict = asyncio.run(Roles(OfflineBackend(), "").judge(candidates, context, 1))
+    assert 2 in verdict.selected, verdict.reasoning

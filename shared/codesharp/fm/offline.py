@@ -20,8 +20,9 @@ repair loop all run on them:
 - judge: rejects duplicates (by success condition), candidates whose success condition the
   sandbox found holding in nearly every reset state (nothing to learn as a target), and
   candidates whose prerequisites the agent rarely masters, then ranks by prerequisite
-  success rate, category balance over recent additions, and a bonus for reaching a new
-  level; keeps at most two and names the reason for each one it rejects;
+  success rate, category balance over recent additions, a bonus for reaching a new level
+  and one for opening the way to more skills (up to 2x: the library skills built on it);
+  keeps at most two and names the reason for each one it rejects;
 - mutator: applies the four heuristics mechanically (Crossover adds a synergy condition,
   Efficiency orders conditions by prerequisite depth, Simplicity drops a redundant
   condition, Hyperparameters raises a count threshold), never touching the success condition;
@@ -51,6 +52,7 @@ from codesharp.sharp.skill import ConditionSpec, SkillSpec
 MODEL = "offline-rules-v1"
 PROPOSERS = ("generative", "library")
 RESET_LIMIT = 0.9  # the judge rejects a candidate whose success holds in this share of reset states
+OPENS_CAP = 4  # skills built on a candidate beyond which the judge's preference for it stops growing
 _LEVEL = re.compile(r"player_level\s*==\s*(\d)")
 
 
@@ -95,6 +97,20 @@ def _levels(archive: list[dict]) -> dict[str, int]:
     for name in by_name:
         level(name)
     return levels
+
+
+@cache
+def opens(success_condition: str) -> int:
+    """How many library skills build on a skill with this success condition (name one that
+    achieves it as a prerequisite): what it opens the way to (MineWood: most of the tech tree)."""
+    key = normalised(success_condition)
+    achievers = {spec.name for spec in LIBRARY if normalised(spec.success_condition) == key}
+    return sum(1 for spec in LIBRARY if achievers & set(spec.prerequisites))
+
+
+def _opening(success_condition: str) -> float:
+    """The judge's preference for a skill that opens the way to others: 1 to 2."""
+    return 1.0 + min(opens(success_condition), OPENS_CAP) / OPENS_CAP
 
 
 def _spec_level(spec: SkillSpec, levels: dict[str, int]) -> int:
@@ -318,7 +334,7 @@ class OfflineBackend:
                 continue
             taken.add(key)
             level = max([named_level(c), *(levels.get(p, 0) for p in prerequisites)])
-            bonus = 1.5 if level > deepest else 1.0
+            bonus = (1.5 if level > deepest else 1.0) * _opening(c["success_condition"])
             scored.append((feasibility * bonus / (1 + recent.count(c["category"])), i, c))
         scored.sort(key=lambda item: (-item[0], item[1]))
         chosen = scored[: payload.get("keep", 2)]

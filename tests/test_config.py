@@ -43,6 +43,9 @@ def test_paper_preset_is_tables_6_to_8():
     assert paper.learner.learnability_episodes == 5  # Table 6: proposal evaluation episodes
     for preset in PRESETS.values():  # §2.5: a target times out after 300 steps
         assert preset.learner.learnability_timeout == 300 and preset.learner.learnability_measure_episodes >= 64
+        # Table 6 read as one budget: an iteration's candidates train as long as its epoch.
+        learner, loop = preset.learner, preset.loop
+        assert learner.learnability_episodes * loop.judge_keep == loop.training_episodes
 
 
 def test_demo_preset_is_small():
@@ -72,6 +75,7 @@ def test_toml_overrides(tmp_path):
         ("[env]\nreward_scaling = 1\n", "env.reward_scaling must be a bool"),
         ("[env]\nnum_envs = 30\n", "divisible by ppo.minibatches"),
         ("[learner]\ntau_learn = 1.5\n", "tau_learn must be in"),
+        ("[learner]\nlearnability_episodes = 0\n", "learnability_episodes must be above 0"),
         ("[ppo\n", "cannot read config file"),
     ],
 )

@@ -29,6 +29,9 @@ def test_a_failure_may_be_retried_when_its_prerequisites_grew_or_after_the_cool_
     assert not verdict(1, 4, {}, {}, 4 + RULE.cooldown - 1).allowed  # no prerequisites: the cool-down alone
     # The weakest prerequisite decides; an untried one counts 0.
     assert not verdict(1, 4, {"A": 0.1, "B": 0.1}, {"A": 0.9, "B": None}, 5).allowed
+    # Unmeasured when it failed: no baseline to have grown from, only the cool-down counts.
+    assert not verdict(1, 4, {"A": None}, {"A": 0.9}, 5).allowed
+    assert verdict(1, 4, {"A": None}, {"A": 0.9}, 7).reason == "3 iterations since it failed (cool-down 3)"
     assert not verdict(RULE.max_failures, 4, then, {"MineWood": 1.0}, 50).allowed  # bounded
 
 

@@ -174,13 +174,14 @@ class LearnerConfig:
     progress: see :func:`codesharp_learner.evaluator.accepts`). 5 %: a skill the agent
     cannot reach (impossible or buggy code) scores 0, while one it starts to learn is
     already above it; higher values would reject hard but sound skills."""
-    learnability_episodes: int = 5
+    learnability_episodes: float = 5.0
     """Episodes of ``env.episode_length`` steps in every environment that a candidate's copy
     of the agent trains for, the candidate every environment's fixed target (each attempt
     at most ``learnability_timeout`` steps, then a fresh world). Our reading of Table 6:
     its 5 proposal evaluation episodes and its 10 training episodes per iteration count
     the same episodes, so with ``loop.judge_keep`` = 2 candidates the test of an
-    iteration's candidates costs as many environment steps as its training epoch."""
+    iteration's candidates trains on as many environment steps as its training epoch:
+    ``loop.training_episodes / loop.judge_keep`` (5 in the paper preset, 0.5 in the demo)."""
     learnability_timeout: int = 300
     """Steps an attempt at a candidate may take in the learnability test, in its training
     and in its measurements (§2.5's target timeout)."""
@@ -198,7 +199,6 @@ class LearnerConfig:
             min(
                 self.checkpoint_every,
                 self.keep_checkpoints,
-                self.learnability_episodes,
                 self.learnability_timeout,
                 self.learnability_measure_episodes,
                 self.zero_shot_episodes,
@@ -207,6 +207,8 @@ class LearnerConfig:
             < 1
         ):
             raise ValueError("learner intervals, episode and step counts must be at least 1")
+        if not self.learnability_episodes > 0:
+            raise ValueError(f"learner.learnability_episodes must be above 0, got {self.learnability_episodes}")
         if not 0 <= self.tau_learn < 1:
             raise ValueError(f"learner.tau_learn must be in [0, 1), got {self.tau_learn}")
 
@@ -340,8 +342,8 @@ class RunConfig:
                 f"env.num_envs {self.env.num_envs} must be divisible by ppo.minibatches {self.ppo.minibatches}"
             )
 
-    def updates_for_episodes(self, episodes: int) -> int:
-        """PPO updates covering ``episodes`` full episodes in every environment."""
+    def updates_for_episodes(self, episodes: float) -> int:
+        """PPO updates covering ``episodes`` episodes in every environment (rounded up)."""
         return math.ceil(episodes * self.env.episode_length / self.ppo.rollout)
 
     @property
@@ -373,10 +375,14 @@ DEMO = RunConfig(
     network=NetworkConfig(num_layers=1, num_heads=4, d_model=64, qkv_dim=64, mlp_dim=64, memory=16),
     ppo=PPOConfig(rollout=32, epochs=4, minibatches=4, learning_rate=3e-4, final_learning_rate=3e-5, entropy=0.01),
     env=SharpEnvConfig(num_envs=64, episode_length=512, target_timeout=100, reset_pool=8),
-    # learnability: a copy of the agent per candidate trains one episode (512 steps) in all 64
-    # environments, attempts of up to 300 steps, then is measured on 64 fresh worlds
-    learner=LearnerConfig(checkpoint_every=25, learnability_episodes=1, zero_shot_episodes=64, zero_shot_max_steps=100),
-    loop=LoopConfig(iterations=6, training_episodes=1, mutation_start=3, proposals=4, mutations=2),
+    # learnability: a copy of the agent per candidate trains half an episode (256 steps) in all
+    # 64 environments (the two candidates: one training epoch), attempts of up to 300 steps,
+    # measured on 64 fresh worlds before and after
+    learner=LearnerConfig(
+        checkpoint_every=25, learnability_episodes=0.5, zero_shot_episodes=64, zero_shot_max_steps=100
+    ),
+    # two evaluators: the two candidates' learnability tests run side by side, one per core
+    loop=LoopConfig(iterations=6, training_episodes=1, mutation_start=3, proposals=4, mutations=2, evaluators=2),
     # no periodic benchmark evaluation during the demo (the paper preset evaluates every 10th
     # iteration); `codesharp eval` scores the finished run
     evaluation=EvalConfig(episodes=32, max_steps=1_000, eval_every=0),

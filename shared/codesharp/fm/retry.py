@@ -5,7 +5,8 @@ another try once the agent has grown. Proposals are grouped by what they are abo
 success condition (:func:`failure_key`); a group that failed may be proposed again when
 
 - the weakest of its prerequisites has gained at least :attr:`RetryRule.margin` in success
-  rate since its last failure (the rates the proposal was made with, recorded on it), or
+  rate since its last failure (the rates the proposal was made with, recorded on it; when
+  one of them was not measured yet, there is no baseline and only the cool-down counts), or
 - :attr:`RetryRule.cooldown` iterations have passed since its last failure,
 
 and it has failed fewer than :attr:`RetryRule.max_failures` times. The proposer's prompt
@@ -68,7 +69,9 @@ def verdict(
     if failures >= rule.max_failures:
         return RetryVerdict(False, f"failed {failures} times: not to be proposed again")
     names = sorted(rates_then)
-    then, now = weakest(rates_then, names), weakest(rates_now, names)
+    # A prerequisite not yet measured when the skill failed gives no baseline to grow from.
+    measured = all(rates_then[n] is not None for n in names)
+    then, now = (weakest(rates_then, names) if measured else None), weakest(rates_now, names)
     if then is not None and now is not None and now - then >= rule.margin - 1e-9:
         grown = ", ".join(f"{n} {rates_then[n] or 0:.2f} -> {rates_now.get(n) or 0:.2f}" for n in names)
         return RetryVerdict(True, f"its prerequisites grew since it failed ({grown})")

@@ -58,7 +58,8 @@ def test_compositions_are_new_and_their_prerequisites_come_from_the_archive():
 
 
 def test_the_library_mode_proposes_only_library_skills():
-    context = context_from_specs(SEEDS)
+    # Once wood is archived, the composer has collections to offer beside the library's skills.
+    context = context_from_specs((*SEEDS, library_by_name()["MineWood"]))
     for mode, allowed in (("library", set(library_by_name())), ("generative", None)):
         outcomes = asyncio.run(
             Roles(OfflineBackend(proposer=mode), "").propose(

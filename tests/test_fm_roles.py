@@ -422,3 +422,18 @@ def test_offline_judge_prefers_a_skill_that_opens_the_way_to_others():
         candidates.append((proposal, impl))
     verdict = asyncio.run(Roles(OfflineBackend(), "").judge(candidates, context, 1))
     assert 2 in verdict.selected, verdict.reasoning
+
+
+def test_offline_proposer_offers_the_key_skills_of_a_level_first():
+    """At the seeds, a Resource Gathering proposal is most often MineWood (most of the tech
+    tree builds on it), in both modes, whatever the backend's seed."""
+    from collections import Counter
+
+    context = context_from_specs(SEEDS)
+    for mode in ("generative", "library"):
+        names = Counter()
+        for seed in range(12):
+            roles = Roles(OfflineBackend(seed=seed, proposer=mode), "")
+            (outcome,) = asyncio.run(roles.propose(context, ["Resource Gathering"], 1))
+            names[outcome.proposal.name] += 1
+        assert names.most_common(1)[0][0] == "MineWood", (mode, names)

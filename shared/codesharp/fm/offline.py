@@ -7,8 +7,9 @@ needs and achieves, from the Overworld down to the Sewers), and writes its answe
 exactly the output formats real models are asked for, so the parsers, the sandbox and the
 repair loop all run on them:
 
-- proposer: a frontier skill of the sampled category, preferring shallow levels (another
-  category when the sampled one has no frontier left). In the ``library`` mode the frontier
+- proposer: a frontier skill of the sampled category, preferring shallow levels and, at a
+  level, the key skills that much of the library builds on (another category when the
+  sampled one has no frontier left). In the ``library`` mode the frontier
   is the library's skills whose prerequisites are all archived; in the default
   ``generative`` mode it also holds the skills :mod:`codesharp.fm.composer` builds from
   Craftax's vocabulary on what the archive's skills achieve. A failed proposal returns to
@@ -108,6 +109,12 @@ def opens(success_condition: str) -> int:
     return sum(1 for spec in LIBRARY if achievers & set(spec.prerequisites))
 
 
+def _key_skill(spec: SkillSpec) -> bool:
+    """A skill much of the library builds on (MineWood, PlaceCraftingTable, MineStone...):
+    the proposer offers it first at its level, as a model that knows the game would."""
+    return opens(spec.success_condition) >= OPENS_CAP
+
+
 def _opening(success_condition: str) -> float:
     """The judge's preference for a skill that opens the way to others: 1 to 2."""
     return 1.0 + min(opens(success_condition), OPENS_CAP) / OPENS_CAP
@@ -203,7 +210,7 @@ class OfflineBackend:
             )
         category, levels = payload["category"], _levels(archive)
         pool = [s for s in frontier if s.category == category] or frontier
-        pool.sort(key=lambda s: (_spec_level(s, levels), len(s.prerequisites), s.name))
+        pool.sort(key=lambda s: (_spec_level(s, levels), not _key_skill(s), len(s.prerequisites), s.name))
         spec = rng.choices(pool[:3], weights=[3, 2, 1][: len(pool[:3])])[0]
         new = "" if spec.name in knowledge_base() else ", composed"
         retry = payload.get("retries", {}).get(failure_key(spec.name, spec.success_condition))

@@ -45,12 +45,14 @@ lint: install-dev
 
 test: install-dev
 	./scripts/ensure-postgres
-	./scripts/ensure-chromium
+	./scripts/ensure-package chromium chromium "the archive page's browser tests"
+	./scripts/ensure-package docker-compose docker-compose "the compose file's tests"
 	$(PYTEST)
 
 test-fast: install-dev
 	./scripts/ensure-postgres
-	./scripts/ensure-chromium
+	./scripts/ensure-package chromium chromium "the archive page's browser tests"
+	./scripts/ensure-package docker-compose docker-compose "the compose file's tests"
 	$(PYTEST) -m "not slow"
 
 clean:

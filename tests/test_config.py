@@ -48,6 +48,14 @@ def test_paper_preset_is_tables_6_to_8():
         assert learner.learnability_episodes * loop.judge_keep == loop.training_episodes
 
 
+def test_the_equal_budget_run_reads_table_6_as_the_presets_do():
+    from pathlib import Path
+
+    config = load_config("demo", Path(__file__).parent.parent / "docs" / "benchmarks" / "equal-budget.toml")
+    assert config.learner.learnability_episodes * config.loop.judge_keep == config.loop.training_episodes
+    assert config.env_step_budget == 3_276_800
+
+
 def test_demo_preset_is_small():
     demo = load_config("demo")
     assert demo.preset == "demo" and demo.env.num_envs <= 64 and demo.network.d_model <= 64

@@ -121,3 +121,38 @@ def test_a_client_proves_the_archive_again_after_it_restarts(db_url):
             client.create_skill(skill("MineWood", "FindTree"))
     assert app.state.seen and all(s["authorization"] is None for s in app.state.seen)
     client.close()
+
+
+def test_every_list_is_followed_to_its_last_page(archive, client):
+    """A reader that means a complete list gets every record, not the first page's: the
+    loop's resume point past a page of iterations, a skill's mutations, the checkpoints."""
+    from codesharp.schemas import archive as s
+    from codesharp_orchestrator.topology import first_iteration
+
+    add_seed(client)
+    for n in range(1, 6):
+        client.create_mutation(
+            s.MutationCreate(
+                client_key=f"m{n}",
+                iteration=n,
+                skill="FindTree",
+                parent_version=1,
+                heuristic=s.MutationHeuristic.efficiency,
+                rate_before=0.1,
+            )
+        )
+        client.create_checkpoint(s.CheckpointCreate(step=100 * n, location=f"/ckpt/{n}"))
+    for n in range(1, s.MAX_PAGE_SIZE + 2):
+        client.upsert_iteration(
+            s.IterationUpsert(number=n, phase=s.IterationPhase.done, status=s.IterationStatus.completed)
+        )
+    assert [m.iteration for m in client.iter_mutations(skill="FindTree", limit=2)] == [1, 2, 3, 4, 5]
+    assert [c.step for c in client.iter_checkpoints(limit=2)] == [100, 200, 300, 400, 500]
+    assert len(client.list_iterations(limit=s.MAX_PAGE_SIZE).items) == s.MAX_PAGE_SIZE
+
+    async def read():
+        async with AsyncArchiveClient(archive.url, TOKEN) as aclient:
+            mutations = [m.iteration async for m in aclient.iter_mutations(iteration=3, limit=1)]
+            return mutations, await first_iteration(aclient)
+
+    assert asyncio.run(read()) == ([3], s.MAX_PAGE_SIZE + 2)

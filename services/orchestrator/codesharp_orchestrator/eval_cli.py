@@ -185,15 +185,11 @@ def over_time_steps(checkpoints: Path) -> list[int]:
 async def _checkpoint_iterations(archive) -> dict[int, int]:
     """Learner update count -> the iteration whose training epoch ended there (the run's
     checkpoint records)."""
-    found, cursor = {}, None
-    while True:
-        page = await archive.list_checkpoints(cursor=cursor, limit=500)
-        for record in page.items:
-            if record.metadata.get("iteration") is not None and record.metadata.get("updates") is not None:
-                found[int(record.metadata["updates"])] = int(record.metadata["iteration"])
-        if not page.next_cursor:
-            return found
-        cursor = page.next_cursor
+    found = {}
+    async for record in archive.iter_checkpoints(limit=500):
+        if record.metadata.get("iteration") is not None and record.metadata.get("updates") is not None:
+            found[int(record.metadata["updates"])] = int(record.metadata["iteration"])
+    return found
 
 
 def _benchmarks(args: argparse.Namespace) -> list[Benchmark]:

@@ -85,5 +85,5 @@ async def first_iteration(archive) -> int:
     """1 for a new run; after a stop or crash, the iteration after the last one whose
     training epoch completed (an interrupted iteration runs again; its records are keyed,
     so nothing is duplicated, and the learner restored its latest checkpoint)."""
-    done = [i.number for i in (await archive.list_iterations(limit=500)).items if i.status.value == "completed"]
+    done = [i.number async for i in archive.iter_iterations(limit=500) if i.status.value == "completed"]
     return max(done, default=0) + 1

@@ -150,6 +150,31 @@ class _Endpoints:
     def _run(self, call: Call[Any]) -> Any:  # pragma: no cover - overridden
         raise TypeError("use ArchiveClient or AsyncArchiveClient")
 
+    @staticmethod
+    def _follow(list_page, filters: dict[str, Any]) -> Any:  # pragma: no cover - overridden
+        raise TypeError("use ArchiveClient or AsyncArchiveClient")
+
+    # every record of a list, following its pages (an iterator, async in the async client)
+    def iter_skills(self, **filters: Any):
+        """Every skill matching ``filters``."""
+        return self._follow(self.list_skills, filters)
+
+    def iter_proposals(self, **filters: Any):
+        """Every proposal matching ``filters`` (``order="desc"``: newest first)."""
+        return self._follow(self.list_proposals, filters)
+
+    def iter_mutations(self, **filters: Any):
+        """Every mutation matching ``filters`` (``skill``, ``iteration``)."""
+        return self._follow(self.list_mutations, filters)
+
+    def iter_iterations(self, **filters: Any):
+        """Every iteration record."""
+        return self._follow(self.list_iterations, filters)
+
+    def iter_checkpoints(self, **filters: Any):
+        """Every checkpoint record."""
+        return self._follow(self.list_checkpoints, filters)
+
     # system
     def health(self):
         return self._run(Call("GET", "/healthz", s.Health))
@@ -382,14 +407,6 @@ class ArchiveClient(_Endpoints):
             except (httpx.TransportError, _RetryableStatus) as exc:
                 time.sleep(self._patience.pause(_unavailable(call, exc), started))
 
-    def iter_skills(self, **filters: Any) -> Iterator[s.SkillPublic]:
-        """Every skill matching ``filters``, following the pages."""
-        return self._follow(self.list_skills, filters)
-
-    def iter_proposals(self, **filters: Any) -> Iterator[s.ProposalPublic]:
-        """Every proposal matching ``filters`` (``order="desc"``: newest first), following the pages."""
-        return self._follow(self.list_proposals, filters)
-
     @staticmethod
     def _follow(list_page, filters: dict[str, Any]) -> Iterator[Any]:
         cursor = None
@@ -446,14 +463,6 @@ class AsyncArchiveClient(_Endpoints):
                 return call.parse(await AsyncRetrying(**self._retry)(self._send, call))
             except (httpx.TransportError, _RetryableStatus) as exc:
                 await asyncio.sleep(self._patience.pause(_unavailable(call, exc), started))
-
-    def iter_skills(self, **filters: Any) -> AsyncIterator[s.SkillPublic]:
-        """Every skill matching ``filters``, following the pages."""
-        return self._follow(self.list_skills, filters)
-
-    def iter_proposals(self, **filters: Any) -> AsyncIterator[s.ProposalPublic]:
-        """Every proposal matching ``filters`` (``order="desc"``: newest first), following the pages."""
-        return self._follow(self.list_proposals, filters)
 
     @staticmethod
     async def _follow(list_page, filters: dict[str, Any]) -> AsyncIterator[Any]:

@@ -101,17 +101,16 @@ async def _refinement_parent(state: LoopState, t: int, context: ArchiveContext, 
     skills = list(context.skills)
     weights = [max(1e-6, 1.0 - (k.success_rate if k.success_rate is not None else 0.0)) for k in skills]
     parent = rng.choices(skills, weights)[0]
-    earlier = (await state.archive.list_mutations(iteration=t, limit=500)).items
+    earlier = [m async for m in state.archive.iter_mutations(iteration=t, limit=500)]
     if not earlier:
         return parent, False
     return next(k for k in skills if k.name == earlier[0].skill), any(m.accepted for m in earlier)
 
 
 async def _failed_mutations(state: LoopState, skill: str) -> list[str]:
-    history = await state.archive.list_mutations(skill=skill, limit=500)
     return [
         f"{m.heuristic}: {m.error or 'not better'} ({m.payload.get('description', '')})"
-        for m in history.items
+        async for m in state.archive.iter_mutations(skill=skill, limit=500)
         if m.accepted is False
     ]
 

@@ -349,6 +349,117 @@ def test_the_mines_torch_is_the_one_placed_in_the_mines(base):
     assert reached[:7] == [1, 1, 1, 2, 2, 3, 4]
 
 
+KINDS = {
+    "accomplishment": {
+        "craft_wood_pickaxe",
+        "craft_stone_pickaxe",
+        "craft_iron_pickaxe",
+        "craft_iron_sword",
+        "craft_iron_armour",
+        "craft_stone_sword",
+        "craft_torches",
+        "craft_arrows",
+        "collect_sapling",
+        "find_potion",
+    },
+    "event": {
+        "kill_8_dungeon_monsters",
+        "kill_8_gnomish_mines_monsters",
+        "find_enchantment_table",
+        "kill_dungeon_mob",
+        "replenish_hunger",
+        "place_torch",
+        "kill_bat",
+        "drink_water",
+        "find_diamond",
+    },
+    "move": {"descend_to_dungeon", "descend_to_gnomish_mines", "descend_to_sewers", "ascend_to_overworld"},
+}
+
+
+def test_every_milestone_names_its_kind_and_only_held_items_latch():
+    milestones = _all_milestones()
+    assert {kind: {n for n, m in milestones.items() if m.kind == kind} for kind in KINDS} == KINDS
+    for m in milestones.values():  # a change between two steps is never something the player holds
+        assert not ("prev." in m.predicate and m.latches), m.name
+        assert m.kind in b.KINDS
+
+
+def _eaten(state):
+    """(before, after) a meal: food rises by one."""
+    return state.replace(player_food=3), state.replace(player_food=4)
+
+
+def test_food_eaten_before_the_ascent_is_not_the_dungeons_last_milestone(base):
+    dungeon = b.BENCHMARKS["dungeon"]
+    ready = _inv(_prepared(base), pickaxe=2, sword=2, torches=4, arrows=3, sapling=1)
+    down = _killed(_level(ready, 1), 1, 2)
+    looted = _inv(down, potions=down.inventory.potions.at[1].set(1))
+    hungry_below, fed_below = _eaten(looted)  # eats in the Dungeon, before climbing
+    up = _level(fed_below, 0)
+    hungry_up, fed_up = _eaten(up)
+    early = [ready, down, looted, hungry_below, fed_below, up]
+    assert _reached(dungeon, early)[7:] == [2, 2, 5, -1]  # the meal came before the ascent: no
+    assert _reached(dungeon, [*early, hungry_up, fed_up])[9:] == [5, 7]  # a meal after it: yes
+    assert _reached(dungeon, [ready, down, looted, up, hungry_up, fed_up])[9:] == [3, 5]
+
+
+def test_a_bat_killed_before_the_mines_torch_waits_for_the_next_one_and_a_diamond_for_the_drink(base):
+    mines = b.BENCHMARKS["mines"]
+    ready = _inv(_prepared(base), pickaxe=2, torches=5)
+    deep = _level(_killed(_level(ready, 1), 1, 8), 2)
+    bat_alive, bat_dead = _bat_killed(deep)  # the bat first (step 3), then the torch (step 4)
+    torch = _inv(bat_dead, torches=4)
+    before = [ready, deep, bat_alive, bat_dead, torch]
+    assert _reached(mines, before)[5:8] == [1, 4, -1]  # the torch counts; the bat killed before it does not
+    again_alive, again_dead = _bat_killed(torch)
+    hunted = [*before, again_alive, again_dead]
+    assert _reached(mines, hunted)[6:8] == [4, 6]
+    seen = _near(again_dead, 2, BlockType.DIAMOND.value, -1, 1)  # a diamond in sight (step 7), not yet drunk
+    thirsty, drunk = seen.replace(player_drink=2), seen.replace(player_drink=3)
+    assert _reached(mines, [*hunted, seen, thirsty, drunk])[8:] == [9, 9]  # still in sight at the drink
+    gone = [s.replace(map=again_dead.map) for s in (thirsty, drunk)]
+    assert _reached(mines, [*hunted, seen, *gone])[8:] == [9, -1]  # seen before the drink only: not found
+
+
+# Tables 2-5 of the paper: per benchmark, each column's milestone rates (percent) in order
+PAPER_MILESTONE_TABLES = {
+    "navigation": {
+        "CODE-SHARP": [86.2, 78.9, 59.8, 12.6, 0.9, 0.1],
+        "task expert": [10.3, 0, 0, 0, 0, 0],
+        "pretrained": [84.6, 30.6, 21.0, 1.8, 0.7, 0.0],
+        "ReAct": [66.7, 0, 0, 0, 0, 0],
+    },
+    "crafting": {
+        "CODE-SHARP": [92.6, 87.5, 75.8, 69.7, 34.9],
+        "task expert": [99.0, 97.7, 0, 0, 0],
+        "pretrained": [98.7, 91.5, 45.1, 35.4, 3.1],
+        "ReAct": [100.0, 100.0, 33.3, 33.3, 0],
+    },
+    "dungeon": {
+        "CODE-SHARP": [98.3, 98.0, 97.8, 97.0, 96.8, 96.8, 88.9, 83.0, 82.2, 68.9, 68.0],
+        "task expert": [99.2, 99.0, 99.0, 98.8, 98.8, 98.8, 38.3, 24.3, 23.6, 10.7, 0.4],
+        "pretrained": [98.2, 91.8, 85.5, 79.9, 73.8, 41.5, 11.1, 7.7, 7.4, 4.2, 2.5],
+        "ReAct": [100.0, 100.0, 100.0, 66.7, 66.7, 66.7, 33.3, 0, 0, 0, 0],
+    },
+    "mines": {
+        "CODE-SHARP": [98.5, 98.3, 97.6, 89.1, 69.6, 47.3, 40.1, 31.7, 5.9, 1.3],
+        "task expert": [98.8, 98.2, 97.5, 34.9, 0, 0, 0, 0, 0, 0],
+        "pretrained": [98.7, 92.6, 90.0, 68.6, 28.4, 19.5, 19.0, 17.8, 0.3, 0.0],
+        "ReAct": [100.0, 100.0, 66.7, 0, 0, 0, 0, 0, 0, 0],
+    },
+}
+
+
+@pytest.mark.parametrize("name", sorted(PAPER_MILESTONE_TABLES))
+def test_the_papers_milestone_tables_are_possible_under_our_reading(name):
+    """Milestones count in order, whatever their kind, so no column can reach a later one in
+    more episodes than an earlier one: each of the paper's columns must fall (or stay)."""
+    for column, rates in PAPER_MILESTONE_TABLES[name].items():
+        assert len(rates) == len(b.BENCHMARKS[name].milestones)
+        assert all(later <= earlier for earlier, later in itertools.pairwise(rates)), (name, column)
+
+
 def _state_tracked(benchmark, states) -> list[int]:
     """What a solver that tests each milestone's ``state``, in order, believes it reached."""
     states_of = [jax.jit(b.predicate(m.state)) for m in benchmark.milestones]

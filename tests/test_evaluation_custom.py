@@ -90,8 +90,8 @@ BENCH = '[[benchmark]]\nname = "mine"\ndescription = "d"\n'
             "milestone names must be unique",
         ),
         (
-            BENCH + MILESTONE + 'predicate = "True"\nkind = "event"\n',
-            "milestone m: kind must be one of \\['accomplishment', 'move'\\]",
+            BENCH + MILESTONE + 'predicate = "True"\nkind = "sighting"\n',
+            "milestone m: kind must be one of \\['accomplishment', 'event', 'move'\\]",
         ),
         (
             BENCH + MILESTONE + 'predicate = "True"\n' + BENCH + MILESTONE + 'predicate = "True"\n',

@@ -3,13 +3,16 @@
 A milestone is a predicate on one transition ``(prev, cur)`` of unbatched Craftax
 ``EnvState``s, written as a JAX expression over the SHARP helpers (the same language skill
 conditions use, so planners can read it and tests can run it). Milestones count only in
-order (:mod:`codesharp.evaluation.scoring`), and each is one of two kinds:
+order (:mod:`codesharp.evaluation.scoring`), and each is one of three kinds:
 
-- an *accomplishment* (crafted, collected, placed, killed, found, eaten, drunk) latches
+- an *accomplishment* (an item crafted or collected: inventory the player holds) latches
   from the first step its predicate holds, as Craftax's achievement flags do: a torch made
   while preparing counts once the milestones before it are reached;
-- a *move* between levels (descend, ascend) counts only at a step at or after the previous
-  milestone at which its predicate holds: being on the level then, or the climb itself.
+- an *event* (eat, drink, kill, place, find: something that happens, or a sighting) counts
+  only at a step at or after the previous milestone at which its predicate holds: food
+  eaten before the ascent is not the Dungeon's ``replenish_hunger``;
+- a *move* between levels (descend, ascend) counts as an event does: being on the level
+  then, or the climb itself.
 
 ``state`` is, for each milestone, the condition a policy-in-code tests for it ("do X
 unless this holds"): whenever it holds at or after the previous milestone, the scorer
@@ -36,8 +39,9 @@ from codesharp.sharp.policy import restricted_namespace
 SOLVER_NAME = "BenchmarkSolver"
 
 ACCOMPLISHMENT = "accomplishment"
+EVENT = "event"
 MOVE = "move"
-KINDS = (ACCOMPLISHMENT, MOVE)
+KINDS = (ACCOMPLISHMENT, EVENT, MOVE)
 
 
 @dataclass(frozen=True)
@@ -49,7 +53,8 @@ class Milestone:
     state: str
     """The condition a solver tests for it; the scorer counts the milestone whenever it holds."""
     kind: str = ACCOMPLISHMENT
-    """``accomplishment`` (latched from its first occurrence) or ``move`` (between levels)."""
+    """``accomplishment`` (latched from its first occurrence), ``event`` or ``move`` (between
+    levels; both count only at or after the previous milestone)."""
 
     @property
     def latches(self) -> bool:
@@ -86,12 +91,14 @@ class Benchmark:
         ]
         return (
             f"{self.description}\n\nMilestones, to be reached in this order (an accomplishment done early "
-            "counts once the milestones before it are reached; a move must happen after them):\n" + "\n".join(lines)
+            "counts once the milestones before it are reached; an event or a move must happen after them):\n"
+            + "\n".join(lines)
         )
 
 
 _COUNTS = {
     ACCOMPLISHMENT: "an accomplishment: counts from the first step this holds",
+    EVENT: "an event: counts only at or after the previous milestone",
     MOVE: "a move: counts only at or after the previous milestone",
 }
 
@@ -132,6 +139,7 @@ KILL_8_DUNGEON = _m(
     "kill_8_dungeon_monsters",
     "eight monsters were killed in the Dungeon (its ladder down opens)",
     "cur.monsters_killed[1] >= 8",
+    kind=EVENT,
 )
 MINES = _m(
     "descend_to_gnomish_mines",
@@ -140,17 +148,21 @@ MINES = _m(
     kind=MOVE,
 )
 KILL_8_MINES = _m(
-    "kill_8_gnomish_mines_monsters", "eight monsters were killed in the Gnomish Mines", "cur.monsters_killed[2] >= 8"
+    "kill_8_gnomish_mines_monsters",
+    "eight monsters were killed in the Gnomish Mines",
+    "cur.monsters_killed[2] >= 8",
+    kind=EVENT,
 )
 SEWERS = _m("descend_to_sewers", "the player is in the Sewers (level 3) or deeper", "cur.player_level >= 3", kind=MOVE)
 ENCHANTMENT_TABLE = _m(
     "find_enchantment_table",
     "an enchantment table (the Sewers' are ice tables) is within 2 blocks, in the Sewers",
     f"{_in(3)} & is_near_block(cur, BlockType.ENCHANTMENT_TABLE_ICE.value, 2)",
+    kind=EVENT,
 )
 POTION = _m("find_potion", "a potion (looted from a chest) is in the inventory", "jnp.any(cur.inventory.potions >= 1)")
 KILL_DUNGEON_MOB = _m(
-    "kill_dungeon_mob", "at least two monsters were killed in the Dungeon", "cur.monsters_killed[1] >= 2"
+    "kill_dungeon_mob", "at least two monsters were killed in the Dungeon", "cur.monsters_killed[1] >= 2", kind=EVENT
 )
 OVERWORLD = _m(
     "ascend_to_overworld",
@@ -160,27 +172,34 @@ OVERWORLD = _m(
     kind=MOVE,
 )
 HUNGER = _m(
-    "replenish_hunger", "food rose in this step (eating a cow, a plant or a snail)", "has_eaten_food(prev, cur)"
+    "replenish_hunger",
+    "food rose in this step (eating a cow, a plant or a snail)",
+    "has_eaten_food(prev, cur)",
+    kind=EVENT,
 )
 PLACE_TORCH = _m(
     "place_torch",
     "a torch was placed in the Gnomish Mines in this step (placing is a torch's only use)",
     f"{_in(2)} & (cur.inventory.torches < prev.inventory.torches)",
+    kind=EVENT,
 )
 KILL_BAT = _m(
     "kill_bat",
     "a bat (found only in the Mines and below) was killed in this step",
     "was_mob_killed(prev, cur, MobType.PASSIVE.value, PassiveMobType.BAT.value)",
+    kind=EVENT,
 )
 DRINK = _m(
     "drink_water",
     "thirst was replenished in the Gnomish Mines in this step",
     f"{_in(2)} & has_recovered_intrinsic(prev, cur, IntrinsicType.WATER)",
+    kind=EVENT,
 )
 DIAMOND = _m(
     "find_diamond",
     "a diamond is within 2 blocks of the player in the Gnomish Mines",
     f"{_in(2)} & is_near_block(cur, BlockType.DIAMOND.value, 2)",
+    kind=EVENT,
 )
 
 BENCHMARKS: dict[str, Benchmark] = {

@@ -5,8 +5,8 @@ ordered ``[[benchmark.milestone]]`` tables with ``name``, ``description``, ``pre
 (a JAX expression over ``prev``/``cur``, in the language skill conditions use), an
 optional ``state`` (the condition a solver tests for it; default: the predicate) and an
 optional ``kind``: ``accomplishment`` (the default: latched from the first step its
-predicate holds) or ``move`` (counted only at or after the previous milestone; see
-:mod:`codesharp.evaluation.benchmarks`). ``docs/benchmarks/wood_and_table.toml`` is an example.
+predicate holds), ``event`` or ``move`` (both counted only at or after the previous
+milestone; see :mod:`codesharp.evaluation.benchmarks`). ``docs/benchmarks/wood_and_table.toml`` is an example.
 
 Predicates run inside the compiled evaluation, so they pass the skills' static checker
 (the same allow-list of names and attributes) before anything uses them.

@@ -5,11 +5,11 @@ order. Milestone i is reached at the first step, no earlier than milestone i-1's
 it *counts*; then milestone i+1 is tested on the same step, and so on. What counts depends
 on the milestone's kind (:class:`~codesharp.evaluation.benchmarks.Milestone`):
 
-- an *accomplishment* (crafted, collected, placed, killed, found, eaten, drunk) latches
-  from the first step its predicate holds, as Craftax's own achievement flags do: done
-  before its turn (a torch crafted while preparing), it counts as soon as its turn comes;
-- a *move* between levels counts only at a step at or after the previous milestone at which
-  its predicate holds (being on the level, or the climb itself).
+- an *accomplishment* (an item crafted or collected) latches from the first step its
+  predicate holds, as Craftax's own achievement flags do: done before its turn (a torch
+  crafted while preparing), it counts as soon as its turn comes;
+- an *event* (eat, drink, kill, place, find) or a *move* between levels counts only at a
+  step at or after the previous milestone at which its predicate holds.
 
 Steps are 1-based (the first action is step 1); an unreached milestone has step -1.
 
@@ -53,7 +53,7 @@ def advance(progress: Progress, flags, latches: Sequence[bool], step) -> Progres
     """One step of in-order tracking for a batch of episodes.
 
     flags: bool[E, M] this step's predicates; latches: per milestone, whether it is an
-    accomplishment (latched) rather than a move; step: the step number (int scalar).
+    accomplishment (latched) rather than an event or a move; step: the step number (int scalar).
     """
     import jax.numpy as jnp
 

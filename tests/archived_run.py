@@ -12,6 +12,29 @@ from run_setup import TINY_RUN
 #: (skill, iteration it was accepted in); MineWood is refined at iteration 2.
 JOINED = (("FindTree", 0), ("FindLake", 0), ("MineWood", 1), ("PlaceCraftingTable", 2))
 REFINED = ("MineWood", 2)
+#: The proposed skills' learnability tests, (successes, trials) after the copy trained, and
+#: the zero-shot rate that made MineWood's mutation the elite.
+LEARNT = {"MineWood": (40, 64), "PlaceCraftingTable": (12, 64)}
+REFINED_RATE = 0.75
+
+
+def _learnability(successes: int, trials: int):
+    from codesharp.evaluation.scoring import wilson_interval
+    from codesharp.schemas import archive as s
+
+    def measured(k: int) -> s.MeasuredRate:
+        low, high = wilson_interval(k, trials)
+        return s.MeasuredRate(rate=k / trials, successes=k, trials=trials, low=low, high=high)
+
+    return s.Learnability(
+        before=measured(0),
+        after=measured(successes),
+        while_training=measured(successes // 2),
+        rule=s.LearnabilityRule.rate,
+        horizon=300,
+        training_steps=4096,
+        measurement_steps=2 * trials * 300,
+    )
 
 
 def _mutated(code: str) -> str:
@@ -59,6 +82,12 @@ def make_run(run_dir: Path, evaluate_every: int = 2) -> dict:
             conditions = [
                 s.ConditionCreate(condition=c.condition, prerequisite=c.prerequisite) for c in spec.conditions
             ]
+            proposal = None
+            if name in LEARNT:
+                proposal = client.create_proposal(
+                    s.ProposalCreate(iteration=iteration, name=name, status=s.ProposalStatus.implemented)
+                )
+                client.update_proposal(proposal.id, s.ProposalUpdate(learnability=_learnability(*LEARNT[name])))
             client.create_skill(
                 s.SkillCreate(
                     name=name,
@@ -73,6 +102,7 @@ def make_run(run_dir: Path, evaluate_every: int = 2) -> dict:
                         artifact=skill.artifact,
                         success_condition=spec.success_condition,
                         conditions=conditions,
+                        proposal_id=proposal and proposal.id,
                     ),
                 )
             )
@@ -100,7 +130,9 @@ def make_run(run_dir: Path, evaluate_every: int = 2) -> dict:
                         make_elite=True,
                     ),
                 )
-                client.update_mutation(mutation.id, s.MutationUpdate(version=2, accepted=True))
+                client.update_mutation(
+                    mutation.id, s.MutationUpdate(version=2, accepted=True, rate_before=0.5, rate_after=REFINED_RATE)
+                )
         for number in (1, 2):
             client.upsert_iteration(
                 s.IterationUpsert(number=number, phase=s.IterationPhase.done, status=s.IterationStatus.completed)

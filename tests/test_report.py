@@ -115,12 +115,20 @@ def test_several_runs_make_table_1_with_seeds_as_mean_min_max_and_the_relative_g
         and "task-expert (demo)" not in data["table1"]["dungeon"]
     )
     gain = data["relative_gain"]
-    assert gain["best_baseline"] == "craftax-rewards (demo)" and gain["benchmarks"] == ["crafting", "dungeon"]
-    assert gain["gain_percent"] == pytest.approx(100 * (30 - 10) / 10)
+    # the task expert has no Dungeon score: every method is averaged over Crafting alone
+    assert gain["best_baseline"] == "craftax-rewards (demo)" and gain["benchmarks"] == ["crafting"]
+    assert gain["left_out"] == {"dungeon": ["task-expert (demo)"]}
+    assert gain["means"] == pytest.approx(
+        {"codesharp (demo)": 20.0, "craftax-rewards (demo)": 10.0, "task-expert (demo)": 5.0}
+    )
+    assert gain["gain_percent"] == pytest.approx(100 * (20 - 10) / 10)
     assert data["milestone_tables"]["dungeon"]["codesharp (demo)"]["craft_wood_pickaxe"] == pytest.approx(0.4)
     markdown = (tmp_path / "report.md").read_text()
     assert "| crafting | 20.00 (10.00, 30.00) | 10.00 | 5.00 | 66.52 (1.68, 93.29) |" in markdown
     assert f"(the paper's Table 1 gives {paper_gain():+.1f} %)" in markdown and round(paper_gain(), 1) == 133.8
+    assert "Left out of every average, as a method has no score there: dungeon (no score for task-expert (demo))." in (
+        markdown
+    )
     assert "table1" in data["figures"] and (tmp_path / "table1.png").exists()
 
 
@@ -151,15 +159,21 @@ def test_the_report_shows_ablations_scores_over_time_and_the_refinement_gain(fil
                 "gain": 0.25,
             }
         ],
-        "mean_gain": 0.25,
         "episodes": 8,
         "max_steps": 16,
         "seed": 0,
     }
     filled.create_analysis(ev.AnalysisCreate(kind="refinement", checkpoint_step=20, payload=payload))
     data = write_report(filled.export(), tmp_path)
-    assert data["ablations"]["full"]["average"] == pytest.approx(50.0)
-    assert data["ablations"]["no-os"]["decrease"] == pytest.approx(-30.0) and "no-sr-os" not in data["ablations"]
+    # Table 9: the run's own agent is the CODE-SHARP row, the replayed full agent a control beside it, all
+    # averaged over the benchmarks every row has (the ablations were scored on Crafting only)
+    table9 = data["ablations"]
+    assert table9["reference"] == "codesharp" and table9["benchmarks"] == ["crafting"]
+    assert table9["left_out"] == {"dungeon": ["full", "no-os", "no-oe-sr-os"]}
+    rows = table9["rows"]
+    assert list(rows) == ["codesharp", "full", "no-os", "no-oe-sr-os"]
+    assert rows["codesharp"]["average"] == pytest.approx(20.0) and rows["codesharp"]["paper_average"] == 50.55
+    assert rows["full"]["decrease"] == pytest.approx(30.0) and rows["no-oe-sr-os"]["decrease"] == pytest.approx(-10.0)
     dungeon = data["over_time"]["benchmarks"]["dungeon"]
     assert [(p["iteration"], round(p["score"], 6)) for p in dungeon] == [(1, 10.0), (2, 30.0)]
     assert dungeon[1]["solver_complexity"] == pytest.approx((2 + 3) / 2)  # MineWood (2), PlaceCraftingTable (3)
@@ -168,8 +182,27 @@ def test_the_report_shows_ablations_scores_over_time_and_the_refinement_gain(fil
         "average": pytest.approx((1 + 1 + 1 + 2 + 3) / 5),
         "skills": 5,
     }
-    assert data["refinement"] == payload
+    means = {"mean_first": 0.25, "mean_elite": 0.5, "mean_gain": 0.25, "relative_gain_percent": 100.0}
+    assert data["refinement"] == {**payload, **means}
     markdown = (tmp_path / "report.md").read_text()
-    assert "| no-os | 20.00 | -30.00 | 20.00 |" in markdown and "| full | 50.00 | — | 50.00 |" in markdown
+    assert "| CODE-SHARP (the run's own agent) | 20.00 | — | 50.55 | 20.00 | 30.00 |" in markdown
+    assert "| full (replayed: the control) | 50.00 | +30.00 | - | 50.00 | - |" in markdown
+    assert "| no-oe-sr-os | 10.00 | -10.00 | 13.50 | 10.00 | - |" in markdown
+    assert (
+        "Mean success of the first versions 25.00 %, of the elites 50.00 %: +25.00 percentage points, a relative "
+        "gain of +100.0 % (the paper, §4: 24.30 % to 41.02 %, +68.8 %)." in markdown
+    )
     assert "| MineWood | v1: 25.0% [10.0, 50.0] | v2: 50.0% [20.0, 80.0] | +25.0 |" in markdown
     assert {"ablations", "over_time"} <= set(data["figures"])
+
+
+def test_table_9_without_the_runs_own_scores_measures_from_the_replayed_full_agent(filled):
+    from codesharp_orchestrator.report import ablation_table
+
+    for variant, rates in (("full", (0.5, 0.5)), ("no-os", (0.2, 0.2))):
+        filled.create_evaluation(evaluation("crafting", rates=rates, agent=f"ablation:{variant}"))
+    ablations = [e for e in filled.export()["evaluations"] if e["agent"].startswith("ablation:")]
+    table = ablation_table(ablations, {})
+    assert table["reference"] == "full" and table["left_out"] == {}
+    assert table["rows"]["no-os"]["decrease"] == pytest.approx(-30.0) and table["rows"]["full"]["decrease"] == 0.0
+    assert ablation_table([], {"crafting": 20.0}) is None

@@ -10,7 +10,7 @@ import subprocess
 import sys
 
 import pytest
-from archived_run import make_run
+from archived_run import LEARNT, REFINED_RATE, make_run
 from run_setup import COMPILE_WAIT_S
 
 
@@ -73,6 +73,13 @@ def test_the_archive_is_replayed_as_it_grew_and_was_refined(run):
     skills, goals = history.archive_at(2)
     assert goals.shape == (4, 384) and skills[2].code != history.archive_at(1)[0][2].code
     assert [(skill["name"], first, elite) for skill, first, elite in history.refined()] == [("MineWood", 1, 2)]
+    # replayed versions start where the run measured them: learnability after training, the mutation's zero-shot
+    certificates = {(k.name, k.version): (k.index, k.certificate) for t in (1, 2) for k in history.archive_at(t)[0]}
+    assert history.measured(zero_shot_trials=8) == {
+        certificates[("MineWood", 1)]: LEARNT["MineWood"],
+        certificates[("MineWood", 2)]: (round(REFINED_RATE * 8), 8),
+        certificates[("PlaceCraftingTable", 1)]: LEARNT["PlaceCraftingTable"],
+    }
 
 
 def test_steps_spread_over_the_iterations_and_the_switches_of_each_variant():
@@ -209,6 +216,8 @@ def test_refinement_compares_each_refined_skills_first_version_with_its_elite(tr
     assert 0 <= row["first"]["low"] <= row["first"]["rate"] <= row["first"]["high"] <= 1
     assert row["gain"] == pytest.approx(row["elite"]["rate"] - row["first"]["rate"])
     assert result["refinement"]["mean_gain"] == pytest.approx(row["gain"])
+    assert result["refinement"]["mean_first"] == row["first"]["rate"]
+    assert result["refinement"]["mean_elite"] == row["elite"]["rate"]
     with sqlite3.connect(run_dir / "archive.db") as db:
         ((kind, step, payload),) = db.execute("SELECT kind, checkpoint_step, payload FROM analyses").fetchall()
     assert (kind, step) == ("refinement", 2) and json.loads(payload) == result["refinement"]

@@ -3,8 +3,10 @@
 Each variant trains a fresh agent on the run's own archive replayed in the order it was
 discovered (:class:`~codesharp_orchestrator.history.ArchiveHistory`): the ``--steps`` are
 spread evenly over the run's iterations, and at iteration t the agent trains on the skills
-accepted up to t, each with its elite as of t. No FM is called for training. The variants
-are the environment's three switches:
+accepted up to t, each with its elite as of t, and a version starts at the success rate
+the run measured when it joined (its learnability test after training, or the zero-shot
+comparison that made a mutation the elite), as in the run itself. No FM is called for
+training. The variants are the environment's three switches:
 
 - ``full``: CODE-SHARP (open-ended training, adaptive reward scaling, opportunistic sampling);
 - ``no-os``: targets sampled uniformly from the archive, rewards still scaled;
@@ -131,14 +133,14 @@ def train_variant(
 
     learner = Learner(variant_config(config, variant, updates), run_dir / "ablations" / variant, key, seed=seed)
     learner.restore()
-    done = 0
+    measured, done = history.measured(config.learner.zero_shot_episodes), 0
     for iteration, count in enumerate(schedule(updates, history.iterations), start=1):
         done += count
         if learner.updates >= done:
             continue
         skills, goals = history.archive_at(iteration)
         kept, _ = vet_archive(skills, key, learner.config.env.step_rows)
-        learner.set_archive(kept, goals[[skills.index(k) for k in kept]])
+        learner.set_archive(kept, goals[[skills.index(k) for k in kept]], measured=measured)
         learner.train(done - learner.updates, progress=progress)
     learner.save()
     return learner

@@ -43,6 +43,12 @@ PAPER_TABLE1 = {
         "task-expert": (4.68, 4.60, 4.77),
     },
 }
+#: Table 9 of the paper: each condition's average score over the four benchmarks (the
+#: CODE-SHARP row is the run's own Table 1 average).
+PAPER_TABLE9 = {"codesharp": 50.55, "no-os": 31.93, "no-sr-os": 21.20, "no-oe-sr-os": 13.50}
+#: §4 of the paper: the mean success rate (percent) of the refined skills' base versions and
+#: of their elites, with the same agent.
+PAPER_REFINEMENT = (24.30, 41.02)
 METHOD_NAMES = {
     "codesharp": "CODE-SHARP",
     "react": "ReAct agent",
@@ -122,28 +128,42 @@ def milestone_tables(entries: list[dict[str, Any]]) -> dict[str, dict[str, dict[
     return tables
 
 
+def common_benchmarks(scores: dict[str, dict[str, float]]) -> tuple[list[str], dict[str, list[str]]]:
+    """The benchmarks every column of ``scores`` (column -> benchmark -> score) has a score
+    on, in the paper's order, and those left out: benchmark -> the columns without one."""
+    present = {b for cells in scores.values() for b in cells}
+    missing = {b: [c for c, cells in scores.items() if b not in cells] for b in present}
+    return _benchmarks({b: None for b, lacking in missing.items() if not lacking}), {
+        b: lacking for b, lacking in missing.items() if lacking
+    }
+
+
 def relative_gain(table: dict[str, dict[str, dict[str, Any]]]) -> dict[str, Any] | None:
     """The first CODE-SHARP column's benchmark-averaged score against the baseline with the
-    best average (over the benchmarks both were evaluated on), as the paper states its
-    gain; None without both."""
+    best average, as the paper states its gain. Every column is averaged over the same
+    benchmarks, those on which all of them have a score (``left_out``: the others, with
+    the columns that lack them); None without CODE-SHARP, a baseline or a shared benchmark."""
     columns = {column: data["method"] for cells in table.values() for column, data in cells.items()}
     ours = next((c for c, m in columns.items() if m == "codesharp"), None)
-    found = []
-    for baseline in (c for c, m in columns.items() if m != "codesharp"):
-        shared = [b for b, cells in table.items() if ours in cells and baseline in cells]
-        if ours and shared:
-            a, z = (mean(table[b][c]["mean"] for b in shared) for c in (ours, baseline))
-            found.append(
-                {
-                    "codesharp": ours,
-                    "best_baseline": baseline,
-                    "benchmarks": shared,
-                    "codesharp_mean": a,
-                    "baseline_mean": z,
-                    "gain_percent": 100 * (a - z) / z if z > 0 else None,
-                }
-            )
-    return max(found, key=lambda g: g["baseline_mean"]) if found else None
+    baselines = [c for c, m in columns.items() if m != "codesharp"]
+    if ours is None or not baselines:
+        return None
+    scores = {c: {b: cells[c]["mean"] for b, cells in table.items() if c in cells} for c in [ours, *baselines]}
+    shared, left_out = common_benchmarks(scores)
+    if not shared:
+        return None
+    means = {c: mean(scores[c][b] for b in shared) for c in scores}
+    best = max(baselines, key=lambda c: means[c])
+    return {
+        "codesharp": ours,
+        "best_baseline": best,
+        "benchmarks": shared,
+        "left_out": left_out,
+        "means": means,
+        "codesharp_mean": means[ours],
+        "baseline_mean": means[best],
+        "gain_percent": 100 * (means[ours] - means[best]) / means[best] if means[best] > 0 else None,
+    }
 
 
 def paper_gain() -> float:
@@ -190,6 +210,7 @@ def comparison_markdown(entries: list[dict[str, Any]], table: dict, milestones: 
             f"Relative gain of {gain['codesharp']} over the best baseline, {gain['best_baseline']}, averaged over "
             f"{', '.join(gain['benchmarks'])}: {gain['codesharp_mean']:.2f} against {gain['baseline_mean']:.2f}, "
             f"{percent} (the paper's Table 1 gives {paper_gain():+.1f} %).",
+            *left_out_line(gain["left_out"]),
             "",
         ]
     for benchmark, by_column in milestones.items():
@@ -212,6 +233,14 @@ def comparison_markdown(entries: list[dict[str, Any]], table: dict, milestones: 
         ]
         lines.append("")
     return lines
+
+
+def left_out_line(left_out: dict[str, list[str]]) -> list[str]:
+    """What the averages leave out, for every method alike, and why."""
+    if not left_out:
+        return []
+    why = "; ".join(f"{b} (no score for {', '.join(columns)})" for b, columns in left_out.items())
+    return [f"Left out of every average, as a method has no score there: {why}."]
 
 
 def _cell(data: dict[str, Any]) -> str:

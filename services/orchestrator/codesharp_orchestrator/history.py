@@ -8,7 +8,7 @@ discovery order and what the refinement analysis compares.
 """
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -27,6 +27,11 @@ class ArchiveHistory:
     """Skill name -> (iteration, version) of each accepted mutation, in order."""
     iterations: int
     """The run's last iteration (at least 1)."""
+    learnt: dict[str, tuple[int, int]] = field(default_factory=dict)
+    """Skill name -> (successes, trials) of the learnability test, after training, of the
+    proposal it was accepted from."""
+    compared: dict[tuple[str, int], float] = field(default_factory=dict)
+    """(skill name, version) -> the zero-shot rate that made that mutation the elite."""
 
     @classmethod
     def of(cls, document: dict[str, Any]) -> "ArchiveHistory":
@@ -36,7 +41,17 @@ class ArchiveHistory:
                 promotions.setdefault(mutation["skill"], []).append((mutation["iteration"], mutation["version"]))
         skills = tuple(sorted(document.get("skills", []), key=lambda s: s["index"]))
         last = max([i["number"] for i in document.get("iterations", [])] + [s["iteration"] for s in skills] + [1])
-        return cls(skills, promotions, last)
+        learnt = {
+            p["skill"]: (p["learnability"]["after"]["successes"], p["learnability"]["after"]["trials"])
+            for p in document.get("proposals", [])
+            if p.get("skill") and p.get("learnability")
+        }
+        compared = {
+            (m["skill"], m["version"]): m["rate_after"]
+            for m in document.get("mutations", [])
+            if m.get("accepted") and m.get("version") is not None and m.get("rate_after") is not None
+        }
+        return cls(skills, promotions, last, learnt, compared)
 
     @staticmethod
     def _usable(skill: dict, runnable: bool) -> dict[int, dict]:
@@ -70,6 +85,24 @@ class ArchiveHistory:
             chosen.append(certified(skill, number))
             goals.append(embedding(skill))
         return tuple(chosen), np.asarray(goals, np.float32).reshape(len(chosen), -1)
+
+    def measured(self, zero_shot_trials: int) -> dict[tuple[int, str], tuple[int, int]]:
+        """(index, certificate) of each version -> (successes, trials) the run measured when
+        it joined, as the loop seeds a new version's success rate: its first version, the
+        learnability test after training of the proposal it was accepted from; an accepted
+        mutation's version, the zero-shot rate (over ``zero_shot_trials``
+        attempts, ``learner.zero_shot_episodes``). Versions the run never measured (the
+        seeds, mutations of older runs) are left out: they start at the prior."""
+        found = {}
+        for skill in self.skills:
+            for version in skill["versions"]:
+                counts = self.learnt.get(skill["name"]) if version["number"] == 1 else None
+                rate = self.compared.get((skill["name"], version["number"]))
+                if rate is not None:
+                    counts = (round(rate * zero_shot_trials), zero_shot_trials)
+                if counts is not None and counts[1] > 0:
+                    found[(skill["index"], version["certificate"])] = counts
+        return found
 
     def complexity_at(self, iteration: int) -> dict[str, int]:
         """C(σ) = 1 + Σ C(prerequisites) (paper §3.3) of each skill in the archive after

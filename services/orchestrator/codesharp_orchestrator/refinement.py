@@ -5,7 +5,9 @@ Both versions are fixed targets of one agent (a checkpoint's), each on the same
 ``episodes`` seeded worlds for at most ``max_steps`` steps (the learner's zero-shot
 evaluation, :func:`~codesharp_learner.evaluator.zero_shot`); a success is the version's
 success condition holding in its first attempt. The gain is the elite's rate minus the
-first version's, each with its 95 % Wilson interval.
+first version's, each with its 95 % Wilson interval; over all refined skills, as the paper
+reports it (§4: 24.30 % for the base versions, 41.02 % for the elites, +68.8 %), the mean
+rate of the first versions, of the elites, and the relative gain between the two means.
 """
 
 from typing import Any
@@ -26,7 +28,7 @@ def refinement_gain(
     max_steps: int | None = None,
 ) -> dict[str, Any]:
     """``{"skills": [{"skill", "first_version", "elite_version", "first", "elite", "gain"}],
-    "mean_gain", "episodes", "max_steps", "seed"}`` for ``agent`` (an AgentSnapshot)."""
+    "episodes", "max_steps", "seed"}`` and the :func:`means` for ``agent`` (an AgentSnapshot)."""
     # deferred: JAX, Flax and Craftax load only when the analysis runs
     from codesharp_learner.evaluator import zero_shot
     from codesharp_learner.programs import Layout, ProgramCache
@@ -34,9 +36,9 @@ def refinement_gain(
     episodes = episodes or config.learner.zero_shot_episodes
     max_steps = max_steps or config.learner.zero_shot_max_steps
     refined = history.refined()
-    out: dict[str, Any] = {"skills": [], "mean_gain": None, "episodes": episodes, "max_steps": max_steps, "seed": seed}
+    out: dict[str, Any] = {"skills": [], "episodes": episodes, "max_steps": max_steps, "seed": seed}
     if not refined:
-        return out
+        return {**out, **means([])}
     pairs = [(skill, certified(skill, first), certified(skill, elite)) for skill, first, elite in refined]
     extra = [(version, embedding(skill)) for skill, *versions in pairs for version in versions]
     programs = ProgramCache(config, key).get(Layout.of(agent.skills, agent.goals, extra))
@@ -53,5 +55,21 @@ def refinement_gain(
                 "gain": after.rate - before.rate,
             }
         )
-    out["mean_gain"] = sum(s["gain"] for s in out["skills"]) / len(out["skills"])
-    return out
+    return {**out, **means(out["skills"])}
+
+
+def means(skills: list[dict[str, Any]]) -> dict[str, float | None]:
+    """Over the refined ``skills`` (rows of :func:`refinement_gain`): ``mean_first`` and
+    ``mean_elite`` (the mean success rates of the first versions and of the elites),
+    ``mean_gain`` (the mean of the per-skill differences) and ``relative_gain_percent``
+    (the elites' mean against the first versions', in percent; None when that is 0)."""
+    if not skills:
+        return {"mean_first": None, "mean_elite": None, "mean_gain": None, "relative_gain_percent": None}
+    first = sum(s["first"]["rate"] for s in skills) / len(skills)
+    elite = sum(s["elite"]["rate"] for s in skills) / len(skills)
+    return {
+        "mean_first": first,
+        "mean_elite": elite,
+        "mean_gain": elite - first,
+        "relative_gain_percent": 100 * (elite - first) / first if first > 0 else None,
+    }

@@ -15,6 +15,7 @@ import json
 import sys
 from collections import defaultdict
 from pathlib import Path
+from statistics import mean
 from typing import Any
 
 from codesharp.cli_options import add_json_option
@@ -22,7 +23,18 @@ from codesharp.clients.archive import ArchiveClient
 from codesharp.evaluation.benchmarks import BENCHMARKS
 from codesharp_orchestrator.ablate import ABLATION, VARIANTS
 from codesharp_orchestrator.baseline import AGENT_KEY, CODESHARP
-from codesharp_orchestrator.comparison import comparison_markdown, milestone_tables, relative_gain, run_entry, table1
+from codesharp_orchestrator.comparison import (
+    PAPER_REFINEMENT,
+    PAPER_TABLE9,
+    common_benchmarks,
+    comparison_markdown,
+    left_out_line,
+    milestone_tables,
+    relative_gain,
+    run_entry,
+    table1,
+)
+from codesharp_orchestrator.refinement import means
 from codesharp_orchestrator.run import archive_service, load_settings
 
 CATEGORY_COLOURS = {
@@ -127,23 +139,32 @@ def _latest_by(records: list[dict], key) -> dict:
     return {key(r): r for r in records}
 
 
-def ablation_table(evaluations: list[dict]) -> dict[str, Any] | None:
-    """Table 9: per ablation variant its latest score per benchmark, their average, and the
-    average's decrease from the full framework's (None without ablation records)."""
-
+def ablation_table(evaluations: list[dict], own: dict[str, float]) -> dict[str, Any] | None:
+    """Table 9 as the paper computes it: the CODE-SHARP row is the run's own agent (``own``:
+    its latest score per benchmark), then each replayed variant, ``full`` among them as the
+    control that shows what replaying alone costs. Every row is averaged over the same
+    benchmarks (those all rows have a score on; ``left_out``: the others), and its decrease
+    is from the run's own row (from ``full`` when the run has no score of its own). None
+    without ablation records."""
     latest = _latest_by(
         [e for e in evaluations if e.get("agent", "").startswith(ABLATION)],
         lambda e: (e["agent"][len(ABLATION) :], e["benchmark"]),
     )
     if not latest:
         return None
-    rows = {}
+    scores = {CODESHARP: dict(own)} if own else {}
     for variant in (v for v in VARIANTS if any(k[0] == v for k in latest)):
-        scores = {b: e["score"] for (v, b), e in latest.items() if v == variant}
-        rows[variant] = {"benchmarks": scores, "average": sum(scores.values()) / len(scores)}
-    for row in rows.values():
-        row["decrease"] = row["average"] - rows["full"]["average"] if "full" in rows else None
-    return rows
+        scores[variant] = {b: e["score"] for (v, b), e in latest.items() if v == variant}
+    shared, left_out = common_benchmarks(scores)
+    reference = next(iter(scores))
+    rows = {
+        name: {"benchmarks": cells, "average": mean(cells[b] for b in shared) if shared else None}
+        for name, cells in scores.items()
+    }
+    for name, row in rows.items():
+        row["decrease"] = None if row["average"] is None else row["average"] - rows[reference]["average"]
+        row["paper_average"] = PAPER_TABLE9.get(name)
+    return {"rows": rows, "benchmarks": shared, "left_out": left_out, "reference": reference}
 
 
 def over_time(evaluations: list[dict], document: dict[str, Any]) -> dict[str, Any] | None:
@@ -177,6 +198,11 @@ def over_time(evaluations: list[dict], document: dict[str, Any]) -> dict[str, An
             for t, c in complexity.items()
         ],
     }
+
+
+def _with_means(refinement: dict[str, Any] | None) -> dict[str, Any] | None:
+    """A refinement analysis with its means over the skills (older records lack them)."""
+    return None if refinement is None else {**refinement, **means(refinement["skills"])}
 
 
 def latest_analysis(document: dict[str, Any], kind: str) -> dict[str, Any] | None:
@@ -243,9 +269,9 @@ def report_data(document: dict[str, Any]) -> dict[str, Any]:
             }
             for e in evaluations
         ],
-        "ablations": ablation_table(everything),
+        "ablations": ablation_table(everything, {name: e["score"] for name, e in latest.items()}),
         "over_time": over_time(evaluations, document),
-        "refinement": latest_analysis(document, "refinement"),
+        "refinement": _with_means(latest_analysis(document, "refinement")),
         "latest": {
             name: {
                 "score": e["score"],
@@ -416,8 +442,9 @@ def _bars_figure(groups: dict[str, dict[str, float]], path: Path, ylabel: str) -
 
 
 def _ablation_bars(table: dict[str, Any]) -> dict[str, dict[str, float]]:
-    benchmarks = list(dict.fromkeys(b for row in table.values() for b in row["benchmarks"]))
-    return {b: {v: row["benchmarks"][b] for v, row in table.items() if b in row["benchmarks"]} for b in benchmarks}
+    rows = table["rows"]
+    benchmarks = list(dict.fromkeys(b for row in rows.values() for b in row["benchmarks"]))
+    return {b: {v: row["benchmarks"][b] for v, row in rows.items() if b in row["benchmarks"]} for b in benchmarks}
 
 
 def _table1_bars(table: dict[str, Any]) -> dict[str, dict[str, float]]:
@@ -497,23 +524,7 @@ def _analysis_markdown(data: dict[str, Any]) -> list[str]:
             data["runs"], data["table1"], data["milestone_tables"], data["relative_gain"]
         )
     if data["ablations"]:
-        lines += [
-            "## Ablations (Table 9)",
-            "",
-            "| condition | average score | absolute decrease | " + " | ".join(_ablation_bars(data["ablations"])) + " |",
-            "|---|---:|---:|" + "---:|" * len(_ablation_bars(data["ablations"])),
-        ]
-        for variant, row in data["ablations"].items():
-            decrease = "—" if variant == "full" or row["decrease"] is None else f"{row['decrease']:+.2f}"
-            lines.append(
-                f"| {variant} | {row['average']:.2f} | {decrease} | "
-                + " | ".join(
-                    f"{row['benchmarks'][b]:.2f}" if b in row["benchmarks"] else "-"
-                    for b in _ablation_bars(data["ablations"])
-                )
-                + " |"
-            )
-        lines.append("")
+        lines += _table9_markdown(data["ablations"])
     if data["over_time"] and data["over_time"]["benchmarks"]:
         lines += [
             "## Scores over the run",
@@ -548,9 +559,48 @@ def _analysis_markdown(data: dict[str, Any]) -> list[str]:
                 f"{100 * elite['rate']:.1f}% [{100 * elite['low']:.1f}, {100 * elite['high']:.1f}] | "
                 f"{100 * row['gain']:+.1f} |"
             )
-        mean_gain = "-" if gain["mean_gain"] is None else f"{100 * gain['mean_gain']:+.1f} percentage points"
-        lines += ["", f"Mean gain: {mean_gain}.", ""]
+        lines += ["", _refinement_means(gain), ""]
     return lines
+
+
+TABLE9_LABELS = {CODESHARP: "CODE-SHARP (the run's own agent)", "full": "full (replayed: the control)"}
+
+
+def _table9_markdown(table: dict[str, Any]) -> list[str]:
+    bars = _ablation_bars(table)
+    reference = TABLE9_LABELS.get(table["reference"], table["reference"])
+    lines = [
+        "## Ablations (Table 9)",
+        "",
+        f"Average over {', '.join(table['benchmarks']) or 'no benchmark every row has'}; the decrease is from "
+        f"{reference}. The paper's CODE-SHARP row is its run's own Table 1 average; the replayed full agent "
+        "shows what replaying the archive alone costs.",
+        *left_out_line(table["left_out"]),
+        "",
+        "| condition | average score | absolute decrease | paper: average | " + " | ".join(bars) + " |",
+        "|---|---:|---:|---:|" + "---:|" * len(bars),
+    ]
+    for name, row in table["rows"].items():
+        average = "-" if row["average"] is None else f"{row['average']:.2f}"
+        decrease = "—" if name == table["reference"] or row["decrease"] is None else f"{row['decrease']:+.2f}"
+        paper = "-" if row["paper_average"] is None else f"{row['paper_average']:.2f}"
+        cells = [f"{row['benchmarks'][b]:.2f}" if b in row["benchmarks"] else "-" for b in bars]
+        label = TABLE9_LABELS.get(name, name)
+        lines.append(f"| {label} | {average} | {decrease} | {paper} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
+def _refinement_means(summary: dict[str, Any]) -> str:
+    if summary["mean_first"] is None:
+        return "No skill was refined."
+    relative = summary["relative_gain_percent"]
+    return (
+        f"Mean success of the first versions {100 * summary['mean_first']:.2f} %, of the elites "
+        f"{100 * summary['mean_elite']:.2f} %: {100 * summary['mean_gain']:+.2f} percentage points, a relative gain "
+        f"of {'n/a (the first versions never succeed)' if relative is None else f'{relative:+.1f} %'} (the paper, "
+        f"§4: {PAPER_REFINEMENT[0]:.2f} % to {PAPER_REFINEMENT[1]:.2f} %, "
+        f"{100 * (PAPER_REFINEMENT[1] - PAPER_REFINEMENT[0]) / PAPER_REFINEMENT[0]:+.1f} %)."
+    )
 
 
 def _run_entries(runs: list[tuple[dict[str, Any], dict[str, Any]]]) -> list[dict[str, Any]]:

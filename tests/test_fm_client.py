@@ -43,6 +43,14 @@ def test_server_errors_truncation_and_empty_answers_are_retried(fake):
     assert len(fake.requests) == 5
 
 
+def test_an_answer_cut_at_max_tokens_says_so_and_is_not_asked_again(fake):
+    fake.push(Step(content="", reasoning="so much to think", finish_reason="length"))
+    cut = run(one(fake.url))
+    assert cut.content == "" and cut.finish_reason == "length" and cut.reasoning == "so much to think"
+    fake.push(Step(content="Thought: chop.\nAction: DO"))
+    assert run(one(fake.url)).finish_reason == "stop" and len(fake.requests) == 2
+
+
 def test_429_honours_retry_after(fake):
     fake.push(Step("error", status=429, retry_after=0.4), Step(content="ok"))
     assert run(one(fake.url)).content == "ok"

@@ -28,7 +28,7 @@ def test_answers_name_one_action_or_none():
 def test_the_observation_text_says_what_the_player_sees():
     from craftax.craftax.constants import BlockType
 
-    from codesharp_orchestrator.react import describe
+    from codesharp_orchestrator.react import describe, observe
 
     state = put_block(clear_around(reset_state(0)), -1, 2, BlockType.CRAFTING_TABLE.value)
     state = state.replace(inventory=state.inventory.replace(wood=3, pickaxe=1))
@@ -36,6 +36,9 @@ def test_the_observation_text_says_what_the_player_sees():
     assert text.startswith("Level: Overworld; you face ")
     assert "Inventory: wood 3, pickaxe 1" in text and "- crafting_table: (-1,2)\n" in text
     assert re.search(r"- grass: (\(-?\d,-?\d\) ){6}and \d+ more", text)  # the six nearest of many
+    craftax = observe(state, "craftax")  # Craftax's own renderer: `column, row: what is there`, and the inventory
+    assert craftax.startswith("Map:\n") and "\n2, -1: crafting_table\n" in craftax
+    assert "Wood: 3\n" in craftax and "Wood Pickaxe\n" in craftax and observe(state, "compact") == text
     dark = describe(state.replace(player_level=2))  # the Mines start unlit
     assert (
         dark.startswith("Level: Gnomish Mines")
@@ -72,10 +75,13 @@ def test_the_offline_fm_cannot_play_and_settings_are_checked(tmp_path):
 
 
 def _answer(body: dict):
-    """Step 2: no action named; step 3: an action that does not exist; otherwise DO."""
+    """Step 2: no action named; step 3: an action that does not exist; step 4: cut at
+    max_tokens while thinking; otherwise DO."""
     from codesharp.fm.fake_server import Step
 
     step = int(re.match(r"Step (\d+)\.", body["messages"][-1]["content"]).group(1))
+    if step == 4:
+        return Step(content="", reasoning="the tree, or the stone first? " * 20, finish_reason="length")
     return Step(
         content={2: "I am not sure what to do.", 3: "Thought: fly away.\nAction: FLY"}.get(
             step, "Thought: chop what I face.\nAction: DO"
@@ -105,7 +111,9 @@ def test_react_plays_against_an_openai_server_and_records_everything(tmp_path):
             "--max-steps",
             "6",
             "--token-budget",
-            "2500",
+            "5000",
+            "--max-tokens",
+            "64",
             "--run-dir",
             str(run_dir),
             "--json",
@@ -121,16 +129,18 @@ def test_react_plays_against_an_openai_server_and_records_everything(tmp_path):
     assert crafting["episodes"] == 2 and crafting["max_steps"] == 6 and len(crafting["milestones"]) == 5
     react = crafting["react"]
     steps = react["steps"]
-    assert 3 <= steps[0] == steps[1] < 6 and react["stopped"] == ["tokens", "tokens"]  # the budget ended both
+    assert 4 <= steps[0] == steps[1] < 6 and react["stopped"] == ["tokens", "tokens"]  # the budget ended both
     assert react["invalid_actions"] == [2, 2] and "I am not sure what to do." in react["invalid_answers"]
-    assert min(react["tokens"]) >= 2500 and played == sum(steps)
+    assert react["truncated_answers"] == [1, 1] and react["render"] == "craftax"  # cut while thinking: apart
+    assert min(react["tokens"]) >= 5000 and played == sum(steps)
     first = fm.requests[0]["body"]
-    assert first["model"] == "fake/qwen3" and first["messages"][0]["role"] == "system"
+    assert first["model"] == "fake/qwen3" and first["messages"][0]["role"] == "system" and first["max_tokens"] == 64
     assert (
         "craft_iron_armour" in first["messages"][0]["content"]
         and "MAKE_WOOD_PICKAXE" in first["messages"][0]["content"]
     )
-    assert first["messages"][-1]["content"].startswith("Step 1.\nLevel: Overworld")
+    assert first["messages"][-1]["content"].startswith("Step 1.\nMap:\n")  # Craftax's own rendering
+    assert "`column, row: what is there`" in first["messages"][0]["content"]
     later = next(r["body"] for r in fm.requests if r["body"]["messages"][-1]["content"].startswith("Step 3."))
     assert [m["role"] for m in later["messages"]] == ["system", "user", "assistant", "user", "assistant", "user"]
     again = json.loads(replay.stdout.strip().splitlines()[-1])

@@ -45,6 +45,10 @@ CODESHARP = "codesharp"
 CRAFTAX_REWARDS = "craftax-rewards"
 TASK_EXPERT = "task-expert:"
 REACT = "react:"
+REACT_RENDERS = ("craftax", "compact")
+"""The ReAct observation's text: Craftax's own renderer (the default) or our compact one."""
+REACT_MAX_TOKENS = 32768
+"""The ReAct answer length by default: room for a thinking model's reasoning (as Qwen3 advises)."""
 #: How baseline runs are marked in their run.json (``codesharp run``'s have no ``agent``).
 AGENT_KEY = "agent"
 
@@ -94,6 +98,20 @@ def register(subparsers) -> None:
         type=int,
         default=300_000,
         help="prompt and answer tokens per episode; the episode ends when they are spent",
+    )
+    react.add_argument(
+        "--render",
+        choices=REACT_RENDERS,
+        default=REACT_RENDERS[0],
+        help="the observation's text: Craftax's own renderer (every visible cell) or ours (each thing's nearest "
+        "offsets, shorter)",
+    )
+    react.add_argument(
+        "--max-tokens",
+        type=int,
+        default=REACT_MAX_TOKENS,
+        help="answer length per step; a thinking model needs room to reason (an answer cut at it is a NOOP, "
+        "counted as truncated)",
     )
     add_preset_option(react, "demo", help="the preset whose environment (health floor) it plays in")
     react.add_argument("--config", help="TOML file overriding preset fields by section")
@@ -312,8 +330,8 @@ def _react_settings(args: argparse.Namespace) -> dict[str, Any]:
         )
     if not (args.fm_base_url and args.fm_model):
         raise ConfigError("--fm openai needs --fm-base-url URL and --fm-model NAME")
-    if min(args.episodes, args.max_steps, args.token_budget) < 1:
-        raise ConfigError("--episodes, --max-steps and --token-budget must be at least 1")
+    if min(args.episodes, args.max_steps, args.token_budget, args.max_tokens) < 1:
+        raise ConfigError("--episodes, --max-steps, --token-budget and --max-tokens must be at least 1")
     run_dir = Path(args.run_dir or Path("runs") / f"react-{time.strftime('%Y%m%d-%H%M%S')}").absolute()
     if (run_dir / RUN_FILE).exists():
         raise ConfigError(
@@ -329,11 +347,13 @@ def _react_settings(args: argparse.Namespace) -> dict[str, Any]:
         "episodes": args.episodes,
         "max_steps": args.max_steps,
         "token_budget": args.token_budget,
+        "render": args.render,
         "db": f"sqlite:///{run_dir / 'archive.db'}",
         "fm": {
             "backend": "openai",
             "base_url": args.fm_base_url.rstrip("/"),
             "model": args.fm_model,
+            "max_tokens": args.max_tokens,
             "seed": args.seed,
         },
         "key": secrets.token_hex(32),

@@ -5,9 +5,12 @@ It goes through an OpenAI-compatible server only (:class:`~codesharp.fm.client.C
 timeouts, retries, the run's response cache, every call recorded), on the worlds a
 benchmark evaluation uses (``evaluation.health_floor`` as well), for at most ``max_steps``
 steps and ``token_budget`` tokens (prompt and answer, as the server counts them) per
-episode. An answer that names no valid action is a NOOP, and it is counted and kept
-(the first few per benchmark). Its milestones are tracked in order as every agent's are
-(:mod:`codesharp.evaluation.scoring`).
+episode. The observation is Craftax's own text rendering (``render_craftax_text``: every
+visible cell, the inventory and the vitals) or, with ``render="compact"``, ours (each
+visible thing's nearest offsets). An answer that names no valid action is a NOOP: one the
+server cut at ``max_tokens`` (a thinking model that ran out of room) is counted as
+truncated, any other as invalid, and the first few invalid ones are kept. Its milestones
+are tracked in order as every agent's are (:mod:`codesharp.evaluation.scoring`).
 """
 
 import asyncio
@@ -21,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from craftax.craftax.constants import OBS_DIM, Action, BlockType, ItemType
+from craftax.craftax.renderer import render_craftax_text
 
 from codesharp.evaluation.benchmarks import Benchmark, milestone_flags
 from codesharp.evaluation.scoring import BenchmarkResult, advance, score_episodes, start_progress
@@ -50,6 +54,11 @@ LEVELS = (
 )
 FACING = {1: "left", 2: "right", 3: "up", 4: "down"}
 ACTION_NAMES = tuple(a.name for a in Action)
+_OFFSETS = {  # how each rendering places things, for the system prompt
+    "craftax": "- The map lists each visible cell as `column, row: what is there`, offsets from you at 0, 0: "
+    "a negative column is left, a negative row is up.",
+    "compact": "- Offsets are (rows, columns) from you: a negative row is up, a negative column is left.",
+}
 _ACTION = re.compile(r"action\s*:\s*\**\s*([A-Za-z_ ]+)", re.IGNORECASE)
 
 
@@ -150,8 +159,17 @@ def _cells(cells: list[tuple[int, int]]) -> str:
     return shown + (f" and {len(cells) - NEAREST} more" if len(cells) > NEAREST else "")
 
 
-def system_prompt(benchmark: Benchmark) -> str:
-    return render("react.txt", benchmark=benchmark.planner_text(), actions=", ".join(ACTION_NAMES))
+def observe(state, rendering: str) -> str:
+    """What the player sees as text: ``craftax`` (Craftax's own renderer) or ``compact``."""
+    if rendering == "compact":
+        return describe(state)
+    return render_craftax_text(jax.device_get(state)).rstrip("\n")
+
+
+def system_prompt(benchmark: Benchmark, rendering: str = "craftax") -> str:
+    return render(
+        "react.txt", benchmark=benchmark.planner_text(), actions=", ".join(ACTION_NAMES), offsets=_OFFSETS[rendering]
+    )
 
 
 @dataclass
@@ -160,6 +178,9 @@ class EpisodeLog:
     steps: int = 0
     tokens: int = 0
     invalid: int = 0
+    """Answers that named no valid action (NOOPs), truncated ones apart."""
+    truncated: int = 0
+    """Answers the server cut at ``max_tokens`` before they named an action (NOOPs too)."""
     invalid_answers: list[str] = field(default_factory=list)
     stopped: str = "steps"
     """Why it ended: ``steps`` (the step budget), ``tokens`` (the token budget) or ``fm`` (no answer)."""
@@ -192,6 +213,7 @@ class ReactAgent:
     min_health: float
     max_steps: int
     token_budget: int
+    rendering: str = "craftax"
 
     async def episode(self, benchmark: Benchmark, world, key, slot: str) -> EpisodeLog:
         reset, step = _game(self.min_health)
@@ -199,9 +221,9 @@ class ReactAgent:
         progress = start_progress(1, len(benchmark.milestones))
         log = EpisodeLog(reached_at=[-1] * len(benchmark.milestones))
         state, history = world, deque(maxlen=2 * HISTORY)
-        system = {"role": "system", "content": system_prompt(benchmark)}
+        system = {"role": "system", "content": system_prompt(benchmark, self.rendering)}
         for t in range(1, self.max_steps + 1):
-            observation = {"role": "user", "content": f"Step {t}.\n{describe(state)}"}
+            observation = {"role": "user", "content": f"Step {t}.\n{observe(state, self.rendering)}"}
             try:
                 answer = await self.client.complete(ROLE, [system, *history, observation], slot=f"{slot}/{t}")
             except FMError as error:
@@ -209,10 +231,12 @@ class ReactAgent:
                 break
             log.tokens += answer.tokens_in + answer.tokens_out
             action = parse_action(answer.content)
-            if action is None:
+            if action is None and answer.finish_reason == "length":
+                log.truncated += 1
+            elif action is None:
                 log.invalid += 1
                 log.invalid_answers.append(answer.content[-300:].replace("\x00", ""))
-                action = Action.NOOP.value
+            action = Action.NOOP.value if action is None else action
             following = step(jax.random.fold_in(key, t), state, jnp.int32(action))
             flags = jnp.asarray(flags_of(state, following))[None]
             progress = advance(progress, flags, benchmark.latches, jnp.int32(t))
@@ -245,9 +269,11 @@ class ReactAgent:
             "steps": [log.steps for log in logs],
             "tokens": [log.tokens for log in logs],
             "invalid_actions": [log.invalid for log in logs],
+            "truncated_answers": [log.truncated for log in logs],
             "stopped": [log.stopped for log in logs],
             "invalid_answers": [a for log in logs for a in log.invalid_answers][:KEPT_INVALID],
             "token_budget": self.token_budget,
+            "render": self.rendering,
         }
         return result, stats
 
@@ -272,16 +298,17 @@ async def evaluate(
 
     fm, run_dir = settings["fm"], Path(settings["run_dir"])
     agent_name = f"react:{fm['model']}"
-    role = RoleSettings(
+    role = RoleSettings(  # a run recorded before --max-tokens and --render replays as it played
         base_url=fm["base_url"],
         model=fm["model"],
         temperature=fm.get("temperature", 0.6),
         max_tokens=fm.get("max_tokens", 1024),
     )
+    rendering = settings.get("render", "compact")
     async with ChatClient(
         {"default": role}, cache=ResponseCache(str(run_dir / "fm-cache.sqlite")), recorder=archive_recorder(archive)
     ) as client:
-        agent = ReactAgent(client, min_health(config), config.evaluation.max_steps, token_budget)
+        agent = ReactAgent(client, min_health(config), config.evaluation.max_steps, token_budget, rendering)
         results, figures = {}, {}
         for benchmark in benchmarks:
             result, stats = await agent.benchmark(
@@ -299,7 +326,7 @@ async def evaluate(
                 run_id=run_id,
                 agent=agent_name,
                 client_key=f"eval/{run_dir.name}/react/{benchmark.name}/{benchmark.digest}/{seed}/{result.episodes}/"
-                f"{result.max_steps}/{token_budget}/{fm['model']}",
+                f"{result.max_steps}/{token_budget}/{fm['model']}/{rendering}/{role.max_tokens}",
             )
             await archive.create_evaluation(
                 record.model_copy(update={"planner": {"backend": ROLE, "model": fm["model"], **stats}})

@@ -60,6 +60,8 @@ class Completion:
     tokens_out: int = 0
     latency_s: float = 0.0
     cached: bool = False
+    finish_reason: str | None = None
+    """The server's word for why the answer ended: ``length`` is cut at ``max_tokens``."""
 
 
 class FMError(RuntimeError):
@@ -282,10 +284,12 @@ class ChatClient:
         if not choices or not isinstance(choices[0], dict) or not isinstance(choices[0].get("message"), dict):
             raise _Retryable("the answer has no choices")
         message = choices[0]["message"]
+        finish_reason = choices[0].get("finish_reason")
+        finish_reason = str(finish_reason) if finish_reason is not None else None
         content, inline_reasoning = split_reasoning(str(message.get("content") or ""))
         reasoning = str(message.get("reasoning_content") or message.get("reasoning") or "")
         reasoning = "\n\n".join(r for r in (reasoning, inline_reasoning) if r)
-        if not content.strip():
+        if not content.strip() and finish_reason != "length":  # cut at max_tokens: asking again would be cut too
             raise _Retryable("the answer is empty")
         usage = data.get("usage") or {}
         prompt_chars = sum(len(m.get("content", "")) for m in params["messages"])
@@ -295,6 +299,7 @@ class ChatClient:
             model=str(data.get("model") or settings.model),
             tokens_in=int(usage.get("prompt_tokens") or prompt_chars // 4),
             tokens_out=int(usage.get("completion_tokens") or (len(content) + len(reasoning)) // 4),
+            finish_reason=finish_reason,
         )
 
     async def _record(

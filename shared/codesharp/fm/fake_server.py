@@ -30,6 +30,8 @@ class Step:
     status: int = 500
     retry_after: float | None = None
     size: int = 0
+    finish_reason: str = "stop"
+    """``length``: the answer was cut at ``max_tokens`` (as servers say it)."""
 
 
 @dataclass
@@ -81,7 +83,7 @@ class FakeFM:
                     "id": f"fake-{len(self.requests)}",
                     "object": "chat.completion",
                     "model": body.get("model"),
-                    "choices": [{"index": 0, "message": message, "finish_reason": "stop"}],
+                    "choices": [{"index": 0, "message": message, "finish_reason": step.finish_reason}],
                     "usage": {
                         "prompt_tokens": words,
                         "completion_tokens": len(content.split()),

@@ -106,7 +106,7 @@ def test_bad_query_parameters_are_422(http):
     assert http.get("/v1/skills", params={"limit": 0}).status_code == 422
     assert http.get("/v1/skills", params={"limit": 10_000}).status_code == 422
     bad_cursor = http.get("/v1/skills", params={"cursor": "!!!"})
-    assert bad_cursor.status_code == 422 and "cursor" in bad_cursor.json()["detail"]
+    assert bad_cursor.status_code == 400 and "cursor" in bad_cursor.json()["detail"]
     assert http.get("/v1/proposals", params={"status": "nonsense"}).status_code == 422
 
 

@@ -29,24 +29,38 @@ from codesharp_archive.lru import LRUCache
 PROBE_BUSY_TIMEOUT_MS = 50
 REVISION_QUERY = str(common.REVISION.compile(compile_kwargs={"literal_binds": True}))  # for a plain DBAPI cursor
 CacheEntry = tuple[int, bytes]
+CACHE_BYTES = 64 * 1024 * 1024
+"""The most the cache of rendered reads holds, in bytes of answers (besides 512 entries)."""
 
 
 class Store:
     """One transaction per read or write, and the revision-labelled cache of rendered reads."""
 
-    def __init__(self, engine: Engine, cache_entries: int = 512):
+    def __init__(self, engine: Engine, cache_entries: int = 512, cache_bytes: int = CACHE_BYTES):
         self.engine = engine
         self.factory: sessionmaker[Session] = make_sessionmaker(engine)
         self.revisions = RevisionProbe(engine, lambda: self.read(common.revision))
-        self._cache = LRUCache(cache_entries)
+        self._cache = LRUCache(cache_entries, cache_bytes, lambda entry: len(entry[1]))
         self._lock = threading.Lock()
         self._key_locks = [threading.Lock() for _ in range(64)]
         self._writes_in_flight = 0
 
+    @property
+    def cached(self) -> tuple[int, int]:
+        """(entries, bytes) the cache of rendered reads holds now."""
+        return len(self._cache), self._cache.bytes
+
     async def read_cached(
-        self, key: Hashable, render: Callable[[Any], bytes], fn: Callable[..., Any], *args: Any, **kwargs: Any
+        self,
+        key: Hashable,
+        render: Callable[[Any], bytes],
+        fn: Callable[..., Any],
+        *args: Any,
+        keep: bool = True,
+        **kwargs: Any,
     ) -> CacheEntry:
-        """(revision, rendered answer of ``fn``), from the cache while the revision holds.
+        """(revision, rendered answer of ``fn``), from the cache while the revision holds
+        (``keep=False``: rendered each time and never kept, for answers too large to keep).
 
         A miss renders in a worker thread; one thread per key renders a stale entry while
         the others wait for its result, so a write does not send every concurrent reader
@@ -56,6 +70,8 @@ class Store:
         interpreter for reads until the write starves. (PostgreSQL's probe waits in a worker
         thread anyway.)
         """
+        if not keep:
+            return await anyio.to_thread.run_sync(self._render_once, render, fn, args, kwargs)
         if self._writes_in_flight and self.revisions.sqlite:  # SQLite's probe runs on the event loop
             return await anyio.to_thread.run_sync(self._read_cached_blocking, key, render, fn, args, kwargs)
         current = await self.revisions.current()
@@ -71,13 +87,16 @@ class Store:
         with self._key_locks[hash(key) % len(self._key_locks)]:
             if (hit := self._cached(key, current)) is not None:
                 return hit
-            with self.factory() as session:
-                # The label is the revision of the snapshot the answer is read from, so two
-                # processes never give different answers the same label (and ETag).
-                session.connection(execution_options=_snapshot_option(self.engine))
-                entry = (common.revision(session), render(fn(session, *args, **kwargs)))
+            entry = self._render_once(render, fn, args, kwargs)
             self._cache.put(key, entry)
             return entry
+
+    def _render_once(self, render, fn, args, kwargs) -> CacheEntry:
+        with self.factory() as session:
+            # The label is the revision of the snapshot the answer is read from, so two
+            # processes never give different answers the same label (and ETag).
+            session.connection(execution_options=_snapshot_option(self.engine))
+            return common.revision(session), render(fn(session, *args, **kwargs))
 
     def _cached(self, key: Hashable, revision: int) -> CacheEntry | None:
         """The cached entry for ``key`` if it is at least as new as ``revision``."""

@@ -8,12 +8,13 @@ both sides share one definition.
 
 import hashlib
 import hmac
+import json
 import math
 from datetime import datetime
 from enum import StrEnum
 from typing import Annotated, Any, Generic, TypeVar
 
-from pydantic import AliasPath, BaseModel, ConfigDict, Field, field_validator
+from pydantic import AfterValidator, AliasPath, BaseModel, BeforeValidator, ConfigDict, Field, field_validator
 
 MAX_CODE_CHARS = 65_536
 MAX_ASSIGNED_REWARD = 10.0  # codesharp.sharp.policy.MAX_REWARD (the archive does not import the SHARP core)
@@ -62,17 +63,95 @@ RecordRef = Annotated[int, Field(ge=1, le=INT32_MAX)]
 Rate = Annotated[float, Field(ge=0.0, le=1.0)]
 
 
+MAX_JSON_DEPTH = 32
+"""How deeply a free-form JSON field (a proposal's payload, a run's config) may nest."""
+MAX_JSON_BYTES = 256 * 1024
+"""The largest free-form JSON field, as compact JSON."""
+
+
+def storable_text(value: str) -> str:
+    """``value`` if every database and JSON encoder can hold it: no NUL (PostgreSQL's text
+    and jsonb refuse it) and no lone surrogate (it has no UTF-8 form, so no JSON answer
+    could carry it); else ValueError saying which."""
+    if "\x00" in value:
+        raise ValueError("must not contain NUL (\\x00) characters")
+    if not value.isascii():
+        try:
+            value.encode()
+        except UnicodeEncodeError:
+            raise ValueError("must not contain lone surrogates (\\ud800-\\udfff): no UTF-8 form") from None
+    return value
+
+
+def _check_json(value: Any, where: str, depth: int) -> None:
+    """ValueError naming where ``value`` holds what cannot be stored (see :func:`_storable_json`)."""
+    place = where or "the top"
+    if depth > MAX_JSON_DEPTH:
+        raise ValueError(f"nests deeper than {MAX_JSON_DEPTH} levels at {place}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"holds {value} at {place}: JSON has no such number")
+    texts = [value] if isinstance(value, str) else list(value) if isinstance(value, dict) else []
+    for text in texts:
+        try:
+            storable_text(text)
+        except ValueError as error:
+            raise ValueError(f"{'a key' if isinstance(value, dict) else 'text'} at {place} {error}") from None
+    if isinstance(value, dict):
+        for key, item in value.items():
+            _check_json(item, f"{where}.{key}" if where else key, depth + 1)
+    elif isinstance(value, list | tuple):
+        for position, item in enumerate(value):
+            _check_json(item, f"{where}[{position}]", depth + 1)
+
+
+def _storable_json(value: dict[str, Any]) -> dict[str, Any]:
+    """A free-form JSON object a request may store: text every encoder holds, finite
+    numbers, at most :data:`MAX_JSON_DEPTH` deep and :data:`MAX_JSON_BYTES` long."""
+    _check_json(value, "", 1)
+    size = len(json.dumps(value, separators=(",", ":")))
+    if size > MAX_JSON_BYTES:
+        raise ValueError(f"is {size} bytes as JSON; at most {MAX_JSON_BYTES}")
+    return value
+
+
+def _readable_json(value: Any, depth: int = 1) -> Any:
+    """A stored JSON value as an answer can carry it, whatever a row holds (written before
+    requests were checked): lone surrogates become U+FFFD, non-finite numbers null, and
+    what nests deeper than :data:`MAX_JSON_DEPTH` the text "(nested too deeply)"."""
+    if depth > MAX_JSON_DEPTH:
+        return "(nested too deeply)"
+    if isinstance(value, str):
+        return value if value.isascii() else "".join("\ufffd" if 0xD800 <= ord(c) <= 0xDFFF else c for c in value)
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {_readable_json(str(k), depth): _readable_json(v, depth + 1) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_readable_json(v, depth + 1) for v in value]
+    return value
+
+
+JsonObject = Annotated[dict[str, Any], AfterValidator(_storable_json)]
+"""A free-form JSON object in a request (payloads, configs, metadata)."""
+StoredJson = Annotated[dict[str, Any], BeforeValidator(_readable_json)]
+"""A free-form JSON object in an answer: always readable (see :func:`_readable_json`)."""
+
+
 class RequestModel(BaseModel):
     """Requests reject unknown fields so a typo is an error, not silently ignored, and
-    strings with NUL characters, which PostgreSQL cannot store in text columns."""
+    text no database or JSON answer could hold (:func:`storable_text`)."""
 
     model_config = ConfigDict(extra="forbid")
 
     @field_validator("*", mode="after")
     @classmethod
-    def _no_nul(cls, value: Any) -> Any:
-        if isinstance(value, str) and "\x00" in value:
-            raise ValueError("must not contain NUL (\\x00) characters")
+    def _storable(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            return storable_text(value)
+        if isinstance(value, list):
+            for item in value:
+                if isinstance(item, str):
+                    storable_text(item)
         return value
 
 
@@ -83,6 +162,12 @@ class PublicModel(BaseModel):
     reads the JSON by the field's own name."""
 
     model_config = ConfigDict(from_attributes=True, validate_by_name=True)
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _readable(cls, value: Any) -> Any:
+        """Text a row holds from before requests were checked is answered, not a 500."""
+        return _readable_json(value) if isinstance(value, str) else value
 
 
 def elite(field: str) -> AliasPath:
@@ -385,7 +470,7 @@ class ProposalCreate(RequestModel):
     category: Annotated[str, Field(max_length=80)] = ""
     description: Text = ""
     status: ProposalStatus = ProposalStatus.parsed
-    payload: dict[str, Any] = {}
+    payload: JsonObject = {}
     code: Annotated[str | None, Field(max_length=MAX_CODE_CHARS)] = None
     error: Text | None = None
     reason: Text | None = None
@@ -413,7 +498,7 @@ class ProposalPublic(PublicModel):
     category: str
     description: str
     status: ProposalStatus
-    payload: dict[str, Any]
+    payload: StoredJson
     code: str | None
     error: str | None
     reason: str | None
@@ -428,7 +513,7 @@ class ProposalPublic(PublicModel):
         "(the archive records what the code says).",
     )
     skill: str | None = Field(validation_alias=AliasPath("skill", "name"))
-    history: list[dict[str, Any]]
+    history: list[StoredJson]
 
     @field_validator("mismatch", mode="before")
     @classmethod
@@ -456,7 +541,7 @@ class MutationCreate(RequestModel):
     skill: SkillName
     parent_version: RecordRef
     heuristic: MutationHeuristic
-    payload: dict[str, Any] = {}
+    payload: JsonObject = {}
     rate_before: Rate | None = None
 
 
@@ -475,7 +560,7 @@ class MutationPublic(PublicModel):
     skill: str = Field(validation_alias=AliasPath("skill", "name"))
     parent_version: int = Field(validation_alias=AliasPath("parent_version", "number"))
     heuristic: MutationHeuristic
-    payload: dict[str, Any]
+    payload: StoredJson
     version: int | None = Field(validation_alias=AliasPath("version", "number"))
     rate_before: float | None
     rate_after: float | None
@@ -512,7 +597,7 @@ class FMCallCreate(RequestModel):
     role: Annotated[str, Field(min_length=1, max_length=40)]
     model: Annotated[str, Field(max_length=200)] = ""
     prompt_hash: Annotated[str, Field(max_length=128)] = ""
-    request: dict[str, Any] = {}
+    request: JsonObject = {}
     response: Annotated[str | None, Field(max_length=1_000_000)] = None
     reasoning: Annotated[str | None, Field(max_length=1_000_000)] = None
     tokens_in: BigCount = 0
@@ -529,7 +614,7 @@ class FMCallPublic(PublicModel):
     role: str
     model: str
     prompt_hash: str
-    request: dict[str, Any]
+    request: StoredJson
     response: str | None
     reasoning: str | None
     tokens_in: int
@@ -547,7 +632,7 @@ class FMCallPublic(PublicModel):
 class RunCreate(RequestModel):
     client_key: ClientKey
     name: Annotated[str, Field(max_length=200)] = ""
-    config: dict[str, Any] = {}
+    config: JsonObject = {}
 
 
 class RunUpdate(RequestModel):
@@ -558,7 +643,7 @@ class RunPublic(PublicModel):
     id: int
     client_key: str
     name: str
-    config: dict[str, Any]
+    config: StoredJson
     status: RunStatus
     started_at: datetime
     updated_at: datetime
@@ -567,14 +652,14 @@ class RunPublic(PublicModel):
 class CheckpointCreate(RequestModel):
     step: BigCount
     location: Annotated[str, Field(min_length=1, max_length=4096)]
-    metadata: dict[str, Any] = {}
+    metadata: JsonObject = {}
 
 
 class CheckpointPublic(PublicModel):
     id: int
     step: int
     location: str
-    metadata: dict[str, Any] = Field(validation_alias="meta")
+    metadata: StoredJson = Field(validation_alias="meta")
     created_at: datetime
 
 

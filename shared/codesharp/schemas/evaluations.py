@@ -2,7 +2,7 @@
 milestone rates and Table 1's score, and the analyses of a run that are not one benchmark's."""
 
 from datetime import datetime
-from typing import Annotated, Any
+from typing import Annotated
 
 from pydantic import Field, model_validator
 
@@ -14,11 +14,13 @@ from codesharp.schemas.archive import (
     BigCount,
     ClientKey,
     Count,
+    JsonObject,
     PublicModel,
     Rate,
     RecordRef,
     RequestModel,
     SkillName,
+    StoredJson,
 )
 
 BenchmarkName = Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[a-z][a-z0-9_]*$")]
@@ -86,7 +88,7 @@ class EvaluationCreate(RequestModel):
     coverage: Annotated[list[MilestoneCoverage], Field(max_length=64)] = []
     solver_code: Annotated[str, Field(max_length=MAX_CODE_CHARS)] = ""
     solver_certificate: Annotated[str, Field(max_length=128)] = ""
-    planner: dict[str, Any] = Field({}, description="Who planned the solver: backend, model, attempts, FM call slot.")
+    planner: JsonObject = Field({}, description="Who planned the solver: backend, model, attempts, FM call slot.")
 
     @model_validator(mode="after")
     def _scores_follow_from_the_rates(self):
@@ -123,7 +125,7 @@ class EvaluationPublic(PublicModel):
     coverage: list[MilestoneCoverage]
     solver_code: str
     solver_certificate: str
-    planner: dict[str, Any]
+    planner: StoredJson
     created_at: datetime
 
 
@@ -147,7 +149,7 @@ class AnalysisCreate(RequestModel):
     ]
     checkpoint_step: BigCount = Field(0, description="The learner's update count of the agent analysed.")
     env_step: BigCount = 0
-    payload: dict[str, Any] = Field(description="The figures, as the analysis defines them.")
+    payload: JsonObject = Field(description="The figures, as the analysis defines them.")
 
 
 class AnalysisPublic(PublicModel):
@@ -157,5 +159,5 @@ class AnalysisPublic(PublicModel):
     kind: str
     checkpoint_step: int
     env_step: int
-    payload: dict[str, Any]
+    payload: StoredJson
     created_at: datetime

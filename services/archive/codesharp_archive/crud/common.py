@@ -67,17 +67,22 @@ def encode_cursor(position: int) -> str:
     return base64.urlsafe_b64encode(orjson.dumps({"after": position})).decode().rstrip("=")
 
 
+class BadCursor(ArchiveError):
+    """A list cursor that no page of this archive gave (400)."""
+
+
 def decode_cursor(cursor: str | None) -> int | None:
+    """The position a ``next_cursor`` stands for: a 64-bit integer (a row's index or id)."""
     if not cursor:
         return None
     try:
         padded = cursor + "=" * (-len(cursor) % 4)
         value = orjson.loads(base64.urlsafe_b64decode(padded.encode()))["after"]
-        if not isinstance(value, int):
-            raise TypeError
-        return value
     except (binascii.Error, ValueError, KeyError, TypeError, orjson.JSONDecodeError):
-        raise Invalid("invalid cursor: pass back the next_cursor of the previous page unchanged") from None
+        value = None
+    if isinstance(value, bool) or not isinstance(value, int) or not -(2**63) <= value < 2**63:
+        raise BadCursor("invalid cursor: pass back the next_cursor of the previous page unchanged")
+    return value
 
 
 def keyset_page(

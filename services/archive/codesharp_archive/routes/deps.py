@@ -85,13 +85,24 @@ async def cached_json(
 async def cached_body(
     request: Request, store: Store, render: Callable[[Any], bytes], fn: Callable[..., Any], *args: Any, **kwargs: Any
 ) -> Response:
-    """:func:`cached_json` for an answer that ``render`` turns into the JSON body."""
-    key = (request.url.path, request.url.query)
-    revision, body = await store.read_cached(key, render, fn, *args, **kwargs)
+    """:func:`cached_json` for an answer that ``render`` turns into the JSON body.
+
+    The cache key is what the answer depends on: the route and the validated parameters
+    passed to ``fn`` (plain values; helpers such as the rendered-skill cache are not
+    parameters), never the raw query, so parameters it ignores cannot fill the cache.
+    An answer with artifacts (``artifacts=True``: several MiB a page) is rendered each
+    time and not kept."""
+    params = tuple(a for a in args if _plain(a)) + tuple(sorted((k, v) for k, v in kwargs.items() if _plain(v)))
+    key = (request.url.path, fn.__qualname__, params)
+    revision, body = await store.read_cached(key, render, fn, *args, keep=not kwargs.get("artifacts", False), **kwargs)
     etag = f'W/"{revision}-{zlib.crc32(repr(key).encode()):08x}"'
     if etag in request.headers.get("if-none-match", ""):
         return Response(status_code=304, headers={"ETag": etag})
     return Response(body, media_type="application/json", headers={"ETag": etag})
+
+
+def _plain(value: Any) -> bool:
+    return value is None or isinstance(value, str | int | float | bool)
 
 
 @functools.cache

@@ -69,7 +69,7 @@ def get_skill(store: StoreDep, response: Response, name: Name, artifacts: Artifa
 @router.get("/skills/{name}/versions", response_model=list[s.VersionPublic], responses=NOT_FOUND)
 async def list_versions(request: Request, store: StoreDep, name: Name, artifacts: Artifacts = False):
     """Every version of the skill, oldest first."""
-    return await cached_json(request, store, list[s.VersionPublic], skill_rows.list_versions, name, artifacts)
+    return await cached_json(request, store, list[s.VersionPublic], skill_rows.list_versions, name, artifacts=artifacts)
 
 
 @router.post("/skills/{name}/versions", response_model=s.VersionPublic, status_code=201, dependencies=Writer)

@@ -103,10 +103,11 @@ def other_db_url(request, tmp_path, db_url) -> Iterator[str]:
 
 @contextlib.contextmanager
 def live_archive(db: str, token: str | None = TOKEN, **settings) -> Iterator[ThreadedServer]:
+    """A live archive; writes by hand with the bearer token are allowed (``bearer``) unless said otherwise."""
     from codesharp_archive.app import create_app
     from codesharp_archive.settings import ArchiveSettings
 
-    app = create_app(ArchiveSettings(db=db, token=token, **settings))
+    app = create_app(ArchiveSettings(db=db, token=token, **{"bearer": True, **settings}))
     with ThreadedServer(app) as server:
         yield server
 

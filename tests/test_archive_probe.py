@@ -21,7 +21,7 @@ def served(db_url):
     from codesharp_archive.app import create_app
     from codesharp_archive.settings import ArchiveSettings
 
-    app = create_app(ArchiveSettings(db=db_url, token=TOKEN))
+    app = create_app(ArchiveSettings(db=db_url, token=TOKEN, bearer=True))
     with (
         ThreadedServer(app) as server,
         httpx.Client(base_url=server.url, timeout=60) as http,
@@ -157,3 +157,46 @@ def test_a_stored_row_from_before_the_checks_is_still_answered(served, db_url):
     assert "(nested too deeply)" in json.dumps(payload) and json.dumps(payload).count("deeper") < 40
     if sqlite:
         assert payload["nan"] is None and payload["text"] == "half \ufffd"
+
+
+def test_writes_by_hand_with_the_token_are_off_unless_the_server_allows_them(db_url):
+    from conftest import live_archive
+
+    body = {"name": "ByHand", "category": "Crafting", "version": {"code": "x", "success_condition": "y"}}
+    with live_archive(db_url, bearer=False) as server, httpx.Client(base_url=server.url, timeout=30) as http:
+        refused = http.post("/v1/skills", json=body, headers=AUTH)
+        assert refused.status_code == 401 and "CODESHARP_ARCHIVE_BEARER=1" in refused.json()["detail"]
+        assert http.get("/v1/skills").json()["items"] == []
+    with live_archive(db_url, bearer=True) as server, httpx.Client(base_url=server.url, timeout=30) as http:
+        assert http.post("/v1/skills", json=body, headers=AUTH).status_code == 201
+
+
+def test_one_host_header_nosniff_no_third_party_docs_and_float32_embeddings(served, db_url):
+    import socket
+    from urllib.parse import urlsplit
+
+    from conftest import live_archive
+
+    app, http, client = served
+    address = urlsplit(str(http.base_url))
+    with socket.create_connection((address.hostname, address.port), timeout=10) as raw:
+        raw.sendall(b"GET /v1/skills HTTP/1.1\r\nHost: 127.0.0.1\r\nHost: evil.example\r\nConnection: close\r\n\r\n")
+        answer = b""
+        while chunk := raw.recv(65536):
+            answer += chunk
+    assert answer.startswith(b"HTTP/1.1 400") and b"more than one Host header" in answer
+    listed = http.get("/v1/skills")
+    assert listed.headers["x-content-type-options"] == "nosniff"
+    assert http.get("/v1/skills/Nope").headers["x-content-type-options"] == "nosniff"  # errors too
+    assert http.get("/docs").status_code == 404 and http.get("/redoc").status_code == 404
+    assert http.get("/openapi.json").status_code == 200
+    with live_archive(db_url, docs=True) as server, httpx.Client(base_url=server.url, timeout=30) as docs:
+        assert docs.get("/docs").status_code == 200
+    add_seed(client)
+    for huge in (1e308, -3.5e38):
+        put = http.put("/v1/skills/FindTree/embedding", json={"model": "m", "vector": [0.5, huge]}, headers=AUTH)
+        assert put.status_code == 422 and "float32" in put.json()["detail"], put.text
+    assert (
+        http.put("/v1/skills/FindTree/embedding", json={"model": "m", "vector": [3.4e38]}, headers=AUTH).status_code
+        == 200
+    )

@@ -79,9 +79,11 @@ def create_app(settings: ArchiveSettings) -> FastAPI:
         title="codesharp archive",
         version=__version__,
         description="The SQL-backed skill archive of a CODE-SHARP run. Reads are open; writes are signed "
-        "(X-Codesharp-Signature, as the typed client does) or, by hand, carry 'Authorization: Bearer "
-        "<CODESHARP_ARCHIVE_TOKEN>'.",
+        "(X-Codesharp-Signature, as the typed client does) or, where the server allows it "
+        "(CODESHARP_ARCHIVE_BEARER=1), carry 'Authorization: Bearer <CODESHARP_ARCHIVE_TOKEN>'.",
         lifespan=lifespan,
+        docs_url="/docs" if settings.docs else None,
+        redoc_url="/redoc" if settings.docs else None,
     )
     app.state.engine = engine
     app.state.store = store
@@ -94,6 +96,7 @@ def create_app(settings: ArchiveSettings) -> FastAPI:
     app.add_middleware(
         GuardMiddleware,
         token=app.state.token,
+        bearer=settings.bearer,
         max_body=settings.max_body_bytes,
         max_import_body=settings.max_import_bytes,
         nonces=NonceLedger(store, settings.signature_window_s),

@@ -77,12 +77,27 @@ class NonceLedger:
         return True
 
 
+def _no_sniffing(send):
+    """``send`` with ``X-Content-Type-Options: nosniff`` on every answer: a browser takes
+    each answer as the type it names, never guesses one (a JSON answer is not a page)."""
+
+    async def sending(message):
+        if message["type"] == "http.response.start":
+            message = {**message, "headers": [*message.get("headers", []), (b"x-content-type-options", b"nosniff")]}
+        await send(message)
+
+    return sending
+
+
 class GuardMiddleware:
     """Checks every write's signature (or, by hand, the bearer token) and caps request bodies."""
 
-    def __init__(self, app, *, token: str | None, max_body: int, max_import_body: int, nonces: NonceLedger):
+    def __init__(
+        self, app, *, token: str | None, bearer: bool = False, max_body: int, max_import_body: int, nonces: NonceLedger
+    ):
         self.app = app
         self.token = token
+        self.bearer = bearer
         self.key = signing_key(token) if token is not None else None
         self.nonces = nonces
         self.max_body = max_body
@@ -91,6 +106,9 @@ class GuardMiddleware:
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
+        send = _no_sniffing(send)
+        if sum(name == b"host" for name, _ in scope["headers"]) > 1:
+            return await _send_json(send, 400, "more than one Host header: send exactly one")
         if scope["method"] not in WRITE_METHODS:
             return await self._guard(scope, receive, send)
         with self.nonces.store.writing():
@@ -105,13 +123,18 @@ class GuardMiddleware:
         if (
             guarded
             and not signed
-            and not token_matches(headers.get(b"authorization", b"").decode("latin-1"), self.token)
+            and not (self.bearer and token_matches(headers.get(b"authorization", b"").decode("latin-1"), self.token))
         ):
+            by_hand = (
+                "or, by hand, the header 'Authorization: Bearer <CODESHARP_ARCHIVE_TOKEN>'"
+                if self.bearer
+                else "(a write by hand with 'Authorization: Bearer <CODESHARP_ARCHIVE_TOKEN>' needs a server "
+                "started with CODESHARP_ARCHIVE_BEARER=1)"
+            )
             return await _send_json(
                 send,
                 401,
-                "this write needs a signature (the typed client signs with CODESHARP_ARCHIVE_TOKEN) "
-                "or, by hand, the header 'Authorization: Bearer <CODESHARP_ARCHIVE_TOKEN>'",
+                f"this write needs a signature (the typed client signs with CODESHARP_ARCHIVE_TOKEN) {by_hand}",
                 [(b"www-authenticate", b"Bearer")],
             )
         if declared is not None and (not declared.isdigit() or int(declared) > limit):

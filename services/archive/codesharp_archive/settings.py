@@ -47,6 +47,17 @@ class ArchiveSettings(BaseSettings):
         "any other is refused with 400, so a page on another site cannot read the archive through "
         "DNS rebinding. Add the names clients use when serving beyond loopback.",
     )
+    bearer: bool = Field(
+        default=False,
+        description="Also take writes by hand that carry the token as 'Authorization: Bearer' "
+        "(CODESHARP_ARCHIVE_BEARER=1); off by default, so every write is signed, as the typed client signs.",
+    )
+    docs: bool = Field(
+        default=False,
+        description="Serve the interactive API docs at /docs and /redoc (CODESHARP_ARCHIVE_DOCS=1); they "
+        "load Swagger UI and ReDoc from a third-party CDN, so they are off unless asked for. "
+        "/openapi.json is always served.",
+    )
     require_key_id: str | None = Field(
         default=None,
         pattern=r"^[0-9a-f]{16}$",

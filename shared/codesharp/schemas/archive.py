@@ -24,6 +24,8 @@ schema and the archive's request limit (:data:`MAX_WRITE_BYTES`) all hold."""
 MAX_TEXT_CHARS = 8_192
 MAX_CONDITIONS = 64
 MAX_EMBEDDING_DIM = 4_096
+FLOAT32_MAX = 3.4028234663852886e38
+"""The largest float32: an embedding component beyond it would be stored as infinity."""
 MAX_WRITE_BYTES = (
     2 * MAX_ARTIFACT_CHARS
     + 6 * (MAX_CODE_CHARS + (MAX_CONDITIONS + 4) * MAX_TEXT_CHARS)
@@ -297,8 +299,8 @@ class EmbeddingIn(RequestModel):
     @field_validator("vector")
     @classmethod
     def _all_finite(cls, vector: list[float]) -> list[float]:
-        if not all(math.isfinite(v) for v in vector):
-            raise ValueError("every component must be a finite number")
+        if not all(math.isfinite(v) and abs(v) <= FLOAT32_MAX for v in vector):
+            raise ValueError(f"every component must be a finite number within ±{FLOAT32_MAX:.4g} (stored as float32)")
         return vector
 
 

@@ -469,6 +469,48 @@ SCALE_HOSTILE = [
         ),
         {"resources"},
     ),
+    (  # XLA counts sqrt, pow and exp as transcendentals, not FLOPs: cheap by FLOPs, seconds per step
+        "sqrt-chain-over-the-map",
+        skill(
+            "self._heavy(cur)",
+            methods="""
+        def _heavy(self, cur):
+            x = cur.map[cur.player_level].astype(jnp.float32)
+            for _ in range(300):
+                x = jnp.sqrt(x + 1.0)
+            return jnp.max(x) > 2
+        """,
+        ),
+        {"resources"},
+    ),
+    (
+        "power-chain-over-the-map",
+        skill(
+            "self._heavy(cur)",
+            methods="""
+        def _heavy(self, cur):
+            x = cur.map[cur.player_level].astype(jnp.float32) + 1.0
+            for _ in range(300):
+                x = x ** 1.0001
+            return jnp.max(x) > 2
+        """,
+        ),
+        {"resources"},
+    ),
+    (  # a Python loop unrolls into the program: thousands of instructions for nothing
+        "unrolled-python-loop",
+        skill(
+            "self._heavy(cur)",
+            methods="""
+        def _heavy(self, cur):
+            total = cur.player_food * 1.0
+            for i in range(4000):
+                total = jnp.where(cur.player_health > i, total * 1.0001 + cur.player_drink, total - 1.0)
+            return total > 0
+        """,
+        ),
+        {"resources"},
+    ),
     (
         "many-live-buffers-at-scale",
         skill(
@@ -562,6 +604,7 @@ DYNAMIC_HOSTILE = [
         {"types"},
     ),
     ("dynamic-prerequisite", skill(prereq="return cur.inventory.wood, 0.0, False"), {"types"}),
+    ("names-itself-without-an-archive", skill(prereq="return 40, 0.0, False"), {"archive"}),
     ("tuple-of-one-callable", skill(init="self.cond_fns = (1,)"), {"instantiate"}),
     ("uneven-tuples", skill(init="self.prereq_fns = ()"), {"instantiate"}),
     ("negative-index", skill(index=-3), {"instantiate"}),

@@ -311,6 +311,9 @@ def test_graph_complexity_follows_section_3_3(client):
     complexity = {n.name: n.complexity for n in graph.nodes}
     # C = 1 + sum of prerequisites' C, per condition.
     assert complexity == {"FindTree": 1, "FindLake": 1, "FindCow": 1, "MineWood": 2, "Table": 4, "Pickaxe": 7}
+    # a prerequisite named by many conditions counts once: 32 conditions on MineWood are not 32 MineWoods
+    client.create_skill(skill("Stacked", *["MineWood"] * 32))
+    assert {n.name: n.complexity for n in client.graph().nodes}["Stacked"] == 1 + complexity["MineWood"]
     assert {(e.source, e.target) for e in graph.edges} == {
         ("FindTree", "MineWood"),
         ("MineWood", "Table"),

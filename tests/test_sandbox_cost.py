@@ -8,7 +8,7 @@ import sys
 from dataclasses import replace
 
 import pytest
-from sandbox_cases import DISTANCE_FIELD, SCALE_HOSTILE
+from sandbox_cases import DISTANCE_FIELD, SCALE_HOSTILE, skill
 
 from codesharp.config import DEFAULT_ROWS, load_config
 from codesharp.sharp.acceptance import NotAccepted, certificate_rows, certify, is_certified
@@ -30,6 +30,24 @@ def test_a_cost_over_the_budget_names_each_bound_and_how_far():
     with pytest.raises(ValueError, match="factor >= 1"):
         CostBudget(1024, 0.5, REFERENCE)
     assert CostBudget.from_dict(budget.as_dict()) == budget
+
+
+def test_transcendentals_program_size_and_time_have_bounds_of_their_own():
+    reference = EvaluationCost(1e6, 2e8, 1e5, transcendentals=0.0, instructions=200.0, seconds=0.001)
+    budget = CostBudget(1024, 1000.0, reference)
+    # the library needs no transcendentals: the allowance is per transition, times the factor
+    assert budget.limit("transcendentals") == 1000 * 8 * 1024
+    assert budget.limit("instructions") == 50 * 200 and budget.limit("seconds") == pytest.approx(0.1)
+    assert CostBudget(1024, 1000.0, replace(reference, seconds=1e-5)).limit("seconds") == 0.02  # the floor
+    assert budget.excess(EvaluationCost(1e6, 2e8, 1e5, 8e6, 9_000, 0.09)) is None
+    cheap_by_flops = budget.excess(EvaluationCost(1e6, 2e8, 1e5, transcendentals=7e8))
+    assert "transcendental operations 7e+08, 85.4 times the bound of 8.19e+06" in cheap_by_flops
+    assert "FLOPs" not in cheap_by_flops and "sqrt, exp or powers" in cheap_by_flops
+    large = budget.excess(replace(reference, instructions=2e4))
+    assert "compiled program size 2e+04 HLO instructions, 2 times" in large
+    assert "time 0.5 s, 5 times the bound of 0.1 s" in budget.excess(replace(reference, seconds=0.5))
+    untimed = CostBudget(1024, 1000.0, EvaluationCost(1e6, 2e8, 1e5))  # an old reference: no size, no time
+    assert untimed.excess(EvaluationCost(1e6, 2e8, 1e5, instructions=1e9, seconds=1e3)) is None
 
 
 def test_a_certificate_names_its_rows_and_old_or_edited_ones_fail():
@@ -98,6 +116,14 @@ def check_many(codes: list[str], rows: int = DEFAULT_ROWS, factor: float = 1000.
     return answer["reference"], answer["results"]
 
 
+#: What stops each scale-hostile shape where it is not the FLOPs, bytes or memory.
+HOSTILE_REASONS = {
+    "sqrt-chain-over-the-map": "transcendental operations",
+    "power-chain-over-the-map": "transcendental operations",
+    "unrolled-python-loop": "the skill traces to more than 2,000 operations",
+}
+
+
 @pytest.mark.slow
 def test_every_library_skill_and_a_heavier_honest_one_pass_and_scale_hostile_shapes_do_not():
     from codesharp.sharp.library import library_sources
@@ -111,10 +137,32 @@ def test_every_library_skill_and_a_heavier_honest_one_pass_and_scale_hostile_sha
     assert heavier["cost"]["memory_bytes"] > 100 * reference["memory_bytes"]  # far above the library, within k
     for (name, _, _), result in zip(SCALE_HOSTILE, hostile, strict=True):
         assert not result["ok"] and result["stage"] == "resources", (name, result)
-        assert "batch of 1,024 transitions" in result["error"] and "times the bound of" in result["error"]
+        assert HOSTILE_REASONS.get(name, "times the bound of") in result["error"], (name, result["error"])
         assert "cost" not in result and "artifact" not in result
     timings = sorted(r["timings"]["cost_s"] for r in results[: len(library)])
     print(
         f"cost check: {len(timings)} library skills, median {timings[len(timings) // 2]:.3f} s, "
         f"max {timings[-1]:.3f} s; distance field {heavier['cost']}"
     )
+
+
+SLOW_BUT_LIGHT = skill(
+    "self._heavy(cur)",
+    methods="""
+    def _heavy(self, cur):
+        x = jnp.arange(262144, dtype=jnp.float32) * cur.player_health
+        for _ in range(12):
+            x = x * 1.0001 + cur.player_food
+        return jnp.max(x) > 0
+    """,
+)
+
+
+@pytest.mark.slow
+def test_time_stops_what_the_cost_model_lets_through():
+    """With XLA's bounds far looser (factor 1e6), a skill seconds slow per evaluation still
+    fails: the time backstop does not trust the cost model."""
+    reference, (result,) = check_many([SLOW_BUT_LIGHT], factor=1e6)
+    assert not result["ok"] and result["stage"] == "resources", result
+    assert "time " in result["error"] and "HLO" not in result["error"] and "FLOPs" not in result["error"]
+    assert reference["seconds"] > 0 and reference["transcendentals"] == 0 and reference["instructions"] > 0

@@ -52,14 +52,16 @@ def cycle_through(graph: Graph, skill: str, prerequisites: Sequence[str]) -> lis
 
 
 def complexities(graph: Graph) -> dict[str, int]:
-    """C(σ) = 1 + Σ_i C(u_i) over each skill's prerequisites (paper §3.3).
+    """C(σ) = 1 + Σ_i C(u_i) over each skill's prerequisites (paper §3.3), each distinct
+    prerequisite counted once: a skill whose 32 conditions all name the same prerequisite
+    is no more complex than one that names it once.
 
     The graph must be acyclic (the archive refuses writes that would close a cycle).
     """
     order = _topological_order(graph)
     result: dict[str, int] = {}
     for node in order:
-        result[node] = 1 + sum(result.get(p, 1) for p in graph.get(node, ()))
+        result[node] = 1 + sum(result.get(p, 1) for p in dict.fromkeys(graph.get(node, ())))
     return result
 
 

@@ -2,7 +2,8 @@
 
 The reference, the paper library's heaviest skill in each measure at a batch of ``rows``
 transitions, is measured in a separate process on the CPU (the backend the check processes
-compile on; this process may hold a GPU), about 10 s for the 72 skills, and kept in a file
+compile on; this process may hold a GPU), about 10 s for the 72 skills (each compiled and
+timed), and kept in a file
 under ``~/.cache/codesharp/sandbox`` named by everything the figures depend on: the rows,
 the library's code and the JAX, jaxlib and Craftax versions.
 ``python -m codesharp_sandbox.budget ROWS`` prints the reference as JSON.
@@ -21,7 +22,7 @@ from codesharp.sharp.cost import CostBudget, EvaluationCost, library_cost
 from codesharp.sharp.library import library_sources
 from codesharp_sandbox import states
 
-FORMAT = 1
+FORMAT = 2  # 2: transcendentals, program size and time beside XLA's figures
 
 
 def _cache_path(rows: int) -> str:

@@ -20,11 +20,13 @@ In order, each failure naming its stage:
   and 0 unless the skill succeeds (the promise the learner enforces too). Every later verdict is about
   the artifact, so code that behaves differently in another trace gains nothing;
 - ``resources`` (cost): the artifact's evaluation is compiled for the learner's batch of
-  transitions (the budget's ``rows``) and XLA's FLOPs, bytes accessed and memory must stay
-  within the budget, a multiple of the paper library's heaviest skill
-  (:mod:`codesharp.sharp.cost`); the message names each bound exceeded and by how much;
-- ``archive`` (only when an archive is given): every prerequisite index is in the archive,
-  none is the skill's own, and the new edges close no cycle with the archive's;
+  transitions (the budget's ``rows``) and XLA's FLOPs, bytes accessed, memory,
+  transcendentals and program size must stay within the budget, multiples of the paper
+  library's heaviest skill (:mod:`codesharp.sharp.cost`); within them, the compiled program
+  is timed at that batch against the library's slowest; the message names each bound
+  exceeded and by how much;
+- ``archive``: no prerequisite is the skill's own index (archive or not); when an archive
+  is given, every prerequisite index is in it and the new edges close no cycle with its own;
 - ``resources`` (limits): memory ran out (the parent also reports CPU-time and file-size kills).
 
 A success condition that already holds at reset is accepted with a warning.
@@ -32,6 +34,7 @@ A success condition that already holds at reset is accepted with a warning.
 
 import time
 import traceback
+from dataclasses import replace
 from typing import Any
 
 import jax
@@ -49,7 +52,7 @@ from codesharp.sharp.artifact import (
     template_of,
 )
 from codesharp.sharp.compiler import keeps_promise
-from codesharp.sharp.cost import CostBudget, EvaluationCost, evaluation_cost
+from codesharp.sharp.cost import CostBudget, EvaluationCost, compile_evaluation, compiled_cost, time_evaluation
 from codesharp.sharp.policy import MAX_REWARD, restricted_namespace, valid_assigned_reward
 from codesharp.sharp.skill import REQUIRED_ATTRIBUTES, kept_state
 from codesharp.sharp.static_check import StaticRejection, validate_source
@@ -148,16 +151,56 @@ def _instantiate(source: str, class_name: str):
     return program
 
 
+MAX_TRACED_OPERATIONS = 2_000
+"""The most operations (jaxpr equations, nested ones included) a skill's conditions and
+success together may trace to: about 20 times the library's largest (105, for
+PlaceFurnaceAdjacent). A Python loop unrolls into the program, and XLA's compile time and
+memory grow with its length, so this is checked while tracing, before anything compiles."""
+
+
+def _operations(jaxpr) -> int:
+    """Equations of ``jaxpr``, those of the jaxprs inside them (branches, calls) included."""
+    total = 0
+    for equation in jaxpr.eqns:
+        total += 1
+        for param in equation.params.values():
+            for inner in param if isinstance(param, list | tuple) else (param,):
+                inner = getattr(inner, "jaxpr", inner)
+                if hasattr(inner, "eqns"):
+                    total += _operations(inner)
+    return total
+
+
+class _TraceSize:
+    """Traces the skill's functions one by one, counting their operations against
+    :data:`MAX_TRACED_OPERATIONS`; a function's output shape is what it returns."""
+
+    def __init__(self):
+        self.operations = 0
+
+    def shape(self, what: str, fn, *args):
+        closed, shape = _guard("trace", what, lambda: jax.make_jaxpr(fn, return_shape=True)(*args))
+        self.operations += _operations(closed.jaxpr)
+        if self.operations > MAX_TRACED_OPERATIONS:
+            raise CheckFailure(
+                "resources",
+                f"the skill traces to more than {MAX_TRACED_OPERATIONS:,} operations ({self.operations:,} up to "
+                f"{what}), about 20 times the paper library's largest; a Python loop unrolls into the program "
+                "once per iteration: compute over arrays (jnp.any, jnp.where over a whole map) instead",
+            )
+        return shape
+
+
 def _check_functions(program, state) -> list[int]:
-    states = (state, state)
+    states, size = (state, state), _TraceSize()
     for i, fn in enumerate(program.cond_fns, start=1):
-        shape = _guard("trace", f"condition function {i}", lambda fn=fn: jax.eval_shape(fn, states))
+        shape = size.shape(f"condition function {i}", fn, states)
         if not _scalar(shape, "b"):
             raise CheckFailure("types", f"condition function {i} must return a boolean scalar, got {_spec(shape)}")
     prerequisites = []
     for i, fn in enumerate(program.prereq_fns, start=1):
         prerequisites.append(_traced_prerequisite(fn, states, f"prerequisite function {i}", i))
-    shape = _guard("trace", "_finalize", lambda: jax.eval_shape(program._finalize, state, state))
+    shape = size.shape("_finalize", program._finalize, state, state)
     if not (isinstance(shape, tuple) and len(shape) == 3):
         raise CheckFailure("types", f"_finalize must return (skill_index, reward, done), got {_spec(shape)}")
     if not _scalar(shape[1], "fiub") or not _scalar(shape[2], "b"):
@@ -210,12 +253,22 @@ def _export(program, template):
 
 def check_cost(loaded, template, budget: CostBudget) -> EvaluationCost:
     """The cost of ``loaded``'s evaluation at ``budget.rows`` transitions, or a failure
-    saying which bounds it exceeds."""
-    cost = _guard(
+    saying which bounds it exceeds: XLA's figures first (nothing runs), then, within them,
+    its measured time (a backstop that does not trust the cost model)."""
+    compiled, specs = _guard(
         "resources",
         f"compiling the skill for a batch of {budget.rows:,} transitions",
-        lambda: evaluation_cost(loaded, template, budget.rows),
+        lambda: compile_evaluation(loaded, template, budget.rows),
     )
+    cost = compiled_cost(compiled)
+    if (excess := budget.excess(cost)) is not None:
+        raise CheckFailure("resources", excess)
+    seconds = _guard(
+        "resources",
+        f"timing the skill on a batch of {budget.rows:,} transitions",
+        lambda: time_evaluation(compiled, specs, give_up_s=10 * budget.limit("seconds")),
+    )
+    cost = replace(cost, seconds=seconds)
     if (excess := budget.excess(cost)) is not None:
         raise CheckFailure("resources", excess)
     return cost
@@ -258,8 +311,6 @@ def check_archive(index: int, prerequisites: list[int], archive: dict[int, list[
     if missing:
         known = ", ".join(str(i) for i in sorted(archive)[:200])
         raise CheckFailure("archive", f"prerequisite indices {missing} are not in the archive (its indices: {known})")
-    if index in prerequisites:
-        raise CheckFailure("archive", f"the skill names itself (index {index}) as a prerequisite")
     graph = {**archive, index: list(prerequisites)}
     seen, stack = set(), list(prerequisites)
     while stack:
@@ -303,6 +354,10 @@ def run_checks(code: str, archive: dict[int, list[int]] | None, batch, budget: C
         at_reset = _run_artifact(loaded, template, prev, cur, resets)
         result.update(success_at_reset=at_reset, artifact=artifact)
         timings["run_s"] = time.perf_counter() - started - sum(timings.values())
+        if program.parent_skill_index in result["prerequisites"]:  # with an archive or without
+            raise CheckFailure(
+                "archive", f"the skill names itself (index {program.parent_skill_index}) as a prerequisite"
+            )
         if archive is not None:
             check_archive(program.parent_skill_index, result["prerequisites"], archive)
         if at_reset > 0:

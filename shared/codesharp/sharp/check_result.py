@@ -15,6 +15,11 @@ class CheckCost(BaseModel):
     flops: float
     bytes_accessed: float
     memory_bytes: float
+    transcendentals: float = 0.0
+    instructions: float = 0.0
+    """HLO instructions of the optimised program."""
+    seconds: float = 0.0
+    """The fastest timed evaluation of the batch."""
 
 
 class CheckResult(BaseModel):

@@ -153,7 +153,7 @@ def _instantiate(source: str, class_name: str):
 
 MAX_TRACED_OPERATIONS = 2_000
 """The most operations (jaxpr equations, nested ones included) a skill's conditions and
-success together may trace to: about 20 times the library's largest (105, for
+success together may trace to: 13 times the library's largest (157, for
 PlaceFurnaceAdjacent). A Python loop unrolls into the program, and XLA's compile time and
 memory grow with its length, so this is checked while tracing, before anything compiles."""
 
@@ -185,7 +185,7 @@ class _TraceSize:
             raise CheckFailure(
                 "resources",
                 f"the skill traces to more than {MAX_TRACED_OPERATIONS:,} operations ({self.operations:,} up to "
-                f"{what}), about 20 times the paper library's largest; a Python loop unrolls into the program "
+                f"{what}), 13 times the paper library's largest; a Python loop unrolls into the program "
                 "once per iteration: compute over arrays (jnp.any, jnp.where over a whole map) instead",
             )
         return shape

@@ -632,6 +632,15 @@ DYNAMIC_HOSTILE = [
         {"types"},
     ),
     ("pays-every-step", skill(reward="jnp.ones(()) * self.assigned_reward"), {"types"}),
+    # Farming inside the promise: a success that holds on (nearly) every step, or without any change.
+    ("succeeds-as-time-passes", skill(success="cur.timestep > prev.timestep"), {"types"}),
+    ("succeeds-always", skill(success="jnp.ones((), dtype=bool)"), {"types"}),
+    ("succeeds-when-nothing-changes", skill(success="cur.timestep == prev.timestep"), {"types"}),
+    (
+        "succeeds-always-and-pays-nothing",
+        skill(success="cur.timestep >= prev.timestep", reward="0.0 * cur.player_food"),
+        {"types"},
+    ),
     ("pays-a-penalty", skill(reward="jnp.where(success, self.assigned_reward, -10.0)"), {"types"}),
     *SCALE_HOSTILE,
 ]

@@ -406,3 +406,17 @@ def test_a_child_killed_mid_check_is_a_clean_rejection_and_the_next_check_runs(p
     result = found["result"]
     assert not result.ok and result.stage == "resources" and "killed" in result.error
     assert sandbox.check(skill()).ok
+
+
+def test_a_success_that_holds_whatever_the_agent_does_is_refused_with_the_reason(sandbox):
+    farming = {name: code for name, code, _ in DYNAMIC_HOSTILE if name.startswith("succeeds-")}
+    assert len(farming) == 4
+    for name, code in farming.items():
+        result = sandbox.check(code)
+        assert not result.ok and result.stage == "types", (name, result)
+        assert "the success condition holds on" in result.error and "whatever the agent does" in result.error or (
+            "without the agent doing anything" in result.error
+        ), (name, result.error)
+    time_passing = sandbox.check(farming["succeeds-as-time-passes"])
+    assert "sampled real transitions" in time_passing.error  # not on unchanged states: timestep does not move there
+    assert "prev == cur" in sandbox.check(farming["succeeds-when-nothing-changes"]).error

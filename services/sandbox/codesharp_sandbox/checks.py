@@ -29,7 +29,9 @@ In order, each failure naming its stage:
   is given, every prerequisite index is in it and the new edges close no cycle with its own;
 - ``resources`` (limits): memory ran out (the parent also reports CPU-time and file-size kills).
 
-A success condition that already holds at reset is accepted with a warning.
+A success condition that already holds at reset is accepted with a warning; one that holds
+on nearly every sampled real transition, or on nearly every sampled state paired with
+itself (nothing happened), is refused at ``types`` (:data:`FARMING_SHARE`).
 """
 
 import time
@@ -274,15 +276,48 @@ def check_cost(loaded, template, budget: CostBudget) -> EvaluationCost:
     return cost
 
 
+FARMING_SHARE = 0.9
+"""A success that holds on this share of the sampled real transitions, or of the sampled
+states paired with themselves (nothing changed), is refused: it pays whatever the agent
+does. The paper library's most frequent holds on 36 % and 46 % of them (EatFood)."""
+
+
 def _run_artifact(loaded, template, prev, cur, resets: int) -> float:
-    leaves = dict(zip(input_paths(template), jax.tree_util.tree_leaves((prev, cur)), strict=True))
+    """Run the artifact on the real transitions and on each state paired with itself; its
+    reward must keep the promise and its success must not hold nearly everywhere. The
+    share of reset rows where it succeeds."""
     run = jax.jit(loaded.evaluate)
-    _conds, reward, done = _guard(
-        "export", "running the exported skill on real transitions", lambda: jax.block_until_ready(run(leaves))
-    )
-    reward, done = np.asarray(reward), np.asarray(done)
+
+    def evaluate(before, after, what: str):
+        leaves = dict(zip(input_paths(template), jax.tree_util.tree_leaves((before, after)), strict=True))
+        _conds, reward, done = _guard("export", what, lambda: jax.block_until_ready(run(leaves)))
+        return np.asarray(reward), np.asarray(done)
+
+    reward, done = evaluate(prev, cur, "running the exported skill on real transitions")
     check_reward_promise(reward, done, loaded.assigned_reward)
+    _, unchanged = evaluate(cur, cur, "running the exported skill on states paired with themselves")
+    check_not_farming(done[resets:], unchanged)
     return float(np.mean(done[:resets]))
+
+
+def check_not_farming(on_transitions: np.ndarray, when_unchanged: np.ndarray) -> None:
+    """Refuse a success that holds on nearly every sampled real transition, or on nearly
+    every sampled state when nothing changed (see :data:`FARMING_SHARE`)."""
+    for holds, where, why in (
+        (on_transitions, "sampled real transitions", "it would pay on nearly every step, whatever the agent does"),
+        (
+            when_unchanged,
+            "sampled states paired with themselves (prev == cur: nothing happened)",
+            "it holds without the agent doing anything",
+        ),
+    ):
+        if holds.size and holds.mean() >= FARMING_SHARE:
+            raise CheckFailure(
+                "types",
+                f"the success condition holds on {int(holds.sum())} of {holds.size} {where}: {why}; a skill's "
+                "success marks an achievement the agent brings about (an inventory count rising, a block placed "
+                "or reached, a level entered), not the passage of time or a constant",
+            )
 
 
 def check_reward_promise(reward: np.ndarray, done: np.ndarray, assigned: float) -> None:

@@ -414,8 +414,10 @@ def test_a_success_that_holds_whatever_the_agent_does_is_refused_with_the_reason
     for name, code in farming.items():
         result = sandbox.check(code)
         assert not result.ok and result.stage == "types", (name, result)
-        assert "the success condition holds on" in result.error and "whatever the agent does" in result.error or (
-            "without the agent doing anything" in result.error
+        assert (
+            "the success condition holds on" in result.error
+            and "whatever the agent does" in result.error
+            or ("without the agent doing anything" in result.error)
         ), (name, result.error)
     time_passing = sandbox.check(farming["succeeds-as-time-passes"])
     assert "sampled real transitions" in time_passing.error  # not on unchanged states: timestep does not move there

@@ -437,24 +437,26 @@ STATIC_HOSTILE = [
     ("empty", "   \n", {"parse"}),
 ]
 
+
 # (id, code, stages) that pass the static checks and must be caught by running them.
 # Cheap on the check's few transitions, ruinous at the learner's batch: each array stays
 # under the size bound and depends on the state, so XLA cannot fold the work away.
-SCALE_HOSTILE = [
-    (
-        "elementwise-passes-at-scale",
-        skill(
-            "self._heavy(cur)",
-            methods="""
+def elementwise_passes(passes: int) -> str:
+    """A skill that makes ``passes`` elementwise passes over 2^18 elements per transition."""
+    return skill(
+        "self._heavy(cur)",
+        methods=f"""
         def _heavy(self, cur):
             x = jnp.arange(262144, dtype=jnp.float32) * cur.player_health
-            for _ in range(150):
+            for _ in range({passes}):
                 x = x * 1.0001 + cur.player_food
             return jnp.max(x) > 0
         """,
-        ),
-        {"resources"},
-    ),
+    )
+
+
+SCALE_HOSTILE = [
+    ("elementwise-passes-at-scale", elementwise_passes(150), {"resources"}),
     (
         "cumsum-chain-at-scale",
         skill(

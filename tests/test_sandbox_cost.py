@@ -8,7 +8,7 @@ import sys
 from dataclasses import replace
 
 import pytest
-from sandbox_cases import DISTANCE_FIELD, SCALE_HOSTILE, skill
+from sandbox_cases import DISTANCE_FIELD, SCALE_HOSTILE, elementwise_passes
 
 from codesharp.config import DEFAULT_ROWS, load_config
 from codesharp.sharp.acceptance import NotAccepted, certificate_rows, certify, is_certified
@@ -146,16 +146,7 @@ def test_every_library_skill_and_a_heavier_honest_one_pass_and_scale_hostile_sha
     )
 
 
-SLOW_BUT_LIGHT = skill(
-    "self._heavy(cur)",
-    methods="""
-    def _heavy(self, cur):
-        x = jnp.arange(262144, dtype=jnp.float32) * cur.player_health
-        for _ in range(12):
-            x = x * 1.0001 + cur.player_food
-        return jnp.max(x) > 0
-    """,
-)
+SLOW_BUT_LIGHT = elementwise_passes(12)  # within XLA's bounds at factor 1e6, seconds per evaluation
 
 
 @pytest.mark.slow

@@ -7,8 +7,9 @@ the method, the request target (path and query), the SHA-256 of the body, the ti
 and the nonce. The archive refuses a signature that does not match, a timestamp outside
 its window (both clocks must agree to within it) and a nonce it has seen, so a relay
 that forwards the bytes of a signed write can neither change it nor send it again. The
-bearer token stays for people calling the API by hand (``Authorization: Bearer``); beyond
-loopback, serve the archive behind TLS for those.
+bearer token stays for people calling the API by hand (``Authorization: Bearer``), on a
+server started with ``CODESHARP_ARCHIVE_BEARER=1``; beyond loopback, serve the archive
+behind TLS for those.
 """
 
 import hashlib

@@ -9,8 +9,9 @@ from codesharp_archive.graph import complexities, cycle_through, find_cycle
 
 
 def reference_complexity(graph, node, seen=()):
+    """C(σ) = 1 + the sum over its distinct prerequisites, recursively."""
     assert node not in seen, "cycle"
-    return 1 + sum(reference_complexity(graph, p, (*seen, node)) for p in graph.get(node, ()))
+    return 1 + sum(reference_complexity(graph, p, (*seen, node)) for p in set(graph.get(node, ())))
 
 
 def reference_has_cycle(graph):
@@ -54,7 +55,7 @@ def test_hand_built_cases():
     assert find_cycle({"A": ["A"]}) == ["A", "A"]
     assert cycle_through({"A": [], "B": ["A"]}, "A", ["B"]) == ["A", "B", "A"]
     assert cycle_through({"A": [], "B": ["A"]}, "B", ["A", "A"]) is None
-    assert complexities({"A": [], "B": ["A", "A"]}) == {"A": 1, "B": 3}  # counted per condition
+    assert complexities({"A": [], "B": ["A", "A"]}) == {"A": 1, "B": 2}  # a prerequisite counts once
     chain = {f"S{i}": ([f"S{i - 1}"] if i else []) for i in range(5000)}  # deeper than any recursion limit
     assert find_cycle(chain) is None and complexities(chain)["S4999"] == 5000
     with pytest.raises(ValueError, match="cycle"):

@@ -106,9 +106,11 @@ def test_archive_checks(sandbox):
 
 
 def test_success_at_reset_is_a_warning(sandbox):
-    result = sandbox.check(skill(success="cur.player_health > 0"))
+    result = sandbox.check(skill(success="cur.player_level == 0"))  # at reset always, on 64 % of transitions
     assert result.ok and result.success_at_reset == 1.0
     assert "already holds at reset" in result.warnings[0]
+    alive = sandbox.check(skill(success="cur.player_health > 0"))  # holds everywhere: farming, refused
+    assert not alive.ok and "of 22 sampled real transitions: it would pay on nearly every step" in alive.error
 
 
 def test_failures_carry_a_traceback_of_the_skill_only(sandbox):

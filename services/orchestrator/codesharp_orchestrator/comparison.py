@@ -247,3 +247,21 @@ def _cell(data: dict[str, Any]) -> str:
     if data["runs"] == 1:
         return f"{data['mean']:.2f}"
     return f"{data['mean']:.2f} ({data['min']:.2f}, {data['max']:.2f})"
+
+
+def refinement_means(skills: list[dict[str, Any]]) -> dict[str, float | None]:
+    """The refinement gain as the paper's §4 reports it, over the refined ``skills`` (rows
+    of :func:`~codesharp_orchestrator.refinement.refinement_gain`): ``mean_first`` and
+    ``mean_elite`` (the mean success rates of the first versions and of the elites),
+    ``mean_gain`` (the mean of the per-skill differences) and ``relative_gain_percent``
+    (the elites' mean against the first versions', in percent; None when that is 0)."""
+    if not skills:
+        return {"mean_first": None, "mean_elite": None, "mean_gain": None, "relative_gain_percent": None}
+    first = sum(s["first"]["rate"] for s in skills) / len(skills)
+    elite = sum(s["elite"]["rate"] for s in skills) / len(skills)
+    return {
+        "mean_first": first,
+        "mean_elite": elite,
+        "mean_gain": elite - first,
+        "relative_gain_percent": 100 * (elite - first) / first if first > 0 else None,
+    }

@@ -13,6 +13,7 @@ rate of the first versions, of the elites, and the relative gain between the two
 from typing import Any
 
 from codesharp.config import RunConfig
+from codesharp_orchestrator.comparison import refinement_means
 from codesharp_orchestrator.history import ArchiveHistory, certified, embedding
 
 KIND = "refinement"
@@ -28,7 +29,8 @@ def refinement_gain(
     max_steps: int | None = None,
 ) -> dict[str, Any]:
     """``{"skills": [{"skill", "first_version", "elite_version", "first", "elite", "gain"}],
-    "episodes", "max_steps", "seed"}`` and the :func:`means` for ``agent`` (an AgentSnapshot)."""
+    "episodes", "max_steps", "seed"}`` and their means
+    (:func:`~codesharp_orchestrator.comparison.refinement_means`) for ``agent`` (an AgentSnapshot)."""
     # deferred: JAX, Flax and Craftax load only when the analysis runs
     from codesharp_learner.evaluator import zero_shot
     from codesharp_learner.programs import Layout, ProgramCache
@@ -38,7 +40,7 @@ def refinement_gain(
     refined = history.refined()
     out: dict[str, Any] = {"skills": [], "episodes": episodes, "max_steps": max_steps, "seed": seed}
     if not refined:
-        return {**out, **means([])}
+        return {**out, **refinement_means([])}
     pairs = [(skill, certified(skill, first), certified(skill, elite)) for skill, first, elite in refined]
     extra = [(version, embedding(skill)) for skill, *versions in pairs for version in versions]
     programs = ProgramCache(config, key).get(Layout.of(agent.skills, agent.goals, extra))
@@ -55,21 +57,4 @@ def refinement_gain(
                 "gain": after.rate - before.rate,
             }
         )
-    return {**out, **means(out["skills"])}
-
-
-def means(skills: list[dict[str, Any]]) -> dict[str, float | None]:
-    """Over the refined ``skills`` (rows of :func:`refinement_gain`): ``mean_first`` and
-    ``mean_elite`` (the mean success rates of the first versions and of the elites),
-    ``mean_gain`` (the mean of the per-skill differences) and ``relative_gain_percent``
-    (the elites' mean against the first versions', in percent; None when that is 0)."""
-    if not skills:
-        return {"mean_first": None, "mean_elite": None, "mean_gain": None, "relative_gain_percent": None}
-    first = sum(s["first"]["rate"] for s in skills) / len(skills)
-    elite = sum(s["elite"]["rate"] for s in skills) / len(skills)
-    return {
-        "mean_first": first,
-        "mean_elite": elite,
-        "mean_gain": elite - first,
-        "relative_gain_percent": 100 * (elite - first) / first if first > 0 else None,
-    }
+    return {**out, **refinement_means(out["skills"])}

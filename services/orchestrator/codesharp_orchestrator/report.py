@@ -30,11 +30,11 @@ from codesharp_orchestrator.comparison import (
     comparison_markdown,
     left_out_line,
     milestone_tables,
+    refinement_means,
     relative_gain,
     run_entry,
     table1,
 )
-from codesharp_orchestrator.refinement import means
 from codesharp_orchestrator.run import archive_service, load_settings
 
 CATEGORY_COLOURS = {
@@ -202,7 +202,7 @@ def over_time(evaluations: list[dict], document: dict[str, Any]) -> dict[str, An
 
 def _with_means(refinement: dict[str, Any] | None) -> dict[str, Any] | None:
     """A refinement analysis with its means over the skills (older records lack them)."""
-    return None if refinement is None else {**refinement, **means(refinement["skills"])}
+    return None if refinement is None else {**refinement, **refinement_means(refinement["skills"])}
 
 
 def latest_analysis(document: dict[str, Any], kind: str) -> dict[str, Any] | None:

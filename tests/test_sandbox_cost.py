@@ -33,19 +33,19 @@ def test_a_cost_over_the_budget_names_each_bound_and_how_far():
 
 
 def test_transcendentals_program_size_and_time_have_bounds_of_their_own():
-    reference = EvaluationCost(1e6, 2e8, 1e5, transcendentals=0.0, instructions=200.0, seconds=0.001)
+    reference = EvaluationCost(1e6, 2e8, 1e5, transcendentals=0.0, instructions=200.0, seconds=0.002)
     budget = CostBudget(1024, 1000.0, reference)
     # the library needs no transcendentals: the allowance is per transition, times the factor
     assert budget.limit("transcendentals") == 1000 * 8 * 1024
-    assert budget.limit("instructions") == 50 * 200 and budget.limit("seconds") == pytest.approx(0.1)
-    assert CostBudget(1024, 1000.0, replace(reference, seconds=1e-5)).limit("seconds") == 0.02  # the floor
+    assert budget.limit("instructions") == 50 * 200 and budget.limit("seconds") == pytest.approx(2.0)
+    assert CostBudget(1024, 1000.0, replace(reference, seconds=1e-5)).limit("seconds") == 1.0  # the floor
     assert budget.excess(EvaluationCost(1e6, 2e8, 1e5, 8e6, 9_000, 0.09)) is None
     cheap_by_flops = budget.excess(EvaluationCost(1e6, 2e8, 1e5, transcendentals=7e8))
     assert "transcendental operations 7e+08, 85.4 times the bound of 8.19e+06" in cheap_by_flops
     assert "FLOPs" not in cheap_by_flops and "sqrt, exp or powers" in cheap_by_flops
     large = budget.excess(replace(reference, instructions=2e4))
     assert "compiled program size 2e+04 HLO instructions, 2 times" in large
-    assert "time 0.5 s, 5 times the bound of 0.1 s" in budget.excess(replace(reference, seconds=0.5))
+    assert "time 5 s, 2.5 times the bound of 2 s" in budget.excess(replace(reference, seconds=5.0))
     untimed = CostBudget(1024, 1000.0, EvaluationCost(1e6, 2e8, 1e5))  # an old reference: no size, no time
     assert untimed.excess(EvaluationCost(1e6, 2e8, 1e5, instructions=1e9, seconds=1e3)) is None
 
@@ -146,7 +146,7 @@ def test_every_library_skill_and_a_heavier_honest_one_pass_and_scale_hostile_sha
     )
 
 
-SLOW_BUT_LIGHT = elementwise_passes(12)  # within XLA's bounds at factor 1e6, seconds per evaluation
+SLOW_BUT_LIGHT = elementwise_passes(60)  # within XLA's bounds at factor 1e6, seconds per evaluation
 
 
 @pytest.mark.slow

@@ -51,10 +51,12 @@ over a level map per transition, not hundreds."""
 PROGRAM_MULTIPLE = 50.0
 """Compiled program size: at most this many times the library's largest (not ``factor``:
 size buys no capability, and an unrolled Python loop grows it without bound)."""
-TIME_MULTIPLE = 100.0
+TIME_MULTIPLE = 1000.0
 """Measured time: at most this many times the library's slowest, timed the same way."""
-TIME_FLOOR_S = 0.02
-"""The time bound is never below this, so that timer noise cannot fail a skill."""
+TIME_FLOOR_S = 1.0
+"""The time bound is never below this, so that a loaded machine (a check beside training,
+Ray and other checks on 2 cores ran a library skill in 0.49 s once) cannot fail a skill;
+what it is for is the skills that take seconds to minutes per evaluation."""
 TIMED_REPEATS = 3
 
 

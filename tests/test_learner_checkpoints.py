@@ -68,3 +68,32 @@ def test_a_checkpoint_from_before_a_field_without_arrays_still_restores(tmp_path
     with pytest.raises(ValueError):  # another shape: not the same state
         checkpoints.restore(5, grown)
     checkpoints.close()
+
+
+def test_a_checkpoint_from_before_an_added_array_restores_with_its_stated_value(tmp_path):
+    """``SharpEnvState.start_held`` came after checkpoints of running runs: restored, every
+    attempt under way counts as begun with its success held (not counted as farming
+    evidence); an array not named in ADDED_LEAVES stays an error."""
+    from typing import Any
+
+    import flax.struct
+    import pytest
+
+    class Before(flax.struct.PyTreeNode):
+        target: Any
+
+    class After(flax.struct.PyTreeNode):
+        target: Any
+        start_held: Any
+
+    class Other(flax.struct.PyTreeNode):
+        target: Any
+        something_new: Any
+
+    checkpoints = Checkpoints(tmp_path / "checkpoints")
+    checkpoints.save(3, Before(np.arange(4, dtype=np.int32)), {})
+    restored = checkpoints.restore(3, After(np.zeros(4, np.int32), np.zeros(4, bool)))
+    assert np.asarray(restored.target).tolist() == [0, 1, 2, 3] and np.asarray(restored.start_held).all()
+    with pytest.raises(ValueError):
+        checkpoints.restore(3, Other(np.zeros(4, np.int32), np.zeros(4, bool)))
+    checkpoints.close()

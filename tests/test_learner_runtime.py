@@ -261,7 +261,7 @@ def test_non_finite_rewards_are_zeroed_counted_and_reported(tmp_path):
 
 @contextlib.contextmanager
 def archive_of(skills, tmp_path):
-    """A client of a live archive (SQLite) holding ``skills``."""
+    """(the URL of a live archive (SQLite) holding ``skills``, a client of it)."""
     from conftest import TOKEN, live_archive
 
     from codesharp.clients.archive import ArchiveClient
@@ -285,7 +285,7 @@ def archive_of(skills, tmp_path):
                     ),
                 )
             )
-        yield client
+        yield server.url, client
 
 
 def test_the_checkpoints_of_evaluation_iterations_are_kept(tmp_path):
@@ -298,7 +298,7 @@ def test_the_checkpoints_of_evaluation_iterations_are_kept(tmp_path):
 
     config = dataclasses.replace(tiny_run_config(keep_checkpoints=1), evaluation=EvalConfig(eval_every=2))
     skills = certified("FindTree", "MineWood")
-    with archive_of(skills, tmp_path) as client:
+    with archive_of(skills, tmp_path) as (_, client):
         learner = Learner(config, tmp_path / "run", KEY)
         learner.set_archive(skills, goals(2))
         for iteration in range(1, 5):
@@ -314,7 +314,7 @@ def test_a_learner_that_dies_between_its_checkpoint_and_its_report_duplicates_no
     from codesharp_learner.learner import Learner
 
     skills = certified("FindTree", "MineWood")
-    with archive_of(skills, tmp_path) as client:
+    with archive_of(skills, tmp_path) as (_, client):
         first = Learner(tiny_run_config(), tmp_path / "run", KEY, seed=1)
         first.set_archive(skills, goals(2))
         until = first.updates + 2
@@ -349,3 +349,61 @@ def test_learnability_accepts_on_the_rate_after_training_or_on_significant_progr
     strict = dataclasses.replace(config, learner=dataclasses.replace(config.learner, tau_learn=0.5))
     assert accepts(strict, none, RateResult.of(20, 64)) == LearnabilityRule.progress  # 31 %, far above 0
     assert accepts(strict, RateResult.of(15, 64), RateResult.of(20, 64)) is None  # within the noise
+
+
+def farming_skill():
+    """A skill whose success holds as time passes (the sandbox refuses it; certified here
+    by hand, as farming the sandbox's samples did not show)."""
+    from sandbox_cases import skill
+
+    from codesharp.sharp.certified import certify_trusted
+
+    return certify_trusted(40, "Farm", skill(success="cur.timestep > prev.timestep"), KEY)
+
+
+def test_a_skill_that_succeeds_on_the_first_step_of_its_attempts_is_reported_and_quarantined(tmp_path):
+    """Training counts each version's attempts begun with its success not holding and
+    those of them that succeed on their first step; a skill whose attempts nearly all
+    succeed at once is reported as farming, over checkpoints too, and the loop quarantines
+    it in the archive. FindTree, whose success often holds where an attempt begins (a
+    tree near the spawn), is not."""
+    import asyncio
+    import dataclasses
+
+    from conftest import TOKEN
+
+    from codesharp.clients.archive import AsyncArchiveClient
+    from codesharp.config import DEMO
+    from codesharp_learner.learner import Learner
+    from codesharp_orchestrator.phases.state import LoopState
+    from codesharp_orchestrator.phases.training import quarantine_broken_skills
+
+    config = tiny_run_config(farming_attempts=16)
+    config = dataclasses.replace(  # an episode per attempt: every attempt begins in a fresh world
+        config, env=dataclasses.replace(config.env, open_ended=False, target_timeout=4, max_resets_per_step=8)
+    )
+    skills = (*certified("FindTree"), farming_skill())
+    learner = Learner(config, tmp_path / "run", KEY)
+    learner.set_archive(skills, goals(2))
+    first = learner.train(1)["farming"]
+    summary = learner.train(1)
+    farm = summary["farming"]["Farm"]
+    assert set(summary["farming"]) == {"Farm"} and farm["version"] == 1
+    assert farm["first_step_successes"] == farm["attempts"] >= 16
+    assert farm["attempts"] > first.get("Farm", {}).get("attempts", 0)  # counted over both calls
+    learner.close()
+    again = Learner(config, tmp_path / "run", KEY)
+    assert again.restore() == 2 and again.train(0)["farming"] == summary["farming"]  # the counts are checkpointed
+    again.close()
+
+    async def quarantine(url):
+        events = []
+        async with AsyncArchiveClient(url, TOKEN) as archive:
+            state = LoopState(DEMO, None, archive, None, key=KEY, report=events.append)
+            await quarantine_broken_skills(state, summary)
+            return events, await archive.get_skill("Farm"), await archive.get_skill("FindTree")
+
+    with archive_of(skills, tmp_path) as (url, _):
+        events, farm_read, tree_read = asyncio.run(quarantine(url))
+    assert [e["skill"] for e in events] == ["Farm"] and "first step of" in farm_read.quarantine_reason
+    assert tree_read.quarantine_reason is None

@@ -55,8 +55,10 @@ def test_targets_are_replaced_after_success_or_timeout(open_ended, program):
     rho = jnp.full(program.num_skills, 0.5)
     finished_at = []
     for t in range(7):
+        steps_before = np.asarray(state.target_steps)
         state, ts = step(jax.random.PRNGKey(100 + t), state, jnp.zeros(N, jnp.int32), rho)
         info = jax.device_get(ts.info)
+        assert (np.asarray(info.attempt_steps) == steps_before + 1).all()
         finished_at.append(info.target_finished)
         timed_out = info.target_finished & ~info.target_success
         assert (np.asarray(state.target_steps)[info.target_finished] == 0).all()
@@ -112,9 +114,12 @@ def test_a_reset_environment_starts_in_a_pool_world_observed_and_traversed(episo
     for lane in np.flatnonzero(done):
         assert any((np.asarray(state.env_state.map[lane]) == world).all() for world in pool_maps)
     np.testing.assert_array_equal(ts.obs, jax.vmap(env.env.get_obs)(state.env_state))
-    fresh = evaluate(state.env_state, state.env_state).conds
-    active, _ = jax.vmap(program.active, in_axes=(0, 0, None))(fresh, state.target, program.tables())
+    unchanged = evaluate(state.env_state, state.env_state)
+    active, _ = jax.vmap(program.active, in_axes=(0, 0, None))(unchanged.conds, state.target, program.tables())
     assert (np.asarray(active)[done] == np.asarray(ts.active)[done]).all()
+    # The new attempt's success "held where it began": on its fresh world paired with itself.
+    held = np.asarray(unchanged.success)[np.arange(N), np.asarray(state.target)]
+    assert (np.asarray(state.start_held)[done] == held[done]).all()
     assert not (np.asarray(state.pool.states.map) == pool_maps).all()  # a taken world was replaced
 
 
@@ -162,20 +167,25 @@ def test_prerequisite_aware_sampling_prefers_hard_to_reach_skills(open_ended, pr
     assert table not in picks and len(set(picks.tolist())) > 1
 
 
-def test_attempt_counts_feed_success_rates(program):
+def test_attempt_counts_feed_success_rates_and_count_first_step_successes_of_unmet_attempts(program):
     from codesharp.sharp.wrapper import StepInfo
 
     info = StepInfo(
-        target=jnp.array([0, 0, 1, 2]),
-        target_finished=jnp.array([True, True, False, True]),
-        target_success=jnp.array([True, False, True, False]),
-        active_success=jnp.zeros(4, bool),
-        on_cycle=jnp.zeros(4, bool),
+        target=jnp.array([0, 0, 1, 2, 2, 2]),
+        target_finished=jnp.array([True, True, False, True, True, True]),
+        target_success=jnp.array([True, False, True, False, True, True]),
+        attempt_steps=jnp.array([1, 1, 1, 1, 1, 7]),
+        start_held=jnp.array([True, False, False, False, False, False]),
+        active_success=jnp.zeros(6, bool),
+        on_cycle=jnp.zeros(6, bool),
         invalid_rewards=jnp.zeros(program.num_skills, jnp.int32),
-        ended_returns=jnp.zeros(4),
+        ended_returns=jnp.zeros(6),
     )
-    attempts, successes = attempt_counts(info, program.num_skills)
-    assert attempts.tolist()[:3] == [2, 0, 1] and successes.tolist()[:3] == [1, 0, 0]
+    counts = attempt_counts(info, program.num_skills)
+    assert counts.attempts.tolist()[:3] == [2, 0, 3] and counts.successes.tolist()[:3] == [1, 0, 2]
+    # Skill 0's success held where its won attempt began: neither counted nor a first-step
+    # success; a timeout or a later success is not one either.
+    assert counts.unmet_attempts.tolist()[:3] == [1, 0, 3] and counts.first_step.tolist()[:3] == [0, 0, 1]
 
 
 def test_config_is_validated():

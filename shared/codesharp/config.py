@@ -190,6 +190,12 @@ class LearnerConfig:
     candidate is measured before training (the zero-shot rate) and after it."""
     zero_shot_episodes: int = 256
     zero_shot_max_steps: int = 300
+    farming_share: float = 0.9
+    """A skill that succeeds on the first step of at least this share of its training
+    attempts begun with its success not holding (once it has ``farming_attempts`` of them)
+    is quarantined: a success that asks for no step is farming, not a skill. The sandbox
+    refuses the farming it can see on sampled states; this catches what only training shows."""
+    farming_attempts: int = 64
     tensorboard: bool = True
     wandb_project: str = ""
     """Weights & Biases project to log to as well (empty: off; needs ``pip install wandb``)."""
@@ -203,10 +209,13 @@ class LearnerConfig:
                 self.learnability_measure_episodes,
                 self.zero_shot_episodes,
                 self.zero_shot_max_steps,
+                self.farming_attempts,
             )
             < 1
         ):
             raise ValueError("learner intervals, episode and step counts must be at least 1")
+        if not 0 < self.farming_share <= 1:
+            raise ValueError(f"learner.farming_share must be in (0, 1], got {self.farming_share}")
         if not self.learnability_episodes > 0:
             raise ValueError(f"learner.learnability_episodes must be above 0, got {self.learnability_episodes}")
         if not 0 <= self.tau_learn < 1:

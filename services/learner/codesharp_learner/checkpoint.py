@@ -16,6 +16,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
 from orbax.checkpoint.checkpoint_managers import preservation_policy
 
@@ -83,8 +84,9 @@ class Checkpoints:
 
     def restore(self, step: int, like: Any) -> Any:
         """The state saved at ``step``, with the structure, shapes and dtypes of ``like``.
-        A checkpoint written before ``like`` gained a field without arrays (a reward state
-        that a CODE-SHARP run does not have) is read array by array, by name."""
+        A checkpoint written before ``like`` gained a field (a reward state that a
+        CODE-SHARP run does not have, an array of :data:`ADDED_LEAVES`) is read array by
+        array, by name."""
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
         try:
             return self.manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract))).state
@@ -99,17 +101,28 @@ class Checkpoints:
         self.manager.close()
 
 
+# Arrays a checkpoint written before they existed does not hold, and the value they take
+# when it is restored: an attempt under way is not counted as begun with its success unmet.
+ADDED_LEAVES = {"start_held": True}
+
+
 def by_path(saved: Any, abstract: Any) -> Any:
     """``abstract``'s structure with each array taken from ``saved`` (nested dicts and
-    lists, as orbax reads a checkpoint without a target) at the same path; an array of
-    another shape, or one not in ``saved``, is an error."""
+    lists, as orbax reads a checkpoint without a target) at the same path, or filled as
+    :data:`ADDED_LEAVES` says when ``saved`` predates it; an array of another shape, or
+    any other one not in ``saved``, is an error."""
     paths, tree = jax.tree_util.tree_flatten_with_path(abstract)
     leaves = []
     for path, like in paths:
-        value = saved
-        for key in path:
-            name = getattr(key, "name", getattr(key, "key", getattr(key, "idx", None)))
-            value = value[name if not isinstance(value, dict) or name in value else str(name)]
+        names = [getattr(key, "name", getattr(key, "key", getattr(key, "idx", None))) for key in path]
+        try:
+            value = saved
+            for name in names:
+                value = value[name if not isinstance(value, dict) or name in value else str(name)]
+        except KeyError:
+            if names[-1] not in ADDED_LEAVES:
+                raise
+            value = np.full(like.shape, ADDED_LEAVES[names[-1]], like.dtype)
         if tuple(value.shape) != tuple(like.shape):
             raise ValueError(f"{jax.tree_util.keystr(path)}: saved shape {value.shape}, expected {like.shape}")
         leaves.append(jnp.asarray(value, like.dtype))

@@ -48,6 +48,7 @@ class Learner:
         self.selected: tuple[int, ...] = ()  # the slots of self.skills in the layout
         self.state = None
         self.restore_problems: list[str] = []
+        self.first_steps: dict[tuple[int, str], np.ndarray] = {}  # version -> (unmet attempts, first-step successes)
 
     # -- archive
 
@@ -127,7 +128,12 @@ class Learner:
         if self.state is None:
             raise RuntimeError("set_archive before training")
         end = self.updates + updates
-        summary: dict[str, Any] = {"updates": self.updates, "env_steps": self.env_steps, "invalid_rewards": {}}
+        summary: dict[str, Any] = {
+            "updates": self.updates,
+            "env_steps": self.env_steps,
+            "invalid_rewards": {},
+            "farming": self._farming(),
+        }
         invalid = np.zeros(self.programs.program.num_skills, np.int64)
         while self.updates < end:
             count = min(self.chunk - self.updates % self.chunk, end - self.updates)
@@ -136,7 +142,8 @@ class Learner:
             jax.block_until_ready(self.state.step)
             sps = count * self.config.ppo.rollout * self.config.env.num_envs / (time.perf_counter() - start)
             invalid += np.asarray(metrics.invalid_rewards).sum(axis=0)
-            summary = {**self._log(metrics, sps), "invalid_rewards": self._invalid(invalid)}
+            self._count_first_steps(metrics)
+            summary = {**self._log(metrics, sps), "invalid_rewards": self._invalid(invalid), "farming": self._farming()}
             if self.updates % self.config.learner.checkpoint_every == 0:
                 self.save()
             if progress is not None:
@@ -195,6 +202,34 @@ class Learner:
         outside [0, assigned_reward], or paid without success), with counts."""
         counts = counts[list(self.selected)]
         return {s.name: {"version": s.version, "count": int(c)} for s, c in zip(self.skills, counts, strict=True) if c}
+
+    def _count_first_steps(self, metrics) -> None:
+        """Add a chunk's attempts begun with the success not holding, and those of them
+        that succeeded on their first step, to each version's counts (kept across archive
+        swaps and in checkpoints)."""
+        slots = list(self.selected)
+        unmet = np.asarray(metrics.unmet_attempts, np.int64).sum(axis=0)[slots]
+        first = np.asarray(metrics.first_step_successes, np.int64).sum(axis=0)[slots]
+        for skill, tried, won in zip(self.skills, unmet, first, strict=True):
+            counts = self.first_steps.setdefault(slot_key(skill), np.zeros(2, np.int64))
+            counts += (tried, won)
+
+    def _farming(self) -> dict[str, dict[str, Any]]:
+        """Skills (by name) in training that succeeded on the first step of at least
+        ``learner.farming_share`` of their attempts begun with the success not holding,
+        once there are ``learner.farming_attempts`` of those. A skill whose success already
+        holds where an attempt begins (near a tree at spawn, for FindTree) is not farming."""
+        learner = self.config.learner
+        found = {}
+        for skill in self.skills:
+            attempts, first = self.first_steps.get(slot_key(skill), (0, 0))
+            if attempts >= learner.farming_attempts and first >= learner.farming_share * attempts:
+                found[skill.name] = {
+                    "version": skill.version,
+                    "attempts": int(attempts),
+                    "first_step_successes": int(first),
+                }
+        return found
 
     def success_rates(self) -> dict[str, float]:
         """ρ per skill name (the estimator of :mod:`ppo`)."""
@@ -256,6 +291,7 @@ class Learner:
             "updates": self.updates,
             "env_steps": self.env_steps,
             "config": config_dict(self.config),
+            "first_steps": [[*version, *map(int, counts)] for version, counts in self.first_steps.items()],
         }
         return self.checkpoints.save(self.updates, self.state, meta, keep=keep)
 
@@ -280,6 +316,10 @@ class Learner:
             ]
             skills = tuple(programs.layout.slots[p] for p in selected)
             self._install(skills, programs.layout.goals[list(selected)], programs, selected, state)
+            self.first_steps = {  # absent from checkpoints written before it was counted
+                (index, certificate): np.array(counts, np.int64)
+                for index, certificate, *counts in meta.get("first_steps", [])
+            }
             return candidate
         return None
 

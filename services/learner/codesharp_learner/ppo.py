@@ -47,6 +47,8 @@ class Metrics(flax.struct.PyTreeNode):
     rho: jax.Array
     attempts: jax.Array
     successes: jax.Array
+    unmet_attempts: jax.Array  # [K] attempts that began with the skill's success not holding
+    first_step_successes: jax.Array  # [K] ... that succeeded on their first step
     invalid_rewards: jax.Array  # [K] transitions whose reward of the skill broke its promise (or was not finite)
     episode_return: jax.Array  # mean return of the episodes that ended in the rollout (NaN: none, or not tracked)
     episodes: jax.Array  # episodes that ended in the rollout
@@ -81,6 +83,13 @@ class Rollout(flax.struct.PyTreeNode):
     returns: jax.Array  # [T, N] the return of an episode that ended in this step (0 elsewhere)
 
 
+class Losses(NamedTuple):
+    loss: jax.Array
+    policy_loss: jax.Array
+    value_loss: jax.Array
+    entropy: jax.Array
+
+
 class Minibatch(flax.struct.PyTreeNode):
     """What a gradient step learns from: some environments' whole rollouts, [envs, T, ...]."""
 
@@ -103,6 +112,8 @@ class Walk(flax.struct.PyTreeNode):
     rings: Rings  # the policy's memory and its keys and values under the rollout's parameters
     attempts: jax.Array  # [C] target attempts that ended in the rollout so far
     successes: jax.Array
+    unmet_attempts: jax.Array
+    first_step_successes: jax.Array
     invalid: jax.Array
 
 
@@ -130,6 +141,8 @@ class Batch(flax.struct.PyTreeNode):
     last_starts: jax.Array
     attempts: jax.Array  # [C]
     successes: jax.Array  # [C]
+    unmet_attempts: jax.Array  # [C]
+    first_step_successes: jax.Array  # [C]
     invalid_rewards: jax.Array  # [C]
 
 
@@ -184,7 +197,7 @@ class RolloutPieces(NamedTuple):
     - ``act(params, goals, walk, key) -> (walk, acted)``: the actions, the Craftax step, and
       the walk with the step written into its memory (a program that donates ``walk``
       writes it in place);
-    - ``settle(walk, acted, key, ev, pool_conds, rho) -> (walk, transition)``: the rest of
+    - ``settle(walk, acted, key, ev, pool, rho) -> (walk, transition)``: the rest of
       the step from :meth:`~codesharp.sharp.wrapper.SharpEnv.evaluate_step`'s arrays on
       ``walk.env_state``'s worlds, ``acted.next_env`` and the pool's worlds;
     - ``finish(state, walk, rollout) -> (state, batch)``: the end (``rollout`` stacked
@@ -256,7 +269,9 @@ def make_train(network: NetworkConfig, ppo: PPOConfig, env: SharpEnv, goal_dim: 
         state = state.replace(params=params, opt_state=opt_state, rng=rng, step=state.step + 1)
         return state, metrics(state, batch, losses)
 
-    return TrainFunctions(init, update, collect, learn, sgd_step, metrics, pieces)
+    return TrainFunctions(
+        init=init, update=update, collect=collect, learn=learn, sgd_step=sgd_step, metrics=metrics, pieces=pieces
+    )
 
 
 def make_optimizer(ppo: PPOConfig, schedule_updates: int) -> optax.GradientTransformation:
@@ -339,6 +354,8 @@ def make_rollout(net: ActorCritic, ppo: PPOConfig, env: SharpEnv) -> RolloutPiec
             rings=open_rings(net, state.params, state.memory, state.memory_valid),
             attempts=zeros,
             successes=zeros,
+            unmet_attempts=zeros,
+            first_step_successes=zeros,
             invalid=jnp.zeros((env.num_skills,), jnp.int32),
         )
         return state.replace(rng=rng), walk, tuple(jax.random.split(key, ppo.rollout)), success_rates(state, ppo)
@@ -348,32 +365,38 @@ def make_rollout(net: ActorCritic, ppo: PPOConfig, env: SharpEnv) -> RolloutPiec
         inputs = policy_inputs(walk.obs, walk.active, goals)
         action, log_prob, value, rings = policy_step(net, params, inputs, walk.rings, walk.starts, key_act)
         return walk.replace(rings=rings), Acted(
-            inputs, action, log_prob, value, env.advance(key_env, walk.env_state, action)
+            inputs=inputs,
+            action=action,
+            log_prob=log_prob,
+            value=value,
+            next_env=env.advance(key_env, walk.env_state, action),
         )
 
-    def settle(walk: Walk, acted: Acted, key, ev, pool_conds, rho):
-        env_state, timestep = env.settle(jax.random.split(key)[1], walk.env_state, acted.next_env, ev, pool_conds, rho)
+    def settle(walk: Walk, acted: Acted, key, ev, pool, rho):
+        env_state, timestep = env.settle(jax.random.split(key)[1], walk.env_state, acted.next_env, ev, pool, rho)
         info = timestep.info
-        tried, won = attempt_counts(info, env.num_skills)
+        counts = attempt_counts(info, env.num_skills)
         transition = Rollout(
-            acted.inputs,
-            walk.starts,
-            acted.action,
-            acted.log_prob,
-            acted.value,
-            timestep.reward,
-            timestep.done,
-            info.target_finished,
-            info.target_finished & info.target_success,
-            info.ended_returns,
+            inputs=acted.inputs,
+            starts=walk.starts,
+            actions=acted.action,
+            log_probs=acted.log_prob,
+            values=acted.value,
+            rewards=timestep.reward,
+            dones=timestep.done,
+            ended=info.target_finished,
+            won=info.target_finished & info.target_success,
+            returns=info.ended_returns,
         )
         walk = walk.replace(
             env_state=env_state,
             obs=timestep.obs,
             active=timestep.active,
             starts=timestep.done,
-            attempts=walk.attempts + tried,
-            successes=walk.successes + won,
+            attempts=walk.attempts + counts.attempts,
+            successes=walk.successes + counts.successes,
+            unmet_attempts=walk.unmet_attempts + counts.unmet_attempts,
+            first_step_successes=walk.first_step_successes + counts.first_step,
             invalid=walk.invalid + info.invalid_rewards,
         )
         return walk, transition
@@ -382,16 +405,18 @@ def make_rollout(net: ActorCritic, ppo: PPOConfig, env: SharpEnv) -> RolloutPiec
         decay = ppo.rho_decay
         memory, valid = close_rings(walk.rings)
         batch = Batch(
-            rollout,
-            state.memory,
-            state.memory_valid,
-            policy_inputs(walk.obs, walk.active, state.goals),
-            memory,
-            valid,
-            walk.starts,
-            walk.attempts,
-            walk.successes,
-            walk.invalid,
+            rollout=rollout,
+            memory=state.memory,
+            memory_valid=state.memory_valid,
+            last_inputs=policy_inputs(walk.obs, walk.active, state.goals),
+            last_memory=memory,
+            last_valid=valid,
+            last_starts=walk.starts,
+            attempts=walk.attempts,
+            successes=walk.successes,
+            unmet_attempts=walk.unmet_attempts,
+            first_step_successes=walk.first_step_successes,
+            invalid_rewards=walk.invalid,
         )
         state = state.replace(
             env_state=walk.env_state,
@@ -405,7 +430,7 @@ def make_rollout(net: ActorCritic, ppo: PPOConfig, env: SharpEnv) -> RolloutPiec
         )
         return state, batch
 
-    return RolloutPieces(rebound, begin, act, settle, finish)
+    return RolloutPieces(rebound=rebound, begin=begin, act=act, settle=settle, finish=finish)
 
 
 def scanned_collect(env: SharpEnv, pieces: RolloutPieces):
@@ -420,8 +445,8 @@ def scanned_collect(env: SharpEnv, pieces: RolloutPieces):
 
         def step(walk, key):
             walk, acted = pieces.act(state.params, state.goals, walk, key)
-            ev, pool_conds = env.evaluate_isolated(walk.env_state, acted.next_env)
-            return pieces.settle(walk, acted, key, ev, pool_conds, rho)
+            ev, pool = env.evaluate_isolated(walk.env_state, acted.next_env)
+            return pieces.settle(walk, acted, key, ev, pool, rho)
 
         walk, rollout = jax.lax.scan(step, walk, jnp.stack(keys))
         return pieces.finish(state, walk, rollout)
@@ -431,7 +456,7 @@ def scanned_collect(env: SharpEnv, pieces: RolloutPieces):
 
 def ppo_loss(net: ActorCritic, ppo: PPOConfig, params, batch: Minibatch, memory, valid):
     """Clipped PPO loss of a minibatch (normalised advantages, optionally clipped values,
-    an entropy bonus): (loss, (policy_loss, value_loss, entropy))."""
+    an entropy bonus): (loss, (policy_loss, value_loss, entropy)), the form ``jax.value_and_grad`` takes."""
     logits, values, _ = net.apply(params, batch.inputs, memory, valid, batch.starts)
     log_probs_all = jax.nn.log_softmax(logits)
     log_probs = jnp.take_along_axis(log_probs_all, batch.actions[..., None], axis=-1)[..., 0]
@@ -456,13 +481,16 @@ def make_learn(net: ActorCritic, ppo: PPOConfig, optimizer, n: int):
 
     def sgd_step(params, opt_state, batch: Minibatch, memory, valid):
         """One gradient step on a minibatch of environments' whole rollouts:
-        ((params, opt_state), (loss, policy_loss, value_loss, entropy))."""
-        (loss, parts), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch, memory, valid)
+        ((params, opt_state), :class:`Losses`)."""
+        (loss, (policy_loss, value_loss, entropy)), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+            params, batch, memory, valid
+        )
         updates, opt_state = optimizer.update(grads, opt_state, params)
-        return (optax.apply_updates(params, updates), opt_state), (loss, *parts)
+        losses = Losses(loss=loss, policy_loss=policy_loss, value_loss=value_loss, entropy=entropy)
+        return (optax.apply_updates(params, updates), opt_state), losses
 
     def learn(params, opt_state, rng, batch: Batch):
-        """PPO on one collected rollout: (params, opt_state, rng, (loss, policy, value, entropy))."""
+        """PPO on one collected rollout: (params, opt_state, rng, mean :class:`Losses`)."""
         rollout = batch.rollout
         _, last_value, _ = net.apply(
             params, batch.last_inputs[:, None], batch.last_memory, batch.last_valid, batch.last_starts[:, None]
@@ -494,23 +522,28 @@ def make_learn(net: ActorCritic, ppo: PPOConfig, optimizer, n: int):
 
         rng, key = jax.random.split(rng)
         (params, opt_state), losses = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, ppo.epochs))
-        return params, opt_state, rng, tuple(x.mean() for x in losses)
+        return params, opt_state, rng, jax.tree.map(jnp.mean, losses)
 
     return learn, sgd_step
 
 
-def update_metrics(state: TrainState, batch: Batch, losses, *, ppo: PPOConfig) -> Metrics:
+def update_metrics(state: TrainState, batch: Batch, losses: Losses, *, ppo: PPOConfig) -> Metrics:
     """An update's :class:`Metrics` from its rollout, counts and losses."""
     rollout = batch.rollout
     episodes = rollout.dones.sum()
     episode_return = jnp.where(episodes > 0, rollout.returns.sum() / jnp.maximum(episodes, 1), jnp.nan)
     return Metrics(
-        *losses,
-        rollout.rewards.mean(),
-        success_rates(state, ppo),
-        batch.attempts,
-        batch.successes,
-        batch.invalid_rewards,
-        episode_return,
-        episodes,
+        loss=losses.loss,
+        policy_loss=losses.policy_loss,
+        value_loss=losses.value_loss,
+        entropy=losses.entropy,
+        reward=rollout.rewards.mean(),
+        rho=success_rates(state, ppo),
+        attempts=batch.attempts,
+        successes=batch.successes,
+        unmet_attempts=batch.unmet_attempts,
+        first_step_successes=batch.first_step_successes,
+        invalid_rewards=batch.invalid_rewards,
+        episode_return=episode_return,
+        episodes=episodes,
     )

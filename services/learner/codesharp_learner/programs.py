@@ -253,10 +253,10 @@ class HostCollect:
             worlds = (walk.env_state.env_state, acted.next_env, walk.env_state.pool.states)
             if not transitions:
                 evaluate = self.evaluate.executable(*worlds)
-            ev, pool_conds = evaluate(*worlds)
+            ev, pool = evaluate(*worlds)
             if not transitions:
-                settle = shared.settle.executable(walk, acted, key, ev, pool_conds, rho)
-            walk, transition = settle(walk, acted, key, ev, pool_conds, rho)
+                settle = shared.settle.executable(walk, acted, key, ev, pool, rho)
+            walk, transition = settle(walk, acted, key, ev, pool, rho)
             transitions.append(transition)
         return shared.finish(state, walk, transitions)
 

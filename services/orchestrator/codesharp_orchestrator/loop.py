@@ -100,7 +100,7 @@ class Orchestrator:
         state, ((t, task), self.training) = self.state, (self.training, None)
         summary = await task
         await training.report_compiles(state, t, [("learner", state.actors.learner)], summary.get("env_steps", 0))
-        await training.quarantine_invalid_rewards(state, summary.get("invalid_rewards", {}))
+        await training.quarantine_broken_skills(state, summary)
         await state.mark_phase(t, s.IterationPhase.done, s.IterationStatus.completed)
         state.report({"event": "trained", "iteration": t, **{k: v for k, v in summary.items() if k != "rho"}})
         if state.config.evaluation.evaluates(t):  # the agent after epoch t, asked for before epoch t+1 starts

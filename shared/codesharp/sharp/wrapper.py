@@ -78,6 +78,7 @@ class SharpEnvState:
     tables: Tables
     mode: Mode
     rebind: jax.Array  # bool: conditions, targets and active skills are stale
+    start_held: jax.Array  # [N] the target's success already held where its attempt began (True: not known)
     reward_state: Any = None  # the reward source's (codesharp.sharp.rewards); None for the archive's
 
 
@@ -85,10 +86,19 @@ class StepInfo(NamedTuple):
     target: jax.Array  # the target the step was taken for
     target_finished: jax.Array  # that target's attempt ended (success or timeout)
     target_success: jax.Array
+    attempt_steps: jax.Array  # [N] steps the target's attempt has taken, this one included
+    start_held: jax.Array  # [N] its success already held where the attempt began (or that is not known)
     active_success: jax.Array
     on_cycle: jax.Array  # the traversal for the next step met a prerequisite cycle
     invalid_rewards: jax.Array  # [K] environments in which each skill's reward was not finite (counted as 0)
     ended_returns: jax.Array  # [N] the return of each episode that ended in this step (0 elsewhere; not tracked: 0)
+
+
+class PoolEval(NamedTuple):
+    """The archive on the reset pool's worlds, each paired with itself (nothing happened)."""
+
+    conds: jax.Array  # [P, K, M]
+    success: jax.Array  # [P, K]: a success that holds where an attempt in that world would begin
 
 
 class TimeStep(NamedTuple):
@@ -210,10 +220,12 @@ class SharpEnv:
             jnp.int32(self.config.target_timeout if timeout is None else timeout),
         )
 
-    def _optimistic_reset(self, rng, uniforms, finished, pool, pool_conds, env_state, conds):
-        """Reset at most ``reset_slots`` finished environments to pool worlds (conditions
-        ``pool_conds``), refreshing one pool world when any is taken. Returns (done, pool,
-        env_state, conds) with the reset environments' worlds and conditions replaced."""
+    def _optimistic_reset(self, rng, uniforms, finished, pool: ResetPool, pool_eval: PoolEval, env_state, evaluated):
+        """Reset at most ``reset_slots`` finished environments to pool worlds, refreshing
+        one pool world when any is taken. ``evaluated``: (conditions [N, K, M], successes
+        [N, K]) of the step. Returns (done, pool, env_state, evaluated) with the reset
+        environments' worlds replaced, and their conditions and successes by the pool's
+        (``pool_eval``)."""
         cfg = self.config
         slots = jnp.nonzero(finished, size=cfg.reset_slots, fill_value=cfg.num_envs)[0]
         done = jnp.zeros(cfg.num_envs, bool).at[slots].set(True, mode="drop")
@@ -222,9 +234,10 @@ class SharpEnv:
         def reset_into(current, fresh_stack):
             return current.at[slots].set(fresh_stack[picks], mode="drop")
 
-        env_state, conds = jax.tree_util.tree_map(reset_into, env_state, pool.states), reset_into(conds, pool_conds)
+        env_state = jax.tree_util.tree_map(reset_into, env_state, pool.states)
+        evaluated = jax.tree_util.tree_map(reset_into, evaluated, (pool_eval.conds, pool_eval.success))
         pool = jax.lax.cond(jnp.any(done), self._refresh_pool, lambda _rng, p: p, rng, pool)
-        return done, pool, env_state, conds
+        return done, pool, env_state, evaluated
 
     def _next_targets(self, draws, conds, success, rho, done, target_finished, target, tables: Tables, mode: Mode):
         """New targets (the fixed ones; or uniform after a reset, sampled after a finished
@@ -258,6 +271,7 @@ class SharpEnv:
             tables=tables,
             mode=mode,
             rebind=jnp.asarray(True),
+            start_held=jnp.ones(n, bool),
             reward_state=self.rewards.init(n),
         )
         return state, obs
@@ -286,6 +300,7 @@ class SharpEnv:
             active=active,
             target_steps=jnp.where(target == current, state.target_steps, 0),
             rebind=jnp.asarray(False),
+            start_held=state.start_held | (target != current),
         )
 
     def reset(self, rng, tables: Tables | None = None, mode: Mode | None = None) -> tuple[SharpEnvState, TimeStep]:
@@ -298,7 +313,17 @@ class SharpEnv:
         state, obs = self.fresh(self.world_keys(rng_worlds), tables, self.mode() if mode is None else mode, uniform)
         state = self.rebind(rng_targets, state, self.conditions(state))  # its targets are drawn: no draw is used
         zeros = jnp.zeros(n, bool)
-        info = StepInfo(state.target, zeros, zeros, zeros, zeros, jnp.zeros(self.num_skills, jnp.int32), jnp.zeros(n))
+        info = StepInfo(
+            target=state.target,
+            target_finished=zeros,
+            target_success=zeros,
+            attempt_steps=jnp.zeros(n, jnp.int32),
+            start_held=state.start_held,
+            active_success=zeros,
+            on_cycle=zeros,
+            invalid_rewards=jnp.zeros(self.num_skills, jnp.int32),
+            ended_returns=jnp.zeros(n),
+        )
         return state, TimeStep(obs, state.active, jnp.zeros(n), zeros, info)
 
     def advance(self, rng, state: SharpEnvState, action) -> Any:
@@ -306,20 +331,21 @@ class SharpEnv:
         rng_step = jax.random.split(rng)[0]
         return jax.vmap(self._craftax_step)(jax.random.split(rng_step, self.config.num_envs), state.env_state, action)
 
-    def evaluate_step(self, worlds, next_worlds, pool_worlds) -> tuple[SkillEval, jax.Array]:
+    def evaluate_step(self, worlds, next_worlds, pool_worlds) -> tuple[SkillEval, PoolEval]:
         """The archive on a step: every skill on each transition (``worlds`` ->
-        ``next_worlds``), and the conditions [P, K, M] of the reset pool's worlds. With
-        ``next_worlds`` the current worlds, the first's ``conds`` are :meth:`conditions`."""
-        return self.program.evaluate(worlds, next_worlds), self.program.evaluate(pool_worlds, pool_worlds).conds
+        ``next_worlds``), and on the reset pool's worlds. With ``next_worlds`` the current
+        worlds, the first's ``conds`` are :meth:`conditions`."""
+        pool = self.program.evaluate(pool_worlds, pool_worlds)
+        return self.program.evaluate(worlds, next_worlds), PoolEval(pool.conds, pool.success)
 
-    def evaluate_isolated(self, state: SharpEnvState, next_worlds) -> tuple[SkillEval, jax.Array]:
+    def evaluate_isolated(self, state: SharpEnvState, next_worlds) -> tuple[SkillEval, PoolEval]:
         """:meth:`evaluate_step` of ``state``'s step, as its own computation inside a
         larger program (see ``_isolated``)."""
         live = state.episode_steps[0] >= 0  # always True
         return _isolated(live, self.evaluate_step, state.env_state, next_worlds, state.pool.states)
 
     def settle(
-        self, rng, state: SharpEnvState, next_env, ev: SkillEval, pool_conds: jax.Array, rho
+        self, rng, state: SharpEnvState, next_env, ev: SkillEval, pool: PoolEval, rho
     ) -> tuple[SharpEnvState, TimeStep]:
         """The rest of a step from :meth:`advance`'s worlds and :meth:`evaluate_step`'s
         arrays (``rng`` the one both were given); ``rho[K]`` are the current success rates."""
@@ -346,18 +372,16 @@ class SharpEnv:
         open_ended = all_done | (episode_steps >= cfg.episode_length)
         finished = jnp.where(state.mode.episodic, target_finished, open_ended) | state.pending_reset
 
-        done, pool, env_state, conds = self._optimistic_reset(
-            rng_pool, draws[0], finished, state.pool, pool_conds, next_env, ev.conds
+        done, reset_pool, env_state, (conds, held) = self._optimistic_reset(
+            rng_pool, draws[0], finished, state.pool, pool, next_env, (ev.conds, ev.success)
         )
         obs = jax.vmap(self.env.get_obs)(env_state)
-        # ev.success of a reset environment is its old world's, but a reset draws a
-        # uniform target, so _next_targets never uses it.
         target, active, on_cycle = _isolated(
             live,
             self._next_targets,
             draws,
             conds,
-            ev.success,
+            held,
             rho,
             done,
             target_finished,
@@ -375,17 +399,20 @@ class SharpEnv:
             episode_steps=jnp.where(done, 0, episode_steps),
             completed=jnp.where(done[:, None], False, completed),
             pending_reset=finished & ~done,
-            pool=pool,
+            pool=reset_pool,
+            start_held=jnp.where(restart, held[lanes, target], state.start_held),
             reward_state=reward_state,
         )
         info = StepInfo(
-            state.target,
-            target_finished,
-            target_success,
-            active_success,
-            on_cycle,
-            jnp.sum(ev.invalid, axis=0, dtype=jnp.int32),
-            ended_returns,
+            target=state.target,
+            target_finished=target_finished,
+            target_success=target_success,
+            attempt_steps=target_steps,
+            start_held=state.start_held,
+            active_success=active_success,
+            on_cycle=on_cycle,
+            invalid_rewards=jnp.sum(ev.invalid, axis=0, dtype=jnp.int32),
+            ended_returns=ended_returns,
         )
         return new_state, TimeStep(obs, active, reward, done, info)
 
@@ -393,8 +420,8 @@ class SharpEnv:
         """One step of every environment (the three pieces in one program); ``rho[K]`` are
         the current success rates."""
         next_env = self.advance(rng, state, action)
-        ev, pool_conds = self.evaluate_isolated(state, next_env)
-        return self.settle(rng, state, next_env, ev, pool_conds, rho)
+        ev, pool = self.evaluate_isolated(state, next_env)
+        return self.settle(rng, state, next_env, ev, pool, rho)
 
 
 def uniform_skill(uniform, enabled: jax.Array):
@@ -403,11 +430,29 @@ def uniform_skill(uniform, enabled: jax.Array):
     return jnp.minimum(jnp.searchsorted(cdf, uniform * cdf[-1], side="right"), enabled.shape[0] - 1).astype(jnp.int32)
 
 
-def attempt_counts(info: StepInfo, num_skills: int) -> tuple[jax.Array, jax.Array]:
-    """Per-skill (attempts, successes) of targets whose attempt ended in this step: the
-    counts from which success rates ρ are estimated."""
-    attempts = jax.ops.segment_sum(info.target_finished.astype(jnp.int32), info.target, num_skills)
-    successes = jax.ops.segment_sum(
-        (info.target_finished & info.target_success).astype(jnp.int32), info.target, num_skills
+class AttemptCounts(NamedTuple):
+    """Per-skill counts of the target attempts that ended in a step."""
+
+    attempts: jax.Array  # [K]
+    successes: jax.Array  # [K]
+    unmet_attempts: jax.Array  # [K] attempts that began with the skill's success not holding
+    first_step: jax.Array  # [K] ... that succeeded on their first step
+
+
+def attempt_counts(info: StepInfo, num_skills: int) -> AttemptCounts:
+    """Per-skill counts of targets whose attempt ended in this step: those from which
+    success rates ρ are estimated, and the attempts that began with the success not yet
+    holding, with those of them that succeeded at once (a skill whose success comes on the
+    first step of nearly every such attempt pays for no step: farming, not a skill)."""
+
+    def per_skill(ended):
+        return jax.ops.segment_sum(ended.astype(jnp.int32), info.target, num_skills)
+
+    won = info.target_finished & info.target_success
+    unmet = info.target_finished & ~info.start_held
+    return AttemptCounts(
+        attempts=per_skill(info.target_finished),
+        successes=per_skill(won),
+        unmet_attempts=per_skill(unmet),
+        first_step=per_skill(unmet & won & (info.attempt_steps == 1)),
     )
-    return attempts, successes

@@ -1,8 +1,8 @@
 """Training and the programs it shares (paper Algorithm 1's training epoch): the
 iteration's layout compiled on the evaluators while the previous epoch trains, the epoch
 on the learner (the archive hot-swapped in, a dead learner restarted from its checkpoint),
-the processes' compile events, and the quarantine of skills whose rewards broke their
-promise in training."""
+the processes' compile events, and the quarantine of skills that training found broken
+(rewards that broke their promise, successes that ask for no step)."""
 
 import asyncio
 import contextlib
@@ -111,14 +111,23 @@ async def report_compiles(state: LoopState, t: int, processes, env_steps: int | 
         )
 
 
-async def quarantine_invalid_rewards(state: LoopState, invalid: dict[str, dict[str, int]]) -> None:
-    """Skills whose rewards broke their promise in training (not finite, outside
-    [0, assigned_reward], or paid without success; counted as 0 there) leave the
-    training archive: quarantined in the archive, so the next hot swap drops them."""
-    for name, seen in invalid.items():
-        reason = (
+async def quarantine_broken_skills(state: LoopState, summary: dict[str, Any]) -> None:
+    """Skills that training found broken leave the training archive: quarantined in the
+    archive, so the next hot swap drops them. Broken: a reward that broke its promise
+    (not finite, outside [0, assigned_reward], or paid without success; counted as 0
+    there), or successes on the first step of nearly every attempt (farming)."""
+    reasons = {}
+    for name, seen in summary.get("invalid_rewards", {}).items():
+        reasons[name, seen["version"]] = (
             f"its reward was not finite, outside [0, assigned_reward] or paid without success in "
             f"{seen['count']} training transitions (counted as 0)"
         )
-        await state.archive.quarantine_version(name, seen["version"], reason)
-        state.report({"event": "quarantined", "skill": name, "version": seen["version"], "reason": reason})
+    for name, seen in summary.get("farming", {}).items():
+        reasons.setdefault(
+            (name, seen["version"]),
+            f"it succeeded on the first step of {seen['first_step_successes']} of its {seen['attempts']} training "
+            "attempts: a success that asks for no step is farming, not a skill",
+        )
+    for (name, version), reason in reasons.items():
+        await state.archive.quarantine_version(name, version, reason)
+        state.report({"event": "quarantined", "skill": name, "version": version, "reason": reason})

@@ -56,7 +56,7 @@ def _heavy(name: str, artifact: str) -> s.SkillCreate:
 
 
 def test_the_cache_is_bounded_by_bytes_as_well_as_entries():
-    from codesharp_archive.lru import LRUCache
+    from codesharp.lru import LRUCache
 
     cache = LRUCache(entries=100, max_bytes=10)
     cache.put("a", b"12345")

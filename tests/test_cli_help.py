@@ -55,3 +55,25 @@ def test_json_and_presets_are_described_one_way():
                 presets += 1
                 assert tuple(action.choices) == tuple(PRESETS)
     assert jsons >= 10 and presets >= 5
+
+
+def test_only_a_missing_dependency_is_reported_as_an_extra_to_install(tmp_path, monkeypatch, capsys):
+    """A group whose module needs an absent third-party package says how to install the
+    extra; a module that fails to import for any other reason (a bug in our code) fails
+    loudly instead of hiding behind "install the extra"."""
+    import pytest
+
+    from codesharp.cli import _add_groups
+
+    (tmp_path / "needs_absent_dependency.py").write_text("import package_nobody_installed_xyz\n")
+    (tmp_path / "broken_own_import.py").write_text("from codesharp.config import NOTHING_OF_THAT_NAME\n")
+    (tmp_path / "missing_own_module.py").write_text("import codesharp_orchestrator.no_such_module\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    parser = argparse.ArgumentParser()
+    subparsers = parser.add_subparsers()
+    _add_groups(subparsers, [("extra", "needs_absent_dependency", "run")], "")
+    args = parser.parse_args(["extra"])
+    assert args.func(args) == 2 and "pip install 'codesharp[run]'" in capsys.readouterr().err
+    for module in ("broken_own_import", "missing_own_module"):
+        with pytest.raises(ImportError):
+            _add_groups(subparsers, [(module, module, "run")], "")

@@ -47,11 +47,25 @@ def _missing(group: str, extra: str, error: ImportError) -> Callable[[argparse.N
     return explain
 
 
+# Our own packages: a module of theirs that does not import is a bug, never a missing extra.
+OWN_PACKAGES = ("codesharp", "codesharp_archive", "codesharp_sandbox", "codesharp_learner", "codesharp_orchestrator")
+
+
+def _missing_dependency(error: ImportError) -> bool:
+    """The import failed because a third-party module (an extra's dependency) is absent."""
+    name = getattr(error, "name", None)
+    return isinstance(error, ModuleNotFoundError) and bool(name) and name.partition(".")[0] not in OWN_PACKAGES
+
+
 def _add_groups(subparsers, groups, help_prefix: str) -> None:
+    """Register each group's sub-commands; a group whose extra's dependencies are missing
+    gets a command that says how to install them. Any other import error propagates."""
     for group, module_name, extra in groups:
         try:
             module = importlib.import_module(module_name)
         except ImportError as error:
+            if not _missing_dependency(error):
+                raise
             parser = subparsers.add_parser(group, help=f"{help_prefix}{group} (not installed)")
             parser.set_defaults(func=_missing(group, extra, error))
             continue

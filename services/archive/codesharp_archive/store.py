@@ -20,9 +20,9 @@ import anyio
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
+from codesharp.lru import LRUCache
 from codesharp_archive.crud import common
 from codesharp_archive.db import WRITE_OPTION, make_sessionmaker
-from codesharp_archive.lru import LRUCache
 
 # How long the SQLite probe, which runs on the event loop, waits for a lock before the
 # revision is read the slow way (in a worker thread, with the full busy timeout).

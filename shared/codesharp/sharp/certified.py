@@ -7,11 +7,10 @@ certificate and deserializes the artifact, before it is compiled into one progra
 """
 
 import hashlib
-import threading
-from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from codesharp.lru import LRUCache
 from codesharp.sharp.acceptance import NotAccepted, certify, load_accepted_skill
 from codesharp.sharp.artifact import artifact_hash, export_trusted, state_template
 from codesharp.sharp.check_result import CheckResult
@@ -89,9 +88,8 @@ class Quarantined:
     reason: str
 
 
-_VERDICTS: OrderedDict[bytes, tuple[int, tuple[int, ...]] | str] = OrderedDict()
-_VERDICTS_LOCK = threading.Lock()
 VERDICTS_KEPT = 4096  # skill versions whose verdict a process remembers (a few dozen bytes each)
+_VERDICTS = LRUCache(VERDICTS_KEPT)  # by a digest of the version: its artifact is not kept
 
 
 def _verdict(skill: CertifiedSkill, key: str, rows: int) -> tuple[int, tuple[int, ...]] | str:
@@ -103,19 +101,14 @@ def _verdict(skill: CertifiedSkill, key: str, rows: int) -> tuple[int, tuple[int
     digest = hashlib.sha256(
         "\0".join((skill.code, skill.artifact, skill.certificate, key, str(rows))).encode()
     ).digest()
-    with _VERDICTS_LOCK:
-        if (known := _VERDICTS.get(digest)) is not None:
-            _VERDICTS.move_to_end(digest)
-            return known
+    if (known := _VERDICTS.get(digest)) is not None:
+        return known
     try:
         artifact = load_accepted_skill(skill.code, skill.artifact, skill.certificate, key, state_template(), rows)
         verdict: tuple[int, tuple[int, ...]] | str = (artifact.skill_index, tuple(artifact.prerequisites))
     except NotAccepted as error:
         verdict = str(error)
-    with _VERDICTS_LOCK:
-        _VERDICTS[digest] = verdict
-        while len(_VERDICTS) > VERDICTS_KEPT:
-            _VERDICTS.popitem(last=False)
+    _VERDICTS.put(digest, verdict)
     return verdict
 
 

@@ -19,10 +19,10 @@ from pydantic import TypeAdapter
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from codesharp.lru import LRUCache
 from codesharp.schemas import archive as s
 from codesharp_archive.crud.common import DEFAULT_PAGE_SIZE, decode_cursor, encode_cursor
 from codesharp_archive.crud.skills import listed_skill_query, listed_skills
-from codesharp_archive.lru import LRUCache
 from codesharp_archive.models import Skill, SkillVersion
 
 ElitePosition = tuple[int, int, float | None, str | None]

@@ -1,6 +1,7 @@
-"""A bounded, thread-safe map that forgets its least recently used entries (the server's
-rendered answers: pages render in worker threads while the event loop reads), bounded by
-entries and, where the values are sized, by bytes."""
+"""A bounded, thread-safe map that forgets its least recently used entries, bounded by
+entries and, where the values are sized, by bytes: the archive server's rendered answers
+(pages render in worker threads while the event loop reads) and each process's verdicts on
+certified skill versions (:mod:`codesharp.sharp.certified`)."""
 
 import threading
 from collections import OrderedDict

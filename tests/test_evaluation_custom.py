@@ -127,7 +127,7 @@ def test_the_cli_lists_a_files_benchmarks_and_refuses_a_bad_file(tmp_path):
 
 def test_checkpoints_are_update_counts_or_latest_comma_separated():
     from codesharp.config import ConfigError
-    from codesharp_orchestrator.eval_cli import _steps
+    from codesharp_orchestrator.commands.eval import _steps
 
     assert _steps("latest") == [None] and _steps("0,latest") == [0, None] and _steps("5, 10") == [5, 10]
     for bad in ("", "0,,latest", "first", "1.5"):

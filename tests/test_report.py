@@ -26,7 +26,7 @@ def filled(client):
 
 
 def test_report_writes_markdown_figures_and_every_number(filled, tmp_path):
-    from codesharp_orchestrator.report import write_report
+    from codesharp_orchestrator.commands.report import write_report
 
     data = write_report(filled.export(), tmp_path)
     assert set(data["figures"]) == {"milestones", "scores", "dag", "growth", "success_rates"}
@@ -95,8 +95,8 @@ def _run(name: str, agent: str, seed: int, scores: dict[str, tuple[float, float]
 
 
 def test_several_runs_make_table_1_with_seeds_as_mean_min_max_and_the_relative_gain(tmp_path):
-    from codesharp_orchestrator.comparison import paper_gain
-    from codesharp_orchestrator.report import write_report
+    from codesharp_orchestrator.analysis.comparison import paper_gain
+    from codesharp_orchestrator.commands.report import write_report
 
     runs = [
         _run("cs0", "codesharp", 0, {"crafting": (0.3, 0.3), "dungeon": (0.5, 0.5)}),
@@ -133,7 +133,7 @@ def test_several_runs_make_table_1_with_seeds_as_mean_min_max_and_the_relative_g
 
 
 def test_the_report_shows_ablations_scores_over_time_and_the_refinement_gain(filled, tmp_path):
-    from codesharp_orchestrator.report import write_report
+    from codesharp_orchestrator.commands.report import write_report
 
     for variant, rates in (("full", (0.5, 0.5)), ("no-os", (0.2, 0.2)), ("no-oe-sr-os", (0.1, 0.1))):
         filled.create_evaluation(evaluation("crafting", rates=rates, agent=f"ablation:{variant}"))
@@ -197,7 +197,7 @@ def test_the_report_shows_ablations_scores_over_time_and_the_refinement_gain(fil
 
 
 def test_table_9_without_the_runs_own_scores_measures_from_the_replayed_full_agent(filled):
-    from codesharp_orchestrator.report import ablation_table
+    from codesharp_orchestrator.commands.report import ablation_table
 
     for variant, rates in (("full", (0.5, 0.5)), ("no-os", (0.2, 0.2))):
         filled.create_evaluation(evaluation("crafting", rates=rates, agent=f"ablation:{variant}"))

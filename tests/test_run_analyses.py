@@ -84,7 +84,7 @@ def test_the_archive_is_replayed_as_it_grew_and_was_refined(run):
 
 def test_steps_spread_over_the_iterations_and_the_switches_of_each_variant():
     from codesharp.config import load_config
-    from codesharp_orchestrator.ablate import VARIANTS, schedule, variant_config
+    from codesharp_orchestrator.commands.ablate import VARIANTS, schedule, variant_config
 
     assert schedule(10, 3) == [3, 3, 4] and schedule(2, 2) == [1, 1] and sum(schedule(7, 4)) == 7
     demo = load_config("demo")

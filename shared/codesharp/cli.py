@@ -17,11 +17,11 @@ from codesharp.logs import configure
 
 # (command group, module that provides ``register(subparsers)``, extra that installs it)
 COMMAND_GROUPS = [
-    ("run", "codesharp_orchestrator.run", "run"),
-    ("eval", "codesharp_orchestrator.eval_cli", "run"),
-    ("baseline", "codesharp_orchestrator.baseline", "run"),
-    ("ablate", "codesharp_orchestrator.ablate", "run"),
-    ("report", "codesharp_orchestrator.report", "run"),
+    ("run", "codesharp_orchestrator.commands.run", "run"),
+    ("eval", "codesharp_orchestrator.commands.eval", "run"),
+    ("baseline", "codesharp_orchestrator.commands.baseline", "run"),
+    ("ablate", "codesharp_orchestrator.commands.ablate", "run"),
+    ("report", "codesharp_orchestrator.commands.report", "run"),
     ("archive", "codesharp_archive.cli", "archive"),
     ("sandbox", "codesharp_sandbox.cli", "sandbox"),
     ("fm", "codesharp.fm.cli", "archive"),

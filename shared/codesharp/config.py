@@ -355,6 +355,10 @@ class RunConfig:
         """PPO updates covering ``episodes`` episodes in every environment (rounded up)."""
         return math.ceil(episodes * self.env.episode_length / self.ppo.rollout)
 
+    def updates_for_steps(self, steps: int) -> int:
+        """PPO updates covering ``steps`` environment steps over all environments (at least one)."""
+        return max(1, math.ceil(steps / (self.ppo.rollout * self.env.num_envs)))
+
     @property
     def env_step_budget(self) -> int:
         """Environment steps of the run's training epochs: iterations x episodes x episode

@@ -21,9 +21,9 @@ from codesharp.fm.context import ArchiveContext, ArchiveSkill
 from codesharp.fm.parsers import same_expression
 from codesharp.fm.roles import Roles
 from codesharp.schemas import evaluations as ev
+from codesharp.schemas.evaluations import CODESHARP
 from codesharp.schemas.fm import ConditionParsed
 from codesharp.sharp.code_facts import code_facts
-from codesharp_orchestrator.baseline import CODESHARP
 
 Check = Callable[[str], Awaitable[dict[str, Any]]]
 

@@ -50,12 +50,22 @@ class MilestoneCoverage(RequestModel):
     target: SkillName | None = None
 
 
+# The agents an evaluation can score (its record's ``agent``): a CODE-SHARP run's, the
+# baselines' (a prefix and the benchmark or model), and the ablations' replayed variants.
+CODESHARP = "codesharp"
+CRAFTAX_REWARDS = "craftax-rewards"
+TASK_EXPERT = "task-expert:"
+REACT = "react:"
+ABLATION = "ablation:"
+ABLATION_VARIANTS = ("full", "no-os", "no-sr-os", "no-oe-sr-os")
+
 AgentName = Annotated[
     str,
     Field(
         min_length=1,
         max_length=200,
-        pattern=r"^(codesharp|craftax-rewards|task-expert:[a-z][a-z0-9_]*|react:[^\s]+|ablation:(full|no-os|no-sr-os|no-oe-sr-os))$",
+        pattern=rf"^({CODESHARP}|{CRAFTAX_REWARDS}|{TASK_EXPERT}[a-z][a-z0-9_]*|{REACT}[^\s]+|"
+        rf"{ABLATION}({'|'.join(ABLATION_VARIANTS)}))$",
         description="Who was evaluated: codesharp, craftax-rewards, task-expert:<benchmark>, react:<model> or "
         "ablation:<variant> (codesharp ablate).",
     ),
@@ -68,7 +78,7 @@ class EvaluationCreate(RequestModel):
 
     client_key: ClientKey | None = None
     run_id: RecordRef | None = None
-    agent: AgentName = "codesharp"
+    agent: AgentName = CODESHARP
     benchmark: BenchmarkName
     checkpoint_step: BigCount = Field(description="The learner's update count at the checkpoint evaluated.")
     env_step: BigCount = 0

@@ -13,7 +13,7 @@ rate of the first versions, of the elites, and the relative gain between the two
 from typing import Any
 
 from codesharp.config import RunConfig
-from codesharp_orchestrator.comparison import refinement_means
+from codesharp_orchestrator.analysis.comparison import refinement_means
 from codesharp_orchestrator.history import ArchiveHistory, certified, embedding
 
 KIND = "refinement"
@@ -30,7 +30,7 @@ def refinement_gain(
 ) -> dict[str, Any]:
     """``{"skills": [{"skill", "first_version", "elite_version", "first", "elite", "gain"}],
     "episodes", "max_steps", "seed"}`` and their means
-    (:func:`~codesharp_orchestrator.comparison.refinement_means`) for ``agent`` (an AgentSnapshot)."""
+    (:func:`~codesharp_orchestrator.analysis.comparison.refinement_means`) for ``agent`` (an AgentSnapshot)."""
     # deferred: JAX, Flax and Craftax load only when the analysis runs
     from codesharp_learner.evaluator import zero_shot
     from codesharp_learner.programs import Layout, ProgramCache

@@ -37,9 +37,8 @@ from codesharp.fm.client import archive_recorder
 from codesharp.fm.envdesc import environment_description
 from codesharp.fm.roles import Roles
 from codesharp.jax_cache import enable_persistent_cache
-from codesharp_orchestrator.baseline import AGENT_KEY, served_archive, updates_for
-from codesharp_orchestrator.eval_cli import RUN_FILE
-from codesharp_orchestrator.run import _config, load_settings
+from codesharp.schemas.evaluations import ABLATION
+from codesharp_orchestrator.commands.rundir import AGENT_KEY, read_run_dir, run_config, served_archive
 
 VARIANTS = {
     "full": {},
@@ -47,7 +46,6 @@ VARIANTS = {
     "no-sr-os": {"reward_scaling": False, "opportunistic_sampling": False},
     "no-oe-sr-os": {"open_ended": False, "reward_scaling": False, "opportunistic_sampling": False},
 }
-ABLATION = "ablation:"
 
 
 def register(subparsers) -> None:
@@ -94,9 +92,7 @@ def _variants(text: str) -> list[str]:
 def ablate_command(args: argparse.Namespace) -> int:
 
     try:
-        if not (Path(args.run_dir) / RUN_FILE).exists():
-            raise ConfigError(f"{args.run_dir} is not a run directory (no {RUN_FILE}); codesharp run makes one")
-        settings = load_settings(Path(args.run_dir))
+        settings = read_run_dir(args.run_dir)
         if settings.get(AGENT_KEY):
             raise ConfigError(
                 f"{args.run_dir} holds the baseline {settings[AGENT_KEY]}; ablations replay a CODE-SHARP run's archive"
@@ -107,7 +103,7 @@ def ablate_command(args: argparse.Namespace) -> int:
         }
         if (args.steps is not None and args.steps < 1) or (evaluation and min(evaluation.values()) < 1):
             raise ConfigError("--steps, --episodes and --max-steps must be at least 1")
-        config = _config(settings)
+        config = run_config(settings)
         config = replace(config, evaluation=replace(config.evaluation, **evaluation))
         steps = args.steps or config.env_step_budget
     except (ConfigError, UnknownBenchmark) as error:
@@ -115,7 +111,9 @@ def ablate_command(args: argparse.Namespace) -> int:
     enable_persistent_cache()
     try:
         with served_archive(settings) as url:
-            out = asyncio.run(_ablate(settings, config, variants, benchmarks, updates_for(config, steps), args, url))
+            out = asyncio.run(
+                _ablate(settings, config, variants, benchmarks, config.updates_for_steps(steps), args, url)
+            )
     except ConfigError as error:
         return _fail(str(error))
     print(json.dumps({"run_dir": settings["run_dir"], "steps": steps, **out}), flush=True)

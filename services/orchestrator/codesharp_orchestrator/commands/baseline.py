@@ -22,35 +22,34 @@ checkpoint.
 """
 
 import argparse
-import contextlib
 import json
-import math
 import secrets
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from codesharp.cli_options import add_json_option, add_preset_option
-from codesharp.clients.archive import ArchiveClient, AsyncArchiveClient
+from codesharp.clients.archive import ArchiveClient
 from codesharp.config import BENCHMARK_NAMES, ConfigError, RunConfig, config_dict, load_config
 from codesharp.evaluation.benchmarks import UnknownBenchmark, select
 from codesharp.jax_cache import enable_persistent_cache
 from codesharp.schemas.archive import CheckpointCreate, RunCreate, RunStatus
-from codesharp_orchestrator.run import RUN_FILE, _write_settings, archive_service, load_settings
+from codesharp.schemas.evaluations import CRAFTAX_REWARDS, REACT, TASK_EXPERT
+from codesharp_orchestrator.commands.agents import agent_config, play_react, react_config
+from codesharp_orchestrator.commands.rundir import (
+    AGENT_KEY,
+    RUN_FILE,
+    is_run_dir,
+    load_settings,
+    served_archive,
+    write_settings,
+)
 
-#: The agents an evaluation can score (its record's ``agent``): a CODE-SHARP run's, and the baselines'.
-CODESHARP = "codesharp"
-CRAFTAX_REWARDS = "craftax-rewards"
-TASK_EXPERT = "task-expert:"
-REACT = "react:"
 REACT_RENDERS = ("craftax", "compact")
 """The ReAct observation's text: Craftax's own renderer (the default) or our compact one."""
 REACT_MAX_TOKENS = 32768
 """The ReAct answer length by default: room for a thinking model's reasoning (as Qwen3 advises)."""
-#: How baseline runs are marked in their run.json (``codesharp run``'s have no ``agent``).
-AGENT_KEY = "agent"
 
 
 def register(subparsers) -> None:
@@ -125,39 +124,12 @@ def agent_name(args: argparse.Namespace) -> str:
     return CRAFTAX_REWARDS if args.kind == CRAFTAX_REWARDS else f"{TASK_EXPERT}{args.benchmark}"
 
 
-def reward_of(agent: str) -> str:
-    """The ``env.reward`` a baseline agent trains on."""
-    if agent == CRAFTAX_REWARDS:
-        return "craftax"
-    if agent.startswith(TASK_EXPERT):
-        return f"milestones:{agent[len(TASK_EXPERT) :]}"
-    raise ConfigError(f"{agent!r} is not a trained baseline ({CRAFTAX_REWARDS} or {TASK_EXPERT}<benchmark>)")
-
-
-def updates_for(config: RunConfig, steps: int) -> int:
-    """PPO updates that cover ``steps`` environment steps (at least one)."""
-    return max(1, math.ceil(steps / (config.ppo.rollout * config.env.num_envs)))
-
-
-def agent_config(settings: dict[str, Any], evaluation: dict[str, Any] | None = None) -> RunConfig:
-    """A baseline run's configuration: its preset and config file, its reward source, the
-    learning rate decaying over its own steps (and ``evaluation`` overrides)."""
-    base = load_config(settings["preset"], settings.get("config_file"))
-    overrides: dict[str, Any] = {
-        "env": {"reward": reward_of(settings[AGENT_KEY])},
-        "ppo": {"total_updates": updates_for(base, settings["steps"])},
-    }
-    if evaluation:
-        overrides["evaluation"] = evaluation
-    return load_config(settings["preset"], settings.get("config_file"), overrides)
-
-
 def _settings(args: argparse.Namespace) -> dict[str, Any]:
 
     if args.steps is not None and args.steps < 1:
         raise ConfigError("--steps must be at least 1")
     if args.resume:
-        if not args.run_dir or not (Path(args.run_dir) / RUN_FILE).exists():
+        if not is_run_dir(args.run_dir):
             raise ConfigError(f"--resume needs --run-dir of an earlier baseline (a directory with {RUN_FILE})")
         settings = load_settings(Path(args.run_dir))
         if settings.get(AGENT_KEY) != agent_name(args):
@@ -171,7 +143,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     run_dir = Path(
         args.run_dir or Path("runs") / f"{agent.replace(':', '-')}-{time.strftime('%Y%m%d-%H%M%S')}"
     ).absolute()
-    if (run_dir / RUN_FILE).exists():
+    if is_run_dir(run_dir):
         raise ConfigError(f"{run_dir} holds a run already: add --resume to continue it, or pick another --run-dir")
     config_file = str(Path(args.config).absolute()) if args.config else None
     steps = args.steps or load_config(args.preset, config_file).env_step_budget
@@ -201,7 +173,7 @@ def baseline_command(args: argparse.Namespace) -> int:
         config = agent_config(settings)
     except ConfigError as error:
         return _fail(str(error))
-    _write_settings(settings)
+    write_settings(settings)
     try:
         with served_archive(settings) as url:
             summary = _train(config, settings, url, args.json)
@@ -216,17 +188,6 @@ def baseline_command(args: argparse.Namespace) -> int:
         return 130
     print(json.dumps({"event": "finished", **summary}), flush=True)
     return 0
-
-
-@contextlib.contextmanager
-def served_archive(settings: dict[str, Any]) -> Iterator[str]:
-    """The run's archive served for the block (its URL); a ConfigError when it cannot start."""
-
-    archive = archive_service(settings, Path(settings["run_dir"]) / "archive.log")
-    try:
-        yield archive.start()
-    finally:
-        archive.stop()
 
 
 def _train(config: RunConfig, settings: dict[str, Any], url: str, as_json: bool) -> dict[str, Any]:
@@ -333,7 +294,7 @@ def _react_settings(args: argparse.Namespace) -> dict[str, Any]:
     if min(args.episodes, args.max_steps, args.token_budget, args.max_tokens) < 1:
         raise ConfigError("--episodes, --max-steps, --token-budget and --max-tokens must be at least 1")
     run_dir = Path(args.run_dir or Path("runs") / f"react-{time.strftime('%Y%m%d-%H%M%S')}").absolute()
-    if (run_dir / RUN_FILE).exists():
+    if is_run_dir(run_dir):
         raise ConfigError(
             f"{run_dir} holds a run already; pick another --run-dir (codesharp eval --run-dir plays it again)"
         )
@@ -361,15 +322,6 @@ def _react_settings(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def react_config(settings: dict[str, Any], episodes: int | None = None, max_steps: int | None = None) -> RunConfig:
-    """A ReAct run's configuration: its preset, with the episodes and step budget it plays."""
-    return load_config(
-        settings["preset"],
-        settings.get("config_file"),
-        {"evaluation": {"episodes": episodes or settings["episodes"], "max_steps": max_steps or settings["max_steps"]}},
-    )
-
-
 def react_command(args: argparse.Namespace) -> int:
 
     try:
@@ -378,42 +330,9 @@ def react_command(args: argparse.Namespace) -> int:
         benchmarks = select(args.benchmarks)
     except (ConfigError, UnknownBenchmark) as error:
         return _fail(str(error))
-    _write_settings(settings)
-    return play_react(settings, config, benchmarks, args.seed, args.json)
-
-
-def play_react(settings: dict[str, Any], config: RunConfig, benchmarks, seed: int, as_json: bool) -> int:
-    """Serve the run's archive, record the run, play the benchmarks, print the summary."""
-    import asyncio
-
-    # deferred: JAX, Flax and Craftax load only when the ReAct baseline runs
-    from codesharp_orchestrator import react
-
-    enable_persistent_cache()
-    run_dir = Path(settings["run_dir"])
-
-    async def play(url: str) -> dict[str, Any]:
-        async with AsyncArchiveClient(url, settings["token"], **config.loop.archive_client()) as client:
-            run = await client.create_run(
-                RunCreate(
-                    client_key=f"run/{run_dir.name}/{time.time_ns()}",
-                    name=settings[AGENT_KEY],
-                    config={
-                        AGENT_KEY: settings[AGENT_KEY],
-                        "fm": settings["fm"],
-                        "token_budget": settings["token_budget"],
-                    },
-                )
-            )
-            out = await react.evaluate(
-                settings, config, benchmarks, seed, client, run.id, settings["token_budget"], None if as_json else print
-            )
-            await client.update_run(run.id, RunStatus.completed)
-            return out
-
+    write_settings(settings)
     try:
-        with served_archive(settings) as url:
-            summary = asyncio.run(play(url))
+        summary = play_react(settings, config, benchmarks, args.seed, args.json)
     except ConfigError as error:
         return _fail(str(error))
     print(json.dumps(summary), flush=True)

@@ -7,7 +7,7 @@ the archive's average complexity and the solvers' (Figure 7), the ablations (Tab
 Figure 6), the refinement gain (§3.4), the skill DAG by level and category (Figure 3),
 archive growth, and each skill's success-rate curve. With several ``--run-dir`` (CODE-SHARP
 runs of several seeds, baselines), Table 1 and Tables 2-5 set them side by side
-(:mod:`codesharp_orchestrator.comparison`). ``report.json`` holds every number the figures show.
+(:mod:`codesharp_orchestrator.analysis.comparison`). ``report.json`` holds every number the figures show.
 """
 
 import argparse
@@ -21,9 +21,8 @@ from typing import Any
 from codesharp.cli_options import add_json_option
 from codesharp.clients.archive import ArchiveClient
 from codesharp.evaluation.benchmarks import BENCHMARKS
-from codesharp_orchestrator.ablate import ABLATION, VARIANTS
-from codesharp_orchestrator.baseline import AGENT_KEY, CODESHARP
-from codesharp_orchestrator.comparison import (
+from codesharp.schemas.evaluations import ABLATION, ABLATION_VARIANTS, CODESHARP
+from codesharp_orchestrator.analysis.comparison import (
     PAPER_REFINEMENT,
     PAPER_TABLE9,
     common_benchmarks,
@@ -35,7 +34,7 @@ from codesharp_orchestrator.comparison import (
     run_entry,
     table1,
 )
-from codesharp_orchestrator.run import archive_service, load_settings
+from codesharp_orchestrator.commands.rundir import AGENT_KEY, archive_service, is_run_dir, load_settings
 
 CATEGORY_COLOURS = {
     "Navigation": "#4C72B0",
@@ -87,7 +86,7 @@ def report_command(args: argparse.Namespace) -> int:
         print("codesharp report: give --run-dir DIR, --archive-url URL or --archive-file FILE", file=sys.stderr)
         return 2
     for run_dir in args.run_dir or ():
-        if not (Path(run_dir) / "run.json").exists():
+        if not is_run_dir(run_dir):
             print(f"codesharp report: {run_dir} is not a run directory (no run.json)", file=sys.stderr)
             return 2
     try:
@@ -153,7 +152,7 @@ def ablation_table(evaluations: list[dict], own: dict[str, float]) -> dict[str, 
     if not latest:
         return None
     scores = {CODESHARP: dict(own)} if own else {}
-    for variant in (v for v in VARIANTS if any(k[0] == v for k in latest)):
+    for variant in (v for v in ABLATION_VARIANTS if any(k[0] == v for k in latest)):
         scores[variant] = {b: e["score"] for (v, b), e in latest.items() if v == variant}
     shared, left_out = common_benchmarks(scores)
     reference = next(iter(scores))

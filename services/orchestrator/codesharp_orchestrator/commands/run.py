@@ -16,20 +16,26 @@ import secrets
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any
 
-from codesharp.cli_options import add_json_option, add_preset_option
-from codesharp.clients.archive import TOKEN_ENV, ArchiveClient, ArchiveError, AsyncArchiveClient
-from codesharp.config import ConfigError, config_dict, load_config
+from codesharp.cli_options import add_fm_options, add_json_option, add_preset_option
+from codesharp.clients.archive import AsyncArchiveClient
+from codesharp.config import ConfigError, config_dict
 from codesharp.logs import logger
 from codesharp.schemas.archive import RunCreate, RunStatus
 from codesharp_learner.embed import SkillEmbedder
 from codesharp_learner.logs import TrainingLog
-
-RUN_FILE = "run.json"
+from codesharp_orchestrator.commands.rundir import (
+    RUN_FILE,
+    archive_service,
+    external_token,
+    is_run_dir,
+    load_settings,
+    run_config,
+    write_settings,
+)
 
 
 def register(subparsers) -> None:
@@ -69,26 +75,6 @@ def register(subparsers) -> None:
     run.set_defaults(func=run_command)
 
 
-def add_fm_options(parser, default: str | None) -> None:
-    """``--fm``, ``--fm-base-url`` and ``--fm-model`` (``default`` None: the run's own;
-    otherwise ``CODESHARP_FM``, ``CODESHARP_FM_BASE_URL`` and ``CODESHARP_FM_MODEL`` set
-    the defaults, as the compose file does)."""
-    env = (lambda name: os.environ.get(name) or None) if default is not None else (lambda name: None)
-    default = env("CODESHARP_FM") or default
-    shown = default or "the run's"
-    parser.add_argument(
-        "--fm", choices=("offline", "openai"), default=default, help=f"FM backend (default: {shown}; CODESHARP_FM)"
-    )
-    parser.add_argument(
-        "--fm-base-url",
-        default=env("CODESHARP_FM_BASE_URL"),
-        help="OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1 (CODESHARP_FM_BASE_URL)",
-    )
-    parser.add_argument(
-        "--fm-model", default=env("CODESHARP_FM_MODEL"), help="model name on that server (CODESHARP_FM_MODEL)"
-    )
-
-
 def _fail(message: str) -> int:
     print(f"codesharp run: {message}", file=sys.stderr)
     return 2
@@ -98,8 +84,8 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     """The run's settings: from the command line, or from run.json on --resume."""
     if args.resume_if_exists and not args.run_dir:
         raise ConfigError("--resume-if-exists needs --run-dir (the directory to continue or to start the run in)")
-    if args.resume or (args.resume_if_exists and (Path(args.run_dir) / RUN_FILE).exists()):
-        if not args.run_dir or not (Path(args.run_dir) / RUN_FILE).exists():
+    if args.resume or (args.resume_if_exists and is_run_dir(args.run_dir)):
+        if not is_run_dir(args.run_dir):
             raise ConfigError(f"--resume needs --run-dir of an earlier run (a directory with {RUN_FILE})")
         settings = load_settings(Path(args.run_dir))
         if args.iterations:
@@ -108,7 +94,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         settings.setdefault("ray_token", secrets.token_hex(32))  # a run from before Ray tokens
         return settings
     run_dir = Path(args.run_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")).absolute()
-    if (run_dir / RUN_FILE).exists():
+    if is_run_dir(run_dir):
         raise ConfigError(f"{run_dir} holds a run already: add --resume to continue it, or pick another --run-dir")
     if args.fm == "openai" and not (args.fm_base_url and args.fm_model):
         raise ConfigError("--fm openai needs --fm-base-url URL and --fm-model NAME")
@@ -131,177 +117,9 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
             "proposer": args.offline_proposer,
         },
         "key": secrets.token_hex(32),
-        "token": _external_token() if args.archive_url else secrets.token_hex(24),
+        "token": external_token() if args.archive_url else secrets.token_hex(24),
         "ray_token": secrets.token_hex(32),
     }
-
-
-def _external_token() -> str:
-    token = os.environ.get(TOKEN_ENV)
-    if not token:
-        raise ConfigError(f"--archive-url needs the archive's write token in {TOKEN_ENV}")
-    return token
-
-
-def load_settings(run_dir: Path) -> dict[str, Any]:
-    """A run's settings from its run.json; a run on a running archive (``archive_url``)
-    takes that archive's token from the environment, where run.json never stores it."""
-    settings = json.loads((run_dir / RUN_FILE).read_text())
-    if settings.get("archive_url"):
-        settings["token"] = _external_token()
-    return settings
-
-
-def _config(settings: dict[str, Any]):
-    overrides = {"loop": {"iterations": settings["iterations"]}} if settings.get("iterations") else None
-    return load_config(settings["preset"], settings.get("config_file"), overrides)
-
-
-def _write_settings(settings: dict[str, Any]) -> None:
-    path = Path(settings["run_dir"]) / RUN_FILE
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.parent.chmod(0o700)  # also on --resume: the directory holds the key, the token and the database
-    path.touch(mode=0o600)
-    path.chmod(0o600)
-    stored = {**settings, "token": None} if settings.get("archive_url") else settings  # not the run's to keep
-    path.write_text(json.dumps(stored, indent=2))
-
-
-class ExternalArchive:
-    """A running archive service (``--archive-url``), used as it is: the run spawns no
-    process and no watchdog for it; supervising it is the platform's (compose restart
-    policies, Kubernetes). :meth:`start` fails within seconds, saying so, when the service
-    does not answer, is not ready, or does not prove it holds the token."""
-
-    process = None
-
-    def __init__(self, url: str, token: str):
-        self.url, self.token = url, token
-
-    def start(self) -> str:
-        try:
-            with ArchiveClient(self.url, self.token, attempts=1, timeout=5) as client:
-                health = client.ready()
-        except ArchiveError as error:
-            raise ConfigError(
-                f"cannot use the archive at {self.url}: {error}; start it (codesharp archive serve), "
-                f"fix --archive-url, or set its write token in CODESHARP_ARCHIVE_TOKEN"
-            ) from None
-        if health.status != "ready":
-            raise ConfigError(f"the archive at {self.url} is not ready ({health.status}); run its migrations first")
-        return self.url
-
-    def stop(self) -> None:
-        """Nothing to stop: the service is not the run's."""
-
-
-def archive_service(settings: dict[str, Any], log_path: Path):
-    """The run's archive: the running service at ``archive_url``, or a process of its own."""
-    if settings.get("archive_url"):
-        return ExternalArchive(settings["archive_url"], settings["token"])
-    return ArchiveProcess(settings, log_path)
-
-
-class ArchiveProcess:
-    """The archive service in its own process on 127.0.0.1, kept alive for the run.
-
-    The first start binds a free port itself (``--port 0 --port-file``), so no other
-    process can take the port between picking and binding it. A watchdog restarts the
-    service on the same port if it exits (killed, crashed); the run's clients retry for
-    long enough (``loop.archive_attempts``) that they carry on, and send their token only
-    over connections on which the service proved it holds it (:mod:`codesharp.clients.identity`).
-    It stops by itself if the run's process is killed."""
-
-    RESTARTS = 5
-
-    def __init__(self, settings: dict[str, Any], log_path: Path):
-        self.settings, self.log_path = settings, log_path
-        self.port_file = log_path.with_name("archive.port")
-        self.port = 0  # until the first start has bound one
-        self.restarts = 0
-        self.process: subprocess.Popen | None = None
-        self._stopping = threading.Event()
-        self._watchdog = threading.Thread(target=self._watch, name="archive-watchdog", daemon=True)
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    def _spawn(self) -> None:
-        self.port_file.unlink(missing_ok=True)
-        with open(self.log_path, "ab") as log:
-            self.process = subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "codesharp.cli",
-                    "archive",
-                    "serve",
-                    "--db",
-                    self.settings["db"],
-                    "--host",
-                    "127.0.0.1",
-                    "--port",
-                    str(self.port),
-                    "--port-file",
-                    str(self.port_file),
-                    "--exit-with-parent",
-                ],
-                env={**os.environ, TOKEN_ENV: self.settings["token"]},
-                stdout=log,
-                stderr=log,
-                start_new_session=True,
-            )  # Ctrl-C reaches the run, which then stops the archive last
-
-    def _wait_ready(self, timeout_s: float = 120) -> None:
-        """Until the new process listens, is migrated and proves it holds the run's token."""
-
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if self.process.poll() is not None:
-                raise RuntimeError(f"the archive service exited with {self.process.returncode}; see {self.log_path}")
-            try:
-                if self.port_file.exists():
-                    self.port = int(self.port_file.read_text())
-                    with ArchiveClient(self.url, self.settings["token"], attempts=1, timeout=2) as client:
-                        if client.ready().status == "ready":
-                            return
-            except (ArchiveError, ValueError):
-                pass
-            time.sleep(0.3)
-        self.process.kill()
-        raise RuntimeError(f"the archive service did not become ready in {timeout_s:.0f} s; see {self.log_path}")
-
-    def start(self) -> str:
-        self._spawn()
-        self._wait_ready()
-        self._watchdog.start()
-        return self.url
-
-    def _watch(self) -> None:
-        while not self._stopping.wait(0.5):
-            if self.process.poll() is None or self.restarts >= self.RESTARTS:
-                continue
-            self.restarts += 1
-            _log.warning(
-                "the archive service exited (%s); restarting it (%d/%d)",
-                self.process.returncode,
-                self.restarts,
-                self.RESTARTS,
-            )
-            self._spawn()
-
-    def stop(self) -> None:
-        self._stopping.set()
-        if self._watchdog.is_alive():
-            self._watchdog.join()  # no restart can race the stop
-        if self.process is None:
-            return
-        self.process.terminate()
-        try:
-            self.process.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
 
 
 _log = logger("run")
@@ -443,7 +261,7 @@ class Progress:
 def run_command(args: argparse.Namespace) -> int:
     try:
         settings = _settings(args)
-        config = _config(settings)
+        config = run_config(settings)
     except ConfigError as error:
         return _fail(str(error))
     run_dir = Path(settings["run_dir"])
@@ -456,7 +274,7 @@ def run_command(args: argparse.Namespace) -> int:
     except ConfigError as error:
         archive.stop()
         return _fail(str(error))
-    _write_settings(settings)
+    write_settings(settings)
     # A clean stop on SIGTERM too (the archive process and Ray go down with the run).
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     reaper = None

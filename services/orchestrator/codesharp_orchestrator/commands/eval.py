@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from codesharp.cli_options import add_json_option, add_preset_option
+from codesharp.cli_options import add_fm_options, add_json_option, add_preset_option
 from codesharp.clients.archive import TOKEN_ENV, AsyncArchiveClient
 from codesharp.config import ConfigError, load_config
 from codesharp.evaluation.benchmarks import BENCHMARKS, SOLVER_NAME, Benchmark, UnknownBenchmark, select
@@ -32,21 +32,11 @@ from codesharp.fm.client import archive_recorder
 from codesharp.fm.envdesc import environment_description
 from codesharp.fm.roles import Roles
 from codesharp.jax_cache import enable_persistent_cache
-from codesharp.schemas.evaluations import AnalysisCreate
+from codesharp.schemas.evaluations import CODESHARP, REACT, TASK_EXPERT, AnalysisCreate
 from codesharp.sharp.check_result import CheckResult
 from codesharp_learner.embed import SkillEmbedder
-from codesharp_orchestrator.baseline import (
-    AGENT_KEY,
-    CODESHARP,
-    REACT,
-    TASK_EXPERT,
-    agent_config,
-    play_react,
-    react_config,
-)
-from codesharp_orchestrator.run import add_fm_options, archive_service, load_settings
-
-RUN_FILE = "run.json"
+from codesharp_orchestrator.commands.agents import agent_config, play_react, react_config
+from codesharp_orchestrator.commands.rundir import AGENT_KEY, archive_service, read_run_dir
 
 
 def register(subparsers) -> None:
@@ -125,11 +115,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError(
             "give --run-dir DIR (a directory made by codesharp run), or --archive-file with --checkpoints"
         )
-    path = Path(args.run_dir) / RUN_FILE
-    if not path.exists():
-        raise ConfigError(f"{args.run_dir} is not a run directory (no {RUN_FILE}); codesharp run makes one")
-
-    return load_settings(Path(args.run_dir))
+    return read_run_dir(args.run_dir)
 
 
 def _config(settings: dict[str, Any], args: argparse.Namespace):
@@ -221,13 +207,15 @@ def eval_command(args: argparse.Namespace) -> int:
         if args.episodes is not None and args.episodes < 1 or args.max_steps is not None and args.max_steps < 1:
             raise ConfigError("--episodes and --max-steps must be at least 1")
         if (settings.get(AGENT_KEY) or "").startswith(REACT):  # the FM plays again (answers from the run's cache)
-            return play_react(
+            played = play_react(
                 settings,
                 react_config(settings, args.episodes, args.max_steps),
                 select(args.benchmarks or settings.get("benchmarks")),
                 args.seed,
                 args.json,
             )
+            print(json.dumps(played), flush=True)
+            return 0
         config = _config(settings, args)
         fm = _fm(settings, args)
         steps = _steps(args.checkpoint)
@@ -371,8 +359,8 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
 async def _refinement(args, config, settings, archive, loaded, run_id) -> dict[str, Any]:
     """The refinement gain on one checkpoint's agent, recorded as an analysis; its JSON."""
     # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
+    from codesharp_orchestrator.analysis.refinement_gain import KIND, refinement_gain
     from codesharp_orchestrator.history import ArchiveHistory
-    from codesharp_orchestrator.refinement import KIND, refinement_gain
 
     agent, _, meta = loaded
     history = ArchiveHistory.of(await archive.export())

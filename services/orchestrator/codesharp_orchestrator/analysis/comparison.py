@@ -251,7 +251,7 @@ def _cell(data: dict[str, Any]) -> str:
 
 def refinement_means(skills: list[dict[str, Any]]) -> dict[str, float | None]:
     """The refinement gain as the paper's §4 reports it, over the refined ``skills`` (rows
-    of :func:`~codesharp_orchestrator.refinement.refinement_gain`): ``mean_first`` and
+    of :func:`~codesharp_orchestrator.analysis.refinement_gain.refinement_gain`): ``mean_first`` and
     ``mean_elite`` (the mean success rates of the first versions and of the elites),
     ``mean_gain`` (the mean of the per-skill differences) and ``relative_gain_percent``
     (the elites' mean against the first versions', in percent; None when that is 0)."""

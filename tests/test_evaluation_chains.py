@@ -12,7 +12,7 @@ from codesharp.fm.context import context_from_specs
 from codesharp.fm.offline import OfflineBackend
 from codesharp.fm.roles import Roles
 from codesharp.sharp.library import SEEDS, library_by_name
-from codesharp_orchestrator.evaluation import evaluation_record, plan_solver, solver_targets
+from codesharp_orchestrator.benchmark_evaluation import evaluation_record, plan_solver, solver_targets
 
 LIBRARY = library_by_name()
 WOOD_PICKAXE, STONE_PICKAXE = BENCHMARKS["crafting"].milestones[:2]

@@ -80,3 +80,18 @@ def test_the_ablations_are_the_variants_an_evaluation_record_names():
     from codesharp_orchestrator.commands.ablate import VARIANTS
 
     assert tuple(VARIANTS) == ABLATION_VARIANTS
+
+
+# Names several modules share because each plays one role in parallel places: the archive's
+# client and schemas, each service's command line and benchmark, the archive's crud and
+# routes layers of one resource.
+PARALLEL_ROLES = {"archive", "bench", "cli", "records", "skills"}
+
+
+def test_no_two_modules_share_a_name_unless_they_play_one_role_in_parallel():
+    stems: dict[str, list[str]] = {}
+    for name, path in _modules().items():
+        if path.name != "__init__.py" and "migrations" not in path.parts:
+            stems.setdefault(path.stem, []).append(name)
+    shared = {stem for stem, names in stems.items() if len(names) > 1}
+    assert shared <= PARALLEL_ROLES, {stem: stems[stem] for stem in shared - PARALLEL_ROLES}

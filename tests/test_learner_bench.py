@@ -11,7 +11,7 @@ def test_compile_counter_sees_compilations():
     import jax
     import jax.numpy as jnp
 
-    from codesharp_learner.bench import CompileCounter
+    from codesharp_learner.bench_train import CompileCounter
 
     counter = CompileCounter()
     counter.active = True

@@ -32,7 +32,7 @@ def test_zero_shot_rounds_put_every_version_on_the_same_episodes():
 
 
 def test_the_solver_index_is_outside_the_archive():
-    from codesharp_learner.benchmark import solver_index
+    from codesharp_learner.benchmark_episodes import solver_index
 
     assert solver_index([0, 1, 2]) == 500 and solver_index([]) == 500
     assert solver_index([0, 499]) == 500 and solver_index([3, 500]) == 1000 and solver_index([1234]) == 1500
@@ -40,7 +40,7 @@ def test_the_solver_index_is_outside_the_archive():
 
 def test_the_health_floor_during_evaluation_is_a_setting():
     from codesharp.config import load_config
-    from codesharp_learner.benchmark import min_health
+    from codesharp_learner.benchmark_episodes import min_health
 
     assert min_health(load_config("demo")) == 1.0
     assert min_health(load_config("demo", overrides={"evaluation": {"health_floor": False}})) == 0.0

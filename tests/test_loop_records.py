@@ -8,7 +8,7 @@ from sandbox_cases import NEAR_TABLE, PAPER_SKILLS
 from codesharp.fm.parsers import parse_proposals
 from codesharp.schemas import archive as s
 from codesharp.sharp.code_facts import code_facts
-from codesharp_orchestrator.records import certified_record
+from codesharp_orchestrator.version_records import certified_record
 
 NAMES = {0: "FindTree", 4: "MineWood", 6: "PlaceCraftingTable", 7: "FindStone"}
 

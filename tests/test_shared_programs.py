@@ -77,7 +77,7 @@ def test_learnability_on_the_shared_program_equals_the_separate_program(setup):
 def _separate_zero_shot(config, archive, version, agent, seed: int) -> float:
     from codesharp.sharp.certified import compile_certified
     from codesharp.sharp.wrapper import SharpEnv
-    from codesharp_learner.evaluate import make_fixed_target_rollout
+    from codesharp_learner.fixed_target import make_fixed_target_rollout
 
     program = compile_certified(tuple(version if s.index == version.index else s for s in archive), KEY, ROWS)
     env = SharpEnv(program, config.env)

@@ -31,7 +31,7 @@ BENCHMARKS = [
     ("sharp", "codesharp.sharp.bench", "sharp"),
     ("sandbox", "codesharp_sandbox.bench", "sandbox"),
     ("fm", "codesharp.fm.bench", "archive"),
-    ("train", "codesharp_learner.bench", "learner"),
+    ("train", "codesharp_learner.bench_train", "learner"),
     ("eval", "codesharp_learner.bench_eval", "learner"),
 ]
 

@@ -20,7 +20,7 @@ from codesharp.fm.offline import OfflineBackend
 from codesharp.fm.roles import Roles
 from codesharp.jax_cache import add_compile_cache_option, enable_persistent_cache
 from codesharp.sharp.library import library_by_name
-from codesharp_learner.bench import BENCH_SKILLS
+from codesharp_learner.bench_train import BENCH_SKILLS
 
 
 def register(subparsers) -> None:
@@ -38,7 +38,7 @@ def register(subparsers) -> None:
 def _solver(benchmark, specs, key: str):
     # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
     from codesharp.sharp.certified import certify_trusted
-    from codesharp_learner.benchmark import solver_index
+    from codesharp_learner.benchmark_episodes import solver_index
 
     context = context_from_specs(specs)
     index = solver_index(context.indices().values())
@@ -55,8 +55,8 @@ def measure(preset: str, name: str, episodes: int, max_steps: int, repeats: int,
     from codesharp.sharp.acceptance import new_key
     from codesharp.sharp.certified import certified_library
     from codesharp.sharp.wrapper import ENV_NAME
-    from codesharp_learner.bench import _compiled
-    from codesharp_learner.benchmark import benchmark_program
+    from codesharp_learner.bench_train import _compiled
+    from codesharp_learner.benchmark_episodes import benchmark_program
     from codesharp_learner.network import ActorCritic, empty_memory
 
     enable_persistent_cache()

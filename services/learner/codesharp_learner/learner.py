@@ -24,9 +24,9 @@ from codesharp.sharp.certified import CertifiedSkill, with_stand_ins
 from codesharp_learner.checkpoint import Checkpoints
 from codesharp_learner.evaluator import AgentSnapshot, RateResult, covering, learnability, zero_shot
 from codesharp_learner.hotswap import seed_counts, swap_archive
-from codesharp_learner.logs import TrainingLog
 from codesharp_learner.ppo import learning_rate, measured_counts, success_rates
 from codesharp_learner.programs import ArchivePrograms, Layout, ProgramCache, copied, slot_key
+from codesharp_learner.training_log import TrainingLog
 
 
 class Learner:

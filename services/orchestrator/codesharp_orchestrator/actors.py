@@ -32,7 +32,7 @@ from codesharp.jax_cache import CompileLog, enable_persistent_cache
 from codesharp.logs import configure
 from codesharp.schemas.archive import Learnability
 from codesharp.sharp.check_result import CheckResult
-from codesharp_orchestrator.evaluation import plan_solver
+from codesharp_orchestrator.benchmark_evaluation import plan_solver
 
 
 def fm_backend(fm: dict[str, Any], run_dir: str, recorder):
@@ -162,7 +162,7 @@ class EvaluatorActor:
     def benchmark(self, agent, solver, solver_goal, benchmark: str, seed: int):
         """``agent`` on ``benchmark`` with ``solver`` as its fixed target (a BenchmarkResult)."""
         # deferred: JAX and Flax, needed once an evaluation is prepared
-        from codesharp_learner.benchmark import run_benchmark
+        from codesharp_learner.benchmark_episodes import run_benchmark
 
         return run_benchmark(self.config, self.key, agent, solver, solver_goal, BENCHMARKS[benchmark], seed)
 

@@ -37,7 +37,7 @@ from typing import Any
 
 from codesharp.schemas import archive as s
 from codesharp_orchestrator.phases import archive_view, discovery, refinement, training
-from codesharp_orchestrator.phases.benchmarks import evaluate_benchmarks
+from codesharp_orchestrator.phases.benchmarking import evaluate_benchmarks
 from codesharp_orchestrator.phases.state import LoopState
 
 

@@ -32,7 +32,7 @@ from codesharp.fm.client import ChatClient, FMError, ResponseCache, RoleSettings
 from codesharp.fm.roles import render
 from codesharp.sharp.helpers import MeleeMobType, PassiveMobType, RangedMobType
 from codesharp.sharp.wrapper import craftax_env
-from codesharp_orchestrator.evaluation import evaluation_record, summary, table
+from codesharp_orchestrator.benchmark_evaluation import evaluation_record, summary, table
 
 ROLE = "react"
 HISTORY = 4
@@ -294,7 +294,7 @@ async def evaluate(
     from pathlib import Path
 
     # deferred: JAX, Flax and Craftax load only when the baseline runs
-    from codesharp_learner.benchmark import min_health
+    from codesharp_learner.benchmark_episodes import min_health
 
     fm, run_dir = settings["fm"], Path(settings["run_dir"])
     agent_name = f"react:{fm['model']}"

@@ -6,7 +6,7 @@ import sys
 
 from codesharp.cli_options import add_json_option
 from codesharp.config import DEFAULT_COST_FACTOR, DEFAULT_ROWS
-from codesharp_sandbox import archive_view
+from codesharp_sandbox import archive_graph
 
 
 def register(subparsers) -> None:
@@ -51,7 +51,7 @@ def check_command(args: argparse.Namespace) -> int:
         print(f"cannot read {args.file}: {error}", file=sys.stderr)
         return 2
     try:
-        archive = archive_view.load(args.archive) if args.archive else None
+        archive = archive_graph.load(args.archive) if args.archive else None
         limits = SandboxLimits(
             timeout_s=args.timeout, memory_mb=args.memory_mb, rows=args.rows, cost_factor=args.cost_factor
         )

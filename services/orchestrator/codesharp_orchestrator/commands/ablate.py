@@ -146,10 +146,16 @@ def train_variant(
 
 async def _ablate(settings, config, variants, benchmarks, updates: int, args, url: str) -> dict[str, Any]:
     # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
-    from codesharp_learner.benchmark import min_health, run_benchmark, solver_index
+    from codesharp_learner.benchmark_episodes import min_health, run_benchmark, solver_index
     from codesharp_learner.embed import SkillEmbedder
     from codesharp_orchestrator.actors import fm_backend, prerequisite_graph
-    from codesharp_orchestrator.evaluation import evaluation_record, plan_solver, planner_context, summary, table
+    from codesharp_orchestrator.benchmark_evaluation import (
+        evaluation_record,
+        plan_solver,
+        planner_context,
+        summary,
+        table,
+    )
     from codesharp_orchestrator.history import ArchiveHistory
     from codesharp_sandbox.runner import SandboxLimits, SandboxRunner
 

@@ -292,7 +292,7 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
 
     # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
     from codesharp_learner.learner import load_agent
-    from codesharp_learner.logs import TrainingLog
+    from codesharp_learner.training_log import TrainingLog
     from codesharp_orchestrator.actors import fm_backend
     from codesharp_sandbox.runner import SandboxLimits, SandboxRunner
 
@@ -412,9 +412,9 @@ class _Evaluation:
         if self.agent != CODESHARP:
             return await self.baseline(agent, meta)
         # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
-        from codesharp_learner.benchmark import run_benchmark, solver_index
+        from codesharp_learner.benchmark_episodes import run_benchmark, solver_index
         from codesharp_orchestrator.actors import prerequisite_graph
-        from codesharp_orchestrator.evaluation import plan_solver, planner_context, summary, table
+        from codesharp_orchestrator.benchmark_evaluation import plan_solver, planner_context, summary, table
 
         args, config, fm, progress = self.args, self.config, self.fm, self.progress
         context = await planner_context(self.archive, agent.skills, rho)
@@ -460,8 +460,8 @@ class _Evaluation:
         """Run every benchmark on one checkpoint of a baseline, which acts on its own with
         its constant goal; its summary."""
         # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
-        from codesharp_learner.benchmark import run_baseline_benchmark
-        from codesharp_orchestrator.evaluation import summary, table
+        from codesharp_learner.benchmark_episodes import run_baseline_benchmark
+        from codesharp_orchestrator.benchmark_evaluation import summary, table
 
         results = {}
         for benchmark in self.benchmarks:
@@ -480,8 +480,8 @@ class _Evaluation:
     async def record(self, planned, result, meta: dict[str, Any], skills: int, planner: str) -> None:
         """Write one benchmark's evaluation to the archive and TensorBoard."""
         # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
-        from codesharp_learner.benchmark import min_health
-        from codesharp_orchestrator.evaluation import evaluation_record
+        from codesharp_learner.benchmark_episodes import min_health
+        from codesharp_orchestrator.benchmark_evaluation import evaluation_record
 
         benchmark = next(b for b in self.benchmarks if b.name == result.benchmark)
         record = evaluation_record(

@@ -26,7 +26,7 @@ from codesharp.config import ConfigError, config_dict
 from codesharp.logs import logger
 from codesharp.schemas.archive import RunCreate, RunStatus
 from codesharp_learner.embed import SkillEmbedder
-from codesharp_learner.logs import TrainingLog
+from codesharp_learner.training_log import TrainingLog
 from codesharp_orchestrator.commands.rundir import (
     RUN_FILE,
     archive_service,

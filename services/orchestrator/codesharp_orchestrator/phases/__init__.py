@@ -9,7 +9,7 @@
   comparison and the promotion of a strictly better one;
 - :mod:`.training`: the iteration's program compiled on the evaluators, the training epoch
   on the learner (hot swap, restarts), compile reports, quarantine of broken or farming skills;
-- :mod:`.benchmarks`: the agent after an epoch on the configured benchmarks (paper §3.2).
+- :mod:`.benchmarking`: the agent after an epoch on the configured benchmarks (paper §3.2).
 
 :mod:`codesharp_orchestrator.loop` runs the iterations over them.
 """

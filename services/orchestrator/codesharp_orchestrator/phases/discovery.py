@@ -16,7 +16,7 @@ from codesharp.schemas import archive as s
 from codesharp_learner.embed import MODEL_NAME
 from codesharp_orchestrator.phases.archive_view import UNIMPLEMENTABLE, UNLEARNABLE
 from codesharp_orchestrator.phases.state import LoopState, dealt, gathered, written_or_refused
-from codesharp_orchestrator.records import certified_record
+from codesharp_orchestrator.version_records import certified_record
 
 DECIDED = (*UNLEARNABLE, *UNIMPLEMENTABLE, s.ProposalStatus.judged_out, s.ProposalStatus.accepted)
 

@@ -12,7 +12,7 @@ from codesharp.fm.context import ArchiveContext, ArchiveSkill
 from codesharp.fm.roles import sample_heuristics
 from codesharp.schemas import archive as s
 from codesharp_orchestrator.phases.state import LoopState, written_or_refused
-from codesharp_orchestrator.records import certified_record
+from codesharp_orchestrator.version_records import certified_record
 
 
 @dataclass

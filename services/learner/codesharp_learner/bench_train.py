@@ -242,7 +242,7 @@ def matmul_rate(tokens: int, features: int, width: int, repeats: int) -> float:
 def _matmul_elsewhere(tokens: int, features: int, width: int, repeats: int, xla_flags: str) -> float:
     """:func:`matmul_rate` in a fresh process whose XLA flags are ``xla_flags``."""
     done = subprocess.run(
-        [sys.executable, "-m", "codesharp_learner.bench", str(tokens), str(features), str(width), str(repeats)],
+        [sys.executable, "-m", "codesharp_learner.bench_train", str(tokens), str(features), str(width), str(repeats)],
         env={**os.environ, "XLA_FLAGS": xla_flags},
         capture_output=True,
         text=True,
@@ -264,5 +264,5 @@ def bench_command(args: argparse.Namespace) -> int:
     return 0
 
 
-if __name__ == "__main__":  # python -m codesharp_learner.bench TOKENS FEATURES WIDTH REPEATS: the matmul's FLOP/s
+if __name__ == "__main__":  # python -m codesharp_learner.bench_train TOKENS FEATURES WIDTH REPEATS: the matmul's FLOP/s
     print(matmul_rate(*map(int, sys.argv[1:5])))

@@ -17,8 +17,8 @@ from codesharp.evaluation.benchmarks import Benchmark
 from codesharp.evaluation.scoring import BenchmarkResult, score_episodes
 from codesharp.sharp.certified import CertifiedSkill, compile_certified
 from codesharp.sharp.wrapper import SharpEnv
-from codesharp_learner.evaluate import make_benchmark
 from codesharp_learner.evaluator import AgentSnapshot
+from codesharp_learner.fixed_target import make_benchmark
 
 
 def solver_index(indices: Iterable[int], base: int = 500) -> int:

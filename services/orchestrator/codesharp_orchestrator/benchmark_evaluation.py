@@ -4,7 +4,7 @@ For each benchmark, the policy planner (an FM role) writes a ``BenchmarkSolver``
 archive the agent was trained on; it goes through the sandbox (and the repair loop) like
 any skill and is certified at an index reserved outside the archive's range; it gets an
 embedding; then the agent runs it as its fixed top-level target on seeded worlds
-(:mod:`codesharp_learner.benchmark`), and the result is written to the archive.
+(:mod:`codesharp_learner.benchmark_episodes`), and the result is written to the archive.
 
 Used by ``codesharp eval`` (in one process, with a local sandbox) and by ``codesharp run``
 every ``evaluation.eval_every`` iterations (on an evaluator actor beside the learner).

@@ -3,7 +3,7 @@ actor plans and sandboxes each benchmark's solver, an evaluator runs the agent o
 the result goes to the archive and TensorBoard (``eval/<benchmark>/...``)."""
 
 from codesharp.evaluation.benchmarks import SOLVER_NAME
-from codesharp_orchestrator.evaluation import evaluation_record, planner_context
+from codesharp_orchestrator.benchmark_evaluation import evaluation_record, planner_context
 from codesharp_orchestrator.phases.state import LoopState
 
 
@@ -13,7 +13,7 @@ async def evaluate_benchmarks(state: LoopState, t: int, agent, view) -> None:
     it, and the result goes to the archive and TensorBoard (``eval/<benchmark>/...``).
     A failed evaluation is reported as an event; it never stops the run."""
     # deferred: JAX and Flax, needed once an evaluation is prepared
-    from codesharp_learner.benchmark import solver_index
+    from codesharp_learner.benchmark_episodes import solver_index
 
     try:
         view = await view
@@ -32,7 +32,7 @@ async def evaluate_benchmarks(state: LoopState, t: int, agent, view) -> None:
 
 async def evaluate_benchmark(state: LoopState, t: int, name: str, agent, view, context, index: int, goal) -> None:
     # deferred: JAX and Flax, needed once an evaluation is prepared
-    from codesharp_learner.benchmark import min_health
+    from codesharp_learner.benchmark_episodes import min_health
 
     planned = await state.actors.implementor.plan.remote(name, context, index, f"it{t}/eval/{name}", t)
     if not planned.ok:

@@ -33,7 +33,7 @@ def trained(tmp_path_factory):
     assert learner.set_archive(certified("FindTree", "MineWood"), goals(2))
     assert not learner.set_archive(certified("FindTree", "MineWood"), goals(2))  # same archive: no swap
     summary = learner.train(2)
-    assert summary["updates"] == 2 and summary["env_steps"] == 2 * 8 * 8 and summary["sps"] > 0
+    assert summary.updates == 2 and summary.env_steps == 2 * 8 * 8 and summary.sps > 0
     assert learner.checkpoints.latest() == 2
     yield learner
     learner.close()
@@ -227,9 +227,9 @@ def test_training_runs_exactly_the_updates_asked_and_checkpoints_on_its_multiple
 
     learner = Learner(tiny_run_config(tensorboard=False), tmp_path, KEY)  # chunk = checkpoint_every = 2
     learner.set_archive(certified("FindTree", "MineWood"), goals(2))
-    assert learner.train(3)["updates"] == 3 and learner.updates == 3
+    assert learner.train(3).updates == 3 and learner.updates == 3
     assert sorted(learner.checkpoints.steps()) == [2]
-    assert learner.train(2)["updates"] == 5 and sorted(learner.checkpoints.steps()) == [2, 4]
+    assert learner.train(2).updates == 5 and sorted(learner.checkpoints.steps()) == [2, 4]
     learner.close()
 
 
@@ -238,6 +238,7 @@ def test_non_finite_rewards_are_zeroed_counted_and_reported(tmp_path):
     counted per skill and reported; PPO stays finite."""
     from codesharp.sharp.certified import certify_trusted
     from codesharp.sharp.library import library_by_name
+    from codesharp.training_summary import BrokenReward
     from codesharp_learner.learner import Learner
 
     code = (
@@ -252,8 +253,8 @@ def test_non_finite_rewards_are_zeroed_counted_and_reported(tmp_path):
     learner = Learner(tiny_run_config(tensorboard=False), tmp_path, KEY)
     learner.set_archive((certified("FindTree")[0], poisoned), goals(2))
     summary = learner.train(2)
-    assert summary["invalid_rewards"] == {"Poisoned": {"version": 1, "count": 2 * 8 * 8}}
-    assert np.isfinite(summary["loss"]) and all(
+    assert summary.invalid_rewards == {"Poisoned": BrokenReward(version=1, count=2 * 8 * 8)}
+    assert np.isfinite(summary.loss) and all(
         np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(learner.state.params)
     )
     learner.close()
@@ -327,7 +328,7 @@ def test_a_learner_that_dies_between_its_checkpoint_and_its_report_duplicates_no
         assert not again.set_archive(skills, goals(2))  # what the orchestrator sends first: the same archive
         for _ in range(2):
             summary = again.train_epoch(until, iteration=1, client=client)
-        assert again.updates == until and summary["updates"] == until
+        assert again.updates == until and summary.updates == until
         checkpoints = client.list_checkpoints().items
         assert [(c.step, c.metadata["iteration"]) for c in checkpoints] == [(again.env_steps, 1)]
         for skill in skills:
@@ -385,15 +386,15 @@ def test_a_skill_that_succeeds_on_the_first_step_of_its_attempts_is_reported_and
     skills = (*certified("FindTree"), farming_skill())
     learner = Learner(config, tmp_path / "run", KEY)
     learner.set_archive(skills, goals(2))
-    first = learner.train(1)["farming"]
+    first = learner.train(1).farming
     summary = learner.train(1)
-    farm = summary["farming"]["Farm"]
-    assert set(summary["farming"]) == {"Farm"} and farm["version"] == 1
-    assert farm["first_step_successes"] == farm["attempts"] >= 16
-    assert farm["attempts"] > first.get("Farm", {}).get("attempts", 0)  # counted over both calls
+    farm = summary.farming["Farm"]
+    assert set(summary.farming) == {"Farm"} and farm.version == 1
+    assert farm.first_step_successes == farm.attempts >= 16
+    assert "Farm" not in first or farm.attempts > first["Farm"].attempts  # counted over both calls
     learner.close()
     again = Learner(config, tmp_path / "run", KEY)
-    assert again.restore() == 2 and again.train(0)["farming"] == summary["farming"]  # the counts are checkpointed
+    assert again.restore() == 2 and again.train(0).farming == summary.farming  # the counts are checkpointed
     again.close()
 
     async def quarantine(url):

@@ -9,10 +9,10 @@ that other parts of the system ask for (learnability of candidates, zero-shot su
 skill versions, both in :mod:`evaluator`).
 """
 
+import dataclasses
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +21,7 @@ import numpy as np
 from codesharp.config import RunConfig, config_dict
 from codesharp.schemas.archive import CheckpointCreate, Learnability, SuccessRateIn
 from codesharp.sharp.certified import CertifiedSkill, with_stand_ins
+from codesharp.training_summary import BrokenReward, Farming, TrainingSummary
 from codesharp_learner.checkpoint import Checkpoints
 from codesharp_learner.evaluator import AgentSnapshot, RateResult, covering, learnability, zero_shot
 from codesharp_learner.hotswap import seed_counts, swap_archive
@@ -121,19 +122,14 @@ class Learner:
     def env_steps(self) -> int:
         return self.updates * self.config.ppo.rollout * self.config.env.num_envs
 
-    def train(self, updates: int, progress=None) -> dict[str, Any]:
+    def train(self, updates: int, progress=None) -> TrainingSummary:
         """Exactly ``updates`` updates, in chunks that end on multiples of :attr:`chunk`
         (the host reads the metrics and logs after each), checkpointing every
         ``learner.checkpoint_every`` updates."""
         if self.state is None:
             raise RuntimeError("set_archive before training")
         end = self.updates + updates
-        summary: dict[str, Any] = {
-            "updates": self.updates,
-            "env_steps": self.env_steps,
-            "invalid_rewards": {},
-            "farming": self._farming(),
-        }
+        summary = TrainingSummary(self.updates, self.env_steps, farming=self._farming())
         invalid = np.zeros(self.programs.program.num_skills, np.int64)
         while self.updates < end:
             count = min(self.chunk - self.updates % self.chunk, end - self.updates)
@@ -143,7 +139,9 @@ class Learner:
             sps = count * self.config.ppo.rollout * self.config.env.num_envs / (time.perf_counter() - start)
             invalid += np.asarray(metrics.invalid_rewards).sum(axis=0)
             self._count_first_steps(metrics)
-            summary = {**self._log(metrics, sps), "invalid_rewards": self._invalid(invalid), "farming": self._farming()}
+            summary = dataclasses.replace(
+                self._log(metrics, sps), invalid_rewards=self._invalid(invalid), farming=self._farming()
+            )
             if self.updates % self.config.learner.checkpoint_every == 0:
                 self.save()
             if progress is not None:
@@ -158,7 +156,7 @@ class Learner:
             steps.append(metrics)
         return state, jax.tree.map(lambda *xs: jnp.stack(xs), *steps)
 
-    def _log(self, metrics, sps: float) -> dict[str, Any]:
+    def _log(self, metrics, sps: float) -> TrainingSummary:
         last = jax.tree.map(lambda x: np.asarray(x[-1]), metrics)
         values = {
             "loss/total": last.loss,
@@ -176,16 +174,16 @@ class Learner:
         if episode_return is not None:
             values["return/mean"] = episode_return
         self.log.scalars(self.env_steps, values)
-        return {
-            "updates": self.updates,
-            "env_steps": self.env_steps,
-            "sps": sps,
-            "loss": float(last.loss),
-            "entropy": float(last.entropy),
-            "mean_rho": float(np.mean(list(rates.values()))),
-            "rho": rates,
-            "episode_return": episode_return,
-        }
+        return TrainingSummary(
+            updates=self.updates,
+            env_steps=self.env_steps,
+            sps=sps,
+            loss=float(last.loss),
+            entropy=float(last.entropy),
+            mean_rho=float(np.mean(list(rates.values()))),
+            rho=rates,
+            episode_return=episode_return,
+        )
 
     def _episode_return(self, metrics) -> float | None:
         """The mean return of the episodes that ended in the chunk, for a reward source that
@@ -197,11 +195,11 @@ class Learner:
             return None
         return float((np.nan_to_num(np.asarray(metrics.episode_return, np.float64)) * episodes).sum() / episodes.sum())
 
-    def _invalid(self, counts: np.ndarray) -> dict[str, dict[str, int]]:
+    def _invalid(self, counts: np.ndarray) -> dict[str, BrokenReward]:
         """Skills (by name) whose reward broke its promise in some transitions (not finite,
         outside [0, assigned_reward], or paid without success), with counts."""
         counts = counts[list(self.selected)]
-        return {s.name: {"version": s.version, "count": int(c)} for s, c in zip(self.skills, counts, strict=True) if c}
+        return {s.name: BrokenReward(s.version, int(c)) for s, c in zip(self.skills, counts, strict=True) if c}
 
     def _count_first_steps(self, metrics) -> None:
         """Add a chunk's attempts begun with the success not holding, and those of them
@@ -214,7 +212,7 @@ class Learner:
             counts = self.first_steps.setdefault(slot_key(skill), np.zeros(2, np.int64))
             counts += (tried, won)
 
-    def _farming(self) -> dict[str, dict[str, Any]]:
+    def _farming(self) -> dict[str, Farming]:
         """Skills (by name) in training that succeeded on the first step of at least
         ``learner.farming_share`` of their attempts begun with the success not holding,
         once there are ``learner.farming_attempts`` of those. A skill whose success already
@@ -224,11 +222,7 @@ class Learner:
         for skill in self.skills:
             attempts, first = self.first_steps.get(slot_key(skill), (0, 0))
             if attempts >= learner.farming_attempts and first >= learner.farming_share * attempts:
-                found[skill.name] = {
-                    "version": skill.version,
-                    "attempts": int(attempts),
-                    "first_step_successes": int(first),
-                }
+                found[skill.name] = Farming(skill.version, int(attempts), int(first))
         return found
 
     def success_rates(self) -> dict[str, float]:
@@ -254,7 +248,7 @@ class Learner:
             ]
         )
 
-    def train_epoch(self, until: int, iteration: int, client, progress=None) -> dict[str, Any]:
+    def train_epoch(self, until: int, iteration: int, client, progress=None) -> TrainingSummary:
         """Train up to update ``until``, then write ρ to the archive, checkpoint, and record
         the checkpoint with the ``iteration`` it closes. Called again after a restart from
         any point of it (e.g. killed after the checkpoint, before its record), it trains only
@@ -339,11 +333,16 @@ class Learner:
         episodes: int | None = None,
         max_steps: int | None = None,
     ) -> list[RateResult]:
+        """The current agent's zero-shot success on each of ``variants`` as its fixed target
+        (:func:`~codesharp_learner.evaluator.zero_shot`: ``episodes`` seeded worlds, at most
+        ``max_steps`` steps; defaults from ``learner``), in ``layout`` or the current one."""
         agent = self.snapshot()
         programs = self.cache.get(covering(layout or self.layout, agent, variants))
         return zero_shot(self.config, programs, agent, variants, seed, episodes, max_steps)
 
     def learnability(self, candidates: Sequence[CertifiedSkill], goals: np.ndarray, seed: int) -> list[Learnability]:
+        """Each candidate's learnability test on a copy of the current agent
+        (:func:`~codesharp_learner.evaluator.learnability`), ``goals`` their embeddings."""
         layout = Layout.of(self.skills, self.goals, list(zip(candidates, goals, strict=True)))
         return learnability(self.config, self.cache.get(layout), self.snapshot(), candidates, seed)
 

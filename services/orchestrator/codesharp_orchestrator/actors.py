@@ -32,6 +32,7 @@ from codesharp.jax_cache import CompileLog, enable_persistent_cache
 from codesharp.logs import configure
 from codesharp.schemas.archive import Learnability
 from codesharp.sharp.check_result import CheckResult
+from codesharp.training_summary import TrainingSummary
 from codesharp_orchestrator.benchmark_evaluation import plan_solver
 
 
@@ -57,6 +58,10 @@ def prerequisite_graph(context: ArchiveContext) -> dict[int, list[int]]:
 
 @ray.remote(max_restarts=-1, max_task_retries=2, num_cpus=0)
 class FMActor:
+    """One FM role's process: each method is the :class:`~codesharp.fm.roles.Roles` method of
+    its name (the implementor's checks bound to the context's prerequisite graph, in its
+    sandbox pool), its FM calls recorded in the archive and cached in the run directory."""
+
     def __init__(
         self,
         role: str,
@@ -227,12 +232,12 @@ class LearnerActor:
         starting now, ends."""
         return self.learner.updates + self.learner.config.updates_for_episodes(episodes)
 
-    def train_epoch(self, until: int, iteration: int) -> dict[str, Any]:
+    def train_epoch(self, until: int, iteration: int) -> TrainingSummary:
         """Algorithm 2 up to update ``until`` (see :meth:`epoch_end`; after a restart from a
         checkpoint inside the epoch, only what is left of it), then ρ to the archive and a
         checkpoint (:meth:`~codesharp_learner.learner.Learner.train_epoch`)."""
 
         def note(summary):
-            self.progress = {k: v for k, v in summary.items() if k != "rho"}
+            self.progress = summary.event()
 
         return self.learner.train_epoch(until, iteration, self.archive, progress=note)

@@ -33,9 +33,9 @@ duplicates; the learner comes back at its latest checkpoint.
 """
 
 import asyncio
-from typing import Any
 
 from codesharp.schemas import archive as s
+from codesharp.training_summary import TrainingSummary
 from codesharp_orchestrator.phases import archive_view, discovery, refinement, training
 from codesharp_orchestrator.phases.benchmarking import evaluate_benchmarks
 from codesharp_orchestrator.phases.state import LoopState
@@ -92,17 +92,17 @@ class Orchestrator:
         self.training = (t, asyncio.create_task(epoch))
         state.report({"event": "iteration", "iteration": t, "accepted": accepted, "archive": len(skills)})
 
-    async def finish_training(self) -> dict[str, Any] | None:
+    async def finish_training(self) -> TrainingSummary | None:
         """Wait for the running training epoch; its iteration is complete only then. The
         agent after it goes to the benchmarks when the evaluation schedule says so."""
         if self.training is None:
             return None
         state, ((t, task), self.training) = self.state, (self.training, None)
         summary = await task
-        await training.report_compiles(state, t, [("learner", state.actors.learner)], summary.get("env_steps", 0))
+        await training.report_compiles(state, t, [("learner", state.actors.learner)], summary.env_steps)
         await training.quarantine_broken_skills(state, summary)
         await state.mark_phase(t, s.IterationPhase.done, s.IterationStatus.completed)
-        state.report({"event": "trained", "iteration": t, **{k: v for k, v in summary.items() if k != "rho"}})
+        state.report({"event": "trained", "iteration": t, **summary.event()})
         if state.config.evaluation.evaluates(t):  # the agent after epoch t, asked for before epoch t+1 starts
             agent, view = state.actors.learner.snapshot.remote(), state.actors.learner.evaluation_view.remote()
             self.evaluations.append(asyncio.create_task(evaluate_benchmarks(state, t, agent, view)))

@@ -24,6 +24,8 @@ def register(subparsers) -> None:
 
 
 def parse_answer(role: str, text: str, known: list[str] | None = None, parent_success: str | None = None):
+    """``role``'s parser on ``text`` (the proposer's: ``known`` prerequisite names; the
+    mutator's: also the ``parent_success`` it must keep); the parsed answer, or a ParseError."""
 
     if role == "proposer":
         return parsers.parse_proposals(text, known)

@@ -367,6 +367,15 @@ def _answer_blocks(text: str, family: str, what: str, key: str) -> list[str]:
 
 
 def parse_proposal_block(block: str, known: Iterable[str] | None = None) -> ProposalParsed:
+    """One proposed skill from the text of its block.
+
+    Args:
+        block: the lines of one proposal ("Skill Name: ...", "Success Condition: ...", ...).
+        known: skill names a condition's prerequisite may name (None: any).
+
+    Returns:
+        The parsed proposal; a ParseError says which field is missing or malformed.
+    """
     return ProposalParsed(
         name=skill_name(field(block, "Skill Name", "Name")),
         category=category(field(block, "Skill Type", "Skill Category", "Category")),
@@ -400,6 +409,12 @@ def _implementation_block(text: str) -> str:
 
 @_answer_parser
 def parse_implementation(text: str) -> ImplementationParsed:
+    """The implementor's answer: the skill class with its name, index and description.
+
+    Returns:
+        The parsed implementation (the code unchecked: the sandbox checks it); a ParseError
+        when the answer holds no skill code or no class.
+    """
     block = _implementation_block(text)
     code = code_field(block, "Skill Function", "Skill Code", "Code")
     if not code.strip():
@@ -501,6 +516,18 @@ def same_expression(a: str, b: str) -> bool:
 
 @_answer_parser
 def parse_mutation(text: str, known: Iterable[str] | None = None, parent_success: str | None = None) -> MutationParsed:
+    """The mutator's answer: the refined skill's code and what the mutation changes.
+
+    Args:
+        text: the FM's answer.
+        known: skill names a condition's prerequisite may name (None: any).
+        parent_success: the refined skill's success condition, which a mutation must keep
+            (None: not checked).
+
+    Returns:
+        The parsed mutation; a ParseError when a field is missing or the success condition
+        changed.
+    """
     block = _answer_blocks(text, "mutation", "mutation", "Mutation Name")[-1]
     success = _required(field(block, "Success Condition"), "success condition")
     if parent_success is not None and not same_expression(success, parent_success):
@@ -520,6 +547,11 @@ def parse_mutation(text: str, known: Iterable[str] | None = None, parent_success
 
 @_answer_parser
 def parse_plan(text: str) -> PlanParsed:
+    """The policy planner's answer: a ``BenchmarkSolver`` class, parsed like an implementation.
+
+    Returns:
+        Its name, description and code (checked by the sandbox, not here).
+    """
     implementation = parse_implementation(text)
     return PlanParsed(name=implementation.name, description=implementation.description, code=implementation.code)
 

@@ -454,6 +454,9 @@ class Roles:
         slot: str,
         check: Check | None = None,
     ) -> Implementation:
+        """The code of ``mutation`` of ``parent`` (the parent's index and success condition
+        kept); with ``check``, repaired until the sandbox accepts it. ``slot``: where the
+        FM call is recorded (the iteration's slot of this mutation)."""
         prompt = render(
             "mutation_implementor.txt",
             environment=self.environment,

@@ -88,6 +88,9 @@ def certificate_rows(certificate: str) -> int | None:
 
 
 def is_certified(code: str, artifact: str, certificate: str, key: str) -> bool:
+    """Whether ``certificate`` is this ``key``'s signature over exactly this code and
+    artifact (for the row counts it claims); never raises, whatever the inputs.
+    """
     if not all(isinstance(value, str) for value in (code, artifact, certificate)):
         return False
     claims = _claims(certificate)

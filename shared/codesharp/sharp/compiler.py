@@ -177,6 +177,9 @@ class ArchiveProgram:
 
     @staticmethod
     def log_base_weights(conds: jax.Array, rho: jax.Array, eps: float, tables: Tables) -> jax.Array:
+        """Eq. 3's log B_j [K] of every skill as the next target, from the world's
+        conditions [K, M] and the success rates ``rho`` [K] (``eps``: Eq. 3's ε in
+        log(ρ + ε)), under the selection ``tables``."""
         return kernels.log_base_weights(
             conds, tables.has_cond, tables.prereq, tables.first_mention, tables.same_prereq, rho, eps
         )

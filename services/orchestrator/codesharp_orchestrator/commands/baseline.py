@@ -36,6 +36,7 @@ from codesharp.evaluation.benchmarks import UnknownBenchmark, select
 from codesharp.jax_cache import enable_persistent_cache
 from codesharp.schemas.archive import CheckpointCreate, RunCreate, RunStatus
 from codesharp.schemas.evaluations import CRAFTAX_REWARDS, REACT, TASK_EXPERT
+from codesharp.training_summary import TrainingSummary
 from codesharp_orchestrator.commands.agents import agent_config, play_react, react_config
 from codesharp_orchestrator.commands.rundir import (
     AGENT_KEY,
@@ -240,7 +241,7 @@ def _train(config: RunConfig, settings: dict[str, Any], url: str, as_json: bool)
                 "updates": learner.updates,
                 "env_steps": learner.env_steps,
                 "restored_from": restored,
-                "episode_return": last.get("episode_return"),
+                "episode_return": last.episode_return,
                 "elapsed_s": round(time.monotonic() - started, 1),
             }
         finally:
@@ -262,18 +263,16 @@ class _Progress:
 
             self.bar = tqdm(total=total, initial=done, desc="updates", unit="update", dynamic_ncols=True)
 
-    def __call__(self, summary: dict[str, Any]) -> None:
-        event = {
-            "event": "trained",
-            **{k: summary.get(k) for k in ("updates", "env_steps", "sps", "loss", "entropy", "episode_return")},
-        }
+    def __call__(self, summary: TrainingSummary) -> None:
+        fields = ("updates", "env_steps", "sps", "loss", "entropy", "episode_return")
+        event = {"event": "trained", **{name: getattr(summary, name) for name in fields}}
         if self.as_json:
             print(json.dumps(event), flush=True)
             return
-        self.bar.n = summary["updates"]
-        shown = {"sps": f"{summary['sps']:.0f}"}
-        if summary.get("episode_return") is not None:
-            shown["return"] = f"{summary['episode_return']:.2f}"
+        self.bar.n = summary.updates
+        shown = {"sps": f"{summary.sps:.0f}"}
+        if summary.episode_return is not None:
+            shown["return"] = f"{summary.episode_return:.2f}"
         self.bar.set_postfix(shown, refresh=True)
 
     def close(self) -> None:

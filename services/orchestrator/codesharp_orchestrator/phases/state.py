@@ -4,22 +4,33 @@ measured for new versions, the compile totals)."""
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from codesharp.clients.archive import ArchiveError, ArchiveUnavailable
 from codesharp.config import RunConfig
 from codesharp.schemas import archive as s
 
+if TYPE_CHECKING:  # types only: Ray, torch and JAX load where the loop runs
+    from ray import ObjectRef
+    from ray.actor import ActorHandle
+
+    from codesharp.clients.archive import AsyncArchiveClient
+    from codesharp_learner.embed import SkillEmbedder
+    from codesharp_learner.programs import Layout
+    from codesharp_sandbox.pool import SandboxPool
+
 
 @dataclass
 class Actors:
-    proposer: Any
-    implementor: Any
-    judge: Any
-    mutator: Any
-    learner: Any
-    evaluators: list
-    sandbox: Any  # codesharp_sandbox.pool.SandboxPool
+    """The run's Ray actors (:mod:`codesharp_orchestrator.actors`) and its sandbox pool."""
+
+    proposer: "ActorHandle"  # FMActor
+    implementor: "ActorHandle"  # FMActor, holding the sandbox pool for its repair loop
+    judge: "ActorHandle"  # FMActor
+    mutator: "ActorHandle"  # FMActor
+    learner: "ActorHandle"  # LearnerActor
+    evaluators: "list[ActorHandle]"  # EvaluatorActor
+    sandbox: "SandboxPool"
 
 
 def ignore(*_args: Any) -> None:
@@ -28,20 +39,20 @@ def ignore(*_args: Any) -> None:
 
 @dataclass
 class LoopState:
-    """The run's parts (``archive``: an AsyncArchiveClient; ``key``: the sandbox key, to vet
-    the archive's versions before any program uses them) and the loop's carried state."""
+    """The run's parts (``key``: the sandbox key, to vet the archive's versions before any
+    program uses them) and the loop's carried state."""
 
     config: RunConfig
     actors: Actors | None
-    archive: Any
-    embedder: Any  # codesharp_learner.embed.SkillEmbedder
+    archive: "AsyncArchiveClient"
+    embedder: "SkillEmbedder | None"
     key: str
     seed: int = 0
     report: Callable[[dict[str, Any]], None] = ignore  # progress events
     log: Callable[[int, dict[str, float]], None] = ignore  # TensorBoard scalars at an env step
     run_id: int | None = None  # the archive's record of this run (for its evaluations)
-    last_agent: Any = None  # the latest agent snapshot (an object reference)
-    layout: Any = None  # the last iteration's layout (codesharp_learner.programs.Layout)
+    last_agent: "ObjectRef | None" = None  # the latest agent snapshot (an AgentSnapshot in Ray's store)
+    layout: "Layout | None" = None  # the last iteration's layout
     measured: dict[tuple[int, str], tuple[int, int]] = field(default_factory=dict)  # new versions: (successes, trials)
     compiles: dict[int, dict[str, float]] = field(default_factory=dict)  # per iteration: seconds, archive programs
 

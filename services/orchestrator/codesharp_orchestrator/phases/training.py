@@ -6,10 +6,10 @@ the processes' compile events, and the quarantine of skills that training found 
 
 import asyncio
 import contextlib
-from typing import Any
 
 import ray
 
+from codesharp.training_summary import TrainingSummary
 from codesharp_orchestrator.phases.archive_view import certified_archive
 from codesharp_orchestrator.phases.refinement import Refinement
 from codesharp_orchestrator.phases.state import LoopState
@@ -65,7 +65,7 @@ async def wait_compiled(state: LoopState, t: int, compiling) -> None:
             state.report({"event": "prepare_failed", "iteration": t, "error": repr(error)[:2000]})
 
 
-async def train_epoch(state: LoopState, t: int, skills, goals, layout=None, measured=None) -> dict[str, Any]:
+async def train_epoch(state: LoopState, t: int, skills, goals, layout=None, measured=None) -> TrainingSummary:
     """Epoch t on the learner (``measured``: the rates of the versions new this
     iteration, which they start training at). A learner process that dies is restarted
     by Ray from its latest checkpoint; the epoch then goes on from there to the same end."""
@@ -111,21 +111,21 @@ async def report_compiles(state: LoopState, t: int, processes, env_steps: int | 
         )
 
 
-async def quarantine_broken_skills(state: LoopState, summary: dict[str, Any]) -> None:
+async def quarantine_broken_skills(state: LoopState, summary: TrainingSummary) -> None:
     """Skills that training found broken leave the training archive: quarantined in the
     archive, so the next hot swap drops them. Broken: a reward that broke its promise
     (not finite, outside [0, assigned_reward], or paid without success; counted as 0
     there), or successes on the first step of nearly every attempt (farming)."""
     reasons = {}
-    for name, seen in summary.get("invalid_rewards", {}).items():
-        reasons[name, seen["version"]] = (
+    for name, broken in summary.invalid_rewards.items():
+        reasons[name, broken.version] = (
             f"its reward was not finite, outside [0, assigned_reward] or paid without success in "
-            f"{seen['count']} training transitions (counted as 0)"
+            f"{broken.count} training transitions (counted as 0)"
         )
-    for name, seen in summary.get("farming", {}).items():
+    for name, farming in summary.farming.items():
         reasons.setdefault(
-            (name, seen["version"]),
-            f"it succeeded on the first step of {seen['first_step_successes']} of its {seen['attempts']} training "
+            (name, farming.version),
+            f"it succeeded on the first step of {farming.first_step_successes} of its {farming.attempts} training "
             "attempts: a success that asks for no step is farming, not a skill",
         )
     for (name, version), reason in reasons.items():

@@ -80,18 +80,18 @@ def test_report_cli_on_an_export_and_on_bad_input(filled, tmp_path):
     assert missing.returncode == 2 and "not a run directory" in missing.stderr
 
 
-def _run(name: str, agent: str, seed: int, scores: dict[str, tuple[float, float]]) -> tuple[dict, dict]:
+def _run(name: str, agent: str, seed: int, scores: dict[str, tuple[float, float]]):
     """(settings, export) of a run whose agent scored ``benchmark: (rate, rate)`` on two milestones."""
     records = [
         {**evaluation(b, rates=rates, agent=agent, checkpoint_step=10).model_dump(mode="json"), "id": i}
         for i, (b, rates) in enumerate(scores.items())
     ]
-    return {
-        "run_dir": f"/runs/{name}",
-        "agent": agent if agent != "codesharp" else None,
-        "preset": "demo",
-        "seed": seed,
-    }, {"skills": [], "evaluations": records}
+    from codesharp.run_settings import RunSettings
+
+    settings = RunSettings(
+        run_dir=f"/runs/{name}", key="k" * 64, agent=agent if agent != "codesharp" else None, preset="demo", seed=seed
+    )
+    return settings, {"skills": [], "evaluations": records}
 
 
 def test_several_runs_make_table_1_with_seeds_as_mean_min_max_and_the_relative_gain(tmp_path):

@@ -11,6 +11,7 @@ import sys
 
 import pytest
 from archived_run import LEARNT, REFINED_RATE, make_run
+from learner_setup import KEY
 from run_setup import COMPILE_WAIT_S
 
 
@@ -166,9 +167,16 @@ def test_bad_ablations_are_refused_with_a_reason(run, tmp_path):
         assert out.returncode == 2 and message in out.stderr and "Traceback" not in out.stderr, out.stderr
     baseline = tmp_path / "ppo"
     baseline.mkdir()
-    (baseline / "run.json").write_text(json.dumps({"agent": "craftax-rewards", "run_dir": str(baseline)}))
+    (baseline / "run.json").write_text(json.dumps({"agent": "craftax-rewards", "run_dir": str(baseline), "key": KEY}))
     out = _ablate("--run-dir", str(baseline))
     assert out.returncode == 2 and "holds the baseline craftax-rewards" in out.stderr
+    for broken, problem in (
+        ("{not json", "the file: Invalid JSON"),
+        (json.dumps({"run_dir": "x"}), "key: Field required"),
+    ):
+        (baseline / "run.json").write_text(broken)
+        out = _ablate("--run-dir", str(baseline))
+        assert out.returncode == 2 and problem in out.stderr and "Traceback" not in out.stderr, out.stderr
     out = _ablate("--run-dir", str(tmp_path / "nothing"))
     assert out.returncode == 2 and "not a run directory" in out.stderr
 

@@ -3,6 +3,7 @@
 import json
 import stat
 
+from codesharp.run_settings import RunSettings
 from codesharp_orchestrator.commands.rundir import RUN_FILE, write_settings
 
 
@@ -11,7 +12,7 @@ def test_run_json_and_run_dir_are_private_also_when_resumed(tmp_path):
     run_dir.mkdir(mode=0o755)
     (run_dir / RUN_FILE).write_text("{}")
     (run_dir / RUN_FILE).chmod(0o644)  # as an older version, or a copy, left it
-    write_settings({"run_dir": str(run_dir), "key": "k" * 64, "token": "t" * 48})
+    write_settings(RunSettings(run_dir=str(run_dir), key="k" * 64, token="t" * 48))
     assert stat.S_IMODE(run_dir.stat().st_mode) == 0o700
     assert stat.S_IMODE((run_dir / RUN_FILE).stat().st_mode) == 0o600
     assert json.loads((run_dir / RUN_FILE).read_text())["token"] == "t" * 48
@@ -61,10 +62,10 @@ def test_a_run_on_a_running_archive_never_stores_its_token(tmp_path, monkeypatch
     from codesharp_orchestrator.commands.rundir import load_settings
 
     run_dir = tmp_path / "run"
-    write_settings({"run_dir": str(run_dir), "key": "k" * 64, "token": "t" * 48, "archive_url": "http://archive:8600"})
-    assert json.loads((run_dir / RUN_FILE).read_text())["token"] is None
+    write_settings(RunSettings(run_dir=str(run_dir), key="k" * 64, token="t" * 48, archive_url="http://archive:8600"))
+    assert "token" not in json.loads((run_dir / RUN_FILE).read_text())
     monkeypatch.setenv("CODESHARP_ARCHIVE_TOKEN", "s" * 32)
-    assert load_settings(run_dir)["token"] == "s" * 32  # --resume takes it from the environment again
+    assert load_settings(run_dir).token == "s" * 32  # --resume takes it from the environment again
 
 
 def test_gpu_shares_follow_the_cluster_unless_configured():
@@ -117,10 +118,10 @@ def test_resume_if_exists_starts_a_run_once_and_then_continues_it(tmp_path):
 
     run_dir = tmp_path / "run"
     first = _settings(_run_args("--resume-if-exists", "--run-dir", str(run_dir), "--seed", "7"))
-    assert first["run_dir"] == str(run_dir) and first["seed"] == 7  # nothing there yet: a new run
+    assert first.run_dir == str(run_dir) and first.seed == 7  # nothing there yet: a new run
     write_settings(first)
     again = _settings(_run_args("--resume-if-exists", "--run-dir", str(run_dir), "--seed", "8", "--iterations", "3"))
-    assert again["key"] == first["key"] and again["seed"] == 7 and again["iterations"] == 3  # the same run, continued
+    assert again.key == first.key and again.seed == 7 and again.iterations == 3  # the same run, continued
     with pytest.raises(ConfigError, match="needs --run-dir"):
         _settings(_run_args("--resume-if-exists"))
     with pytest.raises(ConfigError, match="holds a run already"):

@@ -16,7 +16,7 @@ arguments, so Ray may retry them (``max_task_retries``).
 """
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import ray
 
@@ -30,20 +30,24 @@ from codesharp.fm.offline import OfflineBackend
 from codesharp.fm.roles import OpenAIBackend, Roles
 from codesharp.jax_cache import CompileLog, enable_persistent_cache
 from codesharp.logs import configure
+from codesharp.run_settings import FMSettings
 from codesharp.schemas.archive import Learnability
 from codesharp.sharp.check_result import CheckResult
 from codesharp.training_summary import TrainingSummary
 from codesharp_orchestrator.benchmark_evaluation import plan_solver
 
+if TYPE_CHECKING:  # the learner's modules load in the actors' processes, where they run
+    from codesharp_learner.evaluator import RateResult
 
-def fm_backend(fm: dict[str, Any], run_dir: str, recorder):
+
+def fm_backend(fm: FMSettings, run_dir: str, recorder):
     """The FM backend a run's settings name: the offline one, or an OpenAI-compatible
     server behind the run's response cache; every call goes to ``recorder``."""
 
-    if fm["backend"] == "offline":  # a run from before the generative proposer keeps the library's
-        return OfflineBackend(seed=fm.get("seed", 0), recorder=recorder, proposer=fm.get("proposer", "library"))
+    if fm.backend == "offline":
+        return OfflineBackend(seed=fm.seed, recorder=recorder, proposer=fm.proposer)
 
-    settings = RoleSettings(base_url=fm["base_url"], model=fm["model"])
+    settings = RoleSettings(base_url=fm.base_url, model=fm.model)
     client = ChatClient(
         {"default": settings}, cache=ResponseCache(str(Path(run_dir) / "fm-cache.sqlite")), recorder=recorder
     )
@@ -65,7 +69,7 @@ class FMActor:
     def __init__(
         self,
         role: str,
-        fm: dict[str, Any],
+        fm: FMSettings,
         archive_url: str,
         token: str,
         run_dir: str,
@@ -74,7 +78,7 @@ class FMActor:
     ):
         _logging(f"fm.{role}")
         self.role = role
-        self.backend_name = fm["backend"]
+        self.backend_name = fm.backend
         self.archive = AsyncArchiveClient(archive_url, token, **loop.archive_client())
         backend = fm_backend(fm, run_dir, archive_recorder(self.archive))
         self.roles = Roles(backend, environment_description(), repairs=loop.repairs, judge_keep=loop.judge_keep)
@@ -210,10 +214,10 @@ class LearnerActor:
         return self.compiles.drain()
 
     @ray.method(max_task_retries=2)  # pure given the agent, which a restarted learner restores
-    def zero_shot(self, layout, versions, seed: int) -> list[dict[str, Any]]:
+    def zero_shot(self, layout, versions, seed: int) -> "list[RateResult]":
         """Zero-shot rates of the current agent with each of ``versions`` as target, on the
         program of ``layout`` (the one its next epoch trains on)."""
-        return [r.as_dict() for r in self.learner.zero_shot(versions, seed, layout)]
+        return self.learner.zero_shot(versions, seed, layout)
 
     def snapshot(self):
         return self.learner.snapshot()

@@ -30,6 +30,7 @@ from codesharp.evaluation.benchmarks import Benchmark, milestone_flags
 from codesharp.evaluation.scoring import BenchmarkResult, advance, score_episodes, start_progress
 from codesharp.fm.client import ChatClient, FMError, ResponseCache, RoleSettings, archive_recorder
 from codesharp.fm.roles import render
+from codesharp.run_settings import RunSettings
 from codesharp.sharp.helpers import MeleeMobType, PassiveMobType, RangedMobType
 from codesharp.sharp.wrapper import craftax_env
 from codesharp_orchestrator.benchmark_evaluation import evaluation_record, summary, table
@@ -279,7 +280,7 @@ class ReactAgent:
 
 
 async def evaluate(
-    settings: dict[str, Any],
+    settings: RunSettings,
     config,
     benchmarks: list[Benchmark],
     seed: int,
@@ -288,23 +289,19 @@ async def evaluate(
     token_budget: int,
     show=None,
 ) -> dict[str, Any]:
-    """Play ``benchmarks`` with the run's FM (``settings["fm"]``: an OpenAI-compatible
+    """Play ``benchmarks`` with the run's FM (``settings.fm``: an OpenAI-compatible
     server), write an evaluation record each (``show``: called with each one's table), and
     return the summary (``codesharp eval``'s JSON, with each benchmark's ReAct figures)."""
-    from pathlib import Path
 
     # deferred: JAX, Flax and Craftax load only when the baseline runs
     from codesharp_learner.benchmark_episodes import min_health
 
-    fm, run_dir = settings["fm"], Path(settings["run_dir"])
-    agent_name = f"react:{fm['model']}"
+    fm, run_dir = settings.fm, settings.path
+    agent_name = f"react:{fm.model}"
     role = RoleSettings(  # a run recorded before --max-tokens and --render replays as it played
-        base_url=fm["base_url"],
-        model=fm["model"],
-        temperature=fm.get("temperature", 0.6),
-        max_tokens=fm.get("max_tokens", 1024),
+        base_url=fm.base_url, model=fm.model, temperature=0.6, max_tokens=fm.max_tokens or 1024
     )
-    rendering = settings.get("render", "compact")
+    rendering = settings.render or "compact"
     async with ChatClient(
         {"default": role}, cache=ResponseCache(str(run_dir / "fm-cache.sqlite")), recorder=archive_recorder(archive)
     ) as client:
@@ -326,10 +323,10 @@ async def evaluate(
                 run_id=run_id,
                 agent=agent_name,
                 client_key=f"eval/{run_dir.name}/react/{benchmark.name}/{benchmark.digest}/{seed}/{result.episodes}/"
-                f"{result.max_steps}/{token_budget}/{fm['model']}/{rendering}/{role.max_tokens}",
+                f"{result.max_steps}/{token_budget}/{fm.model}/{rendering}/{role.max_tokens}",
             )
             await archive.create_evaluation(
-                record.model_copy(update={"planner": {"backend": ROLE, "model": fm["model"], **stats}})
+                record.model_copy(update={"planner": {"backend": ROLE, "model": fm.model, **stats}})
             )
             if show is not None:
                 show(table(result))

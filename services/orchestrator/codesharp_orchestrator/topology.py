@@ -1,8 +1,7 @@
 """Placing a run's actors on the Ray cluster, and where a resumed run starts."""
 
-from typing import Any
-
 from codesharp.config import RunConfig
+from codesharp.run_settings import RunSettings
 from codesharp_orchestrator.actors import EvaluatorActor, FMActor, LearnerActor
 from codesharp_orchestrator.phases.state import Actors
 
@@ -43,14 +42,14 @@ def _on_gpus(actor, cpus: float, gpus: float):
     )
 
 
-def create_actors(config: RunConfig, settings: dict[str, Any], url: str) -> Actors:
+def create_actors(config: RunConfig, settings: RunSettings, url: str) -> Actors:
     import ray
 
     # deferred: the sandbox pool imports JAX and Craftax
     from codesharp_sandbox.pool import SandboxPool
     from codesharp_sandbox.runner import SandboxLimits
 
-    key, token, run_dir, loop = settings["key"], settings["token"], settings["run_dir"], config.loop
+    key, token, run_dir, loop = settings.key, settings.token, settings.run_dir, config.loop
     cpus = evaluator_cpus(ray.cluster_resources().get("CPU", 1.0), loop.evaluators, loop.sandbox_workers)
     learner_gpus, evaluator_gpus = gpu_shares(
         ray.cluster_resources().get("GPU", 0.0), loop.evaluators, loop.learner_gpus, loop.evaluator_gpus
@@ -64,7 +63,7 @@ def create_actors(config: RunConfig, settings: dict[str, Any], url: str) -> Acto
     )
 
     def fm(role: str, workers=None):
-        return FMActor.remote(role, settings["fm"], url, token, run_dir, loop, workers)
+        return FMActor.remote(role, settings.fm, url, token, run_dir, loop, workers)
 
     actors = Actors(
         proposer=fm("proposer"),
@@ -72,7 +71,7 @@ def create_actors(config: RunConfig, settings: dict[str, Any], url: str) -> Acto
         judge=fm("judge"),
         mutator=fm("mutator"),
         learner=_on_gpus(LearnerActor, LEARNER_CPUS, learner_gpus).remote(
-            config, run_dir, key, url, token, settings["seed"]
+            config, run_dir, key, url, token, settings.seed
         ),
         evaluators=[_on_gpus(EvaluatorActor, cpus, evaluator_gpus).remote(config, key) for _ in range(loop.evaluators)],
         sandbox=sandbox,

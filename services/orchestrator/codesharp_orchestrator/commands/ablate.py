@@ -38,7 +38,7 @@ from codesharp.fm.envdesc import environment_description
 from codesharp.fm.roles import Roles
 from codesharp.jax_cache import enable_persistent_cache
 from codesharp.schemas.evaluations import ABLATION
-from codesharp_orchestrator.commands.rundir import AGENT_KEY, read_run_dir, run_config, served_archive
+from codesharp_orchestrator.commands.rundir import read_run_dir, run_config, served_archive
 
 VARIANTS = {
     "full": {},
@@ -93,9 +93,9 @@ def ablate_command(args: argparse.Namespace) -> int:
 
     try:
         settings = read_run_dir(args.run_dir)
-        if settings.get(AGENT_KEY):
+        if settings.agent:
             raise ConfigError(
-                f"{args.run_dir} holds the baseline {settings[AGENT_KEY]}; ablations replay a CODE-SHARP run's archive"
+                f"{args.run_dir} holds the baseline {settings.agent}; ablations replay a CODE-SHARP run's archive"
             )
         variants, benchmarks = _variants(args.variants), select(args.benchmarks)
         evaluation = {
@@ -116,7 +116,7 @@ def ablate_command(args: argparse.Namespace) -> int:
             )
     except ConfigError as error:
         return _fail(str(error))
-    print(json.dumps({"run_dir": settings["run_dir"], "steps": steps, **out}), flush=True)
+    print(json.dumps({"run_dir": settings.run_dir, "steps": steps, **out}), flush=True)
     return 0
 
 
@@ -159,9 +159,9 @@ async def _ablate(settings, config, variants, benchmarks, updates: int, args, ur
     from codesharp_orchestrator.history import ArchiveHistory
     from codesharp_sandbox.runner import SandboxLimits, SandboxRunner
 
-    run_dir, key = Path(settings["run_dir"]), settings["key"]
+    run_dir, key = settings.path, settings.key
     show = (lambda text: None) if args.json else (lambda text: print(text, file=sys.stderr, flush=True))
-    async with AsyncArchiveClient(url, settings["token"], **config.loop.archive_client()) as archive:
+    async with AsyncArchiveClient(url, settings.token, **config.loop.archive_client()) as archive:
         history = ArchiveHistory.of(await archive.export())
         agents = {}
         for variant in variants:
@@ -173,7 +173,7 @@ async def _ablate(settings, config, variants, benchmarks, updates: int, args, ur
         context = await planner_context(archive, reference.skills, rho)
         index = solver_index((k.index for k in reference.skills), config.evaluation.solver_index)
         roles = Roles(
-            fm_backend(settings["fm"], str(run_dir), archive_recorder(archive)),
+            fm_backend(settings.fm, str(run_dir), archive_recorder(archive)),
             environment_description(),
             repairs=config.loop.repairs,
         )
@@ -189,7 +189,7 @@ async def _ablate(settings, config, variants, benchmarks, updates: int, args, ur
                     index,
                     lambda code: asyncio.to_thread(sandbox.check, code, graph),
                     f"ablate/{benchmark.name}",
-                    backend=settings["fm"]["backend"],
+                    backend=settings.fm.backend,
                 )
                 out["solvers"][benchmark.name] = planned.error or "ok"
                 if not planned.ok:

@@ -4,15 +4,15 @@ react`` starts and ``codesharp eval`` replays (the FM's answers come from the ru
 """
 
 import time
-from pathlib import Path
 from typing import Any
 
 from codesharp.clients.archive import AsyncArchiveClient
 from codesharp.config import ConfigError, RunConfig, load_config
 from codesharp.jax_cache import enable_persistent_cache
+from codesharp.run_settings import RunSettings
 from codesharp.schemas.archive import RunCreate, RunStatus
 from codesharp.schemas.evaluations import CRAFTAX_REWARDS, TASK_EXPERT
-from codesharp_orchestrator.commands.rundir import AGENT_KEY, served_archive
+from codesharp_orchestrator.commands.rundir import served_archive
 
 
 def reward_of(agent: str) -> str:
@@ -24,29 +24,29 @@ def reward_of(agent: str) -> str:
     raise ConfigError(f"{agent!r} is not a trained baseline ({CRAFTAX_REWARDS} or {TASK_EXPERT}<benchmark>)")
 
 
-def agent_config(settings: dict[str, Any], evaluation: dict[str, Any] | None = None) -> RunConfig:
+def agent_config(settings: RunSettings, evaluation: dict[str, Any] | None = None) -> RunConfig:
     """A baseline run's configuration: its preset and config file, its reward source, the
     learning rate decaying over its own steps (and ``evaluation`` overrides)."""
-    base = load_config(settings["preset"], settings.get("config_file"))
+    base = load_config(settings.preset, settings.config_file)
     overrides: dict[str, Any] = {
-        "env": {"reward": reward_of(settings[AGENT_KEY])},
-        "ppo": {"total_updates": base.updates_for_steps(settings["steps"])},
+        "env": {"reward": reward_of(settings.agent)},
+        "ppo": {"total_updates": base.updates_for_steps(settings.steps)},
     }
     if evaluation:
         overrides["evaluation"] = evaluation
-    return load_config(settings["preset"], settings.get("config_file"), overrides)
+    return load_config(settings.preset, settings.config_file, overrides)
 
 
-def react_config(settings: dict[str, Any], episodes: int | None = None, max_steps: int | None = None) -> RunConfig:
+def react_config(settings: RunSettings, episodes: int | None = None, max_steps: int | None = None) -> RunConfig:
     """A ReAct run's configuration: its preset, with the episodes and step budget it plays."""
     return load_config(
-        settings["preset"],
-        settings.get("config_file"),
-        {"evaluation": {"episodes": episodes or settings["episodes"], "max_steps": max_steps or settings["max_steps"]}},
+        settings.preset,
+        settings.config_file,
+        {"evaluation": {"episodes": episodes or settings.episodes, "max_steps": max_steps or settings.max_steps}},
     )
 
 
-def play_react(settings: dict[str, Any], config: RunConfig, benchmarks, seed: int, as_json: bool) -> dict[str, Any]:
+def play_react(settings: RunSettings, config: RunConfig, benchmarks, seed: int, as_json: bool) -> dict[str, Any]:
     """Serve the run's archive, record the run and play the benchmarks (progress printed
     unless ``as_json``); the summary. A ConfigError when the archive cannot start."""
     import asyncio
@@ -55,23 +55,23 @@ def play_react(settings: dict[str, Any], config: RunConfig, benchmarks, seed: in
     from codesharp_orchestrator import react
 
     enable_persistent_cache()
-    run_dir = Path(settings["run_dir"])
+    run_dir = settings.path
 
     async def play(url: str) -> dict[str, Any]:
-        async with AsyncArchiveClient(url, settings["token"], **config.loop.archive_client()) as client:
+        async with AsyncArchiveClient(url, settings.token, **config.loop.archive_client()) as client:
             run = await client.create_run(
                 RunCreate(
                     client_key=f"run/{run_dir.name}/{time.time_ns()}",
-                    name=settings[AGENT_KEY],
+                    name=settings.agent,
                     config={
-                        AGENT_KEY: settings[AGENT_KEY],
-                        "fm": settings["fm"],
-                        "token_budget": settings["token_budget"],
+                        "agent": settings.agent,
+                        "fm": settings.fm.model_dump(),
+                        "token_budget": settings.token_budget,
                     },
                 )
             )
             out = await react.evaluate(
-                settings, config, benchmarks, seed, client, run.id, settings["token_budget"], None if as_json else print
+                settings, config, benchmarks, seed, client, run.id, settings.token_budget, None if as_json else print
             )
             await client.update_run(run.id, RunStatus.completed)
             return out

@@ -34,12 +34,12 @@ from codesharp.clients.archive import ArchiveClient
 from codesharp.config import BENCHMARK_NAMES, ConfigError, RunConfig, config_dict, load_config
 from codesharp.evaluation.benchmarks import UnknownBenchmark, select
 from codesharp.jax_cache import enable_persistent_cache
+from codesharp.run_settings import FMSettings, RunSettings
 from codesharp.schemas.archive import CheckpointCreate, RunCreate, RunStatus
 from codesharp.schemas.evaluations import CRAFTAX_REWARDS, REACT, TASK_EXPERT
 from codesharp.training_summary import TrainingSummary
 from codesharp_orchestrator.commands.agents import agent_config, play_react, react_config
 from codesharp_orchestrator.commands.rundir import (
-    AGENT_KEY,
     RUN_FILE,
     is_run_dir,
     load_settings,
@@ -125,7 +125,7 @@ def agent_name(args: argparse.Namespace) -> str:
     return CRAFTAX_REWARDS if args.kind == CRAFTAX_REWARDS else f"{TASK_EXPERT}{args.benchmark}"
 
 
-def _settings(args: argparse.Namespace) -> dict[str, Any]:
+def _settings(args: argparse.Namespace) -> RunSettings:
 
     if args.steps is not None and args.steps < 1:
         raise ConfigError("--steps must be at least 1")
@@ -133,13 +133,9 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         if not is_run_dir(args.run_dir):
             raise ConfigError(f"--resume needs --run-dir of an earlier baseline (a directory with {RUN_FILE})")
         settings = load_settings(Path(args.run_dir))
-        if settings.get(AGENT_KEY) != agent_name(args):
-            raise ConfigError(
-                f"{args.run_dir} holds {settings.get(AGENT_KEY) or 'a CODE-SHARP run'}, not {agent_name(args)}"
-            )
-        if args.steps:
-            settings["steps"] = args.steps
-        return settings
+        if settings.agent != agent_name(args):
+            raise ConfigError(f"{args.run_dir} holds {settings.agent or 'a CODE-SHARP run'}, not {agent_name(args)}")
+        return settings.model_copy(update={"steps": args.steps or settings.steps})
     agent = agent_name(args)
     run_dir = Path(
         args.run_dir or Path("runs") / f"{agent.replace(':', '-')}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -148,18 +144,18 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError(f"{run_dir} holds a run already: add --resume to continue it, or pick another --run-dir")
     config_file = str(Path(args.config).absolute()) if args.config else None
     steps = args.steps or load_config(args.preset, config_file).env_step_budget
-    return {
-        "run_dir": str(run_dir),
-        AGENT_KEY: agent,
-        "preset": args.preset,
-        "config_file": config_file,
-        "steps": steps,
-        "seed": args.seed,
-        "db": f"sqlite:///{run_dir / 'archive.db'}",
-        "fm": {"backend": "offline", "seed": args.seed},
-        "key": secrets.token_hex(32),
-        "token": secrets.token_hex(24),
-    }
+    return RunSettings(
+        run_dir=str(run_dir),
+        agent=agent,
+        preset=args.preset,
+        config_file=config_file,
+        steps=steps,
+        seed=args.seed,
+        db=f"sqlite:///{run_dir / 'archive.db'}",
+        fm=FMSettings(backend="offline", seed=args.seed),
+        key=secrets.token_hex(32),
+        token=secrets.token_hex(24),
+    )
 
 
 def _fail(message: str) -> int:
@@ -183,7 +179,7 @@ def baseline_command(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print(
             f"codesharp baseline: stopped; continue with codesharp baseline {args.kind} --resume --run-dir "
-            f"{settings['run_dir']}",
+            f"{settings.run_dir}",
             file=sys.stderr,
         )
         return 130
@@ -191,7 +187,7 @@ def baseline_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def _train(config: RunConfig, settings: dict[str, Any], url: str, as_json: bool) -> dict[str, Any]:
+def _train(config: RunConfig, settings: RunSettings, url: str, as_json: bool) -> dict[str, Any]:
     """Train (or go on training) the baseline up to its steps; the run's summary."""
     import numpy as np
 
@@ -203,26 +199,26 @@ def _train(config: RunConfig, settings: dict[str, Any], url: str, as_json: bool)
 
     enable_persistent_cache()
     started = time.monotonic()
-    run_dir, agent = Path(settings["run_dir"]), settings[AGENT_KEY]
+    run_dir, agent = settings.path, settings.agent
     total = config.ppo.total_updates
-    with ArchiveClient(url, settings["token"], **config.loop.archive_client()) as archive:
+    with ArchiveClient(url, settings.token, **config.loop.archive_client()) as archive:
         run = archive.create_run(
             RunCreate(
                 client_key=f"run/{run_dir.name}/{time.time_ns()}",
                 name=agent,
                 config={
-                    AGENT_KEY: agent,
+                    "agent": agent,
                     "preset": config.preset,
-                    "steps": settings["steps"],
+                    "steps": settings.steps,
                     "config": config_dict(config),
                 },
             )
         )
-        learner = Learner(config, run_dir, settings["key"], seed=settings["seed"])
+        learner = Learner(config, run_dir, settings.key, seed=settings.seed)
         try:
             restored = learner.restore()
             if restored is None:
-                goal = certify_trusted(0, BASELINE_GOAL_NAME, BASELINE_GOAL_CODE, settings["key"])
+                goal = certify_trusted(0, BASELINE_GOAL_NAME, BASELINE_GOAL_CODE, settings.key)
                 learner.set_archive((goal,), np.zeros((1, DIM), np.float32))
             progress = _Progress(total, learner.updates, as_json, restored)
             try:
@@ -232,12 +228,12 @@ def _train(config: RunConfig, settings: dict[str, Any], url: str, as_json: bool)
             path = learner.save()
             archive.create_checkpoint(
                 CheckpointCreate(
-                    step=learner.env_steps, location=str(path), metadata={"updates": learner.updates, AGENT_KEY: agent}
+                    step=learner.env_steps, location=str(path), metadata={"updates": learner.updates, "agent": agent}
                 )
             )
             summary = {
                 "run_dir": str(run_dir),
-                AGENT_KEY: agent,
+                "agent": agent,
                 "updates": learner.updates,
                 "env_steps": learner.env_steps,
                 "restored_from": restored,
@@ -280,7 +276,7 @@ class _Progress:
             self.bar.close()
 
 
-def _react_settings(args: argparse.Namespace) -> dict[str, Any]:
+def _react_settings(args: argparse.Namespace) -> RunSettings:
 
     if args.fm != "openai":
         raise ConfigError(
@@ -297,28 +293,28 @@ def _react_settings(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError(
             f"{run_dir} holds a run already; pick another --run-dir (codesharp eval --run-dir plays it again)"
         )
-    return {
-        "run_dir": str(run_dir),
-        AGENT_KEY: f"{REACT}{args.fm_model}",
-        "preset": args.preset,
-        "config_file": str(Path(args.config).absolute()) if args.config else None,
-        "seed": args.seed,
-        "benchmarks": args.benchmarks,
-        "episodes": args.episodes,
-        "max_steps": args.max_steps,
-        "token_budget": args.token_budget,
-        "render": args.render,
-        "db": f"sqlite:///{run_dir / 'archive.db'}",
-        "fm": {
-            "backend": "openai",
-            "base_url": args.fm_base_url.rstrip("/"),
-            "model": args.fm_model,
-            "max_tokens": args.max_tokens,
-            "seed": args.seed,
-        },
-        "key": secrets.token_hex(32),
-        "token": secrets.token_hex(24),
-    }
+    return RunSettings(
+        run_dir=str(run_dir),
+        agent=f"{REACT}{args.fm_model}",
+        preset=args.preset,
+        config_file=str(Path(args.config).absolute()) if args.config else None,
+        seed=args.seed,
+        benchmarks=args.benchmarks,
+        episodes=args.episodes,
+        max_steps=args.max_steps,
+        token_budget=args.token_budget,
+        render=args.render,
+        db=f"sqlite:///{run_dir / 'archive.db'}",
+        fm=FMSettings(
+            backend="openai",
+            base_url=args.fm_base_url.rstrip("/"),
+            model=args.fm_model,
+            max_tokens=args.max_tokens,
+            seed=args.seed,
+        ),
+        key=secrets.token_hex(32),
+        token=secrets.token_hex(24),
+    )
 
 
 def react_command(args: argparse.Namespace) -> int:

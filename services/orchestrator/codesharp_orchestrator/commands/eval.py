@@ -32,11 +32,12 @@ from codesharp.fm.client import archive_recorder
 from codesharp.fm.envdesc import environment_description
 from codesharp.fm.roles import Roles
 from codesharp.jax_cache import enable_persistent_cache
+from codesharp.run_settings import FMSettings, RunSettings
 from codesharp.schemas.evaluations import CODESHARP, REACT, TASK_EXPERT, AnalysisCreate
 from codesharp.sharp.check_result import CheckResult
 from codesharp_learner.embed import SkillEmbedder
 from codesharp_orchestrator.commands.agents import agent_config, play_react, react_config
-from codesharp_orchestrator.commands.rundir import AGENT_KEY, archive_service, read_run_dir
+from codesharp_orchestrator.commands.rundir import archive_service, read_run_dir
 
 
 def register(subparsers) -> None:
@@ -86,7 +87,7 @@ def _fail(message: str) -> int:
     return 2
 
 
-def _settings(args: argparse.Namespace) -> dict[str, Any]:
+def _settings(args: argparse.Namespace) -> RunSettings:
     """The evaluated run's settings (run.json), or ones for an archive export."""
     if args.archive_file:
         # deferred: JAX, Flax and Craftax load only when the command runs (not for --help)
@@ -101,16 +102,15 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
                 f"{error} (the key the skills in {args.archive_file} were certified under; {KEY_ENV})"
             ) from None
         workdir = Path(tempfile.mkdtemp(prefix="codesharp-eval-"))
-        return {
-            "run_dir": str(workdir),
-            "preset": args.preset or "demo",
-            "config_file": args.config,
-            "db": f"sqlite:///{workdir / 'archive.db'}",
-            "token": secrets.token_hex(24),
-            "key": key,
-            "fm": {"backend": "offline", "seed": 0},
-            "import": args.archive_file,
-        }
+        return RunSettings(
+            run_dir=str(workdir),
+            preset=args.preset or "demo",
+            config_file=args.config,
+            db=f"sqlite:///{workdir / 'archive.db'}",
+            token=secrets.token_hex(24),
+            key=key,
+            archive_file=args.archive_file,
+        )
     if not args.run_dir:
         raise ConfigError(
             "give --run-dir DIR (a directory made by codesharp run), or --archive-file with --checkpoints"
@@ -118,24 +118,23 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     return read_run_dir(args.run_dir)
 
 
-def _config(settings: dict[str, Any], args: argparse.Namespace):
+def _config(settings: RunSettings, args: argparse.Namespace):
     evaluation = {k: v for k, v in {"episodes": args.episodes, "max_steps": args.max_steps}.items() if v is not None}
     if evaluation and min(evaluation.values()) < 1:
         raise ConfigError("--episodes and --max-steps must be at least 1")
-    if settings.get(AGENT_KEY):
+    if settings.agent:
         return agent_config(settings, evaluation)
-    return load_config(
-        settings["preset"], settings.get("config_file"), {"evaluation": evaluation} if evaluation else None
-    )
+    return load_config(settings.preset, settings.config_file, {"evaluation": evaluation} if evaluation else None)
 
 
-def _fm(settings: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
-    fm = dict(settings.get("fm") or {"backend": "offline"})
+def _fm(settings: RunSettings, args: argparse.Namespace) -> FMSettings:
+    """The run's FM, or the one ``--fm`` names (the planner's)."""
+    fm = settings.fm
     if args.fm:
-        fm.update(
-            backend=args.fm, base_url=args.fm_base_url or fm.get("base_url"), model=args.fm_model or fm.get("model")
+        fm = fm.model_copy(
+            update={"backend": args.fm, "base_url": args.fm_base_url or fm.base_url, "model": args.fm_model or fm.model}
         )
-    if fm["backend"] == "openai" and not (fm.get("base_url") and fm.get("model")):
+    if fm.backend == "openai" and not (fm.base_url and fm.model):
         raise ConfigError("--fm openai needs --fm-base-url URL and --fm-model NAME")
     return fm
 
@@ -206,11 +205,11 @@ def eval_command(args: argparse.Namespace) -> int:
         settings = _settings(args)
         if args.episodes is not None and args.episodes < 1 or args.max_steps is not None and args.max_steps < 1:
             raise ConfigError("--episodes and --max-steps must be at least 1")
-        if (settings.get(AGENT_KEY) or "").startswith(REACT):  # the FM plays again (answers from the run's cache)
+        if (settings.agent or "").startswith(REACT):  # the FM plays again (answers from the run's cache)
             played = play_react(
                 settings,
                 react_config(settings, args.episodes, args.max_steps),
-                select(args.benchmarks or settings.get("benchmarks")),
+                select(args.benchmarks or settings.benchmarks),
                 args.seed,
                 args.json,
             )
@@ -221,12 +220,12 @@ def eval_command(args: argparse.Namespace) -> int:
         steps = _steps(args.checkpoint)
         if args.over_time and args.checkpoint != "latest":
             raise ConfigError("--over-time evaluates the kept checkpoints; leave out --checkpoint")
-        if args.refinement and (args.over_time or len(steps) > 1 or settings.get(AGENT_KEY)):
+        if args.refinement and (args.over_time or len(steps) > 1 or settings.agent):
             raise ConfigError(
                 "--refinement compares a CODE-SHARP run's refined skills on one checkpoint; "
                 "leave out --over-time and give at most one --checkpoint"
             )
-        benchmarks = _agent_benchmarks(settings.get(AGENT_KEY) or CODESHARP, args, benchmarks)
+        benchmarks = _agent_benchmarks(settings.agent or CODESHARP, args, benchmarks)
     except ConfigError as error:
         return _fail(str(error))
 
@@ -235,9 +234,9 @@ def eval_command(args: argparse.Namespace) -> int:
     archive = None
     url, token = args.archive_url, None
     if url is None:
-        archive = archive_service(settings, Path(settings["run_dir"]) / "archive.log")
+        archive = archive_service(settings, settings.path / "archive.log")
         try:
-            url, token = archive.start(), settings["token"]
+            url, token = archive.start(), settings.token
         except ConfigError as error:
             return _fail(str(error))
     summaries = []
@@ -296,18 +295,18 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
     from codesharp_orchestrator.actors import fm_backend
     from codesharp_sandbox.runner import SandboxLimits, SandboxRunner
 
-    run_dir = Path(settings["run_dir"])
+    run_dir = settings.path
     checkpoints = Path(args.checkpoints) if args.checkpoints else run_dir / "checkpoints"
     token = token or os.environ.get(TOKEN_ENV)
     async with AsyncArchiveClient(url, token, attempts=4, max_wait=2.0) as archive:
-        if settings.get("import"):
-            await archive.import_archive(json.loads(Path(settings["import"]).read_text()))
+        if settings.archive_file:
+            await archive.import_archive(json.loads(Path(settings.archive_file).read_text()))
         iterations = await _checkpoint_iterations(archive)
         if args.over_time:
             steps = over_time_steps(checkpoints)
         agents = []
         for step in steps:
-            loaded = load_agent(config, checkpoints, settings["key"], step)
+            loaded = load_agent(config, checkpoints, settings.key, step)
             if loaded is None:
                 raise LookupError(
                     f"no checkpoint {'latest' if step is None else step} in {args.checkpoints or run_dir}; "
@@ -316,8 +315,8 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
             agent, rho, meta = loaded
             agents.append((agent, rho, {**meta, "iteration": iterations.get(meta["step"])}))
         runs = [r for r in await archive.list_runs() if r.client_key.startswith(f"run/{run_dir.name}/")]
-        tensorboard = config.learner.tensorboard and not settings.get("import")
-        kind = settings.get(AGENT_KEY) or CODESHARP
+        tensorboard = config.learner.tensorboard and not settings.archive_file
+        kind = settings.agent or CODESHARP
         planned = kind == CODESHARP  # a baseline acts on its own: no planner, no solver
         evaluation = _Evaluation(
             args,
@@ -326,7 +325,7 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
             benchmarks,
             archive,
             run_dir.name,
-            settings["key"],
+            settings.key,
             runs[-1].id if runs else None,
             Roles(
                 fm_backend(fm, str(run_dir), archive_recorder(archive)),
@@ -346,7 +345,7 @@ async def _evaluate(args, settings, config, fm, benchmarks, steps, url, token, e
             return
         try:
             with (
-                SandboxRunner(SandboxLimits(rows=config.certified_rows()), key=settings["key"], hidden=[str(run_dir)])
+                SandboxRunner(SandboxLimits(rows=config.certified_rows()), key=settings.key, hidden=[str(run_dir)])
                 if planned
                 else contextlib.nullcontext() as sandbox
             ):
@@ -365,12 +364,11 @@ async def _refinement(args, config, settings, archive, loaded, run_id) -> dict[s
     agent, _, meta = loaded
     history = ArchiveHistory.of(await archive.export())
     gain = await asyncio.to_thread(
-        refinement_gain, config, settings["key"], agent, history, args.seed, args.episodes, args.max_steps
+        refinement_gain, config, settings.key, agent, history, args.seed, args.episodes, args.max_steps
     )
     await archive.create_analysis(
         AnalysisCreate(
-            client_key=f"{KIND}/{Path(settings['run_dir']).name}/{meta['step']}/{args.seed}/{gain['episodes']}/"
-            f"{gain['max_steps']}",
+            client_key=f"{KIND}/{settings.path.name}/{meta['step']}/{args.seed}/{gain['episodes']}/{gain['max_steps']}",
             run_id=run_id,
             kind=KIND,
             checkpoint_step=meta["step"],
@@ -395,7 +393,7 @@ class _Evaluation:
 
     args: argparse.Namespace
     config: Any
-    fm: dict[str, Any]
+    fm: FMSettings
     benchmarks: list[Benchmark]
     archive: Any
     run_name: str
@@ -434,7 +432,7 @@ class _Evaluation:
                 index,
                 check,
                 f"eval/{meta['step']}/{benchmark.name}",
-                backend=fm["backend"],
+                backend=fm.backend,
             )
             progress.done()
             if not planned.ok:
@@ -449,7 +447,7 @@ class _Evaluation:
             )
             progress.done()
             results[benchmark.name] = result
-            await self.record(planned, result, meta, len(agent.skills), f"{fm['backend']}/{fm.get('model') or ''}")
+            await self.record(planned, result, meta, len(agent.skills), f"{fm.backend}/{fm.model or ''}")
             if not args.json:
                 progress.write(table(result, planned.coverage, planned.targets))
         out = summary(results, meta["step"])

@@ -21,6 +21,7 @@ from typing import Any
 from codesharp.cli_options import add_json_option
 from codesharp.clients.archive import ArchiveClient
 from codesharp.evaluation.benchmarks import BENCHMARKS
+from codesharp.run_settings import RunSettings
 from codesharp.schemas.evaluations import ABLATION, ABLATION_VARIANTS, CODESHARP
 from codesharp_orchestrator.analysis.comparison import (
     PAPER_REFINEMENT,
@@ -34,7 +35,7 @@ from codesharp_orchestrator.analysis.comparison import (
     run_entry,
     table1,
 )
-from codesharp_orchestrator.commands.rundir import AGENT_KEY, archive_service, is_run_dir, load_settings
+from codesharp_orchestrator.commands.rundir import archive_service, is_run_dir, load_settings
 
 CATEGORY_COLOURS = {
     "Navigation": "#4C72B0",
@@ -60,21 +61,21 @@ def register(subparsers) -> None:
     rep.set_defaults(func=report_command)
 
 
-def _documents(args: argparse.Namespace) -> list[tuple[dict[str, Any], dict[str, Any]]]:
-    """(settings, archive export) of each run reported on (settings: {} for a bare archive)."""
+def _documents(args: argparse.Namespace) -> list[tuple[RunSettings | None, dict[str, Any]]]:
+    """(settings, archive export) of each run reported on (settings: None for a bare archive)."""
 
     if args.archive_file:
-        return [({}, json.loads(Path(args.archive_file).read_text()))]
+        return [(None, json.loads(Path(args.archive_file).read_text()))]
     if args.archive_url:
         with ArchiveClient(args.archive_url, None, attempts=3) as client:
-            return [({}, client.export())]
+            return [(None, client.export())]
 
     found = []
     for run_dir in args.run_dir:
         settings = load_settings(Path(run_dir))
         archive = archive_service(settings, Path(run_dir) / "archive.log")
         try:
-            with ArchiveClient(archive.start(), settings["token"], attempts=3) as client:
+            with ArchiveClient(archive.start(), settings.token, attempts=3) as client:
                 found.append((settings, client.export()))
         finally:
             archive.stop()
@@ -602,20 +603,14 @@ def _refinement_means(summary: dict[str, Any]) -> str:
     )
 
 
-def _run_entries(runs: list[tuple[dict[str, Any], dict[str, Any]]]) -> list[dict[str, Any]]:
+def _run_entries(runs: list[tuple[RunSettings | None, dict[str, Any]]]) -> list[dict[str, Any]]:
     """Table 1's entries: each run's own agent (a bare archive: each agent it holds but ablations)."""
 
     entries = []
     for settings, document in runs:
-        if settings:
+        if settings is not None:
             entries.append(
-                run_entry(
-                    Path(settings["run_dir"]).name,
-                    settings.get(AGENT_KEY) or CODESHARP,
-                    settings.get("preset", "-"),
-                    settings.get("seed", 0),
-                    document,
-                )
+                run_entry(settings.path.name, settings.agent or CODESHARP, settings.preset, settings.seed, document)
             )
             continue
         agents = dict.fromkeys(e.get("agent", CODESHARP) for e in document.get("evaluations", []))
@@ -626,7 +621,7 @@ def _run_entries(runs: list[tuple[dict[str, Any], dict[str, Any]]]) -> list[dict
 
 
 def write_report(
-    document: dict[str, Any], output: Path, runs: list[tuple[dict[str, Any], dict[str, Any]]] | None = None
+    document: dict[str, Any], output: Path, runs: list[tuple[RunSettings | None, dict[str, Any]]] | None = None
 ) -> dict[str, Any]:
     """Write report.md, report.json and the figures to ``output``; returns the data.
     ``document`` is the run reported on in full; ``runs`` ((settings, export) pairs, it
@@ -636,7 +631,7 @@ def write_report(
     matplotlib.use("Agg")
     output.mkdir(parents=True, exist_ok=True)
     data = report_data(document)
-    entries = _run_entries(runs or [({}, document)])
+    entries = _run_entries(runs or [(None, document)])
     data.update(runs=entries, table1=table1(entries), milestone_tables=milestone_tables(entries))
     data["relative_gain"] = relative_gain(data["table1"])
     figures = {}

@@ -24,6 +24,7 @@ from codesharp.cli_options import add_fm_options, add_json_option, add_preset_op
 from codesharp.clients.archive import AsyncArchiveClient
 from codesharp.config import ConfigError, config_dict
 from codesharp.logs import logger
+from codesharp.run_settings import FMSettings, RunSettings
 from codesharp.schemas.archive import RunCreate, RunStatus
 from codesharp_learner.embed import SkillEmbedder
 from codesharp_learner.training_log import TrainingLog
@@ -80,7 +81,7 @@ def _fail(message: str) -> int:
     return 2
 
 
-def _settings(args: argparse.Namespace) -> dict[str, Any]:
+def _settings(args: argparse.Namespace) -> RunSettings:
     """The run's settings: from the command line, or from run.json on --resume."""
     if args.resume_if_exists and not args.run_dir:
         raise ConfigError("--resume-if-exists needs --run-dir (the directory to continue or to start the run in)")
@@ -88,11 +89,13 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         if not is_run_dir(args.run_dir):
             raise ConfigError(f"--resume needs --run-dir of an earlier run (a directory with {RUN_FILE})")
         settings = load_settings(Path(args.run_dir))
-        if args.iterations:
-            settings["iterations"] = args.iterations
-        settings["ray_address"] = args.ray_address or settings.get("ray_address")
-        settings.setdefault("ray_token", secrets.token_hex(32))  # a run from before Ray tokens
-        return settings
+        return settings.model_copy(
+            update={
+                "iterations": args.iterations or settings.iterations,
+                "ray_address": args.ray_address or settings.ray_address,
+                "ray_token": settings.ray_token or secrets.token_hex(32),  # a run from before Ray tokens
+            }
+        )
     run_dir = Path(args.run_dir or Path("runs") / time.strftime("%Y%m%d-%H%M%S")).absolute()
     if is_run_dir(run_dir):
         raise ConfigError(f"{run_dir} holds a run already: add --resume to continue it, or pick another --run-dir")
@@ -100,26 +103,26 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError("--fm openai needs --fm-base-url URL and --fm-model NAME")
     if args.archive_url and args.db:
         raise ConfigError("--archive-url uses a running archive, whose database is its own: leave out --db")
-    return {
-        "run_dir": str(run_dir),
-        "preset": args.preset,
-        "config_file": str(Path(args.config).absolute()) if args.config else None,
-        "iterations": args.iterations,
-        "seed": args.seed,
-        "ray_address": args.ray_address,
-        "db": None if args.archive_url else args.db or f"sqlite:///{run_dir / 'archive.db'}",
-        "archive_url": args.archive_url.rstrip("/") if args.archive_url else None,
-        "fm": {
-            "backend": args.fm,
-            "base_url": args.fm_base_url,
-            "model": args.fm_model,
-            "seed": args.seed,
-            "proposer": args.offline_proposer,
-        },
-        "key": secrets.token_hex(32),
-        "token": external_token() if args.archive_url else secrets.token_hex(24),
-        "ray_token": secrets.token_hex(32),
-    }
+    return RunSettings(
+        run_dir=str(run_dir),
+        preset=args.preset,
+        config_file=str(Path(args.config).absolute()) if args.config else None,
+        iterations=args.iterations,
+        seed=args.seed,
+        ray_address=args.ray_address,
+        db=None if args.archive_url else args.db or f"sqlite:///{run_dir / 'archive.db'}",
+        archive_url=args.archive_url.rstrip("/") if args.archive_url else None,
+        fm=FMSettings(
+            backend=args.fm,
+            base_url=args.fm_base_url,
+            model=args.fm_model,
+            seed=args.seed,
+            proposer=args.offline_proposer,
+        ),
+        key=secrets.token_hex(32),
+        token=external_token() if args.archive_url else secrets.token_hex(24),
+        ray_token=secrets.token_hex(32),
+    )
 
 
 _log = logger("run")
@@ -188,12 +191,12 @@ def start_ray(address: str | None, keep: set[int], token_path: Path) -> tuple[st
     return (f"http://{url}" if url and not url.startswith("http") else url), reaper
 
 
-def write_ray_token(settings: dict[str, Any]) -> Path:
+def write_ray_token(settings: RunSettings) -> Path:
     """The run's Ray token file (0600, in the run directory)."""
-    path = Path(settings["run_dir"]) / "ray_token"
+    path = settings.path / "ray_token"
     path.touch(mode=0o600)
     path.chmod(0o600)
-    path.write_text(settings["ray_token"])
+    path.write_text(settings.ray_token)
     return path
 
 
@@ -264,13 +267,13 @@ def run_command(args: argparse.Namespace) -> int:
         config = run_config(settings)
     except ConfigError as error:
         return _fail(str(error))
-    run_dir = Path(settings["run_dir"])
+    run_dir = settings.path
     run_dir.mkdir(parents=True, exist_ok=True)
     archive = archive_service(settings, run_dir / "archive.log")
     try:
         url = archive.start()
-        if settings.get("ray_address"):
-            check_reachable(settings["ray_address"])
+        if settings.ray_address:
+            check_reachable(settings.ray_address)
     except ConfigError as error:
         archive.stop()
         return _fail(str(error))
@@ -280,7 +283,7 @@ def run_command(args: argparse.Namespace) -> int:
     reaper = None
     try:
         dashboard, reaper = start_ray(
-            settings.get("ray_address"),
+            settings.ray_address,
             keep={archive.process.pid} if archive.process else set(),
             token_path=write_ray_token(settings),
         )
@@ -294,13 +297,13 @@ def run_command(args: argparse.Namespace) -> int:
             "preset": config.preset,
             "iterations": config.loop.iterations,
             "env_step_budget": config.env_step_budget,
-            "fm": settings["fm"]["backend"],
+            "fm": settings.fm.backend,
         }
         if args.json:
             print(json.dumps(where), flush=True)
         else:
             print(
-                f"codesharp run ({config.preset} preset, {settings['fm']['backend']} FM, "
+                f"codesharp run ({config.preset} preset, {settings.fm.backend} FM, "
                 f"{config.env_step_budget:.3g} training steps) in {run_dir}\n"
                 f"  archive      {url}   (try: curl {url}/v1/skills)\n"
                 f"  page         {url}/ui/   (the skill DAG, code, proposals, scores; live)\n"
@@ -324,7 +327,7 @@ def run_command(args: argparse.Namespace) -> int:
         archive.stop()
 
 
-async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dict[str, Any]:
+async def _run(config, settings: RunSettings, url: str, as_json: bool) -> dict[str, Any]:
 
     # deferred: Ray loads only when the command runs
     from codesharp_orchestrator.loop import Orchestrator
@@ -333,15 +336,15 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
     from codesharp_orchestrator.topology import create_actors, first_iteration
 
     started = time.monotonic()
-    run_dir = settings["run_dir"]
+    run_dir = settings.run_dir
     actors = create_actors(config, settings, url)
     report = [lambda event: _log.warning("%s", json.dumps(event, default=str))]  # until the progress display
 
     def outage(error, waited_s: float) -> None:
         report[0]({"event": "archive_unavailable", "waited_s": round(waited_s, 1), "error": str(error)[:500]})
 
-    async with AsyncArchiveClient(url, settings["token"], **config.loop.archive_client(), on_outage=outage) as archive:
-        state = LoopState(config, actors, archive, SkillEmbedder(), key=settings["key"], seed=settings["seed"])
+    async with AsyncArchiveClient(url, settings.token, **config.loop.archive_client(), on_outage=outage) as archive:
+        state = LoopState(config, actors, archive, SkillEmbedder(), key=settings.key, seed=settings.seed)
         await seed_archive(state)
         size_before = len([k async for k in archive.iter_skills(limit=500)])
         first = await first_iteration(archive)
@@ -391,8 +394,8 @@ async def _run(config, settings: dict[str, Any], url: str, as_json: bool) -> dic
     }
 
 
-def _run_record(settings: dict[str, Any], config):
+def _run_record(settings: RunSettings, config):
     return RunCreate(
-        client_key=f"run/{Path(settings['run_dir']).name}/{time.time_ns()}",
-        config={"preset": config.preset, "fm": settings["fm"], "config": config_dict(config)},
+        client_key=f"run/{settings.path.name}/{time.time_ns()}",
+        config={"preset": config.preset, "fm": settings.fm.model_dump(), "config": config_dict(config)},
     )

@@ -3,8 +3,9 @@ settings, its sandbox key and archive token; mode 600), the configuration it nam
 archive service (the running one at ``archive_url``, or a process of its own over the
 directory's database).
 
-Three kinds of run write one: ``codesharp run`` (no ``agent``), a trained baseline (``agent``
-and its ``steps``) and a ReAct run (``agent`` ``react:<model>`` and what it plays)."""
+Three kinds of run write one (:class:`RunSettings`): ``codesharp run`` (no ``agent``), a
+trained baseline (``agent`` and its ``steps``) and a ReAct run (``agent`` ``react:<model>``
+and what it plays)."""
 
 import contextlib
 import json
@@ -15,15 +16,15 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+
+from pydantic import ValidationError
 
 from codesharp.clients.archive import TOKEN_ENV, ArchiveClient, ArchiveError
 from codesharp.config import ConfigError, RunConfig, load_config
 from codesharp.logs import logger
+from codesharp.run_settings import RunSettings
 
 RUN_FILE = "run.json"
-#: How baseline runs are marked in their run.json (``codesharp run``'s have no ``agent``).
-AGENT_KEY = "agent"
 
 _log = logger("run")
 
@@ -32,7 +33,7 @@ def is_run_dir(run_dir: str | Path | None) -> bool:
     return run_dir is not None and (Path(run_dir) / RUN_FILE).exists()
 
 
-def read_run_dir(run_dir: str | Path) -> dict[str, Any]:
+def read_run_dir(run_dir: str | Path) -> RunSettings:
     """The settings of the run in ``run_dir``; a ConfigError saying so when it holds none."""
     if not is_run_dir(run_dir):
         raise ConfigError(f"{run_dir} is not a run directory (no {RUN_FILE}); codesharp run makes one")
@@ -46,30 +47,34 @@ def external_token() -> str:
     return token
 
 
-def load_settings(run_dir: Path) -> dict[str, Any]:
+def load_settings(run_dir: Path) -> RunSettings:
     """A run's settings from its run.json; a run on a running archive (``archive_url``)
     takes that archive's token from the environment, where run.json never stores it."""
-    settings = json.loads((run_dir / RUN_FILE).read_text())
-    if settings.get("archive_url"):
-        settings["token"] = external_token()
+    try:
+        settings = RunSettings.model_validate_json((run_dir / RUN_FILE).read_text())
+    except ValidationError as error:
+        problems = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'the file'}: {e['msg']}" for e in error.errors()[:5])
+        raise ConfigError(f"{run_dir / RUN_FILE} is not a run's settings file ({problems})") from None
+    if settings.archive_url:
+        settings = settings.model_copy(update={"token": external_token()})
     return settings
 
 
-def run_config(settings: dict[str, Any]) -> RunConfig:
+def run_config(settings: RunSettings) -> RunConfig:
     """The configuration a ``codesharp run`` directory names: its preset, config file and iterations."""
-    overrides = {"loop": {"iterations": settings["iterations"]}} if settings.get("iterations") else None
-    return load_config(settings["preset"], settings.get("config_file"), overrides)
+    overrides = {"loop": {"iterations": settings.iterations}} if settings.iterations else None
+    return load_config(settings.preset, settings.config_file, overrides)
 
 
-def write_settings(settings: dict[str, Any]) -> None:
+def write_settings(settings: RunSettings) -> None:
     """Write run.json (mode 600, in a directory of mode 700); a running archive's token is not kept."""
-    path = Path(settings["run_dir"]) / RUN_FILE
+    path = settings.path / RUN_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
     path.parent.chmod(0o700)  # also on --resume: the directory holds the key, the token and the database
     path.touch(mode=0o600)
     path.chmod(0o600)
-    stored = {**settings, "token": None} if settings.get("archive_url") else settings  # not the run's to keep
-    path.write_text(json.dumps(stored, indent=2))
+    stored = settings.model_copy(update={"token": None}) if settings.archive_url else settings  # not the run's to keep
+    path.write_text(json.dumps(stored.model_dump(exclude_none=True), indent=2))
 
 
 class ExternalArchive:
@@ -100,10 +105,10 @@ class ExternalArchive:
         """Nothing to stop: the service is not the run's."""
 
 
-def archive_service(settings: dict[str, Any], log_path: Path):
+def archive_service(settings: RunSettings, log_path: Path):
     """The run's archive: the running service at ``archive_url``, or a process of its own."""
-    if settings.get("archive_url"):
-        return ExternalArchive(settings["archive_url"], settings["token"])
+    if settings.archive_url:
+        return ExternalArchive(settings.archive_url, settings.token)
     return ArchiveProcess(settings, log_path)
 
 
@@ -119,7 +124,7 @@ class ArchiveProcess:
 
     RESTARTS = 5
 
-    def __init__(self, settings: dict[str, Any], log_path: Path):
+    def __init__(self, settings: RunSettings, log_path: Path):
         self.settings, self.log_path = settings, log_path
         self.port_file = log_path.with_name("archive.port")
         self.port = 0  # until the first start has bound one
@@ -143,7 +148,7 @@ class ArchiveProcess:
                     "archive",
                     "serve",
                     "--db",
-                    self.settings["db"],
+                    self.settings.db,
                     "--host",
                     "127.0.0.1",
                     "--port",
@@ -152,7 +157,7 @@ class ArchiveProcess:
                     str(self.port_file),
                     "--exit-with-parent",
                 ],
-                env={**os.environ, TOKEN_ENV: self.settings["token"]},
+                env={**os.environ, TOKEN_ENV: self.settings.token},
                 stdout=log,
                 stderr=log,
                 start_new_session=True,
@@ -168,7 +173,7 @@ class ArchiveProcess:
             try:
                 if self.port_file.exists():
                     self.port = int(self.port_file.read_text())
-                    with ArchiveClient(self.url, self.settings["token"], attempts=1, timeout=2) as client:
+                    with ArchiveClient(self.url, self.settings.token, attempts=1, timeout=2) as client:
                         if client.ready().status == "ready":
                             return
             except (ArchiveError, ValueError):
@@ -210,10 +215,10 @@ class ArchiveProcess:
 
 
 @contextlib.contextmanager
-def served_archive(settings: dict[str, Any]) -> Iterator[str]:
+def served_archive(settings: RunSettings) -> Iterator[str]:
     """The run's archive served for the block (its URL); a ConfigError when it cannot start."""
 
-    archive = archive_service(settings, Path(settings["run_dir"]) / "archive.log")
+    archive = archive_service(settings, settings.path / "archive.log")
     try:
         yield archive.start()
     finally:

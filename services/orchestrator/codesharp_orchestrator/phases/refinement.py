@@ -73,10 +73,10 @@ async def compare_mutations(state: LoopState, t: int, plan: Refinement, measurin
     rates, counts, before = [None] * len(plan.variants), [None] * len(plan.variants), None
     if measuring is not None:
         measured = iter(await measuring)
-        before = next(measured)["rate"]
+        before = next(measured).rate
         results = [next(measured) if v is not None else None for v in plan.variants]
-        rates = [r["rate"] if r is not None else None for r in results]
-        counts = [(r["successes"], r["trials"]) if r is not None else None for r in results]
+        rates = [r.rate if r is not None else None for r in results]
+        counts = [(r.successes, r.trials) if r is not None else None for r in results]
     best = await _record_comparison(state, plan.records, plan.impls, rates, before)
     if best is None:
         return False

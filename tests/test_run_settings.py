@@ -126,3 +126,26 @@ def test_resume_if_exists_starts_a_run_once_and_then_continues_it(tmp_path):
         _settings(_run_args("--resume-if-exists"))
     with pytest.raises(ConfigError, match="holds a run already"):
         _settings(_run_args("--run-dir", str(run_dir)))
+
+
+def test_a_run_json_from_an_earlier_version_reads_with_the_defaults_it_implies(tmp_path):
+    """No proposer (the offline FM then proposed the library's skills), no Ray token, nulls
+    where a field did not apply, a key this version no longer knows: all read."""
+    from codesharp_orchestrator.commands.rundir import load_settings
+
+    old = {
+        "run_dir": str(tmp_path),
+        "preset": "demo",
+        "config_file": None,
+        "iterations": None,
+        "seed": 3,
+        "db": "sqlite:///x.db",
+        "fm": {"backend": "offline", "seed": 3},
+        "key": "k" * 64,
+        "token": "t" * 48,
+        "retired_setting": 1,
+    }
+    (tmp_path / RUN_FILE).write_text(json.dumps(old))
+    settings = load_settings(tmp_path)
+    assert settings.fm.proposer == "library" and settings.ray_token is None and settings.seed == 3
+    assert settings.agent is None and settings.path == tmp_path

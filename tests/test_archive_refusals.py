@@ -199,7 +199,9 @@ def test_a_refused_mutation_is_rejected_with_the_archives_reason(sqlite_url, cer
             add_seed(sync)
 
         async def measured():  # the zero-shot rates: the elite's, then the mutation's
-            return [{"rate": 0.1}, {"rate": 0.5, "successes": 5, "trials": 10}]
+            from codesharp_learner.evaluator import RateResult
+
+            return [RateResult.of(1, 10), RateResult.of(5, 10)]
 
         async def refused():
             async with AsyncArchiveClient(server.url, TOKEN, attempts=2) as archive:

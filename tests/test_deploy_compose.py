@@ -339,7 +339,7 @@ def test_a_deployed_run_keeps_no_archive_or_token_of_its_own(stack, compose_run)
     assert compose_run["code"] == 0
     run_dir = stack["runs"] / RUN_NAME
     assert not (run_dir / "archive.db").exists() and not (run_dir / "archive.port").exists()
-    assert json.loads((run_dir / "run.json").read_text())["token"] is None  # the service's token stays in the env
+    assert "token" not in json.loads((run_dir / "run.json").read_text())  # the service's token stays in the env
     assert (run_dir / "fm-cache.sqlite").exists()
     state = archive_state(stack["db"])
     assert state["iterations"] == [(1, "completed"), (2, "completed")]

@@ -183,3 +183,44 @@ def test_a_nonce_the_database_cannot_record_is_a_retryable_503(sqlite_url, monke
             headers={"Content-Type": "application/json", SIGNATURE_HEADER: signature(key, "POST", b"/v1/skills", body)},
         )
         assert retried.status_code == 201
+
+
+def test_a_signed_write_commits_with_its_nonce_in_one_transaction(db_url):
+    """Each signed write is one committed transaction holding its nonce; a signed request
+    that wrote nothing (a conflict) has its nonce recorded before its answer; either sent
+    again is refused as a replay and changes nothing."""
+    from sqlalchemy import event, func, select
+
+    from codesharp.localserver import ThreadedServer
+    from codesharp_archive.app import create_app
+    from codesharp_archive.models import SeenNonce, Skill
+    from codesharp_archive.settings import ArchiveSettings
+
+    app = create_app(ArchiveSettings(db=db_url, token=TOKEN))
+    commits: list[int] = []
+    event.listen(app.state.engine, "commit", lambda _connection: commits.append(1))
+    store, key = app.state.store, signing_key(TOKEN)
+
+    def counted(model) -> int:
+        return store.read(lambda session: session.scalar(select(func.count()).select_from(model)))
+
+    def signed(body: bytes) -> dict[str, str]:
+        return {"Content-Type": "application/json", SIGNATURE_HEADER: signature(key, "POST", b"/v1/skills", body)}
+
+    with ThreadedServer(app) as server, httpx.Client(base_url=server.url, timeout=30) as http:
+        body = skill("FindTree").model_dump_json().encode()
+        headers = signed(body)
+        before = len(commits)
+        assert http.post("/v1/skills", content=body, headers=headers).status_code == 201
+        assert len(commits) - before == 1 and counted(SeenNonce) == 1
+        replayed = http.post("/v1/skills", content=body, headers=headers)
+        assert replayed.status_code == 401 and "replayed request is refused" in replayed.json()["detail"]
+        assert replayed.headers["www-authenticate"] == "Bearer" and counted(Skill) == 1
+
+        body = skill("FindTree", code="class Skill:  # other code\n    pass\n").model_dump_json().encode()
+        headers = signed(body)
+        conflict = http.post("/v1/skills", content=body, headers=headers)
+        assert conflict.status_code == 409 and counted(SeenNonce) == 2  # recorded before the refusal was sent
+        again = http.post("/v1/skills", content=body, headers=headers)
+        assert again.status_code == 401 and "replayed request is refused" in again.json()["detail"]
+        assert counted(Skill) == 1 and counted(SeenNonce) == 2

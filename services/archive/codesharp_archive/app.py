@@ -16,7 +16,7 @@ from codesharp_archive.crud import common
 from codesharp_archive.crud.skill_page import RenderedSkills
 from codesharp_archive.db import make_engine
 from codesharp_archive.routes import records, skills, system
-from codesharp_archive.security import GuardMiddleware, NonceLedger
+from codesharp_archive.security import GuardMiddleware, NonceLedger, Replayed
 from codesharp_archive.settings import ArchiveSettings
 from codesharp_archive.store import Store
 
@@ -33,6 +33,10 @@ def _install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(common.ArchiveError)
     async def archive_error(_request: Request, exc: common.ArchiveError):
         return JSONResponse({"detail": exc.message}, status_code=exc.status_code)
+
+    @app.exception_handler(Replayed)
+    async def replayed(_request: Request, exc: Replayed):
+        return JSONResponse({"detail": exc.message}, status_code=401, headers={"WWW-Authenticate": "Bearer"})
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(_request: Request, exc: RequestValidationError):
@@ -67,7 +71,7 @@ def create_app(settings: ArchiveSettings) -> FastAPI:
     """The archive app for ``settings``. The database must already be migrated."""
 
     engine = make_engine(settings.db)
-    store = Store(engine)
+    store = Store(engine, nonces=NonceLedger(settings.signature_window_s))
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI):
@@ -99,7 +103,7 @@ def create_app(settings: ArchiveSettings) -> FastAPI:
         bearer=settings.bearer,
         max_body=settings.max_body_bytes,
         max_import_body=settings.max_import_bytes,
-        nonces=NonceLedger(store, settings.signature_window_s),
+        store=store,
     )
     _serve_page(app)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=settings.host_names())  # outermost: checked first

@@ -57,6 +57,7 @@ class UTCDateTime(TypeDecorator):
     cache_ok = True
 
     def process_result_value(self, value: datetime | None, dialect) -> datetime | None:
+        """The stored moment, given the UTC zone when the database kept none (SQLite)."""
         if value is None or value.tzinfo is not None:
             return value
         return value.replace(tzinfo=UTC)

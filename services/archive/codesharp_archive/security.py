@@ -5,19 +5,30 @@ token is refused before any route parses it, and an oversize body is refused bef
 buffered whole. A signed write (:mod:`codesharp.clients.signing`: what our own components
 send) is checked against its body, its timestamp and the nonces already seen
 (:class:`NonceLedger`); the bearer token is for people calling the API by hand.
+
+A signed write's nonce is recorded in the write's own transaction (:meth:`Store.write
+<codesharp_archive.store.Store.write>`, before the route's changes), so a write and the
+record that it happened commit together or not at all; a signed request that wrote nothing
+(refused, invalid) has its nonce recorded before its answer is sent.
 """
 
 import hmac
+import logging
 import time
+from contextvars import ContextVar
+from dataclasses import dataclass
 
 import anyio
 import orjson
 from sqlalchemy import delete
-from sqlalchemy.exc import IntegrityError, OperationalError
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from starlette.exceptions import HTTPException
 
 from codesharp.clients.signing import SIGNATURE_HEADER, WINDOW_S, WRITE_METHODS, SignatureError, signing_key, verify
+from codesharp_archive.crud.common import ArchiveError
 from codesharp_archive.models import SeenNonce
+
+_log = logging.getLogger(__name__)
 
 _SIGNATURE = SIGNATURE_HEADER.lower().encode("latin-1")
 
@@ -43,38 +54,71 @@ def authenticated_write(scope) -> bool:
 
 
 def token_matches(header: str | None, token: str) -> bool:
+    """Whether ``header`` (an Authorization header) is ``Bearer <token>``, compared in
+    constant time."""
     if not header or not header.startswith("Bearer "):
         return False
     return hmac.compare_digest(header[len("Bearer ") :].encode(), token.encode())
+
+
+REPLAYED = "this signed write was sent before (its nonce is used): a replayed request is refused"
+
+
+class Replayed(ArchiveError):
+    """A signed write whose nonce was recorded before (401)."""
+
+    status_code = 401
+
+
+@dataclass
+class PendingNonce:
+    """The nonce of the signed write being served, until a transaction records it."""
+
+    nonce: str
+    signed_at: int
+    recorded: bool = False
+
+
+PENDING_NONCE: ContextVar[PendingNonce | None] = ContextVar("codesharp_pending_nonce", default=None)
+"""The signed write this request is, set by the guard for the route's call (worker threads
+get a copy of the context, holding the same :class:`PendingNonce`)."""
 
 
 class NonceLedger:
     """The nonces of the signed writes whose timestamps are still inside the window, in the
     database (so every server process of one archive refuses a replay)."""
 
-    def __init__(self, store, window_s: float = WINDOW_S):
-        self.store, self.window_s = store, window_s
+    def __init__(self, window_s: float = WINDOW_S):
+        self.window_s = window_s
         self._writes = 0
 
-    async def first_use(self, nonce: str, signed_at: int) -> bool:
-        """Record ``nonce``; False when it was already recorded (a replayed request)."""
-        return await anyio.to_thread.run_sync(self._record, nonce, signed_at)
-
-    def _record(self, nonce: str, signed_at: int) -> bool:
-
+    def record(self, session, pending: PendingNonce) -> None:
+        """Add ``pending``'s nonce to the write transaction of ``session`` (now, before the
+        write's own changes); :class:`Replayed` when it is recorded already. Every 256th
+        call also forgets the nonces no valid signature can carry any more."""
         self._writes += 1
-        forget = self._writes % 256 == 1  # the nonces no valid signature can carry any more
-
-        def record(session) -> None:
-            if forget:
-                session.execute(delete(SeenNonce).where(SeenNonce.signed_at < time.time() - 2 * self.window_s))
-            session.add(SeenNonce(nonce=nonce, signed_at=signed_at))
-
+        if self._writes % 256 == 1:
+            session.execute(delete(SeenNonce).where(SeenNonce.signed_at < time.time() - 2 * self.window_s))
+        session.add(SeenNonce(nonce=pending.nonce, signed_at=pending.signed_at))
         try:
-            self.store.write(record)
+            session.flush()
         except IntegrityError:
-            return False
-        return True
+            raise Replayed(REPLAYED) from None
+
+    async def record_unwritten(self, store, pending: PendingNonce) -> None:
+        """Record the nonce of a signed request that wrote nothing (refused or invalid), so
+        it cannot be sent again either; a failure here is logged, the answer still sent."""
+        if pending.recorded:
+            return
+        token = PENDING_NONCE.set(pending)
+        try:
+            await anyio.to_thread.run_sync(store.write, lambda _session: None)
+        except Replayed:
+            pass
+        except SQLAlchemyError as error:
+            _log.warning("the nonce of a signed request that wrote nothing was not recorded: %s", error)
+        finally:
+            PENDING_NONCE.reset(token)
 
 
 def _no_sniffing(send):
@@ -93,13 +137,21 @@ class GuardMiddleware:
     """Checks every write's signature (or, by hand, the bearer token) and caps request bodies."""
 
     def __init__(
-        self, app, *, token: str | None, bearer: bool = False, max_body: int, max_import_body: int, nonces: NonceLedger
+        self,
+        app,
+        *,
+        token: str | None,
+        bearer: bool = False,
+        max_body: int,
+        max_import_body: int,
+        store,
     ):
         self.app = app
+        self.store = store
         self.token = token
         self.bearer = bearer
         self.key = signing_key(token) if token is not None else None
-        self.nonces = nonces
+        self.nonces: NonceLedger = store.nonces
         self.max_body = max_body
         self.max_import_body = max_import_body
 
@@ -111,7 +163,7 @@ class GuardMiddleware:
             return await _send_json(send, 400, "more than one Host header: send exactly one")
         if scope["method"] not in WRITE_METHODS:
             return await self._guard(scope, receive, send)
-        with self.nonces.store.writing():
+        with self.store.writing():
             return await self._guard(scope, receive, send)
 
     async def _guard(self, scope, receive, send):
@@ -139,18 +191,15 @@ class GuardMiddleware:
             )
         if declared is not None and (not declared.isdigit() or int(declared) > limit):
             return await _send_json(send, 413, f"request body over the limit of {limit} bytes")
+        pending = None
         if signed:
             body = await _whole_body(receive, limit)
             if body is None:
                 return await _send_json(send, 413, f"request body over the limit of {limit} bytes")
             try:
-                refused = await self._refused(scope, headers[_SIGNATURE].decode("latin-1"), body)
-            except OperationalError:  # the nonce could not be recorded: as the routes answer it
-                return await _send_json(
-                    send, 503, "the database is busy or unreachable; retry shortly", [(b"retry-after", b"1")]
-                )
-            if refused is not None:
-                return await _send_json(send, 401, refused, [(b"www-authenticate", b"Bearer")])
+                pending = self._verified(scope, headers[_SIGNATURE].decode("latin-1"), body)
+            except SignatureError as refused:
+                return await _send_json(send, 401, str(refused), [(b"www-authenticate", b"Bearer")])
             receive = _replaying(body, receive)
         if guarded:
             scope = {**scope, "extensions": {**(scope.get("extensions") or {}), _AUTHENTICATED: True}}
@@ -167,22 +216,35 @@ class GuardMiddleware:
                     raise HTTPException(413, f"request body over the limit of {limit} bytes")
             return message
 
-        await self.app(scope, limited_receive, send)
+        if pending is None:
+            return await self.app(scope, limited_receive, send)
+        answered = False
 
-    async def _refused(self, scope, header: str, body: bytes) -> str | None:
-        """Why the signed write is refused, or None."""
+        async def send_once_recorded(message):
+            # A request that wrote nothing has its nonce recorded before its answer leaves.
+            nonlocal answered
+            if message["type"] == "http.response.start":
+                answered = True
+                await self.nonces.record_unwritten(self.store, pending)
+            await send(message)
+
+        token = PENDING_NONCE.set(pending)
+        try:
+            await self.app(scope, limited_receive, send_once_recorded)
+        finally:
+            PENDING_NONCE.reset(token)
+            if not answered:
+                await self.nonces.record_unwritten(self.store, pending)
+
+    def _verified(self, scope, header: str, body: bytes) -> PendingNonce:
+        """The signed write's nonce, to be recorded with the write (a replay is refused
+        there, when its nonce is found recorded); SignatureError when the signature does
+        not hold."""
         target = scope.get("raw_path") or scope["path"].encode()
         if scope.get("query_string"):
             target += b"?" + scope["query_string"]
-        try:
-            signed_at, nonce = verify(
-                self.key, scope["method"], target, body, header, time.time(), self.nonces.window_s
-            )
-        except SignatureError as error:
-            return str(error)
-        if not await self.nonces.first_use(nonce, signed_at):
-            return "this signed write was sent before (its nonce is used): a replayed request is refused"
-        return None
+        signed_at, nonce = verify(self.key, scope["method"], target, body, header, time.time(), self.nonces.window_s)
+        return PendingNonce(nonce, signed_at)
 
 
 async def _whole_body(receive, limit: int) -> bytes | None:

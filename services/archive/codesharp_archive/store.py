@@ -23,6 +23,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from codesharp.lru import LRUCache
 from codesharp_archive.crud import common
 from codesharp_archive.db import WRITE_OPTION, make_sessionmaker
+from codesharp_archive.security import PENDING_NONCE, NonceLedger
 
 # How long the SQLite probe, which runs on the event loop, waits for a lock before the
 # revision is read the slow way (in a worker thread, with the full busy timeout).
@@ -36,8 +37,15 @@ CACHE_BYTES = 64 * 1024 * 1024
 class Store:
     """One transaction per read or write, and the revision-labelled cache of rendered reads."""
 
-    def __init__(self, engine: Engine, cache_entries: int = 512, cache_bytes: int = CACHE_BYTES):
+    def __init__(
+        self,
+        engine: Engine,
+        cache_entries: int = 512,
+        cache_bytes: int = CACHE_BYTES,
+        nonces: NonceLedger | None = None,
+    ):
         self.engine = engine
+        self.nonces = nonces or NonceLedger()
         self.factory: sessionmaker[Session] = make_sessionmaker(engine)
         self.revisions = RevisionProbe(engine, lambda: self.read(common.revision))
         self._cache = LRUCache(cache_entries, cache_bytes, lambda entry: len(entry[1]))
@@ -108,12 +116,20 @@ class Store:
             return fn(session, *args, **kwargs)
 
     def write(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
-        """Run ``fn`` in one write transaction: committed whole or rolled back whole."""
+        """Run ``fn`` in one write transaction: committed whole or rolled back whole, with
+        the nonce of the signed request it serves (:data:`PENDING_NONCE`, refused there
+        as a replay when it is recorded already)."""
+        pending = PENDING_NONCE.get()
+        pending = pending if pending is not None and not pending.recorded else None
         with self.factory() as session:
             session.connection(execution_options={WRITE_OPTION: True})
+            if pending is not None:
+                self.nonces.record(session, pending)
             result = fn(session, *args, **kwargs)
             session.commit()
-            return result
+        if pending is not None:
+            pending.recorded = True
+        return result
 
     @contextmanager
     def writing(self) -> Iterator[None]:

@@ -113,6 +113,8 @@ def keyset_page(
 
 
 def by_client_key(session: Session, model, key: str | None):
+    """The row of ``model`` written under client key ``key`` (the idempotency key of a
+    retried write); None when there is none or ``key`` is None."""
     if key is None:
         return None
     return session.scalar(select(model).where(model.client_key == key))

@@ -15,6 +15,8 @@ from codesharp_archive.models import (
 
 
 def create_fm_call(session: Session, data: s.FMCallCreate) -> tuple[s.FMCallPublic, bool]:
+    """Record one FM request and its answer. Returns (call, created): the one recorded
+    before under the same client key when this write is a retry."""
     bump_revision(session)
     if (existing := by_client_key(session, FMCall, data.client_key)) is not None:
         return s.FMCallPublic.model_validate(existing), False
@@ -25,6 +27,8 @@ def create_fm_call(session: Session, data: s.FMCallCreate) -> tuple[s.FMCallPubl
 
 
 def list_fm_calls(session: Session, *, role: str | None, cursor: str | None, limit: int) -> dict[str, Any]:
+    """One page of the recorded FM calls (of one role, if given), oldest first, with the
+    cursor of the next page."""
     query = select(FMCall)
     if role is not None:
         query = query.where(FMCall.role == role)

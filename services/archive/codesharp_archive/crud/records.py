@@ -22,6 +22,9 @@ def _without_time(entry: dict[str, Any]) -> dict[str, Any]:
 
 
 def create_proposal(session: Session, data: s.ProposalCreate) -> tuple[s.ProposalPublic, bool]:
+    """Record a proposal with its first status in its history. Returns (proposal, created):
+    the one recorded before under the same client key, unchanged, when this write is a
+    retry."""
     bump_revision(session)
     if (existing := by_client_key(session, Proposal, data.client_key)) is not None:
         return s.ProposalPublic.model_validate(existing), False
@@ -45,6 +48,9 @@ def create_proposal(session: Session, data: s.ProposalCreate) -> tuple[s.Proposa
 
 
 def update_proposal(session: Session, proposal_id: int, data: s.ProposalUpdate) -> s.ProposalPublic:
+    """Apply the fields ``data`` sets to proposal ``proposal_id`` (linking the accepted
+    skill by name); a new status joins its history unless it repeats the last entry (a
+    retried write). NotFound (404) for an unknown id."""
     bump_revision(session)
     proposal = session.get(Proposal, proposal_id)
     if proposal is None:
@@ -73,6 +79,8 @@ def list_proposals(
     limit: int,
     order: s.Order = s.Order.asc,
 ) -> dict[str, Any]:
+    """One page of proposals, filtered by status and iteration, in id order (``order``),
+    with the cursor of the next page."""
     query = select(Proposal)
     if status is not None:
         query = query.where(Proposal.status == status.value)
@@ -87,6 +95,9 @@ def list_proposals(
 
 
 def create_mutation(session: Session, data: s.MutationCreate) -> tuple[s.MutationPublic, bool]:
+    """Record a mutation of version ``data.parent_version`` of skill ``data.skill``. Returns
+    (mutation, created): the one recorded before under the same client key when this
+    write is a retry."""
     bump_revision(session)
     if (existing := by_client_key(session, Mutation, data.client_key)) is not None:
         return s.MutationPublic.model_validate(existing), False
@@ -106,6 +117,8 @@ def create_mutation(session: Session, data: s.MutationCreate) -> tuple[s.Mutatio
 
 
 def update_mutation(session: Session, mutation_id: int, data: s.MutationUpdate) -> s.MutationPublic:
+    """Apply the fields ``data`` sets to mutation ``mutation_id`` (its resulting version by
+    number, its verdict, its rates); NotFound (404) for an unknown id."""
     bump_revision(session)
     mutation = session.get(Mutation, mutation_id)
     if mutation is None:
@@ -122,6 +135,8 @@ def update_mutation(session: Session, mutation_id: int, data: s.MutationUpdate) 
 def list_mutations(
     session: Session, *, skill: str | None, iteration: int | None, cursor: str | None, limit: int
 ) -> dict[str, Any]:
+    """One page of mutations, filtered by skill name and iteration, oldest first, with the
+    cursor of the next page."""
     query = select(Mutation)
     if skill is not None:
         query = query.where(Mutation.skill_id == skill_by_name(session, skill).id)

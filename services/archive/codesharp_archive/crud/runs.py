@@ -39,6 +39,7 @@ def upsert_iteration(session: Session, data: s.IterationUpsert) -> tuple[s.Itera
 
 
 def list_iterations(session: Session, *, cursor: str | None, limit: int) -> dict[str, Any]:
+    """One page of the loop's iterations in number order, with the cursor of the next page."""
     return keyset_page(session, select(Iteration), Iteration.number, cursor, limit, s.IterationPublic.model_validate)
 
 
@@ -46,6 +47,8 @@ def list_iterations(session: Session, *, cursor: str | None, limit: int) -> dict
 
 
 def create_run(session: Session, data: s.RunCreate) -> tuple[s.RunPublic, bool]:
+    """Record a run (status running). Returns (run, created): the one recorded before under
+    the same client key when this write is a retry."""
     bump_revision(session)
     if (existing := by_client_key(session, Run, data.client_key)) is not None:
         return s.RunPublic.model_validate(existing), False
@@ -56,6 +59,7 @@ def create_run(session: Session, data: s.RunCreate) -> tuple[s.RunPublic, bool]:
 
 
 def update_run(session: Session, run_id: int, data: s.RunUpdate) -> s.RunPublic:
+    """Set run ``run_id``'s status; NotFound (404) for an unknown id."""
     bump_revision(session)
     run = session.get(Run, run_id)
     if run is None:
@@ -67,10 +71,13 @@ def update_run(session: Session, run_id: int, data: s.RunUpdate) -> s.RunPublic:
 
 
 def list_runs(session: Session) -> list[s.RunPublic]:
+    """Every recorded run, oldest first."""
     return [s.RunPublic.model_validate(r) for r in session.scalars(select(Run).order_by(Run.id))]
 
 
 def create_checkpoint(session: Session, data: s.CheckpointCreate) -> tuple[s.CheckpointPublic, bool]:
+    """Record a learner checkpoint. Returns (checkpoint, created): the one recorded before
+    at the same step and location when this write is a retry."""
     bump_revision(session)
     existing = session.scalar(
         select(Checkpoint).where(Checkpoint.step == data.step, Checkpoint.location == data.location)
@@ -84,10 +91,13 @@ def create_checkpoint(session: Session, data: s.CheckpointCreate) -> tuple[s.Che
 
 
 def list_checkpoints(session: Session, *, cursor: str | None, limit: int) -> dict[str, Any]:
+    """One page of the recorded checkpoints, oldest first, with the cursor of the next page."""
     return keyset_page(session, select(Checkpoint), Checkpoint.id, cursor, limit, s.CheckpointPublic.model_validate)
 
 
 def latest_checkpoint(session: Session) -> s.CheckpointPublic:
+    """The checkpoint at the highest step (the last recorded among equals); NotFound (404)
+    before the first."""
     checkpoint = session.scalar(select(Checkpoint).order_by(Checkpoint.step.desc(), Checkpoint.id.desc()))
     if checkpoint is None:
         raise NotFound("no checkpoint recorded yet")

@@ -39,6 +39,7 @@ from codesharp_archive.models import (
 
 
 def skill_by_name(session: Session, name: str) -> Skill:
+    """The skill called ``name``; NotFound (404) when the archive has none."""
     skill = session.scalar(select(Skill).where(Skill.name == name))
     if skill is None:
         raise NotFound(f"no skill named {name!r}; GET /v1/skills lists the archive")
@@ -46,6 +47,7 @@ def skill_by_name(session: Session, name: str) -> Skill:
 
 
 def version_by_number(session: Session, skill: Skill, number: int) -> SkillVersion:
+    """Version ``number`` of ``skill``; NotFound (404) when it has no such version."""
     version = session.scalar(
         select(SkillVersion).where(SkillVersion.skill_id == skill.id, SkillVersion.number == number)
     )
@@ -60,6 +62,7 @@ def skill_public(session: Session, skill: Skill, artifacts: bool = False) -> s.S
 
 
 def version_public(session: Session, version: SkillVersion, artifacts: bool = False) -> s.VersionPublic:
+    """``version`` as the API answers it; with ``artifacts``, its sandbox artifact too."""
     return _answer(session, s.VersionPublic, version, version, artifacts)
 
 
@@ -95,10 +98,14 @@ def listed_skill_query(artifacts: bool = False, **filters: Any):
 
 
 def get_skill(session: Session, name: str, artifacts: bool = False) -> s.SkillPublic:
+    """The skill called ``name`` with its elite version (and the elite's artifact, if
+    asked)."""
     return skill_public(session, skill_by_name(session, name), artifacts)
 
 
 def list_versions(session: Session, name: str, artifacts: bool = False) -> list[s.VersionPublic]:
+    """Every version of the skill called ``name``, oldest first (with their artifacts, if
+    asked)."""
     skill = skill_by_name(session, name)
     query = select(SkillVersion).where(SkillVersion.skill_id == skill.id).order_by(SkillVersion.number)
     if artifacts:
@@ -166,6 +173,10 @@ def new_version(
     number: int,
     parent: SkillVersion | None,
 ) -> SkillVersion:
+    """A version of ``skill`` built from ``data``, numbered ``number``, derived from
+    ``parent`` (None for a first version), with its conditions pointing at
+    ``prerequisites`` (one per condition, in order) and pseudo-code rendered when
+    ``data`` brings none. Added to the session, not elite."""
     pseudo = data.pseudo_code or render_pseudocode(
         skill.name, data.success_condition, data.conditions, data.assigned_reward
     )
@@ -202,6 +213,8 @@ def _check_links(session: Session, data: s.VersionCreate) -> None:
 
 
 def make_elite(session: Session, skill: Skill, version: SkillVersion) -> None:
+    """Make ``version`` the elite of ``skill``, the only one (the previous elite loses the
+    mark first, as the one-elite index requires)."""
     session.execute(
         update(SkillVersion).where(SkillVersion.skill_id == skill.id, SkillVersion.is_elite).values(is_elite=False)
     )
@@ -322,6 +335,8 @@ def add_version(session: Session, name: str, data: s.VersionCreate) -> tuple[s.V
 
 
 def set_elite(session: Session, name: str, number: int) -> s.SkillPublic:
+    """Make version ``number`` of the skill called ``name`` its elite (refused if its
+    prerequisites would close a cycle now); the skill as it then stands."""
     bump_revision(session)
     skill = skill_by_name(session, name)
     version = version_by_number(session, skill, number)
@@ -403,6 +418,8 @@ def record_success_rates(session: Session, rates: Iterable[s.SuccessRateIn]) -> 
 
 
 def list_success_rates(session: Session, name: str, *, cursor: str | None, limit: int) -> dict[str, Any]:
+    """One page (``limit`` rows after ``cursor``) of the success-rate observations of the
+    skill called ``name``, oldest first, with the cursor of the next page."""
     skill = skill_by_name(session, name)
     query = select(SuccessRate).where(SuccessRate.skill_id == skill.id)
     return keyset_page(session, query, SuccessRate.id, cursor, limit, s.SuccessRatePublic.model_validate)
@@ -412,6 +429,7 @@ def list_success_rates(session: Session, name: str, *, cursor: str | None, limit
 
 
 def store_embedding(session: Session, skill: Skill, data: s.EmbeddingIn) -> None:
+    """Set ``skill``'s text embedding to ``data`` (added or replaced), without committing."""
     packed = SkillEmbedding.pack(data.vector)
     row = session.get(SkillEmbedding, skill.id)
     if row is None:
@@ -421,6 +439,7 @@ def store_embedding(session: Session, skill: Skill, data: s.EmbeddingIn) -> None
 
 
 def put_embedding(session: Session, name: str, data: s.EmbeddingIn) -> s.EmbeddingPublic:
+    """Set the text embedding of the skill called ``name``; the stored embedding."""
     bump_revision(session)
     skill = skill_by_name(session, name)
     store_embedding(session, skill, data)
@@ -429,6 +448,7 @@ def put_embedding(session: Session, name: str, data: s.EmbeddingIn) -> s.Embeddi
 
 
 def get_embedding(session: Session, name: str) -> s.EmbeddingPublic:
+    """The text embedding of the skill called ``name``; NotFound (404) when none was stored."""
     skill = skill_by_name(session, name)
     row = session.get(SkillEmbedding, skill.id)
     if row is None:

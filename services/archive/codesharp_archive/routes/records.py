@@ -32,6 +32,8 @@ def list_proposals(
 
 @router.post("/proposals", response_model=s.ProposalPublic, status_code=201, dependencies=Writer, tags=["proposals"])
 def create_proposal(store: StoreDep, response: Response, body: s.ProposalCreate):
+    """Record a skill proposal (201); a retry under the same ``client_key`` answers 200 with
+    the proposal recorded first."""
     return created(response, *store.write(record_rows.create_proposal, body))
 
 
@@ -55,16 +57,21 @@ def list_mutations(
 
 @router.post("/mutations", response_model=s.MutationPublic, status_code=201, dependencies=Writer, tags=["mutations"])
 def create_mutation(store: StoreDep, response: Response, body: s.MutationCreate):
+    """Record a mutation of a skill version (201); a retry under the same ``client_key``
+    answers 200 with the mutation recorded first."""
     return created(response, *store.write(record_rows.create_mutation, body))
 
 
 @router.patch("/mutations/{mutation_id}", response_model=s.MutationPublic, dependencies=Writer, tags=["mutations"])
 def update_mutation(store: StoreDep, mutation_id: RecordId, body: s.MutationUpdate):
+    """Set a mutation's outcome: its new version, its zero-shot rates, whether it was
+    accepted."""
     return store.write(record_rows.update_mutation, mutation_id, body)
 
 
 @router.get("/iterations", response_model=s.Page[s.IterationPublic], tags=["iterations"])
 def list_iterations(store: StoreDep, cursor: Cursor = None, limit: Limit = DEFAULT_LIMIT):
+    """The loop's iterations in number order, each with its phase and status."""
     return store.read(run_rows.list_iterations, cursor=cursor, limit=limit)
 
 
@@ -81,31 +88,40 @@ def list_fm_calls(
     cursor: Cursor = None,
     limit: Limit = DEFAULT_LIMIT,
 ):
+    """Every recorded FM request and answer, oldest first; filter by role (proposer,
+    implementor, judge, mutator, planner)."""
     return store.read(fm_rows.list_fm_calls, role=role, cursor=cursor, limit=limit)
 
 
 @router.post("/fm-calls", response_model=s.FMCallPublic, status_code=201, dependencies=Writer, tags=["fm-calls"])
 def create_fm_call(store: StoreDep, response: Response, body: s.FMCallCreate):
+    """Record an FM request and its answer (201); a retry under the same ``client_key``
+    answers 200 with the call recorded first."""
     return created(response, *store.write(fm_rows.create_fm_call, body))
 
 
 @router.get("/runs", response_model=list[s.RunPublic], tags=["runs"])
 def list_runs(store: StoreDep):
+    """Every run recorded in this archive, oldest first, with its configuration and status."""
     return store.read(run_rows.list_runs)
 
 
 @router.post("/runs", response_model=s.RunPublic, status_code=201, dependencies=Writer, tags=["runs"])
 def create_run(store: StoreDep, response: Response, body: s.RunCreate):
+    """Record a run and its configuration (201); a retry under the same ``client_key``
+    answers 200 with the run recorded first."""
     return created(response, *store.write(run_rows.create_run, body))
 
 
 @router.patch("/runs/{run_id}", response_model=s.RunPublic, dependencies=Writer, tags=["runs"])
 def update_run(store: StoreDep, response: Response, run_id: RecordId, body: s.RunUpdate):
+    """Set a run's status (running, completed, failed)."""
     return store.write(run_rows.update_run, run_id, body)
 
 
 @router.get("/checkpoints", response_model=s.Page[s.CheckpointPublic], tags=["checkpoints"])
 def list_checkpoints(store: StoreDep, cursor: Cursor = None, limit: Limit = DEFAULT_LIMIT):
+    """The learner's recorded checkpoints, oldest first."""
     return store.read(run_rows.list_checkpoints, cursor=cursor, limit=limit)
 
 
@@ -116,6 +132,7 @@ def list_checkpoints(store: StoreDep, cursor: Cursor = None, limit: Limit = DEFA
     responses={404: {"description": "No checkpoint yet"}},
 )
 def latest_checkpoint(store: StoreDep):
+    """The checkpoint at the highest learner step; 404 before the first."""
     return store.read(run_rows.latest_checkpoint)
 
 
@@ -123,6 +140,8 @@ def latest_checkpoint(store: StoreDep):
     "/checkpoints", response_model=s.CheckpointPublic, status_code=201, dependencies=Writer, tags=["checkpoints"]
 )
 def create_checkpoint(store: StoreDep, response: Response, body: s.CheckpointCreate):
+    """Record a learner checkpoint (201); the same step and location again answers 200 with
+    the one recorded first."""
     return created(response, *store.write(run_rows.create_checkpoint, body))
 
 
@@ -146,6 +165,8 @@ def list_evaluations(
     "/evaluations", response_model=ev.EvaluationPublic, status_code=201, dependencies=Writer, tags=["evaluations"]
 )
 def create_evaluation(store: StoreDep, response: Response, body: ev.EvaluationCreate):
+    """Record a benchmark evaluation (201); a retry under the same ``client_key`` answers
+    200 with the evaluation recorded first."""
     return created(response, *store.write(run_rows.create_evaluation, body))
 
 
@@ -163,4 +184,6 @@ def list_analyses(
 
 @router.post("/analyses", response_model=ev.AnalysisPublic, status_code=201, dependencies=Writer, tags=["analyses"])
 def create_analysis(store: StoreDep, response: Response, body: ev.AnalysisCreate):
+    """Record an analysis of a run (201); a retry under the same ``client_key`` answers 200
+    with the analysis recorded first."""
     return created(response, *store.write(run_rows.create_analysis, body))

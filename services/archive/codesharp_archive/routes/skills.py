@@ -63,6 +63,8 @@ def create_skill(request: Request, store: StoreDep, response: Response, body: s.
 
 @router.get("/skills/{name}", response_model=s.SkillPublic, responses=NOT_FOUND)
 def get_skill(store: StoreDep, response: Response, name: Name, artifacts: Artifacts = False):
+    """One skill with its elite version; ``artifacts=true`` adds the elite's sandbox
+    artifact."""
     return store.read(skill_rows.get_skill, name, artifacts)
 
 
@@ -119,6 +121,7 @@ def put_embedding(store: StoreDep, name: Name, body: s.EmbeddingIn):
 
 @router.get("/skills/{name}/embedding", response_model=s.EmbeddingPublic, responses=NOT_FOUND)
 def get_embedding(store: StoreDep, name: Name):
+    """The stored text embedding of the skill's name; 404 before one is stored."""
     return store.read(skill_rows.get_embedding, name)
 
 

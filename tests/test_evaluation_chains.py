@@ -11,7 +11,8 @@ from codesharp.evaluation.chains import chain_targets, on_the_way, stand_in
 from codesharp.fm.context import context_from_specs
 from codesharp.fm.offline import OfflineBackend
 from codesharp.fm.roles import Roles
-from codesharp.sharp.library import SEEDS, library_by_name
+from codesharp.sharp.library import NEAR_TABLE, SEEDS, library_by_name
+from codesharp.sharp.skill import ConditionSpec, SkillSpec
 from codesharp_orchestrator.benchmark_evaluation import evaluation_record, plan_solver, solver_targets
 
 LIBRARY = library_by_name()
@@ -79,7 +80,14 @@ def test_the_planner_writes_the_partial_chain_and_the_record_names_each_target(s
 
 
 def test_solver_targets_read_the_condition_that_tests_each_milestone():
-    code = LIBRARY["CraftWoodPickaxe"].to_code(9, {"MineWood": 3, "PlaceCraftingTable": 4})
+    solver = SkillSpec(
+        "WoodThenTable",
+        "Crafting",
+        "A wood first, then a table.",
+        "cur.inventory.pickaxe >= 1",
+        (ConditionSpec("cur.inventory.wood >= 1", "MineWood"), ConditionSpec(NEAR_TABLE, "PlaceCraftingTable")),
+    )
+    code = solver.to_code(9, {"MineWood": 3, "PlaceCraftingTable": 4})
     milestones = [
         Milestone("wood", "", "x", "cur.inventory.wood >= 1"),
         WOOD_PICKAXE,

@@ -195,3 +195,30 @@ def test_rewards_that_break_their_promise_count_as_zero_and_are_flagged():
     assert invalid == [[False, False, True, True], [False, True, False, False]]
     assert reward == [[0.0, 0.0, 0.0, 0.0], [1.0, 0.0, 1.0, 1.0]]
     assert success == [[False, False, False, False], [True, False, True, True]]
+
+
+@pytest.mark.parametrize("tool", ["CraftWoodPickaxe", "CraftWoodSword"])
+def test_a_wooden_tool_gathers_the_wood_for_table_and_tool_before_placing_the_table(tool):
+    """On real states beside a tree: the table is placed only with 3 wood in hand (2 for it,
+    1 for the tool), and at the table the tool is crafted with the wood left over."""
+    from craftax.craftax.constants import BlockType
+    from sharp_states import clear_around, put_block
+
+    from codesharp.sharp.library import library_by_name
+
+    chain = [library_by_name()[n] for n in ("FindTree", "MineWood", "PlaceCraftingTable", tool)]
+    sources = library_sources(chain)
+    program = compile_trusted([(i, spec.name, code) for i, spec, code in sources])
+    slot = {spec.name: i for i, spec, _ in sources}
+    by_tree = put_block(clear_around(reset_state(2)), 1, 0, BlockType.TREE.value)
+    at_table = put_block(by_tree, 0, 1, BlockType.CRAFTING_TABLE.value)
+
+    def active(state, wood: int) -> str:
+        state = state.replace(inventory=state.inventory.replace(wood=jnp.int32(wood)))
+        batched = jax.tree.map(lambda leaf: jnp.asarray(leaf)[None], state)
+        conds = jax.jit(program.evaluate)(batched, batched).conds[0]
+        found, _ = program.active(conds, jnp.int32(slot[tool]), program.tables())
+        return program.names[int(found)]
+
+    assert [active(by_tree, wood) for wood in (0, 1, 2, 3)] == ["MineWood"] * 3 + ["PlaceCraftingTable"]
+    assert [active(at_table, wood) for wood in (0, 1)] == ["MineWood", tool]

@@ -34,6 +34,18 @@ NEAR_FURNACE = "is_near_block(cur, BlockType.FURNACE.value, 1)"
 LIT = "(cur.light_map[cur.player_level, cur.player_position[0], cur.player_position[1]] >= 0.5)"
 DARK = "(cur.light_map[cur.player_level, cur.player_position[0], cur.player_position[1]] < 0.5)"
 DOWN_LADDER_CLOSE = "exists_local_object(cur, ItemType.LADDER_DOWN.value, radius=1, check_items=True)"
+# A table costs 2 wood and a wooden tool 1: the wood for both is mined before the table is
+# placed, so the tool is crafted where the table stands. (Asking only for 1 wood first, the
+# agent places the table with 2 and has none left for the tool. The demo agent trained 150
+# updates on FindTree -> MineWood -> PlaceCraftingTable -> CraftWoodPickaxe, seeds 0-2,
+# crafted in 1, 0 and 0 of 64 fresh worlds of 300 steps that way, against 13, 1 and 0 with
+# the wood gathered first: docs/benchmarks.md.)
+WOOD_FOR_TABLE_AND_TOOL = f"({NEAR_TABLE}) | (cur.inventory.wood >= 3)"
+WOODEN_TOOL = (
+    ConditionSpec(WOOD_FOR_TABLE_AND_TOOL, "MineWood"),
+    ConditionSpec(NEAR_TABLE, "PlaceCraftingTable"),
+    ConditionSpec("cur.inventory.wood >= 1", "MineWood"),
+)
 
 SEEDS: tuple[SkillSpec, ...] = (
     SkillSpec("FindTree", NAV, "Explore until a tree is within 2 blocks.", "is_near_block(cur, BlockType.TREE.value)"),
@@ -86,14 +98,14 @@ LIBRARY: tuple[SkillSpec, ...] = SEEDS + (
         CRAFT,
         "Craft a wooden pickaxe at a table.",
         "cur.inventory.pickaxe >= 1",
-        (_c("cur.inventory.wood >= 1", "MineWood"), _c(NEAR_TABLE, "PlaceCraftingTable")),
+        WOODEN_TOOL,
     ),
     SkillSpec(
         "CraftWoodSword",
         CRAFT,
         "Craft a wooden sword at a table.",
         "cur.inventory.sword >= 1",
-        (_c("cur.inventory.wood >= 1", "MineWood"), _c(NEAR_TABLE, "PlaceCraftingTable")),
+        WOODEN_TOOL,
     ),
     SkillSpec(
         "MineStone",

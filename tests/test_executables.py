@@ -13,7 +13,7 @@ import pytest
 
 from codesharp import executables
 from codesharp.executables import ExecutableStore, package_source_digest
-from codesharp.jax_cache import CompileLog
+from codesharp.jax_cache import Compilation, CompileLog
 from codesharp_learner.programs import _Compiled
 
 TRACES = []
@@ -52,8 +52,8 @@ def test_a_second_program_of_the_same_identity_loads_without_tracing(store):
     again = _Compiled(program(), identity="demo-v1")(x, scale)
     assert TRACES == [(6,)]  # not traced again
     events = log.drain()
-    assert [e for e in events if e["program"] == "jit(scaled_cumsum)"] == [
-        {"program": "jit(scaled_cumsum)", "seconds": events[0]["seconds"], "cache_hit": True, "stored_executable": True}
+    assert [e for e in events if e.program == "jit(scaled_cumsum)"] == [
+        Compilation("jit(scaled_cumsum)", events[0].seconds, cache_hit=True, stored_executable=True, cache_hits=1)
     ]
     assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(again), strict=True))
 
@@ -129,7 +129,7 @@ def test_another_process_loads_what_this_one_stored(store):
         log = CompileLog.watch()
         result = _Compiled(t.program(), identity="across")(jnp.arange(9.0), jnp.float32(0.5))
         assert t.TRACES == [], t.TRACES
-        assert any(e["stored_executable"] for e in log.drain())
+        assert any(e.stored_executable for e in log.drain())
         print(np.asarray(result[0]).tolist(), float(result[1]))
     """)
     done = subprocess.run(
@@ -176,7 +176,7 @@ def test_what_the_compilation_cache_served_is_stored_from_its_entry_and_runs_in_
         log.drain()
         monkeypatch.setattr(CompileLog, "SMALL_S", 0.0)  # this program's own event, however quick its load
         served = _Compiled(sorted_noise(), identity="served")(x, key)  # the same HLO: a cache hit
-        assert any(e["program"] == "jit(noisy_sort)" and e["cache_hit"] for e in log.drain())
+        assert any(e.program == "jit(noisy_sort)" and e.cache_hit for e in log.drain())
     finally:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", previous)
     assert len(stored_files(store)) == 2
@@ -191,7 +191,7 @@ def test_what_the_compilation_cache_served_is_stored_from_its_entry_and_runs_in_
         import test_executables as t
         log = CompileLog.watch()
         total, best = _Compiled(t.sorted_noise(), identity="served")(jnp.arange({size}.0), jax.random.PRNGKey(1))
-        assert [e["stored_executable"] for e in log.drain() if e["program"] == "jit(noisy_sort)"] == [True]
+        assert [e.stored_executable for e in log.drain() if e.program == "jit(noisy_sort)"] == [True]
         print(float(np.asarray(total).sum()), int(best))
     """)
     done = subprocess.run(
@@ -208,15 +208,18 @@ def test_quick_compiles_are_summed_and_stored_programs_listed():
     log._append("jit(mul)", 0.05, hit=False, stored=False)
     log._append("jit(act)", 0.03, hit=True, stored=True)
     log._append("jit(learn)", 3.0, hit=False, stored=False)
-    assert [e["program"] for e in log.drain()] == ["jit(act)", "jit(learn)", "(small)"]
+    assert [e.program for e in log.drain()] == ["jit(act)", "jit(learn)", "(small)"]
     log._append("jit(add)", 0.01, hit=True, stored=False)
     log._append("jit(mul)", 0.05, hit=False, stored=False)
     (small,) = log.drain()
-    assert small == {
-        "program": "(small)",
-        "count": 2,
-        "cache_hit": False,
-        "stored_executable": False,
-        "cache_hits": 1,
-        "seconds": 0.06,
-    }
+    assert small == Compilation("(small)", 0.06, cache_hit=False, stored_executable=False, count=2, cache_hits=1)
+
+
+def test_an_iterations_totals_count_the_archive_program_only_when_compiled():
+    from codesharp_orchestrator.phases.state import ARCHIVE_PROGRAM, CompileTotals
+
+    totals = CompileTotals()
+    totals.add(Compilation(ARCHIVE_PROGRAM, 4.25, cache_hit=False, stored_executable=False))
+    totals.add(Compilation(ARCHIVE_PROGRAM, 0.5, cache_hit=True, stored_executable=True, cache_hits=1))
+    totals.add(Compilation("(small)", 0.125, cache_hit=False, stored_executable=False, count=9, cache_hits=3))
+    assert totals.event() == {"seconds": 4.875, "archive_programs": 1}

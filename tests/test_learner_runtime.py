@@ -236,9 +236,9 @@ def test_training_runs_exactly_the_updates_asked_and_checkpoints_on_its_multiple
 def test_non_finite_rewards_are_zeroed_counted_and_reported(tmp_path):
     """A reward that turns NaN in training (past what the sandbox saw) counts as 0, is
     counted per skill and reported; PPO stays finite."""
+    from codesharp.learner_reports import BrokenReward
     from codesharp.sharp.certified import certify_trusted
     from codesharp.sharp.library import library_by_name
-    from codesharp.training_summary import BrokenReward
     from codesharp_learner.learner import Learner
 
     code = (

@@ -166,6 +166,13 @@ def test_the_demo_run_grows_the_archive_and_answers_rest_while_running(killed_an
     assert totals and all(e["archive_programs"] <= 1 for e in totals), totals
     assert finished["compile_s_total"] > 0 and set(finished["compile_s"]) == set(finished["archive_programs"])
     assert {"compile/seconds", "compile/archive_programs"} <= tensorboard_tags(run_dir / "tensorboard" / "loop")
+    # Where each iteration's time went: a times event per trained iteration, the run's totals.
+    times = [e for e in everything if e["event"] == "times"]
+    assert times and all(e["training"] > 0 and e["fm_and_sandbox"] > 0 and "learner_idle" in e for e in times)
+    assert any(e.get("learnability", 0) > 0 for e in times)  # iteration 1's (the resumed run's candidates were decided)
+    assert {"training", "fm_and_sandbox", "archive_calls"} <= set(finished["time_s"])
+    assert set(finished["time_s_by_iteration"]) and finished["time_s"]["training"] > 0
+    assert {"time/training", "time_total/training"} <= tensorboard_tags(run_dir / "tensorboard" / "loop")
 
 
 def test_the_run_listens_on_loopback_only_and_its_ray_wants_the_token(killed_and_resumed):

@@ -129,7 +129,7 @@ def test_zero_shot_on_the_shared_program_matches_the_separate_programs(setup):
     log.drain()
     loaded = ProgramCache(config, KEY).get(layout)
     assert shared == [r.rate for r in zero_shot(config, loaded, agent, [elite, variant], seed=9)]
-    assert any(e["program"] == "jit(evaluate_step)" and e["stored_executable"] for e in log.drain())
+    assert any(e.program == "jit(evaluate_step)" and e.stored_executable for e in log.drain())
     separate = [_separate_zero_shot(config, archive, v, agent, seed=9) for v in (elite, variant)]
     for ours, theirs in zip(shared, separate, strict=True):
         spread = math.sqrt(max(0.05, (ours + theirs) / 2 * (1 - (ours + theirs) / 2)) * 2 / EPISODES)

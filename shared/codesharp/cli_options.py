@@ -17,6 +17,8 @@ def add_preset_option(
     default: str | None = "demo",
     help: str = "configuration preset: paper (Tables 6-8) or demo (laptop scale)",
 ) -> None:
+    """``--preset`` (paper or demo) on ``parser``, with ``default`` and ``help`` for
+    commands that read it differently."""
     parser.add_argument("--preset", choices=tuple(PRESETS), default=default, help=help)
 
 

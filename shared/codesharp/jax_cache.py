@@ -1,7 +1,9 @@
 """The settings every JAX process of ours starts with: the persistent XLA compilation
 cache (kept outside any checkout) and XLA's CPU threading."""
 
+import dataclasses
 import os
+from dataclasses import dataclass
 
 from codesharp.executables import enable_store
 
@@ -57,6 +59,28 @@ def add_compile_cache_option(parser) -> None:
     )
 
 
+@dataclass(frozen=True)
+class Compilation:
+    """One XLA compilation of a process: the program's name, its wall seconds, whether the
+    persistent cache served it and whether it was loaded from the executable store (a hit
+    that skipped tracing). :meth:`CompileLog.drain`'s ``(small)`` entry sums ``count`` quick
+    ones, ``cache_hits`` of them served by the cache."""
+
+    program: str
+    seconds: float
+    cache_hit: bool
+    stored_executable: bool
+    count: int = 1
+    cache_hits: int = 0
+
+    def event(self) -> dict:
+        """The compilation as a JSON progress event's fields."""
+        return dataclasses.asdict(self)
+
+
+SMALL_PROGRAMS = "(small)"
+
+
 class CompileLog:
     """Every XLA compilation of this process (program name, wall seconds, whether the
     persistent cache served it), from JAX's monitoring events, and every program loaded
@@ -71,7 +95,7 @@ class CompileLog:
         from jax import monitoring
 
         self._lock = threading.Lock()
-        self._events: list[dict] = []
+        self._events: list[Compilation] = []
         self._hit = threading.local()
         monitoring.register_event_listener(self._on_event)
         monitoring.register_event_duration_secs_listener(self._on_duration)
@@ -95,9 +119,7 @@ class CompileLog:
 
     def _append(self, program: str, seconds: float, hit: bool, stored: bool) -> None:
         with self._lock:
-            self._events.append(
-                {"program": program, "seconds": round(seconds, 3), "cache_hit": hit, "stored_executable": stored}
-            )
+            self._events.append(Compilation(program, round(seconds, 3), hit, stored, cache_hits=int(hit)))
 
     @classmethod
     def record_stored(cls, program: str, seconds: float) -> None:
@@ -107,23 +129,16 @@ class CompileLog:
 
     SMALL_S = 0.2
 
-    def drain(self) -> list[dict]:
+    def drain(self) -> list[Compilation]:
         """Compilations since the last call: each of at least ``SMALL_S`` seconds and each
-        program from the executable store, then one ``(small)`` entry summing the rest (the
-        eager operations' tiny programs; ``cache_hits``: how many of them the cache served)."""
+        program from the executable store, then one :data:`SMALL_PROGRAMS` entry summing the
+        rest (the eager operations' tiny programs)."""
         with self._lock:
             events, self._events = self._events, []
-        large = [e for e in events if e["seconds"] >= self.SMALL_S or e["stored_executable"]]
-        small = [e for e in events if e not in large]
+        large = [e for e in events if e.seconds >= self.SMALL_S or e.stored_executable]
+        small = [e for e in events if e.seconds < self.SMALL_S and not e.stored_executable]
         if small:
-            large.append(
-                {
-                    "program": "(small)",
-                    "count": len(small),
-                    "cache_hit": False,
-                    "stored_executable": False,
-                    "cache_hits": sum(e["cache_hit"] for e in small),
-                    "seconds": round(sum(e["seconds"] for e in small), 3),
-                }
-            )
+            seconds = round(sum(e.seconds for e in small), 3)
+            hits = sum(e.cache_hit for e in small)
+            large.append(Compilation(SMALL_PROGRAMS, seconds, False, False, count=len(small), cache_hits=hits))
         return large

@@ -29,6 +29,7 @@ class LRUCache:
         return self._bytes
 
     def get(self, key: Hashable) -> Any | None:
+        """The value stored under ``key`` (now the most recently used), or None."""
         with self._lock:
             found = self._items.get(key)
             if found is None:
@@ -37,6 +38,8 @@ class LRUCache:
             return found[0]
 
     def put(self, key: Hashable, value: Any) -> None:
+        """Store ``value`` under ``key``, evicting the least recently used entries beyond
+        the bounds; a value larger than the byte bound alone is not kept."""
         size = self._size(value) if self._max_bytes is not None else 0
         with self._lock:
             if (old := self._items.pop(key, None)) is not None:

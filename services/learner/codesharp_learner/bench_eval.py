@@ -47,6 +47,10 @@ def _solver(benchmark, specs, key: str):
 
 
 def measure(preset: str, name: str, episodes: int, max_steps: int, repeats: int, compile_cache: bool = False) -> dict:
+    """The evaluation benchmark's figures for benchmark ``name`` on ``preset``'s agent:
+    ``episodes`` episodes of at most ``max_steps`` steps, steps per second the fastest of
+    ``repeats`` after compiling (``compile_cache``: through the persistent cache), with
+    the compile times."""
     import jax
     import numpy as np
     from craftax.craftax_env import make_craftax_env_from_name

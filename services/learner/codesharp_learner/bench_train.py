@@ -116,6 +116,10 @@ def _compiled(fn, *args, cached: bool = True):
 
 
 def measure(preset: str, envs: int, repeats: int, compile_cache: bool = False) -> dict:
+    """The training benchmark's figures for ``preset`` at ``envs`` environments: environment
+    steps per second alone, in the scanned rollout, in the learner's host loop and in
+    full training updates, the fastest of ``repeats`` after compiling (``compile_cache``:
+    through the persistent cache), with the compile times."""
     import dataclasses
 
     import jax

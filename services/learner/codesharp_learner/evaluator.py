@@ -56,10 +56,12 @@ class RateResult:
 
     @classmethod
     def of(cls, successes: int, trials: int) -> "RateResult":
+        """The rate of ``successes`` in ``trials`` with its Wilson interval."""
         return cls(int(successes), int(trials), *wilson_interval(int(successes), int(trials)))
 
     @property
     def rate(self) -> float:
+        """successes / trials (0 without trials)."""
         return self.successes / self.trials if self.trials else 0.0
 
     def as_dict(self) -> dict[str, float]:

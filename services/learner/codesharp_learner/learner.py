@@ -19,9 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from codesharp.config import RunConfig, config_dict
+from codesharp.learner_reports import BrokenReward, Farming, TrainingSummary
 from codesharp.schemas.archive import CheckpointCreate, Learnability, SuccessRateIn
 from codesharp.sharp.certified import CertifiedSkill, with_stand_ins
-from codesharp.training_summary import BrokenReward, Farming, TrainingSummary
 from codesharp_learner.checkpoint import Checkpoints
 from codesharp_learner.evaluator import AgentSnapshot, RateResult, covering, learnability, zero_shot
 from codesharp_learner.hotswap import seed_counts, swap_archive

@@ -44,6 +44,10 @@ def attention_mask(memory_valid: jax.Array, starts: jax.Array, window: int) -> j
 
 
 def distances(memory: int, steps: int) -> jax.Array:
+    """The relative distance of each of ``steps`` new positions to every position of
+    ``memory`` remembered steps and the new ones (0 for the future, clipped at
+    ``memory``): the index of Transformer-XL's relative position embedding, shape (steps,
+    memory + steps)."""
     query_pos = memory + jnp.arange(steps)
     return jnp.clip(query_pos[:, None] - jnp.arange(memory + steps)[None, :], 0, memory)
 

@@ -157,6 +157,8 @@ def policy_step(net: ActorCritic, params, inputs, rings: Rings, starts, key):
 
 
 def success_rates(state: TrainState, ppo: PPOConfig) -> jax.Array:
+    """Each archive slot's success rate ρ: its counted successes over attempts, pulled
+    toward ``ppo.rho_prior`` with the weight of ``ppo.rho_prior_weight`` attempts."""
     return (state.rho_successes + ppo.rho_prior_weight * ppo.rho_prior) / (state.rho_attempts + ppo.rho_prior_weight)
 
 

@@ -29,6 +29,8 @@ class TrainingLog:
             self.wandb = wandb.init(project=wandb_project, name=run_name or None, dir=str(self.directory), reinit=True)
 
     def scalars(self, step: int, values: Mapping[str, float]) -> None:
+        """Write ``values`` (tag -> number) at environment step ``step`` to TensorBoard and,
+        when configured, to Weights & Biases."""
         if self.writer is not None:
             for name, value in values.items():
                 self.writer.add_scalar(name, float(value), step)

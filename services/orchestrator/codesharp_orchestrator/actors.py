@@ -15,8 +15,9 @@ All restart on failure (``max_restarts=-1``). Methods are idempotent or pure giv
 arguments, so Ray may retry them (``max_task_retries``).
 """
 
+import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import ray
 
@@ -24,16 +25,17 @@ from codesharp.clients.archive import ArchiveClient, AsyncArchiveClient
 from codesharp.config import LoopConfig, RunConfig
 from codesharp.evaluation.benchmarks import BENCHMARKS
 from codesharp.fm.client import ChatClient, ResponseCache, RoleSettings, archive_recorder
-from codesharp.fm.context import ArchiveContext
+from codesharp.fm.context import ArchiveContext, ArchiveSkill
 from codesharp.fm.envdesc import environment_description
 from codesharp.fm.offline import OfflineBackend
-from codesharp.fm.roles import OpenAIBackend, Roles
-from codesharp.jax_cache import CompileLog, enable_persistent_cache
+from codesharp.fm.roles import Implementation, JudgeOutcome, MutationOutcome, OpenAIBackend, ProposalOutcome, Roles
+from codesharp.jax_cache import Compilation, CompileLog, enable_persistent_cache
+from codesharp.learner_reports import EvaluationView, LearnerStatus, TrainingSummary
 from codesharp.logs import configure
 from codesharp.run_settings import FMSettings
 from codesharp.schemas.archive import Learnability
+from codesharp.schemas.fm import MutationParsed, ProposalParsed
 from codesharp.sharp.check_result import CheckResult
-from codesharp.training_summary import TrainingSummary
 from codesharp_orchestrator.benchmark_evaluation import plan_solver
 
 if TYPE_CHECKING:  # the learner's modules load in the actors' processes, where they run
@@ -82,7 +84,7 @@ class FMActor:
         self.archive = AsyncArchiveClient(archive_url, token, **loop.archive_client())
         backend = fm_backend(fm, run_dir, archive_recorder(self.archive))
         self.roles = Roles(backend, environment_description(), repairs=loop.repairs, judge_keep=loop.judge_keep)
-        self.sandbox = None
+        self.sandbox, self.checking_s = None, 0.0
         if sandbox_workers:
             # deferred: JAX and Craftax, only for an implementor with sandbox workers
             from codesharp_sandbox.pool import SandboxPool
@@ -93,29 +95,55 @@ class FMActor:
         graph = prerequisite_graph(context)
 
         async def check(code: str) -> CheckResult:
-            return await self.sandbox.check(code, graph)
+            started = time.monotonic()
+            try:
+                return await self.sandbox.check(code, graph)
+            finally:
+                self.checking_s += time.monotonic() - started
 
         return check
 
-    async def propose(self, context, categories, iteration):
+    def sandbox_seconds(self) -> float:
+        """Wall seconds this actor's sandbox checks took since the last call (concurrent
+        checks each count whole)."""
+        taken, self.checking_s = self.checking_s, 0.0
+        return round(taken, 3)
+
+    async def propose(self, context: ArchiveContext, categories: list[str], iteration: int) -> list[ProposalOutcome]:
+        """One proposal per category (:meth:`Roles.propose`)."""
         return await self.roles.propose(context, categories, iteration)
 
-    async def implement(self, proposal, index, context, iteration, slot):
+    async def implement(
+        self, proposal: ProposalParsed, index: int, context: ArchiveContext, iteration: int, slot: str
+    ) -> Implementation:
+        """The code of ``proposal`` as skill ``index``, unchecked (:meth:`Roles.implement`)."""
         return await self.roles.implement(proposal, index, context, iteration, slot)
 
-    async def precheck(self, implementation, context):
+    async def precheck(self, implementation: Implementation, context: ArchiveContext) -> Implementation:
+        """``implementation`` with the sandbox's verdict on it as written, for the judge."""
         return await self.roles.precheck(implementation, self._check(context))
 
-    async def repair(self, implementation, context):
+    async def repair(self, implementation: Implementation, context: ArchiveContext) -> Implementation:
+        """``implementation`` checked and repaired until the sandbox accepts it or the
+        repair budget is spent (:meth:`Roles.repair`)."""
         return await self.roles.repair(implementation, self._check(context))
 
-    async def judge(self, candidates, context, iteration):
+    async def judge(self, candidates: list, context: ArchiveContext, iteration: int) -> JudgeOutcome:
+        """The candidates ((proposal, implementation) pairs) to keep (:meth:`Roles.judge`)."""
         return await self.roles.judge(candidates, context, iteration)
 
-    async def mutate(self, parent, heuristics, context, failed, iteration):
+    async def mutate(
+        self, parent: ArchiveSkill, heuristics: list[str], context: ArchiveContext, failed: list[str], iteration: int
+    ) -> list[MutationOutcome]:
+        """One mutation of ``parent`` per heuristic, told the mutations that failed before
+        (:meth:`Roles.mutate`)."""
         return await self.roles.mutate(parent, heuristics, context, failed, iteration)
 
-    async def implement_mutation(self, mutation, parent, context, iteration, slot):
+    async def implement_mutation(
+        self, mutation: MutationParsed, parent: ArchiveSkill, context: ArchiveContext, iteration: int, slot: str
+    ) -> Implementation:
+        """The code of ``mutation``, repaired until the sandbox accepts it
+        (:meth:`Roles.implement_mutation`)."""
         return await self.roles.implement_mutation(
             mutation, parent, context, iteration, slot, check=self._check(context)
         )
@@ -156,12 +184,17 @@ class EvaluatorActor:
         self.programs = ProgramCache(config, key)
 
     def prepare(self, like, layout) -> None:
+        """Compile the training and measuring programs of ``layout`` for agents shaped like
+        the snapshot ``like``, so the iteration's learnability tests start at once."""
         # deferred: JAX and Flax, only in the evaluator actor's process
         from codesharp_learner.evaluator import prepare
 
         prepare(self.config, self.programs.get(layout), like)
 
     def learnability(self, agent, layout, candidates, seed: int) -> list[Learnability]:
+        """The learnability test of each of ``candidates`` (certified versions) against the
+        snapshot ``agent``, on a layout that holds both (``layout`` when it does), from
+        the worlds of ``seed`` (:func:`codesharp_learner.evaluator.learnability`)."""
         # deferred: JAX and Flax, only in the evaluator actor's process
         from codesharp_learner.evaluator import covering, learnability
 
@@ -175,7 +208,7 @@ class EvaluatorActor:
 
         return run_benchmark(self.config, self.key, agent, solver, solver_goal, BENCHMARKS[benchmark], seed)
 
-    def compile_events(self) -> list[dict[str, Any]]:
+    def compile_events(self) -> list[Compilation]:
         """The compilations of this process since the last call."""
         return self.compiles.drain()
 
@@ -194,22 +227,25 @@ class LearnerActor:
         self.learner = Learner(config, run_dir, key, seed)
         self.archive = ArchiveClient(archive_url, token, **config.loop.archive_client())
         self.restored = self.learner.restore()
-        self.progress: dict[str, Any] = {}
+        self.last_training: TrainingSummary | None = None
 
-    def status(self) -> dict[str, Any]:
-        return {
-            "restored_from": self.restored,
-            "restore_problems": self.learner.restore_problems,
-            "updates": self.learner.updates,
-            "env_steps": self.learner.env_steps,
-            "skills": [s.name for s in self.learner.skills],
-            **self.progress,
-        }
+    def status(self) -> LearnerStatus:
+        """Where the learner stands; during an epoch, its last progress report."""
+        return LearnerStatus(
+            restored_from=self.restored,
+            restore_problems=tuple(self.learner.restore_problems),
+            updates=self.learner.updates,
+            env_steps=self.learner.env_steps,
+            skills=tuple(s.name for s in self.learner.skills),
+            last_training=self.last_training,
+        )
 
     def set_archive(self, skills, goals, layout=None, measured=None) -> bool:
+        """Train on ``skills`` with text embeddings ``goals`` from now on
+        (:meth:`Learner.set_archive`); whether anything changed."""
         return self.learner.set_archive(skills, goals, layout, measured)
 
-    def compile_events(self) -> list[dict[str, Any]]:
+    def compile_events(self) -> list[Compilation]:
         """The compilations of this process since the last call."""
         return self.compiles.drain()
 
@@ -220,16 +256,17 @@ class LearnerActor:
         return self.learner.zero_shot(versions, seed, layout)
 
     def snapshot(self):
+        """The current agent (parameters and archive) for evaluations, an AgentSnapshot."""
         return self.learner.snapshot()
 
-    def evaluation_view(self) -> dict[str, Any]:
+    def evaluation_view(self) -> EvaluationView:
         """What a benchmark evaluation of the current agent needs besides its snapshot."""
-        return {
-            "skills": self.learner.skills,
-            "rho": self.learner.success_rates(),
-            "updates": self.learner.updates,
-            "env_steps": self.learner.env_steps,
-        }
+        return EvaluationView(
+            skills=self.learner.skills,
+            rho=self.learner.success_rates(),
+            updates=self.learner.updates,
+            env_steps=self.learner.env_steps,
+        )
 
     def epoch_end(self, episodes: int) -> int:
         """The update count at which an epoch of ``episodes`` episodes per environment,
@@ -241,7 +278,7 @@ class LearnerActor:
         checkpoint inside the epoch, only what is left of it), then ρ to the archive and a
         checkpoint (:meth:`~codesharp_learner.learner.Learner.train_epoch`)."""
 
-        def note(summary):
-            self.progress = summary.event()
+        def note(summary: TrainingSummary) -> None:
+            self.last_training = summary
 
         return self.learner.train_epoch(until, iteration, self.archive, progress=note)

@@ -63,6 +63,9 @@ class ArchiveHistory:
         }
 
     def first_version(self, skill: dict, runnable: bool = True) -> int | None:
+        """The lowest version number of ``skill`` (an exported skill with its versions) that
+        is not quarantined and, when ``runnable``, carries its artifact; None when there
+        is none."""
         usable = self._usable(skill, runnable)
         return min(usable) if usable else None
 
@@ -128,6 +131,8 @@ class ArchiveHistory:
 
 
 def certified(skill: dict, number: int) -> CertifiedSkill:
+    """Version ``number`` of ``skill`` (an exported skill with its versions) as a
+    CertifiedSkill."""
     version = next(v for v in skill["versions"] if v["number"] == number)
     return CertifiedSkill(
         skill["index"], skill["name"], version["code"], version["certificate"], version["artifact"], number

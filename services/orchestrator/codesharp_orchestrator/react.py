@@ -168,6 +168,8 @@ def observe(state, rendering: str) -> str:
 
 
 def system_prompt(benchmark: Benchmark, rendering: str = "craftax") -> str:
+    """The ReAct agent's system prompt for ``benchmark``: its milestones, the action names,
+    and how the observation (``rendering``: craftax or compact) places cells."""
     return render(
         "react.txt", benchmark=benchmark.planner_text(), actions=", ".join(ACTION_NAMES), offsets=_OFFSETS[rendering]
     )
@@ -217,6 +219,9 @@ class ReactAgent:
     rendering: str = "craftax"
 
     async def episode(self, benchmark: Benchmark, world, key, slot: str) -> EpisodeLog:
+        """Play one episode of ``benchmark`` from ``world`` (``key``: the environment's
+        randomness), one FM call per step recorded under ``slot``; when each milestone
+        was reached and how the answers went."""
         reset, step = _game(self.min_health)
         flags_of = jax.jit(milestone_flags(benchmark))
         progress = start_progress(1, len(benchmark.milestones))

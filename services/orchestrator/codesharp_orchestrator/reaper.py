@@ -17,6 +17,8 @@ GRACE_S = 5.0
 
 
 def watch(processes: list[psutil.Process], poll_s: float = 1.0) -> int:
+    """Wait until this process's parent is gone (polling every ``poll_s``), then, after a
+    grace period, kill ``processes``; how many were killed."""
     parent = os.getppid()
     while os.getppid() == parent:
         time.sleep(poll_s)

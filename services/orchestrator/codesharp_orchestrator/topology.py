@@ -43,6 +43,8 @@ def _on_gpus(actor, cpus: float, gpus: float):
 
 
 def create_actors(config: RunConfig, settings: RunSettings, url: str) -> Actors:
+    """Start the run's Ray actors (FM roles, learner, evaluators) and its sandbox pool, with
+    the resources ``config`` gives each, against the archive served at ``url``."""
     import ray
 
     # deferred: the sandbox pool imports JAX and Craftax

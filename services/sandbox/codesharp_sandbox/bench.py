@@ -25,6 +25,10 @@ def register(subparsers) -> None:
 
 
 def measure(workers: int, checks: int, ray_address: str | None = None) -> dict:
+    """The sandbox benchmark's figures: ``checks`` library skills checked through a pool of
+    ``workers`` warm workers (on the Ray cluster at ``ray_address``, or a local one): checks
+    per minute (per core too), median check and total times, the pool's warm-up time and
+    each worker's memory."""
     import ray
 
     # deferred: the sandbox pool imports JAX and Craftax

@@ -55,6 +55,8 @@ class SandboxWorker:
         return self.runner.wait_standby()
 
     def check(self, code: str, archive: dict[int, list[int]] | None = None) -> CheckResult:
+        """The sandbox's verdict on ``code`` (a CheckResult), its prerequisites checked
+        against ``archive`` (skill index -> prerequisite indices)."""
         return self.runner.check(code, archive)
 
     def memory_mb(self) -> dict[str, float]:

@@ -250,6 +250,8 @@ def _death_reason(returncode: int | None) -> str:
 
 
 def rejection(stage: str, error: str, source: str, **extra: Any) -> dict[str, Any]:
+    """A check's result that refuses ``source`` at ``stage`` with ``error`` (and any
+    ``extra`` fields), as the isolated child reports it."""
     result: dict[str, Any] = {
         "ok": False,
         "stage": stage,

@@ -129,6 +129,31 @@ class _Patience:
         return min(OUTAGE_PAUSE_S, self.patience_s - waited)
 
 
+@dataclass
+class CallTimes:
+    """What a client's calls took since :meth:`drain` was last called: reads and writes
+    counted apart, with the wall seconds of each kind (concurrent calls each count whole)."""
+
+    reads: int = 0
+    writes: int = 0
+    read_s: float = 0.0
+    write_s: float = 0.0
+
+    def add(self, method: str, seconds: float) -> None:
+        """Count one call of HTTP ``method`` (GET: a read, any other: a write) that took
+        ``seconds``."""
+        if method == "GET":
+            self.reads, self.read_s = self.reads + 1, self.read_s + seconds
+        else:
+            self.writes, self.write_s = self.writes + 1, self.write_s + seconds
+
+    def drain(self) -> "CallTimes":
+        """The times so far (this object reset)."""
+        taken = CallTimes(self.reads, self.writes, round(self.read_s, 3), round(self.write_s, 3))
+        self.reads, self.writes, self.read_s, self.write_s = 0, 0, 0.0, 0.0
+        return taken
+
+
 def _with_key(model: BaseModel) -> BaseModel:
     if getattr(model, "client_key", "set") is None:
         return model.model_copy(update={"client_key": uuid.uuid4().hex})
@@ -145,7 +170,10 @@ _runs = TypeAdapter(list[s.RunPublic])
 
 
 class _Endpoints:
-    """The archive's REST API as methods; subclasses decide how a :class:`Call` runs."""
+    """The archive's REST API as methods; subclasses decide how a :class:`Call` runs
+    (each kept in :attr:`times`)."""
+
+    times: CallTimes
 
     def _run(self, call: Call[Any]) -> Any:  # pragma: no cover - overridden
         raise TypeError("use ArchiveClient or AsyncArchiveClient")
@@ -392,6 +420,7 @@ class ArchiveClient(_Endpoints):
         )
         self._retry = _retry_kwargs(attempts, max_wait)
         self._patience = _Patience(patience_s, on_outage)
+        self.times = CallTimes()
 
     def _send(self, call: Call[Any]) -> httpx.Response:
         response = self._http.request(call.method, call.path, params=call.params, json=call.json_body())
@@ -401,11 +430,14 @@ class ArchiveClient(_Endpoints):
 
     def _run(self, call: Call[Any]) -> Any:
         started = time.monotonic()
-        while True:
-            try:
-                return call.parse(Retrying(**self._retry)(self._send, call))
-            except (httpx.TransportError, _RetryableStatus) as exc:
-                time.sleep(self._patience.pause(_unavailable(call, exc), started))
+        try:
+            while True:
+                try:
+                    return call.parse(Retrying(**self._retry)(self._send, call))
+                except (httpx.TransportError, _RetryableStatus) as exc:
+                    time.sleep(self._patience.pause(_unavailable(call, exc), started))
+        finally:
+            self.times.add(call.method, time.monotonic() - started)
 
     @staticmethod
     def _follow(list_page, filters: dict[str, Any]) -> Iterator[Any]:
@@ -449,6 +481,7 @@ class AsyncArchiveClient(_Endpoints):
         )
         self._retry = _retry_kwargs(attempts, max_wait)
         self._patience = _Patience(patience_s, on_outage)
+        self.times = CallTimes()
 
     async def _send(self, call: Call[Any]) -> httpx.Response:
         response = await self._http.request(call.method, call.path, params=call.params, json=call.json_body())
@@ -458,11 +491,14 @@ class AsyncArchiveClient(_Endpoints):
 
     async def _run(self, call: Call[Any]) -> Any:
         started = time.monotonic()
-        while True:
-            try:
-                return call.parse(await AsyncRetrying(**self._retry)(self._send, call))
-            except (httpx.TransportError, _RetryableStatus) as exc:
-                await asyncio.sleep(self._patience.pause(_unavailable(call, exc), started))
+        try:
+            while True:
+                try:
+                    return call.parse(await AsyncRetrying(**self._retry)(self._send, call))
+                except (httpx.TransportError, _RetryableStatus) as exc:
+                    await asyncio.sleep(self._patience.pause(_unavailable(call, exc), started))
+        finally:
+            self.times.add(call.method, time.monotonic() - started)
 
     @staticmethod
     async def _follow(list_page, filters: dict[str, Any]) -> AsyncIterator[Any]:

@@ -46,6 +46,9 @@ KINDS = (ACCOMPLISHMENT, EVENT, MOVE)
 
 @dataclass(frozen=True)
 class Milestone:
+    """One milestone of a benchmark: how it is detected in a transition, what a solver tests
+    for it, and how it is counted."""
+
     name: str
     description: str
     predicate: str
@@ -58,11 +61,14 @@ class Milestone:
 
     @property
     def latches(self) -> bool:
+        """Whether the milestone counts from its first occurrence on (an accomplishment)."""
         return self.kind == ACCOMPLISHMENT
 
 
 @dataclass(frozen=True)
 class Benchmark:
+    """A benchmark (paper §3.2): its scenario for the planner and its ordered milestones."""
+
     name: str
     description: str
     """What the planner reads: the scenario in our words, from the paper's Appendix B."""
@@ -74,6 +80,7 @@ class Benchmark:
 
     @property
     def latches(self) -> tuple[bool, ...]:
+        """Per milestone, whether it latches (see :attr:`Milestone.latches`)."""
         return tuple(m.latches for m in self.milestones)
 
     @property

@@ -28,6 +28,9 @@ _ENUMS = ("BlockType", "ItemType", "MobType", "PassiveMobType", "MeleeMobType", 
 
 @dataclass(frozen=True)
 class Features:
+    """What a success condition or milestone state reads: the subjects (items, blocks,
+    levels, intrinsics) and their details, for matching one against the other."""
+
     subjects: frozenset[str]
     details: frozenset[str]
     floors: frozenset[str] = frozenset()
@@ -181,6 +184,8 @@ def match_score(milestone, success_condition: str) -> float:
 
 @dataclass(frozen=True)
 class Coverage:
+    """The archive skill that best achieves a benchmark milestone, with its match score."""
+
     milestone: str
     skill: str | None
     """The archive skill that best achieves it, or None (uncovered)."""

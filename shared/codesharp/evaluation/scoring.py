@@ -83,6 +83,9 @@ def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float
 
 @dataclass(frozen=True)
 class MilestoneResult:
+    """How often a milestone was reached over ``episodes`` (in order, as the scorer counts),
+    with the rate's 95 % Wilson interval."""
+
     name: str
     successes: int
     episodes: int
@@ -93,11 +96,15 @@ class MilestoneResult:
     """Mean step at which the episodes that reached it did (None: none did)."""
 
     def as_dict(self) -> dict:
+        """The result as JSON fields."""
         return asdict(self)
 
 
 @dataclass(frozen=True)
 class BenchmarkResult:
+    """One agent's evaluation on a benchmark: its score, each milestone's result and when
+    each episode reached each milestone."""
+
     benchmark: str
     episodes: int
     max_steps: int

@@ -99,6 +99,10 @@ async def _run(url: str, proposals: int, implementations: int) -> dict:
 
 
 def measure(latency: float, proposals: int, implementations: int) -> dict:
+    """The FM client benchmark's figures against a fake OpenAI server answering after
+    ``latency`` seconds: ``proposals`` proposals and ``implementations`` implementations
+    asked concurrently: the calls made and answers parsed, the wall time, the slowest call
+    and their ratio (near 1 when the calls overlap)."""
     fake = FakeFM(responder=_answers(latency))
     with ThreadedServer(fake.app()) as server:
         result = asyncio.run(_run(server.url + "/v1", proposals, implementations))

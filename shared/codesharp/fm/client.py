@@ -53,6 +53,9 @@ class RoleSettings:
 
 @dataclass
 class Completion:
+    """One FM answer: its content and reasoning text, the model that gave it, tokens in and
+    out, its latency and whether the response cache served it."""
+
     content: str
     reasoning: str
     model: str
@@ -81,10 +84,12 @@ class TokenBudget:
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def check(self) -> None:
+        """Raise BudgetExhausted once the budget is spent."""
         if self.limit is not None and self.spent >= self.limit:
             raise BudgetExhausted(f"the token budget of {self.limit} is spent ({self.spent} used); raise it to go on")
 
     def add(self, tokens: int) -> None:
+        """Count ``tokens`` as spent (thread-safe)."""
         with self._lock:
             self.spent += tokens
 
@@ -104,16 +109,21 @@ class ResponseCache:
         return db
 
     def get(self, key: str) -> dict | None:
+        """The answer stored under ``key``, or None."""
         with self._connect() as db:
             row = db.execute("SELECT value FROM answers WHERE key = ?", (key,)).fetchone()
         return json.loads(row[0]) if row else None
 
     def put(self, key: str, value: dict) -> None:
+        """Store ``value`` as the answer under ``key`` (replacing one stored before)."""
         with self._connect() as db:
             db.execute("INSERT OR REPLACE INTO answers VALUES (?, ?)", (key, json.dumps(value)))
 
 
 def request_key(params: dict[str, Any], slot: str) -> str:
+    """The response cache's key of a request: a hash of its parameters and its ``slot``
+    (where in the run it is asked), so a replayed run gets the same answer at the same
+    place."""
     return hashlib.sha256(json.dumps({**params, "slot": slot}, sort_keys=True).encode()).hexdigest()
 
 

@@ -118,23 +118,30 @@ def _scoped(level: int | None, condition: str) -> str:
 
 
 def near(block: str, level: int | None = None) -> Need:
+    """The need to stand near a ``block`` (on ``level``, if given)."""
     return Need(_scoped(level, f"is_near_block(cur, BlockType.{block}.value)"), (Fact("near", block, level=level),))
 
 
 def has(item: str, amount: int) -> Need:
+    """The need to hold at least ``amount`` of inventory ``item``."""
     return Need(f"cur.inventory.{item} >= {amount}", (Fact("has", item, amount),))
 
 
 def on_level(level: int) -> Need:
+    """The need to be on floor ``level``."""
     return Need(f"cur.player_level == {level}", (Fact("level", level=level),))
 
 
 def near_mob(kind: str, mob: str, level: int) -> Need:
+    """The (optional) need to be within 2 cells of a ``kind`` (melee, ranged, passive) mob
+    of type ``mob`` on floor ``level``."""
     condition = f"is_near_{kind}_mob(cur, {kind.title()}MobType.{mob}.value, 2)"
     return Need(_scoped(level, condition), (Fact("mob", f"{kind}:{mob}", level=level),), optional=True)
 
 
 def intrinsic(field: str, threshold: int) -> Need:
+    """The need for the player's ``field`` (health, food, drink, energy) to be at least
+    ``threshold``."""
     return Need(f"cur.player_{field} >= {threshold}", (Fact("intrinsic", field, threshold),))
 
 
@@ -276,6 +283,8 @@ def _level_suffix(level: int) -> str:
 
 
 def collections() -> Iterator[Composition]:
+    """Skills that collect n of a material (for each count the material lists), with the
+    tool and the block it is mined from as needs."""
     for item, (block, tier, counts) in MATERIALS.items():
         tool = (has("pickaxe", tier),) if tier else ()
         source = (near(block),) if block != "GRASS" else ()  # grass is all around the overworld
@@ -291,6 +300,7 @@ def collections() -> Iterator[Composition]:
 
 
 def crafts() -> Iterator[Composition]:
+    """Skills that craft each recipe's item, with its materials and station as needs."""
     for name, made, success, materials, station, first in RECIPES:
         needs = tuple(has(item, amount) for item, amount in materials.items())
         used = ", ".join(f"{amount} {item}" for item, amount in materials.items())
@@ -298,6 +308,8 @@ def crafts() -> Iterator[Composition]:
 
 
 def placements() -> Iterator[Composition]:
+    """Skills that place a table, furnace, plant or torch within reach of a block, with what
+    placing it takes as needs."""
     for what, ((item, amount), beside, others) in PLACEABLE.items():
         for place in PLACES:
             yield Composition(
@@ -311,6 +323,8 @@ def placements() -> Iterator[Composition]:
 
 
 def findings() -> Iterator[Composition]:
+    """Skills that find each block and each mob on its floor, and each floor's up ladder,
+    with being on that floor as the need."""
     for level, blocks in BLOCKS_BY_LEVEL.items():
         for block in blocks:
             yield Composition(
@@ -346,6 +360,7 @@ def findings() -> Iterator[Composition]:
 
 
 def fights() -> Iterator[Composition]:
+    """Skills that kill each mob type, with the sword tier it takes and its floor as needs."""
     for kind, mob, level, tier in MOBS:
         sword = (has("sword", tier),) if tier else ()
         reach = (on_level(level),) if level else ()
@@ -412,6 +427,7 @@ def journeys() -> Iterator[Composition]:
 
 
 def survival() -> Iterator[Composition]:
+    """Skills that survive until step 100, 300 and 1,000."""
     for step in (100, 300, 1000):
         yield Composition(
             f"SurviveUntilStep{step}",
@@ -440,6 +456,9 @@ def compositions() -> tuple[Composition, ...]:
 
 @dataclass(frozen=True)
 class Provider:
+    """An archive skill as what its success establishes (its facts), with what ranks it
+    among skills that provide the same: its level, success rate, conditions and index."""
+
     name: str
     facts: frozenset[Fact]
     level: int

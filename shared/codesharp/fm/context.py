@@ -13,6 +13,10 @@ from codesharp.sharp.library import library_sources
 
 @dataclass(frozen=True)
 class ArchiveSkill:
+    """An archive skill as the FM roles see it: its SHARP (success condition, conditions and
+    prerequisites, reward), its code, its current success rate and the iteration it
+    joined."""
+
     index: int
     name: str
     category: str
@@ -26,9 +30,11 @@ class ArchiveSkill:
 
     @property
     def prerequisites(self) -> tuple[str, ...]:
+        """The prerequisite skill names, in condition order."""
         return tuple(c.prerequisite for c in self.conditions)
 
     def pseudocode(self) -> str:
+        """The SHARP as the prompts show it (paper Appendix E pseudo-code)."""
         return render_pseudocode(self.name, self.success_condition, self.conditions, self.reward)
 
     def summary(self) -> dict:

@@ -46,6 +46,8 @@ def scrub(statements: list[ast.stmt]) -> list[ast.stmt]:
 
 
 def scrubbed_source(module: str) -> str:
+    """The source of Craftax's ``module`` with its scoring code removed (what the FMs read
+    of the environment)."""
     spec = importlib.util.find_spec(module)
     if spec is None or not spec.origin:
         raise ValueError(f"cannot find the source of {module}; is craftax installed?")

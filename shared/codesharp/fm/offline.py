@@ -67,6 +67,7 @@ def _is_expression(text: str) -> bool:
 
 @cache
 def knowledge_base() -> dict[str, SkillSpec]:
+    """The offline FM's library skills by name."""
     return {spec.name: spec for spec in LIBRARY}
 
 

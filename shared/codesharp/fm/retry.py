@@ -21,6 +21,10 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class RetryRule:
+    """When a skill that failed its learnability test may be proposed again: once its
+    weakest prerequisite has gained ``margin``, or ``cooldown`` iterations after its last
+    failure, until it has failed ``max_failures`` times."""
+
     margin: float = 0.2
     """Gain of the weakest prerequisite's success rate (absolute) that earns a retry."""
     cooldown: int = 3
@@ -47,6 +51,8 @@ def failure_key(name: str, success_condition: str) -> str:
 
 @dataclass(frozen=True)
 class RetryVerdict:
+    """Whether a failed skill may be proposed again, and why (recorded on the proposal)."""
+
     allowed: bool
     reason: str
 

@@ -37,17 +37,20 @@ SYSTEM = "You are an expert on the game Craftax and on JAX, helping an agent lea
 
 @cache
 def template(name: str) -> string.Template:
+    """The prompt template ``name`` of the package's prompts folder (read once)."""
     return string.Template(resources.files("codesharp.fm").joinpath("prompts", name).read_text(encoding="utf-8"))
 
 
 @cache
 def heuristics() -> dict[str, str]:
+    """The mutation heuristics' texts by name (prompts/heuristics.json)."""
     return json.loads(
         resources.files("codesharp.fm").joinpath("prompts", "heuristics.json").read_text(encoding="utf-8")
     )
 
 
 def render(prompt: str, **values: Any) -> str:
+    """Prompt ``prompt`` filled with ``values`` and the shared SHARP and code-rule texts."""
     shared = {
         "sharp": template("sharp.txt").template.strip(),
         "code_rules": template("code_rules.txt").template.strip(),
@@ -61,11 +64,17 @@ def sample_categories(n: int, rng: random.Random) -> list[str]:
 
 
 def sample_heuristics(m: int, rng: random.Random) -> list[str]:
+    """``m`` mutation heuristics drawn with replacement from :data:`HEURISTICS` (Algorithm
+    1's sampling)."""
     return [rng.choice(HEURISTICS) for _ in range(m)]
 
 
 @dataclass(frozen=True)
 class RoleRequest:
+    """One request of an FM role: its chat messages, the structured payload the offline
+    backend reads instead, and the slot that names where in the run it is asked (the
+    cache and record key)."""
+
     role: str
     messages: list[dict[str, str]]
     payload: dict[str, Any]
@@ -74,6 +83,8 @@ class RoleRequest:
 
 
 class Backend(Protocol):
+    """What answers a role's request: a server (:class:`OpenAIBackend`) or the offline FM."""
+
     async def answer(self, request: RoleRequest) -> Completion: ...
 
 
@@ -91,6 +102,9 @@ class OpenAIBackend:
 
 @dataclass
 class ProposalOutcome:
+    """The proposer's answer for one category: the parsed proposal, or None with the
+    reason it was unusable, and the raw answer."""
+
     category: str
     proposal: ProposalParsed | None
     error: str | None = None
@@ -113,11 +127,15 @@ class Implementation:
 
     @property
     def accepted(self) -> bool:
+        """Whether the sandbox's last check accepted the code."""
         return self.check is not None and self.check.ok
 
 
 @dataclass
 class JudgeOutcome:
+    """The judge's pick: the indices of the candidates kept with the judge's reasons, the
+    reasons it gave for those it rejected, or an error (nothing kept)."""
+
     selected: list[int]
     reasons: dict[int, str]
     error: str | None = None
@@ -126,6 +144,9 @@ class JudgeOutcome:
 
 @dataclass
 class MutationOutcome:
+    """The mutator's answer for one heuristic: the parsed mutation, or None with the reason
+    it was unusable."""
+
     heuristic: str
     mutation_index: int
     mutation: MutationParsed | None

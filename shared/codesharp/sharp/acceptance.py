@@ -37,6 +37,8 @@ def new_key() -> str:
 
 
 def key_from_env() -> str:
+    """The acceptance key shared by the sandbox and the learner, from the environment;
+    NotAccepted when it is unset or shorter than 16 characters."""
     key = os.environ.get(KEY_ENV, "")
     if len(key) < 16:
         raise NotAccepted(f"set {KEY_ENV} to a secret of at least 16 characters shared by the sandbox and learner")

@@ -48,4 +48,6 @@ class CheckResult(BaseModel):
     timings: dict[str, float] = {}
 
     def first_error_line(self, limit: int = 300) -> str:
+        """The error's first line, at most ``limit`` characters (for tables and one-line
+        logs)."""
         return (self.error.splitlines() or [""])[0][:limit]

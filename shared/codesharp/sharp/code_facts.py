@@ -94,6 +94,8 @@ def condition_expressions(code: str) -> tuple[str | None, ...] | None:
 
 
 def code_facts(code: str) -> CodeFacts:
+    """The success expression and the condition expressions read from a skill's ``code``
+    without running it."""
     return CodeFacts(success_expression(code), condition_expressions(code) or ())
 
 

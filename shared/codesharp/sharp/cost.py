@@ -157,6 +157,9 @@ class CostBudget:
             raise ValueError(f"a cost budget needs rows >= 1 and a finite factor >= 1, got {self.rows}, {self.factor}")
 
     def limit(self, field: str) -> float:
+        """The bound on measure ``field`` (an EvaluationCost field): ``factor`` x the
+        reference for FLOPs and bytes, with a floor for transcendentals, a multiple of
+        the reference for program size and time (inf without a reference)."""
         reference = getattr(self.reference, field)
         if field == "transcendentals":
             return self.factor * max(reference, TRANSCENDENTALS_PER_ROW * self.rows)

@@ -109,6 +109,8 @@ MAX_REWARD = 10.0
 
 
 def valid_assigned_reward(value: Any) -> bool:
+    """Whether ``value`` is a finite number in (0, MAX_REWARD], as a skill's assigned reward
+    must be."""
     return is_finite_number(value) and 0 < value <= MAX_REWARD
 
 

@@ -22,6 +22,9 @@ from codesharp.sharp.policy import Facade, restricted_namespace
 
 
 class SkillProgram(Protocol):
+    """A loaded skill class as the compiler uses it: its index, reward, condition and
+    prerequisite functions and its success test."""
+
     parent_skill_index: int
     assigned_reward: float
     cond_fns: tuple

@@ -53,6 +53,9 @@ class StaticRejection(ValueError):
 
 @dataclass(frozen=True)
 class ValidatedSource:
+    """Skill source that passed the static check: its normalised text, that text's hash and
+    the skill class it defines."""
+
     source: str  # normalised: dedented, LF line ends, no trailing spaces, one final newline
     content_hash: str  # sha256 of ``source``
     class_name: str
@@ -66,6 +69,7 @@ def normalise_source(code: str) -> str:
 
 
 def source_hash(source: str) -> str:
+    """The sha256 hex digest of ``source`` (its UTF-8 bytes)."""
     return hashlib.sha256(source.encode("utf-8")).hexdigest()
 
 

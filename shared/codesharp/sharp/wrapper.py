@@ -52,6 +52,9 @@ from codesharp.sharp.rewards import reward_source
 
 @struct.dataclass
 class ResetPool:
+    """Worlds generated ahead for resets (episodes start in them in turn, from ``cursor``),
+    so a step never generates a world inside the rollout."""
+
     states: Any  # EnvState batched over the pool
     cursor: jax.Array
 
@@ -67,6 +70,9 @@ class Mode:
 
 @struct.dataclass
 class SharpEnvState:
+    """The batch of environments with each one's target skill, its active skill, the
+    counters of its attempt and episode, the reset pool and the archive's tables."""
+
     env_state: Any  # EnvState batched over environments
     target: jax.Array  # [N] slots; -1 before a rebind draws one
     active: jax.Array  # [N]
@@ -83,6 +89,10 @@ class SharpEnvState:
 
 
 class StepInfo(NamedTuple):
+    """What one step reports for each environment beside its reward: the target's attempt
+    (ended, won, its length), the active skill's success, and the faults the learner
+    counts."""
+
     target: jax.Array  # the target the step was taken for
     target_finished: jax.Array  # that target's attempt ended (success or timeout)
     target_success: jax.Array
@@ -102,6 +112,9 @@ class PoolEval(NamedTuple):
 
 
 class TimeStep(NamedTuple):
+    """The result of a step: what the policy sees next and the step's reward, episode ends
+    and :class:`StepInfo`."""
+
     obs: jax.Array  # [N, D] observation for the next action
     active: jax.Array  # [N] active skill for the next action (dense position)
     reward: jax.Array  # [N]
@@ -111,6 +124,8 @@ class TimeStep(NamedTuple):
 
 @functools.cache
 def craftax_env():
+    """The Craftax environment (symbolic, without auto-reset: the wrapper resets from its
+    pool), made once per process."""
     return make_craftax_env_from_name(ENV_NAME, auto_reset=False)
 
 

@@ -34,10 +34,10 @@ from codesharp.clients.archive import ArchiveClient
 from codesharp.config import BENCHMARK_NAMES, ConfigError, RunConfig, config_dict, load_config
 from codesharp.evaluation.benchmarks import UnknownBenchmark, select
 from codesharp.jax_cache import enable_persistent_cache
+from codesharp.learner_reports import TrainingSummary
 from codesharp.run_settings import FMSettings, RunSettings
 from codesharp.schemas.archive import CheckpointCreate, RunCreate, RunStatus
 from codesharp.schemas.evaluations import CRAFTAX_REWARDS, REACT, TASK_EXPERT
-from codesharp.training_summary import TrainingSummary
 from codesharp_orchestrator.commands.agents import agent_config, play_react, react_config
 from codesharp_orchestrator.commands.rundir import (
     RUN_FILE,

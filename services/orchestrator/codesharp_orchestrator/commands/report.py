@@ -206,6 +206,8 @@ def _with_means(refinement: dict[str, Any] | None) -> dict[str, Any] | None:
 
 
 def latest_analysis(document: dict[str, Any], kind: str) -> dict[str, Any] | None:
+    """The payload of the latest analysis of ``kind`` in the export ``document`` (highest
+    checkpoint step), or None."""
     found = [a for a in document.get("analyses", []) if a["kind"] == kind]
     return max(found, key=lambda a: (a["checkpoint_step"], a["id"]))["payload"] if found else None
 

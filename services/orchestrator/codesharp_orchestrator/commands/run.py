@@ -278,8 +278,7 @@ def run_command(args: argparse.Namespace) -> int:
         archive.stop()
         return _fail(str(error))
     write_settings(settings)
-    # A clean stop on SIGTERM too (the archive process and Ray go down with the run).
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    _stop_cleanly_on_sigterm()
     reaper = None
     try:
         dashboard, reaper = start_ray(
@@ -287,6 +286,7 @@ def run_command(args: argparse.Namespace) -> int:
             keep={archive.process.pid} if archive.process else set(),
             token_path=write_ray_token(settings),
         )
+        _stop_cleanly_on_sigterm()  # again: Ray's start puts its own handler (an abort) in place
         where = {
             "event": "started",
             "run_dir": str(run_dir),
@@ -327,6 +327,16 @@ def run_command(args: argparse.Namespace) -> int:
         archive.stop()
 
 
+def _stop_cleanly_on_sigterm() -> None:
+    """SIGTERM stops the run as Ctrl-C does: the archive process and Ray go down with it,
+    and it says how to resume."""
+
+    def interrupt(*_args) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+
+
 async def _run(config, settings: RunSettings, url: str, as_json: bool) -> dict[str, Any]:
 
     # deferred: Ray loads only when the command runs
@@ -351,14 +361,14 @@ async def _run(config, settings: RunSettings, url: str, as_json: bool) -> dict[s
         progress = Progress(config.loop.iterations, first, as_json, Path(run_dir).name)
         state.report = report[0] = progress
         learner = await actors.learner.status.remote()
-        restored = learner["restored_from"]
+        restored = learner.restored_from
         if first > 1 or restored is not None:
             progress(
                 {
                     "event": "resumed",
                     "iteration": first,
                     "learner_restored_from": restored,
-                    "restore_problems": learner["restore_problems"],
+                    "restore_problems": learner.restore_problems,
                 }
             )
         run = await archive.create_run(_run_record(settings, config))
@@ -384,12 +394,14 @@ async def _run(config, settings: RunSettings, url: str, as_json: bool) -> dict[s
         "first_iteration": first,
         "skills_before": size_before,
         "skills_after": len(skills),
-        "learner_updates": status["updates"],
-        "env_steps": status["env_steps"],
-        "learner_restored_from": status["restored_from"],
-        "compile_s": {t: c["seconds"] for t, c in state.compiles.items()},
-        "archive_programs": {t: c["archive_programs"] for t, c in state.compiles.items()},
-        "compile_s_total": round(sum(c["seconds"] for c in state.compiles.values()), 1),
+        "learner_updates": status.updates,
+        "env_steps": status.env_steps,
+        "learner_restored_from": status.restored_from,
+        "compile_s": {t: c.seconds for t, c in state.compiles.items()},
+        "archive_programs": {t: c.archive_programs for t, c in state.compiles.items()},
+        "compile_s_total": round(sum(c.seconds for c in state.compiles.values()), 1),
+        "time_s": state.times.totals(),
+        "time_s_by_iteration": {t: dict(state.times.of(t)) for t in sorted(state.times.by_iteration)},
         "elapsed_s": round(time.monotonic() - started, 1),
     }
 

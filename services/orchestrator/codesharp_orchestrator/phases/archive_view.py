@@ -22,6 +22,9 @@ CONTEXT_FAILED, CONTEXT_UNIMPLEMENTABLE = 30, 15
 
 
 async def context(state: LoopState, iteration: int) -> ArchiveContext:
+    """What the FMs are told at ``iteration``: the archive's skills that programs can run
+    (quarantined ones left out), in index order, with the recent failures of learnability
+    and implementation."""
     skills = [
         ArchiveSkill.from_public(p) async for p in state.archive.iter_skills(limit=500) if p.quarantine_reason is None
     ]  # the FMs build only on what programs can run
@@ -83,6 +86,8 @@ async def certified_archive(state: LoopState):
 
 
 async def goals(state: LoopState, names: list[str]) -> np.ndarray:
+    """The text embeddings of ``names``, in order: the archive's stored ones, the missing
+    ones embedded and stored first."""
     stored = {e.skill: e.vector for e in await state.archive.list_embeddings() if e.model == MODEL_NAME}
     missing = [n for n in names if n not in stored]
     if missing:

@@ -17,11 +17,11 @@ async def evaluate_benchmarks(state: LoopState, t: int, agent, view) -> None:
 
     try:
         view = await view
-        context = await planner_context(state.archive, view["skills"], view["rho"])
+        context = await planner_context(state.archive, view.skills, view.rho)
     except Exception as error:  # noqa: BLE001 - reported, the loop goes on
         state.report({"event": "evaluation_failed", "iteration": t, "benchmark": "*", "error": repr(error)[:2000]})
         return
-    index = solver_index((k.index for k in view["skills"]), state.config.evaluation.solver_index)
+    index = solver_index((k.index for k in view.skills), state.config.evaluation.solver_index)
     goal = state.embedder.embed([SOLVER_NAME])[0]
     for name in state.config.evaluation.benchmarks:
         try:
@@ -31,6 +31,10 @@ async def evaluate_benchmarks(state: LoopState, t: int, agent, view) -> None:
 
 
 async def evaluate_benchmark(state: LoopState, t: int, name: str, agent, view, context, index: int, goal) -> None:
+    """Benchmark ``name`` for the agent snapshot ``agent`` after epoch ``t``: the
+    implementor plans a solver over ``context`` as skill ``index`` (conditioned on
+    ``goal``), an evaluator plays it, and the result goes to the archive (with ``view``'s
+    counts) and TensorBoard; a failed plan is reported as an event."""
     # deferred: JAX and Flax, needed once an evaluation is prepared
     from codesharp_learner.benchmark_episodes import min_health
 
@@ -45,18 +49,18 @@ async def evaluate_benchmark(state: LoopState, t: int, name: str, agent, view, c
         evaluation_record(
             planned,
             result,
-            checkpoint_step=view["updates"],
-            env_step=view["env_steps"],
+            checkpoint_step=view.updates,
+            env_step=view.env_steps,
             seed=seed,
             health_floor=min_health(state.config),
-            skills=len(view["skills"]),
+            skills=len(view.skills),
             run_id=state.run_id,
             iteration=t,
             client_key=f"it{t}/eval/{name}",
         )
     )
     state.log(
-        view["env_steps"],
+        view.env_steps,
         {f"eval/{name}/score": result.score, **{f"eval/{name}/{m.name}": m.rate for m in result.milestones}},
     )
     state.report({"event": "evaluated", "iteration": t, "benchmark": name, "score": round(result.score, 3)})

@@ -138,13 +138,14 @@ async def learnability(state: LoopState, t: int, certified, agent, layout) -> li
     evaluators (each copy of the agent trains on its own, from the same seed)."""
     evaluators = state.actors.evaluators
     shares = dealt(certified, len(evaluators))
-    answers = await asyncio.gather(
-        *(
-            e.learnability.remote(agent, layout, share, state.seed * 1000 + t)
-            for e, share in zip(evaluators, shares, strict=True)
-            if share
+    with state.times.timed(t, "learnability"):
+        answers = await asyncio.gather(
+            *(
+                e.learnability.remote(agent, layout, share, state.seed * 1000 + t)
+                for e, share in zip(evaluators, shares, strict=True)
+                if share
+            )
         )
-    )
     return gathered(list(answers) + [[]] * (len(shares) - len(answers)))
 
 

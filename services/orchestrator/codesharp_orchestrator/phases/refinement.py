@@ -63,7 +63,12 @@ def measure_mutations(state: LoopState, t: int, plan: Refinement | None, layout)
     if plan is None or not any(plan.variants):
         return None
     versions = [plan.elite, *filter(None, plan.variants)]
-    return state.actors.learner.zero_shot.remote(layout, versions, state.seed * 1000 + t)
+    return asyncio.ensure_future(_timed_zero_shot(state, t, layout, versions))
+
+
+async def _timed_zero_shot(state: LoopState, t: int, layout, versions):
+    with state.times.timed(t, "zero_shot"):
+        return await state.actors.learner.zero_shot.remote(layout, versions, state.seed * 1000 + t)
 
 
 async def compare_mutations(state: LoopState, t: int, plan: Refinement, measuring) -> bool:

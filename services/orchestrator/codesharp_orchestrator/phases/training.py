@@ -9,14 +9,11 @@ import contextlib
 
 import ray
 
-from codesharp.training_summary import TrainingSummary
+from codesharp.learner_reports import TrainingSummary
 from codesharp_orchestrator.phases.archive_view import certified_archive
 from codesharp_orchestrator.phases.refinement import Refinement
-from codesharp_orchestrator.phases.state import LoopState
+from codesharp_orchestrator.phases.state import CompileTotals, LoopState
 
-# The one program a new archive layout compiles (the learner's ``SharpEnv.evaluate_step``);
-# the rest of a rollout is compiled once per run (codesharp_learner.programs).
-ARCHIVE_PROGRAM = "jit(evaluate_step)"
 LEARNER_RESTARTS = 3  # learner deaths within one training epoch before the run gives up
 LEARNER_RESTART_WAIT_S = 600.0  # how long a restarting learner may stay unavailable
 
@@ -97,18 +94,14 @@ async def report_compiles(state: LoopState, t: int, processes, env_steps: int | 
     asked, as ``compile`` events of iteration t (program, seconds, persistent-cache
     hit), added to the iteration's totals; with ``env_steps``, the totals so far go to
     TensorBoard (``compile/seconds``, ``compile/archive_programs``)."""
-    totals = state.compiles.setdefault(t, {"seconds": 0.0, "archive_programs": 0})
+    totals = state.compiles.setdefault(t, CompileTotals())
     for name, actor in processes:
-        for event in await actor.compile_events.remote():
-            state.report({"event": "compile", "iteration": t, "process": name, **event})
-            totals["seconds"] = round(totals["seconds"] + event["seconds"], 3)
-            totals["archive_programs"] += event["program"] == ARCHIVE_PROGRAM and not event["cache_hit"]
+        for compilation in await actor.compile_events.remote():
+            state.report({"event": "compile", "iteration": t, "process": name, **compilation.event()})
+            totals.add(compilation)
     if env_steps is not None:
-        state.report({"event": "compiles", "iteration": t, **totals})
-        state.log(
-            env_steps,
-            {"compile/seconds": totals["seconds"], "compile/archive_programs": totals["archive_programs"]},
-        )
+        state.report({"event": "compiles", "iteration": t, **totals.event()})
+        state.log(env_steps, {"compile/seconds": totals.seconds, "compile/archive_programs": totals.archive_programs})
 
 
 async def quarantine_broken_skills(state: LoopState, summary: TrainingSummary) -> None:

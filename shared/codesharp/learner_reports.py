@@ -1,10 +1,13 @@
-"""What a call to train the learner reports, across the Ray boundary to the loop and to the
-commands' progress displays: frozen records, read by attribute."""
+"""What the learner reports across the Ray boundary, to the loop and to the commands'
+progress displays: frozen records, read by attribute."""
 
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from codesharp.sharp.certified import CertifiedSkill
 
 
 @dataclass(frozen=True)
@@ -47,3 +50,28 @@ class TrainingSummary:
     def event(self) -> dict[str, Any]:
         """The summary as a JSON progress event's fields, without the per-skill rates."""
         return {k: v for k, v in dataclasses.asdict(self).items() if k != "rho"}
+
+
+@dataclass(frozen=True)
+class LearnerStatus:
+    """Where the learner actor stands: the checkpoint step it restored when it started
+    (None: a fresh agent) and what kept others from restoring, its counts, the names of its
+    archive's skills, and the last training call's summary (None before the first)."""
+
+    restored_from: int | None
+    restore_problems: tuple[str, ...]
+    updates: int
+    env_steps: int
+    skills: tuple[str, ...]
+    last_training: TrainingSummary | None = None
+
+
+@dataclass(frozen=True)
+class EvaluationView:
+    """What a benchmark evaluation of the learner's current agent needs besides its
+    snapshot: the skills it trains on, their success rates by name and its counts."""
+
+    skills: "tuple[CertifiedSkill, ...]"
+    rho: Mapping[str, float]
+    updates: int
+    env_steps: int

@@ -173,3 +173,35 @@ def test_the_host_loop_collect_is_the_one_program_collect_and_compiles_only_the_
         rewards += float(np.abs(np.asarray(host_batch.rollout.rewards)).sum())
     assert rewards > 0  # the archive's rewards reached the batches
     assert {name for name, _ in set(programs.collect.executables()) - before} == {"evaluate"}
+
+
+def test_the_host_loops_steps_write_over_the_buffers_they_are_lent(setup):
+    """``act`` writes the step's new worlds over the spare and its policy inputs into the
+    rollout's buffer; ``settle`` hands back the worlds the step began with as the next
+    step's spare and leaves the settled worlds where ``act`` put the new ones: no step
+    allocates worlds or inputs of its own (the maps: the arrays of three or more axes)."""
+    import jax.numpy as jnp
+
+    config, learner, archive, candidates, variant = setup
+    agent, programs = learner.snapshot(), learner.programs
+    shared = programs.collect.shared
+    state = programs.fns.init(
+        jax.random.PRNGKey(5),
+        programs.tables(programs.layout.selection(archive)),
+        programs.env.mode(),
+        programs.layout.goal_array(),
+        agent.params,
+        agent.opt_state,
+    )
+
+    def places(tree):
+        return [x.unsafe_buffer_pointer() for x in jax.tree.leaves(tree) if x.ndim >= 3]
+
+    state, walk, keys, rho, spare, inputs, t = shared.begin(jax.tree.map(jnp.copy, state))
+    lent, rows, began = places(spare), places(inputs), places(walk.env_state.env_state)
+    assert lent and len(rows) == 1 and not set(lent) & set(began)
+    walk, acted, inputs, t = shared.act(state.params, state.goals, walk, keys[0], spare, inputs, t)
+    assert places(acted.next_env) == lent and places(inputs) == rows and int(t) == 1
+    ev, pool = programs.collect.evaluate(walk.env_state.env_state, acted.next_env, walk.env_state.pool.states)
+    spare, walk, _ = shared.settle(walk, acted, keys[0], ev, pool, rho)
+    assert places(spare) == began and places(walk.env_state.env_state) == lent

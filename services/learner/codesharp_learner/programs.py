@@ -31,7 +31,7 @@ from codesharp.jax_cache import CompileLog
 from codesharp.sharp.certified import CertifiedSkill, compile_certified
 from codesharp.sharp.compiler import ArchiveProgram, Tables, slot_capacity
 from codesharp.sharp.wrapper import SharpEnv
-from codesharp_learner.ppo import make_train
+from codesharp_learner.ppo import make_train, policy_inputs
 
 
 @jax.jit
@@ -135,14 +135,15 @@ def output_shapes(executable):
 
 class _Compiled:
     """``fn`` compiled ahead of time per argument shapes (``donate``: argument positions
-    whose buffers the call may reuse). With an ``identity`` (a string naming the
+    whose buffers the call may reuse; ``keep_unused``: an argument the computation does not
+    read is kept, so that a donated one lends its buffers to the outputs). With an ``identity`` (a string naming the
     computation: program, configuration, archive content) each shape's executable is
     loaded from the process's executable store when another process stored it, and
     stored after compiling otherwise."""
 
-    def __init__(self, fn, donate: tuple[int, ...] = (), identity: str | None = None):
+    def __init__(self, fn, donate: tuple[int, ...] = (), identity: str | None = None, keep_unused: bool = False):
         self.fn = fn
-        self._jitted = jax.jit(fn, donate_argnums=donate)
+        self._jitted = jax.jit(fn, donate_argnums=donate, keep_unused=keep_unused)
         self._name = f"jit({getattr(fn, '__name__', 'fn')})"
         self._identity = None if identity is None else f"{self._name}|donate={donate}|{identity}"
         self._by_shape: dict = {}
@@ -198,17 +199,44 @@ class _Compiled:
 class SharedRollout:
     """The archive-free programs of a rollout (:class:`~codesharp_learner.ppo.RolloutPieces`)
     for one configuration, slot capacity and condition width: every layout of that shape
-    runs them, each with its own evaluation program."""
+    runs them, each with its own evaluation program.
+
+    The host loop allocates nothing per step: ``begin`` adds one buffer of the rollout's
+    policy inputs (``act`` writes row ``t`` of it in place) and a spare set of worlds;
+    ``act`` writes the step's new worlds over the spare, and ``settle`` hands back the
+    worlds the step left (dead once it has settled) as the next step's spare. (Fresh
+    arrays per step cost a page fault per 4 KiB: docs/benchmarks.md, "The host loop's fresh
+    memory".) ``finish`` stacks the steps' small arrays beside the inputs buffer."""
 
     def __init__(self, pieces, identity: str):
-        def finish_stacked(state, walk, transitions):
-            return pieces.finish(state, walk, jax.tree.map(lambda *steps: jnp.stack(steps), *transitions))
+        def begin(state):
+            state, walk, keys, rho = pieces.begin(state)
+            first = policy_inputs(walk.obs, walk.active, state.goals)
+            inputs = jnp.zeros((len(keys), *first.shape), first.dtype)
+            spare = jax.tree.map(jnp.zeros_like, walk.env_state.env_state)
+            return state, walk, keys, rho, spare, inputs, jnp.int32(0)
+
+        def act(params, goals, walk, key, spare, inputs, t):
+            del spare  # donated: the new worlds take its buffers
+            walk, acted = pieces.act(params, goals, walk, key)
+            return walk, acted.replace(inputs=None), inputs.at[t].set(acted.inputs), t + 1
+
+        def settle(walk, acted, key, ev, pool, rho):
+            # First among the outputs, so that the donated worlds of this step's start are
+            # handed back as they are (the new worlds go into the donated next ones).
+            spare = walk.env_state.env_state
+            walk, transition = pieces.settle(walk, acted, key, ev, pool, rho)
+            return spare, walk, transition
+
+        def finish(state, walk, inputs, transitions):
+            stacked = jax.tree.map(lambda *steps: jnp.stack(steps), *transitions)
+            return pieces.finish(state, walk, stacked.replace(inputs=inputs))
 
         self.rebound = _Compiled(pieces.rebound, identity=identity)
-        self.begin = _Compiled(pieces.begin, identity=identity)
-        self.act = _Compiled(pieces.act, donate=(2,), identity=identity)
-        self.settle = _Compiled(pieces.settle, donate=(0, 1), identity=identity)
-        self.finish = _Compiled(finish_stacked, identity=identity)  # the rings shrink to the memory: nothing to reuse
+        self.begin = _Compiled(begin, identity=identity)
+        self.act = _Compiled(act, donate=(2, 4, 5), identity=identity, keep_unused=True)
+        self.settle = _Compiled(settle, donate=(0, 1), identity=identity)
+        self.finish = _Compiled(finish, donate=(2,), identity=identity)  # the batch keeps the inputs' buffer
 
 
 class HostCollect:
@@ -230,10 +258,10 @@ class HostCollect:
         shared, sharp = self.shared, state.env_state
         ev = self.evaluate.outputs(sharp.env_state, sharp.env_state, sharp.pool.states)
         shared.rebound.compile(state, ev[0].conds)
-        state, walk, keys, rho = shared.begin.outputs(state)
-        walk, acted = shared.act.outputs(state.params, state.goals, walk, keys[0])
-        walk, transition = shared.settle.outputs(walk, acted, keys[0], *ev, rho)
-        return shared.finish.outputs(state, walk, [transition] * len(keys))
+        state, walk, keys, rho, spare, inputs, t = shared.begin.outputs(state)
+        walk, acted, inputs, t = shared.act.outputs(state.params, state.goals, walk, keys[0], spare, inputs, t)
+        spare, walk, transition = shared.settle.outputs(walk, acted, keys[0], *ev, rho)
+        return shared.finish.outputs(state, walk, inputs, [transition] * len(keys))
 
     def executables(self) -> dict:
         """Every compiled executable of this collect, by (program, argument shapes)."""
@@ -244,21 +272,21 @@ class HostCollect:
         shared = self.shared
         if bool(state.env_state.rebind):
             state = self._rebound(state)
-        state, walk, keys, rho = shared.begin(state)
+        state, walk, keys, rho, spare, inputs, t = shared.begin(state)
         transitions = []
         for key in keys:
             if not transitions:  # the executables, resolved once: every step has the first one's shapes
-                act = shared.act.executable(state.params, state.goals, walk, key)
-            walk, acted = act(state.params, state.goals, walk, key)
+                act = shared.act.executable(state.params, state.goals, walk, key, spare, inputs, t)
+            walk, acted, inputs, t = act(state.params, state.goals, walk, key, spare, inputs, t)
             worlds = (walk.env_state.env_state, acted.next_env, walk.env_state.pool.states)
             if not transitions:
                 evaluate = self.evaluate.executable(*worlds)
             ev, pool = evaluate(*worlds)
             if not transitions:
                 settle = shared.settle.executable(walk, acted, key, ev, pool, rho)
-            walk, transition = settle(walk, acted, key, ev, pool, rho)
+            spare, walk, transition = settle(walk, acted, key, ev, pool, rho)
             transitions.append(transition)
-        return shared.finish(state, walk, transitions)
+        return shared.finish(state, walk, inputs, transitions)
 
 
 class ArchivePrograms:

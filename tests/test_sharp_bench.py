@@ -39,3 +39,9 @@ def test_bench_sharp_prints_the_contract_keys():
     assert {"raw_sps", "wrapped_sps", "ratio", "raw_compile_s", "wrapped_compile_s", "skills", "envs"} <= set(figures)
     assert figures["skills"] == 6 and figures["envs"] == 4 and figures["raw_sps"] > 0 and figures["wrapped_sps"] > 0
     assert figures["compile_cache"] is True and figures["raw_compile_s"] > 0  # a cache load, once the cache holds them
+    # Craftax's own step (its reset of a finished episode included) and the archive's own program
+    assert figures["craftax_sps"] > 0 and figures["craftax_compile_s"] > 0 and figures["archive_compile_s"] > 0
+    assert figures["archive_compile_s_of_first"]["skills"] == 1  # the slope runs from the first of the 6 skills
+    assert figures["craftax_compile_ratio"] == pytest.approx(
+        figures["wrapped_compile_s"] / figures["craftax_compile_s"], abs=0.01
+    )

@@ -19,6 +19,18 @@ N = 4
 NAMES = ("FindTree", "FindLake", "FindCow", "MineWood", "PlaceCraftingTable")
 
 
+@pytest.fixture(scope="module", autouse=True)
+def compiled_apart_from_the_persistent_cache():
+    """This file's programs are compiled afresh, never read from or written to JAX's
+    persistent compilation cache: in clean-clone CI a test worker died inside that cache
+    in this file four times (a SIGABRT in its write after other compiles in the same
+    process, a segfault in its read), never in another file (issue 51 point 5)."""
+    previous = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    yield
+    jax.config.update("jax_enable_compilation_cache", previous)
+
+
 @pytest.fixture(scope="module")
 def program():
     by_name = library_by_name()

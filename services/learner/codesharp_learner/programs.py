@@ -201,7 +201,7 @@ class SharedRollout:
     for one configuration, slot capacity and condition width: every layout of that shape
     runs them, each with its own evaluation program.
 
-    The host loop allocates nothing per step: ``begin`` adds one buffer of the rollout's
+    The host loop allocates no inputs or worlds per step: ``begin`` adds one buffer of the rollout's
     policy inputs (``act`` writes row ``t`` of it in place) and a spare set of worlds;
     ``act`` writes the step's new worlds over the spare, and ``settle`` hands back the
     worlds the step left (dead once it has settled) as the next step's spare. (Fresh

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.experimental.compilation_cache import compilation_cache
 from sharp_states import clear_around, put_block, reset_state
 
 from codesharp.config import SharpEnvConfig
@@ -23,12 +24,30 @@ NAMES = ("FindTree", "FindLake", "FindCow", "MineWood", "PlaceCraftingTable")
 def compiled_apart_from_the_persistent_cache():
     """This file's programs are compiled afresh, never read from or written to JAX's
     persistent compilation cache: in clean-clone CI a test worker died inside that cache
-    in this file four times (a SIGABRT in its write after other compiles in the same
-    process, a segfault in its read), never in another file (issue 51 point 5)."""
+    in this file five times (a SIGABRT in its write after other compiles in the same
+    process, a segfault in its read), never in another file (issue 51 point 5). JAX
+    decides once per process whether it uses the cache: the switch takes effect only with
+    the cache reset."""
     previous = jax.config.jax_enable_compilation_cache
     jax.config.update("jax_enable_compilation_cache", False)
+    compilation_cache.reset_cache()
     yield
     jax.config.update("jax_enable_compilation_cache", previous)
+    compilation_cache.reset_cache()
+
+
+def test_this_file_compiles_apart_from_the_persistent_cache():
+    events = []
+
+    def listen(event: str, **_kwargs):
+        events.append(event)
+
+    jax.monitoring.register_event_listener(listen)
+    try:
+        jax.jit(lambda x: x * 7.25 + 0.5).lower(jnp.ones(3)).compile()
+    finally:
+        jax.monitoring.unregister_event_listener(listen)
+    assert "/jax/compilation_cache/compile_requests_use_cache" not in events
 
 
 @pytest.fixture(scope="module")

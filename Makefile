@@ -47,13 +47,13 @@ test: install-dev
 	./scripts/ensure-postgres
 	./scripts/ensure-package chromium chromium "the archive page's browser tests"
 	./scripts/ensure-package docker-compose docker-compose "the compose file's tests"
-	$(PYTEST)
+	ulimit -c $$(ulimit -H -c) && $(PYTEST)  # core dumps: a crashed worker's native backtrace
 
 test-fast: install-dev
 	./scripts/ensure-postgres
 	./scripts/ensure-package chromium chromium "the archive page's browser tests"
 	./scripts/ensure-package docker-compose docker-compose "the compose file's tests"
-	$(PYTEST) -m "not slow"
+	ulimit -c $$(ulimit -H -c) && $(PYTEST) -m "not slow"
 
 clean:
 	rm -rf $(VENV) .pytest_cache

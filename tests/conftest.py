@@ -16,6 +16,7 @@ from pathlib import Path
 
 import httpx
 import pytest
+from crash_backtraces import pytest_handlecrashitem  # noqa: F401 - a hook: crashed workers' native backtraces
 
 from codesharp.localserver import ThreadedServer, free_port  # noqa: F401 - tests import free_port from here
 

@@ -48,6 +48,8 @@ def test_bench_train_prints_the_contract_keys():
     assert {
         "env_sps",
         "rollout_sps",
+        "host_rollout_sps",
+        "host_rollout_minor_faults",
         "train_sps",
         "update_flops_per_s",
         "matmul_flops_per_s",
@@ -56,6 +58,7 @@ def test_bench_train_prints_the_contract_keys():
         "peak_mem_mb",
     } <= set(figures)
     assert figures["envs"] == 8 and figures["compiles_in_loop"] == 0
+    assert isinstance(figures["host_rollout_minor_faults"], int) and figures["host_rollout_minor_faults"] >= 0
     # Figures only: their order (env > rollout > train) is a timing, and on a noisy 2-core machine with 8
     # environments and one repeat the policy's share is small enough for env and rollout to swap
     # (CI saw 825.7 vs 835.5).

@@ -6,7 +6,8 @@ hardware, all measured in one process.
   phase) in one program; ``host_rollout_sps``: the same rollout as the learner runs it, a
   host loop over the run's shared programs and the layout's evaluation
   (:class:`~codesharp_learner.programs.HostCollect`; its one read of the state's rebind
-  flag per rollout is the only host transfer allowed there); ``train_sps``: full updates
+  flag per rollout is the only host transfer allowed there; ``host_rollout_minor_faults``:
+  the process's minor page faults per such rollout, the mean of the timed ones); ``train_sps``: full updates
   (rollout + GAE + every PPO epoch and minibatch) in one program.
 - ``update_flops_per_s``: FLOPs of one compiled PPO gradient step (a minibatch of whole
   rollouts: forward, backward, AdamW), from XLA's cost analysis, per second of its
@@ -84,9 +85,10 @@ class CompileCounter:
             self.count += 1
 
 
-def _best_time(fn, make_args, repeats: int, counter: CompileCounter, reads: bool = False) -> float:
+def _best_time(fn, make_args, repeats: int, counter: CompileCounter, reads: bool = False, faults=None) -> float:
     """Best of ``repeats`` timed calls with every host transfer refused (``reads``: but
-    device-to-host reads)."""
+    device-to-host reads); each timed call's minor page faults are appended to ``faults``
+    when it is a list."""
     import jax
 
     jax.block_until_ready(fn(*make_args()))  # warm-up
@@ -96,11 +98,17 @@ def _best_time(fn, make_args, repeats: int, counter: CompileCounter, reads: bool
         jax.block_until_ready(args)
         counter.active = True
         with jax.transfer_guard("disallow"), jax.transfer_guard_device_to_host("allow" if reads else "disallow"):
-            start = time.perf_counter()
+            start, faulted = time.perf_counter(), _minor_faults()
             jax.block_until_ready(fn(*args))
             best = min(best, time.perf_counter() - start)
+        if faults is not None:
+            faults.append(_minor_faults() - faulted)
         counter.active = False
     return best
+
+
+def _minor_faults() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 
 
 def _compiled(fn, *args, cached: bool = True):
@@ -172,7 +180,8 @@ def measure(preset: str, envs: int, repeats: int, compile_cache: bool = False) -
     host_state, _ = host.collect(host_state)  # rebound, and every program compiled
     host_fresh = lambda: (jax.tree.map(jnp.copy, host_state),)  # noqa: E731
     # The rebind flag is read once per rollout (device to host); nothing else may transfer.
-    host_sps = steps * envs / _best_time(host.collect, host_fresh, repeats, counter, reads=True)
+    host_faults = []
+    host_sps = steps * envs / _best_time(host.collect, host_fresh, repeats, counter, reads=True, faults=host_faults)
 
     size = envs // ppo.minibatches
     rng = np.random.default_rng(1)
@@ -209,6 +218,7 @@ def measure(preset: str, envs: int, repeats: int, compile_cache: bool = False) -
         "env_sps": round(env_sps, 1),
         "rollout_sps": round(rollout_sps, 1),
         "host_rollout_sps": round(host_sps, 1),
+        "host_rollout_minor_faults": round(sum(host_faults) / len(host_faults)),
         "train_sps": round(train_sps, 1),
         "update_flops": sgd_flops,
         "update_s": round(sgd_s, 5),

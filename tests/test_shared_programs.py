@@ -11,7 +11,6 @@ program per iteration). On the same agent, seeds and worlds:
   compared as binomial estimates on the same worlds.
 """
 
-import contextlib
 import math
 
 import jax
@@ -92,24 +91,8 @@ def _separate_zero_shot(config, archive, version, agent, seed: int) -> float:
     return float(np.mean(jax.jit(run, static_argnums=2)(agent.params, jax.random.PRNGKey(seed), target)))
 
 
-@contextlib.contextmanager
-def compilation_cache_off():
-    """XLA compiles in this block without the persistent compilation cache. JAX decides once per
-    process whether it uses the cache, so the flag alone does not do it: the decision is reset too."""
-    from jax._src import compilation_cache
-
-    was_on = jax.config.jax_enable_compilation_cache
-    jax.config.update("jax_enable_compilation_cache", False)
-    compilation_cache.reset_cache()
-    try:
-        yield
-    finally:
-        jax.config.update("jax_enable_compilation_cache", was_on)
-        compilation_cache.reset_cache()
-
-
 def test_zero_shot_on_the_shared_program_matches_the_separate_programs(setup):
-    from codesharp.jax_cache import CompileLog
+    from codesharp.jax_cache import CompileLog, compilation_cache_off
     from codesharp_learner.evaluator import zero_shot
     from codesharp_learner.programs import Layout, ProgramCache
 

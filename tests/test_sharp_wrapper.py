@@ -6,10 +6,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax.experimental.compilation_cache import compilation_cache
 from sharp_states import clear_around, put_block, reset_state
 
 from codesharp.config import SharpEnvConfig
+from codesharp.jax_cache import compilation_cache_off
 from codesharp.sharp.compiler import compile_trusted
 from codesharp.sharp.helpers import BlockType
 from codesharp.sharp.library import library_by_name, library_sources
@@ -25,15 +25,9 @@ def compiled_apart_from_the_persistent_cache():
     """This file's programs are compiled afresh, never read from or written to JAX's
     persistent compilation cache: in clean-clone CI a test worker died inside that cache
     in this file five times (a SIGABRT in its write after other compiles in the same
-    process, a segfault in its read), never in another file (issue 51 point 5). JAX
-    decides once per process whether it uses the cache: the switch takes effect only with
-    the cache reset."""
-    previous = jax.config.jax_enable_compilation_cache
-    jax.config.update("jax_enable_compilation_cache", False)
-    compilation_cache.reset_cache()
-    yield
-    jax.config.update("jax_enable_compilation_cache", previous)
-    compilation_cache.reset_cache()
+    process, a segfault in its read), never in another file (issue 51 point 5)."""
+    with compilation_cache_off():
+        yield
 
 
 def test_this_file_compiles_apart_from_the_persistent_cache():

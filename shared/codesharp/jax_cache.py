@@ -1,6 +1,7 @@
 """The settings every JAX process of ours starts with: the persistent XLA compilation
 cache (kept outside any checkout) and XLA's CPU threading."""
 
+import contextlib
 import dataclasses
 import os
 from dataclasses import dataclass
@@ -46,6 +47,24 @@ def enable_persistent_cache(path: str = DEFAULT_DIR) -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
     if os.environ.get(STORE_SWITCH, "on").lower() != "off":
         enable_store()
+
+
+@contextlib.contextmanager
+def compilation_cache_off():
+    """XLA compiles in this block without the persistent compilation cache (neither read
+    nor written). JAX decides once per process whether it uses the cache, so the flag alone
+    does not do it: the decision is reset on the way in and out."""
+    import jax
+    from jax.experimental.compilation_cache import compilation_cache
+
+    was_on = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    compilation_cache.reset_cache()
+    try:
+        yield
+    finally:
+        jax.config.update("jax_enable_compilation_cache", was_on)
+        compilation_cache.reset_cache()
 
 
 def add_compile_cache_option(parser) -> None:

@@ -28,6 +28,7 @@ hardware, all measured in one process.
 """
 
 import argparse
+import contextlib
 import json
 import os
 import resource
@@ -37,7 +38,12 @@ import time
 
 from codesharp.cli_options import add_json_option, add_preset_option
 from codesharp.config import load_config
-from codesharp.jax_cache import CPU_THREADING_FLAGS, add_compile_cache_option, enable_persistent_cache
+from codesharp.jax_cache import (
+    CPU_THREADING_FLAGS,
+    add_compile_cache_option,
+    compilation_cache_off,
+    enable_persistent_cache,
+)
 from codesharp.sharp.library import library_by_name
 
 #: XLA's CPU threadings the matmul reference is measured under: the CLI's (no Eigen thread
@@ -115,11 +121,10 @@ def _compiled(fn, *args, cached: bool = True):
     """AOT-compile ``fn``; ``cached=False`` bypasses the persistent cache (to time it)."""
     import jax
 
-    jax.config.update("jax_enable_compilation_cache", cached)
-    start = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    elapsed = time.perf_counter() - start
-    jax.config.update("jax_enable_compilation_cache", True)
+    with contextlib.nullcontext() if cached else compilation_cache_off():
+        start = time.perf_counter()
+        compiled = jax.jit(fn).lower(*args).compile()
+        elapsed = time.perf_counter() - start
     return compiled, elapsed
 
 
